@@ -1,0 +1,1 @@
+"""The mission domain and the composition root (config, ordering, plan, service, CLI)."""

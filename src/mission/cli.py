@@ -1,0 +1,175 @@
+"""The ``patrol`` command: the edge where files, terminals and exit codes live.
+
+Subcommand names are **fixed** (DESIGN.md §5). ``--json`` prints one JSON document on stdout;
+human summaries and progress go to stderr. Bad input exits 2, an unanswerable request exits 1,
+each with a message naming the file, key or id.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from planner import PRESETS, ConfigError, PlanningError, load_map, plan_path
+from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
+
+EXIT_PLANNING = 1
+EXIT_CONFIG = 2
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers separated by a comma), got {text!r}") from None
+    return x, y
+
+
+def _say(*parts) -> None:
+    print(*parts, file=sys.stderr)
+
+
+# --- patrol route --------------------------------------------------------------------------------
+def _cmd_route(args) -> int:
+    grid = load_map(args.map)
+    planning = grid.inflate(args.radius)
+    options = {"weight_max": args.weight_max} if args.weight_max is not None else {}
+
+    def to_cell(pt, name):
+        if args.cells:
+            if pt[0] != int(pt[0]) or pt[1] != int(pt[1]):
+                raise PlanningError(f"--{name} {pt} must be integer cells with --cells")
+            return int(pt[0]), int(pt[1])
+        return planning.world_to_cell(*pt)
+
+    start, goal = to_cell(args.from_, "from"), to_cell(args.to, "to")
+    result = plan_path(planning, start, goal, algorithm=args.algorithm, record=args.png is not None, **options)
+    xs, ys = grid.cell_to_world(result.cells[:, 0], result.cells[:, 1])
+    _say(
+        f"{args.algorithm}: {result.length_m:.2f} m ({result.cost:.3f} cells) from {start} to {goal}, "
+        f"{result.expanded} expanded in {result.seconds * 1e3:.2f} ms, {result.turns} turns"
+    )
+    if args.png:
+        from mission.figures import draw_route
+
+        title = f"{Path(args.map).name}: {args.algorithm}, {result.length_m:.1f} m, {result.expanded} expanded"
+        draw_route(args.png, grid, result.cells, title, visited=result.visited, inflated=planning if args.radius else None)
+        _say(f"picture: {args.png}")
+    if args.json:
+        doc = {
+            "map": str(args.map),
+            "start_cell": list(start),
+            "goal_cell": list(goal),
+            **result.summary(),
+            "cells": result.cells.tolist(),
+            "path_m": [[float(x), float(y)] for x, y in zip(xs, ys)],
+        }
+        print(json.dumps(doc))
+    return 0
+
+
+# --- patrol scen ---------------------------------------------------------------------------------
+def _cmd_scen(args) -> int:
+    problems = load_scen(args.scen)
+    map_path = Path(args.map) if args.map else default_map_for(args.scen, problems)
+    grid = load_map(map_path)
+    check_fits(grid, problems, args.scen)
+    with tqdm(total=len(problems), desc=f"{Path(args.scen).name} [{args.algorithm}]", unit="problem", file=sys.stderr, disable=None) as bar:
+        outcomes = run_problems(grid, problems, algorithm=args.algorithm, on_done=lambda _o: bar.update())
+    mismatches = [o for o in outcomes if not o.matches]
+    total_s = sum(o.seconds for o in outcomes)
+    total_exp = sum(o.expanded for o in outcomes)
+    summary = {
+        "scenario": str(args.scen),
+        "map": str(map_path),
+        "algorithm": args.algorithm,
+        "problems": len(outcomes),
+        "matching_optimal": len(outcomes) - len(mismatches),
+        "median_seconds": statistics.median(o.seconds for o in outcomes) if outcomes else 0.0,
+        "total_seconds": total_s,
+        "expanded": total_exp,
+        "expansions_per_second": total_exp / total_s if total_s > 0 else 0.0,
+        "median_excess": statistics.median(o.excess for o in outcomes) if outcomes else 0.0,
+        "max_excess": max((o.excess for o in outcomes), default=0.0),
+    }
+    failed = args.algorithm == "optimal" and bool(mismatches)
+    if args.json:
+        doc = {
+            "summary": summary,
+            "problems": [
+                {
+                    "line": o.problem.line,
+                    "bucket": o.problem.bucket,
+                    "start": list(o.problem.start),
+                    "goal": list(o.problem.goal),
+                    "cost": o.cost,
+                    "optimal": o.problem.optimal,
+                    "expanded": o.expanded,
+                    "seconds": o.seconds,
+                }
+                for o in outcomes
+            ],
+        }
+        print(json.dumps(doc))
+    else:
+        print("line\tbucket\tcost\toptimal\texpanded\tseconds")
+        for o in outcomes:
+            p = o.problem
+            print(f"{p.line}\t{p.bucket}\t{o.cost:.5f}\t{p.optimal}\t{o.expanded}\t{o.seconds:.6f}")
+    _say(
+        f"{summary['problems']} problems, {summary['matching_optimal']} at the optimal length, "
+        f"median {summary['median_seconds'] * 1e3:.3f} ms, {summary['expansions_per_second'] / 1e6:.2f} M expansions/s, "
+        f"median excess {summary['median_excess'] * 100:.2f}%"
+    )
+    for o in mismatches[:10] if args.algorithm == "optimal" else []:
+        _say(f"  line {o.problem.line}: found {o.cost:.6f}, optimal {o.problem.optimal}")
+    return EXIT_PLANNING if failed else 0
+
+
+# --- the parser ----------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    algorithms = sorted(PRESETS)
+
+    route = sub.add_parser("route", help="plan one path on a map", description="Plan one path on a map (ROS YAML or MovingAI .map).")
+    route.add_argument("map", help="map file: ROS map_server YAML or MovingAI .map")
+    route.add_argument("--from", dest="from_", type=_point, required=True, metavar="X,Y", help="start, world metres (cells with --cells)")
+    route.add_argument("--to", type=_point, required=True, metavar="X,Y", help="goal, world metres (cells with --cells)")
+    route.add_argument("--cells", action="store_true", help="--from/--to are cells (col,row), MovingAI's (x,y)")
+    route.add_argument("--algorithm", choices=algorithms, default="improved", help="search preset (default improved)")
+    route.add_argument("--weight-max", type=float, default=None, help="override the preset's weight_max W >= 1")
+    route.add_argument("--radius", type=float, default=0.0, help="inflate obstacles by this robot radius in metres (default 0)")
+    route.add_argument("--json", action="store_true", help="print the result as one JSON document on stdout")
+    route.add_argument("--png", metavar="FILE", help="draw the map, the path and the expanded cells to FILE")
+    route.set_defaults(func=_cmd_route)
+
+    scen = sub.add_parser("scen", help="run a MovingAI scenario file", description="Run every problem of a MovingAI .scen file.")
+    scen.add_argument("scen", help="MovingAI .scen file")
+    scen.add_argument("--map", help="map file (default: the scenario's map, beside the .scen file)")
+    scen.add_argument("--algorithm", choices=algorithms, default="optimal", help="search preset (default optimal)")
+    scen.add_argument("--json", action="store_true", help="print per-problem results and the summary as JSON on stdout")
+    scen.set_defaults(func=_cmd_scen)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_CONFIG
+    except PlanningError as exc:
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_PLANNING
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,377 @@
+"""The A* family on an 8-connected occupancy grid: one compiled kernel, presets as data.
+
+Evaluation (DESIGN.md §2):  f(n) = g(n) + w(n) * h(n),
+    w(n) = 1 + (W - 1) * min(1, h(n) / h(start))      (Pohl's dynamic weighting, W = weight_max)
+so the returned cost is at most W x optimal. Step costs are 1 (cardinal) and sqrt(2) (diagonal)
+cells. Without corner cutting a diagonal step needs both cardinal cells it passes free (the
+MovingAI rule). Ties on f go to the smaller h (tie_break="h"; with f and h equal, g is equal too,
+so "then smaller g" holds by construction), then to the first inserted; tie_break="fifo" uses
+insertion order alone. f and h are compared after rounding to 2^-20 and 2^-10 cells, so paths of
+equal length summed in another order tie exactly instead of differing in the last bit.
+
+A node whose g improves is pushed again even if it was expanded (re-opening): that is what keeps
+the W bound for the non-consistent weighted heuristic. Stale heap entries are skipped on pop.
+The search mutates nothing it is given and has no per-node Python objects.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+from numba import njit
+
+from planner.errors import ConfigError, PlanningError
+from planner.grid import Grid
+
+HEURISTICS = ("euclidean", "octile", "manhattan", "chebyshev")
+TIE_BREAKS = ("h", "fifo")
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """What distinguishes one A* variant from another.
+
+    heuristic: one of HEURISTICS, in cells.
+    weight_max: W >= 1 of the adaptive weight (1 = plain A*).
+    corner_cutting: allow a diagonal step past a blocked cardinal cell.
+    tie_break: "h" (smaller h first, then first inserted) or "fifo" (first inserted).
+    reopen: expand a node again when a cheaper path to it is found; needed for the W bound of
+        the weighted search, a no-op for consistent heuristics (traditional, optimal).
+    """
+
+    heuristic: str = "euclidean"
+    weight_max: float = 1.0
+    corner_cutting: bool = False
+    tie_break: str = "h"
+    reopen: bool = True
+
+    def __post_init__(self) -> None:
+        if self.heuristic not in HEURISTICS:
+            raise ConfigError(f"heuristic must be one of {HEURISTICS}, got {self.heuristic!r}")
+        if not isinstance(self.weight_max, (int, float)) or not math.isfinite(self.weight_max) or self.weight_max < 1.0:
+            raise ConfigError(f"weight_max must be a number >= 1, got {self.weight_max!r}")
+        if not isinstance(self.corner_cutting, bool):
+            raise ConfigError(f"corner_cutting must be true or false, got {self.corner_cutting!r}")
+        if not isinstance(self.reopen, bool):
+            raise ConfigError(f"reopen must be true or false, got {self.reopen!r}")
+        if self.tie_break not in TIE_BREAKS:
+            raise ConfigError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
+
+
+#: The **fixed** preset names (DESIGN.md §2). A new variant is a new entry here, not new code.
+PRESETS: dict[str, SearchOptions] = {
+    # the paper's baseline: f = g + h (Euclidean), corner cutting allowed, ties by insertion order
+    "traditional": SearchOptions(heuristic="euclidean", weight_max=1.0, corner_cutting=True, tie_break="fifo"),
+    # the paper's improved A*: Euclidean h, adaptive weight, no corner cutting, ties on h then g
+    "improved": SearchOptions(heuristic="euclidean", weight_max=1.5, corner_cutting=False, tie_break="h"),
+    # exact MovingAI optimal lengths
+    "optimal": SearchOptions(heuristic="octile", weight_max=1.0, corner_cutting=False, tie_break="h"),
+}
+
+
+def resolve_options(algorithm: str = "improved", **options) -> SearchOptions:
+    """The preset ``algorithm`` with ``options`` (SearchOptions fields) overriding it."""
+    if algorithm not in PRESETS:
+        raise ConfigError(f"algorithm must be one of {sorted(PRESETS)}, got {algorithm!r}")
+    unknown = set(options) - set(SearchOptions.__dataclass_fields__)
+    if unknown:
+        raise ConfigError(f"unknown search option(s) {sorted(unknown)}; allowed: {sorted(SearchOptions.__dataclass_fields__)}")
+    return replace(PRESETS[algorithm], **options)
+
+
+@dataclass(frozen=True, eq=False)
+class PathResult:
+    """A found path.
+
+    cells: Shape (N, 2) int64, (col, row) from start to goal inclusive.
+    cost: path length in cells (sum of steps of 1 and sqrt(2)).
+    length_m: cost x resolution.
+    expanded: node expansions (a re-opened node counts each time).
+    seconds: wall time of the search kernel.
+    turns: direction changes along ``cells``.
+    visited: Shape (rows, cols) uint8 or None: 0 untouched, 1 generated, 2 expanded.
+    """
+
+    cells: np.ndarray
+    cost: float
+    length_m: float
+    expanded: int
+    seconds: float
+    turns: int
+    algorithm: str
+    options: SearchOptions
+    visited: np.ndarray | None = None
+
+    def summary(self) -> dict:
+        """JSON-ready fields (everything but the cell arrays)."""
+        return {
+            "algorithm": self.algorithm,
+            "options": asdict(self.options),
+            "cost": self.cost,
+            "length_m": self.length_m,
+            "expanded": self.expanded,
+            "seconds": self.seconds,
+            "turns": self.turns,
+            "n_cells": int(len(self.cells)),
+        }
+
+
+def path_cost(cells: np.ndarray) -> float:
+    """Sum of step lengths of a cell path, in cells: cardinal steps 1, diagonal steps sqrt(2)."""
+    steps = np.abs(np.diff(np.asarray(cells), axis=0))
+    diagonal = int(np.count_nonzero((steps[:, 0] == 1) & (steps[:, 1] == 1))) if len(steps) else 0
+    return (len(steps) - diagonal) + diagonal * math.sqrt(2.0)
+
+
+def count_turns(cells: np.ndarray) -> int:
+    """Number of direction changes along a cell path (the paper's turning points)."""
+    steps = np.diff(np.asarray(cells), axis=0)
+    if len(steps) < 2:
+        return 0
+    return int(np.count_nonzero(np.any(steps[1:] != steps[:-1], axis=1)))
+
+
+def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool = False, **options) -> PathResult:
+    """Find a path on ``grid`` from cell ``start`` to cell ``goal`` ((col, row) each).
+
+    algorithm: a preset name ("traditional", "improved", "optimal"); options override its
+    SearchOptions fields. record: keep the generated/expanded cells in ``visited``.
+    Raises PlanningError if start or goal is outside the grid or blocked, or no path exists.
+    """
+    opts = resolve_options(algorithm, **options)
+    s = _check_cell(grid, start, "start")
+    t = _check_cell(grid, goal, "goal")
+    cols_p = grid.cols + 2
+    free = _padded_free(grid)
+    s_idx = (s[1] + 1) * cols_p + (s[0] + 1)
+    t_idx = (t[1] + 1) * cols_p + (t[0] + 1)
+    t0 = time.perf_counter()
+    path_idx, expanded, state = _astar(
+        free,
+        np.int64(cols_p),
+        np.int64(s_idx),
+        np.int64(t_idx),
+        np.int64(HEURISTICS.index(opts.heuristic)),
+        np.float64(opts.weight_max),
+        opts.corner_cutting,
+        opts.tie_break == "h",
+        opts.reopen,
+    )
+    seconds = time.perf_counter() - t0
+    if len(path_idx) == 0:
+        raise PlanningError(
+            f"no path from start {tuple(s)} to goal {tuple(t)} on {grid.source}: they are not connected "
+            f"({expanded} cells searched)"
+        )
+    cells = np.stack([path_idx % cols_p - 1, path_idx // cols_p - 1], axis=1).astype(np.int64)
+    cost = path_cost(cells)
+    visited = None
+    if record:  # kernel cell codes 0 blocked, 1 untouched, 2 generated, 3 expanded -> 0/1/2
+        visited = np.maximum(state.reshape(grid.rows + 2, cols_p)[1:-1, 1:-1].astype(np.uint8), 1) - 1
+    return PathResult(
+        cells=cells,
+        cost=cost,
+        length_m=cost * grid.resolution,
+        expanded=int(expanded),
+        seconds=seconds,
+        turns=count_turns(cells),
+        algorithm=algorithm,
+        options=opts,
+        visited=visited,
+    )
+
+
+def _check_cell(grid: Grid, cell, name: str) -> tuple[int, int]:
+    try:
+        col, row = (int(v) for v in cell)
+    except (TypeError, ValueError):
+        raise PlanningError(f"{name} must be a cell (col, row) of integers, got {cell!r}") from None
+    if not grid.in_bounds(col, row):
+        raise PlanningError(f"{name} {(col, row)} is outside the {grid.cols} x {grid.rows} grid of {grid.source}")
+    if grid.occ[row, col]:
+        raise PlanningError(f"{name} {(col, row)} is on a blocked cell of {grid.source}")
+    return col, row
+
+
+_PADDED_CACHE: dict[int, tuple[Grid, np.ndarray]] = {}
+
+
+def _padded_free(grid: Grid) -> np.ndarray:
+    """Flat uint8 array of the grid with a one-cell blocked border (1 = free), so the kernel
+    needs no bounds checks. Cached per grid object (grids are immutable)."""
+    hit = _PADDED_CACHE.get(id(grid))
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    free = np.pad(~grid.occ, 1, constant_values=False).astype(np.uint8).ravel()
+    if len(_PADDED_CACHE) >= 8:
+        _PADDED_CACHE.pop(next(iter(_PADDED_CACHE)))
+    _PADDED_CACHE[id(grid)] = (grid, free)
+    return free
+
+
+# --- the compiled kernel ------------------------------------------------------------------------
+_F_SCALE = float(1 << 20)  # f compared in units of 2^-20 cells
+_H_SCALE = float(1 << 10)  # h compared in units of 2^-10 cells (tie-breaking only)
+_H_MAX = (1 << 24) - 1  # h key field: 24 bits above a 39-bit insertion counter
+_SEQ_BITS = 39
+_EPS = 1e-9  # an improvement of g must exceed this to count (equal paths summed differently)
+
+# Directions: 0..3 cardinal E, S, W, N; 4..7 diagonal SE, SW, NW, NE (y grows downwards).
+_DX = np.array([1, 0, -1, 0, 1, -1, -1, 1], dtype=np.int64)
+_DY = np.array([0, 1, 0, -1, 1, 1, -1, -1], dtype=np.int64)
+_CARD_A = np.array([0, 0, 0, 0, 0, 2, 2, 0], dtype=np.int64)  # the two cardinals a diagonal passes
+_CARD_B = np.array([0, 0, 0, 0, 1, 1, 3, 3], dtype=np.int64)
+_STEP = np.array([1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0)])
+
+
+@njit(cache=True)
+def _heuristic(kind, dx, dy):
+    if kind == 0:
+        return math.sqrt(dx * dx + dy * dy)
+    if kind == 1:
+        if dx > dy:
+            return dx + (math.sqrt(2.0) - 1.0) * dy
+        return dy + (math.sqrt(2.0) - 1.0) * dx
+    if kind == 2:
+        return dx + dy
+    return dx if dx > dy else dy
+
+
+@njit(cache=True)
+def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen):
+    """A* over a padded flat grid (free: 1 = free, 0 = blocked, border blocked).
+
+    Returns (path as flat indices start..goal, or empty; expanded; cell) where cell is
+    0 blocked, 1 untouched, 2 generated, 3 expanded. The heap holds records (f key, tie key,
+    node); the node's g lives in ``g`` only, so an entry is stale exactly when its node has
+    been expanded since the entry's push (any improvement of g re-marks the node as open).
+    """
+    n = free.size
+    cell = free.copy()
+    g = np.full(n, np.inf)
+    came = np.zeros(n, dtype=np.int8)
+    off = _DX + _DY * cols_p
+
+    gx = goal % cols_p
+    gy = goal // cols_p
+    h0 = _heuristic(heuristic, float(abs(start % cols_p - gx)), float(abs(start // cols_p - gy)))
+    weighted = weight_max > 1.0 and h0 > 0.0
+
+    cap = 4096
+    heap = np.empty((cap, 3), dtype=np.int64)  # rows: (quantised f, (quantised h << 39) | seq, node)
+    g[start] = 0.0
+    cell[start] = 2
+    hq = np.int64(h0 * _H_SCALE + 0.5)
+    if hq > _H_MAX:
+        hq = _H_MAX
+    heap[0, 0] = np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5)
+    heap[0, 1] = (hq << _SEQ_BITS) if tie_h else 0
+    heap[0, 2] = start
+    size = 1
+    seq = 1
+
+    expanded = 0
+    found = False
+    while size > 0:
+        node = heap[0, 2]
+        size -= 1
+        if size > 0:  # move the last record down from the root
+            lk1 = heap[size, 0]
+            lk2 = heap[size, 1]
+            ln = heap[size, 2]
+            i = 0
+            c = 1
+            while c < size:
+                if c + 1 < size and (heap[c + 1, 0] < heap[c, 0] or (heap[c + 1, 0] == heap[c, 0] and heap[c + 1, 1] < heap[c, 1])):
+                    c += 1
+                if heap[c, 0] < lk1 or (heap[c, 0] == lk1 and heap[c, 1] < lk2):
+                    heap[i, 0] = heap[c, 0]
+                    heap[i, 1] = heap[c, 1]
+                    heap[i, 2] = heap[c, 2]
+                    i = c
+                    c = 2 * i + 1
+                else:
+                    break
+            heap[i, 0] = lk1
+            heap[i, 1] = lk2
+            heap[i, 2] = ln
+        if cell[node] == 3:
+            continue  # stale entry
+        expanded += 1
+        cell[node] = 3
+        if node == goal:
+            found = True
+            break
+        gnode = g[node]
+        x = node % cols_p
+        y = node // cols_p
+        for d in range(8):
+            nb = node + off[d]
+            cn = cell[nb]
+            if cn == 0:
+                continue
+            if d >= 4 and not corner_cutting:
+                if cell[node + off[_CARD_A[d]]] == 0 or cell[node + off[_CARD_B[d]]] == 0:
+                    continue
+            if cn == 3 and not reopen:
+                continue
+            ng = gnode + _STEP[d]
+            if ng >= g[nb] - _EPS:
+                continue
+            g[nb] = ng
+            came[nb] = d
+            cell[nb] = 2
+            h = _heuristic(heuristic, float(abs(x + _DX[d] - gx)), float(abs(y + _DY[d] - gy)))
+            if weighted:
+                r = h / h0
+                if r > 1.0:
+                    r = 1.0
+                f = ng + (1.0 + (weight_max - 1.0) * r) * h
+            else:
+                f = ng + h
+            nk1 = np.int64(f * _F_SCALE + 0.5)
+            if tie_h:
+                hq = np.int64(h * _H_SCALE + 0.5)
+                if hq > _H_MAX:
+                    hq = _H_MAX
+                nk2 = (hq << _SEQ_BITS) | seq
+            else:
+                nk2 = np.int64(seq)
+            seq += 1
+            if size == cap:  # grow
+                cap *= 2
+                bigger = np.empty((cap, 3), dtype=np.int64)
+                bigger[:size] = heap[:size]
+                heap = bigger
+            i = size
+            size += 1
+            while i > 0:  # sift up
+                p = (i - 1) >> 1
+                if nk1 < heap[p, 0] or (nk1 == heap[p, 0] and nk2 < heap[p, 1]):
+                    heap[i, 0] = heap[p, 0]
+                    heap[i, 1] = heap[p, 1]
+                    heap[i, 2] = heap[p, 2]
+                    i = p
+                else:
+                    break
+            heap[i, 0] = nk1
+            heap[i, 1] = nk2
+            heap[i, 2] = nb
+
+    if not found:
+        return np.empty(0, dtype=np.int64), expanded, cell
+    length = 1
+    node = goal
+    while node != start:
+        node -= off[came[node]]
+        length += 1
+    path = np.empty(length, dtype=np.int64)
+    node = goal
+    for j in range(length - 1, -1, -1):
+        path[j] = node
+        if j > 0:
+            node -= off[came[node]]
+    return path, expanded, cell
