@@ -2,7 +2,10 @@
 
 A line: bucket, map, map width, map height, start x, start y, goal x, goal y, optimal length
 (diagonal sqrt(2), no corner cutting). Older files print few digits, so each problem carries the
-tolerance of its printed value: half a unit of its last printed digit.
+tolerance of its printed value: half a unit of its last printed digit, plus 1e-5 cells for the
+benchmark generator's own arithmetic (lak303d lines 589, 728 and 757 print 235.764, 290.764 and
+303.764 for paths of exactly 100 + 96*sqrt(2) = 235.7645020 cells and alike, 2e-6 past the
+half-digit bound).
 """
 
 from __future__ import annotations
@@ -14,6 +17,9 @@ from pathlib import Path
 from planner.errors import ConfigError, PlanningError
 from planner.grid import Grid
 from planner.search import plan_path
+
+
+_GENERATOR_SLACK = 1e-5
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,7 @@ class Outcome:
 
 def _tolerance(text: str) -> float:
     digits = len(text.split(".", 1)[1]) if "." in text else 0
-    return 0.5 * 10.0 ** (-digits)
+    return 0.5 * 10.0 ** (-digits) + _GENERATOR_SLACK
 
 
 def load_scen(path) -> list[Problem]:

@@ -1,0 +1,241 @@
+"""planner.search: exact MovingAI lengths, properties against an independent Dijkstra, errors,
+determinism, the no-JIT path."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from planner import ConfigError, Grid, PlanningError, load_map, plan_path
+from planner.scenarios import load_scen, run_problems, spread_sample
+
+SMALL = ["arena.map", "den312d.map", "lak303d.map", "maze-32-32-2.map", "room-32-32-4.map", "Berlin_0_256.map"]
+SCEN = {
+    "arena.map": "arena.map.scen",
+    "den312d.map": "den312d.map.scen",
+    "lak303d.map": "lak303d.map.scen",
+    "maze-32-32-2.map": "maze-32-32-2-random-1.scen",
+    "room-32-32-4.map": "room-32-32-4-random-1.scen",
+    "Berlin_0_256.map": "Berlin_0_256.map.scen",
+}
+LARGE = {"maze512-1-0.map": "maze512-1-0.map.scen", "random512-10-0.map": "random512-10-0.map.scen", "8room_000.map": "8room_000.map.scen"}
+
+
+# --- exact optimal lengths on the MovingAI benchmark ---------------------------------------------
+@pytest.mark.parametrize("map_name", SMALL)
+def test_optimal_matches_every_problem_of_small_maps(movingai, map_name):
+    grid = load_map(movingai / map_name)
+    problems = load_scen(movingai / SCEN[map_name])
+    outcomes = run_problems(grid, problems, "optimal")
+    wrong = [(o.problem.line, o.cost, o.problem.optimal) for o in outcomes if not o.matches]
+    assert len(outcomes) == len(problems) > 100
+    assert wrong == []
+
+
+@pytest.mark.parametrize("map_name", sorted(LARGE))
+def test_optimal_matches_a_spread_sample_of_large_maps(movingai, map_name):
+    grid = load_map(movingai / map_name)
+    problems = load_scen(movingai / LARGE[map_name])
+    sample = spread_sample(problems, 220)
+    assert len(sample) >= 200
+    assert {p.bucket for p in sample} == {p.bucket for p in problems}
+    wrong = [(o.problem.line, o.cost, o.problem.optimal) for o in run_problems(grid, sample, "optimal") if not o.matches]
+    assert wrong == []
+
+
+# --- properties against an independent reference -------------------------------------------------
+def reference_costs(occ: np.ndarray, start, corner_cutting: bool) -> np.ndarray:
+    """Plain Dijkstra (scipy.sparse.csgraph) over the 8-connected grid graph; returns (rows, cols)."""
+    rows, cols = occ.shape
+    src, dst, w = [], [], []
+    for r in range(rows):
+        for c in range(cols):
+            if occ[r, c]:
+                continue
+            for dc, dr in ((1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)):
+                c2, r2 = c + dc, r + dr
+                if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
+                    continue
+                if dc and dr and not corner_cutting and (occ[r, c2] or occ[r2, c]):
+                    continue
+                src.append(r * cols + c)
+                dst.append(r2 * cols + c2)
+                w.append(math.sqrt(2.0) if dc and dr else 1.0)
+    graph = coo_matrix((w, (src, dst)), shape=(rows * cols, rows * cols)).tocsr()
+    return dijkstra(graph, indices=start[1] * cols + start[0]).reshape(rows, cols)
+
+
+def check_path(result, occ, start, goal, corner_cutting: bool):
+    cells = result.cells
+    assert tuple(cells[0]) == tuple(start) and tuple(cells[-1]) == tuple(goal)
+    assert not occ[cells[:, 1], cells[:, 0]].any(), "path enters a blocked cell"
+    steps = np.diff(cells, axis=0)
+    assert np.all(np.abs(steps).max(axis=1) == 1), "path is not 8-connected"
+    diag = np.all(np.abs(steps) == 1, axis=1)
+    if not corner_cutting:
+        for (c, r), (dc, dr) in zip(cells[:-1][diag], steps[diag]):
+            assert not occ[r, c + dc] and not occ[r + dr, c], f"corner cut at {(c, r)}"
+    expected = (len(steps) - diag.sum()) + diag.sum() * math.sqrt(2.0)
+    assert result.cost == pytest.approx(expected, abs=1e-12)
+    assert result.length_m == pytest.approx(result.cost * 1.0)
+
+
+@st.composite
+def grid_problems(draw):
+    rows = draw(st.integers(2, 18))
+    cols = draw(st.integers(2, 18))
+    density = draw(st.floats(0.0, 0.45))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    occ = rng.random((rows, cols)) < density
+    free = np.argwhere(~occ)
+    if len(free) == 0:
+        occ[0, 0] = False
+        free = np.argwhere(~occ)
+    i = draw(st.integers(0, len(free) - 1))
+    j = draw(st.integers(0, len(free) - 1))
+    start = (int(free[i][1]), int(free[i][0]))
+    goal = (int(free[j][1]), int(free[j][0]))
+    return occ, start, goal
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(grid_problems())
+def test_presets_against_dijkstra(problem):
+    occ, start, goal = problem
+    grid = Grid.from_array(occ)
+    ref = reference_costs(occ, start, corner_cutting=False)[goal[1], goal[0]]
+    ref_cut = reference_costs(occ, start, corner_cutting=True)[goal[1], goal[0]]
+    if not np.isfinite(ref):
+        with pytest.raises(PlanningError, match="no path"):
+            plan_path(grid, start, goal, algorithm="optimal")
+        if np.isfinite(ref_cut):  # reachable only by squeezing between diagonal obstacles
+            check_path(plan_path(grid, start, goal, algorithm="traditional"), occ, start, goal, corner_cutting=True)
+        return
+    optimal = plan_path(grid, start, goal, algorithm="optimal")
+    assert optimal.cost == pytest.approx(ref, abs=1e-9)
+    check_path(optimal, occ, start, goal, corner_cutting=False)
+
+    improved = plan_path(grid, start, goal, algorithm="improved")
+    check_path(improved, occ, start, goal, corner_cutting=False)
+    assert improved.cost <= 1.5 * ref + 1e-6
+    heavy = plan_path(grid, start, goal, algorithm="improved", weight_max=3.0)
+    assert heavy.cost <= 3.0 * ref + 1e-6
+
+    traditional = plan_path(grid, start, goal, algorithm="traditional")
+    check_path(traditional, occ, start, goal, corner_cutting=True)
+    assert traditional.cost == pytest.approx(ref_cut, abs=1e-9)  # Euclidean h is consistent here
+
+    for name, first in (("optimal", optimal), ("improved", improved), ("traditional", traditional)):
+        again = plan_path(grid, start, goal, algorithm=name)
+        assert np.array_equal(again.cells, first.cells) and again.expanded == first.expanded
+
+
+@settings(max_examples=60, deadline=None)
+@given(grid_problems(), st.sampled_from(["euclidean", "octile", "chebyshev", "manhattan"]), st.booleans())
+def test_option_combinations_give_valid_paths(problem, heuristic, reopen):
+    occ, start, goal = problem
+    grid = Grid.from_array(occ)
+    ref = reference_costs(occ, start, corner_cutting=False)[goal[1], goal[0]]
+    if not np.isfinite(ref):
+        return
+    r = plan_path(grid, start, goal, algorithm="optimal", heuristic=heuristic, reopen=reopen, tie_break="fifo")
+    check_path(r, occ, start, goal, corner_cutting=False)
+    if heuristic in ("octile", "euclidean", "chebyshev"):  # admissible: still optimal
+        assert r.cost == pytest.approx(ref, abs=1e-9)
+
+
+# --- behaviour of the tie-breaking and the result fields -----------------------------------------
+def test_tie_break_on_h_walks_straight_to_the_goal():
+    grid = Grid.from_array(np.zeros((40, 40), bool))
+    # every cell of the parallelogram between the two optimal extremes has the same f
+    r = plan_path(grid, (0, 0), (39, 12), algorithm="optimal")
+    assert r.expanded == 40  # one per column: every tie goes to the smaller h
+    assert r.cost == pytest.approx(27 + 12 * math.sqrt(2))
+    fifo = plan_path(grid, (0, 0), (39, 12), algorithm="optimal", tie_break="fifo")
+    # insertion order expands the whole plateau: 13 rows of 28 cells on some optimal path
+    assert fifo.expanded == 13 * 28
+    assert fifo.cost == pytest.approx(r.cost)
+
+
+def test_turns_and_resolution():
+    occ = np.ones((5, 5), bool)
+    occ[0, :] = False
+    occ[:, 4] = False
+    grid = Grid.from_array(occ, resolution=0.25)
+    r = plan_path(grid, (0, 0), (4, 4), algorithm="optimal", record=True)
+    assert r.turns == 1 and r.cost == 8.0 and r.length_m == 2.0
+    assert r.visited.shape == (5, 5) and r.visited[4, 4] == 2 and r.visited[2, 2] == 0
+
+
+def test_improved_expands_less_than_traditional_on_open_map(movingai):
+    grid = load_map(movingai / "random512-10-0.map")
+    problems = load_scen(movingai / "random512-10-0.map.scen")[-10:]
+    for p in problems:
+        imp = plan_path(grid, p.start, p.goal, algorithm="improved")
+        trad = plan_path(grid, p.start, p.goal, algorithm="traditional")
+        assert imp.expanded < 0.4 * trad.expanded
+        assert imp.cost <= 1.5 * p.optimal
+
+
+# --- errors --------------------------------------------------------------------------------------
+def test_bad_requests_raise_planning_error():
+    occ = np.zeros((4, 6), bool)
+    occ[:, 3] = True
+    grid = Grid.from_array(occ)
+    with pytest.raises(PlanningError, match=r"start \(6, 0\) is outside the 6 x 4 grid"):
+        plan_path(grid, (6, 0), (0, 0))
+    with pytest.raises(PlanningError, match=r"goal \(3, 1\) is on a blocked cell"):
+        plan_path(grid, (0, 0), (3, 1))
+    with pytest.raises(PlanningError, match=r"no path from start \(0, 0\) to goal \(5, 3\)"):
+        plan_path(grid, (0, 0), (5, 3))
+    with pytest.raises(PlanningError, match="start must be a cell"):
+        plan_path(grid, "here", (0, 0))
+    with pytest.raises(ConfigError, match="algorithm must be one of"):
+        plan_path(grid, (0, 0), (1, 1), algorithm="fastest")
+    with pytest.raises(ConfigError, match="unknown search option"):
+        plan_path(grid, (0, 0), (1, 1), speed=3)
+    with pytest.raises(ConfigError, match="weight_max"):
+        plan_path(grid, (0, 0), (1, 1), weight_max=0.5)
+    assert plan_path(grid, (1, 1), (1, 1)).cells.tolist() == [[1, 1]]
+
+
+# --- the same source without the JIT -------------------------------------------------------------
+NOJIT = """
+import json, numpy as np
+from planner import Grid, plan_path
+rng = np.random.default_rng(5)
+occ = rng.random((24, 30)) < 0.25
+occ[0, 0] = occ[23, 29] = False
+out = {}
+for alg in ("traditional", "improved", "optimal"):
+    try:
+        r = plan_path(Grid.from_array(occ), (0, 0), (29, 23), algorithm=alg)
+        out[alg] = [r.cells.tolist(), r.cost, r.expanded]
+    except Exception as exc:
+        out[alg] = str(exc)
+import numba
+print(json.dumps({"jit": not numba.config.DISABLE_JIT, "out": out}))
+"""
+
+
+def test_kernel_runs_without_jit_and_agrees():
+    def run(disable: bool):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": "1" if disable else "0"}
+        done = subprocess.run([sys.executable, "-c", NOJIT], env=env, capture_output=True, text=True, check=True, timeout=300)
+        return json.loads(done.stdout)
+
+    plain, jitted = run(True), run(False)
+    assert plain["jit"] is False and jitted["jit"] is True
+    assert plain["out"] == jitted["out"]
+    assert isinstance(plain["out"]["optimal"], list)
