@@ -241,6 +241,47 @@ def _heuristic(kind, dx, dy):
 
 
 @njit(cache=True)
+def _sift_up(heap, i, k1, k2, node):
+    """Place record (k1, k2, node) at hole ``i`` of a binary min-heap and move it up."""
+    while i > 0:
+        p = (i - 1) >> 1
+        if k1 < heap[p, 0] or (k1 == heap[p, 0] and k2 < heap[p, 1]):
+            heap[i, 0] = heap[p, 0]
+            heap[i, 1] = heap[p, 1]
+            heap[i, 2] = heap[p, 2]
+            i = p
+        else:
+            break
+    heap[i, 0] = k1
+    heap[i, 1] = k2
+    heap[i, 2] = node
+
+
+@njit(cache=True)
+def _sift_down(heap, size):
+    """After the root was taken: move the record at ``size`` (the old last) down from the root."""
+    lk1 = heap[size, 0]
+    lk2 = heap[size, 1]
+    ln = heap[size, 2]
+    i = 0
+    c = 1
+    while c < size:
+        if c + 1 < size and (heap[c + 1, 0] < heap[c, 0] or (heap[c + 1, 0] == heap[c, 0] and heap[c + 1, 1] < heap[c, 1])):
+            c += 1
+        if heap[c, 0] < lk1 or (heap[c, 0] == lk1 and heap[c, 1] < lk2):
+            heap[i, 0] = heap[c, 0]
+            heap[i, 1] = heap[c, 1]
+            heap[i, 2] = heap[c, 2]
+            i = c
+            c = 2 * i + 1
+        else:
+            break
+    heap[i, 0] = lk1
+    heap[i, 1] = lk2
+    heap[i, 2] = ln
+
+
+@njit(cache=True)
 def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen):
     """A* over a padded flat grid (free: 1 = free, 0 = blocked, border blocked).
 
@@ -267,37 +308,39 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
     hq = np.int64(h0 * _H_SCALE + 0.5)
     if hq > _H_MAX:
         hq = _H_MAX
-    heap[0, 0] = np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5)
-    heap[0, 1] = (hq << _SEQ_BITS) if tie_h else 0
-    heap[0, 2] = start
+    sk1 = np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5)
+    sk2 = (hq << _SEQ_BITS) if tie_h else np.int64(0)
+    _sift_up(heap, 0, sk1, sk2, start)
     size = 1
     seq = 1
 
     expanded = 0
     found = False
-    while size > 0:
-        node = heap[0, 2]
-        size -= 1
-        if size > 0:  # move the last record down from the root
-            lk1 = heap[size, 0]
-            lk2 = heap[size, 1]
-            ln = heap[size, 2]
-            i = 0
-            c = 1
-            while c < size:
-                if c + 1 < size and (heap[c + 1, 0] < heap[c, 0] or (heap[c + 1, 0] == heap[c, 0] and heap[c + 1, 1] < heap[c, 1])):
-                    c += 1
-                if heap[c, 0] < lk1 or (heap[c, 0] == lk1 and heap[c, 1] < lk2):
-                    heap[i, 0] = heap[c, 0]
-                    heap[i, 1] = heap[c, 1]
-                    heap[i, 2] = heap[c, 2]
-                    i = c
-                    c = 2 * i + 1
-                else:
-                    break
-            heap[i, 0] = lk1
-            heap[i, 1] = lk2
-            heap[i, 2] = ln
+    # The best successor of the last expansion waits in registers (ck1, ck2, cn): if it beats
+    # the heap's top it is expanded next without a push and a pop. The order of expansions is
+    # exactly that of pushing every successor; this only saves heap traffic on plateaus.
+    have_c = False
+    ck1 = np.int64(0)
+    ck2 = np.int64(0)
+    cn = np.int64(0)
+    while size > 0 or have_c:
+        if have_c and (size == 0 or ck1 < heap[0, 0] or (ck1 == heap[0, 0] and ck2 < heap[0, 1])):
+            node = cn
+            have_c = False
+        else:
+            if have_c:  # the waiting successor loses to the top: it joins the heap
+                if size == cap:
+                    cap *= 2
+                    bigger = np.empty((cap, 3), dtype=np.int64)
+                    bigger[:size] = heap[:size]
+                    heap = bigger
+                _sift_up(heap, size, ck1, ck2, cn)
+                size += 1
+                have_c = False
+            node = heap[0, 2]
+            size -= 1
+            if size > 0:
+                _sift_down(heap, size)
         if cell[node] == 3:
             continue  # stale entry
         expanded += 1
@@ -310,13 +353,13 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
         y = node // cols_p
         for d in range(8):
             nb = node + off[d]
-            cn = cell[nb]
-            if cn == 0:
+            cnb = cell[nb]
+            if cnb == 0:
                 continue
             if d >= 4 and not corner_cutting:
                 if cell[node + off[_CARD_A[d]]] == 0 or cell[node + off[_CARD_B[d]]] == 0:
                     continue
-            if cn == 3 and not reopen:
+            if cnb == 3 and not reopen:
                 continue
             ng = gnode + _STEP[d]
             if ng >= g[nb] - _EPS:
@@ -341,25 +384,24 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
             else:
                 nk2 = np.int64(seq)
             seq += 1
+            if not have_c or nk1 < ck1 or (nk1 == ck1 and nk2 < ck2):
+                if have_c:  # the previous best successor is pushed
+                    lk1, lk2, ln = ck1, ck2, cn
+                else:
+                    lk1 = np.int64(-1)
+                ck1, ck2, cn = nk1, nk2, nb
+                have_c = True
+                if lk1 < 0:
+                    continue
+            else:
+                lk1, lk2, ln = nk1, nk2, nb
             if size == cap:  # grow
                 cap *= 2
                 bigger = np.empty((cap, 3), dtype=np.int64)
                 bigger[:size] = heap[:size]
                 heap = bigger
-            i = size
+            _sift_up(heap, size, lk1, lk2, ln)
             size += 1
-            while i > 0:  # sift up
-                p = (i - 1) >> 1
-                if nk1 < heap[p, 0] or (nk1 == heap[p, 0] and nk2 < heap[p, 1]):
-                    heap[i, 0] = heap[p, 0]
-                    heap[i, 1] = heap[p, 1]
-                    heap[i, 2] = heap[p, 2]
-                    i = p
-                else:
-                    break
-            heap[i, 0] = nk1
-            heap[i, 1] = nk2
-            heap[i, 2] = nb
 
     if not found:
         return np.empty(0, dtype=np.int64), expanded, cell
