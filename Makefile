@@ -19,12 +19,11 @@ $(VENV)/.bench: $(VENV)/.base
 	$(PIP) install -e '.[bench]'
 	touch $@
 
-# Until the mission pipeline exists: plan and draw a route across the demo substation yard.
+# Until the mission pipeline exists: plan, smooth and time a route across the demo substation yard.
 demo: $(VENV)/.base
 	mkdir -p out
 	$(VENV)/bin/patrol route configs/sites/demo/map.yaml --from 4.0,4.0 --to 112.0,74.0 \
-		--radius 0.4 --algorithm improved --png out/demo-route.png
-	@echo "route picture: out/demo-route.png" >&2
+		--radius 0.4 --algorithm improved --smooth --png out/demo-route.png --speed-png out/demo-speed.png
 
 test: $(VENV)/.test
 	$(PY) -m pytest -q

@@ -15,8 +15,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+import numpy as np
+
 from planner import PRESETS, ConfigError, PlanningError, load_map, plan_path
+from planner.smooth import planning_grid, smooth_path
+from planner.timing import MotionLimits, Stop, time_route
 from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
+from mission.figures import draw_route, draw_smooth_route, draw_speed_profile
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
@@ -36,8 +41,12 @@ def _say(*parts) -> None:
 
 # --- patrol route --------------------------------------------------------------------------------
 def _cmd_route(args) -> int:
+    if args.speed_png and not args.smooth:
+        raise ConfigError("--speed-png needs --smooth (the speed profile comes from the timed, smoothed route)")
     grid = load_map(args.map)
-    planning = grid.inflate(args.radius)
+    # --smooth: the robot's planning grid (radius + half a cell diagonal), so the smoothed route
+    # keeps the radius; otherwise a plain search on the map inflated by the radius.
+    planning = planning_grid(grid, args.radius) if args.smooth else grid.inflate(args.radius)
     options = {"weight_max": args.weight_max} if args.weight_max is not None else {}
 
     def to_cell(pt, name):
@@ -49,26 +58,54 @@ def _cmd_route(args) -> int:
 
     start, goal = to_cell(args.from_, "from"), to_cell(args.to, "to")
     result = plan_path(planning, start, goal, algorithm=args.algorithm, record=args.png is not None, **options)
-    xs, ys = grid.cell_to_world(result.cells[:, 0], result.cells[:, 1])
+    xs, ys = planning.cell_to_world(result.cells[:, 0], result.cells[:, 1])
     _say(
         f"{args.algorithm}: {result.length_m:.2f} m ({result.cost:.3f} cells) from {start} to {goal}, "
         f"{result.expanded} expanded in {result.seconds * 1e3:.2f} ms, {result.turns} turns"
     )
-    if args.png:
-        from mission.figures import draw_route
-
-        title = f"{Path(args.map).name}: {args.algorithm}, {result.length_m:.1f} m, {result.expanded} expanded"
-        draw_route(args.png, grid, result.cells, title, visited=result.visited, inflated=planning if args.radius else None)
+    doc = {
+        "map": str(args.map),
+        "start_cell": list(start),
+        "goal_cell": list(goal),
+        **result.summary(),
+        "cells": result.cells.tolist(),
+        "path_m": [[float(x), float(y)] for x, y in zip(xs, ys)],
+    }
+    title = f"{Path(args.map).name}: {args.algorithm}, {result.length_m:.1f} m, {result.expanded} expanded"
+    inflated = planning if (args.radius or args.smooth) else None
+    if args.smooth:
+        limits = MotionLimits(
+            vmax=args.vmax, amax=args.amax, bmax=args.bmax, alat_max=args.alat_max, yaw_rate_max=args.yaw_rate_max, radius=args.radius
+        )
+        exact = (None, None) if args.cells else (args.from_, args.to)
+        route = smooth_path(result.cells, planning, grid, args.radius, start_xy=exact[0], goal_xy=exact[1])
+        timed = time_route([route], [Stop("goal")], limits, dt=args.dt)
+        traj = timed.trajectory
+        _say(
+            f"smoothed: {route.length_m:.2f} m, turning points {route.turns_before} -> {route.turns_after} "
+            f"({route.rounded} rounded, {route.kept} turned in place), {timed.duration_s:.1f} s at up to {traj.v.max():.2f} m/s"
+        )
+        doc["smooth"] = {
+            "length_m": route.length_m,
+            "turns_before": route.turns_before,
+            "turns_after": route.turns_after,
+            "rounded": route.rounded,
+            "kept": route.kept,
+            "duration_s": timed.duration_s,
+            "trajectory": {k: getattr(traj, k).tolist() for k in ("t", "x", "y", "yaw", "v", "a", "s")},
+        }
+        if args.png:
+            draw_smooth_route(args.png, grid, route, result.cells if planning is grid else np.stack([xs, ys], axis=1), title,
+                              stops=[("goal", route.legs[-1].x[-1], route.legs[-1].y[-1])], inflated=inflated)
+            _say(f"picture: {args.png}")
+        if args.speed_png:
+            draw_speed_profile(args.speed_png, timed, limits, f"{Path(args.map).name}: speed profile, {timed.duration_s:.1f} s")
+            _say(f"speed profile: {args.speed_png}")
+    elif args.png:
+        draw_route(args.png, grid if planning.resolution == grid.resolution else planning, result.cells, title,
+                   visited=result.visited, inflated=inflated)
         _say(f"picture: {args.png}")
     if args.json:
-        doc = {
-            "map": str(args.map),
-            "start_cell": list(start),
-            "goal_cell": list(goal),
-            **result.summary(),
-            "cells": result.cells.tolist(),
-            "path_m": [[float(x), float(y)] for x, y in zip(xs, ys)],
-        }
         print(json.dumps(doc))
     return 0
 
@@ -145,8 +182,19 @@ def build_parser() -> argparse.ArgumentParser:
     route.add_argument("--algorithm", choices=algorithms, default="improved", help="search preset (default improved)")
     route.add_argument("--weight-max", type=float, default=None, help="override the preset's weight_max W >= 1")
     route.add_argument("--radius", type=float, default=0.0, help="inflate obstacles by this robot radius in metres (default 0)")
+    route.add_argument("--smooth", action="store_true", help="shortcut, round corners and time the route with TOPP-RA")
+    for flag, default, what in (
+        ("--vmax", 1.2, "top speed, m/s"),
+        ("--amax", 0.5, "acceleration limit, m/s^2"),
+        ("--bmax", 0.8, "braking limit, m/s^2"),
+        ("--alat-max", 0.5, "lateral acceleration limit, m/s^2"),
+        ("--yaw-rate-max", 0.8, "in-place turn rate, rad/s"),
+        ("--dt", 0.1, "trajectory sample period, s"),
+    ):
+        route.add_argument(flag, type=float, default=default, help=f"with --smooth: {what} (default {default})")
     route.add_argument("--json", action="store_true", help="print the result as one JSON document on stdout")
-    route.add_argument("--png", metavar="FILE", help="draw the map, the path and the expanded cells to FILE")
+    route.add_argument("--png", metavar="FILE", help="draw the map, the path (smoothed with --smooth) and the expanded cells to FILE")
+    route.add_argument("--speed-png", metavar="FILE", help="with --smooth: draw v(s) against its limits and a(t) to FILE")
     route.set_defaults(func=_cmd_route)
 
     scen = sub.add_parser("scen", help="run a MovingAI scenario file", description="Run every problem of a MovingAI .scen file.")

@@ -1,0 +1,319 @@
+"""Time along a smooth route: TOPP-RA per rest-to-rest leg, in-place turns and dwells between.
+
+Each leg is a 1-DOF TOPP-RA problem in arc length s (the path is q(s) = s, so q' = 1, q'' = 0
+and the joint velocity and acceleration are the robot's speed v = ds/dt and tangential
+acceleration a = d2s/dt2):
+
+    |v| <= v_lim(s) = min(vmax, v_narrow(clearance(s)), sqrt(alat_max / |kappa(s)|))
+    -bmax <= a <= amax
+
+(``JointVelocityConstraintVarying`` and ``JointAccelerationConstraint``), rest to rest,
+``ParametrizeConstAccel``. TOPP-RA enforces the limits at its gridpoints and the parametrizer
+keeps a constant between them, so v^2 is linear in s between two gridpoints. The limit handed to
+TOPP-RA at a gridpoint is therefore the minimum of v_lim over the two intervals beside it: v then
+stays below v_lim everywhere, not only at the gridpoints. The gridpoints include every joint of
+line and curve and every boundary of a narrow-passage zone.
+
+Narrow passages: below ``narrow_clearance_m`` of clearance the speed limit falls linearly with
+the clearance, from vmax down to ``narrow_speed_min`` where the clearance equals the radius.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import toppra
+import toppra.algorithm
+import toppra.constraint
+
+from planner.errors import ConfigError, PlanningError
+from planner.smooth import Leg, SmoothRoute
+
+logging.getLogger("toppra").setLevel(logging.ERROR)
+
+_LINE_GRID_M = 0.25  # gridpoint spacing where the limit is constant
+_VARYING_GRID_M = 0.1  # gridpoint spacing in curves and narrow zones
+_MIN_GRIDPOINTS = 40  # rest to rest: the speed-up / brake switch falls within 1/40 of the leg
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """A robot's motion limits. vmax m/s; amax (speeding up) and bmax (braking, given positive)
+    m/s^2; alat_max m/s^2 lateral; yaw_rate_max rad/s for in-place turns; radius m; below
+    narrow_clearance_m of clearance the speed falls linearly to narrow_speed_min m/s."""
+
+    vmax: float
+    amax: float
+    bmax: float
+    alat_max: float
+    yaw_rate_max: float
+    radius: float = 0.0
+    narrow_clearance_m: float = 1.0
+    narrow_speed_min: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("vmax", "amax", "bmax", "alat_max", "yaw_rate_max", "narrow_speed_min"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"{name} must be a positive number, got {value!r}")
+        if not math.isfinite(self.radius) or self.radius < 0:
+            raise ConfigError(f"radius must be >= 0 m, got {self.radius!r}")
+        if self.narrow_speed_min > self.vmax:
+            raise ConfigError(f"narrow_speed_min ({self.narrow_speed_min}) must not exceed vmax ({self.vmax})")
+
+
+def speed_limits(leg: Leg, limits: MotionLimits) -> dict[str, np.ndarray]:
+    """Per sample of ``leg``: the limits 'vmax', 'narrow', 'lateral' and their minimum 'v_lim'."""
+    n = len(leg.s)
+    vmax = np.full(n, limits.vmax)
+    span = limits.narrow_clearance_m - limits.radius
+    if span > 0:
+        frac = np.clip((leg.clearance - limits.radius) / span, 0.0, 1.0)
+        narrow = limits.narrow_speed_min + (limits.vmax - limits.narrow_speed_min) * frac
+    else:
+        narrow = vmax.copy()
+    with np.errstate(divide="ignore"):
+        lateral = np.where(np.abs(leg.kappa) > 1e-12, np.sqrt(limits.alat_max / np.abs(leg.kappa)), np.inf)
+    return {"vmax": vmax, "narrow": narrow, "lateral": lateral, "v_lim": np.minimum(np.minimum(vmax, narrow), lateral)}
+
+
+def _gridpoints(leg: Leg, v_lim: np.ndarray, limits: MotionLimits) -> np.ndarray:
+    length = leg.length_m
+    varying = (np.abs(leg.kappa) > 1e-12) | (leg.clearance < limits.narrow_clearance_m)
+    zone_edges = leg.s[1:][np.diff(varying.astype(np.int8)) != 0]
+    n_uniform = max(_MIN_GRIDPOINTS, int(math.ceil(length / _LINE_GRID_M)) + 1)
+    pts = [np.linspace(0.0, length, n_uniform), leg.knots, zone_edges]
+    if varying.any():
+        vs = leg.s[varying]
+        keep = np.concatenate([[True], np.diff(np.floor(vs / _VARYING_GRID_M)) != 0])
+        pts.append(vs[keep])
+    grid = np.unique(np.clip(np.concatenate(pts), 0.0, length))
+    # merge points closer than 1 mm (they make TOPP-RA's steps ill-conditioned)
+    keep = np.concatenate([[True], np.diff(grid) > 1e-3])
+    grid = grid[keep]
+    grid[-1] = length
+    return grid
+
+
+def _interval_limits(leg: Leg, v_lim: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Limit at each gridpoint: the minimum of v_lim over the samples of the two intervals beside it."""
+    idx = np.searchsorted(leg.s, grid)  # first sample at or after each gridpoint
+    idx = np.clip(idx, 0, len(leg.s) - 1)
+    n = len(grid)
+    interval = np.empty(n - 1)
+    for i in range(n - 1):
+        lo = max(idx[i] - 1, 0)  # the sample before the interval bounds it too (linear in between)
+        hi = min(idx[i + 1] + 1, len(leg.s))
+        interval[i] = v_lim[lo:hi].min()
+    at = np.empty(n)
+    at[0], at[-1] = interval[0], interval[-1]
+    at[1:-1] = np.minimum(interval[:-1], interval[1:])
+    return at
+
+
+@dataclass(frozen=True, eq=False)
+class LegProfile:
+    """A timed leg: ``trajectory(t, order)`` gives s, v or a at times t in [0, duration]."""
+
+    leg: Leg
+    duration: float
+    trajectory: object | None  # toppra's parametrized path; None for a zero-length leg
+    gridpoints: np.ndarray
+    limits: dict[str, np.ndarray]
+
+    def sample(self, t: np.ndarray):
+        """(s, v, a) at leg-local times t."""
+        if self.trajectory is None:
+            z = np.zeros(len(t))
+            return z, z, z
+        t = np.clip(t, 0.0, self.duration)
+        s = np.clip(self.trajectory(t)[:, 0], 0.0, self.leg.length_m)
+        v = np.maximum(self.trajectory(t, 1)[:, 0], 0.0)
+        a = self.trajectory(t, 2)[:, 0]
+        ends = (t <= 0.0) | (t >= self.duration)  # rest to rest: exactly at rest at both ends
+        v[ends] = 0.0
+        s[t >= self.duration] = self.leg.length_m
+        return s, v, a
+
+
+def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
+    """Time-optimal rest-to-rest motion along ``leg``. Raises PlanningError with TOPP-RA's return
+    code and ``where`` if the problem has no solution."""
+    lims = speed_limits(leg, limits)
+    if leg.length_m < 1e-4:
+        return LegProfile(leg, 0.0, None, np.array([0.0]), lims)
+    if lims["v_lim"].min() <= 0.0:
+        raise PlanningError(f"{where}: the speed limit is zero at s = {leg.s[np.argmin(lims['v_lim'])]:.2f} m")
+    grid = _gridpoints(leg, lims["v_lim"], limits)
+    vlim = _interval_limits(leg, lims["v_lim"], grid)
+    length = leg.length_m
+    path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
+
+    def vlim_func(s):
+        v = vlim[min(int(np.searchsorted(grid, s - 1e-9)), len(grid) - 1)]
+        return np.array([[-v, v]])
+
+    constraints = [
+        toppra.constraint.JointVelocityConstraintVarying(vlim_func),
+        toppra.constraint.JointAccelerationConstraint(np.array([[-limits.bmax, limits.amax]])),
+    ]
+    algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
+    traj = algo.compute_trajectory(0.0, 0.0)
+    if traj is None or not math.isfinite(traj.duration):
+        code = algo.problem_data.return_code
+        raise PlanningError(f"{where}: TOPP-RA could not parameterise the {length:.2f} m leg: {code.value} ({code.name})")
+    return LegProfile(leg, float(traj.duration), traj, grid, lims)
+
+
+# --- a whole route: legs, turns, dwells ------------------------------------------------------------
+@dataclass(frozen=True)
+class Stop:
+    """Where a route ends: an id, the dwell in seconds, and the heading to face there (None:
+    keep the arrival heading)."""
+
+    id: str
+    dwell_s: float = 0.0
+    yaw: float | None = None
+
+
+@dataclass(frozen=True)
+class StopTime:
+    """When the robot is at a stop: arrival (ETA), in-place turn to its heading, dwell, departure."""
+
+    id: str
+    x: float
+    y: float
+    eta_s: float
+    turn_s: float
+    dwell_s: float
+    depart_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Samples at a fixed dt: t s, x/y m, yaw rad in [-pi, pi), v m/s, a m/s^2, s m (all Shape (T,))."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    s: np.ndarray
+    dt: float
+
+
+@dataclass(frozen=True, eq=False)
+class TimedRoute:
+    """The timeline (one StopTime per stop), the sampled trajectory, and the timed legs."""
+
+    stops: tuple[StopTime, ...]
+    trajectory: Trajectory
+    profiles: tuple[LegProfile, ...]
+    leg_offsets_s: np.ndarray = field(repr=False)  # route arc length at the start of each profile
+    duration_s: float = 0.0
+    length_m: float = 0.0
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _turn(yaw0: float, yaw1: float, limits: MotionLimits) -> tuple[float, float]:
+    """(signed shortest rotation, its duration at yaw_rate_max)."""
+    delta = float(_wrap(yaw1 - yaw0))
+    return delta, abs(delta) / limits.yaw_rate_max
+
+
+def time_route(
+    routes: Sequence[SmoothRoute],
+    stops: Sequence[Stop],
+    limits: MotionLimits,
+    start_yaw: float | None = None,
+    dt: float = 0.1,
+) -> TimedRoute:
+    """Chain ``routes[i]`` (from the previous stop, or the start, to ``stops[i]``): turn in place
+    to each leg's heading, drive it (TOPP-RA), at each stop turn to its heading, dwell, go on."""
+    if len(routes) != len(stops):
+        raise PlanningError(f"{len(routes)} routes for {len(stops)} stops: need one route per stop")
+    if not dt > 0:
+        raise ConfigError(f"dt must be > 0 s, got {dt!r}")
+    events = []  # (kind, t0, t1, payload)
+    t = 0.0
+    s_total = 0.0
+    yaw = start_yaw
+    profiles, offsets, stop_times = [], [], []
+    for i, (route, stop) in enumerate(zip(routes, stops)):
+        for j, leg in enumerate(route.legs):
+            where = f"route to stop {stop.id!r}, leg {j}"
+            if leg.length_m < 1e-4:
+                continue
+            x0, y0, h0 = float(leg.x[0]), float(leg.y[0]), float(leg.heading[0])
+            if yaw is not None:
+                delta, dur = _turn(yaw, h0, limits)
+                if dur > 0:
+                    events.append(("turn", t, t + dur, (x0, y0, yaw, delta, s_total)))
+                    t += dur
+            prof = time_leg(leg, limits, where)
+            events.append(("move", t, t + prof.duration, (prof, s_total)))
+            profiles.append(prof)
+            offsets.append(s_total)
+            t += prof.duration
+            s_total += leg.length_m
+            yaw = float(leg.heading[-1])
+        last = route.legs[-1]
+        x, y = float(last.x[-1]), float(last.y[-1])
+        eta = t
+        turn_s = 0.0
+        if stop.yaw is not None and yaw is not None:
+            delta, turn_s = _turn(yaw, stop.yaw, limits)
+            if turn_s > 0:
+                events.append(("turn", t, t + turn_s, (x, y, yaw, delta, s_total)))
+                t += turn_s
+        if stop.yaw is not None:
+            yaw = stop.yaw
+        if stop.dwell_s > 0:
+            events.append(("dwell", t, t + stop.dwell_s, (x, y, yaw if yaw is not None else 0.0, s_total)))
+            t += stop.dwell_s
+        stop_times.append(StopTime(stop.id, x, y, eta, turn_s, float(stop.dwell_s), t))
+    traj = _sample(events, t, dt, routes, start_yaw)
+    return TimedRoute(tuple(stop_times), traj, tuple(profiles), np.asarray(offsets), t, s_total)
+
+
+def _sample(events, total: float, dt: float, routes, start_yaw) -> Trajectory:
+    n = int(math.floor(total / dt + 1e-9)) + 1
+    ts = np.arange(n) * dt
+    if total - ts[-1] > 1e-9:
+        ts = np.append(ts, total)
+    out = {k: np.zeros(len(ts)) for k in ("x", "y", "yaw", "v", "a", "s")}
+    first_leg = routes[0].legs[0] if routes else None
+    x0 = float(first_leg.x[0]) if first_leg is not None else 0.0
+    y0 = float(first_leg.y[0]) if first_leg is not None else 0.0
+    out["x"][:], out["y"][:] = x0, y0
+    out["yaw"][:] = start_yaw if start_yaw is not None else (float(first_leg.heading[0]) if first_leg is not None else 0.0)
+    if events:
+        starts = np.array([e[1] for e in events])
+        which = np.clip(np.searchsorted(starts, ts, side="right") - 1, 0, len(events) - 1)
+        for k, (kind, t0, t1, payload) in enumerate(events):
+            sel = which == k
+            if not sel.any():
+                continue
+            local = np.clip(ts[sel] - t0, 0.0, t1 - t0)
+            if kind == "move":
+                prof, s_off = payload
+                s, v, a = prof.sample(local)
+                x, y, h = prof.leg.at(s)
+                out["x"][sel], out["y"][sel], out["yaw"][sel] = x, y, h
+                out["v"][sel], out["a"][sel], out["s"][sel] = v, a, s_off + s
+            elif kind == "turn":
+                x, y, yaw0, delta, s_off = payload
+                frac = local / (t1 - t0)
+                out["x"][sel], out["y"][sel], out["yaw"][sel], out["s"][sel] = x, y, yaw0 + delta * frac, s_off
+            else:
+                x, y, yaw, s_off = payload
+                out["x"][sel], out["y"][sel], out["yaw"][sel], out["s"][sel] = x, y, yaw, s_off
+    return Trajectory(t=ts, x=out["x"], y=out["y"], yaw=_wrap(out["yaw"]), v=out["v"], a=out["a"], s=out["s"], dt=dt)

@@ -1,0 +1,228 @@
+"""planner.smooth and planner.timing: clearance kept, limits respected on the sampled
+trajectory, asymmetric limits, narrow passages, the analytic profile, turns and dwells."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner import ConfigError, Grid, PlanningError, load_map, plan_path
+from planner.smooth import Leg, planning_grid, smooth_path
+from planner.timing import MotionLimits, Stop, time_leg, time_route
+
+LIMITS = MotionLimits(vmax=1.2, amax=0.5, bmax=0.8, alat_max=0.5, yaw_rate_max=0.8, radius=0.4)
+
+
+def route_on(grid: Grid, a, b, radius: float):
+    pg = planning_grid(grid, radius)
+    r = plan_path(pg, pg.world_to_cell(*a), pg.world_to_cell(*b), algorithm="improved")
+    return smooth_path(r.cells, pg, grid, radius, start_xy=a, goal_xy=b), r
+
+
+def true_distance(grid: Grid, x, y) -> np.ndarray:
+    """Exact distance from points to the nearest blocked cell (a square) or the map edge,
+    computed independently of the clearance map."""
+    rows, cols = np.nonzero(grid.occ)
+    res = grid.resolution
+    x0, y0, _ = grid.origin
+    lo_x = x0 + cols * res
+    lo_y = y0 + (grid.rows - 1 - rows) * res
+    out = np.empty(len(x))
+    w, h = grid.size_m
+    for i, (px, py) in enumerate(zip(x, y)):
+        dx = np.maximum(np.maximum(lo_x - px, px - (lo_x + res)), 0.0)
+        dy = np.maximum(np.maximum(lo_y - py, py - (lo_y + res)), 0.0)
+        d = np.hypot(dx, dy).min() if len(rows) else np.inf
+        edge = min(px - x0, x0 + w - px, py - y0, y0 + h - py)
+        out[i] = min(d, edge)
+    return out
+
+
+def check_trajectory(timed, limits: MotionLimits):
+    traj = timed.trajectory
+    assert np.all(np.diff(traj.t) > 0), "time must be strictly increasing"
+    assert np.allclose(np.diff(traj.t)[:-1], traj.dt)
+    # limits at every sample, from the leg each sample lies on
+    offsets = timed.leg_offsets_s
+    moving = traj.v > 1e-9
+    for i in np.nonzero(moving)[0]:
+        k = int(np.searchsorted(offsets, traj.s[i], side="right") - 1)
+        prof = timed.profiles[k]
+        local = traj.s[i] - offsets[k]
+        v_lim = np.interp(local, prof.leg.s, prof.limits["v_lim"])
+        kappa = np.interp(local, prof.leg.s, prof.leg.kappa)
+        assert traj.v[i] <= v_lim * 1.01 + 1e-9, f"v {traj.v[i]:.4f} > limit {v_lim:.4f} at s = {traj.s[i]:.2f}"
+        assert traj.v[i] ** 2 * abs(kappa) <= limits.alat_max * 1.03 + 1e-9
+    assert traj.a.min() >= -limits.bmax * 1.01 and traj.a.max() <= limits.amax * 1.01
+    assert traj.v.max() <= limits.vmax * 1.01
+    # s grows as v says: ds = (v0 + v1)/2 dt for piecewise-constant acceleration (up to switches)
+    ds = np.diff(traj.s)
+    assert np.all(ds >= -1e-9)
+    assert np.abs(ds - 0.5 * (traj.v[1:] + traj.v[:-1]) * np.diff(traj.t)).max() < 0.01
+    # the positions follow the path: a chord is never longer than the arc
+    chord = np.hypot(np.diff(traj.x), np.diff(traj.y))
+    assert np.all(chord <= ds + 1e-6)
+    # at rest at every stop, from arrival to departure
+    for st in timed.stops:
+        during = (traj.t >= st.eta_s - 1e-9) & (traj.t <= st.depart_s + 1e-9)
+        assert np.all(traj.v[during] == 0.0)
+        near = np.argmin(np.abs(traj.t - st.eta_s))
+        assert traj.v[near] < 0.5 * limits.amax * traj.dt + 1e-6
+
+
+def test_demo_route_respects_every_limit(demo_map):
+    grid = load_map(demo_map)
+    route, cells = route_on(grid, (4.0, 4.0), (112.0, 74.0), 0.4)
+    assert route.turns_before == cells.turns and route.turns_after < route.turns_before / 10
+    assert route.rounded + route.kept == route.turns_after
+    for leg in route.legs:
+        assert leg.clearance.min() >= 0.4
+        assert np.all(np.diff(leg.s) > 0)
+        # G2: heading and curvature continuous along a leg (no jumps between samples)
+        assert np.abs(np.diff(leg.heading)).max() < 0.2
+    assert route.length_m <= cells.length_m + 1e-6
+    timed = time_route([route], [Stop("goal", dwell_s=5.0, yaw=math.pi / 2)], LIMITS, start_yaw=0.0, dt=0.05)
+    check_trajectory(timed, LIMITS)
+    assert timed.trajectory.x[-1] == pytest.approx(112.0) and timed.trajectory.y[-1] == pytest.approx(74.0)
+    st = timed.stops[0]
+    assert st.depart_s == pytest.approx(st.eta_s + st.turn_s + 5.0)
+    assert timed.duration_s == pytest.approx(st.depart_s)
+
+
+def analytic_duration(length, v, a, b):
+    if length >= v * v / (2 * a) + v * v / (2 * b):
+        return length / v + v / (2 * a) + v / (2 * b)
+    peak = math.sqrt(2 * length * a * b / (a + b))
+    return peak / a + peak / b
+
+
+def straight_leg(length: float, ds: float = 0.05, clearance: float = 10.0) -> Leg:
+    n = int(round(length / ds)) + 1
+    s = np.linspace(0.0, length, n)
+    return Leg(s=s, x=s.copy(), y=np.zeros(n), heading=np.zeros(n), kappa=np.zeros(n), clearance=np.full(n, clearance),
+               knots=np.array([0.0, length]))
+
+
+@pytest.mark.parametrize("length", [0.3, 1.5, 4.0, 25.0, 200.0])
+def test_straight_leg_matches_the_analytic_profile(length):
+    prof = time_leg(straight_leg(length), LIMITS)
+    assert prof.duration == pytest.approx(analytic_duration(length, 1.2, 0.5, 0.8), rel=0.01)
+
+
+def test_braking_is_shorter_than_speeding_up_when_bmax_exceeds_amax():
+    limits = MotionLimits(vmax=1.0, amax=0.4, bmax=1.2, alat_max=0.5, yaw_rate_max=1.0)
+    leg = straight_leg(20.0)
+    timed = time_route([_route_of(leg)], [Stop("end")], limits, dt=0.01)
+    traj = timed.trajectory
+    fast = np.nonzero(traj.v >= 0.99)[0]
+    accel_dist = traj.s[fast[0]]
+    brake_dist = 20.0 - traj.s[fast[-1]]
+    # (0.99 vmax)^2 / 2a and / 2b, within one TOPP-RA gridpoint spacing (0.25 m on straight lines)
+    v2 = 0.99**2
+    assert v2 / (2 * 0.4) - 0.01 <= accel_dist <= v2 / (2 * 0.4) + 0.25
+    assert v2 / (2 * 1.2) - 0.01 <= brake_dist <= v2 / (2 * 1.2) + 0.25
+    assert brake_dist < 0.6 * accel_dist
+
+
+def _route_of(*legs):
+    from planner.smooth import SmoothRoute
+
+    return SmoothRoute(tuple(legs), np.zeros((2, 2)), 0, 0, 0, len(legs) - 1)
+
+
+def test_narrow_corridor_lowers_the_speed():
+    # 30 m x 6 m at 0.1 m; a wall with a 1.6 m wide, 8 m long corridor in the middle
+    occ = np.zeros((60, 300), bool)
+    occ[:, 110:190] = True
+    occ[22:38, 110:190] = False  # corridor rows 22..37 -> 1.6 m wide
+    grid = Grid.from_array(occ, resolution=0.1)
+    route, _ = route_on(grid, (2.0, 3.0), (28.0, 3.0), 0.4)
+    timed = time_route([route], [Stop("end")], LIMITS, dt=0.05)
+    check_trajectory(timed, LIMITS)
+    traj = timed.trajectory
+    inside = (traj.x > 12.0) & (traj.x < 18.0)
+    outside = (traj.x < 8.0) & (traj.x > 4.0)
+    # clearance in the corridor is about 0.8 m - 0.07 m: the narrow limit is well below vmax
+    assert traj.v[inside].max() < 0.8 * LIMITS.vmax
+    assert traj.v[outside].max() == pytest.approx(LIMITS.vmax, rel=0.01)
+
+
+def test_in_place_turns_and_dwell_in_the_timeline():
+    leg = straight_leg(5.0)
+    timed = time_route([_route_of(leg)], [Stop("p1", dwell_s=3.0, yaw=math.pi / 2)], LIMITS, start_yaw=math.pi, dt=0.05)
+    traj = timed.trajectory
+    turn_first = math.pi / LIMITS.yaw_rate_max  # start facing -x, the leg runs along +x
+    first_move = traj.t[np.argmax(traj.v > 0)]
+    assert first_move == pytest.approx(turn_first, abs=0.06)
+    assert np.all(traj.v[traj.t < turn_first - 1e-6] == 0)
+    st = timed.stops[0]
+    assert st.turn_s == pytest.approx((math.pi / 2) / LIMITS.yaw_rate_max)
+    assert st.depart_s - st.eta_s == pytest.approx(st.turn_s + 3.0)
+    assert traj.yaw[-1] == pytest.approx(math.pi / 2)
+    assert np.abs(np.diff(np.unwrap(traj.yaw))).max() <= LIMITS.yaw_rate_max * traj.dt + 1e-9
+
+
+def test_kept_corner_turns_in_place():
+    # a hairpin around a wall tip that touches the top edge but for a gap barely wide enough
+    occ = np.zeros((40, 60), bool)
+    occ[10:, 29:31] = True  # wall from the bottom up to row 10; the gap above it is 1.0 m
+    grid = Grid.from_array(occ, resolution=0.1)
+    route, _ = route_on(grid, (1.0, 0.5), (5.0, 0.5), 0.3)
+    limits = MotionLimits(vmax=1.0, amax=0.5, bmax=0.8, alat_max=0.5, yaw_rate_max=0.8, radius=0.3)
+    timed = time_route([route], [Stop("end")], limits, dt=0.05)
+    check_trajectory(timed, limits)
+    assert route.kept >= 1 and len(route.legs) == route.kept + 1
+    # the robot is at rest while it turns at each kept corner
+    for leg in route.legs[1:]:
+        at_corner = np.hypot(timed.trajectory.x - leg.x[0], timed.trajectory.y - leg.y[0]) < 1e-9
+        assert at_corner.sum() >= 2 and np.all(timed.trajectory.v[at_corner] == 0)
+    for leg in route.legs:
+        assert true_distance(grid, leg.x, leg.y).min() >= 0.3 - 1e-9
+
+
+@st.composite
+def yards(draw):
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    occ = np.zeros((60, 80), bool)
+    for _ in range(draw(st.integers(0, 9))):
+        r, c = rng.integers(0, 60), rng.integers(0, 80)
+        occ[r : r + rng.integers(1, 15), c : c + rng.integers(1, 15)] = True
+    return Grid.from_array(occ, resolution=0.1)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(yards(), st.floats(0.1, 0.35))
+def test_smoothed_route_keeps_the_radius_on_random_yards(grid, radius):
+    pg = planning_grid(grid, radius)
+    free = np.argwhere(~pg.occ)
+    if len(free) < 2:
+        return
+    a, b = free[0], free[-1]
+    try:
+        r = plan_path(pg, (a[1], a[0]), (b[1], b[0]))
+    except PlanningError:
+        return
+    route = smooth_path(r.cells, pg, grid, radius)
+    for leg in route.legs:
+        assert true_distance(grid, leg.x, leg.y).min() >= radius - 1e-9
+        assert leg.clearance.min() >= radius - 1e-9
+    timed = time_route([route], [Stop("end")], MotionLimits(1.0, 0.5, 0.8, 0.5, 0.8, radius=radius), dt=0.1)
+    check_trajectory(timed, MotionLimits(1.0, 0.5, 0.8, 0.5, 0.8, radius=radius))
+
+
+def test_bad_limits_and_infeasible_problems():
+    with pytest.raises(ConfigError, match="bmax must be a positive number"):
+        MotionLimits(vmax=1.0, amax=0.5, bmax=0.0, alat_max=0.5, yaw_rate_max=0.8)
+    with pytest.raises(ConfigError, match="narrow_speed_min"):
+        MotionLimits(vmax=0.1, amax=0.5, bmax=0.8, alat_max=0.5, yaw_rate_max=0.8)
+    leg = straight_leg(3.0, clearance=0.0)  # clearance 0 < radius: narrow floor applies, still feasible
+    assert time_leg(leg, LIMITS).duration > 3.0 / 0.2 - 1
+    grid = Grid.from_array(np.zeros((10, 10), bool), resolution=0.1)
+    pg = planning_grid(grid, 0.2)
+    r = plan_path(pg, (5, 5), (5, 6))
+    with pytest.raises(PlanningError, match="start"):
+        smooth_path(r.cells, pg, grid, 0.2, start_xy=(0.01, 0.01))
