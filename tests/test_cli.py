@@ -91,3 +91,27 @@ def test_console_script_installed():
         pytest.skip("the patrol console script is installed by `pip install -e .` (make test does it)")
     done = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "route" in done.stdout and "scen" in done.stdout
+
+
+def test_route_smooth_json_and_pictures(capsys, demo_map, tmp_path):
+    png, speed = tmp_path / "route.png", tmp_path / "speed.png"
+    code, out, err = run(
+        capsys, "route", demo_map, "--from", "4,4", "--to", "60,55", "--radius", "0.4", "--smooth",
+        "--vmax", "1.0", "--json", "--png", png, "--speed-png", speed,
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    sm = doc["smooth"]
+    traj = sm["trajectory"]
+    assert set(traj) == {"t", "x", "y", "yaw", "v", "a", "s"}
+    assert len(traj["t"]) == len(traj["v"]) > 100
+    assert max(traj["v"]) <= 1.0 * 1.01 and traj["v"][0] == 0.0 and traj["v"][-1] == 0.0
+    assert (traj["x"][-1], traj["y"][-1]) == pytest.approx((60.0, 55.0))
+    assert sm["turns_after"] < sm["turns_before"] and sm["length_m"] <= doc["length_m"]
+    assert sm["duration_s"] == pytest.approx(traj["t"][-1])
+    for f in (png, speed):
+        with Image.open(f) as im:
+            assert im.format == "PNG"
+    assert "smoothed:" in err
+    code, _, err = run(capsys, "route", demo_map, "--from", "4,4", "--to", "60,55", "--speed-png", speed)
+    assert code == 2 and "--smooth" in err

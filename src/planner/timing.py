@@ -134,9 +134,9 @@ class LegProfile:
         s = np.clip(self.trajectory(t)[:, 0], 0.0, self.leg.length_m)
         v = np.maximum(self.trajectory(t, 1)[:, 0], 0.0)
         a = self.trajectory(t, 2)[:, 0]
-        ends = (t <= 0.0) | (t >= self.duration)  # rest to rest: exactly at rest at both ends
-        v[ends] = 0.0
-        s[t >= self.duration] = self.leg.length_m
+        done = t >= self.duration - 1e-9  # (times summed along the route round in the last bits)
+        v[(t <= 0.0) | done] = 0.0  # rest to rest: exactly at rest at both ends
+        s[done] = self.leg.length_m
         return s, v, a
 
 
