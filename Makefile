@@ -19,11 +19,9 @@ $(VENV)/.bench: $(VENV)/.base
 	$(PIP) install -e '.[bench]'
 	touch $@
 
-# Until the mission pipeline exists: plan, smooth and time a route across the demo substation yard.
+# Plan the demo patrol (30 inspection points, 2 robots): out/plan.json and pictures.
 demo: $(VENV)/.base
-	mkdir -p out
-	$(VENV)/bin/patrol route configs/sites/demo/map.yaml --from 4.0,4.0 --to 112.0,74.0 \
-		--radius 0.4 --algorithm improved --smooth --png out/demo-route.png --speed-png out/demo-speed.png
+	$(VENV)/bin/patrol plan configs/sites/demo/site.yaml --out out
 
 test: $(VENV)/.test
 	$(PY) -m pytest -q

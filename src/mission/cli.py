@@ -21,7 +21,7 @@ from planner import PRESETS, ConfigError, PlanningError, load_map, plan_path
 from planner.smooth import planning_grid, smooth_path
 from planner.timing import MotionLimits, Stop, time_route
 from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
-from mission.figures import draw_route, draw_smooth_route, draw_speed_profile
+from mission.figures import draw_plan, draw_route, draw_smooth_route, draw_speed_profile, draw_timeline
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
@@ -168,6 +168,78 @@ def _cmd_scen(args) -> int:
     return EXIT_PLANNING if failed else 0
 
 
+# --- patrol plan ----------------------------------------------------------------------------------
+def _ids(text: str | None):
+    return "all" if text in (None, "all") else [t for t in text.split(",") if t]
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h:d}:{m:02d}:{s:02d}"
+
+
+def write_plan_outputs(plan, out_dir: Path) -> list[Path]:
+    """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
+    written to a temporary folder first and moved in at the end: a failure leaves nothing half
+    written."""
+    import shutil
+    import tempfile
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=out_dir))
+    try:
+        (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
+        grid = plan.site.grid
+        robots = []
+        for rp in plan.robots:
+            stops = [(st.id, st.x, st.y) for st in rp.timed.stops if not st.id.endswith(":start")]
+            robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
+        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {sum(len(r[2]) for r in robots)} stops, {len(robots)} robots")
+        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline")
+        for rp in plan.robots:
+            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, rp.robot.limits(), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
+        written = []
+        for f in sorted(tmp.iterdir()):
+            target = out_dir / f.name
+            f.replace(target)
+            written.append(target)
+        return written
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _cmd_plan(args) -> int:
+    from mission.config import load_site
+    from mission.plan import plan_site
+
+    site = load_site(args.site)
+    bars: dict = {}
+
+    def progress(robot_id, done, total):
+        bar = bars.get(robot_id)
+        if bar is None:
+            bar = bars[robot_id] = tqdm(total=total, desc=f"cost matrix {robot_id}", unit="point", file=sys.stderr, disable=None)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    plan = plan_site(site, points=_ids(args.points), robots=_ids(args.robots), on_progress=progress)
+    written = write_plan_outputs(plan, Path(args.out))
+    _say(f"mission {plan.mission_id}: {len(plan.request['points'])} points, {len(plan.robots)} robots")
+    for rp in plan.robots:
+        _say(f"\n{rp.robot.id}: {len(rp.timed.stops)} stops, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
+        _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}")
+        for i, st in enumerate(rp.timed.stops, start=1):
+            _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}")
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items())
+    _say(f"\nstages: {stages}")
+    _say(f"wrote {', '.join(str(p) for p in written)}")
+    if args.json:
+        print(plan.to_json())
+    return 0
+
+
 # --- the parser ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
@@ -203,6 +275,14 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--algorithm", choices=algorithms, default="optimal", help="search preset (default optimal)")
     scen.add_argument("--json", action="store_true", help="print per-problem results and the summary as JSON on stdout")
     scen.set_defaults(func=_cmd_scen)
+
+    plan = sub.add_parser("plan", help="plan one patrol of a site", description="Plan one patrol: order, routes, timing, pictures.")
+    plan.add_argument("site", help="site YAML file")
+    plan.add_argument("--out", default="out", help="folder for plan.json and the pictures (default ./out)")
+    plan.add_argument("--points", help="comma-separated inspection point ids (default all)")
+    plan.add_argument("--robots", help="comma-separated robot ids (default all)")
+    plan.add_argument("--json", action="store_true", help="also print the plan JSON on stdout")
+    plan.set_defaults(func=_cmd_plan)
     return parser
 
 

@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from planner.grid import Grid  # noqa: E402
 
@@ -77,37 +78,96 @@ def _save(fig, path) -> Path:
     return path
 
 
-def draw_smooth_route(path, grid: Grid, route, cells: np.ndarray | None, title: str, stops=(), inflated: Grid | None = None) -> Path:
-    """Map with the grid path (thin), the smoothed route coloured by leg, rounded curves, kept
-    corners (the robot turns in place) and numbered stops.
+ROBOT_COLOURS = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f")
 
-    route: planner.smooth.SmoothRoute, or a sequence of them (a route through several stops).
-    stops: (label, x, y) tuples drawn as numbered markers.
-    """
-    routes = route if isinstance(route, (list, tuple)) else [route]
+
+def _draw_routes(ax, routes, colour: str, label: str, mark_curves: bool) -> None:
+    """Legs of smoothed routes; rounded corners in red if ``mark_curves``; kept corners (turn in
+    place) as hollow squares."""
+    first = True
+    for r in routes:
+        for leg in r.legs:
+            ax.plot(leg.x, leg.y, color=colour, lw=2.0, label=label if first else None)
+            first = False
+            if mark_curves:
+                curved = np.abs(leg.kappa) > 1e-9
+                ax.plot(np.where(curved, leg.x, np.nan), np.where(curved, leg.y, np.nan), color="#d62728", lw=2.4)
+        for leg in r.legs[1:]:
+            ax.plot(leg.x[0], leg.y[0], "s", mfc="none", mec=colour, ms=8, mew=1.6)
+
+
+def _draw_stops(ax, stops, colour: str) -> None:
+    """Numbered stop markers; stops: (label, x, y) in visiting order."""
+    for i, (label, x, y) in enumerate(stops, start=1):
+        ax.plot(x, y, "o", color=colour, ms=11, mec="k", alpha=0.9)
+        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white")
+        ax.annotate(label, (x, y), xytext=(6, 5), textcoords="offset points", fontsize=6)
+
+
+def _draw_start(ax, x: float, y: float, yaw: float, colour: str) -> None:
+    ax.plot(x, y, "^", color=colour, ms=12, mec="k")
+    ax.annotate("", xy=(x + 2.0 * np.cos(yaw), y + 2.0 * np.sin(yaw)), xytext=(x, y), arrowprops={"arrowstyle": "->", "color": colour})
+
+
+def draw_smooth_route(path, grid: Grid, route, cells: np.ndarray | None, title: str, stops=(), inflated: Grid | None = None) -> Path:
+    """Map with the grid path (thin grey; ``cells`` as (col, row) ints or (x, y) metres), the
+    smoothed route, its rounded corners (red), kept corners (squares) and numbered stops."""
     fig, ax, _ = _map_axes(grid, title, inflated)
     if cells is not None:
         cx, cy = grid.cell_to_world(cells[:, 0], cells[:, 1]) if cells.dtype.kind == "i" else (cells[:, 0], cells[:, 1])
         ax.plot(cx, cy, color="#7f7f7f", lw=0.8, label="grid path")
-    first = True
-    for r in routes:
-        for leg in r.legs:
-            curved = np.abs(leg.kappa) > 1e-9
-            ax.plot(leg.x, leg.y, color="#1f77b4", lw=2.0, label="smoothed route" if first else None)
-            ax.plot(np.where(curved, leg.x, np.nan), np.where(curved, leg.y, np.nan), color="#d62728", lw=2.4,
-                    label="rounded corners" if first else None)
-            first = False
-        for leg in r.legs[1:]:
-            ax.plot(leg.x[0], leg.y[0], "s", mfc="none", mec="#9467bd", ms=9, mew=2)
-    if any(len(r.legs) > 1 for r in routes):
-        ax.plot([], [], "s", mfc="none", mec="#9467bd", ms=9, mew=2, label="turn in place")
-    start = routes[0].legs[0]
-    ax.plot(start.x[0], start.y[0], "o", color="#2ca02c", ms=9, label="start")
-    for i, (label, x, y) in enumerate(stops, start=1):
-        ax.plot(x, y, "o", color="#ff7f0e", ms=11, mec="k")
-        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=7, fontweight="bold")
-        ax.annotate(label, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=7)
+    _draw_routes(ax, [route], "#1f77b4", "smoothed route", mark_curves=True)
+    ax.plot([], [], color="#d62728", lw=2.4, label="rounded corners")
+    if len(route.legs) > 1:
+        ax.plot([], [], "s", mfc="none", mec="#1f77b4", ms=8, mew=1.6, label="turn in place")
+    ax.plot(route.legs[0].x[0], route.legs[0].y[0], "^", color="#2ca02c", ms=11, mec="k", label="start")
+    _draw_stops(ax, stops, "#ff7f0e")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.85)
+    return _save(fig, path)
+
+
+def draw_plan(path, grid: Grid, robots, title: str) -> Path:
+    """The mission on the map: per robot its routes, numbered stops and start pose.
+
+    robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y) in order and
+    start (x, y, yaw).
+    """
+    fig, ax, _ = _map_axes(grid, title)
+    for k, (robot_id, routes, stops, start) in enumerate(robots):
+        colour = ROBOT_COLOURS[k % len(ROBOT_COLOURS)]
+        _draw_routes(ax, routes, colour, f"{robot_id} ({len(stops)} stops)", mark_curves=False)
+        _draw_stops(ax, stops, colour)
+        _draw_start(ax, *start, colour)
+    ax.plot([], [], "^", color="w", mec="k", ms=10, label="robot start")
+    ax.plot([], [], "s", mfc="none", mec="k", ms=8, label="turn in place")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.85)
+    return _save(fig, path)
+
+
+def draw_timeline(path, robots, title: str) -> Path:
+    """Fleet timeline: per robot, driving (blue), turning in place (grey) and inspecting (orange).
+
+    robots: sequence of (robot_id, stop_times) with planner.timing.StopTime values.
+    """
+    fig, ax = plt.subplots(figsize=(11, 1.2 + 0.7 * len(robots)), dpi=120)
+    for k, (robot_id, stops) in enumerate(robots):
+        y = len(robots) - 1 - k
+        end = stops[-1].depart_s if stops else 0.0
+        ax.barh(y, end, left=0, height=0.5, color="#aec7e8")
+        for st in stops:
+            if st.turn_s > 0:
+                ax.barh(y, st.turn_s, left=st.eta_s, height=0.5, color="#7f7f7f")
+            if st.dwell_s > 0:
+                ax.barh(y, st.dwell_s, left=st.eta_s + st.turn_s, height=0.5, color="#ff7f0e")
+            ax.plot([st.eta_s], [y + 0.3], "v", color="k", ms=3)
+    ax.set_yticks(range(len(robots)))
+    ax.set_yticklabels([r for r, _ in reversed(robots)])
+    ax.set_xlabel("time from dispatch [s]")
+    ax.set_title(title)
+    handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning in place"), ("#ff7f0e", "inspecting"))]
+    handles.append(plt.Line2D([], [], marker="v", color="k", ls="none", ms=4, label="arrival (ETA)"))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    fig.tight_layout()
     return _save(fig, path)
 
 

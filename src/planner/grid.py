@@ -144,10 +144,15 @@ class Grid:
             return self
         return Grid(self.occ | (self.clearance_m < radius_m), self.resolution, self.origin, self.source)
 
-    def coarsen(self, planning_resolution: float) -> Grid:
-        """A conservative grid at ``planning_resolution`` metres per cell (an integer multiple of
-        this grid's): a coarse cell is blocked if any source cell under it is, or if it hangs over
-        the map edge. The lower-left corner (the origin) stays where it is."""
+    def coarsen(self, planning_resolution: float, blocked_if: str = "any") -> Grid:
+        """A grid at ``planning_resolution`` metres per cell (an integer multiple of this grid's).
+
+        blocked_if="any" (conservative, for planning): a coarse cell is blocked if any source cell
+        under it is, or if it hangs over the map edge. "all" (optimistic, for estimates): blocked
+        only if every source cell under it is; it keeps every connection of the fine grid.
+        The lower-left corner (the origin) stays where it is."""
+        if blocked_if not in ("any", "all"):
+            raise ConfigError(f"{self.source}: blocked_if must be 'any' or 'all', got {blocked_if!r}")
         k_float = float(planning_resolution) / self.resolution
         k = int(round(k_float))
         if k < 1 or abs(k_float - k) > 1e-6:
@@ -160,7 +165,8 @@ class Grid:
         rows_c, cols_c = -(-self.rows // k), -(-self.cols // k)
         padded = np.ones((rows_c * k, cols_c * k), dtype=bool)
         padded[rows_c * k - self.rows :, : self.cols] = self.occ  # pad at the top and the right
-        coarse = padded.reshape(rows_c, k, cols_c, k).any(axis=(1, 3))
+        blocks = padded.reshape(rows_c, k, cols_c, k)
+        coarse = blocks.any(axis=(1, 3)) if blocked_if == "any" else blocks.all(axis=(1, 3))
         return Grid(coarse, self.resolution * k, self.origin, self.source)
 
     @cached_property

@@ -21,7 +21,7 @@ import time
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from planner.errors import ConfigError, PlanningError
 from planner.grid import Grid
@@ -417,3 +417,88 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
         if j > 0:
             node -= off[came[node]]
     return path, expanded, cell
+
+
+# --- distances between many cells: one multi-target Dijkstra per source ---------------------------
+def distance_matrix(grid: Grid, cells, on_progress=None) -> np.ndarray:
+    """Shortest path lengths in cells between every pair of ``cells`` (Shape (n, 2), (col, row)),
+    8-connected without corner cutting. Row i comes from one Dijkstra out of cells[i] that stops
+    once every other cell is settled (n searches, not n^2). np.inf where not connected.
+    on_progress(done, total) is called after each batch of sources."""
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    for k, c in enumerate(cells):
+        _check_cell(grid, c, f"point {k}")
+    cols_p = grid.cols + 2
+    free = _padded_free(grid)
+    idx = (cells[:, 1] + 1) * cols_p + (cells[:, 0] + 1)
+    n = len(idx)
+    out = np.empty((n, n))
+    batch = max(2, min(n, 16))
+    for lo in range(0, n, batch):
+        hi = min(n, lo + batch)
+        out[lo:hi] = _dijkstra_rows(free, np.int64(cols_p), idx, np.int64(lo), np.int64(hi))
+        if on_progress is not None:
+            on_progress(hi, n)
+    return out
+
+
+@njit(cache=True)
+def _dijkstra_targets(free, cols_p, source, targets):
+    """g from ``source`` to each of ``targets`` (np.inf if unreachable); stops when all settled."""
+    n = free.size
+    g = np.full(n, np.inf)
+    done = np.zeros(n, dtype=np.uint8)
+    want = np.zeros(n, dtype=np.uint8)
+    remaining = 0
+    for t in targets:
+        if want[t] == 0:
+            want[t] = 1
+            remaining += 1
+    off = _DX + _DY * cols_p
+    cap = 4096
+    heap = np.empty((cap, 3), dtype=np.int64)
+    g[source] = 0.0
+    _sift_up(heap, 0, np.int64(0), np.int64(0), source)
+    size = 1
+    seq = 1
+    while size > 0 and remaining > 0:
+        node = heap[0, 2]
+        size -= 1
+        if size > 0:
+            _sift_down(heap, size)
+        if done[node] == 1:
+            continue
+        done[node] = 1
+        if want[node] == 1:
+            remaining -= 1
+        gnode = g[node]
+        for d in range(8):
+            nb = node + off[d]
+            if free[nb] == 0 or done[nb] == 1:
+                continue
+            if d >= 4 and (free[node + off[_CARD_A[d]]] == 0 or free[node + off[_CARD_B[d]]] == 0):
+                continue
+            ng = gnode + _STEP[d]
+            if ng >= g[nb] - _EPS:
+                continue
+            g[nb] = ng
+            if size == cap:
+                cap *= 2
+                bigger = np.empty((cap, 3), dtype=np.int64)
+                bigger[:size] = heap[:size]
+                heap = bigger
+            _sift_up(heap, size, np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
+            size += 1
+            seq += 1
+    out = np.empty(len(targets))
+    for k in range(len(targets)):
+        out[k] = g[targets[k]]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _dijkstra_rows(free, cols_p, targets, lo, hi):
+    rows = np.empty((hi - lo, len(targets)))
+    for i in prange(hi - lo):
+        rows[i] = _dijkstra_targets(free, cols_p, targets[lo + i], targets)
+    return rows

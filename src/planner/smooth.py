@@ -188,6 +188,22 @@ class _Frame:
         return out
 
 
+_FRAMES: dict[tuple[int, float], tuple[Grid, _Frame]] = {}
+
+
+def _frame_for(grid: Grid, radius_m: float) -> _Frame:
+    """The frame for (grid, radius), cached: every segment of a mission shares it."""
+    key = (id(grid), float(radius_m))
+    hit = _FRAMES.get(key)
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    frame = _Frame(grid, radius_m)
+    if len(_FRAMES) >= 8:
+        _FRAMES.pop(next(iter(_FRAMES)))
+    _FRAMES[key] = (grid, frame)
+    return frame
+
+
 # --- shortcutting --------------------------------------------------------------------------------
 def shortcut(points: np.ndarray, frame: _Frame) -> np.ndarray:
     """Greedy line-of-sight shortcutting of a polyline (Shape (N, 2), metres): from each kept
@@ -295,7 +311,7 @@ def smooth_path(
     """
     from planner.search import count_turns
 
-    frame = _Frame(grid, radius_m)
+    frame = _frame_for(grid, radius_m)
     ds = float(ds or grid.resolution)
     xs, ys = plan_grid.cell_to_world(cells[:, 0], cells[:, 1])
     points = np.stack([np.atleast_1d(xs), np.atleast_1d(ys)], axis=1)

@@ -1,0 +1,302 @@
+"""Site files: the map, planner options, robots, inspection list and schedule, validated.
+
+``load_site(path)`` parses the YAML (safe loader), validates it into frozen pydantic models and
+checks it against the map: every error is a ``ConfigError`` naming the file, the key path
+(``robots[1] (dog-2).vmax``) and the reason. Paths in a site file are relative to it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from scipy import ndimage
+
+from planner import PRESETS, ConfigError, Grid, load_map
+from planner.smooth import planning_grid
+from planner.timing import MotionLimits
+
+DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
+_ID = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class PlannerConfig(_Model):
+    """Search and timing options for the whole site."""
+
+    algorithm: Literal["traditional", "improved", "optimal"] = "improved"
+    weight_max: float = Field(1.5, ge=1.0, description="W of the adaptive weight")
+    planning_resolution: float | None = Field(None, gt=0, description="m per planning cell; default: the map's")
+    cost_resolution: float | None = Field(None, gt=0, description="m per cell of the ordering cost grid; default: about the smallest robot radius")
+    dt: float = Field(0.1, gt=0, le=5.0, description="trajectory sample period, s")
+    order_time_limit_s: float = Field(10.0, gt=0, description="search time limit of the ordering solver above 12 points")
+
+
+class RobotConfig(_Model):
+    """One robot: its start pose and its motion limits (units in the README)."""
+
+    id: str = Field(pattern=_ID)
+    start: tuple[float, float, float]
+    radius: float = Field(gt=0)
+    vmax: float = Field(gt=0)
+    amax: float = Field(gt=0)
+    bmax: float = Field(gt=0)
+    alat_max: float = Field(gt=0)
+    yaw_rate_max: float = Field(gt=0)
+    narrow_clearance_m: float = Field(1.0, ge=0)
+    narrow_speed_min: float = Field(0.2, gt=0)
+    return_to_start: bool = True
+    manufacturer: str = Field("patrol", pattern=_ID)
+
+    @field_validator("start", mode="before")
+    @classmethod
+    def _pose(cls, v):
+        if isinstance(v, (list, tuple)) and len(v) == 2:
+            return (*v, 0.0)
+        return v
+
+    @model_validator(mode="after")
+    def _limits(self):
+        if self.narrow_speed_min > self.vmax:
+            raise ValueError(f"narrow_speed_min ({self.narrow_speed_min}) must not exceed vmax ({self.vmax})")
+        if not all(math.isfinite(v) for v in self.start):
+            raise ValueError("start must be finite numbers [x, y, yaw]")
+        return self
+
+    def limits(self) -> MotionLimits:
+        return MotionLimits(
+            vmax=self.vmax,
+            amax=self.amax,
+            bmax=self.bmax,
+            alat_max=self.alat_max,
+            yaw_rate_max=self.yaw_rate_max,
+            radius=self.radius,
+            narrow_clearance_m=self.narrow_clearance_m,
+            narrow_speed_min=self.narrow_speed_min,
+        )
+
+
+class PointConfig(_Model):
+    """An inspection point: where the robot stops, which way it faces, how long it inspects."""
+
+    id: str = Field(pattern=_ID)
+    name: str = ""
+    pose: tuple[float, float, float]
+    dwell: float = Field(0.0, ge=0, description="inspection time at the point, s")
+
+    @field_validator("pose", mode="before")
+    @classmethod
+    def _pose(cls, v):
+        if isinstance(v, (list, tuple)) and len(v) == 2:
+            return (*v, 0.0)
+        return v
+
+
+class ScheduleEntry(_Model):
+    """A daily patrol: at HH:MM on the given days, these robots visit these points."""
+
+    name: str = Field(pattern=_ID)
+    at: str
+    days: tuple[Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"], ...] = DAYS
+    robots: tuple[str, ...] | Literal["all"] = "all"
+    points: tuple[str, ...] | Literal["all"] = "all"
+
+    @field_validator("at")
+    @classmethod
+    def _time(cls, v):
+        m = re.fullmatch(r"([01]\d|2[0-3]):([0-5]\d)", v)
+        if not m:
+            raise ValueError(f"at must be HH:MM (24 h), got {v!r}")
+        return v
+
+
+class SiteConfig(_Model):
+    """The whole site file."""
+
+    site: str = Field(pattern=_ID)
+    map: str
+    planner: PlannerConfig = PlannerConfig()
+    robots: tuple[RobotConfig, ...] = Field(min_length=1)
+    inspection: tuple[PointConfig, ...] = Field(min_length=1)
+    schedule: tuple[ScheduleEntry, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class Site:
+    """A validated site: the config, where it came from, the map and the per-robot planning grids."""
+
+    config: SiteConfig
+    path: Path
+    text: str  # the site YAML as read (recorded for audits)
+    digest: str  # SHA-256 of ``text``
+    grid: Grid
+    planning: dict  # robot id -> planning Grid
+    reach: dict  # inspection point id -> tuple of the robot ids that can reach it
+
+    def robot(self, robot_id: str) -> RobotConfig:
+        for r in self.config.robots:
+            if r.id == robot_id:
+                return r
+        raise ConfigError(f"{self.path}: unknown robot {robot_id!r}; robots: {[r.id for r in self.config.robots]}")
+
+    def point(self, point_id: str) -> PointConfig:
+        for p in self.config.inspection:
+            if p.id == point_id:
+                return p
+        raise ConfigError(f"{self.path}: unknown inspection point {point_id!r}")
+
+
+def _where(cfg: dict, loc: tuple) -> str:
+    """'robots[1] (dog-2).vmax' from a pydantic error location."""
+    out, node = "", cfg
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+            node = node[part] if isinstance(node, list) and part < len(node) else None
+            if isinstance(node, dict) and isinstance(node.get("id") or node.get("name"), str):
+                out += f" ({node.get('id') or node.get('name')})"
+        else:
+            out += f".{part}" if out else str(part)
+            node = node.get(part) if isinstance(node, dict) else None
+    return out or "(top level)"
+
+
+def _parse(path: Path, text: str) -> SiteConfig:
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a site file must be a mapping with site, map, robots, inspection")
+    try:
+        return SiteConfig.model_validate(raw)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            msg = err["msg"].removeprefix("Value error, ")
+            if err["type"] == "extra_forbidden":
+                msg = "unknown key"
+            elif err["type"] == "missing":
+                msg = "missing key"
+            lines.append(f"{path}: {_where(raw, err['loc'])}: {msg}")
+        raise ConfigError("\n".join(lines)) from None
+
+
+def _check_references(path: Path, cfg: SiteConfig) -> None:
+    for key, items in (("robots", cfg.robots), ("inspection", cfg.inspection), ("schedule", cfg.schedule)):
+        seen: dict[str, int] = {}
+        for i, item in enumerate(items):
+            ident = getattr(item, "id", None) or item.name
+            if ident in seen:
+                raise ConfigError(f"{path}: {key}[{i}]: duplicate id {ident!r} (first at {key}[{seen[ident]}])")
+            seen[ident] = i
+    robots = {r.id for r in cfg.robots}
+    points = {p.id for p in cfg.inspection}
+    for i, entry in enumerate(cfg.schedule):
+        for r in entry.robots if entry.robots != "all" else ():
+            if r not in robots:
+                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).robots: unknown robot {r!r}")
+        for p in entry.points if entry.points != "all" else ():
+            if p not in points:
+                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).points: unknown inspection point {p!r}")
+    if cfg.planner.planning_resolution is not None and cfg.planner.cost_resolution is not None:
+        if cfg.planner.cost_resolution < cfg.planner.planning_resolution:
+            raise ConfigError(f"{path}: planner.cost_resolution must not be finer than planner.planning_resolution")
+
+
+def resolve_inside(site_path: Path, name: str, key: str, allow_outside: bool = False) -> Path:
+    """A path named in a site file, relative to it; refused if it leaves the site's directory."""
+    base = site_path.parent.resolve()
+    target = (base / name).resolve()
+    if not allow_outside and base not in target.parents and target != base:
+        raise ConfigError(f"{site_path}: {key}: {name!r} points outside the site's directory {base}")
+    return target
+
+
+def load_site(path, allow_outside: bool = False) -> Site:
+    """Load, validate and check a site file against its map (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: site file not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc})") from None
+    cfg = _parse(path, text)
+    _check_references(path, cfg)
+    map_path = resolve_inside(path, cfg.map, "map", allow_outside)
+    if not map_path.is_file():
+        raise ConfigError(f"{path}: map: {cfg.map!r} not found (looked for {map_path})")
+    try:
+        grid = load_map(map_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: map: {exc}") from None
+    pr = cfg.planner.planning_resolution
+    try:
+        planning = {r.id: planning_grid(grid, r.radius, pr) for r in cfg.robots}
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
+    reach = _check_geometry(path, cfg, grid, planning)
+    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach)
+
+
+def _components(grid: Grid) -> np.ndarray:
+    """Connected components of the free cells under the search's moves (8-connected without
+    corner cutting equals 4-connected for connectivity)."""
+    labels, _ = ndimage.label(~grid.occ)
+    return labels
+
+
+def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> dict:
+    """Check every start and point against the map; returns point id -> robots that reach it."""
+    comps = {rid: _components(g) for rid, g in planning.items()}
+    clearance = grid.clearance_m
+    reach = {}
+    for i, r in enumerate(cfg.robots):
+        where = f"{path}: robots[{i}] ({r.id}).start"
+        col, row = grid.world_to_cell(r.start[0], r.start[1])
+        if not grid.in_bounds(col, row):
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
+        if grid.occ[row, col]:
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is inside an obstacle")
+        if clearance[row, col] < r.radius:
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is {clearance[row, col]:.2f} m from an obstacle, less than the radius {r.radius} m")
+        pg = planning[r.id]
+        pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
+        if pg.occ[pr_, pc]:
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {grid.resolution * math.sqrt(0.5):.3f} m margin)")
+        reach[r.id] = comps[r.id][pr_, pc]
+    min_radius = min(r.radius for r in cfg.robots)
+    out = {}
+    for i, p in enumerate(cfg.inspection):
+        where = f"{path}: inspection[{i}] ({p.id}).pose"
+        col, row = grid.world_to_cell(p.pose[0], p.pose[1])
+        if not grid.in_bounds(col, row):
+            raise ConfigError(f"{where}: ({p.pose[0]}, {p.pose[1]}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
+        if grid.occ[row, col]:
+            raise ConfigError(f"{where}: ({p.pose[0]}, {p.pose[1]}) is inside an obstacle")
+        if clearance[row, col] < min_radius:
+            raise ConfigError(
+                f"{where}: ({p.pose[0]}, {p.pose[1]}) is {clearance[row, col]:.2f} m from an obstacle, "
+                f"less than the radius of every robot (smallest {min_radius} m)"
+            )
+        reachable = []
+        for r in cfg.robots:
+            pg = planning[r.id]
+            pc, pr_ = pg.world_to_cell(p.pose[0], p.pose[1])
+            if not pg.occ[pr_, pc] and comps[r.id][pr_, pc] == reach[r.id]:
+                reachable.append(r.id)
+        if not reachable:
+            raise ConfigError(f"{where}: no robot can reach ({p.pose[0]}, {p.pose[1]}): it is not connected to any robot's start, or too close to an obstacle to plan to")
+        out[p.id] = tuple(reachable)
+    return out

@@ -1,0 +1,222 @@
+"""Ordering inspection points: travel-time matrices, exact DP, OR-Tools routing for the rest.
+
+Costs are mission time, not distance: the time to drive a shortest path of length d rest to
+rest under (vmax, amax, bmax), plus the dwell at the point driven to. Up to ``EXACT_MAX`` points
+per robot the order is exact (Held-Karp dynamic programming); above that, or to split points
+between robots, OR-Tools routing (path-cheapest-arc, then guided local search) stops after a
+fixed number of solutions, which makes it deterministic; its time limit is only a safety net.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from planner import PlanningError
+
+EXACT_MAX = 12
+_MS = 1000.0  # OR-Tools works in integers: milliseconds
+
+
+def rest_to_rest_s(length_m, vmax: float, amax: float, bmax: float):
+    """Time to drive ``length_m`` from rest to rest: trapezoidal, or triangular when too short
+    to reach vmax. Works on arrays; inf stays inf."""
+    d = np.asarray(length_m, dtype=float)
+    ramp = vmax * vmax / (2 * amax) + vmax * vmax / (2 * bmax)
+    with np.errstate(invalid="ignore"):
+        trapezoid = d / vmax + vmax / (2 * amax) + vmax / (2 * bmax)
+        peak = np.sqrt(2 * np.maximum(d, 0.0) * amax * bmax / (amax + bmax))
+        triangle = peak / amax + peak / bmax
+    out = np.where(d >= ramp, trapezoid, triangle)
+    return float(out) if out.ndim == 0 else out
+
+
+def time_matrix(dist_m: np.ndarray, dwell_s: np.ndarray, vmax: float, amax: float, bmax: float) -> np.ndarray:
+    """T[i, j] = rest_to_rest_s(dist_m[i, j]) + dwell_s[j]; T[i, i] = 0. Shape (n, n), seconds."""
+    t = rest_to_rest_s(dist_m, vmax, amax, bmax) + np.asarray(dwell_s, dtype=float)[None, :]
+    np.fill_diagonal(t, 0.0)
+    return t
+
+
+@dataclass(frozen=True)
+class Order:
+    """Visiting order of one robot: indices into its points, the cost in seconds (travel and
+    dwell; the return leg included when closed), and how it was found."""
+
+    sequence: tuple[int, ...]
+    cost_s: float
+    method: str  # "exact", "ortools" or "trivial"
+
+
+def tour_cost(T: np.ndarray, sequence: Sequence[int], closed: bool) -> float:
+    """Cost of visiting ``sequence`` (indices 1..n of T; 0 is the start) from the start."""
+    nodes = [0, *[i + 1 for i in sequence]] + ([0] if closed else [])
+    return float(sum(T[a, b] for a, b in zip(nodes[:-1], nodes[1:])))
+
+
+@njit(cache=True)
+def _held_karp(T, closed):
+    """Exact order. T: Shape (n + 1, n + 1), node 0 is the start. Returns the points 1..n in
+    order (as 0-based point indices) and the cost. Ties go to the smaller index (deterministic)."""
+    n = T.shape[0] - 1
+    full = (1 << n) - 1
+    dp = np.full((1 << n, n), np.inf)
+    parent = np.full((1 << n, n), -1, dtype=np.int64)
+    for j in range(n):
+        dp[1 << j, j] = T[0, j + 1]
+    for mask in range(1, full + 1):
+        for j in range(n):
+            if not (mask >> j) & 1:
+                continue
+            cur = dp[mask, j]
+            if cur == np.inf:
+                continue
+            for k in range(n):
+                if (mask >> k) & 1:
+                    continue
+                nm = mask | (1 << k)
+                c = cur + T[j + 1, k + 1]
+                if c < dp[nm, k]:
+                    dp[nm, k] = c
+                    parent[nm, k] = j
+    best = np.inf
+    last = -1
+    for j in range(n):
+        c = dp[full, j] + (T[j + 1, 0] if closed else 0.0)
+        if c < best:
+            best = c
+            last = j
+    seq = np.empty(n, dtype=np.int64)
+    mask = full
+    j = last
+    for pos in range(n - 1, -1, -1):
+        seq[pos] = j
+        pj = parent[mask, j]
+        mask &= ~(1 << j)
+        j = pj
+    return seq, best
+
+
+def exact_order(T: np.ndarray, closed: bool) -> Order:
+    """Held-Karp over T (node 0 = start). Raises PlanningError above EXACT_MAX points."""
+    n = T.shape[0] - 1
+    if n == 0:
+        return Order((), 0.0, "trivial")
+    if n > EXACT_MAX:
+        raise PlanningError(f"exact ordering is for at most {EXACT_MAX} points, got {n}")
+    if not np.all(np.isfinite(T)):
+        raise PlanningError("exact ordering: some points cannot be reached from each other")
+    seq, cost = _held_karp(np.ascontiguousarray(T, dtype=np.float64), closed)
+    return Order(tuple(int(i) for i in seq), float(cost), "exact")
+
+
+def brute_force_order(T: np.ndarray, closed: bool) -> Order:
+    """Every permutation (for tests and small checks only)."""
+    n = T.shape[0] - 1
+    best, best_seq = math.inf, ()
+    for perm in itertools.permutations(range(n)):
+        c = tour_cost(T, perm, closed)
+        if c < best - 1e-12:
+            best, best_seq = c, perm
+    return Order(tuple(best_seq), best, "brute force")
+
+
+def ortools_routes(
+    matrices: Sequence[np.ndarray],
+    closed: Sequence[bool],
+    allowed: Sequence[Sequence[int]] | None = None,
+    solutions: int = 200,
+    time_limit_s: float = 10.0,
+    span_weight: float = 1.0,
+) -> list[Order]:
+    """Split n points between V robots and order them, with OR-Tools routing.
+
+    matrices[v]: Shape (n + 1, n + 1) seconds for robot v, node 0 its start, nodes 1..n the
+    points (the same points for every robot). closed[v]: return to the start. allowed[p]: the
+    robots that may visit point p (default all). The objective is the sum of the robots' times
+    plus span_weight x the longest one (makespan). Returns one Order per robot (its sequence
+    indexes the points 0..n-1).
+    """
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    n_vehicles = len(matrices)
+    n = matrices[0].shape[0] - 1
+    # nodes: 0..n-1 the points, n + v the start of robot v, then one free end per open route
+    starts = [n + v for v in range(n_vehicles)]
+    ends, size = [], n + n_vehicles
+    for v in range(n_vehicles):
+        if closed[v]:
+            ends.append(starts[v])
+        else:
+            ends.append(size)
+            size += 1
+    manager = pywrapcp.RoutingIndexManager(size, n_vehicles, starts, ends)
+    routing = pywrapcp.RoutingModel(manager)
+    big = int(1e12)
+    transits = []
+    for v, T in enumerate(matrices):
+        M = np.full((size, size), big, dtype=np.int64)
+        finite = np.where(np.isfinite(T), np.rint(T * _MS), big).astype(np.int64)
+        pts = np.arange(n)
+        M[np.ix_(pts, pts)] = finite[1:, 1:]
+        M[starts[v], :n] = finite[0, 1:]  # start -> point
+        M[:n, starts[v]] = finite[1:, 0]  # point -> start: the return leg of a closed route
+        M[:, ends[v]] = 0 if not closed[v] else M[:, ends[v]]  # anything -> a free open end
+        M[starts[v], ends[v]] = 0
+        transits.append(routing.RegisterTransitMatrix(M.tolist()))
+        routing.SetArcCostEvaluatorOfVehicle(transits[-1], v)
+    routing.AddDimensionWithVehicleTransits(transits, 0, big, True, "time")
+    routing.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(int(span_weight))
+    if allowed is not None:
+        for p, robots in enumerate(allowed):
+            for v in set(range(n_vehicles)) - set(robots):  # (SetAllowedVehiclesForIndex's Span binding is broken in 9.15)
+                routing.VehicleVar(manager.NodeToIndex(p)).RemoveValue(v)
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.solution_limit = int(solutions)
+    params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        raise PlanningError("the ordering solver found no solution (are all points reachable by an allowed robot?)")
+    orders = []
+    for v in range(n_vehicles):
+        i = routing.Start(v)
+        seq = []
+        while not routing.IsEnd(i):
+            node = manager.IndexToNode(i)
+            if node < n:
+                seq.append(node)
+            i = solution.Value(routing.NextVar(i))
+        orders.append(Order(tuple(seq), 0.0, "ortools"))
+    return [Order(o.sequence, tour_cost(_sub(matrices[v], o.sequence), range(len(o.sequence)), closed[v]), o.method)
+            for v, o in enumerate(orders)]
+
+
+def _sub(T: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
+    """T restricted to the start and the points of ``sequence``, in that order."""
+    keep = [0, *[i + 1 for i in sequence]]
+    return T[np.ix_(keep, keep)]
+
+
+def order_points(T: np.ndarray, closed: bool, solutions: int = 200, time_limit_s: float = 10.0) -> Order:
+    """One robot: exact up to EXACT_MAX points, OR-Tools above."""
+    n = T.shape[0] - 1
+    if n <= EXACT_MAX:
+        return exact_order(T, closed)
+    return ortools_routes([T], [closed], solutions=solutions, time_limit_s=time_limit_s)[0]
+
+
+def refine(T: np.ndarray, order: Order, closed: bool) -> Order:
+    """Re-order one robot's share exactly when it is small enough; otherwise keep it."""
+    if len(order.sequence) == 0 or len(order.sequence) > EXACT_MAX:
+        return order
+    exact = exact_order(_sub(T, order.sequence), closed)
+    if exact.cost_s <= order.cost_s + 1e-9:
+        return Order(tuple(order.sequence[i] for i in exact.sequence), exact.cost_s, f"{order.method}+exact")
+    return order

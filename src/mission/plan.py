@@ -1,0 +1,241 @@
+"""The Plan value and ``plan_mission``: from a site file to one timed patrol per robot.
+
+Pipeline (values in, values out): site -> cost matrices (one multi-target Dijkstra per point on
+each robot's cost grid) -> travel-time matrices -> order (exact / OR-Tools) -> improved-A*
+segments on the planning grid -> smoothing -> TOPP-RA timing. Everything is deterministic: the
+same site file and request give the same Plan, and the same JSON, bit for bit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from importlib import metadata
+
+import numpy as np
+
+from mission.config import RobotConfig, Site, load_site
+from mission.ordering import EXACT_MAX, Order, order_points, ortools_routes, refine, time_matrix
+from planner import ConfigError, PlanningError, plan_path
+from planner.search import PathResult, distance_matrix
+from planner.smooth import SmoothRoute, smooth_path
+from planner.timing import Stop, TimedRoute, time_route
+
+
+def software_version() -> str:
+    try:
+        return metadata.version("substation-patrol")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+@dataclass(frozen=True, eq=False)
+class Segment:
+    """One A* segment between two consecutive stops, and its smoothed route."""
+
+    start_id: str
+    goal_id: str
+    path: PathResult
+    route: SmoothRoute
+
+
+@dataclass(frozen=True, eq=False)
+class RobotPlan:
+    """One robot's patrol: the ordered stops (the return to start last, if any), segments and
+    timing. length_m and duration_s cover the whole patrol, dwell and turns included."""
+
+    robot: RobotConfig
+    order: Order
+    stop_ids: tuple[str, ...]
+    segments: tuple[Segment, ...]
+    timed: TimedRoute
+
+    @property
+    def length_m(self) -> float:
+        return self.timed.length_m
+
+    @property
+    def duration_s(self) -> float:
+        return self.timed.duration_s
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A mission: its id, inputs (site, digests, software version, request) and robot plans."""
+
+    mission_id: str
+    site: Site
+    version: str
+    request: dict
+    robots: tuple[RobotPlan, ...]
+    stages_s: dict  # seconds per pipeline stage (not part of the plan's identity)
+
+    def to_dict(self) -> dict:
+        """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
+        ``stops`` (``id``, ``eta_s``, ``depart_s``), ``length_m``, ``duration_s`` and
+        ``trajectory`` (``t``, ``x``, ``y``, ``yaw``, ``v``, ``a``) are fixed."""
+        return {
+            "mission_id": self.mission_id,
+            "site": self.site.config.site,
+            "version": self.version,
+            "inputs": {"site_file": self.site.path.name, "site_sha256": self.site.digest, "map_sha256": self.site.grid.digest},
+            "request": self.request,
+            "robots": [_robot_dict(rp) for rp in self.robots],
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+
+def _robot_dict(rp: RobotPlan) -> dict:
+    traj = rp.timed.trajectory
+    return {
+        "robot": rp.robot.id,
+        "stops": [
+            {"id": st.id, "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s, "x": st.x, "y": st.y}
+            for st in rp.timed.stops
+        ],
+        "length_m": rp.length_m,
+        "duration_s": rp.duration_s,
+        "order": {"method": rp.order.method, "estimated_s": rp.order.cost_s},
+        "segments": [
+            {
+                "from": seg.start_id,
+                "to": seg.goal_id,
+                "grid_length_m": seg.path.length_m,
+                "length_m": seg.route.length_m,
+                "expanded": seg.path.expanded,
+                "turns_before": seg.route.turns_before,
+                "turns_after": seg.route.turns_after,
+                "rounded": seg.route.rounded,
+                "kept": seg.route.kept,
+                "waypoints": np.round(seg.route.waypoints, 4).tolist(),
+            }
+            for seg in rp.segments
+        ],
+        "trajectory": {k: getattr(traj, k).tolist() for k in ("t", "x", "y", "yaw", "v", "a", "s")},
+    }
+
+
+def _select(site: Site, points, robots) -> tuple[list, list]:
+    cfg = site.config
+    if robots in (None, "all"):
+        robot_cfgs = list(cfg.robots)
+    else:
+        if not isinstance(robots, (list, tuple)) or not robots or not all(isinstance(r, str) for r in robots):
+            raise ConfigError(f"robots must be 'all' or a non-empty list of robot ids, got {robots!r}")
+        robot_cfgs = [site.robot(r) for r in dict.fromkeys(robots)]
+    if points in (None, "all"):
+        point_cfgs = list(cfg.inspection)
+    else:
+        if not isinstance(points, (list, tuple)) or not all(isinstance(p, str) for p in points):
+            raise ConfigError(f"points must be 'all' or a list of inspection point ids, got {points!r}")
+        point_cfgs = [site.point(p) for p in dict.fromkeys(points)]
+    ids = {r.id for r in robot_cfgs}
+    for p in point_cfgs:
+        if not ids & set(site.reach[p.id]):
+            raise PlanningError(f"inspection point {p.id!r} cannot be reached by any of the robots {sorted(ids)}")
+    return robot_cfgs, point_cfgs
+
+
+def _cost_resolution(site: Site, robot: RobotConfig) -> float:
+    pg = site.planning[robot.id]
+    wanted = site.config.planner.cost_resolution or max(pg.resolution, robot.radius)
+    return pg.resolution * max(1, int(math.floor(wanted / pg.resolution + 1e-9)))
+
+
+def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None) -> list[np.ndarray]:
+    """Per robot: seconds from node i to node j (node 0 = its start, 1..n = the points), the
+    shortest path on its cost grid (the planning grid coarsened optimistically, so no connection
+    is lost) driven rest to rest, plus the dwell at j; np.inf where it cannot go."""
+    out = []
+    for robot in robot_cfgs:
+        cost_grid = site.planning[robot.id].coarsen(_cost_resolution(site, robot), blocked_if="all")
+        xy = [(robot.start[0], robot.start[1])] + [(p.pose[0], p.pose[1]) for p in point_cfgs]
+        cells = np.array([cost_grid.world_to_cell(x, y) for x, y in xy])
+        dist = distance_matrix(cost_grid, cells, on_progress=(lambda d, n, r=robot.id: on_progress(r, d, n)) if on_progress else None)
+        dist_m = dist * cost_grid.resolution
+        for i, p in enumerate(point_cfgs, start=1):  # a point this robot cannot reach
+            if robot.id not in site.reach[p.id]:
+                dist_m[i, :] = dist_m[:, i] = np.inf
+                dist_m[i, i] = 0.0
+        dwell = np.array([0.0] + [p.dwell for p in point_cfgs])
+        out.append(time_matrix(dist_m, dwell, robot.vmax, robot.amax, robot.bmax))
+    return out
+
+
+def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices) -> list[Order]:
+    """One Order per robot over the selected points."""
+    pc = site.config.planner
+    if len(robot_cfgs) == 1:
+        return [order_points(matrices[0], robot_cfgs[0].return_to_start, time_limit_s=pc.order_time_limit_s)]
+    allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
+    orders = ortools_routes(
+        matrices, [r.return_to_start for r in robot_cfgs], allowed, time_limit_s=pc.order_time_limit_s, span_weight=1.0
+    )
+    return [refine(T, o, r.return_to_start) for T, o, r in zip(matrices, orders, robot_cfgs)]
+
+
+def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Order) -> RobotPlan:
+    """Chain improved-A* segments through the ordered points, smooth and time them."""
+    pc = site.config.planner
+    pg = site.planning[robot.id]
+    home = f"{robot.id}:start"
+    poses = [(home, robot.start)] + [(point_cfgs[i].id, point_cfgs[i].pose) for i in order.sequence]
+    stops = [Stop(point_cfgs[i].id, point_cfgs[i].dwell, point_cfgs[i].pose[2]) for i in order.sequence]
+    if robot.return_to_start:
+        poses.append((home, robot.start))
+        stops.append(Stop(home, 0.0, robot.start[2]))
+    segments = []
+    for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:]):
+        ca, cb = pg.world_to_cell(a[0], a[1]), pg.world_to_cell(b[0], b[1])
+        try:
+            path = plan_path(pg, ca, cb, algorithm=pc.algorithm, weight_max=pc.weight_max)
+            route = smooth_path(path.cells, pg, site.grid, robot.radius, start_xy=a[:2], goal_xy=b[:2])
+        except PlanningError as exc:
+            raise PlanningError(f"robot {robot.id}, segment {a_id} -> {b_id}: {exc}") from None
+        segments.append(Segment(a_id, b_id, path, route))
+    try:
+        timed = time_route([s.route for s in segments], stops, robot.limits(), start_yaw=robot.start[2], dt=pc.dt)
+    except PlanningError as exc:
+        raise PlanningError(f"robot {robot.id}: {exc}") from None
+    return RobotPlan(robot, order, tuple(s.id for s in stops), tuple(segments), timed)
+
+
+def mission_id_for(site: Site, request: dict, version: str) -> str:
+    h = hashlib.sha256()
+    for part in (site.digest, site.grid.digest, json.dumps(request, sort_keys=True), version):
+        h.update(part.encode("utf-8"))
+    return f"{site.config.site}-{h.hexdigest()[:12]}"
+
+
+def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None) -> Plan:
+    """Plan one patrol on a loaded site. on_progress(robot_id, done, total) reports the cost
+    matrix; clock() (default time.perf_counter) times the stages."""
+    import time
+
+    clock = clock or time.perf_counter
+    t0 = clock()
+    robot_cfgs, point_cfgs = _select(site, points, robots)
+    request = {"points": [p.id for p in point_cfgs], "robots": [r.id for r in robot_cfgs]}
+    t1 = clock()
+    matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress)
+    t2 = clock()
+    orders = choose_orders(site, robot_cfgs, point_cfgs, matrices)
+    t3 = clock()
+    plans = tuple(plan_robot(site, r, point_cfgs, o) for r, o in zip(robot_cfgs, orders))
+    t4 = clock()
+    version = software_version()
+    stages = {"select_s": t1 - t0, "cost_matrix_s": t2 - t1, "order_s": t3 - t2, "segments_s": t4 - t3}
+    return Plan(mission_id_for(site, request, version), site, version, request, plans, stages)
+
+
+def plan_mission(site_path, points="all", robots="all", on_progress: Callable | None = None) -> Plan:
+    """Load and validate ``site_path`` and plan one patrol (**fixed** name)."""
+    return plan_site(load_site(site_path), points, robots, on_progress)
+
+
+__all__ = ["Plan", "RobotPlan", "Segment", "plan_mission", "plan_site", "EXACT_MAX"]
