@@ -79,12 +79,12 @@ def layout(width_m: float, height_m: float, resolution: float) -> tuple[Grid, li
     y.box(w - 22.0, h - 22.0, w - 8.0, h - 10.0)  # switchgear house
     # main transformers (tank + conservator) with firewalls between them
     ty = 0.55 * h
-    n_tr = max(3, int((w - 60.0) // 20.0))
-    for i in range(n_tr):
+    n_tr = int((w - 26.0 - 6.0 - 34.0) // 20.0) + 1  # every 20 m from x = 34 m, 26 m clear of the right fence
+    for i in range(max(n_tr, 1)):
         x0 = 34.0 + 20.0 * i
         y.box(x0, ty, x0 + 6.0, ty + 5.0, "transformer", f"Transformer T{i + 1}")
         y.box(x0 + 1.0, ty + 5.0, x0 + 5.0, ty + 6.0)
-        if i < n_tr - 1:
+        if i < max(n_tr, 1) - 1:
             y.box(x0 + 12.5, ty - 2.0, x0 + 12.8, ty + 8.0)
     # bay rows: breakers (1.2 m), disconnectors (0.4 x 2 m) beside them, gantry posts between rows
     row_ys = np.arange(0.1 * h + 8.0, 0.45 * h + 1e-9, 10.0)

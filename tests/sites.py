@@ -1,0 +1,33 @@
+"""Small generated sites for tests (tools/gen_site.py), written into a temporary folder."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+import gen_site  # noqa: E402
+
+
+def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, **overrides) -> Path:
+    """A generated site; ``overrides`` replace top-level keys of the site YAML."""
+    gen_site.main([str(folder), "--width-m", str(width), "--height-m", str(height), "--points", str(points),
+                   "--robots", str(robots), "--name", "test-site"])
+    path = folder / "site.yaml"
+    if overrides:
+        doc = yaml.safe_load(path.read_text())
+        doc.update(overrides)
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def edit_site(path: Path, edit) -> Path:
+    """Apply ``edit(doc)`` to the site YAML in place."""
+    doc = yaml.safe_load(path.read_text())
+    edit(doc)
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path

@@ -1,0 +1,111 @@
+"""mission.plan and patrol plan, end to end on small generated sites and the demo site."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from mission.cli import main
+from mission.plan import plan_mission
+from tests.checks import check_trajectory
+from tests.sites import edit_site, make_site
+
+
+@pytest.fixture(scope="module")
+def one_robot(tmp_path_factory):
+    return make_site(tmp_path_factory.mktemp("one"), points=8, robots=1)
+
+
+@pytest.fixture(scope="module")
+def two_robots(tmp_path_factory):
+    return make_site(tmp_path_factory.mktemp("two"), points=14, robots=2)
+
+
+def test_one_robot_plan_end_to_end(one_robot):
+    plan = plan_mission(one_robot)
+    (rp,) = plan.robots
+    points = [p.id for p in plan.site.config.inspection]
+    assert rp.order.method == "exact"
+    visited = [s for s in rp.stop_ids if not s.endswith(":start")]
+    assert sorted(visited) == sorted(points) and rp.stop_ids[-1] == "dog-1:start"
+    stops = rp.timed.stops
+    assert all(a.depart_s <= b.eta_s for a, b in zip(stops[:-1], stops[1:]))
+    for st in stops:
+        p = next((p for p in plan.site.config.inspection if p.id == st.id), None)
+        if p is not None:  # the robot stops on the point, faces the equipment and dwells
+            assert (st.x, st.y) == pytest.approx(p.pose[:2]) and st.dwell_s == p.dwell
+            i = int(np.argmin(np.abs(rp.timed.trajectory.t - (st.depart_s - 0.5 * st.dwell_s))))
+            assert rp.timed.trajectory.yaw[i] == pytest.approx(p.pose[2], abs=1e-9)
+    check_trajectory(rp.timed, rp.robot.limits())
+    traj = rp.timed.trajectory
+    assert (traj.x[-1], traj.y[-1]) == pytest.approx(rp.robot.start[:2])
+    assert rp.duration_s == pytest.approx(traj.t[-1]) and rp.length_m == pytest.approx(traj.s[-1])
+    for seg in rp.segments:
+        for leg in seg.route.legs:
+            assert leg.clearance.min() >= rp.robot.radius
+
+
+def test_two_robots_share_the_points(two_robots):
+    plan = plan_mission(two_robots)
+    assert [rp.robot.id for rp in plan.robots] == ["dog-1", "dog-2"]
+    visited = [s for rp in plan.robots for s in rp.stop_ids if not s.endswith(":start")]
+    assert sorted(visited) == sorted(p.id for p in plan.site.config.inspection)
+    assert all(len(rp.stop_ids) > 1 for rp in plan.robots)  # both robots work
+
+
+def test_plan_is_deterministic_bit_for_bit(two_robots):
+    a, b = plan_mission(two_robots), plan_mission(two_robots)
+    assert a.mission_id == b.mission_id and a.to_json() == b.to_json()
+    c = plan_mission(two_robots, points=[p.id for p in a.site.config.inspection[:5]])
+    assert c.mission_id != a.mission_id
+
+
+def test_plan_json_has_the_fixed_fields(one_robot):
+    doc = json.loads(plan_mission(one_robot).to_json())
+    assert set(doc) >= {"mission_id", "robots"}
+    r = doc["robots"][0]
+    assert set(r) >= {"robot", "stops", "length_m", "duration_s", "trajectory"}
+    assert set(r["stops"][0]) >= {"id", "eta_s", "depart_s"}
+    assert set(r["trajectory"]) >= {"t", "x", "y", "yaw", "v", "a"}
+    n = len(r["trajectory"]["t"])
+    assert all(len(r["trajectory"][k]) == n for k in ("x", "y", "yaw", "v", "a"))
+    assert doc["inputs"]["site_sha256"] and doc["inputs"]["map_sha256"] and doc["version"]
+
+
+def test_patrol_plan_writes_outputs_and_reports(one_robot, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["plan", str(one_robot), "--out", str(out), "--json"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    doc = json.loads(stdout)
+    assert json.loads((out / "plan.json").read_text()) == doc
+    for name in ("plan.png", "timeline.png", "speed-dog-1.png"):
+        with Image.open(out / name) as im:
+            assert im.format == "PNG"
+    assert "ETA" in stderr and doc["robots"][0]["stops"][0]["id"] in stderr
+    assert not [p for p in out.iterdir() if p.name.startswith(".plan-")]
+
+
+def test_patrol_plan_bad_input_writes_nothing(one_robot, tmp_path, capsys):
+    bad = one_robot.parent / "bad-site.yaml"  # beside the map it names
+    bad.write_text(one_robot.read_text().replace("vmax: 1.2", "vmax: -1.2", 1))
+    out = tmp_path / "out"
+    code = main(["plan", str(bad), "--out", str(out)])
+    _, stderr = capsys.readouterr()
+    assert code == 2 and "robots[0] (dog-1).vmax" in stderr
+    assert not out.exists() or not any(out.iterdir())
+    code = main(["plan", str(one_robot), "--out", str(out), "--points", "NOPE"])
+    _, stderr = capsys.readouterr()
+    assert code == 2 and "NOPE" in stderr
+
+
+def test_demo_site_plans(demo_map):
+    plan = plan_mission(demo_map.parent / "site.yaml")
+    assert len(plan.robots) == 2
+    total = sum(len(rp.stop_ids) - 1 for rp in plan.robots)
+    assert total == 30
+    for rp in plan.robots:
+        check_trajectory(rp.timed, rp.robot.limits())
