@@ -67,7 +67,7 @@ def test_ortools_is_deterministic_and_covers_every_point():
     T = random_matrix(np.random.default_rng(9), 40)
     a = order_points(T, closed=False)
     b = order_points(T, closed=False)
-    assert a.method == "ortools" and a.sequence == b.sequence and sorted(a.sequence) == list(range(40))
+    assert a.method == "ortools-descent" and a.sequence == b.sequence and sorted(a.sequence) == list(range(40))
 
 
 def test_two_robots_respect_who_may_visit_what():

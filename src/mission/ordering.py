@@ -3,8 +3,11 @@
 Costs are mission time, not distance: the time to drive a shortest path of length d rest to
 rest under (vmax, amax, bmax), plus the dwell at the point driven to. Up to ``EXACT_MAX`` points
 per robot the order is exact (Held-Karp dynamic programming); above that, or to split points
-between robots, OR-Tools routing (path-cheapest-arc, then guided local search) stops after a
-fixed number of solutions, which makes it deterministic; its time limit is only a safety net.
+between robots, OR-Tools routing: a path-cheapest-arc first solution improved by local search.
+The default local search is greedy descent, which stops by itself at a local optimum, so the
+order is the same on every run and machine (audits re-plan and compare). ``search="guided"``
+runs guided local search until the time limit instead: sometimes better, never reproducible.
+On the 200-point benchmark site descent took 0.3 s and matched 120 s of guided search.
 """
 
 from __future__ import annotations
@@ -130,9 +133,10 @@ def ortools_routes(
     matrices: Sequence[np.ndarray],
     closed: Sequence[bool],
     allowed: Sequence[Sequence[int]] | None = None,
-    solutions: int = 200,
+    search: str = "descent",
     time_limit_s: float = 10.0,
     span_weight: float = 1.0,
+    first_solution: str = "PATH_CHEAPEST_ARC",
 ) -> list[Order]:
     """Split n points between V robots and order them, with OR-Tools routing.
 
@@ -140,7 +144,8 @@ def ortools_routes(
     points (the same points for every robot). closed[v]: return to the start. allowed[p]: the
     robots that may visit point p (default all). The objective is the sum of the robots' times
     plus span_weight x the longest one (makespan). Returns one Order per robot (its sequence
-    indexes the points 0..n-1).
+    indexes the points 0..n-1). search: "descent" (deterministic; time_limit_s is only a safety
+    net) or "guided" (guided local search for time_limit_s).
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -177,9 +182,11 @@ def ortools_routes(
             for v in set(range(n_vehicles)) - set(robots):  # (SetAllowedVehiclesForIndex's Span binding is broken in 9.15)
                 routing.VehicleVar(manager.NodeToIndex(p)).RemoveValue(v)
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    params.solution_limit = int(solutions)
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
+    if search not in ("descent", "guided"):
+        raise PlanningError(f"order search must be 'descent' or 'guided', got {search!r}")
+    meta = "GREEDY_DESCENT" if search == "descent" else "GUIDED_LOCAL_SEARCH"
+    params.local_search_metaheuristic = getattr(routing_enums_pb2.LocalSearchMetaheuristic, meta)
     params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
     solution = routing.SolveWithParameters(params)
     if solution is None:
@@ -193,7 +200,7 @@ def ortools_routes(
             if node < n:
                 seq.append(node)
             i = solution.Value(routing.NextVar(i))
-        orders.append(Order(tuple(seq), 0.0, "ortools"))
+        orders.append(Order(tuple(seq), 0.0, f"ortools-{search}"))
     return [Order(o.sequence, tour_cost(_sub(matrices[v], o.sequence), range(len(o.sequence)), closed[v]), o.method)
             for v, o in enumerate(orders)]
 
@@ -204,12 +211,12 @@ def _sub(T: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
     return T[np.ix_(keep, keep)]
 
 
-def order_points(T: np.ndarray, closed: bool, solutions: int = 200, time_limit_s: float = 10.0) -> Order:
+def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Order:
     """One robot: exact up to EXACT_MAX points, OR-Tools above."""
     n = T.shape[0] - 1
     if n <= EXACT_MAX:
         return exact_order(T, closed)
-    return ortools_routes([T], [closed], solutions=solutions, time_limit_s=time_limit_s)[0]
+    return ortools_routes([T], [closed], search=search, time_limit_s=time_limit_s)[0]
 
 
 def refine(T: np.ndarray, order: Order, closed: bool) -> Order:

@@ -171,10 +171,11 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices) -> list[Order]:
     """One Order per robot over the selected points."""
     pc = site.config.planner
     if len(robot_cfgs) == 1:
-        return [order_points(matrices[0], robot_cfgs[0].return_to_start, time_limit_s=pc.order_time_limit_s)]
+        return [order_points(matrices[0], robot_cfgs[0].return_to_start, search=pc.order_search, time_limit_s=pc.order_time_limit_s)]
     allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
     orders = ortools_routes(
-        matrices, [r.return_to_start for r in robot_cfgs], allowed, time_limit_s=pc.order_time_limit_s, span_weight=1.0
+        matrices, [r.return_to_start for r in robot_cfgs], allowed, search=pc.order_search,
+        time_limit_s=pc.order_time_limit_s, span_weight=1.0,
     )
     return [refine(T, o, r.return_to_start) for T, o, r in zip(matrices, orders, robot_cfgs)]
 

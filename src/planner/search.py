@@ -17,7 +17,9 @@ The search mutates nothing it is given and has no per-node Python objects.
 from __future__ import annotations
 
 import math
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -145,22 +147,25 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     s = _check_cell(grid, start, "start")
     t = _check_cell(grid, goal, "goal")
     cols_p = grid.cols + 2
-    free = _padded_free(grid)
     s_idx = (s[1] + 1) * cols_p + (s[0] + 1)
     t_idx = (t[1] + 1) * cols_p + (t[0] + 1)
-    t0 = time.perf_counter()
-    path_idx, expanded, state = _astar(
-        free,
-        np.int64(cols_p),
-        np.int64(s_idx),
-        np.int64(t_idx),
-        np.int64(HEURISTICS.index(opts.heuristic)),
-        np.float64(opts.weight_max),
-        opts.corner_cutting,
-        opts.tie_break == "h",
-        opts.reopen,
-    )
-    seconds = time.perf_counter() - t0
+    with _workspace(grid) as (g, cell, came):
+        t0 = time.perf_counter()
+        path_idx, expanded, state = _astar(
+            np.int64(cols_p),
+            np.int64(s_idx),
+            np.int64(t_idx),
+            np.int64(HEURISTICS.index(opts.heuristic)),
+            np.float64(opts.weight_max),
+            opts.corner_cutting,
+            opts.tie_break == "h",
+            opts.reopen,
+            g,
+            cell,
+            came,
+            record,
+        )
+        seconds = time.perf_counter() - t0
     if len(path_idx) == 0:
         raise PlanningError(
             f"no path from start {tuple(s)} to goal {tuple(t)} on {grid.source}: they are not connected "
@@ -197,6 +202,33 @@ def _check_cell(grid: Grid, cell, name: str) -> tuple[int, int]:
 
 
 _PADDED_CACHE: dict[int, tuple[Grid, np.ndarray]] = {}
+_WORKSPACES: dict[int, tuple[Grid, list]] = {}
+_WORKSPACE_LOCK = threading.Lock()
+
+
+@contextmanager
+def _workspace(grid: Grid):
+    """Per-cell arrays (g, cell, came) for one search on ``grid``: taken from a pool kept per
+    grid (so a search costs what it touches, not the map's size) or made anew when every
+    pooled one is in use by another thread."""
+    key = id(grid)
+    with _WORKSPACE_LOCK:
+        entry = _WORKSPACES.get(key)
+        pool = entry[1] if entry is not None and entry[0] is grid else None
+        ws = pool.pop() if pool else None
+    if ws is None:
+        n = (grid.rows + 2) * (grid.cols + 2)
+        ws = (np.full(n, np.inf), _padded_free(grid).copy(), np.zeros(n, dtype=np.int8))
+    try:
+        yield ws
+    finally:
+        with _WORKSPACE_LOCK:
+            entry = _WORKSPACES.get(key)
+            if entry is None or entry[0] is not grid:
+                if len(_WORKSPACES) >= 4:
+                    _WORKSPACES.pop(next(iter(_WORKSPACES)))
+                entry = _WORKSPACES[key] = (grid, [])
+            entry[1].append(ws)
 
 
 def _padded_free(grid: Grid) -> np.ndarray:
@@ -282,19 +314,22 @@ def _sift_down(heap, size):
 
 
 @njit(cache=True)
-def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen):
-    """A* over a padded flat grid (free: 1 = free, 0 = blocked, border blocked).
+def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen, g, cell, came, record):
+    """A* over a padded flat grid.
 
-    Returns (path as flat indices start..goal, or empty; expanded; cell) where cell is
-    0 blocked, 1 untouched, 2 generated, 3 expanded. The heap holds records (f key, tie key,
+    Workspace (one per grid, reused): ``cell`` is the padded grid (0 blocked, 1 free; the
+    border blocked) and ``g`` all inf on entry; the search marks cells 2 generated and
+    3 expanded, and restores both arrays before it returns, touching only the cells it
+    generated. ``came`` needs no restoring (only the found path is read back).
+    Returns (path as flat indices start..goal, or empty; expanded; the cell codes of the
+    whole grid if ``record``, else an empty array). The heap holds records (f key, tie key,
     node); the node's g lives in ``g`` only, so an entry is stale exactly when its node has
     been expanded since the entry's push (any improvement of g re-marks the node as open).
     """
-    n = free.size
-    cell = free.copy()
-    g = np.full(n, np.inf)
-    came = np.zeros(n, dtype=np.int8)
     off = _DX + _DY * cols_p
+    touched = np.empty(4096, dtype=np.int64)
+    touched[0] = start
+    ntouched = 1
 
     gx = goal % cols_p
     gy = goal // cols_p
@@ -364,6 +399,13 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
             ng = gnode + _STEP[d]
             if ng >= g[nb] - _EPS:
                 continue
+            if cnb == 1:  # first time generated: remember it for the reset
+                if ntouched == len(touched):
+                    more = np.empty(2 * ntouched, dtype=np.int64)
+                    more[:ntouched] = touched
+                    touched = more
+                touched[ntouched] = nb
+                ntouched += 1
             g[nb] = ng
             came[nb] = d
             cell[nb] = 2
@@ -403,20 +445,26 @@ def _astar(free, cols_p, start, goal, heuristic, weight_max, corner_cutting, tie
             _sift_up(heap, size, lk1, lk2, ln)
             size += 1
 
-    if not found:
-        return np.empty(0, dtype=np.int64), expanded, cell
-    length = 1
-    node = goal
-    while node != start:
-        node -= off[came[node]]
-        length += 1
-    path = np.empty(length, dtype=np.int64)
-    node = goal
-    for j in range(length - 1, -1, -1):
-        path[j] = node
-        if j > 0:
+    snapshot = cell.copy() if record else np.empty(0, dtype=np.uint8)
+    if found:
+        length = 1
+        node = goal
+        while node != start:
             node -= off[came[node]]
-    return path, expanded, cell
+            length += 1
+        path = np.empty(length, dtype=np.int64)
+        node = goal
+        for j in range(length - 1, -1, -1):
+            path[j] = node
+            if j > 0:
+                node -= off[came[node]]
+    else:
+        path = np.empty(0, dtype=np.int64)
+    for k in range(ntouched):  # restore the workspace
+        i = touched[k]
+        g[i] = np.inf
+        cell[i] = 1
+    return path, expanded, snapshot
 
 
 # --- distances between many cells: one multi-target Dijkstra per source ---------------------------

@@ -1,0 +1,83 @@
+#!/usr/bin/env python3
+"""Mission planning at scale: a generated 300 m x 200 m site at 5 cm with 200 inspection points
+and one robot, planned whole (validation, cost matrix, order, segments + smoothing + timing).
+
+Reports each stage's time and share, the process's peak memory, and the order's quality: its
+estimated mission time against the best of several long OR-Tools runs (different first
+solutions, many more solutions), since the exact optimum of 200 points is not known.
+
+    python tools/bench_plan.py [--width-m 300] [--height-m 200] [--resolution 0.05] [--points 200]
+        [--long-runs 3] [--long-seconds 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "tools"))
+
+import gen_site  # noqa: E402
+from mission.config import load_site  # noqa: E402
+from mission.ordering import ortools_routes  # noqa: E402
+from mission.plan import plan_site, travel_matrices  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width-m", type=float, default=300.0)
+    ap.add_argument("--height-m", type=float, default=200.0)
+    ap.add_argument("--resolution", type=float, default=0.05)
+    ap.add_argument("--points", type=int, default=200)
+    ap.add_argument("--long-runs", type=int, default=3)
+    ap.add_argument("--long-seconds", type=float, default=60.0)
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        gen_site.main([tmp, "--width-m", str(args.width_m), "--height-m", str(args.height_m), "--resolution", str(args.resolution),
+                       "--points", str(args.points), "--robots", "1", "--name", "bench"])
+        # warm the JIT caches on a tiny site so compile time is not counted
+        with tempfile.TemporaryDirectory() as warm:
+            gen_site.main([warm, "--width-m", "60", "--height-m", "40", "--points", "3", "--robots", "1"])
+            plan_site(load_site(Path(warm) / "site.yaml"))
+        t0 = time.perf_counter()
+        site = load_site(Path(tmp) / "site.yaml")
+        t1 = time.perf_counter()
+        plan = plan_site(site)
+        t2 = time.perf_counter()
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        rp = plan.robots[0]
+        stages = {"validation (map, inflation, site checks)": t1 - t0, **{k: v for k, v in plan.stages_s.items()}}
+        total = t2 - t0
+        print(f"# bench_plan — {time.strftime('%Y-%m-%d')}\n")
+        print(f"site {args.width_m:.0f} m x {args.height_m:.0f} m at {args.resolution} m ({site.grid.cols} x {site.grid.rows} cells), "
+              f"{len(site.config.inspection)} points, 1 robot\n")
+        print("| stage | seconds | share |")
+        print("|---|---|---|")
+        for name, sec in stages.items():
+            print(f"| {name} | {sec:.2f} | {sec / total * 100:.0f}% |")
+        print(f"| **total** | **{total:.2f}** | |\n")
+        print(f"peak RSS {peak_mb:.0f} MB; patrol {rp.length_m:.0f} m, {rp.duration_s / 60:.1f} min, order by {rp.order.method}, "
+              f"estimated {rp.order.cost_s:.1f} s\n")
+        # order quality against long runs on the same travel-time matrix
+        (T,) = travel_matrices(site, [rp.robot], list(site.config.inspection))
+        best = None
+        print("| long run | first solution | seconds | estimated s | ours vs it |")
+        print("|---|---|---|---|---|")
+        for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "CHRISTOFIDES", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
+            t = time.perf_counter()
+            (o,) = ortools_routes([T], [rp.robot.return_to_start], search="guided", time_limit_s=args.long_seconds, first_solution=first)
+            dt = time.perf_counter() - t
+            best = o.cost_s if best is None else min(best, o.cost_s)
+            print(f"| {k + 1} | {first} | {dt:.0f} | {o.cost_s:.1f} | {(rp.order.cost_s / o.cost_s - 1) * 100:+.2f}% |")
+        print(f"\nours {rp.order.cost_s:.1f} s vs best of long runs {best:.1f} s: gap {(rp.order.cost_s / best - 1) * 100:+.2f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
