@@ -258,20 +258,25 @@ def _components(grid: Grid) -> np.ndarray:
     return labels
 
 
+def _check_pose(where: str, grid: Grid, x: float, y: float, radius: float, whose: str) -> None:
+    """A pose must lie inside the map, outside obstacles, and ``radius`` from them."""
+    col, row = grid.world_to_cell(x, y)
+    if not grid.in_bounds(col, row):
+        raise ConfigError(f"{where}: ({x}, {y}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
+    if grid.occ[row, col]:
+        raise ConfigError(f"{where}: ({x}, {y}) is inside an obstacle")
+    clear = grid.clearance_m[row, col]
+    if clear < radius:
+        raise ConfigError(f"{where}: ({x}, {y}) is {clear:.2f} m from an obstacle, less than {whose} {radius} m")
+
+
 def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> dict:
     """Check every start and point against the map; returns point id -> robots that reach it."""
     comps = {rid: _components(g) for rid, g in planning.items()}
-    clearance = grid.clearance_m
     reach = {}
     for i, r in enumerate(cfg.robots):
         where = f"{path}: robots[{i}] ({r.id}).start"
-        col, row = grid.world_to_cell(r.start[0], r.start[1])
-        if not grid.in_bounds(col, row):
-            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
-        if grid.occ[row, col]:
-            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is inside an obstacle")
-        if clearance[row, col] < r.radius:
-            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is {clearance[row, col]:.2f} m from an obstacle, less than the radius {r.radius} m")
+        _check_pose(where, grid, r.start[0], r.start[1], r.radius, "the radius")
         pg = planning[r.id]
         pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
         if pg.occ[pr_, pc]:
@@ -281,16 +286,7 @@ def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> 
     out = {}
     for i, p in enumerate(cfg.inspection):
         where = f"{path}: inspection[{i}] ({p.id}).pose"
-        col, row = grid.world_to_cell(p.pose[0], p.pose[1])
-        if not grid.in_bounds(col, row):
-            raise ConfigError(f"{where}: ({p.pose[0]}, {p.pose[1]}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
-        if grid.occ[row, col]:
-            raise ConfigError(f"{where}: ({p.pose[0]}, {p.pose[1]}) is inside an obstacle")
-        if clearance[row, col] < min_radius:
-            raise ConfigError(
-                f"{where}: ({p.pose[0]}, {p.pose[1]}) is {clearance[row, col]:.2f} m from an obstacle, "
-                f"less than the radius of every robot (smallest {min_radius} m)"
-            )
+        _check_pose(where, grid, p.pose[0], p.pose[1], min_radius, "the radius of every robot, the smallest being")
         reachable = []
         for r in cfg.robots:
             pg = planning[r.id]

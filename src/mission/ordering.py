@@ -175,8 +175,9 @@ def ortools_routes(
         M[starts[v], ends[v]] = 0
         transits.append(routing.RegisterTransitMatrix(M.tolist()))
         routing.SetArcCostEvaluatorOfVehicle(transits[-1], v)
-    routing.AddDimensionWithVehicleTransits(transits, 0, big, True, "time")
-    routing.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(int(span_weight))
+    if n_vehicles > 1:  # the makespan term; one robot needs no dimension (it slows the search 40x)
+        routing.AddDimensionWithVehicleTransits(transits, 0, big, True, "time")
+        routing.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(int(span_weight))
     if allowed is not None:
         for p, robots in enumerate(allowed):
             for v in set(range(n_vehicles)) - set(robots):  # (SetAllowedVehiclesForIndex's Span binding is broken in 9.15)

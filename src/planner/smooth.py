@@ -99,6 +99,16 @@ class SmoothRoute:
 
 # --- exact traversal of a segment over the map cells ---------------------------------------------
 @njit(cache=True)
+def _axis_steps(cell, start, delta):
+    """Along one axis of a traversal: the segment parameter t of the first cell boundary
+    crossed, and the increment of t between boundaries (inf if the segment does not move)."""
+    if delta == 0.0:
+        return 1e300, 1e300
+    boundary = cell + 1.0 if delta > 0 else float(cell)
+    return (boundary - start) / delta, abs(1.0 / delta)
+
+
+@njit(cache=True)
 def _segment_free(free, u0, v0, u1, v1):
     """True if every cell the segment (u0, v0)-(u1, v1) passes through is free.
 
@@ -117,21 +127,8 @@ def _segment_free(free, u0, v0, u1, v1):
     dv = v1 - v0
     step_c = 1 if du > 0 else -1
     step_r = 1 if dv > 0 else -1
-    inf = 1e300
-    if du != 0.0:
-        next_u = c + 1.0 if du > 0 else float(c)
-        t_max_u = (next_u - u0) / du
-        t_delta_u = abs(1.0 / du)
-    else:
-        t_max_u = inf
-        t_delta_u = inf
-    if dv != 0.0:
-        next_v = r + 1.0 if dv > 0 else float(r)
-        t_max_v = (next_v - v0) / dv
-        t_delta_v = abs(1.0 / dv)
-    else:
-        t_max_v = inf
-        t_delta_v = inf
+    t_max_u, t_delta_u = _axis_steps(c, u0, du)
+    t_max_v, t_delta_v = _axis_steps(r, v0, dv)
     n = abs(c_end - c) + abs(r_end - r) + 2
     for _ in range(n):
         if (c == c_end and r == r_end) or (t_max_u > 1.0 and t_max_v > 1.0):
