@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         best = None
         print("| long run | first solution | seconds | estimated s | ours vs it |")
         print("|---|---|---|---|---|")
-        for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "CHRISTOFIDES", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
+        for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
             t = time.perf_counter()
             (o,) = ortools_routes([T], [rp.robot.return_to_start], search="guided", time_limit_s=args.long_seconds, first_solution=first)
             dt = time.perf_counter() - t
