@@ -1,0 +1,246 @@
+"""A simulated robot: it follows its order's trajectory and reports VDA 5050 state.
+
+``RobotSim`` is the robot without I/O: give it orders and trajectory messages and a time, ask
+it for its state. ``RobotNode`` puts it on Zenoh: late-joiner subscriptions to its order and
+trajectory, a liveliness token, ``connection`` ONLINE/OFFLINE, and ``state`` at a steady rate.
+Time runs ``speed`` times faster than the injected clock.
+
+Order handling: a new orderId is taken when the robot is idle; the same orderId with a higher
+orderUpdateId is an update and must start at the robot's last node (nodeId and sequenceId),
+where the robot then continues; a lower orderUpdateId is stale and refused, an equal one is a
+duplicate and ignored. Refusals are reported in the state's ``errors``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from transport.messages import (
+    ActionState,
+    AgvPosition,
+    BatteryState,
+    Connection,
+    EdgeState,
+    Error,
+    ErrorReference,
+    NodeState,
+    Order,
+    State,
+    TrajectoryMessage,
+    Velocity,
+    decode,
+    encode,
+    timestamp,
+)
+from transport.zenoh import alive_key, cached_publisher, late_joiner_subscriber, reliable_publisher, robot_key
+from transport.errors import TransportError
+
+MAX_ERRORS = 8
+
+
+class RobotSim:
+    """The robot's state machine (no I/O)."""
+
+    def __init__(self, serial: str, manufacturer: str, start_xy_theta, map_id: str, speed: float = 1.0):
+        self.serial, self.manufacturer, self.map_id, self.speed = serial, manufacturer, map_id, float(speed)
+        self.pose = tuple(float(v) for v in start_xy_theta)
+        self.order: Order | None = None
+        self.trajectory: TrajectoryMessage | None = None
+        self.pending: TrajectoryMessage | None = None
+        self.t_start: float | None = None  # clock time at which the trajectory's t = 0
+        self.errors: list[Error] = []
+        self.header_id = 0
+        self.last_node = ("", 0)
+
+    # --- inputs -----------------------------------------------------------------------------
+    def _refuse(self, kind: str, order: Order, why: str) -> None:
+        refs = (ErrorReference(referenceKey="orderId", referenceValue=order.orderId),
+                ErrorReference(referenceKey="orderUpdateId", referenceValue=str(order.orderUpdateId)))
+        self.errors = (self.errors + [Error(errorType=kind, errorReferences=refs, errorDescription=why, errorLevel="WARNING")])[-MAX_ERRORS:]
+
+    def finished(self, now: float) -> bool:
+        if self.trajectory is None or self.t_start is None:
+            return True
+        return self._tau(now) >= self.trajectory.stops[-1].depart_s
+
+    def accept_order(self, order: Order, now: float) -> bool:
+        """Take or refuse an order (see the module docstring). Returns True if taken."""
+        if order.serialNumber != self.serial:
+            return False
+        cur = self.order
+        if cur is None or order.orderId != cur.orderId:
+            if not self.finished(now):
+                self._refuse("orderError", order, f"busy with order {cur.orderId}: a new order is taken when the current one is done")
+                return False
+        elif order.orderUpdateId < cur.orderUpdateId:
+            self._refuse("orderUpdateError", order, f"stale update {order.orderUpdateId}: already at {cur.orderUpdateId}")
+            return False
+        elif order.orderUpdateId == cur.orderUpdateId:
+            return False  # a duplicate
+        else:
+            self._advance(now)
+            first = order.nodes[0] if order.nodes else None
+            if first is None or (first.nodeId, first.sequenceId) != self.last_node:
+                got = (first.nodeId, first.sequenceId) if first else None
+                self._refuse("orderUpdateError", order, f"update must start at the last node {self.last_node}, starts at {got}")
+                return False
+        if not order.nodes or len(order.edges) != len(order.nodes) - 1:
+            self._refuse("validationError", order, "an order needs its nodes and one edge between consecutive nodes")
+            return False
+        if cur is None or order.orderId != cur.orderId:  # a new order: idle until its trajectory comes
+            self.trajectory, self.t_start = None, None
+        self.order = order
+        if self.pending is not None and (self.pending.orderId, self.pending.orderUpdateId) == (order.orderId, order.orderUpdateId):
+            self._begin(self.pending, now)
+        return True
+
+    def accept_trajectory(self, msg: TrajectoryMessage, now: float) -> None:
+        if msg.serialNumber != self.serial:
+            return
+        if self.order is not None and (msg.orderId, msg.orderUpdateId) == (self.order.orderId, self.order.orderUpdateId):
+            if self.trajectory is None or (msg.orderId, msg.orderUpdateId) != (self.trajectory.orderId, self.trajectory.orderUpdateId):
+                self._begin(msg, now)
+        else:
+            self.pending = msg
+
+    def _begin(self, msg: TrajectoryMessage, now: float) -> None:
+        self.trajectory, self.pending, self.t_start = msg, None, now
+        self.last_node = (msg.stops[0].nodeId, msg.stops[0].sequenceId)
+
+    # --- outputs ----------------------------------------------------------------------------
+    def _tau(self, now: float) -> float:
+        return (now - self.t_start) * self.speed
+
+    def _advance(self, now: float) -> None:
+        if self.trajectory is None or self.t_start is None:
+            return
+        tau = self._tau(now)
+        reached = [s for s in self.trajectory.stops if s.eta_s <= tau]
+        if reached:
+            self.last_node = (reached[-1].nodeId, reached[-1].sequenceId)
+
+    def state(self, now: float, stamp: str) -> State:
+        self._advance(now)
+        self.header_id += 1
+        base = {"headerId": self.header_id, "timestamp": stamp, "manufacturer": self.manufacturer, "serialNumber": self.serial}
+        battery = BatteryState(batteryCharge=100.0, charging=False)
+        if self.order is None or self.trajectory is None:
+            x, y, th = self.pose
+            return State(**base, orderId=self.order.orderId if self.order else "", orderUpdateId=self.order.orderUpdateId if self.order else 0,
+                         lastNodeId=self.last_node[0], lastNodeSequenceId=self.last_node[1], nodeStates=(), edgeStates=(),
+                         agvPosition=AgvPosition(x=x, y=y, theta=th, mapId=self.map_id, positionInitialized=True),
+                         velocity=Velocity(vx=0.0, vy=0.0, omega=0.0), driving=False, actionStates=(), batteryState=battery,
+                         errors=tuple(self.errors))
+        tr = self.trajectory
+        tau = min(max(self._tau(now), 0.0), tr.t[-1])
+        t = np.asarray(tr.t)
+        x, y = float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y))
+        yaw = float(tr.yaw[min(int(np.searchsorted(t, tau)), len(t) - 1)])
+        v = float(np.interp(tau, t, tr.v))
+        self.pose = (x, y, yaw)
+        seq = self.last_node[1]
+        done = tau >= tr.stops[-1].depart_s
+        node_states = () if done else tuple(
+            NodeState(nodeId=n.nodeId, sequenceId=n.sequenceId, released=n.released, nodePosition=n.nodePosition)
+            for n in self.order.nodes if n.sequenceId > seq)
+        edge_states = () if done else tuple(
+            EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released) for e in self.order.edges if e.sequenceId > seq)
+        when = {s.sequenceId: s for s in tr.stops}
+        actions = []
+        for n in self.order.nodes:
+            st = when.get(n.sequenceId)
+            for a in n.actions:
+                if st is None or tau < st.eta_s:
+                    status = "WAITING"
+                elif tau < st.depart_s:
+                    status = "RUNNING"
+                else:
+                    status = "FINISHED"
+                actions.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status))
+        return State(**base, orderId=self.order.orderId, orderUpdateId=self.order.orderUpdateId, lastNodeId=self.last_node[0],
+                     lastNodeSequenceId=seq, nodeStates=node_states, edgeStates=edge_states,
+                     agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=self.map_id, positionInitialized=True),
+                     velocity=Velocity(vx=v, vy=0.0, omega=0.0), driving=bool(v > 1e-6 and not done), actionStates=tuple(actions),
+                     batteryState=battery, errors=tuple(self.errors))
+
+
+class RobotNode:
+    """A RobotSim on a Zenoh session. ``close()`` publishes OFFLINE and undeclares everything."""
+
+    def __init__(self, session, sim: RobotSim, rate_hz: float = 10.0, clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None):
+        self.session, self.sim, self.rate_hz, self.clock, self.wall, self.log = session, sim, rate_hz, clock, wall, log
+        m, s = sim.manufacturer, sim.serial
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.token = session.liveliness().declare_token(alive_key(m, s))
+        self.connection = cached_publisher(session, robot_key(m, s, "connection"))
+        self.state_pub = reliable_publisher(session, robot_key(m, s, "state"))
+        self._connection("ONLINE")
+        self.subs = [
+            late_joiner_subscriber(session, robot_key(m, s, "order"), self._on_order),
+            late_joiner_subscriber(session, robot_key(m, s, "trajectory"), self._on_trajectory),
+        ]
+        self.bad_messages = 0
+        self.thread = threading.Thread(target=self._run, name=f"robot-{s}", daemon=True)
+        self.thread.start()
+
+    def _connection(self, state: str) -> None:
+        sim = self.sim
+        sim.header_id += 1
+        msg = Connection(headerId=sim.header_id, timestamp=timestamp(self.wall()), manufacturer=sim.manufacturer, serialNumber=sim.serial,
+                         connectionState=state)
+        self.connection.put(encode(msg))
+
+    def _on_order(self, sample) -> None:
+        try:
+            order = decode(Order, sample.payload.to_bytes())
+        except TransportError as exc:
+            self.bad_messages += 1
+            self.log(f"{self.sim.serial}: refused a malformed order: {exc}")
+            return
+        with self._lock:
+            taken = self.sim.accept_order(order, self.clock())
+        self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} {'taken' if taken else 'not taken'}")
+
+    def _on_trajectory(self, sample) -> None:
+        try:
+            msg = decode(TrajectoryMessage, sample.payload.to_bytes())
+        except TransportError as exc:
+            self.bad_messages += 1
+            self.log(f"{self.sim.serial}: refused a malformed trajectory: {exc}")
+            return
+        with self._lock:
+            self.sim.accept_trajectory(msg, self.clock())
+
+    def publish_state(self) -> State:
+        with self._lock:
+            st = self.sim.state(self.clock(), timestamp(self.wall()))
+        self.state_pub.put(encode(st))
+        return st
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = self.clock()
+        while not self._stop.is_set():
+            try:
+                self.publish_state()
+            except Exception as exc:  # keep reporting: a robot must not die of one bad cycle
+                self.log(f"{self.sim.serial}: state cycle failed: {exc}")
+            next_t += period
+            self._stop.wait(max(0.0, next_t - self.clock()))
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+        try:
+            self._connection("OFFLINE")
+            for s in self.subs:
+                s.undeclare()
+            self.token.undeclare()
+        except Exception:
+            pass

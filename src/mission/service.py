@@ -1,0 +1,207 @@
+"""The mission service: plans on request, publishes orders, follows the robots.
+
+Over one Zenoh session it answers the queryable ``patrol/{site}/missions`` with a JSON request
+``{"points": "all" | [ids], "robots": "all" | [ids]}`` (both optional): it plans (``plan_site``),
+publishes each robot's order and trajectory (cached for late joiners) and replies with the
+mission summary; a bad or impossible request gets ``reply_err`` with ``{"error": "..."}`` and
+the service goes on serving. It subscribes to every robot's state (VDA 5050, validated) and
+watches the robots' liveliness, logging progress, robots coming and going, and each robot's end.
+Queries are served one at a time by a worker thread, so planning never blocks Zenoh's threads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from mission.config import Site
+from mission.orders import build_order
+from mission.plan import Plan, plan_site
+from planner import ConfigError, PlanningError
+from transport.errors import TransportError
+from transport.messages import State, decode, decode_json, encode, timestamp
+from transport.zenoh import PREFIX, alive_pattern, cached_publisher, missions_key, robot_key
+
+log = logging.getLogger("patrol.service")
+
+REQUEST_KEYS = {"points", "robots"}
+
+
+@dataclass
+class RobotProgress:
+    """What the service knows of one robot in the current mission."""
+
+    order_id: str = ""
+    stops: tuple[str, ...] = ()
+    reached: list[str] = field(default_factory=list)
+    finished: bool = False
+    last_state: State | None = None
+    alive: bool = False
+
+
+def parse_request(payload: bytes) -> dict:
+    """The request's points and robots ('all' or lists of ids). TransportError / ConfigError
+    name what is wrong."""
+    if not payload.strip():
+        return {"points": "all", "robots": "all"}
+    data = decode_json(payload, "mission request")
+    if not isinstance(data, dict):
+        raise ConfigError("mission request: must be a JSON object like {\"points\": \"all\", \"robots\": [\"dog-1\"]}")
+    extra = set(data) - REQUEST_KEYS
+    if extra:
+        raise ConfigError(f"mission request: unknown key(s) {sorted(extra)}; allowed: {sorted(REQUEST_KEYS)}")
+    out = {}
+    for key in ("points", "robots"):
+        value = data.get(key, "all")
+        if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):
+            raise ConfigError(f"mission request: {key} must be \"all\" or a list of ids, got {json.dumps(value)[:80]}")
+        out[key] = value
+    return out
+
+
+class MissionService:
+    """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
+
+    def __init__(self, site: Site, session, clock: Callable[[], float] = time.time):
+        self.site, self.session, self.clock = site, session, clock
+        self.header_id = 0
+        self.lock = threading.Condition()
+        self.progress: dict[str, RobotProgress] = {r.id: RobotProgress() for r in site.config.robots}
+        self.plans: dict[str, Plan] = {}
+        self.counts = {"requests": 0, "errors": 0, "states": 0, "bad_states": 0}
+        self.publishers = {}
+        for r in site.config.robots:
+            self.publishers[r.id] = (
+                cached_publisher(session, robot_key(r.manufacturer, r.id, "order")),
+                cached_publisher(session, robot_key(r.manufacturer, r.id, "trajectory")),
+            )
+        self.state_sub = session.declare_subscriber(f"{PREFIX}/*/*/state", self._on_state)
+        self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
+        self.queryable = session.declare_queryable(missions_key(site.config.site))
+        self._closed = threading.Event()
+        self.worker = threading.Thread(target=self._serve, name="missions", daemon=True)
+        self.worker.start()
+        log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
+
+    # --- requests ---------------------------------------------------------------------------
+    def handle(self, payload: bytes) -> dict:
+        """Plan and dispatch one request; returns the reply document."""
+        req = parse_request(payload)
+        plan = plan_site(self.site, points=req["points"], robots=req["robots"])
+        self.dispatch(plan)
+        return {
+            "mission_id": plan.mission_id,
+            "robots": [
+                {"robot": rp.robot.id, "order_id": plan.mission_id, "stops": list(rp.stop_ids), "length_m": rp.length_m,
+                 "duration_s": rp.duration_s}
+                for rp in plan.robots
+            ],
+        }
+
+    def dispatch(self, plan: Plan) -> None:
+        """Publish each robot's trajectory, then its order (update 0)."""
+        with self.lock:
+            self.plans[plan.mission_id] = plan
+            for rp in plan.robots:
+                self.progress[rp.robot.id] = RobotProgress(order_id=plan.mission_id, stops=rp.stop_ids,
+                                                           alive=self.progress[rp.robot.id].alive)
+        for rp in plan.robots:
+            self.header_id += 1
+            order, traj = build_order(rp, plan.mission_id, 0, self.header_id, timestamp(self.clock()), self.site.config.site)
+            order_pub, traj_pub = self.publishers[rp.robot.id]
+            traj_pub.put(encode(traj))
+            order_pub.put(encode(order))
+            log.info("dispatched %s to %s: %d stops, %.0f m, %.0f s", plan.mission_id, rp.robot.id, len(rp.stop_ids), rp.length_m, rp.duration_s)
+
+    def _serve(self) -> None:
+        while not self._closed.is_set():
+            try:
+                query = self.queryable.recv()
+            except Exception:
+                return  # the queryable was undeclared
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self.counts["requests"] += 1
+            try:
+                reply = self.handle(payload)
+                query.reply(query.key_expr, json.dumps(reply))
+            except (ConfigError, PlanningError, TransportError) as exc:
+                self.counts["errors"] += 1
+                log.warning("request refused: %s", exc)
+                query.reply_err(json.dumps({"error": str(exc)}))
+            except Exception as exc:  # a bug must not stop the service
+                self.counts["errors"] += 1
+                log.exception("request failed")
+                query.reply_err(json.dumps({"error": f"internal error: {exc}"}))
+            finally:
+                query.drop()
+
+    # --- robots -----------------------------------------------------------------------------
+    def _on_state(self, sample) -> None:
+        try:
+            st = decode(State, sample.payload.to_bytes())
+        except TransportError as exc:
+            self.counts["bad_states"] += 1
+            log.warning("bad state on %s: %s", sample.key_expr, exc)
+            return
+        self.counts["states"] += 1
+        with self.lock:
+            prog = self.progress.get(st.serialNumber)
+            if prog is None:
+                return
+            prev = prog.last_state
+            if prev is not None and st.headerId <= prev.headerId and st.timestamp <= prev.timestamp:
+                return  # a repeated or out-of-order state
+            prog.last_state = st
+            if st.orderId != prog.order_id or not prog.order_id:
+                return
+            if st.lastNodeId and (not prog.reached or prog.reached[-1] != f"{st.lastNodeId}#{st.lastNodeSequenceId}"):
+                if st.lastNodeSequenceId > 0:
+                    prog.reached.append(f"{st.lastNodeId}#{st.lastNodeSequenceId}")
+                    log.info("%s reached %s (%d/%d)", st.serialNumber, st.lastNodeId, len(prog.reached), len(prog.stops))
+            done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
+            if done and len(prog.reached) >= len(prog.stops) and not prog.finished:
+                prog.finished = True
+                log.info("%s finished %s", st.serialNumber, st.orderId)
+                self.lock.notify_all()
+
+    def _on_alive(self, sample) -> None:
+        serial = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.lock:
+            prog = self.progress.get(serial)
+            if prog is None:
+                return
+            prog.alive = str(sample.kind).endswith("PUT")
+            self.lock.notify_all()
+        log.info("robot %s %s", serial, "is online" if prog.alive else "is gone (liveliness lost)")
+
+    def wait_finished(self, mission_id: str, timeout: float) -> bool:
+        """Block until every robot of the mission has finished, or the timeout."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            plan = self.plans.get(mission_id)
+            robots = [rp.robot.id for rp in plan.robots] if plan else []
+            while not all(self.progress[r].finished and self.progress[r].order_id == mission_id for r in robots):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.lock.wait(left)
+        return True
+
+    def close(self) -> None:
+        self._closed.set()
+        for obj in (self.queryable, self.state_sub, self.alive_sub):
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        self.worker.join(timeout=5)
+        for pubs in self.publishers.values():
+            for p in pubs:
+                try:
+                    p.undeclare()
+                except Exception:
+                    pass

@@ -1,0 +1,316 @@
+"""Message models: VDA 5050 2.1 order, state, connection, instantActions, and our trajectory.
+
+Field names are the standard's (camelCase). The models are frozen pydantic models; ``encode``
+gives compact JSON bytes (fields in definition order, None left out), ``decode`` validates
+bytes from the wire into a model or raises ``TransportError`` saying why, and ``json_schema``
+gives the JSON Schema generated from a model (used for MCAP channels). Tests prove what we emit
+valid against the official schemas.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import datetime, timezone
+from typing import Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from transport.errors import TransportError
+
+VDA_VERSION = "2.1.0"
+MAX_PAYLOAD = 8 * 1024 * 1024  # bytes; larger messages are refused before parsing
+MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
+
+
+def timestamp(unix_s: float) -> str:
+    """ISO 8601 UTC with milliseconds, as VDA 5050 writes it: 2026-12-13T08:30:00.000Z."""
+    return datetime.fromtimestamp(unix_s, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Header(_Msg):
+    headerId: int = Field(ge=0)
+    timestamp: str
+    version: str = VDA_VERSION
+    manufacturer: str
+    serialNumber: str
+
+
+class ActionParameter(_Msg):
+    key: str
+    value: float | int | bool | str | list | dict
+
+
+class Action(_Msg):
+    actionType: str
+    actionId: str
+    actionDescription: str | None = None
+    blockingType: Literal["NONE", "SOFT", "HARD"]
+    actionParameters: tuple[ActionParameter, ...] = ()
+
+    def parameter(self, key: str, default=None):
+        return next((p.value for p in self.actionParameters if p.key == key), default)
+
+
+class NodePosition(_Msg):
+    x: float
+    y: float
+    theta: float | None = None
+    allowedDeviationXY: float | None = None
+    allowedDeviationTheta: float | None = None
+    mapId: str
+    mapDescription: str | None = None
+
+
+class Node(_Msg):
+    nodeId: str
+    sequenceId: int = Field(ge=0)
+    nodeDescription: str | None = None
+    released: bool
+    nodePosition: NodePosition | None = None
+    actions: tuple[Action, ...] = ()
+
+
+class ControlPoint(_Msg):
+    x: float
+    y: float
+    weight: float | None = None
+
+
+class NurbsTrajectory(_Msg):
+    degree: int = Field(ge=1)
+    knotVector: tuple[float, ...]
+    controlPoints: tuple[ControlPoint, ...]
+
+
+class Edge(_Msg):
+    edgeId: str
+    sequenceId: int = Field(ge=0)
+    edgeDescription: str | None = None
+    released: bool
+    startNodeId: str
+    endNodeId: str
+    maxSpeed: float | None = None
+    length: float | None = None
+    trajectory: NurbsTrajectory | None = None
+    actions: tuple[Action, ...] = ()
+
+
+class Order(_Header):
+    orderId: str
+    orderUpdateId: int = Field(ge=0)
+    zoneSetId: str | None = None
+    nodes: tuple[Node, ...]
+    edges: tuple[Edge, ...]
+
+
+class NodeState(_Msg):
+    nodeId: str
+    sequenceId: int = Field(ge=0)
+    nodeDescription: str | None = None
+    released: bool
+    nodePosition: NodePosition | None = None
+
+
+class EdgeState(_Msg):
+    edgeId: str
+    sequenceId: int = Field(ge=0)
+    edgeDescription: str | None = None
+    released: bool
+    trajectory: NurbsTrajectory | None = None
+
+
+class AgvPosition(_Msg):
+    x: float
+    y: float
+    theta: float
+    mapId: str
+    positionInitialized: bool
+    localizationScore: float | None = None
+    deviationRange: float | None = None
+
+
+class Velocity(_Msg):
+    vx: float | None = None
+    vy: float | None = None
+    omega: float | None = None
+
+
+class BatteryState(_Msg):
+    batteryCharge: float
+    charging: bool
+    batteryVoltage: float | None = None
+    reach: float | None = None
+
+
+class ActionState(_Msg):
+    actionId: str
+    actionType: str | None = None
+    actionDescription: str | None = None
+    actionStatus: Literal["WAITING", "INITIALIZING", "RUNNING", "FINISHED", "FAILED"]
+    resultDescription: str | None = None
+
+
+class ErrorReference(_Msg):
+    referenceKey: str
+    referenceValue: str
+
+
+class Error(_Msg):
+    errorType: str
+    errorReferences: tuple[ErrorReference, ...] = ()
+    errorDescription: str | None = None
+    errorLevel: Literal["WARNING", "FATAL"]
+
+
+class SafetyState(_Msg):
+    eStop: Literal["AUTOACK", "MANUAL", "REMOTE", "NONE"] = "NONE"
+    fieldViolation: bool = False
+
+
+class State(_Header):
+    orderId: str
+    orderUpdateId: int = Field(ge=0)
+    zoneSetId: str | None = None
+    lastNodeId: str
+    lastNodeSequenceId: int = Field(ge=0)
+    nodeStates: tuple[NodeState, ...]
+    edgeStates: tuple[EdgeState, ...]
+    agvPosition: AgvPosition | None = None
+    velocity: Velocity | None = None
+    driving: bool
+    paused: bool | None = None
+    distanceSinceLastNode: float | None = None
+    actionStates: tuple[ActionState, ...]
+    batteryState: BatteryState
+    operatingMode: Literal["AUTOMATIC", "SEMIAUTOMATIC", "MANUAL", "SERVICE", "TEACHIN"] = "AUTOMATIC"
+    errors: tuple[Error, ...] = ()
+    safetyState: SafetyState = SafetyState()
+
+
+class Connection(_Header):
+    connectionState: Literal["ONLINE", "OFFLINE", "CONNECTIONBROKEN"]
+
+
+class InstantActions(_Header):
+    actions: tuple[Action, ...]
+
+
+class StopEta(_Msg):
+    """When the robot is planned to be at an order node (seconds from the trajectory's start)."""
+
+    nodeId: str
+    sequenceId: int = Field(ge=0)
+    eta_s: float = Field(ge=0)
+    depart_s: float = Field(ge=0)
+
+
+class TrajectoryMessage(_Header):
+    """Our timed samples for one order update: t (s from its start), x, y (m), yaw (rad),
+    v (m/s), a (m/s^2), s (m); all of one length, t strictly increasing."""
+
+    orderId: str
+    orderUpdateId: int = Field(ge=0)
+    mapId: str
+    dt: float = Field(gt=0)
+    t: tuple[float, ...]
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+    yaw: tuple[float, ...]
+    v: tuple[float, ...]
+    a: tuple[float, ...]
+    s: tuple[float, ...]
+    stops: tuple[StopEta, ...]
+
+    @field_validator("t", "x", "y", "yaw", "v", "a", "s")
+    @classmethod
+    def _finite(cls, values):
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError("samples must be finite numbers")
+        return values
+
+    @model_validator(mode="after")
+    def _shape(self):
+        n = len(self.t)
+        if n == 0 or any(len(getattr(self, k)) != n for k in ("x", "y", "yaw", "v", "a", "s")):
+            raise ValueError("t, x, y, yaw, v, a and s must be non-empty and of one length")
+        if any(b <= a for a, b in zip(self.t[:-1], self.t[1:])):
+            raise ValueError("t must be strictly increasing")
+        return self
+
+
+M = TypeVar("M", bound=BaseModel)
+
+TOPICS: dict[str, type[BaseModel]] = {
+    "order": Order,
+    "state": State,
+    "connection": Connection,
+    "instantActions": InstantActions,
+    "trajectory": TrajectoryMessage,
+}
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Compact JSON bytes, None fields left out."""
+    return msg.model_dump_json(exclude_none=True).encode("utf-8")
+
+
+def _depth(text: str) -> int:
+    depth = best = 0
+    in_str = esc = False
+    for ch in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == "\\":
+                esc = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            best = max(best, depth)
+        elif ch in "]}":
+            depth -= 1
+    return best
+
+
+def decode_json(payload: bytes, what: str = "message"):
+    """Bytes -> JSON value, refusing oversized, non-UTF-8, too deeply nested or invalid input."""
+    if len(payload) > MAX_PAYLOAD:
+        raise TransportError(f"{what}: {len(payload)} bytes, more than the {MAX_PAYLOAD} allowed")
+    try:
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TransportError(f"{what}: not UTF-8 ({exc.reason} at byte {exc.start})") from None
+    if _depth(text) > MAX_DEPTH:
+        raise TransportError(f"{what}: JSON nested deeper than {MAX_DEPTH} levels")
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except (ValueError, RecursionError) as exc:
+        raise TransportError(f"{what}: not valid JSON ({exc})") from None
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def decode(model: type[M], payload: bytes) -> M:
+    """Validate wire bytes into ``model``; TransportError names the message and the fields."""
+    what = model.__name__
+    data = decode_json(payload, what)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(top)'}: {e['msg']}" for e in exc.errors()[:5])
+        raise TransportError(f"{what}: {problems}") from None
+
+
+def json_schema(model: type[BaseModel]) -> dict:
+    """The JSON Schema of one of our message models."""
+    return model.model_json_schema()

@@ -1,0 +1,110 @@
+"""Zenoh sessions and declarations: the one place that builds configs and key expressions.
+
+Defaults: peer mode, listening on 127.0.0.1 only, multicast scouting off; multi-host links go
+through ``patrol router`` (router mode) with clients connecting to it. Orders, trajectories and
+connection messages use zenoh.ext advanced publishers with a cache of the last sample, reliable
+and with congestion control BLOCK, so a robot that subscribes late (advanced subscriber with
+history) still receives its current order. Robots hold a liveliness token.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+import zenoh.ext
+
+from transport.errors import TransportError
+
+PREFIX = "patrol/uagv/v2"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def robot_key(manufacturer: str, serial: str, topic: str) -> str:
+    """VDA 5050 topic layout: patrol/uagv/v2/{manufacturer}/{serial}/{topic}."""
+    return f"{PREFIX}/{manufacturer}/{serial}/{topic}"
+
+
+def missions_key(site: str) -> str:
+    return f"patrol/{site}/missions"
+
+
+def alive_key(manufacturer: str, serial: str) -> str:
+    return f"patrol/alive/{manufacturer}/{serial}"
+
+
+def alive_pattern() -> str:
+    return "patrol/alive/*/*"
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    """How to open a session: mode, endpoints to listen on and to connect to, an optional zenoh
+    json5 config file (its settings first, these on top)."""
+
+    mode: str = "peer"
+    listen: Sequence[str] = field(default_factory=tuple)
+    connect: Sequence[str] = field(default_factory=tuple)
+    config_file: str | None = None
+
+
+def session_config(opts: LinkOptions) -> zenoh.Config:
+    """A zenoh.Config for ``opts``. Without --listen a peer or router listens on an ephemeral
+    port of 127.0.0.1 (never on all interfaces); a client listens nowhere."""
+    if opts.mode not in ("peer", "client", "router"):
+        raise TransportError(f"mode must be peer, client or router, got {opts.mode!r}")
+    try:
+        cfg = zenoh.Config.from_file(str(opts.config_file)) if opts.config_file else zenoh.Config()
+    except Exception as exc:  # zenoh raises its own error types for bad files
+        raise TransportError(f"{opts.config_file}: not a usable zenoh config: {exc}") from None
+    listen = list(opts.listen) or ([] if opts.mode == "client" else ["tcp/127.0.0.1:0"])
+    try:
+        cfg.insert_json5("mode", json.dumps(opts.mode))
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+        cfg.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+        if not opts.config_file:
+            cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("timestamping/enabled", "true")
+    except Exception as exc:
+        raise TransportError(f"bad zenoh endpoint in {listen + list(opts.connect)}: {exc}") from None
+    return cfg
+
+
+def open_session(opts: LinkOptions) -> zenoh.Session:
+    try:
+        return zenoh.open(session_config(opts))
+    except TransportError:
+        raise
+    except Exception as exc:
+        raise TransportError(f"cannot open a zenoh session (mode {opts.mode}, listen {list(opts.listen)}, connect {list(opts.connect)}): {exc}") from None
+
+
+def cached_publisher(session: zenoh.Session, key: str):
+    """Reliable, BLOCKing publisher that keeps its last sample for late subscribers."""
+    return zenoh.ext.declare_advanced_publisher(
+        session,
+        key,
+        cache=zenoh.ext.CacheConfig(max_samples=1),
+        publisher_detection=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+def late_joiner_subscriber(session: zenoh.Session, key: str, callback: Callable):
+    """Subscriber that also receives the last cached sample of publishers already there."""
+    return zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        callback,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+        subscriber_detection=True,
+    )
+
+
+def reliable_publisher(session: zenoh.Session, key: str):
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+
