@@ -19,9 +19,10 @@ $(VENV)/.bench: $(VENV)/.base
 	$(PIP) install -e '.[bench]'
 	touch $@
 
-# Plan the demo patrol (30 inspection points, 2 robots): out/plan.json and pictures.
+# The demo patrol (30 inspection points, 2 robots): the mission service and two simulated robots
+# on 127.0.0.1 (accelerated 40x), dispatched and followed until both are back; plan + pictures in out/.
 demo: $(VENV)/.base
-	$(VENV)/bin/patrol plan configs/sites/demo/site.yaml --out out
+	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out
 
 test: $(VENV)/.test
 	$(PY) -m pytest -q

@@ -20,6 +20,7 @@ import numpy as np
 from planner import PRESETS, ConfigError, PlanningError, load_map, plan_path
 from planner.smooth import planning_grid, smooth_path
 from planner.timing import MotionLimits, Stop, time_route
+from transport.errors import TransportError
 from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
 from mission.figures import draw_plan, draw_route, draw_smooth_route, draw_speed_profile, draw_timeline
 
@@ -240,6 +241,168 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+# --- Zenoh commands ---------------------------------------------------------------------------------
+def _link(args, listen_default=(), connect_default=()):
+    from transport.zenoh import LinkOptions
+
+    mode = args.mode
+    listen = args.listen or (list(listen_default) if mode != "client" else [])
+    connect = args.connect or list(connect_default)
+    return LinkOptions(mode=mode, listen=tuple(listen), connect=tuple(connect), config_file=args.zenoh_config)
+
+
+def _logging(verbose: bool = True) -> None:
+    import logging
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+
+
+def _until_signal(stop_when=lambda: False) -> None:
+    import signal
+    import threading
+
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    while not done.wait(0.2):
+        if stop_when():
+            break
+
+
+def _cmd_serve(args) -> int:
+    from mission.config import load_site
+    from mission.service import MissionService
+    from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
+
+    _logging()
+    site = load_site(args.site)
+    session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
+    service = MissionService(site, session)
+    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}; Ctrl-C to stop")
+    try:
+        _until_signal()
+    finally:
+        service.close()
+        session.close()
+    return 0
+
+
+def _cmd_robot(args) -> int:
+    from mission.config import load_site
+    from mission.robot import RobotNode, RobotSim
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    _logging()
+    site = load_site(args.site)
+    robot = site.robot(args.id)
+    if not args.speed > 0:
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed),
+                     rate_hz=args.rate, log=_say)
+    _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
+    try:
+        _until_signal()
+    finally:
+        node.close()
+        session.close()
+    return 0
+
+
+def _cmd_router(args) -> int:
+    from transport.zenoh import DEFAULT_ENDPOINT, LinkOptions, open_session
+
+    args.mode = "router"
+    session = open_session(LinkOptions(mode="router", listen=tuple(args.listen or [DEFAULT_ENDPOINT]), connect=tuple(args.connect or ()),
+                                       config_file=args.zenoh_config))
+    _say(f"patrol router: listening on {args.listen or [DEFAULT_ENDPOINT]}; Ctrl-C to stop")
+    try:
+        _until_signal()
+    finally:
+        session.close()
+    return 0
+
+
+def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
+    """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
+    from transport.zenoh import missions_key
+
+    for reply in session.get(missions_key(site_name), payload=json.dumps(request), timeout=timeout):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+        raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
+    raise PlanningError(f"no mission service answered on {missions_key(site_name)} within {timeout:.0f} s")
+
+
+def _cmd_request(args) -> int:
+    from mission.config import load_site
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    site = load_site(args.site)
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        reply = request_mission(session, site.config.site, {"points": _ids(args.points), "robots": _ids(args.robots)}, args.timeout)
+    finally:
+        session.close()
+    _say(f"mission {reply['mission_id']}: " + ", ".join(f"{r['robot']} {len(r['stops'])} stops {r['duration_s']:.0f} s" for r in reply["robots"]))
+    print(json.dumps(reply))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
+    import socket
+    import time
+
+    from mission.config import load_site
+    from mission.robot import RobotNode, RobotSim
+    from mission.service import MissionService
+    from transport.zenoh import LinkOptions, open_session
+
+    _logging(verbose=False)
+    site = load_site(args.site)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    service_session = open_session(LinkOptions(listen=(endpoint,)))
+    service = MissionService(site, service_session)
+    robots = []
+    try:
+        for r in site.config.robots:
+            rs = open_session(LinkOptions(connect=(endpoint,)))
+            robots.append((rs, RobotNode(rs, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10)))
+        client = open_session(LinkOptions(connect=(endpoint,)))
+        try:
+            time.sleep(0.5)  # let the sessions meet
+            _say(f"demo: service on {endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
+            reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
+        finally:
+            client.close()
+        plan = service.plans[reply["mission_id"]]
+        write_plan_outputs(plan, Path(args.out))
+        longest = max(r["duration_s"] for r in reply["robots"])
+        with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
+            deadline = time.monotonic() + longest / args.speed + 60.0
+            while time.monotonic() < deadline and not service.wait_finished(reply["mission_id"], 0.5):
+                bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
+            bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
+        ok = service.wait_finished(reply["mission_id"], 0.0)
+        for r in reply["robots"]:
+            prog = service.progress[r["robot"]]
+            _say(f"{r['robot']}: {len(prog.reached)}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
+                 f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
+        _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
+             f"plan and pictures in {args.out}/")
+        return 0 if ok else EXIT_PLANNING
+    finally:
+        for rs, node in robots:
+            node.close()
+            rs.close()
+        service.close()
+        service_session.close()
+
+
 # --- the parser ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
@@ -283,6 +446,43 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--robots", help="comma-separated robot ids (default all)")
     plan.add_argument("--json", action="store_true", help="also print the plan JSON on stdout")
     plan.set_defaults(func=_cmd_plan)
+
+    def link_args(p):
+        p.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447")
+        p.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)")
+        p.add_argument("--mode", choices=["peer", "client", "router"], default="peer", help="zenoh mode (default peer)")
+        p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 config file; the options above go on top")
+
+    serve = sub.add_parser("serve", help="run the mission service", description="The mission service over Zenoh (default: listen on tcp/127.0.0.1:7447).")
+    serve.add_argument("site", help="site YAML file")
+    link_args(serve)
+    serve.set_defaults(func=_cmd_serve)
+
+    robot = sub.add_parser("robot", help="run a simulated robot", description="A simulated robot following its orders (default: connect to tcp/127.0.0.1:7447).")
+    robot.add_argument("--site", required=True, help="site YAML file")
+    robot.add_argument("--id", required=True, help="robot id in the site file")
+    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time")
+    robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    link_args(robot)
+    robot.set_defaults(func=_cmd_robot)
+
+    router = sub.add_parser("router", help="run a Zenoh router", description="A Zenoh router for multi-host deployments (default: listen on tcp/127.0.0.1:7447).")
+    link_args(router)
+    router.set_defaults(func=_cmd_router)
+
+    req = sub.add_parser("request", help="ask the service for a mission", description="Send a mission request to a running service and print its reply.")
+    req.add_argument("--site", required=True, help="site YAML file (for its name)")
+    req.add_argument("--points", help="comma-separated inspection point ids (default all)")
+    req.add_argument("--robots", help="comma-separated robot ids (default all)")
+    req.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply")
+    link_args(req)
+    req.set_defaults(func=_cmd_request)
+
+    demo = sub.add_parser("demo", help="service + simulated robots on loopback", description="Run the service and one simulated robot per robot of the site in one process, dispatch the patrol and wait for it to finish.")
+    demo.add_argument("site", nargs="?", default="configs/sites/demo/site.yaml", help="site YAML file (default: the demo site)")
+    demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
+    demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
+    demo.set_defaults(func=_cmd_demo)
     return parser
 
 
@@ -297,6 +497,9 @@ def main(argv=None) -> int:
     except PlanningError as exc:
         _say(f"patrol {args.command}: error: {exc}")
         return EXIT_PLANNING
+    except TransportError as exc:
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_CONFIG
 
 
 if __name__ == "__main__":

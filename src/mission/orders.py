@@ -64,7 +64,7 @@ def build_order(rp: RobotPlan, order_id: str, update_id: int, header_id: int, st
         moving = (traj.t >= t0) & (traj.t <= st.eta_s)
         vmax_edge = float(traj.v[moving].max()) if moving.any() else robot.vmax
         edges.append(Edge(edgeId=f"{seg.start_id}->{seg.goal_id}#{seq - 1}", sequenceId=seq - 1, released=True,
-                          startNodeId=nodes[-2].nodeId, endNodeId=st.id, maxSpeed=max(vmax_edge, 1e-3),
+                          startNodeId=nodes[-2].nodeId, endNodeId=st.id, maxSpeed=min(max(vmax_edge, 1e-3), robot.vmax),
                           length=seg.route.length_m, trajectory=_nurbs(seg.route)))
         etas.append(StopEta(nodeId=st.id, sequenceId=seq, eta_s=st.eta_s, depart_s=st.depart_s))
     header = {"headerId": header_id, "timestamp": stamp, "manufacturer": robot.manufacturer, "serialNumber": robot.id}

@@ -1,0 +1,269 @@
+"""The Zenoh link with real sessions on loopback (free ports, closed at the end): messages valid
+against the official VDA 5050 schemas, service and robots end to end, late joiners, updates,
+bad requests, robots that disappear."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import jsonschema
+import pytest
+
+from mission.cli import request_mission
+from mission.config import load_site
+from mission.orders import build_order
+from mission.plan import plan_site
+from mission.robot import RobotNode, RobotSim
+from mission.service import MissionService
+from planner import PlanningError
+from tests.conftest import data_dir
+from tests.sites import make_site
+from transport.errors import TransportError
+from transport.messages import Order, State, TrajectoryMessage, decode, encode, timestamp
+from transport.zenoh import PREFIX, LinkOptions, cached_publisher, open_session, robot_key, session_config
+
+SPEED = 150.0
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@pytest.fixture(scope="module")
+def schemas():
+    d = data_dir() / "vda5050-2.1.0"
+    if not (d / "order.schema").is_file():
+        pytest.skip(f"official VDA 5050 schemas not found in {d}")
+    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text())) for name in ("order", "state", "connection")}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    return load_site(make_site(tmp_path_factory.mktemp("z"), points=5, robots=2))
+
+
+class Bus:
+    """A service session listening on a free port, and sessions connecting to it."""
+
+    def __init__(self):
+        self.endpoint = free_endpoint()
+        self.sessions = []
+        self.service_session = self.open(listen=True)
+
+    def open(self, listen: bool = False):
+        s = open_session(LinkOptions(listen=(self.endpoint,)) if listen else LinkOptions(connect=(self.endpoint,)))
+        self.sessions.append(s)
+        return s
+
+    def close(self):
+        for s in reversed(self.sessions):
+            s.close()
+
+
+@pytest.fixture
+def bus():
+    b = Bus()
+    yield b
+    b.close()
+
+
+def start_robot(bus, site, robot_id, speed=SPEED):
+    r = site.robot(robot_id)
+    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
+
+
+class Recorder:
+    """Every state (and connection) message seen on the bus, raw."""
+
+    def __init__(self, session):
+        self.states, self.connections = [], []
+        self.lock = threading.Lock()
+        self.subs = [
+            session.declare_subscriber(f"{PREFIX}/*/*/state", lambda s: self._add(self.states, s)),
+            session.declare_subscriber(f"{PREFIX}/*/*/connection", lambda s: self._add(self.connections, s)),
+        ]
+
+    def _add(self, where, sample):
+        with self.lock:
+            where.append(sample.payload.to_bytes())
+
+
+def test_session_defaults_listen_on_loopback_only():
+    cfg = json.loads(session_config(LinkOptions()).get_json("listen/endpoints"))
+    assert cfg == ["tcp/127.0.0.1:0"]
+    assert session_config(LinkOptions()).get_json("scouting/multicast/enabled") == "false"
+    assert json.loads(session_config(LinkOptions(mode="client", connect=("tcp/127.0.0.1:7447",))).get_json("listen/endpoints")) == []
+    with pytest.raises(TransportError, match="mode"):
+        session_config(LinkOptions(mode="broker"))
+
+
+def test_orders_valid_against_the_official_schema(site, schemas):
+    plan = plan_site(site)
+    for rp in plan.robots:
+        order, traj = build_order(rp, plan.mission_id, 0, 1, timestamp(0.0), site.config.site)
+        schemas["order"].validate(json.loads(encode(order)))
+        assert order.nodes[0].nodeId == f"{rp.robot.id}:start"
+        assert [n.sequenceId for n in order.nodes] == list(range(0, 2 * len(order.nodes), 2))
+        assert [e.sequenceId for e in order.edges] == list(range(1, 2 * len(order.edges), 2))
+        for n in order.nodes[1:-1] if rp.robot.return_to_start else order.nodes[1:]:
+            (action,) = n.actions
+            assert action.blockingType == "HARD" and action.parameter("dwell_s") > 0
+        for e in order.edges:
+            k = e.trajectory
+            assert k.degree == 1 and len(k.knotVector) == len(k.controlPoints) + 2
+            assert e.maxSpeed <= rp.robot.vmax + 1e-9
+        assert decode(Order, encode(order)) == order and decode(TrajectoryMessage, encode(traj)) == traj
+
+
+def test_service_and_two_robots_end_to_end(bus, site, schemas):
+    service = MissionService(site, bus.service_session)
+    recorder = Recorder(bus.open())
+    robots = [start_robot(bus, site, r.id) for r in site.config.robots]
+    client = bus.open()
+    try:
+        time.sleep(0.3)
+        reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
+        assert service.wait_finished(reply["mission_id"], 60.0)
+        time.sleep(0.3)
+    finally:
+        for r in robots:
+            r.close()
+        service.close()
+    with recorder.lock:
+        states = [json.loads(p) for p in recorder.states]
+        connections = [json.loads(p) for p in recorder.connections]
+    assert len(states) > 20
+    for st in states:
+        schemas["state"].validate(st)
+    for c in connections:
+        schemas["connection"].validate(c)
+    assert {c["connectionState"] for c in connections} >= {"OFFLINE"}
+    for r in reply["robots"]:
+        prog = service.progress[r["robot"]]
+        # every stop reported done, in the planned order
+        assert [x.split("#")[0] for x in prog.reached] == r["stops"]
+        last = [s for s in states if s["serialNumber"] == r["robot"]][-1]
+        # after the order: same orderId, no node or edge states, not driving
+        assert last["orderId"] == reply["mission_id"] and last["nodeStates"] == [] and last["edgeStates"] == [] and last["driving"] is False
+        assert all(a["actionStatus"] == "FINISHED" for a in last["actionStates"])
+
+
+def test_late_robot_receives_its_order(bus, site):
+    service = MissionService(site, bus.service_session)
+    client = bus.open()
+    try:
+        time.sleep(0.3)
+        reply = request_mission(client, site.config.site, {"robots": ["dog-1"]})
+        time.sleep(0.5)  # dispatched before the robot exists
+        robot = start_robot(bus, site, "dog-1")
+        try:
+            assert service.wait_finished(reply["mission_id"], 60.0)
+        finally:
+            robot.close()
+    finally:
+        service.close()
+
+
+def test_updates_stitch_at_the_last_node_and_stale_ones_are_refused(bus, site):
+    plan = plan_site(site, robots=["dog-1"])
+    (rp,) = plan.robots
+    order0, traj0 = build_order(rp, "m-1", 0, 1, timestamp(0.0), site.config.site)
+    pub_o = cached_publisher(bus.service_session, robot_key("patrol", "dog-1", "order"))
+    pub_t = cached_publisher(bus.service_session, robot_key("patrol", "dog-1", "trajectory"))
+    robot = start_robot(bus, site, "dog-1", speed=3.0)  # slow: still on its way when the update comes
+    try:
+        time.sleep(0.3)
+        pub_t.put(encode(traj0))
+        pub_o.put(encode(order0))
+        deadline = time.monotonic() + 10
+        while robot.sim.order is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        node, seq = robot.sim.last_node
+        # an update that starts elsewhere than the last node is inconsistent
+        wrong = order0.model_copy(update={"orderUpdateId": 1, "nodes": order0.nodes[1:], "edges": order0.edges[1:]})
+        pub_o.put(encode(wrong))
+        time.sleep(0.3)
+        assert robot.sim.order.orderUpdateId == 0
+        assert any(e.errorType == "orderUpdateError" and "must start at the last node" in e.errorDescription for e in robot.sim.errors)
+        # a consistent update: from the last node, the rest of the patrol
+        k = next(i for i, n in enumerate(order0.nodes) if (n.nodeId, n.sequenceId) == (node, seq))
+        update = order0.model_copy(update={"orderUpdateId": 2, "nodes": order0.nodes[k:], "edges": order0.edges[k:]})
+        stops = [s for s in traj0.stops if s.sequenceId >= seq]
+        t_off = stops[0].depart_s
+        i0 = next(i for i, t in enumerate(traj0.t) if t >= t_off)
+        cut = {f: getattr(traj0, f)[i0:] for f in ("x", "y", "yaw", "v", "a", "s")}
+        traj2 = traj0.model_copy(update={"orderUpdateId": 2, "t": tuple(t - traj0.t[i0] for t in traj0.t[i0:]), **cut,
+                                         "stops": tuple(s.model_copy(update={"eta_s": max(0.0, s.eta_s - traj0.t[i0]),
+                                                                             "depart_s": max(0.0, s.depart_s - traj0.t[i0])}) for s in stops)})
+        pub_t.put(encode(traj2))
+        pub_o.put(encode(update))
+        time.sleep(0.5)
+        assert robot.sim.order.orderUpdateId == 2 and robot.sim.trajectory.orderUpdateId == 2
+        state = robot.publish_state()
+        assert state.orderUpdateId == 2 and state.lastNodeSequenceId >= seq
+        # a stale update is refused and reported
+        pub_o.put(encode(order0.model_copy(update={"orderUpdateId": 1})))
+        time.sleep(0.3)
+        assert robot.sim.order.orderUpdateId == 2
+        assert any(e.errorType == "orderUpdateError" and "stale" in e.errorDescription for e in robot.publish_state().errors)
+    finally:
+        robot.close()
+        pub_o.undeclare()
+        pub_t.undeclare()
+
+
+def test_bad_requests_get_error_replies_and_the_service_goes_on(bus, site, tmp_path):
+    service = MissionService(site, bus.service_session)
+    client = bus.open()
+    key = f"patrol/{site.config.site}/missions"
+    try:
+        time.sleep(0.3)
+        for payload, words in (
+            (b"{not json", "not valid JSON"),
+            (b"\xff\xfe", "not UTF-8"),
+            (b'{"points": ["NOPE"]}', "NOPE"),
+            (b'{"points": "some"}', "points must be"),
+            (b'{"robots": ["dog-1"], "speed": 3}', "unknown key"),
+            (b"[" * 100 + b"]" * 100, "nested deeper"),
+        ):
+            replies = list(client.get(key, payload=payload, timeout=30))
+            assert len(replies) == 1 and replies[0].ok is None, payload
+            assert words in json.loads(replies[0].err.payload.to_bytes())["error"]
+        with pytest.raises(PlanningError, match="refused"):
+            request_mission(client, site.config.site, {"points": ["NOPE"]})
+        reply = request_mission(client, site.config.site, {"robots": ["dog-2"]})
+        assert reply["mission_id"] and reply["robots"][0]["robot"] == "dog-2"
+        assert service.counts["errors"] == 7 and service.counts["requests"] == 8
+    finally:
+        service.close()
+
+
+def test_a_robot_that_disappears_is_seen_gone(bus, site, caplog):
+    caplog.set_level("INFO", logger="patrol.service")
+    service = MissionService(site, bus.service_session)
+    robot = start_robot(bus, site, "dog-2")
+    try:
+        deadline = time.monotonic() + 10
+        while not service.progress["dog-2"].alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert service.progress["dog-2"].alive
+        robot.close()
+        deadline = time.monotonic() + 10
+        while service.progress["dog-2"].alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not service.progress["dog-2"].alive
+        assert any("dog-2 is gone" in r.getMessage() for r in caplog.records)
+    finally:
+        service.close()
+
+
+@pytest.mark.parametrize("payload", [b"", b"{", b"\xff", b'{"headerId": -1}', b"NaN", b'{"headerId": NaN}', b"[" * 64 + b"]" * 64])
+def test_decode_refuses_malformed_states(payload):
+    with pytest.raises(TransportError):
+        decode(State, payload)
