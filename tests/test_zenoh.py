@@ -169,53 +169,84 @@ def test_late_robot_receives_its_order(bus, site):
         service.close()
 
 
-def test_updates_stitch_at_the_last_node_and_stale_ones_are_refused(bus, site):
-    plan = plan_site(site, robots=["dog-1"])
-    (rp,) = plan.robots
-    order0, traj0 = build_order(rp, "m-1", 0, 1, timestamp(0.0), site.config.site)
-    pub_o = cached_publisher(bus.service_session, robot_key("patrol", "dog-1", "order"))
-    pub_t = cached_publisher(bus.service_session, robot_key("patrol", "dog-1", "trajectory"))
-    robot = start_robot(bus, site, "dog-1", speed=3.0)  # slow: still on its way when the update comes
+def wait_for(cond, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refused(bus, site, schemas):
+    service = MissionService(site, bus.service_session)
+    recorder = Recorder(bus.open())
+    robot = start_robot(bus, site, "dog-1", speed=25.0)
+    client = bus.open()
     try:
         time.sleep(0.3)
-        pub_t.put(encode(traj0))
-        pub_o.put(encode(order0))
-        deadline = time.monotonic() + 10
-        while robot.sim.order is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)
-        node, seq = robot.sim.last_node
-        # an update that starts elsewhere than the last node is inconsistent
-        wrong = order0.model_copy(update={"orderUpdateId": 1, "nodes": order0.nodes[1:], "edges": order0.edges[1:]})
-        pub_o.put(encode(wrong))
-        time.sleep(0.3)
-        assert robot.sim.order.orderUpdateId == 0
-        assert any(e.errorType == "orderUpdateError" and "must start at the last node" in e.errorDescription for e in robot.sim.errors)
-        # a consistent update: from the last node, the rest of the patrol
-        k = next(i for i, n in enumerate(order0.nodes) if (n.nodeId, n.sequenceId) == (node, seq))
-        update = order0.model_copy(update={"orderUpdateId": 2, "nodes": order0.nodes[k:], "edges": order0.edges[k:]})
-        stops = [s for s in traj0.stops if s.sequenceId >= seq]
-        t_off = stops[0].depart_s
-        i0 = next(i for i, t in enumerate(traj0.t) if t >= t_off)
-        cut = {f: getattr(traj0, f)[i0:] for f in ("x", "y", "yaw", "v", "a", "s")}
-        traj2 = traj0.model_copy(update={"orderUpdateId": 2, "t": tuple(t - traj0.t[i0] for t in traj0.t[i0:]), **cut,
-                                         "stops": tuple(s.model_copy(update={"eta_s": max(0.0, s.eta_s - traj0.t[i0]),
-                                                                             "depart_s": max(0.0, s.depart_s - traj0.t[i0])}) for s in stops)})
-        pub_t.put(encode(traj2))
-        pub_o.put(encode(update))
-        time.sleep(0.5)
-        assert robot.sim.order.orderUpdateId == 2 and robot.sim.trajectory.orderUpdateId == 2
-        state = robot.publish_state()
-        assert state.orderUpdateId == 2 and state.lastNodeSequenceId >= seq
-        # a stale update is refused and reported
-        pub_o.put(encode(order0.model_copy(update={"orderUpdateId": 1})))
-        time.sleep(0.3)
-        assert robot.sim.order.orderUpdateId == 2
-        assert any(e.errorType == "orderUpdateError" and "stale" in e.errorDescription for e in robot.publish_state().errors)
+        reply = request_mission(client, site.config.site, {"robots": ["dog-1"]})
+        mid = reply["mission_id"]
+        stops = reply["robots"][0]["stops"]
+        prog = service.progress["dog-1"]
+        assert wait_for(lambda: len(prog.reached) >= 1)
+        # drop the last inspection point (not reached yet): same orderId, orderUpdateId 1
+        dropped = stops[-2]
+        keep = [p for p in stops[:-1] if p != dropped]
+        update = request_mission(client, site.config.site, {"mission_id": mid, "points": keep})
+        assert update["mission_id"] == mid
+        assert wait_for(lambda: robot.sim.order.orderUpdateId == 1)
+        first = robot.sim.order.nodes[0]  # the update starts at a node of the first order, not at the start
+        assert first.sequenceId > 0 and first.nodeId in stops
+        assert service.wait_finished(mid, 60.0)
+        assert dropped not in [r.split("#")[0] for r in prog.reached]
+        assert [r.split("#")[0] for r in prog.reached][-1] == "dog-1:start"
+        # the robot's states carry the update; all of them are valid
+        with recorder.lock:
+            states = [json.loads(p) for p in recorder.states if b'"dog-1"' in p]
+        for st in states:
+            schemas["state"].validate(st)
+        assert {st["orderUpdateId"] for st in states if st["orderId"] == mid} == {0, 1}
+        # a stale update (0 after 1) and an inconsistent one are refused and reported
+        order0 = robot.sim.order.model_copy(update={"orderUpdateId": 0})
+        pub = service.publishers["dog-1"][0]
+        pub.put(encode(order0))
+        assert wait_for(lambda: any("stale" in (e.errorDescription or "") for e in robot.sim.errors))
+        wrong = robot.sim.order.model_copy(update={"orderUpdateId": 5, "nodes": robot.sim.order.nodes[1:],
+                                                   "edges": robot.sim.order.edges[1:]})
+        pub.put(encode(wrong))
+        assert wait_for(lambda: any("must start at the next node" in (e.errorDescription or "") for e in robot.sim.errors))
+        assert robot.sim.order.orderUpdateId == 1
+        assert any(e.errorType == "orderUpdateError" for e in robot.publish_state().errors)
     finally:
         robot.close()
-        pub_o.undeclare()
-        pub_t.undeclare()
+        service.close()
+
+
+def test_a_lost_robot_hands_its_points_to_the_other(bus, site, caplog):
+    caplog.set_level("INFO", logger="patrol.service")
+    service = MissionService(site, bus.service_session)
+    robots = {r.id: start_robot(bus, site, r.id, speed=20.0) for r in site.config.robots}
+    client = bus.open()
+    try:
+        time.sleep(0.3)
+        reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
+        mid = reply["mission_id"]
+        planned = {r["robot"]: r["stops"] for r in reply["robots"]}
+        assert wait_for(lambda: len(service.progress["dog-2"].reached) >= 1)
+        robots.pop("dog-2").close()  # dog-2 disappears mid-mission
+        assert wait_for(lambda: service.progress["dog-2"].lost)
+        assert service.wait_finished(mid, 90.0)
+        done_by_1 = {r.split("#")[0] for r in service.progress["dog-1"].reached}
+        done_by_2 = {r.split("#")[0] for r in service.progress["dog-2"].reached}
+        points = {p.id for p in site.config.inspection}
+        assert points <= done_by_1 | done_by_2  # nothing is left undone
+        assert (set(planned["dog-2"]) & points) - done_by_2 <= done_by_1
+        assert any("dog-2 lost, its remaining points handed to dog-1" in r.getMessage() for r in caplog.records)
+    finally:
+        for r in robots.values():
+            r.close()
+        service.close()
 
 
 def test_bad_requests_get_error_replies_and_the_service_goes_on(bus, site, tmp_path):

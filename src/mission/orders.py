@@ -1,10 +1,11 @@
 """From a robot's plan to VDA 5050 messages: one order (and our trajectory message) per robot.
 
-Nodes are the robot's start and its stops in order; a node at an inspection point carries an
+Nodes are where the robot begins (its start, or for an update the node it stitches at) and its
+stops in order; a node at an inspection point carries an
 ``inspect`` action (blockingType HARD, the dwell in actionParameters). Edges are the route
 between consecutive stops, with ``maxSpeed`` (the highest planned speed on it), ``length`` and
-the smoothed path as a degree-1 NURBS. Node sequenceIds are even (0, 2, 4, ...), edge ones odd,
-as VDA 5050 counts them. Everything is released: the whole patrol is the base.
+the smoothed path as a degree-1 NURBS. Node sequenceIds are even (0, 2, 4, ...; an update goes on
+from the stitching node's), edge ones odd, as VDA 5050 counts them. Everything is released: the whole patrol is the base.
 """
 
 from __future__ import annotations
@@ -39,13 +40,14 @@ def build_order(rp: RobotPlan, order_id: str, update_id: int, header_id: int, st
     """The order and trajectory message of one robot plan."""
     robot = rp.robot
     nodes, edges, etas = [], [], []
-    start = robot.start
-    nodes.append(Node(nodeId=f"{robot.id}:start", sequenceId=0, released=True,
-                      nodePosition=NodePosition(x=start[0], y=start[1], theta=start[2], allowedDeviationXY=0.2, mapId=map_id)))
-    etas.append(StopEta(nodeId=f"{robot.id}:start", sequenceId=0, eta_s=0.0, depart_s=0.0))
+    first = rp.start
+    x0, y0, th0 = first.pose
+    nodes.append(Node(nodeId=first.node_id, sequenceId=first.sequence_id, released=True,
+                      nodePosition=NodePosition(x=x0, y=y0, theta=th0, allowedDeviationXY=0.2, mapId=map_id)))
+    etas.append(StopEta(nodeId=first.node_id, sequenceId=first.sequence_id, eta_s=0.0, depart_s=0.0))
     traj = rp.timed.trajectory
     for k, (seg, st) in enumerate(zip(rp.segments, rp.timed.stops)):
-        seq = 2 * (k + 1)
+        seq = first.sequence_id + 2 * (k + 1)
         actions = ()
         if st.dwell_s > 0:
             actions = (

@@ -42,12 +42,24 @@ class Segment:
     route: SmoothRoute
 
 
+@dataclass(frozen=True)
+class Start:
+    """Where a robot's plan begins: its start pose (node ``<robot>:start``, sequenceId 0), or for
+    a route update the node it will stitch at."""
+
+    node_id: str
+    sequence_id: int
+    pose: tuple[float, float, float]
+
+
 @dataclass(frozen=True, eq=False)
 class RobotPlan:
-    """One robot's patrol: the ordered stops (the return to start last, if any), segments and
-    timing. length_m and duration_s cover the whole patrol, dwell and turns included."""
+    """One robot's patrol: where it begins, the ordered stops (the return to start last, if
+    any), segments and timing. length_m and duration_s cover the whole patrol, dwell and turns
+    included."""
 
     robot: RobotConfig
+    start: Start
     order: Order
     stop_ids: tuple[str, ...]
     segments: tuple[Segment, ...]
@@ -147,14 +159,19 @@ def _cost_resolution(site: Site, robot: RobotConfig) -> float:
     return pg.resolution * max(1, int(math.floor(wanted / pg.resolution + 1e-9)))
 
 
-def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None) -> list[np.ndarray]:
+def home(robot: RobotConfig) -> Start:
+    return Start(f"{robot.id}:start", 0, tuple(robot.start))
+
+
+def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None, starts: dict | None = None) -> list[np.ndarray]:
     """Per robot: seconds from node i to node j (node 0 = its start, 1..n = the points), the
     shortest path on its cost grid (the planning grid coarsened optimistically, so no connection
     is lost) driven rest to rest, plus the dwell at j; np.inf where it cannot go."""
     out = []
     for robot in robot_cfgs:
         cost_grid = site.planning[robot.id].coarsen(_cost_resolution(site, robot), blocked_if="all")
-        xy = [(robot.start[0], robot.start[1])] + [(p.pose[0], p.pose[1]) for p in point_cfgs]
+        begin = (starts or {}).get(robot.id) or home(robot)
+        xy = [begin.pose[:2]] + [(p.pose[0], p.pose[1]) for p in point_cfgs]
         cells = np.array([cost_grid.world_to_cell(x, y) for x, y in xy])
         dist = distance_matrix(cost_grid, cells, on_progress=(lambda d, n, r=robot.id: on_progress(r, d, n)) if on_progress else None)
         dist_m = dist * cost_grid.resolution
@@ -180,16 +197,18 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices) -> list[Order]:
     return [refine(T, o, r.return_to_start) for T, o, r in zip(matrices, orders, robot_cfgs)]
 
 
-def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Order) -> RobotPlan:
-    """Chain improved-A* segments through the ordered points, smooth and time them."""
+def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Order, start: Start | None = None) -> RobotPlan:
+    """Chain improved-A* segments from ``start`` (default: the robot's home) through the ordered
+    points (and back home if it returns to start), smooth and time them."""
     pc = site.config.planner
     pg = site.planning[robot.id]
-    home = f"{robot.id}:start"
-    poses = [(home, robot.start)] + [(point_cfgs[i].id, point_cfgs[i].pose) for i in order.sequence]
+    start = start or home(robot)
+    back = home(robot)
+    poses = [(start.node_id, start.pose)] + [(point_cfgs[i].id, point_cfgs[i].pose) for i in order.sequence]
     stops = [Stop(point_cfgs[i].id, point_cfgs[i].dwell, point_cfgs[i].pose[2]) for i in order.sequence]
     if robot.return_to_start:
-        poses.append((home, robot.start))
-        stops.append(Stop(home, 0.0, robot.start[2]))
+        poses.append((back.node_id, back.pose))
+        stops.append(Stop(back.node_id, 0.0, back.pose[2]))
     segments = []
     for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:]):
         ca, cb = pg.world_to_cell(a[0], a[1]), pg.world_to_cell(b[0], b[1])
@@ -200,10 +219,10 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Orde
             raise PlanningError(f"robot {robot.id}, segment {a_id} -> {b_id}: {exc}") from None
         segments.append(Segment(a_id, b_id, path, route))
     try:
-        timed = time_route([s.route for s in segments], stops, robot.limits(), start_yaw=robot.start[2], dt=pc.dt)
+        timed = time_route([s.route for s in segments], stops, robot.limits(), start_yaw=start.pose[2], dt=pc.dt)
     except PlanningError as exc:
         raise PlanningError(f"robot {robot.id}: {exc}") from None
-    return RobotPlan(robot, order, tuple(s.id for s in stops), tuple(segments), timed)
+    return RobotPlan(robot, start, order, tuple(s.id for s in stops), tuple(segments), timed)
 
 
 def mission_id_for(site: Site, request: dict, version: str) -> str:
@@ -213,9 +232,11 @@ def mission_id_for(site: Site, request: dict, version: str) -> str:
     return f"{site.config.site}-{h.hexdigest()[:12]}"
 
 
-def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None) -> Plan:
+def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None,
+              starts: dict | None = None, mission_id: str | None = None) -> Plan:
     """Plan one patrol on a loaded site. on_progress(robot_id, done, total) reports the cost
-    matrix; clock() (default time.perf_counter) times the stages."""
+    matrix; clock() (default time.perf_counter) times the stages. For a route update, ``starts``
+    maps robot ids to the Start they stitch at, and ``mission_id`` is kept."""
     import time
 
     clock = clock or time.perf_counter
@@ -223,15 +244,17 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     robot_cfgs, point_cfgs = _select(site, points, robots)
     request = {"points": [p.id for p in point_cfgs], "robots": [r.id for r in robot_cfgs]}
     t1 = clock()
-    matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress)
+    matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()
     orders = choose_orders(site, robot_cfgs, point_cfgs, matrices)
     t3 = clock()
-    plans = tuple(plan_robot(site, r, point_cfgs, o) for r, o in zip(robot_cfgs, orders))
+    plans = tuple(plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id)) for r, o in zip(robot_cfgs, orders))
     t4 = clock()
     version = software_version()
     stages = {"select_s": t1 - t0, "cost_matrix_s": t2 - t1, "order_s": t3 - t2, "segments_s": t4 - t3}
-    return Plan(mission_id_for(site, request, version), site, version, request, plans, stages)
+    if starts:
+        request["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in sorted(starts.items())}
+    return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages)
 
 
 def plan_mission(site_path, points="all", robots="all", on_progress: Callable | None = None) -> Plan:
@@ -239,4 +262,4 @@ def plan_mission(site_path, points="all", robots="all", on_progress: Callable | 
     return plan_site(load_site(site_path), points, robots, on_progress)
 
 
-__all__ = ["Plan", "RobotPlan", "Segment", "plan_mission", "plan_site", "EXACT_MAX"]
+__all__ = ["Plan", "RobotPlan", "Segment", "Start", "plan_mission", "plan_site", "EXACT_MAX"]

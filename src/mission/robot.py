@@ -6,9 +6,11 @@ trajectory, a liveliness token, ``connection`` ONLINE/OFFLINE, and ``state`` at 
 Time runs ``speed`` times faster than the injected clock.
 
 Order handling: a new orderId is taken when the robot is idle; the same orderId with a higher
-orderUpdateId is an update and must start at the robot's last node (nodeId and sequenceId),
-where the robot then continues; a lower orderUpdateId is stale and refused, an equal one is a
-duplicate and ignored. Refusals are reported in the state's ``errors``.
+orderUpdateId is an update and must start at the robot's next node (the first node it has not
+reached; its last node once the order is done): the robot drives on to that node and does what
+the old order asked there, then follows the update's trajectory. A lower orderUpdateId is stale
+and refused, an equal one is a duplicate and ignored. Refusals are reported in the state's
+``errors``.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ class RobotSim:
         self.trajectory: TrajectoryMessage | None = None
         self.pending: TrajectoryMessage | None = None
         self.t_start: float | None = None  # clock time at which the trajectory's t = 0
+        self.stitch: tuple[str, int] | None = None  # the node an accepted update starts at
+        self.queued: TrajectoryMessage | None = None  # the update's trajectory, waiting for the stitch
         self.errors: list[Error] = []
         self.header_id = 0
         self.last_node = ("", 0)
@@ -82,12 +86,13 @@ class RobotSim:
         elif order.orderUpdateId == cur.orderUpdateId:
             return False  # a duplicate
         else:
-            self._advance(now)
+            want = self.next_node(now)
             first = order.nodes[0] if order.nodes else None
-            if first is None or (first.nodeId, first.sequenceId) != self.last_node:
+            if first is None or (first.nodeId, first.sequenceId) != want:
                 got = (first.nodeId, first.sequenceId) if first else None
-                self._refuse("orderUpdateError", order, f"update must start at the last node {self.last_node}, starts at {got}")
+                self._refuse("orderUpdateError", order, f"update must start at the next node {want}, starts at {got}")
                 return False
+            self.stitch = want
         if not order.nodes or len(order.edges) != len(order.nodes) - 1:
             self._refuse("validationError", order, "an order needs its nodes and one edge between consecutive nodes")
             return False
@@ -108,8 +113,22 @@ class RobotSim:
             self.pending = msg
 
     def _begin(self, msg: TrajectoryMessage, now: float) -> None:
-        self.trajectory, self.pending, self.t_start = msg, None, now
+        self.pending = None
+        if self.stitch is not None and self.trajectory is not None and self.trajectory.orderId == msg.orderId:
+            self.queued = msg  # an update: taken over when the robot leaves the stitching node
+            self._advance(now)
+            return
+        self.trajectory, self.t_start = msg, now
         self.last_node = (msg.stops[0].nodeId, msg.stops[0].sequenceId)
+
+    def next_node(self, now: float) -> tuple[str, int]:
+        """The first node of the current trajectory not yet reached (the last one when done)."""
+        self._advance(now)
+        if self.trajectory is None or self.t_start is None:
+            return self.last_node
+        tau = self._tau(now)
+        ahead = [s for s in self.trajectory.stops if s.eta_s > tau]
+        return (ahead[0].nodeId, ahead[0].sequenceId) if ahead else self.last_node
 
     # --- outputs ----------------------------------------------------------------------------
     def _tau(self, now: float) -> float:
@@ -119,6 +138,13 @@ class RobotSim:
         if self.trajectory is None or self.t_start is None:
             return
         tau = self._tau(now)
+        if self.queued is not None and self.stitch is not None:
+            at = next((s for s in self.trajectory.stops if (s.nodeId, s.sequenceId) == self.stitch), None)
+            leave = at.depart_s if at is not None else self.trajectory.t[-1]
+            if tau >= leave:  # left the stitching node: the update's trajectory starts here
+                self.t_start += leave / self.speed
+                self.trajectory, self.queued, self.stitch = self.queued, None, None
+                tau = self._tau(now)
         reached = [s for s in self.trajectory.stops if s.eta_s <= tau]
         if reached:
             self.last_node = (reached[-1].nodeId, reached[-1].sequenceId)
@@ -150,6 +176,8 @@ class RobotSim:
         edge_states = () if done else tuple(
             EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released) for e in self.order.edges if e.sequenceId > seq)
         when = {s.sequenceId: s for s in tr.stops}
+        if self.stitch is not None:  # an update waits: the old timing holds up to the stitching node only
+            when = {q: st for q, st in when.items() if q <= self.stitch[1]}
         actions = []
         for n in self.order.nodes:
             st = when.get(n.sequenceId)

@@ -4,7 +4,10 @@ Over one Zenoh session it answers the queryable ``patrol/{site}/missions`` with 
 ``{"points": "all" | [ids], "robots": "all" | [ids]}`` (both optional): it plans (``plan_site``),
 publishes each robot's order and trajectory (cached for late joiners) and replies with the
 mission summary; a bad or impossible request gets ``reply_err`` with ``{"error": "..."}`` and
-the service goes on serving. It subscribes to every robot's state (VDA 5050, validated) and
+the service goes on serving. A request with ``"mission_id"`` of a running mission re-plans it
+(points added or removed, robots changed): the same orderId with orderUpdateId + 1 per robot,
+starting at the robot's next node. A robot of a running mission that loses its liveliness has
+its remaining points handed to the mission's other robots the same way. It subscribes to every robot's state (VDA 5050, validated) and
 watches the robots' liveliness, logging progress, robots coming and going, and each robot's end.
 Queries are served one at a time by a worker thread, so planning never blocks Zenoh's threads.
 """
@@ -20,7 +23,7 @@ from dataclasses import dataclass, field
 
 from mission.config import Site
 from mission.orders import build_order
-from mission.plan import Plan, plan_site
+from mission.plan import Plan, Start, plan_site
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.messages import State, decode, decode_json, encode, timestamp
@@ -28,7 +31,7 @@ from transport.zenoh import PREFIX, alive_pattern, cached_publisher, missions_ke
 
 log = logging.getLogger("patrol.service")
 
-REQUEST_KEYS = {"points", "robots"}
+REQUEST_KEYS = {"points", "robots", "mission_id"}
 
 
 @dataclass
@@ -41,6 +44,8 @@ class RobotProgress:
     finished: bool = False
     last_state: State | None = None
     alive: bool = False
+    update_id: int = 0
+    lost: bool = False
 
 
 def parse_request(payload: bytes) -> dict:
@@ -55,6 +60,10 @@ def parse_request(payload: bytes) -> dict:
     if extra:
         raise ConfigError(f"mission request: unknown key(s) {sorted(extra)}; allowed: {sorted(REQUEST_KEYS)}")
     out = {}
+    if "mission_id" in data:
+        if not isinstance(data["mission_id"], str) or not data["mission_id"]:
+            raise ConfigError("mission request: mission_id must be the id of a running mission")
+        out["mission_id"] = data["mission_id"]
     for key in ("points", "robots"):
         value = data.get(key, "all")
         if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):
@@ -91,8 +100,14 @@ class MissionService:
     def handle(self, payload: bytes) -> dict:
         """Plan and dispatch one request; returns the reply document."""
         req = parse_request(payload)
-        plan = plan_site(self.site, points=req["points"], robots=req["robots"])
-        self.dispatch(plan)
+        if "mission_id" in req:
+            plan = self.replan(req["mission_id"], req["points"], req["robots"])
+        else:
+            plan = plan_site(self.site, points=req["points"], robots=req["robots"])
+            self.dispatch(plan)
+        return self.summary(plan)
+
+    def summary(self, plan: Plan) -> dict:
         return {
             "mission_id": plan.mission_id,
             "robots": [
@@ -102,20 +117,64 @@ class MissionService:
             ],
         }
 
-    def dispatch(self, plan: Plan) -> None:
-        """Publish each robot's trajectory, then its order (update 0)."""
+    def replan(self, mission_id: str, points, robots) -> Plan:
+        """A route update of a running mission (see the module docstring)."""
         with self.lock:
+            old = self.plans.get(mission_id)
+            if old is None:
+                raise ConfigError(f"mission request: unknown mission_id {mission_id!r}")
+            wanted = old.request["points"] if points == "all" else list(points)
+            mission_robots = [rp.robot.id for rp in old.robots]
+            chosen = mission_robots if robots == "all" else list(robots)
+            starts, stitched, reached = {}, set(), set()
+            for rid in mission_robots:
+                prog = self.progress[rid]
+                reached |= {r.split("#")[0] for r in prog.reached}
+            for rid in chosen:
+                if rid not in mission_robots:
+                    raise ConfigError(f"mission request: robot {rid!r} is not in mission {mission_id}")
+                prog = self.progress[rid]
+                st = prog.last_state
+                if prog.lost or prog.finished or st is None or st.orderId != mission_id or not st.nodeStates:
+                    continue  # gone, done, or not yet reporting on this order: nothing to update
+                nxt = st.nodeStates[0]
+                pos = nxt.nodePosition
+                starts[rid] = Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
+                stitched.add(nxt.nodeId)
+            if not starts:
+                raise PlanningError(f"mission {mission_id}: no robot of it can take an update now (done, gone or silent)")
+            remaining = [p for p in wanted if p not in reached and p not in stitched]
+        plan = plan_site(self.site, points=remaining, robots=sorted(starts), starts=starts, mission_id=mission_id)
+        self.dispatch(plan, update=True)
+        return plan
+
+    def dispatch(self, plan: Plan, update: bool = False) -> None:
+        """Publish each robot's trajectory, then its order (update 0, or the next update)."""
+        to_send = plan.robots
+        with self.lock:
+            if update:  # the mission's robots not in this update keep their plans
+                old = self.plans[plan.mission_id]
+                mine = {rp.robot.id for rp in plan.robots}
+                plan = Plan(plan.mission_id, plan.site, plan.version, plan.request,
+                            tuple(rp for rp in old.robots if rp.robot.id not in mine) + plan.robots, plan.stages_s)
             self.plans[plan.mission_id] = plan
-            for rp in plan.robots:
-                self.progress[rp.robot.id] = RobotProgress(order_id=plan.mission_id, stops=rp.stop_ids,
-                                                           alive=self.progress[rp.robot.id].alive)
-        for rp in plan.robots:
+            ids = {}
+            for rp in to_send:
+                prog = self.progress[rp.robot.id]
+                if update and prog.order_id == plan.mission_id:
+                    prog.update_id += 1
+                    prog.stops = tuple(r.split("#")[0] for r in prog.reached) + (rp.start.node_id,) + rp.stop_ids
+                else:
+                    self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=rp.stop_ids, alive=prog.alive)
+                ids[rp.robot.id] = prog.update_id
+        for rp in to_send:
             self.header_id += 1
-            order, traj = build_order(rp, plan.mission_id, 0, self.header_id, timestamp(self.clock()), self.site.config.site)
+            order, traj = build_order(rp, plan.mission_id, ids[rp.robot.id], self.header_id, timestamp(self.clock()), self.site.config.site)
             order_pub, traj_pub = self.publishers[rp.robot.id]
             traj_pub.put(encode(traj))
             order_pub.put(encode(order))
-            log.info("dispatched %s to %s: %d stops, %.0f m, %.0f s", plan.mission_id, rp.robot.id, len(rp.stop_ids), rp.length_m, rp.duration_s)
+            log.info("dispatched %s update %d to %s: %d stops, %.0f m, %.0f s", plan.mission_id, ids[rp.robot.id], rp.robot.id,
+                     len(rp.stop_ids), rp.length_m, rp.duration_s)
 
     def _serve(self) -> None:
         while not self._closed.is_set():
@@ -175,8 +234,26 @@ class MissionService:
             if prog is None:
                 return
             prog.alive = str(sample.kind).endswith("PUT")
+            lost_mission = prog.order_id if (not prog.alive and prog.order_id and not prog.finished) else None
+            if lost_mission:
+                prog.lost = True
             self.lock.notify_all()
         log.info("robot %s %s", serial, "is online" if prog.alive else "is gone (liveliness lost)")
+        if lost_mission:  # hand its remaining points to the others, off Zenoh's callback thread
+            threading.Thread(target=self._reassign, args=(lost_mission, serial), daemon=True).start()
+
+    def _reassign(self, mission_id: str, lost: str) -> None:
+        try:
+            with self.lock:
+                plan = self.plans[mission_id]
+                others = [rp.robot.id for rp in plan.robots if rp.robot.id != lost and not self.progress[rp.robot.id].lost]
+            if not others:
+                log.warning("mission %s: robot %s lost and no other robot to take its points: mission incomplete", mission_id, lost)
+                return
+            self.replan(mission_id, "all", others)
+            log.info("mission %s: robot %s lost, its remaining points handed to %s", mission_id, lost, ", ".join(others))
+        except (ConfigError, PlanningError) as exc:
+            log.warning("mission %s: robot %s lost and its points could not be re-assigned: %s; mission incomplete", mission_id, lost, exc)
 
     def wait_finished(self, mission_id: str, timeout: float) -> bool:
         """Block until every robot of the mission has finished, or the timeout."""
@@ -184,7 +261,8 @@ class MissionService:
         with self.lock:
             plan = self.plans.get(mission_id)
             robots = [rp.robot.id for rp in plan.robots] if plan else []
-            while not all(self.progress[r].finished and self.progress[r].order_id == mission_id for r in robots):
+            while not all(self.progress[r].finished and self.progress[r].order_id == mission_id for r in robots
+                          if not self.progress[r].lost):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
