@@ -115,3 +115,40 @@ def test_route_smooth_json_and_pictures(capsys, demo_map, tmp_path):
     assert "smoothed:" in err
     code, _, err = run(capsys, "route", demo_map, "--from", "4,4", "--to", "60,55", "--speed-png", speed)
     assert code == 2 and "--smooth" in err
+
+
+def test_demo_runs_service_and_robots_to_the_end(tmp_path, capsys):
+    from tests.sites import make_site
+
+    site = make_site(tmp_path / "site", points=4, robots=2)
+    code = main(["demo", str(site), "--speed", "200", "--out", str(tmp_path / "out")])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    assert "completed" in err and err.count("finished;") == 2
+    assert (tmp_path / "out" / "plan.json").is_file()
+
+
+def test_router_starts_and_stops_cleanly(tmp_path):
+    import signal
+    import socket
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            with socket.socket() as c:
+                if c.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the router never listened")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        proc.kill()
+        proc.wait()

@@ -298,3 +298,44 @@ def test_a_robot_that_disappears_is_seen_gone(bus, site, caplog):
 def test_decode_refuses_malformed_states(payload):
     with pytest.raises(TransportError):
         decode(State, payload)
+
+
+def test_instant_actions_and_generated_schemas(site, schemas):
+    from transport.messages import Action, ActionParameter, InstantActions, json_schema
+
+    d = data_dir() / "vda5050-2.1.0"
+    official = jsonschema.Draft202012Validator(json.loads((d / "instantActions.schema").read_text()))
+    msg = InstantActions(headerId=3, timestamp=timestamp(1.7e9), manufacturer="patrol", serialNumber="dog-1",
+                         actions=(Action(actionType="cancelOrder", actionId="c-1", blockingType="HARD"),
+                                  Action(actionType="inspect", actionId="i-1", blockingType="HARD",
+                                         actionParameters=(ActionParameter(key="dwell_s", value=5.0),))))
+    official.validate(json.loads(encode(msg)))
+    # our own generated schemas accept what we emit, and reject what is wrong
+    plan = plan_site(site, robots=["dog-1"])
+    order, traj = build_order(plan.robots[0], plan.mission_id, 0, 1, timestamp(0.0), site.config.site)
+    for model, message in ((Order, order), (TrajectoryMessage, traj), (InstantActions, msg)):
+        validator = jsonschema.Draft202012Validator(json_schema(model))
+        doc = json.loads(encode(message))
+        validator.validate(doc)
+        doc.pop("headerId")
+        assert not validator.is_valid(doc)
+
+
+def test_mission_through_a_router_with_clients(site):
+    endpoint = free_endpoint()
+    router = open_session(LinkOptions(mode="router", listen=(endpoint,)))
+    sessions = [open_session(LinkOptions(mode="client", connect=(endpoint,))) for _ in range(3)]
+    service_s, robot_s, client = sessions
+    r = site.robot("dog-1")
+    service = MissionService(site, service_s)
+    robot = RobotNode(robot_s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=SPEED), rate_hz=20)
+    try:
+        time.sleep(0.5)
+        reply = request_mission(client, site.config.site, {"robots": ["dog-1"]})
+        assert service.wait_finished(reply["mission_id"], 60.0)
+    finally:
+        robot.close()
+        service.close()
+        for s in sessions:
+            s.close()
+        router.close()

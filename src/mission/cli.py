@@ -258,16 +258,16 @@ def _logging(verbose: bool = True) -> None:
                         format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S")
 
 
-def _until_signal(stop_when=lambda: False) -> None:
+def _stop_event():
+    """An event set by SIGINT or SIGTERM; installed before any session opens, so a signal that
+    comes early still ends the command cleanly."""
     import signal
     import threading
 
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
-    while not done.wait(0.2):
-        if stop_when():
-            break
+    return done
 
 
 def _cmd_serve(args) -> int:
@@ -276,12 +276,13 @@ def _cmd_serve(args) -> int:
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
     _logging()
+    stop = _stop_event()
     site = load_site(args.site)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
     service = MissionService(site, session)
     _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}; Ctrl-C to stop")
     try:
-        _until_signal()
+        stop.wait()
     finally:
         service.close()
         session.close()
@@ -294,6 +295,7 @@ def _cmd_robot(args) -> int:
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
+    stop = _stop_event()
     site = load_site(args.site)
     robot = site.robot(args.id)
     if not args.speed > 0:
@@ -303,7 +305,7 @@ def _cmd_robot(args) -> int:
                      rate_hz=args.rate, log=_say)
     _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
     try:
-        _until_signal()
+        stop.wait()
     finally:
         node.close()
         session.close()
@@ -313,12 +315,12 @@ def _cmd_robot(args) -> int:
 def _cmd_router(args) -> int:
     from transport.zenoh import DEFAULT_ENDPOINT, LinkOptions, open_session
 
-    args.mode = "router"
+    stop = _stop_event()
     session = open_session(LinkOptions(mode="router", listen=tuple(args.listen or [DEFAULT_ENDPOINT]), connect=tuple(args.connect or ()),
                                        config_file=args.zenoh_config))
     _say(f"patrol router: listening on {args.listen or [DEFAULT_ENDPOINT]}; Ctrl-C to stop")
     try:
-        _until_signal()
+        stop.wait()
     finally:
         session.close()
     return 0

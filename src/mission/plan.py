@@ -192,7 +192,7 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices) -> list[Order]:
     allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
     orders = ortools_routes(
         matrices, [r.return_to_start for r in robot_cfgs], allowed, search=pc.order_search,
-        time_limit_s=pc.order_time_limit_s, span_weight=1.0,
+        time_limit_s=pc.order_time_limit_s, span_weight=10.0,
     )
     return [refine(T, o, r.return_to_start) for T, o, r in zip(matrices, orders, robot_cfgs)]
 

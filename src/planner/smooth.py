@@ -321,11 +321,13 @@ def smooth_path(
             raise PlanningError(f"{name} ({xy[0]:.2f}, {xy[1]:.2f}) is closer than {radius_m} m (+ margin) to an obstacle")
         if np.hypot(*(xy - points[k])) > 1e-9:
             points = np.vstack([xy, points]) if k == 0 else np.vstack([points, xy])
-    if len(points) == 1:
-        x, y = points[:, 0].copy(), points[:, 1].copy()
+    wp = shortcut(points, frame) if len(points) > 1 else points
+    keep = np.concatenate([[True], np.hypot(*np.diff(wp, axis=0).T) > 1e-9]) if len(wp) > 1 else np.array([True])
+    wp = wp[keep]
+    if len(wp) == 1:  # start and goal coincide: a route of one point
+        x, y = wp[:1, 0].copy(), wp[:1, 1].copy()
         leg = Leg(s=np.zeros(1), x=x, y=y, heading=np.zeros(1), kappa=np.zeros(1), clearance=frame.clearance(x, y), knots=np.zeros(1))
-        return SmoothRoute((leg,), points, turns_before, 0, 0, 0)
-    wp = shortcut(points, frame)
+        return SmoothRoute((leg,), wp, turns_before, 0, 0, 0)
     seg_len = np.hypot(*np.diff(wp, axis=0).T)
 
     # choose a curve (or none) per interior waypoint
