@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from mission.config import Site
 from mission.orders import build_order
 from mission.plan import Plan, Start, plan_site
+from mission.records import MissionLog
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.messages import State, decode, decode_json, encode, timestamp
@@ -75,8 +76,10 @@ def parse_request(payload: bytes) -> dict:
 class MissionService:
     """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
 
-    def __init__(self, site: Site, session, clock: Callable[[], float] = time.time):
+    def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None):
         self.site, self.session, self.clock = site, session, clock
+        self.records_dir = records_dir
+        self.logs: dict = {}  # mission id -> MissionLog, while the mission runs
         self.header_id = 0
         self.lock = threading.Condition()
         self.progress: dict[str, RobotProgress] = {r.id: RobotProgress() for r in site.config.robots}
@@ -89,6 +92,7 @@ class MissionService:
                 cached_publisher(session, robot_key(r.manufacturer, r.id, "trajectory")),
             )
         self.state_sub = session.declare_subscriber(f"{PREFIX}/*/*/state", self._on_state)
+        self.connection_sub = session.declare_subscriber(f"{PREFIX}/*/*/connection", self._on_connection)
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
         self.queryable = session.declare_queryable(missions_key(site.config.site))
         self._closed = threading.Event()
@@ -158,6 +162,12 @@ class MissionService:
                 plan = Plan(plan.mission_id, plan.site, plan.version, plan.request,
                             tuple(rp for rp in old.robots if rp.robot.id not in mine) + plan.robots, plan.stages_s)
             self.plans[plan.mission_id] = plan
+            mlog = self.logs.get(plan.mission_id)
+            if mlog is None and self.records_dir is not None and not update:
+                mlog = self.logs[plan.mission_id] = MissionLog(self.records_dir, plan)
+                log.info("recording %s to %s", plan.mission_id, mlog.recorder.path)
+            elif mlog is not None:
+                mlog.plan_written(plan)
             ids = {}
             for rp in to_send:
                 prog = self.progress[rp.robot.id]
@@ -171,6 +181,10 @@ class MissionService:
             self.header_id += 1
             order, traj = build_order(rp, plan.mission_id, ids[rp.robot.id], self.header_id, timestamp(self.clock()), self.site.config.site)
             order_pub, traj_pub = self.publishers[rp.robot.id]
+            if mlog is not None:
+                mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj)
+                mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order)
+                mlog.event("update" if update else "dispatch", rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")
             traj_pub.put(encode(traj))
             order_pub.put(encode(order))
             log.info("dispatched %s update %d to %s: %d stops, %.0f m, %.0f s", plan.mission_id, ids[rp.robot.id], rp.robot.id,
@@ -217,6 +231,9 @@ class MissionService:
             prog.last_state = st
             if st.orderId != prog.order_id or not prog.order_id:
                 return
+            mlog = self.logs.get(prog.order_id)
+            if mlog is not None:
+                mlog.received(str(sample.key_expr), st)
             if st.lastNodeId and (not prog.reached or prog.reached[-1] != f"{st.lastNodeId}#{st.lastNodeSequenceId}"):
                 if st.lastNodeSequenceId > 0:
                     prog.reached.append(f"{st.lastNodeId}#{st.lastNodeSequenceId}")
@@ -225,7 +242,34 @@ class MissionService:
             if done and len(prog.reached) >= len(prog.stops) and not prog.finished:
                 prog.finished = True
                 log.info("%s finished %s", st.serialNumber, st.orderId)
+                if mlog is not None:
+                    mlog.event("finished", st.serialNumber)
+                self._close_if_done(st.orderId)
                 self.lock.notify_all()
+
+    def _close_if_done(self, mission_id: str) -> None:
+        """Close the mission's record once every robot of it has finished or is lost."""
+        plan = self.plans.get(mission_id)
+        mlog = self.logs.get(mission_id)
+        if plan is None or mlog is None:
+            return
+        if all(self.progress[rp.robot.id].finished or self.progress[rp.robot.id].lost for rp in plan.robots):
+            digest = self.logs.pop(mission_id).close()
+            log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
+
+    def _on_connection(self, sample) -> None:
+        from transport.messages import Connection
+
+        try:
+            msg = decode(Connection, sample.payload.to_bytes())
+        except TransportError as exc:
+            log.warning("bad connection message on %s: %s", sample.key_expr, exc)
+            return
+        with self.lock:
+            prog = self.progress.get(msg.serialNumber)
+            mlog = self.logs.get(prog.order_id) if prog is not None else None
+            if mlog is not None:
+                mlog.received(str(sample.key_expr), msg)
 
     def _on_alive(self, sample) -> None:
         serial = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -237,6 +281,8 @@ class MissionService:
             lost_mission = prog.order_id if (not prog.alive and prog.order_id and not prog.finished) else None
             if lost_mission:
                 prog.lost = True
+                if lost_mission in self.logs:
+                    self.logs[lost_mission].event("robot lost", serial, "liveliness lost")
             self.lock.notify_all()
         log.info("robot %s %s", serial, "is online" if prog.alive else "is gone (liveliness lost)")
         if lost_mission:  # hand its remaining points to the others, off Zenoh's callback thread
@@ -271,12 +317,17 @@ class MissionService:
 
     def close(self) -> None:
         self._closed.set()
-        for obj in (self.queryable, self.state_sub, self.alive_sub):
+        for obj in (self.queryable, self.state_sub, self.connection_sub, self.alive_sub):
             try:
                 obj.undeclare()
             except Exception:
                 pass
         self.worker.join(timeout=5)
+        with self.lock:
+            for mission_id, mlog in list(self.logs.items()):
+                mlog.event("service stopped", "", "the record ends before the mission")
+                mlog.close()
+            self.logs.clear()
         for pubs in self.publishers.values():
             for p in pubs:
                 try:

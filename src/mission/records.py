@@ -1,0 +1,140 @@
+"""What a mission's MCAP record holds, written by the service as the mission runs.
+
+Inputs: the site YAML and the map files as attachments; mission id, site, request, digests and
+software version as metadata ``inputs``. Messages: the plan (``patrol/plan``), every order and
+trajectory sent and every state and connection received (on their Zenoh keys, schemas from our
+models), service events (``patrol/events``), and for Foxglove the map (``/map``,
+foxglove.Grid), the routes with stop markers (``/routes``, foxglove.SceneUpdate), each robot's
+reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame) and the map frame (``/tf``).
+Files go to ``<records>/<YYYY-MM-DD>/<mission_id>.mcap`` (UTC date of the dispatch).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from pydantic import BaseModel
+
+from mission.config import Site
+from mission.plan import Plan
+from transport.foxglove import (
+    Color,
+    FrameTransform,
+    LinePrimitive,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Time,
+    Vector3,
+    grid_message,
+)
+from transport.messages import Connection, Order, State, TrajectoryMessage
+from transport.record import Recorder
+
+PLAN_TOPIC = "patrol/plan"
+EVENTS_TOPIC = "patrol/events"
+PLAN_SCHEMA = {"type": "object", "title": "patrol.Plan", "required": ["mission_id", "robots"]}
+COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]
+
+
+class Event(BaseModel):
+    """A service event: dispatch, update, robot online / lost, finished."""
+
+    kind: str
+    robot: str = ""
+    text: str = ""
+
+
+def record_path(records_dir, mission_id: str, ns: int) -> Path:
+    day = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d")
+    return Path(records_dir) / day / f"{mission_id}.mcap"
+
+
+def input_files(site: Site) -> dict[str, bytes]:
+    """The site file and the map files it names, by their names relative to the site folder."""
+    files = {"site.yaml": site.text.encode("utf-8")}
+    map_path = (site.path.parent / site.config.map).resolve()
+    files[f"map/{map_path.name}"] = map_path.read_bytes()
+    if map_path.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+
+        image = yaml.safe_load(map_path.read_text(encoding="utf-8")).get("image", "")
+        img_path = map_path.parent / image
+        if image and img_path.is_file():
+            files[f"map/{image}"] = img_path.read_bytes()
+    return files
+
+
+class MissionLog:
+    """The record of one mission."""
+
+    def __init__(self, records_dir, plan: Plan, clock=time.time_ns):
+        self.plan = plan
+        self.recorder = Recorder(record_path(records_dir, plan.mission_id, clock()), clock=clock)
+        site = plan.site
+        r = self.recorder
+        for name, data in input_files(site).items():
+            r.attach(name, "application/yaml" if name.endswith((".yaml", ".yml")) else "application/octet-stream", data)
+        r.metadata("inputs", {
+            "mission_id": plan.mission_id,
+            "site": site.config.site,
+            "site_file": "site.yaml",
+            "map_file": f"map/{Path(site.config.map).name}",
+            "site_sha256": site.digest,
+            "map_sha256": site.grid.digest,
+            "version": plan.version,
+            "request": json.dumps(plan.request, sort_keys=True),
+        })
+        ns = clock()
+        r.write_model("/tf", FrameTransform(timestamp=Time.of(ns), parent_frame_id="world", child_frame_id="map",
+                                             translation=Vector3(), rotation=Quaternion()), "foxglove.FrameTransform")
+        r.write_model("/map", grid_message(site.grid.occ, site.grid.resolution, site.grid.origin, ns), "foxglove.Grid")
+        self.plan_written(plan)
+
+    def plan_written(self, plan: Plan) -> None:
+        ns = self.recorder.clock()
+        self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
+        self.recorder.write_model("/routes", routes_scene(plan, ns), "foxglove.SceneUpdate")
+
+    def sent(self, key: str, msg: Order | TrajectoryMessage) -> None:
+        self.recorder.write_model(key, msg)
+
+    def received(self, key: str, msg: State | Connection) -> None:
+        self.recorder.write_model(key, msg)
+        if isinstance(msg, State) and msg.agvPosition is not None:
+            p = msg.agvPosition
+            self.recorder.write_model(f"/robots/{msg.serialNumber}/pose", PoseInFrame(
+                timestamp=Time.of(self.recorder.clock()), frame_id="map",
+                pose=Pose(position=Vector3(x=p.x, y=p.y), orientation=Quaternion.yaw(p.theta))), "foxglove.PoseInFrame")
+
+    def event(self, kind: str, robot: str = "", text: str = "") -> None:
+        self.recorder.write_model(EVENTS_TOPIC, Event(kind=kind, robot=robot, text=text), "patrol.Event")
+
+    def close(self) -> str:
+        return self.recorder.close()
+
+
+def routes_scene(plan: Plan, ns: int) -> SceneUpdate:
+    """Each robot's route as a line strip, and its stops as numbered spheres."""
+    entities = []
+    for k, rp in enumerate(plan.robots):
+        r, g, b = COLOURS[k % len(COLOURS)]
+        traj = rp.timed.trajectory
+        step = max(1, len(traj.x) // 2000)
+        points = tuple(Vector3(x=float(x), y=float(y), z=0.05) for x, y in zip(traj.x[::step], traj.y[::step]))
+        spheres, texts = [], []
+        for i, st in enumerate(rp.timed.stops, start=1):
+            at = Pose(position=Vector3(x=st.x, y=st.y, z=0.3))
+            spheres.append(SpherePrimitive(pose=at, size=Vector3(x=0.6, y=0.6, z=0.6), color=Color(r=r, g=g, b=b, a=0.9)))
+            texts.append(TextPrimitive(pose=Pose(position=Vector3(x=st.x, y=st.y, z=0.9)), color=Color(r=1, g=1, b=1), text=f"{i} {st.id}"))
+        entities.append(SceneEntity(timestamp=Time.of(ns), frame_id="map", id=f"route/{rp.robot.id}",
+                                    lines=(LinePrimitive(points=points, color=Color(r=r, g=g, b=b)),),
+                                    spheres=tuple(spheres), texts=tuple(texts)))
+    return SceneUpdate(entities=tuple(entities))

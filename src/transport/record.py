@@ -1,0 +1,213 @@
+"""Mission records: one MCAP file per mission, written as it runs, checked and recovered.
+
+``Recorder`` writes zstd chunks, flushed at least every ``flush_s`` seconds (a crash loses at
+most the last chunk), with JSON-schema channels generated from our message models. It keeps a
+running SHA-256 over every message (topic, log time, data), stored as metadata ``digest`` when
+the record is closed. ``check`` reads a file back with CRCs validated and recomputes the digest;
+``recover`` rewrites a truncated file into a valid one holding every complete record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from pydantic import BaseModel
+
+from transport.errors import TransportError
+
+MAGIC = b"\x89MCAP0\r\n"
+DIGEST_KEY = "digest"
+
+
+def _chain(h, topic: str, log_time: int, data: bytes) -> None:
+    h.update(topic.encode("utf-8") + b"\0" + log_time.to_bytes(8, "little") + len(data).to_bytes(8, "little"))
+    h.update(data)
+
+
+class Recorder:
+    """Writes one mission's MCAP file. ``clock()`` gives ns since the epoch (injectable)."""
+
+    def __init__(self, path, clock: Callable[[], int] = time.time_ns, flush_s: float = 1.0, chunk_size: int = 256 * 1024):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.clock, self.flush_s = clock, flush_s
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="substation-patrol")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sha = hashlib.sha256()
+        self.count = 0
+        self._last_flush = time.monotonic()
+        self._lock = threading.Lock()  # messages come from Zenoh's threads and the service's
+        self.closed = False
+
+    def channel(self, topic: str, schema_name: str, schema: dict | type[BaseModel]) -> int:
+        if topic in self._channels:
+            return self._channels[topic]
+        if schema_name not in self._schemas:
+            doc = schema.model_json_schema() if isinstance(schema, type) else schema
+            self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", json.dumps(doc).encode("utf-8"))
+        self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema_name])
+        return self._channels[topic]
+
+    def write(self, topic: str, data: bytes, schema_name: str, schema, log_time: int | None = None) -> None:
+        """Record one message (bytes of JSON) on ``topic``."""
+        with self._lock:
+            if self.closed:
+                raise TransportError(f"{self.path}: record already closed")
+            cid = self.channel(topic, schema_name, schema)
+            t = self.clock() if log_time is None else log_time
+            self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=self.count)
+            _chain(self._sha, topic, t, data)
+            self.count += 1
+            if time.monotonic() - self._last_flush >= self.flush_s:
+                self._writer.flush()
+                self._last_flush = time.monotonic()
+
+    def write_model(self, topic: str, msg: BaseModel, schema_name: str | None = None, log_time: int | None = None) -> None:
+        data = msg.model_dump_json(exclude_none=True).encode("utf-8")
+        self.write(topic, data, schema_name or f"patrol.{type(msg).__name__}", type(msg), log_time)
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        with self._lock:
+            t = self.clock()
+            self._writer.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        with self._lock:
+            self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+
+    def close(self) -> str:
+        """Store the digest, finish the file; returns the digest."""
+        with self._lock:
+            if self.closed:
+                return ""
+            digest = self._sha.hexdigest()
+            self._writer.add_metadata(DIGEST_KEY, {"sha256": digest, "messages": str(self.count)})
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self.closed = True
+            return digest
+
+
+@dataclass
+class RecordContents:
+    """What a record holds, read back in file order."""
+
+    messages: list[tuple[str, str, int, bytes]] = field(default_factory=list)  # (topic, schema name, log time, data)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    schemas: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (schema name, encoding)
+
+
+def read(path) -> RecordContents:
+    """Read a complete MCAP file with every CRC checked. TransportError says what is wrong."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                raise TransportError(f"{path}: not an MCAP file (bad magic)")
+            f.seek(0)
+            reader = make_reader(f, validate_crcs=True)
+            out = RecordContents()
+            if reader.get_summary() is None:
+                raise TransportError(f"{path}: incomplete MCAP file (no summary: truncated or never closed)")
+            for schema, channel, msg in reader.iter_messages(log_time_order=False):
+                out.messages.append((channel.topic, schema.name if schema else "", msg.log_time, msg.data))
+                out.schemas[channel.topic] = (schema.name if schema else "", schema.encoding if schema else "")
+            for a in reader.iter_attachments():
+                out.attachments[a.name] = a.data
+            for m in reader.iter_metadata():
+                out.metadata[m.name] = dict(m.metadata)
+            return out
+    except TransportError:
+        raise
+    except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
+        raise TransportError(f"{path}: damaged MCAP file: {type(exc).__name__}: {exc}") from None
+
+
+def digest_of(contents: RecordContents) -> str:
+    h = hashlib.sha256()
+    for topic, _schema, t, data in contents.messages:
+        _chain(h, topic, t, data)
+    return h.hexdigest()
+
+
+def check_digest(path, contents: RecordContents) -> None:
+    """Raise TransportError if the stored digest is missing or differs from the messages'."""
+    stored = contents.metadata.get(DIGEST_KEY)
+    if stored is None:
+        raise TransportError(f"{path}: no digest stored: the record was not closed")
+    if stored.get("messages") != str(len(contents.messages)):
+        raise TransportError(f"{path}: digest covers {stored.get('messages')} messages, the file has {len(contents.messages)}")
+    if stored.get("sha256") != digest_of(contents):
+        raise TransportError(f"{path}: the messages do not match the stored SHA-256 digest: the record was altered")
+
+
+def _records(path) -> Iterator:
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, validate_crcs=True).records:
+                yield rec
+        except Exception:  # the truncated tail
+            return
+
+
+def recover(path, out_path) -> int:
+    """Copy every complete record of a truncated MCAP file into a new, valid file; returns the
+    number of messages saved. The digest is recomputed over what was saved and marked
+    ``recovered``."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    attachments: list[Attachment] = []
+    metadata: list[Metadata] = []
+    for rec in _records(path):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            messages.append(rec)
+        elif isinstance(rec, Attachment):
+            attachments.append(rec)
+        elif isinstance(rec, Metadata) and rec.name != DIGEST_KEY:
+            metadata.append(rec)
+    tmp = Path(str(out_path) + ".tmp")
+    with open(tmp, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="substation-patrol (recovered)")
+        sid = {k: w.register_schema(s.name, s.encoding, s.data) for k, s in schemas.items()}
+        cid = {k: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata)) for k, c in channels.items()}
+        h = hashlib.sha256()
+        n = 0
+        for m in messages:
+            if m.channel_id not in cid:
+                continue
+            w.add_message(cid[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time, sequence=m.sequence)
+            _chain(h, channels[m.channel_id].topic, m.log_time, m.data)
+            n += 1
+        for a in attachments:
+            w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name, media_type=a.media_type, data=a.data)
+        for md in metadata:
+            w.add_metadata(md.name, dict(md.metadata))
+        w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true"})
+        w.finish()
+    tmp.replace(out_path)
+    return n
