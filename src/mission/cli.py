@@ -279,8 +279,8 @@ def _cmd_serve(args) -> int:
     stop = _stop_event()
     site = load_site(args.site)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
-    service = MissionService(site, session)
-    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}; Ctrl-C to stop")
+    service = MissionService(site, session, records_dir=args.records)
+    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/; Ctrl-C to stop")
     try:
         stop.wait()
     finally:
@@ -368,7 +368,7 @@ def _cmd_demo(args) -> int:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     service_session = open_session(LinkOptions(listen=(endpoint,)))
-    service = MissionService(site, service_session)
+    service = MissionService(site, service_session, records_dir=args.records)
     robots = []
     try:
         for r in site.config.robots:
@@ -395,7 +395,7 @@ def _cmd_demo(args) -> int:
             _say(f"{r['robot']}: {len(prog.reached)}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
                  f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
-             f"plan and pictures in {args.out}/")
+             f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         return 0 if ok else EXIT_PLANNING
     finally:
         for rs, node in robots:
@@ -403,6 +403,63 @@ def _cmd_demo(args) -> int:
             rs.close()
         service.close()
         service_session.close()
+
+
+# --- records ---------------------------------------------------------------------------------------
+def _cmd_audit(args) -> int:
+    from mission.audit import audit
+    from transport.record import recover
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise ConfigError(f"{path}: record not found")
+    if args.recover:
+        out = path.with_name(path.stem + ".recovered.mcap")
+        n = recover(path, out)
+        _say(f"recovered {n} messages from {path} into {out}")
+        path = out
+    report = audit(path)
+    for name, passed, detail in report.checks:
+        _say(f"  [{'ok' if passed else 'FAIL'}] {name}: {detail}")
+    for r in report.robots:
+        done = [s for s in r.stops if s.reached_s is not None]
+        _say(f"  {r.robot}: {len(done)}/{len(r.stops)} stops reached, {r.states} states, largest deviation from the plan {r.max_deviation_m:.2f} m")
+        for st in r.stops:
+            when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
+            _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
+    _say(f"audit of {path}: {'passed' if report.ok else 'FAILED'}")
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    return 0 if report.ok else EXIT_PLANNING
+
+
+def _cmd_replay(args) -> int:
+    import fnmatch
+    import time
+
+    from transport.record import read
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    if not args.speed > 0:
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    contents = read(args.file)
+    messages = sorted((m for m in contents.messages if m[0].startswith("patrol/")), key=lambda m: m[2])
+    if args.topics:
+        messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
+    stop = _stop_event()
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        time.sleep(args.settle)
+        start_wall, start_log = time.monotonic(), messages[0][2] if messages else 0
+        for topic, _schema, t, data in tqdm(messages, desc="replay", unit="msg", file=sys.stderr, disable=None):
+            delay = (t - start_log) / 1e9 / args.speed - (time.monotonic() - start_wall)
+            if delay > 0 and stop.wait(delay):
+                break
+            session.put(topic, data)
+    finally:
+        session.close()
+    _say(f"replayed {len(messages)} messages from {args.file}")
+    return 0
 
 
 # --- the parser ----------------------------------------------------------------------------------
@@ -457,6 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     serve = sub.add_parser("serve", help="run the mission service", description="The mission service over Zenoh (default: listen on tcp/127.0.0.1:7447).")
     serve.add_argument("site", help="site YAML file")
+    serve.add_argument("--records", default="missions", help="folder for the missions' MCAP records (default ./missions)")
     link_args(serve)
     serve.set_defaults(func=_cmd_serve)
 
@@ -484,7 +542,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("site", nargs="?", default="configs/sites/demo/site.yaml", help="site YAML file (default: the demo site)")
     demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
     demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
+    demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
     demo.set_defaults(func=_cmd_demo)
+
+    aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
+    aud.add_argument("file", help="MCAP record")
+    aud.add_argument("--recover", action="store_true", help="first rewrite a truncated file into FILE.recovered.mcap, then audit that")
+    aud.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    aud.set_defaults(func=_cmd_audit)
+
+    rep = sub.add_parser("replay", help="replay a mission record over Zenoh", description="Republish a record's messages with their relative timing.")
+    rep.add_argument("file", help="MCAP record")
+    rep.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (default 1)")
+    rep.add_argument("--topics", nargs="*", help="only topics matching these patterns (fnmatch), e.g. '*/state'")
+    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message")
+    link_args(rep)
+    rep.set_defaults(func=_cmd_replay)
     return parser
 
 

@@ -58,17 +58,18 @@ def record_path(records_dir, mission_id: str, ns: int) -> Path:
 
 
 def input_files(site: Site) -> dict[str, bytes]:
-    """The site file and the map files it names, by their names relative to the site folder."""
-    files = {"site.yaml": site.text.encode("utf-8")}
-    map_path = (site.path.parent / site.config.map).resolve()
-    files[f"map/{map_path.name}"] = map_path.read_bytes()
+    """The site file and the map files it names, under their paths relative to the site folder
+    (so an audit can lay them out again exactly as they were)."""
+    files = {site.path.name: site.text.encode("utf-8")}
+    rel_map = Path(site.config.map)
+    map_path = site.path.parent / rel_map
+    files[rel_map.as_posix()] = map_path.read_bytes()
     if map_path.suffix.lower() in (".yaml", ".yml"):
         import yaml
 
         image = yaml.safe_load(map_path.read_text(encoding="utf-8")).get("image", "")
-        img_path = map_path.parent / image
-        if image and img_path.is_file():
-            files[f"map/{image}"] = img_path.read_bytes()
+        if image and (map_path.parent / image).is_file():
+            files[(rel_map.parent / image).as_posix()] = (map_path.parent / image).read_bytes()
     return files
 
 
@@ -85,8 +86,7 @@ class MissionLog:
         r.metadata("inputs", {
             "mission_id": plan.mission_id,
             "site": site.config.site,
-            "site_file": "site.yaml",
-            "map_file": f"map/{Path(site.config.map).name}",
+            "site_file": site.path.name,
             "site_sha256": site.digest,
             "map_sha256": site.grid.digest,
             "version": plan.version,
@@ -96,6 +96,7 @@ class MissionLog:
         r.write_model("/tf", FrameTransform(timestamp=Time.of(ns), parent_frame_id="world", child_frame_id="map",
                                              translation=Vector3(), rotation=Quaternion()), "foxglove.FrameTransform")
         r.write_model("/map", grid_message(site.grid.occ, site.grid.resolution, site.grid.origin, ns), "foxglove.Grid")
+        r.flush()
         self.plan_written(plan)
 
     def plan_written(self, plan: Plan) -> None:
@@ -115,7 +116,9 @@ class MissionLog:
                 pose=Pose(position=Vector3(x=p.x, y=p.y), orientation=Quaternion.yaw(p.theta))), "foxglove.PoseInFrame")
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
+        """Record a service event and flush: dispatches, updates and ends are on disk at once."""
         self.recorder.write_model(EVENTS_TOPIC, Event(kind=kind, robot=robot, text=text), "patrol.Event")
+        self.recorder.flush()
 
     def close(self) -> str:
         return self.recorder.close()

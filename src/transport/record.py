@@ -2,8 +2,8 @@
 
 ``Recorder`` writes zstd chunks, flushed at least every ``flush_s`` seconds (a crash loses at
 most the last chunk), with JSON-schema channels generated from our message models. It keeps a
-running SHA-256 over every message (topic, log time, data), stored as metadata ``digest`` when
-the record is closed. ``check`` reads a file back with CRCs validated and recomputes the digest;
+running SHA-256 over every message (topic, log time, data), stored with the SHA-256 of each
+attachment as metadata ``digest`` when the record is closed. ``check`` reads a file back with CRCs validated and recomputes the digest;
 ``recover`` rewrites a truncated file into a valid one holding every complete record.
 """
 
@@ -45,11 +45,12 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.clock, self.flush_s = clock, flush_s
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library="substation-patrol")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sha = hashlib.sha256()
+        self._attached: dict[str, str] = {}  # attachment name -> SHA-256 of its data
         self.count = 0
         self._last_flush = time.monotonic()
         self._lock = threading.Lock()  # messages come from Zenoh's threads and the service's
@@ -86,10 +87,17 @@ class Recorder:
         with self._lock:
             t = self.clock()
             self._writer.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
+            self._attached[name] = hashlib.sha256(data).hexdigest()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         with self._lock:
             self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+
+    def flush(self) -> None:
+        """End the chunk in progress and write it out (also done every ``flush_s`` seconds)."""
+        with self._lock:
+            self._writer.flush()
+            self._last_flush = time.monotonic()
 
     def close(self) -> str:
         """Store the digest, finish the file; returns the digest."""
@@ -97,7 +105,8 @@ class Recorder:
             if self.closed:
                 return ""
             digest = self._sha.hexdigest()
-            self._writer.add_metadata(DIGEST_KEY, {"sha256": digest, "messages": str(self.count)})
+            self._writer.add_metadata(DIGEST_KEY, {"sha256": digest, "messages": str(self.count),
+                                                   **{f"attachment:{k}": v for k, v in self._attached.items()}})
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -158,6 +167,10 @@ def check_digest(path, contents: RecordContents) -> None:
         raise TransportError(f"{path}: digest covers {stored.get('messages')} messages, the file has {len(contents.messages)}")
     if stored.get("sha256") != digest_of(contents):
         raise TransportError(f"{path}: the messages do not match the stored SHA-256 digest: the record was altered")
+    for name, data in contents.attachments.items():
+        want = stored.get(f"attachment:{name}")
+        if want is None or want != hashlib.sha256(data).hexdigest():
+            raise TransportError(f"{path}: attachment {name!r} does not match its stored SHA-256: the record was altered")
 
 
 def _records(path) -> Iterator:
@@ -197,6 +210,7 @@ def recover(path, out_path) -> int:
         cid = {k: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata)) for k, c in channels.items()}
         h = hashlib.sha256()
         n = 0
+        attached = {}
         for m in messages:
             if m.channel_id not in cid:
                 continue
@@ -205,9 +219,10 @@ def recover(path, out_path) -> int:
             n += 1
         for a in attachments:
             w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name, media_type=a.media_type, data=a.data)
+            attached[f"attachment:{a.name}"] = hashlib.sha256(a.data).hexdigest()
         for md in metadata:
             w.add_metadata(md.name, dict(md.metadata))
-        w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true"})
+        w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true", **attached})
         w.finish()
     tmp.replace(out_path)
     return n

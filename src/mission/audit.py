@@ -1,0 +1,154 @@
+"""Auditing a mission record: is it whole, untouched, reproducible, and what did the robots do?
+
+Checks, each a line of the report, any failure making the audit fail:
+1. the file is a complete MCAP file and every CRC holds;
+2. the stored SHA-256 digest matches the messages (nothing edited, added or removed);
+3. the plan re-computed from the recorded inputs (site file and map attached to the record, the
+   recorded request) is identical to the recorded first plan, byte for byte;
+and then, per robot: which stops were reached and when, against the planned ETA (time since
+the dispatch), and the largest distance of a reported position from the planned trajectory.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mission.config import load_site
+from mission.plan import plan_site, software_version
+from mission.records import PLAN_TOPIC
+from planner import ConfigError, PlanningError
+from transport.errors import TransportError
+from transport.record import check_digest, read
+
+
+@dataclass
+class StopReport:
+    id: str
+    planned_eta_s: float
+    reached_s: float | None  # None: not reached in the record
+
+
+@dataclass
+class RobotReport:
+    robot: str
+    stops: list[StopReport] = field(default_factory=list)
+    max_deviation_m: float = 0.0
+    states: int = 0
+
+
+@dataclass
+class AuditReport:
+    path: str
+    ok: bool = True
+    checks: list[tuple[str, bool, str]] = field(default_factory=list)  # (name, passed, detail)
+    mission_id: str = ""
+    robots: list[RobotReport] = field(default_factory=list)
+
+    def check(self, name: str, passed: bool, detail: str = "") -> None:
+        self.checks.append((name, passed, detail))
+        self.ok = self.ok and passed
+
+    def to_dict(self) -> dict:
+        return {
+            "path": self.path,
+            "ok": self.ok,
+            "mission_id": self.mission_id,
+            "checks": [{"check": n, "passed": p, "detail": d} for n, p, d in self.checks],
+            "robots": [asdict(r) for r in self.robots],
+        }
+
+
+def _replan(contents, inputs: dict) -> str:
+    """The plan JSON re-computed from the record's own inputs, laid out as they were."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp).resolve()
+        for name, data in contents.attachments.items():
+            target = (root / name).resolve()
+            if root not in target.parents:
+                raise TransportError(f"attachment {name!r} would be written outside the audit folder")
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+        site = load_site(root / inputs["site_file"])
+        request = json.loads(inputs["request"])
+        return plan_site(site, points=request["points"], robots=request["robots"]).to_json()
+
+
+def _first_plan(contents) -> str:
+    for topic, _s, _t, data in contents.messages:
+        if topic == PLAN_TOPIC:
+            return data.decode("utf-8")
+    raise TransportError("the record holds no plan")
+
+
+def _deviation(traj: dict, x: float, y: float) -> float:
+    px, py = np.asarray(traj["x"]), np.asarray(traj["y"])
+    if len(px) < 2:
+        return float(np.hypot(px[0] - x, py[0] - y))
+    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
+    dx, dy = bx - ax, by - ay
+    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    t = np.clip(((x - ax) * dx + (y - ay) * dy) / L2, 0.0, 1.0)
+    return float(np.min(np.hypot(ax + t * dx - x, ay + t * dy - y)))
+
+
+def audit(path) -> AuditReport:
+    """Audit one record (see the module docstring)."""
+    report = AuditReport(str(path))
+    try:
+        contents = read(path)
+    except TransportError as exc:
+        report.check("complete MCAP, CRCs valid", False, str(exc))
+        return report
+    report.check("complete MCAP, CRCs valid", True, f"{len(contents.messages)} messages")
+    try:
+        check_digest(path, contents)
+        report.check("SHA-256 digest of the messages", True, contents.metadata["digest"]["sha256"])
+    except TransportError as exc:
+        report.check("SHA-256 digest of the messages", False, str(exc))
+    inputs = contents.metadata.get("inputs")
+    if inputs is None:
+        report.check("recorded inputs", False, "no 'inputs' metadata")
+        return report
+    report.mission_id = inputs.get("mission_id", "")
+    try:
+        recorded = _first_plan(contents)
+        if inputs.get("version") != software_version():
+            report.check("plan re-computed from the inputs", False,
+                         f"recorded with version {inputs.get('version')}, this is {software_version()}: re-plan with that version")
+        else:
+            again = _replan(contents, inputs)
+            same = again == recorded
+            report.check("plan re-computed from the inputs", same, "identical" if same else "the re-computed plan differs from the recorded one")
+    except (TransportError, ConfigError, PlanningError, KeyError, ValueError) as exc:
+        report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
+        return report
+    plan = json.loads(recorded)
+    dispatch_t = {}
+    for topic, _s, t, data in contents.messages:
+        if topic.endswith("/order"):
+            serial = topic.split("/")[-2]
+            dispatch_t.setdefault(serial, t)
+    for rp in plan["robots"]:
+        robot = RobotReport(rp["robot"])
+        t0 = dispatch_t.get(rp["robot"])
+        reached: dict[tuple[str, int], float] = {}
+        for topic, _s, t, data in contents.messages:
+            if topic.endswith(f"/{rp['robot']}/state"):
+                st = json.loads(data)
+                robot.states += 1
+                key = (st["lastNodeId"], st["lastNodeSequenceId"])
+                if t0 is not None and key not in reached and st["orderId"] == plan["mission_id"]:
+                    reached[key] = (t - t0) / 1e9
+                pos = st.get("agvPosition")
+                if pos is not None and st["orderId"] == plan["mission_id"]:
+                    robot.max_deviation_m = max(robot.max_deviation_m, _deviation(rp["trajectory"], pos["x"], pos["y"]))
+        for k, stop in enumerate(rp["stops"]):
+            when = reached.get((stop["id"], 2 * (k + 1)))
+            robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
+        report.robots.append(robot)
+    return report
