@@ -215,3 +215,13 @@ def test_a_record_cut_mid_mission_keeps_what_was_flushed(site, tmp_path):
     topics = [m[0] for m in contents.messages]
     assert n == len(topics) and "patrol/plan" in topics and any(t.endswith("/state") for t in topics)
     assert reply["mission_id"] == contents.metadata["inputs"]["mission_id"]
+
+
+def test_max_deviation_is_the_distance_to_the_polyline():
+    from mission.audit import max_deviation
+
+    traj = {"x": [0.0, 10.0, 10.0], "y": [0.0, 0.0, 10.0]}
+    assert max_deviation(traj, [5.0], [0.0]) == pytest.approx(0.0)
+    assert max_deviation(traj, [5.0, 12.0], [0.3, 5.0]) == pytest.approx(2.0)
+    assert max_deviation(traj, [-3.0], [-4.0]) == pytest.approx(5.0)
+    assert max_deviation(traj, [], []) == 0.0

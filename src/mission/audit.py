@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from mission.config import load_site
 from mission.plan import plan_site, software_version
@@ -85,15 +86,22 @@ def _first_plan(contents) -> str:
     raise TransportError("the record holds no plan")
 
 
-def _deviation(traj: dict, x: float, y: float) -> float:
-    px, py = np.asarray(traj["x"]), np.asarray(traj["y"])
+def max_deviation(traj: dict, xs, ys) -> float:
+    """Largest distance (m) of the points (xs, ys) from the planned trajectory's polyline: the
+    nearest sample by KD-tree, then the exact distance to the two segments beside it."""
+    px, py = np.asarray(traj["x"], dtype=float), np.asarray(traj["y"], dtype=float)
+    q = np.stack([np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)], axis=1)
+    if len(q) == 0:
+        return 0.0
     if len(px) < 2:
-        return float(np.hypot(px[0] - x, py[0] - y))
-    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
-    dx, dy = bx - ax, by - ay
-    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
-    t = np.clip(((x - ax) * dx + (y - ay) * dy) / L2, 0.0, 1.0)
-    return float(np.min(np.hypot(ax + t * dx - x, ay + t * dy - y)))
+        return float(np.hypot(q[:, 0] - px[0], q[:, 1] - py[0]).max())
+    _, i = cKDTree(np.stack([px, py], axis=1)).query(q)
+    best = np.full(len(q), np.inf)
+    for j in (np.clip(i - 1, 0, len(px) - 2), np.clip(i, 0, len(px) - 2)):
+        ax, ay, dx, dy = px[j], py[j], px[j + 1] - px[j], py[j + 1] - py[j]
+        t = np.clip(((q[:, 0] - ax) * dx + (q[:, 1] - ay) * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(ax + t * dx - q[:, 0], ay + t * dy - q[:, 1]))
+    return float(best.max())
 
 
 def audit(path) -> AuditReport:
@@ -137,6 +145,7 @@ def audit(path) -> AuditReport:
         robot = RobotReport(rp["robot"])
         t0 = dispatch_t.get(rp["robot"])
         reached: dict[tuple[str, int], float] = {}
+        xs, ys = [], []
         for topic, _s, t, data in contents.messages:
             if topic.endswith(f"/{rp['robot']}/state"):
                 st = json.loads(data)
@@ -146,7 +155,9 @@ def audit(path) -> AuditReport:
                     reached[key] = (t - t0) / 1e9
                 pos = st.get("agvPosition")
                 if pos is not None and st["orderId"] == plan["mission_id"]:
-                    robot.max_deviation_m = max(robot.max_deviation_m, _deviation(rp["trajectory"], pos["x"], pos["y"]))
+                    xs.append(pos["x"])
+                    ys.append(pos["y"])
+        robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
         for k, stop in enumerate(rp["stops"]):
             when = reached.get((stop["id"], 2 * (k + 1)))
             robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
