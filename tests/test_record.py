@@ -14,12 +14,11 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from mission.audit import audit
-from mission.cli import main, request_mission
+from mission.cli import main
 from mission.config import load_site
-from mission.service import MissionService
 from tests.conftest import data_dir
+from tests.fleet import Bus, mission
 from tests.sites import make_site
-from tests.test_zenoh import Bus, start_robot
 from transport.record import read, recover
 
 
@@ -32,20 +31,9 @@ def site(tmp_path_factory):
 def record(site, tmp_path_factory):
     """A finished mission of two robots, recorded by the service."""
     records = tmp_path_factory.mktemp("missions")
-    bus = Bus()
-    service = MissionService(site, bus.service_session, records_dir=records)
-    robots = [start_robot(bus, site, r.id, speed=150.0) for r in site.config.robots]
-    client = bus.open()
-    try:
-        time.sleep(0.3)
-        reply = request_mission(client, site.config.site, {})
+    with mission(site, records_dir=records) as (_bus, service, _robots, reply, _):
         assert service.wait_finished(reply["mission_id"], 60.0)
         time.sleep(0.3)
-    finally:
-        for r in robots:
-            r.close()
-        service.close()
-        bus.close()
     (path,) = records.rglob("*.mcap")
     assert path.name == f"{reply['mission_id']}.mcap" and path.parent.name == time.strftime("%Y-%m-%d", time.gmtime())
     return path
@@ -193,22 +181,11 @@ def test_replay_reaches_a_subscriber_in_order(record):
 
 def test_a_record_cut_mid_mission_keeps_what_was_flushed(site, tmp_path):
     records = tmp_path / "missions"
-    bus = Bus()
-    service = MissionService(site, bus.service_session, records_dir=records)
-    robots = [start_robot(bus, site, r.id, speed=5.0) for r in site.config.robots]
-    client = bus.open()
-    try:
-        time.sleep(0.3)
-        reply = request_mission(client, site.config.site, {})
+    with mission(site, speed=5.0, records_dir=records) as (_bus, _service, _robots, reply, _):
         time.sleep(2.5)  # still running: the file is open, flushed every second
         (live,) = records.rglob("*.mcap")
         snapshot = tmp_path / "snapshot.mcap"
         shutil.copy(live, snapshot)  # what a kill would leave behind
-    finally:
-        for r in robots:
-            r.close()
-        service.close()
-        bus.close()
     assert not audit(snapshot).ok
     n = recover(snapshot, tmp_path / "saved.mcap")
     contents = read(tmp_path / "saved.mcap")

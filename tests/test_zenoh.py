@@ -5,7 +5,6 @@ bad requests, robots that disappear."""
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 
@@ -23,16 +22,8 @@ from tests.conftest import data_dir
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import Order, State, TrajectoryMessage, decode, encode, timestamp
-from transport.zenoh import PREFIX, LinkOptions, cached_publisher, open_session, robot_key, session_config
-
-SPEED = 150.0
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
+from tests.fleet import SPEED, Bus, free_endpoint, mission, start_robot
+from transport.zenoh import PREFIX, LinkOptions, open_session, session_config
 
 @pytest.fixture(scope="module")
 def schemas():
@@ -47,34 +38,11 @@ def site(tmp_path_factory):
     return load_site(make_site(tmp_path_factory.mktemp("z"), points=5, robots=2))
 
 
-class Bus:
-    """A service session listening on a free port, and sessions connecting to it."""
-
-    def __init__(self):
-        self.endpoint = free_endpoint()
-        self.sessions = []
-        self.service_session = self.open(listen=True)
-
-    def open(self, listen: bool = False):
-        s = open_session(LinkOptions(listen=(self.endpoint,)) if listen else LinkOptions(connect=(self.endpoint,)))
-        self.sessions.append(s)
-        return s
-
-    def close(self):
-        for s in reversed(self.sessions):
-            s.close()
-
-
 @pytest.fixture
 def bus():
     b = Bus()
     yield b
     b.close()
-
-
-def start_robot(bus, site, robot_id, speed=SPEED):
-    r = site.robot(robot_id)
-    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
 
 
 class Recorder:
@@ -120,20 +88,10 @@ def test_orders_valid_against_the_official_schema(site, schemas):
         assert decode(Order, encode(order)) == order and decode(TrajectoryMessage, encode(traj)) == traj
 
 
-def test_service_and_two_robots_end_to_end(bus, site, schemas):
-    service = MissionService(site, bus.service_session)
-    recorder = Recorder(bus.open())
-    robots = [start_robot(bus, site, r.id) for r in site.config.robots]
-    client = bus.open()
-    try:
-        time.sleep(0.3)
-        reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
+def test_service_and_two_robots_end_to_end(site, schemas):
+    with mission(site, {"points": "all", "robots": "all"}, before=lambda b: Recorder(b.open())) as (_b, service, _r, reply, recorder):
         assert service.wait_finished(reply["mission_id"], 60.0)
         time.sleep(0.3)
-    finally:
-        for r in robots:
-            r.close()
-        service.close()
     with recorder.lock:
         states = [json.loads(p) for p in recorder.states]
         connections = [json.loads(p) for p in recorder.connections]

@@ -224,26 +224,28 @@ class RobotNode:
                          connectionState=state)
         self.connection.put(encode(msg))
 
-    def _on_order(self, sample) -> None:
+    def _decode(self, model, sample):
+        """The sample as ``model``, or None (counted and logged) if it is malformed."""
         try:
-            order = decode(Order, sample.payload.to_bytes())
+            return decode(model, sample.payload.to_bytes())
         except TransportError as exc:
             self.bad_messages += 1
-            self.log(f"{self.sim.serial}: refused a malformed order: {exc}")
+            self.log(f"{self.sim.serial}: refused a malformed message: {exc}")
+            return None
+
+    def _on_order(self, sample) -> None:
+        order = self._decode(Order, sample)
+        if order is None:
             return
         with self._lock:
             taken = self.sim.accept_order(order, self.clock())
         self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} {'taken' if taken else 'not taken'}")
 
     def _on_trajectory(self, sample) -> None:
-        try:
-            msg = decode(TrajectoryMessage, sample.payload.to_bytes())
-        except TransportError as exc:
-            self.bad_messages += 1
-            self.log(f"{self.sim.serial}: refused a malformed trajectory: {exc}")
-            return
-        with self._lock:
-            self.sim.accept_trajectory(msg, self.clock())
+        msg = self._decode(TrajectoryMessage, sample)
+        if msg is not None:
+            with self._lock:
+                self.sim.accept_trajectory(msg, self.clock())
 
     def publish_state(self) -> State:
         with self._lock:

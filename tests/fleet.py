@@ -1,0 +1,64 @@
+"""Running missions in tests: a loopback bus of real Zenoh sessions, robots on it, and a whole
+mission from request to end."""
+
+from __future__ import annotations
+
+import socket
+import time
+from contextlib import contextmanager
+
+from mission.cli import request_mission
+from mission.robot import RobotNode, RobotSim
+from mission.service import MissionService
+from transport.zenoh import LinkOptions, open_session
+
+SPEED = 150.0
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class Bus:
+    """A service session listening on a free port, and sessions connecting to it."""
+
+    def __init__(self):
+        self.endpoint = free_endpoint()
+        self.sessions = []
+        self.service_session = self.open(listen=True)
+
+    def open(self, listen: bool = False):
+        s = open_session(LinkOptions(listen=(self.endpoint,)) if listen else LinkOptions(connect=(self.endpoint,)))
+        self.sessions.append(s)
+        return s
+
+    def close(self):
+        for s in reversed(self.sessions):
+            s.close()
+
+
+def start_robot(bus, site, robot_id, speed=SPEED):
+    r = site.robot(robot_id)
+    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
+
+
+@contextmanager
+def mission(site, request=None, speed=SPEED, records_dir=None, before=None):
+    """Service + one robot per robot of the site on a fresh bus; yields (bus, service, robots,
+    reply) right after the request was answered; closes everything on the way out.
+    before(bus) runs once the service is up, before the robots start."""
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records_dir)
+    extra = before(bus) if before else None
+    robots = {r.id: start_robot(bus, site, r.id, speed=speed) for r in site.config.robots}
+    try:
+        time.sleep(0.3)
+        reply = request_mission(bus.open(), site.config.site, request or {})
+        yield bus, service, robots, reply, extra
+    finally:
+        for r in robots.values():
+            r.close()
+        service.close()
+        bus.close()
