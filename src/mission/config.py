@@ -39,6 +39,7 @@ class PlannerConfig(_Model):
     planning_resolution: float | None = Field(None, gt=0, description="m per planning cell; default: the map's")
     cost_resolution: float | None = Field(None, gt=0, description="m per cell of the ordering cost grid; default: about the smallest robot radius")
     dt: float = Field(0.1, gt=0, le=5.0, description="trajectory sample period, s")
+    conflict_margin_m: float = Field(0.5, ge=0, description="robots keep their radii plus this apart, m")
     order_search: Literal["descent", "guided"] = "descent"
     order_time_limit_s: float = Field(30.0, gt=0, description="guided search time; a safety net for descent, s")
 

@@ -145,7 +145,8 @@ def draw_plan(path, grid: Grid, robots, title: str) -> Path:
 
 
 def draw_timeline(path, robots, title: str) -> Path:
-    """Fleet timeline: per robot, driving (blue), turning in place (grey) and inspecting (orange).
+    """Fleet timeline: per robot, driving (blue), turning in place (grey), inspecting (orange) and
+    waiting for another robot to pass (red).
 
     robots: sequence of (robot_id, stop_times) with planner.timing.StopTime values.
     """
@@ -159,12 +160,15 @@ def draw_timeline(path, robots, title: str) -> Path:
                 ax.barh(y, st.turn_s, left=st.eta_s, height=0.5, color="#7f7f7f")
             if st.dwell_s > 0:
                 ax.barh(y, st.dwell_s, left=st.eta_s + st.turn_s, height=0.5, color="#ff7f0e")
+            if st.wait_s > 0:
+                ax.barh(y, st.wait_s, left=st.eta_s + st.turn_s + st.dwell_s, height=0.5, color="#d62728")
             ax.plot([st.eta_s], [y + 0.3], "v", color="k", ms=3)
     ax.set_yticks(range(len(robots)))
     ax.set_yticklabels([r for r, _ in reversed(robots)])
     ax.set_xlabel("time from dispatch [s]")
     ax.set_title(title)
-    handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning in place"), ("#ff7f0e", "inspecting"))]
+    handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning in place"), ("#ff7f0e", "inspecting"),
+                                           ("#d62728", "waiting for another robot"))]
     handles.append(plt.Line2D([], [], marker="v", color="k", ls="none", ms=4, label="arrival (ETA)"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()

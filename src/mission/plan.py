@@ -12,7 +12,7 @@ import hashlib
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 
 import numpy as np
@@ -84,6 +84,7 @@ class Plan:
     request: dict
     robots: tuple[RobotPlan, ...]
     stages_s: dict  # seconds per pipeline stage (not part of the plan's identity)
+    fleet: dict = field(default_factory=dict)  # waits added to keep robots apart, conflicts left
 
     def to_dict(self) -> dict:
         """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
@@ -95,6 +96,7 @@ class Plan:
             "version": self.version,
             "inputs": {"site_file": self.site.path.name, "site_sha256": self.site.digest, "map_sha256": self.site.grid.digest},
             "request": self.request,
+            "fleet": self.fleet,
             "robots": [_robot_dict(rp) for rp in self.robots],
         }
 
@@ -107,7 +109,8 @@ def _robot_dict(rp: RobotPlan) -> dict:
     return {
         "robot": rp.robot.id,
         "stops": [
-            {"id": st.id, "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s, "x": st.x, "y": st.y}
+            {"id": st.id, "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s,
+             "wait_s": st.wait_s, "x": st.x, "y": st.y}
             for st in rp.timed.stops
         ],
         "length_m": rp.length_m,
@@ -225,6 +228,28 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Orde
     return RobotPlan(robot, start, order, tuple(s.id for s in stops), tuple(segments), timed)
 
 
+def keep_apart(site: Site, plans: tuple) -> tuple[tuple, dict]:
+    """Resolve the space-time conflicts between the robots' timed routes (mission.fleet)."""
+    if len(plans) < 2:
+        return plans, {}
+    from dataclasses import replace as _replace
+
+    from mission.fleet import resolve
+
+    pc = site.config.planner
+    res = resolve([rp.timed for rp in plans], [rp.robot.radius for rp in plans], pc.conflict_margin_m, pc.dt)
+    plans = tuple(_replace(rp, timed=t) for rp, t in zip(plans, res.timed))
+    report = {
+        "margin_m": pc.conflict_margin_m,
+        "delay_s": res.delay_s,
+        "waits": [{"robot": plans[k].robot.id, "at": plans[k].stop_ids[s] if s >= 0 else plans[k].start.node_id,
+                   "before_leaving": True, "wait_s": w} for k, s, w in res.waits],
+        "unresolved": [{"robots": [plans[c.a].robot.id, plans[c.b].robot.id], "t0_s": c.t0_s, "t1_s": c.t1_s,
+                        "min_distance_m": c.min_distance_m} for c in res.unresolved],
+    }
+    return plans, report
+
+
 def mission_id_for(site: Site, request: dict, version: str) -> str:
     h = hashlib.sha256()
     for part in (site.digest, site.grid.digest, json.dumps(request, sort_keys=True), version):
@@ -249,12 +274,13 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     orders = choose_orders(site, robot_cfgs, point_cfgs, matrices)
     t3 = clock()
     plans = tuple(plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id)) for r, o in zip(robot_cfgs, orders))
+    plans, fleet = keep_apart(site, plans)
     t4 = clock()
     version = software_version()
     stages = {"select_s": t1 - t0, "cost_matrix_s": t2 - t1, "order_s": t3 - t2, "segments_s": t4 - t3}
     if starts:
         request["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in sorted(starts.items())}
-    return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages)
+    return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet)
 
 
 def plan_mission(site_path, points="all", robots="all", on_progress: Callable | None = None) -> Plan:

@@ -160,7 +160,7 @@ class MissionService:
                 old = self.plans[plan.mission_id]
                 mine = {rp.robot.id for rp in plan.robots}
                 plan = Plan(plan.mission_id, plan.site, plan.version, plan.request,
-                            tuple(rp for rp in old.robots if rp.robot.id not in mine) + plan.robots, plan.stages_s)
+                            tuple(rp for rp in old.robots if rp.robot.id not in mine) + plan.robots, plan.stages_s, plan.fleet)
             self.plans[plan.mission_id] = plan
             mlog = self.logs.get(plan.mission_id)
             if mlog is None and self.records_dir is not None and not update:

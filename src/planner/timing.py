@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import toppra
@@ -182,7 +182,8 @@ class Stop:
 
 @dataclass(frozen=True)
 class StopTime:
-    """When the robot is at a stop: arrival (ETA), in-place turn to its heading, dwell, departure."""
+    """When the robot is at a stop: arrival (ETA), in-place turn to its heading, dwell, a wait
+    (to let another robot pass), departure = eta + turn + dwell + wait."""
 
     id: str
     x: float
@@ -191,6 +192,7 @@ class StopTime:
     turn_s: float
     dwell_s: float
     depart_s: float
+    wait_s: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,6 +219,34 @@ class TimedRoute:
     leg_offsets_s: np.ndarray = field(repr=False)  # route arc length at the start of each profile
     duration_s: float = 0.0
     length_m: float = 0.0
+
+
+def with_wait(timed: TimedRoute, stop_index: int, wait_s: float) -> TimedRoute:
+    """``timed`` with the robot waiting ``wait_s`` more seconds (rounded up to whole samples)
+    before it leaves stop ``stop_index`` (-1: before it leaves its start); everything after
+    moves later by that much."""
+    traj = timed.trajectory
+    n = int(math.ceil(wait_s / traj.dt - 1e-9))
+    if n <= 0:
+        return timed
+    delay = n * traj.dt
+    depart = timed.stops[stop_index].depart_s if stop_index >= 0 else 0.0
+    cut = int(np.searchsorted(traj.t, depart + 1e-9))  # samples up to the departure stay
+    hold = {k: np.full(n, getattr(traj, k)[cut - 1]) for k in ("x", "y", "yaw", "s")}
+    fields = {}
+    for k in ("x", "y", "yaw", "s"):
+        fields[k] = np.concatenate([getattr(traj, k)[:cut], hold[k], getattr(traj, k)[cut:]])
+    for k in ("v", "a"):
+        fields[k] = np.concatenate([getattr(traj, k)[:cut], np.zeros(n), getattr(traj, k)[cut:]])
+    t = np.concatenate([traj.t[:cut], traj.t[cut - 1] + traj.dt * np.arange(1, n + 1), traj.t[cut:] + delay])
+    stops = list(timed.stops)
+    if stop_index >= 0:
+        st = stops[stop_index]
+        stops[stop_index] = replace(st, wait_s=st.wait_s + delay, depart_s=st.depart_s + delay)
+    for j in range(stop_index + 1, len(stops)):
+        stops[j] = replace(stops[j], eta_s=stops[j].eta_s + delay, depart_s=stops[j].depart_s + delay)
+    new = Trajectory(t=t, dt=traj.dt, **fields)
+    return replace(timed, stops=tuple(stops), trajectory=new, duration_s=timed.duration_s + delay)
 
 
 def _wrap(a):
