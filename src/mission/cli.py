@@ -22,7 +22,7 @@ from planner.smooth import planning_grid, smooth_path
 from planner.timing import MotionLimits, Stop, time_route
 from transport.errors import TransportError
 from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
-from mission.figures import draw_plan, draw_route, draw_smooth_route, draw_speed_profile, draw_timeline
+from mission.figures import draw_day, draw_plan, draw_route, draw_smooth_route, draw_speed_profile, draw_timeline
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
@@ -280,9 +280,16 @@ def _cmd_serve(args) -> int:
     site = load_site(args.site)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
     service = MissionService(site, session, records_dir=args.records)
-    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/; Ctrl-C to stop")
+    from datetime import datetime
+
+    from mission.schedule import Scheduler
+
+    scheduler = Scheduler(site, service.run_scheduled, datetime.now())
+    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
+         f"{len(site.config.schedule)} scheduled patrols; Ctrl-C to stop")
     try:
-        stop.wait()
+        while not stop.wait(1.0):  # the site's local time: the machine's clock
+            scheduler.tick(datetime.now())
     finally:
         service.close()
         session.close()
@@ -403,6 +410,45 @@ def _cmd_demo(args) -> int:
             rs.close()
         service.close()
         service_session.close()
+
+
+# --- patrol schedule ------------------------------------------------------------------------------
+def _cmd_schedule(args) -> int:
+    from dataclasses import replace
+    from datetime import date as date_cls
+
+    from mission.config import load_site
+    from mission.plan import plan_site
+    from mission.schedule import runs_on
+
+    try:
+        day = date_cls.fromisoformat(args.date)
+    except ValueError:
+        raise ConfigError(f"--date must be YYYY-MM-DD, got {args.date!r}") from None
+    site = load_site(args.site)
+    runs = runs_on(site, day)
+    doc = {"site": site.config.site, "date": day.isoformat(), "missions": []}
+    rows = []
+    _say(f"{site.config.site} on {day:%A %Y-%m-%d}: {len(runs)} patrols")
+    for run in runs:
+        plan = plan_site(site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}")
+        midnight = run.when.hour * 3600 + run.when.minute * 60
+        _say(f"\n{run.when:%H:%M} {run.entry.name}: mission {plan.mission_id}")
+        mission = {"name": run.entry.name, "at": run.when.isoformat(timespec="minutes"), "mission_id": plan.mission_id, "robots": []}
+        for rp in plan.robots:
+            stops = [{"id": st.id, "eta": _clock(midnight + st.eta_s), "depart": _clock(midnight + st.depart_s)} for st in rp.timed.stops]
+            mission["robots"].append({"robot": rp.robot.id, "duration_s": rp.duration_s, "stops": stops})
+            _say(f"  {rp.robot.id}: {len(stops)} stops, back at {_clock(midnight + rp.duration_s)}: "
+                 + ", ".join(f"{s['id']} {s['eta']}" for s in stops))
+            rows.append((f"{run.entry.name} {rp.robot.id}",
+                         [replace(st, eta_s=st.eta_s + midnight, depart_s=st.depart_s + midnight) for st in rp.timed.stops], midnight))
+        doc["missions"].append(mission)
+    if args.png:
+        draw_day(args.png, rows, f"{site.config.site}: patrols on {day:%a %Y-%m-%d}")
+        _say(f"\nfleet timeline: {args.png}")
+    if args.json:
+        print(json.dumps(doc))
+    return 0
 
 
 # --- records ---------------------------------------------------------------------------------------
@@ -544,6 +590,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
     demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
     demo.set_defaults(func=_cmd_demo)
+
+    sch = sub.add_parser("schedule", help="the day's scheduled patrols", description="Plan the patrols scheduled on a date: robots, ETAs, a fleet timeline.")
+    sch.add_argument("site", help="site YAML file")
+    sch.add_argument("--date", required=True, help="YYYY-MM-DD")
+    sch.add_argument("--png", metavar="FILE", help="draw the day's fleet timeline (Gantt) to FILE")
+    sch.add_argument("--json", action="store_true", help="print the day's missions as JSON on stdout")
+    sch.set_defaults(func=_cmd_schedule)
 
     aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
     aud.add_argument("file", help="MCAP record")

@@ -95,6 +95,7 @@ class PointConfig(_Model):
     name: str = ""
     pose: tuple[float, float, float]
     dwell: float = Field(0.0, ge=0, description="inspection time at the point, s")
+    tags: tuple[str, ...] = ()
 
     @field_validator("pose", mode="before")
     @classmethod
@@ -203,14 +204,14 @@ def _check_references(path: Path, cfg: SiteConfig) -> None:
                 raise ConfigError(f"{path}: {key}[{i}]: duplicate id {ident!r} (first at {key}[{seen[ident]}])")
             seen[ident] = i
     robots = {r.id for r in cfg.robots}
-    points = {p.id for p in cfg.inspection}
+    points = {p.id for p in cfg.inspection} | {t for p in cfg.inspection for t in p.tags}
     for i, entry in enumerate(cfg.schedule):
         for r in entry.robots if entry.robots != "all" else ():
             if r not in robots:
                 raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).robots: unknown robot {r!r}")
         for p in entry.points if entry.points != "all" else ():
             if p not in points:
-                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).points: unknown inspection point {p!r}")
+                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).points: unknown inspection point or tag {p!r}")
     if cfg.planner.planning_resolution is not None and cfg.planner.cost_resolution is not None:
         if cfg.planner.cost_resolution < cfg.planner.planning_resolution:
             raise ConfigError(f"{path}: planner.cost_resolution must not be finer than planner.planning_resolution")

@@ -65,6 +65,32 @@ def draw_route(
     return _save(fig, path)
 
 
+def draw_day(path, rows, title: str) -> Path:
+    """A day's fleet timeline: rows (label, stop_times in seconds since midnight, start in
+    seconds since midnight); driving, turning, inspecting and waiting, hours on the x axis."""
+    fig, ax = plt.subplots(figsize=(12, 1.2 + 0.5 * max(1, len(rows))), dpi=120)
+    h = 1 / 3600.0
+    for k, (label, stops, start) in enumerate(rows):
+        y = len(rows) - 1 - k
+        end = stops[-1].depart_s if stops else start
+        ax.barh(y, (end - start) * h, left=start * h, height=0.5, color="#aec7e8")
+        for st in stops:
+            ax.barh(y, st.turn_s * h, left=st.eta_s * h, height=0.5, color="#7f7f7f")
+            ax.barh(y, st.dwell_s * h, left=(st.eta_s + st.turn_s) * h, height=0.5, color="#ff7f0e")
+            ax.barh(y, st.wait_s * h, left=(st.eta_s + st.turn_s + st.dwell_s) * h, height=0.5, color="#d62728")
+    ax.set_yticks(range(len(rows)))
+    ax.set_yticklabels([r[0] for r in reversed(rows)])
+    ax.set_xlim(0, 24)
+    ax.set_xticks(range(0, 25, 2))
+    ax.set_xlabel("time of day [h]")
+    ax.set_title(title)
+    handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning"), ("#ff7f0e", "inspecting"),
+                                                    ("#d62728", "waiting"))]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def _save(fig, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -258,16 +258,20 @@ def mission_id_for(site: Site, request: dict, version: str) -> str:
 
 
 def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None,
-              starts: dict | None = None, mission_id: str | None = None) -> Plan:
+              starts: dict | None = None, mission_id: str | None = None, label: str | None = None) -> Plan:
     """Plan one patrol on a loaded site. on_progress(robot_id, done, total) reports the cost
     matrix; clock() (default time.perf_counter) times the stages. For a route update, ``starts``
-    maps robot ids to the Start they stitch at, and ``mission_id`` is kept."""
+    maps robot ids to the Start they stitch at, and ``mission_id`` is kept. ``label`` (e.g. the
+    dispatch time) enters the request and so the mission id: the same patrol dispatched twice
+    gets two ids, each reproducible from its recorded request."""
     import time
 
     clock = clock or time.perf_counter
     t0 = clock()
     robot_cfgs, point_cfgs = _select(site, points, robots)
     request = {"points": [p.id for p in point_cfgs], "robots": [r.id for r in robot_cfgs]}
+    if label is not None:
+        request["label"] = label
     t1 = clock()
     matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()

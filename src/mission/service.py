@@ -107,9 +107,18 @@ class MissionService:
         if "mission_id" in req:
             plan = self.replan(req["mission_id"], req["points"], req["robots"])
         else:
-            plan = plan_site(self.site, points=req["points"], robots=req["robots"])
+            plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}")
             self.dispatch(plan)
         return self.summary(plan)
+
+    def run_scheduled(self, run) -> None:
+        """Plan and dispatch one scheduled patrol (mission.schedule.Run); failures are logged."""
+        try:
+            plan = plan_site(self.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}")
+            self.dispatch(plan)
+            log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
+        except (ConfigError, PlanningError) as exc:
+            log.warning("scheduled patrol %s not dispatched: %s", run.key, exc)
 
     def summary(self, plan: Plan) -> dict:
         return {
