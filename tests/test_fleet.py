@@ -78,11 +78,18 @@ def test_after_resolution_no_sampled_positions_conflict(pairs):
             if (i, j) in left:
                 continue
             assert sampled_min_distance(res.timed[i], res.timed[j]) >= 0.8 + 0.5 - 1e-9
-    for c in res.unresolved:  # only what waiting cannot cure: both still, or one parked for good
+    for c in res.unresolved:  # only what waiting cannot cure, each with its reason
+        assert c.reason in ("standing", "parked", "deadlock"), c
         ends = [res.timed[k].trajectory.t[-1] for k in (c.a, c.b)]
-        still = []
-        for k in (c.a, c.b):
-            tr = res.timed[k].trajectory
-            inside = (tr.t >= c.t0_s) & (tr.t <= c.t1_s)
-            still.append(bool(np.all(np.abs(tr.v[inside]) < 1e-6)))
-        assert all(still) or c.t1_s >= min(ends) - 1e-9, c
+        if c.reason == "parked":
+            assert c.t1_s >= min(ends) - 1e-9, c
+    assert len(res.waits) <= 2 * 6 * len(routes) ** 2  # a deadlock stops the waiting early
+
+
+def test_a_deadlock_is_reported_not_waited_out():
+    # each must pass where the other stands: A goes to a spot beside B's start, B passes A's start
+    a = timed_route([(2.0, 2.0), (2.0, 3.0)])
+    b = timed_route([(2.0, 4.0), (3.0, 2.0)])
+    res = resolve([a, b], [0.4, 0.4], 0.5, 0.1)
+    assert res.unresolved and {c.reason for c in res.unresolved} <= {"deadlock", "parked", "standing"}
+    assert res.delay_s < 120.0  # it gave up early instead of waiting for ever

@@ -7,12 +7,14 @@ its departure, so its whole remaining patrol moves later): the one that is movin
 conflict; of two moving robots the one later in the site's robot list (lower priority). The
 check runs again after every wait until no conflict remains. Waiting cannot resolve a conflict
 between two robots that both stand still (two stops too close together), nor one with a robot
-that has parked there for good (its patrol ends at that place); those are reported.
+that has parked there for good (its patrol ends at that place), nor two robots each of which
+must pass where the other stands (a deadlock: they would take turns waiting for ever); those
+are reported with the reason.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,6 +31,7 @@ class Conflict:
     t1_s: float
     min_distance_m: float
     limit_m: float
+    reason: str = ""  # for a conflict left unresolved: why waiting cannot cure it
 
 
 def _positions(timed: TimedRoute, ts: np.ndarray):
@@ -86,27 +89,48 @@ def _moving_into(timed: TimedRoute, t0: float, dt: float) -> bool:
     return bool(_positions(timed, np.array([t0, max(0.0, t0 - dt)]))[2].any())
 
 
+DEADLOCK_SWAPS = 6  # a pair whose robots took turns waiting this often is deadlocked
+
+
 def resolve(timed: list[TimedRoute], radii: list[float], margin_m: float, dt: float, max_rounds: int = 500) -> Resolution:
-    """Add waits until no conflict remains (see the module docstring)."""
+    """Add waits until no conflict remains (see the module docstring). Left unresolved, with the
+    reason: two robots standing still too close ("standing"), one parked for good where the
+    other must pass ("parked"), and pairs that keep making each other wait, each having to
+    pass where the other stands ("deadlock")."""
     routes = list(timed)
-    waits, stuck = [], []
+    waits = []
+    stuck: dict[tuple[int, int], str] = {}
+    last_waiter: dict[tuple[int, int], int] = {}
+    swaps: dict[tuple[int, int], int] = {}
     for _ in range(max_rounds):
-        conflicts = [c for c in find_conflicts(routes, radii, margin_m, dt) if c not in stuck]
+        conflicts = [c for c in find_conflicts(routes, radii, margin_m, dt) if (c.a, c.b) not in stuck]
         if not conflicts:
             break
         c = conflicts[0]
+        pair = (c.a, c.b)
+        reason = "standing"
         for k in (c.b, c.a):  # the lower priority first
             other = c.a if k == c.b else c.b
             if not _moving_into(routes[k], c.t0_s, dt):
                 continue
             if c.t1_s >= routes[other].trajectory.t[-1] - 1e-9:
-                continue  # the other has parked there for good: no wait is long enough
+                reason = "parked"  # the other has parked there for good: no wait is long enough
+                continue
+            if last_waiter.get(pair, k) != k:
+                swaps[pair] = swaps.get(pair, 0) + 1
+            last_waiter[pair] = k
+            if swaps.get(pair, 0) >= DEADLOCK_SWAPS:
+                reason = "deadlock"
+                break
             stop = _last_stop_before(routes[k], c.t0_s)
             before = routes[k].duration_s
             routes[k] = with_wait(routes[k], stop, (c.t1_s - c.t0_s) + 2 * dt)
             waits.append((k, stop, routes[k].duration_s - before))
             break
         else:
-            stuck.append(c)  # both stand still, or one is parked for good: waiting cannot help
-    remaining = find_conflicts(routes, radii, margin_m, dt)
-    return Resolution(tuple(routes), tuple(waits), tuple(remaining))
+            stuck[pair] = reason
+            continue
+        if reason == "deadlock":
+            stuck[pair] = reason
+    remaining = tuple(replace(c, reason=stuck.get((c.a, c.b), "unresolved")) for c in find_conflicts(routes, radii, margin_m, dt))
+    return Resolution(tuple(routes), tuple(waits), remaining)

@@ -245,7 +245,7 @@ def keep_apart(site: Site, plans: tuple) -> tuple[tuple, dict]:
         "waits": [{"robot": plans[k].robot.id, "at": plans[k].stop_ids[s] if s >= 0 else plans[k].start.node_id,
                    "before_leaving": True, "wait_s": w} for k, s, w in res.waits],
         "unresolved": [{"robots": [plans[c.a].robot.id, plans[c.b].robot.id], "t0_s": c.t0_s, "t1_s": c.t1_s,
-                        "min_distance_m": c.min_distance_m} for c in res.unresolved],
+                        "min_distance_m": c.min_distance_m, "reason": c.reason} for c in res.unresolved],
     }
     return plans, report
 
