@@ -11,7 +11,7 @@ from PIL import Image
 from mission.cli import main
 from mission.plan import plan_mission
 from tests.checks import check_trajectory
-from tests.sites import edit_site, make_site
+from tests.sites import make_site
 
 
 @pytest.fixture(scope="module")

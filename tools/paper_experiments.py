@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     for i, (name, start, waypoints, goal) in enumerate(EXPERIMENTS):
         points = [start, *waypoints, goal]
         results = {alg: run_route(grid, points, alg, args.repeats) for alg in ("traditional", "improved", "optimal")}
-        (tc, te, tt), (ic, ie, it), (oc, _oe, _ot) = results["traditional"], results["improved"], results["optimal"]
+        (_tc, te, tt), (ic, ie, it), (oc, _oe, _ot) = results["traditional"], results["improved"], results["optimal"]
         opt_len = path_cost(oc)
         lines += [
             f"## Experiment {name}",

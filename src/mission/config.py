@@ -19,7 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from scipy import ndimage
 
-from planner import PRESETS, ConfigError, Grid, load_map
+from planner import ConfigError, Grid, load_map
 from planner.smooth import planning_grid
 from planner.timing import MotionLimits
 

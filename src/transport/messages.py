@@ -245,14 +245,6 @@ class TrajectoryMessage(_Header):
 
 M = TypeVar("M", bound=BaseModel)
 
-TOPICS: dict[str, type[BaseModel]] = {
-    "order": Order,
-    "state": State,
-    "connection": Connection,
-    "instantActions": InstantActions,
-    "trajectory": TrajectoryMessage,
-}
-
 
 def encode(msg: BaseModel) -> bytes:
     """Compact JSON bytes, None fields left out."""
