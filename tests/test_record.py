@@ -169,9 +169,12 @@ def test_replay_reaches_a_subscriber_in_order(record):
 
     sub = bus.service_session.declare_subscriber("patrol/**", on)
     try:
-        code = main(["replay", str(record), "--speed", "1000", "--settle", "0.5", "--connect", bus.endpoint])
+        code = main(["replay", str(record), "--speed", "1000", "--settle", "1.5", "--connect", bus.endpoint])
         assert code == 0
-        time.sleep(0.5)
+        expected_n = sum(1 for m in read(record).messages if m[0].startswith("patrol/"))
+        deadline = time.monotonic() + 10
+        while len(got) < expected_n and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         sub.undeclare()
         bus.close()

@@ -484,7 +484,7 @@ def _cmd_replay(args) -> int:
     import time
 
     from transport.record import read
-    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session, reliable_publisher
 
     if not args.speed > 0:
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
@@ -494,15 +494,20 @@ def _cmd_replay(args) -> int:
         messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
     stop = _stop_event()
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    publishers = {}
     try:
+        for topic in dict.fromkeys(m[0] for m in messages):  # reliable, BLOCKing: a fast replay loses nothing
+            publishers[topic] = reliable_publisher(session, topic)
         time.sleep(args.settle)
         start_wall, start_log = time.monotonic(), messages[0][2] if messages else 0
         for topic, _schema, t, data in tqdm(messages, desc="replay", unit="msg", file=sys.stderr, disable=None):
             delay = (t - start_log) / 1e9 / args.speed - (time.monotonic() - start_wall)
             if delay > 0 and stop.wait(delay):
                 break
-            session.put(topic, data)
+            publishers[topic].put(data)
     finally:
+        for p in publishers.values():
+            p.undeclare()
         session.close()
     _say(f"replayed {len(messages)} messages from {args.file}")
     return 0
