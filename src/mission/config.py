@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from scipy import ndimage
 
 from planner import ConfigError, Grid, load_map
-from planner.smooth import planning_grid
+from planner.smooth import planning_grid, safety_margin_m
 from planner.timing import MotionLimits
 
 DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
@@ -282,7 +282,7 @@ def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> 
         pg = planning[r.id]
         pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
         if pg.occ[pr_, pc]:
-            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {grid.resolution * math.sqrt(0.5):.3f} m margin)")
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {safety_margin_m(grid):.3f} m margin)")
         reach[r.id] = comps[r.id][pr_, pc]
     min_radius = min(r.radius for r in cfg.robots)
     out = {}

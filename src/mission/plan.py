@@ -11,13 +11,15 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 
 import numpy as np
 
 from mission.config import RobotConfig, Site, load_site
+from mission.fleet import resolve
 from mission.ordering import EXACT_MAX, Order, order_points, ortools_routes, refine, time_matrix
 from planner import ConfigError, PlanningError, plan_path
 from planner.search import PathResult, distance_matrix
@@ -232,13 +234,9 @@ def keep_apart(site: Site, plans: tuple) -> tuple[tuple, dict]:
     """Resolve the space-time conflicts between the robots' timed routes (mission.fleet)."""
     if len(plans) < 2:
         return plans, {}
-    from dataclasses import replace as _replace
-
-    from mission.fleet import resolve
-
     pc = site.config.planner
     res = resolve([rp.timed for rp in plans], [rp.robot.radius for rp in plans], pc.conflict_margin_m, pc.dt)
-    plans = tuple(_replace(rp, timed=t) for rp, t in zip(plans, res.timed))
+    plans = tuple(replace(rp, timed=t) for rp, t in zip(plans, res.timed))
     report = {
         "margin_m": pc.conflict_margin_m,
         "delay_s": res.delay_s,
@@ -264,8 +262,6 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     maps robot ids to the Start they stitch at, and ``mission_id`` is kept. ``label`` (e.g. the
     dispatch time) enters the request and so the mission id: the same patrol dispatched twice
     gets two ids, each reproducible from its recorded request."""
-    import time
-
     clock = clock or time.perf_counter
     t0 = clock()
     robot_cfgs, point_cfgs = _select(site, points, robots)

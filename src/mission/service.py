@@ -27,7 +27,7 @@ from mission.plan import Plan, Start, plan_site
 from mission.records import MissionLog
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
-from transport.messages import State, decode, decode_json, encode, timestamp
+from transport.messages import Connection, State, decode, decode_json, encode, timestamp
 from transport.zenoh import PREFIX, alive_pattern, cached_publisher, missions_key, robot_key
 
 log = logging.getLogger("patrol.service")
@@ -267,8 +267,6 @@ class MissionService:
             log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
 
     def _on_connection(self, sample) -> None:
-        from transport.messages import Connection
-
         try:
             msg = decode(Connection, sample.payload.to_bytes())
         except TransportError as exc:

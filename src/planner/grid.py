@@ -22,8 +22,8 @@ from scipy import ndimage
 
 from planner.errors import ConfigError
 
-#: Half the diagonal of a unit cell: the farthest a point of an obstacle cell lies from its centre.
-_HALF_DIAGONAL = math.sqrt(0.5)
+#: Half the diagonal of a unit cell: the farthest a point of a cell lies from its centre.
+HALF_CELL_DIAGONAL = math.sqrt(0.5)
 
 #: MovingAI terrain letters (https://movingai.com/benchmarks/formats.html): passable for a ground
 #: robot are '.', 'G' and 'S'; '@', 'O', 'T' and 'W' are not.
@@ -130,7 +130,7 @@ class Grid:
         """
         free = np.pad(~self.occ, 1, constant_values=False)
         d = ndimage.distance_transform_edt(free)[1:-1, 1:-1]
-        out = np.maximum(d - _HALF_DIAGONAL, 0.0) * self.resolution
+        out = np.maximum(d - HALF_CELL_DIAGONAL, 0.0) * self.resolution
         out[self.occ] = 0.0
         out.flags.writeable = False
         return out

@@ -29,16 +29,15 @@ import numpy as np
 from numba import njit
 
 from planner.errors import PlanningError
-from planner.grid import Grid
+from planner.grid import HALF_CELL_DIAGONAL, Grid
 
-_HALF_DIAGONAL = math.sqrt(0.5)
 _COLLINEAR_RAD = 1e-6
 _D_FRACTIONS = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1)
 
 
 def safety_margin_m(grid: Grid) -> float:
     """What planning adds to the robot radius: half a map cell's diagonal."""
-    return grid.resolution * _HALF_DIAGONAL
+    return grid.resolution * HALF_CELL_DIAGONAL
 
 
 def planning_grid(grid: Grid, radius_m: float, planning_resolution: float | None = None) -> Grid:

@@ -81,7 +81,7 @@ def speed_limits(leg: Leg, limits: MotionLimits) -> dict[str, np.ndarray]:
     return {"vmax": vmax, "narrow": narrow, "lateral": lateral, "v_lim": np.minimum(np.minimum(vmax, narrow), lateral)}
 
 
-def _gridpoints(leg: Leg, v_lim: np.ndarray, limits: MotionLimits) -> np.ndarray:
+def _gridpoints(leg: Leg, limits: MotionLimits) -> np.ndarray:
     length = leg.length_m
     varying = (np.abs(leg.kappa) > 1e-12) | (leg.clearance < limits.narrow_clearance_m)
     zone_edges = leg.s[1:][np.diff(varying.astype(np.int8)) != 0]
@@ -148,7 +148,7 @@ def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
         return LegProfile(leg, 0.0, None, np.array([0.0]), lims)
     if lims["v_lim"].min() <= 0.0:
         raise PlanningError(f"{where}: the speed limit is zero at s = {leg.s[np.argmin(lims['v_lim'])]:.2f} m")
-    grid = _gridpoints(leg, lims["v_lim"], limits)
+    grid = _gridpoints(leg, limits)
     vlim = _interval_limits(leg, lims["v_lim"], grid)
     length = leg.length_m
     path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
