@@ -178,6 +178,23 @@ def test_turns_and_resolution():
     assert r.visited.shape == (5, 5) and r.visited[4, 4] == 2 and r.visited[2, 2] == 0
 
 
+def test_large_grid_keys_stay_exact():
+    """On a 4000 x 3000 grid f needs 44 of the heap key's 63 bits and h is tie-broken at 1/64
+    cell: lengths stay exact, the straight walk is kept, and a detour through the one gap of a
+    wall (whose far side the heuristic cannot see) is found at its exact length."""
+    occ = np.zeros((3000, 4000), bool)
+    occ[:2990, 2000] = True  # a wall with a 10-cell gap at the bottom
+    grid = Grid.from_array(occ)
+    straight = plan_path(grid, (0, 0), (1999, 2999), algorithm="optimal")
+    assert straight.cost == pytest.approx(1000 + 1999 * math.sqrt(2), abs=1e-9)
+    assert straight.expanded == 3000  # one per row: every f tie went to the smaller h
+    detour = plan_path(grid, (1990, 0), (2010, 0), algorithm="optimal")
+    down = plan_path(grid, (1990, 0), (1999, 2990), algorithm="optimal").cost
+    assert detour.cost == pytest.approx(2 * down + 2, abs=1e-6)  # down to the gap, across, up
+    improved = plan_path(grid, (1990, 0), (2010, 0), algorithm="improved")
+    assert detour.cost <= improved.cost <= 1.5 * detour.cost + 1e-9
+
+
 def test_improved_expands_less_than_traditional_on_open_map(movingai):
     grid = load_map(movingai / "random512-10-0.map")
     problems = load_scen(movingai / "random512-10-0.map.scen")[-10:]
@@ -207,6 +224,8 @@ def test_bad_requests_raise_planning_error():
         plan_path(grid, (0, 0), (1, 1), speed=3)
     with pytest.raises(ConfigError, match="weight_max"):
         plan_path(grid, (0, 0), (1, 1), weight_max=0.5)
+    with pytest.raises(ConfigError, match="weight_max must be a number from 1 to 100"):
+        plan_path(grid, (0, 0), (1, 1), weight_max=1e9)
     assert plan_path(grid, (1, 1), (1, 1)).cells.tolist() == [[1, 1]]
 
 

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from scipy import ndimage
 
 from planner import ConfigError, Grid, load_map
+from planner.search import WEIGHT_MAX_LIMIT
 from planner.smooth import planning_grid, safety_margin_m
 from planner.timing import MotionLimits
 
@@ -35,7 +36,7 @@ class PlannerConfig(_Model):
     """Search and timing options for the whole site."""
 
     algorithm: Literal["traditional", "improved", "optimal"] = "improved"
-    weight_max: float = Field(1.5, ge=1.0, description="W of the adaptive weight")
+    weight_max: float = Field(1.5, ge=1.0, le=WEIGHT_MAX_LIMIT, description="W of the adaptive weight")
     planning_resolution: float | None = Field(None, gt=0, description="m per planning cell; default: the map's")
     cost_resolution: float | None = Field(None, gt=0, description="m per cell of the ordering cost grid; default: about the smallest robot radius")
     dt: float = Field(0.1, gt=0, le=5.0, description="trajectory sample period, s")

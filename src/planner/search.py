@@ -6,12 +6,17 @@ so the returned cost is at most W x optimal. Step costs are 1 (cardinal) and sqr
 cells. Without corner cutting a diagonal step needs both cardinal cells it passes free (the
 MovingAI rule). Ties on f go to the smaller h (tie_break="h"; with f and h equal, g is equal too,
 so "then smaller g" holds by construction), then to the first inserted; tie_break="fifo" uses
-insertion order alone. f and h are compared after rounding to 2^-20 and 2^-10 cells, so paths of
-equal length summed in another order tie exactly instead of differing in the last bit.
+insertion order alone. f is compared after rounding to 2^-20 cells, so paths of equal length
+summed in another order tie exactly instead of differing in the last bit; f and h share one
+63-bit heap key (``_key_layout``), h rounded to 2^-10 cells, or coarser on maps so large that
+f needs more of the bits (1/8 cell on a 6000 x 4000 grid; h only breaks ties).
 
 A node whose g improves is pushed again even if it was expanded (re-opening): that is what keeps
-the W bound for the non-consistent weighted heuristic. Stale heap entries are skipped on pop.
-The search mutates nothing it is given and has no per-node Python objects.
+the W bound for the non-consistent weighted heuristic. An open node whose g improves has its heap
+entry moved up in place (decrease-key), so the heap never holds stale entries and never more than
+one entry per cell: its storage is sized once per grid and never grows, which keeps the compiled
+loop free of reference counting. The search mutates nothing it is given and has no per-node
+Python objects.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from planner.errors import ConfigError, PlanningError
 from planner.grid import Grid
 
 HEURISTICS = ("euclidean", "octile", "manhattan", "chebyshev")
+WEIGHT_MAX_LIMIT = 100.0  # far beyond any useful W; keeps the heap key within 63 bits
 TIE_BREAKS = ("h", "fifo")
 
 
@@ -53,8 +59,9 @@ class SearchOptions:
     def __post_init__(self) -> None:
         if self.heuristic not in HEURISTICS:
             raise ConfigError(f"heuristic must be one of {HEURISTICS}, got {self.heuristic!r}")
-        if not isinstance(self.weight_max, (int, float)) or not math.isfinite(self.weight_max) or self.weight_max < 1.0:
-            raise ConfigError(f"weight_max must be a number >= 1, got {self.weight_max!r}")
+        w = self.weight_max
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 1.0 <= w <= WEIGHT_MAX_LIMIT:
+            raise ConfigError(f"weight_max must be a number from 1 to {WEIGHT_MAX_LIMIT:g}, got {w!r}")
         if not isinstance(self.corner_cutting, bool):
             raise ConfigError(f"corner_cutting must be true or false, got {self.corner_cutting!r}")
         if not isinstance(self.reopen, bool):
@@ -149,7 +156,8 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     cols_p = grid.cols + 2
     s_idx = (s[1] + 1) * cols_p + (s[0] + 1)
     t_idx = (t[1] + 1) * cols_p + (t[0] + 1)
-    with _workspace(grid) as (g, cell, came):
+    h_bits, h_scale = _key_layout(grid, opts.weight_max) if opts.tie_break == "h" else (0, 0.0)
+    with _workspace(grid) as ws:
         t0 = time.perf_counter()
         path_idx, expanded, state = _astar(
             np.int64(cols_p),
@@ -158,11 +166,10 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
             np.int64(HEURISTICS.index(opts.heuristic)),
             np.float64(opts.weight_max),
             opts.corner_cutting,
-            opts.tie_break == "h",
+            np.int64(h_bits),
+            np.float64(h_scale),
             opts.reopen,
-            g,
-            cell,
-            came,
+            *ws,
             record,
         )
         seconds = time.perf_counter() - t0
@@ -201,6 +208,20 @@ def _check_cell(grid: Grid, cell, name: str) -> tuple[int, int]:
     return col, row
 
 
+def _key_layout(grid: Grid, weight_max: float) -> tuple[int, float]:
+    """How the heap key (f << h_bits | h) of a search on ``grid`` splits its 63 bits.
+
+    f takes what its largest possible value needs at 2^-20 cells: a tree path visits each cell
+    at most once, so g <= sqrt(2) x cells, and every heuristic is at most cols + rows. The rest
+    is h's, at 2^-10 cells or as fine as its largest value leaves room for.
+    Returns (h_bits, h_scale): h enters the key as min(round(h x h_scale), 2^h_bits - 1).
+    """
+    span = grid.cols + grid.rows + 4
+    f_bits = int(math.ceil((math.sqrt(2.0) * (grid.cols + 2) * (grid.rows + 2) + weight_max * span) * _F_SCALE)).bit_length()
+    h_bits = 63 - f_bits
+    return h_bits, math.ldexp(1.0, min(_H_FINEST, h_bits - span.bit_length()))
+
+
 _PADDED_CACHE: dict[int, tuple[Grid, np.ndarray]] = {}
 _WORKSPACES: dict[int, tuple[Grid, list]] = {}
 _WORKSPACE_LOCK = threading.Lock()
@@ -208,17 +229,16 @@ _WORKSPACE_LOCK = threading.Lock()
 
 @contextmanager
 def _workspace(grid: Grid):
-    """Per-cell arrays (g, cell, came) for one search on ``grid``: taken from a pool kept per
-    grid (so a search costs what it touches, not the map's size) or made anew when every
-    pooled one is in use by another thread."""
+    """The per-cell arrays of one search on ``grid`` (see ``_new_workspace``): taken from a pool
+    kept per grid (so a search costs what it touches, not the map's size) or made anew when
+    every pooled one is in use by another thread."""
     key = id(grid)
     with _WORKSPACE_LOCK:
         entry = _WORKSPACES.get(key)
         pool = entry[1] if entry is not None and entry[0] is grid else None
         ws = pool.pop() if pool else None
     if ws is None:
-        n = (grid.rows + 2) * (grid.cols + 2)
-        ws = (np.full(n, np.inf), _padded_free(grid).copy(), np.zeros(n, dtype=np.int8))
+        ws = _new_workspace(_padded_free(grid))
     try:
         yield ws
     finally:
@@ -229,6 +249,23 @@ def _workspace(grid: Grid):
                     _WORKSPACES.pop(next(iter(_WORKSPACES)))
                 entry = _WORKSPACES[key] = (grid, [])
             entry[1].append(ws)
+
+
+def _new_workspace(free: np.ndarray) -> tuple:
+    """(g, cell, came, pos, heap, touched) for a padded grid ``free`` of n cells: g all inf,
+    cell a copy of ``free`` (the search's cell codes), came the step into each cell, pos each
+    open cell's heap slot, heap room for one entry per cell, touched the generated cells.
+    pos, heap and touched are left uninitialised: the kernel writes before it reads, and
+    untouched pages cost no memory, so a search on a large map holds what it reaches."""
+    n = free.size
+    return (
+        np.full(n, np.inf),
+        free.copy(),
+        np.zeros(n, dtype=np.int8),
+        np.empty(n, dtype=np.int32),
+        np.empty((n, 3), dtype=np.int64),
+        np.empty(n, dtype=np.int64),
+    )
 
 
 def _padded_free(grid: Grid) -> np.ndarray:
@@ -246,9 +283,7 @@ def _padded_free(grid: Grid) -> np.ndarray:
 
 # --- the compiled kernel ------------------------------------------------------------------------
 _F_SCALE = float(1 << 20)  # f compared in units of 2^-20 cells
-_H_SCALE = float(1 << 10)  # h compared in units of 2^-10 cells (tie-breaking only)
-_H_MAX = (1 << 24) - 1  # h key field: 24 bits above a 39-bit insertion counter
-_SEQ_BITS = 39
+_H_FINEST = 10  # h compared in units of 2^-10 cells at best (tie-breaking only)
 _EPS = 1e-9  # an improvement of g must exceed this to count (equal paths summed differently)
 
 # Directions: 0..3 cardinal E, S, W, N; 4..7 diagonal SE, SW, NW, NE (y grows downwards).
@@ -273,25 +308,33 @@ def _heuristic(kind, dx, dy):
 
 
 @njit(cache=True)
-def _sift_up(heap, i, k1, k2, node):
-    """Place record (k1, k2, node) at hole ``i`` of a binary min-heap and move it up."""
+def _sift_up(heap, pos, i, k1, k2, node):
+    """Place record (k1, k2, node) at hole ``i`` of a binary min-heap and move it up; ``pos``
+    follows every record's slot (decrease-key calls this with the node's current slot)."""
     while i > 0:
         p = (i - 1) >> 1
         if k1 < heap[p, 0] or (k1 == heap[p, 0] and k2 < heap[p, 1]):
             heap[i, 0] = heap[p, 0]
             heap[i, 1] = heap[p, 1]
             heap[i, 2] = heap[p, 2]
+            pos[heap[i, 2]] = i
             i = p
         else:
             break
     heap[i, 0] = k1
     heap[i, 1] = k2
     heap[i, 2] = node
+    pos[node] = i
 
 
 @njit(cache=True)
-def _sift_down(heap, size):
-    """After the root was taken: move the record at ``size`` (the old last) down from the root."""
+def _pop(heap, pos, size):
+    """Take the root of a heap of ``size`` records; returns its node. The old last record
+    moves down from the root."""
+    top = heap[0, 2]
+    size -= 1
+    if size == 0:
+        return top
     lk1 = heap[size, 0]
     lk2 = heap[size, 1]
     ln = heap[size, 2]
@@ -304,6 +347,7 @@ def _sift_down(heap, size):
             heap[i, 0] = heap[c, 0]
             heap[i, 1] = heap[c, 1]
             heap[i, 2] = heap[c, 2]
+            pos[heap[i, 2]] = i
             i = c
             c = 2 * i + 1
         else:
@@ -311,23 +355,24 @@ def _sift_down(heap, size):
     heap[i, 0] = lk1
     heap[i, 1] = lk2
     heap[i, 2] = ln
+    pos[ln] = i
+    return top
 
 
 @njit(cache=True)
-def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen, g, cell, came, record):
+def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h_scale, reopen, g, cell, came, pos, heap, touched, record):
     """A* over a padded flat grid.
 
-    Workspace (one per grid, reused): ``cell`` is the padded grid (0 blocked, 1 free; the
-    border blocked) and ``g`` all inf on entry; the search marks cells 2 generated and
-    3 expanded, and restores both arrays before it returns, touching only the cells it
-    generated. ``came`` needs no restoring (only the found path is read back).
-    Returns (path as flat indices start..goal, or empty; expanded; the cell codes of the
-    whole grid if ``record``, else an empty array). The heap holds records (f key, tie key,
-    node); the node's g lives in ``g`` only, so an entry is stale exactly when its node has
-    been expanded since the entry's push (any improvement of g re-marks the node as open).
+    Workspace (one per grid, reused; see ``_new_workspace``): ``cell`` is the padded grid
+    (0 blocked, 1 free; the border blocked) and ``g`` all inf on entry; the search marks cells
+    2 open and 3 expanded, and restores both arrays before it returns, touching only the cells
+    it generated (listed in ``touched``). ``came``, ``pos`` and ``heap`` need no restoring.
+    Returns (path as flat indices start..goal, or empty; expanded; the cell codes of the whole
+    grid if ``record``, else an empty array). The heap holds records (key, insertion number,
+    node), one per open cell, key = quantised f << h_bits | quantised h (``_key_layout``;
+    h_bits = 0 for ties by insertion order alone); the node's g lives in ``g`` only.
     """
     off = _DX + _DY * cols_p
-    touched = np.empty(4096, dtype=np.int64)
     touched[0] = start
     ntouched = 1
 
@@ -336,24 +381,20 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, re
     h0 = _heuristic(heuristic, float(abs(start % cols_p - gx)), float(abs(start // cols_p - gy)))
     weighted = weight_max > 1.0 and h0 > 0.0
 
-    cap = 4096
-    heap = np.empty((cap, 3), dtype=np.int64)  # rows: (quantised f, (quantised h << 39) | seq, node)
+    h_top = (np.int64(1) << h_bits) - 1
     g[start] = 0.0
     cell[start] = 2
-    hq = np.int64(h0 * _H_SCALE + 0.5)
-    if hq > _H_MAX:
-        hq = _H_MAX
-    sk1 = np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5)
-    sk2 = (hq << _SEQ_BITS) if tie_h else np.int64(0)
-    _sift_up(heap, 0, sk1, sk2, start)
+    hq = min(np.int64(h0 * h_scale + 0.5), h_top)
+    sk1 = (np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5) << h_bits) | hq
+    _sift_up(heap, pos, 0, sk1, np.int64(0), start)
     size = 1
     seq = 1
 
     expanded = 0
     found = False
-    # The best successor of the last expansion waits in registers (ck1, ck2, cn): if it beats
-    # the heap's top it is expanded next without a push and a pop. The order of expansions is
-    # exactly that of pushing every successor; this only saves heap traffic on plateaus.
+    # The best newly pushed successor of the last expansion waits in registers (ck1, ck2, cn):
+    # if it beats the heap's top it is expanded next without a push and a pop. The order of
+    # expansions is exactly that of pushing every successor; this only saves heap traffic.
     have_c = False
     ck1 = np.int64(0)
     ck2 = np.int64(0)
@@ -361,23 +402,13 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, re
     while size > 0 or have_c:
         if have_c and (size == 0 or ck1 < heap[0, 0] or (ck1 == heap[0, 0] and ck2 < heap[0, 1])):
             node = cn
-            have_c = False
         else:
             if have_c:  # the waiting successor loses to the top: it joins the heap
-                if size == cap:
-                    cap *= 2
-                    bigger = np.empty((cap, 3), dtype=np.int64)
-                    bigger[:size] = heap[:size]
-                    heap = bigger
-                _sift_up(heap, size, ck1, ck2, cn)
+                _sift_up(heap, pos, size, ck1, ck2, cn)
                 size += 1
-                have_c = False
-            node = heap[0, 2]
+            node = _pop(heap, pos, size)
             size -= 1
-            if size > 0:
-                _sift_down(heap, size)
-        if cell[node] == 3:
-            continue  # stale entry
+        have_c = False
         expanded += 1
         cell[node] = 3
         if node == goal:
@@ -400,10 +431,6 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, re
             if ng >= g[nb] - _EPS:
                 continue
             if cnb == 1:  # first time generated: remember it for the reset
-                if ntouched == len(touched):
-                    more = np.empty(2 * ntouched, dtype=np.int64)
-                    more[:ntouched] = touched
-                    touched = more
                 touched[ntouched] = nb
                 ntouched += 1
             g[nb] = ng
@@ -417,32 +444,22 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, tie_h, re
                 f = ng + (1.0 + (weight_max - 1.0) * r) * h
             else:
                 f = ng + h
-            nk1 = np.int64(f * _F_SCALE + 0.5)
-            if tie_h:
-                hq = np.int64(h * _H_SCALE + 0.5)
-                if hq > _H_MAX:
-                    hq = _H_MAX
-                nk2 = (hq << _SEQ_BITS) | seq
-            else:
-                nk2 = np.int64(seq)
+            nk1 = (np.int64(f * _F_SCALE + 0.5) << h_bits) | min(np.int64(h * h_scale + 0.5), h_top)
+            nk2 = np.int64(seq)
             seq += 1
+            if cnb == 2:  # open, so in the heap: its entry moves up in place
+                _sift_up(heap, pos, pos[nb], nk1, nk2, nb)
+                continue
             if not have_c or nk1 < ck1 or (nk1 == ck1 and nk2 < ck2):
-                if have_c:  # the previous best successor is pushed
-                    lk1, lk2, ln = ck1, ck2, cn
-                else:
-                    lk1 = np.int64(-1)
-                ck1, ck2, cn = nk1, nk2, nb
-                have_c = True
-                if lk1 < 0:
+                if not have_c:
+                    ck1, ck2, cn = nk1, nk2, nb
+                    have_c = True
                     continue
+                lk1, lk2, ln = ck1, ck2, cn  # the previous best successor is pushed
+                ck1, ck2, cn = nk1, nk2, nb
             else:
                 lk1, lk2, ln = nk1, nk2, nb
-            if size == cap:  # grow
-                cap *= 2
-                bigger = np.empty((cap, 3), dtype=np.int64)
-                bigger[:size] = heap[:size]
-                heap = bigger
-            _sift_up(heap, size, lk1, lk2, ln)
+            _sift_up(heap, pos, size, lk1, lk2, ln)
             size += 1
 
     snapshot = cell.copy() if record else np.empty(0, dtype=np.uint8)
@@ -495,34 +512,31 @@ def _dijkstra_targets(free, cols_p, source, targets):
     """g from ``source`` to each of ``targets`` (np.inf if unreachable); stops when all settled."""
     n = free.size
     g = np.full(n, np.inf)
-    done = np.zeros(n, dtype=np.uint8)
+    state = np.zeros(n, dtype=np.uint8)  # 0 unseen, 1 open, 2 settled
     want = np.zeros(n, dtype=np.uint8)
+    pos = np.empty(n, dtype=np.int32)
+    heap = np.empty((n, 3), dtype=np.int64)  # one entry per open cell at most: never grows
     remaining = 0
     for t in targets:
         if want[t] == 0:
             want[t] = 1
             remaining += 1
     off = _DX + _DY * cols_p
-    cap = 4096
-    heap = np.empty((cap, 3), dtype=np.int64)
     g[source] = 0.0
-    _sift_up(heap, 0, np.int64(0), np.int64(0), source)
+    state[source] = 1
+    _sift_up(heap, pos, 0, np.int64(0), np.int64(0), source)
     size = 1
     seq = 1
     while size > 0 and remaining > 0:
-        node = heap[0, 2]
+        node = _pop(heap, pos, size)
         size -= 1
-        if size > 0:
-            _sift_down(heap, size)
-        if done[node] == 1:
-            continue
-        done[node] = 1
+        state[node] = 2
         if want[node] == 1:
             remaining -= 1
         gnode = g[node]
         for d in range(8):
             nb = node + off[d]
-            if free[nb] == 0 or done[nb] == 1:
+            if free[nb] == 0 or state[nb] == 2:
                 continue
             if d >= 4 and (free[node + off[_CARD_A[d]]] == 0 or free[node + off[_CARD_B[d]]] == 0):
                 continue
@@ -530,13 +544,12 @@ def _dijkstra_targets(free, cols_p, source, targets):
             if ng >= g[nb] - _EPS:
                 continue
             g[nb] = ng
-            if size == cap:
-                cap *= 2
-                bigger = np.empty((cap, 3), dtype=np.int64)
-                bigger[:size] = heap[:size]
-                heap = bigger
-            _sift_up(heap, size, np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
-            size += 1
+            if state[nb] == 1:
+                _sift_up(heap, pos, pos[nb], np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
+            else:
+                state[nb] = 1
+                _sift_up(heap, pos, size, np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
+                size += 1
             seq += 1
     out = np.empty(len(targets))
     for k in range(len(targets)):
