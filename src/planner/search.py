@@ -128,19 +128,14 @@ class PathResult:
         }
 
 
-def path_cost(cells: np.ndarray) -> float:
+def path_cost(cells) -> float:
     """Sum of step lengths of a cell path, in cells: cardinal steps 1, diagonal steps sqrt(2)."""
-    steps = np.abs(np.diff(np.asarray(cells), axis=0))
-    diagonal = int(np.count_nonzero((steps[:, 0] == 1) & (steps[:, 1] == 1))) if len(steps) else 0
-    return (len(steps) - diagonal) + diagonal * math.sqrt(2.0)
+    return _path_stats(np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2))[0]
 
 
-def count_turns(cells: np.ndarray) -> int:
+def count_turns(cells) -> int:
     """Number of direction changes along a cell path (the paper's turning points)."""
-    steps = np.diff(np.asarray(cells), axis=0)
-    if len(steps) < 2:
-        return 0
-    return int(np.count_nonzero(np.any(steps[1:] != steps[:-1], axis=1)))
+    return int(_path_stats(np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2))[1])
 
 
 def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool = False, **options) -> PathResult:
@@ -150,7 +145,7 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     SearchOptions fields. record: keep the generated/expanded cells in ``visited``.
     Raises PlanningError if start or goal is outside the grid or blocked, or no path exists.
     """
-    opts = resolve_options(algorithm, **options)
+    opts = resolve_options(algorithm, **options) if options or algorithm not in PRESETS else PRESETS[algorithm]
     s = _check_cell(grid, start, "start")
     t = _check_cell(grid, goal, "goal")
     cols_p = grid.cols + 2
@@ -159,7 +154,7 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     h_bits, h_scale = _key_layout(grid, opts.weight_max) if opts.tie_break == "h" else (0, 0.0)
     with _workspace(grid) as ws:
         t0 = time.perf_counter()
-        path_idx, expanded, state = _astar(
+        cells, expanded, state = _astar(
             np.int64(cols_p),
             np.int64(s_idx),
             np.int64(t_idx),
@@ -173,13 +168,12 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
             record,
         )
         seconds = time.perf_counter() - t0
-    if len(path_idx) == 0:
+    if len(cells) == 0:
         raise PlanningError(
             f"no path from start {tuple(s)} to goal {tuple(t)} on {grid.source}: they are not connected "
             f"({expanded} cells searched)"
         )
-    cells = np.stack([path_idx % cols_p - 1, path_idx // cols_p - 1], axis=1).astype(np.int64)
-    cost = path_cost(cells)
+    cost, turns = _path_stats(cells)
     visited = None
     if record:  # kernel cell codes 0 blocked, 1 untouched, 2 generated, 3 expanded -> 0/1/2
         visited = np.maximum(state.reshape(grid.rows + 2, cols_p)[1:-1, 1:-1].astype(np.uint8), 1) - 1
@@ -189,7 +183,7 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
         length_m=cost * grid.resolution,
         expanded=int(expanded),
         seconds=seconds,
-        turns=count_turns(cells),
+        turns=int(turns),
         algorithm=algorithm,
         options=opts,
         visited=visited,
@@ -295,6 +289,23 @@ _STEP = np.array([1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(
 
 
 @njit(cache=True)
+def _path_stats(cells):
+    """(cost, turns) of a cell path, Shape (N, 2) int64: steps of 1 and sqrt(2) cells summed as
+    (cardinal count) + (diagonal count) x sqrt(2); turns = steps unlike the one before."""
+    diagonal = 0
+    turns = 0
+    for i in range(1, cells.shape[0]):
+        dx = cells[i, 0] - cells[i - 1, 0]
+        dy = cells[i, 1] - cells[i - 1, 1]
+        if abs(dx) == 1 and abs(dy) == 1:
+            diagonal += 1
+        if i >= 2 and (dx != cells[i - 1, 0] - cells[i - 2, 0] or dy != cells[i - 1, 1] - cells[i - 2, 1]):
+            turns += 1
+    steps = max(cells.shape[0] - 1, 0)
+    return (steps - diagonal) + diagonal * math.sqrt(2.0), turns
+
+
+@njit(cache=True)
 def _heuristic(kind, dx, dy):
     if kind == 0:
         return math.sqrt(dx * dx + dy * dy)
@@ -367,8 +378,8 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
     (0 blocked, 1 free; the border blocked) and ``g`` all inf on entry; the search marks cells
     2 open and 3 expanded, and restores both arrays before it returns, touching only the cells
     it generated (listed in ``touched``). ``came``, ``pos`` and ``heap`` need no restoring.
-    Returns (path as flat indices start..goal, or empty; expanded; the cell codes of the whole
-    grid if ``record``, else an empty array). The heap holds records (key, insertion number,
+    Returns (path as cells (col, row) of the unpadded grid, start..goal, Shape (N, 2), or
+    empty; expanded; the cell codes of the whole grid if ``record``, else an empty array). The heap holds records (key, insertion number,
     node), one per open cell, key = quantised f << h_bits | quantised h (``_key_layout``;
     h_bits = 0 for ties by insertion order alone); the node's g lives in ``g`` only.
     """
@@ -469,14 +480,15 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
         while node != start:
             node -= off[came[node]]
             length += 1
-        path = np.empty(length, dtype=np.int64)
+        path = np.empty((length, 2), dtype=np.int64)
         node = goal
         for j in range(length - 1, -1, -1):
-            path[j] = node
+            path[j, 0] = node % cols_p - 1
+            path[j, 1] = node // cols_p - 1
             if j > 0:
                 node -= off[came[node]]
     else:
-        path = np.empty(0, dtype=np.int64)
+        path = np.empty((0, 2), dtype=np.int64)
     for k in range(ntouched):  # restore the workspace
         i = touched[k]
         g[i] = np.inf
