@@ -4,11 +4,14 @@
 In one process and on the same start/goal pairs (the longest bucket of each map) it runs
 traditional / improved / optimal and the peers pyastar2d, tcod's A*, python-pathfinding
 (AStarFinder, diagonal only when no obstacle), scikit-image's MCP_Geometric and networkx's
-astar_path (small maps only). Methods alternate problem by problem, so a noisy machine slows all
-of them alike; compare the ratios. Then: a 6000 x 4000 site searched corner to corner (time and
-peak memory, in a subprocess), and the JIT's cold and cached start of `patrol route`.
+astar_path (small maps only). Methods alternate problem by problem (each fast one runs a problem
+--repeats times, its median kept), so a noisy machine slows all of them alike; compare the
+ratios. Then: `improved` at other weights with and without re-opening (expansions relative to
+`traditional`, length excess), a 6000 x 4000 site searched corner to corner (time and peak
+memory, in a subprocess), and the JIT's cold and cached start of `patrol route`.
 
-    python tools/bench_search.py [--problems 10] [--slow-problems 3] [--json out.json] [--skip-big] [--skip-jit]
+    python tools/bench_search.py [--problems 10] [--slow-problems 3] [--repeats 3] [--json out.json]
+                                 [--skip-weights] [--skip-big] [--skip-jit]
 """
 
 from __future__ import annotations
@@ -138,12 +141,18 @@ PEERS = {
 }
 
 
-def bench_map(map_name: str, n_problems: int, n_slow: int) -> dict:
-    scen, kind = MAPS[map_name]
+def longest_bucket(map_name: str, n_problems: int):
+    """The map's grid, the number of its longest bucket and that bucket's first problems."""
+    scen, _ = MAPS[map_name]
     grid = load_map(data_dir() / map_name)
     problems = load_scen(data_dir() / scen)
     top = max(p.bucket for p in problems)
-    chosen = [p for p in problems if p.bucket == top][:n_problems]
+    return grid, top, [p for p in problems if p.bucket == top][:n_problems]
+
+
+def bench_map(map_name: str, n_problems: int, n_slow: int, repeats: int) -> dict:
+    kind = MAPS[map_name][1]
+    grid, top, chosen = longest_bucket(map_name, n_problems)
     rows: dict[str, dict] = {}
     solvers = {}
     for name in OURS:
@@ -164,23 +173,33 @@ def bench_map(map_name: str, n_problems: int, n_slow: int) -> dict:
     excess = {name: [] for name in solvers}
     expanded = {name: [] for name in OURS}
     for i, p in enumerate(chosen):
-        for name, solve in solvers.items():
-            slow = name in PEERS and PEERS[name][1]
-            if slow and i >= n_slow:
-                continue
-            t0 = time.perf_counter()
-            if solve is None:
-                r = plan_path(grid, p.start, p.goal, algorithm=name)
-                elapsed = time.perf_counter() - t0
-                cells = r.cells
-                expanded[name].append(r.expanded)
-            else:
-                cells = solve(p.start, p.goal)
-                elapsed = time.perf_counter() - t0
-            times[name].append(elapsed)
-            excess[name].append(path_cost(cells) / p.optimal - 1.0 if cells is not None else float("nan"))
+        runs = {name: [] for name in solvers}
+        for rep in range(repeats):  # methods alternate within each repeat
+            for name, solve in solvers.items():
+                slow = name in PEERS and PEERS[name][1]
+                if slow and (i >= n_slow or rep > 0):
+                    continue
+                t0 = time.perf_counter()
+                if solve is None:
+                    r = plan_path(grid, p.start, p.goal, algorithm=name)
+                    elapsed = time.perf_counter() - t0
+                    cells = r.cells
+                else:
+                    cells = solve(p.start, p.goal)
+                    elapsed = time.perf_counter() - t0
+                runs[name].append(elapsed)
+                if rep == 0:
+                    if solve is None:
+                        expanded[name].append(r.expanded)
+                    excess[name].append(path_cost(cells) / p.optimal - 1.0 if cells is not None else float("nan"))
+        for name, elapsed in runs.items():
+            if elapsed:
+                times[name].append(statistics.median(elapsed))
         print(f"  {map_name}: problem {i + 1}/{len(chosen)} done", file=sys.stderr)
     for name in solvers:
+        if not times[name]:  # a slow peer given no problems (--slow-problems 0)
+            rows.pop(name, None)
+            continue
         row = rows.setdefault(name, {})
         row.update(
             {
@@ -204,6 +223,30 @@ def bench_map(map_name: str, n_problems: int, n_slow: int) -> dict:
         "methods": rows,
         "improved_vs_traditional_expanded": rows["improved"]["median_expanded"] / rows["traditional"]["median_expanded"],
     }
+
+
+SWEEP_WEIGHTS = (1.25, 1.5, 2.0, 3.0)
+
+
+def bench_weights(map_name: str, n_problems: int) -> dict:
+    """improved at other weights, with and without re-opening, on the same problems: median
+    expansions over traditional's median (as in the main table) and median length excess."""
+    grid, top, chosen = longest_bucket(map_name, n_problems)
+    base = statistics.median(plan_path(grid, p.start, p.goal, algorithm="traditional").expanded for p in chosen)
+    rows = []
+    for w in SWEEP_WEIGHTS:
+        for reopen in (True, False):
+            rs = [plan_path(grid, p.start, p.goal, algorithm="improved", weight_max=w, reopen=reopen) for p in chosen]
+            rows.append(
+                {
+                    "weight_max": w,
+                    "reopen": reopen,
+                    "expanded_vs_traditional": statistics.median(r.expanded for r in rs) / base,
+                    "median_excess": statistics.median(r.cost / p.optimal - 1.0 for r, p in zip(rs, chosen)),
+                }
+            )
+    print(f"  {map_name}: weight sweep done", file=sys.stderr)
+    return {"map": map_name, "kind": MAPS[map_name][1], "bucket": top, "problems": len(chosen), "rows": rows}
 
 
 BIG_CHILD = r"""
@@ -256,6 +299,15 @@ def print_report(report: dict) -> None:
                 f"{r['median_excess'] * 100:+.2f}% | {exp} | {rate} |"
             )
         print(f"\nimproved / traditional median expansions: {m['improved_vs_traditional_expanded']:.2f}\n")
+    if "weights" in report:
+        print("## improved at other weights (expansions relative to traditional / length excess, medians)\n")
+        cols = [f"W {w:g}{' ' if r else ', no re-open'}" for w in SWEEP_WEIGHTS for r in (True, False)]
+        print("| map | " + " | ".join(c.strip() for c in cols) + " |")
+        print("|---|" + "---|" * len(cols))
+        for m in report["weights"]:
+            cells = [f"{r['expanded_vs_traditional']:.2f} / {r['median_excess'] * 100:+.1f}%" for r in m["rows"]]
+            print(f"| {m['map']} ({m['kind']}) | " + " | ".join(cells) + " |")
+        print()
     if "big" in report:
         b = report["big"]
         print(f"## {b['cells'][0]} x {b['cells'][1]} site, corner to corner\n")
@@ -272,6 +324,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problems", type=int, default=10, help="problems per map from the longest bucket")
     ap.add_argument("--slow-problems", type=int, default=3, help="problems for the pure-Python peers")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each problem by the fast methods (median kept)")
+    ap.add_argument("--skip-weights", action="store_true", help="leave out the weight / re-opening sweep")
     ap.add_argument("--maps", nargs="*", default=list(MAPS))
     ap.add_argument("--json", type=Path, help="also write the report as JSON")
     ap.add_argument("--skip-big", action="store_true")
@@ -280,7 +334,9 @@ def main(argv=None) -> int:
     if not (data_dir() / "arena.map").is_file():
         print(f"MovingAI data not found in {data_dir()}; set PATROL_DATA", file=sys.stderr)
         return 2
-    report = {"date": time.strftime("%Y-%m-%d"), "maps": [bench_map(m, args.problems, args.slow_problems) for m in args.maps]}
+    report = {"date": time.strftime("%Y-%m-%d"), "maps": [bench_map(m, args.problems, args.slow_problems, args.repeats) for m in args.maps]}
+    if not args.skip_weights:
+        report["weights"] = [bench_weights(m, args.problems) for m in args.maps]
     if not args.skip_big:
         report["big"] = bench_big()
     if not args.skip_jit:

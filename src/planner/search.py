@@ -257,7 +257,7 @@ def _new_workspace(free: np.ndarray) -> tuple:
         free.copy(),
         np.zeros(n, dtype=np.int8),
         np.empty(n, dtype=np.int32),
-        np.empty((n, 3), dtype=np.int64),
+        np.empty(2 * n, dtype=np.int64),
         np.empty(n, dtype=np.int64),
     )
 
@@ -318,55 +318,73 @@ def _heuristic(kind, dx, dy):
     return dx if dx > dy else dy
 
 
+_ix = np.uint64  # an index known to be >= 0: numba then skips its negative-index wraparound
+
+
 @njit(cache=True)
-def _sift_up(heap, pos, i, k1, k2, node):
-    """Place record (k1, k2, node) at hole ``i`` of a binary min-heap and move it up; ``pos``
-    follows every record's slot (decrease-key calls this with the node's current slot)."""
+def _node_mask(n):
+    """(bits, mask) that hold any of ``n`` cell indices: a heap record's second word is
+    (insertion number << bits) | node, so the insertion number decides and the node rides along."""
+    bits = np.int64(1)
+    while (np.int64(1) << bits) < n:
+        bits += 1
+    return bits, (np.int64(1) << bits) - 1
+
+
+@njit(cache=True)
+def _sift_up(heap, pos, i, key, seq_node, mask):
+    """Place record (key, seq_node) at hole ``i`` of a binary min-heap and move it up. The heap
+    is flat, record i at [2i, 2i + 1]; ``pos`` follows every node's slot (decrease-key calls
+    this with the node's current slot)."""
     while i > 0:
         p = (i - 1) >> 1
-        if k1 < heap[p, 0] or (k1 == heap[p, 0] and k2 < heap[p, 1]):
-            heap[i, 0] = heap[p, 0]
-            heap[i, 1] = heap[p, 1]
-            heap[i, 2] = heap[p, 2]
-            pos[heap[i, 2]] = i
+        pk = heap[_ix(2 * p)]
+        ps = heap[_ix(2 * p + 1)]
+        if key < pk or (key == pk and seq_node < ps):
+            heap[_ix(2 * i)] = pk
+            heap[_ix(2 * i + 1)] = ps
+            pos[_ix(ps & mask)] = i
             i = p
         else:
             break
-    heap[i, 0] = k1
-    heap[i, 1] = k2
-    heap[i, 2] = node
-    pos[node] = i
+    heap[_ix(2 * i)] = key
+    heap[_ix(2 * i + 1)] = seq_node
+    pos[_ix(seq_node & mask)] = i
 
 
 @njit(cache=True)
-def _pop(heap, pos, size):
+def _pop(heap, pos, size, mask):
     """Take the root of a heap of ``size`` records; returns its node. The old last record
     moves down from the root."""
-    top = heap[0, 2]
+    top = heap[1] & mask
     size -= 1
     if size == 0:
         return top
-    lk1 = heap[size, 0]
-    lk2 = heap[size, 1]
-    ln = heap[size, 2]
+    lk = heap[_ix(2 * size)]
+    ls = heap[_ix(2 * size + 1)]
     i = 0
     c = 1
     while c < size:
-        if c + 1 < size and (heap[c + 1, 0] < heap[c, 0] or (heap[c + 1, 0] == heap[c, 0] and heap[c + 1, 1] < heap[c, 1])):
-            c += 1
-        if heap[c, 0] < lk1 or (heap[c, 0] == lk1 and heap[c, 1] < lk2):
-            heap[i, 0] = heap[c, 0]
-            heap[i, 1] = heap[c, 1]
-            heap[i, 2] = heap[c, 2]
-            pos[heap[i, 2]] = i
+        ck = heap[_ix(2 * c)]
+        cs = heap[_ix(2 * c + 1)]
+        if c + 1 < size:
+            dk = heap[_ix(2 * c + 2)]
+            ds = heap[_ix(2 * c + 3)]
+            if dk < ck or (dk == ck and ds < cs):
+                c += 1
+                ck = dk
+                cs = ds
+        if ck < lk or (ck == lk and cs < ls):
+            heap[_ix(2 * i)] = ck
+            heap[_ix(2 * i + 1)] = cs
+            pos[_ix(cs & mask)] = i
             i = c
             c = 2 * i + 1
         else:
             break
-    heap[i, 0] = lk1
-    heap[i, 1] = lk2
-    heap[i, 2] = ln
-    pos[ln] = i
+    heap[_ix(2 * i)] = lk
+    heap[_ix(2 * i + 1)] = ls
+    pos[_ix(ls & mask)] = i
     return top
 
 
@@ -379,11 +397,13 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
     2 open and 3 expanded, and restores both arrays before it returns, touching only the cells
     it generated (listed in ``touched``). ``came``, ``pos`` and ``heap`` need no restoring.
     Returns (path as cells (col, row) of the unpadded grid, start..goal, Shape (N, 2), or
-    empty; expanded; the cell codes of the whole grid if ``record``, else an empty array). The heap holds records (key, insertion number,
-    node), one per open cell, key = quantised f << h_bits | quantised h (``_key_layout``;
-    h_bits = 0 for ties by insertion order alone); the node's g lives in ``g`` only.
+    empty; expanded; the cell codes of the whole grid if ``record``, else an empty array).
+    The heap holds one record per open cell: key = quantised f << h_bits | quantised h
+    (``_key_layout``; h_bits = 0 for ties by insertion order alone), then the insertion number
+    and node (``_node_mask``); the node's g lives in ``g`` only.
     """
     off = _DX + _DY * cols_p
+    node_bits, mask = _node_mask(g.size)
     touched[0] = start
     ntouched = 1
 
@@ -396,57 +416,56 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
     g[start] = 0.0
     cell[start] = 2
     hq = min(np.int64(h0 * h_scale + 0.5), h_top)
-    sk1 = (np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5) << h_bits) | hq
-    _sift_up(heap, pos, 0, sk1, np.int64(0), start)
+    sk = (np.int64(h0 * (weight_max if weighted else 1.0) * _F_SCALE + 0.5) << h_bits) | hq
+    _sift_up(heap, pos, 0, sk, np.int64(start), mask)
     size = 1
     seq = 1
 
     expanded = 0
     found = False
-    # The best newly pushed successor of the last expansion waits in registers (ck1, ck2, cn):
-    # if it beats the heap's top it is expanded next without a push and a pop. The order of
+    # The best newly pushed successor of the last expansion waits in registers (ck, cs): if it
+    # beats the heap's top it is expanded next without a push and a pop. The order of
     # expansions is exactly that of pushing every successor; this only saves heap traffic.
     have_c = False
-    ck1 = np.int64(0)
-    ck2 = np.int64(0)
-    cn = np.int64(0)
+    ck = np.int64(0)
+    cs = np.int64(0)
     while size > 0 or have_c:
-        if have_c and (size == 0 or ck1 < heap[0, 0] or (ck1 == heap[0, 0] and ck2 < heap[0, 1])):
-            node = cn
+        if have_c and (size == 0 or ck < heap[0] or (ck == heap[0] and cs < heap[1])):
+            node = cs & mask
         else:
             if have_c:  # the waiting successor loses to the top: it joins the heap
-                _sift_up(heap, pos, size, ck1, ck2, cn)
+                _sift_up(heap, pos, size, ck, cs, mask)
                 size += 1
-            node = _pop(heap, pos, size)
+            node = _pop(heap, pos, size, mask)
             size -= 1
         have_c = False
         expanded += 1
-        cell[node] = 3
+        cell[_ix(node)] = 3
         if node == goal:
             found = True
             break
-        gnode = g[node]
+        gnode = g[_ix(node)]
         x = node % cols_p
         y = node // cols_p
         for d in range(8):
             nb = node + off[d]
-            cnb = cell[nb]
+            cnb = cell[_ix(nb)]
             if cnb == 0:
                 continue
             if d >= 4 and not corner_cutting:
-                if cell[node + off[_CARD_A[d]]] == 0 or cell[node + off[_CARD_B[d]]] == 0:
+                if cell[_ix(node + off[_CARD_A[d]])] == 0 or cell[_ix(node + off[_CARD_B[d]])] == 0:
                     continue
             if cnb == 3 and not reopen:
                 continue
             ng = gnode + _STEP[d]
-            if ng >= g[nb] - _EPS:
+            if ng >= g[_ix(nb)] - _EPS:
                 continue
             if cnb == 1:  # first time generated: remember it for the reset
-                touched[ntouched] = nb
+                touched[_ix(ntouched)] = nb
                 ntouched += 1
-            g[nb] = ng
-            came[nb] = d
-            cell[nb] = 2
+            g[_ix(nb)] = ng
+            came[_ix(nb)] = d
+            cell[_ix(nb)] = 2
             h = _heuristic(heuristic, float(abs(x + _DX[d] - gx)), float(abs(y + _DY[d] - gy)))
             if weighted:
                 r = h / h0
@@ -455,22 +474,20 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
                 f = ng + (1.0 + (weight_max - 1.0) * r) * h
             else:
                 f = ng + h
-            nk1 = (np.int64(f * _F_SCALE + 0.5) << h_bits) | min(np.int64(h * h_scale + 0.5), h_top)
-            nk2 = np.int64(seq)
+            nk = (np.int64(f * _F_SCALE + 0.5) << h_bits) | min(np.int64(h * h_scale + 0.5), h_top)
+            ns = (np.int64(seq) << node_bits) | nb
             seq += 1
-            if cnb == 2:  # open, so in the heap: its entry moves up in place
-                _sift_up(heap, pos, pos[nb], nk1, nk2, nb)
+            if cnb == 2:  # open, so in the heap: its record moves up in place
+                _sift_up(heap, pos, pos[_ix(nb)], nk, ns, mask)
                 continue
-            if not have_c or nk1 < ck1 or (nk1 == ck1 and nk2 < ck2):
+            if not have_c or nk < ck or (nk == ck and ns < cs):
                 if not have_c:
-                    ck1, ck2, cn = nk1, nk2, nb
+                    ck, cs = nk, ns
                     have_c = True
                     continue
-                lk1, lk2, ln = ck1, ck2, cn  # the previous best successor is pushed
-                ck1, ck2, cn = nk1, nk2, nb
-            else:
-                lk1, lk2, ln = nk1, nk2, nb
-            _sift_up(heap, pos, size, lk1, lk2, ln)
+                nk, ck = ck, nk  # the previous best successor is pushed instead
+                ns, cs = cs, ns
+            _sift_up(heap, pos, size, nk, ns, mask)
             size += 1
 
     snapshot = cell.copy() if record else np.empty(0, dtype=np.uint8)
@@ -478,7 +495,7 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
         length = 1
         node = goal
         while node != start:
-            node -= off[came[node]]
+            node -= off[came[_ix(node)]]
             length += 1
         path = np.empty((length, 2), dtype=np.int64)
         node = goal
@@ -486,13 +503,13 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
             path[j, 0] = node % cols_p - 1
             path[j, 1] = node // cols_p - 1
             if j > 0:
-                node -= off[came[node]]
+                node -= off[came[_ix(node)]]
     else:
         path = np.empty((0, 2), dtype=np.int64)
     for k in range(ntouched):  # restore the workspace
         i = touched[k]
-        g[i] = np.inf
-        cell[i] = 1
+        g[_ix(i)] = np.inf
+        cell[_ix(i)] = 1
     return path, expanded, snapshot
 
 
@@ -527,7 +544,8 @@ def _dijkstra_targets(free, cols_p, source, targets):
     state = np.zeros(n, dtype=np.uint8)  # 0 unseen, 1 open, 2 settled
     want = np.zeros(n, dtype=np.uint8)
     pos = np.empty(n, dtype=np.int32)
-    heap = np.empty((n, 3), dtype=np.int64)  # one entry per open cell at most: never grows
+    heap = np.empty(2 * n, dtype=np.int64)  # one record per open cell at most: never grows
+    node_bits, mask = _node_mask(n)
     remaining = 0
     for t in targets:
         if want[t] == 0:
@@ -536,33 +554,35 @@ def _dijkstra_targets(free, cols_p, source, targets):
     off = _DX + _DY * cols_p
     g[source] = 0.0
     state[source] = 1
-    _sift_up(heap, pos, 0, np.int64(0), np.int64(0), source)
+    _sift_up(heap, pos, 0, np.int64(0), np.int64(source), mask)
     size = 1
     seq = 1
     while size > 0 and remaining > 0:
-        node = _pop(heap, pos, size)
+        node = _pop(heap, pos, size, mask)
         size -= 1
-        state[node] = 2
-        if want[node] == 1:
+        state[_ix(node)] = 2
+        if want[_ix(node)] == 1:
             remaining -= 1
-        gnode = g[node]
+        gnode = g[_ix(node)]
         for d in range(8):
             nb = node + off[d]
-            if free[nb] == 0 or state[nb] == 2:
+            if free[_ix(nb)] == 0 or state[_ix(nb)] == 2:
                 continue
-            if d >= 4 and (free[node + off[_CARD_A[d]]] == 0 or free[node + off[_CARD_B[d]]] == 0):
+            if d >= 4 and (free[_ix(node + off[_CARD_A[d]])] == 0 or free[_ix(node + off[_CARD_B[d]])] == 0):
                 continue
             ng = gnode + _STEP[d]
-            if ng >= g[nb] - _EPS:
+            if ng >= g[_ix(nb)] - _EPS:
                 continue
-            g[nb] = ng
-            if state[nb] == 1:
-                _sift_up(heap, pos, pos[nb], np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
-            else:
-                state[nb] = 1
-                _sift_up(heap, pos, size, np.int64(ng * _F_SCALE + 0.5), np.int64(seq), nb)
-                size += 1
+            g[_ix(nb)] = ng
+            key = np.int64(ng * _F_SCALE + 0.5)
+            seq_node = (np.int64(seq) << node_bits) | nb
             seq += 1
+            if state[_ix(nb)] == 1:
+                _sift_up(heap, pos, pos[_ix(nb)], key, seq_node, mask)
+            else:
+                state[_ix(nb)] = 1
+                _sift_up(heap, pos, size, key, seq_node, mask)
+                size += 1
     out = np.empty(len(targets))
     for k in range(len(targets)):
         out[k] = g[targets[k]]
