@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -152,7 +151,8 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     s_idx = (s[1] + 1) * cols_p + (s[0] + 1)
     t_idx = (t[1] + 1) * cols_p + (t[0] + 1)
     h_bits, h_scale = _key_layout(grid, opts.weight_max) if opts.tie_break == "h" else (0, 0.0)
-    with _workspace(grid) as ws:
+    ws = _take_workspace(grid)
+    try:
         t0 = time.perf_counter()
         cells, expanded, state = _astar(
             np.int64(cols_p),
@@ -168,6 +168,8 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
             record,
         )
         seconds = time.perf_counter() - t0
+    finally:
+        _give_back(grid, ws)
     if len(cells) == 0:
         raise PlanningError(
             f"no path from start {tuple(s)} to goal {tuple(t)} on {grid.source}: they are not connected "
@@ -221,28 +223,25 @@ _WORKSPACES: dict[int, tuple[Grid, list]] = {}
 _WORKSPACE_LOCK = threading.Lock()
 
 
-@contextmanager
-def _workspace(grid: Grid):
-    """The per-cell arrays of one search on ``grid`` (see ``_new_workspace``): taken from a pool
-    kept per grid (so a search costs what it touches, not the map's size) or made anew when
-    every pooled one is in use by another thread."""
-    key = id(grid)
+def _take_workspace(grid: Grid) -> tuple:
+    """The per-cell arrays of one search on ``grid`` (see ``_new_workspace``): from the pool kept
+    per grid (so a search costs what it touches, not the map's size), or made anew when every
+    pooled one is in use by another thread. Give it back with ``_give_back``."""
     with _WORKSPACE_LOCK:
-        entry = _WORKSPACES.get(key)
-        pool = entry[1] if entry is not None and entry[0] is grid else None
-        ws = pool.pop() if pool else None
-    if ws is None:
-        ws = _new_workspace(_padded_free(grid))
-    try:
-        yield ws
-    finally:
-        with _WORKSPACE_LOCK:
-            entry = _WORKSPACES.get(key)
-            if entry is None or entry[0] is not grid:
-                if len(_WORKSPACES) >= 4:
-                    _WORKSPACES.pop(next(iter(_WORKSPACES)))
-                entry = _WORKSPACES[key] = (grid, [])
-            entry[1].append(ws)
+        entry = _WORKSPACES.get(id(grid))
+        if entry is not None and entry[0] is grid and entry[1]:
+            return entry[1].pop()
+    return _new_workspace(_padded_free(grid))
+
+
+def _give_back(grid: Grid, ws: tuple) -> None:
+    with _WORKSPACE_LOCK:
+        entry = _WORKSPACES.get(id(grid))
+        if entry is None or entry[0] is not grid:
+            if len(_WORKSPACES) >= 4:
+                _WORKSPACES.pop(next(iter(_WORKSPACES)))
+            entry = _WORKSPACES[id(grid)] = (grid, [])
+        entry[1].append(ws)
 
 
 def _new_workspace(free: np.ndarray) -> tuple:
@@ -367,13 +366,12 @@ def _pop(heap, pos, size, mask):
     while c < size:
         ck = heap[_ix(2 * c)]
         cs = heap[_ix(2 * c + 1)]
-        if c + 1 < size:
+        if c + 1 < size:  # the smaller child, chosen without a branch (it is unpredictable)
             dk = heap[_ix(2 * c + 2)]
             ds = heap[_ix(2 * c + 3)]
-            if dk < ck or (dk == ck and ds < cs):
-                c += 1
-                ck = dk
-                cs = ds
+            c += np.int64((dk < ck) | ((dk == ck) & (ds < cs)))
+            ck = heap[_ix(2 * c)]
+            cs = heap[_ix(2 * c + 1)]
         if ck < lk or (ck == lk and cs < ls):
             heap[_ix(2 * i)] = ck
             heap[_ix(2 * i + 1)] = cs
