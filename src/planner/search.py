@@ -409,6 +409,7 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
     gy = goal // cols_p
     h0 = _heuristic(heuristic, float(abs(start % cols_p - gx)), float(abs(start // cols_p - gy)))
     weighted = weight_max > 1.0 and h0 > 0.0
+    inv_h0 = 1.0 / h0 if weighted else 0.0
 
     h_top = (np.int64(1) << h_bits) - 1
     g[start] = 0.0
@@ -466,7 +467,7 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
             cell[_ix(nb)] = 2
             h = _heuristic(heuristic, float(abs(x + _DX[d] - gx)), float(abs(y + _DY[d] - gy)))
             if weighted:
-                r = h / h0
+                r = h * inv_h0
                 if r > 1.0:
                     r = 1.0
                 f = ng + (1.0 + (weight_max - 1.0) * r) * h
