@@ -21,6 +21,7 @@ Python objects.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -150,22 +151,22 @@ def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool
     cols_p = grid.cols + 2
     s_idx = (s[1] + 1) * cols_p + (s[0] + 1)
     t_idx = (t[1] + 1) * cols_p + (t[0] + 1)
-    h_bits, h_scale = _key_layout(grid, opts.weight_max) if opts.tie_break == "h" else (0, 0.0)
+    h_bits, h_scale = _key_layout(grid.cols, grid.rows, opts.weight_max) if opts.tie_break == "h" else (0, 0.0)
     ws = _take_workspace(grid)
     try:
         t0 = time.perf_counter()
-        cells, expanded, state = _astar(
-            np.int64(cols_p),
-            np.int64(s_idx),
-            np.int64(t_idx),
-            np.int64(HEURISTICS.index(opts.heuristic)),
-            np.float64(opts.weight_max),
+        cells, expanded, state = _astar(  # Python ints and floats reach numba as int64 and float64
+            cols_p,
+            s_idx,
+            t_idx,
+            HEURISTICS.index(opts.heuristic),
+            float(opts.weight_max),
             opts.corner_cutting,
-            np.int64(h_bits),
-            np.float64(h_scale),
+            h_bits,
+            h_scale,
             opts.reopen,
             *ws,
-            record,
+            bool(record),
         )
         seconds = time.perf_counter() - t0
     finally:
@@ -204,16 +205,17 @@ def _check_cell(grid: Grid, cell, name: str) -> tuple[int, int]:
     return col, row
 
 
-def _key_layout(grid: Grid, weight_max: float) -> tuple[int, float]:
-    """How the heap key (f << h_bits | h) of a search on ``grid`` splits its 63 bits.
+@functools.lru_cache(maxsize=64)
+def _key_layout(cols: int, rows: int, weight_max: float) -> tuple[int, float]:
+    """How the heap key (f << h_bits | h) of a search on a cols x rows grid splits its 63 bits.
 
     f takes what its largest possible value needs at 2^-20 cells: a tree path visits each cell
     at most once, so g <= sqrt(2) x cells, and every heuristic is at most cols + rows. The rest
     is h's, at 2^-10 cells or as fine as its largest value leaves room for.
     Returns (h_bits, h_scale): h enters the key as min(round(h x h_scale), 2^h_bits - 1).
     """
-    span = grid.cols + grid.rows + 4
-    f_bits = int(math.ceil((math.sqrt(2.0) * (grid.cols + 2) * (grid.rows + 2) + weight_max * span) * _F_SCALE)).bit_length()
+    span = cols + rows + 4
+    f_bits = int(math.ceil((math.sqrt(2.0) * (cols + 2) * (rows + 2) + weight_max * span) * _F_SCALE)).bit_length()
     h_bits = 63 - f_bits
     return h_bits, math.ldexp(1.0, min(_H_FINEST, h_bits - span.bit_length()))
 
