@@ -42,6 +42,8 @@ def main(argv=None) -> int:
         print(f"| **total** | **{total:.2f}** | |\n")
         print(f"peak RSS {peak_mb:.0f} MB; patrol {rp.length_m:.0f} m, {rp.duration_s / 60:.1f} min, order by {rp.order.method}, "
               f"estimated {rp.order.cost_s:.1f} s\n")
+        if args.long_runs < 1:
+            return 0
         # order quality against long runs on the same travel-time matrix
         (T,) = travel_matrices(site, [rp.robot], list(site.config.inspection))
         best = None
