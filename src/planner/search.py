@@ -325,7 +325,9 @@ _ix = np.uint64  # an index known to be >= 0: numba then skips its negative-inde
 @njit(cache=True)
 def _node_mask(n):
     """(bits, mask) that hold any of ``n`` cell indices: a heap record's second word is
-    (insertion number << bits) | node, so the insertion number decides and the node rides along."""
+    (insertion number << bits) | node, so the insertion number decides and the node rides along.
+    The insertion number keeps 63 - bits bits: at least 2^33 pushes (8 per cell) on grids below
+    2^30 cells, whose workspace alone would already take over 10 GB."""
     bits = np.int64(1)
     while (np.int64(1) << bits) < n:
         bits += 1
