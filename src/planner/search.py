@@ -480,8 +480,11 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
             nk = (np.int64(f * _F_SCALE + 0.5) << h_bits) | min(np.int64(h * h_scale + 0.5), h_top)
             ns = (np.int64(seq) << node_bits) | nb
             seq += 1
-            if cnb == 2:  # open, so in the heap: its record moves up in place
-                _sift_up(heap, pos, pos[_ix(nb)], nk, ns, mask)
+            if cnb == 2:  # open, so in the heap: its record moves up in place; a better g
+                # that rounds to the same key keeps the older record (a lazy heap pops it first)
+                slot = pos[_ix(nb)]
+                if nk < heap[_ix(2 * slot)]:
+                    _sift_up(heap, pos, slot, nk, ns, mask)
                 continue
             if not have_c or nk < ck or (nk == ck and ns < cs):
                 if not have_c:
@@ -580,8 +583,10 @@ def _dijkstra_targets(free, cols_p, source, targets):
             key = np.int64(ng * _F_SCALE + 0.5)
             seq_node = (np.int64(seq) << node_bits) | nb
             seq += 1
-            if state[_ix(nb)] == 1:
-                _sift_up(heap, pos, pos[_ix(nb)], key, seq_node, mask)
+            if state[_ix(nb)] == 1:  # open: moves up, unless its key is unchanged (see _astar)
+                slot = pos[_ix(nb)]
+                if key < heap[_ix(2 * slot)]:
+                    _sift_up(heap, pos, slot, key, seq_node, mask)
             else:
                 state[_ix(nb)] = 1
                 _sift_up(heap, pos, size, key, seq_node, mask)
