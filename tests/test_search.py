@@ -3,6 +3,7 @@ determinism, the no-JIT path."""
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
 import os
@@ -11,13 +12,14 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner import ConfigError, Grid, PlanningError, load_map, plan_path
 from planner.scenarios import load_scen, run_problems, spread_sample
+from planner.search import resolve_options
 
 SMALL = ["arena.map", "den312d.map", "lak303d.map", "maze-32-32-2.map", "room-32-32-4.map", "Berlin_0_256.map"]
 SCEN = {
@@ -54,6 +56,11 @@ def test_optimal_matches_a_spread_sample_of_large_maps(movingai, map_name):
 
 
 # --- properties against an independent reference -------------------------------------------------
+# The kernel's direction order (E, S, W, N, then SE, SW, NW, NE; y grows downwards) numbers
+# the records, so it decides ties by insertion order.
+STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1))
+
+
 def reference_costs(occ: np.ndarray, start, corner_cutting: bool) -> np.ndarray:
     """Plain Dijkstra (scipy.sparse.csgraph) over the 8-connected grid graph; returns (rows, cols)."""
     rows, cols = occ.shape
@@ -62,7 +69,7 @@ def reference_costs(occ: np.ndarray, start, corner_cutting: bool) -> np.ndarray:
         for c in range(cols):
             if occ[r, c]:
                 continue
-            for dc, dr in ((1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)):
+            for dc, dr in STEPS:
                 c2, r2 = c + dc, r + dr
                 if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
                     continue
@@ -153,6 +160,94 @@ def test_option_combinations_give_valid_paths(problem, heuristic, reopen):
     check_path(r, occ, start, goal, corner_cutting=False)
     if heuristic in ("octile", "euclidean", "chebyshev"):  # admissible: still optimal
         assert r.cost == pytest.approx(ref, abs=1e-9)
+
+
+def reference_search(occ, start, goal, heuristic, weight_max, corner_cutting, tie_h, reopen):
+    """The search of DESIGN.md §2 written plainly with heapq and skipped outdated entries:
+    records ordered by (f, h, insertion number), f rounded to 2^-20 and h to 2^-10 cells; a
+    record is made when a cell is opened or re-opened or its key falls, and a better g that
+    rounds to the same key keeps the older record. Returns (cells, expanded)."""
+    rows, cols = occ.shape
+
+    def h_of(c, r):
+        dx, dy = float(abs(c - goal[0])), float(abs(r - goal[1]))
+        if heuristic == "euclidean":
+            return math.sqrt(dx * dx + dy * dy)
+        if heuristic == "octile":
+            return dx + (math.sqrt(2.0) - 1.0) * dy if dx > dy else dy + (math.sqrt(2.0) - 1.0) * dx
+        return dx + dy if heuristic == "manhattan" else max(dx, dy)
+
+    h0 = h_of(*start)
+    weighted = weight_max > 1.0 and h0 > 0.0
+    inv_h0 = 1.0 / h0 if weighted else 0.0
+
+    def key(f, h):
+        return (int(f * 2.0**20 + 0.5), int(h * 1024.0 + 0.5) if tie_h else 0)
+
+    g, came, current, closed = {start: 0.0}, {}, {}, set()
+    current[start] = (key(h0 * (weight_max if weighted else 1.0), h0), 0)
+    heap, seq, expanded = [(*current[start], start)], 1, 0
+    while heap:
+        k, n, node = heapq.heappop(heap)
+        if current.get(node) != (k, n):
+            continue  # outdated: the cell got a newer record, or was expanded since
+        del current[node]
+        closed.add(node)
+        expanded += 1
+        if node == goal:
+            path = [node]
+            while path[-1] != start:
+                path.append(came[path[-1]])
+            return path[::-1], expanded
+        c, r = node
+        for dc, dr in STEPS:
+            c2, r2 = c + dc, r + dr
+            if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
+                continue
+            if dc and dr and not corner_cutting and (occ[r, c2] or occ[r2, c]):
+                continue
+            nb = (c2, r2)
+            if nb in closed and not reopen:
+                continue
+            ng = g[node] + (math.sqrt(2.0) if dc and dr else 1.0)
+            if ng >= g.get(nb, math.inf) - 1e-9:
+                continue
+            g[nb], came[nb] = ng, node
+            h = h_of(c2, r2)
+            f = ng + (1.0 + (weight_max - 1.0) * min(h * inv_h0, 1.0)) * h if weighted else ng + h
+            nk = key(f, h)
+            closed.discard(nb)
+            if nb in current and current[nb][0] <= nk:
+                seq += 1
+                continue  # the same key: the older record stands
+            current[nb] = (nk, seq)
+            heapq.heappush(heap, (nk, seq, nb))
+            seq += 1
+    return None, expanded
+
+
+RING = np.array([[0, 0, 0], [0, 1, 0], [0, 0, 0]], bool)  # two equal ways round: the order decides
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(grid_problems(), st.sampled_from(["traditional", "improved", "optimal"]), st.sampled_from([None, 1.2, 3.0]))
+@example((RING, (0, 0), (2, 2)), "traditional", None)
+def test_expansion_order_matches_a_plain_reference(problem, algorithm, weight):
+    """Decrease-key, the packed keys and the successor kept in registers change nothing: the
+    same cells and the same number of expansions as the plain search."""
+    occ, start, goal = problem
+    options = {} if weight is None else {"weight_max": weight}
+    opts = resolve_options(algorithm, **options)
+    cells, expanded = reference_search(occ, start, goal, opts.heuristic, opts.weight_max, opts.corner_cutting,
+                                       opts.tie_break == "h", opts.reopen)
+    grid = Grid.from_array(occ)
+    if cells is None:
+        with pytest.raises(PlanningError):
+            plan_path(grid, start, goal, algorithm=algorithm, **options)
+        return
+    r = plan_path(grid, start, goal, algorithm=algorithm, **options)
+    assert r.cells.tolist() == [list(c) for c in cells]
+    assert r.expanded == expanded
 
 
 # --- behaviour of the tie-breaking and the result fields -----------------------------------------
