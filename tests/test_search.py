@@ -19,7 +19,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from planner import ConfigError, Grid, PlanningError, load_map, plan_path
 from planner.scenarios import load_scen, run_problems, spread_sample
-from planner.search import resolve_options
+from planner.search import _key_layout, resolve_options
 
 SMALL = ["arena.map", "den312d.map", "lak303d.map", "maze-32-32-2.map", "room-32-32-4.map", "Berlin_0_256.map"]
 SCEN = {
@@ -274,9 +274,10 @@ def test_turns_and_resolution():
 
 
 def test_large_grid_keys_stay_exact():
-    """On a 4000 x 3000 grid f needs 44 of the heap key's 63 bits and h is tie-broken at 1/64
+    """On a 4000 x 3000 grid f needs 45 of the heap key's 63 bits and h is tie-broken at 1/32
     cell: lengths stay exact, the straight walk is kept, and a detour through the one gap of a
     wall (whose far side the heuristic cannot see) is found at its exact length."""
+    assert _key_layout(4000, 3000, 1.0) == (18, 32.0)  # h keeps 18 bits, at 1/32 cell
     occ = np.zeros((3000, 4000), bool)
     occ[:2990, 2000] = True  # a wall with a 10-cell gap at the bottom
     grid = Grid.from_array(occ)
