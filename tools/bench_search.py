@@ -301,8 +301,8 @@ def print_report(report: dict) -> None:
         print(f"\nimproved / traditional median expansions: {m['improved_vs_traditional_expanded']:.2f}\n")
     if "weights" in report:
         print("## improved at other weights (expansions relative to traditional / length excess, medians)\n")
-        cols = [f"W {w:g}{' ' if r else ', no re-open'}" for w in SWEEP_WEIGHTS for r in (True, False)]
-        print("| map | " + " | ".join(c.strip() for c in cols) + " |")
+        cols = [f"W {w:g}" + ("" if r else ", no re-open") for w in SWEEP_WEIGHTS for r in (True, False)]
+        print("| map | " + " | ".join(cols) + " |")
         print("|---|" + "---|" * len(cols))
         for m in report["weights"]:
             cells = [f"{r['expanded_vs_traditional']:.2f} / {r['median_excess'] * 100:+.1f}%" for r in m["rows"]]
