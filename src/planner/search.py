@@ -130,12 +130,16 @@ class PathResult:
 
 def path_cost(cells) -> float:
     """Sum of step lengths of a cell path, in cells: cardinal steps 1, diagonal steps sqrt(2)."""
-    return _path_stats(np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2))[0]
+    return _stats_of(cells)[0]
 
 
 def count_turns(cells) -> int:
     """Number of direction changes along a cell path (the paper's turning points)."""
-    return int(_path_stats(np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2))[1])
+    return int(_stats_of(cells)[1])
+
+
+def _stats_of(cells) -> tuple[float, int]:
+    return _path_stats(np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2))
 
 
 def plan_path(grid: Grid, start, goal, algorithm: str = "improved", record: bool = False, **options) -> PathResult:
@@ -335,6 +339,14 @@ def _node_mask(n):
 
 
 @njit(cache=True)
+def _put(heap, pos, i, key, seq_node, mask):
+    """Write record (key, seq_node) into slot ``i`` and note the slot in ``pos``."""
+    heap[_ix(2 * i)] = key
+    heap[_ix(2 * i + 1)] = seq_node
+    pos[_ix(seq_node & mask)] = i
+
+
+@njit(cache=True)
 def _sift_up(heap, pos, i, key, seq_node, mask):
     """Place record (key, seq_node) at hole ``i`` of a binary min-heap and move it up. The heap
     is flat, record i at [2i, 2i + 1]; ``pos`` follows every node's slot (decrease-key calls
@@ -344,15 +356,11 @@ def _sift_up(heap, pos, i, key, seq_node, mask):
         pk = heap[_ix(2 * p)]
         ps = heap[_ix(2 * p + 1)]
         if key < pk or (key == pk and seq_node < ps):
-            heap[_ix(2 * i)] = pk
-            heap[_ix(2 * i + 1)] = ps
-            pos[_ix(ps & mask)] = i
+            _put(heap, pos, i, pk, ps, mask)
             i = p
         else:
             break
-    heap[_ix(2 * i)] = key
-    heap[_ix(2 * i + 1)] = seq_node
-    pos[_ix(seq_node & mask)] = i
+    _put(heap, pos, i, key, seq_node, mask)
 
 
 @njit(cache=True)
@@ -377,16 +385,12 @@ def _pop(heap, pos, size, mask):
             ck = heap[_ix(2 * c)]
             cs = heap[_ix(2 * c + 1)]
         if ck < lk or (ck == lk and cs < ls):
-            heap[_ix(2 * i)] = ck
-            heap[_ix(2 * i + 1)] = cs
-            pos[_ix(cs & mask)] = i
+            _put(heap, pos, i, ck, cs, mask)
             i = c
             c = 2 * i + 1
         else:
             break
-    heap[_ix(2 * i)] = lk
-    heap[_ix(2 * i + 1)] = ls
-    pos[_ix(ls & mask)] = i
+    _put(heap, pos, i, lk, ls, mask)
     return top
 
 
