@@ -61,6 +61,19 @@ def test_optimal_matches_a_spread_sample_of_large_maps(movingai, map_name):
 STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1))
 
 
+def moves(occ, c, r, corner_cutting: bool):
+    """The steps out of cell (c, r), in that order: (col, row, length) of each free neighbour,
+    a diagonal only past two free cardinal cells unless corners may be cut."""
+    rows, cols = occ.shape
+    for dc, dr in STEPS:
+        c2, r2 = c + dc, r + dr
+        if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
+            continue
+        if dc and dr and not corner_cutting and (occ[r, c2] or occ[r2, c]):
+            continue
+        yield c2, r2, (math.sqrt(2.0) if dc and dr else 1.0)
+
+
 def reference_costs(occ: np.ndarray, start, corner_cutting: bool) -> np.ndarray:
     """Plain Dijkstra (scipy.sparse.csgraph) over the 8-connected grid graph; returns (rows, cols)."""
     rows, cols = occ.shape
@@ -69,15 +82,10 @@ def reference_costs(occ: np.ndarray, start, corner_cutting: bool) -> np.ndarray:
         for c in range(cols):
             if occ[r, c]:
                 continue
-            for dc, dr in STEPS:
-                c2, r2 = c + dc, r + dr
-                if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
-                    continue
-                if dc and dr and not corner_cutting and (occ[r, c2] or occ[r2, c]):
-                    continue
+            for c2, r2, step in moves(occ, c, r, corner_cutting):
                 src.append(r * cols + c)
                 dst.append(r2 * cols + c2)
-                w.append(math.sqrt(2.0) if dc and dr else 1.0)
+                w.append(step)
     graph = coo_matrix((w, (src, dst)), shape=(rows * cols, rows * cols)).tocsr()
     return dijkstra(graph, indices=start[1] * cols + start[0]).reshape(rows, cols)
 
@@ -167,7 +175,6 @@ def reference_search(occ, start, goal, heuristic, weight_max, corner_cutting, ti
     records ordered by (f, h, insertion number), f rounded to 2^-20 and h to 2^-10 cells; a
     record is made when a cell is opened or re-opened or its key falls, and a better g that
     rounds to the same key keeps the older record. Returns (cells, expanded)."""
-    rows, cols = occ.shape
 
     def h_of(c, r):
         dx, dy = float(abs(c - goal[0])), float(abs(r - goal[1]))
@@ -199,17 +206,11 @@ def reference_search(occ, start, goal, heuristic, weight_max, corner_cutting, ti
             while path[-1] != start:
                 path.append(came[path[-1]])
             return path[::-1], expanded
-        c, r = node
-        for dc, dr in STEPS:
-            c2, r2 = c + dc, r + dr
-            if not (0 <= c2 < cols and 0 <= r2 < rows) or occ[r2, c2]:
-                continue
-            if dc and dr and not corner_cutting and (occ[r, c2] or occ[r2, c]):
-                continue
+        for c2, r2, step in moves(occ, *node, corner_cutting):
             nb = (c2, r2)
             if nb in closed and not reopen:
                 continue
-            ng = g[node] + (math.sqrt(2.0) if dc and dr else 1.0)
+            ng = g[node] + step
             if ng >= g.get(nb, math.inf) - 1e-9:
                 continue
             g[nb], came[nb] = ng, node
