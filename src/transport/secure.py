@@ -90,26 +90,25 @@ def _tls(certs_dir, name: str, side: str) -> dict:
 def router_config(listen: str, certs_dir, robots: Sequence[str], name: str = "router", service_cn: str = SERVICE_CN) -> dict:
     """The secured router: listens on ``listen`` (a ``tls/`` endpoint) with its certificate,
     requires client certificates from the CA, and enforces ``access_control(robots)``."""
-    if not listen.startswith("tls/"):
-        raise TransportError(f"a secured router listens on a tls/ endpoint, got {listen!r}")
-    return {
-        "mode": "router",
-        "listen": {"endpoints": [listen]},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": ["tls"], "tls": _tls(certs_dir, name, "listen")}},
-        "access_control": access_control(robots, service_cn),
-    }
+    return {**_secured("router", "listen", listen, certs_dir, name), "access_control": access_control(robots, service_cn)}
 
 
 def client_config(connect: str, certs_dir, name: str) -> dict:
     """A client (service, robot or operator) connecting to the secured router as ``name``."""
-    if not connect.startswith("tls/"):
-        raise TransportError(f"a secured client connects to a tls/ endpoint, got {connect!r}")
+    return _secured("client", "connect", connect, certs_dir, name)
+
+
+def _secured(mode: str, side: str, endpoint: str, certs_dir, name: str) -> dict:
+    """A zenoh config of ``mode`` that listens or connects (``side``) on one tls/ endpoint as
+    ``name``, with scouting off."""
+    if not endpoint.startswith("tls/"):
+        verb = "listens on" if side == "listen" else "connects to"
+        raise TransportError(f"a secured {mode} {verb} a tls/ endpoint, got {endpoint!r}")
     return {
-        "mode": "client",
-        "connect": {"endpoints": [connect]},
+        "mode": mode,
+        side: {"endpoints": [endpoint]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": ["tls"], "tls": _tls(certs_dir, name, "connect")}},
+        "transport": {"link": {"protocols": ["tls"], "tls": _tls(certs_dir, name, side)}},
     }
 
 
