@@ -31,3 +31,10 @@ def edit_site(path: Path, edit) -> Path:
     edit(doc)
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
+
+
+def fresh_copy(site_dir: Path, tmp_path: Path) -> Path:
+    """A fresh copy of ``site_dir``'s site YAML beside its map, for one test to edit."""
+    path = site_dir / f"site-{tmp_path.name}.yaml"
+    path.write_text((site_dir / "site.yaml").read_text())
+    return path

@@ -9,7 +9,7 @@ import pytest
 
 from mission.config import load_site
 from planner import ConfigError
-from tests.sites import edit_site, make_site
+from tests.sites import edit_site, fresh_copy, make_site
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +21,7 @@ def site_dir(tmp_path_factory):
 
 @pytest.fixture
 def site(site_dir, tmp_path):
-    """A fresh copy of the site YAML beside the shared map."""
-    path = site_dir / f"site-{tmp_path.name}.yaml"
-    path.write_text((site_dir / "site.yaml").read_text())
-    return path
+    return fresh_copy(site_dir, tmp_path)
 
 
 def test_demo_site_loads(demo_map):

@@ -113,7 +113,7 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         spoof = before.model_copy(update={"headerId": before.headerId + 10_000, "orderId": "spoofed", "timestamp": timestamp(time.time() + 60)})
         dog2_s.put(robot_key("patrol", "dog-1", "state"), encode(spoof))
         # the intruder cannot ask for missions either
-        with pytest.raises(PlanningError, match="no mission service answered"):
+        with pytest.raises(PlanningError, match="no mission service is reachable"):  # denied: no route to it
             request_mission(intruder, site.config.site, {}, timeout=2.0)
         time.sleep(1.5)
         assert robots["dog-1"].sim.order.orderId == reply["mission_id"]  # idle, and it took nothing forged

@@ -24,6 +24,7 @@ from mission.plan import plan_site, software_version
 from mission.records import PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
+from transport.messages import TIME_FACTOR_INFO
 from transport.record import check_digest, read
 
 
@@ -40,6 +41,7 @@ class RobotReport:
     stops: list[StopReport] = field(default_factory=list)
     max_deviation_m: float = 0.0
     states: int = 0
+    time_factor: float = 1.0  # a simulated robot's: reached times are in the robot's time (wall time x this)
 
 
 @dataclass
@@ -105,6 +107,18 @@ def max_deviation(traj: dict, xs, ys) -> float:
     return float(best.max())
 
 
+def _time_factor(state: dict, default: float) -> float:
+    """The time factor a simulated robot reports in its state's ``information``."""
+    for info in state.get("information") or ():
+        if isinstance(info, dict) and info.get("infoType") == TIME_FACTOR_INFO:
+            try:
+                value = float(info.get("infoDescription", ""))
+            except ValueError:
+                return default
+            return value if np.isfinite(value) and value > 0 else default
+    return default
+
+
 def audit(path) -> AuditReport:
     """Audit one record (see the module docstring)."""
     report = AuditReport(str(path))
@@ -151,9 +165,10 @@ def audit(path) -> AuditReport:
             if topic.endswith(f"/{rp['robot']}/state"):
                 st = json.loads(data)
                 robot.states += 1
+                robot.time_factor = _time_factor(st, robot.time_factor)
                 key = (st["lastNodeId"], st["lastNodeSequenceId"])
                 if t0 is not None and key not in reached and st["orderId"] == plan["mission_id"]:
-                    reached[key] = (t - t0) / 1e9
+                    reached[key] = (t - t0) / 1e9 * robot.time_factor
                 pos = st.get("agvPosition")
                 if pos is not None and st["orderId"] == plan["mission_id"]:
                     xs.append(pos["x"])

@@ -26,6 +26,7 @@ from mission.figures import draw_day, draw_plan, draw_route, draw_smooth_route, 
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
+DEMO = "the demo site"
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -38,6 +39,35 @@ def _point(text: str) -> tuple[float, float]:
 
 def _say(*parts) -> None:
     print(*parts, file=sys.stderr)
+
+
+def _n(count: int, noun: str, plural: str | None = None) -> str:
+    """'1 stop', '3 stops'."""
+    return f"{count} {noun if count == 1 else (plural or noun + 's')}"
+
+
+def _load_site(args):
+    """The site of a command (positional or --site), its doubts printed on stderr."""
+    from mission.config import load_site
+
+    site = load_site(_site_path(args))
+    for w in site.warnings:
+        _say(f"warning: {w}")
+    return site
+
+
+def _site_path(args) -> str:
+    pos, opt = getattr(args, "site_file", None), getattr(args, "site", None)
+    if pos and opt and Path(pos) != Path(opt):
+        raise ConfigError(f"two site files given: {pos} and --site {opt}")
+    path = pos or opt or getattr(args, "site_default", None)
+    if path == DEMO:
+        from mission.config import demo_site
+
+        path = str(demo_site())
+    if not path:
+        raise ConfigError(f"patrol {args.command}: a site file is needed (SITE.yaml or --site SITE.yaml)")
+    return path
 
 
 # --- patrol route --------------------------------------------------------------------------------
@@ -174,16 +204,21 @@ def _ids(text: str | None):
     return "all" if text in (None, "all") else [t for t in text.split(",") if t]
 
 
+def _point_ids(site, text: str | None):
+    """--points: ids or tags of inspection points, or all."""
+    return site.point_ids(_ids(text), "--points")
+
+
 def _clock(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     h, m = divmod(m, 60)
     return f"{h:d}:{m:02d}:{s:02d}"
 
 
-def write_plan_outputs(plan, out_dir: Path) -> list[Path]:
+def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
     """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
     written to a temporary folder first and moved in at the end: a failure leaves nothing half
-    written."""
+    written. ``start`` (a datetime): the timeline shows clock times from it."""
     import shutil
     import tempfile
 
@@ -194,10 +229,14 @@ def write_plan_outputs(plan, out_dir: Path) -> list[Path]:
         grid = plan.site.grid
         robots = []
         for rp in plan.robots:
-            stops = [(st.id, st.x, st.y) for st in rp.timed.stops if not st.id.endswith(":start")]
+            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if not st.id.endswith(":start")]
             robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
-        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {sum(len(r[2]) for r in robots)} stops, {len(robots)} robots")
-        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline")
+        unserved = [(u["id"], *plan.site.point(u["id"]).pose[:2]) for u in plan.limits.get("unserved", [])]
+        served = sum(len(r[2]) for r in robots)
+        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
+                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved)
+        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline",
+                      start=start)
         for rp in plan.robots:
             draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, rp.robot.limits(), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
         written = []
@@ -210,8 +249,9 @@ def write_plan_outputs(plan, out_dir: Path) -> list[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _report_limits(plan) -> None:
-    """Say what the plan could not do: points left out, windows missed, missions too long."""
+def _report_limits(plan) -> int:
+    """Say what the plan could not do: points left out, windows missed, missions too long.
+    Returns how many such things there are."""
     lim = plan.limits
     for rp in plan.robots:
         if "time limit" in rp.order.method:
@@ -222,13 +262,13 @@ def _report_limits(plan) -> None:
         _say(f"  LATE {late['robot']} at {late['id']}: arrives {late['eta_s']:.0f} s, window {late['window_s'][0]:.0f}-{late['window_s'][1]:.0f} s")
     for over in lim.get("over_max_mission", []):
         _say(f"  TOO LONG {over['robot']}: {over['duration_s']:.0f} s, max_mission_s {over['max_mission_s']:.0f} s")
+    return sum(len(lim.get(k, [])) for k in ("unserved", "late", "over_max_mission"))
 
 
 def _cmd_plan(args) -> int:
-    from mission.config import load_site
     from mission.plan import plan_site
 
-    site = load_site(args.site)
+    site = _load_site(args)
     bars: dict = {}
 
     def progress(robot_id, done, total):
@@ -239,12 +279,14 @@ def _cmd_plan(args) -> int:
         if done >= total:
             bar.close()
 
-    plan = plan_site(site, points=_ids(args.points), robots=_ids(args.robots), on_progress=progress)
+    plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
     written = write_plan_outputs(plan, Path(args.out))
-    _say(f"mission {plan.mission_id}: {len(plan.request['points'])} points, {len(plan.robots)} robots")
-    _report_limits(plan)
+    _say(f"mission {plan.mission_id}: {_n(len(plan.request['points']), 'point')}, {_n(len(plan.robots), 'robot')}")
+    missed = _report_limits(plan)
     for rp in plan.robots:
-        _say(f"\n{rp.robot.id}: {len(rp.timed.stops)} stops, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
+        inspected = sum(1 for sid in rp.stop_ids if not sid.endswith(":start"))
+        back = " + the way back" if rp.stop_ids and rp.stop_ids[-1].endswith(":start") else ""
+        _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
         _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}")
         for i, st in enumerate(rp.timed.stops, start=1):
             _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}")
@@ -253,6 +295,9 @@ def _cmd_plan(args) -> int:
     _say(f"wrote {', '.join(str(p) for p in written)}")
     if args.json:
         print(plan.to_json())
+    if args.strict and missed:
+        _say(f"--strict: {_n(missed, 'point or limit', 'points or limits')} not met (above)")
+        return EXIT_PLANNING
     return 0
 
 
@@ -288,13 +333,12 @@ def _stop_event():
 
 
 def _cmd_serve(args) -> int:
-    from mission.config import load_site
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
     _logging()
     stop = _stop_event()
-    site = load_site(args.site)
+    site = _load_site(args)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
     service = MissionService(site, session, records_dir=args.records)
     from datetime import datetime
@@ -303,7 +347,7 @@ def _cmd_serve(args) -> int:
 
     scheduler = Scheduler(site, service.run_scheduled, datetime.now())
     _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
-         f"{len(site.config.schedule)} scheduled patrols; Ctrl-C to stop")
+         f"{_n(len(site.config.schedule), 'scheduled patrol')}; Ctrl-C to stop")
     try:
         while not stop.wait(1.0):  # the site's local time: the machine's clock
             scheduler.tick(datetime.now())
@@ -337,7 +381,7 @@ def _cmd_missions(args) -> int:
     if args.json:
         print(json.dumps([m.to_dict() for m in rows]))
         return 0
-    _say(f"{len(rows)} missions in {path}")
+    _say(f"{_n(len(rows), 'mission')} in {path}")
     for m in rows:
         when = datetime.fromtimestamp(m.started_at, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
         robots = ", ".join(f"{r.robot} {len(r.reached)}/{len(r.stops)}{' lost' if r.lost else ''}" for r in m.robots)
@@ -348,10 +392,9 @@ def _cmd_missions(args) -> int:
 
 
 def _cmd_secure_config(args) -> int:
-    from mission.config import load_site
     from transport.secure import OPERATOR_CN, SERVICE_CN, client_config, make_certs, router_config, write_config
 
-    site = load_site(args.site)
+    site = _load_site(args)
     robots = [r.id for r in site.config.robots]
     certs = Path(args.certs)
     names = ["router", SERVICE_CN, OPERATOR_CN, *robots]
@@ -364,19 +407,19 @@ def _cmd_secure_config(args) -> int:
     for name in names[1:]:
         written.append(write_config(client_config(args.endpoint, certs, name), out / f"{name}.json5"))
     _say("wrote " + ", ".join(str(p) for p in written))
-    _say(f"run: patrol router --zenoh-config {out / 'router.json5'}; patrol serve {args.site} --zenoh-config {out / (SERVICE_CN + '.json5')}; "
-         f"patrol robot --site {args.site} --id {robots[0]} --zenoh-config {out / (robots[0] + '.json5')}")
+    site_file = _site_path(args)
+    _say(f"run: patrol router --zenoh-config {out / 'router.json5'}; patrol serve {site_file} --zenoh-config {out / (SERVICE_CN + '.json5')}; "
+         f"patrol robot {site_file} --id {robots[0]} --zenoh-config {out / (robots[0] + '.json5')}")
     return 0
 
 
 def _cmd_robot(args) -> int:
-    from mission.config import load_site
     from mission.robot import RobotNode, RobotSim
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
     stop = _stop_event()
-    site = load_site(args.site)
+    site = _load_site(args)
     robot = site.robot(args.id)
     if not args.speed > 0:
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
@@ -411,27 +454,41 @@ def _cmd_router(args) -> int:
 
 def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
     """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
+    import time
+
     from transport.zenoh import missions_key
 
-    for reply in session.get(missions_key(site_name), payload=json.dumps(request), timeout=timeout):
+    key = missions_key(site_name)
+    t0 = time.monotonic()
+    for reply in session.get(key, payload=json.dumps(request), timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
         raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
-    raise PlanningError(f"no mission service answered on {missions_key(site_name)} within {timeout:.0f} s")
+    waited = time.monotonic() - t0
+    if waited < 0.9 * timeout:  # the query ended early: no queryable matched it
+        raise PlanningError(f"no mission service is reachable on {key}: nothing answers that key on this link (is patrol serve "
+                            f"running for site {site_name!r}, and are --connect / --zenoh-config right?); the query ended after {waited:.1f} s")
+    raise PlanningError(f"no mission service answered on {key} within {waited:.0f} s (--timeout {timeout:g}): it may be busy planning")
 
 
 def _cmd_request(args) -> int:
-    from mission.config import load_site
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
-    site = load_site(args.site)
+    site = _load_site(args)
+    request = {"points": _point_ids(site, args.points), "robots": _ids(args.robots)}
+    if args.mission:
+        request["mission_id"] = args.mission
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     try:
-        reply = request_mission(session, site.config.site, {"points": _ids(args.points), "robots": _ids(args.robots)}, args.timeout)
+        reply = request_mission(session, site.config.site, request, args.timeout)
     finally:
         session.close()
-    _say(f"mission {reply['mission_id']}: " + ", ".join(f"{r['robot']} {len(r['stops'])} stops {r['duration_s']:.0f} s" for r in reply["robots"]))
-    print(json.dumps(reply))
+    _say(f"mission {reply['mission_id']}{' updated' if args.mission else ''}: "
+         + ", ".join(f"{r['robot']} {_n(len(r['stops']), 'stop')} {r['duration_s']:.0f} s" for r in reply["robots"]))
+    for u in reply.get("unserved", []):
+        _say(f"  NOT SERVED {u['id']}: {u['reason']}")
+    if args.json:
+        print(json.dumps(reply))
     return 0
 
 
@@ -440,16 +497,18 @@ def _cmd_demo(args) -> int:
     import socket
     import time
 
-    from mission.config import load_site
     from mission.robot import RobotNode, RobotSim
     from mission.service import MissionService
     from transport.zenoh import LinkOptions, open_session
 
     _logging(verbose=False)
-    site = load_site(args.site)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    site = _load_site(args)
+    if args.listen:
+        endpoint = args.listen
+    else:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     service_session = open_session(LinkOptions(listen=(endpoint,)))
     service = MissionService(site, service_session, records_dir=args.records, resume=False)  # a demo starts afresh
     robots = []
@@ -464,8 +523,10 @@ def _cmd_demo(args) -> int:
             reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
         finally:
             client.close()
+        from datetime import datetime
+
         plan = service.plans[reply["mission_id"]]
-        write_plan_outputs(plan, Path(args.out))
+        write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.started[plan.mission_id]))
         longest = max(r["duration_s"] for r in reply["robots"])
         with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
             deadline = time.monotonic() + longest / args.speed + 60.0
@@ -494,19 +555,18 @@ def _cmd_schedule(args) -> int:
     from datetime import date as date_cls
     from datetime import datetime
 
-    from mission.config import load_site
     from mission.plan import plan_site
     from mission.schedule import queued_starts, runs_on
 
     try:
-        day = date_cls.fromisoformat(args.date)
+        day = date_cls.today() if args.date in (None, "today") else date_cls.fromisoformat(args.date)
     except ValueError:
-        raise ConfigError(f"--date must be YYYY-MM-DD, got {args.date!r}") from None
-    site = load_site(args.site)
+        raise ConfigError(f"--date must be YYYY-MM-DD or today, got {args.date!r}") from None
+    site = _load_site(args)
     runs = runs_on(site, day)
     doc = {"site": site.config.site, "date": day.isoformat(), "missions": []}
     rows = []
-    _say(f"{site.config.site} on {day:%A %Y-%m-%d}: {len(runs)} patrols")
+    _say(f"{site.config.site} on {day:%A %Y-%m-%d}: {_n(len(runs), 'patrol')}")
     plans = [plan_site(site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}") for run in runs]
     starts = queued_starts([(run.when, {rp.robot.id: rp.duration_s for rp in plan.robots}) for run, plan in zip(runs, plans)])
     for run, plan, start in zip(runs, plans, starts):
@@ -519,7 +579,7 @@ def _cmd_schedule(args) -> int:
         for rp in plan.robots:
             stops = [{"id": st.id, "eta": _clock(begin + st.eta_s), "depart": _clock(begin + st.depart_s)} for st in rp.timed.stops]
             mission["robots"].append({"robot": rp.robot.id, "duration_s": rp.duration_s, "stops": stops})
-            _say(f"  {rp.robot.id}: {len(stops)} stops, back at {_clock(begin + rp.duration_s)}: "
+            _say(f"  {rp.robot.id}: {_n(len(stops), 'stop')}, back at {_clock(begin + rp.duration_s)}: "
                  + ", ".join(f"{s['id']} {s['eta']}" for s in stops))
             rows.append((f"{run.entry.name} {rp.robot.id}",
                          [replace(st, eta_s=st.eta_s + begin, depart_s=st.depart_s + begin) for st in rp.timed.stops], begin))
@@ -550,7 +610,9 @@ def _cmd_audit(args) -> int:
         _say(f"  [{'ok' if passed else 'FAIL'}] {name}: {detail}")
     for r in report.robots:
         done = [s for s in r.stops if s.reached_s is not None]
-        _say(f"  {r.robot}: {len(done)}/{len(r.stops)} stops reached, {r.states} states, largest deviation from the plan {r.max_deviation_m:.2f} m")
+        clock = f"; times in the robot's time (it ran at {r.time_factor:g}x)" if r.time_factor != 1.0 else ""
+        _say(f"  {r.robot}: {len(done)}/{_n(len(r.stops), 'stop')} reached, {_n(r.states, 'state')}, "
+             f"largest deviation from the plan {r.max_deviation_m:.2f} m{clock}")
         for st in r.stops:
             when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
             _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
@@ -572,7 +634,12 @@ def _cmd_replay(args) -> int:
     contents = read(args.file)
     messages = sorted((m for m in contents.messages if m[0].startswith("patrol/")), key=lambda m: m[2])
     if args.topics:
+        topics = sorted({m[0] for m in messages})
         messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
+        if not messages:
+            raise ConfigError(f"--topics {' '.join(args.topics)}: no topic of {args.file} matches; its topics: {', '.join(topics)}")
+    if not messages:
+        raise ConfigError(f"{args.file}: no patrol/... messages to replay")
     stop = _stop_event()
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     publishers = {}
@@ -590,14 +657,21 @@ def _cmd_replay(args) -> int:
         for p in publishers.values():
             p.undeclare()
         session.close()
-    _say(f"replayed {len(messages)} messages from {args.file}")
+    _say(f"replayed {_n(len(messages), 'message')} from {args.file}")
     return 0
 
 
 # --- the parser ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
+    parser.add_argument("--version", action="version", version=f"patrol {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def site_args(p, default=None):
+        """The site file, as SITE.yaml or --site SITE.yaml (both forms on every command)."""
+        p.add_argument("site_file", nargs="?", metavar="SITE.yaml", help="site YAML file" + (f" (default: {default})" if default else ""))
+        p.add_argument("--site", metavar="SITE.yaml", help="the same, as an option")
+        p.set_defaults(site_default=default)
     algorithms = sorted(PRESETS)
 
     route = sub.add_parser("route", help="plan one path on a map", description="Plan one path on a map (ROS YAML or MovingAI .map).")
@@ -631,11 +705,12 @@ def build_parser() -> argparse.ArgumentParser:
     scen.set_defaults(func=_cmd_scen)
 
     plan = sub.add_parser("plan", help="plan one patrol of a site", description="Plan one patrol: order, routes, timing, pictures.")
-    plan.add_argument("site", help="site YAML file")
+    site_args(plan)
     plan.add_argument("--out", default="out", help="folder for plan.json and the pictures (default ./out)")
-    plan.add_argument("--points", help="comma-separated inspection point ids (default all)")
+    plan.add_argument("--points", help="comma-separated inspection point ids or tags (default all)")
     plan.add_argument("--robots", help="comma-separated robot ids (default all)")
     plan.add_argument("--json", action="store_true", help="also print the plan JSON on stdout")
+    plan.add_argument("--strict", action="store_true", help="exit 1 when a point is not served, a window is missed or a mission is too long")
     plan.set_defaults(func=_cmd_plan)
 
     def link_args(p):
@@ -646,7 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "the options above go on top, and without it the defaults (peer, 127.0.0.1, no multicast) apply")
 
     serve = sub.add_parser("serve", help="run the mission service", description="The mission service over Zenoh (default: listen on tcp/127.0.0.1:7447).")
-    serve.add_argument("site", help="site YAML file")
+    site_args(serve)
     serve.add_argument("--records", default="missions", help="folder for the missions' MCAP records (default ./missions)")
     link_args(serve)
     serve.set_defaults(func=_cmd_serve)
@@ -660,7 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     sec = sub.add_parser("secure-config", help="zenoh configs for a secured fleet link",
                          description="Write Zenoh configs for a TLS + access-control link: a router enforcing who may publish what, "
                                      "and one client config per role (mission service, operator, each robot of the site).")
-    sec.add_argument("site", help="site YAML file (for its robots)")
+    site_args(sec)
     sec.add_argument("--out", default="zenoh-secure", help="folder for the json5 files (default ./zenoh-secure)")
     sec.add_argument("--certs", default="certs", help="folder of ca.pem and <name>.pem / <name>.key (default ./certs)")
     sec.add_argument("--endpoint", default="tls/127.0.0.1:7447", help="the router's endpoint the clients connect to")
@@ -669,9 +744,9 @@ def build_parser() -> argparse.ArgumentParser:
     sec.set_defaults(func=_cmd_secure_config)
 
     robot = sub.add_parser("robot", help="run a simulated robot", description="A simulated robot following its orders (default: connect to tcp/127.0.0.1:7447).")
-    robot.add_argument("--site", required=True, help="site YAML file")
+    site_args(robot)
     robot.add_argument("--id", required=True, help="robot id in the site file")
-    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time")
+    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
     robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)
@@ -681,23 +756,26 @@ def build_parser() -> argparse.ArgumentParser:
     router.set_defaults(func=_cmd_router)
 
     req = sub.add_parser("request", help="ask the service for a mission", description="Send a mission request to a running service and print its reply.")
-    req.add_argument("--site", required=True, help="site YAML file (for its name)")
-    req.add_argument("--points", help="comma-separated inspection point ids (default all)")
+    site_args(req)
+    req.add_argument("--points", help="comma-separated inspection point ids or tags (default all)")
     req.add_argument("--robots", help="comma-separated robot ids (default all)")
-    req.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply")
+    req.add_argument("--mission", metavar="ID", help="a running mission to change (a route update) instead of a new one")
+    req.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply (default 120)")
+    req.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
     link_args(req)
     req.set_defaults(func=_cmd_request)
 
     demo = sub.add_parser("demo", help="service + simulated robots on loopback", description="Run the service and one simulated robot per robot of the site in one process, dispatch the patrol and wait for it to finish.")
-    demo.add_argument("site", nargs="?", default="configs/sites/demo/site.yaml", help="site YAML file (default: the demo site)")
+    site_args(demo, default=DEMO)
     demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
     demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
     demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
+    demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
     demo.set_defaults(func=_cmd_demo)
 
     sch = sub.add_parser("schedule", help="the day's scheduled patrols", description="Plan the patrols scheduled on a date: robots, ETAs, a fleet timeline.")
-    sch.add_argument("site", help="site YAML file")
-    sch.add_argument("--date", required=True, help="YYYY-MM-DD")
+    site_args(sch)
+    sch.add_argument("--date", default="today", help="YYYY-MM-DD (default today)")
     sch.add_argument("--png", metavar="FILE", help="draw the day's fleet timeline (Gantt) to FILE")
     sch.add_argument("--json", action="store_true", help="print the day's missions as JSON on stdout")
     sch.set_defaults(func=_cmd_schedule)
@@ -711,11 +789,20 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("replay", help="replay a mission record over Zenoh", description="Republish a record's messages with their relative timing.")
     rep.add_argument("file", help="MCAP record")
     rep.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (default 1)")
-    rep.add_argument("--topics", nargs="*", help="only topics matching these patterns (fnmatch), e.g. '*/state'")
-    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message")
+    rep.add_argument("--topics", action="append", metavar="PATTERN", help="only topics matching this pattern (fnmatch, repeatable), e.g. '*/state'")
+    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message (default 0.5)")
     link_args(rep)
     rep.set_defaults(func=_cmd_replay)
     return parser
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("substation-patrol")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
 
 
 def main(argv=None) -> int:

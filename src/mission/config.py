@@ -28,6 +28,21 @@ DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _ID = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
 
 
+def _full_pose(v):
+    """A pose is [x, y, yaw]: the yaw (radians) says which way the robot faces, and has no default."""
+    if isinstance(v, (list, tuple)) and len(v) != 3:
+        raise ValueError(f"must be [x, y, yaw] (metres, metres, radians), got {len(v)} values {list(v)}"
+                         + (": the yaw is required" if len(v) == 2 else ""))
+    return v
+
+
+def _sexagesimal(v):
+    """YAML 1.1 reads an unquoted 22:00 as the integer 1320 (base 60): turn it back into HH:MM."""
+    if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+        return f"{v // 60:02d}:{v % 60:02d}"
+    return v
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
@@ -65,9 +80,7 @@ class RobotConfig(_Model):
     @field_validator("start", mode="before")
     @classmethod
     def _pose(cls, v):
-        if isinstance(v, (list, tuple)) and len(v) == 2:
-            return (*v, 0.0)
-        return v
+        return _full_pose(v)
 
     @model_validator(mode="after")
     def _limits(self):
@@ -104,9 +117,7 @@ class PointConfig(_Model):
     @field_validator("pose", mode="before")
     @classmethod
     def _pose(cls, v):
-        if isinstance(v, (list, tuple)) and len(v) == 2:
-            return (*v, 0.0)
-        return v
+        return _full_pose(v)
 
     @field_validator("window_s")
     @classmethod
@@ -125,13 +136,13 @@ class ScheduleEntry(_Model):
     robots: tuple[str, ...] | Literal["all"] = "all"
     points: tuple[str, ...] | Literal["all"] = "all"
 
-    @field_validator("at")
+    @field_validator("at", mode="before")
     @classmethod
     def _time(cls, v):
-        m = re.fullmatch(r"([01]\d|2[0-3]):([0-5]\d)", v)
-        if not m:
-            raise ValueError(f"at must be HH:MM (24 h), got {v!r}")
-        return v
+        v = _sexagesimal(v)
+        if not isinstance(v, str) or not re.fullmatch(r"([01]?\d|2[0-3]):([0-5]\d)", v):
+            raise ValueError(f"must be a time of day HH:MM (24 h, 00:00 to 23:59), got {v!r}")
+        return v if len(v) == 5 else "0" + v
 
 
 class SiteConfig(_Model):
@@ -156,12 +167,25 @@ class Site:
     grid: Grid
     planning: dict  # robot id -> planning Grid
     reach: dict  # inspection point id -> tuple of the robot ids that can reach it
+    warnings: tuple[str, ...] = ()  # accepted, but probably not what was meant (printed by the CLI)
 
     def robot(self, robot_id: str) -> RobotConfig:
         for r in self.config.robots:
             if r.id == robot_id:
                 return r
         raise ConfigError(f"{self.path}: unknown robot {robot_id!r}; robots: {[r.id for r in self.config.robots]}")
+
+    def point_ids(self, names, what: str = "points"):
+        """'all', or the ids of the points that ``names`` name (ids, or tags of points), in site
+        order; an unknown name is a ConfigError naming ``what``."""
+        if names == "all":
+            return "all"
+        wanted = set(names)
+        known = {p.id for p in self.config.inspection} | {t for p in self.config.inspection for t in p.tags}
+        unknown = sorted(wanted - known)
+        if unknown:
+            raise ConfigError(f"{self.path}: {what}: unknown inspection point ids or tags {unknown}")
+        return [p.id for p in self.config.inspection if p.id in wanted or wanted & set(p.tags)]
 
     def point(self, point_id: str) -> PointConfig:
         for p in self.config.inspection:
@@ -232,6 +256,24 @@ def _check_references(path: Path, cfg: SiteConfig) -> None:
             raise ConfigError(f"{path}: planner.cost_resolution must not be finer than planner.planning_resolution")
 
 
+DEMO_SITE = Path("configs") / "sites" / "demo" / "site.yaml"
+
+
+def demo_site() -> Path:
+    """The shipped demo site: ./configs/... in a checkout, the checkout the package runs from,
+    or the copy a wheel installs under <prefix>/share/substation-patrol/."""
+    import sys
+
+    here = Path(__file__).resolve()
+    candidates = [Path.cwd() / DEMO_SITE, *(p / DEMO_SITE for p in here.parents),
+                  Path(sys.prefix) / "share" / "substation-patrol" / "sites" / "demo" / "site.yaml"]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ConfigError(f"the demo site is not installed here (looked for {DEMO_SITE} from {Path.cwd()} and beside {here.parent}); "
+                      "name a site file")
+
+
 def resolve_inside(site_path: Path, name: str, key: str, allow_outside: bool = False) -> Path:
     """A path named in a site file, relative to it; refused if it leaves the site's directory."""
     base = site_path.parent.resolve()
@@ -265,7 +307,29 @@ def load_site(path, allow_outside: bool = False) -> Site:
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
     reach = _check_geometry(path, cfg, grid, planning)
-    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach)
+    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)))
+
+
+# Limits beyond what any ground inspection robot has: accepted, with a warning (a unit slip?)
+PLAUSIBLE = {"vmax": 5.0, "amax": 5.0, "bmax": 10.0, "alat_max": 10.0, "yaw_rate_max": 2 * math.pi, "radius": 5.0}
+
+
+def _doubts(path: Path, cfg: SiteConfig) -> list[str]:
+    """What is valid but probably a mistake: yaws above 2 pi (degrees where radians are meant)
+    and motion limits no ground robot has."""
+    out = []
+    for i, r in enumerate(cfg.robots):
+        where = f"{path}: robots[{i}] ({r.id})"
+        for key, top in PLAUSIBLE.items():
+            value = getattr(r, key)
+            if value > top:
+                out.append(f"{where}.{key}: {value} is more than any ground robot has (above {top:g}); check the unit")
+        if abs(r.start[2]) > 2 * math.pi:
+            out.append(f"{where}.start: yaw {r.start[2]} is above 2 pi: yaws are radians, not degrees")
+    for i, p in enumerate(cfg.inspection):
+        if abs(p.pose[2]) > 2 * math.pi:
+            out.append(f"{path}: inspection[{i}] ({p.id}).pose: yaw {p.pose[2]} is above 2 pi: yaws are radians, not degrees")
+    return out
 
 
 def _components(grid: Grid) -> np.ndarray:
@@ -316,4 +380,8 @@ def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> 
             allowed = "" if p.robots is None else f" of its robots {list(p.robots)}"
             raise ConfigError(f"{where}: no robot{allowed} can reach ({p.pose[0]}, {p.pose[1]}): it is not connected to the robot's start, or too close to an obstacle to plan to")
         out[p.id] = tuple(reachable)
+    for i, r in enumerate(cfg.robots):
+        if not any(r.id in robots for robots in out.values()):
+            raise ConfigError(f"{path}: robots[{i}] ({r.id}).start: ({r.start[0]}, {r.start[1]}): no inspection point can be reached "
+                              f"from here (the start is cut off from every point, or every point names other robots)")
     return out

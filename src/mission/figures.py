@@ -12,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
@@ -67,28 +68,54 @@ def draw_route(
 
 def draw_day(path, rows, title: str) -> Path:
     """A day's fleet timeline: rows (label, stop_times in seconds since midnight, start in
-    seconds since midnight); driving, turning, inspecting and waiting, hours on the x axis."""
-    fig, ax = plt.subplots(figsize=(12, 1.2 + 0.5 * max(1, len(rows))), dpi=120)
+    seconds since midnight); driving, turning, inspecting and waiting. Only the hours with
+    patrols are drawn: patrols more than two hours apart go in panels of their own, each
+    spanning whole hours, so a 5-minute patrol is still a bar one can read."""
+    spans = _busy_spans(rows)
+    widths = [hi - lo for lo, hi in spans]
+    fig, axes = plt.subplots(1, len(spans), figsize=(12, 1.4 + 0.5 * max(1, len(rows))), dpi=120, sharey=True,
+                             gridspec_kw={"width_ratios": widths, "wspace": 0.06}, squeeze=False)
+    axes = axes[0]
     h = 1 / 3600.0
-    for k, (label, stops, start) in enumerate(rows):
-        y = len(rows) - 1 - k
-        end = stops[-1].depart_s if stops else start
-        ax.barh(y, (end - start) * h, left=start * h, height=0.5, color="#aec7e8")
-        for st in stops:
-            ax.barh(y, st.turn_s * h, left=st.eta_s * h, height=0.5, color="#7f7f7f")
-            ax.barh(y, st.dwell_s * h, left=(st.eta_s + st.turn_s) * h, height=0.5, color="#ff7f0e")
-            ax.barh(y, st.wait_s * h, left=(st.eta_s + st.turn_s + st.dwell_s) * h, height=0.5, color="#d62728")
-    ax.set_yticks(range(len(rows)))
-    ax.set_yticklabels([r[0] for r in reversed(rows)])
-    ax.set_xlim(0, 24)
-    ax.set_xticks(range(0, 25, 2))
-    ax.set_xlabel("time of day [h]")
-    ax.set_title(title)
+    for ax, (lo, hi) in zip(axes, spans):
+        for k, (label, stops, start) in enumerate(rows):
+            y = len(rows) - 1 - k
+            end = stops[-1].depart_s if stops else start
+            ax.barh(y, (end - start) * h, left=start * h, height=0.5, color="#aec7e8")
+            for st in stops:
+                ax.barh(y, st.turn_s * h, left=st.eta_s * h, height=0.5, color="#7f7f7f")
+                ax.barh(y, st.dwell_s * h, left=(st.eta_s + st.turn_s) * h, height=0.5, color="#ff7f0e")
+                ax.barh(y, st.wait_s * h, left=(st.eta_s + st.turn_s + st.dwell_s) * h, height=0.5, color="#d62728")
+        ax.set_xlim(lo, hi)
+        ticks = np.arange(lo, hi + 1e-9, 0.25 if hi - lo <= 2 else (0.5 if hi - lo <= 5 else 1))
+        ax.set_xticks(ticks)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda t, _p: f"{int(t) % 24:02d}:{int(round(t % 1 * 60)):02d}"))
+        ax.tick_params(axis="x", labelsize=7, rotation=45)
+        ax.grid(axis="x", color="#dddddd", lw=0.6)
+        ax.set_xlabel("time of day", fontsize=8)
+    axes[0].set_yticks(range(len(rows)))
+    axes[0].set_yticklabels([r[0] for r in reversed(rows)])
+    fig.suptitle(title)
     handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning"), ("#ff7f0e", "inspecting"),
                                                     ("#d62728", "waiting"))]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.tight_layout()
+    axes[-1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return _save(fig, path)
+
+
+def _busy_spans(rows, gap_h: float = 2.0) -> list[tuple[int, int]]:
+    """Whole-hour spans (h, h) that cover the rows' patrols; patrols more than ``gap_h`` hours
+    apart get spans of their own."""
+    if not rows:
+        return [(0, 24)]
+    h = 1 / 3600.0
+    intervals = sorted((start * h, (stops[-1].depart_s if stops else start) * h) for _l, stops, start in rows)
+    merged = [list(intervals[0])]
+    for a, b in intervals[1:]:
+        if a - merged[-1][1] > gap_h:
+            merged.append([a, b])
+        else:
+            merged[-1][1] = max(merged[-1][1], b)
+    return [(int(np.floor(a)), max(int(np.floor(a)) + 1, int(np.ceil(b - 1e-9)))) for a, b in merged]
 
 
 def _save(fig, path) -> Path:
@@ -122,12 +149,29 @@ def _draw_routes(ax, routes, colour: str, label: str, mark_curves: bool) -> None
             ax.plot(leg.x[0], leg.y[0], "s", mfc="none", mec=colour, ms=8, mew=1.6)
 
 
-def _draw_stops(ax, stops, colour: str) -> None:
-    """Numbered stop markers; stops: (label, x, y) in visiting order."""
-    for i, (label, x, y) in enumerate(stops, start=1):
-        ax.plot(x, y, "o", color=colour, ms=11, mec="k", alpha=0.9)
-        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white")
-        ax.annotate(label, (x, y), xytext=(6, 5), textcoords="offset points", fontsize=6)
+def _draw_stops(ax, stops, colour: str, arrow_m: float = 2.0) -> None:
+    """Numbered stop markers; stops: (label, x, y) or (label, x, y, yaw) in visiting order. With
+    a yaw, an arrow shows where the robot (its camera) faces while it inspects."""
+    for i, (label, x, y, *yaw) in enumerate(stops, start=1):
+        if yaw:
+            ax.annotate("", xy=(x + arrow_m * np.cos(yaw[0]), y + arrow_m * np.sin(yaw[0])), xytext=(x, y),
+                        arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.4, "mutation_scale": 10}, zorder=6)
+        ax.plot(x, y, "o", color=colour, ms=11, mec="k", alpha=0.9, zorder=5)
+        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white", zorder=6)
+        ax.annotate(label, (x, y), xytext=(6, 5), textcoords="offset points", fontsize=6, zorder=6)
+
+
+def _direction_arrows(ax, routes, colour: str, every_m: float) -> None:
+    """Small arrowheads every ``every_m`` metres along the routes: which way the robot drives."""
+    for r in routes:
+        for leg in r.legs:
+            marks = np.arange(every_m / 2, leg.length_m, every_m)
+            if len(marks) == 0:
+                continue
+            x, y, heading = leg.at(marks)
+            for xi, yi, h in zip(x, y, heading):
+                ax.annotate("", xy=(xi + 0.01 * np.cos(h), yi + 0.01 * np.sin(h)), xytext=(xi, yi),
+                            arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 0, "mutation_scale": 12}, zorder=3)
 
 
 def _draw_start(ax, x: float, y: float, yaw: float, colour: str) -> None:
@@ -152,31 +196,43 @@ def draw_smooth_route(path, grid: Grid, route, cells: np.ndarray | None, title: 
     return _save(fig, path)
 
 
-def draw_plan(path, grid: Grid, robots, title: str) -> Path:
-    """The mission on the map: per robot its routes, numbered stops and start pose.
+def draw_plan(path, grid: Grid, robots, title: str, unserved=()) -> Path:
+    """The mission on the map: per robot its routes (arrows: the driving direction), numbered
+    stops with the heading the robot inspects in, and its start pose; points not served as
+    red crosses.
 
-    robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y) in order and
-    start (x, y, yaw).
+    robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y, yaw) in order
+    and start (x, y, yaw); unserved: (label, x, y).
     """
     fig, ax, _ = _map_axes(grid, title)
+    span = max(grid.size_m)
     for k, (robot_id, routes, stops, start) in enumerate(robots):
         colour = ROBOT_COLOURS[k % len(ROBOT_COLOURS)]
-        _draw_routes(ax, routes, colour, f"{robot_id} ({len(stops)} stops)", mark_curves=False)
-        _draw_stops(ax, stops, colour)
+        n = len(stops)
+        _draw_routes(ax, routes, colour, f"{robot_id} ({n} stop{'s' if n != 1 else ''})", mark_curves=False)
+        _direction_arrows(ax, routes, colour, every_m=max(2.0, span / 25))
+        _draw_stops(ax, stops, colour, arrow_m=max(1.5, span / 28))
         _draw_start(ax, *start, colour)
+    for label, x, y in unserved:
+        ax.plot(x, y, "X", color="#d62728", ms=12, mec="k", zorder=5)
+        ax.annotate(f"{label} (not served)", (x, y), xytext=(6, -9), textcoords="offset points", fontsize=6, color="#d62728")
     ax.plot([], [], "^", color="w", mec="k", ms=10, label="robot start")
+    ax.plot([], [], marker=r"$\rightarrow$", color="k", ls="none", ms=10, label="inspection heading")
     ax.plot([], [], "s", mfc="none", mec="k", ms=8, label="turn in place")
+    if unserved:
+        ax.plot([], [], "X", color="#d62728", mec="k", ms=10, ls="none", label=f"not served ({len(unserved)})")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.85)
     return _save(fig, path)
 
 
-def draw_timeline(path, robots, title: str) -> Path:
+def draw_timeline(path, robots, title: str, start=None) -> Path:
     """Fleet timeline: per robot, driving (blue), turning in place (grey), inspecting (orange) and
-    waiting for another robot to pass (red).
+    waiting for another robot to pass (red); each arrival labelled with its stop id.
 
-    robots: sequence of (robot_id, stop_times) with planner.timing.StopTime values.
+    robots: sequence of (robot_id, stop_times) with planner.timing.StopTime values. start: a
+    datetime for clock times on the axis (seconds from dispatch without it).
     """
-    fig, ax = plt.subplots(figsize=(11, 1.2 + 0.7 * len(robots)), dpi=120)
+    fig, ax = plt.subplots(figsize=(12, 1.6 + 0.9 * len(robots)), dpi=120)
     for k, (robot_id, stops) in enumerate(robots):
         y = len(robots) - 1 - k
         end = stops[-1].depart_s if stops else 0.0
@@ -189,9 +245,18 @@ def draw_timeline(path, robots, title: str) -> Path:
             if st.wait_s > 0:
                 ax.barh(y, st.wait_s, left=st.eta_s + st.turn_s + st.dwell_s, height=0.5, color="#d62728")
             ax.plot([st.eta_s], [y + 0.3], "v", color="k", ms=3)
+            ax.annotate(st.id, (st.eta_s, y + 0.32), rotation=60, fontsize=5.5, ha="left", va="bottom")
     ax.set_yticks(range(len(robots)))
     ax.set_yticklabels([r for r, _ in reversed(robots)])
-    ax.set_xlabel("time from dispatch [s]")
+    ax.set_ylim(-0.6, len(robots) + 0.3)
+    if start is not None:
+        import datetime as _dt
+
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(
+            lambda t, _pos: (start + _dt.timedelta(seconds=float(t))).strftime("%H:%M:%S")))
+        ax.set_xlabel(f"time of day (dispatch {start:%Y-%m-%d %H:%M:%S})")
+    else:
+        ax.set_xlabel("time from dispatch [s]")
     ax.set_title(title)
     handles = [Patch(color=c, label=l) for c, l in (("#aec7e8", "driving"), ("#7f7f7f", "turning in place"), ("#ff7f0e", "inspecting"),
                                            ("#d62728", "waiting for another robot"))]

@@ -26,9 +26,11 @@ from transport.messages import (
     AgvPosition,
     BatteryState,
     Connection,
+    TIME_FACTOR_INFO,
     EdgeState,
     Error,
     ErrorReference,
+    Info,
     NodeState,
     Order,
     State,
@@ -155,10 +157,19 @@ class RobotSim:
         if reached:
             self.last_node = (reached[-1].nodeId, reached[-1].sequenceId)
 
+    def refusal(self, order: Order) -> str:
+        """Why ``order`` was not taken (its latest error), or '' for a duplicate."""
+        for e in reversed(self.errors):
+            refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
+            if refs.get("orderId") == order.orderId and refs.get("orderUpdateId") == str(order.orderUpdateId):
+                return f"{e.errorType}: {e.errorDescription}"
+        return "a duplicate of the order it has"
+
     def state(self, now: float, stamp: str) -> State:
         self._advance(now)
         self.header_id += 1
-        base = {"headerId": self.header_id, "timestamp": stamp, "manufacturer": self.manufacturer, "serialNumber": self.serial}
+        base = {"headerId": self.header_id, "timestamp": stamp, "manufacturer": self.manufacturer, "serialNumber": self.serial,
+                "information": (Info(infoType=TIME_FACTOR_INFO, infoDescription=f"{self.speed:g}", infoLevel="INFO"),)}
         battery = BatteryState(batteryCharge=100.0, charging=False)
         if self.order is None or self.trajectory is None:
             x, y, th = self.pose
@@ -202,6 +213,12 @@ class RobotSim:
                      batteryState=battery, errors=tuple(self.errors))
 
 
+def _cleared(sample) -> bool:
+    """The service cleared the key (a DELETE, which a late joiner's cache query gives back as an
+    empty sample): there is no current order."""
+    return str(sample.kind).endswith("DELETE") or len(sample.payload) == 0
+
+
 class RobotNode:
     """A RobotSim on a Zenoh session. ``close()`` publishes OFFLINE and undeclares everything."""
 
@@ -243,6 +260,9 @@ class RobotNode:
 
     def _on_order(self, sample) -> None:
         self.received["order"] += 1
+        if _cleared(sample):
+            self.log(f"{self.sim.serial}: no current order (the service cleared its last one)")
+            return
         order = self._decode(Order, sample)
         if order is None:
             return
@@ -253,10 +273,13 @@ class RobotNode:
             self.failures += 1
             self.log(f"{self.sim.serial}: order handling failed: {exc!r}")
             return
-        self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} {'taken' if taken else 'not taken'}")
+        self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} "
+                 + ("taken" if taken else f"not taken: {self.sim.refusal(order)}"))
 
     def _on_trajectory(self, sample) -> None:
         self.received["trajectory"] += 1
+        if _cleared(sample):
+            return
         msg = self._decode(TrajectoryMessage, sample)
         if msg is not None:
             try:

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from datetime import date, datetime, time, timedelta
 
 from mission.config import DAYS, ScheduleEntry, Site
-from planner import ConfigError
 
 
 @dataclass(frozen=True)
@@ -33,15 +32,7 @@ class Run:
 
 def resolve_points(site: Site, entry: ScheduleEntry):
     """'all', or the point ids an entry names (ids, or tags of points), in site order."""
-    if entry.points == "all":
-        return "all"
-    wanted = set(entry.points)
-    ids = [p.id for p in site.config.inspection if p.id in wanted or wanted & set(p.tags)]
-    known = {p.id for p in site.config.inspection} | {t for p in site.config.inspection for t in p.tags}
-    unknown = sorted(wanted - known)
-    if unknown:
-        raise ConfigError(f"{site.path}: schedule entry {entry.name!r}: unknown point ids or tags {unknown}")
-    return ids
+    return site.point_ids(entry.points, f"schedule entry {entry.name!r}")
 
 
 def runs_on(site: Site, day: date) -> list[Run]:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 from collections import Counter
 import threading
 import time
@@ -45,6 +46,7 @@ from transport.zenoh import alive_pattern, cached_publisher, missions_key, robot
 log = logging.getLogger("patrol.service")
 
 REQUEST_KEYS = {"points", "robots", "mission_id"}
+REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
 
 
 @dataclass
@@ -59,12 +61,14 @@ class RobotProgress:
     alive: bool = False
     update_id: int = 0
     lost: bool = False
+    dropped: str = ""  # why the robot left the mission before its end (liveliness lost, refused its order)
+    refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
 
 
 def parse_request(payload: bytes) -> dict:
     """The request's points and robots ('all' or lists of ids). TransportError / ConfigError
     name what is wrong."""
-    if not payload.strip():
+    if not payload:  # only a truly empty payload means "everything"; limits apply to the raw bytes
         return {"points": "all", "robots": "all"}
     data = decode_json(payload, "mission request")
     if not isinstance(data, dict):
@@ -123,7 +127,10 @@ class MissionService:
             self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "state"), self._on_state))
             self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "connection"), self._on_connection))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
-        self.queryable = session.declare_queryable(missions_key(site.config.site))
+        # requests wait in a bounded queue of our own: Zenoh's thread only enqueues (or refuses
+        # when full), so a flood of requests never blocks it, and the worker stops at once
+        self.requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
+        self.queryable = session.declare_queryable(missions_key(site.config.site), self._on_query)
         self._closed = threading.Event()
         if self.state is not None:
             if resume:
@@ -145,7 +152,8 @@ class MissionService:
             busy = self.busy(req["robots"])
             if busy:
                 raise PlanningError("robots busy: " + ", ".join(f"{r} is out on mission {m}" for r, m in sorted(busy.items()))
-                                    + "; change that mission with its mission_id, or ask again when it is done")
+                                    + "; change that mission (patrol request --mission "
+                                    + sorted(busy.values())[0] + " ...), or ask again when it is done")
             plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}")
             self.dispatch(plan)
         return self.summary(plan)
@@ -218,8 +226,8 @@ class MissionService:
             old = self.plans.get(mission_id)
             if old is None:
                 raise ConfigError(f"mission request: unknown mission_id {mission_id!r}")
-            wanted = old.request["points"] if points == "all" else list(points)
             mission_robots = [rp.robot.id for rp in old.robots]
+            wanted = self._outstanding(mission_robots) if points == "all" else list(points)
             chosen = mission_robots if robots == "all" else list(robots)
             starts, stitched, reached = {}, set(), set()
             for rid in mission_robots:
@@ -247,6 +255,15 @@ class MissionService:
         if useful:
             self.dispatch(replace(plan, robots=useful), update=True)
         return plan
+
+    def _outstanding(self, robot_ids) -> list[str]:
+        """The inspection points planned for these robots and not yet reached, in plan order."""
+        out = []
+        for rid in robot_ids:
+            prog = self.progress[rid]
+            done = {r.split("#")[0] for r in prog.reached}
+            out += [s for s in prog.stops if not s.endswith(":start") and s not in done and s not in out]
+        return out
 
     def _points_left(self, robot_id: str) -> bool:
         prog = self.progress[robot_id]
@@ -384,12 +401,22 @@ class MissionService:
             log.info("record part %s was cut short: recovered %d messages", path, n)
         return path
 
+    def _on_query(self, query) -> None:
+        """Zenoh's thread: enqueue the request, or refuse it at once when the queue is full."""
+        try:
+            self.requests.put_nowait(query)
+        except queue.Full:
+            self.counts["requests"] += 1
+            self.counts["errors"] += 1
+            query.reply_err(json.dumps({"error": f"the service is busy: {REQUEST_QUEUE} requests wait already; ask again later"}))
+            query.drop()
+
     def _serve(self) -> None:
         while not self._closed.is_set():
             try:
-                query = self.queryable.recv()
-            except Exception:
-                return  # the queryable was undeclared
+                query = self.requests.get(timeout=0.2)
+            except queue.Empty:
+                continue
             payload = query.payload.to_bytes() if query.payload is not None else b""
             self.counts["requests"] += 1
             try:
@@ -431,6 +458,9 @@ class MissionService:
             if prev is not None and st.headerId <= prev.headerId and st.timestamp <= prev.timestamp:
                 return  # a repeated or out-of-order state
             prog.last_state = st
+            refused = self._refusal(prog, st)
+            if refused is not None:
+                threading.Thread(target=self._on_refused, args=(prog.order_id, st.serialNumber, *refused), daemon=True).start()
             if st.orderId != prog.order_id or not prog.order_id:
                 return
             mlog = self.logs.get(prog.order_id)
@@ -445,6 +475,7 @@ class MissionService:
             if done and len(prog.reached) >= len(prog.stops) and not prog.finished:
                 prog.finished = True
                 self._save(st.serialNumber)
+                self._clear_order(st.serialNumber)
                 log.info("%s finished %s", st.serialNumber, st.orderId)
                 if mlog is not None:
                     mlog.event("finished", st.serialNumber)
@@ -452,6 +483,61 @@ class MissionService:
                 self.lock.notify_all()
                 if self.queued:  # off Zenoh's callback thread: planning takes a while
                     threading.Thread(target=self._run_queued, name="queued", daemon=True).start()
+
+    REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")
+
+    def _refusal(self, prog: RobotProgress, st: State):
+        """(orderUpdateId, errorType, description) of a refusal of the robot's current order
+        that was not handled yet, or None."""
+        if not prog.order_id or prog.finished or prog.lost:
+            return None
+        for e in st.errors:
+            refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
+            if e.errorType in self.REFUSALS and refs.get("orderId") == prog.order_id and refs.get("orderUpdateId") == str(prog.update_id):
+                key = (prog.update_id, e.errorType)
+                if key not in prog.refusals:
+                    prog.refusals.add(key)
+                    return prog.update_id, e.errorType, e.errorDescription or ""
+        return None
+
+    MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
+
+    def _on_refused(self, mission_id: str, robot_id: str, update_id: int, kind: str, why: str) -> None:
+        """A robot refused its order or an update: logged, recorded, and the mission goes on. A
+        refused first order (the robot did not take the mission) hands its points to the others;
+        a refused update is planned again from the robot's real next node."""
+        log.warning("%s refused mission %s update %d: %s: %s", robot_id, mission_id, update_id, kind, why)
+        with self.lock:
+            mlog = self.logs.get(mission_id)
+            if mlog is not None:
+                mlog.event("order refused", robot_id, f"orderUpdateId {update_id}: {kind}: {why}")
+            retry = update_id > 0 and len(self.progress[robot_id].refusals) <= self.MAX_UPDATE_RETRIES
+            own = self._outstanding([robot_id])
+        if retry:
+            try:
+                self.replan(mission_id, own, [robot_id])
+                return
+            except (ConfigError, PlanningError) as exc:
+                log.warning("mission %s: the refused update of %s cannot be planned again: %s", mission_id, robot_id, exc)
+        self._drop(mission_id, robot_id, f"refused its order ({kind}: {why})")
+
+    def _drop(self, mission_id: str, robot_id: str, why: str) -> None:
+        """Take a robot out of a running mission (it refused it): its cached order is cleared, so
+        it never drives it later, and its points go to the mission's other robots."""
+        with self.lock:
+            prog = self.progress[robot_id]
+            if prog.order_id != mission_id or prog.finished or prog.lost:
+                return
+            prog.lost, prog.dropped = True, why
+            self._save(robot_id)
+            self._clear_order(robot_id)
+        self._reassign(mission_id, robot_id, home=False)
+
+    def _clear_order(self, robot_id: str) -> None:
+        """Clear the cached order and trajectory of a robot whose part is over: a robot that
+        (re)joins later must never be given a finished order to drive again."""
+        for pub in self.publishers[robot_id]:
+            pub.delete()
 
     def _close_if_done(self, mission_id: str) -> None:
         """Close the mission's record once every robot of it has finished or is lost."""
@@ -463,9 +549,9 @@ class MissionService:
             digest = self.logs.pop(mission_id).close()
             log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
             if self.state is not None:
-                lost = [rp.robot.id for rp in plan.robots if self.progress[rp.robot.id].lost]
+                lost = [f"{rp.robot.id} {self.progress[rp.robot.id].dropped or 'lost'}" for rp in plan.robots if self.progress[rp.robot.id].lost]
                 reason = self.incomplete.get(mission_id, "")
-                note = reason or (f"robots lost: {', '.join(lost)}; their points re-assigned" if lost else "")
+                note = reason or (f"robots out: {'; '.join(lost)}; their points re-assigned" if lost else "")
                 self.state.mission_ended(mission_id, INCOMPLETE if reason else FINISHED, note, self.clock())
 
     def _on_connection(self, sample) -> None:
@@ -503,27 +589,31 @@ class MissionService:
         if lost_mission:  # hand its remaining points to the others, off Zenoh's callback thread
             threading.Thread(target=self._reassign, args=(lost_mission, serial), daemon=True).start()
 
-    def _reassign(self, mission_id: str, lost: str) -> None:
+    def _reassign(self, mission_id: str, lost: str, home: bool = True) -> None:
         try:
             with self.lock:
                 plan = self.plans[mission_id]
                 others = [rp.robot.id for rp in plan.robots if rp.robot.id != lost and not self.progress[rp.robot.id].lost]
+                gone = self.progress[lost].dropped or "lost"
             if not others:
-                why = f"robot {lost} lost and no other robot to take its points"
+                why = f"robot {lost} {gone} and no other robot to take its points"
                 log.warning("mission %s: %s: mission incomplete", mission_id, why)
                 with self.lock:
                     self.incomplete[mission_id] = why
                     self._close_if_done(mission_id)
                 return
-            self.replan(mission_id, "all", others)
-            log.info("mission %s: robot %s lost, its remaining points handed to %s", mission_id, lost, ", ".join(others))
+            self.replan(mission_id, "all", others)  # 'all': every point of the mission not yet reached
+            log.info("mission %s: robot %s %s, its remaining points handed to %s", mission_id, lost, gone, ", ".join(others))
         except (ConfigError, PlanningError) as exc:
-            why = f"robot {lost} lost and its points could not be re-assigned: {exc}"
+            why = f"robot {lost} {gone} and its points could not be re-assigned: {exc}"
             log.warning("mission %s: %s; mission incomplete", mission_id, why)
             with self.lock:
                 self.incomplete[mission_id] = why
+                self._close_if_done(mission_id)
             return
-        self._send_home(mission_id, lost)
+        if home:
+            self._send_home(mission_id, lost)
+
 
     def _send_home(self, mission_id: str, robot_id: str) -> None:
         """The current order of a robot whose points went to others: from its next node straight
@@ -566,6 +656,13 @@ class MissionService:
             except Exception:
                 pass
         self.worker.join(timeout=5)
+        while True:  # requests still waiting: say so rather than let them time out
+            try:
+                query = self.requests.get_nowait()
+            except queue.Empty:
+                break
+            query.reply_err(json.dumps({"error": "the service is stopping"}))
+            query.drop()
         with self.lock:
             for mission_id, mlog in list(self.logs.items()):
                 mlog.event("service stopped", "", "the record ends before the mission")

@@ -24,7 +24,7 @@ MAX_ORDER_NODES = 5000  # an order longer than this is refused (a 200-point patr
 MAX_ITEMS = 20_000  # any JSON array longer than this is refused before validation (trajectories: MAX_SAMPLES)
 MAX_SAMPLES = 2_000_000  # trajectory samples per array (a 2 km route at 0.1 s is about 30 000)
 # smaller limits where nothing legitimate comes near them, so a flood of big junk costs less memory
-PAYLOAD_LIMITS = {"State": 1024 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024,
+PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024,
                   "mission request": 1024 * 1024}
 MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
 
@@ -173,6 +173,23 @@ class Error(_Msg):
     errorLevel: Literal["WARNING", "FATAL"]
 
 
+class InfoReference(_Msg):
+    referenceKey: str
+    referenceValue: str
+
+
+class Info(_Msg):
+    """An ``information`` entry: for display and debugging only (never a master's logic)."""
+
+    infoType: str
+    infoReferences: tuple[InfoReference, ...] = ()
+    infoDescription: str | None = None
+    infoLevel: Literal["DEBUG", "INFO"]
+
+
+TIME_FACTOR_INFO = "timeFactor"  # a simulated robot's time factor, in infoDescription (e.g. "40")
+
+
 class SafetyState(_Msg):
     eStop: Literal["AUTOACK", "MANUAL", "REMOTE", "NONE"] = "NONE"
     fieldViolation: bool = False
@@ -195,6 +212,7 @@ class State(_Header):
     batteryState: BatteryState
     operatingMode: Literal["AUTOMATIC", "SEMIAUTOMATIC", "MANUAL", "SERVICE", "TEACHIN"] = "AUTOMATIC"
     errors: tuple[Error, ...] = ()
+    information: tuple[Info, ...] = ()
     safetyState: SafetyState = SafetyState()
 
 
@@ -291,13 +309,21 @@ def decode_json(payload: bytes, what: str = "message"):
     if _depth(text) > MAX_DEPTH:
         raise TransportError(f"{what}: JSON nested deeper than {MAX_DEPTH} levels")
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except (ValueError, RecursionError) as exc:
         raise TransportError(f"{what}: not valid JSON ({exc})") from None
 
 
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
+
+
+def _finite_float(text: str) -> float:
+    """A JSON number that fits a double: 1e999 (read as infinity) is refused."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text[:20]} is out of range (not a finite number)")
+    return value
 
 
 def _check_arrays(data, what: str, limit: int) -> None:

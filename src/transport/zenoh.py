@@ -10,6 +10,7 @@ history) still receives its current order. Robots hold a liveliness token.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -80,13 +81,25 @@ def session_config(opts: LinkOptions) -> zenoh.Config:
     return cfg
 
 
+def _plain(exc: Exception) -> str:
+    """Zenoh's message without the Rust source locations it carries (`` at /root/...rs:61.``)."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc))
+    return re.sub(r"[\[\]]", "", text).strip()
+
+
 def open_session(opts: LinkOptions) -> zenoh.Session:
     try:
         return zenoh.open(session_config(opts))
     except TransportError:
         raise
     except Exception as exc:
-        raise TransportError(f"cannot open a zenoh session (mode {opts.mode}, listen {list(opts.listen)}, connect {list(opts.connect)}): {exc}") from None
+        text = _plain(exc)
+        if "Address already in use" in text:
+            where = next((e for e in opts.listen if e.split("/")[-1] in text), ", ".join(opts.listen) or "its endpoint")
+            raise TransportError(f"cannot listen on {where}: the address is already in use (another patrol serve, router or "
+                                 "demo there? pick another with --listen)") from None
+        raise TransportError(f"cannot open a zenoh session (mode {opts.mode or 'peer'}, listen {list(opts.listen)}, "
+                             f"connect {list(opts.connect)}): {text}") from None
 
 
 def cached_publisher(session: zenoh.Session, key: str):

@@ -1,0 +1,88 @@
+"""Rules for what the service believes of a robot's reports: pure code, no sockets, no clocks.
+
+``StateGate.admit`` decides whether a decoded VDA 5050 state is taken:
+- the robot is the key's robot: a body naming another serial number (or manufacturer) is refused;
+- a timestamp that cannot be read, or is absurd against the service's clock (more than
+  ``FUTURE_S`` ahead or ``PAST_S`` behind), is refused;
+- headerIds are integers ordered per robot *within a connection* (the publishing Zenoh
+  session): a repeated or older one is ignored, a jump of more than ``MAX_HEADER_JUMP`` is
+  refused (a poisoned headerId must not blind the service to the robot's later states); a new
+  connection (a restarted robot) starts counting afresh;
+- two connections reporting as the same robot at once (two robots started with one id) raise an
+  alarm, once.
+
+``reached_nodes`` reconciles progress from ``lastNodeSequenceId``: every planned node up to it
+counts as passed, so nodes passed while the service or the link was down are not lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime
+
+FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
+PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
+MAX_HEADER_JUMP = 100_000  # headerIds count messages; a larger step within a connection is refused
+TWIN_WINDOW_S = 3.0  # two connections seen within this window report as one robot: an alarm
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What to do with one state: ``take`` it or not, ``reason`` when not (``refused``: a bad
+    report, recorded as such; not refused: a repeat, silently ignored), and an ``alarm`` to raise."""
+
+    take: bool
+    reason: str = ""
+    refused: bool = False
+    alarm: str = ""
+
+
+def parse_stamp(text: str) -> float | None:
+    """VDA 5050's ISO 8601 timestamp as Unix seconds, or None."""
+    try:
+        return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()
+    except (ValueError, OverflowError, OSError):
+        return None
+
+
+@dataclass
+class StateGate:
+    """Per-robot admission of states (see the module docstring)."""
+
+    robot: str
+    manufacturer: str
+    last_header: dict = field(default_factory=dict)  # connection -> last headerId taken
+    seen: dict = field(default_factory=dict)  # connection -> service time last seen
+    twin_alarmed: bool = False
+
+    def admit(self, serial: str, manufacturer: str, header_id: int, stamp: str, connection: str, now_s: float) -> Verdict:
+        if serial != self.robot or manufacturer != self.manufacturer:
+            return Verdict(False, f"the body names {manufacturer}/{serial}, the key is {self.manufacturer}/{self.robot}'s", refused=True)
+        t = parse_stamp(stamp)
+        if t is None:
+            return Verdict(False, f"timestamp {stamp[:40]!r} is not ISO 8601", refused=True)
+        if t > now_s + FUTURE_S or t < now_s - PAST_S:
+            return Verdict(False, f"timestamp {stamp[:40]} is absurd against the service's clock", refused=True)
+        alarm = ""
+        others = [c for c, when in self.seen.items() if c != connection and now_s - when <= TWIN_WINDOW_S]
+        if others and connection in self.seen and not self.twin_alarmed:
+            self.twin_alarmed = True
+            alarm = f"two robots report as {self.robot} (connections {', '.join(sorted([connection, *others]))})"
+        self.seen[connection] = now_s
+        last = self.last_header.get(connection)
+        if last is not None:
+            if header_id <= last:
+                return Verdict(False, f"headerId {header_id} repeats or precedes {last}", alarm=alarm)
+            if header_id - last > MAX_HEADER_JUMP:
+                return Verdict(False, f"headerId jumps from {last} to {header_id}", refused=True, alarm=alarm)
+        self.last_header[connection] = header_id
+        return Verdict(True, alarm=alarm)
+
+
+def reached_nodes(planned: tuple[tuple[str, int], ...], already: set[int], last_node: str, last_seq: int) -> list[tuple[str, int]]:
+    """The planned nodes (id, sequenceId) newly passed by a robot whose last node is
+    (``last_node``, ``last_seq``): every planned node up to ``last_seq`` not in ``already``
+    (sequenceIds reached), provided the last node is one of the plan's."""
+    if (last_node, last_seq) not in planned:
+        return []
+    return [(n, q) for n, q in planned if q <= last_seq and q not in already]
