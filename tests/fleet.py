@@ -13,6 +13,7 @@ from mission.service import MissionService
 from transport.zenoh import LinkOptions, open_session
 
 SPEED = 150.0
+GRACE_S = 1.0  # a robot silent this long is lost (the service's default is 10 s; the robots here run at 150x)
 
 
 def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
@@ -101,7 +102,7 @@ def serving(site, records_dir=None, speed=SPEED, before=None):
     by id, before(bus) or None); closes everything on the way out. before(bus) runs once the
     service is up, before the robots start."""
     bus = Bus()
-    service = MissionService(site, bus.service_session, records_dir=records_dir)
+    service = MissionService(site, bus.service_session, records_dir=records_dir, lost_grace_s=GRACE_S)
     try:
         extra = before(bus) if before else None
         robots = {r.id: start_robot(bus, site, r.id, speed=speed) for r in site.config.robots}

@@ -78,7 +78,8 @@ def test_foxglove_messages_are_valid(record):
 def test_audit_passes_and_reports_the_robots(record, capsys):
     report = audit(record)
     assert report.ok, report.checks
-    assert [c[0] for c in report.checks] == ["complete MCAP, CRCs valid", "SHA-256 digest of the messages", "plan re-computed from the inputs"]
+    assert [c[0] for c in report.checks] == ["complete MCAP, CRCs valid", "SHA-256 digest of messages, attachments, metadata", "signature",
+                                            "plan re-computed from the inputs"]
     assert len(report.robots) == 2
     for r in report.robots:
         assert r.states > 0 and all(s.reached_s is not None for s in r.stops)
@@ -141,10 +142,15 @@ def test_truncated_file_fails_and_recovers(record, tmp_path, capsys):
     cut.write_bytes(data[: int(len(data) * 0.9)])  # a crash cuts the tail: the last chunk and the summary
     report = audit(cut)
     assert not report.ok and ("incomplete" in report.checks[0][2] or "damaged" in report.checks[0][2])
-    assert main(["audit", str(cut), "--recover"]) == 0, capsys.readouterr().err
+    # the cut-short tail is lost: the audit says how much and fails unless the loss is accepted
+    assert main(["audit", str(cut), "--recover"]) == 1
+    err = capsys.readouterr().err
+    assert "[FAIL] nothing lost in recovery" in err and f"of {len(data) * 9 // 10} bytes lost" in err
+    assert main(["audit", str(cut), "--recover", "--accept-loss"]) == 0, capsys.readouterr().err
     recovered = tmp_path / "cut.recovered.mcap"
-    again = audit(recovered)
+    again = audit(recovered, accept_loss=True)
     assert again.ok, again.checks  # the inputs and the plan come first, so they survive
+    assert not audit(recovered).ok
     contents = read(recovered)
     assert contents.metadata["digest"]["recovered"] == "true"
     assert 0 < len(contents.messages) < len(read(record).messages)

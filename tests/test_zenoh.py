@@ -21,7 +21,7 @@ from tests.conftest import data_dir
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import Order, State, TrajectoryMessage, decode, encode, timestamp
-from tests.fleet import Bus, mission, routed, start_robot, wait_for
+from tests.fleet import GRACE_S, Bus, mission, routed, start_robot, wait_for
 from transport.zenoh import PREFIX, LinkOptions, session_config
 
 @pytest.fixture(scope="module")
@@ -178,7 +178,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
 
 def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bus, site, caplog, tmp_path):
     caplog.set_level("INFO", logger="patrol.service")
-    service = MissionService(site, bus.service_session, records_dir=tmp_path / "missions")
+    service = MissionService(site, bus.service_session, records_dir=tmp_path / "missions", lost_grace_s=GRACE_S)
     robots = {r.id: start_robot(bus, site, r.id, speed=20.0) for r in site.config.robots}
     client = bus.open()
     try:

@@ -25,7 +25,7 @@ from mission.records import PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.messages import TIME_FACTOR_INFO
-from transport.record import check_digest, read
+from transport.record import check_digest, check_signature, read
 
 
 @dataclass
@@ -119,24 +119,47 @@ def _time_factor(state: dict, default: float) -> float:
     return default
 
 
-def audit(path) -> AuditReport:
-    """Audit one record (see the module docstring)."""
+def audit(path, trusted_key: bytes | None = None, accept_loss: bool = False) -> AuditReport:
+    """Audit one record (see the module docstring). Never raises: whatever is wrong with the
+    file is a failed check with its reason. ``trusted_key``: the raw Ed25519 public key that
+    must have signed it; ``accept_loss``: a recovered record that lost its cut-short tail may
+    pass (the loss is stated either way)."""
     report = AuditReport(str(path))
+    try:
+        _audit(path, report, trusted_key, accept_loss)
+    except Exception as exc:  # a check that broke on damage nobody foresaw is a failed check, not a crash
+        report.check("record readable", False, f"{type(exc).__name__}: {exc}")
+    return report
+
+
+def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
     try:
         contents = read(path)
     except TransportError as exc:
         report.check("complete MCAP, CRCs valid", False, str(exc))
-        return report
+        return
     report.check("complete MCAP, CRCs valid", True, f"{len(contents.messages)} messages")
     try:
         check_digest(path, contents)
-        report.check("SHA-256 digest of the messages", True, contents.metadata["digest"]["sha256"])
+        report.check("SHA-256 digest of messages, attachments, metadata", True, contents.metadata["digest"]["sha256"])
     except TransportError as exc:
-        report.check("SHA-256 digest of the messages", False, str(exc))
+        report.check("SHA-256 digest of messages, attachments, metadata", False, str(exc))
+    try:
+        report.check("signature", True, check_signature(contents, trusted_key))
+    except TransportError as exc:
+        report.check("signature", False, str(exc))
+    digest = contents.metadata.get("digest", {})
+    if digest.get("recovered") == "true":
+        lost, numbered = int(digest.get("lost_bytes", "0")), int(digest.get("messages_numbered", digest.get("messages", "0")))
+        kept = int(digest.get("messages", "0"))
+        whole = lost == 0 and numbered == kept
+        detail = (f"recovered from a cut-short file: {kept} messages kept" + (f", {numbered - kept} of the first {numbered} missing" if numbered > kept else "")
+                  + (f", the last {lost} of {digest.get('source_bytes', '?')} bytes lost (what they held is unknown)" if lost else ""))
+        report.check("nothing lost in recovery", whole or accept_loss, detail + ("" if whole or not accept_loss else "; loss accepted"))
     inputs = contents.metadata.get("inputs")
     if inputs is None:
         report.check("recorded inputs", False, "no 'inputs' metadata")
-        return report
+        return
     report.mission_id = inputs.get("mission_id", "")
     try:
         recorded = _first_plan(contents)
@@ -149,7 +172,7 @@ def audit(path) -> AuditReport:
             report.check("plan re-computed from the inputs", same, "identical" if same else "the re-computed plan differs from the recorded one")
     except (TransportError, ConfigError, PlanningError, KeyError, ValueError) as exc:
         report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
-        return report
+        return
     plan = json.loads(recorded)
     dispatch_t = {}
     for topic, _s, t, data in contents.messages:
@@ -178,4 +201,3 @@ def audit(path) -> AuditReport:
             when = reached.get((stop["id"], 2 * (k + 1)))
             robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
         report.robots.append(robot)
-    return report

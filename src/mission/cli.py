@@ -340,7 +340,8 @@ def _cmd_serve(args) -> int:
     stop = _stop_event()
     site = _load_site(args)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
-    service = MissionService(site, session, records_dir=args.records)
+    service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
+                             signing_key=_signing_key(args.signing_key))
     from datetime import datetime
 
     from mission.schedule import Scheduler
@@ -355,6 +356,30 @@ def _cmd_serve(args) -> int:
         service.close()
         session.close()
     return 0
+
+
+def _signing_key(path):
+    """The Ed25519 private key (PEM) the records are signed with, or None."""
+    if not path:
+        return None
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
+    try:
+        return load_pem_private_key(Path(path).read_bytes(), password=None)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a usable signing key: {exc}") from None
+
+
+def _public_key(path) -> bytes | None:
+    """The raw Ed25519 public key of a PEM file, or None."""
+    if not path:
+        return None
+    from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat, load_pem_public_key
+
+    try:
+        return load_pem_public_key(Path(path).read_bytes()).public_bytes(Encoding.Raw, PublicFormat.Raw)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a usable public key: {exc}") from None
 
 
 def _cmd_missions(args) -> int:
@@ -388,11 +413,13 @@ def _cmd_missions(args) -> int:
         _say(f"{when}  {m.id:<36} {m.status:<10} rev {len(m.revisions) - 1}  {robots}  {m.reason}")
         for part in m.records:
             _say(f"    {part}")
+        for alarm in m.alarms:
+            _say(f"    ALARM {alarm}")
     return 0
 
 
 def _cmd_secure_config(args) -> int:
-    from transport.secure import OPERATOR_CN, SERVICE_CN, client_config, make_certs, router_config, write_config
+    from transport.secure import OPERATOR_CN, SERVICE_CN, client_config, make_certs, make_signing_key, router_config, write_config
 
     site = _load_site(args)
     robots = [r.id for r in site.config.robots]
@@ -401,6 +428,8 @@ def _cmd_secure_config(args) -> int:
     if args.make_certs:
         make_certs(certs, names)
         _say(f"throw-away CA and certificates for {', '.join(names)} in {certs}/ (for trials: use your own PKI on a site)")
+        key, pub = make_signing_key(certs)
+        _say(f"record signing key {key} (for patrol serve --signing-key) and its public key {pub} (for patrol audit --public-key)")
     certs = certs if not args.make_certs else certs.resolve()
     out = Path(args.out)
     written = [write_config(router_config(args.listen or args.endpoint, certs, robots), out / "router.json5")]
@@ -460,7 +489,7 @@ def request_mission(session, site_name: str, request: dict, timeout: float = 120
 
     key = missions_key(site_name)
     t0 = time.monotonic()
-    for reply in session.get(key, payload=json.dumps(request), timeout=timeout):
+    for reply in session.get(key, payload=json.dumps({**request, "timeout_s": timeout}), timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
         raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
@@ -603,9 +632,9 @@ def _cmd_audit(args) -> int:
     if args.recover:
         out = path.with_name(path.stem + ".recovered.mcap")
         n = recover(path, out)
-        _say(f"recovered {n} messages from {path} into {out}")
+        _say(f"recovered {_n(n, 'message')} from {path} into {out}")
         path = out
-    report = audit(path)
+    report = audit(path, trusted_key=_public_key(args.public_key), accept_loss=args.accept_loss)
     for name, passed, detail in report.checks:
         _say(f"  [{'ok' if passed else 'FAIL'}] {name}: {detail}")
     for r in report.robots:
@@ -723,6 +752,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="run the mission service", description="The mission service over Zenoh (default: listen on tcp/127.0.0.1:7447).")
     site_args(serve)
     serve.add_argument("--records", default="missions", help="folder for the missions' MCAP records (default ./missions)")
+    serve.add_argument("--fresh", action="store_true", help="start afresh: the state file is moved aside instead of checked and resumed")
+    serve.add_argument("--lost-grace", type=float, default=10.0, metavar="S",
+                       help="seconds without liveliness or state before a robot counts as lost (default 10)")
+    serve.add_argument("--signing-key", metavar="PEM", help="Ed25519 private key to sign the records with (patrol secure-config --make-certs)")
     link_args(serve)
     serve.set_defaults(func=_cmd_serve)
 
@@ -783,6 +816,8 @@ def build_parser() -> argparse.ArgumentParser:
     aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
     aud.add_argument("file", help="MCAP record")
     aud.add_argument("--recover", action="store_true", help="first rewrite a truncated file into FILE.recovered.mcap, then audit that")
+    aud.add_argument("--accept-loss", action="store_true", help="a recovered record that lost its cut-short tail may pass (the loss is stated)")
+    aud.add_argument("--public-key", metavar="PEM", help="the service's public key: the record must be signed with its private key")
     aud.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     aud.set_defaults(func=_cmd_audit)
 

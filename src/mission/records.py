@@ -42,6 +42,9 @@ from transport.record import Recorder
 PLAN_TOPIC = "patrol/plan"
 EVENTS_TOPIC = "patrol/events"
 PLAN_SCHEMA = {"type": "object", "title": "patrol.Plan", "required": ["mission_id", "robots"]}
+REFUSED_TOPIC = "patrol/refused"
+REFUSED_SCHEMA = {"type": "object", "title": "patrol.Refused", "required": ["key", "reason", "bytes", "payload"]}
+REFUSED_KEEP = 4096  # bytes of a refused payload kept in the record
 COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]
 
 
@@ -79,10 +82,16 @@ def input_files(site: Site) -> dict[str, bytes]:
 class MissionLog:
     """The record of one mission."""
 
-    def __init__(self, records_dir, plan: Plan, clock=time.time_ns, part: int = 1, previous: Path | None = None):
+    def __init__(self, records_dir, plan: Plan, clock=time.time_ns, part: int = 1, previous: Path | None = None,
+                 on_failure=None, signing_key=None):
         """``plan``: the mission's first plan (its inputs are recorded). A part after the first
-        names the ``previous`` part file and its SHA-256 in metadata ``continues``."""
+        names the ``previous`` part file and its SHA-256 in metadata ``continues``. When writing
+        fails (a full disk), ``on_failure(reason)`` is called once and recording stops; the
+        mission goes on without it."""
         self.plan = plan
+        self.failed = ""
+        self.on_failure = on_failure or (lambda _why: None)
+        self.signing_key = signing_key
         self.recorder = Recorder(record_path(records_dir, plan.mission_id, clock(), part), clock=clock)
         site = plan.site
         r = self.recorder
@@ -109,29 +118,57 @@ class MissionLog:
         r.flush()
         self.plan_written(plan)
 
+    def _guarded(self, write) -> None:
+        """Run one write; the first failure (a full disk, a vanished folder) stops recording and
+        is reported once: tracking must go on without the record."""
+        if self.failed:
+            return
+        try:
+            write()
+        except Exception as exc:  # OSError, zstd's and mcap's own errors
+            self.failed = f"{type(exc).__name__}: {exc}"
+            self.on_failure(self.failed)
+
     def plan_written(self, plan: Plan) -> None:
-        ns = self.recorder.clock()
-        self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
-        self.recorder.write_model("/routes", routes_scene(plan, ns), "foxglove.SceneUpdate")
+        def write():
+            ns = self.recorder.clock()
+            self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
+            self.recorder.write_model("/routes", routes_scene(plan, ns), "foxglove.SceneUpdate")
+        self._guarded(write)
 
     def sent(self, key: str, msg: Order | TrajectoryMessage) -> None:
-        self.recorder.write_model(key, msg)
+        self._guarded(lambda: self.recorder.write_model(key, msg))
 
     def received(self, key: str, msg: State | Connection) -> None:
-        self.recorder.write_model(key, msg)
-        if isinstance(msg, State) and msg.agvPosition is not None:
-            p = msg.agvPosition
-            self.recorder.write_model(f"/robots/{msg.serialNumber}/pose", PoseInFrame(
-                timestamp=Time.of(self.recorder.clock()), frame_id="map",
-                pose=Pose(position=Vector3(x=p.x, y=p.y), orientation=Quaternion.yaw(p.theta))), "foxglove.PoseInFrame")
+        def write():
+            self.recorder.write_model(key, msg)
+            if isinstance(msg, State) and msg.agvPosition is not None:
+                p = msg.agvPosition
+                self.recorder.write_model(f"/robots/{msg.serialNumber}/pose", PoseInFrame(
+                    timestamp=Time.of(self.recorder.clock()), frame_id="map",
+                    pose=Pose(position=Vector3(x=p.x, y=p.y), orientation=Quaternion.yaw(p.theta))), "foxglove.PoseInFrame")
+        self._guarded(write)
+
+    def refused(self, key: str, payload: bytes, reason: str) -> None:
+        """A message received and refused (malformed, forged, absurd): kept, marked, with why."""
+        doc = {"key": key, "reason": reason, "bytes": len(payload), "payload": payload[:REFUSED_KEEP].decode("utf-8", "replace")}
+        self._guarded(lambda: self.recorder.write(REFUSED_TOPIC, json.dumps(doc).encode("utf-8"), "patrol.Refused", REFUSED_SCHEMA))
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
         """Record a service event and flush: dispatches, updates and ends are on disk at once."""
-        self.recorder.write_model(EVENTS_TOPIC, Event(kind=kind, robot=robot, text=text), "patrol.Event")
-        self.recorder.flush()
+        def write():
+            self.recorder.write_model(EVENTS_TOPIC, Event(kind=kind, robot=robot, text=text), "patrol.Event")
+            self.recorder.flush()
+        self._guarded(write)
 
     def close(self) -> str:
-        return self.recorder.close()
+        try:
+            return self.recorder.close(self.signing_key)
+        except Exception as exc:
+            if not self.failed:
+                self.failed = f"{type(exc).__name__}: {exc}"
+                self.on_failure(self.failed)
+            return ""
 
 
 def routes_scene(plan: Plan, ns: int) -> SceneUpdate:

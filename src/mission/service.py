@@ -36,6 +36,7 @@ from mission.orders import build_order
 from mission.plan import Plan, Start, plan_site
 from mission.records import MissionLog
 from mission.state import ACTIVE, FINISHED, INCOMPLETE, RobotRow, StateStore, open_state
+from mission.tracking import StateGate, reached_nodes
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.record import read as read_record
@@ -45,8 +46,10 @@ from transport.zenoh import alive_pattern, cached_publisher, missions_key, robot
 
 log = logging.getLogger("patrol.service")
 
-REQUEST_KEYS = {"points", "robots", "mission_id"}
+REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
 REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
+LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) before it counts as lost: a
+# router restart or a short link cut loses every token at once, and must not end the mission
 
 
 @dataclass
@@ -54,8 +57,8 @@ class RobotProgress:
     """What the service knows of one robot in the current mission."""
 
     order_id: str = ""
-    stops: tuple[str, ...] = ()
-    reached: list[str] = field(default_factory=list)
+    stops: tuple[tuple[str, int], ...] = ()  # planned nodes (id, sequenceId) after the order's first
+    reached: list[str] = field(default_factory=list)  # "id#sequenceId" of the nodes passed
     finished: bool = False
     last_state: State | None = None
     alive: bool = False
@@ -81,12 +84,47 @@ def parse_request(payload: bytes) -> dict:
         if not isinstance(data["mission_id"], str) or not data["mission_id"]:
             raise ConfigError("mission request: mission_id must be the id of a running mission")
         out["mission_id"] = data["mission_id"]
+    if "timeout_s" in data:  # how long the caller waits: a request still queued after that is dropped
+        t = data["timeout_s"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise ConfigError("mission request: timeout_s must be a positive number of seconds")
+        out["timeout_s"] = float(t)
     for key in ("points", "robots"):
         value = data.get(key, "all")
         if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):
             raise ConfigError(f"mission request: {key} must be \"all\" or a list of ids, got {json.dumps(value)[:80]}")
         out[key] = value
     return out
+
+
+MIN_FREE_BYTES = 50 * 1024 * 1024  # the service does not start recording on less free disk than this
+
+
+def check_room(records_dir) -> None:
+    """Refuse to start on a records folder whose disk is (nearly) full."""
+    import shutil
+
+    Path(records_dir).mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(records_dir).free
+    if free < MIN_FREE_BYTES:
+        raise ConfigError(f"{records_dir}: only {free / 1e6:.1f} MB free on its disk, less than the {MIN_FREE_BYTES / 1e6:.0f} MB "
+                          "the records need; free some space or choose another --records folder")
+
+
+def _node(text: str) -> tuple[str, int]:
+    """'id#sequenceId' as (id, sequenceId)."""
+    node, _, seq = text.rpartition("#")
+    return node, int(seq)
+
+
+def _passed(prog: RobotProgress) -> list[tuple[str, int]]:
+    """The nodes a robot has passed, (id, sequenceId) in order."""
+    return sorted((_node(r) for r in prog.reached), key=lambda n: n[1])
+
+
+def planned_nodes(rp) -> tuple[tuple[str, int], ...]:
+    """A robot plan's nodes after its first, with the sequenceIds its order gives them."""
+    return tuple((sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
 
 
 def merged(old: Plan, update: Plan) -> Plan:
@@ -100,15 +138,21 @@ class MissionService:
     """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
 
     def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None, state: StateStore | None = None,
-                 resume: bool = True):
+                 resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None):
         self.site, self.session, self.clock = site, session, clock
         self.records_dir = records_dir
-        self.state = state if state is not None else (open_state(records_dir) if records_dir is not None else None)
+        self.signing_key = signing_key  # Ed25519: the records' digests are signed with it
+        if records_dir is not None:
+            check_room(records_dir)
+        self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
         self.logs: dict = {}  # mission id -> MissionLog, while the mission runs
         self.header_id = 0
         self.incomplete: dict[str, str] = {}  # mission id -> why it cannot be completed
         self.lock = threading.Condition()
         self.progress: dict[str, RobotProgress] = {r.id: RobotProgress() for r in site.config.robots}
+        self.gates = {r.id: StateGate(r.id, r.manufacturer) for r in site.config.robots}
+        self.lost_grace_s = lost_grace_s
+        self._loss_timers: dict[str, threading.Timer] = {}
         self.plans: dict[str, Plan] = {}
         self.started: dict[str, float] = {}  # mission id -> clock() at dispatch
         self.queued: list = []  # scheduled runs waiting for their robots
@@ -124,8 +168,10 @@ class MissionService:
         # is told only of subscribers to its own keys
         self.subscribers = []
         for r in site.config.robots:
-            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "state"), self._on_state))
-            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "connection"), self._on_connection))
+            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "state"),
+                                                               lambda sample, rid=r.id: self._on_state(sample, rid)))
+            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "connection"),
+                                                               lambda sample, rid=r.id: self._on_connection(sample, rid)))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
         # requests wait in a bounded queue of our own: Zenoh's thread only enqueues (or refuses
         # when full), so a flood of requests never blocks it, and the worker stops at once
@@ -143,9 +189,13 @@ class MissionService:
         log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
 
     # --- requests ---------------------------------------------------------------------------
-    def handle(self, payload: bytes) -> dict:
-        """Plan and dispatch one request; returns the reply document."""
+    def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
+        """Plan and dispatch one request that waited ``waited_s`` in the queue; returns the
+        reply document. One whose caller has given up (``timeout_s`` passed) is not carried out."""
         req = parse_request(payload)
+        if waited_s > req.get("timeout_s", float("inf")):
+            raise TransportError(f"mission request: dropped unplanned: it waited {waited_s:.1f} s, longer than its caller's "
+                                 f"timeout_s {req['timeout_s']:g}")
         if "mission_id" in req:
             plan = self.replan(req["mission_id"], req["points"], req["robots"])
         else:
@@ -231,8 +281,7 @@ class MissionService:
             chosen = mission_robots if robots == "all" else list(robots)
             starts, stitched, reached = {}, set(), set()
             for rid in mission_robots:
-                prog = self.progress[rid]
-                reached |= {r.split("#")[0] for r in prog.reached}
+                reached |= {n for n, _q in _passed(self.progress[rid])}
             for rid in chosen:
                 if rid not in mission_robots:
                     raise ConfigError(f"mission request: robot {rid!r} is not in mission {mission_id}")
@@ -261,13 +310,14 @@ class MissionService:
         out = []
         for rid in robot_ids:
             prog = self.progress[rid]
-            done = {r.split("#")[0] for r in prog.reached}
-            out += [s for s in prog.stops if not s.endswith(":start") and s not in done and s not in out]
+            done = {n for n, _q in _passed(prog)}
+            out += [n for n, _q in prog.stops if not n.endswith(":start") and n not in done and n not in out]
         return out
 
     def _points_left(self, robot_id: str) -> bool:
         prog = self.progress[robot_id]
-        return any(not s.endswith(":start") for s in prog.stops[len(prog.reached):])
+        done = {q for _n, q in _passed(prog)}
+        return any(not n.endswith(":start") and q not in done for n, q in prog.stops)
 
     def dispatch(self, plan: Plan, update: bool = False) -> None:
         """Publish each robot's trajectory, then its order (update 0, or the next update)."""
@@ -289,9 +339,10 @@ class MissionService:
                 prog = self.progress[rp.robot.id]
                 if update and prog.order_id == plan.mission_id:
                     prog.update_id += 1
-                    prog.stops = tuple(r.split("#")[0] for r in prog.reached) + (rp.start.node_id,) + rp.stop_ids
+                    # the nodes it really passed, the stitching node, then the update's
+                    prog.stops = tuple(_passed(prog)) + ((rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
                 else:
-                    self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=rp.stop_ids, alive=prog.alive)
+                    self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
                 ids[rp.robot.id] = prog.update_id
             if self.state is not None:
                 rows = [self._row(rp.robot.id) for rp in to_send]
@@ -322,7 +373,7 @@ class MissionService:
 
     def _row(self, robot_id: str) -> RobotRow:
         prog = self.progress[robot_id]
-        return RobotRow(robot_id, prog.update_id, tuple(prog.stops), tuple(prog.reached), prog.finished, prog.lost)
+        return RobotRow(robot_id, prog.update_id, tuple(f"{n}#{q}" for n, q in prog.stops), tuple(prog.reached), prog.finished, prog.lost)
 
     def _save(self, robot_id: str) -> None:
         prog = self.progress[robot_id]
@@ -331,13 +382,26 @@ class MissionService:
 
     def _open_log(self, first: Plan, current: Plan, previous=None) -> MissionLog:
         """Start the mission's record (or its next part, after a restart) and note it in the state."""
-        mlog = self.logs[first.mission_id] = MissionLog(self.records_dir, first, part=self._next_part(first.mission_id), previous=previous)
+        mission_id = first.mission_id
+        mlog = self.logs[mission_id] = MissionLog(self.records_dir, first, part=self._next_part(mission_id), previous=previous,
+                                                  on_failure=lambda why: self._recording_failed(mission_id, why),
+                                                  signing_key=self.signing_key)
         if current is not first:
             mlog.plan_written(current)
         if self.state is not None:
             self.state.record_part(first.mission_id, mlog.recorder.path)
         log.info("recording %s to %s", first.mission_id, mlog.recorder.path)
         return mlog
+
+    def _recording_failed(self, mission_id: str, why: str) -> None:
+        """The record cannot be written (a full disk): one alarm; the mission is still followed."""
+        text = f"recording of {mission_id} stopped: {why}; the mission goes on unrecorded"
+        log.error("ALARM %s", text)
+        if self.state is not None:
+            try:
+                self.state.alarm(mission_id, "", text, self.clock())
+            except Exception as exc:  # the state file is on the same full disk
+                log.error("the alarm could not be stored either: %s", exc)
 
     def _next_part(self, mission_id: str) -> int:
         return 1 if self.state is None else 1 + len(self.state.records_of(mission_id))
@@ -374,7 +438,7 @@ class MissionService:
                 self.plans[m.id] = current
                 self.started[m.id] = m.started_at
                 for r in m.robots:
-                    self.progress[r.robot] = RobotProgress(order_id=m.id, stops=r.stops, reached=list(r.reached), finished=r.finished,
+                    self.progress[r.robot] = RobotProgress(order_id=m.id, stops=tuple(_node(v) for v in r.stops), reached=list(r.reached), finished=r.finished,
                                                            lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive)
                 mlog = None
                 if self.records_dir is not None:
@@ -404,7 +468,7 @@ class MissionService:
     def _on_query(self, query) -> None:
         """Zenoh's thread: enqueue the request, or refuse it at once when the queue is full."""
         try:
-            self.requests.put_nowait(query)
+            self.requests.put_nowait((time.monotonic(), query))
         except queue.Full:
             self.counts["requests"] += 1
             self.counts["errors"] += 1
@@ -414,18 +478,19 @@ class MissionService:
     def _serve(self) -> None:
         while not self._closed.is_set():
             try:
-                query = self.requests.get(timeout=0.2)
+                queued_at, query = self.requests.get(timeout=0.2)
             except queue.Empty:
                 continue
             payload = query.payload.to_bytes() if query.payload is not None else b""
             self.counts["requests"] += 1
             try:
-                reply = self.handle(payload)
+                reply = self.handle(payload, time.monotonic() - queued_at)
                 query.reply(query.key_expr, json.dumps(reply))
             except (ConfigError, PlanningError, TransportError) as exc:
                 self.counts["errors"] += 1
                 log.warning("request refused: %s", exc)
-                query.reply_err(json.dumps({"error": str(exc)}))
+                # the site's name, not where its file lies on the server
+                query.reply_err(json.dumps({"error": str(exc).replace(str(self.site.path), f"site {self.site.config.site}")}))
             except Exception as exc:  # a bug must not stop the service
                 self.counts["errors"] += 1
                 log.exception("request failed")
@@ -434,51 +499,85 @@ class MissionService:
                 query.drop()
 
     # --- robots -----------------------------------------------------------------------------
-    def _on_state(self, sample) -> None:
-        self.received[str(sample.key_expr)] += 1
+    def _on_state(self, sample, robot_id: str) -> None:
+        """A state on ``robot_id``'s key: decoded, admitted by its gate (the key's robot, sane
+        timestamp, headerId order per connection), recorded either way, then followed."""
+        key = str(sample.key_expr)
+        self.received[key] += 1
+        payload = sample.payload.to_bytes()
         try:
-            st = decode(State, sample.payload.to_bytes())
+            st = decode(State, payload)
         except TransportError as exc:
             self.counts["bad_states"] += 1
-            log.warning("bad state on %s: %s", sample.key_expr, exc)
+            log.warning("bad state on %s: %s", key, exc)
+            self._record_refused(robot_id, key, payload, str(exc))
+            return
+        connection = str(sample.timestamp.get_id()) if sample.timestamp is not None else ""
+        with self.lock:
+            verdict = self.gates[robot_id].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, self.clock())
+        if verdict.alarm:
+            self._alarm(robot_id, verdict.alarm)
+        if not verdict.take:
+            if verdict.refused:
+                self.counts["bad_states"] += 1
+                log.warning("state on %s refused: %s", key, verdict.reason)
+                self._record_refused(robot_id, key, payload, verdict.reason)
             return
         self.counts["states"] += 1
         try:
-            self._take_state(st, sample)
+            self._take_state(st, key)
         except Exception:  # a bug must not stop the service
             self.counts["failures"] += 1
-            log.exception("state from %s not handled", st.serialNumber)
+            log.exception("state from %s not handled", robot_id)
 
-    def _take_state(self, st: State, sample) -> None:
+    def _record_refused(self, robot_id: str, key: str, payload: bytes, reason: str) -> None:
         with self.lock:
-            prog = self.progress.get(st.serialNumber)
-            if prog is None:
-                return
-            prev = prog.last_state
-            if prev is not None and st.headerId <= prev.headerId and st.timestamp <= prev.timestamp:
-                return  # a repeated or out-of-order state
+            mlog = self.logs.get(self.progress[robot_id].order_id)
+            if mlog is not None:
+                mlog.refused(key, payload, reason)
+
+    def _alarm(self, robot_id: str, text: str) -> None:
+        """Something an operator must see: logged, a mission event, and in ``patrol missions``."""
+        log.error("ALARM %s", text)
+        with self.lock:
+            mission_id = self.progress[robot_id].order_id if robot_id in self.progress else ""
+            mlog = self.logs.get(mission_id)
+            if mlog is not None:
+                mlog.event("alarm", robot_id, text)
+        if self.state is not None and mission_id:
+            self.state.alarm(mission_id, robot_id, text, self.clock())
+
+    def _take_state(self, st: State, key: str) -> None:
+        with self.lock:
+            rid = st.serialNumber
+            prog = self.progress[rid]
             prog.last_state = st
+            self._cancel_loss(rid)  # it reports: whatever the liveliness said, it is there
             refused = self._refusal(prog, st)
             if refused is not None:
-                threading.Thread(target=self._on_refused, args=(prog.order_id, st.serialNumber, *refused), daemon=True).start()
+                threading.Thread(target=self._on_refused, args=(prog.order_id, rid, *refused), daemon=True).start()
             if st.orderId != prog.order_id or not prog.order_id:
                 return
             mlog = self.logs.get(prog.order_id)
             if mlog is not None:
-                mlog.received(str(sample.key_expr), st)
-            if st.lastNodeId and (not prog.reached or prog.reached[-1] != f"{st.lastNodeId}#{st.lastNodeSequenceId}"):
-                if st.lastNodeSequenceId > 0 and f"{st.lastNodeId}#{st.lastNodeSequenceId}" not in prog.reached:
-                    prog.reached.append(f"{st.lastNodeId}#{st.lastNodeSequenceId}")
-                    log.info("%s reached %s (%d/%d)", st.serialNumber, st.lastNodeId, len(prog.reached), len(prog.stops))
-                    self._save(st.serialNumber)
+                mlog.received(key, st)
+            # every planned node up to the last one it reports, also those passed while we
+            # could not hear it (the service or the link down)
+            new = reached_nodes(prog.stops, {q for _n, q in _passed(prog)}, st.lastNodeId, st.lastNodeSequenceId)
+            for n, q in new:
+                prog.reached.append(f"{n}#{q}")
+                log.info("%s reached %s (%d/%d)", rid, n, len(prog.reached), len(prog.stops))
+            if new:
+                self._save(rid)
             done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
-            if done and len(prog.reached) >= len(prog.stops) and not prog.finished:
+            acknowledged = st.orderUpdateId == prog.update_id  # an update counts once the robot's state echoes it
+            if done and acknowledged and not self._points_left(rid) and len(_passed(prog)) >= len(prog.stops) and not prog.finished:
                 prog.finished = True
-                self._save(st.serialNumber)
-                self._clear_order(st.serialNumber)
-                log.info("%s finished %s", st.serialNumber, st.orderId)
+                self._save(rid)
+                self._clear_order(rid)
+                log.info("%s finished %s", rid, st.orderId)
                 if mlog is not None:
-                    mlog.event("finished", st.serialNumber)
+                    mlog.event("finished", rid)
                 self._close_if_done(st.orderId)
                 self.lock.notify_all()
                 if self.queued:  # off Zenoh's callback thread: planning takes a while
@@ -554,17 +653,20 @@ class MissionService:
                 note = reason or (f"robots out: {'; '.join(lost)}; their points re-assigned" if lost else "")
                 self.state.mission_ended(mission_id, INCOMPLETE if reason else FINISHED, note, self.clock())
 
-    def _on_connection(self, sample) -> None:
+    def _on_connection(self, sample, robot_id: str) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
         try:
-            msg = decode(Connection, sample.payload.to_bytes())
+            msg = decode(Connection, payload)
+            if msg.serialNumber != robot_id:
+                raise TransportError(f"Connection: the body names {msg.serialNumber}, the key is {robot_id}'s")
         except TransportError as exc:
-            log.warning("bad connection message on %s: %s", sample.key_expr, exc)
+            log.warning("connection message on %s refused: %s", key, exc)
+            self._record_refused(robot_id, key, payload, str(exc))
             return
         with self.lock:
-            prog = self.progress.get(msg.serialNumber)
-            mlog = self.logs.get(prog.order_id) if prog is not None else None
+            mlog = self.logs.get(self.progress[robot_id].order_id)
             if mlog is not None:
-                mlog.received(str(sample.key_expr), msg)
+                mlog.received(key, msg)
 
     def _on_alive(self, sample) -> None:
         serial = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -573,21 +675,46 @@ class MissionService:
             if prog is None:
                 return
             prog.alive = str(sample.kind).endswith("PUT")
-            lost_mission = prog.order_id if (not prog.alive and prog.order_id and not prog.finished and not prog.lost) else None
-            if lost_mission:
-                prog.lost = True
-                self._save(serial)
-                if lost_mission in self.logs:
-                    self.logs[lost_mission].event("robot lost", serial, "liveliness lost")
-            elif prog.alive and prog.lost and not prog.finished:  # back: it follows its current order again
-                prog.lost = False
-                self._save(serial)
+            if prog.alive:
+                self._cancel_loss(serial)
+                if prog.lost and not prog.finished and not prog.dropped:  # back: it follows its current order again
+                    prog.lost = False
+                    self._save(serial)
+                    if prog.order_id in self.logs:
+                        self.logs[prog.order_id].event("robot back", serial, "liveliness regained")
+            elif prog.order_id and not prog.finished and not prog.lost and serial not in self._loss_timers:
+                # a lost link or a lost robot? wait: a router restart takes every token away at once
+                timer = threading.Timer(self.lost_grace_s, self._lost, args=(serial,))
+                timer.daemon = True
+                self._loss_timers[serial] = timer
+                timer.start()
                 if prog.order_id in self.logs:
-                    self.logs[prog.order_id].event("robot back", serial, "liveliness regained")
+                    self.logs[prog.order_id].event("robot silent", serial, f"liveliness lost; lost after {self.lost_grace_s:g} s unless it comes back")
             self.lock.notify_all()
         log.info("robot %s %s", serial, "is online" if prog.alive else "is gone (liveliness lost)")
-        if lost_mission:  # hand its remaining points to the others, off Zenoh's callback thread
-            threading.Thread(target=self._reassign, args=(lost_mission, serial), daemon=True).start()
+
+    def _cancel_loss(self, serial: str) -> None:
+        timer = self._loss_timers.pop(serial, None)
+        if timer is not None:
+            timer.cancel()
+            log.info("robot %s is back within the grace period", serial)
+
+    def _lost(self, serial: str) -> None:
+        """The grace period has passed with neither liveliness nor a state: the robot is lost."""
+        with self.lock:
+            if self._loss_timers.pop(serial, None) is None or self._closed.is_set():
+                return
+            prog = self.progress[serial]
+            if prog.alive or prog.finished or prog.lost or not prog.order_id:
+                return
+            prog.lost = True
+            self._save(serial)
+            mission_id = prog.order_id
+            if mission_id in self.logs:
+                self.logs[mission_id].event("robot lost", serial, f"no liveliness and no state for {self.lost_grace_s:g} s")
+            self.lock.notify_all()
+        log.warning("robot %s lost (no liveliness and no state for %g s)", serial, self.lost_grace_s)
+        self._reassign(mission_id, serial)
 
     def _reassign(self, mission_id: str, lost: str, home: bool = True) -> None:
         try:
@@ -650,6 +777,10 @@ class MissionService:
 
     def close(self) -> None:
         self._closed.set()
+        with self.lock:
+            for timer in self._loss_timers.values():
+                timer.cancel()
+            self._loss_timers.clear()
         for obj in (self.queryable, *self.subscribers, self.alive_sub):
             try:
                 obj.undeclare()
@@ -658,7 +789,7 @@ class MissionService:
         self.worker.join(timeout=5)
         while True:  # requests still waiting: say so rather than let them time out
             try:
-                query = self.requests.get_nowait()
+                _t, query = self.requests.get_nowait()
             except queue.Empty:
                 break
             query.reply_err(json.dumps({"error": "the service is stopping"}))

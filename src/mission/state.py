@@ -20,7 +20,7 @@ from pathlib import Path
 from planner import ConfigError
 
 STATE_FILE = "state.sqlite"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -37,6 +37,8 @@ CREATE TABLE IF NOT EXISTS robots (
 CREATE TABLE IF NOT EXISTS records (
     mission_id TEXT NOT NULL REFERENCES missions(id), part INTEGER NOT NULL, path TEXT NOT NULL,
     PRIMARY KEY (mission_id, part));
+CREATE TABLE IF NOT EXISTS alarms (
+    mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS schedule_runs (
     key TEXT NOT NULL, site TEXT NOT NULL, mission_id TEXT NOT NULL DEFAULT '', status TEXT NOT NULL, at REAL NOT NULL,
     PRIMARY KEY (site, key));
@@ -68,6 +70,7 @@ class MissionRow:
     revisions: tuple[dict, ...] = ()
     robots: tuple[RobotRow, ...] = ()
     records: tuple[str, ...] = ()
+    alarms: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return {
@@ -75,7 +78,7 @@ class MissionRow:
             "started_at": self.started_at, "updated_at": self.updated_at, "revisions": len(self.revisions),
             "robots": [{"robot": r.robot, "order_update_id": r.update_id, "stops": len(r.stops), "reached": len(r.reached),
                         "finished": r.finished, "lost": r.lost} for r in self.robots],
-            "records": list(self.records),
+            "records": list(self.records), "alarms": list(self.alarms),
         }
 
 
@@ -90,8 +93,15 @@ class StateStore:
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_file() and self.path.stat().st_size == 0:
+            raise ConfigError(f"{self.path}: the state file is empty (0 bytes): the missions it held are gone; "
+                              "move it away, or start afresh (patrol serve --fresh)")
         try:
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
+            check = self._db.execute("PRAGMA quick_check").fetchone()
+            if check is None or check[0] != "ok":
+                raise ConfigError(f"{self.path}: the state file is damaged ({check[0] if check else 'no answer'}); "
+                                  "move it away, or start afresh (patrol serve --fresh)")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")  # WAL: a killed process loses no committed transaction
             self._db.executescript(_SCHEMA)
@@ -149,6 +159,9 @@ class StateStore:
         self._tx([("INSERT INTO records VALUES (?, ?, ?)", (mission_id, n + 1, str(path)))])
         return n + 1
 
+    def alarm(self, mission_id: str, robot: str, text: str, at: float) -> None:
+        self._tx([("INSERT INTO alarms VALUES (?, ?, ?, ?)", (mission_id, robot, text[:500], at))])
+
     def schedule_run(self, site: str, key: str, status: str, at: float, mission_id: str = "") -> None:
         self._tx([("INSERT OR REPLACE INTO schedule_runs VALUES (?, ?, ?, ?, ?)", (key, site, mission_id, status, at))])
 
@@ -184,7 +197,9 @@ class StateStore:
                 robots = tuple(RobotRow(r, u, tuple(json.loads(a)), tuple(json.loads(b)), bool(f), bool(lo)) for r, u, a, b, f, lo in
                                self._db.execute("SELECT robot, update_id, stops, reached, finished, lost FROM robots WHERE mission_id=? ORDER BY robot", (mid,)))
                 parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
-                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts))
+                alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
+                    "SELECT robot, text FROM alarms WHERE mission_id=? ORDER BY at", (mid,)))
+                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms))
         return out
 
     def records_of(self, mission_id: str) -> list[str]:
@@ -201,5 +216,24 @@ class StateStore:
             self._db.close()
 
 
-def open_state(records_dir) -> StateStore:
-    return StateStore(Path(records_dir) / STATE_FILE)
+def open_state(records_dir, fresh: bool = False) -> StateStore:
+    """The state file of a records folder, checked: a file that is empty or damaged, or records
+    that the state does not know of (a lost or replaced state file, a deleted WAL), are refused,
+    unless ``fresh`` (start afresh: the old file is kept beside, renamed)."""
+    path = Path(records_dir) / STATE_FILE
+    if fresh and path.exists():
+        stamp = int(path.stat().st_mtime)
+        for suffix in ("", "-wal", "-shm"):
+            old = Path(str(path) + suffix)
+            if old.exists():
+                old.replace(Path(f"{path}.{stamp}.old{suffix}"))
+    store = StateStore(path)
+    if not fresh:
+        known = {Path(p).resolve() for m in store.missions() for p in m.records}
+        unknown = sorted(str(p) for p in Path(records_dir).rglob("*.mcap")
+                         if p.resolve() not in known and not p.name.endswith(".recovered.mcap"))
+        if unknown:
+            store.close()
+            raise ConfigError(f"{path}: {len(unknown)} records in {records_dir} are not in the state file (first: {unknown[0]}): "
+                              "the state was lost or replaced; restore it, or start afresh (patrol serve --fresh)")
+    return store

@@ -10,16 +10,17 @@ attachment as metadata ``digest`` when the record is closed. ``check`` reads a f
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import struct
+import zlib
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -30,6 +31,7 @@ from transport.errors import TransportError
 
 MAGIC = b"\x89MCAP0\r\n"
 DIGEST_KEY = "digest"
+SIGNATURE_KEY = "signature"
 
 
 def _chain(h, topic: str, log_time: int, data: bytes) -> None:
@@ -51,6 +53,7 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._sha = hashlib.sha256()
         self._attached: dict[str, str] = {}  # attachment name -> SHA-256 of its data
+        self._meta: dict[str, dict[str, str]] = {}  # metadata written, covered by the digest
         self.count = 0
         self._last_flush = time.monotonic()
         self._lock = threading.Lock()  # messages come from Zenoh's threads and the service's
@@ -91,7 +94,8 @@ class Recorder:
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         with self._lock:
-            self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+            self._meta[name] = {k: str(v) for k, v in data.items()}
+            self._writer.add_metadata(name, self._meta[name])
 
     def flush(self) -> None:
         """End the chunk in progress and write it out (also done every ``flush_s`` seconds)."""
@@ -99,14 +103,18 @@ class Recorder:
             self._writer.flush()
             self._last_flush = time.monotonic()
 
-    def close(self) -> str:
-        """Store the digest, finish the file; returns the digest."""
+    def close(self, signing_key=None) -> str:
+        """Store the digest (messages, attachments, metadata), signed with ``signing_key`` (an
+        Ed25519 private key) if given; finish the file; returns the digest."""
         with self._lock:
             if self.closed:
                 return ""
             digest = self._sha.hexdigest()
-            self._writer.add_metadata(DIGEST_KEY, {"sha256": digest, "messages": str(self.count),
-                                                   **{f"attachment:{k}": v for k, v in self._attached.items()}})
+            record = {"sha256": digest, "messages": str(self.count), "metadata_sha256": metadata_digest(self._meta),
+                      **{f"attachment:{k}": v for k, v in self._attached.items()}}
+            self._writer.add_metadata(DIGEST_KEY, record)
+            if signing_key is not None:
+                self._writer.add_metadata(SIGNATURE_KEY, sign(record, signing_key))
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -125,13 +133,37 @@ class RecordContents:
     schemas: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (schema name, encoding)
 
 
+FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, summary_crc
+
+
+def verify_bytes(path, data: bytes) -> None:
+    """Every byte of a closed MCAP file under a CRC: one pass over the data section (chunk CRCs
+    and the data-section CRC in DataEnd) and the summary CRC in the footer (which covers the
+    schema and channel copies, the indexes and the statistics). TransportError says where."""
+    if len(data) < 2 * len(MAGIC) + FOOTER.size or data[:8] != MAGIC or data[-8:] != MAGIC:
+        raise TransportError(f"{path}: incomplete MCAP file (no closing magic: truncated or never closed)")
+    opcode, length, summary_start, _offset_start, crc = FOOTER.unpack(data[-8 - FOOTER.size:-8])
+    if opcode != 0x02 or length != 20:
+        raise TransportError(f"{path}: damaged MCAP file: no valid footer")
+    footer_at = len(data) - 8 - FOOTER.size
+    if summary_start > footer_at:
+        raise TransportError(f"{path}: damaged MCAP file: the footer points past the end")
+    if crc and zlib.crc32(data[summary_start or footer_at:len(data) - 8 - 4]) != crc:
+        raise TransportError(f"{path}: damaged MCAP file: the summary section (schemas, indexes, statistics) fails its CRC")
+    for _rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        pass
+
+
 def read(path) -> RecordContents:
-    """Read a complete MCAP file with every CRC checked. TransportError says what is wrong."""
+    """Read a complete MCAP file with every CRC checked. TransportError says what is wrong;
+    nothing else escapes, whatever the bytes."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 raise TransportError(f"{path}: not an MCAP file (bad magic)")
+            f.seek(0)
+            verify_bytes(path, f.read())
             f.seek(0)
             reader = make_reader(f, validate_crcs=True)
             out = RecordContents()
@@ -147,8 +179,51 @@ def read(path) -> RecordContents:
             return out
     except TransportError:
         raise
-    except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
+    except Exception as exc:  # McapError, zstd's errors, struct.error, ...: all are damage
         raise TransportError(f"{path}: damaged MCAP file: {type(exc).__name__}: {exc}") from None
+
+
+def metadata_digest(meta: dict[str, dict[str, str]]) -> str:
+    """SHA-256 over the metadata records (but the digest and its signature), in a canonical form."""
+    doc = {k: v for k, v in meta.items() if k not in (DIGEST_KEY, SIGNATURE_KEY)}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def _signed_bytes(digest_record: dict[str, str]) -> bytes:
+    return json.dumps(digest_record, sort_keys=True).encode("utf-8")
+
+
+def sign(digest_record: dict[str, str], private_key) -> dict[str, str]:
+    """The ``signature`` metadata: Ed25519 over the digest record (which covers every message,
+    attachment and metadata record), with the signer's public key."""
+    from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+
+    public = private_key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
+    return {"algorithm": "ed25519", "public_key": public.hex(), "signature": private_key.sign(_signed_bytes(digest_record)).hex()}
+
+
+def check_signature(contents: RecordContents, trusted_public_key: bytes | None = None) -> str:
+    """'not signed', or 'signed by <key>' when the signature holds; TransportError when it does
+    not, or when ``trusted_public_key`` (raw 32 bytes) is given and another key signed."""
+    sig = contents.metadata.get(SIGNATURE_KEY)
+    if sig is None:
+        if trusted_public_key is not None:
+            raise TransportError("not signed, but a signing key was expected")
+        return "not signed"
+    try:
+        from cryptography.exceptions import InvalidSignature
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+        public = bytes.fromhex(sig["public_key"])
+        key = Ed25519PublicKey.from_public_bytes(public)
+        key.verify(bytes.fromhex(sig["signature"]), _signed_bytes(contents.metadata.get(DIGEST_KEY, {})))
+    except ImportError:
+        raise TransportError("signed, but the cryptography package is not installed to check it") from None
+    except (InvalidSignature, KeyError, ValueError):
+        raise TransportError("the signature does not match the digest: the record was altered") from None
+    if trusted_public_key is not None and public != trusted_public_key:
+        raise TransportError(f"signed by key {public.hex()[:16]}..., not by the trusted key {trusted_public_key.hex()[:16]}...")
+    return f"signed by key {public.hex()[:16]}..., signature valid"
 
 
 def digest_of(contents: RecordContents) -> str:
@@ -171,14 +246,23 @@ def check_digest(path, contents: RecordContents) -> None:
         want = stored.get(f"attachment:{name}")
         if want is None or want != hashlib.sha256(data).hexdigest():
             raise TransportError(f"{path}: attachment {name!r} does not match its stored SHA-256: the record was altered")
+    named = {k.removeprefix("attachment:") for k in stored if k.startswith("attachment:")}
+    if named != set(contents.attachments):
+        raise TransportError(f"{path}: attachments {sorted(named ^ set(contents.attachments))} added or removed: the record was altered")
+    if "metadata_sha256" in stored and stored["metadata_sha256"] != metadata_digest(contents.metadata):
+        raise TransportError(f"{path}: the metadata (inputs) do not match the stored SHA-256: the record was altered")
 
 
-def _records(path) -> Iterator:
+def _records(path, ends: list | None = None) -> Iterator:
+    """The complete records of a (possibly cut-short) file; ``ends`` gets the byte offset after
+    each record read."""
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, validate_crcs=True).records:
+                if ends is not None:
+                    ends.append(f.tell())
                 yield rec
-        except Exception:  # the truncated tail
+        except Exception:  # the truncated or damaged tail
             return
 
 
@@ -191,7 +275,8 @@ def recover(path, out_path) -> int:
     messages: list[Message] = []
     attachments: list[Attachment] = []
     metadata: list[Metadata] = []
-    for rec in _records(path):
+    ends: list = []
+    for rec in _records(path, ends):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
@@ -200,7 +285,7 @@ def recover(path, out_path) -> int:
             messages.append(rec)
         elif isinstance(rec, Attachment):
             attachments.append(rec)
-        elif isinstance(rec, Metadata) and rec.name != DIGEST_KEY:
+        elif isinstance(rec, Metadata) and rec.name not in (DIGEST_KEY, SIGNATURE_KEY):
             metadata.append(rec)
     tmp = Path(str(out_path) + ".tmp")
     with open(tmp, "wb") as f:
@@ -222,7 +307,13 @@ def recover(path, out_path) -> int:
             attached[f"attachment:{a.name}"] = hashlib.sha256(a.data).hexdigest()
         for md in metadata:
             w.add_metadata(md.name, dict(md.metadata))
-        w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true", **attached})
+        meta = {md.name: dict(md.metadata) for md in metadata}
+        size = Path(path).stat().st_size
+        lost = max(0, size - (ends[-1] if ends else 0))
+        highest = max((m.sequence for m in messages), default=-1)  # the recorder numbers its messages
+        w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true", "lost_bytes": str(lost),
+                                    "source_bytes": str(size), "messages_numbered": str(highest + 1),
+                                    "metadata_sha256": metadata_digest(meta), **attached})
         w.finish()
     tmp.replace(out_path)
     return n

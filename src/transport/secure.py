@@ -164,3 +164,19 @@ def make_certs(out_dir, names: Sequence[str], days: int = 2) -> Path:
         key_path.write_bytes(pem_key(key))
         key_path.chmod(0o600)
     return out
+
+
+def make_signing_key(folder) -> tuple[Path, Path]:
+    """An Ed25519 key pair for signing mission records: ``records-signing.key`` (PEM, private,
+    mode 0600) and ``records-signing.pub`` (PEM, public) in ``folder``."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat, PublicFormat
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = Ed25519PrivateKey.generate()
+    private, public = folder / "records-signing.key", folder / "records-signing.pub"
+    private.write_bytes(key.private_bytes(Encoding.PEM, PrivateFormat.PKCS8, NoEncryption()))
+    private.chmod(0o600)
+    public.write_bytes(key.public_key().public_bytes(Encoding.PEM, PublicFormat.SubjectPublicKeyInfo))
+    return private, public
