@@ -63,13 +63,13 @@ class Routed:
     session. ``stop_router()`` takes the router away, ``start_router()`` brings it back on the
     same port."""
 
-    def __init__(self, site, speed):
+    def __init__(self, site, speed, records_dir=None):
         self.endpoint = free_endpoint()
         self.start_router()
         self.sessions = [open_session(LinkOptions(mode="client", connect=(self.endpoint,))) for _ in range(3)]
         service_s, robot_s, self.client = self.sessions
         r = site.robot("dog-1")
-        self.service = MissionService(site, service_s)
+        self.service = MissionService(site, service_s, records_dir=records_dir)  # the default grace: a router restart is no loss
         self.robot = RobotNode(robot_s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
 
     def start_router(self) -> None:
@@ -87,9 +87,9 @@ class Routed:
 
 
 @contextmanager
-def routed(site, speed=SPEED):
+def routed(site, speed=SPEED, records_dir=None):
     """``Routed`` for the length of a with block."""
-    link = Routed(site, speed)
+    link = Routed(site, speed, records_dir)
     try:
         yield link
     finally:

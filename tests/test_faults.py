@@ -195,11 +195,12 @@ def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(sit
         assert [r.split("#")[0] for r in prog.reached] == reply["robots"][0]["stops"]  # every stop once, in order
 
 
-def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_completes(site_path):
+def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_completes(site_path, tmp_path):
     from tests.fleet import routed
 
     site = load_site(site_path)
-    with routed(site, speed=10.0) as link:
+    records = tmp_path / "missions"
+    with routed(site, speed=10.0, records_dir=records) as link:
         service, client = link.service, link.client
         reply = wait_for(lambda: _try_request(client, site.config.site, {"robots": ["dog-1"]}), 30, "the service to answer")
         prog = service.progress["dog-1"]
@@ -211,6 +212,14 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
         wait_for(lambda: service.counts["states"] > before + 5, 60, "states to flow through the new router")
         assert service.wait_finished(reply["mission_id"], 90.0)
         assert [x.split("#")[0] for x in prog.reached] == reply["robots"][0]["stops"]
+        # a lost link is not a lost robot: every liveliness token went, but within the grace
+        # period; the mission and its record went on to the end
+        assert not prog.lost and not service.incomplete
+        assert mission_row(records, reply["mission_id"]).status == "finished"
+        record = Path(mission_row(records, reply["mission_id"]).records[0])
+        kinds = [json.loads(d)["kind"] for t, _s, _l, d in read(record).messages if t == "patrol/events"]
+        assert "robot silent" in kinds and "robot lost" not in kinds and kinds[-1] == "finished"
+        assert audit(record).ok
         # and the service answers requests again
         assert wait_for(lambda: _try_request(client, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[0].id]}), 30,
                         "a request through the new router")

@@ -175,8 +175,9 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
                 for _ in range(per_kind):
                     pub.put(malformed(kind, template, rng))
                     tried[kind] += 1
-            deadline = time.monotonic() + 60
             n = sum(tried.values())
+            deadline = time.monotonic() + max(60.0, 0.1 * n)  # 250 oversized trajectories are 2 GB to move
+            # "not received": not handled before the deadline
             while time.monotonic() < deadline and before()[0] - start_total < n:
                 time.sleep(0.1)
             time.sleep(0.3)  # the last one handled

@@ -83,7 +83,7 @@ class MissionLog:
     """The record of one mission."""
 
     def __init__(self, records_dir, plan: Plan, clock=time.time_ns, part: int = 1, previous: Path | None = None,
-                 on_failure=None, signing_key=None):
+                 on_failure=None, signing_key=None, path: Path | None = None):
         """``plan``: the mission's first plan (its inputs are recorded). A part after the first
         names the ``previous`` part file and its SHA-256 in metadata ``continues``. When writing
         fails (a full disk), ``on_failure(reason)`` is called once and recording stops; the
@@ -92,7 +92,7 @@ class MissionLog:
         self.failed = ""
         self.on_failure = on_failure or (lambda _why: None)
         self.signing_key = signing_key
-        self.recorder = Recorder(record_path(records_dir, plan.mission_id, clock(), part), clock=clock)
+        self.recorder = Recorder(path or record_path(records_dir, plan.mission_id, clock(), part), clock=clock)
         site = plan.site
         r = self.recorder
         for name, data in input_files(site).items():

@@ -234,6 +234,7 @@ class RobotNode:
         self.bad_messages = 0  # refused as malformed
         self.received = {"order": 0, "trajectory": 0}
         self.failures = 0  # handling raised: a bug (the robot goes on)
+        self.muted_until = 0.0  # clock time until which no state is sent (mute(): a link that drops reports)
         self._connection("ONLINE")
         self.subs = [
             late_joiner_subscriber(session, robot_key(m, s, "order"), self._on_order),
@@ -300,11 +301,17 @@ class RobotNode:
         next_t = self.clock()
         while not self._stop.is_set():
             try:
-                self.publish_state()
+                if self.clock() >= self.muted_until:
+                    self.publish_state()
             except Exception as exc:  # keep reporting: a robot must not die of one bad cycle
                 self.log(f"{self.sim.serial}: state cycle failed: {exc}")
             next_t += period
             self._stop.wait(max(0.0, next_t - self.clock()))
+
+    def mute(self, seconds: float) -> None:
+        """Send no state for ``seconds`` (of the clock): what the service sees of a link outage,
+        while the robot drives on."""
+        self.muted_until = self.clock() + seconds
 
     def close(self) -> None:
         self._stop.set()

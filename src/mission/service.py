@@ -34,7 +34,7 @@ from pathlib import Path
 from mission.config import Site
 from mission.orders import build_order
 from mission.plan import Plan, Start, plan_site
-from mission.records import MissionLog
+from mission.records import MissionLog, record_path
 from mission.state import ACTIVE, FINISHED, INCOMPLETE, RobotRow, StateStore, open_state
 from mission.tracking import StateGate, reached_nodes
 from planner import ConfigError, PlanningError
@@ -145,6 +145,8 @@ class MissionService:
         if records_dir is not None:
             check_room(records_dir)
         self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
+        if self.state is not None:
+            self.state.on_failure = self._state_failed
         self.logs: dict = {}  # mission id -> MissionLog, while the mission runs
         self.header_id = 0
         self.incomplete: dict[str, str] = {}  # mission id -> why it cannot be completed
@@ -154,6 +156,7 @@ class MissionService:
         self.lost_grace_s = lost_grace_s
         self._loss_timers: dict[str, threading.Timer] = {}
         self.plans: dict[str, Plan] = {}
+        self.ended: set[str] = set()  # missions whose end was recorded
         self.started: dict[str, float] = {}  # mission id -> clock() at dispatch
         self.queued: list = []  # scheduled runs waiting for their robots
         self.counts = {"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0}
@@ -380,17 +383,24 @@ class MissionService:
         if self.state is not None and prog.order_id:
             self.state.robot_changed(prog.order_id, self._row(robot_id), self.clock())
 
-    def _open_log(self, first: Plan, current: Plan, previous=None) -> MissionLog:
-        """Start the mission's record (or its next part, after a restart) and note it in the state."""
+    def _open_log(self, first: Plan, current: Plan, previous=None) -> MissionLog | None:
+        """Start the mission's record (or its next part, after a restart), noted in the state
+        first; None (and an alarm) when it cannot be written: the mission goes on unrecorded."""
         mission_id = first.mission_id
-        mlog = self.logs[mission_id] = MissionLog(self.records_dir, first, part=self._next_part(mission_id), previous=previous,
-                                                  on_failure=lambda why: self._recording_failed(mission_id, why),
-                                                  signing_key=self.signing_key)
+        part = self._next_part(mission_id)
+        path = record_path(self.records_dir, mission_id, time.time_ns(), part)
+        if self.state is not None:
+            self.state.record_part(mission_id, path)
+        try:
+            mlog = MissionLog(self.records_dir, first, part=part, previous=previous, path=path,
+                              on_failure=lambda why: self._recording_failed(mission_id, why), signing_key=self.signing_key)
+        except Exception as exc:  # a full disk, a folder gone
+            self._recording_failed(mission_id, f"{type(exc).__name__}: {exc}")
+            return None
+        self.logs[mission_id] = mlog
         if current is not first:
             mlog.plan_written(current)
-        if self.state is not None:
-            self.state.record_part(first.mission_id, mlog.recorder.path)
-        log.info("recording %s to %s", first.mission_id, mlog.recorder.path)
+        log.info("recording %s to %s", mission_id, path)
         return mlog
 
     def _recording_failed(self, mission_id: str, why: str) -> None:
@@ -398,10 +408,14 @@ class MissionService:
         text = f"recording of {mission_id} stopped: {why}; the mission goes on unrecorded"
         log.error("ALARM %s", text)
         if self.state is not None:
-            try:
-                self.state.alarm(mission_id, "", text, self.clock())
-            except Exception as exc:  # the state file is on the same full disk
-                log.error("the alarm could not be stored either: %s", exc)
+            self.state.alarm(mission_id, "", text, self.clock())  # (kept in memory while the disk is full)
+
+    def _state_failed(self, why: str) -> None:
+        """The state file cannot be written (a full disk): one alarm per episode, kept (with the
+        changes) until it can be; the missions are followed meanwhile."""
+        log.error("ALARM %s", why)
+        for mission_id in list(self.plans):
+            self.state.alarm(mission_id, "", why, self.clock())
 
     def _next_part(self, mission_id: str) -> int:
         return 1 if self.state is None else 1 + len(self.state.records_of(mission_id))
@@ -444,7 +458,8 @@ class MissionService:
                 if self.records_dir is not None:
                     previous = self._recovered(m.records[-1]) if m.records else None
                     mlog = self._open_log(first, current, previous)
-                    mlog.event("resumed", "", f"service restarted; previous part {previous.name if previous else '(none)'}")
+                    if mlog is not None:
+                        mlog.event("resumed", "", f"service restarted; previous part {previous.name if previous else '(none)'}")
             to_send = [rp for rp in current.robots if not self.progress[rp.robot.id].finished]
             self._publish(m.id, to_send, {rp.robot.id: self.progress[rp.robot.id].update_id for rp in to_send}, mlog, "resent")
             log.info("resumed mission %s: %d robots still out", m.id, len(to_send))
@@ -641,12 +656,14 @@ class MissionService:
     def _close_if_done(self, mission_id: str) -> None:
         """Close the mission's record once every robot of it has finished or is lost."""
         plan = self.plans.get(mission_id)
-        mlog = self.logs.get(mission_id)
-        if plan is None or mlog is None:
+        if plan is None or mission_id in self.ended:
             return
         if all(self.progress[rp.robot.id].finished or self.progress[rp.robot.id].lost for rp in plan.robots):
-            digest = self.logs.pop(mission_id).close()
-            log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
+            self.ended.add(mission_id)
+            mlog = self.logs.pop(mission_id, None)
+            if mlog is not None:  # (none: not recording, or the record could not be written)
+                digest = mlog.close()
+                log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
             if self.state is not None:
                 lost = [f"{rp.robot.id} {self.progress[rp.robot.id].dropped or 'lost'}" for rp in plan.robots if self.progress[rp.robot.id].lost]
                 reason = self.incomplete.get(mission_id, "")

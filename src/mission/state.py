@@ -89,6 +89,10 @@ class StateStore:
     path: Path
     _db: sqlite3.Connection = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False, default_factory=threading.Lock)
+    _backlog: list = field(init=False, repr=False, default_factory=list)
+    _header: int | None = field(init=False, repr=False, default=None)
+    failing: str = field(init=False, default="")  # why the last transaction could not be written
+    on_failure: object = field(init=False, repr=False, default=lambda _why: None)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -114,15 +118,35 @@ class StateStore:
             raise ConfigError(f"{self.path}: not a usable state file: {exc}") from None
 
     def _tx(self, statements) -> None:
+        """One transaction. When the disk is full the statements wait in memory, in order, and
+        go in with the next transaction that can be written: the service goes on meanwhile and
+        nothing it did is forgotten once there is room again. ``on_failure(reason)`` is told
+        once per such episode."""
+        news = ""
         with self._lock:
+            batch = [*self._backlog, *statements]
             self._db.execute("BEGIN IMMEDIATE")
             try:
-                for sql, args in statements:
+                for sql, args in batch:
                     self._db.execute(sql, args)
                 self._db.execute("COMMIT")
+                self._backlog, self.failing = [], ""
+            except sqlite3.OperationalError as exc:  # disk full, I/O error: keep it for later
+                self._rollback()
+                self._backlog = batch
+                if not self.failing:
+                    self.failing = news = str(exc)
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
+        if news:  # (outside the lock: the callback may store an alarm)
+            self.on_failure(f"state file {self.path}: {news}; changes kept in memory until they can be written")
+
+    def _rollback(self) -> None:
+        try:
+            self._db.execute("ROLLBACK")
+        except sqlite3.OperationalError:
+            pass  # SQLite rolled back already
 
     # --- writes -----------------------------------------------------------------------------
     def mission_started(self, mission_id: str, site: str, request: dict, at: float, robots: list) -> None:
@@ -132,14 +156,12 @@ class StateStore:
         stmts += [self._robot_stmt(mission_id, r) for r in robots]
         self._tx(stmts)
 
-    def revision_added(self, mission_id: str, request: dict, at: float, robots: list) -> int:
-        """A route update: the next revision and the robots it changed. Returns its number."""
-        with self._lock:
-            (n,) = self._db.execute("SELECT COUNT(*) FROM revisions WHERE mission_id=?", (mission_id,)).fetchone()
-        self._tx([("INSERT INTO revisions VALUES (?, ?, ?, ?)", (mission_id, n, json.dumps(request, sort_keys=True), at)),
+    def revision_added(self, mission_id: str, request: dict, at: float, robots: list) -> None:
+        """A route update: the next revision (numbered as it is written) and the robots it changed."""
+        self._tx([("INSERT INTO revisions SELECT ?, COUNT(*), ?, ? FROM revisions WHERE mission_id=?",
+                   (mission_id, json.dumps(request, sort_keys=True), at, mission_id)),
                   ("UPDATE missions SET updated_at=? WHERE id=?", (at, mission_id))]
                  + [self._robot_stmt(mission_id, r) for r in robots])
-        return n
 
     @staticmethod
     def _robot_stmt(mission_id: str, r: RobotRow):
@@ -152,12 +174,9 @@ class StateStore:
     def mission_ended(self, mission_id: str, status: str, reason: str, at: float) -> None:
         self._tx([("UPDATE missions SET status=?, reason=?, updated_at=? WHERE id=?", (status, reason, at, mission_id))])
 
-    def record_part(self, mission_id: str, path: Path) -> int:
-        """The next MCAP part file of a mission; returns its part number (1 for the first)."""
-        with self._lock:
-            (n,) = self._db.execute("SELECT COUNT(*) FROM records WHERE mission_id=?", (mission_id,)).fetchone()
-        self._tx([("INSERT INTO records VALUES (?, ?, ?)", (mission_id, n + 1, str(path)))])
-        return n + 1
+    def record_part(self, mission_id: str, path: Path) -> None:
+        """The next MCAP part file of a mission (part 1 first, numbered as it is written)."""
+        self._tx([("INSERT INTO records SELECT ?, COUNT(*) + 1, ? FROM records WHERE mission_id=?", (mission_id, str(path), mission_id))])
 
     def alarm(self, mission_id: str, robot: str, text: str, at: float) -> None:
         self._tx([("INSERT INTO alarms VALUES (?, ?, ?, ?)", (mission_id, robot, text[:500], at))])
@@ -168,11 +187,12 @@ class StateStore:
     def next_header_id(self) -> int:
         """The next VDA 5050 headerId: it keeps counting across restarts."""
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            row = self._db.execute("SELECT value FROM meta WHERE key='header_id'").fetchone()
-            n = (int(row[0]) if row else 0) + 1
-            self._db.execute("INSERT OR REPLACE INTO meta VALUES ('header_id', ?)", (str(n),))
-            self._db.execute("COMMIT")
+            if self._header is None:
+                row = self._db.execute("SELECT value FROM meta WHERE key='header_id'").fetchone()
+                self._header = int(row[0]) if row else 0
+            self._header += 1
+            n = self._header
+        self._tx([("INSERT OR REPLACE INTO meta VALUES ('header_id', ?)", (str(n),))])
         return n
 
     # --- reads ------------------------------------------------------------------------------

@@ -1,0 +1,87 @@
+"""mission.tracking, the rules for what the service believes of a robot's reports, without
+sockets: the key's robot, absurd timestamps, headerIds per connection, twins, and progress
+reconciled from lastNodeSequenceId."""
+
+from __future__ import annotations
+
+import time
+
+from mission.tracking import MAX_HEADER_JUMP, StateGate, reached_nodes
+from transport.messages import timestamp
+
+NOW = 1_800_000_000.0
+STAMP = timestamp(NOW)
+
+
+def gate():
+    return StateGate("dog-1", "patrol")
+
+
+def test_the_robot_is_the_keys_robot():
+    v = gate().admit("dog-2", "patrol", 1, STAMP, "a", NOW)
+    assert not v.take and v.refused and "names patrol/dog-2" in v.reason
+    v = gate().admit("dog-1", "acme", 1, STAMP, "a", NOW)
+    assert not v.take and v.refused
+    assert gate().admit("dog-1", "patrol", 1, STAMP, "a", NOW).take
+
+
+def test_absurd_and_unreadable_timestamps_are_refused():
+    g = gate()
+    for stamp in ("9999-12-31T23:59:59.999Z", "1970-01-01T00:00:00.000Z", "yesterday", timestamp(NOW + 3600)):
+        v = g.admit("dog-1", "patrol", 1, stamp, "a", NOW)
+        assert not v.take and v.refused, stamp
+    assert g.admit("dog-1", "patrol", 1, timestamp(NOW - 30), "a", NOW).take  # a robot's clock a little behind
+
+
+def test_a_poisoned_header_id_does_not_blind_the_gate_to_later_states():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 10, STAMP, "a", NOW).take
+    poison = g.admit("dog-1", "patrol", 2 ** 62, STAMP, "a", NOW)
+    assert not poison.take and poison.refused and "jumps" in poison.reason
+    assert g.admit("dog-1", "patrol", 11, STAMP, "a", NOW + 0.1).take  # the real robot goes on
+    assert g.admit("dog-1", "patrol", 11 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2).take  # a big but possible step
+
+
+def test_repeats_are_ignored_not_refused_and_a_new_connection_counts_afresh():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 500, STAMP, "a", NOW).take
+    v = g.admit("dog-1", "patrol", 500, STAMP, "a", NOW + 0.1)
+    assert not v.take and not v.refused
+    assert not g.admit("dog-1", "patrol", 499, STAMP, "a", NOW + 0.2).take
+    # the robot restarted: a new Zenoh session, headerIds from 1 again
+    assert g.admit("dog-1", "patrol", 1, STAMP, "b", NOW + 10).take
+    assert g.admit("dog-1", "patrol", 2, STAMP, "b", NOW + 10.1).take
+
+
+def test_two_robots_with_one_id_raise_one_alarm():
+    g = gate()
+    alarms = []
+    for k in range(10):  # two sessions, interleaved, both as dog-1
+        for conn in ("a", "b"):
+            v = g.admit("dog-1", "patrol", k + 1, STAMP, conn, NOW + k * 0.1)
+            alarms.append(v.alarm)
+    raised = [a for a in alarms if a]
+    assert len(raised) == 1 and "two robots report as dog-1" in raised[0]
+
+
+def test_a_restart_alone_is_no_twin():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 1, STAMP, "a", NOW).alarm == ""
+    assert g.admit("dog-1", "patrol", 1, STAMP, "b", NOW + 5).alarm == ""  # the old connection fell silent first
+    assert g.admit("dog-1", "patrol", 2, STAMP, "b", NOW + 5.1).alarm == ""
+
+
+def test_nodes_passed_during_an_outage_are_all_counted():
+    planned = (("A", 2), ("B", 4), ("C", 6), ("home", 8))
+    assert reached_nodes(planned, set(), "C", 6) == [("A", 2), ("B", 4), ("C", 6)]
+    assert reached_nodes(planned, {2}, "C", 6) == [("B", 4), ("C", 6)]
+    assert reached_nodes(planned, {2, 4, 6}, "C", 6) == []
+    # a last node that is not the plan's at that sequenceId (the robot on an order it refused to
+    # change) counts nothing
+    assert reached_nodes(planned, set(), "X", 6) == []
+    assert reached_nodes(planned, set(), "robot:start", 0) == []
+
+
+def test_the_gate_takes_real_time_stamps():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 1, timestamp(time.time()), "a", time.time()).take
