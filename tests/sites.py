@@ -1,21 +1,17 @@
-"""Small generated sites for tests (tools/gen_site.py), written into a temporary folder."""
+"""Small generated sites for tests (mission.sitegen), written into a temporary folder."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
-
-import gen_site  # noqa: E402
+from mission import sitegen
 
 
 def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, **overrides) -> Path:
     """A generated site; ``overrides`` replace top-level keys of the site YAML."""
-    gen_site.main([str(folder), "--width-m", str(width), "--height-m", str(height), "--points", str(points),
+    sitegen.main([str(folder), "--width-m", str(width), "--height-m", str(height), "--points", str(points),
                    "--robots", str(robots), "--name", "test-site"])
     path = folder / "site.yaml"
     if overrides:

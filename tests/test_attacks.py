@@ -14,17 +14,18 @@ from pathlib import Path
 import pytest
 
 from mission.audit import audit
-from mission.cli import main, request_mission
+from mission.cli import main
+from mission.client import request_mission
 from mission.config import load_site
-from mission.records import REFUSED_TOPIC
+from mission.mission_log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request
-from mission.state import open_state
+from mission.store import open_state
 from planner import ConfigError
 from transport.errors import TransportError
-from transport.messages import decode, decode_json, encode, timestamp, State
+from transport.messages import decode, decode_json, encode, State
 from transport.record import read
 from transport.zenoh import robot_key
-from tests.fleet import GRACE_S, Bus, serving, wait_for
+from tests.running import GRACE_S, Bus, serving, wait_for
 from tests.sites import make_site
 
 
@@ -80,7 +81,7 @@ def test_a_poison_state_a_forged_state_and_a_killed_robot_and_the_patrol_still_e
 
 
 def test_two_robots_started_with_one_id_raise_an_alarm(site_path, tmp_path):
-    from tests.fleet import start_robot
+    from tests.running import start_robot
 
     site = load_site(site_path)
     records = tmp_path / "missions"
@@ -241,7 +242,7 @@ def signed_record(site_path, tmp_path_factory):
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=folder / "missions", lost_grace_s=GRACE_S,
                              signing_key=load_pem_private_key(key_path.read_bytes(), password=None))
-    from tests.fleet import start_robot
+    from tests.running import start_robot
 
     robot = start_robot(bus, site, "dog-1")
     try:

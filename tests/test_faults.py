@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 
 from mission.audit import audit
-from mission.cli import request_mission
+from mission.client import request_mission
 from mission.config import load_site
 from mission.robot import RobotNode, RobotSim
-from mission.state import StateStore
+from mission.store import StateStore
 from transport.messages import encode
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
-from tests.fleet import free_endpoint, wait_for
+from tests.running import free_endpoint, wait_for
 from tests.sites import make_site
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def serve(site_path, records, endpoint, log_path):
     """``patrol serve`` as its own process, listening on ``endpoint``."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     log = open(log_path, "ab")
     return subprocess.Popen([sys.executable, "-m", "mission.cli", "serve", str(site_path), "--records", str(records), "--listen", endpoint],
                             stdout=log, stderr=log, env=env, cwd=ROOT)
@@ -156,7 +156,7 @@ def test_sigterm_closes_the_record_cleanly_and_patrol_missions_lists_it(site_pat
 
 
 def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(site_path):
-    from tests.fleet import mission
+    from tests.running import mission
     from transport.messages import Order, State, decode
     from transport.zenoh import robot_key
 
@@ -196,7 +196,7 @@ def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(sit
 
 
 def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_completes(site_path, tmp_path):
-    from tests.fleet import routed
+    from tests.running import routed
 
     site = load_site(site_path)
     records = tmp_path / "missions"
@@ -228,7 +228,7 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
 def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site_path):
     """Two route updates in quick succession: the second starts at the first one's next node
     while the robot still dwells at the first one's stitching node."""
-    from mission.orders import build_order
+    from mission.vda import build_order
     from mission.plan import Start, plan_site
 
     site = load_site(site_path)
@@ -270,7 +270,7 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
 
 
 def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_with_the_reason(site_path, tmp_path):
-    from tests.fleet import mission
+    from tests.running import mission
 
     site = load_site(site_path)
     with mission(site, {"robots": ["dog-1"]}, speed=5.0, records_dir=tmp_path / "missions") as (_bus, service, robots, reply, _):
@@ -284,8 +284,8 @@ def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_wit
 
 def test_a_service_started_without_resuming_closes_what_was_left_active(site_path, tmp_path):
     from mission.service import MissionService
-    from mission.state import RobotRow, open_state
-    from tests.fleet import Bus
+    from mission.store import RobotRow, open_state
+    from tests.running import Bus
 
     site = load_site(site_path)
     store = open_state(tmp_path / "missions")

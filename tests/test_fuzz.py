@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import random
-import sys
+
 from pathlib import Path
 
 import pytest
@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mission.config import load_site
-from mission.orders import build_order
+from mission.vda import build_order
 from mission.plan import plan_site
 from mission.robot import RobotSim
 from mission.service import parse_request
@@ -24,10 +24,9 @@ from planner import ConfigError
 from transport.errors import TransportError
 from transport.messages import Connection, Order, State, TrajectoryMessage, decode, encode, timestamp
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
+from mission import fuzzing as fuzz_link
 
-import fuzz_link  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=20),

@@ -6,15 +6,16 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
+
 
 import pytest
 
 from mission.audit import audit
-from mission.cli import build_parser, main, request_mission
+from mission.cli import build_parser, main
+from mission.client import request_mission
 from mission.config import load_site
 from mission.figures import _busy_spans
-from mission.orders import build_order
+from mission.vda import build_order
 from mission.plan import plan_site
 from planner import ConfigError, PlanningError
 from planner.timing import StopTime
@@ -22,7 +23,7 @@ from transport.errors import TransportError
 from transport.messages import timestamp
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
-from tests.fleet import Bus, free_endpoint, serving, start_robot, wait_for
+from tests.running import Bus, free_endpoint, serving, start_robot, wait_for
 from tests.sites import edit_site, fresh_copy, make_site
 
 

@@ -17,7 +17,7 @@ from mission.audit import audit
 from mission.cli import main
 from mission.config import load_site
 from tests.conftest import data_dir
-from tests.fleet import Bus, mission
+from tests.running import Bus, mission
 from tests.sites import make_site
 from transport.record import read, recover
 

@@ -14,7 +14,7 @@ from mission.cli import main
 from mission.config import load_site
 from mission.schedule import Scheduler, queued_starts, runs_on
 from planner import ConfigError
-from tests.fleet import serving
+from tests.running import serving
 from tests.sites import edit_site, make_site
 
 

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from mission.cli import main, request_mission
+from mission.cli import main
+from mission.client import request_mission
 from mission.config import load_site
-from mission.orders import build_order
+from mission.vda import build_order
 from mission.plan import plan_site
 from mission.robot import RobotNode, RobotSim
 from mission.service import MissionService
@@ -22,7 +23,7 @@ from transport.errors import TransportError
 from transport.messages import encode, timestamp
 from transport.secure import client_config, write_config
 from transport.zenoh import LinkOptions, open_session, robot_key
-from tests.fleet import free_endpoint
+from tests.running import free_endpoint
 from tests.sites import make_site
 
 ROOT = Path(__file__).resolve().parents[1]

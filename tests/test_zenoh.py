@@ -11,9 +11,9 @@ import time
 import jsonschema
 import pytest
 
-from mission.cli import request_mission
+from mission.client import request_mission
 from mission.config import load_site
-from mission.orders import build_order
+from mission.vda import build_order
 from mission.plan import plan_site
 from mission.service import MissionService
 from planner import PlanningError
@@ -21,7 +21,7 @@ from tests.conftest import data_dir
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import Order, State, TrajectoryMessage, decode, encode, timestamp
-from tests.fleet import GRACE_S, Bus, mission, routed, start_robot, wait_for
+from tests.running import GRACE_S, Bus, mission, routed, start_robot, wait_for
 from transport.zenoh import PREFIX, LinkOptions, session_config
 
 @pytest.fixture(scope="module")

@@ -4,18 +4,16 @@ caches warmed (so compile time is not counted)."""
 from __future__ import annotations
 
 import argparse
-import sys
+
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tools"))
 
-import gen_site  # noqa: E402
-from mission.config import load_site  # noqa: E402
-from mission.plan import plan_site  # noqa: E402
+from mission import sitegen as gen_site
+from mission.config import load_site
+from mission.plan import plan_site
 
 
 def site_parser(description: str, robots: int, long_runs: int) -> argparse.ArgumentParser:

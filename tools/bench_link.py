@@ -23,11 +23,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
-from mission.robot import RobotNode, RobotSim  # noqa: E402
-from transport.messages import Edge, Node, NodePosition, Order, decode, encode, timestamp  # noqa: E402
-from transport.zenoh import PREFIX, LinkOptions, cached_publisher, late_joiner_subscriber, open_session, robot_key  # noqa: E402
+from mission.robot import RobotNode, RobotSim
+from transport.messages import Edge, Node, NodePosition, Order, decode, encode, timestamp
+from transport.zenoh import PREFIX, LinkOptions, cached_publisher, late_joiner_subscriber, open_session, robot_key
 
 
 def free_endpoint() -> str:

@@ -20,15 +20,14 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
-from mission.audit import audit  # noqa: E402
-from mission.orders import build_order  # noqa: E402
-from mission.plan import plan_mission  # noqa: E402
-from mission.records import MissionLog  # noqa: E402
-from mission.robot import RobotSim  # noqa: E402
-from transport.messages import encode, timestamp  # noqa: E402
-from transport.zenoh import robot_key  # noqa: E402
+from mission.audit import audit
+from mission.vda import build_order
+from mission.plan import plan_mission
+from mission.mission_log import MissionLog
+from mission.robot import RobotSim
+from transport.messages import encode, timestamp
+from transport.zenoh import robot_key
 
 
 def main(argv=None) -> int:

@@ -22,13 +22,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tools"))
 
-from gen_site import substation  # noqa: E402
-from planner import Grid, plan_path  # noqa: E402
-from planner.smooth import planning_grid, smooth_path  # noqa: E402
-from planner.timing import MotionLimits, Stop, time_route  # noqa: E402
+from mission.sitegen import substation
+from planner import Grid, plan_path
+from planner.smooth import planning_grid, smooth_path
+from planner.timing import MotionLimits, Stop, time_route
 
 RES = 0.05
 RADIUS = 0.4

@@ -30,12 +30,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tools"))
 
-from planner import Grid, load_map, plan_path  # noqa: E402
-from planner.scenarios import load_scen  # noqa: E402
-from planner.search import path_cost  # noqa: E402
+from planner import Grid, load_map, plan_path
+from planner.scenarios import load_scen
+from planner.search import path_cost
 
 MAPS = {  # map file -> (scenario file, kind)
     "random512-10-0.map": ("random512-10-0.map.scen", "random"),
@@ -251,8 +249,8 @@ def bench_weights(map_name: str, n_problems: int) -> dict:
 
 BIG_CHILD = r"""
 import json, resource, sys, time
-sys.path.insert(0, sys.argv[1] + "/src"); sys.path.insert(0, sys.argv[1] + "/tools")
-from gen_site import substation
+
+from mission.sitegen import substation
 from planner import plan_path
 grid = substation(300.0, 200.0, 0.05)
 inflated = grid.inflate(0.4)

@@ -1,13 +1,8 @@
 #!/usr/bin/env python3
-"""Fuzz the fleet link's message entry points over real Zenoh on loopback, and count.
-
-The mission service (its queryable for mission requests, its state subscriptions) and a
-simulated robot (its order and trajectory subscriptions) run on a loopback bus; a fuzzing
-session sends each entry point malformed payloads of every kind: random bytes, invalid UTF-8,
-not JSON, JSON of the wrong type, valid messages with a field of the wrong type, missing
-fields, NaN and infinities, huge arrays, deep nesting, oversized payloads. Afterwards a valid
-mission must still run to its end. Prints, per entry point and kind, what was tried and what
-happened (refused with an error, accepted as valid, handler failures, requests unanswered).
+"""Fuzz the fleet link's message entry points over real Zenoh on loopback, and count
+(``mission.fuzzing``): every kind of malformed payload to the service's mission queryable and
+state subscriptions and to a robot's order and trajectory subscriptions, then a valid mission.
+Prints, per entry point and kind, what was tried and what happened.
 
     python tools/fuzz_link.py [--per-kind 50] [--seed 1] [--site configs/sites/demo/site.yaml]
 """
@@ -15,193 +10,14 @@ happened (refused with an error, accepted as valid, handler failures, requests u
 from __future__ import annotations
 
 import argparse
-import json
-import random
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 
+from mission.config import load_site
+from mission.fuzzing import fuzz
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT))
-
-from mission.config import load_site  # noqa: E402
-from mission.orders import build_order  # noqa: E402
-from mission.plan import plan_site  # noqa: E402
-from transport.messages import MAX_DEPTH, MAX_PAYLOAD, encode, timestamp  # noqa: E402
-from transport.zenoh import missions_key, reliable_publisher, robot_key  # noqa: E402
-
-KINDS = ("random bytes", "invalid UTF-8", "not JSON", "wrong JSON type", "wrong field type", "missing field", "NaN / Infinity",
-         "huge array", "deep nesting", "oversized")
-
-
-def _paths(doc, prefix=()):
-    """Every (path) to a value inside a JSON document."""
-    out = []
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            out.append(prefix + (k,))
-            out += _paths(v, prefix + (k,))
-    elif isinstance(doc, list):
-        for i, v in enumerate(doc[:3]):
-            out.append(prefix + (i,))
-            out += _paths(v, prefix + (i,))
-    return out
-
-
-def _set(doc, path, value):
-    node = doc
-    for p in path[:-1]:
-        node = node[p]
-    node[path[-1]] = value
-
-
-def _delete(doc, path):
-    node = doc
-    for p in path[:-1]:
-        node = node[p]
-    if isinstance(node, dict):
-        node.pop(path[-1], None)
-    else:
-        node.pop(path[-1])
-
-
-def malformed(kind: str, valid: dict, rng: random.Random) -> bytes:
-    """One payload of ``kind``, derived from the ``valid`` document where it makes sense."""
-    if kind == "random bytes":
-        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 2048)))
-    if kind == "invalid UTF-8":
-        text = json.dumps(valid).encode()
-        cut = rng.randint(0, len(text))
-        return text[:cut] + rng.choice([b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\xf8\x88\x80\x80\x80"]) + text[cut:]
-    if kind == "not JSON":
-        text = json.dumps(valid)
-        # (no empty or blank payload: to the service that is the valid request "everything")
-        return rng.choice([text[: rng.randint(1, len(text) - 1)], text.replace('"', "'"), "{" + text, "undefined", "[{]"]).encode()
-    if kind == "wrong JSON type":
-        return json.dumps(rng.choice([[], [valid], 42, -1.5, "order", None, True, {"": {}}])).encode()
-    doc = json.loads(json.dumps(valid))
-    paths = _paths(doc)
-    if kind == "wrong field type":
-        for _ in range(rng.randint(1, 3)):
-            _set(doc, rng.choice(_paths(doc) or [("x",)]), rng.choice([None, "", "x" * 1000, -1, 2**63, 1e308, [], {}, [1, "a"], {"a": None}, True]))
-        return json.dumps(doc).encode()
-    if kind == "missing field":
-        _delete(doc, rng.choice([p for p in paths if len(p) <= 2]))
-        return json.dumps(doc).encode()
-    if kind == "NaN / Infinity":
-        _set(doc, rng.choice(paths), float(rng.choice(["nan", "inf", "-inf"])))
-        return json.dumps(doc).encode()  # (json.dumps writes NaN / Infinity, which JSON does not allow)
-    if kind == "huge array":
-        lists = [p for p in paths if isinstance(_get(doc, p), list)] or [rng.choice(paths)]
-        target = rng.choice(lists)
-        here = _get(doc, target)
-        item = json.dumps(here[0]) if isinstance(here, list) and here else "0"
-        _set(doc, target, "@@HUGE@@")
-        base = json.dumps(doc)
-        n = min(rng.choice([10_000, 100_000, 1_000_000]), (MAX_PAYLOAD - len(base)) // (len(item) + 1))
-        return base.replace('"@@HUGE@@"', "[" + ",".join([item] * max(n, 1)) + "]").encode()  # (built as text: cheap)
-    if kind == "deep nesting":
-        depth = rng.choice([MAX_DEPTH + 1, 1000, 100_000])
-        _set(doc, rng.choice(paths), "@")
-        return json.dumps(doc).replace('"@"', "[" * depth + "]" * depth).encode()
-    if kind == "oversized":
-        return b'{"pad": "' + b"x" * (MAX_PAYLOAD + rng.randint(1, 1000)) + b'"}'
-    raise ValueError(kind)
-
-
-def _get(doc, path):
-    for p in path:
-        doc = doc[p]
-    return doc
-
-
-def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=print) -> dict:
-    """Run the fuzzing on a fresh loopback bus; returns the counts (see the module docstring)."""
-    from mission.cli import request_mission
-    from mission.robot import RobotNode, RobotSim
-    from mission.service import MissionService
-    from tests.fleet import Bus
-
-    import resource
-
-    rng = random.Random(seed)
-    if len(site.config.robots) < 2:
-        raise SystemExit("fuzz_link needs a site with two robots (one runs, the other's state key is fuzzed)")
-    robot, silent = site.config.robots[0], site.config.robots[1]
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    plan = plan_site(site, robots=[robot.id], points=[site.config.inspection[0].id], label="fuzz template")
-    order, traj = build_order(plan.robots[0], "fuzz-template", 0, 1, timestamp(time.time()), site.config.site)
-    sim_state = RobotSim(silent.id, silent.manufacturer, silent.start, site.config.site).state(0.0, timestamp(time.time()))
-    templates = {
-        "request": {"points": [p.id for p in site.config.inspection[:2]], "robots": [robot.id, "NOPE-robot"]},
-        "state": json.loads(encode(sim_state)),
-        "order": json.loads(encode(order)),
-        "trajectory": json.loads(encode(traj)),
-    }
-    bus = Bus()
-    service = MissionService(site, bus.service_session)
-    node = RobotNode(bus.open(), RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=speed), rate_hz=20)
-    fuzzer = bus.open()
-    report: dict = {}
-    try:
-        time.sleep(0.5)
-        # mission requests: every reply must be an error (each payload names an unknown point or is malformed)
-        tried, outcome = Counter(), Counter()
-        for kind in KINDS:
-            for _ in range(per_kind):
-                valid = dict(templates["request"], points=templates["request"]["points"] + [f"NOPE-{rng.randint(0, 10**6)}"])
-                payload = malformed(kind, valid, rng)
-                tried[kind] += 1
-                replies = list(fuzzer.get(missions_key(site.config.site), payload=payload, timeout=10.0))
-                verdict = "error reply" if replies and replies[0].err is not None else "accepted" if replies else "no reply"
-                outcome[verdict] += 1
-                if verdict != "error reply":
-                    log(f"mission request {verdict}: {payload[:200]!r}")
-        report["mission requests (service queryable)"] = (tried, outcome)
-        # states on the robot's key, and orders and trajectories at the robot
-        for entry, topic, before in (
-            ("states (service)", "state", lambda: (service.received[robot_key(silent.manufacturer, silent.id, "state")], service.counts["bad_states"])),
-            ("orders (robot)", "order", lambda: (node.received["order"], node.bad_messages)),
-            ("trajectories (robot)", "trajectory", lambda: (node.received["trajectory"], node.bad_messages)),
-        ):
-            target = silent if topic == "state" else robot  # states as a robot of the site that is not running: only fuzz on that key
-            template, key = templates[topic], robot_key(target.manufacturer, target.id, topic)
-            tried, outcome = Counter(), Counter()
-            pub = reliable_publisher(fuzzer, key)  # nothing dropped on the way: every payload reaches its handler
-            start_total, start_bad = before()
-            for kind in KINDS:
-                for _ in range(per_kind):
-                    pub.put(malformed(kind, template, rng))
-                    tried[kind] += 1
-            n = sum(tried.values())
-            deadline = time.monotonic() + max(60.0, 0.1 * n)  # 250 oversized trajectories are 2 GB to move
-            # "not received": not handled before the deadline
-            while time.monotonic() < deadline and before()[0] - start_total < n:
-                time.sleep(0.1)
-            time.sleep(0.3)  # the last one handled
-            total, bad = before()
-            outcome["refused as malformed"] = bad - start_bad
-            outcome["decoded (then checked)"] = (total - start_total) - (bad - start_bad)
-            outcome["not received"] = n - (total - start_total)
-            pub.undeclare()
-            report[entry] = (tried, outcome)
-        report["handler failures"] = (Counter(), Counter({"service": service.counts["failures"], "robot": node.failures}))
-        grown = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
-        report["peak memory growth"] = (Counter(), Counter({f"{grown:.0f} MB": 1}))
-        # valid traffic still flows: a whole mission
-        reply = request_mission(fuzzer, site.config.site, {"robots": [robot.id]})
-        ok = service.wait_finished(reply["mission_id"], 120.0)
-        report["valid mission afterwards"] = (Counter(), Counter({"completed" if ok else "NOT completed": 1}))
-    finally:
-        node.close()
-        service.close()
-        bus.close()
-    for entry, (tried, outcome) in report.items():
-        log(f"{entry}: tried {sum(tried.values())} ({', '.join(f'{k} {v}' for k, v in tried.items())}); "
-            + ", ".join(f"{k} {v}" for k, v in outcome.items()))
-    return report
 
 
 def main(argv=None) -> int:

@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 
-from planner import Grid, plan_path  # noqa: E402
-from planner.search import count_turns, path_cost  # noqa: E402
+from planner import Grid, plan_path
+from planner.search import count_turns, path_cost
 
 # 30 x 30 yard, row 0 at the top: '#' equipment / walls, '.' free.
 YARD = """

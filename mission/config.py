@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from scipy import ndimage
 
 from planner import ConfigError, Grid, load_map
-from planner.search import WEIGHT_MAX_LIMIT
+from planner.presets import WEIGHT_MAX_LIMIT
 from planner.smooth import planning_grid, safety_margin_m
 from planner.timing import MotionLimits
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from mission.config import RobotConfig, Site, load_site
 from mission.fleet import resolve
-from mission.ordering import EXACT_MAX, Order, Routing, order_points, ortools_routes, refine, time_matrix
+from mission.ordering import EXACT_MAX, Tour, Routing, order_points, ortools_routes, refine, time_matrix
 from planner import ConfigError, PlanningError, plan_path
 from planner.search import PathResult, distance_matrix
 from planner.smooth import SmoothRoute, smooth_path
@@ -65,7 +65,7 @@ class RobotPlan:
 
     robot: RobotConfig
     start: Start
-    order: Order
+    order: Tour
     stop_ids: tuple[str, ...]
     segments: tuple[Segment, ...]
     timed: TimedRoute
@@ -220,7 +220,7 @@ def _battery(robot_cfgs, elapsed_s: float) -> list:
 
 
 def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float = 0.0) -> Routing:
-    """One Order per robot over the selected points, and the points none can serve within the
+    """One Tour per robot over the selected points, and the points none can serve within the
     time windows and mission limits."""
     pc = site.config.planner
     windows, battery = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
@@ -297,7 +297,7 @@ def check_limits(plans: Sequence, windows: dict, battery: dict) -> dict:
     return {"late": late, "over_max_mission": long_}
 
 
-def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Order, start: Start | None = None) -> RobotPlan:
+def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None) -> RobotPlan:
     """Chain improved-A* segments from ``start`` (default: the robot's home) through the ordered
     points (and back home if it returns to start), smooth and time them."""
     pc = site.config.planner

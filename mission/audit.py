@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from mission.config import load_site
 from mission.plan import plan_site, software_version
-from mission.records import PLAN_TOPIC
+from mission.mission_log import PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.messages import TIME_FACTOR_INFO

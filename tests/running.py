@@ -1,15 +1,15 @@
-"""Running missions in tests: a loopback bus of real Zenoh sessions, robots on it, and a whole
-mission from request to end."""
+"""Running missions in tests: the service and robots on a loopback bus of real Zenoh sessions,
+through a router, and a whole mission from request to end."""
 
 from __future__ import annotations
 
-import socket
 import time
 from contextlib import contextmanager
 
-from mission.cli import request_mission
+from mission.client import request_mission
 from mission.robot import RobotNode, RobotSim
 from mission.service import MissionService
+from transport.loopback import Bus, free_endpoint
 from transport.zenoh import LinkOptions, open_session
 
 SPEED = 150.0
@@ -27,30 +27,6 @@ def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
         time.sleep(0.05)
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-class Bus:
-    """A service session listening on a free port, and sessions connecting to it."""
-
-    def __init__(self):
-        self.endpoint = free_endpoint()
-        self.sessions = []
-        self.service_session = self.open(listen=True)
-
-    def open(self, listen: bool = False):
-        s = open_session(LinkOptions(listen=(self.endpoint,)) if listen else LinkOptions(connect=(self.endpoint,)))
-        self.sessions.append(s)
-        return s
-
-    def close(self):
-        for s in reversed(self.sessions):
-            s.close()
 
 
 def start_robot(bus, site, robot_id, speed=SPEED):

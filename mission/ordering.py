@@ -47,7 +47,7 @@ def time_matrix(dist_m: np.ndarray, dwell_s: np.ndarray, vmax: float, amax: floa
 
 
 @dataclass(frozen=True)
-class Order:
+class Tour:
     """Visiting order of one robot: indices into its points, the cost in seconds (travel and
     dwell; the return leg included when closed), and how it was found."""
 
@@ -105,20 +105,20 @@ def _held_karp(T, closed):
     return seq, best
 
 
-def exact_order(T: np.ndarray, closed: bool) -> Order:
+def exact_order(T: np.ndarray, closed: bool) -> Tour:
     """Held-Karp over T (node 0 = start). Raises PlanningError above EXACT_MAX points."""
     n = T.shape[0] - 1
     if n == 0:
-        return Order((), 0.0, "trivial")
+        return Tour((), 0.0, "trivial")
     if n > EXACT_MAX:
         raise PlanningError(f"exact ordering is for at most {EXACT_MAX} points, got {n}")
     if not np.all(np.isfinite(T)):
         raise PlanningError("exact ordering: some points cannot be reached from each other")
     seq, cost = _held_karp(np.ascontiguousarray(T, dtype=np.float64), closed)
-    return Order(tuple(int(i) for i in seq), float(cost), "exact")
+    return Tour(tuple(int(i) for i in seq), float(cost), "exact")
 
 
-def brute_force_order(T: np.ndarray, closed: bool) -> Order:
+def brute_force_order(T: np.ndarray, closed: bool) -> Tour:
     """Every permutation (for tests and small checks only)."""
     n = T.shape[0] - 1
     best, best_seq = math.inf, ()
@@ -126,15 +126,15 @@ def brute_force_order(T: np.ndarray, closed: bool) -> Order:
         c = tour_cost(T, perm, closed)
         if c < best - 1e-12:
             best, best_seq = c, perm
-    return Order(tuple(best_seq), best, "brute force")
+    return Tour(tuple(best_seq), best, "brute force")
 
 
 @dataclass(frozen=True)
 class Routing:
-    """What OR-Tools decided: one Order per robot, and the points (indices) no robot can serve
+    """What OR-Tools decided: one Tour per robot, and the points (indices) no robot can serve
     within the time windows and mission limits."""
 
-    orders: tuple[Order, ...]
+    orders: tuple[Tour, ...]
     unserved: tuple[int, ...] = ()
 
 
@@ -244,7 +244,7 @@ def ortools_routes(
             i = solution.Value(routing.NextVar(i))
         served |= set(seq)
         seq = tuple(seq)
-        orders.append(Order(seq, tour_cost(_sub(matrices[v], seq), range(len(seq)), closed[v]), method))
+        orders.append(Tour(seq, tour_cost(_sub(matrices[v], seq), range(len(seq)), closed[v]), method))
     return Routing(tuple(orders), tuple(p for p in range(n) if p not in served))
 
 
@@ -254,7 +254,7 @@ def _sub(T: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
     return T[np.ix_(keep, keep)]
 
 
-def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Order:
+def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Tour:
     """One robot: exact up to EXACT_MAX points, OR-Tools above."""
     n = T.shape[0] - 1
     if n <= EXACT_MAX:
@@ -262,12 +262,12 @@ def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limi
     return ortools_routes([T], [closed], search=search, time_limit_s=time_limit_s).orders[0]
 
 
-def refine(T: np.ndarray, order: Order, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Order:
+def refine(T: np.ndarray, order: Tour, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Tour:
     """Re-order one robot's share on its own (exact up to EXACT_MAX points, a one-robot OR-Tools
     search above, which needs no makespan dimension and so runs fast); keep the better order."""
     if len(order.sequence) < 2:
         return order
     alone = order_points(_sub(T, order.sequence), closed, search=search, time_limit_s=time_limit_s)
     if alone.cost_s < order.cost_s - 1e-9:
-        return Order(tuple(order.sequence[i] for i in alone.sequence), alone.cost_s, f"{order.method}+{alone.method.removeprefix('ortools-')}")
+        return Tour(tuple(order.sequence[i] for i in alone.sequence), alone.cost_s, f"{order.method}+{alone.method.removeprefix('ortools-')}")
     return order

@@ -13,8 +13,8 @@ queued until it is back. It subscribes to each robot's state (VDA 5050, validate
 the robots' liveliness, logging progress, robots coming and going, and each robot's end.
 Queries are served one at a time by a worker thread, so planning never blocks Zenoh's threads.
 
-With a records folder, every mission is recorded (``mission.records``) and the operational
-state kept in ``mission.state`` (SQLite); a service started on a state file with active
+With a records folder, every mission is recorded (``mission.mission_log``) and the operational
+state kept in ``mission.store`` (SQLite); a service started on a state file with active
 missions resumes them (``resume=True``): plans rebuilt from the stored requests, progress
 restored, the cut-short record recovered and continued in a new part, orders resent.
 """
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from mission.config import Site
-from mission.orders import build_order
+from mission.vda import build_order
 from mission.plan import Plan, Start, plan_site
-from mission.records import MissionLog, record_path
-from mission.state import ACTIVE, FINISHED, INCOMPLETE, RobotRow, StateStore, open_state
+from mission.mission_log import MissionLog, record_path
+from mission.store import ACTIVE, FINISHED, INCOMPLETE, RobotRow, StateStore, open_state
 from mission.tracking import StateGate, reached_nodes
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError

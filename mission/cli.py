@@ -13,16 +13,11 @@ import statistics
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
-import numpy as np
-
-from planner import PRESETS, ConfigError, PlanningError, load_map, plan_path
-from planner.smooth import planning_grid, smooth_path
-from planner.timing import MotionLimits, Stop, time_route
+from mission.text import clock as _clock
+from mission.text import counted as _n
+from planner.errors import ConfigError, PlanningError
+from planner.presets import PRESETS
 from transport.errors import TransportError
-from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
-from mission.figures import draw_day, draw_plan, draw_route, draw_smooth_route, draw_speed_profile, draw_timeline
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
@@ -39,11 +34,6 @@ def _point(text: str) -> tuple[float, float]:
 
 def _say(*parts) -> None:
     print(*parts, file=sys.stderr)
-
-
-def _n(count: int, noun: str, plural: str | None = None) -> str:
-    """'1 stop', '3 stops'."""
-    return f"{count} {noun if count == 1 else (plural or noun + 's')}"
 
 
 def _load_site(args):
@@ -72,6 +62,13 @@ def _site_path(args) -> str:
 
 # --- patrol route --------------------------------------------------------------------------------
 def _cmd_route(args) -> int:
+    import numpy as np
+
+    from mission.figures import draw_route, draw_smooth_route, draw_speed_profile
+    from planner import load_map, plan_path
+    from planner.smooth import planning_grid, smooth_path
+    from planner.timing import MotionLimits, Stop, time_route
+
     if args.speed_png and not args.smooth:
         raise ConfigError("--speed-png needs --smooth (the speed profile comes from the timed, smoothed route)")
     grid = load_map(args.map)
@@ -143,6 +140,11 @@ def _cmd_route(args) -> int:
 
 # --- patrol scen ---------------------------------------------------------------------------------
 def _cmd_scen(args) -> int:
+    from tqdm import tqdm
+
+    from planner import load_map
+    from planner.scenarios import check_fits, default_map_for, load_scen, run_problems
+
     problems = load_scen(args.scen)
     map_path = Path(args.map) if args.map else default_map_for(args.scen, problems)
     grid = load_map(map_path)
@@ -209,46 +211,6 @@ def _point_ids(site, text: str | None):
     return site.point_ids(_ids(text), "--points")
 
 
-def _clock(seconds: float) -> str:
-    m, s = divmod(int(round(seconds)), 60)
-    h, m = divmod(m, 60)
-    return f"{h:d}:{m:02d}:{s:02d}"
-
-
-def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
-    """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
-    written to a temporary folder first and moved in at the end: a failure leaves nothing half
-    written. ``start`` (a datetime): the timeline shows clock times from it."""
-    import shutil
-    import tempfile
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=out_dir))
-    try:
-        (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
-        grid = plan.site.grid
-        robots = []
-        for rp in plan.robots:
-            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if not st.id.endswith(":start")]
-            robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
-        unserved = [(u["id"], *plan.site.point(u["id"]).pose[:2]) for u in plan.limits.get("unserved", [])]
-        served = sum(len(r[2]) for r in robots)
-        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
-                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved)
-        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline",
-                      start=start)
-        for rp in plan.robots:
-            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, rp.robot.limits(), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
-        written = []
-        for f in sorted(tmp.iterdir()):
-            target = out_dir / f.name
-            f.replace(target)
-            written.append(target)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def _report_limits(plan) -> int:
     """Say what the plan could not do: points left out, windows missed, missions too long.
     Returns how many such things there are."""
@@ -266,6 +228,9 @@ def _report_limits(plan) -> int:
 
 
 def _cmd_plan(args) -> int:
+    from tqdm import tqdm
+
+    from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
 
     site = _load_site(args)
@@ -385,7 +350,7 @@ def _public_key(path) -> bytes | None:
 def _cmd_missions(args) -> int:
     from datetime import datetime, timezone
 
-    from mission.state import STATE_FILE, StateStore
+    from mission.store import STATE_FILE, StateStore
 
     path = Path(args.records) / STATE_FILE
     if not path.is_file():
@@ -481,26 +446,8 @@ def _cmd_router(args) -> int:
     return 0
 
 
-def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
-    """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
-    import time
-
-    from transport.zenoh import missions_key
-
-    key = missions_key(site_name)
-    t0 = time.monotonic()
-    for reply in session.get(key, payload=json.dumps({**request, "timeout_s": timeout}), timeout=timeout):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-        raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
-    waited = time.monotonic() - t0
-    if waited < 0.9 * timeout:  # the query ended early: no queryable matched it
-        raise PlanningError(f"no mission service is reachable on {key}: nothing answers that key on this link (is patrol serve "
-                            f"running for site {site_name!r}, and are --connect / --zenoh-config right?); the query ended after {waited:.1f} s")
-    raise PlanningError(f"no mission service answered on {key} within {waited:.0f} s (--timeout {timeout:g}): it may be busy planning")
-
-
 def _cmd_request(args) -> int:
+    from mission.client import request_mission
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = _load_site(args)
@@ -523,37 +470,28 @@ def _cmd_request(args) -> int:
 
 def _cmd_demo(args) -> int:
     """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
-    import socket
     import time
+    from datetime import datetime
 
+    from tqdm import tqdm
+
+    from mission.client import request_mission
+    from mission.outputs import write_plan_outputs
     from mission.robot import RobotNode, RobotSim
     from mission.service import MissionService
-    from transport.zenoh import LinkOptions, open_session
+    from transport.loopback import Bus
 
     _logging(verbose=False)
     site = _load_site(args)
-    if args.listen:
-        endpoint = args.listen
-    else:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    service_session = open_session(LinkOptions(listen=(endpoint,)))
-    service = MissionService(site, service_session, records_dir=args.records, resume=False)  # a demo starts afresh
+    bus = Bus(args.listen)
+    service = MissionService(site, bus.service_session, records_dir=args.records, resume=False)  # a demo starts afresh
     robots = []
     try:
         for r in site.config.robots:
-            rs = open_session(LinkOptions(connect=(endpoint,)))
-            robots.append((rs, RobotNode(rs, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10)))
-        client = open_session(LinkOptions(connect=(endpoint,)))
-        try:
-            time.sleep(0.5)  # let the sessions meet
-            _say(f"demo: service on {endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
-            reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
-        finally:
-            client.close()
-        from datetime import datetime
-
+            robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10))
+        time.sleep(0.5)  # let the sessions meet
+        _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
+        reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"})
         plan = service.plans[reply["mission_id"]]
         write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.started[plan.mission_id]))
         longest = max(r["duration_s"] for r in reply["robots"])
@@ -571,15 +509,15 @@ def _cmd_demo(args) -> int:
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         return 0 if ok else EXIT_PLANNING
     finally:
-        for rs, node in robots:
+        for node in robots:
             node.close()
-            rs.close()
         service.close()
-        service_session.close()
+        bus.close()
 
 
 # --- patrol schedule ------------------------------------------------------------------------------
 def _cmd_schedule(args) -> int:
+    from mission.figures import draw_day
     from dataclasses import replace
     from datetime import date as date_cls
     from datetime import datetime
@@ -652,6 +590,7 @@ def _cmd_audit(args) -> int:
 
 
 def _cmd_replay(args) -> int:
+    from tqdm import tqdm
     import fnmatch
     import time
 

@@ -1,0 +1,24 @@
+"""A client of the mission service: ask it for a mission (or a route update) over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from planner.errors import PlanningError
+from transport.zenoh import missions_key
+
+
+def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
+    """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
+    key = missions_key(site_name)
+    t0 = time.monotonic()
+    for reply in session.get(key, payload=json.dumps({**request, "timeout_s": timeout}), timeout=timeout):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+        raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
+    waited = time.monotonic() - t0
+    if waited < 0.9 * timeout:  # the query ended early: no queryable matched it
+        raise PlanningError(f"no mission service is reachable on {key}: nothing answers that key on this link (is patrol serve "
+                            f"running for site {site_name!r}, and are --connect / --zenoh-config right?); the query ended after {waited:.1f} s")
+    raise PlanningError(f"no mission service answered on {key} within {waited:.0f} s (--timeout {timeout:g}): it may be busy planning")

@@ -1,0 +1,42 @@
+"""What ``patrol plan`` and ``patrol demo`` leave in their output folder: the plan JSON and its
+pictures, written whole or not at all."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+from mission.figures import draw_plan, draw_speed_profile, draw_timeline
+from mission.text import counted as _n
+
+
+def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
+    """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
+    written to a temporary folder first and moved in at the end: a failure leaves nothing half
+    written. ``start`` (a datetime): the timeline shows clock times from it."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=out_dir))
+    try:
+        (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
+        grid = plan.site.grid
+        robots = []
+        for rp in plan.robots:
+            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if not st.id.endswith(":start")]
+            robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
+        unserved = [(u["id"], *plan.site.point(u["id"]).pose[:2]) for u in plan.limits.get("unserved", [])]
+        served = sum(len(r[2]) for r in robots)
+        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
+                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved)
+        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline",
+                      start=start)
+        for rp in plan.robots:
+            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, rp.robot.limits(), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
+        written = []
+        for f in sorted(tmp.iterdir()):
+            target = out_dir / f.name
+            f.replace(target)
+            written.append(target)
+        return written
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,1 +1,0 @@
-"""The mission domain and the composition root (config, ordering, plan, service, CLI)."""
