@@ -86,3 +86,76 @@ def reached_nodes(planned: tuple[tuple[str, int], ...], already: set[int], last_
     if (last_node, last_seq) not in planned:
         return []
     return [(n, q) for n, q in planned if q <= last_seq and q not in already]
+
+
+REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")  # VDA 5050 errors that refuse an order
+
+
+@dataclass
+class RobotProgress:
+    """What the service knows of one robot in its current mission."""
+
+    order_id: str = ""
+    stops: tuple[tuple[str, int], ...] = ()  # planned nodes (id, sequenceId) after the order's first
+    reached: list[str] = field(default_factory=list)  # "id#sequenceId" of the nodes passed
+    finished: bool = False
+    last_state: object = None  # the last VDA 5050 State taken
+    alive: bool = False
+    update_id: int = 0
+    lost: bool = False
+    dropped: str = ""  # why the robot left the mission before its end (liveliness lost, refused its order)
+    refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
+
+
+def parse_node(text: str) -> tuple[str, int]:
+    """'id#sequenceId' as (id, sequenceId)."""
+    node, _, seq = text.rpartition("#")
+    return node, int(seq)
+
+
+def passed(prog: RobotProgress) -> list[tuple[str, int]]:
+    """The nodes a robot has passed, (id, sequenceId) in order."""
+    return sorted((parse_node(r) for r in prog.reached), key=lambda n: n[1])
+
+
+def planned_nodes(rp) -> tuple[tuple[str, int], ...]:
+    """A robot plan's nodes after its first, with the sequenceIds its order gives them."""
+    return tuple((sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
+
+
+def outstanding(progs) -> list[str]:
+    """The inspection points planned for these robots and not yet passed, in plan order."""
+    out: list[str] = []
+    for prog in progs:
+        done = {n for n, _q in passed(prog)}
+        out += [n for n, _q in prog.stops if not n.endswith(":start") and n not in done and n not in out]
+    return out
+
+
+def points_left(prog: RobotProgress) -> bool:
+    """Has the robot an inspection point still to pass?"""
+    done = {q for _n, q in passed(prog)}
+    return any(not n.endswith(":start") and q not in done for n, q in prog.stops)
+
+
+def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
+    """(orderUpdateId, errorType, description) of a refusal, among a state's ``errors``, of the
+    robot's current order update that was not handled yet (it is marked handled), or None."""
+    if not prog.order_id or prog.finished or prog.lost:
+        return None
+    for e in errors:
+        refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
+        if e.errorType in REFUSALS and refs.get("orderId") == prog.order_id and refs.get("orderUpdateId") == str(prog.update_id):
+            key = (prog.update_id, e.errorType)
+            if key not in prog.refusals:
+                prog.refusals.add(key)
+                return prog.update_id, e.errorType, e.errorDescription or ""
+    return None
+
+
+def has_finished(prog: RobotProgress, st) -> bool:
+    """A robot has finished its part when its state shows the order done (no nodes or edges
+    left, not driving, every action finished), echoes the latest update, and every planned
+    node was passed."""
+    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
+    return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(passed(prog)) >= len(prog.stops)

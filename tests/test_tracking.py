@@ -85,3 +85,55 @@ def test_nodes_passed_during_an_outage_are_all_counted():
 def test_the_gate_takes_real_time_stamps():
     g = gate()
     assert g.admit("dog-1", "patrol", 1, timestamp(time.time()), "a", time.time()).take
+
+
+# --- a robot's progress -------------------------------------------------------------------------------
+from mission.tracking import RobotProgress, has_finished, outstanding, points_left, take_refusal  # noqa: E402
+from transport.messages import (ActionState, BatteryState, Error, ErrorReference, NodeState,  # noqa: E402
+                                State)
+
+
+def state(update_id=1, nodes=(), errors=(), driving=False, actions=()):
+    return State(headerId=1, timestamp=STAMP, manufacturer="patrol", serialNumber="dog-1", orderId="m-1", orderUpdateId=update_id,
+                 lastNodeId="home", lastNodeSequenceId=8, nodeStates=tuple(NodeState(nodeId=n, sequenceId=q, released=True) for n, q in nodes),
+                 edgeStates=(), driving=driving, actionStates=actions, batteryState=BatteryState(batteryCharge=90.0, charging=False),
+                 errors=errors)
+
+
+def refusal(kind, order_id, update_id, why="no"):
+    return Error(errorType=kind, errorLevel="WARNING", errorDescription=why,
+                 errorReferences=(ErrorReference(referenceKey="orderId", referenceValue=order_id),
+                                  ErrorReference(referenceKey="orderUpdateId", referenceValue=str(update_id))))
+
+
+def progress(reached=("A#2",)):
+    return RobotProgress(order_id="m-1", stops=(("A", 2), ("B", 4), ("dog-1:start", 6)), reached=list(reached), update_id=1)
+
+
+def test_outstanding_points_and_points_left():
+    a, b = progress(), progress(("A#2", "B#4"))
+    b.stops = (("A", 2), ("B", 4), ("C", 6), ("dog-1:start", 8))
+    assert outstanding([a, b]) == ["B", "C"]  # B: a's, not yet passed (b's B was); starts are no points
+    assert points_left(a) and points_left(b)
+    assert not points_left(progress(("A#2", "B#4")))
+
+
+def test_a_refusal_of_the_current_update_is_taken_once_and_others_are_not():
+    prog = progress()
+    errs = (refusal("orderUpdateError", "m-1", 0), refusal("orderError", "other", 1), refusal("someWarning", "m-1", 1))
+    assert take_refusal(prog, errs) is None  # an older update, another order, not a refusal
+    errs += (refusal("orderUpdateError", "m-1", 1, "must start at the next node"),)
+    assert take_refusal(prog, errs) == (1, "orderUpdateError", "must start at the next node")
+    assert take_refusal(prog, errs) is None  # the robot repeats its errors in every state: handled once
+    prog.lost = True
+    prog.refusals.clear()
+    assert take_refusal(prog, errs) is None
+
+
+def test_finished_needs_the_order_done_the_update_echoed_and_every_node_passed():
+    prog = progress(("A#2", "B#4", "dog-1:start#6"))
+    assert has_finished(prog, state())
+    assert not has_finished(prog, state(update_id=0))  # the last update not acknowledged yet
+    assert not has_finished(prog, state(driving=True))
+    assert not has_finished(prog, state(actions=(ActionState(actionId="x", actionStatus="RUNNING"),)))
+    assert not has_finished(progress(("A#2", "dog-1:start#6")), state())  # B never passed

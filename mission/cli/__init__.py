@@ -1,0 +1,49 @@
+"""The ``patrol`` command: the edge where files, terminals and exit codes live.
+
+Subcommand names are **fixed** (DESIGN.md §5). ``--json`` prints one JSON document on stdout;
+human summaries and progress go to stderr. Bad input exits 2, an unanswerable request or a
+link that cannot be made exits 1, each with a message naming the file, key or id. One module
+per group of commands (``search``, ``planning``, ``fleet``, ``records``), each command's parser
+beside its handler; every handler parses, calls library functions and prints. Imports are
+deferred per command, so ``patrol --help`` loads no planner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mission.cli import fleet, planning, records, search
+from mission.cli.common import EXIT_CONFIG, EXIT_PLANNING, _say, _version
+from planner.errors import ConfigError, PlanningError
+from transport.errors import TransportError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
+    parser.add_argument("--version", action="version", version=f"patrol {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for group in (search, planning, fleet, records):
+        group.add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_CONFIG
+    except PlanningError as exc:
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_PLANNING
+    except TransportError as exc:  # a link that cannot be made, a message that is not what it must be
+        _say(f"patrol {args.command}: error: {exc}")
+        return EXIT_PLANNING
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

@@ -1,0 +1,265 @@
+"""The commands on the link: ``serve``, ``robot``, ``router``, ``request``, ``demo``, ``missions``, ``secure-config``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from mission.cli.common import (DEMO, EXIT_PLANNING, _clock, _ids, _link, _load_site, _logging, _n, _point_ids, _say, _signing_key,
+                                _site_path, _stop_event, link_args, site_args)
+from planner.errors import ConfigError
+
+
+def _cmd_serve(args) -> int:
+    from mission.service import MissionService
+    from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
+
+    _logging()
+    stop = _stop_event()
+    site = _load_site(args)
+    session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
+    service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
+                             signing_key=_signing_key(args.signing_key))
+    from datetime import datetime
+
+    from mission.schedule import Scheduler
+
+    scheduler = Scheduler(site, service.run_scheduled, datetime.now())
+    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
+         f"{_n(len(site.config.schedule), 'scheduled patrol')}; Ctrl-C to stop")
+    try:
+        while not stop.wait(1.0):  # the site's local time: the machine's clock
+            scheduler.tick(datetime.now())
+    finally:
+        service.close()
+        session.close()
+    return 0
+
+
+def _cmd_missions(args) -> int:
+    from datetime import datetime, timezone
+
+    from mission.store import STATE_FILE, StateStore
+
+    path = Path(args.records) / STATE_FILE
+    if not path.is_file():
+        raise ConfigError(f"{path}: no mission state here (patrol serve --records {args.records} writes it)")
+    site = args.site
+    if site is not None and Path(site).is_file():  # a site file: its name
+        import yaml
+
+        doc = yaml.safe_load(Path(site).read_text(encoding="utf-8"))
+        site = doc.get("site") if isinstance(doc, dict) else None
+        if not isinstance(site, str):
+            raise ConfigError(f"{args.site}: no site name in it")
+    store = StateStore(path)
+    try:
+        rows = store.missions(site=site)
+    finally:
+        store.close()
+    if args.json:
+        print(json.dumps([m.to_dict() for m in rows]))
+        return 0
+    _say(f"{_n(len(rows), 'mission')} in {path}")
+    for m in rows:
+        when = datetime.fromtimestamp(m.started_at, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+        robots = ", ".join(f"{r.robot} {len(r.reached)}/{len(r.stops)}{' lost' if r.lost else ''}" for r in m.robots)
+        _say(f"{when}  {m.id:<36} {m.status:<10} rev {len(m.revisions) - 1}  {robots}  {m.reason}")
+        for part in m.records:
+            _say(f"    {part}")
+        for alarm in m.alarms:
+            _say(f"    ALARM {alarm}")
+    return 0
+
+
+def _cmd_secure_config(args) -> int:
+    from transport.secure import OPERATOR_CN, SERVICE_CN, client_config, make_certs, make_signing_key, router_config, write_config
+
+    site = _load_site(args)
+    robots = [r.id for r in site.config.robots]
+    certs = Path(args.certs)
+    names = ["router", SERVICE_CN, OPERATOR_CN, *robots]
+    if args.make_certs:
+        make_certs(certs, names)
+        _say(f"throw-away CA and certificates for {', '.join(names)} in {certs}/ (for trials: use your own PKI on a site)")
+        key, pub = make_signing_key(certs)
+        _say(f"record signing key {key} (for patrol serve --signing-key) and its public key {pub} (for patrol audit --public-key)")
+    certs = certs if not args.make_certs else certs.resolve()
+    out = Path(args.out)
+    written = [write_config(router_config(args.listen or args.endpoint, certs, robots), out / "router.json5")]
+    for name in names[1:]:
+        written.append(write_config(client_config(args.endpoint, certs, name), out / f"{name}.json5"))
+    _say("wrote " + ", ".join(str(p) for p in written))
+    site_file = _site_path(args)
+    _say(f"run: patrol router --zenoh-config {out / 'router.json5'}; patrol serve {site_file} --zenoh-config {out / (SERVICE_CN + '.json5')}; "
+         f"patrol robot {site_file} --id {robots[0]} --zenoh-config {out / (robots[0] + '.json5')}")
+    return 0
+
+
+def _cmd_robot(args) -> int:
+    from mission.robot import RobotNode, RobotSim
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    _logging()
+    stop = _stop_event()
+    site = _load_site(args)
+    robot = site.robot(args.id)
+    if not args.speed > 0:
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed),
+                     rate_hz=args.rate, log=_say)
+    _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
+    try:
+        stop.wait()
+    finally:
+        node.close()
+        session.close()
+    return 0
+
+
+def _cmd_router(args) -> int:
+    from transport.zenoh import DEFAULT_ENDPOINT, LinkOptions, open_session, session_config
+
+    stop = _stop_event()
+    if args.zenoh_config:
+        opts = LinkOptions(mode=args.mode or "router", listen=tuple(args.listen or ()), connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+    else:
+        opts = LinkOptions(mode="router", listen=tuple(args.listen or [DEFAULT_ENDPOINT]), connect=tuple(args.connect or ()))
+    session = open_session(opts)
+    _say(f"patrol router: listening on {json.loads(session_config(opts).get_json('listen/endpoints'))}; Ctrl-C to stop")
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
+def _cmd_request(args) -> int:
+    from mission.client import request_mission
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    site = _load_site(args)
+    request = {"points": _point_ids(site, args.points), "robots": _ids(args.robots)}
+    if args.mission:
+        request["mission_id"] = args.mission
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        reply = request_mission(session, site.config.site, request, args.timeout)
+    finally:
+        session.close()
+    _say(f"mission {reply['mission_id']}{' updated' if args.mission else ''}: "
+         + ", ".join(f"{r['robot']} {_n(len(r['stops']), 'stop')} {r['duration_s']:.0f} s" for r in reply["robots"]))
+    for u in reply.get("unserved", []):
+        _say(f"  NOT SERVED {u['id']}: {u['reason']}")
+    if args.json:
+        print(json.dumps(reply))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
+    import time
+    from datetime import datetime
+
+    from tqdm import tqdm
+
+    from mission.client import request_mission
+    from mission.outputs import write_plan_outputs
+    from mission.robot import RobotNode, RobotSim
+    from mission.service import MissionService
+    from transport.loopback import Bus
+
+    _logging(verbose=False)
+    site = _load_site(args)
+    bus = Bus(args.listen)
+    service = MissionService(site, bus.service_session, records_dir=args.records, resume=False)  # a demo starts afresh
+    robots = []
+    try:
+        for r in site.config.robots:
+            robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10))
+        time.sleep(0.5)  # let the sessions meet
+        _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
+        reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"})
+        plan = service.plans[reply["mission_id"]]
+        write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.started[plan.mission_id]))
+        longest = max(r["duration_s"] for r in reply["robots"])
+        with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
+            deadline = time.monotonic() + longest / args.speed + 60.0
+            while time.monotonic() < deadline and not service.wait_finished(reply["mission_id"], 0.5):
+                bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
+            bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
+        ok = service.wait_finished(reply["mission_id"], 0.0)
+        for r in reply["robots"]:
+            prog = service.progress[r["robot"]]
+            _say(f"{r['robot']}: {len(prog.reached)}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
+                 f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
+        _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
+             f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
+        return 0 if ok else EXIT_PLANNING
+    finally:
+        for node in robots:
+            node.close()
+        service.close()
+        bus.close()
+
+
+def add(sub) -> None:
+    """Register these commands' parsers on ``sub``."""
+    serve = sub.add_parser("serve", help="run the mission service", description="The mission service over Zenoh (default: listen on tcp/127.0.0.1:7447).")
+    site_args(serve)
+    serve.add_argument("--records", default="missions", help="folder for the missions' MCAP records (default ./missions)")
+    serve.add_argument("--fresh", action="store_true", help="start afresh: the state file is moved aside instead of checked and resumed")
+    serve.add_argument("--lost-grace", type=float, default=10.0, metavar="S",
+                       help="seconds without liveliness or state before a robot counts as lost (default 10)")
+    serve.add_argument("--signing-key", metavar="PEM", help="Ed25519 private key to sign the records with (patrol secure-config --make-certs)")
+    link_args(serve)
+    serve.set_defaults(func=_cmd_serve)
+
+    missions = sub.add_parser("missions", help="the missions' history", description="List the missions the service has run (its state file beside the records).")
+    missions.add_argument("--records", default="missions", help="the service's records folder (default ./missions)")
+    missions.add_argument("--site", help="only this site (its name or its site file)")
+    missions.add_argument("--json", action="store_true", help="print the missions as JSON on stdout")
+    missions.set_defaults(func=_cmd_missions)
+
+    sec = sub.add_parser("secure-config", help="zenoh configs for a secured fleet link",
+                         description="Write Zenoh configs for a TLS + access-control link: a router enforcing who may publish what, "
+                                     "and one client config per role (mission service, operator, each robot of the site).")
+    site_args(sec)
+    sec.add_argument("--out", default="zenoh-secure", help="folder for the json5 files (default ./zenoh-secure)")
+    sec.add_argument("--certs", default="certs", help="folder of ca.pem and <name>.pem / <name>.key (default ./certs)")
+    sec.add_argument("--endpoint", default="tls/127.0.0.1:7447", help="the router's endpoint the clients connect to")
+    sec.add_argument("--listen", help="the router's listen endpoint (default: --endpoint), e.g. tls/0.0.0.0:7447 on a site network")
+    sec.add_argument("--make-certs", action="store_true", help="also write a throw-away CA and certificates into --certs")
+    sec.set_defaults(func=_cmd_secure_config)
+
+    robot = sub.add_parser("robot", help="run a simulated robot", description="A simulated robot following its orders (default: connect to tcp/127.0.0.1:7447).")
+    site_args(robot)
+    robot.add_argument("--id", required=True, help="robot id in the site file")
+    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
+    robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    link_args(robot)
+    robot.set_defaults(func=_cmd_robot)
+
+    router = sub.add_parser("router", help="run a Zenoh router", description="A Zenoh router for multi-host deployments (default: listen on tcp/127.0.0.1:7447).")
+    link_args(router)
+    router.set_defaults(func=_cmd_router)
+
+    req = sub.add_parser("request", help="ask the service for a mission", description="Send a mission request to a running service and print its reply.")
+    site_args(req)
+    req.add_argument("--points", help="comma-separated inspection point ids or tags (default all)")
+    req.add_argument("--robots", help="comma-separated robot ids (default all)")
+    req.add_argument("--mission", metavar="ID", help="a running mission to change (a route update) instead of a new one")
+    req.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply (default 120)")
+    req.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
+    link_args(req)
+    req.set_defaults(func=_cmd_request)
+
+    demo = sub.add_parser("demo", help="service + simulated robots on loopback", description="Run the service and one simulated robot per robot of the site in one process, dispatch the patrol and wait for it to finish.")
+    site_args(demo, default=DEMO)
+    demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
+    demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
+    demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
+    demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
+    demo.set_defaults(func=_cmd_demo)

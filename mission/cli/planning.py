@@ -1,0 +1,111 @@
+"""``patrol plan`` and ``patrol schedule``: one patrol of a site, the day's patrols."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from mission.cli.common import EXIT_PLANNING, _clock, _ids, _load_site, _n, _point_ids, _report_limits, _say, site_args
+from planner.errors import ConfigError
+
+
+def _cmd_plan(args) -> int:
+    from tqdm import tqdm
+
+    from mission.outputs import write_plan_outputs
+    from mission.plan import plan_site
+
+    site = _load_site(args)
+    bars: dict = {}
+
+    def progress(robot_id, done, total):
+        bar = bars.get(robot_id)
+        if bar is None:
+            bar = bars[robot_id] = tqdm(total=total, desc=f"cost matrix {robot_id}", unit="point", file=sys.stderr, disable=None)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
+    written = write_plan_outputs(plan, Path(args.out))
+    _say(f"mission {plan.mission_id}: {_n(len(plan.request['points']), 'point')}, {_n(len(plan.robots), 'robot')}")
+    missed = _report_limits(plan)
+    for rp in plan.robots:
+        inspected = sum(1 for sid in rp.stop_ids if not sid.endswith(":start"))
+        back = " + the way back" if rp.stop_ids and rp.stop_ids[-1].endswith(":start") else ""
+        _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
+        _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}")
+        for i, st in enumerate(rp.timed.stops, start=1):
+            _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}")
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items())
+    _say(f"\nstages: {stages}")
+    _say(f"wrote {', '.join(str(p) for p in written)}")
+    if args.json:
+        print(plan.to_json())
+    if args.strict and missed:
+        _say(f"--strict: {_n(missed, 'point or limit', 'points or limits')} not met (above)")
+        return EXIT_PLANNING
+    return 0
+
+
+def _cmd_schedule(args) -> int:
+    from mission.figures import draw_day
+    from dataclasses import replace
+    from datetime import date as date_cls
+    from datetime import datetime
+
+    from mission.plan import plan_site
+    from mission.schedule import queued_starts, runs_on
+
+    try:
+        day = date_cls.today() if args.date in (None, "today") else date_cls.fromisoformat(args.date)
+    except ValueError:
+        raise ConfigError(f"--date must be YYYY-MM-DD or today, got {args.date!r}") from None
+    site = _load_site(args)
+    runs = runs_on(site, day)
+    doc = {"site": site.config.site, "date": day.isoformat(), "missions": []}
+    rows = []
+    _say(f"{site.config.site} on {day:%A %Y-%m-%d}: {_n(len(runs), 'patrol')}")
+    plans = [plan_site(site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}") for run in runs]
+    starts = queued_starts([(run.when, {rp.robot.id: rp.duration_s for rp in plan.robots}) for run, plan in zip(runs, plans)])
+    for run, plan, start in zip(runs, plans, starts):
+        begin = (start - datetime.combine(day, datetime.min.time())).total_seconds()
+        queued = f", queued until {start:%H:%M:%S} (its robots are out on an earlier patrol)" if start > run.when else ""
+        _say(f"\n{run.when:%H:%M} {run.entry.name}: mission {plan.mission_id}{queued}")
+        _report_limits(plan)
+        mission = {"name": run.entry.name, "at": run.when.isoformat(timespec="minutes"), "start": start.isoformat(timespec="seconds"),
+                   "mission_id": plan.mission_id, "unserved": plan.limits.get("unserved", []), "robots": []}
+        for rp in plan.robots:
+            stops = [{"id": st.id, "eta": _clock(begin + st.eta_s), "depart": _clock(begin + st.depart_s)} for st in rp.timed.stops]
+            mission["robots"].append({"robot": rp.robot.id, "duration_s": rp.duration_s, "stops": stops})
+            _say(f"  {rp.robot.id}: {_n(len(stops), 'stop')}, back at {_clock(begin + rp.duration_s)}: "
+                 + ", ".join(f"{s['id']} {s['eta']}" for s in stops))
+            rows.append((f"{run.entry.name} {rp.robot.id}",
+                         [replace(st, eta_s=st.eta_s + begin, depart_s=st.depart_s + begin) for st in rp.timed.stops], begin))
+        doc["missions"].append(mission)
+    if args.png:
+        draw_day(args.png, rows, f"{site.config.site}: patrols on {day:%a %Y-%m-%d}")
+        _say(f"\nfleet timeline: {args.png}")
+    if args.json:
+        print(json.dumps(doc))
+    return 0
+
+
+def add(sub) -> None:
+    """Register these commands' parsers on ``sub``."""
+    plan = sub.add_parser("plan", help="plan one patrol of a site", description="Plan one patrol: order, routes, timing, pictures.")
+    site_args(plan)
+    plan.add_argument("--out", default="out", help="folder for plan.json and the pictures (default ./out)")
+    plan.add_argument("--points", help="comma-separated inspection point ids or tags (default all)")
+    plan.add_argument("--robots", help="comma-separated robot ids (default all)")
+    plan.add_argument("--json", action="store_true", help="also print the plan JSON on stdout")
+    plan.add_argument("--strict", action="store_true", help="exit 1 when a point is not served, a window is missed or a mission is too long")
+    plan.set_defaults(func=_cmd_plan)
+
+    sch = sub.add_parser("schedule", help="the day's scheduled patrols", description="Plan the patrols scheduled on a date: robots, ETAs, a fleet timeline.")
+    site_args(sch)
+    sch.add_argument("--date", default="today", help="YYYY-MM-DD (default today)")
+    sch.add_argument("--png", metavar="FILE", help="draw the day's fleet timeline (Gantt) to FILE")
+    sch.add_argument("--json", action="store_true", help="print the day's missions as JSON on stdout")
+    sch.set_defaults(func=_cmd_schedule)

@@ -1,0 +1,98 @@
+"""``patrol audit`` and ``patrol replay``: check a mission record, play it back."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from mission.cli.common import EXIT_PLANNING, _link, _n, _public_key, _say, _stop_event, link_args
+from planner.errors import ConfigError
+
+
+def _cmd_audit(args) -> int:
+    from mission.audit import audit
+    from transport.record import recover
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise ConfigError(f"{path}: record not found")
+    if args.recover:
+        out = path.with_name(path.stem + ".recovered.mcap")
+        n = recover(path, out)
+        _say(f"recovered {_n(n, 'message')} from {path} into {out}")
+        path = out
+    report = audit(path, trusted_key=_public_key(args.public_key), accept_loss=args.accept_loss)
+    for name, passed, detail in report.checks:
+        _say(f"  [{'ok' if passed else 'FAIL'}] {name}: {detail}")
+    for r in report.robots:
+        done = [s for s in r.stops if s.reached_s is not None]
+        clock = f"; times in the robot's time (it ran at {r.time_factor:g}x)" if r.time_factor != 1.0 else ""
+        _say(f"  {r.robot}: {len(done)}/{_n(len(r.stops), 'stop')} reached, {_n(r.states, 'state')}, "
+             f"largest deviation from the plan {r.max_deviation_m:.2f} m{clock}")
+        for st in r.stops:
+            when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
+            _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
+    _say(f"audit of {path}: {'passed' if report.ok else 'FAILED'}")
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    return 0 if report.ok else EXIT_PLANNING
+
+
+def _cmd_replay(args) -> int:
+    from tqdm import tqdm
+    import fnmatch
+    import time
+
+    from transport.record import read
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session, reliable_publisher
+
+    if not args.speed > 0:
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    contents = read(args.file)
+    messages = sorted((m for m in contents.messages if m[0].startswith("patrol/")), key=lambda m: m[2])
+    if args.topics:
+        topics = sorted({m[0] for m in messages})
+        messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
+        if not messages:
+            raise ConfigError(f"--topics {' '.join(args.topics)}: no topic of {args.file} matches; its topics: {', '.join(topics)}")
+    if not messages:
+        raise ConfigError(f"{args.file}: no patrol/... messages to replay")
+    stop = _stop_event()
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    publishers = {}
+    try:
+        for topic in dict.fromkeys(m[0] for m in messages):  # reliable, BLOCKing: a fast replay loses nothing
+            publishers[topic] = reliable_publisher(session, topic)
+        time.sleep(args.settle)
+        start_wall, start_log = time.monotonic(), messages[0][2] if messages else 0
+        for topic, _schema, t, data in tqdm(messages, desc="replay", unit="msg", file=sys.stderr, disable=None):
+            delay = (t - start_log) / 1e9 / args.speed - (time.monotonic() - start_wall)
+            if delay > 0 and stop.wait(delay):
+                break
+            publishers[topic].put(data)
+    finally:
+        for p in publishers.values():
+            p.undeclare()
+        session.close()
+    _say(f"replayed {_n(len(messages), 'message')} from {args.file}")
+    return 0
+
+
+def add(sub) -> None:
+    """Register these commands' parsers on ``sub``."""
+    aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
+    aud.add_argument("file", help="MCAP record")
+    aud.add_argument("--recover", action="store_true", help="first rewrite a truncated file into FILE.recovered.mcap, then audit that")
+    aud.add_argument("--accept-loss", action="store_true", help="a recovered record that lost its cut-short tail may pass (the loss is stated)")
+    aud.add_argument("--public-key", metavar="PEM", help="the service's public key: the record must be signed with its private key")
+    aud.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    aud.set_defaults(func=_cmd_audit)
+
+    rep = sub.add_parser("replay", help="replay a mission record over Zenoh", description="Republish a record's messages with their relative timing.")
+    rep.add_argument("file", help="MCAP record")
+    rep.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (default 1)")
+    rep.add_argument("--topics", action="append", metavar="PATTERN", help="only topics matching this pattern (fnmatch, repeatable), e.g. '*/state'")
+    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message (default 0.5)")
+    link_args(rep)
+    rep.set_defaults(func=_cmd_replay)
