@@ -28,7 +28,7 @@ from collections import Counter
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 from mission.config import Site
@@ -36,7 +36,8 @@ from mission.vda import build_order
 from mission.plan import Plan, Start, plan_site
 from mission.mission_log import MissionLog, record_path
 from mission.store import ACTIVE, FINISHED, INCOMPLETE, RobotRow, StateStore, open_state
-from mission.tracking import StateGate, reached_nodes
+from mission.tracking import (RobotProgress, StateGate, has_finished, outstanding, parse_node, passed, planned_nodes, points_left,
+                              reached_nodes, take_refusal)
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.record import read as read_record
@@ -50,22 +51,6 @@ REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
 REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
 LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) before it counts as lost: a
 # router restart or a short link cut loses every token at once, and must not end the mission
-
-
-@dataclass
-class RobotProgress:
-    """What the service knows of one robot in the current mission."""
-
-    order_id: str = ""
-    stops: tuple[tuple[str, int], ...] = ()  # planned nodes (id, sequenceId) after the order's first
-    reached: list[str] = field(default_factory=list)  # "id#sequenceId" of the nodes passed
-    finished: bool = False
-    last_state: State | None = None
-    alive: bool = False
-    update_id: int = 0
-    lost: bool = False
-    dropped: str = ""  # why the robot left the mission before its end (liveliness lost, refused its order)
-    refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
 
 
 def parse_request(payload: bytes) -> dict:
@@ -109,22 +94,6 @@ def check_room(records_dir) -> None:
     if free < MIN_FREE_BYTES:
         raise ConfigError(f"{records_dir}: only {free / 1e6:.1f} MB free on its disk, less than the {MIN_FREE_BYTES / 1e6:.0f} MB "
                           "the records need; free some space or choose another --records folder")
-
-
-def _node(text: str) -> tuple[str, int]:
-    """'id#sequenceId' as (id, sequenceId)."""
-    node, _, seq = text.rpartition("#")
-    return node, int(seq)
-
-
-def _passed(prog: RobotProgress) -> list[tuple[str, int]]:
-    """The nodes a robot has passed, (id, sequenceId) in order."""
-    return sorted((_node(r) for r in prog.reached), key=lambda n: n[1])
-
-
-def planned_nodes(rp) -> tuple[tuple[str, int], ...]:
-    """A robot plan's nodes after its first, with the sequenceIds its order gives them."""
-    return tuple((sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
 
 
 def merged(old: Plan, update: Plan) -> Plan:
@@ -284,7 +253,7 @@ class MissionService:
             chosen = mission_robots if robots == "all" else list(robots)
             starts, stitched, reached = {}, set(), set()
             for rid in mission_robots:
-                reached |= {n for n, _q in _passed(self.progress[rid])}
+                reached |= {n for n, _q in passed(self.progress[rid])}
             for rid in chosen:
                 if rid not in mission_robots:
                     raise ConfigError(f"mission request: robot {rid!r} is not in mission {mission_id}")
@@ -303,24 +272,13 @@ class MissionService:
         plan = plan_site(self.site, points=remaining, robots=sorted(starts), starts=starts, mission_id=mission_id, elapsed_s=elapsed)
         # a robot with no point left before and none now keeps its order (an update would only
         # repeat its way home)
-        useful = tuple(rp for rp in plan.robots if rp.order.sequence or self._points_left(rp.robot.id))
+        useful = tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]))
         if useful:
             self.dispatch(replace(plan, robots=useful), update=True)
         return plan
 
     def _outstanding(self, robot_ids) -> list[str]:
-        """The inspection points planned for these robots and not yet reached, in plan order."""
-        out = []
-        for rid in robot_ids:
-            prog = self.progress[rid]
-            done = {n for n, _q in _passed(prog)}
-            out += [n for n, _q in prog.stops if not n.endswith(":start") and n not in done and n not in out]
-        return out
-
-    def _points_left(self, robot_id: str) -> bool:
-        prog = self.progress[robot_id]
-        done = {q for _n, q in _passed(prog)}
-        return any(not n.endswith(":start") and q not in done for n, q in prog.stops)
+        return outstanding(self.progress[rid] for rid in robot_ids)
 
     def dispatch(self, plan: Plan, update: bool = False) -> None:
         """Publish each robot's trajectory, then its order (update 0, or the next update)."""
@@ -343,7 +301,7 @@ class MissionService:
                 if update and prog.order_id == plan.mission_id:
                     prog.update_id += 1
                     # the nodes it really passed, the stitching node, then the update's
-                    prog.stops = tuple(_passed(prog)) + ((rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
+                    prog.stops = tuple(passed(prog)) + ((rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
                 else:
                     self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
                 ids[rp.robot.id] = prog.update_id
@@ -452,7 +410,7 @@ class MissionService:
                 self.plans[m.id] = current
                 self.started[m.id] = m.started_at
                 for r in m.robots:
-                    self.progress[r.robot] = RobotProgress(order_id=m.id, stops=tuple(_node(v) for v in r.stops), reached=list(r.reached), finished=r.finished,
+                    self.progress[r.robot] = RobotProgress(order_id=m.id, stops=tuple(parse_node(v) for v in r.stops), reached=list(r.reached), finished=r.finished,
                                                            lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive)
                 mlog = None
                 if self.records_dir is not None:
@@ -568,7 +526,7 @@ class MissionService:
             prog = self.progress[rid]
             prog.last_state = st
             self._cancel_loss(rid)  # it reports: whatever the liveliness said, it is there
-            refused = self._refusal(prog, st)
+            refused = take_refusal(prog, st.errors)
             if refused is not None:
                 threading.Thread(target=self._on_refused, args=(prog.order_id, rid, *refused), daemon=True).start()
             if st.orderId != prog.order_id or not prog.order_id:
@@ -578,15 +536,13 @@ class MissionService:
                 mlog.received(key, st)
             # every planned node up to the last one it reports, also those passed while we
             # could not hear it (the service or the link down)
-            new = reached_nodes(prog.stops, {q for _n, q in _passed(prog)}, st.lastNodeId, st.lastNodeSequenceId)
+            new = reached_nodes(prog.stops, {q for _n, q in passed(prog)}, st.lastNodeId, st.lastNodeSequenceId)
             for n, q in new:
                 prog.reached.append(f"{n}#{q}")
                 log.info("%s reached %s (%d/%d)", rid, n, len(prog.reached), len(prog.stops))
             if new:
                 self._save(rid)
-            done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
-            acknowledged = st.orderUpdateId == prog.update_id  # an update counts once the robot's state echoes it
-            if done and acknowledged and not self._points_left(rid) and len(_passed(prog)) >= len(prog.stops) and not prog.finished:
+            if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
                 prog.finished = True
                 self._save(rid)
                 self._clear_order(rid)
@@ -597,22 +553,6 @@ class MissionService:
                 self.lock.notify_all()
                 if self.queued:  # off Zenoh's callback thread: planning takes a while
                     threading.Thread(target=self._run_queued, name="queued", daemon=True).start()
-
-    REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")
-
-    def _refusal(self, prog: RobotProgress, st: State):
-        """(orderUpdateId, errorType, description) of a refusal of the robot's current order
-        that was not handled yet, or None."""
-        if not prog.order_id or prog.finished or prog.lost:
-            return None
-        for e in st.errors:
-            refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
-            if e.errorType in self.REFUSALS and refs.get("orderId") == prog.order_id and refs.get("orderUpdateId") == str(prog.update_id):
-                key = (prog.update_id, e.errorType)
-                if key not in prog.refusals:
-                    prog.refusals.add(key)
-                    return prog.update_id, e.errorType, e.errorDescription or ""
-        return None
 
     MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
 
