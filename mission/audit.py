@@ -24,6 +24,7 @@ from mission.plan import plan_site, software_version
 from mission.mission_log import PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
+from transport.keys import parse_robot_key
 from transport.messages import TIME_FACTOR_INFO
 from transport.record import check_digest, check_signature, read
 
@@ -176,16 +177,16 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
     plan = json.loads(recorded)
     dispatch_t = {}
     for topic, _s, t, data in contents.messages:
-        if topic.endswith("/order"):
-            serial = topic.split("/")[-2]
-            dispatch_t.setdefault(serial, t)
+        robot_topic = parse_robot_key(topic)
+        if robot_topic is not None and robot_topic[2] == "order":
+            dispatch_t.setdefault(robot_topic[1], t)
     for rp in plan["robots"]:
         robot = RobotReport(rp["robot"])
         t0 = dispatch_t.get(rp["robot"])
         reached: dict[tuple[str, int], float] = {}
         xs, ys = [], []
         for topic, _s, t, data in contents.messages:
-            if topic.endswith(f"/{rp['robot']}/state"):
+            if parse_robot_key(topic) is not None and parse_robot_key(topic)[1:] == (rp["robot"], "state"):
                 st = json.loads(data)
                 robot.states += 1
                 robot.time_factor = _time_factor(st, robot.time_factor)

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from transport.errors import TransportError
-from transport.zenoh import PREFIX
+from transport.keys import EVERYTHING, alive_pattern, missions_pattern, robot_pattern
 
 SERVICE_CN = "mission-service"
 OPERATOR_CN = "operator"
@@ -39,7 +39,7 @@ _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_querya
 def _robot_keys(robot: str, topics: Sequence[str]) -> list[str]:
     keys = []
     for t in topics:
-        keys += [f"{PREFIX}/*/{robot}/{t}", f"{PREFIX}/*/{robot}/{t}/{_ADV}"]
+        keys += [robot_pattern(robot, t), f"{robot_pattern(robot, t)}/{_ADV}"]
     return keys
 
 
@@ -47,9 +47,9 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
     """The router's ``access_control`` section for these robot ids (see the module docstring)."""
     rules = [
         {"id": "service", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
-         "key_exprs": ["patrol/**", f"patrol/**/{_ADV}"]},
+         "key_exprs": [EVERYTHING, f"{EVERYTHING}/{_ADV}"]},
         {"id": "operator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
-         "key_exprs": ["patrol/*/missions"]},
+         "key_exprs": [missions_pattern()]},
     ]
     subjects = [{"id": "service", "cert_common_names": [service_cn]}, {"id": "operator", "cert_common_names": [operator_cn]}]
     policies = [{"id": "service", "rules": ["service"], "subjects": ["service"]},
@@ -61,7 +61,7 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
             {"id": f"{r} is heard", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
              "key_exprs": _robot_keys(r, ["state", "connection"])},  # (a publisher sends only when it knows of a subscriber)
             {"id": f"{r} is alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
-             "key_exprs": [f"patrol/alive/*/{r}"]},
+             "key_exprs": [alive_pattern(r)]},
             {"id": f"{r} listens", "permission": "allow", "flows": ["ingress", "egress"],
              "messages": ["declare_subscriber", "query", "reply", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
              "key_exprs": _robot_keys(r, ["order", "instantActions", "trajectory"])},
@@ -69,7 +69,7 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
              "key_exprs": _robot_keys(r, ["order", "instantActions", "trajectory"])},
             {"id": f"{r} own cache", "permission": "allow", "flows": ["ingress", "egress"],
              "messages": ["declare_queryable", "query", "reply", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
-             "key_exprs": [f"{PREFIX}/*/{r}/state/{_ADV}", f"{PREFIX}/*/{r}/connection/{_ADV}"]},
+             "key_exprs": [f"{robot_pattern(r, 'state')}/{_ADV}", f"{robot_pattern(r, 'connection')}/{_ADV}"]},
         ]
         subjects.append({"id": f"robot {r}", "cert_common_names": [r]})
         policies.append({"id": f"robot {r}", "rules": [f"{r} reports", f"{r} is heard", f"{r} is alive", f"{r} listens", f"{r} is commanded", f"{r} own cache"],

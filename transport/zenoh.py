@@ -19,25 +19,9 @@ import zenoh.ext
 
 from transport.errors import TransportError
 
-PREFIX = "patrol/uagv/v2"
+from transport.keys import PREFIX, alive_key, alive_pattern, missions_key, robot_key  # noqa: F401  (the link's keys, re-exported)
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-
-
-def robot_key(manufacturer: str, serial: str, topic: str) -> str:
-    """VDA 5050 topic layout: patrol/uagv/v2/{manufacturer}/{serial}/{topic}."""
-    return f"{PREFIX}/{manufacturer}/{serial}/{topic}"
-
-
-def missions_key(site: str) -> str:
-    return f"patrol/{site}/missions"
-
-
-def alive_key(manufacturer: str, serial: str) -> str:
-    return f"patrol/alive/{manufacturer}/{serial}"
-
-
-def alive_pattern() -> str:
-    return "patrol/alive/*/*"
 
 
 @dataclass(frozen=True)

@@ -44,13 +44,14 @@ def _cmd_replay(args) -> int:
     import fnmatch
     import time
 
+    from transport.keys import is_ours
     from transport.record import read
     from transport.zenoh import DEFAULT_ENDPOINT, open_session, reliable_publisher
 
     if not args.speed > 0:
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
     contents = read(args.file)
-    messages = sorted((m for m in contents.messages if m[0].startswith("patrol/")), key=lambda m: m[2])
+    messages = sorted((m for m in contents.messages if is_ours(m[0])), key=lambda m: m[2])
     if args.topics:
         topics = sorted({m[0] for m in messages})
         messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]

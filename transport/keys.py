@@ -1,0 +1,51 @@
+"""Key expressions, built and parsed in this one place (no Zenoh import: audits and the ACL
+use them too). VDA 5050's topic layout under our root:
+``patrol/uagv/v2/{manufacturer}/{serial}/{topic}``, the service's queryables
+``patrol/{site}/missions``, and robot liveliness tokens ``patrol/alive/{manufacturer}/{serial}``."""
+
+from __future__ import annotations
+
+ROOT = "patrol"
+PREFIX = f"{ROOT}/uagv/v2"
+ALIVE = f"{ROOT}/alive"
+EVERYTHING = f"{ROOT}/**"  # every key of ours (the service's grant in the ACL)
+
+
+def robot_key(manufacturer: str, serial: str, topic: str) -> str:
+    """VDA 5050 topic layout: patrol/uagv/v2/{manufacturer}/{serial}/{topic}."""
+    return f"{PREFIX}/{manufacturer}/{serial}/{topic}"
+
+
+def robot_pattern(serial: str, topic: str) -> str:
+    """A robot's topic under any manufacturer (for access control)."""
+    return f"{PREFIX}/*/{serial}/{topic}"
+
+
+def parse_robot_key(key: str) -> tuple[str, str, str] | None:
+    """(manufacturer, serial, topic) of a robot key, or None for any other key."""
+    head = PREFIX + "/"
+    if not key.startswith(head):
+        return None
+    parts = key[len(head):].split("/")
+    return (parts[0], parts[1], parts[2]) if len(parts) == 3 and all(parts) else None
+
+
+def missions_key(site: str) -> str:
+    return f"{ROOT}/{site}/missions"
+
+
+def missions_pattern() -> str:
+    return f"{ROOT}/*/missions"
+
+
+def alive_key(manufacturer: str, serial: str) -> str:
+    return f"{ALIVE}/{manufacturer}/{serial}"
+
+
+def alive_pattern(serial: str = "*") -> str:
+    return f"{ALIVE}/*/{serial}"
+
+
+def is_ours(key: str) -> bool:
+    """A key under our root (what a record replays onto the link)."""
+    return key.startswith(ROOT + "/")
