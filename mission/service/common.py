@@ -1,0 +1,68 @@
+"""What the parts of the mission service share: the request format, limits, helpers."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from mission.plan import Plan
+from planner import ConfigError
+from transport.messages import decode_json
+
+log = logging.getLogger("patrol.service")
+
+REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
+REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
+LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) before it counts as lost: a
+# router restart or a short link cut loses every token at once, and must not end the mission
+
+
+def parse_request(payload: bytes) -> dict:
+    """The request's points and robots ('all' or lists of ids). TransportError / ConfigError
+    name what is wrong."""
+    if not payload:  # only a truly empty payload means "everything"; limits apply to the raw bytes
+        return {"points": "all", "robots": "all"}
+    data = decode_json(payload, "mission request")
+    if not isinstance(data, dict):
+        raise ConfigError("mission request: must be a JSON object like {\"points\": \"all\", \"robots\": [\"dog-1\"]}")
+    extra = set(data) - REQUEST_KEYS
+    if extra:
+        raise ConfigError(f"mission request: unknown key(s) {sorted(extra)}; allowed: {sorted(REQUEST_KEYS)}")
+    out = {}
+    if "mission_id" in data:
+        if not isinstance(data["mission_id"], str) or not data["mission_id"]:
+            raise ConfigError("mission request: mission_id must be the id of a running mission")
+        out["mission_id"] = data["mission_id"]
+    if "timeout_s" in data:  # how long the caller waits: a request still queued after that is dropped
+        t = data["timeout_s"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise ConfigError("mission request: timeout_s must be a positive number of seconds")
+        out["timeout_s"] = float(t)
+    for key in ("points", "robots"):
+        value = data.get(key, "all")
+        if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):
+            raise ConfigError(f"mission request: {key} must be \"all\" or a list of ids, got {json.dumps(value)[:80]}")
+        out[key] = value
+    return out
+
+
+MIN_FREE_BYTES = 50 * 1024 * 1024  # the service does not start recording on less free disk than this
+
+
+def check_room(records_dir) -> None:
+    """Refuse to start on a records folder whose disk is (nearly) full."""
+    import shutil
+
+    Path(records_dir).mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(records_dir).free
+    if free < MIN_FREE_BYTES:
+        raise ConfigError(f"{records_dir}: only {free / 1e6:.1f} MB free on its disk, less than the {MIN_FREE_BYTES / 1e6:.0f} MB "
+                          "the records need; free some space or choose another --records folder")
+
+
+def merged(old: Plan, update: Plan) -> Plan:
+    """A mission's plan after a route update: the updated robots' plans replace theirs."""
+    mine = {rp.robot.id for rp in update.robots}
+    return Plan(update.mission_id, update.site, update.version, update.request,
+                tuple(rp for rp in old.robots if rp.robot.id not in mine) + update.robots, update.stages_s, update.fleet, update.limits)
