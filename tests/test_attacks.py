@@ -380,3 +380,33 @@ def test_random_bit_flips_are_each_a_failed_check_never_a_traceback(signed_recor
         if report.ok:
             missed.append(pos)
     assert missed == [], f"flips at bytes {missed} of {len(data)} went unnoticed"
+
+
+def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
+    from mission.service import REQUEST_QUEUE
+
+    site = load_site(site_path)
+    with serving(site, speed=2.0) as (bus, service, robots, _):
+        time.sleep(0.3)
+        client = bus.open()
+        mid = request_mission(client, site.config.site, {})["mission_id"]
+        points = [p.id for p in site.config.inspection]
+        before = service.counts["states"]
+        # 200 route updates at once, each planned (slow), their callers waiting 3 s at most
+        pending = [client.get(f"patrol/{site.config.site}/missions",
+                              payload=json.dumps({"mission_id": mid, "points": points[: 1 + k % len(points)], "timeout_s": 3.0}), timeout=3.0)
+                   for k in range(200)]
+        time.sleep(1.0)
+        during = service.counts["states"] - before  # states are handled while the flood waits
+        answers = []
+        for replies in pending:
+            for reply in replies:
+                answers.append(reply.ok.payload.to_bytes().decode() if reply.ok is not None else reply.err.payload.to_bytes().decode())
+        busy = sum("the service is busy" in a for a in answers)
+        assert during >= 10, during  # two robots at 20 Hz for a second: never blocked behind the requests
+        assert busy >= 200 - REQUEST_QUEUE - 5, (busy, answers[:3])  # the queue holds REQUEST_QUEUE, the rest refused at once
+        wait_for(lambda: service.requests.empty(), 60, "the queue to drain")
+        assert service.counts["errors"] >= busy
+        # those whose callers had given up were not carried out
+        assert service.counts["expired"] >= REQUEST_QUEUE // 2, service.counts
+        assert service.counts["requests"] == 201  # every one answered or counted, none lost

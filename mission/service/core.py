@@ -68,7 +68,7 @@ class MissionService(Requests, Reports, Faults, Restart):
         self.ended: set[str] = set()  # missions whose end was recorded
         self.started: dict[str, float] = {}  # mission id -> clock() at dispatch
         self.queued: list = []  # scheduled runs waiting for their robots
-        self.counts = {"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0}
+        self.counts = {"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0}
         self.received: Counter = Counter()  # state samples per key, good or bad
         self.publishers = {}
         for r in site.config.robots:

@@ -22,6 +22,7 @@ class Requests:
         reply document. One whose caller has given up (``timeout_s`` passed) is not carried out."""
         req = parse_request(payload)
         if waited_s > req.get("timeout_s", float("inf")):
+            self.counts["expired"] += 1
             raise TransportError(f"mission request: dropped unplanned: it waited {waited_s:.1f} s, longer than its caller's "
                                  f"timeout_s {req['timeout_s']:g}")
         if "mission_id" in req:
