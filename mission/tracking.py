@@ -55,6 +55,11 @@ class StateGate:
     seen: dict = field(default_factory=dict)  # connection -> service time last seen
     twin_alarmed: bool = False
 
+    def new_connection(self, connection: str) -> None:
+        """The robot said ONLINE: whatever came before on ``connection`` (the same one, if its
+        messages carry a router's timestamps rather than their own) no longer orders its states."""
+        self.last_header.pop(connection, None)
+
     def admit(self, serial: str, manufacturer: str, header_id: int, stamp: str, connection: str, now_s: float) -> Verdict:
         if serial != self.robot or manufacturer != self.manufacturer:
             return Verdict(False, f"the body names {manufacturer}/{serial}, the key is {self.manufacturer}/{self.robot}'s", refused=True)

@@ -390,6 +390,8 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         time.sleep(0.3)
         client = bus.open()
         mid = request_mission(client, site.config.site, {})["mission_id"]
+        wait_for(lambda: all((st := service.progress[r].last_state) is not None and st.orderId == mid and st.nodeStates
+                             for r in ("dog-1", "dog-2")), 20, "both robots on the mission (so every update is planned)")
         points = [p.id for p in site.config.inspection]
         before = service.counts["states"]
         # 200 route updates at once, each planned (slow), their callers waiting 3 s at most

@@ -53,6 +53,14 @@ def test_repeats_are_ignored_not_refused_and_a_new_connection_counts_afresh():
     assert g.admit("dog-1", "patrol", 2, STAMP, "b", NOW + 10.1).take
 
 
+def test_an_online_message_starts_the_count_afresh_on_the_same_connection():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 900, STAMP, "router", NOW).take
+    assert not g.admit("dog-1", "patrol", 3, STAMP, "router", NOW + 1).take  # restarted, seen through one router
+    g.new_connection("router")
+    assert g.admit("dog-1", "patrol", 4, STAMP, "router", NOW + 1.1).take
+
+
 def test_two_robots_with_one_id_raise_one_alarm():
     g = gate()
     alarms = []

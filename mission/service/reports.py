@@ -107,6 +107,8 @@ class Reports:
             self._record_refused(robot_id, key, payload, str(exc))
             return
         with self.lock:
+            if msg.connectionState == "ONLINE":  # a (re)started robot counts its headerIds afresh
+                self.gates[robot_id].new_connection(str(sample.timestamp.get_id()) if sample.timestamp is not None else "")
             mlog = self.logs.get(self.progress[robot_id].order_id)
             if mlog is not None:
                 mlog.received(key, msg)
