@@ -6,8 +6,23 @@ import json
 import sys
 from pathlib import Path
 
-from mission.cli.common import (DEMO, EXIT_PLANNING, _clock, _ids, _link, _load_site, _logging, _n, _point_ids, _say, _signing_key,
-                                _site_path, _stop_event, link_args, site_args)
+from mission.cli.common import (
+    DEMO,
+    EXIT_PLANNING,
+    _clock,
+    _ids,
+    _link,
+    _load_site,
+    _logging,
+    _n,
+    _point_ids,
+    _say,
+    _signing_key,
+    _site_path,
+    _stop_event,
+    link_args,
+    site_args,
+)
 from planner.errors import ConfigError
 
 

@@ -50,11 +50,11 @@ def _cmd_plan(args) -> int:
 
 
 def _cmd_schedule(args) -> int:
-    from mission.figures import draw_day
     from dataclasses import replace
     from datetime import date as date_cls
     from datetime import datetime
 
+    from mission.figures import draw_day
     from mission.plan import plan_site
     from mission.schedule import queued_starts, runs_on
 

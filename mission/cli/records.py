@@ -40,9 +40,10 @@ def _cmd_audit(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from tqdm import tqdm
     import fnmatch
     import time
+
+    from tqdm import tqdm
 
     from transport.keys import is_ours
     from transport.record import read

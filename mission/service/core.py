@@ -23,24 +23,25 @@ from __future__ import annotations
 
 import json
 import queue
-from collections import Counter
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
+
 from mission.config import Site
-from mission.vda import build_order
 from mission.plan import Plan, Start, plan_site
-from mission.store import ACTIVE, INCOMPLETE, RobotRow, StateStore, open_state
-from mission.tracking import RobotProgress, StateGate, outstanding, passed, planned_nodes, points_left
-from planner import ConfigError, PlanningError
-from transport.messages import encode, timestamp
-from transport.zenoh import alive_pattern, cached_publisher, missions_key, robot_key
-from mission.service.common import log, REQUEST_QUEUE, LOST_GRACE_S, check_room, merged
+from mission.service.common import LOST_GRACE_S, REQUEST_QUEUE, check_room, log, merged
 from mission.service.faults import Faults
 from mission.service.reports import Reports
 from mission.service.requests import Requests
 from mission.service.restart import Restart
+from mission.store import ACTIVE, INCOMPLETE, RobotRow, StateStore, open_state
+from mission.tracking import RobotProgress, StateGate, outstanding, passed, planned_nodes, points_left
+from mission.vda import build_order
+from planner import ConfigError, PlanningError
+from transport.messages import encode, timestamp
+from transport.zenoh import alive_pattern, cached_publisher, missions_key, robot_key
 
 
 class MissionService(Requests, Reports, Faults, Restart):

@@ -5,9 +5,10 @@ A part of ``MissionService`` (``mission.service``); it works on the service's ow
 from __future__ import annotations
 
 import threading
+
 from mission.plan import Start, plan_site
-from planner import ConfigError, PlanningError
 from mission.service.common import log
+from planner import ConfigError, PlanningError
 
 
 class Faults:

@@ -5,10 +5,11 @@ A part of ``MissionService`` (``mission.service``); it works on the service's ow
 from __future__ import annotations
 
 import threading
+
+from mission.service.common import log
 from mission.tracking import has_finished, passed, reached_nodes, take_refusal
 from transport.errors import TransportError
 from transport.messages import Connection, State, decode
-from mission.service.common import log
 
 
 class Reports:

@@ -7,11 +7,12 @@ from __future__ import annotations
 import json
 import queue
 import time
+
 from mission.plan import Plan, plan_site
+from mission.service.common import REQUEST_QUEUE, log, parse_request
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.messages import timestamp
-from mission.service.common import log, REQUEST_QUEUE, parse_request
 
 
 class Requests:

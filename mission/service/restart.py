@@ -6,15 +6,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from mission.plan import Plan, Start, plan_site
+
 from mission.mission_log import MissionLog, record_path
+from mission.plan import Plan, Start, plan_site
+from mission.service.common import log, merged
 from mission.store import ACTIVE, FINISHED, INCOMPLETE
 from mission.tracking import RobotProgress, parse_node
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.record import read as read_record
 from transport.record import recover
-from mission.service.common import log, merged
 
 
 class Restart:
