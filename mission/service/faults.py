@@ -108,23 +108,22 @@ class Faults:
                 others = [rp.robot.id for rp in plan.robots if rp.robot.id != lost and not self.progress[rp.robot.id].lost]
                 gone = self.progress[lost].dropped or "lost"
             if not others:
-                why = f"robot {lost} {gone} and no other robot to take its points"
-                log.warning("mission %s: %s: mission incomplete", mission_id, why)
-                with self.lock:
-                    self.incomplete[mission_id] = why
-                    self._close_if_done(mission_id)
+                self._incomplete(mission_id, f"robot {lost} {gone} and no other robot to take its points")
                 return
             self.replan(mission_id, "all", others)  # 'all': every point of the mission not yet reached
             log.info("mission %s: robot %s %s, its remaining points handed to %s", mission_id, lost, gone, ", ".join(others))
         except (ConfigError, PlanningError) as exc:
-            why = f"robot {lost} {gone} and its points could not be re-assigned: {exc}"
-            log.warning("mission %s: %s; mission incomplete", mission_id, why)
-            with self.lock:
-                self.incomplete[mission_id] = why
-                self._close_if_done(mission_id)
+            self._incomplete(mission_id, f"robot {lost} {gone} and its points could not be re-assigned: {exc}")
             return
         if home:
             self._send_home(mission_id, lost)
+
+    def _incomplete(self, mission_id: str, why: str) -> None:
+        """The mission cannot be completed: say why, and end it once its robots are done or gone."""
+        log.warning("mission %s: %s; mission incomplete", mission_id, why)
+        with self.lock:
+            self.incomplete[mission_id] = why
+            self._close_if_done(mission_id)
 
     def _send_home(self, mission_id: str, robot_id: str) -> None:
         """The current order of a robot whose points went to others: from its next node straight
