@@ -186,7 +186,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         reached: dict[tuple[str, int], float] = {}
         xs, ys = [], []
         for topic, _s, t, data in contents.messages:
-            if parse_robot_key(topic) is not None and parse_robot_key(topic)[1:] == (rp["robot"], "state"):
+            if (parse_robot_key(topic) or ("", "", ""))[1:] == (rp["robot"], "state"):
                 st = json.loads(data)
                 robot.states += 1
                 robot.time_factor = _time_factor(st, robot.time_factor)

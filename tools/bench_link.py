@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
 import sys
 import threading
@@ -26,13 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from mission.robot import RobotNode, RobotSim
 from transport.messages import Edge, Node, NodePosition, Order, decode, encode, timestamp
+from transport.loopback import free_endpoint
 from transport.zenoh import PREFIX, LinkOptions, cached_publisher, late_joiner_subscriber, open_session, robot_key
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def synthetic_order(n_nodes: int, k: int) -> Order:
