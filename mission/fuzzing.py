@@ -105,29 +105,77 @@ def _get(doc, path):
     return doc
 
 
+def _templates(site, robot, silent) -> dict:
+    """A valid payload of each kind the fuzzer corrupts."""
+    from mission.robot import RobotSim
+
+    plan = plan_site(site, robots=[robot.id], points=[site.config.inspection[0].id], label="fuzz template")
+    order, traj = build_order(plan.robots[0], "fuzz-template", 0, 1, timestamp(time.time()), site.config.site)
+    sim_state = RobotSim(silent.id, silent.manufacturer, silent.start, site.config.site).state(0.0, timestamp(time.time()))
+    return {
+        "request": {"points": [p.id for p in site.config.inspection[:2]], "robots": [robot.id, "NOPE-robot"]},
+        "state": json.loads(encode(sim_state)),
+        "order": json.loads(encode(order)),
+        "trajectory": json.loads(encode(traj)),
+    }
+
+
+def _fuzz_requests(fuzzer, site, template: dict, per_kind: int, rng, log) -> tuple[Counter, Counter]:
+    """Malformed mission requests: every reply must be an error (each payload names an unknown
+    point or is malformed)."""
+    tried, outcome = Counter(), Counter()
+    for kind in KINDS:
+        for _ in range(per_kind):
+            valid = dict(template, points=template["points"] + [f"NOPE-{rng.randint(0, 10**6)}"])
+            payload = malformed(kind, valid, rng)
+            tried[kind] += 1
+            replies = list(fuzzer.get(missions_key(site.config.site), payload=payload, timeout=10.0))
+            verdict = "error reply" if replies and replies[0].err is not None else "accepted" if replies else "no reply"
+            outcome[verdict] += 1
+            if verdict != "error reply":
+                log(f"mission request {verdict}: {payload[:200]!r}")
+    return tried, outcome
+
+
+def _fuzz_topic(fuzzer, key: str, template: dict, per_kind: int, rng, counts) -> tuple[Counter, Counter]:
+    """Malformed messages on ``key``, each reaching its handler; ``counts()`` gives the
+    handler's (received, refused) so far. Every one must be refused or decoded and checked."""
+    tried, outcome = Counter(), Counter()
+    pub = reliable_publisher(fuzzer, key)  # nothing dropped on the way: every payload reaches its handler
+    start_total, start_bad = counts()
+    for kind in KINDS:
+        for _ in range(per_kind):
+            pub.put(malformed(kind, template, rng))
+            tried[kind] += 1
+    n = sum(tried.values())
+    deadline = time.monotonic() + max(60.0, 0.1 * n)  # 250 oversized trajectories are 2 GB to move
+    # "not received": not handled before the deadline
+    while time.monotonic() < deadline and counts()[0] - start_total < n:
+        time.sleep(0.1)
+    time.sleep(0.3)  # the last one handled
+    total, bad = counts()
+    outcome["refused as malformed"] = bad - start_bad
+    outcome["decoded (then checked)"] = (total - start_total) - (bad - start_bad)
+    outcome["not received"] = n - (total - start_total)
+    pub.undeclare()
+    return tried, outcome
+
+
 def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=print) -> dict:
     """Run the fuzzing on a fresh loopback bus; returns the counts (see the module docstring)."""
+    import resource
+
     from mission.client import request_mission
     from mission.robot import RobotNode, RobotSim
     from mission.service import MissionService
     from transport.loopback import Bus
-
-    import resource
 
     rng = random.Random(seed)
     if len(site.config.robots) < 2:
         raise SystemExit("fuzz_link needs a site with two robots (one runs, the other's state key is fuzzed)")
     robot, silent = site.config.robots[0], site.config.robots[1]
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    plan = plan_site(site, robots=[robot.id], points=[site.config.inspection[0].id], label="fuzz template")
-    order, traj = build_order(plan.robots[0], "fuzz-template", 0, 1, timestamp(time.time()), site.config.site)
-    sim_state = RobotSim(silent.id, silent.manufacturer, silent.start, site.config.site).state(0.0, timestamp(time.time()))
-    templates = {
-        "request": {"points": [p.id for p in site.config.inspection[:2]], "robots": [robot.id, "NOPE-robot"]},
-        "state": json.loads(encode(sim_state)),
-        "order": json.loads(encode(order)),
-        "trajectory": json.loads(encode(traj)),
-    }
+    templates = _templates(site, robot, silent)
     bus = Bus()
     service = MissionService(site, bus.service_session)
     node = RobotNode(bus.open(), RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=speed), rate_hz=20)
@@ -135,46 +183,16 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
     report: dict = {}
     try:
         time.sleep(0.5)
-        # mission requests: every reply must be an error (each payload names an unknown point or is malformed)
-        tried, outcome = Counter(), Counter()
-        for kind in KINDS:
-            for _ in range(per_kind):
-                valid = dict(templates["request"], points=templates["request"]["points"] + [f"NOPE-{rng.randint(0, 10**6)}"])
-                payload = malformed(kind, valid, rng)
-                tried[kind] += 1
-                replies = list(fuzzer.get(missions_key(site.config.site), payload=payload, timeout=10.0))
-                verdict = "error reply" if replies and replies[0].err is not None else "accepted" if replies else "no reply"
-                outcome[verdict] += 1
-                if verdict != "error reply":
-                    log(f"mission request {verdict}: {payload[:200]!r}")
-        report["mission requests (service queryable)"] = (tried, outcome)
-        # states on the robot's key, and orders and trajectories at the robot
-        for entry, topic, before in (
-            ("states (service)", "state", lambda: (service.received[robot_key(silent.manufacturer, silent.id, "state")], service.counts["bad_states"])),
-            ("orders (robot)", "order", lambda: (node.received["order"], node.bad_messages)),
-            ("trajectories (robot)", "trajectory", lambda: (node.received["trajectory"], node.bad_messages)),
+        report["mission requests (service queryable)"] = _fuzz_requests(fuzzer, site, templates["request"], per_kind, rng, log)
+        # states on the key of a robot of the site that is not running, and orders and trajectories at the robot
+        for entry, topic, target, counts in (
+            ("states (service)", "state", silent,
+             lambda: (service.received[robot_key(silent.manufacturer, silent.id, "state")], service.counts["bad_states"])),
+            ("orders (robot)", "order", robot, lambda: (node.received["order"], node.bad_messages)),
+            ("trajectories (robot)", "trajectory", robot, lambda: (node.received["trajectory"], node.bad_messages)),
         ):
-            target = silent if topic == "state" else robot  # states as a robot of the site that is not running: only fuzz on that key
-            template, key = templates[topic], robot_key(target.manufacturer, target.id, topic)
-            tried, outcome = Counter(), Counter()
-            pub = reliable_publisher(fuzzer, key)  # nothing dropped on the way: every payload reaches its handler
-            start_total, start_bad = before()
-            for kind in KINDS:
-                for _ in range(per_kind):
-                    pub.put(malformed(kind, template, rng))
-                    tried[kind] += 1
-            n = sum(tried.values())
-            deadline = time.monotonic() + max(60.0, 0.1 * n)  # 250 oversized trajectories are 2 GB to move
-            # "not received": not handled before the deadline
-            while time.monotonic() < deadline and before()[0] - start_total < n:
-                time.sleep(0.1)
-            time.sleep(0.3)  # the last one handled
-            total, bad = before()
-            outcome["refused as malformed"] = bad - start_bad
-            outcome["decoded (then checked)"] = (total - start_total) - (bad - start_bad)
-            outcome["not received"] = n - (total - start_total)
-            pub.undeclare()
-            report[entry] = (tried, outcome)
+            key = robot_key(target.manufacturer, target.id, topic)
+            report[entry] = _fuzz_topic(fuzzer, key, templates[topic], per_kind, rng, counts)
         report["handler failures"] = (Counter(), Counter({"service": service.counts["failures"], "robot": node.failures}))
         grown = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
         report["peak memory growth"] = (Counter(), Counter({f"{grown:.0f} MB": 1}))

@@ -104,7 +104,7 @@ class MissionLog:
             "site_sha256": site.digest,
             "map_sha256": site.grid.digest,
             "version": plan.version,
-            "request": json.dumps(plan.request, sort_keys=True),
+            "request": json.dumps(plan.request.to_dict(), sort_keys=True),
         })
         if part > 1:
             prev = {"part": str(part), "previous": previous.name if previous else ""}

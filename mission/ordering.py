@@ -21,22 +21,10 @@ import numpy as np
 from numba import njit
 
 from planner import PlanningError
+from planner.timing import rest_to_rest_s
 
 EXACT_MAX = 12
 _MS = 1000.0  # OR-Tools works in integers: milliseconds
-
-
-def rest_to_rest_s(length_m, vmax: float, amax: float, bmax: float):
-    """Time to drive ``length_m`` from rest to rest: trapezoidal, or triangular when too short
-    to reach vmax. Works on arrays; inf stays inf."""
-    d = np.asarray(length_m, dtype=float)
-    ramp = vmax * vmax / (2 * amax) + vmax * vmax / (2 * bmax)
-    with np.errstate(invalid="ignore"):
-        trapezoid = d / vmax + vmax / (2 * amax) + vmax / (2 * bmax)
-        peak = np.sqrt(2 * np.maximum(d, 0.0) * amax * bmax / (amax + bmax))
-        triangle = peak / amax + peak / bmax
-    out = np.where(d >= ramp, trapezoid, triangle)
-    return float(out) if out.ndim == 0 else out
 
 
 def time_matrix(dist_m: np.ndarray, dwell_s: np.ndarray, vmax: float, amax: float, bmax: float) -> np.ndarray:

@@ -13,19 +13,27 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, fields, replace
 from importlib import metadata
 
 import numpy as np
 
 from mission.config import RobotConfig, Site, load_site
 from mission.fleet import resolve
-from mission.ordering import EXACT_MAX, Tour, Routing, order_points, ortools_routes, refine, time_matrix
-from planner import ConfigError, PlanningError, plan_path
-from planner.search import PathResult, distance_matrix
-from planner.smooth import SmoothRoute, smooth_path
-from planner.timing import Stop, TimedRoute, time_route, with_wait
-
+from mission.nodes import start_node
+from mission.ordering import (
+    EXACT_MAX,
+    Routing,
+    Tour,
+    order_points,
+    ortools_routes,
+    refine,
+    time_matrix,
+)
+from planner import ConfigError, PlanningError
+from planner.route import Segment, Waypoint, route_chain
+from planner.search import distance_matrix
+from planner.timing import Stop, TimedRoute, with_wait
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
 
@@ -35,16 +43,6 @@ def software_version() -> str:
         return metadata.version("substation-patrol")
     except metadata.PackageNotFoundError:
         return "0+unknown"
-
-
-@dataclass(frozen=True, eq=False)
-class Segment:
-    """One A* segment between two consecutive stops, and its smoothed route."""
-
-    start_id: str
-    goal_id: str
-    path: PathResult
-    route: SmoothRoute
 
 
 @dataclass(frozen=True)
@@ -79,6 +77,142 @@ class RobotPlan:
         return self.timed.duration_s
 
 
+@dataclass(frozen=True)
+class Request:
+    """What a plan was asked for (it enters the mission id, and the record: a request is enough
+    to plan the same mission again): the point and robot ids chosen, an optional ``label`` (the
+    dispatch time: the same patrol dispatched twice gets two ids), ``elapsed_s`` into the
+    mission (a route update) and the ``starts`` an update stitches at (robot id -> Start)."""
+
+    points: tuple[str, ...]
+    robots: tuple[str, ...]
+    label: str | None = None
+    elapsed_s: float = 0.0
+    starts: tuple[tuple[str, Start], ...] = ()
+
+    def to_dict(self) -> dict:
+        out: dict = {"points": list(self.points), "robots": list(self.robots)}
+        if self.label is not None:
+            out["label"] = self.label
+        if self.elapsed_s:
+            out["elapsed_s"] = self.elapsed_s
+        if self.starts:
+            out["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in self.starts}
+        return out
+
+
+@dataclass(frozen=True)
+class Unserved:
+    """A point left out of the plan, and why."""
+
+    id: str
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class Late:
+    """A point a robot reaches after its time window closes (on the final timing)."""
+
+    robot: str
+    id: str
+    eta_s: float
+    window_s: tuple[float, float]
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot, "id": self.id, "eta_s": self.eta_s, "window_s": list(self.window_s)}
+
+
+@dataclass(frozen=True)
+class TooLong:
+    """A robot whose mission takes longer than its max_mission_s (on the final timing)."""
+
+    robot: str
+    duration_s: float
+    max_mission_s: float
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot, "duration_s": self.duration_s, "max_mission_s": self.max_mission_s}
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the plan could not do: points not served, windows missed, missions too long, and
+    the factors by which the order's travel times were scaled to meet them (robot id -> factor)."""
+
+    unserved: tuple[Unserved, ...] = ()
+    late: tuple[Late, ...] = ()
+    over_max_mission: tuple[TooLong, ...] = ()
+    calibration: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def missed(self) -> int:
+        """How many points or limits are not met."""
+        return len(self.unserved) + len(self.late) + len(self.over_max_mission)
+
+    def to_dict(self) -> dict:
+        out: dict = {"unserved": [u.to_dict() for u in self.unserved], "late": [x.to_dict() for x in self.late],
+                     "over_max_mission": [x.to_dict() for x in self.over_max_mission]}
+        if self.calibration:
+            out["calibration"] = dict(self.calibration)
+        return out
+
+
+@dataclass(frozen=True)
+class Wait:
+    """A wait added to keep robots apart: ``robot`` waits ``wait_s`` at node ``at`` before leaving it."""
+
+    robot: str
+    at: str
+    wait_s: float
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot, "at": self.at, "before_leaving": True, "wait_s": self.wait_s}
+
+
+@dataclass(frozen=True)
+class Unresolved:
+    """Two robots that still come too close (mission.fleet could not resolve it by waiting)."""
+
+    robots: tuple[str, str]
+    t0_s: float
+    t1_s: float
+    min_distance_m: float
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"robots": list(self.robots), "t0_s": self.t0_s, "t1_s": self.t1_s, "min_distance_m": self.min_distance_m, "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class FleetReport:
+    """How the robots' routes were kept apart: the margin, the total delay, the waits, what is left."""
+
+    margin_m: float
+    delay_s: float
+    waits: tuple[Wait, ...]
+    unresolved: tuple[Unresolved, ...]
+
+    def to_dict(self) -> dict:
+        return {"margin_m": self.margin_m, "delay_s": self.delay_s, "waits": [w.to_dict() for w in self.waits],
+                "unresolved": [u.to_dict() for u in self.unresolved]}
+
+
+@dataclass(frozen=True)
+class Stages:
+    """Seconds per pipeline stage (not part of the plan's identity)."""
+
+    select_s: float = 0.0
+    cost_matrix_s: float = 0.0
+    order_s: float = 0.0
+    segments_s: float = 0.0
+
+    def items(self):
+        return ((f.name, getattr(self, f.name)) for f in fields(self))
+
+
 @dataclass(frozen=True, eq=False)
 class Plan:
     """A mission: its id, inputs (site, digests, software version, request) and robot plans."""
@@ -86,11 +220,11 @@ class Plan:
     mission_id: str
     site: Site
     version: str
-    request: dict
+    request: Request
     robots: tuple[RobotPlan, ...]
-    stages_s: dict  # seconds per pipeline stage (not part of the plan's identity)
-    fleet: dict = field(default_factory=dict)  # waits added to keep robots apart, conflicts left
-    limits: dict = field(default_factory=dict)  # points not served, windows missed, missions too long
+    stages_s: Stages = Stages()
+    fleet: FleetReport | None = None  # (one robot: nothing to keep apart)
+    limits: Limits = Limits()
 
     def to_dict(self) -> dict:
         """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
@@ -101,9 +235,9 @@ class Plan:
             "site": self.site.config.site,
             "version": self.version,
             "inputs": {"site_file": self.site.path.name, "site_sha256": self.site.digest, "map_sha256": self.site.grid.digest},
-            "request": self.request,
-            "fleet": self.fleet,
-            "limits": self.limits,
+            "request": self.request.to_dict(),
+            "fleet": self.fleet.to_dict() if self.fleet is not None else {},
+            "limits": self.limits.to_dict(),
             "robots": [_robot_dict(rp) for rp in self.robots],
         }
 
@@ -170,7 +304,7 @@ def _cost_resolution(site: Site, robot: RobotConfig) -> float:
 
 
 def home(robot: RobotConfig) -> Start:
-    return Start(f"{robot.id}:start", 0, tuple(robot.start))
+    return Start(start_node(robot.id), 0, tuple(robot.start))
 
 
 def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None, starts: dict | None = None) -> list[np.ndarray]:
@@ -238,7 +372,7 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
     return Routing(orders, routing.unserved)
 
 
-def unserved_reasons(robot_cfgs, point_cfgs, matrices, unserved, elapsed_s: float = 0.0) -> list[dict]:
+def unserved_reasons(robot_cfgs, point_cfgs, matrices, unserved, elapsed_s: float = 0.0) -> tuple[Unserved, ...]:
     """Why each point left out could not be served, from the travel-time matrices."""
     windows, battery = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
     out = []
@@ -253,8 +387,8 @@ def unserved_reasons(robot_cfgs, point_cfgs, matrices, unserved, elapsed_s: floa
             reason = "out of range: going there alone takes longer than every robot's max_mission_s"
         else:
             reason = "does not fit with the other points within the time windows and max_mission_s"
-        out.append({"id": p.id, "reason": reason})
-    return out
+        out.append(Unserved(p.id, reason))
+    return tuple(out)
 
 
 def meet_windows(timed: TimedRoute, stop_ids: Sequence[str], windows: dict) -> TimedRoute:
@@ -282,7 +416,7 @@ def _driving_ratio(rp: RobotPlan, point_cfgs) -> float:
     return (rp.duration_s - dwell) / max(rp.order.cost_s - dwell, 1e-9) if rp.order.sequence else 1.0
 
 
-def check_limits(plans: Sequence, windows: dict, battery: dict) -> dict:
+def check_limits(plans: Sequence, windows: dict, battery: dict) -> tuple[tuple[Late, ...], tuple[TooLong, ...]]:
     """Windows missed and missions over their robot's max_mission_s, on the final timing (the
     order works on estimates; smoothing, turns and waits for other robots move the times)."""
     late, long_ = [], []
@@ -290,11 +424,11 @@ def check_limits(plans: Sequence, windows: dict, battery: dict) -> dict:
         for st in rp.timed.stops:
             w = windows.get(st.id)
             if w is not None and st.eta_s > w[1] + 1e-9:
-                late.append({"robot": rp.robot.id, "id": st.id, "eta_s": st.eta_s, "window_s": list(w)})
+                late.append(Late(rp.robot.id, st.id, st.eta_s, tuple(w)))
         b = battery.get(rp.robot.id)
         if b is not None and rp.duration_s > b + 1e-9:
-            long_.append({"robot": rp.robot.id, "duration_s": rp.duration_s, "max_mission_s": b})
-    return {"late": late, "over_max_mission": long_}
+            long_.append(TooLong(rp.robot.id, rp.duration_s, b))
+    return tuple(late), tuple(long_)
 
 
 def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None) -> RobotPlan:
@@ -309,43 +443,33 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour
     if robot.return_to_start:
         poses.append((back.node_id, back.pose))
         stops.append(Stop(back.node_id, 0.0, back.pose[2]))
-    segments = []
-    for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:]):
-        ca, cb = pg.world_to_cell(a[0], a[1]), pg.world_to_cell(b[0], b[1])
-        try:
-            path = plan_path(pg, ca, cb, algorithm=pc.algorithm, weight_max=pc.weight_max)
-            route = smooth_path(path.cells, pg, site.grid, robot.radius, start_xy=a[:2], goal_xy=b[:2])
-        except PlanningError as exc:
-            raise PlanningError(f"robot {robot.id}, segment {a_id} -> {b_id}: {exc}") from None
-        segments.append(Segment(a_id, b_id, path, route))
+    waypoints = [Waypoint(pid, pg.world_to_cell(p[0], p[1]), (p[0], p[1])) for pid, p in poses]
     try:
-        timed = time_route([s.route for s in segments], stops, robot.limits(), start_yaw=start.pose[2], dt=pc.dt)
+        chain = route_chain(pg, site.grid, robot.radius, waypoints, stops, robot.limits(), algorithm=pc.algorithm,
+                            weight_max=pc.weight_max, start_yaw=start.pose[2], dt=pc.dt)
     except PlanningError as exc:
-        raise PlanningError(f"robot {robot.id}: {exc}") from None
-    return RobotPlan(robot, start, order, tuple(s.id for s in stops), tuple(segments), timed)
+        raise PlanningError(f"robot {robot.id}, {exc}") from None
+    return RobotPlan(robot, start, order, tuple(s.id for s in stops), chain.segments, chain.timed)
 
 
-def keep_apart(site: Site, plans: tuple) -> tuple[tuple, dict]:
+def keep_apart(site: Site, plans: tuple) -> tuple[tuple, FleetReport | None]:
     """Resolve the space-time conflicts between the robots' timed routes (mission.fleet)."""
     if len(plans) < 2:
-        return plans, {}
+        return plans, None
     pc = site.config.planner
     res = resolve([rp.timed for rp in plans], [rp.robot.radius for rp in plans], pc.conflict_margin_m, pc.dt)
     plans = tuple(replace(rp, timed=t) for rp, t in zip(plans, res.timed))
-    report = {
-        "margin_m": pc.conflict_margin_m,
-        "delay_s": res.delay_s,
-        "waits": [{"robot": plans[k].robot.id, "at": plans[k].stop_ids[s] if s >= 0 else plans[k].start.node_id,
-                   "before_leaving": True, "wait_s": w} for k, s, w in res.waits],
-        "unresolved": [{"robots": [plans[c.a].robot.id, plans[c.b].robot.id], "t0_s": c.t0_s, "t1_s": c.t1_s,
-                        "min_distance_m": c.min_distance_m, "reason": c.reason} for c in res.unresolved],
-    }
+    report = FleetReport(
+        pc.conflict_margin_m, res.delay_s,
+        tuple(Wait(plans[k].robot.id, plans[k].stop_ids[s] if s >= 0 else plans[k].start.node_id, w) for k, s, w in res.waits),
+        tuple(Unresolved((plans[c.a].robot.id, plans[c.b].robot.id), c.t0_s, c.t1_s, c.min_distance_m, c.reason) for c in res.unresolved),
+    )
     return plans, report
 
 
-def mission_id_for(site: Site, request: dict, version: str) -> str:
+def mission_id_for(site: Site, request: Request, version: str) -> str:
     h = hashlib.sha256()
-    for part in (site.digest, site.grid.digest, json.dumps(request, sort_keys=True), version):
+    for part in (site.digest, site.grid.digest, json.dumps(request.to_dict(), sort_keys=True), version):
         h.update(part.encode("utf-8"))
     return f"{site.config.site}-{h.hexdigest()[:12]}"
 
@@ -360,16 +484,12 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     max_mission_s. ``label`` (e.g. the dispatch time) enters the request and so the mission id:
     the same patrol dispatched twice gets two ids, each reproducible from its recorded request.
     Points no robot can serve within the windows and limits are left out and listed in
-    ``Plan.limits["unserved"]`` with the reason; windows missed and missions too long on the
-    final timing in ``limits["late"]`` and ``limits["over_max_mission"]``."""
+    ``Plan.limits.unserved`` with the reason; windows missed and missions too long on the
+    final timing in ``limits.late`` and ``limits.over_max_mission``."""
     clock = clock or time.perf_counter
     t0 = clock()
     robot_cfgs, point_cfgs = _select(site, points, robots)
-    request = {"points": [p.id for p in point_cfgs], "robots": [r.id for r in robot_cfgs]}
-    if label is not None:
-        request["label"] = label
-    if elapsed_s:
-        request["elapsed_s"] = elapsed_s
+    request = Request(tuple(p.id for p in point_cfgs), tuple(r.id for r in robot_cfgs), label, elapsed_s, tuple(sorted((starts or {}).items())))
     t1 = clock()
     matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()
@@ -383,20 +503,17 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id)) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))
-        missed = check_limits(plans, windows, battery)
-        if not (missed["late"] or missed["over_max_mission"]):
+        late, too_long = check_limits(plans, windows, battery)
+        if not (late or too_long):
             break
         # the estimate was optimistic (turns at stops, smoothing): scale each robot's driving
         # times by what the timing found, and order again
         factors = [f * max(1.0, _driving_ratio(rp, point_cfgs)) for f, rp in zip(factors, raw)]
-    limits = {"unserved": unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s), **missed}
-    if any(f != 1.0 for f in factors):
-        limits["calibration"] = {r.id: f for r, f in zip(robot_cfgs, factors)}
+    limits = Limits(unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s), late, too_long,
+                    tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else ())
     t4 = clock()
     version = software_version()
-    stages = {"select_s": t1 - t0, "cost_matrix_s": t2 - t1, "order_s": t3 - t2, "segments_s": t4 - t3}
-    if starts:
-        request["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in sorted(starts.items())}
+    stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
     return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet, limits)
 
 

@@ -17,7 +17,8 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from planner import ConfigError
+from mission.errors import StateError
+from mission.nodes import Node
 
 STATE_FILE = "state.sqlite"
 SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms
@@ -49,12 +50,26 @@ ACTIVE, FINISHED, INCOMPLETE = "active", "finished", "incomplete"
 
 @dataclass(frozen=True)
 class RobotRow:
+    """One robot's progress in a mission: nodes as mission.tracking.Node (stored as "id#sequenceId")."""
+
     robot: str
     update_id: int
-    stops: tuple[str, ...]
-    reached: tuple[str, ...]
+    stops: tuple[Node, ...]
+    reached: tuple[Node, ...]
     finished: bool
     lost: bool
+
+
+def _nodes_text(nodes) -> str:
+    return json.dumps([f"{n.id}#{n.seq}" for n in nodes])
+
+
+def _nodes(text: str) -> tuple[Node, ...]:
+    out = []
+    for v in json.loads(text):
+        node, _, seq = v.rpartition("#")
+        out.append(Node(node, int(seq)))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -98,13 +113,13 @@ class StateStore:
         self.path = Path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.is_file() and self.path.stat().st_size == 0:
-            raise ConfigError(f"{self.path}: the state file is empty (0 bytes): the missions it held are gone; "
+            raise StateError(f"{self.path}: the state file is empty (0 bytes): the missions it held are gone; "
                               "move it away, or start afresh (patrol serve --fresh)")
         try:
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
             check = self._db.execute("PRAGMA quick_check").fetchone()
             if check is None or check[0] != "ok":
-                raise ConfigError(f"{self.path}: the state file is damaged ({check[0] if check else 'no answer'}); "
+                raise StateError(f"{self.path}: the state file is damaged ({check[0] if check else 'no answer'}); "
                                   "move it away, or start afresh (patrol serve --fresh)")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")  # WAL: a killed process loses no committed transaction
@@ -113,9 +128,9 @@ class StateStore:
             if row is None:
                 self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
             elif int(row[0]) != SCHEMA_VERSION:
-                raise ConfigError(f"{self.path}: state schema {row[0]}, this version reads {SCHEMA_VERSION}")
+                raise StateError(f"{self.path}: state schema {row[0]}, this version reads {SCHEMA_VERSION}")
         except sqlite3.DatabaseError as exc:
-            raise ConfigError(f"{self.path}: not a usable state file: {exc}") from None
+            raise StateError(f"{self.path}: not a usable state file: {exc}") from None
 
     def _tx(self, statements) -> None:
         """One transaction. When the disk is full the statements wait in memory, in order, and
@@ -166,7 +181,7 @@ class StateStore:
     @staticmethod
     def _robot_stmt(mission_id: str, r: RobotRow):
         return ("INSERT OR REPLACE INTO robots VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (mission_id, r.robot, r.update_id, json.dumps(list(r.stops)), json.dumps(list(r.reached)), int(r.finished), int(r.lost)))
+                (mission_id, r.robot, r.update_id, _nodes_text(r.stops), _nodes_text(r.reached), int(r.finished), int(r.lost)))
 
     def robot_changed(self, mission_id: str, r: RobotRow, at: float) -> None:
         self._tx([self._robot_stmt(mission_id, r), ("UPDATE missions SET updated_at=? WHERE id=?", (at, mission_id))])
@@ -214,7 +229,7 @@ class StateStore:
             for mid, s, st, reason, t0, t1 in rows:
                 revs = tuple(json.loads(r) for (r,) in self._db.execute(
                     "SELECT request FROM revisions WHERE mission_id=? ORDER BY revision", (mid,)))
-                robots = tuple(RobotRow(r, u, tuple(json.loads(a)), tuple(json.loads(b)), bool(f), bool(lo)) for r, u, a, b, f, lo in
+                robots = tuple(RobotRow(r, u, _nodes(a), _nodes(b), bool(f), bool(lo)) for r, u, a, b, f, lo in
                                self._db.execute("SELECT robot, update_id, stops, reached, finished, lost FROM robots WHERE mission_id=? ORDER BY robot", (mid,)))
                 parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
                 alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
@@ -254,6 +269,6 @@ def open_state(records_dir, fresh: bool = False) -> StateStore:
                          if p.resolve() not in known and not p.name.endswith(".recovered.mcap"))
         if unknown:
             store.close()
-            raise ConfigError(f"{path}: {len(unknown)} records in {records_dir} are not in the state file (first: {unknown[0]}): "
+            raise StateError(f"{path}: {len(unknown)} records in {records_dir} are not in the state file (first: {unknown[0]}): "
                               "the state was lost or replaced; restore it, or start afresh (patrol serve --fresh)")
     return store

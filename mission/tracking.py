@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import datetime
 
+from mission.nodes import Node, is_start_node
+
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
 MAX_HEADER_JUMP = 100_000  # headerIds count messages; a larger step within a connection is refused
@@ -84,13 +86,13 @@ class StateGate:
         return Verdict(True, alarm=alarm)
 
 
-def reached_nodes(planned: tuple[tuple[str, int], ...], already: set[int], last_node: str, last_seq: int) -> list[tuple[str, int]]:
-    """The planned nodes (id, sequenceId) newly passed by a robot whose last node is
-    (``last_node``, ``last_seq``): every planned node up to ``last_seq`` not in ``already``
-    (sequenceIds reached), provided the last node is one of the plan's."""
-    if (last_node, last_seq) not in planned:
+def reached_nodes(planned: tuple[Node, ...], already: set[int], last_node: str, last_seq: int) -> list[Node]:
+    """The planned nodes newly passed by a robot whose last node is (``last_node``,
+    ``last_seq``): every planned node up to ``last_seq`` not in ``already`` (sequenceIds
+    reached), provided the last node is one of the plan's."""
+    if Node(last_node, last_seq) not in planned:
         return []
-    return [(n, q) for n, q in planned if q <= last_seq and q not in already]
+    return [n for n in planned if n.seq <= last_seq and n.seq not in already]
 
 
 REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")  # VDA 5050 errors that refuse an order
@@ -101,8 +103,8 @@ class RobotProgress:
     """What the service knows of one robot in its current mission."""
 
     order_id: str = ""
-    stops: tuple[tuple[str, int], ...] = ()  # planned nodes (id, sequenceId) after the order's first
-    reached: list[str] = field(default_factory=list)  # "id#sequenceId" of the nodes passed
+    stops: tuple[Node, ...] = ()  # planned nodes after the order's first
+    reached: list[Node] = field(default_factory=list)  # the nodes passed, in the order they were reported
     finished: bool = False
     last_state: object = None  # the last VDA 5050 State taken
     alive: bool = False
@@ -112,35 +114,29 @@ class RobotProgress:
     refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
 
 
-def parse_node(text: str) -> tuple[str, int]:
-    """'id#sequenceId' as (id, sequenceId)."""
-    node, _, seq = text.rpartition("#")
-    return node, int(seq)
+def passed(prog: RobotProgress) -> list[Node]:
+    """The nodes a robot has passed, in sequence order."""
+    return sorted(prog.reached, key=lambda n: n.seq)
 
 
-def passed(prog: RobotProgress) -> list[tuple[str, int]]:
-    """The nodes a robot has passed, (id, sequenceId) in order."""
-    return sorted((parse_node(r) for r in prog.reached), key=lambda n: n[1])
-
-
-def planned_nodes(rp) -> tuple[tuple[str, int], ...]:
+def planned_nodes(rp) -> tuple[Node, ...]:
     """A robot plan's nodes after its first, with the sequenceIds its order gives them."""
-    return tuple((sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
+    return tuple(Node(sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
 
 
 def outstanding(progs) -> list[str]:
     """The inspection points planned for these robots and not yet passed, in plan order."""
     out: list[str] = []
     for prog in progs:
-        done = {n for n, _q in passed(prog)}
-        out += [n for n, _q in prog.stops if not n.endswith(":start") and n not in done and n not in out]
+        done = {n.id for n in prog.reached}
+        out += [n.id for n in prog.stops if not is_start_node(n.id) and n.id not in done and n.id not in out]
     return out
 
 
 def points_left(prog: RobotProgress) -> bool:
     """Has the robot an inspection point still to pass?"""
-    done = {q for _n, q in passed(prog)}
-    return any(not n.endswith(":start") and q not in done for n, q in prog.stops)
+    done = {n.seq for n in prog.reached}
+    return any(not is_start_node(n.id) and n.seq not in done for n in prog.stops)
 
 
 def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
@@ -163,4 +159,4 @@ def has_finished(prog: RobotProgress, st) -> bool:
     left, not driving, every action finished), echoes the latest update, and every planned
     node was passed."""
     done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
-    return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(passed(prog)) >= len(prog.stops)
+    return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(prog.reached) >= len(prog.stops)

@@ -47,6 +47,15 @@ class Grid:
     resolution: float = 1.0
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     source: str = field(default="<array>", compare=False)
+    _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def derived(self, key, make):
+        """What ``make()`` computes from this (immutable) grid, made once and kept with it for
+        the grid's lifetime: the search's padded cells, smoothing frames, search workspaces."""
+        hit = self._derived.get(key)
+        if hit is None:
+            hit = self._derived.setdefault(key, make())
+        return hit
 
     def __post_init__(self) -> None:
         occ = np.array(self.occ, dtype=bool, copy=True)

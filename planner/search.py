@@ -169,8 +169,6 @@ def _key_layout(cols: int, rows: int, weight_max: float) -> tuple[int, float]:
     return h_bits, math.ldexp(1.0, min(_H_FINEST, h_bits - span.bit_length()))
 
 
-_PADDED_CACHE: dict[int, tuple[Grid, np.ndarray]] = {}
-_WORKSPACES: dict[int, tuple[Grid, list]] = {}
 _WORKSPACE_LOCK = threading.Lock()
 
 
@@ -179,20 +177,15 @@ def _take_workspace(grid: Grid) -> tuple:
     per grid (so a search costs what it touches, not the map's size), or made anew when every
     pooled one is in use by another thread. Give it back with ``_give_back``."""
     with _WORKSPACE_LOCK:
-        entry = _WORKSPACES.get(id(grid))
-        if entry is not None and entry[0] is grid and entry[1]:
-            return entry[1].pop()
+        pool = grid.derived("search workspaces", list)
+        if pool:
+            return pool.pop()
     return _new_workspace(_padded_free(grid))
 
 
 def _give_back(grid: Grid, ws: tuple) -> None:
     with _WORKSPACE_LOCK:
-        entry = _WORKSPACES.get(id(grid))
-        if entry is None or entry[0] is not grid:
-            if len(_WORKSPACES) >= 4:
-                _WORKSPACES.pop(next(iter(_WORKSPACES)))
-            entry = _WORKSPACES[id(grid)] = (grid, [])
-        entry[1].append(ws)
+        grid.derived("search workspaces", list).append(ws)
 
 
 def _new_workspace(free: np.ndarray) -> tuple:
@@ -214,15 +207,8 @@ def _new_workspace(free: np.ndarray) -> tuple:
 
 def _padded_free(grid: Grid) -> np.ndarray:
     """Flat uint8 array of the grid with a one-cell blocked border (1 = free), so the kernel
-    needs no bounds checks. Cached per grid object (grids are immutable)."""
-    hit = _PADDED_CACHE.get(id(grid))
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    free = np.pad(~grid.occ, 1, constant_values=False).astype(np.uint8).ravel()
-    if len(_PADDED_CACHE) >= 8:
-        _PADDED_CACHE.pop(next(iter(_PADDED_CACHE)))
-    _PADDED_CACHE[id(grid)] = (grid, free)
-    return free
+    needs no bounds checks. Kept with the grid (grids are immutable)."""
+    return grid.derived("padded free", lambda: np.pad(~grid.occ, 1, constant_values=False).astype(np.uint8).ravel())
 
 
 # --- the compiled kernel ------------------------------------------------------------------------

@@ -184,20 +184,9 @@ class _Frame:
         return out
 
 
-_FRAMES: dict[tuple[int, float], tuple[Grid, _Frame]] = {}
-
-
 def _frame_for(grid: Grid, radius_m: float) -> _Frame:
-    """The frame for (grid, radius), cached: every segment of a mission shares it."""
-    key = (id(grid), float(radius_m))
-    hit = _FRAMES.get(key)
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    frame = _Frame(grid, radius_m)
-    if len(_FRAMES) >= 8:
-        _FRAMES.pop(next(iter(_FRAMES)))
-    _FRAMES[key] = (grid, frame)
-    return frame
+    """The frame for (grid, radius), kept with the grid: every segment of a mission shares it."""
+    return grid.derived(("smoothing frame", float(radius_m)), lambda: _Frame(grid, radius_m))
 
 
 # --- shortcutting --------------------------------------------------------------------------------

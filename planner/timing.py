@@ -66,6 +66,20 @@ class MotionLimits:
             raise ConfigError(f"narrow_speed_min ({self.narrow_speed_min}) must not exceed vmax ({self.vmax})")
 
 
+def rest_to_rest_s(length_m, vmax: float, amax: float, bmax: float):
+    """The straight-line motion model: time to drive ``length_m`` from rest to rest under
+    (vmax, amax, bmax), trapezoidal, or triangular when too short to reach vmax (what TOPP-RA
+    gives on a straight leg with no other limit). Works on arrays; inf stays inf."""
+    d = np.asarray(length_m, dtype=float)
+    ramp = vmax * vmax / (2 * amax) + vmax * vmax / (2 * bmax)
+    with np.errstate(invalid="ignore"):
+        trapezoid = d / vmax + vmax / (2 * amax) + vmax / (2 * bmax)
+        peak = np.sqrt(2 * np.maximum(d, 0.0) * amax * bmax / (amax + bmax))
+        triangle = peak / amax + peak / bmax
+    out = np.where(d >= ramp, trapezoid, triangle)
+    return float(out) if out.ndim == 0 else out
+
+
 def speed_limits(leg: Leg, limits: MotionLimits) -> dict[str, np.ndarray]:
     """Per sample of ``leg``: the limits 'vmax', 'narrow', 'lateral' and their minimum 'v_lim'."""
     n = len(leg.s)

@@ -17,16 +17,16 @@ from mission.audit import audit
 from mission.cli import main
 from mission.client import request_mission
 from mission.config import load_site
+from mission.errors import RequestError, StateError
 from mission.mission_log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request
 from mission.store import open_state
-from planner import ConfigError
-from transport.errors import TransportError
-from transport.messages import decode, decode_json, encode, State
-from transport.record import read
-from transport.zenoh import robot_key
 from tests.running import GRACE_S, Bus, serving, wait_for
 from tests.sites import make_site
+from transport.errors import TransportError
+from transport.messages import State, decode, decode_json, encode
+from transport.record import read
+from transport.zenoh import robot_key
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def _events(record):
 
 
 def _reached_ids(prog):
-    return {r.rpartition("#")[0] for r in prog.reached}
+    return {r.id for r in prog.reached}
 
 
 def test_a_poison_state_a_forged_state_and_a_killed_robot_and_the_patrol_still_ends_with_every_point(site_path, tmp_path):
@@ -49,10 +49,10 @@ def test_a_poison_state_a_forged_state_and_a_killed_robot_and_the_patrol_still_e
         time.sleep(0.3)
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
-        wait_for(lambda: service.progress["dog-1"].last_state is not None and service.progress["dog-2"].last_state is not None, 20,
+        wait_for(lambda: service.core.progress["dog-1"].last_state is not None and service.core.progress["dog-2"].last_state is not None, 20,
                  "both robots reporting")
         attacker = bus.open()
-        real = service.progress["dog-1"].last_state
+        real = service.core.progress["dog-1"].last_state
         # a poison state on dog-1's key: a headerId of 2^62 and a timestamp at the end of time
         poison = real.model_copy(update={"headerId": 2 ** 62, "timestamp": "9999-12-31T23:59:59.999Z", "lastNodeId": "POISON"})
         attacker.put(robot_key("patrol", "dog-1", "state"), encode(poison))
@@ -61,15 +61,15 @@ def test_a_poison_state_a_forged_state_and_a_killed_robot_and_the_patrol_still_e
                                          "nodeStates": (), "edgeStates": (), "driving": False})
         attacker.put(robot_key("patrol", "dog-2", "state"), encode(forged))
         # dog-2 killed mid-patrol: its session gone at once, no goodbye
-        wait_for(lambda: len(service.progress["dog-2"].reached) >= 1, 60, "dog-2 to reach a point")
+        wait_for(lambda: len(service.core.progress["dog-2"].reached) >= 1, 60, "dog-2 to reach a point")
         dog2 = robots.pop("dog-2")
         dog2._stop.set()
         dog2.session.close()
-        assert service.wait_finished(mid, 120), {r: (p.reached, p.stops) for r, p in service.progress.items()}
-        assert service.progress["dog-2"].lost
+        assert service.wait_finished(mid, 120), {r: (p.reached, p.stops) for r, p in service.core.progress.items()}
+        assert service.core.progress["dog-2"].lost
         # the service was never blinded: dog-1 went on being followed after the poison
-        assert "POISON" not in {r.rpartition("#")[0] for r in service.progress["dog-1"].reached}
-        done = _reached_ids(service.progress["dog-1"]) | _reached_ids(service.progress["dog-2"])
+        assert "POISON" not in {r.id for r in service.core.progress["dog-1"].reached}
+        done = _reached_ids(service.core.progress["dog-1"]) | _reached_ids(service.core.progress["dog-2"])
         assert {p.id for p in site.config.inspection} <= done  # every point reached by one robot or the other
     row = next(m for m in open_state(records).missions() if m.id == mid)
     assert row.status == "finished", row.reason
@@ -114,9 +114,9 @@ def test_reports_lost_for_a_while_still_count_and_a_refused_update_is_planned_ag
         reply = request_mission(client, site.config.site, {"robots": ["dog-1"]})
         mid = reply["mission_id"]
         dog1 = robots["dog-1"]
-        wait_for(lambda: len(service.progress["dog-1"].reached) >= 1, 60, "dog-1 at its first point")
+        wait_for(lambda: len(service.core.progress["dog-1"].reached) >= 1, 60, "dog-1 at its first point")
         dog1.mute(600)  # its reports no longer reach the service; it drives on
-        seen = len(service.progress["dog-1"].reached)
+        seen = len(service.core.progress["dog-1"].reached)
         wait_for(lambda: _last_seq(dog1) >= 2 * (seen + 2), 60, "dog-1 to pass two more points unheard")
         # an update planned from what the service last heard: its stitching node is behind the robot
         stops = [s for s in reply["robots"][0]["stops"] if not s.endswith(":start")]
@@ -124,10 +124,10 @@ def test_reports_lost_for_a_while_still_count_and_a_refused_update_is_planned_ag
         request_mission(client, site.config.site, {"mission_id": mid, "points": keep})
         wait_for(lambda: any(e.errorType == "orderUpdateError" for e in dog1.sim.errors), 20, "the robot to refuse the update")
         dog1.mute(0)  # the link is back
-        wait_for(lambda: service.progress["dog-1"].update_id >= 2, 30, "the refused update to be planned again")
+        wait_for(lambda: service.core.progress["dog-1"].update_id >= 2, 30, "the refused update to be planned again")
         assert service.wait_finished(mid, 90)
-        assert dog1.sim.order.orderUpdateId == service.progress["dog-1"].update_id
-        reached = [r.rpartition("#")[0] for r in service.progress["dog-1"].reached]
+        assert dog1.sim.order.orderUpdateId == service.core.progress["dog-1"].update_id
+        reached = [r.id for r in service.core.progress["dog-1"].reached]
         assert set(keep) <= set(reached) and stops[-1] not in reached  # nothing unheard is lost, the dropped point skipped
         assert len(reached) == len(set(reached))
     record = Path(next(m for m in open_state(records).missions() if m.id == mid).records[0])
@@ -153,7 +153,7 @@ def test_bad_payloads_are_refused_on_their_raw_bytes(site_path):
     site = load_site(site_path)
     with serving(site) as (bus, service, robots, _):
         time.sleep(0.3)
-        st = service.progress["dog-1"].last_state or wait_for(lambda: service.progress["dog-1"].last_state, 10, "a state")
+        st = service.core.progress["dog-1"].last_state or wait_for(lambda: service.core.progress["dog-1"].last_state, 10, "a state")
         text = encode(st).decode().replace('"x":', '"x":1e999,"_x":', 1)
         with pytest.raises(TransportError):
             decode(State, text.encode())
@@ -163,7 +163,7 @@ def test_bad_payloads_are_refused_on_their_raw_bytes(site_path):
             request_mission(bus.open(), site.config.site, {"points": ["NO-SUCH-POINT"]})
         assert "NO-SUCH-POINT" in str(info.value) and str(site_path) not in str(info.value) and "site test-site" in str(info.value)
         # a request whose caller gave up before it was planned is not carried out
-        with pytest.raises(TransportError, match="dropped unplanned"):
+        with pytest.raises(RequestError, match="dropped unplanned"):
             service.handle(json.dumps({"robots": ["dog-1"], "timeout_s": 1.0}).encode(), waited_s=2.0)
         assert not service.busy(["dog-1"])
 
@@ -182,7 +182,7 @@ def test_a_lost_or_damaged_state_file_is_refused_unless_starting_afresh(site_pat
         for suffix in ("-wal", "-shm"):
             Path(str(state) + suffix).unlink(missing_ok=True)
         damage()
-        with pytest.raises(ConfigError, match=says):
+        with pytest.raises(StateError, match=says):
             open_state(records)
         fresh = open_state(records, fresh=True)  # told to start afresh: the old file is kept aside
         assert fresh.missions() == []
@@ -205,7 +205,7 @@ def test_the_service_refuses_to_start_on_a_full_disk_and_a_disk_filling_up_stops
         (mnt / "filler").write_bytes(b"\0" * (30 * 1024 * 1024))
         bus = Bus()
         try:
-            with pytest.raises(ConfigError, match="MB free on its disk"):
+            with pytest.raises(StateError, match="MB free on its disk"):
                 MissionService(site, bus.service_session, records_dir=mnt / "missions")
         finally:
             bus.close()
@@ -219,7 +219,7 @@ def test_the_service_refuses_to_start_on_a_full_disk_and_a_disk_filling_up_stops
                 except OSError:
                     pass
             reply = request_mission(bus.open(), site.config.site, {})
-            wait_for(lambda: all(_reached_ids(service.progress[r]) for r in ("dog-1", "dog-2")), 30, "progress on a full disk")
+            wait_for(lambda: all(_reached_ids(service.core.progress[r]) for r in ("dog-1", "dog-2")), 30, "progress on a full disk")
             assert service.state.failing  # nothing could be written, and still the robots are followed
             (mnt / "filler").unlink()  # room again: what was kept in memory goes in
             assert service.wait_finished(reply["mission_id"], 60)
@@ -261,7 +261,7 @@ def _rewrite(src: Path, dst: Path, edit) -> None:
     drops it), the digest recomputed (sha256, count, metadata), the rest as it was."""
     from mcap.writer import Writer
 
-    from transport.record import digest_of, metadata_digest, RecordContents
+    from transport.record import RecordContents, digest_of, metadata_digest
 
     c = read(src)
     kept = [m for m in (edit(i, m) for i, m in enumerate(c.messages)) if m is not None]
@@ -390,7 +390,7 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         time.sleep(0.3)
         client = bus.open()
         mid = request_mission(client, site.config.site, {})["mission_id"]
-        wait_for(lambda: all((st := service.progress[r].last_state) is not None and st.orderId == mid and st.nodeStates
+        wait_for(lambda: all((st := service.core.progress[r].last_state) is not None and st.orderId == mid and st.nodeStates
                              for r in ("dog-1", "dog-2")), 20, "both robots on the mission (so every update is planned)")
         points = [p.id for p in site.config.inspection]
         before = service.counts["states"]
@@ -407,7 +407,7 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         busy = sum("the service is busy" in a for a in answers)
         assert during >= 10, during  # two robots at 20 Hz for a second: never blocked behind the requests
         assert busy >= 200 - REQUEST_QUEUE - 5, (busy, answers[:3])  # the queue holds REQUEST_QUEUE, the rest refused at once
-        wait_for(lambda: service.requests.empty(), 60, "the queue to drain")
+        wait_for(lambda: service.requests.queue.empty(), 60, "the queue to drain")
         assert service.counts["errors"] >= busy
         # those whose callers had given up were not carried out
         assert service.counts["expired"] >= REQUEST_QUEUE // 2, service.counts

@@ -19,11 +19,11 @@ from mission.client import request_mission
 from mission.config import load_site
 from mission.robot import RobotNode, RobotSim
 from mission.store import StateStore
+from tests.running import free_endpoint, wait_for
+from tests.sites import make_site
 from transport.messages import encode
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
-from tests.running import free_endpoint, wait_for
-from tests.sites import make_site
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -169,7 +169,7 @@ def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(sit
                 s.declare_subscriber(robot_key("patrol", "dog-1", "state"), lambda m: seen["states"].append(m.payload.to_bytes())))
 
     with mission(site, {"robots": ["dog-1"]}, speed=10.0, before=listen) as (bus, service, robots, reply, _subs):
-        sim, prog = robots["dog-1"].sim, service.progress["dog-1"]
+        sim, prog = robots["dog-1"].sim, service.core.progress["dog-1"]
         wait_for(lambda: len(prog.reached) >= 2 and seen["orders"], 60, "dog-1 to reach two stops")
         order = decode(Order, seen["orders"][-1])
         t_start = sim.t_start
@@ -192,7 +192,7 @@ def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(sit
         assert prog.last_state.headerId >= latest.headerId  # not rolled back to the early state
         assert prog.reached[: len(reached)] == reached and len(set(prog.reached)) == len(prog.reached)  # nothing counted twice
         assert service.wait_finished(reply["mission_id"], 60.0)
-        assert [r.split("#")[0] for r in prog.reached] == reply["robots"][0]["stops"]  # every stop once, in order
+        assert [r.id for r in prog.reached] == reply["robots"][0]["stops"]  # every stop once, in order
 
 
 def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_completes(site_path, tmp_path):
@@ -203,7 +203,7 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
     with routed(site, speed=10.0, records_dir=records) as link:
         service, client = link.service, link.client
         reply = wait_for(lambda: _try_request(client, site.config.site, {"robots": ["dog-1"]}), 30, "the service to answer")
-        prog = service.progress["dog-1"]
+        prog = service.core.progress["dog-1"]
         wait_for(lambda: len(prog.reached) >= 1, 60, "dog-1 to reach a stop")
         link.stop_router()  # the router goes away ...
         time.sleep(2.0)
@@ -211,10 +211,10 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
         link.start_router()  # ... and comes back on the same endpoint
         wait_for(lambda: service.counts["states"] > before + 5, 60, "states to flow through the new router")
         assert service.wait_finished(reply["mission_id"], 90.0)
-        assert [x.split("#")[0] for x in prog.reached] == reply["robots"][0]["stops"]
+        assert [x.id for x in prog.reached] == reply["robots"][0]["stops"]
         # a lost link is not a lost robot: every liveliness token went, but within the grace
         # period; the mission and its record went on to the end
-        assert not prog.lost and not service.incomplete
+        assert not prog.lost and not service.core.incomplete
         assert mission_row(records, reply["mission_id"]).status == "finished"
         record = Path(mission_row(records, reply["mission_id"]).records[0])
         kinds = [json.loads(d)["kind"] for t, _s, _l, d in read(record).messages if t == "patrol/events"]
@@ -228,8 +228,8 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
 def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site_path):
     """Two route updates in quick succession: the second starts at the first one's next node
     while the robot still dwells at the first one's stitching node."""
-    from mission.vda import build_order
     from mission.plan import Start, plan_site
+    from mission.vda import build_order
 
     site = load_site(site_path)
     r = site.robot("dog-1")
@@ -274,7 +274,7 @@ def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_wit
 
     site = load_site(site_path)
     with mission(site, {"robots": ["dog-1"]}, speed=5.0, records_dir=tmp_path / "missions") as (_bus, service, robots, reply, _):
-        wait_for(lambda: len(service.progress["dog-1"].reached) >= 1, 60, "dog-1 to reach a stop")
+        wait_for(lambda: len(service.core.progress["dog-1"].reached) >= 1, 60, "dog-1 to reach a stop")
         robots.pop("dog-1").close()  # gone, and the mission has no other robot
         row = wait_for(lambda: next((m for m in service.state.missions() if m.status != "active"), None), 30, "the mission to end")
         assert row.id == reply["mission_id"] and row.status == "incomplete"
@@ -284,19 +284,20 @@ def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_wit
 
 def test_a_service_started_without_resuming_closes_what_was_left_active(site_path, tmp_path):
     from mission.service import MissionService
+    from mission.nodes import Node
     from mission.store import RobotRow, open_state
     from tests.running import Bus
 
     site = load_site(site_path)
     store = open_state(tmp_path / "missions")
     store.mission_started("left-over", site.config.site, {"points": "all", "robots": "all"}, 0.0,
-                          [RobotRow("dog-1", 0, ("a",), (), False, False)])
+                          [RobotRow("dog-1", 0, (Node("a", 2),), (), False, False)])
     store.close()
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=tmp_path / "missions", resume=False)
     try:
         (row,) = service.state.missions()
-        assert row.status == "incomplete" and row.reason.startswith("not resumed") and service.plans == {}
+        assert row.status == "incomplete" and row.reason.startswith("not resumed") and service.core.plans == {}
     finally:
         service.close()
         bus.close()

@@ -2,29 +2,35 @@
 service), orders and trajectories (the robot). Hypothesis drives the pure decoders and handlers
 with arbitrary and malformed payloads; tools/fuzz_link.py sends every kind of malformed payload
 over real Zenoh on loopback and a valid mission must still complete. Anything but a clear
-refusal (ConfigError / TransportError) or a valid message is a failure."""
+refusal (RequestError / TransportError) or a valid message is a failure."""
 
 from __future__ import annotations
 
 import json
 import random
-
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mission import fuzzing as fuzz_link
 from mission.config import load_site
-from mission.vda import build_order
+from mission.errors import RequestError
 from mission.plan import plan_site
 from mission.robot import RobotSim
 from mission.service import parse_request
-from planner import ConfigError
+from mission.vda import build_order
 from transport.errors import TransportError
-from transport.messages import Connection, Order, State, TrajectoryMessage, decode, encode, timestamp
-
-from mission import fuzzing as fuzz_link
+from transport.messages import (
+    Connection,
+    Order,
+    State,
+    TrajectoryMessage,
+    decode,
+    encode,
+    timestamp,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +56,7 @@ def templates():
 def test_mission_requests_are_parsed_or_refused_clearly(payload):
     try:
         out = parse_request(payload)
-    except (ConfigError, TransportError) as exc:
+    except (RequestError, TransportError) as exc:
         assert str(exc).startswith("mission request")
         return
     assert set(out) <= {"points", "robots", "mission_id"}

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import time
 
-
 import pytest
 
 from mission.audit import audit
@@ -15,16 +14,16 @@ from mission.cli import build_parser, main
 from mission.client import request_mission
 from mission.config import load_site
 from mission.figures import _busy_spans
-from mission.vda import build_order
 from mission.plan import plan_site
+from mission.vda import build_order
 from planner import ConfigError, PlanningError
 from planner.timing import StopTime
+from tests.running import Bus, free_endpoint, serving, start_robot, wait_for
+from tests.sites import edit_site, fresh_copy, make_site
 from transport.errors import TransportError
 from transport.messages import timestamp
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
-from tests.running import Bus, free_endpoint, serving, start_robot, wait_for
-from tests.sites import edit_site, fresh_copy, make_site
 
 
 @pytest.fixture(scope="module")
@@ -76,11 +75,11 @@ def test_a_refused_order_reaches_the_service_and_the_mission_goes_on(site_path, 
         mid = reply["mission_id"]
         assert {r["robot"] for r in reply["robots"]} == {"dog-1", "dog-2"}
         # dog-2 refuses (busy); the service hears it, drops dog-2 and hands its points to dog-1
-        wait_for(lambda: service.progress["dog-2"].dropped, 20, "the refusal to reach the service")
-        assert "refused its order" in service.progress["dog-2"].dropped and "orderError" in service.progress["dog-2"].dropped
+        wait_for(lambda: service.core.progress["dog-2"].dropped, 20, "the refusal to reach the service")
+        assert "refused its order" in service.core.progress["dog-2"].dropped and "orderError" in service.core.progress["dog-2"].dropped
         assert service.wait_finished(mid, 60)
         points = {p.id for p in site.config.inspection}
-        reached = {r.split("#")[0] for r in service.progress["dog-1"].reached}
+        reached = {r.id for r in service.core.progress["dog-1"].reached}
         assert points <= reached  # every point inspected, by dog-1
         # no longer busy: the next request for dog-2 is not refused with "robots busy"
         assert not service.busy(["dog-2"])

@@ -16,11 +16,11 @@ from mission.ordering import (
     exact_order,
     order_points,
     ortools_routes,
-    rest_to_rest_s,
     time_matrix,
     tour_cost,
 )
 from planner import PlanningError
+from planner.timing import rest_to_rest_s
 
 
 def random_matrix(rng, n, symmetric=True):

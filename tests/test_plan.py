@@ -134,10 +134,10 @@ def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited
     path, first = limited
     plan = plan_mission(path)
     cfg = {p.id: p for p in plan.site.config.inspection}
-    unserved = {u["id"]: u["reason"] for u in plan.limits["unserved"]}
+    unserved = {u.id: u.reason for u in plan.limits.unserved}
     impossible = first["dog-2"][-1]
     assert impossible in unserved and "window closes at 1 s" in unserved[impossible]
-    assert plan.limits["late"] == [] and plan.limits["over_max_mission"] == []
+    assert plan.limits.late == () and plan.limits.over_max_mission == ()
     served = set()
     for rp in plan.robots:
         check_trajectory(rp.timed, rp.robot.limits())

@@ -61,11 +61,11 @@ def test_a_simulated_day_dispatches_each_run_once_at_its_time(site):
 
 def test_scheduled_patrols_reach_the_robots_two_days_running(site, tmp_path):
     with serving(site, tmp_path / "missions", speed=200.0) as (_bus, service, _robots, _):
-        sched = Scheduler(site, service.run_scheduled, datetime(2026, 12, 14, 8, 0))
+        sched = Scheduler(site, service.patrols.run, datetime(2026, 12, 14, 8, 0))
         ids = []
         for now in (datetime(2026, 12, 14, 8, 31), datetime(2026, 12, 14, 22, 1), datetime(2026, 12, 15, 8, 31)):
             (run,) = sched.tick(now)  # one patrol at a time: each ends before the next is due
-            mission_id = next(m for m, p in service.plans.items() if p.request.get("label") == f"schedule {run.key}")
+            mission_id = next(m for m, p in service.core.plans.items() if p.request.label == f"schedule {run.key}")
             ids.append(mission_id)
             assert service.wait_finished(mission_id, 60.0), run.key
         assert len(set(ids)) == 3  # a new orderId each time, so the robots take the same patrol again
@@ -118,16 +118,16 @@ def overlap_path(site_path):
 def test_an_overlapping_patrol_is_queued_until_its_robot_is_back(overlap_path, tmp_path):
     site = load_site(overlap_path)
     with serving(site, tmp_path / "missions", speed=100.0) as (_bus, service, robots, _):
-        sched = Scheduler(site, service.run_scheduled, datetime(2026, 12, 20, 9, 0))
+        sched = Scheduler(site, service.patrols.run, datetime(2026, 12, 20, 9, 0))
         assert len(sched.tick(datetime(2026, 12, 20, 10, 2))) == 2  # both due at once: dog-1 takes the first
-        assert [run.entry.name for run in service.queued] == ["second"]
-        first = next(m for m, p in service.plans.items() if p.request.get("label", "").startswith("schedule first"))
+        assert [run.entry.name for run in service.patrols.queued] == ["second"]
+        first = next(m for m, p in service.core.plans.items() if (p.request.label or "").startswith("schedule first"))
         assert service.wait_finished(first, 60.0)
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and not any(p.request.get("label", "").startswith("schedule second") for p in service.plans.values()):
+        while time.monotonic() < deadline and not any((p.request.label or "").startswith("schedule second") for p in service.core.plans.values()):
             time.sleep(0.05)
-        second = next(m for m, p in service.plans.items() if p.request.get("label", "").startswith("schedule second"))
-        assert service.wait_finished(second, 60.0) and service.queued == []
+        second = next(m for m, p in service.core.plans.items() if (p.request.label or "").startswith("schedule second"))
+        assert service.wait_finished(second, 60.0) and service.patrols.queued == []
         sim = robots["dog-1"].sim
         assert sim.order.orderId == second and not sim.errors  # taken, not refused as busy
 

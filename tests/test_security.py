@@ -14,17 +14,17 @@ import pytest
 from mission.cli import main
 from mission.client import request_mission
 from mission.config import load_site
-from mission.vda import build_order
 from mission.plan import plan_site
 from mission.robot import RobotNode, RobotSim
 from mission.service import MissionService
+from mission.vda import build_order
 from planner import PlanningError
+from tests.running import free_endpoint
+from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import encode, timestamp
 from transport.secure import client_config, write_config
 from transport.zenoh import LinkOptions, open_session, robot_key
-from tests.running import free_endpoint
-from tests.sites import make_site
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,7 +110,7 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
             s.put(robot_key("patrol", "dog-1", "trajectory"), encode(traj))
             s.put(robot_key("patrol", "dog-1", "order"), encode(forged))
         # dog-2 speaking as dog-1
-        before = service.progress["dog-1"].last_state
+        before = service.core.progress["dog-1"].last_state
         spoof = before.model_copy(update={"headerId": before.headerId + 10_000, "orderId": "spoofed", "timestamp": timestamp(time.time() + 60)})
         dog2_s.put(robot_key("patrol", "dog-1", "state"), encode(spoof))
         # the intruder cannot ask for missions either
@@ -120,7 +120,7 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         assert robots["dog-1"].sim.order.orderId == reply["mission_id"]  # idle, and it took nothing forged
         assert robots["dog-1"].sim.errors == []
         assert heard == []
-        assert service.progress["dog-1"].last_state.orderId == reply["mission_id"]
+        assert service.core.progress["dog-1"].last_state.orderId == reply["mission_id"]
         # the real service still commands: a new mission goes through
         again = request_mission(operator, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[1].id]})
         assert service.wait_finished(again["mission_id"], 60.0)

@@ -195,3 +195,22 @@ def test_bad_limits_and_infeasible_problems():
     r = plan_path(pg, (5, 5), (5, 6))
     with pytest.raises(PlanningError, match="start"):
         smooth_path(r.cells, pg, grid, 0.2, start_xy=(0.01, 0.01))
+
+
+def test_the_route_chain_is_the_same_search_smoothing_and_timing_and_names_a_failing_segment(demo_map):
+    from planner.route import Waypoint, route_chain
+
+    grid = load_map(demo_map)
+    pg = planning_grid(grid, 0.4)
+    a, b, c = (4.0, 4.0), (60.0, 40.0), (112.0, 74.0)
+    points = [Waypoint(name, pg.world_to_cell(*xy), xy) for name, xy in (("a", a), ("b", b), ("c", c))]
+    stops = [Stop("b", dwell_s=3.0, yaw=0.0), Stop("c", dwell_s=0.0, yaw=math.pi / 2)]
+    chain = route_chain(pg, grid, 0.4, points, stops, LIMITS, dt=0.05)
+    first, cells = route_on(grid, a, b, 0.4)
+    assert [(s.start_id, s.goal_id) for s in chain.segments] == [("a", "b"), ("b", "c")]
+    assert chain.segments[0].path.cost == cells.cost and chain.segments[0].route.length_m == first.length_m
+    check_trajectory(chain.timed, LIMITS)
+    assert [st.id for st in chain.timed.stops] == ["b", "c"] and chain.timed.stops[0].depart_s >= chain.timed.stops[0].eta_s + 3.0
+    walled = Waypoint("walled", next(zip(*np.nonzero(pg.occ.T))), None)  # a blocked cell: (col, row)
+    with pytest.raises(PlanningError, match="segment b -> walled: "):
+        route_chain(pg, grid, 0.4, [points[0], points[1], Waypoint(walled.id, tuple(int(v) for v in walled.cell))], stops, LIMITS)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 
+from mission.nodes import Node
 from mission.tracking import MAX_HEADER_JUMP, StateGate, reached_nodes
 from transport.messages import timestamp
 
@@ -80,7 +81,7 @@ def test_a_restart_alone_is_no_twin():
 
 
 def test_nodes_passed_during_an_outage_are_all_counted():
-    planned = (("A", 2), ("B", 4), ("C", 6), ("home", 8))
+    planned = (Node("A", 2), Node("B", 4), Node("C", 6), Node("home", 8))
     assert reached_nodes(planned, set(), "C", 6) == [("A", 2), ("B", 4), ("C", 6)]
     assert reached_nodes(planned, {2}, "C", 6) == [("B", 4), ("C", 6)]
     assert reached_nodes(planned, {2, 4, 6}, "C", 6) == []
@@ -96,9 +97,21 @@ def test_the_gate_takes_real_time_stamps():
 
 
 # --- a robot's progress -------------------------------------------------------------------------------
-from mission.tracking import RobotProgress, has_finished, outstanding, points_left, take_refusal  # noqa: E402
-from transport.messages import (ActionState, BatteryState, Error, ErrorReference, NodeState,  # noqa: E402
-                                State)
+from mission.tracking import (  # noqa: E402
+    RobotProgress,
+    has_finished,
+    outstanding,
+    points_left,
+    take_refusal,
+)
+from transport.messages import (  # noqa: E402
+    ActionState,
+    BatteryState,
+    Error,
+    ErrorReference,
+    NodeState,
+    State,
+)
 
 
 def state(update_id=1, nodes=(), errors=(), driving=False, actions=()):
@@ -114,16 +127,16 @@ def refusal(kind, order_id, update_id, why="no"):
                                   ErrorReference(referenceKey="orderUpdateId", referenceValue=str(update_id))))
 
 
-def progress(reached=("A#2",)):
-    return RobotProgress(order_id="m-1", stops=(("A", 2), ("B", 4), ("dog-1:start", 6)), reached=list(reached), update_id=1)
+def progress(reached=(Node("A", 2),)):
+    return RobotProgress(order_id="m-1", stops=(Node("A", 2), Node("B", 4), Node("dog-1:start", 6)), reached=list(reached), update_id=1)
 
 
 def test_outstanding_points_and_points_left():
-    a, b = progress(), progress(("A#2", "B#4"))
-    b.stops = (("A", 2), ("B", 4), ("C", 6), ("dog-1:start", 8))
+    a, b = progress(), progress((Node("A", 2), Node("B", 4)))
+    b.stops = (Node("A", 2), Node("B", 4), Node("C", 6), Node("dog-1:start", 8))
     assert outstanding([a, b]) == ["B", "C"]  # B: a's, not yet passed (b's B was); starts are no points
     assert points_left(a) and points_left(b)
-    assert not points_left(progress(("A#2", "B#4")))
+    assert not points_left(progress((Node("A", 2), Node("B", 4))))
 
 
 def test_a_refusal_of_the_current_update_is_taken_once_and_others_are_not():
@@ -139,9 +152,9 @@ def test_a_refusal_of_the_current_update_is_taken_once_and_others_are_not():
 
 
 def test_finished_needs_the_order_done_the_update_echoed_and_every_node_passed():
-    prog = progress(("A#2", "B#4", "dog-1:start#6"))
+    prog = progress((Node("A", 2), Node("B", 4), Node("dog-1:start", 6)))
     assert has_finished(prog, state())
     assert not has_finished(prog, state(update_id=0))  # the last update not acknowledged yet
     assert not has_finished(prog, state(driving=True))
     assert not has_finished(prog, state(actions=(ActionState(actionId="x", actionStatus="RUNNING"),)))
-    assert not has_finished(progress(("A#2", "dog-1:start#6")), state())  # B never passed
+    assert not has_finished(progress((Node("A", 2), Node("dog-1:start", 6))), state())  # B never passed

@@ -13,16 +13,25 @@ import pytest
 
 from mission.client import request_mission
 from mission.config import load_site
-from mission.vda import build_order
 from mission.plan import plan_site
 from mission.service import MissionService
+from mission.vda import build_order
 from planner import PlanningError
 from tests.conftest import data_dir
+from tests.running import GRACE_S, Bus, mission, routed, start_robot, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
-from transport.messages import Order, State, TrajectoryMessage, decode, encode, timestamp
-from tests.running import GRACE_S, Bus, mission, routed, start_robot, wait_for
-from transport.zenoh import PREFIX, LinkOptions, session_config
+from transport.messages import (
+    Order,
+    State,
+    TrajectoryMessage,
+    decode,
+    encode,
+    timestamp,
+)
+from transport.keys import robot_key
+from transport.zenoh import PREFIX, LinkOptions, late_joiner_subscriber, session_config
+
 
 @pytest.fixture(scope="module")
 def schemas():
@@ -101,9 +110,9 @@ def test_service_and_two_robots_end_to_end(site, schemas):
         schemas["connection"].validate(c)
     assert {c["connectionState"] for c in connections} >= {"OFFLINE"}
     for r in reply["robots"]:
-        prog = service.progress[r["robot"]]
+        prog = service.core.progress[r["robot"]]
         # every stop reported done, in the planned order
-        assert [x.split("#")[0] for x in prog.reached] == r["stops"]
+        assert [x.id for x in prog.reached] == r["stops"]
         last = [s for s in states if s["serialNumber"] == r["robot"]][-1]
         # after the order: same orderId, no node or edge states, not driving
         assert last["orderId"] == reply["mission_id"] and last["nodeStates"] == [] and last["edgeStates"] == [] and last["driving"] is False
@@ -141,7 +150,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
         reply = request_mission(client, site.config.site, {"robots": ["dog-1"]})
         mid = reply["mission_id"]
         stops = reply["robots"][0]["stops"]
-        prog = service.progress["dog-1"]
+        prog = service.core.progress["dog-1"]
         assert wait_for(lambda: len(prog.reached) >= 1)
         # drop the last inspection point (not reached yet): same orderId, orderUpdateId 1
         dropped = stops[-2]
@@ -152,8 +161,8 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
         first = robot.sim.order.nodes[0]  # the update starts at a node of the first order, not at the start
         assert first.sequenceId > 0 and first.nodeId in stops
         assert service.wait_finished(mid, 60.0)
-        assert dropped not in [r.split("#")[0] for r in prog.reached]
-        assert [r.split("#")[0] for r in prog.reached][-1] == "dog-1:start"
+        assert dropped not in [r.id for r in prog.reached]
+        assert [r.id for r in prog.reached][-1] == "dog-1:start"
         # the robot's states carry the update; all of them are valid
         with recorder.lock:
             states = [json.loads(p) for p in recorder.states if b'"dog-1"' in p]
@@ -186,19 +195,26 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         reply = request_mission(client, site.config.site, {"points": "all", "robots": "all"})
         mid = reply["mission_id"]
         planned = {r["robot"]: r["stops"] for r in reply["robots"]}
-        assert wait_for(lambda: len(service.progress["dog-2"].reached) >= 1)
+        assert wait_for(lambda: len(service.core.progress["dog-2"].reached) >= 1)
         robots.pop("dog-2").close()  # dog-2 disappears mid-mission
-        assert wait_for(lambda: service.progress["dog-2"].lost)
+        assert wait_for(lambda: service.core.progress["dog-2"].lost)
         # its points go to dog-1; dog-2's current order becomes "from your next node, home"
-        assert wait_for(lambda: service.progress["dog-2"].update_id >= 1 and service.progress["dog-1"].update_id >= 1)
+        assert wait_for(lambda: service.core.progress["dog-2"].update_id >= 1 and service.core.progress["dog-1"].update_id >= 1)
+        # (restarted only once the update is out: one that comes back while it is being sent may
+        # take the order before it, refuse the update, and be planned again from where it is)
+        r2 = site.robot("dog-2")
+        published = []
+        watch = late_joiner_subscriber(client, robot_key(r2.manufacturer, r2.id, "order"), lambda s: published.append(decode(Order, s.payload.to_bytes())))
+        wait_for(lambda: published and published[-1].orderUpdateId == service.core.progress["dog-2"].update_id, 20, "dog-2's update to be out")
+        watch.undeclare()
         back = robots["dog-2"] = start_robot(bus, site, "dog-2", speed=20.0)  # restarted, remembering nothing
-        assert wait_for(lambda: back.sim.order is not None and back.sim.order.orderUpdateId == service.progress["dog-2"].update_id)
+        assert wait_for(lambda: back.sim.order is not None and back.sim.order.orderUpdateId == service.core.progress["dog-2"].update_id)
         points = {p.id for p in site.config.inspection}
         assert not {n.nodeId for n in back.sim.order.nodes[1:]} & points and back.sim.order.nodes[-1].nodeId == "dog-2:start"
         assert service.wait_finished(mid, 90.0)
-        assert wait_for(lambda: service.progress["dog-2"].finished)  # it drove home
-        done_by_1 = {r.split("#")[0] for r in service.progress["dog-1"].reached}
-        done_by_2 = {r.split("#")[0] for r in service.progress["dog-2"].reached}
+        assert wait_for(lambda: service.core.progress["dog-2"].finished)  # it drove home
+        done_by_1 = {r.id for r in service.core.progress["dog-1"].reached}
+        done_by_2 = {r.id for r in service.core.progress["dog-2"].reached}
         assert points <= done_by_1 | done_by_2  # nothing is left undone
         assert (set(planned["dog-2"]) & points) - done_by_2 <= done_by_1
         assert any("dog-2 lost, its remaining points handed to dog-1" in r.getMessage() for r in caplog.records)
@@ -241,14 +257,14 @@ def test_a_robot_that_disappears_is_seen_gone(bus, site, caplog):
     robot = start_robot(bus, site, "dog-2")
     try:
         deadline = time.monotonic() + 10
-        while not service.progress["dog-2"].alive and time.monotonic() < deadline:
+        while not service.core.progress["dog-2"].alive and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert service.progress["dog-2"].alive
+        assert service.core.progress["dog-2"].alive
         robot.close()
         deadline = time.monotonic() + 10
-        while service.progress["dog-2"].alive and time.monotonic() < deadline:
+        while service.core.progress["dog-2"].alive and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not service.progress["dog-2"].alive
+        assert not service.core.progress["dog-2"].alive
         assert any("dog-2 is gone" in r.getMessage() for r in caplog.records)
     finally:
         service.close()

@@ -19,6 +19,7 @@ import tempfile
 import time
 
 from bench_common import generated_site, load_and_plan, site_parser
+
 from mission.ordering import ortools_routes
 from mission.plan import plan_site, travel_matrices
 
@@ -38,7 +39,7 @@ def main(argv=None) -> int:
         print(f"# bench_fleet — {time.strftime('%Y-%m-%d')}\n")
         print(f"site {args.width_m:.0f} m x {args.height_m:.0f} m at {args.resolution} m ({site.grid.cols} x {site.grid.rows} cells), "
               f"{len(site.config.inspection)} points, {n_robots} robots\n")
-        stages = {"validation": validation_s, **plan.stages_s}
+        stages = {"validation": validation_s, **dict(plan.stages_s.items())}
         print("| stage | seconds |")
         print("|---|---|")
         for name, sec in stages.items():
@@ -52,8 +53,8 @@ def main(argv=None) -> int:
         print(f"\nmakespan {makespan:.0f} s; one robot alone {single.robots[0].duration_s:.0f} s (planned in {t3 - t2:.1f} s), "
               f"/ {n_robots} = {ideal:.0f} s: makespan / ideal = {makespan / ideal:.3f}")
         fleet = plan.fleet
-        print(f"conflicts: {len(fleet.get('waits', []))} waits adding {fleet.get('delay_s', 0.0):.1f} s, "
-              f"{len(fleet.get('unresolved', []))} unresolved\n")
+        print(f"conflicts: {len(fleet.waits) if fleet else 0} waits adding {fleet.delay_s if fleet else 0.0:.1f} s, "
+              f"{len(fleet.unresolved) if fleet else 0} unresolved\n")
         # estimated makespan against long guided runs on the same matrices
         robots = list(site.config.robots)
         points = list(site.config.inspection)

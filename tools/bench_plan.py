@@ -18,6 +18,7 @@ import tempfile
 import time
 
 from bench_common import generated_site, load_and_plan, site_parser
+
 from mission.ordering import ortools_routes
 from mission.plan import travel_matrices
 
@@ -30,7 +31,7 @@ def main(argv=None) -> int:
         site, plan, validation_s, plan_s = load_and_plan(site_path)
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         rp = plan.robots[0]
-        stages = {"validation (map, inflation, site checks)": validation_s, **plan.stages_s}
+        stages = {"validation (map, inflation, site checks)": validation_s, **dict(plan.stages_s.items())}
         total = validation_s + plan_s
         print(f"# bench_plan — {time.strftime('%Y-%m-%d')}\n")
         print(f"site {args.width_m:.0f} m x {args.height_m:.0f} m at {args.resolution} m ({site.grid.cols} x {site.grid.rows} cells), "

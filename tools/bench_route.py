@@ -3,9 +3,10 @@
 
 Maps at 5 cm: the substation yard of tools/gen_site.py (corner to corner), and serpentine
 corridors (4 m lanes, 180-degree turns at alternate ends) sized so the route is 50 m to 2 km.
-The A* search is not timed here (bench_search.py does that); smoothing (shortcut + corner
-rounding + clearance check) and timing (TOPP-RA per leg + sampling at 0.1 s) are, each as the
-median of --repeats runs, after a warm-up run.
+Each run is the route chain the plan uses (planner.route.route_chain: search, smoothing =
+shortcut + corner rounding + clearance check, timing = TOPP-RA per leg + sampling at 0.1 s),
+reported as the search's share and the rest, each the median of --repeats runs after a warm-up
+run (bench_search.py measures the search itself).
 
     python tools/bench_route.py [--repeats 5] [--lengths 50 100 200 500 1000 2000]
 """
@@ -24,9 +25,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from mission.sitegen import substation
-from planner import Grid, plan_path
-from planner.smooth import planning_grid, smooth_path
-from planner.timing import MotionLimits, Stop, time_route
+from planner import Grid
+from planner.route import Waypoint, route_chain
+from planner.smooth import planning_grid
+from planner.timing import MotionLimits, Stop
 
 RES = 0.05
 RADIUS = 0.4
@@ -54,24 +56,24 @@ def serpentine(length_m: float) -> tuple[Grid, tuple, tuple]:
 
 def measure(grid: Grid, start, goal, repeats: int) -> dict:
     pg = planning_grid(grid, RADIUS)
-    r = plan_path(pg, pg.world_to_cell(*start), pg.world_to_cell(*goal), algorithm="improved")
-    smooth_s, timing_s = [], []
+    points = [Waypoint("start", pg.world_to_cell(*start), start), Waypoint("goal", pg.world_to_cell(*goal), goal)]
+    search_s, rest_s = [], []
     for _ in range(repeats + 1):
         t0 = time.perf_counter()
-        route = smooth_path(r.cells, pg, grid, RADIUS, start_xy=start, goal_xy=goal)
+        chain = route_chain(pg, grid, RADIUS, points, [Stop("goal")], LIMITS, algorithm="improved", start_yaw=0.0, dt=0.1)
         t1 = time.perf_counter()
-        timed = time_route([route], [Stop("goal")], LIMITS, start_yaw=0.0, dt=0.1)
-        t2 = time.perf_counter()
-        smooth_s.append(t1 - t0)
-        timing_s.append(t2 - t1)
-    smooth_s, timing_s = smooth_s[1:], timing_s[1:]  # drop the warm-up
-    total = statistics.median(a + b for a, b in zip(smooth_s, timing_s))
+        searched = chain.segments[0].path.seconds
+        search_s.append(searched)
+        rest_s.append(t1 - t0 - searched)
+    search_s, rest_s = search_s[1:], rest_s[1:]  # drop the warm-up
+    route, timed = chain.segments[0].route, chain.timed
+    total = statistics.median(a + b for a, b in zip(search_s, rest_s))
     return {
         "length_m": route.length_m,
         "cells": grid.occ.size,
         "turns": f"{route.turns_before} -> {route.turns_after} ({route.rounded} rounded, {route.kept} kept)",
-        "smooth_ms": statistics.median(smooth_s) * 1e3,
-        "timing_ms": statistics.median(timing_s) * 1e3,
+        "search_ms": statistics.median(search_s) * 1e3,
+        "rest_ms": statistics.median(rest_s) * 1e3,
         "total_ms": total * 1e3,
         "ms_per_m": total * 1e3 / route.length_m,
         "duration_s": timed.duration_s,
@@ -92,11 +94,11 @@ def main(argv=None) -> int:
         rows.append((f"serpentine {length:.0f} m", measure(grid, a, b, args.repeats)))
         print(f"  {length:.0f} m done", file=sys.stderr)
     print(f"# bench_route — {time.strftime('%Y-%m-%d')}, map resolution {RES} m, radius {RADIUS} m\n")
-    print("| route | length m | map cells | turning points | smooth ms | TOPP-RA + sampling ms | total ms | ms per m | gridpoints | duration s |")
+    print("| route | length m | map cells | turning points | search ms | smooth + TOPP-RA + sampling ms | chain total ms | ms per m | gridpoints | duration s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, m in rows:
         print(
-            f"| {name} | {m['length_m']:.1f} | {m['cells'] / 1e6:.1f} M | {m['turns']} | {m['smooth_ms']:.1f} | {m['timing_ms']:.1f} | "
+            f"| {name} | {m['length_m']:.1f} | {m['cells'] / 1e6:.1f} M | {m['turns']} | {m['search_ms']:.1f} | {m['rest_ms']:.1f} | "
             f"{m['total_ms']:.1f} | {m['ms_per_m']:.3f} | {m['gridpoints']} | {m['duration_s']:.1f} |"
         )
     return 0

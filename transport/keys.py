@@ -46,6 +46,11 @@ def alive_pattern(serial: str = "*") -> str:
     return f"{ALIVE}/*/{serial}"
 
 
+def parse_alive_key(key: str) -> str:
+    """The robot's serial number in a liveliness token's key."""
+    return key.rsplit("/", 1)[-1]
+
+
 def is_ours(key: str) -> bool:
     """A key under our root (what a record replays onto the link)."""
     return key.startswith(ROOT + "/")

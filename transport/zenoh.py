@@ -18,7 +18,6 @@ import zenoh
 import zenoh.ext
 
 from transport.errors import TransportError
-
 from transport.keys import PREFIX, alive_key, alive_pattern, missions_key, robot_key  # noqa: F401  (the link's keys, re-exported)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -84,6 +83,16 @@ def open_session(opts: LinkOptions) -> zenoh.Session:
                                  "demo there? pick another with --listen)") from None
         raise TransportError(f"cannot open a zenoh session (mode {opts.mode or 'peer'}, listen {list(opts.listen)}, "
                              f"connect {list(opts.connect)}): {text}") from None
+
+
+def sample_is_put(sample) -> bool:
+    """A PUT sample (a liveliness token appearing), not a DELETE (one going)."""
+    return sample.kind == zenoh.SampleKind.PUT
+
+
+def sample_connection(sample) -> str:
+    """The Zenoh session a sample was published from (its timestamp's id), or "" without one."""
+    return str(sample.timestamp.get_id()) if sample.timestamp is not None else ""
 
 
 def cached_publisher(session: zenoh.Session, key: str):

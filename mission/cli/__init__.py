@@ -15,7 +15,13 @@ import sys
 
 from mission.cli import fleet, planning, records, search
 from mission.cli.common import EXIT_CONFIG, EXIT_PLANNING, _say, _version
-from planner.errors import ConfigError, PlanningError
+from mission.errors import (
+    ConfigError,
+    PlanningError,
+    RequestError,
+    StateError,
+    UsageError,
+)
 from transport.errors import TransportError
 
 
@@ -33,7 +39,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
+    except (ConfigError, UsageError, StateError, RequestError) as exc:  # bad input: a file, a flag, the state
         _say(f"patrol {args.command}: error: {exc}")
         return EXIT_CONFIG
     except PlanningError as exc:

@@ -7,9 +7,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from mission.errors import ConfigError, UsageError
 from mission.text import clock as _clock  # noqa: F401  (re-exported for the command modules)
 from mission.text import counted as _n  # noqa: F401
-from planner.errors import ConfigError
 
 EXIT_PLANNING = 1
 EXIT_CONFIG = 2
@@ -41,14 +41,14 @@ def _load_site(args):
 def _site_path(args) -> str:
     pos, opt = getattr(args, "site_file", None), getattr(args, "site", None)
     if pos and opt and Path(pos) != Path(opt):
-        raise ConfigError(f"two site files given: {pos} and --site {opt}")
+        raise UsageError(f"two site files given: {pos} and --site {opt}")
     path = pos or opt or getattr(args, "site_default", None)
     if path == DEMO:
         from mission.config import demo_site
 
         path = str(demo_site())
     if not path:
-        raise ConfigError(f"patrol {args.command}: a site file is needed (SITE.yaml or --site SITE.yaml)")
+        raise UsageError(f"patrol {args.command}: a site file is needed (SITE.yaml or --site SITE.yaml)")
     return path
 
 
@@ -68,13 +68,13 @@ def _report_limits(plan) -> int:
     for rp in plan.robots:
         if "time limit" in rp.order.method:
             _say(f"  WARNING {rp.robot.id}: order {rp.order.method}")
-    for u in lim.get("unserved", []):
-        _say(f"  NOT SERVED {u['id']}: {u['reason']}")
-    for late in lim.get("late", []):
-        _say(f"  LATE {late['robot']} at {late['id']}: arrives {late['eta_s']:.0f} s, window {late['window_s'][0]:.0f}-{late['window_s'][1]:.0f} s")
-    for over in lim.get("over_max_mission", []):
-        _say(f"  TOO LONG {over['robot']}: {over['duration_s']:.0f} s, max_mission_s {over['max_mission_s']:.0f} s")
-    return sum(len(lim.get(k, [])) for k in ("unserved", "late", "over_max_mission"))
+    for u in lim.unserved:
+        _say(f"  NOT SERVED {u.id}: {u.reason}")
+    for late in lim.late:
+        _say(f"  LATE {late.robot} at {late.id}: arrives {late.eta_s:.0f} s, window {late.window_s[0]:.0f}-{late.window_s[1]:.0f} s")
+    for over in lim.over_max_mission:
+        _say(f"  TOO LONG {over.robot}: {over.duration_s:.0f} s, max_mission_s {over.max_mission_s:.0f} s")
+    return lim.missed
 
 
 def _link(args, listen_default=(), connect_default=()):
@@ -123,7 +123,11 @@ def _public_key(path) -> bytes | None:
     """The raw Ed25519 public key of a PEM file, or None."""
     if not path:
         return None
-    from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat, load_pem_public_key
+    from cryptography.hazmat.primitives.serialization import (
+        Encoding,
+        PublicFormat,
+        load_pem_public_key,
+    )
 
     try:
         return load_pem_public_key(Path(path).read_bytes()).public_bytes(Encoding.Raw, PublicFormat.Raw)

@@ -23,7 +23,7 @@ from mission.cli.common import (
     link_args,
     site_args,
 )
-from planner.errors import ConfigError
+from mission.errors import ConfigError, StateError, UsageError
 
 
 def _cmd_serve(args) -> int:
@@ -40,7 +40,7 @@ def _cmd_serve(args) -> int:
 
     from mission.schedule import Scheduler
 
-    scheduler = Scheduler(site, service.run_scheduled, datetime.now())
+    scheduler = Scheduler(site, service.patrols.run, datetime.now())
     _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
          f"{_n(len(site.config.schedule), 'scheduled patrol')}; Ctrl-C to stop")
     try:
@@ -59,7 +59,7 @@ def _cmd_missions(args) -> int:
 
     path = Path(args.records) / STATE_FILE
     if not path.is_file():
-        raise ConfigError(f"{path}: no mission state here (patrol serve --records {args.records} writes it)")
+        raise StateError(f"{path}: no mission state here (patrol serve --records {args.records} writes it)")
     site = args.site
     if site is not None and Path(site).is_file():  # a site file: its name
         import yaml
@@ -89,7 +89,15 @@ def _cmd_missions(args) -> int:
 
 
 def _cmd_secure_config(args) -> int:
-    from transport.secure import OPERATOR_CN, SERVICE_CN, client_config, make_certs, make_signing_key, router_config, write_config
+    from transport.secure import (
+        OPERATOR_CN,
+        SERVICE_CN,
+        client_config,
+        make_certs,
+        make_signing_key,
+        router_config,
+        write_config,
+    )
 
     site = _load_site(args)
     robots = [r.id for r in site.config.robots]
@@ -121,7 +129,7 @@ def _cmd_robot(args) -> int:
     site = _load_site(args)
     robot = site.robot(args.id)
     if not args.speed > 0:
-        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+        raise UsageError(f"--speed must be > 0, got {args.speed}")
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed),
                      rate_hz=args.rate, log=_say)
@@ -135,7 +143,12 @@ def _cmd_robot(args) -> int:
 
 
 def _cmd_router(args) -> int:
-    from transport.zenoh import DEFAULT_ENDPOINT, LinkOptions, open_session, session_config
+    from transport.zenoh import (
+        DEFAULT_ENDPOINT,
+        LinkOptions,
+        open_session,
+        session_config,
+    )
 
     stop = _stop_event()
     if args.zenoh_config:
@@ -197,17 +210,17 @@ def _cmd_demo(args) -> int:
         time.sleep(0.5)  # let the sessions meet
         _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
         reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"})
-        plan = service.plans[reply["mission_id"]]
-        write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.started[plan.mission_id]))
+        plan = service.core.plans[reply["mission_id"]]
+        write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.core.started[plan.mission_id]))
         longest = max(r["duration_s"] for r in reply["robots"])
         with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
             deadline = time.monotonic() + longest / args.speed + 60.0
             while time.monotonic() < deadline and not service.wait_finished(reply["mission_id"], 0.5):
-                bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
-            bar.update(sum(len(p.reached) for p in service.progress.values()) - bar.n)
+                bar.update(sum(len(p.reached) for p in service.core.progress.values()) - bar.n)
+            bar.update(sum(len(p.reached) for p in service.core.progress.values()) - bar.n)
         ok = service.wait_finished(reply["mission_id"], 0.0)
         for r in reply["robots"]:
-            prog = service.progress[r["robot"]]
+            prog = service.core.progress[r["robot"]]
             _say(f"{r['robot']}: {len(prog.reached)}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
                  f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "

@@ -6,13 +6,24 @@ import json
 import sys
 from pathlib import Path
 
-from mission.cli.common import EXIT_PLANNING, _clock, _ids, _load_site, _n, _point_ids, _report_limits, _say, site_args
-from planner.errors import ConfigError
+from mission.cli.common import (
+    EXIT_PLANNING,
+    _clock,
+    _ids,
+    _load_site,
+    _n,
+    _point_ids,
+    _report_limits,
+    _say,
+    site_args,
+)
+from mission.errors import UsageError
 
 
 def _cmd_plan(args) -> int:
     from tqdm import tqdm
 
+    from mission.nodes import is_start_node
     from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
 
@@ -29,11 +40,11 @@ def _cmd_plan(args) -> int:
 
     plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
     written = write_plan_outputs(plan, Path(args.out))
-    _say(f"mission {plan.mission_id}: {_n(len(plan.request['points']), 'point')}, {_n(len(plan.robots), 'robot')}")
+    _say(f"mission {plan.mission_id}: {_n(len(plan.request.points), 'point')}, {_n(len(plan.robots), 'robot')}")
     missed = _report_limits(plan)
     for rp in plan.robots:
-        inspected = sum(1 for sid in rp.stop_ids if not sid.endswith(":start"))
-        back = " + the way back" if rp.stop_ids and rp.stop_ids[-1].endswith(":start") else ""
+        inspected = sum(1 for sid in rp.stop_ids if not is_start_node(sid))
+        back = " + the way back" if rp.stop_ids and is_start_node(rp.stop_ids[-1]) else ""
         _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
         _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}")
         for i, st in enumerate(rp.timed.stops, start=1):
@@ -61,7 +72,7 @@ def _cmd_schedule(args) -> int:
     try:
         day = date_cls.today() if args.date in (None, "today") else date_cls.fromisoformat(args.date)
     except ValueError:
-        raise ConfigError(f"--date must be YYYY-MM-DD or today, got {args.date!r}") from None
+        raise UsageError(f"--date must be YYYY-MM-DD or today, got {args.date!r}") from None
     site = _load_site(args)
     runs = runs_on(site, day)
     doc = {"site": site.config.site, "date": day.isoformat(), "missions": []}
@@ -75,7 +86,7 @@ def _cmd_schedule(args) -> int:
         _say(f"\n{run.when:%H:%M} {run.entry.name}: mission {plan.mission_id}{queued}")
         _report_limits(plan)
         mission = {"name": run.entry.name, "at": run.when.isoformat(timespec="minutes"), "start": start.isoformat(timespec="seconds"),
-                   "mission_id": plan.mission_id, "unserved": plan.limits.get("unserved", []), "robots": []}
+                   "mission_id": plan.mission_id, "unserved": [u.to_dict() for u in plan.limits.unserved], "robots": []}
         for rp in plan.robots:
             stops = [{"id": st.id, "eta": _clock(begin + st.eta_s), "depart": _clock(begin + st.depart_s)} for st in rp.timed.stops]
             mission["robots"].append({"robot": rp.robot.id, "duration_s": rp.duration_s, "stops": stops})

@@ -6,8 +6,16 @@ import json
 import sys
 from pathlib import Path
 
-from mission.cli.common import EXIT_PLANNING, _link, _n, _public_key, _say, _stop_event, link_args
-from planner.errors import ConfigError
+from mission.cli.common import (
+    EXIT_PLANNING,
+    _link,
+    _n,
+    _public_key,
+    _say,
+    _stop_event,
+    link_args,
+)
+from mission.errors import ConfigError, UsageError
 
 
 def _cmd_audit(args) -> int:
@@ -50,14 +58,14 @@ def _cmd_replay(args) -> int:
     from transport.zenoh import DEFAULT_ENDPOINT, open_session, reliable_publisher
 
     if not args.speed > 0:
-        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+        raise UsageError(f"--speed must be > 0, got {args.speed}")
     contents = read(args.file)
     messages = sorted((m for m in contents.messages if is_ours(m[0])), key=lambda m: m[2])
     if args.topics:
         topics = sorted({m[0] for m in messages})
         messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
         if not messages:
-            raise ConfigError(f"--topics {' '.join(args.topics)}: no topic of {args.file} matches; its topics: {', '.join(topics)}")
+            raise UsageError(f"--topics {' '.join(args.topics)}: no topic of {args.file} matches; its topics: {', '.join(topics)}")
     if not messages:
         raise ConfigError(f"{args.file}: no patrol/... messages to replay")
     stop = _stop_event()

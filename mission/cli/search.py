@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from mission.cli.common import EXIT_PLANNING, _point, _say
-from planner.errors import ConfigError, PlanningError
+from mission.errors import PlanningError, UsageError
 from planner.presets import PRESETS
 
 
@@ -17,11 +17,12 @@ def _cmd_route(args) -> int:
 
     from mission.figures import draw_route, draw_smooth_route, draw_speed_profile
     from planner import load_map, plan_path
-    from planner.smooth import planning_grid, smooth_path
-    from planner.timing import MotionLimits, Stop, time_route
+    from planner.route import Waypoint, route_chain
+    from planner.smooth import planning_grid
+    from planner.timing import MotionLimits, Stop
 
     if args.speed_png and not args.smooth:
-        raise ConfigError("--speed-png needs --smooth (the speed profile comes from the timed, smoothed route)")
+        raise UsageError("--speed-png needs --smooth (the speed profile comes from the timed, smoothed route)")
     grid = load_map(args.map)
     # --smooth: the robot's planning grid (radius + half a cell diagonal), so the smoothed route
     # keeps the radius; otherwise a plain search on the map inflated by the radius.
@@ -36,7 +37,17 @@ def _cmd_route(args) -> int:
         return planning.world_to_cell(*pt)
 
     start, goal = to_cell(args.from_, "from"), to_cell(args.to, "to")
-    result = plan_path(planning, start, goal, algorithm=args.algorithm, record=args.png is not None, **options)
+    if args.smooth:  # the route chain: search, smooth, time
+        limits = MotionLimits(
+            vmax=args.vmax, amax=args.amax, bmax=args.bmax, alat_max=args.alat_max, yaw_rate_max=args.yaw_rate_max, radius=args.radius
+        )
+        exact = (None, None) if args.cells else (args.from_, args.to)
+        chain = route_chain(planning, grid, args.radius, [Waypoint("start", start, exact[0]), Waypoint("goal", goal, exact[1])],
+                            [Stop("goal")], limits, algorithm=args.algorithm, weight_max=args.weight_max, dt=args.dt,
+                            record=args.png is not None)
+        result, route, timed = chain.segments[0].path, chain.segments[0].route, chain.timed
+    else:
+        result = plan_path(planning, start, goal, algorithm=args.algorithm, record=args.png is not None, **options)
     xs, ys = planning.cell_to_world(result.cells[:, 0], result.cells[:, 1])
     _say(
         f"{args.algorithm}: {result.length_m:.2f} m ({result.cost:.3f} cells) from {start} to {goal}, "
@@ -53,12 +64,6 @@ def _cmd_route(args) -> int:
     title = f"{Path(args.map).name}: {args.algorithm}, {result.length_m:.1f} m, {result.expanded} expanded"
     inflated = planning if (args.radius or args.smooth) else None
     if args.smooth:
-        limits = MotionLimits(
-            vmax=args.vmax, amax=args.amax, bmax=args.bmax, alat_max=args.alat_max, yaw_rate_max=args.yaw_rate_max, radius=args.radius
-        )
-        exact = (None, None) if args.cells else (args.from_, args.to)
-        route = smooth_path(result.cells, planning, grid, args.radius, start_xy=exact[0], goal_xy=exact[1])
-        timed = time_route([route], [Stop("goal")], limits, dt=args.dt)
         traj = timed.trajectory
         _say(
             f"smoothed: {route.length_m:.2f} m, turning points {route.turns_before} -> {route.turns_after} "

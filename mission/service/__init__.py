@@ -1,10 +1,20 @@
-"""The mission service (see ``mission.service.core``): plans on request, publishes orders,
-follows the robots, re-plans around refusals and losses, records and resumes. Its parts:
-``requests`` (the queue and the worker), ``reports`` (robot states through the gate of
-``mission.tracking``), ``faults`` (refusals, lost robots, re-assignment), ``restart`` (records
-and resuming); ``common`` holds the request format and limits."""
+"""The mission service: plans on request, publishes orders, follows the robots, re-plans around
+refusals and losses, records and resumes. ``core`` is what it believes and decides (pure: values
+in, decisions out); ``adapter`` carries that out over Zenoh, SQLite and MCAP; ``requests`` is
+the queue and worker for mission requests, ``recording`` the missions' records; ``common``
+holds the request format and limits."""
 
-from mission.service.common import LOST_GRACE_S, MIN_FREE_BYTES, REQUEST_KEYS, REQUEST_QUEUE, check_room, merged, parse_request
-from mission.service.core import MissionService
+from mission.service.adapter import MissionService
+from mission.service.common import (
+           LOST_GRACE_S,
+           MIN_FREE_BYTES,
+           REQUEST_KEYS,
+           REQUEST_QUEUE,
+           check_room,
+           merged,
+           parse_request,
+)
+from mission.service.core import ServiceCore
 
-__all__ = ["MissionService", "parse_request", "merged", "check_room", "LOST_GRACE_S", "MIN_FREE_BYTES", "REQUEST_KEYS", "REQUEST_QUEUE"]
+__all__ = ["MissionService", "ServiceCore", "parse_request", "merged", "check_room", "LOST_GRACE_S", "MIN_FREE_BYTES", "REQUEST_KEYS",
+           "REQUEST_QUEUE"]

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
+from mission.errors import RequestError, StateError
 from mission.plan import Plan
-from planner import ConfigError
 from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")
@@ -19,30 +20,30 @@ LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) bef
 
 
 def parse_request(payload: bytes) -> dict:
-    """The request's points and robots ('all' or lists of ids). TransportError / ConfigError
+    """The request's points and robots ('all' or lists of ids). TransportError / RequestError
     name what is wrong."""
     if not payload:  # only a truly empty payload means "everything"; limits apply to the raw bytes
         return {"points": "all", "robots": "all"}
     data = decode_json(payload, "mission request")
     if not isinstance(data, dict):
-        raise ConfigError("mission request: must be a JSON object like {\"points\": \"all\", \"robots\": [\"dog-1\"]}")
+        raise RequestError("mission request: must be a JSON object like {\"points\": \"all\", \"robots\": [\"dog-1\"]}")
     extra = set(data) - REQUEST_KEYS
     if extra:
-        raise ConfigError(f"mission request: unknown key(s) {sorted(extra)}; allowed: {sorted(REQUEST_KEYS)}")
+        raise RequestError(f"mission request: unknown key(s) {sorted(extra)}; allowed: {sorted(REQUEST_KEYS)}")
     out = {}
     if "mission_id" in data:
         if not isinstance(data["mission_id"], str) or not data["mission_id"]:
-            raise ConfigError("mission request: mission_id must be the id of a running mission")
+            raise RequestError("mission request: mission_id must be the id of a running mission")
         out["mission_id"] = data["mission_id"]
     if "timeout_s" in data:  # how long the caller waits: a request still queued after that is dropped
         t = data["timeout_s"]
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
-            raise ConfigError("mission request: timeout_s must be a positive number of seconds")
+            raise RequestError("mission request: timeout_s must be a positive number of seconds")
         out["timeout_s"] = float(t)
     for key in ("points", "robots"):
         value = data.get(key, "all")
         if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):
-            raise ConfigError(f"mission request: {key} must be \"all\" or a list of ids, got {json.dumps(value)[:80]}")
+            raise RequestError(f"mission request: {key} must be \"all\" or a list of ids, got {json.dumps(value)[:80]}")
         out[key] = value
     return out
 
@@ -57,12 +58,18 @@ def check_room(records_dir) -> None:
     Path(records_dir).mkdir(parents=True, exist_ok=True)
     free = shutil.disk_usage(records_dir).free
     if free < MIN_FREE_BYTES:
-        raise ConfigError(f"{records_dir}: only {free / 1e6:.1f} MB free on its disk, less than the {MIN_FREE_BYTES / 1e6:.0f} MB "
+        raise StateError(f"{records_dir}: only {free / 1e6:.1f} MB free on its disk, less than the {MIN_FREE_BYTES / 1e6:.0f} MB "
                           "the records need; free some space or choose another --records folder")
+
+
+def reply_of(plan: Plan) -> dict:
+    """The reply to a mission request: the mission id, each robot's part, the points not served."""
+    return {"mission_id": plan.mission_id, "unserved": [u.to_dict() for u in plan.limits.unserved],
+            "robots": [{"robot": rp.robot.id, "order_id": plan.mission_id, "stops": list(rp.stop_ids), "length_m": rp.length_m,
+                        "duration_s": rp.duration_s} for rp in plan.robots]}
 
 
 def merged(old: Plan, update: Plan) -> Plan:
     """A mission's plan after a route update: the updated robots' plans replace theirs."""
     mine = {rp.robot.id for rp in update.robots}
-    return Plan(update.mission_id, update.site, update.version, update.request,
-                tuple(rp for rp in old.robots if rp.robot.id not in mine) + update.robots, update.stages_s, update.fleet, update.limits)
+    return replace(update, robots=tuple(rp for rp in old.robots if rp.robot.id not in mine) + update.robots)

@@ -1,248 +1,367 @@
-"""The mission service: plans on request, publishes orders, follows the robots.
+"""The mission service's pure core: what the service believes and decides, without sockets, files or clocks.
 
-Over one Zenoh session it answers the queryable ``patrol/{site}/missions`` with a JSON request
-``{"points": "all" | [ids], "robots": "all" | [ids]}`` (both optional): it plans (``plan_site``),
-publishes each robot's order and trajectory (cached for late joiners) and replies with the
-mission summary; a bad or impossible request gets ``reply_err`` with ``{"error": "..."}`` and
-the service goes on serving. A request with ``"mission_id"`` of a running mission re-plans it
-(points added or removed, robots changed): the same orderId with orderUpdateId + 1 per robot,
-starting at the robot's next node. A robot of a running mission that loses its liveliness has
-its remaining points handed to the mission's other robots the same way, and is itself sent
-home. A request for a robot that is out on a mission is refused; a scheduled patrol for one is
-queued until it is back. It subscribes to each robot's state (VDA 5050, validated) and watches
-the robots' liveliness, logging progress, robots coming and going, and each robot's end.
-Queries are served one at a time by a worker thread, so planning never blocks Zenoh's threads.
-
-With a records folder, every mission is recorded (``mission.mission_log``) and the operational
-state kept in ``mission.store`` (SQLite); a service started on a state file with active
-missions resumes them (``resume=True``): plans rebuilt from the stored requests, progress
-restored, the cut-short record recovered and continued in a new part, orders resent.
+``ServiceCore`` holds each robot's progress (``mission.tracking.RobotProgress``), the running
+plans and the missions' ends. Events come in as values (a decoded VDA 5050 ``State`` with its
+connection and the service's time, a liveliness change, the grace period of a silent robot
+running out, a refusal handled, a plan dispatched) and decisions go out as values (the frozen
+dataclasses below): record this message, save this robot's progress, clear its cached order,
+start or stop a grace timer, hand these points to these robots, the mission is over. The
+adapter (``mission.service.adapter``) carries them out over Zenoh, SQLite and MCAP; it calls
+the core under one lock, so the core itself needs none.
 """
 
 from __future__ import annotations
 
-import json
-import queue
-import threading
-import time
-from collections import Counter
-from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field
 
-from mission.config import Site
-from mission.plan import Plan, Start, plan_site
-from mission.service.common import LOST_GRACE_S, REQUEST_QUEUE, check_room, log, merged
-from mission.service.faults import Faults
-from mission.service.reports import Reports
-from mission.service.requests import Requests
-from mission.service.restart import Restart
-from mission.store import ACTIVE, INCOMPLETE, RobotRow, StateStore, open_state
-from mission.tracking import RobotProgress, StateGate, outstanding, passed, planned_nodes, points_left
-from mission.vda import build_order
-from planner import ConfigError, PlanningError
-from transport.messages import encode, timestamp
-from transport.zenoh import alive_pattern, cached_publisher, missions_key, robot_key
+from mission.errors import PlanningError, RequestError
+from mission.nodes import Node
+from mission.plan import Plan, Start
+from mission.tracking import (
+    RobotProgress,
+    StateGate,
+    has_finished,
+    outstanding,
+    passed,
+    planned_nodes,
+    points_left,
+    reached_nodes,
+    take_refusal,
+)
+
+FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them)
+MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
 
 
-class MissionService(Requests, Reports, Faults, Restart):
-    """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
+# --- decisions ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Refuse:
+    """A report not believed: keep it in the record as refused, with the reason."""
 
-    def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None, state: StateStore | None = None,
-                 resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None):
-        self.site, self.session, self.clock = site, session, clock
-        self.records_dir = records_dir
-        self.signing_key = signing_key  # Ed25519: the records' digests are signed with it
-        if records_dir is not None:
-            check_room(records_dir)
-        self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
-        if self.state is not None:
-            self.state.on_failure = self._state_failed
-        self.logs: dict = {}  # mission id -> MissionLog, while the mission runs
-        self.header_id = 0
-        self.incomplete: dict[str, str] = {}  # mission id -> why it cannot be completed
-        self.lock = threading.Condition()
-        self.progress: dict[str, RobotProgress] = {r.id: RobotProgress() for r in site.config.robots}
-        self.gates = {r.id: StateGate(r.id, r.manufacturer) for r in site.config.robots}
-        self.lost_grace_s = lost_grace_s
-        self._loss_timers: dict[str, threading.Timer] = {}
-        self.plans: dict[str, Plan] = {}
-        self.ended: set[str] = set()  # missions whose end was recorded
-        self.started: dict[str, float] = {}  # mission id -> clock() at dispatch
-        self.queued: list = []  # scheduled runs waiting for their robots
-        self.counts = {"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0}
-        self.received: Counter = Counter()  # state samples per key, good or bad
-        self.publishers = {}
-        for r in site.config.robots:
-            self.publishers[r.id] = (
-                cached_publisher(session, robot_key(r.manufacturer, r.id, "order")),
-                cached_publisher(session, robot_key(r.manufacturer, r.id, "trajectory")),
-            )
-        # one subscription per robot and topic, on its exact key: with access control a robot
-        # is told only of subscribers to its own keys
-        self.subscribers = []
-        for r in site.config.robots:
-            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "state"),
-                                                               lambda sample, rid=r.id: self._on_state(sample, rid)))
-            self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, "connection"),
-                                                               lambda sample, rid=r.id: self._on_connection(sample, rid)))
-        self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
-        # requests wait in a bounded queue of our own: Zenoh's thread only enqueues (or refuses
-        # when full), so a flood of requests never blocks it, and the worker stops at once
-        self.requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
-        self.queryable = session.declare_queryable(missions_key(site.config.site), self._on_query)
-        self._closed = threading.Event()
-        if self.state is not None:
-            if resume:
-                self._resume()
-            else:
-                for m in self.state.missions(site=site.config.site, status=ACTIVE):
-                    self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
-        self.worker = threading.Thread(target=self._serve, name="missions", daemon=True)
-        self.worker.start()
-        log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
+    robot: str
+    reason: str
 
-    def replan(self, mission_id: str, points, robots) -> Plan:
-        """A route update of a running mission (see the module docstring)."""
-        with self.lock:
-            old = self.plans.get(mission_id)
-            if old is None:
-                raise ConfigError(f"mission request: unknown mission_id {mission_id!r}")
-            mission_robots = [rp.robot.id for rp in old.robots]
-            wanted = self._outstanding(mission_robots) if points == "all" else list(points)
-            chosen = mission_robots if robots == "all" else list(robots)
-            starts, stitched, reached = {}, set(), set()
-            for rid in mission_robots:
-                reached |= {n for n, _q in passed(self.progress[rid])}
-            for rid in chosen:
-                if rid not in mission_robots:
-                    raise ConfigError(f"mission request: robot {rid!r} is not in mission {mission_id}")
-                prog = self.progress[rid]
-                st = prog.last_state
-                if prog.lost or prog.finished or st is None or st.orderId != mission_id or not st.nodeStates:
-                    continue  # gone, done, or not yet reporting on this order: nothing to update
-                nxt = st.nodeStates[0]
-                pos = nxt.nodePosition
-                starts[rid] = Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
-                stitched.add(nxt.nodeId)
-            if not starts:
-                raise PlanningError(f"mission {mission_id}: no robot of it can take an update now (done, gone or silent)")
-            remaining = [p for p in wanted if p not in reached and p not in stitched]
-        elapsed = round(max(0.0, self.clock() - self.started.get(mission_id, self.clock())), 3)
-        plan = plan_site(self.site, points=remaining, robots=sorted(starts), starts=starts, mission_id=mission_id, elapsed_s=elapsed)
-        # a robot with no point left before and none now keeps its order (an update would only
-        # repeat its way home)
-        useful = tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]))
-        if useful:
-            self.dispatch(replace(plan, robots=useful), update=True)
-        return plan
 
-    def _outstanding(self, robot_ids) -> list[str]:
+@dataclass(frozen=True)
+class Alarm:
+    """Something an operator must see (log, mission event, ``patrol missions``)."""
+
+    mission: str
+    robot: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Note:
+    """A mission event for the record and the log (``kind`` as the record names it)."""
+
+    mission: str
+    robot: str
+    kind: str
+    text: str = ""
+
+
+@dataclass(frozen=True)
+class Record:
+    """Keep the message just received in the mission's record."""
+
+    mission: str
+
+
+@dataclass(frozen=True)
+class Save:
+    """The robot's progress changed: write it to the durable state."""
+
+    robot: str
+
+
+@dataclass(frozen=True)
+class ClearOrder:
+    """The robot's part is over: clear its cached order and trajectory."""
+
+    robot: str
+
+
+@dataclass(frozen=True)
+class StartGrace:
+    """The robot went silent: start its grace period (``ServiceCore.grace_over`` when it runs out)."""
+
+    robot: str
+
+
+@dataclass(frozen=True)
+class StopGrace:
+    """The robot is heard again: its grace period ends without loss."""
+
+    robot: str
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """The robot refused its order or an update: decide with ``ServiceCore.after_refusal``."""
+
+    mission: str
+    robot: str
+    update_id: int
+    kind: str
+    why: str
+
+
+@dataclass(frozen=True)
+class Replan:
+    """Plan ``points`` ('all': every point of the mission not yet passed) again for ``robots``
+    from where they are, and send the updates; ``then_home``: a robot whose points went to
+    others, to be sent home afterwards."""
+
+    mission: str
+    points: object
+    robots: tuple[str, ...]
+    why: str = ""
+    then_home: str = ""
+    retry_of: str = ""  # a refused update planned again for this robot: if it cannot be, the robot is dropped
+
+
+@dataclass(frozen=True)
+class Ended:
+    """The mission is over: close its record, store how it ended."""
+
+    mission: str
+    status: str
+    note: str
+
+
+@dataclass(frozen=True)
+class Finished:
+    """A robot finished its part (wake whoever waits; queued patrols may go)."""
+
+    robot: str
+    mission: str
+
+
+@dataclass(frozen=True)
+class Update:
+    """What a route update starts from: the robots that can take it, where each will stitch, and
+    the points still to plan."""
+
+    starts: dict
+    points: list
+
+
+# --- the core ------------------------------------------------------------------------------------
+@dataclass
+class ServiceCore:
+    """See the module docstring. ``robots``: (id, manufacturer) of the site's robots."""
+
+    robots: tuple[tuple[str, str], ...]
+    progress: dict = field(default_factory=dict)  # robot id -> RobotProgress
+    gates: dict = field(default_factory=dict)  # robot id -> StateGate
+    plans: dict = field(default_factory=dict)  # mission id -> Plan (the current one)
+    started: dict = field(default_factory=dict)  # mission id -> service time at dispatch
+    incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
+    ended: set = field(default_factory=set)  # missions whose end was decided
+
+    def __post_init__(self) -> None:
+        for rid, manufacturer in self.robots:
+            self.progress.setdefault(rid, RobotProgress())
+            self.gates.setdefault(rid, StateGate(rid, manufacturer))
+
+    # --- reports ---------------------------------------------------------------------------------
+    def state(self, robot: str, st, connection: str, now: float) -> list:
+        """A decoded state on ``robot``'s key, from ``connection`` at service time ``now``."""
+        verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
+        out: list = [Alarm(self.progress[robot].order_id, robot, verdict.alarm)] if verdict.alarm else []
+        if not verdict.take:
+            return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
+        prog = self.progress[robot]
+        prog.last_state = st
+        out.append(StopGrace(robot))  # it reports: whatever the liveliness said, it is there
+        refused = take_refusal(prog, st.errors)
+        if refused is not None:
+            out.append(Refusal(prog.order_id, robot, *refused))
+        if st.orderId != prog.order_id or not prog.order_id:
+            return out
+        out.append(Record(prog.order_id))
+        # every planned node up to the last one it reports, also those passed while we could
+        # not hear it (the service or the link down)
+        new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId)
+        prog.reached.extend(new)
+        out += [Note(prog.order_id, robot, "reached", f"{n.id} ({len(prog.reached) - len(new) + k + 1}/{len(prog.stops)})")
+                for k, n in enumerate(new)]
+        if new:
+            out.append(Save(robot))
+        if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
+            prog.finished = True
+            out += [Save(robot), ClearOrder(robot), Note(prog.order_id, robot, "finished"), Finished(robot, prog.order_id)]
+            out += self.close_if_done(prog.order_id)
+        return out
+
+    def online(self, robot: str, connection: str) -> None:
+        """The robot said ONLINE: a (re)started robot counts its headerIds afresh."""
+        self.gates[robot].new_connection(connection)
+
+    def mission_of(self, robot: str) -> str:
+        return self.progress[robot].order_id if robot in self.progress else ""
+
+    def alive(self, robot: str, alive: bool, grace_s: float, in_grace: bool) -> list:
+        """The robot's liveliness token came (``alive``) or went; ``in_grace``: its grace period runs."""
+        prog = self.progress.get(robot)
+        if prog is None:
+            return []
+        prog.alive = alive
+        if alive:
+            out: list = [StopGrace(robot)]
+            if prog.lost and not prog.finished and not prog.dropped:  # back: it follows its current order again
+                prog.lost = False
+                out += [Save(robot), Note(prog.order_id, robot, "robot back", "liveliness regained")]
+            return out
+        if prog.order_id and not prog.finished and not prog.lost and not in_grace:
+            # a lost link or a lost robot? wait: a router restart takes every token away at once
+            return [StartGrace(robot), Note(prog.order_id, robot, "robot silent", f"liveliness lost; lost after {grace_s:g} s unless it comes back")]
+        return []
+
+    def grace_over(self, robot: str, grace_s: float) -> list:
+        """The grace period passed with neither liveliness nor a state: the robot is lost, its
+        points go to the mission's others and it is sent home."""
+        prog = self.progress[robot]
+        if prog.alive or prog.finished or prog.lost or not prog.order_id:
+            return []
+        prog.lost = True
+        return [Save(robot), Note(prog.order_id, robot, "robot lost", f"no liveliness and no state for {grace_s:g} s"),
+                *self.reassign(prog.order_id, robot, home=True)]
+
+    def after_refusal(self, r: Refusal) -> list:
+        """A refused first order drops the robot (its points go to the others); a refused update
+        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times."""
+        out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}")]
+        if r.update_id > 0 and len(self.progress[r.robot].refusals) <= MAX_UPDATE_RETRIES:
+            return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
+                                 retry_of=r.robot)]
+        return out + self.drop(r.mission, r.robot, f"refused its order ({r.kind}: {r.why})")
+
+    def drop(self, mission: str, robot: str, why: str) -> list:
+        """Take a robot out of a running mission: its cached order is cleared (it never drives
+        it later) and its points go to the mission's other robots."""
+        prog = self.progress[robot]
+        if prog.order_id != mission or prog.finished or prog.lost:
+            return []
+        prog.lost, prog.dropped = True, why
+        return [Save(robot), ClearOrder(robot), *self.reassign(mission, robot, home=False)]
+
+    def reassign(self, mission: str, gone: str, home: bool) -> list:
+        """The points of robot ``gone`` to the mission's robots still in it, or the mission is incomplete."""
+        others = tuple(rp.robot.id for rp in self.plans[mission].robots if rp.robot.id != gone and not self.progress[rp.robot.id].lost)
+        what = self.progress[gone].dropped or "lost"
+        if not others:
+            return self.give_up(mission, f"robot {gone} {what} and no other robot to take its points")
+        return [Replan(mission, "all", others, why=f"robot {gone} {what}", then_home=gone if home else "")]
+
+    def give_up(self, mission: str, why: str) -> list:
+        """The mission cannot be completed: say why; it ends once its robots are done or gone."""
+        self.incomplete[mission] = why
+        return [Note(mission, "", "incomplete", why), *self.close_if_done(mission)]
+
+    # --- plans -------------------------------------------------------------------------------------
+    def outstanding(self, robot_ids) -> list[str]:
         return outstanding(self.progress[rid] for rid in robot_ids)
 
-    def dispatch(self, plan: Plan, update: bool = False) -> None:
-        """Publish each robot's trajectory, then its order (update 0, or the next update)."""
-        to_send = plan.robots
-        to_send_request = plan.request
-        with self.lock:
-            if update:  # the mission's robots not in this update keep their plans
-                plan = merged(self.plans[plan.mission_id], plan)
-            self.plans[plan.mission_id] = plan
-            if not update:
-                self.started[plan.mission_id] = self.clock()
-            mlog = self.logs.get(plan.mission_id)
-            if mlog is None and self.records_dir is not None and not update:
-                mlog = self._open_log(plan, plan)
-            elif mlog is not None:
-                mlog.plan_written(plan)
-            ids = {}
-            for rp in to_send:
-                prog = self.progress[rp.robot.id]
-                if update and prog.order_id == plan.mission_id:
-                    prog.update_id += 1
-                    # the nodes it really passed, the stitching node, then the update's
-                    prog.stops = tuple(passed(prog)) + ((rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
-                else:
-                    self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
-                ids[rp.robot.id] = prog.update_id
-            if self.state is not None:
-                rows = [self._row(rp.robot.id) for rp in to_send]
-                if update:
-                    self.state.revision_added(plan.mission_id, to_send_request, self.clock(), rows)
-                else:
-                    self.state.mission_started(plan.mission_id, self.site.config.site, plan.request, self.started[plan.mission_id], rows)
-        self._publish(plan.mission_id, to_send, ids, mlog, "update" if update else "dispatch")
+    def busy(self, robot_ids) -> dict:
+        """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
+        return {r: p.order_id for r in robot_ids if (p := self.progress.get(r)) is not None and p.order_id and not p.finished and not p.lost}
 
-    def _publish(self, mission_id: str, to_send, ids: dict, mlog, kind: str) -> None:
-        for rp in to_send:
-            order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site)
-            order_pub, traj_pub = self.publishers[rp.robot.id]
-            if mlog is not None:
-                mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj)
-                mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order)
-                mlog.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")
-            traj_pub.put(encode(traj))
-            order_pub.put(encode(order))
-            log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
-                     len(rp.stop_ids), rp.length_m, rp.duration_s)
+    def update(self, mission: str, points, robots) -> Update:
+        """Where a route update of ``mission`` starts: each chosen robot that reports on the
+        mission stitches at its next node; ``points`` ('all': every one not yet passed) less
+        those passed or stitched at. RequestError / PlanningError when it cannot be done."""
+        old = self.plans.get(mission)
+        if old is None:
+            raise RequestError(f"mission request: unknown mission_id {mission!r}")
+        mission_robots = [rp.robot.id for rp in old.robots]
+        wanted = self.outstanding(mission_robots) if points == "all" else list(points)
+        reached = {n.id for rid in mission_robots for n in self.progress[rid].reached}
+        starts = {}
+        for rid in mission_robots if robots == "all" else robots:
+            if rid not in mission_robots:
+                raise RequestError(f"mission request: robot {rid!r} is not in mission {mission}")
+            prog = self.progress[rid]
+            start = None if prog.lost or prog.finished else self.next_node(mission, rid)
+            if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
+                starts[rid] = start
+        if not starts:
+            raise PlanningError(f"mission {mission}: no robot of it can take an update now (done, gone or silent)")
+        stitched = {s.node_id for s in starts.values()}
+        return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
 
-    def _next_header(self) -> int:
-        if self.state is not None:
-            return self.state.next_header_id()
-        self.header_id += 1
-        return self.header_id
+    def next_node(self, mission: str, robot: str) -> Start | None:
+        """The node a robot will reach next on ``mission`` (where an update stitches), as its
+        last state says, or None when it has not reported a node to go to on this mission."""
+        st = self.progress[robot].last_state
+        if st is None or st.orderId != mission or not st.nodeStates:
+            return None
+        nxt = st.nodeStates[0]
+        pos = nxt.nodePosition
+        return Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
 
-    def _row(self, robot_id: str) -> RobotRow:
-        prog = self.progress[robot_id]
-        return RobotRow(robot_id, prog.update_id, tuple(f"{n}#{q}" for n, q in prog.stops), tuple(prog.reached), prog.finished, prog.lost)
+    def worth_sending(self, plan: Plan) -> tuple:
+        """The robot plans of an update worth sending: a robot with no point left before and
+        none now keeps its order (an update would only repeat its way home)."""
+        return tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]))
 
-    def _save(self, robot_id: str) -> None:
-        prog = self.progress[robot_id]
-        if self.state is not None and prog.order_id:
-            self.state.robot_changed(prog.order_id, self._row(robot_id), self.clock())
+    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
+        """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
+        robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId."""
+        self.plans[plan.mission_id] = plan
+        if not update:
+            self.started[plan.mission_id] = now
+        ids = {}
+        for rp in sent:
+            prog = self.progress[rp.robot.id]
+            if update and prog.order_id == plan.mission_id:
+                prog.update_id += 1
+                # the nodes it really passed, the stitching node, then the update's
+                prog.stops = tuple(passed(prog)) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
+            else:
+                self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
+            ids[rp.robot.id] = prog.update_id
+        return ids
 
-    def wait_finished(self, mission_id: str, timeout: float) -> bool:
-        """Block until every robot of the mission has finished, or the timeout."""
-        deadline = time.monotonic() + timeout
-        with self.lock:
-            plan = self.plans.get(mission_id)
-            robots = [rp.robot.id for rp in plan.robots] if plan else []
-            while not all(self.progress[r].finished and self.progress[r].order_id == mission_id for r in robots
-                          if not self.progress[r].lost):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self.lock.wait(left)
-        return True
+    def resumed(self, plan: Plan, started: float, robots) -> tuple:
+        """A mission taken up from the durable state: its plan and its robots' progress
+        (``robots``: mission.store.RobotRow); returns the robot plans still to send."""
+        self.plans[plan.mission_id] = plan
+        self.started[plan.mission_id] = started
+        for r in robots:
+            self.progress[r.robot] = RobotProgress(order_id=plan.mission_id, stops=r.stops, reached=list(r.reached), finished=r.finished,
+                                                   lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive)
+        return tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
 
-    def close(self) -> None:
-        self._closed.set()
-        with self.lock:
-            for timer in self._loss_timers.values():
-                timer.cancel()
-            self._loss_timers.clear()
-        for obj in (self.queryable, *self.subscribers, self.alive_sub):
-            try:
-                obj.undeclare()
-            except Exception:
-                pass
-        self.worker.join(timeout=5)
-        while True:  # requests still waiting: say so rather than let them time out
-            try:
-                _t, query = self.requests.get_nowait()
-            except queue.Empty:
-                break
-            query.reply_err(json.dumps({"error": "the service is stopping"}))
-            query.drop()
-        with self.lock:
-            for mission_id, mlog in list(self.logs.items()):
-                mlog.event("service stopped", "", "the record ends before the mission")
-                mlog.close()
-            self.logs.clear()
-        for pubs in self.publishers.values():
-            for p in pubs:
-                try:
-                    p.undeclare()
-                except Exception:
-                    pass
-        if self.state is not None:
-            self.state.close()
+    def close_if_done(self, mission: str) -> list:
+        """The mission's end, once every robot of it has finished or is out."""
+        plan = self.plans.get(mission)
+        if plan is None or mission in self.ended:
+            return []
+        progs = [self.progress[rp.robot.id] for rp in plan.robots]
+        if not all(p.finished or p.lost for p in progs):
+            return []
+        self.ended.add(mission)
+        reason = self.incomplete.get(mission, "")
+        out = [f"{rp.robot.id} {p.dropped or 'lost'}" for rp, p in zip(plan.robots, progs) if p.lost]
+        note = reason or (f"robots out: {'; '.join(out)}; their points re-assigned" if out else "")
+        return [Ended(mission, INCOMPLETE if reason else FINISHED, note)]
+
+    def ready(self, runs) -> list:
+        """Of queued patrols ``runs`` ((run, robot ids) in the order they were due), those whose
+        robots are all back; of two sharing a robot, the earlier one."""
+        taken: set = set()
+        out = []
+        for run, ids in runs:
+            if self.busy(ids) or set(ids) & taken:
+                continue
+            taken |= set(ids)
+            out.append(run)
+        return out
+
+    def finished(self, mission: str) -> bool:
+        """Has every robot of the mission still in it finished?"""
+        plan = self.plans.get(mission)
+        return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
+                   for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)

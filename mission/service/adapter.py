@@ -1,0 +1,337 @@
+"""The mission service over Zenoh: plans on request, publishes orders, follows the robots.
+
+Over one Zenoh session it answers the queryable ``patrol/{site}/missions`` with a JSON request
+``{"points": "all" | [ids], "robots": "all" | [ids]}`` (both optional): it plans (``plan_site``),
+publishes each robot's order and trajectory (cached for late joiners) and replies with the
+mission summary; a bad or impossible request gets ``reply_err`` with ``{"error": "..."}`` and
+the service goes on serving. A request with ``"mission_id"`` of a running mission re-plans it
+(points added or removed, robots changed): the same orderId with orderUpdateId + 1 per robot,
+starting at the robot's next node. A request for a robot that is out on a mission is refused;
+a scheduled patrol for one is queued until it is back.
+
+What the service believes and decides lives in the pure core (``mission.service.core``): this
+adapter decodes what Zenoh delivers, hands it to the core under one lock, and carries out the
+decisions it returns: publishing, timers, SQLite (``mission.store``), MCAP
+(``mission.service.recording``). Planning runs off Zenoh's threads (requests on the worker of
+``mission.service.requests``, re-plans on threads of their own). A service started on a state
+file with active missions resumes them (``resume=True``): plans rebuilt from the stored
+requests, progress restored, the cut-short record recovered and continued in a new part,
+orders resent.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import replace
+
+from mission.config import Site
+from mission.errors import PlanningError, RequestError
+from mission.plan import Plan, plan_site
+from mission.service import core as c
+from mission.service.common import (
+    LOST_GRACE_S,
+    check_room,
+    log,
+    merged,
+    parse_request,
+    reply_of,
+)
+from mission.service.jobs import Patrols, carry_out, resume_missions
+from mission.service.recording import Recorder
+from mission.service.requests import RequestQueue
+from mission.store import ACTIVE, INCOMPLETE, RobotRow, StateStore, open_state
+from mission.vda import build_order
+from transport.errors import TransportError
+from transport.keys import alive_pattern, missions_key, parse_alive_key, robot_key
+from transport.messages import Connection, State, decode, encode, timestamp
+from transport.zenoh import cached_publisher, sample_connection, sample_is_put
+
+WARN = {"robot lost", "incomplete", "order refused"}  # mission events logged as warnings
+QUIET = {"reached", "incomplete"}  # ... and those only logged, not recorded as events
+
+
+class GraceTimers:
+    """One timer per silent robot: ``on_expiry(robot)`` when its grace period runs out."""
+
+    def __init__(self, grace_s: float, on_expiry):
+        self.grace_s, self.on_expiry = grace_s, on_expiry
+        self.running: dict[str, threading.Timer] = {}
+        self.closed = False
+
+    def __contains__(self, robot: str) -> bool:
+        return robot in self.running
+
+    def start(self, robot: str) -> None:
+        timer = self.running[robot] = threading.Timer(self.grace_s, self.on_expiry, args=(robot,))
+        timer.daemon = True
+        timer.start()
+
+    def stop(self, robot: str) -> None:
+        if (timer := self.running.pop(robot, None)) is not None:
+            timer.cancel()
+            log.info("robot %s is back within the grace period", robot)
+
+    def expired(self, robot: str) -> bool:
+        """The robot's timer ran out and still counts (not stopped meanwhile, not closed)."""
+        return self.running.pop(robot, None) is not None and not self.closed
+
+    def close(self) -> None:
+        self.closed = True
+        for timer in self.running.values():
+            timer.cancel()
+        self.running.clear()
+
+
+class MissionService:
+    """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
+
+    def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None, state: StateStore | None = None,
+                 resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None):
+        self.site, self.session, self.clock, self.lost_grace_s = site, session, clock, lost_grace_s
+        if records_dir is not None:
+            check_room(records_dir)
+        self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
+        if self.state is not None:
+            self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
+        self.recorder = Recorder(records_dir, self.state, clock, signing_key)
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+        self.header_id = 0
+        self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
+        self.timers = GraceTimers(lost_grace_s, self._grace_over)
+        self.patrols = Patrols(self)  # scheduled patrols, and those waiting for their robots
+        self.counts = Counter({"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0})
+        self.received: Counter = Counter()  # state samples per key, good or bad
+        self.publishers = {r.id: (cached_publisher(session, robot_key(r.manufacturer, r.id, "order")),
+                                  cached_publisher(session, robot_key(r.manufacturer, r.id, "trajectory"))) for r in site.config.robots}
+        # one subscription per robot and topic, on its exact key: with access control a robot
+        # is told only of subscribers to its own keys
+        self.subscribers = []
+        for r in site.config.robots:
+            for topic, handler in (("state", self._on_state), ("connection", self._on_connection)):
+                self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, topic),
+                                                                   lambda sample, rid=r.id, h=handler: h(sample, rid)))
+        self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
+        self.requests = RequestQueue(self.handle, self.counts, lambda text: text.replace(str(site.path), f"site {site.config.site}"))
+        self.queryable = session.declare_queryable(missions_key(site.config.site), self.requests.on_query)
+        if self.state is not None:
+            if resume:
+                resume_missions(self)
+            else:
+                for m in self.state.missions(site=site.config.site, status=ACTIVE):
+                    self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
+        log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
+
+    # --- requests and plans --------------------------------------------------------------------
+    def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
+        """Plan and dispatch one request that waited ``waited_s`` in the queue; returns the
+        reply document. One whose caller has given up (``timeout_s`` passed) is not carried out."""
+        req = parse_request(payload)
+        if waited_s > req.get("timeout_s", float("inf")):
+            self.counts["expired"] += 1
+            raise RequestError(f"mission request: dropped unplanned: it waited {waited_s:.1f} s, longer than its caller's "
+                               f"timeout_s {req['timeout_s']:g}")
+        if "mission_id" in req:
+            plan = self.replan(req["mission_id"], req["points"], req["robots"])
+        else:
+            busy = self.busy(req["robots"])
+            if busy:
+                raise PlanningError("robots busy: " + ", ".join(f"{r} is out on mission {m}" for r, m in sorted(busy.items()))
+                                    + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
+                                    + " ...), or ask again when it is done")
+            plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}")
+            self.dispatch(plan)
+        return reply_of(plan)
+
+    def busy(self, robots) -> dict:
+        """Robot id -> the mission it is out on, for those of ``robots`` ('all' or ids) that are."""
+        with self.lock:
+            return self.core.busy(self.robot_ids(robots))
+
+    def robot_ids(self, robots) -> list[str]:
+        return [r.id for r in self.site.config.robots] if robots == "all" else list(robots)
+
+    def replan(self, mission_id: str, points, robots) -> Plan:
+        """A route update of a running mission, from each chosen robot's next node."""
+        with self.lock:
+            upd = self.core.update(mission_id, points, robots)
+            elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
+        plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id, elapsed_s=elapsed)
+        with self.lock:
+            useful = self.core.worth_sending(plan)
+        if useful:
+            self.dispatch(replace(plan, robots=useful), update=True)
+        return plan
+
+    def dispatch(self, plan: Plan, update: bool = False) -> None:
+        """Publish each robot's trajectory, then its order (update 0, or the next update)."""
+        sent, request = plan.robots, plan.request
+        with self.lock:
+            if update:  # the mission's robots not in this update keep their plans
+                plan = merged(self.core.plans[plan.mission_id], plan)
+            ids = self.core.dispatched(plan, sent, update, self.clock())
+            mlog = self.recorder.of(plan.mission_id)
+            if mlog is not None:
+                mlog.plan_written(plan)
+            elif not update:
+                self.recorder.open(plan, plan)
+            if self.state is not None:
+                rows = [self._row(rp.robot.id) for rp in sent]
+                if update:
+                    self.state.revision_added(plan.mission_id, request.to_dict(), self.clock(), rows)
+                else:
+                    self.state.mission_started(plan.mission_id, self.site.config.site, request.to_dict(), self.core.started[plan.mission_id], rows)
+        self.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")
+
+    def publish(self, mission_id: str, sent, ids: dict, kind: str) -> None:
+        for rp in sent:
+            order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site)
+            order_pub, traj_pub = self.publishers[rp.robot.id]
+            with self.lock:
+                mlog = self.recorder.of(mission_id)
+                if mlog is not None:
+                    mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj)
+                    mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order)
+                    mlog.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")
+            traj_pub.put(encode(traj))
+            order_pub.put(encode(order))
+            log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                     len(rp.stop_ids), rp.length_m, rp.duration_s)
+
+    def _next_header(self) -> int:
+        if self.state is not None:
+            return self.state.next_header_id()
+        self.header_id += 1
+        return self.header_id
+
+    def _row(self, robot_id: str) -> RobotRow:
+        p = self.core.progress[robot_id]
+        return RobotRow(robot_id, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
+
+    # --- what Zenoh delivers -------------------------------------------------------------------
+    def _on_state(self, sample, robot_id: str) -> None:
+        """A state on ``robot_id``'s key: decoded, judged by the core, recorded either way."""
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        self.received[key] += 1
+        try:
+            st = decode(State, payload)
+        except TransportError as exc:
+            log.warning("bad state on %s: %s", key, exc)
+            st, decisions = None, [c.Refuse(robot_id, str(exc))]
+        with self.lock:
+            try:
+                if st is not None:
+                    decisions = self.core.state(robot_id, st, sample_connection(sample), self.clock())
+                if st is not None and self.core.progress[robot_id].last_state is st:
+                    self.counts["states"] += 1
+                elif any(isinstance(d, c.Refuse) for d in decisions):
+                    self.counts["bad_states"] += 1
+                self.apply(decisions, key, payload, st)
+            except Exception:  # a bug must not stop the service
+                self.counts["failures"] += 1
+                log.exception("state from %s not handled", robot_id)
+
+    def _on_connection(self, sample, robot_id: str) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        try:
+            msg = decode(Connection, payload)
+            if msg.serialNumber != robot_id:
+                raise TransportError(f"Connection: the body names {msg.serialNumber}, the key is {robot_id}'s")
+        except TransportError as exc:
+            log.warning("connection message on %s refused: %s", key, exc)
+            with self.lock:
+                self.apply([c.Refuse(robot_id, str(exc))], key, payload)
+            return
+        with self.lock:
+            if msg.connectionState == "ONLINE":
+                self.core.online(robot_id, sample_connection(sample))
+            self.apply([c.Record(self.core.mission_of(robot_id))], key, payload, msg)
+
+    def _on_alive(self, sample) -> None:
+        robot_id, alive = parse_alive_key(str(sample.key_expr)), sample_is_put(sample)
+        with self.lock:
+            if robot_id not in self.core.progress:
+                return
+            self.apply(self.core.alive(robot_id, alive, self.lost_grace_s, robot_id in self.timers))
+            self.lock.notify_all()
+        log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")
+
+    def _grace_over(self, robot_id: str) -> None:
+        with self.lock:
+            if not self.timers.expired(robot_id):
+                return
+            self.apply(self.core.grace_over(robot_id, self.lost_grace_s))
+            self.lock.notify_all()
+
+    # --- carrying out the core's decisions -----------------------------------------------------
+    def apply(self, decisions, key: str = "", payload: bytes = b"", msg=None) -> None:
+        """Carry out the core's decisions (under the lock; planning goes to threads of its own)."""
+        for d in decisions:
+            if isinstance(d, c.Refuse):
+                self._log_of(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
+            elif isinstance(d, c.Record):
+                self._log_of(d.mission, lambda mlog: mlog.received(key, msg))
+            elif isinstance(d, c.Note):
+                (log.warning if d.kind in WARN else log.info)("mission %s: %s %s %s", d.mission, d.robot, d.kind, d.text)
+                if d.kind not in QUIET:
+                    self._log_of(d.mission, lambda mlog, d=d: mlog.event(d.kind, d.robot, d.text))
+            elif isinstance(d, c.Alarm):
+                log.error("ALARM %s", d.text)
+                self._log_of(d.mission, lambda mlog, d=d: mlog.event("alarm", d.robot, d.text))
+                if self.state is not None and d.mission:
+                    self.state.alarm(d.mission, d.robot, d.text, self.clock())
+            elif isinstance(d, c.Save):
+                if self.state is not None and self.core.progress[d.robot].order_id:
+                    self.state.robot_changed(self.core.progress[d.robot].order_id, self._row(d.robot), self.clock())
+            elif isinstance(d, c.ClearOrder):  # a robot that (re)joins later must never drive a finished order
+                for pub in self.publishers[d.robot]:
+                    pub.delete()
+            elif isinstance(d, c.StartGrace):
+                self.timers.start(d.robot)
+            elif isinstance(d, c.StopGrace):
+                self.timers.stop(d.robot)
+            elif isinstance(d, c.Refusal):
+                log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why)
+                self.apply(self.core.after_refusal(d))
+            elif isinstance(d, c.Replan):
+                threading.Thread(target=carry_out, args=(self, d), name="replan", daemon=True).start()
+            elif isinstance(d, c.Finished):
+                self.lock.notify_all()
+                if self.patrols.queued:  # off Zenoh's callback thread: planning takes a while
+                    threading.Thread(target=self.patrols.run_queued, name="queued", daemon=True).start()
+            elif isinstance(d, c.Ended):
+                self.recorder.end(d.mission)
+                if self.state is not None:
+                    self.state.mission_ended(d.mission, d.status, d.note, self.clock())
+
+    def _log_of(self, mission_id: str, write) -> None:
+        mlog = self.recorder.of(mission_id)
+        if mlog is not None:
+            write(mlog)
+
+    def wait_finished(self, mission_id: str, timeout: float) -> bool:
+        """Block until every robot of the mission has finished, or the timeout."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while not self.core.finished(mission_id):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.lock.wait(left)
+        return True
+
+    def close(self) -> None:
+        with self.lock:
+            self.timers.close()
+        for obj in (self.queryable, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        self.requests.close()
+        with self.lock:
+            self.recorder.close()
+        if self.state is not None:
+            self.state.close()

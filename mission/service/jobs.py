@@ -1,0 +1,111 @@
+"""What the service plans besides requests: scheduled patrols (dispatched, or queued while their robots are out on an earlier mission), the re-plans the core decides (points handed over, a robot sent home), and resuming the active missions of a state file after a restart."""
+
+from __future__ import annotations
+
+from mission.errors import ConfigError, PlanningError, RequestError
+from mission.plan import plan_site
+from mission.service.common import log
+from mission.service.core import Replan
+from mission.service.recording import rebuild, recovered
+from mission.store import ACTIVE, INCOMPLETE
+
+
+class Patrols:
+    """The scheduled patrols of one service (``mission.service.MissionService``)."""
+
+    def __init__(self, service):
+        self.service = service
+        self.queued: list = []  # scheduled runs (mission.schedule.Run) waiting for their robots
+
+    def run(self, run) -> None:
+        """Plan and dispatch one scheduled patrol, or queue it while its robots are out on an
+        earlier mission; failures are logged and kept in the state."""
+        svc = self.service
+        site = svc.site.config.site
+        busy = svc.busy(run.request["robots"])
+        if busy:
+            with svc.lock:
+                self.queued.append(run)
+            if svc.state is not None:
+                svc.state.schedule_run(site, run.key, "queued", svc.clock())
+            log.info("scheduled patrol %s queued: %s", run.key, ", ".join(f"{r} is out on {m}" for r, m in sorted(busy.items())))
+            return
+        try:
+            plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}")
+            svc.dispatch(plan)
+            if svc.state is not None:
+                svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
+            log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
+            for u in plan.limits.unserved:
+                log.warning("scheduled patrol %s: point %s not served: %s", run.key, u.id, u.reason)
+        except (ConfigError, PlanningError) as exc:
+            if svc.state is not None:
+                svc.state.schedule_run(site, run.key, f"failed: {exc}"[:500], svc.clock())
+            log.warning("scheduled patrol %s not dispatched: %s", run.key, exc)
+
+    def run_queued(self) -> None:
+        """Dispatch the queued patrols whose robots are back, in the order they were due."""
+        svc = self.service
+        with svc.lock:
+            start = svc.core.ready([(run, svc.robot_ids(run.request["robots"])) for run in self.queued])
+            self.queued = [run for run in self.queued if run not in start]
+        for run in start:
+            self.run(run)
+
+
+def carry_out(svc, d: Replan) -> None:
+    """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
+    try:
+        svc.replan(d.mission, d.points, d.robots)
+    except (ConfigError, PlanningError, RequestError) as exc:
+        with svc.lock:
+            if d.retry_of:  # a refused update that cannot be planned again: the robot is out
+                log.warning("mission %s: the refused update of %s cannot be planned again: %s", d.mission, d.retry_of, exc)
+                svc.apply(svc.core.drop(d.mission, d.retry_of, d.why))
+            else:
+                svc.apply(svc.core.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {exc}"))
+        return
+    if not d.retry_of:
+        log.info("mission %s: %s, its remaining points handed to %s", d.mission, d.why, ", ".join(d.robots))
+    if d.then_home:
+        send_home(svc, d.mission, d.then_home)
+
+
+def send_home(svc, mission_id: str, robot_id: str) -> None:
+    """The current order of a robot whose points went to others: from its next node straight
+    home (an update it takes if it comes back, the same way as any update)."""
+    with svc.lock:
+        start = svc.core.next_node(mission_id, robot_id)
+    if start is None:
+        return
+    try:
+        plan = plan_site(svc.site, points=[], robots=[robot_id], starts={robot_id: start}, mission_id=mission_id)
+    except (ConfigError, PlanningError) as exc:
+        log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc)
+        return
+    svc.dispatch(plan, update=True)
+    log.info("mission %s: %s told to go home when it comes back", mission_id, robot_id)
+
+
+def resume_missions(svc) -> None:
+    """Take up every active mission of the service's site from its state file (after a restart
+    or a kill): plans rebuilt, progress restored, the record's last part recovered if it was cut
+    short and continued in a new part, each robot's current order published again (the same
+    orderUpdateId: a robot that has it ignores it, one that lost it takes it)."""
+    for m in svc.state.missions(site=svc.site.config.site, status=ACTIVE):
+        try:
+            first, current = rebuild(svc.site, m)
+        except (ConfigError, PlanningError) as exc:
+            svc.state.mission_ended(m.id, INCOMPLETE, f"cannot resume: {exc}", svc.clock())
+            log.warning("mission %s cannot be resumed: %s", m.id, exc)
+            continue
+        with svc.lock:
+            to_send = svc.core.resumed(current, m.started_at, m.robots)
+            previous = recovered(m.records[-1]) if m.records else None
+            mlog = svc.recorder.open(first, current, previous)
+            if mlog is not None:
+                mlog.event("resumed", "", f"service restarted; previous part {previous.name if previous else '(none)'}")
+        svc.publish(m.id, to_send, {rp.robot.id: svc.core.progress[rp.robot.id].update_id for rp in to_send}, "resent")
+        log.info("resumed mission %s: %d robots still out", m.id, len(to_send))
+        with svc.lock:
+            svc.apply(svc.core.close_if_done(m.id))

@@ -1,0 +1,106 @@
+"""The mission service's records: one MCAP (``mission.mission_log``) per running mission, the alarm when one cannot be written, the parts after a restart.
+
+Not thread-safe: the service calls it under its lock."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from mission.errors import PlanningError
+from mission.mission_log import MissionLog, record_path
+from mission.plan import Plan, Start, plan_site
+from mission.service.common import log, merged
+from mission.store import StateStore
+from transport.errors import TransportError
+from transport.record import read as read_record
+from transport.record import recover
+
+
+class Recorder:
+    """The records of the running missions, in ``records_dir`` (None: nothing is recorded)."""
+
+    def __init__(self, records_dir, state: StateStore | None, clock, signing_key=None):
+        self.records_dir, self.state, self.clock, self.signing_key = records_dir, state, clock, signing_key
+        self.logs: dict[str, MissionLog] = {}  # mission id -> its record, while the mission runs
+
+    def open(self, first: Plan, current: Plan, previous: Path | None = None) -> MissionLog | None:
+        """Start the mission's record (or its next part, after a restart), noted in the state
+        first; None (and an alarm) when it cannot be written: the mission goes on unrecorded."""
+        if self.records_dir is None:
+            return None
+        mission_id = first.mission_id
+        part = 1 if self.state is None else 1 + len(self.state.records_of(mission_id))
+        path = record_path(self.records_dir, mission_id, time.time_ns(), part)
+        if self.state is not None:
+            self.state.record_part(mission_id, path)
+        try:
+            mlog = MissionLog(self.records_dir, first, part=part, previous=previous, path=path,
+                              on_failure=lambda why: self.failed(mission_id, why), signing_key=self.signing_key)
+        except Exception as exc:  # a full disk, a folder gone
+            self.failed(mission_id, f"{type(exc).__name__}: {exc}")
+            return None
+        self.logs[mission_id] = mlog
+        if current is not first:
+            mlog.plan_written(current)
+        log.info("recording %s to %s", mission_id, path)
+        return mlog
+
+    def of(self, mission_id: str) -> MissionLog | None:
+        return self.logs.get(mission_id)
+
+    def failed(self, mission_id: str, why: str) -> None:
+        """The record cannot be written (a full disk): one alarm; the mission is still followed."""
+        text = f"recording of {mission_id} stopped: {why}; the mission goes on unrecorded"
+        log.error("ALARM %s", text)
+        if self.state is not None:
+            self.state.alarm(mission_id, "", text, self.clock())  # (kept in memory while the disk is full)
+
+    def alarm_all(self, missions, why: str) -> None:
+        """The state file cannot be written (a full disk): one alarm per episode for each running
+        mission, kept (with the changes) until it can be; the missions are followed meanwhile."""
+        log.error("ALARM %s", why)
+        for mission_id in missions:
+            self.state.alarm(mission_id, "", why, self.clock())
+
+    def end(self, mission_id: str) -> None:
+        mlog = self.logs.pop(mission_id, None)
+        if mlog is not None:  # (none: not recording, or the record could not be written)
+            digest = mlog.close()
+            log.info("record of %s closed (sha256 %s)", mission_id, digest[:16])
+
+    def close(self) -> None:
+        """The service stops: every open record says so and is closed."""
+        for mlog in self.logs.values():
+            mlog.event("service stopped", "", "the record ends before the mission")
+            mlog.close()
+        self.logs.clear()
+
+
+def recovered(path_text: str) -> Path | None:
+    """The previous part of a record: as it is if complete, else rewritten with every record
+    that made it to disk (a kill cuts the file short)."""
+    path = Path(path_text)
+    if not path.is_file():
+        return None
+    try:
+        read_record(path)
+    except TransportError:
+        n = recover(path, path)
+        log.info("record part %s was cut short: recovered %d messages", path, n)
+    return path
+
+
+def rebuild(site, m) -> tuple[Plan, Plan]:
+    """A stored mission's (mission.store.MissionRow) first plan and its current one, re-planned
+    from its requests (plans are deterministic)."""
+    req0 = m.revisions[0]
+    first = plan_site(site, points=req0["points"], robots=req0["robots"], label=req0.get("label"), elapsed_s=req0.get("elapsed_s", 0.0))
+    if first.mission_id != m.id:
+        raise PlanningError(f"the site file, map or software changed since it was planned (re-planning gives {first.mission_id})")
+    current = first
+    for req in m.revisions[1:]:
+        starts = {rid: Start(v[0], int(v[1]), tuple(v[2])) for rid, v in req.get("starts", {}).items()}
+        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts, mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0))
+        current = merged(current, upd)
+    return first, current

@@ -1,0 +1,226 @@
+"""mission.service.core, the service's pure core, without sockets: real plans (search, TOPP-RA)
+on a generated site, simulated robots (mission.robot.RobotSim) driving them in simulated time,
+and every rule checked on the decisions it returns: stops reached, repeated and out-of-order
+states, the finish, a silent and a lost robot, refusals, route updates, a resume."""
+
+from __future__ import annotations
+
+import pytest
+
+from mission.config import load_site
+from mission.errors import PlanningError, RequestError
+from mission.nodes import Node, is_start_node
+from mission.plan import plan_site
+from mission.robot import RobotSim
+from mission.service import core as c
+from mission.store import RobotRow
+from mission.vda import build_order
+from tests.sites import make_site
+from transport.messages import timestamp
+
+NOW = 1_800_000_000.0  # service time at dispatch
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    return load_site(make_site(tmp_path_factory.mktemp("core"), points=4, robots=2))
+
+
+@pytest.fixture(scope="module")
+def plan(site):
+    return plan_site(site)
+
+
+class Fleet:
+    """A core that dispatched ``plan``, and one simulated robot per robot plan that took its order."""
+
+    def __init__(self, site, plan):
+        self.site, self.plan = site, plan
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+        ids = self.core.dispatched(plan, plan.robots, False, NOW)
+        self.sims, self.headers = {}, {}
+        for rp in plan.robots:
+            r = rp.robot
+            sim = self.sims[r.id] = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=1.0)
+            order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site)
+            assert sim.accept_order(order, 0.0) and sim.errors == []
+            sim.accept_trajectory(traj, 0.0)
+            self.headers[r.id] = 0
+
+    def state(self, robot: str, t: float, header: int | None = None, connection: str = "conn"):
+        """The robot's state at mission time ``t`` (its next headerId unless given)."""
+        self.headers[robot] = header if header is not None else self.headers[robot] + 1
+        st = self.sims[robot].state(t, timestamp(NOW + t)).model_copy(update={"headerId": self.headers[robot]})
+        return st
+
+    def report(self, robot: str, t: float, **kw) -> list:
+        return self.core.state(robot, self.state(robot, t, **kw), "conn", NOW + t)
+
+    def run(self, robots, until: float, dt: float = 0.5) -> list:
+        out, t = [], 0.0
+        while t < until:
+            t += dt
+            for rid in robots:
+                out += self.report(rid, t)
+        return out
+
+
+def kinds(decisions, kind):
+    return [d for d in decisions if isinstance(d, kind)]
+
+
+def test_states_take_each_robot_through_its_stops_to_the_end(site, plan):
+    fleet = Fleet(site, plan)
+    robots = [rp.robot.id for rp in plan.robots]
+    out = fleet.run(robots, max(rp.duration_s for rp in plan.robots) + 5.0)
+    for rp in plan.robots:
+        reached = [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached" and d.robot == rp.robot.id]
+        assert reached == list(rp.stop_ids)  # every stop once, in order, the way home included
+        assert [d.robot for d in kinds(out, c.ClearOrder)].count(rp.robot.id) == 1
+        assert fleet.core.progress[rp.robot.id].finished
+    assert sorted(d.robot for d in kinds(out, c.Finished)) == sorted(robots)
+    assert kinds(out, c.Ended) == [c.Ended(plan.mission_id, c.FINISHED, "")]  # once, when the last robot is back
+    assert fleet.core.finished(plan.mission_id) and fleet.core.busy(robots) == {}
+    assert kinds(out, c.Refuse) == [] and kinds(out, c.Alarm) == []
+
+
+def test_repeated_and_out_of_order_states_change_nothing(site, plan):
+    fleet = Fleet(site, plan)
+    rp = plan.robots[0]
+    rid = rp.robot.id
+    t_first = rp.timed.stops[0].eta_s + 0.1
+    out = fleet.report(rid, t_first, header=10)
+    assert [d.text.split(" ")[0] for d in kinds(out, c.Note)] == [rp.stop_ids[0]] and kinds(out, c.Save)
+    before = list(fleet.core.progress[rid].reached)
+    assert fleet.report(rid, t_first + 1.0, header=10) == []  # the same headerId again: ignored, not refused
+    assert fleet.report(rid, t_first + 1.0, header=9) == []  # an older one
+    assert fleet.core.progress[rid].reached == before
+    # a new connection (the robot restarted) counts afresh, without counting a stop twice
+    st = fleet.state(rid, t_first + 2.0, header=1)
+    assert kinds(fleet.core.state(rid, st, "other", NOW + t_first + 2.0), c.Record)
+    assert fleet.core.progress[rid].reached == before
+
+
+def test_a_state_in_another_robots_name_or_with_an_absurd_clock_is_refused(site, plan):
+    fleet = Fleet(site, plan)
+    a, b = (rp.robot.id for rp in plan.robots)
+    st = fleet.state(b, 1.0)
+    assert fleet.core.state(a, st, "conn", NOW + 1.0) == [c.Refuse(a, f"the body names patrol/{b}, the key is patrol/{a}'s")]
+    st = fleet.state(a, 1.0).model_copy(update={"timestamp": "2099-01-01T00:00:00.000Z"})
+    (refused,) = fleet.core.state(a, st, "conn", NOW + 1.0)
+    assert isinstance(refused, c.Refuse) and "absurd" in refused.reason
+    assert fleet.core.progress[a].last_state is None
+
+
+def test_a_silent_robot_gets_its_grace_and_a_lost_one_hands_its_points_over(site, plan):
+    fleet = Fleet(site, plan)
+    (a, b) = (rp.robot.id for rp in plan.robots)
+    core = fleet.core
+    fleet.run([a, b], plan.robots[0].timed.stops[0].eta_s + 0.5)  # a has passed its first stop
+    assert core.alive(a, True, 10.0, in_grace=False) == [c.StopGrace(a)]
+    out = core.alive(a, False, 10.0, in_grace=False)
+    assert out[0] == c.StartGrace(a) and out[1].kind == "robot silent"
+    assert core.alive(a, False, 10.0, in_grace=True) == []  # already waiting
+    assert kinds(fleet.report(a, 30.0), c.StopGrace)  # a state is as good as liveliness
+    core.alive(a, False, 10.0, in_grace=False)
+    out = core.grace_over(a, 10.0)
+    assert c.Save(a) in out and [d.kind for d in kinds(out, c.Note)] == ["robot lost"]
+    (replan,) = kinds(out, c.Replan)
+    assert replan == c.Replan(plan.mission_id, "all", (b,), why=f"robot {a} lost", then_home=a)
+    assert core.grace_over(a, 10.0) == []  # lost once
+    # the update for b: every point not yet passed by either robot, from b's next node
+    upd = core.update(plan.mission_id, "all", (b,))
+    passed = {n.id for n in core.progress[a].reached} | {n.id for n in core.progress[b].reached}
+    assert set(upd.starts) == {b} and set(upd.points) == {p.id for p in site.config.inspection} - passed - {upd.starts[b].node_id}
+    # back in time: it follows its order again
+    out = core.alive(a, True, 10.0, in_grace=False)
+    assert not core.progress[a].lost and [d.kind for d in kinds(out, c.Note)] == ["robot back"]
+
+
+def test_the_only_robot_lost_leaves_the_mission_incomplete(site):
+    one = plan_site(site, robots=[site.config.robots[0].id])
+    fleet = Fleet(site, one)
+    rid = one.robots[0].robot.id
+    fleet.run([rid], 2.0)
+    fleet.core.alive(rid, False, 10.0, in_grace=False)
+    out = fleet.core.grace_over(rid, 10.0)
+    (ended,) = kinds(out, c.Ended)
+    assert ended.status == c.INCOMPLETE and f"robot {rid} lost and no other robot to take its points" in ended.note
+    assert kinds(out, c.Replan) == []
+
+
+def _refusing(fleet, rid, t, update_id, kind="orderError"):
+    from transport.messages import Error, ErrorReference
+
+    err = Error(errorType=kind, errorLevel="WARNING", errorDescription="no",
+                errorReferences=(ErrorReference(referenceKey="orderId", referenceValue=fleet.plan.mission_id),
+                                 ErrorReference(referenceKey="orderUpdateId", referenceValue=str(update_id))))
+    st = fleet.state(rid, t).model_copy(update={"errors": (err,)})
+    return fleet.core.state(rid, st, "conn", NOW + t)
+
+
+def test_a_refused_order_drops_the_robot_and_a_refused_update_is_planned_again(site, plan):
+    fleet = Fleet(site, plan)
+    a, b = (rp.robot.id for rp in plan.robots)
+    (refusal,) = kinds(_refusing(fleet, a, 1.0, 0), c.Refusal)
+    assert (refusal.robot, refusal.update_id, refusal.kind) == (a, 0, "orderError")
+    assert kinds(_refusing(fleet, a, 1.5, 0), c.Refusal) == []  # the same refusal is handled once
+    out = fleet.core.after_refusal(refusal)
+    assert c.ClearOrder(a) in out and fleet.core.progress[a].dropped.startswith("refused its order (orderError")
+    (replan,) = kinds(out, c.Replan)
+    assert replan.robots == (b,) and replan.points == "all" and replan.then_home == "" and not replan.retry_of
+    # a refused update (orderUpdateId > 0) of b: planned again from where it is, for b alone
+    fleet.core.progress[b].update_id = 1
+    (refusal,) = kinds(_refusing(fleet, b, 2.0, 1, "orderUpdateError"), c.Refusal)
+    (retry,) = kinds(fleet.core.after_refusal(refusal), c.Replan)
+    assert retry.robots == (b,) and retry.retry_of == b and retry.points == fleet.core.outstanding([b])
+
+
+def test_route_updates_are_refused_naming_what_is_wrong(site, plan):
+    fleet = Fleet(site, plan)
+    a, b = (rp.robot.id for rp in plan.robots)
+    with pytest.raises(RequestError, match="unknown mission_id 'nope'"):
+        fleet.core.update("nope", "all", "all")
+    with pytest.raises(RequestError, match="robot 'dog-9' is not in mission"):
+        fleet.core.update(plan.mission_id, "all", ["dog-9"])
+    with pytest.raises(PlanningError, match="no robot of it can take an update now"):
+        fleet.core.update(plan.mission_id, "all", "all")  # no robot has reported yet
+    fleet.run([a], 1.0)
+    upd = fleet.core.update(plan.mission_id, "all", "all")
+    assert set(upd.starts) == {a}
+
+
+def test_an_update_sets_the_stops_after_what_was_passed_and_counts_once_echoed(site, plan):
+    fleet = Fleet(site, plan)
+    rp = plan.robots[0]
+    rid = rp.robot.id
+    t = rp.timed.stops[0].eta_s + 0.5
+    fleet.run([rid], t)
+    upd = fleet.core.update(plan.mission_id, [s for s in rp.stop_ids if not is_start_node(s)][1:2], [rid])
+    new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
+    ids = fleet.core.dispatched(plan, new.robots, True, NOW + t)
+    prog = fleet.core.progress[rid]
+    assert ids == {rid: 1} and prog.update_id == 1
+    start = upd.starts[rid]
+    assert prog.stops[: len(prog.reached)] == tuple(sorted(prog.reached, key=lambda n: n.seq))
+    assert Node(start.node_id, start.sequence_id) in prog.stops and prog.stops[-1].id == new.robots[0].stop_ids[-1]
+    # the robot's states still say update 0: finishing those would not finish the update
+    assert not prog.finished
+
+
+def test_a_resumed_core_takes_up_progress_and_counts_nodes_passed_while_it_was_down(site, plan):
+    fleet = Fleet(site, plan)
+    rp = plan.robots[0]
+    rid = rp.robot.id
+    fleet.run([rid], rp.timed.stops[0].eta_s + 0.5)
+    prog = fleet.core.progress[rid]
+    rows = [RobotRow(r, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
+            for r, p in fleet.core.progress.items() if p.order_id]
+    again = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+    to_send = again.resumed(plan, NOW, rows)
+    assert [x.robot.id for x in to_send] == [x.robot.id for x in plan.robots]
+    assert again.progress[rid].reached == prog.reached
+    # the service was down while the robot passed its second stop: the first state after counts it
+    t = rp.timed.stops[1].depart_s + 0.1
+    out = again.state(rid, fleet.state(rid, t), "conn", NOW + t)
+    assert [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached"] == [rp.stop_ids[1]]
