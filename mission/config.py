@@ -58,6 +58,7 @@ class PlannerConfig(_Model):
     conflict_margin_m: float = Field(0.5, ge=0, description="robots keep their radii plus this apart, m")
     order_search: Literal["descent", "guided"] = "descent"
     order_time_limit_s: float = Field(120.0, gt=0, description="guided search time; a safety net for descent, s")
+    order_solutions: int | None = Field(None, gt=0, description="guided search: stop after this many solutions (deterministic)")
 
 
 class RobotConfig(_Model):

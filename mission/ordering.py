@@ -137,6 +137,7 @@ def ortools_routes(
     windows: Sequence[tuple[float, float] | None] | None = None,
     max_duration_s: Sequence[float | None] | None = None,
     dwell_s: Sequence[float] | None = None,
+    solutions: int | None = None,
 ) -> Routing:
     """Split n points between V robots and order them, with OR-Tools routing.
 
@@ -151,9 +152,48 @@ def ortools_routes(
     that fits nowhere is dropped at a penalty larger than any route and returned in
     ``unserved``; without them every point is served or PlanningError is raised. search:
     "descent" (deterministic; time_limit_s is only a safety net) or "guided" (guided local
-    search for time_limit_s).
+    search: for ``solutions`` solutions when given, deterministic, time_limit_s then only a
+    safety net; else for time_limit_s, not reproducible).
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    if search not in ("descent", "guided"):
+        raise PlanningError(f"order search must be 'descent' or 'guided', got {search!r}")
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    manager, routing = _routing_model(matrices, closed, allowed, span_weight, windows, max_duration_s, dwell_s)
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
+    meta = "GREEDY_DESCENT" if search == "descent" else "GUIDED_LOCAL_SEARCH"
+    params.local_search_metaheuristic = getattr(routing_enums_pb2.LocalSearchMetaheuristic, meta)
+    params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
+    if search == "guided" and solutions:
+        params.solution_limit = int(solutions)
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        raise PlanningError("the ordering solver found no solution (are all points reachable by an allowed robot?)")
+    method = f"ortools-{search}" + (f"-{solutions}" if search == "guided" and solutions else "")
+    status = routing.status()
+    if (search == "descent" and status == routing_enums_pb2.RoutingSearchStatus.ROUTING_PARTIAL_SUCCESS_LOCAL_OPTIMUM_NOT_REACHED) or (
+            search == "guided" and solutions and status == routing_enums_pb2.RoutingSearchStatus.ROUTING_FAIL_TIMEOUT):
+        method += " (stopped by the time limit: not reproducible; raise planner.order_time_limit_s)"
+    orders, served = [], set()
+    for v in range(n_vehicles):
+        i = routing.Start(v)
+        seq = []
+        while not routing.IsEnd(i):
+            node = manager.IndexToNode(i)
+            if node < n:
+                seq.append(node)
+            i = solution.Value(routing.NextVar(i))
+        served |= set(seq)
+        seq = tuple(seq)
+        orders.append(Tour(seq, tour_cost(_sub(matrices[v], seq), range(len(seq)), closed[v]), method))
+    return Routing(tuple(orders), tuple(p for p in range(n) if p not in served))
+
+
+def _routing_model(matrices, closed, allowed, span_weight, windows, max_duration_s, dwell_s):
+    """The OR-Tools routing model of ``ortools_routes``: (index manager, model)."""
+    from ortools.constraint_solver import pywrapcp
 
     n_vehicles = len(matrices)
     n = matrices[0].shape[0] - 1
@@ -208,32 +248,7 @@ def ortools_routes(
         penalty = big // 100  # larger than any sum of route times, so a point is dropped only when it must be
         for p in range(n):
             routing.AddDisjunction([manager.NodeToIndex(p)], penalty)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
-    if search not in ("descent", "guided"):
-        raise PlanningError(f"order search must be 'descent' or 'guided', got {search!r}")
-    meta = "GREEDY_DESCENT" if search == "descent" else "GUIDED_LOCAL_SEARCH"
-    params.local_search_metaheuristic = getattr(routing_enums_pb2.LocalSearchMetaheuristic, meta)
-    params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
-    solution = routing.SolveWithParameters(params)
-    if solution is None:
-        raise PlanningError("the ordering solver found no solution (are all points reachable by an allowed robot?)")
-    method = f"ortools-{search}"
-    if search == "descent" and routing.status() == routing_enums_pb2.RoutingSearchStatus.ROUTING_PARTIAL_SUCCESS_LOCAL_OPTIMUM_NOT_REACHED:
-        method += " (stopped by the time limit: not reproducible; raise planner.order_time_limit_s)"
-    orders, served = [], set()
-    for v in range(n_vehicles):
-        i = routing.Start(v)
-        seq = []
-        while not routing.IsEnd(i):
-            node = manager.IndexToNode(i)
-            if node < n:
-                seq.append(node)
-            i = solution.Value(routing.NextVar(i))
-        served |= set(seq)
-        seq = tuple(seq)
-        orders.append(Tour(seq, tour_cost(_sub(matrices[v], seq), range(len(seq)), closed[v]), method))
-    return Routing(tuple(orders), tuple(p for p in range(n) if p not in served))
+    return manager, routing
 
 
 def _sub(T: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
@@ -242,20 +257,20 @@ def _sub(T: np.ndarray, sequence: Sequence[int]) -> np.ndarray:
     return T[np.ix_(keep, keep)]
 
 
-def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Tour:
+def order_points(T: np.ndarray, closed: bool, search: str = "descent", time_limit_s: float = 10.0, solutions: int | None = None) -> Tour:
     """One robot: exact up to EXACT_MAX points, OR-Tools above."""
     n = T.shape[0] - 1
     if n <= EXACT_MAX:
         return exact_order(T, closed)
-    return ortools_routes([T], [closed], search=search, time_limit_s=time_limit_s).orders[0]
+    return ortools_routes([T], [closed], search=search, time_limit_s=time_limit_s, solutions=solutions).orders[0]
 
 
-def refine(T: np.ndarray, order: Tour, closed: bool, search: str = "descent", time_limit_s: float = 10.0) -> Tour:
+def refine(T: np.ndarray, order: Tour, closed: bool, search: str = "descent", time_limit_s: float = 10.0, solutions: int | None = None) -> Tour:
     """Re-order one robot's share on its own (exact up to EXACT_MAX points, a one-robot OR-Tools
     search above, which needs no makespan dimension and so runs fast); keep the better order."""
     if len(order.sequence) < 2:
         return order
-    alone = order_points(_sub(T, order.sequence), closed, search=search, time_limit_s=time_limit_s)
+    alone = order_points(_sub(T, order.sequence), closed, search=search, time_limit_s=time_limit_s, solutions=solutions)
     if alone.cost_s < order.cost_s - 1e-9:
         return Tour(tuple(order.sequence[i] for i in alone.sequence), alone.cost_s, f"{order.method}+{alone.method.removeprefix('ortools-')}")
     return order

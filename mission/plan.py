@@ -31,7 +31,8 @@ from mission.ordering import (
     time_matrix,
 )
 from planner import ConfigError, PlanningError
-from planner.route import Segment, Waypoint, route_chain
+from mission.legs import LEG_ROUNDS, Legs
+from planner.route import Segment, time_chain
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, with_wait
 
@@ -361,13 +362,13 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
     constrained = any(w is not None for w in windows) or any(b is not None for b in battery)
     closed = [r.return_to_start for r in robot_cfgs]
     if len(robot_cfgs) == 1 and not constrained:
-        return Routing((order_points(matrices[0], closed[0], search=pc.order_search, time_limit_s=pc.order_time_limit_s),))
+        return Routing((order_points(matrices[0], closed[0], search=pc.order_search, time_limit_s=pc.order_time_limit_s, solutions=pc.order_solutions),))
     allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
     routing = ortools_routes(
-        matrices, closed, allowed, search=pc.order_search, time_limit_s=pc.order_time_limit_s, span_weight=10.0,
+        matrices, closed, allowed, search=pc.order_search, time_limit_s=pc.order_time_limit_s, span_weight=10.0, solutions=pc.order_solutions,
         windows=windows, max_duration_s=battery, dwell_s=[p.dwell for p in point_cfgs],
     )
-    orders = tuple(o if any(windows[i] is not None for i in o.sequence) else refine(T, o, c, pc.order_search, pc.order_time_limit_s)  # (ignores windows)
+    orders = tuple(o if any(windows[i] is not None for i in o.sequence) else refine(T, o, c, pc.order_search, pc.order_time_limit_s, pc.order_solutions)  # (ignores windows)
                    for T, o, c in zip(matrices, routing.orders, closed))
     return Routing(orders, routing.unserved)
 
@@ -431,11 +432,12 @@ def check_limits(plans: Sequence, windows: dict, battery: dict) -> tuple[tuple[L
     return tuple(late), tuple(long_)
 
 
-def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None) -> RobotPlan:
+def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None,
+               legs: Legs | None = None) -> RobotPlan:
     """Chain improved-A* segments from ``start`` (default: the robot's home) through the ordered
-    points (and back home if it returns to start), smooth and time them."""
+    points (and back home if it returns to start), smooth and time them (the segments the
+    ordering searched already, in ``legs``, are taken from there)."""
     pc = site.config.planner
-    pg = site.planning[robot.id]
     start = start or home(robot)
     back = home(robot)
     poses = [(start.node_id, start.pose)] + [(point_cfgs[i].id, point_cfgs[i].pose) for i in order.sequence]
@@ -443,10 +445,11 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour
     if robot.return_to_start:
         poses.append((back.node_id, back.pose))
         stops.append(Stop(back.node_id, 0.0, back.pose[2]))
-    waypoints = [Waypoint(pid, pg.world_to_cell(p[0], p[1]), (p[0], p[1])) for pid, p in poses]
+    if legs is None:
+        legs = Legs(site, [robot], point_cfgs, [])
     try:
-        chain = route_chain(pg, site.grid, robot.radius, waypoints, stops, robot.limits(), algorithm=pc.algorithm,
-                            weight_max=pc.weight_max, start_yaw=start.pose[2], dt=pc.dt)
+        segments = [legs.segment(robot, a_id, a, b_id, b) for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:])]
+        chain = time_chain(segments, stops, robot.limits(), start_yaw=start.pose[2], dt=pc.dt)
     except PlanningError as exc:
         raise PlanningError(f"robot {robot.id}, {exc}") from None
     return RobotPlan(robot, start, order, tuple(s.id for s in stops), chain.segments, chain.timed)
@@ -497,11 +500,16 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     battery = {r.id: b for r, b in zip(robot_cfgs, _battery(robot_cfgs, elapsed_s)) if b is not None}
     dwell = np.array([0.0] + [p.dwell for p in point_cfgs])
     factors = [1.0] * len(robot_cfgs)
+    legs = Legs(site, robot_cfgs, point_cfgs, matrices, starts)
+    closed = [r.return_to_start for r in robot_cfgs]
     for _ in range(CALIBRATION_ROUNDS):
-        scaled = [_scaled_driving(T, f, dwell) for T, f in zip(matrices, factors)]
-        routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s)
+        for rnd in range(LEG_ROUNDS):  # order, time the legs it uses, order again on what was learnt
+            scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
+            routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s)
+            if rnd == LEG_ROUNDS - 1 or legs.learn(routing.orders, closed) == 0:
+                break
         t3 = clock()
-        raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id)) for r, o in zip(robot_cfgs, routing.orders)]
+        raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))
         late, too_long = check_limits(plans, windows, battery)
         if not (late or too_long):

@@ -1,0 +1,125 @@
+"""The fleet split by PyVRP (hybrid genetic search): points to robots and their order, for the least makespan.
+
+The same model as ``mission.ordering.ortools_routes`` (and the same ``Routing`` out): one
+travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
+robot's own start depot (and return, or an open end), time windows on the inspection's begin,
+``max_mission_s`` as the robot's shift duration, point-robot restrictions (the edges into a
+point its robot may not serve cost more than any mission), and optional points at a prize
+larger than any route when there are windows or limits (a point left out is reported by the
+caller with its reason). PyVRP minimises the total time; the makespan (the last robot back) is
+found by bisection on a common shift duration, keeping the best split that serves as many
+points. Deterministic: a fixed seed and a fixed number of iterations per solve, never a clock,
+so an audit re-plans the same order on any machine.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner import PlanningError
+
+_MS = 1000  # PyVRP works in integers: milliseconds
+_BIG = 10**11  # an edge that must not be used (ms): longer than any mission
+
+
+def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
+    import pyvrp
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    constrained = any(w is not None for w in windows) or any(m is not None for m in max_duration_s)
+    open_ends = [v for v in range(n_vehicles) if not closed[v]]
+    size = n_vehicles + n + len(open_ends)
+    locations = [pyvrp.Location(0, 0) for _ in range(size)]
+    depots = [pyvrp.Depot(v) for v in range(n_vehicles)] + [pyvrp.Depot(n_vehicles + n + k) for k in range(len(open_ends))]
+    dwell = np.rint(np.asarray(dwell_s, dtype=float) * _MS).astype(np.int64)
+    prize = _BIG // 10
+    clients = []
+    for p in range(n):
+        w = windows[p]
+        tw = {} if w is None else {"tw_early": int(np.rint(w[0] * _MS)), "tw_late": int(np.rint(w[1] * _MS))}
+        clients.append(pyvrp.Client(n_vehicles + p, service_duration=int(dwell[p]), required=not constrained,
+                                    prize=prize if constrained else 0, **tw))
+    durations, vehicle_types = [], []
+    pts = np.arange(n_vehicles, n_vehicles + n)
+    for v, T in enumerate(matrices):
+        ms = np.where(np.isfinite(T), np.rint(np.asarray(T, dtype=float) * _MS), _BIG).astype(np.int64)
+        D = np.full((size, size), _BIG, dtype=np.int64)
+        np.fill_diagonal(D, 0)
+        drive = np.maximum(ms[:, 1:] - dwell[None, :], 0)  # the service (dwell) is PyVRP's own
+        D[np.ix_(pts, pts)] = drive[1:, :]
+        D[v, pts] = drive[0, :]
+        D[pts, v] = ms[1:, 0]
+        if not closed[v]:
+            end = n_vehicles + n + open_ends.index(v)
+            D[pts, end] = 0
+            D[v, end] = 0
+        if allowed is not None:
+            barred = [n_vehicles + p for p in range(n) if v not in allowed[p]]
+            D[barred, :] = _BIG
+            D[:, barred] = _BIG
+        np.fill_diagonal(D, 0)
+        durations.append(D)
+        limit = [x for x in (bound_ms, None if max_duration_s[v] is None else int(np.floor(max_duration_s[v] * _MS))) if x is not None]
+        end_depot = v if closed[v] else n_vehicles + open_ends.index(v)
+        vehicle_types.append(pyvrp.VehicleType(1, start_depot=v, end_depot=end_depot, profile=v, unit_distance_cost=0,
+                                               unit_duration_cost=1, shift_duration=min(limit) if limit else np.iinfo(np.int64).max))
+    zeros = [np.zeros((size, size), dtype=np.int64) for _ in matrices]
+    return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations), n_vehicles
+
+
+def _routes(solution, n_vehicles: int, n: int) -> tuple[list[tuple[int, ...]], list[int]]:
+    """Each robot's points (0-based) in order, and each robot's route duration (ms)."""
+    seqs, spans = [()] * n_vehicles, [0] * n_vehicles
+    for route in solution.routes():
+        v = route.vehicle_type()
+        seqs[v] = tuple(a.idx for a in route if a.is_client())
+        spans[v] = route.duration()
+    return list(seqs), spans
+
+
+def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
+                 dwell_s=None, iterations: int = 3000, seed: int = 1, bisections: int = 8):
+    """Split n points between V robots and order them for the least makespan (see the module
+    docstring); arguments as ``mission.ordering.ortools_routes``. Returns a ``Routing``."""
+    import pyvrp
+    from pyvrp.stop import MaxIterations
+
+    from mission.ordering import Routing, Tour, _sub, tour_cost
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    windows = list(windows) if windows is not None else [None] * n
+    max_duration_s = list(max_duration_s) if max_duration_s is not None else [None] * n_vehicles
+    dwell_s = list(dwell_s) if dwell_s is not None else [0.0] * n
+
+    def solve(bound_ms):
+        data, _ = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
+        result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False)
+        best = result.best
+        if not best.is_feasible():
+            return None
+        seqs, spans = _routes(best, n_vehicles, n)
+        served = sum(len(s) for s in seqs)
+        if any(allowed is not None and v not in allowed[p] for v, s in enumerate(seqs) for p in s):
+            return None
+        return served, max(spans), seqs
+
+    first = solve(None)
+    if first is None:
+        raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
+    best = first
+    lo, hi = 0, first[1]
+    for _ in range(bisections):  # the least common shift that still serves as many points
+        mid = (lo + hi) // 2
+        if mid <= lo:
+            break
+        found = solve(mid)
+        if found is not None and found[0] >= best[0]:
+            best, hi = found, min(found[1], mid)
+        else:
+            lo = mid
+    method = f"pyvrp-{iterations}x{bisections + 1}"
+    orders = tuple(Tour(tuple(s), tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]), method) for v, s in enumerate(best[2]))
+    served = {p for s in best[2] for p in s}
+    return Routing(orders, tuple(p for p in range(n) if p not in served))
