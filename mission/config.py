@@ -59,6 +59,8 @@ class PlannerConfig(_Model):
     order_search: Literal["descent", "guided"] = "descent"
     order_time_limit_s: float = Field(120.0, gt=0, description="guided search time; a safety net for descent, s")
     order_solutions: int | None = Field(None, gt=0, description="guided search: stop after this many solutions (deterministic)")
+    fleet_search: Literal["auto", "ortools", "pyvrp"] = "auto"  # auto: OR-Tools up to PYVRP_ABOVE points, PyVRP above
+    fleet_iterations: int = Field(300, gt=0, description="pyvrp: iterations per solve (deterministic, seed 1)")
 
 
 class RobotConfig(_Model):

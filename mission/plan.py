@@ -27,8 +27,10 @@ from mission.ordering import (
     Tour,
     order_points,
     ortools_routes,
+    _sub,
     refine,
     time_matrix,
+    tour_cost,
 )
 from planner import ConfigError, PlanningError
 from mission.legs import LEG_ROUNDS, Legs
@@ -37,6 +39,10 @@ from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, with_wait
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
+# the fleet search by default: OR-Tools descent up to this many points (PyVRP reached the same
+# makespan on a 24-point yard, 30-70x slower), PyVRP above (on 200 points and 3 robots 24 % below
+# descent's makespan in the same 10 s; see BENCHMARKS.md)
+PYVRP_ABOVE = 40
 
 
 def software_version() -> str:
@@ -354,7 +360,7 @@ def _battery(robot_cfgs, elapsed_s: float) -> list:
     return [None if r.max_mission_s is None else r.max_mission_s - elapsed_s for r in robot_cfgs]
 
 
-def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float = 0.0) -> Routing:
+def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float = 0.0, hint_s: float | None = None) -> Routing:
     """One Tour per robot over the selected points, and the points none can serve within the
     time windows and mission limits."""
     pc = site.config.planner
@@ -364,6 +370,11 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
     if len(robot_cfgs) == 1 and not constrained:
         return Routing((order_points(matrices[0], closed[0], search=pc.order_search, time_limit_s=pc.order_time_limit_s, solutions=pc.order_solutions),))
     allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
+    if len(robot_cfgs) > 1 and (pc.fleet_search == "pyvrp" or (pc.fleet_search == "auto" and len(point_cfgs) > PYVRP_ABOVE)):
+        from mission.vrp import pyvrp_routes
+
+        return pyvrp_routes(matrices, closed, allowed, windows, battery, [p.dwell for p in point_cfgs], iterations=pc.fleet_iterations,
+                            hint_s=hint_s)
     routing = ortools_routes(
         matrices, closed, allowed, search=pc.order_search, time_limit_s=pc.order_time_limit_s, span_weight=10.0, solutions=pc.order_solutions,
         windows=windows, max_duration_s=battery, dwell_s=[p.dwell for p in point_cfgs],
@@ -502,12 +513,20 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     factors = [1.0] * len(robot_cfgs)
     legs = Legs(site, robot_cfgs, point_cfgs, matrices, starts)
     closed = [r.return_to_start for r in robot_cfgs]
+    # one robot with no window or battery limit: its order needs only relative costs, which the
+    # learnt ones barely change (measured); its estimate is still the sum of its timed legs
+    learning = len(robot_cfgs) > 1 or bool(windows) or bool(battery)
+    routing = Routing(())
     for _ in range(CALIBRATION_ROUNDS):
         for rnd in range(LEG_ROUNDS):  # order, time the legs it uses, order again on what was learnt
             scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
-            routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s)
-            if rnd == LEG_ROUNDS - 1 or legs.learn(routing.orders, closed) == 0:
+            hint = max(o.cost_s for o in routing.orders) if rnd and routing.orders else None  # (the previous round's makespan)
+            routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s, hint)
+            if legs.learn(routing.orders, closed) == 0 or not learning or rnd == LEG_ROUNDS - 1:
                 break
+        scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
+        routing = Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
+                                for o, T, c in zip(routing.orders, scaled, closed)), routing.unserved)
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))

@@ -14,6 +14,7 @@ so an audit re-plans the same order on any machine.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -80,9 +81,11 @@ def _routes(solution, n_vehicles: int, n: int) -> tuple[list[tuple[int, ...]], l
 
 
 def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
-                 dwell_s=None, iterations: int = 3000, seed: int = 1, bisections: int = 8):
+                 dwell_s=None, iterations: int = 300, seed: int = 1, bisections: int = 8, hint_s: float | None = None):
     """Split n points between V robots and order them for the least makespan (see the module
-    docstring); arguments as ``mission.ordering.ortools_routes``. Returns a ``Routing``."""
+    docstring); arguments as ``mission.ordering.ortools_routes``. ``hint_s``: a makespan known
+    to be close (the previous round's, on nearly the same matrices): the bisection then starts
+    within 10 % of it and takes half the solves. Returns a ``Routing``."""
     import pyvrp
     from pyvrp.stop import MaxIterations
 
@@ -95,7 +98,9 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
 
     def solve(bound_ms):
         data, _ = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
-        result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False)
+        with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
+            warnings.simplefilter("ignore")
+            result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False)
         best = result.best
         if not best.is_feasible():
             return None
@@ -105,11 +110,15 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
             return None
         return served, max(spans), seqs
 
-    first = solve(None)
+    first = solve(int(hint_s * 1.1 * _MS)) if hint_s else None
+    lo = int(hint_s * 0.9 * _MS) if first is not None else 0
+    if first is None:
+        first = solve(None)
+    else:
+        bisections = max(1, bisections // 2)
     if first is None:
         raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
-    best = first
-    lo, hi = 0, first[1]
+    best, hi = first, first[1]
     for _ in range(bisections):  # the least common shift that still serves as many points
         mid = (lo + hi) // 2
         if mid <= lo:

@@ -130,9 +130,18 @@ def limited(tmp_path_factory):
     return path, first
 
 
-def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited):
+@pytest.mark.parametrize("fleet_search", ["ortools", "pyvrp"])
+def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited, fleet_search):
+    from dataclasses import replace
+
+    from mission.config import load_site
+    from mission.plan import plan_site
+
     path, first = limited
-    plan = plan_mission(path)
+    site = load_site(path)
+    site = replace(site, config=site.config.model_copy(update={"planner": site.config.planner.model_copy(update={"fleet_search": fleet_search})}))
+    plan = plan_site(site)
+    assert all(rp.order.method.startswith(fleet_search) for rp in plan.robots)
     cfg = {p.id: p for p in plan.site.config.inspection}
     unserved = {u.id: u.reason for u in plan.limits.unserved}
     impossible = first["dog-2"][-1]
@@ -153,7 +162,7 @@ def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited
             if p.robots is not None:
                 assert rp.robot.id in p.robots
     assert served | set(unserved) == set(cfg) and not served & set(unserved)  # every point served or reported
-    assert plan_mission(path).to_json() == plan.to_json()
+    assert plan_site(site).to_json() == plan.to_json()
 
 
 def test_patrol_plan_says_what_it_could_not_serve(limited, tmp_path, capsys):

@@ -1,0 +1,107 @@
+"""mission.vrp, the fleet split by PyVRP: on small instances the makespan equals the exhaustive
+optimum (every split of the points between two robots, every order), with unequal robots,
+time windows, who may visit what, max_mission_s, unserved points reported, open routes, and
+the same answer on every run."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from mission.ordering import tour_cost
+from mission.vrp import pyvrp_routes
+
+
+def matrices(rng, n, speeds=(1.0, 1.4), dwell=None):
+    pts = rng.random((n + 1, 2)) * 100
+    D = np.hypot(*(pts[:, None] - pts[None]).transpose(2, 0, 1))
+    dwell = np.zeros(n) if dwell is None else dwell
+    out = []
+    for s in speeds:
+        T = D * s + np.r_[0.0, dwell][None, :]
+        np.fill_diagonal(T, 0.0)
+        out.append(T)
+    return out
+
+
+def best_makespan(Ts, closed, allowed=None, fits=lambda v, perm: True):
+    """The exhaustive optimum: every assignment of points to robots, every order per robot."""
+    n = Ts[0].shape[0] - 1
+    best = np.inf
+    for owners in itertools.product(range(len(Ts)), repeat=n):
+        if allowed is not None and any(v not in allowed[p] for p, v in enumerate(owners)):
+            continue
+        span = 0.0
+        for v, T in enumerate(Ts):
+            mine = [p for p in range(n) if owners[p] == v]
+            costs = [tour_cost(T, perm, closed[v]) for perm in itertools.permutations(mine) if fits(v, perm)]
+            if not costs:
+                span = np.inf
+                break
+            span = max(span, min(costs))
+        best = min(best, span)
+    return best
+
+
+def makespan(routing):
+    return max(o.cost_s for o in routing.orders)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_makespan_is_the_exhaustive_optimum_with_unequal_robots(seed):
+    rng = np.random.default_rng(seed)
+    Ts = matrices(rng, 6)
+    r = pyvrp_routes(Ts, [True, True], iterations=200)
+    assert sorted(r.orders[0].sequence + r.orders[1].sequence) == list(range(6)) and r.unserved == ()
+    assert makespan(r) == pytest.approx(best_makespan(Ts, [True, True]), rel=1e-3)
+
+
+def test_who_may_visit_what_and_open_routes():
+    rng = np.random.default_rng(5)
+    Ts = matrices(rng, 6)
+    allowed = [[0], [0], [1], [0, 1], [0, 1], [1]]
+    r = pyvrp_routes(Ts, [True, False], allowed=allowed, iterations=200)
+    for v, o in enumerate(r.orders):
+        assert all(v in allowed[p] for p in o.sequence)
+    assert makespan(r) == pytest.approx(best_makespan(Ts, [True, False], allowed), rel=1e-3)
+
+
+def test_time_windows_are_met():
+    rng = np.random.default_rng(9)
+    dwell = np.full(6, 10.0)
+    Ts = matrices(rng, 6, dwell=dwell)
+    windows = [None] * 6
+    windows[2] = (200.0, 400.0)  # not before 200 s
+    windows[4] = (0.0, Ts[0][0, 5] + 5.0)  # robot 0 must go there first (robot 1 is slower)
+    r = pyvrp_routes(Ts, [True, True], windows=windows, dwell_s=dwell, iterations=300)
+    assert r.unserved == () and 4 in r.orders[0].sequence and r.orders[0].sequence[0] == 4
+    for v, o in enumerate(r.orders):  # the inspection at each windowed point begins inside its window
+        t, node = 0.0, 0
+        for p in o.sequence:
+            t = max(t + Ts[v][node, p + 1] - dwell[p], windows[p][0] if windows[p] else 0.0)
+            assert windows[p] is None or windows[p][0] - 1e-3 <= t <= windows[p][1] + 1e-3
+            t, node = t + dwell[p], p + 1
+
+
+def test_a_point_out_of_range_is_unserved_and_the_limit_holds():
+    rng = np.random.default_rng(3)
+    Ts = matrices(rng, 5)
+    far = 0
+    for T in Ts:  # point 0 far away for both
+        T[1, :] += 1000.0
+        T[:, 1] += 1000.0
+        T[1, 1] = 0.0
+    limit = 600.0
+    r = pyvrp_routes(Ts, [True, True], max_duration_s=[limit, limit], iterations=200)
+    assert r.unserved == (far,)
+    assert all(o.cost_s <= limit + 1e-3 for o in r.orders)
+    assert sorted(r.orders[0].sequence + r.orders[1].sequence) == [1, 2, 3, 4]
+
+
+def test_the_same_answer_on_every_run():
+    rng = np.random.default_rng(1)
+    Ts = matrices(rng, 15)
+    a, b = (pyvrp_routes(Ts, [True, True], iterations=100) for _ in range(2))
+    assert [o.sequence for o in a.orders] == [o.sequence for o in b.orders]
