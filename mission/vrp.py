@@ -22,7 +22,6 @@ import numpy as np
 from planner import PlanningError
 
 _MS = 1000  # PyVRP works in integers: milliseconds
-_BIG = 10**11  # an edge that must not be used (ms): longer than any mission
 
 
 def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
@@ -35,7 +34,11 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
     locations = [pyvrp.Location(0, 0) for _ in range(size)]
     depots = [pyvrp.Depot(v) for v in range(n_vehicles)] + [pyvrp.Depot(n_vehicles + n + k) for k in range(len(open_ends))]
     dwell = np.rint(np.asarray(dwell_s, dtype=float) * _MS).astype(np.int64)
-    prize = _BIG // 10
+    # an edge that must not be used costs more than any mission, a point left out more than any
+    # route: scaled to the data (PyVRP's penalties struggle with numbers far apart)
+    longest = max(float(np.max(T[np.isfinite(T)])) for T in matrices) * _MS
+    prize = int(longest * (n + 2))
+    big = 10 * prize
     clients = []
     for p in range(n):
         w = windows[p]
@@ -45,8 +48,8 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
     durations, vehicle_types = [], []
     pts = np.arange(n_vehicles, n_vehicles + n)
     for v, T in enumerate(matrices):
-        ms = np.where(np.isfinite(T), np.rint(np.asarray(T, dtype=float) * _MS), _BIG).astype(np.int64)
-        D = np.full((size, size), _BIG, dtype=np.int64)
+        ms = np.where(np.isfinite(T), np.rint(np.asarray(T, dtype=float) * _MS), big).astype(np.int64)
+        D = np.full((size, size), big, dtype=np.int64)
         np.fill_diagonal(D, 0)
         drive = np.maximum(ms[:, 1:] - dwell[None, :], 0)  # the service (dwell) is PyVRP's own
         D[np.ix_(pts, pts)] = drive[1:, :]
@@ -58,8 +61,8 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
             D[v, end] = 0
         if allowed is not None:
             barred = [n_vehicles + p for p in range(n) if v not in allowed[p]]
-            D[barred, :] = _BIG
-            D[:, barred] = _BIG
+            D[barred, :] = big
+            D[:, barred] = big
         np.fill_diagonal(D, 0)
         durations.append(D)
         limit = [x for x in (bound_ms, None if max_duration_s[v] is None else int(np.floor(max_duration_s[v] * _MS))) if x is not None]
