@@ -7,9 +7,11 @@ checks it against the map: every error is a ``ConfigError`` naming the file, the
 
 from __future__ import annotations
 
+import datetime as _dt
 import hashlib
 import math
 import re
+import zoneinfo
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -43,8 +45,82 @@ def _sexagesimal(v):
     return v
 
 
+def site_zone(name: str | None) -> tuple[_dt.tzinfo, str]:
+    """(zone, its name) for a site's ``timezone``; without one the host's: $TZ, else
+    /etc/localtime (named by /etc/timezone when there is one), else UTC."""
+    if name:
+        return zoneinfo.ZoneInfo(name), name
+    import os
+
+    tz = os.environ.get("TZ", "").lstrip(":")
+    if tz:
+        try:
+            return zoneinfo.ZoneInfo(tz), tz
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            pass
+    try:
+        with open("/etc/localtime", "rb") as f:
+            zone = zoneinfo.ZoneInfo.from_file(f)
+        label = Path("/etc/timezone").read_text().strip() if Path("/etc/timezone").is_file() else "the host's local time"
+        return zone, label
+    except OSError:
+        return _dt.timezone.utc, "UTC (the host has no zone)"
+
+
+def _date(v) -> _dt.date:
+    """A date as YAML gives it (a date, or a YYYY-MM-DD string)."""
+    if isinstance(v, _dt.datetime):
+        raise ValueError(f"must be a date YYYY-MM-DD, got the date and time {v!r}")
+    if isinstance(v, _dt.date):
+        return v
+    if isinstance(v, str):
+        try:
+            return _dt.date.fromisoformat(v.strip())
+        except ValueError:
+            pass
+    raise ValueError(f"must be a date YYYY-MM-DD, got {v!r}")
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, populate_by_name=True)
+
+
+class DateRange(BaseModel):
+    """A date or an inclusive range of dates (``2026-12-24`` or ``2026-12-24..2026-12-26``), and why."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    first: _dt.date
+    last: _dt.date
+    reason: str = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _parse(cls, v):
+        if isinstance(v, dict) and "first" not in v:  # {from: ..., to: ..., reason: ...}
+            extra = set(v) - {"from", "to", "reason"}
+            if extra or "from" not in v:
+                raise ValueError(f"must be a date, 'FIRST..LAST', or {{from: DATE, to: DATE, reason: TEXT}}, got {v!r}")
+            return {"first": _date(v["from"]), "last": _date(v.get("to", v["from"])), "reason": str(v.get("reason", ""))}
+        if isinstance(v, str) and ".." in v:
+            a, b = v.split("..", 1)
+            return {"first": _date(a), "last": _date(b)}
+        if not isinstance(v, dict):
+            d = _date(v)
+            return {"first": d, "last": d}
+        return v
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.last < self.first:
+            raise ValueError(f"the range ends ({self.last}) before it begins ({self.first})")
+        return self
+
+    def covers(self, day: _dt.date) -> bool:
+        return self.first <= day <= self.last
+
+    def __str__(self) -> str:
+        span = str(self.first) if self.first == self.last else f"{self.first}..{self.last}"
+        return f"{span} ({self.reason})" if self.reason else span
 
 
 class PlannerConfig(_Model):
@@ -138,6 +214,12 @@ class ScheduleEntry(_Model):
     days: tuple[Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"], ...] = DAYS
     robots: tuple[str, ...] | Literal["all"] = "all"
     points: tuple[str, ...] | Literal["all"] = "all"
+    except_: tuple[_dt.date, ...] = Field((), alias="except", description="dates it does not run")
+
+    @field_validator("except_", mode="before")
+    @classmethod
+    def _except(cls, v):
+        return tuple(_date(d) for d in (v if isinstance(v, (list, tuple)) else [v]))
 
     @field_validator("at", mode="before")
     @classmethod
@@ -157,6 +239,18 @@ class SiteConfig(_Model):
     robots: tuple[RobotConfig, ...] = Field(min_length=1)
     inspection: tuple[PointConfig, ...] = Field(min_length=1)
     schedule: tuple[ScheduleEntry, ...] = ()
+    timezone: str | None = Field(None, description="IANA zone of the schedule's times; default: the host's")
+    blackout: tuple[DateRange, ...] = ()  # dates with no patrol at all (holidays, outages)
+
+    @field_validator("timezone")
+    @classmethod
+    def _zone(cls, v):
+        if v is not None:
+            try:
+                zoneinfo.ZoneInfo(v)
+            except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+                raise ValueError(f"unknown time zone {v!r}: give an IANA name like Europe/Berlin or America/New_York") from None
+        return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,6 +265,15 @@ class Site:
     planning: dict  # robot id -> planning Grid
     reach: dict  # inspection point id -> tuple of the robot ids that can reach it
     warnings: tuple[str, ...] = ()  # accepted, but probably not what was meant (printed by the CLI)
+
+    @property
+    def zone(self) -> _dt.tzinfo:
+        """The site's time zone (its ``timezone``, else the host's)."""
+        return site_zone(self.config.timezone)[0]
+
+    @property
+    def zone_name(self) -> str:
+        return site_zone(self.config.timezone)[1]
 
     def robot(self, robot_id: str) -> RobotConfig:
         for r in self.config.robots:

@@ -9,7 +9,8 @@ included: a robot stops at every point, so legs are exactly pairwise), its matri
 that time, and every leg not yet timed scaled by the median ratio of timed to rest-to-rest
 driving this robot has shown so far (an unbiased guess, so the order does not run to the legs
 that were never timed). Ordering again on the learnt matrix until the order uses only timed
-legs makes its estimate the timed patrol's. The searched segments are kept, and the plan's
+legs (``mission.plan.plan_site`` keeps the best order tried, each costed on its timed legs)
+makes its estimate the timed patrol's. The searched segments are kept, and the plan's
 segments come from them: the same computation, so the plan is what it would be without.
 """
 
@@ -21,7 +22,7 @@ from mission.nodes import start_node
 from planner.route import Segment, Waypoint, search_segment
 from planner.timing import Stop, leg_seconds
 
-LEG_ROUNDS = 4  # orders made on the learnt matrix before the last one is taken as it is
+LEG_ROUNDS = 3  # orders made on the learnt matrix before the last one is taken as it is (measured: BENCHMARKS.md)
 
 
 class Legs:

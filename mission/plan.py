@@ -518,15 +518,20 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     learning = len(robot_cfgs) > 1 or bool(windows) or bool(battery)
     routing = Routing(())
     for _ in range(CALIBRATION_ROUNDS):
+        tried = []
         for rnd in range(LEG_ROUNDS):  # order, time the legs it uses, order again on what was learnt
             scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
             hint = max(o.cost_s for o in routing.orders) if rnd and routing.orders else None  # (the previous round's makespan)
             routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s, hint)
+            tried.append(routing)
             if legs.learn(routing.orders, closed) == 0 or not learning or rnd == LEG_ROUNDS - 1:
                 break
+        # every order tried now costs what its timed legs cost: take the best (fewest points
+        # left out, then the last robot back soonest, then the least time in all)
         scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
-        routing = Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
-                                for o, T, c in zip(routing.orders, scaled, closed)), routing.unserved)
+        tried = [Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
+                               for o, T, c in zip(r.orders, scaled, closed)), r.unserved) for r in tried]
+        routing = min(tried, key=lambda r: (len(r.unserved), max((o.cost_s for o in r.orders), default=0.0), sum(o.cost_s for o in r.orders)))
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))

@@ -136,6 +136,7 @@ def test_patrol_schedule_shows_the_queued_start(overlap_path, capsys):
     assert main(["schedule", str(overlap_path), "--date", "2026-12-20", "--json"]) == 0
     out, err = capsys.readouterr()
     first, second = json.loads(out)["missions"]
-    assert first["start"] == "2026-12-20T10:00:00"
+    start = datetime.fromisoformat(first["start"])  # ISO 8601 with the site's UTC offset (here the host's zone)
+    assert start.tzinfo is not None and start.replace(tzinfo=None) == datetime(2026, 12, 20, 10, 0)
     back = datetime.fromisoformat(first["start"]) + timedelta(seconds=first["robots"][0]["duration_s"])
     assert datetime.fromisoformat(second["start"]) >= back.replace(microsecond=0) and "queued until" in err

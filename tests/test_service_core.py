@@ -183,8 +183,15 @@ def test_route_updates_are_refused_naming_what_is_wrong(site, plan):
         fleet.core.update("nope", "all", "all")
     with pytest.raises(RequestError, match="robot 'dog-9' is not in mission"):
         fleet.core.update(plan.mission_id, "all", ["dog-9"])
-    with pytest.raises(PlanningError, match="no robot of it can take an update now"):
-        fleet.core.update(plan.mission_id, "all", "all")  # no robot has reported yet
+    with pytest.raises(c.NotYet, match="no robot of it can take an update now"):
+        fleet.core.update(plan.mission_id, "all", "all")  # no robot has reported yet: soon, perhaps
+    for rp in plan.robots:
+        fleet.core.progress[rp.robot.id].lost = True
+    with pytest.raises(PlanningError, match="no robot of it can take an update now") as info:
+        fleet.core.update(plan.mission_id, "all", "all")  # all gone: never
+    assert not isinstance(info.value, c.NotYet)
+    for rp in plan.robots:
+        fleet.core.progress[rp.robot.id].lost = False
     fleet.run([a], 1.0)
     upd = fleet.core.update(plan.mission_id, "all", "all")
     assert set(upd.starts) == {a}

@@ -40,12 +40,12 @@ def _cmd_serve(args) -> int:
 
     from mission.schedule import Scheduler
 
-    scheduler = Scheduler(site, service.patrols.run, datetime.now())
+    scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
     _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
-         f"{_n(len(site.config.schedule), 'scheduled patrol')}; Ctrl-C to stop")
+         f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
     try:
-        while not stop.wait(1.0):  # the site's local time: the machine's clock
-            scheduler.tick(datetime.now())
+        while not stop.wait(1.0):  # the machine's clock, read in the site's zone
+            scheduler.tick(datetime.now(site.zone))
     finally:
         service.close()
         session.close()
@@ -53,21 +53,24 @@ def _cmd_serve(args) -> int:
 
 
 def _cmd_missions(args) -> int:
-    from datetime import datetime, timezone
+    from datetime import datetime
 
+    from mission.config import site_zone
     from mission.store import STATE_FILE, StateStore
 
     path = Path(args.records) / STATE_FILE
     if not path.is_file():
         raise StateError(f"{path}: no mission state here (patrol serve --records {args.records} writes it)")
-    site = args.site
-    if site is not None and Path(site).is_file():  # a site file: its name
+    site, zone_name = args.site, None
+    if site is not None and Path(site).is_file():  # a site file: its name and time zone
         import yaml
 
         doc = yaml.safe_load(Path(site).read_text(encoding="utf-8"))
         site = doc.get("site") if isinstance(doc, dict) else None
         if not isinstance(site, str):
             raise ConfigError(f"{args.site}: no site name in it")
+        zone_name = doc.get("timezone")
+    zone = site_zone(zone_name if isinstance(zone_name, str) else None)[0]
     store = StateStore(path)
     try:
         rows = store.missions(site=site)
@@ -78,7 +81,7 @@ def _cmd_missions(args) -> int:
         return 0
     _say(f"{_n(len(rows), 'mission')} in {path}")
     for m in rows:
-        when = datetime.fromtimestamp(m.started_at, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+        when = datetime.fromtimestamp(m.started_at, tz=zone).isoformat(timespec="seconds")
         robots = ", ".join(f"{r.robot} {len(r.reached)}/{len(r.stops)}{' lost' if r.lost else ''}" for r in m.robots)
         _say(f"{when}  {m.id:<36} {m.status:<10} rev {len(m.revisions) - 1}  {robots}  {m.reason}")
         for part in m.records:

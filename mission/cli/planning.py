@@ -63,34 +63,42 @@ def _cmd_plan(args) -> int:
 def _cmd_schedule(args) -> int:
     from dataclasses import replace
     from datetime import date as date_cls
-    from datetime import datetime
+    from datetime import datetime, timezone
 
     from mission.figures import draw_day
     from mission.plan import plan_site
-    from mission.schedule import queued_starts, runs_on
+    from datetime import timedelta
 
+    from mission.schedule import queued_starts, runs_on, why_none
+
+    site = _load_site(args)
     try:
-        day = date_cls.today() if args.date in (None, "today") else date_cls.fromisoformat(args.date)
+        day = datetime.now(site.zone).date() if args.date in (None, "today") else date_cls.fromisoformat(args.date)
     except ValueError:
         raise UsageError(f"--date must be YYYY-MM-DD or today, got {args.date!r}") from None
-    site = _load_site(args)
     runs = runs_on(site, day)
-    doc = {"site": site.config.site, "date": day.isoformat(), "missions": []}
+    doc = {"site": site.config.site, "date": day.isoformat(), "timezone": site.zone_name, "missions": []}
+    if not runs:
+        doc["none_because"] = why_none(site, day)
     rows = []
-    _say(f"{site.config.site} on {day:%A %Y-%m-%d}: {_n(len(runs), 'patrol')}")
+    _say(f"{site.config.site} on {day:%A %Y-%m-%d}, times in {site.zone_name}: {_n(len(runs), 'patrol')}"
+         + (f" ({doc['none_because']})" if not runs else ""))
     plans = [plan_site(site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}") for run in runs]
     starts = queued_starts([(run.when, {rp.robot.id: rp.duration_s for rp in plan.robots}) for run, plan in zip(runs, plans)])
+    def clock(t):  # the site's wall clock, seconds after the start
+        return (start.astimezone(timezone.utc) + timedelta(seconds=t)).astimezone(site.zone).strftime("%H:%M:%S")
+
     for run, plan, start in zip(runs, plans, starts):
-        begin = (start - datetime.combine(day, datetime.min.time())).total_seconds()
+        begin = start.hour * 3600 + start.minute * 60 + start.second  # (wall-clock seconds of the day, for the picture)
         queued = f", queued until {start:%H:%M:%S} (its robots are out on an earlier patrol)" if start > run.when else ""
         _say(f"\n{run.when:%H:%M} {run.entry.name}: mission {plan.mission_id}{queued}")
         _report_limits(plan)
         mission = {"name": run.entry.name, "at": run.when.isoformat(timespec="minutes"), "start": start.isoformat(timespec="seconds"),
                    "mission_id": plan.mission_id, "unserved": [u.to_dict() for u in plan.limits.unserved], "robots": []}
         for rp in plan.robots:
-            stops = [{"id": st.id, "eta": _clock(begin + st.eta_s), "depart": _clock(begin + st.depart_s)} for st in rp.timed.stops]
+            stops = [{"id": st.id, "eta": clock(st.eta_s), "depart": clock(st.depart_s)} for st in rp.timed.stops]
             mission["robots"].append({"robot": rp.robot.id, "duration_s": rp.duration_s, "stops": stops})
-            _say(f"  {rp.robot.id}: {_n(len(stops), 'stop')}, back at {_clock(begin + rp.duration_s)}: "
+            _say(f"  {rp.robot.id}: {_n(len(stops), 'stop')}, back at {clock(rp.duration_s)}: "
                  + ", ".join(f"{s['id']} {s['eta']}" for s in stops))
             rows.append((f"{run.entry.name} {rp.robot.id}",
                          [replace(st, eta_s=st.eta_s + begin, depart_s=st.depart_s + begin) for st in rp.timed.stops], begin))

@@ -29,6 +29,12 @@ from mission.tracking import (
     take_refusal,
 )
 
+
+class NotYet(PlanningError):
+    """No robot can take an update now, but some may soon: they are in the mission and have not
+    reported on its order yet (just dispatched)."""
+
+
 FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them)
 MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
 
@@ -287,7 +293,8 @@ class ServiceCore:
             if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
                 starts[rid] = start
         if not starts:
-            raise PlanningError(f"mission {mission}: no robot of it can take an update now (done, gone or silent)")
+            waiting = any(not self.progress[rid].lost and not self.progress[rid].finished for rid in (mission_robots if robots == "all" else robots))
+            raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, gone or silent)")
         stitched = {s.node_id for s in starts.values()}
         return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
 

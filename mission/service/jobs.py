@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import time
+
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.plan import plan_site
 from mission.service.common import log
-from mission.service.core import Replan
+from mission.service.core import NotYet, Replan
 from mission.service.recording import rebuild, recovered
 from mission.store import ACTIVE, INCOMPLETE
 
@@ -53,10 +55,20 @@ class Patrols:
             self.run(run)
 
 
+NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
+
+
 def carry_out(svc, d: Replan) -> None:
     """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
     try:
-        svc.replan(d.mission, d.points, d.robots)
+        for attempt in range(NOT_YET_TRIES):
+            try:
+                svc.replan(d.mission, d.points, d.robots)
+                break
+            except NotYet:
+                if attempt == NOT_YET_TRIES - 1:
+                    raise
+                time.sleep(NOT_YET_WAIT_S)
     except (ConfigError, PlanningError, RequestError) as exc:
         with svc.lock:
             if d.retry_of:  # a refused update that cannot be planned again: the robot is out
