@@ -12,7 +12,7 @@ import hashlib
 import math
 import re
 import zoneinfo
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -230,6 +230,32 @@ class ScheduleEntry(_Model):
         return v if len(v) == 5 else "0" + v
 
 
+class ZoneConfig(_Model):
+    """A keep-out or speed zone: a simple polygon in the map frame (metres), for every robot or those named."""
+
+    id: str = Field(pattern=_ID)
+    kind: Literal["keepout", "speed"]
+    polygon: tuple[tuple[float, float], ...] = Field(min_length=3)
+    max_speed: float | None = Field(None, gt=0, description="speed zones: the speed limit inside, m/s")
+    robots: tuple[str, ...] | None = None
+
+    @model_validator(mode="after")
+    def _shape(self):
+        from planner.polygons import problem
+
+        why = problem(self.polygon)
+        if why:
+            raise ValueError(f"polygon {why}")
+        if self.kind == "speed" and self.max_speed is None:
+            raise ValueError("a speed zone needs max_speed (m/s)")
+        if self.kind == "keepout" and self.max_speed is not None:
+            raise ValueError("a keep-out zone has no max_speed (nothing drives in it)")
+        return self
+
+    def applies(self, robot_id: str) -> bool:
+        return self.robots is None or robot_id in self.robots
+
+
 class SiteConfig(_Model):
     """The whole site file."""
 
@@ -240,6 +266,7 @@ class SiteConfig(_Model):
     inspection: tuple[PointConfig, ...] = Field(min_length=1)
     schedule: tuple[ScheduleEntry, ...] = ()
     timezone: str | None = Field(None, description="IANA zone of the schedule's times; default: the host's")
+    zones: tuple[ZoneConfig, ...] = ()
     blackout: tuple[DateRange, ...] = ()  # dates with no patrol at all (holidays, outages)
 
     @field_validator("timezone")
@@ -265,6 +292,16 @@ class Site:
     planning: dict  # robot id -> planning Grid
     reach: dict  # inspection point id -> tuple of the robot ids that can reach it
     warnings: tuple[str, ...] = ()  # accepted, but probably not what was meant (printed by the CLI)
+    maps: dict | None = None  # robot id -> the map with its keep-out zones blocked (None: the map itself)
+
+    def map_for(self, robot_id: str) -> Grid:
+        """The map a robot plans on: the site's, with the keep-out zones that apply to it blocked."""
+        return self.grid if self.maps is None else self.maps[robot_id]
+
+    def limits(self, robot_id: str) -> MotionLimits:
+        """A robot's motion limits, with the speed zones that apply to it."""
+        zones = tuple((z.polygon, z.max_speed) for z in self.config.zones if z.kind == "speed" and z.applies(robot_id))
+        return replace(self.robot(robot_id).limits(), speed_zones=zones)
 
     @property
     def zone(self) -> _dt.tzinfo:
@@ -337,7 +374,7 @@ def _parse(path: Path, text: str) -> SiteConfig:
 
 
 def _check_references(path: Path, cfg: SiteConfig) -> None:
-    for key, items in (("robots", cfg.robots), ("inspection", cfg.inspection), ("schedule", cfg.schedule)):
+    for key, items in (("robots", cfg.robots), ("inspection", cfg.inspection), ("schedule", cfg.schedule), ("zones", cfg.zones)):
         seen: dict[str, int] = {}
         for i, item in enumerate(items):
             ident = getattr(item, "id", None) or item.name
@@ -345,6 +382,10 @@ def _check_references(path: Path, cfg: SiteConfig) -> None:
                 raise ConfigError(f"{path}: {key}[{i}]: duplicate id {ident!r} (first at {key}[{seen[ident]}])")
             seen[ident] = i
     robots = {r.id for r in cfg.robots}
+    for i, z in enumerate(cfg.zones):
+        for r in z.robots or ():
+            if r not in robots:
+                raise ConfigError(f"{path}: zones[{i}] ({z.id}).robots: unknown robot {r!r}")
     for i, p in enumerate(cfg.inspection):
         for r in p.robots or ():
             if r not in robots:
@@ -408,12 +449,48 @@ def load_site(path, allow_outside: bool = False) -> Site:
     except ConfigError as exc:
         raise ConfigError(f"{path}: map: {exc}") from None
     pr = cfg.planner.planning_resolution
+    maps = _keepout_maps(cfg, grid)
     try:
-        planning = {r.id: planning_grid(grid, r.radius, pr) for r in cfg.robots}
+        planning = {r.id: planning_grid(maps[r.id] if maps else grid, r.radius, pr) for r in cfg.robots}
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
+    _check_zones(path, cfg)
     reach = _check_geometry(path, cfg, grid, planning)
-    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)))
+    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
+
+
+def _keepout_maps(cfg: SiteConfig, grid: Grid) -> dict | None:
+    """Robot id -> the map with the keep-out zones that apply to it blocked (before inflation,
+    so no part of the footprint enters them); None without keep-out zones."""
+    from planner.polygons import block
+
+    keepouts = [z for z in cfg.zones if z.kind == "keepout"]
+    if not keepouts:
+        return None
+    made: dict = {}
+    out = {}
+    for r in cfg.robots:
+        mine = tuple(z.id for z in keepouts if z.applies(r.id))
+        if mine not in made:
+            made[mine] = block(grid, [z.polygon for z in keepouts if z.id in mine])
+        out[r.id] = made[mine]
+    return out
+
+
+def _check_zones(path: Path, cfg: SiteConfig) -> None:
+    """A start or an inspection point inside a keep-out zone that applies to it is refused."""
+    from planner.polygons import inside
+
+    for i, z in enumerate(cfg.zones):
+        if z.kind != "keepout":
+            continue
+        for j, r in enumerate(cfg.robots):
+            if z.applies(r.id) and inside(z.polygon, r.start[0], r.start[1]):
+                raise ConfigError(f"{path}: robots[{j}] ({r.id}).start: ({r.start[0]}, {r.start[1]}) is inside keep-out zone {z.id} (zones[{i}])")
+        for j, p in enumerate(cfg.inspection):
+            if inside(z.polygon, p.pose[0], p.pose[1]) and all(z.applies(r) for r in (p.robots or [r.id for r in cfg.robots])):
+                raise ConfigError(f"{path}: inspection[{j}] ({p.id}).pose: ({p.pose[0]}, {p.pose[1]}) is inside keep-out zone {z.id} "
+                                  f"(zones[{i}]): no robot may go there")
 
 
 # Limits beyond what any ground inspection robot has: accepted, with a warning (a unit slip?)

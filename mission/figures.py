@@ -12,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.patches  # noqa: E402
 import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
@@ -196,16 +197,26 @@ def draw_smooth_route(path, grid: Grid, route, cells: np.ndarray | None, title: 
     return _save(fig, path)
 
 
-def draw_plan(path, grid: Grid, robots, title: str, unserved=()) -> Path:
-    """The mission on the map: per robot its routes (arrows: the driving direction), numbered
-    stops with the heading the robot inspects in, and its start pose; points not served as
-    red crosses.
+def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=()) -> Path:
+    """The mission on the map: keep-out zones (red, hatched) and speed zones (amber, with their
+    limit), per robot its routes (arrows: the driving direction), numbered stops with the
+    heading the robot inspects in, and its start pose; points not served as red crosses.
 
     robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y, yaw) in order
-    and start (x, y, yaw); unserved: (label, x, y).
+    and start (x, y, yaw); unserved: (label, x, y); zones: mission.config.ZoneConfig.
     """
     fig, ax, _ = _map_axes(grid, title)
     span = max(grid.size_m)
+    for z in zones:
+        keepout = z.kind == "keepout"
+        colour = "#d62728" if keepout else "#ff9f1c"
+        ax.add_patch(matplotlib.patches.Polygon(z.polygon, closed=True, fc=colour, ec=colour, alpha=0.25, hatch="//" if keepout else None,
+                                                zorder=2))
+        label = f"{z.id}: keep out" if keepout else f"{z.id}: {z.max_speed:g} m/s"
+        if z.robots is not None:
+            label += f" ({', '.join(z.robots)})"
+        cx, cy = (sum(p[0] for p in z.polygon) / len(z.polygon), sum(p[1] for p in z.polygon) / len(z.polygon))
+        ax.annotate(label, (cx, cy), fontsize=6, color=colour, ha="center", zorder=6)
     for k, (robot_id, routes, stops, start) in enumerate(robots):
         colour = ROBOT_COLOURS[k % len(ROBOT_COLOURS)]
         n = len(stops)
@@ -221,6 +232,10 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=()) -> Path:
     ax.plot([], [], "s", mfc="none", mec="k", ms=8, label="turn in place")
     if unserved:
         ax.plot([], [], "X", color="#d62728", mec="k", ms=10, ls="none", label=f"not served ({len(unserved)})")
+    for kind, colour, text in (("keepout", "#d62728", "keep-out zone"), ("speed", "#ff9f1c", "speed zone")):
+        n = sum(1 for z in zones if z.kind == kind)
+        if n:
+            ax.fill([], [], fc=colour, alpha=0.25, hatch="//" if kind == "keepout" else None, label=f"{text} ({n})")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.85)
     return _save(fig, path)
 

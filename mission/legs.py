@@ -60,7 +60,7 @@ class Legs:
             pc = self.site.config.planner
             a = Waypoint(a_id, pg.world_to_cell(a_pose[0], a_pose[1]), (a_pose[0], a_pose[1]))
             b = Waypoint(b_id, pg.world_to_cell(b_pose[0], b_pose[1]), (b_pose[0], b_pose[1]))
-            seg = self.segments[key] = search_segment(pg, self.site.grid, robot.radius, a, b, pc.algorithm, pc.weight_max)
+            seg = self.segments[key] = search_segment(pg, self.site.map_for(robot.id), robot.radius, a, b, pc.algorithm, pc.weight_max)
         return seg
 
     def leg_s(self, k: int, i: int, j: int) -> float:
@@ -69,7 +69,7 @@ class Legs:
         a_id, a_pose = self._node(k, i, arriving=False)
         b_id, b_pose = self._node(k, j, arriving=True)
         seg = self.segment(robot, a_id, a_pose, b_id, b_pose)
-        return leg_seconds(seg.route, Stop(b_id, float(self.dwell[j]), b_pose[2]), robot.limits(), start_yaw=a_pose[2])
+        return leg_seconds(seg.route, Stop(b_id, float(self.dwell[j]), b_pose[2]), self.site.limits(robot.id), start_yaw=a_pose[2])
 
     def learn(self, orders, closed) -> int:
         """Time every leg the orders use that was not timed yet; returns how many were new."""

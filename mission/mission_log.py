@@ -187,4 +187,12 @@ def routes_scene(plan: Plan, ns: int) -> SceneUpdate:
         entities.append(SceneEntity(timestamp=Time.of(ns), frame_id="map", id=f"route/{rp.robot.id}",
                                     lines=(LinePrimitive(points=points, color=Color(r=r, g=g, b=b)),),
                                     spheres=tuple(spheres), texts=tuple(texts)))
+    for z in plan.site.config.zones:  # keep-out (red) and speed (amber) zones as closed outlines with their name
+        colour = Color(r=0.84, g=0.15, b=0.16) if z.kind == "keepout" else Color(r=1.0, g=0.62, b=0.11)
+        outline = tuple(Vector3(x=float(x), y=float(y), z=0.02) for x, y in (*z.polygon, z.polygon[0]))
+        cx, cy = sum(p[0] for p in z.polygon) / len(z.polygon), sum(p[1] for p in z.polygon) / len(z.polygon)
+        label = f"{z.id}: keep out" if z.kind == "keepout" else f"{z.id}: {z.max_speed:g} m/s"
+        entities.append(SceneEntity(timestamp=Time.of(ns), frame_id="map", id=f"zone/{z.id}",
+                                    lines=(LinePrimitive(points=outline, color=colour, thickness=0.1),),
+                                    texts=(TextPrimitive(pose=Pose(position=Vector3(x=cx, y=cy, z=0.5)), color=colour, text=label),)))
     return SceneUpdate(entities=tuple(entities))

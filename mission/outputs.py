@@ -28,11 +28,11 @@ def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
         unserved = [(u.id, *plan.site.point(u.id).pose[:2]) for u in plan.limits.unserved]
         served = sum(len(r[2]) for r in robots)
         draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
-                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved)
+                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved, zones=plan.site.config.zones)
         draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline",
                       start=start)
         for rp in plan.robots:
-            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, rp.robot.limits(), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
+            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, plan.site.limits(rp.robot.id), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
         written = []
         for f in sorted(tmp.iterdir()):
             target = out_dir / f.name

@@ -460,7 +460,7 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour
         legs = Legs(site, [robot], point_cfgs, [])
     try:
         segments = [legs.segment(robot, a_id, a, b_id, b) for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:])]
-        chain = time_chain(segments, stops, robot.limits(), start_yaw=start.pose[2], dt=pc.dt)
+        chain = time_chain(segments, stops, site.limits(robot.id), start_yaw=start.pose[2], dt=pc.dt)
     except PlanningError as exc:
         raise PlanningError(f"robot {robot.id}, {exc}") from None
     return RobotPlan(robot, start, order, tuple(s.id for s in stops), chain.segments, chain.timed)

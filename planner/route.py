@@ -52,15 +52,24 @@ def route_chain(planning: Grid, grid: Grid, radius_m: float, waypoints: Sequence
     after the first, with its dwell and yaw). ``planning``: the grid inflated for the robot
     (``planner.smooth.planning_grid``); ``grid``: the map, for clearance. ``record`` keeps the
     searches' visited cells (for pictures). PlanningError names the segment or the timing."""
+    segments = [search_segment(planning, grid, radius_m, a, b, algorithm, weight_max, record) for a, b in zip(waypoints[:-1], waypoints[1:])]
+    return time_chain(segments, stops, limits, start_yaw, dt)
+
+
+def search_segment(planning: Grid, grid: Grid, radius_m: float, a: Waypoint, b: Waypoint, algorithm: str = "improved",
+                   weight_max: float | None = None, record: bool = False) -> Segment:
+    """The first two steps of the chain for one pair of waypoints: search, then smooth."""
     options = {} if weight_max is None else {"weight_max": weight_max}
-    segments = []
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
-        try:
-            path = plan_path(planning, a.cell, b.cell, algorithm=algorithm, record=record, **options)
-            route = smooth_path(path.cells, planning, grid, radius_m, start_xy=a.xy, goal_xy=b.xy)
-        except PlanningError as exc:
-            raise PlanningError(f"segment {a.id} -> {b.id}: {exc}") from None
-        segments.append(Segment(a.id, b.id, path, route))
+    try:
+        path = plan_path(planning, a.cell, b.cell, algorithm=algorithm, record=record, **options)
+        route = smooth_path(path.cells, planning, grid, radius_m, start_xy=a.xy, goal_xy=b.xy)
+    except PlanningError as exc:
+        raise PlanningError(f"segment {a.id} -> {b.id}: {exc}") from None
+    return Segment(a.id, b.id, path, route)
+
+
+def time_chain(segments: Sequence[Segment], stops: Sequence[Stop], limits: MotionLimits, start_yaw: float = 0.0, dt: float = 0.1) -> Chain:
+    """The last step of the chain: time the segments' routes, rest to rest between stops."""
     try:
         timed = time_route([s.route for s in segments], stops, limits, start_yaw=start_yaw, dt=dt)
     except PlanningError as exc:

@@ -54,6 +54,7 @@ class MotionLimits:
     radius: float = 0.0
     narrow_clearance_m: float = 1.0
     narrow_speed_min: float = 0.2
+    speed_zones: tuple = ()  # ((polygon, max_speed), ...): the speed is capped wherever the footprint overlaps one
 
     def __post_init__(self) -> None:
         for name in ("vmax", "amax", "bmax", "alat_max", "yaw_rate_max", "narrow_speed_min"):
@@ -92,13 +93,31 @@ def speed_limits(leg: Leg, limits: MotionLimits) -> dict[str, np.ndarray]:
         narrow = vmax.copy()
     with np.errstate(divide="ignore"):
         lateral = np.where(np.abs(leg.kappa) > 1e-12, np.sqrt(limits.alat_max / np.abs(leg.kappa)), np.inf)
-    return {"vmax": vmax, "narrow": narrow, "lateral": lateral, "v_lim": np.minimum(np.minimum(vmax, narrow), lateral)}
+    zones = _zone_caps(leg, limits)
+    return {"vmax": vmax, "narrow": narrow, "lateral": lateral, "zones": zones,
+            "v_lim": np.minimum(np.minimum(np.minimum(vmax, narrow), lateral), zones)}
+
+
+def _zone_caps(leg: Leg, limits: MotionLimits) -> np.ndarray:
+    """Per sample: the lowest max_speed of the speed zones the footprint (a disc of the robot's
+    radius) overlaps there, inf where it overlaps none."""
+    from planner.polygons import distance
+
+    cap = np.full(len(leg.s), np.inf)
+    for polygon, max_speed in limits.speed_zones:
+        over = distance(polygon, leg.x, leg.y) <= limits.radius
+        cap[over] = np.minimum(cap[over], max_speed)
+    return cap
 
 
 def _gridpoints(leg: Leg, limits: MotionLimits) -> np.ndarray:
     length = leg.length_m
     varying = (np.abs(leg.kappa) > 1e-12) | (leg.clearance < limits.narrow_clearance_m)
     zone_edges = leg.s[1:][np.diff(varying.astype(np.int8)) != 0]
+    if limits.speed_zones:  # both samples beside each speed-zone boundary are gridpoints
+        caps = _zone_caps(leg, limits)
+        change = np.nonzero(caps[1:] != caps[:-1])[0]
+        zone_edges = np.concatenate([zone_edges, leg.s[change], leg.s[change + 1]])
     n_uniform = max(_MIN_GRIDPOINTS, int(math.ceil(length / _LINE_GRID_M)) + 1)
     pts = [np.linspace(0.0, length, n_uniform), leg.knots, zone_edges]
     if varying.any():
@@ -271,6 +290,23 @@ def _turn(yaw0: float, yaw1: float, limits: MotionLimits) -> tuple[float, float]
     """(signed shortest rotation, its duration at yaw_rate_max)."""
     delta = float(_wrap(yaw1 - yaw0))
     return delta, abs(delta) / limits.yaw_rate_max
+
+
+def leg_seconds(route: SmoothRoute, stop: Stop, limits: MotionLimits, start_yaw: float | None = None) -> float:
+    """What one stop-to-stop route adds to a timeline, as ``time_route`` counts it: the in-place
+    turn onto each of its legs, the legs driven rest to rest (TOPP-RA), the turn to the stop's
+    heading and the dwell there (without sampling the trajectory)."""
+    t, yaw = 0.0, start_yaw
+    for j, leg in enumerate(route.legs):
+        if leg.length_m < 1e-4:
+            continue
+        if yaw is not None:
+            t += _turn(yaw, float(leg.heading[0]), limits)[1]
+        t += time_leg(leg, limits, f"route to stop {stop.id!r}, leg {j}").duration
+        yaw = float(leg.heading[-1])
+    if stop.yaw is not None and yaw is not None:
+        t += _turn(yaw, stop.yaw, limits)[1]
+    return t + stop.dwell_s
 
 
 def time_route(

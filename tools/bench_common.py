@@ -30,6 +30,37 @@ def site_parser(description: str, robots: int, long_runs: int) -> argparse.Argum
     return ap
 
 
+def leg_errors(site, plan) -> str:
+    """Per robot: how far the rest-to-rest model, and that model scaled by the robot's median
+    timed / rest-to-rest ratio (the guess for legs not timed yet), are from each timed leg of
+    the plan (|error| median, p90, max; markdown)."""
+    import numpy as np
+
+    from mission.plan import travel_matrices
+
+    points = list(site.config.inspection)
+    index = {p.id: i + 1 for i, p in enumerate(points)}
+    lines = ["| robot | legs | rest-to-rest: median / p90 / max error | scaled by the median ratio: median / p90 / max |",
+             "|---|---|---|---|"]
+    for rp in plan.robots:
+        (T,) = travel_matrices(site, [rp.robot], points)
+        dwell = np.array([0.0] + [p.dwell for p in points])
+        nodes = [0, *(index.get(s, 0) for s in rp.stop_ids)]
+        left = np.array([0.0, *(st.depart_s for st in rp.timed.stops[:-1])])  # when it left the stop before
+        timed = np.array([st.depart_s - st.wait_s for st in rp.timed.stops]) - left  # (a wait to let another pass aside)
+        base = np.array([T[i, j] for i, j in zip(nodes[:-1], nodes[1:])])
+        dw = dwell[nodes[1:]]
+        ratio = np.median((timed - dw) / np.maximum(base - dw, 1e-9))
+        guess = (base - dw) * ratio + dw
+
+        def stats(est):
+            err = np.abs(est - timed) / timed * 100
+            return f"{np.median(err):.1f} / {np.percentile(err, 90):.1f} / {err.max():.1f} %"
+
+        lines.append(f"| {rp.robot.id} | {len(timed)} | {stats(base)} | {stats(guess)} (ratio {ratio:.2f}) |")
+    return "\n".join(lines) + "\n"
+
+
 def estimate_table(plan) -> str:
     """Per robot: the order's estimated duration against the timed patrol (markdown)."""
     lines = ["| robot | points | estimated s | timed s | timed / estimated |", "|---|---|---|---|---|"]

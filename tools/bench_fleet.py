@@ -18,7 +18,7 @@ import sys
 import tempfile
 import time
 
-from bench_common import estimate_table, generated_site, load_and_plan, site_parser
+from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
 from mission.ordering import ortools_routes
 from mission.plan import plan_site, travel_matrices
@@ -51,6 +51,7 @@ def main(argv=None) -> int:
             waits = sum(st.wait_s for st in rp.timed.stops)
             print(f"| {rp.robot.id} | {len(rp.order.sequence)} | {rp.length_m:.0f} | {rp.duration_s:.0f} | {waits:.1f} |")
         print("\n" + estimate_table(plan))
+        print(leg_errors(site, plan))
         print(f"makespan {makespan:.0f} s; one robot alone {single.robots[0].duration_s:.0f} s (planned in {t3 - t2:.1f} s), "
               f"/ {n_robots} = {ideal:.0f} s: makespan / ideal = {makespan / ideal:.3f}")
         fleet = plan.fleet

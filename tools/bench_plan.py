@@ -17,7 +17,7 @@ import sys
 import tempfile
 import time
 
-from bench_common import estimate_table, generated_site, load_and_plan, site_parser
+from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
 from mission.ordering import ortools_routes
 from mission.plan import travel_matrices
@@ -44,6 +44,7 @@ def main(argv=None) -> int:
         print(f"peak RSS {peak_mb:.0f} MB; patrol {rp.length_m:.0f} m, {rp.duration_s / 60:.1f} min, order by {rp.order.method}, "
               f"estimated {rp.order.cost_s:.1f} s\n")
         print(estimate_table(plan))
+        print(leg_errors(site, plan))
         if args.long_runs < 1:
             return 0
         # order quality against long runs on the same travel-time matrix
