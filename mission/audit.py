@@ -80,7 +80,7 @@ def _replan(contents, inputs: dict) -> str:
         site = load_site(root / inputs["site_file"])
         request = json.loads(inputs["request"])
         return plan_site(site, points=request["points"], robots=request["robots"], label=request.get("label"),
-                         elapsed_s=request.get("elapsed_s", 0.0)).to_json()
+                         elapsed_s=request.get("elapsed_s", 0.0), blockages=request.get("blockages", ())).to_json()
 
 
 def _first_plan(contents) -> str:

@@ -6,14 +6,23 @@ import json
 import time
 
 from planner.errors import PlanningError
+from transport.keys import blockages_key
 from transport.zenoh import missions_key
 
 
 def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
     """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
-    key = missions_key(site_name)
+    return _ask(session, missions_key(site_name), site_name, {**request, "timeout_s": timeout}, timeout)
+
+
+def request_blockages(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
+    """Add (``{"add": {...}}``), clear (``{"clear": id}``) or list (``{}``) the service's blockages."""
+    return _ask(session, blockages_key(site_name), site_name, request, timeout)
+
+
+def _ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:
     t0 = time.monotonic()
-    for reply in session.get(key, payload=json.dumps({**request, "timeout_s": timeout}), timeout=timeout):
+    for reply in session.get(key, payload=json.dumps(request), timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
         raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")

@@ -534,6 +534,48 @@ def _check_pose(where: str, grid: Grid, x: float, y: float, radius: float, whose
         raise ConfigError(f"{where}: ({x}, {y}) is {clear:.2f} m from an obstacle, less than {whose} {radius} m")
 
 
+def blocked(site: Site, blockages) -> Site:
+    """The site with ``blockages`` ((id, polygon) pairs: paths found blocked at run time) as
+    keep-out zones for every robot. Unlike a site file's zones, a blockage may cut off points:
+    their reach is then empty (the plan reports them), never an error. Kept per blockage set."""
+    blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
+    if not blockages:
+        return site
+    cache = site.__dict__.setdefault("_blocked", {})
+    if blockages in cache:
+        return cache[blockages]
+    extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
+    cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
+    maps = _keepout_maps(cfg, site.grid)
+    planning = {r.id: planning_grid(maps[r.id], r.radius, cfg.planner.planning_resolution) for r in cfg.robots}
+    reach = _reach(cfg, planning)
+    out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
+    cache[blockages] = out
+    return out
+
+
+def _reach(cfg: SiteConfig, planning: dict) -> dict:
+    """Point id -> the robots whose start connects to it on their planning grid (maybe none)."""
+    comps = {rid: _components(g) for rid, g in planning.items()}
+    home = {}
+    for r in cfg.robots:
+        pg = planning[r.id]
+        c, row = pg.world_to_cell(r.start[0], r.start[1])
+        home[r.id] = None if pg.occ[row, c] else comps[r.id][row, c]
+    out = {}
+    for p in cfg.inspection:
+        ok = []
+        for r in cfg.robots:
+            if (p.robots is not None and r.id not in p.robots) or home[r.id] is None:
+                continue
+            pg = planning[r.id]
+            c, row = pg.world_to_cell(p.pose[0], p.pose[1])
+            if not pg.occ[row, c] and comps[r.id][row, c] == home[r.id]:
+                ok.append(r.id)
+        out[p.id] = tuple(ok)
+    return out
+
+
 def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> dict:
     """Check every start and point against the map; returns point id -> robots that reach it."""
     comps = {rid: _components(g) for rid, g in planning.items()}

@@ -18,7 +18,7 @@ from importlib import metadata
 
 import numpy as np
 
-from mission.config import RobotConfig, Site, load_site
+from mission.config import RobotConfig, Site, blocked, load_site
 from mission.fleet import resolve
 from mission.nodes import start_node
 from mission.ordering import (
@@ -96,6 +96,7 @@ class Request:
     label: str | None = None
     elapsed_s: float = 0.0
     starts: tuple[tuple[str, Start], ...] = ()
+    blockages: tuple[tuple[str, tuple], ...] = ()  # (id, polygon) of the paths found blocked, planned around
 
     def to_dict(self) -> dict:
         out: dict = {"points": list(self.points), "robots": list(self.robots)}
@@ -105,6 +106,8 @@ class Request:
             out["elapsed_s"] = self.elapsed_s
         if self.starts:
             out["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in self.starts}
+        if self.blockages:
+            out["blockages"] = [[b, [list(v) for v in poly]] for b, poly in self.blockages]
         return out
 
 
@@ -283,7 +286,9 @@ def _robot_dict(rp: RobotPlan) -> dict:
     }
 
 
-def _select(site: Site, points, robots) -> tuple[list, list]:
+def _select(site: Site, points, robots, cut_off: list | None = None) -> tuple[list, list]:
+    """The robots and points of a request; with ``cut_off`` (a list), points no chosen robot can
+    reach (blockages cut them off) go there instead of raising."""
     cfg = site.config
     if robots in (None, "all"):
         robot_cfgs = list(cfg.robots)
@@ -300,7 +305,9 @@ def _select(site: Site, points, robots) -> tuple[list, list]:
     ids = {r.id for r in robot_cfgs}
     for p in point_cfgs:
         if not ids & set(site.reach[p.id]):
-            raise PlanningError(f"inspection point {p.id!r} cannot be reached by any of the robots {sorted(ids)}")
+            if cut_off is None:
+                raise PlanningError(f"inspection point {p.id!r} cannot be reached by any of the robots {sorted(ids)}")
+            cut_off.append(p)
     return robot_cfgs, point_cfgs
 
 
@@ -490,7 +497,7 @@ def mission_id_for(site: Site, request: Request, version: str) -> str:
 
 def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None,
               starts: dict | None = None, mission_id: str | None = None, label: str | None = None,
-              elapsed_s: float = 0.0) -> Plan:
+              elapsed_s: float = 0.0, blockages=()) -> Plan:
     """Plan one patrol on a loaded site. on_progress(robot_id, done, total) reports the cost
     matrix; clock() (default time.perf_counter) times the stages. For a route update, ``starts``
     maps robot ids to the Start they stitch at, ``mission_id`` is kept, and ``elapsed_s`` (how
@@ -499,11 +506,18 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     the same patrol dispatched twice gets two ids, each reproducible from its recorded request.
     Points no robot can serve within the windows and limits are left out and listed in
     ``Plan.limits.unserved`` with the reason; windows missed and missions too long on the
-    final timing in ``limits.late`` and ``limits.over_max_mission``."""
+    final timing in ``limits.late`` and ``limits.over_max_mission``. ``blockages`` ((id,
+    polygon) pairs) are kept out of like keep-out zones; points they cut off are left out and
+    listed in ``limits.unserved``."""
     clock = clock or time.perf_counter
     t0 = clock()
-    robot_cfgs, point_cfgs = _select(site, points, robots)
-    request = Request(tuple(p.id for p in point_cfgs), tuple(r.id for r in robot_cfgs), label, elapsed_s, tuple(sorted((starts or {}).items())))
+    blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
+    site = blocked(site, blockages)
+    cut: list = []
+    robot_cfgs, point_cfgs = _select(site, points, robots, cut if blockages else None)
+    request = Request(tuple(p.id for p in point_cfgs), tuple(r.id for r in robot_cfgs), label, elapsed_s,
+                      tuple(sorted((starts or {}).items())), blockages)
+    point_cfgs = [p for p in point_cfgs if p not in cut]
     t1 = clock()
     matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()
@@ -541,7 +555,8 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         # the estimate was optimistic (turns at stops, smoothing): scale each robot's driving
         # times by what the timing found, and order again
         factors = [f * max(1.0, _driving_ratio(rp, point_cfgs)) for f, rp in zip(factors, raw)]
-    limits = Limits(unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s), late, too_long,
+    cut_off = tuple(Unserved(p.id, f"cut off by the blockages {', '.join(b for b, _ in blockages)}") for p in cut)
+    limits = Limits(unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s) + cut_off, late, too_long,
                     tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else ())
     t4 = clock()
     version = software_version()

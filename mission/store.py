@@ -40,6 +40,8 @@ CREATE TABLE IF NOT EXISTS records (
     PRIMARY KEY (mission_id, part));
 CREATE TABLE IF NOT EXISTS alarms (
     mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS blockages (
+    site TEXT NOT NULL, id TEXT NOT NULL, polygon TEXT NOT NULL, reason TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, id));
 CREATE TABLE IF NOT EXISTS schedule_runs (
     key TEXT NOT NULL, site TEXT NOT NULL, mission_id TEXT NOT NULL DEFAULT '', status TEXT NOT NULL, at REAL NOT NULL,
     PRIMARY KEY (site, key));
@@ -240,6 +242,18 @@ class StateStore:
     def records_of(self, mission_id: str) -> list[str]:
         with self._lock:
             return [p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mission_id,))]
+
+    def blockage_added(self, site: str, ident: str, polygon, reason: str, at: float) -> None:
+        self._tx([("INSERT OR REPLACE INTO blockages VALUES (?, ?, ?, ?, ?)", (site, ident, json.dumps([list(v) for v in polygon]), reason[:500], at))])
+
+    def blockage_cleared(self, site: str, ident: str) -> None:
+        self._tx([("DELETE FROM blockages WHERE site=? AND id=?", (site, ident))])
+
+    def blockages(self, site: str) -> list[dict]:
+        """The site's active blockages, by id: {id, polygon, reason, at}."""
+        with self._lock:
+            rows = self._db.execute("SELECT id, polygon, reason, at FROM blockages WHERE site=? ORDER BY id", (site,)).fetchall()
+        return [{"id": i, "polygon": json.loads(p), "reason": r, "at": a} for i, p, r, a in rows]
 
     def schedule_runs(self, site: str) -> list[dict]:
         with self._lock:

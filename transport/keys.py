@@ -34,6 +34,10 @@ def missions_key(site: str) -> str:
     return f"{ROOT}/{site}/missions"
 
 
+def blockages_key(site: str) -> str:
+    return f"{ROOT}/{site}/blockages"
+
+
 def missions_pattern() -> str:
     return f"{ROOT}/*/missions"
 

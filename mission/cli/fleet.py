@@ -189,6 +189,50 @@ def _cmd_request(args) -> int:
     return 0
 
 
+def _polygon(text: str) -> list[list[float]]:
+    """--polygon "x,y x,y x,y ...": the points, or UsageError."""
+    from planner.polygons import problem
+
+    try:
+        poly = [[float(v) for v in pair.split(",")] for pair in text.split()]
+    except ValueError:
+        poly = []
+    if not poly or any(len(v) != 2 for v in poly):
+        raise UsageError(f"--polygon must be points \"x,y x,y x,y ...\" in metres, got {text!r}")
+    why = problem(poly)
+    if why:
+        raise UsageError(f"--polygon {text!r} {why}")
+    return poly
+
+
+def _cmd_blockages(args) -> int:
+    """``block``, ``unblock`` and ``blockages``: one request to the service's blockages queryable."""
+    from mission.client import request_blockages
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    site = _load_site(args)
+    if args.command == "block":
+        request = {"add": {"id": args.id, "polygon": _polygon(args.polygon), "reason": args.reason or ""}}
+    elif args.command == "unblock":
+        request = {"clear": args.id}
+    else:
+        request = {}
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        reply = request_blockages(session, site.config.site, request, args.timeout)
+    finally:
+        session.close()
+    _say(f"{_n(len(reply['blockages']), 'active blockage')} on {site.config.site}"
+         + "".join(f"\n  {b['id']}: {' '.join(f'{x:g},{y:g}' for x, y in b['polygon'])}  {b['reason']}" for b in reply["blockages"]))
+    for u in reply["updated"]:
+        _say(f"  re-planned {u['robot']} on {u['order_id']}: orderUpdateId {u['order_update_id']}")
+    for u in reply["unserved"]:
+        _say(f"  LEFT OUT {u['id']} of {u['mission_id']}: {u['reason']}")
+    if args.json:
+        print(json.dumps(reply))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
     import time
@@ -286,6 +330,20 @@ def add(sub) -> None:
     req.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
     link_args(req)
     req.set_defaults(func=_cmd_request)
+
+    for name, what in (("block", "add a blockage (a path found blocked): running robots are re-planned around it"),
+                       ("unblock", "clear a blockage"), ("blockages", "list the active blockages")):
+        cmd = sub.add_parser(name, help=what, description=f"{what[0].upper()}{what[1:]}, through the running service.")
+        site_args(cmd)
+        if name != "blockages":
+            cmd.add_argument("--id", required=True, help="the blockage's id")
+        if name == "block":
+            cmd.add_argument("--polygon", required=True, metavar='"X,Y X,Y X,Y ..."', help="the blocked area, map frame, metres")
+            cmd.add_argument("--reason", help="why (shown in the log and the records)")
+        cmd.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply (default 120)")
+        cmd.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
+        link_args(cmd)
+        cmd.set_defaults(func=_cmd_blockages)
 
     demo = sub.add_parser("demo", help="service + simulated robots on loopback", description="Run the service and one simulated robot per robot of the site in one process, dispatch the patrol and wait for it to finish.")
     site_args(demo, default=DEMO)

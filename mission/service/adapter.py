@@ -31,6 +31,7 @@ from mission.config import Site
 from mission.errors import PlanningError, RequestError
 from mission.plan import Plan, plan_site
 from mission.service import core as c
+from mission.service.blockages import Blockages
 from mission.service.common import (
     LOST_GRACE_S,
     check_room,
@@ -42,10 +43,10 @@ from mission.service.common import (
 from mission.service.jobs import Patrols, carry_out, resume_missions
 from mission.service.recording import Recorder
 from mission.service.requests import RequestQueue
-from mission.store import ACTIVE, INCOMPLETE, RobotRow, StateStore, open_state
+from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
 from mission.vda import build_order
 from transport.errors import TransportError
-from transport.keys import alive_pattern, missions_key, parse_alive_key, robot_key
+from transport.keys import alive_pattern, blockages_key, missions_key, parse_alive_key, robot_key
 from transport.messages import Connection, State, decode, encode, timestamp
 from transport.zenoh import cached_publisher, sample_connection, sample_is_put
 
@@ -114,8 +115,12 @@ class MissionService:
                 self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, topic),
                                                                    lambda sample, rid=r.id, h=handler: h(sample, rid)))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
-        self.requests = RequestQueue(self.handle, self.counts, lambda text: text.replace(str(site.path), f"site {site.config.site}"))
+        public = lambda text: text.replace(str(site.path), f"site {site.config.site}")  # noqa: E731
+        self.requests = RequestQueue(self.handle, self.counts, public)
         self.queryable = session.declare_queryable(missions_key(site.config.site), self.requests.on_query)
+        self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
+        self.blockage_requests = RequestQueue(self.blockages.handle, self.counts, public)
+        self.blockage_queryable = session.declare_queryable(blockages_key(site.config.site), self.blockage_requests.on_query)
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -141,7 +146,8 @@ class MissionService:
                 raise PlanningError("robots busy: " + ", ".join(f"{r} is out on mission {m}" for r, m in sorted(busy.items()))
                                     + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
                                     + " ...), or ask again when it is done")
-            plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}")
+            plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}",
+                             blockages=self.blockages.current())
             self.dispatch(plan)
         return reply_of(plan)
 
@@ -158,7 +164,8 @@ class MissionService:
         with self.lock:
             upd = self.core.update(mission_id, points, robots)
             elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
-        plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id, elapsed_s=elapsed)
+        plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id, elapsed_s=elapsed,
+                         blockages=self.blockages.current())
         with self.lock:
             useful = self.core.worth_sending(plan)
         if useful:
@@ -178,7 +185,7 @@ class MissionService:
             elif not update:
                 self.recorder.open(plan, plan)
             if self.state is not None:
-                rows = [self._row(rp.robot.id) for rp in sent]
+                rows = [self.core.row(rp.robot.id) for rp in sent]
                 if update:
                     self.state.revision_added(plan.mission_id, request.to_dict(), self.clock(), rows)
                 else:
@@ -205,10 +212,6 @@ class MissionService:
             return self.state.next_header_id()
         self.header_id += 1
         return self.header_id
-
-    def _row(self, robot_id: str) -> RobotRow:
-        p = self.core.progress[robot_id]
-        return RobotRow(robot_id, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
 
     # --- what Zenoh delivers -------------------------------------------------------------------
     def _on_state(self, sample, robot_id: str) -> None:
@@ -270,21 +273,21 @@ class MissionService:
         """Carry out the core's decisions (under the lock; planning goes to threads of its own)."""
         for d in decisions:
             if isinstance(d, c.Refuse):
-                self._log_of(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
+                self.recorder.write(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
             elif isinstance(d, c.Record):
-                self._log_of(d.mission, lambda mlog: mlog.received(key, msg))
+                self.recorder.write(d.mission, lambda mlog: mlog.received(key, msg))
             elif isinstance(d, c.Note):
                 (log.warning if d.kind in WARN else log.info)("mission %s: %s %s %s", d.mission, d.robot, d.kind, d.text)
                 if d.kind not in QUIET:
-                    self._log_of(d.mission, lambda mlog, d=d: mlog.event(d.kind, d.robot, d.text))
+                    self.recorder.write(d.mission, lambda mlog, d=d: mlog.event(d.kind, d.robot, d.text))
             elif isinstance(d, c.Alarm):
                 log.error("ALARM %s", d.text)
-                self._log_of(d.mission, lambda mlog, d=d: mlog.event("alarm", d.robot, d.text))
+                self.recorder.write(d.mission, lambda mlog, d=d: mlog.event("alarm", d.robot, d.text))
                 if self.state is not None and d.mission:
                     self.state.alarm(d.mission, d.robot, d.text, self.clock())
             elif isinstance(d, c.Save):
                 if self.state is not None and self.core.progress[d.robot].order_id:
-                    self.state.robot_changed(self.core.progress[d.robot].order_id, self._row(d.robot), self.clock())
+                    self.state.robot_changed(self.core.progress[d.robot].order_id, self.core.row(d.robot), self.clock())
             elif isinstance(d, c.ClearOrder):  # a robot that (re)joins later must never drive a finished order
                 for pub in self.publishers[d.robot]:
                     pub.delete()
@@ -306,11 +309,6 @@ class MissionService:
                 if self.state is not None:
                     self.state.mission_ended(d.mission, d.status, d.note, self.clock())
 
-    def _log_of(self, mission_id: str, write) -> None:
-        mlog = self.recorder.of(mission_id)
-        if mlog is not None:
-            write(mlog)
-
     def wait_finished(self, mission_id: str, timeout: float) -> bool:
         """Block until every robot of the mission has finished, or the timeout."""
         deadline = time.monotonic() + timeout
@@ -325,12 +323,13 @@ class MissionService:
     def close(self) -> None:
         with self.lock:
             self.timers.close()
-        for obj in (self.queryable, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
+        for obj in (self.queryable, self.blockage_queryable, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
             try:
                 obj.undeclare()
             except Exception:
                 pass
         self.requests.close()
+        self.blockage_requests.close()
         with self.lock:
             self.recorder.close()
         if self.state is not None:

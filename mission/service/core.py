@@ -205,6 +205,13 @@ class ServiceCore:
         """The robot said ONLINE: a (re)started robot counts its headerIds afresh."""
         self.gates[robot].new_connection(connection)
 
+    def row(self, robot: str):
+        """The robot's progress as the durable state keeps it (mission.store.RobotRow)."""
+        from mission.store import RobotRow
+
+        p = self.progress[robot]
+        return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
+
     def mission_of(self, robot: str) -> str:
         return self.progress[robot].order_id if robot in self.progress else ""
 
@@ -354,6 +361,27 @@ class ServiceCore:
         out = [f"{rp.robot.id} {p.dropped or 'lost'}" for rp, p in zip(plan.robots, progs) if p.lost]
         note = reason or (f"robots out: {'; '.join(out)}; their points re-assigned" if out else "")
         return [Ended(mission, INCOMPLETE if reason else FINISHED, note)]
+
+    def entering(self, polygon) -> dict:
+        """Mission id -> the robots of it (running, not finished, not out) whose route still to
+        drive comes within their radius of ``polygon`` (from the last node they passed on)."""
+        from planner.polygons import distance
+
+        out: dict = {}
+        for mission, plan in self.plans.items():
+            if mission in self.ended:
+                continue
+            for rp in plan.robots:
+                prog = self.progress[rp.robot.id]
+                if prog.order_id != mission or prog.finished or prog.lost:
+                    continue
+                passed_ids = {n.id for n in prog.reached}
+                since = max((st.eta_s for st in rp.timed.stops if st.id in passed_ids), default=0.0)
+                traj = rp.timed.trajectory
+                ahead = traj.t >= since
+                if ahead.any() and (distance(polygon, traj.x[ahead], traj.y[ahead]) <= rp.robot.radius).any():
+                    out.setdefault(mission, []).append(rp.robot.id)
+        return {m: tuple(r) for m, r in out.items()}
 
     def ready(self, runs) -> list:
         """Of queued patrols ``runs`` ((run, robot ids) in the order they were due), those whose

@@ -33,7 +33,8 @@ class Patrols:
             log.info("scheduled patrol %s queued: %s", run.key, ", ".join(f"{r} is out on {m}" for r, m in sorted(busy.items())))
             return
         try:
-            plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}")
+            plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}",
+                             blockages=svc.blockages.current())
             svc.dispatch(plan)
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
@@ -91,7 +92,8 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
     if start is None:
         return
     try:
-        plan = plan_site(svc.site, points=[], robots=[robot_id], starts={robot_id: start}, mission_id=mission_id)
+        plan = plan_site(svc.site, points=[], robots=[robot_id], starts={robot_id: start}, mission_id=mission_id,
+                         blockages=svc.blockages.current())
     except (ConfigError, PlanningError) as exc:
         log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc)
         return

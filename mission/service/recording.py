@@ -49,6 +49,12 @@ class Recorder:
     def of(self, mission_id: str) -> MissionLog | None:
         return self.logs.get(mission_id)
 
+    def write(self, mission_id: str, write) -> None:
+        """``write(record)`` on the mission's record, if it has one."""
+        mlog = self.logs.get(mission_id)
+        if mlog is not None:
+            write(mlog)
+
     def failed(self, mission_id: str, why: str) -> None:
         """The record cannot be written (a full disk): one alarm; the mission is still followed."""
         text = f"recording of {mission_id} stopped: {why}; the mission goes on unrecorded"
@@ -95,12 +101,14 @@ def rebuild(site, m) -> tuple[Plan, Plan]:
     """A stored mission's (mission.store.MissionRow) first plan and its current one, re-planned
     from its requests (plans are deterministic)."""
     req0 = m.revisions[0]
-    first = plan_site(site, points=req0["points"], robots=req0["robots"], label=req0.get("label"), elapsed_s=req0.get("elapsed_s", 0.0))
+    first = plan_site(site, points=req0["points"], robots=req0["robots"], label=req0.get("label"), elapsed_s=req0.get("elapsed_s", 0.0),
+                      blockages=req0.get("blockages", ()))
     if first.mission_id != m.id:
         raise PlanningError(f"the site file, map or software changed since it was planned (re-planning gives {first.mission_id})")
     current = first
     for req in m.revisions[1:]:
         starts = {rid: Start(v[0], int(v[1]), tuple(v[2])) for rid, v in req.get("starts", {}).items()}
-        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts, mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0))
+        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts, mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0),
+                        blockages=req.get("blockages", ()))
         current = merged(current, upd)
     return first, current

@@ -1,0 +1,118 @@
+"""Paths found blocked at run time: the service's queryable ``patrol/{site}/blockages``.
+
+A request is ``{"add": {"id", "polygon": [[x, y], ...], "reason"}}``, ``{"clear": "<id>"}`` or
+``{}`` (list). Adding one stores it (it lasts until cleared, across restarts), notes it in
+every running mission's record, and re-plans every running robot whose route still to drive
+enters it: an order update stitched at the robot's next node, around the blockage; points it
+cuts off are left out and reported. Every later plan (requested, scheduled, re-planned) keeps
+out of the active blockages; they enter its request, so an audit re-plans them too.
+"""
+
+from __future__ import annotations
+
+import re
+
+from mission.errors import ConfigError, PlanningError, RequestError
+from mission.service.common import log
+from planner.polygons import problem
+from transport.messages import decode_json
+
+_ID = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
+
+
+def parse_blockage_request(payload: bytes) -> tuple[str, object]:
+    """("list", None), ("clear", id) or ("add", (id, polygon, reason)); RequestError names what is wrong."""
+    data = decode_json(payload, "blockages request") if payload else {}
+    if not isinstance(data, dict) or len(data) > 1 or (data and next(iter(data)) not in ("add", "clear")):
+        raise RequestError('blockages request: must be {} (list), {"add": {"id", "polygon", "reason"}} or {"clear": "<id>"}')
+    if not data:
+        return "list", None
+    if "clear" in data:
+        if not isinstance(data["clear"], str) or not _ID.fullmatch(data["clear"]):
+            raise RequestError("blockages request: clear must name a blockage id")
+        return "clear", data["clear"]
+    add = data["add"]
+    if not isinstance(add, dict) or set(add) - {"id", "polygon", "reason"} or "id" not in add or "polygon" not in add:
+        raise RequestError('blockages request: add must be {"id": ..., "polygon": [[x, y], ...], "reason": ...}')
+    if not isinstance(add["id"], str) or not _ID.fullmatch(add["id"]):
+        raise RequestError("blockages request: add.id must be 1-64 letters, digits or _.:-")
+    poly = add["polygon"]
+    if not isinstance(poly, list) or len(poly) > 1000 or not all(
+            isinstance(v, list) and len(v) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v) for v in poly):
+        raise RequestError("blockages request: add.polygon must be a list of [x, y] points (metres)")
+    why = problem(poly)
+    if why:
+        raise RequestError(f"blockages request: add.polygon {why}")
+    reason = add.get("reason", "")
+    if not isinstance(reason, str):
+        raise RequestError("blockages request: add.reason must be text")
+    return "add", (add["id"], tuple((float(x), float(y)) for x, y in poly), reason[:500])
+
+
+class Blockages:
+    """The active blockages of one service (``mission.service.MissionService``)."""
+
+    def __init__(self, service):
+        self.service = service
+        self.active: dict[str, tuple[tuple, str]] = {}  # id -> (polygon, reason)
+        if service.state is not None:
+            for b in service.state.blockages(service.site.config.site):
+                self.active[b["id"]] = (tuple(tuple(v) for v in b["polygon"]), b["reason"])
+
+    def current(self) -> tuple:
+        """(id, polygon) of every active blockage, by id: what plans keep out of."""
+        return tuple((b, poly) for b, (poly, _r) in sorted(self.active.items()))
+
+    def listing(self) -> list[dict]:
+        return [{"id": b, "polygon": [list(v) for v in poly], "reason": r} for b, (poly, r) in sorted(self.active.items())]
+
+    def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
+        svc = self.service
+        kind, arg = parse_blockage_request(payload)
+        updated, unserved = [], []
+        if kind == "clear":
+            if arg not in self.active:
+                raise RequestError(f"blockages request: no active blockage {arg!r}")
+            del self.active[arg]
+            if svc.state is not None:
+                svc.state.blockage_cleared(svc.site.config.site, arg)
+            log.info("blockage %s cleared", arg)
+        elif kind == "add":
+            ident, poly, reason = arg
+            self.active[ident] = (poly, reason)
+            if svc.state is not None:
+                svc.state.blockage_added(svc.site.config.site, ident, poly, reason, svc.clock())
+            log.warning("blockage %s added: %s", ident, reason or "no reason given")
+            updated, unserved = self._replan_around(ident, poly, reason)
+        return {"blockages": self.listing(), "updated": updated, "unserved": unserved}
+
+    def _replan_around(self, ident: str, poly, reason: str) -> tuple[list, list]:
+        """Re-plan every running robot whose remaining route enters the new blockage."""
+        svc = self.service
+        with svc.lock:
+            entering = svc.core.entering(poly)
+            for mission in svc.core.plans:
+                mlog = svc.recorder.of(mission)
+                if mlog is not None:
+                    robots = ", ".join(entering.get(mission, ())) or "none"
+                    mlog.event("blockage added", "", f"{ident}: {[list(v) for v in poly]} {reason}; robots re-planned: {robots}")
+        updated, unserved = [], []
+        for mission, robots in sorted(entering.items()):
+            with svc.lock:
+                points = svc.core.outstanding(robots)
+            try:
+                plan = svc.replan(mission, points, list(robots))
+            except (ConfigError, PlanningError, RequestError) as exc:
+                log.warning("mission %s: could not be re-planned around blockage %s: %s", mission, ident, exc)
+                unserved.append({"mission_id": mission, "id": "", "reason": f"not re-planned: {exc}"})
+                continue
+            with svc.lock:
+                for rp in plan.robots:
+                    updated.append({"robot": rp.robot.id, "order_id": mission, "order_update_id": svc.core.progress[rp.robot.id].update_id})
+                mlog = svc.recorder.of(mission)
+                for u in plan.limits.unserved:
+                    unserved.append({"mission_id": mission, "id": u.id, "reason": u.reason})
+                    log.warning("mission %s: point %s left out: %s", mission, u.id, u.reason)
+                    if mlog is not None:
+                        mlog.event("point left out", "", f"{u.id}: {u.reason}")
+        return updated, unserved

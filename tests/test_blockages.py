@@ -1,0 +1,121 @@
+"""Blockages found at run time: the request format refused clearly, the core's rule for which
+running robots a blockage concerns, and over real Zenoh on loopback: a blockage on the robot's
+route ahead re-plans it (an update whose trajectory keeps out of it), a blockage on a point
+leaves the point out and says so, the mission finishes and audits, and a restarted service
+still has the blockages."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mission.audit import audit
+from mission.client import request_blockages
+from mission.config import load_site
+from mission.errors import RequestError
+from mission.plan import plan_site
+from mission.service import MissionService
+from mission.service.blockages import parse_blockage_request
+from mission.service.core import ServiceCore
+from planner.polygons import distance
+from tests.running import mission, wait_for
+from tests.sites import make_site
+
+
+@pytest.fixture(scope="module")
+def site_path(tmp_path_factory):
+    return make_site(tmp_path_factory.mktemp("blockages"), points=4, robots=1)
+
+
+def square(x, y, half):
+    return [[x - half, y - half], [x + half, y - half], [x + half, y + half], [x - half, y + half]]
+
+
+def on_route_ahead(plan, after_s: float, half: float = 1.0):
+    """A square on the route, driven after ``after_s``, with no point or start in or near it."""
+    rp = plan.robots[0]
+    traj = rp.timed.trajectory
+    stands = [p.pose[:2] for p in plan.site.config.inspection] + [r.start[:2] for r in plan.site.config.robots]
+    far = np.min([np.hypot(traj.x - x, traj.y - y) for x, y in stands], axis=0) > half * 1.5 + 2.0
+    k = np.nonzero((traj.t > after_s) & (traj.v > 0.5) & far)[0][len(np.nonzero((traj.t > after_s) & (traj.v > 0.5) & far)[0]) // 2]
+    return square(float(traj.x[k]), float(traj.y[k]), half)
+
+
+@pytest.mark.parametrize("payload, says", [
+    (b'{"add": {"id": "x"}}', "add must be"),
+    (b'{"add": {"id": "x", "polygon": [[0, 0], [1, 1]]}}', "needs at least 3 points"),
+    (b'{"add": {"id": "a b", "polygon": [[0, 0], [1, 0], [0, 1]]}}', "add.id must be"),
+    (b'{"clear": 3}', "clear must name"),
+    (b'{"drop": "x"}', "must be {}"),
+])
+def test_bad_blockage_requests_are_refused_clearly(payload, says):
+    with pytest.raises(RequestError, match=says):
+        parse_blockage_request(payload)
+    assert parse_blockage_request(b"") == ("list", None)
+    kind, (ident, poly, reason) = parse_blockage_request(b'{"add": {"id": "gate-2", "polygon": [[0, 0], [2, 0], [2, 2]], "reason": "works"}}')
+    assert (kind, ident, poly, reason) == ("add", "gate-2", ((0.0, 0.0), (2.0, 0.0), (2.0, 2.0)), "works")
+
+
+def test_the_core_names_the_running_robots_whose_route_ahead_enters_a_blockage(site_path):
+    site = load_site(site_path)
+    plan = plan_site(site)
+    core = ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+    core.dispatched(plan, plan.robots, False, 0.0)
+    rid = plan.robots[0].robot.id
+    ahead = on_route_ahead(plan, 0.0)
+    assert core.entering(ahead) == {plan.mission_id: (rid,)}
+    assert core.entering(square(-50.0, -50.0, 1.0)) == {}  # nowhere near
+    core.progress[rid].finished = True
+    assert core.entering(ahead) == {}  # done: nothing to re-plan
+
+
+def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives_a_restart(site_path, tmp_path):
+    site = load_site(site_path)
+    records = tmp_path / "missions"
+    with mission(site, speed=15.0, records_dir=records) as (bus, service, robots, reply, _):
+        mid = reply["mission_id"]
+        rid = site.config.robots[0].id
+        first = reply["robots"][0]["stops"][0]
+        wait_for(lambda: any(n.id == first for n in service.core.progress[rid].reached), 60, "the first stop")
+        plan = service.core.plans[mid]
+        since = next(st.eta_s for st in plan.robots[0].timed.stops if st.id == first)
+        poly = on_route_ahead(plan, since + 5.0)
+        client = bus.open()
+        answer = request_blockages(client, site.config.site, {"add": {"id": "fallen-tree", "polygon": poly, "reason": "a tree on the road"}})
+        assert [b["id"] for b in answer["blockages"]] == ["fallen-tree"]
+        (upd,) = answer["updated"]
+        assert upd["robot"] == rid and upd["order_id"] == mid and upd["order_update_id"] >= 1
+        new = service.core.plans[mid].robots[0]
+        traj = new.timed.trajectory
+        assert distance(poly, traj.x, traj.y).min() >= new.robot.radius - 1e-6  # the update goes around it
+        sim = robots[rid].sim
+        wait_for(lambda: sim.trajectory is not None and sim.trajectory.orderUpdateId == upd["order_update_id"], 20, "the update at the robot")
+        # a second blockage on a point not yet inspected: that point is left out, and said so
+        left = [s for s in new.stop_ids[1:] if not s.endswith(":start")]
+        assert left, new.stop_ids
+        p = site.point(left[-1])
+        answer = request_blockages(client, site.config.site, {"add": {"id": "flooded", "polygon": square(p.pose[0], p.pose[1], 1.0)}})
+        assert any(u["id"] == p.id and "cut off by the blockages" in u["reason"] for u in answer["unserved"]), answer
+        assert p.id not in service.core.plans[mid].robots[0].stop_ids
+        assert service.wait_finished(mid, 120)
+        listed = request_blockages(client, site.config.site, {})
+        assert {b["id"] for b in listed["blockages"]} >= {"fallen-tree"}
+    record = next(records.rglob(f"{mid}.mcap"))
+    report = audit(record)
+    assert report.ok, report.to_dict()
+    # a restarted service keeps them, and later plans keep out of them
+    from transport.loopback import Bus
+
+    bus = Bus()
+    try:
+        again = MissionService(site, bus.service_session, records_dir=records)
+        try:
+            assert [b for b, _p in again.blockages.current()][:1] == ["fallen-tree"]
+            cleared = again.blockages.handle(json.dumps({"clear": "fallen-tree"}).encode())
+            assert "fallen-tree" not in {b["id"] for b in cleared["blockages"]}
+        finally:
+            again.close()
+    finally:
+        bus.close()
