@@ -119,3 +119,20 @@ def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives
             again.close()
     finally:
         bus.close()
+
+
+def test_the_block_commands_talk_to_the_service_and_refuse_a_bad_polygon(site_path, capsys):
+    from mission.cli import main
+    from tests.running import serving
+
+    assert main(["block", str(site_path), "--id", "x", "--polygon", "1,2 3,4"]) == 2
+    assert "--polygon" in capsys.readouterr().err
+    site = load_site(site_path)
+    with serving(site) as (bus, service, _robots, _):
+        link = ["--connect", bus.endpoint]
+        assert main(["block", str(site_path), "--id", "gate", "--polygon", "1,1 3,1 3,3 1,3", "--reason", "works", "--json", *link]) == 0
+        reply = json.loads(capsys.readouterr().out)
+        assert reply["blockages"] == [{"id": "gate", "polygon": [[1.0, 1.0], [3.0, 1.0], [3.0, 3.0], [1.0, 3.0]], "reason": "works"}]
+        assert main(["unblock", str(site_path), "--id", "nope", *link]) == 1  # refused: no such blockage
+        assert "no active blockage 'nope'" in capsys.readouterr().err
+        assert main(["unblock", str(site_path), "--id", "gate", *link]) == 0 and service.blockages.current() == ()

@@ -169,17 +169,12 @@ def _cmd_router(args) -> int:
 
 def _cmd_request(args) -> int:
     from mission.client import request_mission
-    from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = _load_site(args)
     request = {"points": _point_ids(site, args.points), "robots": _ids(args.robots)}
     if args.mission:
         request["mission_id"] = args.mission
-    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    try:
-        reply = request_mission(session, site.config.site, request, args.timeout)
-    finally:
-        session.close()
+    reply = _ask(args, site, request_mission, request)
     _say(f"mission {reply['mission_id']}{' updated' if args.mission else ''}: "
          + ", ".join(f"{r['robot']} {_n(len(r['stops']), 'stop')} {r['duration_s']:.0f} s" for r in reply["robots"]))
     for u in reply.get("unserved", []):
@@ -187,6 +182,17 @@ def _cmd_request(args) -> int:
     if args.json:
         print(json.dumps(reply))
     return 0
+
+
+def _ask(args, site, ask, request: dict) -> dict:
+    """One request to the running service over a session of the command's link options."""
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        return ask(session, site.config.site, request, args.timeout)
+    finally:
+        session.close()
 
 
 def _polygon(text: str) -> list[list[float]]:
@@ -208,7 +214,6 @@ def _polygon(text: str) -> list[list[float]]:
 def _cmd_blockages(args) -> int:
     """``block``, ``unblock`` and ``blockages``: one request to the service's blockages queryable."""
     from mission.client import request_blockages
-    from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = _load_site(args)
     if args.command == "block":
@@ -217,11 +222,7 @@ def _cmd_blockages(args) -> int:
         request = {"clear": args.id}
     else:
         request = {}
-    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    try:
-        reply = request_blockages(session, site.config.site, request, args.timeout)
-    finally:
-        session.close()
+    reply = _ask(args, site, request_blockages, request)
     _say(f"{_n(len(reply['blockages']), 'active blockage')} on {site.config.site}"
          + "".join(f"\n  {b['id']}: {' '.join(f'{x:g},{y:g}' for x, y in b['polygon'])}  {b['reason']}" for b in reply["blockages"]))
     for u in reply["updated"]:
