@@ -40,17 +40,27 @@ from transport.messages import (
     encode,
     timestamp,
 )
+from mission.tracking import BLOCKED
 from transport.zenoh import alive_key, cached_publisher, late_joiner_subscriber, reliable_publisher, robot_key
 from transport.errors import TransportError
 
 MAX_ERRORS = 8
+OBSTACLE_MARGIN_M = 0.3  # it stops where its centre would come this close to its obstacle (its footprint touching it)
+OBSTACLE_SEEN_S = 20.0  # it sees the obstacle (and reports it) this long, in trajectory time, before it would stop
+# (an update stitches at the robot's next node: one seen after that node is passed, between the
+# robot and its next node, leaves the robot stopped before it)
 
 
 class RobotSim:
     """The robot's state machine (no I/O)."""
 
-    def __init__(self, serial: str, manufacturer: str, start_xy_theta, map_id: str, speed: float = 1.0):
+    def __init__(self, serial: str, manufacturer: str, start_xy_theta, map_id: str, speed: float = 1.0, obstacle=None,
+                 sees_s: float = OBSTACLE_SEEN_S):
         self.serial, self.manufacturer, self.map_id, self.speed = serial, manufacturer, map_id, float(speed)
+        # a polygon the robot finds its path blocked by: it stops before it and reports it
+        self.obstacle = tuple(tuple(map(float, v)) for v in obstacle) if obstacle else None
+        self.sees_s = float(sees_s)  # how far ahead (trajectory time) it sees the obstacle
+        self._halts: dict = {}  # (orderId, orderUpdateId) -> trajectory time it stops at, or None
         self.pose = tuple(float(v) for v in start_xy_theta)
         self.order: Order | None = None
         self.trajectory: TrajectoryMessage | None = None
@@ -137,7 +147,34 @@ class RobotSim:
 
     # --- outputs ----------------------------------------------------------------------------
     def _tau(self, now: float) -> float:
-        return (now - self.t_start) * self.speed
+        tau = (now - self.t_start) * self.speed
+        halt = self._halt(self.trajectory)
+        if halt is not None and tau >= halt - self.sees_s:
+            self._report_blocked(self.trajectory)
+        return tau if halt is None else min(tau, halt)
+
+    def _halt(self, tr) -> float | None:
+        """When the robot, driving ``tr``, stops before its obstacle (None: its path is clear)."""
+        if self.obstacle is None or tr is None:
+            return None
+        key = (tr.orderId, tr.orderUpdateId)
+        if key not in self._halts:
+            from planner.polygons import distance
+
+            near = np.nonzero(distance(self.obstacle, np.asarray(tr.x), np.asarray(tr.y)) <= OBSTACLE_MARGIN_M)[0]
+            self._halts[key] = float(tr.t[max(int(near[0]) - 1, 0)]) if len(near) else None
+        return self._halts[key]
+
+    def _report_blocked(self, tr) -> None:
+        """Its path is blocked ahead: a VDA 5050 error naming the order and the polygon, once."""
+        if any(e.errorType == BLOCKED and {r.referenceKey: r.referenceValue for r in e.errorReferences}.get("orderUpdateId")
+               == str(tr.orderUpdateId) for e in self.errors):
+            return
+        refs = (ErrorReference(referenceKey="orderId", referenceValue=tr.orderId),
+                ErrorReference(referenceKey="orderUpdateId", referenceValue=str(tr.orderUpdateId)),
+                ErrorReference(referenceKey="polygon", referenceValue=" ".join(f"{x!r},{y!r}" for x, y in self.obstacle)))
+        self.errors = (self.errors + [Error(errorType=BLOCKED, errorReferences=refs, errorLevel="WARNING",
+                                            errorDescription="path blocked ahead: stopped before it")])[-MAX_ERRORS:]
 
     def _advance(self, now: float) -> None:
         if self.trajectory is None or self.t_start is None:

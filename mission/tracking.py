@@ -154,6 +154,30 @@ def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
     return None
 
 
+BLOCKED = "pathBlocked"  # a robot's error: its path ahead is blocked; the "polygon" reference says where
+
+
+def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...] | None:
+    """The polygon of a blocked-path report, among a state's ``errors``, for the robot's current
+    order that was not handled yet (it is marked handled), or None (also for a malformed one)."""
+    if not prog.order_id or prog.finished or prog.lost:
+        return None
+    for e in errors:
+        refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
+        if e.errorType != BLOCKED or refs.get("orderId") != prog.order_id:
+            continue
+        key = ("blocked", refs.get("orderUpdateId", ""), refs.get("polygon", ""))
+        if key in prog.refusals:
+            continue
+        prog.refusals.add(key)
+        try:
+            poly = tuple(tuple(float(c) for c in pair.split(",")) for pair in refs.get("polygon", "").split())
+        except ValueError:
+            return None
+        return poly if len(poly) >= 3 and all(len(v) == 2 for v in poly) else None
+    return None
+
+
 def has_finished(prog: RobotProgress, st) -> bool:
     """A robot has finished its part when its state shows the order done (no nodes or edges
     left, not driving, every action finished), echoes the latest update, and every planned

@@ -136,3 +136,42 @@ def test_the_block_commands_talk_to_the_service_and_refuse_a_bad_polygon(site_pa
         assert main(["unblock", str(site_path), "--id", "nope", *link]) == 1  # refused: no such blockage
         assert "no active blockage 'nope'" in capsys.readouterr().err
         assert main(["unblock", str(site_path), "--id", "gate", *link]) == 0 and service.blockages.current() == ()
+
+
+def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around(site_path, tmp_path):
+    from mission.client import request_mission
+    from mission.robot import OBSTACLE_MARGIN_M, RobotNode, RobotSim
+    from transport.loopback import Bus
+
+    site = load_site(site_path)
+    r = site.config.robots[0]
+    plan = plan_site(site)
+    rp = plan.robots[0]
+    traj = rp.timed.trajectory
+    # a square on the second leg, a few seconds after the robot leaves its first stop
+    leave = rp.timed.stops[0].depart_s
+    stands = [p.pose[:2] for p in site.config.inspection] + [r.start[:2]]
+    far = np.min([np.hypot(traj.x - x, traj.y - y) for x, y in stands], axis=0) > 3.5
+    k = np.nonzero((traj.t > leave + 4.0) & (traj.t < leave + 12.0) & (traj.v > 0.5) & far)[0][0]
+    poly = square(float(traj.x[k]), float(traj.y[k]), 1.0)
+    bus = Bus()
+    records = tmp_path / "missions"
+    service = MissionService(site, bus.service_session, records_dir=records)
+    node = RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=15.0, obstacle=poly, sees_s=90.0),
+                     rate_hz=20)  # (it sees it early: at 15x re-planning takes many seconds of its time)
+    try:
+        reply = request_mission(bus.open(), site.config.site, {})
+        mid = reply["mission_id"]
+        wait_for(lambda: service.blockages.current(), 60, "the robot's report to become a blockage")
+        ((ident, blocked),) = service.blockages.current()
+        assert ident == f"{r.id}-1" and blocked == tuple(tuple(v) for v in poly)
+        assert service.wait_finished(mid, 120)  # it drove round, not into it
+        final = node.sim.trajectory
+        assert final.orderUpdateId >= 1
+        assert distance(poly, np.asarray(final.x), np.asarray(final.y)).min() > OBSTACLE_MARGIN_M
+    finally:
+        node.close()
+        service.close()
+        bus.close()
+    report = audit(next(records.rglob(f"{mid}.mcap")))
+    assert report.ok, report.to_dict()

@@ -133,8 +133,9 @@ def _cmd_robot(args) -> int:
     robot = site.robot(args.id)
     if not args.speed > 0:
         raise UsageError(f"--speed must be > 0, got {args.speed}")
+    obstacle = _polygon(args.obstacle, "--obstacle") if args.obstacle else None
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed),
+    node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle),
                      rate_hz=args.rate, log=_say)
     _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
     try:
@@ -195,7 +196,7 @@ def _ask(args, site, ask, request: dict) -> dict:
         session.close()
 
 
-def _polygon(text: str) -> list[list[float]]:
+def _polygon(text: str, flag: str = "--polygon") -> list[list[float]]:
     """--polygon "x,y x,y x,y ...": the points, or UsageError."""
     from planner.polygons import problem
 
@@ -204,10 +205,10 @@ def _polygon(text: str) -> list[list[float]]:
     except ValueError:
         poly = []
     if not poly or any(len(v) != 2 for v in poly):
-        raise UsageError(f"--polygon must be points \"x,y x,y x,y ...\" in metres, got {text!r}")
+        raise UsageError(f"{flag} must be points \"x,y x,y x,y ...\" in metres, got {text!r}")
     why = problem(poly)
     if why:
-        raise UsageError(f"--polygon {text!r} {why}")
+        raise UsageError(f"{flag} {text!r} {why}")
     return poly
 
 
@@ -315,6 +316,7 @@ def add(sub) -> None:
     robot.add_argument("--id", required=True, help="robot id in the site file")
     robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
     robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)
 

@@ -298,6 +298,8 @@ class MissionService:
             elif isinstance(d, c.Refusal):
                 log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why)
                 self.apply(self.core.after_refusal(d))
+            elif isinstance(d, c.Blocked):
+                threading.Thread(target=self.blockages.reported, args=(d,), name="blocked", daemon=True).start()
             elif isinstance(d, c.Replan):
                 threading.Thread(target=carry_out, args=(self, d), name="replan", daemon=True).start()
             elif isinstance(d, c.Finished):

@@ -10,6 +10,7 @@ out of the active blockages; they enter its request, so an audit re-plans them t
 
 from __future__ import annotations
 
+import json
 import re
 
 from mission.errors import ConfigError, PlanningError, RequestError
@@ -85,6 +86,19 @@ class Blockages:
             log.warning("blockage %s added: %s", ident, reason or "no reason given")
             updated, unserved = self._replan_around(ident, poly, reason)
         return {"blockages": self.listing(), "updated": updated, "unserved": unserved}
+
+    def reported(self, d) -> None:
+        """A robot found its path blocked (``core.Blocked``): the polygon becomes a blockage."""
+        svc = self.service
+        log.warning("mission %s: %s reports its path blocked by %s", d.mission, d.robot, d.polygon)
+        with svc.lock:
+            n = 1 + sum(1 for b in self.active if b.startswith(f"{d.robot}-"))
+        payload = {"add": {"id": f"{d.robot}-{n}", "polygon": [list(v) for v in d.polygon], "reason": f"reported by {d.robot} on {d.mission}"}}
+        try:
+            reply = self.handle(json.dumps(payload).encode())
+            log.info("blockage %s-%d from %s: %d robots re-planned", d.robot, n, d.robot, len(reply["updated"]))
+        except Exception:  # a bug must not stop the service
+            log.exception("the blockage %s reported could not be added", d.robot)
 
     def _replan_around(self, ident: str, poly, reason: str) -> tuple[list, list]:
         """Re-plan every running robot whose remaining route enters the new blockage."""

@@ -26,6 +26,7 @@ from mission.tracking import (
     planned_nodes,
     points_left,
     reached_nodes,
+    take_blockage,
     take_refusal,
 )
 
@@ -114,6 +115,16 @@ class Refusal:
 
 
 @dataclass(frozen=True)
+class Blocked:
+    """The robot reports its path blocked by ``polygon``: add it as a blockage (the service's
+    blockages re-plan the running robots around it)."""
+
+    mission: str
+    robot: str
+    polygon: tuple
+
+
+@dataclass(frozen=True)
 class Replan:
     """Plan ``points`` ('all': every point of the mission not yet passed) again for ``robots``
     from where they are, and send the updates; ``then_home``: a robot whose points went to
@@ -184,6 +195,9 @@ class ServiceCore:
         refused = take_refusal(prog, st.errors)
         if refused is not None:
             out.append(Refusal(prog.order_id, robot, *refused))
+        blocked = take_blockage(prog, st.errors)
+        if blocked is not None:
+            out.append(Blocked(prog.order_id, robot, blocked))
         if st.orderId != prog.order_id or not prog.order_id:
             return out
         out.append(Record(prog.order_id))
