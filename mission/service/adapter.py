@@ -221,7 +221,6 @@ class MissionService:
         try:
             st = decode(State, payload)
         except TransportError as exc:
-            log.warning("bad state on %s: %s", key, exc)
             st, decisions = None, [c.Refuse(robot_id, str(exc))]
         with self.lock:
             try:
@@ -243,7 +242,6 @@ class MissionService:
             if msg.serialNumber != robot_id:
                 raise TransportError(f"Connection: the body names {msg.serialNumber}, the key is {robot_id}'s")
         except TransportError as exc:
-            log.warning("connection message on %s refused: %s", key, exc)
             with self.lock:
                 self.apply([c.Refuse(robot_id, str(exc))], key, payload)
             return
@@ -273,11 +271,12 @@ class MissionService:
         """Carry out the core's decisions (under the lock; planning goes to threads of its own)."""
         for d in decisions:
             if isinstance(d, c.Refuse):
+                log.warning("message on %s refused: %s", key, d.reason)
                 self.recorder.write(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
             elif isinstance(d, c.Record):
                 self.recorder.write(d.mission, lambda mlog: mlog.received(key, msg))
             elif isinstance(d, c.Note):
-                (log.warning if d.kind in WARN else log.info)("mission %s: %s %s %s", d.mission, d.robot, d.kind, d.text)
+                (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
                 if d.kind not in QUIET:
                     self.recorder.write(d.mission, lambda mlog, d=d: mlog.event(d.kind, d.robot, d.text))
             elif isinstance(d, c.Alarm):
