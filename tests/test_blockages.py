@@ -175,3 +175,41 @@ def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around
         bus.close()
     report = audit(next(records.rglob(f"{mid}.mcap")))
     assert report.ok, report.to_dict()
+
+
+def test_a_service_restarted_after_a_blockage_resumes_the_mission_around_it(site_path, tmp_path):
+    from mission.client import request_mission
+    from tests.running import GRACE_S, start_robot
+    from transport.loopback import Bus
+
+    site = load_site(site_path)
+    rid = site.config.robots[0].id
+    records = tmp_path / "missions"
+    bus = Bus()
+    robot = None
+    try:
+        service = MissionService(site, bus.service_session, records_dir=records, lost_grace_s=GRACE_S)
+        robot = start_robot(bus, site, rid, speed=15.0)
+        reply = request_mission(bus.open(), site.config.site, {})
+        mid, first = reply["mission_id"], reply["robots"][0]["stops"][0]
+        wait_for(lambda: any(n.id == first for n in service.core.progress[rid].reached), 60, "the first stop")
+        plan = service.core.plans[mid]
+        poly = on_route_ahead(plan, next(st.eta_s for st in plan.robots[0].timed.stops if st.id == first) + 5.0)
+        (upd,) = request_blockages(bus.open(), site.config.site, {"add": {"id": "mud", "polygon": poly}})["updated"]
+        service.close()  # the service stops mid-mission; the robot drives on
+        again = MissionService(site, bus.service_session, records_dir=records, lost_grace_s=GRACE_S)
+        try:
+            assert [b for b, _p in again.blockages.current()] == ["mud"]
+            resumed = again.core.plans[mid].robots[0]  # re-planned from the stored requests, the blockage in them
+            assert again.core.progress[rid].update_id == upd["order_update_id"]
+            assert distance(poly, resumed.timed.trajectory.x, resumed.timed.trajectory.y).min() >= resumed.robot.radius - 1e-6
+            assert again.wait_finished(mid, 120)
+        finally:
+            again.close()
+    finally:
+        if robot is not None:
+            robot.close()
+        bus.close()
+    for part in sorted(records.rglob(f"{mid}*.mcap")):
+        report = audit(part)
+        assert report.ok, report.to_dict()
