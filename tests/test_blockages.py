@@ -74,7 +74,7 @@ def test_the_core_names_the_running_robots_whose_route_ahead_enters_a_blockage(s
 def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives_a_restart(site_path, tmp_path):
     site = load_site(site_path)
     records = tmp_path / "missions"
-    with mission(site, speed=15.0, records_dir=records) as (bus, service, robots, reply, _):
+    with mission(site, speed=25.0, records_dir=records) as (bus, service, robots, reply, _):
         mid = reply["mission_id"]
         rid = site.config.robots[0].id
         first = reply["robots"][0]["stops"][0]
@@ -157,8 +157,8 @@ def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around
     bus = Bus()
     records = tmp_path / "missions"
     service = MissionService(site, bus.service_session, records_dir=records)
-    node = RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=15.0, obstacle=poly, sees_s=90.0),
-                     rate_hz=20)  # (it sees it early: at 15x re-planning takes many seconds of its time)
+    node = RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=25.0, obstacle=poly, sees_s=150.0),
+                     rate_hz=20)  # (it sees it early: at 25x re-planning takes many seconds of its time)
     try:
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
@@ -189,7 +189,7 @@ def test_a_service_restarted_after_a_blockage_resumes_the_mission_around_it(site
     robot = None
     try:
         service = MissionService(site, bus.service_session, records_dir=records, lost_grace_s=GRACE_S)
-        robot = start_robot(bus, site, rid, speed=15.0)
+        robot = start_robot(bus, site, rid, speed=25.0)
         reply = request_mission(bus.open(), site.config.site, {})
         mid, first = reply["mission_id"], reply["robots"][0]["stops"][0]
         wait_for(lambda: any(n.id == first for n in service.core.progress[rid].reached), 60, "the first stop")

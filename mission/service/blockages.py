@@ -62,25 +62,29 @@ class Blockages:
 
     def current(self) -> tuple:
         """(id, polygon) of every active blockage, by id: what plans keep out of."""
-        return tuple((b, poly) for b, (poly, _r) in sorted(self.active.items()))
+        with self.service.lock:  # (added from the request worker and from robots' reports)
+            return tuple((b, poly) for b, (poly, _r) in sorted(self.active.items()))
 
     def listing(self) -> list[dict]:
-        return [{"id": b, "polygon": [list(v) for v in poly], "reason": r} for b, (poly, r) in sorted(self.active.items())]
+        with self.service.lock:
+            return [{"id": b, "polygon": [list(v) for v in poly], "reason": r} for b, (poly, r) in sorted(self.active.items())]
 
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
         svc = self.service
         kind, arg = parse_blockage_request(payload)
         updated, unserved = [], []
         if kind == "clear":
-            if arg not in self.active:
-                raise RequestError(f"blockages request: no active blockage {arg!r}")
-            del self.active[arg]
+            with svc.lock:
+                if arg not in self.active:
+                    raise RequestError(f"blockages request: no active blockage {arg!r}")
+                del self.active[arg]
             if svc.state is not None:
                 svc.state.blockage_cleared(svc.site.config.site, arg)
             log.info("blockage %s cleared", arg)
         elif kind == "add":
             ident, poly, reason = arg
-            self.active[ident] = (poly, reason)
+            with svc.lock:
+                self.active[ident] = (poly, reason)
             if svc.state is not None:
                 svc.state.blockage_added(svc.site.config.site, ident, poly, reason, svc.clock())
             log.warning("blockage %s added: %s", ident, reason or "no reason given")
