@@ -8,6 +8,7 @@ checks it against the map: every error is a ``ConfigError`` naming the file, the
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import math
 import re
@@ -303,14 +304,18 @@ class Site:
         zones = tuple((z.polygon, z.max_speed) for z in self.config.zones if z.kind == "speed" and z.applies(robot_id))
         return replace(self.robot(robot_id).limits(), speed_zones=zones)
 
+    @functools.cached_property
+    def _zone(self) -> tuple[_dt.tzinfo, str]:  # (read once: the scheduler asks every second)
+        return site_zone(self.config.timezone)
+
     @property
     def zone(self) -> _dt.tzinfo:
         """The site's time zone (its ``timezone``, else the host's)."""
-        return site_zone(self.config.timezone)[0]
+        return self._zone[0]
 
     @property
     def zone_name(self) -> str:
-        return site_zone(self.config.timezone)[1]
+        return self._zone[1]
 
     def robot(self, robot_id: str) -> RobotConfig:
         for r in self.config.robots:

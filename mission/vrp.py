@@ -70,10 +70,10 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
         vehicle_types.append(pyvrp.VehicleType(1, start_depot=v, end_depot=end_depot, profile=v, unit_distance_cost=0,
                                                unit_duration_cost=1, shift_duration=min(limit) if limit else np.iinfo(np.int64).max))
     zeros = [np.zeros((size, size), dtype=np.int64) for _ in matrices]
-    return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations), n_vehicles
+    return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations)
 
 
-def _routes(solution, n_vehicles: int, n: int) -> tuple[list[tuple[int, ...]], list[int]]:
+def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]]:
     """Each robot's points (0-based) in order, and each robot's route duration (ms)."""
     seqs, spans = [()] * n_vehicles, [0] * n_vehicles
     for route in solution.routes():
@@ -100,14 +100,14 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     dwell_s = list(dwell_s) if dwell_s is not None else [0.0] * n
 
     def solve(bound_ms):
-        data, _ = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
+        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
         with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
             warnings.simplefilter("ignore")
             result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False)
         best = result.best
         if not best.is_feasible():
             return None
-        seqs, spans = _routes(best, n_vehicles, n)
+        seqs, spans = _routes(best, n_vehicles)
         served = sum(len(s) for s in seqs)
         if any(allowed is not None and v not in allowed[p] for v, s in enumerate(seqs) for p in s):
             return None

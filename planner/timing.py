@@ -110,12 +110,12 @@ def _zone_caps(leg: Leg, limits: MotionLimits) -> np.ndarray:
     return cap
 
 
-def _gridpoints(leg: Leg, limits: MotionLimits) -> np.ndarray:
+def _gridpoints(leg: Leg, limits: MotionLimits, caps: np.ndarray) -> np.ndarray:
+    """The TOPP-RA gridpoints of a leg; ``caps``: the speed zones' cap per sample (``_zone_caps``)."""
     length = leg.length_m
     varying = (np.abs(leg.kappa) > 1e-12) | (leg.clearance < limits.narrow_clearance_m)
     zone_edges = leg.s[1:][np.diff(varying.astype(np.int8)) != 0]
     if limits.speed_zones:  # both samples beside each speed-zone boundary are gridpoints
-        caps = _zone_caps(leg, limits)
         change = np.nonzero(caps[1:] != caps[:-1])[0]
         zone_edges = np.concatenate([zone_edges, leg.s[change], leg.s[change + 1]])
     n_uniform = max(_MIN_GRIDPOINTS, int(math.ceil(length / _LINE_GRID_M)) + 1)
@@ -181,7 +181,7 @@ def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
         return LegProfile(leg, 0.0, None, np.array([0.0]), lims)
     if lims["v_lim"].min() <= 0.0:
         raise PlanningError(f"{where}: the speed limit is zero at s = {leg.s[np.argmin(lims['v_lim'])]:.2f} m")
-    grid = _gridpoints(leg, limits)
+    grid = _gridpoints(leg, limits, lims["zones"])
     vlim = _interval_limits(leg, lims["v_lim"], grid)
     length = leg.length_m
     path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
