@@ -108,7 +108,7 @@ def max_deviation(traj: dict, xs, ys) -> float:
     return float(best.max())
 
 
-def _time_factor(state: dict, default: float) -> float:
+def time_factor(state: dict, default: float) -> float:
     """The time factor a simulated robot reports in its state's ``information``."""
     for info in state.get("information") or ():
         if isinstance(info, dict) and info.get("infoType") == TIME_FACTOR_INFO:
@@ -189,7 +189,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
             if (parse_robot_key(topic) or ("", "", ""))[1:] == (rp["robot"], "state"):
                 st = json.loads(data)
                 robot.states += 1
-                robot.time_factor = _time_factor(st, robot.time_factor)
+                robot.time_factor = time_factor(st, robot.time_factor)
                 key = (st["lastNodeId"], st["lastNodeSequenceId"])
                 if t0 is not None and key not in reached and st["orderId"] == plan["mission_id"]:
                     reached[key] = (t - t0) / 1e9 * robot.time_factor

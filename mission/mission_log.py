@@ -5,7 +5,9 @@ software version as metadata ``inputs``. Messages: the plan (``patrol/plan``), e
 trajectory sent and every state and connection received (on their Zenoh keys, schemas from our
 models), service events (``patrol/events``), and for Foxglove the map (``/map``,
 foxglove.Grid), the routes with stop markers (``/routes``, foxglove.SceneUpdate), each robot's
-reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame) and the map frame (``/tf``).
+reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame, and ``map -> <id>`` on ``/tf``),
+the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate). Foxglove's
+messages are protobuf with the official schemas (``mission.scene`` builds them).
 Files go to ``<records>/<YYYY-MM-DD>/<mission_id>.mcap`` (UTC date of the dispatch).
 """
 
@@ -19,23 +21,10 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from mission import scene
 from mission.config import Site
 from mission.plan import Plan
-from transport.foxglove import (
-    Color,
-    FrameTransform,
-    LinePrimitive,
-    Pose,
-    PoseInFrame,
-    Quaternion,
-    SceneEntity,
-    SceneUpdate,
-    SpherePrimitive,
-    TextPrimitive,
-    Time,
-    Vector3,
-    grid_message,
-)
+from transport import foxglove as fx
 from transport.messages import Connection, Order, State, TrajectoryMessage
 from transport.record import Recorder
 
@@ -45,7 +34,6 @@ PLAN_SCHEMA = {"type": "object", "title": "patrol.Plan", "required": ["mission_i
 REFUSED_TOPIC = "patrol/refused"
 REFUSED_SCHEMA = {"type": "object", "title": "patrol.Refused", "required": ["key", "reason", "bytes", "payload"]}
 REFUSED_KEEP = 4096  # bytes of a refused payload kept in the record
-COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]
 
 
 class Event(BaseModel):
@@ -112,9 +100,9 @@ class MissionLog:
                 prev["previous_sha256"] = hashlib.sha256(previous.read_bytes()).hexdigest()
             r.metadata("continues", prev)
         ns = clock()
-        r.write_model("/tf", FrameTransform(timestamp=Time.of(ns), parent_frame_id="world", child_frame_id="map",
-                                             translation=Vector3(), rotation=Quaternion()), "foxglove.FrameTransform")
-        r.write_model("/map", grid_message(site.grid.occ, site.grid.resolution, site.grid.origin, ns), "foxglove.Grid")
+        r.write_message("/tf", fx.frame("world", "map", ns))
+        r.write_message("/map", fx.grid(site.grid.occ, site.grid.resolution, site.grid.origin, ns))
+        r.write_message("/zones", scene.zones_scene(site.config.zones, plan.request.blockages, ns))
         r.flush()
         self.plan_written(plan)
 
@@ -133,7 +121,7 @@ class MissionLog:
         def write():
             ns = self.recorder.clock()
             self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
-            self.recorder.write_model("/routes", routes_scene(plan, ns), "foxglove.SceneUpdate")
+            self.recorder.write_message("/routes", scene.routes_scene(plan, ns))
         self._guarded(write)
 
     def sent(self, key: str, msg: Order | TrajectoryMessage) -> None:
@@ -143,10 +131,10 @@ class MissionLog:
         def write():
             self.recorder.write_model(key, msg)
             if isinstance(msg, State) and msg.agvPosition is not None:
-                p = msg.agvPosition
-                self.recorder.write_model(f"/robots/{msg.serialNumber}/pose", PoseInFrame(
-                    timestamp=Time.of(self.recorder.clock()), frame_id="map",
-                    pose=Pose(position=Vector3(x=p.x, y=p.y), orientation=Quaternion.yaw(p.theta))), "foxglove.PoseInFrame")
+                p, ns = msg.agvPosition, self.recorder.clock()
+                in_map, transform = scene.robot_pose(msg.serialNumber, p.x, p.y, p.theta, ns)
+                self.recorder.write_message(f"/robots/{msg.serialNumber}/pose", in_map, ns)
+                self.recorder.write_message("/tf", transform, ns)
         self._guarded(write)
 
     def refused(self, key: str, payload: bytes, reason: str) -> None:
@@ -170,29 +158,3 @@ class MissionLog:
                 self.on_failure(self.failed)
             return ""
 
-
-def routes_scene(plan: Plan, ns: int) -> SceneUpdate:
-    """Each robot's route as a line strip, and its stops as numbered spheres."""
-    entities = []
-    for k, rp in enumerate(plan.robots):
-        r, g, b = COLOURS[k % len(COLOURS)]
-        traj = rp.timed.trajectory
-        step = max(1, len(traj.x) // 2000)
-        points = tuple(Vector3(x=float(x), y=float(y), z=0.05) for x, y in zip(traj.x[::step], traj.y[::step]))
-        spheres, texts = [], []
-        for i, st in enumerate(rp.timed.stops, start=1):
-            at = Pose(position=Vector3(x=st.x, y=st.y, z=0.3))
-            spheres.append(SpherePrimitive(pose=at, size=Vector3(x=0.6, y=0.6, z=0.6), color=Color(r=r, g=g, b=b, a=0.9)))
-            texts.append(TextPrimitive(pose=Pose(position=Vector3(x=st.x, y=st.y, z=0.9)), color=Color(r=1, g=1, b=1), text=f"{i} {st.id}"))
-        entities.append(SceneEntity(timestamp=Time.of(ns), frame_id="map", id=f"route/{rp.robot.id}",
-                                    lines=(LinePrimitive(points=points, color=Color(r=r, g=g, b=b)),),
-                                    spheres=tuple(spheres), texts=tuple(texts)))
-    for z in plan.site.config.zones:  # keep-out (red) and speed (amber) zones as closed outlines with their name
-        colour = Color(r=0.84, g=0.15, b=0.16) if z.kind == "keepout" else Color(r=1.0, g=0.62, b=0.11)
-        outline = tuple(Vector3(x=float(x), y=float(y), z=0.02) for x, y in (*z.polygon, z.polygon[0]))
-        cx, cy = sum(p[0] for p in z.polygon) / len(z.polygon), sum(p[1] for p in z.polygon) / len(z.polygon)
-        label = f"{z.id}: keep out" if z.kind == "keepout" else f"{z.id}: {z.max_speed:g} m/s"
-        entities.append(SceneEntity(timestamp=Time.of(ns), frame_id="map", id=f"zone/{z.id}",
-                                    lines=(LinePrimitive(points=outline, color=colour, thickness=0.1),),
-                                    texts=(TextPrimitive(pose=Pose(position=Vector3(x=cx, y=cy, z=0.5)), color=colour, text=label),)))
-    return SceneUpdate(entities=tuple(entities))

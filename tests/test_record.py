@@ -8,15 +8,17 @@ import shutil
 import threading
 import time
 
-import jsonschema
+from pathlib import Path
+
 import pytest
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
 
 from mission.audit import audit
 from mission.cli import main
 from mission.config import load_site
-from tests.conftest import data_dir
 from tests.running import Bus, mission
 from tests.sites import make_site
 from transport.record import read, recover
@@ -39,40 +41,79 @@ def record(site, tmp_path_factory):
     return path
 
 
+FOXGLOVE = {"/map": "foxglove.Grid", "/routes": "foxglove.SceneUpdate", "/zones": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform"}
+OLD_RECORD = Path(__file__).parent / "data" / "v0-record.mcap"  # written by 0.1.0 before the SDK: Foxglove channels in JSON
+
+
 def test_record_reads_back_with_the_mcap_reader(record):
     with open(record, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
-        topics = {c.topic: c for c in summary.channels.values()}
-        schemas = summary.schemas
-        for c in summary.channels.values():
-            assert c.message_encoding == "json" and schemas[c.schema_id].encoding == "jsonschema"
-        names = {schemas[c.schema_id].name for c in summary.channels.values()}
-        assert {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.PoseInFrame", "foxglove.FrameTransform",
-                "patrol.Order", "patrol.State", "patrol.TrajectoryMessage", "patrol.Plan", "patrol.Event"} <= names
-        assert {"/map", "/routes", "/tf", "patrol/plan", "patrol/events"} <= set(topics)
+        topics = {c.topic: (c.message_encoding, summary.schemas[c.schema_id]) for c in summary.channels.values()}
         attachments = {a.name for a in reader.iter_attachments()}
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    for topic, name in FOXGLOVE.items():  # Foxglove's channels: protobuf with the official schemas
+        encoding, schema = topics[topic]
+        assert (encoding, schema.encoding, schema.name) == ("protobuf", "protobuf", name)
+    poses = [t for t in topics if t.startswith("/robots/")]
+    assert len(poses) == 2 and all(topics[t][1].name == "foxglove.PoseInFrame" for t in poses)
+    ours = {t: v for t, v in topics.items() if t.startswith("patrol/")}
+    assert {"patrol/plan", "patrol/events"} <= set(ours)
+    for encoding, schema in ours.values():  # ours and VDA 5050's: JSON with a JSON schema
+        assert (encoding, schema.encoding) == ("json", "jsonschema") and schema.name.startswith("patrol.")
+        json.loads(schema.data)
+    assert {"patrol.Order", "patrol.State", "patrol.TrajectoryMessage", "patrol.Plan", "patrol.Event"} <= {s.name for _e, s in ours.values()}
     assert {"site.yaml", "map.yaml", "map.pgm"} <= attachments
     assert metadata["inputs"]["mission_id"] == record.stem and len(metadata["digest"]["sha256"]) == 64
     assert summary.statistics.message_count == int(metadata["digest"]["messages"])
 
 
-def test_foxglove_messages_are_valid(record):
-    d = data_dir() / "foxglove-jsonschema"
-    if not (d / "Grid.json").is_file():
-        pytest.skip(f"Foxglove schemas not found in {d}")
-    store = {f.name: json.loads(f.read_text()) for f in d.glob("*.json")}
-    contents = read(record)
-    seen = set()
-    for topic, schema, _t, data in contents.messages:
-        if not schema.startswith("foxglove."):
-            continue
-        name = schema.split(".", 1)[1]
-        official = store[f"{name}.json"]
-        jsonschema.validators.validator_for(official)(official).validate(json.loads(data))
-        seen.add(name)
-    assert seen == {"Grid", "SceneUpdate", "PoseInFrame", "FrameTransform"}
+def test_every_channel_decodes_and_says_what_happened(record, site):
+    """Every message decodes (protobuf by its schema, JSON); the map is the site's map, each
+    reported pose is the pose of the state recorded just before it, the routes and the robots'
+    frames are there."""
+    grids, poses, states, frames, entities = [], [], {}, set(), set()
+    with open(record, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory(), JsonDecoders()])
+        for _schema, channel, _msg, decoded in reader.iter_decoded_messages(log_time_order=False):
+            if channel.topic.endswith("/state"):
+                states[decoded["serialNumber"]] = decoded["agvPosition"]
+            elif channel.topic == "/map":
+                grids.append(decoded)
+            elif channel.topic == "/tf":
+                frames.add((decoded.parent_frame_id, decoded.child_frame_id))
+            elif channel.topic == "/routes":
+                entities.update(e.id for e in decoded.entities)
+            elif channel.topic.startswith("/robots/"):
+                poses.append((channel.topic.split("/")[2], decoded.pose.position.x, decoded.pose.position.y))
+    (grid,) = grids
+    rows = len(grid.data) // grid.column_count
+    assert (grid.column_count, rows) == (site.grid.occ.shape[1], site.grid.occ.shape[0])
+    assert grid.data.count(100) == int(site.grid.occ.sum()) and abs(grid.cell_size.x - site.grid.resolution) < 1e-12
+    assert {("world", "map"), ("map", "dog-1"), ("map", "dog-2")} <= frames
+    assert entities == {"route/dog-1", "route/dog-2"}
+    assert len(poses) > 10 and {p[0] for p in poses} == {"dog-1", "dog-2"}
+    last = {robot: (x, y) for robot, x, y in poses}
+    for robot, (x, y) in last.items():  # the last pose recorded is the last state's position
+        assert abs(states[robot]["x"] - x) < 1e-9 and abs(states[robot]["y"] - y) < 1e-9
+
+
+class JsonDecoders(McapDecoderFactory):
+    def decoder_for(self, message_encoding, schema):
+        return json.loads if message_encoding == "json" else None
+
+
+def test_a_record_from_before_the_sdk_still_audits_and_replays(tmp_path):
+    """0.1.0 wrote Foxglove's channels as JSON: such a record still passes every check, a bit
+    flipped in it is still caught, and it replays to a live view unchanged."""
+    report = audit(OLD_RECORD)
+    assert report.ok, report.checks
+    assert {r.robot for r in report.robots} == {"dog-1", "dog-2"} and all(s.reached_s is not None for r in report.robots for s in r.stops)
+    contents = read(OLD_RECORD)
+    assert contents.channels["/map"][:3] == ("json", "foxglove.Grid", "jsonschema")
+    edited = tmp_path / "edited.mcap"
+    rewrite(OLD_RECORD, edited, lambda topic, data: data.replace(b'"x":', b'"x": ') if topic == "/map" else data)
+    assert not audit(edited).ok
 
 
 def test_audit_passes_and_reports_the_robots(record, capsys):

@@ -66,6 +66,8 @@ def main(argv=None) -> int:
             mlog.received(key, st)
         record_s = time.perf_counter() - t0
         mlog.close()
+        if mlog.failed:
+            raise SystemExit(f"recording failed: {mlog.failed}")
         path = mlog.recorder.path
         size = path.stat().st_size
         t0 = time.perf_counter()

@@ -1,7 +1,8 @@
 """Mission records: one MCAP file per mission, written as it runs, checked and recovered.
 
-``Recorder`` writes zstd chunks, flushed at least every ``flush_s`` seconds (a crash loses at
-most the last chunk), with JSON-schema channels generated from our message models. It keeps a
+``Recorder`` writes through the Foxglove SDK: zstd chunks, flushed at least every ``flush_s``
+seconds (a crash loses at most the last chunk); Foxglove's messages as protobuf with the
+official schemas, ours as JSON with schemas generated from our message models. It keeps a
 running SHA-256 over every message (topic, log time, data), stored with the SHA-256 of each
 attachment as metadata ``digest`` when the record is closed. ``check`` reads a file back with CRCs validated and recomputes the digest;
 ``recover`` rewrites a truncated file into a valid one holding every complete record.
@@ -39,18 +40,61 @@ def _chain(h, topic: str, log_time: int, data: bytes) -> None:
     h.update(data)
 
 
+class _File(io.RawIOBase):
+    """The record's file, handed to the SDK's writer: its first write error is kept (the SDK
+    only logs it), so the recorder can stop and say why."""
+
+    def __init__(self, path: Path):
+        self._f = open(path, "wb")
+        self.error: OSError | None = None
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b) -> int:
+        try:
+            return self._f.write(b)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        try:
+            self._f.flush()
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def sync_and_close(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+
 class Recorder:
-    """Writes one mission's MCAP file. ``clock()`` gives ns since the epoch (injectable)."""
+    """Writes one mission's MCAP file through the Foxglove SDK (its own ``Context``, so nothing
+    else logged in the process lands in it). ``clock()`` gives ns since the epoch (injectable).
+    Foxglove messages (``foxglove.messages``) go as protobuf with the official schemas; ours as
+    JSON with a JSON schema."""
 
     def __init__(self, path, clock: Callable[[], int] = time.time_ns, flush_s: float = 1.0, chunk_size: int = 256 * 1024):
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.clock, self.flush_s = clock, flush_s
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
-        self._writer.start(profile="", library="substation-patrol")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self._file = _File(self.path)
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size, compression_threads=0, profile="")
+        self._writer = foxglove.open_mcap(self._file, context=self._context, writer_options=options)
+        self._channels: dict[str, object] = {}
         self._sha = hashlib.sha256()
         self._attached: dict[str, str] = {}  # attachment name -> SHA-256 of its data
         self._meta: dict[str, dict[str, str]] = {}  # metadata written, covered by the digest
@@ -59,49 +103,76 @@ class Recorder:
         self._lock = threading.Lock()  # messages come from Zenoh's threads and the service's
         self.closed = False
 
-    def channel(self, topic: str, schema_name: str, schema: dict | type[BaseModel]) -> int:
-        if topic in self._channels:
-            return self._channels[topic]
-        if schema_name not in self._schemas:
-            doc = schema.model_json_schema() if isinstance(schema, type) else schema
-            self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", json.dumps(doc).encode("utf-8"))
-        self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema_name])
-        return self._channels[topic]
+    def _check(self) -> None:
+        if self._file.error is not None:
+            raise TransportError(f"{self.path}: cannot write the record: {self._file.error}")
 
-    def write(self, topic: str, data: bytes, schema_name: str, schema, log_time: int | None = None) -> None:
-        """Record one message (bytes of JSON) on ``topic``."""
+    def channel(self, topic: str, schema, encoding: str = "json"):
+        """The channel of ``topic`` (made on first use): ``schema`` a ``foxglove.Schema``."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            from foxglove import Channel
+
+            ch = self._channels[topic] = Channel(topic, message_encoding=encoding, schema=schema, context=self._context)
+        return ch
+
+    def log(self, topic: str, data: bytes, schema, encoding: str, log_time: int | None = None) -> None:
+        """Record one message's bytes on ``topic`` (its schema and encoding used when the
+        channel is first made), chained into the digest."""
         with self._lock:
             if self.closed:
                 raise TransportError(f"{self.path}: record already closed")
-            cid = self.channel(topic, schema_name, schema)
+            self._check()
             t = self.clock() if log_time is None else log_time
-            self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=self.count)
+            self.channel(topic, schema, encoding).log(data, log_time=t)
+            self._check()
             _chain(self._sha, topic, t, data)
             self.count += 1
             if time.monotonic() - self._last_flush >= self.flush_s:
                 self._writer.flush()
                 self._last_flush = time.monotonic()
+                self._check()
+
+    def write(self, topic: str, data: bytes, schema_name: str, schema, log_time: int | None = None) -> None:
+        """Record one message (bytes of JSON) on ``topic``; ``schema`` a JSON schema (a dict or
+        a pydantic model class)."""
+        if topic not in self._channels:
+            from transport.foxglove import json_schema
+
+            schema = json_schema(schema_name, schema.model_json_schema() if isinstance(schema, type) else schema)
+        self.log(topic, data, schema, "json", log_time)
 
     def write_model(self, topic: str, msg: BaseModel, schema_name: str | None = None, log_time: int | None = None) -> None:
         data = msg.model_dump_json(exclude_none=True).encode("utf-8")
         self.write(topic, data, schema_name or f"patrol.{type(msg).__name__}", type(msg), log_time)
 
+    def write_message(self, topic: str, msg, log_time: int | None = None) -> bytes:
+        """Record a Foxglove SDK message (protobuf, its official schema); returns its bytes."""
+        from transport.foxglove import PROTOBUF, schema_of
+
+        data = msg.encode()
+        self.log(topic, data, None if topic in self._channels else schema_of(type(msg)), PROTOBUF, log_time)
+        return data
+
     def attach(self, name: str, media_type: str, data: bytes) -> None:
         with self._lock:
             t = self.clock()
-            self._writer.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
+            self._writer.attach(log_time=t, create_time=t, name=name, media_type=media_type, data=data)
             self._attached[name] = hashlib.sha256(data).hexdigest()
+            self._check()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         with self._lock:
             self._meta[name] = {k: str(v) for k, v in data.items()}
-            self._writer.add_metadata(name, self._meta[name])
+            self._writer.write_metadata(name, self._meta[name])
+            self._check()
 
     def flush(self) -> None:
         """End the chunk in progress and write it out (also done every ``flush_s`` seconds)."""
         with self._lock:
             self._writer.flush()
             self._last_flush = time.monotonic()
+            self._check()
 
     def close(self, signing_key=None) -> str:
         """Store the digest (messages, attachments, metadata), signed with ``signing_key`` (an
@@ -109,17 +180,19 @@ class Recorder:
         with self._lock:
             if self.closed:
                 return ""
+            self.closed = True
             digest = self._sha.hexdigest()
             record = {"sha256": digest, "messages": str(self.count), "metadata_sha256": metadata_digest(self._meta),
                       **{f"attachment:{k}": v for k, v in self._attached.items()}}
-            self._writer.add_metadata(DIGEST_KEY, record)
-            if signing_key is not None:
-                self._writer.add_metadata(SIGNATURE_KEY, sign(record, signing_key))
-            self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            self.closed = True
+            try:
+                self._writer.write_metadata(DIGEST_KEY, record)
+                if signing_key is not None:
+                    self._writer.write_metadata(SIGNATURE_KEY, sign(record, signing_key))
+                self._writer.close()
+                self._check()
+                self._file.sync_and_close()
+            except RuntimeError as exc:  # the SDK's FoxgloveError
+                raise TransportError(f"{self.path}: cannot finish the record: {self._file.error or exc}") from None
             return digest
 
 
@@ -130,7 +203,8 @@ class RecordContents:
     messages: list[tuple[str, str, int, bytes]] = field(default_factory=list)  # (topic, schema name, log time, data)
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    schemas: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (schema name, encoding)
+    schemas: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (schema name, schema encoding)
+    channels: dict[str, tuple[str, str, str, bytes]] = field(default_factory=dict)  # topic -> (message encoding, schema name, schema encoding, schema data)
 
 
 FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, summary_crc
@@ -171,7 +245,9 @@ def read(path) -> RecordContents:
                 raise TransportError(f"{path}: incomplete MCAP file (no summary: truncated or never closed)")
             for schema, channel, msg in reader.iter_messages(log_time_order=False):
                 out.messages.append((channel.topic, schema.name if schema else "", msg.log_time, msg.data))
-                out.schemas[channel.topic] = (schema.name if schema else "", schema.encoding if schema else "")
+                if channel.topic not in out.channels:
+                    out.schemas[channel.topic] = (schema.name if schema else "", schema.encoding if schema else "")
+                    out.channels[channel.topic] = (channel.message_encoding, *out.schemas[channel.topic], schema.data if schema else b"")
             for a in reader.iter_attachments():
                 out.attachments[a.name] = a.data
             for m in reader.iter_metadata():
@@ -266,6 +342,17 @@ def _records(path, ends: list | None = None) -> Iterator:
             return
 
 
+def _numbered(messages) -> int:
+    """How many messages were written before the cut, from their sequence numbers: counted per
+    channel from 1 (the SDK's writer), or across the file from 0 (records written before the SDK was used)."""
+    if any(m.sequence == 0 for m in messages):
+        return max(m.sequence for m in messages) + 1
+    last: dict[int, int] = {}
+    for m in messages:
+        last[m.channel_id] = max(last.get(m.channel_id, 0), m.sequence)
+    return sum(last.values())
+
+
 def recover(path, out_path) -> int:
     """Copy every complete record of a truncated MCAP file into a new, valid file; returns the
     number of messages saved. The digest is recomputed over what was saved and marked
@@ -310,9 +397,9 @@ def recover(path, out_path) -> int:
         meta = {md.name: dict(md.metadata) for md in metadata}
         size = Path(path).stat().st_size
         lost = max(0, size - (ends[-1] if ends else 0))
-        highest = max((m.sequence for m in messages), default=-1)  # the recorder numbers its messages
+        numbered = _numbered(messages)
         w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true", "lost_bytes": str(lost),
-                                    "source_bytes": str(size), "messages_numbered": str(highest + 1),
+                                    "source_bytes": str(size), "messages_numbered": str(numbered),
                                     "metadata_sha256": metadata_digest(meta), **attached})
         w.finish()
     tmp.replace(out_path)

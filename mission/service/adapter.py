@@ -90,14 +90,14 @@ class MissionService:
     """See the module docstring. ``clock`` gives wall time (s) for message timestamps."""
 
     def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None, state: StateStore | None = None,
-                 resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None):
+                 resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None, live=None):
         self.site, self.session, self.clock, self.lost_grace_s = site, session, clock, lost_grace_s
         if records_dir is not None:
             check_room(records_dir)
         self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
         if self.state is not None:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
-        self.recorder = Recorder(records_dir, self.state, clock, signing_key)
+        self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
         self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
         self.header_id = 0
         self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
@@ -121,6 +121,7 @@ class MissionService:
         self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
         self.blockage_requests = RequestQueue(self.blockages.handle, self.counts, public)
         self.blockage_queryable = session.declare_queryable(blockages_key(site.config.site), self.blockage_requests.on_query)
+        self.recorder.blockages(self.blockages.current())
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -179,11 +180,7 @@ class MissionService:
             if update:  # the mission's robots not in this update keep their plans
                 plan = merged(self.core.plans[plan.mission_id], plan)
             ids = self.core.dispatched(plan, sent, update, self.clock())
-            mlog = self.recorder.of(plan.mission_id)
-            if mlog is not None:
-                mlog.plan_written(plan)
-            elif not update:
-                self.recorder.open(plan, plan)
+            self.recorder.planned(plan, update)
             if self.state is not None:
                 rows = [self.core.row(rp.robot.id) for rp in sent]
                 if update:
@@ -197,11 +194,10 @@ class MissionService:
             order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site)
             order_pub, traj_pub = self.publishers[rp.robot.id]
             with self.lock:
-                mlog = self.recorder.of(mission_id)
-                if mlog is not None:
-                    mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj)
-                    mlog.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order)
-                    mlog.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")
+                self.recorder.write(mission_id, lambda m, rp=rp, traj=traj, order=order: (
+                    m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj),
+                    m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order),
+                    m.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")))
             traj_pub.put(encode(traj))
             order_pub.put(encode(order))
             log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,

@@ -78,6 +78,7 @@ class Blockages:
                 if arg not in self.active:
                     raise RequestError(f"blockages request: no active blockage {arg!r}")
                 del self.active[arg]
+                svc.recorder.blockages(self.current())
             if svc.state is not None:
                 svc.state.blockage_cleared(svc.site.config.site, arg)
             log.info("blockage %s cleared", arg)
@@ -85,6 +86,7 @@ class Blockages:
             ident, poly, reason = arg
             with svc.lock:
                 self.active[ident] = (poly, reason)
+                svc.recorder.blockages(self.current())
             if svc.state is not None:
                 svc.state.blockage_added(svc.site.config.site, ident, poly, reason, svc.clock())
             log.warning("blockage %s added: %s", ident, reason or "no reason given")

@@ -116,9 +116,7 @@ def resume_missions(svc) -> None:
         with svc.lock:
             to_send = svc.core.resumed(current, m.started_at, m.robots)
             previous = recovered(m.records[-1]) if m.records else None
-            mlog = svc.recorder.open(first, current, previous)
-            if mlog is not None:
-                mlog.event("resumed", "", f"service restarted; previous part {previous.name if previous else '(none)'}")
+            svc.recorder.resumed(first, current, previous)
         svc.publish(m.id, to_send, {rp.robot.id: svc.core.progress[rp.robot.id].update_id for rp in to_send}, "resent")
         log.info("resumed mission %s: %d robots still out", m.id, len(to_send))
         with svc.lock:

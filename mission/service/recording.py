@@ -18,11 +18,19 @@ from transport.record import recover
 
 
 class Recorder:
-    """The records of the running missions, in ``records_dir`` (None: nothing is recorded)."""
+    """The records of the running missions, in ``records_dir`` (None: nothing is recorded), and
+    the live view (``mission.live.LiveView``, if any), which is told everything a record is."""
 
-    def __init__(self, records_dir, state: StateStore | None, clock, signing_key=None):
-        self.records_dir, self.state, self.clock, self.signing_key = records_dir, state, clock, signing_key
+    def __init__(self, records_dir, state: StateStore | None, clock, signing_key=None, live=None):
+        self.records_dir, self.state, self.clock, self.signing_key, self.live = records_dir, state, clock, signing_key, live
         self.logs: dict[str, MissionLog] = {}  # mission id -> its record, while the mission runs
+
+    def _to_live(self, write) -> None:
+        if self.live is not None:
+            try:
+                write(self.live)
+            except Exception:  # the live view must never stop the service
+                log.exception("live view: update failed")
 
     def open(self, first: Plan, current: Plan, previous: Path | None = None) -> MissionLog | None:
         """Start the mission's record (or its next part, after a restart), noted in the state
@@ -46,14 +54,35 @@ class Recorder:
         log.info("recording %s to %s", mission_id, path)
         return mlog
 
+    def resumed(self, first: Plan, current: Plan, previous: Path | None) -> None:
+        """A mission resumed after a restart: its record goes on in a new part."""
+        mlog = self.open(first, current, previous)
+        if mlog is not None:
+            mlog.event("resumed", "", f"service restarted; previous part {previous.name if previous else '(none)'}")
+        self._to_live(lambda view: view.plan_written(current))
+
+    def planned(self, plan: Plan, update: bool) -> None:
+        """A plan dispatched (a new mission's record is opened) or a route update."""
+        mlog = self.logs.get(plan.mission_id)
+        if mlog is not None:
+            mlog.plan_written(plan)
+        elif not update:
+            self.open(plan, plan)
+        self._to_live(lambda view: view.plan_written(plan))
+
     def of(self, mission_id: str) -> MissionLog | None:
         return self.logs.get(mission_id)
 
     def write(self, mission_id: str, write) -> None:
-        """``write(record)`` on the mission's record, if it has one."""
+        """``write(record)`` on the mission's record, if it has one, and on the live view."""
         mlog = self.logs.get(mission_id)
         if mlog is not None:
             write(mlog)
+        self._to_live(write)
+
+    def blockages(self, active) -> None:
+        """The set of blockages changed: the live view shows ``active``."""
+        self._to_live(lambda view: view.blockages(active))
 
     def failed(self, mission_id: str, why: str) -> None:
         """The record cannot be written (a full disk): one alarm; the mission is still followed."""
@@ -70,6 +99,7 @@ class Recorder:
             self.state.alarm(mission_id, "", why, self.clock())
 
     def end(self, mission_id: str) -> None:
+        self._to_live(lambda view: view.ended(mission_id))
         mlog = self.logs.pop(mission_id, None)
         if mlog is not None:  # (none: not recording, or the record could not be written)
             digest = mlog.close()

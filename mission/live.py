@@ -1,0 +1,143 @@
+"""The site as Foxglove sees it live: what the mission service does, on a ``LiveServer``.
+
+``LiveView`` takes the same calls as a mission's record (``plan_written``, ``sent``,
+``received``, ``event``, ``refused``) from the service's recorder, for every mission, and also
+``ended`` (a mission's routes go) and ``blockages`` (the set changed). Topics:
+
+- ``/map`` (foxglove.Grid), ``/zones`` (zones and blockages) and ``/routes`` (each robot's route
+  and stops, labelled with their ETA in the site's local time): latched, so a client that joins
+  late sees them at once;
+- ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
+- ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
+  the plan at the last stop reached, in the robot's time);
+- the VDA 5050 orders and states on their Zenoh keys (JSON, our models' schemas);
+- ``/log`` (foxglove.Log): the service's log lines (``LogToLive``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from functools import cache
+
+from mission import scene
+from mission.audit import time_factor
+from mission.config import Site
+from transport import foxglove as fx
+from transport.live import LiveServer
+from transport.messages import Order, State
+
+PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
+                   "properties": {"robot": {"type": "string"}, "mission_id": {"type": "string"}, "stops_done": {"type": "integer"},
+                                  "stops": {"type": "integer"}, "next_stop": {"type": "string"}, "delay_s": {"type": "number"}}}
+
+
+@cache
+def _schema(model) -> dict:
+    return model.model_json_schema()
+
+
+@dataclass
+class _Robot:
+    mission_id: str
+    plan: object  # RobotPlan
+    since_s: float  # when this plan was sent (wall time)
+    done: int = 0
+    delay_s: float = 0.0
+
+
+class LiveView:
+    """See the module docstring. ``clock`` gives wall time in seconds."""
+
+    def __init__(self, site: Site, server: LiveServer, clock=time.time):
+        self.site, self.server, self.clock = site, server, clock
+        self.robots: dict[str, _Robot] = {}
+        ns = self._ns()
+        server.latch("/tf", "world", fx.frame("world", "map", ns), ns)
+        server.latch("/map", "map", fx.grid(site.grid.occ, site.grid.resolution, site.grid.origin, ns), ns)
+        self.blockages(())
+
+    def _ns(self) -> int:
+        return int(self.clock() * 1e9)
+
+    def blockages(self, active) -> None:
+        """The zones and the active blockages ((id, polygon) pairs), replacing what was shown."""
+        ns = self._ns()
+        self.server.latch("/zones", "zones", scene.zones_scene(self.site.config.zones, active, ns), ns)
+
+    def plan_written(self, plan) -> None:
+        """A dispatch or route update: the routes of the robots it sends (others keep theirs)."""
+        ns, now = self._ns(), self.clock()
+        index = {r.id: k for k, r in enumerate(self.site.config.robots)}
+        for rp in plan.robots:
+            rid = rp.robot.id
+            known = self.robots.get(rid)
+            if known is not None and known.mission_id == plan.mission_id and known.plan is rp:
+                continue  # a merged plan: this robot's part did not change
+            self.robots[rid] = _Robot(plan.mission_id, rp, now)
+            entity = scene.route_entity(rp, index.get(rid, 0), ns, now, self.site.zone)
+            self.server.latch("/routes", rid, scene.fm.SceneUpdate(entities=[entity]), ns)
+
+    def sent(self, key: str, msg) -> None:
+        if isinstance(msg, Order):
+            self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.Order", _schema(Order))
+
+    def received(self, key: str, msg) -> None:
+        if not isinstance(msg, State):
+            return
+        ns = self._ns()
+        self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.State", _schema(State), ns)
+        rid, p = msg.serialNumber, msg.agvPosition
+        if p is not None:
+            in_map, transform = scene.robot_pose(rid, p.x, p.y, p.theta, ns)
+            self.server.publish(f"/robots/{rid}/pose", in_map, ns)
+            self.server.publish("/tf", transform, ns)
+        robot = self.robots.get(rid)
+        if robot is not None and msg.orderId == robot.mission_id:
+            self._progress(rid, robot, msg, ns)
+
+    def _progress(self, rid: str, robot: _Robot, msg: State, ns: int) -> None:
+        stops = robot.plan.timed.stops
+        first = robot.plan.start.sequence_id
+        done = sum(1 for k in range(len(stops)) if first + 2 * (k + 1) <= msg.lastNodeSequenceId)
+        if done > robot.done:
+            factor = time_factor({"information": [i.model_dump() for i in msg.information or ()]}, 1.0)
+            robot.delay_s = round((self.clock() - robot.since_s) * factor - stops[done - 1].eta_s, 1)
+            robot.done = done
+        doc = {"robot": rid, "mission_id": robot.mission_id, "stops_done": done, "stops": len(stops),
+               "next_stop": stops[done].id if done < len(stops) else "", "delay_s": robot.delay_s}
+        self.server.publish_json(f"/robots/{rid}/progress", json.dumps(doc).encode("utf-8"), "patrol.Progress", PROGRESS_SCHEMA, ns)
+
+    def event(self, kind: str, robot: str = "", text: str = "") -> None:
+        """(Events reach the view as the service's log lines.)"""
+
+    def refused(self, key: str, payload: bytes, reason: str) -> None:
+        """(Refusals reach the view as the service's log lines.)"""
+
+    def ended(self, mission_id: str) -> None:
+        """The mission is over: its routes go from the view."""
+        gone = [rid for rid, r in self.robots.items() if r.mission_id == mission_id]
+        for rid in gone:
+            del self.robots[rid]
+            self.server.latch("/routes", rid, None)
+        if gone:
+            self.server.publish("/routes", scene.routes_gone(gone, self._ns()))
+
+    def log_handler(self) -> logging.Handler:
+        return LogToLive(self.server)
+
+
+class LogToLive(logging.Handler):
+    """The service's log lines as foxglove.Log on ``/log``."""
+
+    def __init__(self, server: LiveServer):
+        super().__init__(logging.INFO)
+        self.server = server
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.server.publish("/log", fx.log_line(record.levelname, record.name, record.getMessage(), int(record.created * 1e9)))
+        except Exception:  # a closed server must not break logging
+            pass

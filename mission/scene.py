@@ -1,0 +1,92 @@
+"""What Foxglove draws of a site and its missions, as SDK messages: pure builders shared by the
+record (``mission.mission_log``) and the live view (``mission.live``).
+
+- ``routes_scene``: each robot's route as a line strip, its stops as numbered spheres labelled
+  with the stop id and its ETA (seconds after the dispatch, or a local clock time when the
+  dispatch time and the site's zone are given);
+- ``zones_scene``: keep-out zones (red), speed zones (amber) and blockages (magenta) as closed
+  outlines with a label; it replaces the whole previous set (a blockage cleared disappears);
+- ``robot_pose``: a reported position as ``PoseInFrame`` and the ``map -> <robot>`` transform.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+from foxglove import messages as fm
+
+from transport import foxglove as fx
+
+COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]
+KEEPOUT, SPEED, BLOCKAGE = (0.84, 0.15, 0.16), (1.0, 0.62, 0.11), (0.85, 0.0, 0.85)
+MAX_LINE_POINTS = 2000  # a route's line strip is thinned to about this many points
+
+
+def robot_colour(index: int) -> tuple[float, float, float]:
+    return COLOURS[index % len(COLOURS)]
+
+
+def eta_text(eta_s: float, dispatched_s: float | None = None, zone=None) -> str:
+    """``+123 s`` after the dispatch, or the local clock time ``14:05:12`` when the dispatch time
+    (Unix seconds) and the zone are known."""
+    if dispatched_s is None or zone is None:
+        return f"+{eta_s:.0f} s"
+    return datetime.fromtimestamp(dispatched_s + eta_s, tz=timezone.utc).astimezone(zone).strftime("%H:%M:%S")
+
+
+def route_entity(rp, index: int, ns: int, dispatched_s: float | None = None, zone=None) -> fm.SceneEntity:
+    """One robot's route: the line, a sphere per stop, a label ``<n> <id> ETA <when>``."""
+    r, g, b = robot_colour(index)
+    traj = rp.timed.trajectory
+    step = max(1, len(traj.x) // MAX_LINE_POINTS)
+    line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.15, scale_invariant=False,
+                            points=[fx.point(x, y, 0.05) for x, y in zip(traj.x[::step].tolist(), traj.y[::step].tolist())],
+                            color=fx.colour(r, g, b))
+    spheres, texts = [], []
+    for i, st in enumerate(rp.timed.stops, start=1):
+        spheres.append(fm.SpherePrimitive(pose=fx.pose(st.x, st.y, 0.3), size=fx.vector(0.6, 0.6, 0.6), color=fx.colour(r, g, b, 0.9)))
+        texts.append(fm.TextPrimitive(pose=fx.pose(st.x, st.y, 0.9), billboard=True, font_size=12.0, scale_invariant=True,
+                                      color=fx.colour(1, 1, 1), text=f"{i} {st.id} ETA {eta_text(st.eta_s, dispatched_s, zone)}"))
+    return fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=f"route/{rp.robot.id}", lines=[line], spheres=spheres, texts=texts)
+
+
+def routes_scene(plan, ns: int, dispatched_s: float | None = None, zone=None) -> fm.SceneUpdate:
+    """Every robot of ``plan``: its route entity (which replaces the robot's previous one)."""
+    index = {r.id: k for k, r in enumerate(plan.site.config.robots)}
+    return fm.SceneUpdate(entities=[route_entity(rp, index.get(rp.robot.id, k), ns, dispatched_s, zone)
+                                    for k, rp in enumerate(plan.robots)])
+
+
+def routes_gone(robots, ns: int) -> fm.SceneUpdate:
+    """Remove the routes of ``robots`` (their mission ended)."""
+    return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=fx.stamp(ns), type=fm.SceneEntityDeletionType.MatchingId,
+                                                            id=f"route/{r}") for r in robots])
+
+
+def _outline(ident: str, polygon, rgb, label: str, ns: int) -> fm.SceneEntity:
+    pts = [fx.point(x, y, 0.02) for x, y in (*polygon, polygon[0])]
+    cx, cy = sum(p[0] for p in polygon) / len(polygon), sum(p[1] for p in polygon) / len(polygon)
+    return fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=ident,
+                          lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.1,
+                                                  points=pts, color=fx.colour(*rgb))],
+                          texts=[fm.TextPrimitive(pose=fx.pose(cx, cy, 0.5), billboard=True, font_size=12.0, scale_invariant=True,
+                                                  color=fx.colour(*rgb), text=label)])
+
+
+def zones_scene(zones, blockages, ns: int) -> fm.SceneUpdate:
+    """The site's zones and the active blockages ((id, polygon) pairs), replacing all before."""
+    entities = []
+    for z in zones:
+        if z.kind == "keepout":
+            entities.append(_outline(f"zone/{z.id}", z.polygon, KEEPOUT, f"{z.id}: keep out", ns))
+        else:
+            entities.append(_outline(f"zone/{z.id}", z.polygon, SPEED, f"{z.id}: {z.max_speed:g} m/s", ns))
+    for ident, polygon in blockages:
+        entities.append(_outline(f"blockage/{ident}", polygon, BLOCKAGE, f"{ident}: blocked", ns))
+    return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=fx.stamp(ns), type=fm.SceneEntityDeletionType.All, id="")],
+                          entities=entities)
+
+
+def robot_pose(robot: str, x: float, y: float, theta: float, ns: int) -> tuple[fm.PoseInFrame, fm.FrameTransform]:
+    """A robot's reported pose: in the map frame, and as the transform map -> robot."""
+    return fx.pose_in_frame(x, y, theta, ns), fx.frame("map", robot, ns, x, y, theta)

@@ -1,0 +1,151 @@
+"""A live Foxglove view: the SDK's WebSocket server (subprotocol ``foxglove.sdk.v1``) on a
+``Context`` of its own, so nothing logged to it lands in a record and nothing recorded is sent
+unless asked.
+
+``LiveServer.publish`` sends a Foxglove SDK message (protobuf, the official schema) or ``send``
+raw bytes with a given schema; a channel is made on a topic's first use. Messages that a client
+joining late must still see (the map, the zones, the current routes) are ``latch``ed: kept per
+(topic, key) and sent again whenever a client subscribes to the topic. ``play`` plays recorded
+messages to a server in (scaled) time. Listens on 127.0.0.1 unless another host is given.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import foxglove
+from foxglove import Channel, Schema
+
+from transport.errors import TransportError
+from transport.foxglove import JSON, PROTOBUF, json_schema, schema_of
+
+DEFAULT_HOST = "127.0.0.1"
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` -> (host, port); the host is 127.0.0.1 unless given."""
+    host, _, port = str(text).rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise TransportError(f"--foxglove {text!r}: expected [HOST:]PORT, e.g. 8765 or 127.0.0.1:8765") from None
+    if not 0 <= number <= 65535:
+        raise TransportError(f"--foxglove {text!r}: port must be 0-65535")
+    return (host.strip("[]") or DEFAULT_HOST), number
+
+
+def tls_files(certs_dir, name: str) -> tuple[bytes, bytes]:
+    """The PEM certificate and PKCS#8 key ``<name>.pem`` / ``<name>.key`` in ``certs_dir`` (as
+    ``patrol secure-config --make-certs`` writes them)."""
+    d = Path(certs_dir)
+    try:
+        return (d / f"{name}.pem").read_bytes(), (d / f"{name}.key").read_bytes()
+    except OSError as exc:
+        raise TransportError(f"--foxglove-tls {certs_dir}: {exc.strerror}: {exc.filename}") from None
+
+
+class _Listener(foxglove.websocket.ServerListener):
+    def __init__(self, on_subscribe: Callable[[str], None]):
+        self._on_subscribe = on_subscribe
+
+    def on_subscribe(self, client, channel) -> None:
+        self._on_subscribe(channel.topic)
+
+
+class LiveServer:
+    """See the module docstring. ``port`` 0 picks a free one (``.port`` tells which)."""
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, name: str = "substation-patrol",
+                 tls: tuple[bytes, bytes] | None = None):
+        self.context = foxglove.Context()
+        self._channels: dict[str, Channel] = {}
+        self._latched: dict[str, dict[str, tuple[bytes, int]]] = {}  # topic -> key -> (data, log time)
+        self._lock = threading.RLock()
+        cert, key = tls if tls is not None else (None, None)
+        try:
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context, server_listener=_Listener(self._resend),
+                                                tls_cert=cert, tls_key=key)
+        except Exception as exc:  # the SDK's FoxgloveError: address in use, bad certificate
+            raise TransportError(f"Foxglove live view on {host}:{port}: {exc}") from None
+        self.host, self.port = host, self.server.port
+        self.url = f"{'wss' if tls else 'ws'}://{host}:{self.port}"
+
+    def channel(self, topic: str, schema: Schema, encoding: str) -> Channel:
+        with self._lock:
+            ch = self._channels.get(topic)
+            if ch is None:
+                ch = self._channels[topic] = Channel(topic, message_encoding=encoding, schema=schema, context=self.context)
+            return ch
+
+    def send(self, topic: str, data: bytes, schema: Schema, encoding: str, log_time: int | None = None) -> None:
+        self.channel(topic, schema, encoding).log(data, log_time=time.time_ns() if log_time is None else log_time)
+
+    def publish(self, topic: str, msg, log_time: int | None = None) -> bytes:
+        """Send a Foxglove SDK message; returns its bytes."""
+        data = msg.encode()
+        self.send(topic, data, schema_of(type(msg)), PROTOBUF, log_time)
+        return data
+
+    def publish_json(self, topic: str, data: bytes, schema_name: str, schema_doc: dict, log_time: int | None = None) -> None:
+        ch = self._channels.get(topic) or self.channel(topic, json_schema(schema_name, schema_doc), JSON)
+        ch.log(data, log_time=time.time_ns() if log_time is None else log_time)
+
+    def latch(self, topic: str, key: str, msg, log_time: int | None = None) -> None:
+        """Publish ``msg`` and keep it as ``key``'s latest on ``topic`` for clients that
+        subscribe later (None: forget ``key``, publishing nothing)."""
+        t = time.time_ns() if log_time is None else log_time
+        with self._lock:
+            if msg is None:
+                self._latched.get(topic, {}).pop(key, None)
+                return
+            self.keep(topic, key, self.publish(topic, msg, t), t)
+
+    def keep(self, topic: str, key: str, data: bytes, log_time: int) -> None:
+        """Keep ``data`` (already sent) as ``key``'s latest on ``topic`` for later subscribers."""
+        with self._lock:
+            self._latched.setdefault(topic, {})[key] = (data, log_time)
+
+    def _resend(self, topic: str) -> None:
+        """A client subscribed: what is latched on the topic goes out again."""
+        with self._lock:
+            kept = list(self._latched.get(topic, {}).values())
+            ch = self._channels.get(topic)
+        for data, t in kept:
+            ch.log(data, log_time=t)
+
+    def close(self) -> None:
+        try:
+            self.server.stop()
+        except Exception:
+            pass
+
+
+LATCHED_SCHEMAS = ("foxglove.Grid", "foxglove.SceneUpdate")  # replayed messages kept for late joiners
+
+
+def play(server: LiveServer, messages: Iterable[tuple[str, int, bytes]], channels: dict, speed: float = 1.0,
+         sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic,
+         progress: Callable[[int], None] = lambda _n: None) -> int:
+    """Send recorded ``messages`` ((topic, log time ns, bytes), in log-time order) to the live
+    server at ``speed`` x their recorded pace, each on a channel made from ``channels[topic]``
+    ((message encoding, schema name, schema encoding, schema data)). The last map and scene
+    update of each topic are kept for clients that join later. Returns how many were sent."""
+    if speed <= 0:
+        raise TransportError(f"replay speed must be above 0, got {speed}")
+    start, first, n = clock(), None, 0
+    for topic, t, data in messages:
+        first = t if first is None else first
+        wait = (t - first) / 1e9 / speed - (clock() - start)
+        if wait > 0:
+            sleep(wait)
+        encoding, schema_name, schema_encoding, schema_data = channels[topic]
+        ch = server.channel(topic, Schema(name=schema_name, encoding=schema_encoding, data=schema_data), encoding)
+        ch.log(data, log_time=t)
+        if schema_name in LATCHED_SCHEMAS:
+            server.keep(topic, "replay", data, t)
+        n += 1
+        progress(n)
+    return n
