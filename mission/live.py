@@ -26,8 +26,9 @@ from mission import scene
 from mission.audit import time_factor
 from mission.config import Site
 from transport import foxglove as fx
-from transport.live import LiveServer
+from transport.live import LiveServer, parse_address, tls_files
 from transport.messages import Order, State
+from transport.secure import SERVICE_CN
 
 PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
                    "properties": {"robot": {"type": "string"}, "mission_id": {"type": "string"}, "stops_done": {"type": "integer"},
@@ -54,6 +55,7 @@ class LiveView:
     def __init__(self, site: Site, server: LiveServer, clock=time.time):
         self.site, self.server, self.clock = site, server, clock
         self.robots: dict[str, _Robot] = {}
+        self._handler = LogToLive(server)
         ns = self._ns()
         server.latch("/tf", "world", fx.frame("world", "map", ns), ns)
         server.latch("/map", "map", fx.grid(site.grid.occ, site.grid.resolution, site.grid.origin, ns), ns)
@@ -125,8 +127,20 @@ class LiveView:
         if gone:
             self.server.publish("/routes", scene.routes_gone(gone, self._ns()))
 
-    def log_handler(self) -> logging.Handler:
-        return LogToLive(self.server)
+    def close(self) -> None:
+        logging.getLogger("patrol").removeHandler(self._handler)
+        self.server.close()
+
+
+def open_live_view(site: Site, address: str, certs_dir=None, clock=time.time) -> LiveView:
+    """``patrol ... --foxglove [HOST:]PORT [--foxglove-tls CERTS]``: the live server (TLS with
+    ``mission-service.pem`` / ``.key`` from ``certs_dir`` when given), the view of ``site`` on
+    it, and the ``patrol`` loggers' lines on ``/log``."""
+    host, port = parse_address(address)
+    tls = tls_files(certs_dir, SERVICE_CN) if certs_dir is not None else None
+    view = LiveView(site, LiveServer(host, port, name=f"substation-patrol {site.config.site}", tls=tls), clock)
+    logging.getLogger("patrol").addHandler(view._handler)
+    return view
 
 
 class LogToLive(logging.Handler):

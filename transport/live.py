@@ -64,6 +64,7 @@ class LiveServer:
         self._channels: dict[str, Channel] = {}
         self._latched: dict[str, dict[str, tuple[bytes, int]]] = {}  # topic -> key -> (data, log time)
         self._lock = threading.RLock()
+        self.subscribed = threading.Event()  # set once a client has subscribed to a channel
         cert, key = tls if tls is not None else (None, None)
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context, server_listener=_Listener(self._resend),
@@ -79,6 +80,12 @@ class LiveServer:
             if ch is None:
                 ch = self._channels[topic] = Channel(topic, message_encoding=encoding, schema=schema, context=self.context)
             return ch
+
+    def advertise(self, channels: dict) -> None:
+        """Make the channels ``{topic: (message encoding, schema name, schema encoding, schema
+        data)}`` (a record's), so clients see and can subscribe to them before anything is sent."""
+        for topic, (encoding, name, schema_encoding, data) in channels.items():
+            self.channel(topic, Schema(name=name, encoding=schema_encoding, data=data), encoding)
 
     def send(self, topic: str, data: bytes, schema: Schema, encoding: str, log_time: int | None = None) -> None:
         self.channel(topic, schema, encoding).log(data, log_time=time.time_ns() if log_time is None else log_time)
@@ -110,6 +117,7 @@ class LiveServer:
 
     def _resend(self, topic: str) -> None:
         """A client subscribed: what is latched on the topic goes out again."""
+        self.subscribed.set()
         with self._lock:
             kept = list(self._latched.get(topic, {}).values())
             ch = self._channels.get(topic)
@@ -127,24 +135,24 @@ LATCHED_SCHEMAS = ("foxglove.Grid", "foxglove.SceneUpdate")  # replayed messages
 
 
 def play(server: LiveServer, messages: Iterable[tuple[str, int, bytes]], channels: dict, speed: float = 1.0,
-         sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic,
+         wait: Callable[[float], bool] = lambda s: bool(time.sleep(s)), clock: Callable[[], float] = time.monotonic,
          progress: Callable[[int], None] = lambda _n: None) -> int:
     """Send recorded ``messages`` ((topic, log time ns, bytes), in log-time order) to the live
     server at ``speed`` x their recorded pace, each on a channel made from ``channels[topic]``
-    ((message encoding, schema name, schema encoding, schema data)). The last map and scene
-    update of each topic are kept for clients that join later. Returns how many were sent."""
+    ((message encoding, schema name, schema encoding, schema data)), with its recorded log time.
+    The last map and scene update of each topic are kept for clients that join later.
+    ``wait(s)`` sleeps and returns True to stop early. Returns how many were sent."""
     if speed <= 0:
         raise TransportError(f"replay speed must be above 0, got {speed}")
+    server.advertise(channels)
     start, first, n = clock(), None, 0
     for topic, t, data in messages:
         first = t if first is None else first
-        wait = (t - first) / 1e9 / speed - (clock() - start)
-        if wait > 0:
-            sleep(wait)
-        encoding, schema_name, schema_encoding, schema_data = channels[topic]
-        ch = server.channel(topic, Schema(name=schema_name, encoding=schema_encoding, data=schema_data), encoding)
-        ch.log(data, log_time=t)
-        if schema_name in LATCHED_SCHEMAS:
+        delay = (t - first) / 1e9 / speed - (clock() - start)
+        if delay > 0 and wait(delay):
+            break
+        server.channel(topic, None, "").log(data, log_time=t)
+        if channels[topic][1] in LATCHED_SCHEMAS:
             server.keep(topic, "replay", data, t)
         n += 1
         progress(n)

@@ -33,9 +33,10 @@ def _cmd_serve(args) -> int:
     _logging()
     stop = _stop_event()
     site = _load_site(args)
+    live = _live_view(args, site)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
     service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
-                             signing_key=_signing_key(args.signing_key))
+                             signing_key=_signing_key(args.signing_key), live=live)
     from datetime import datetime
 
     from mission.schedule import Scheduler
@@ -43,13 +44,26 @@ def _cmd_serve(args) -> int:
     scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
     _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
          f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
+    if live is not None:
+        _say(f"patrol serve: Foxglove live view on {live.server.url} (open it in the Foxglove app: Open connection)")
     try:
         while not stop.wait(1.0):  # the machine's clock, read in the site's zone
             scheduler.tick(datetime.now(site.zone))
     finally:
         service.close()
         session.close()
+        if live is not None:
+            live.close()
     return 0
+
+
+def _live_view(args, site):
+    """The Foxglove live view asked for with ``--foxglove`` (None without it)."""
+    if not getattr(args, "foxglove", None):
+        return None
+    from mission.live import open_live_view
+
+    return open_live_view(site, args.foxglove, getattr(args, "foxglove_tls", None))
 
 
 def _cmd_missions(args) -> int:
@@ -251,13 +265,15 @@ def _cmd_demo(args) -> int:
     _logging(verbose=False)
     site = _load_site(args)
     bus = Bus(args.listen)
-    service = MissionService(site, bus.service_session, records_dir=args.records, resume=False)  # a demo starts afresh
+    live = _live_view(args, site)
+    service = MissionService(site, bus.service_session, records_dir=args.records, resume=False, live=live)  # a demo starts afresh
     robots = []
     try:
         for r in site.config.robots:
             robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10))
         time.sleep(0.5)  # let the sessions meet
-        _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol")
+        _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol"
+             + (f"; Foxglove live view on {live.server.url}" if live is not None else ""))
         reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"})
         plan = service.core.plans[reply["mission_id"]]
         write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.core.started[plan.mission_id]))
@@ -280,6 +296,13 @@ def _cmd_demo(args) -> int:
             node.close()
         service.close()
         bus.close()
+        if live is not None:
+            live.close()
+
+
+def foxglove_args(p) -> None:
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="a live view for the Foxglove app: a WebSocket server on PORT "
+                   "(127.0.0.1 unless a host is given; 0 picks a free port)")
 
 
 def add(sub) -> None:
@@ -291,6 +314,9 @@ def add(sub) -> None:
     serve.add_argument("--lost-grace", type=float, default=10.0, metavar="S",
                        help="seconds without liveliness or state before a robot counts as lost (default 10)")
     serve.add_argument("--signing-key", metavar="PEM", help="Ed25519 private key to sign the records with (patrol secure-config --make-certs)")
+    foxglove_args(serve)
+    serve.add_argument("--foxglove-tls", metavar="CERTS", help="serve the live view over TLS (wss://) with CERTS/mission-service.pem and .key "
+                       "(patrol secure-config --make-certs writes them)")
     link_args(serve)
     serve.set_defaults(func=_cmd_serve)
 
@@ -354,4 +380,5 @@ def add(sub) -> None:
     demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
     demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
     demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
+    foxglove_args(demo)
     demo.set_defaults(func=_cmd_demo)

@@ -60,7 +60,7 @@ def _cmd_replay(args) -> int:
     if not args.speed > 0:
         raise UsageError(f"--speed must be > 0, got {args.speed}")
     contents = read(args.file)
-    messages = sorted((m for m in contents.messages if is_ours(m[0])), key=lambda m: m[2])
+    messages = sorted((m for m in contents.messages if args.foxglove or is_ours(m[0])), key=lambda m: m[2])
     if args.topics:
         topics = sorted({m[0] for m in messages})
         messages = [m for m in messages if any(fnmatch.fnmatch(m[0], pat) for pat in args.topics)]
@@ -68,6 +68,8 @@ def _cmd_replay(args) -> int:
             raise UsageError(f"--topics {' '.join(args.topics)}: no topic of {args.file} matches; its topics: {', '.join(topics)}")
     if not messages:
         raise ConfigError(f"{args.file}: no patrol/... messages to replay")
+    if args.foxglove:
+        return _replay_to_foxglove(args, contents, messages)
     stop = _stop_event()
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     publishers = {}
@@ -89,6 +91,33 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+def _replay_to_foxglove(args, contents, messages) -> int:
+    from tqdm import tqdm
+
+    from transport.live import LiveServer, parse_address, play
+
+    stop = _stop_event()
+    host, port = parse_address(args.foxglove)
+    server = LiveServer(host, port, name=f"substation-patrol replay {Path(args.file).name}")
+    channels = {t: contents.channels[t] for t in dict.fromkeys(m[0] for m in messages)}
+    try:
+        server.advertise(channels)
+        _say(f"replay: Foxglove live view on {server.url}; waiting for a client to subscribe (Ctrl-C to stop)")
+        while not server.subscribed.wait(0.2):
+            if stop.is_set():
+                return 0
+        if stop.wait(args.settle):
+            return 0
+        with tqdm(total=len(messages), desc="replay", unit="msg", file=sys.stderr, disable=None) as bar:
+            n = play(server, ((t, when, data) for t, _s, when, data in messages), channels, args.speed, wait=stop.wait,
+                     progress=lambda k: bar.update(k - bar.n))
+        stop.wait(args.settle)  # the last frames reach the client
+    finally:
+        server.close()
+    _say(f"replayed {_n(n, 'message')} from {args.file} to Foxglove")
+    return 0
+
+
 def add(sub) -> None:
     """Register these commands' parsers on ``sub``."""
     aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
@@ -103,6 +132,8 @@ def add(sub) -> None:
     rep.add_argument("file", help="MCAP record")
     rep.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (default 1)")
     rep.add_argument("--topics", action="append", metavar="PATTERN", help="only topics matching this pattern (fnmatch, repeatable), e.g. '*/state'")
-    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message (default 0.5)")
+    rep.add_argument("--settle", type=float, default=0.5, help="seconds to wait for subscribers before the first message, and after the last (default 0.5)")
+    rep.add_argument("--foxglove", metavar="[HOST:]PORT", help="play every channel to the Foxglove app instead, on a live WebSocket server "
+                     "(127.0.0.1 unless a host is given); starts when a client subscribes")
     link_args(rep)
     rep.set_defaults(func=_cmd_replay)
