@@ -9,8 +9,10 @@
   late sees them at once;
 - ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
 - ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
-  the plan at the last stop reached, in the robot's time);
-- the VDA 5050 orders and states on their Zenoh keys (JSON, our models' schemas);
+  the plan at the last stop reached, in the robot's time), on each stop and every second;
+- the VDA 5050 orders and states on their Zenoh keys (JSON, our models' schemas); a state when
+  its order, last node, driving, pause or errors change, else twice a second (poses go at the
+  robot's rate);
 - ``/log`` (foxglove.Log): the service's log lines (``LogToLive``).
 """
 
@@ -26,6 +28,7 @@ from mission import scene
 from mission.audit import time_factor
 from mission.config import Site
 from transport import foxglove as fx
+from transport.foxglove import JSON, PROTOBUF
 from transport.live import LiveServer, parse_address, tls_files
 from transport.messages import Order, State
 from transport.secure import SERVICE_CN
@@ -35,9 +38,17 @@ PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
                                   "stops": {"type": "integer"}, "next_stop": {"type": "string"}, "delay_s": {"type": "number"}}}
 
 
+PROGRESS_EVERY_S = 1.0  # a robot's progress is published when it changes, and at least this often
+STATE_EVERY_S = 0.5  # ... its VDA 5050 state likewise (order, last node, driving, paused, errors)
+
+
 @cache
 def _schema(model) -> dict:
     return model.model_json_schema()
+
+
+_STATE = fx.json_schema("patrol.State", _schema(State))
+_POSE, _FRAME = fx.schema_of(scene.fm.PoseInFrame), fx.schema_of(scene.fm.FrameTransform)
 
 
 @dataclass
@@ -47,6 +58,8 @@ class _Robot:
     since_s: float  # when this plan was sent (wall time)
     done: int = 0
     delay_s: float = 0.0
+    shown: int = -1  # stops done when the progress was last published ...
+    shown_at: float = 0.0  # ... and when
 
 
 class LiveView:
@@ -55,6 +68,7 @@ class LiveView:
     def __init__(self, site: Site, server: LiveServer, clock=time.time):
         self.site, self.server, self.clock = site, server, clock
         self.robots: dict[str, _Robot] = {}
+        self._states: dict[str, tuple[int, tuple]] = {}  # robot -> (when, gist) of the last state shown
         self._handler = LogToLive(server)
         ns = self._ns()
         server.latch("/tf", "world", fx.frame("world", "map", ns), ns)
@@ -86,16 +100,24 @@ class LiveView:
         if isinstance(msg, Order):
             self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.Order", _schema(Order))
 
-    def received(self, key: str, msg) -> None:
+    def received(self, key: str, msg, data: bytes | None = None) -> None:
+        """A state taken (``data``: its bytes as received): the state, the pose, the progress."""
         if not isinstance(msg, State):
             return
-        ns = self._ns()
-        self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.State", _schema(State), ns)
-        rid, p = msg.serialNumber, msg.agvPosition
+        ns, server, rid = self._ns(), self.server, msg.serialNumber
+        gist = (msg.orderId, msg.orderUpdateId, msg.lastNodeSequenceId, msg.driving, msg.paused, len(msg.errors or ()))
+        last = self._states.get(rid)
+        if (last is None or last[1] != gist or ns - last[0] >= STATE_EVERY_S * 1e9) and server.watched(key, _STATE, JSON):
+            data = data if data is not None else msg.model_dump_json(exclude_none=True).encode("utf-8")
+            server.send(key, data, _STATE, JSON, ns)
+            self._states[rid] = (ns, gist)
+        p = msg.agvPosition
         if p is not None:
-            in_map, transform = scene.robot_pose(rid, p.x, p.y, p.theta, ns)
-            self.server.publish(f"/robots/{rid}/pose", in_map, ns)
-            self.server.publish("/tf", transform, ns)
+            pose_topic = f"/robots/{rid}/pose"
+            if server.watched(pose_topic, _POSE, PROTOBUF) or server.watched("/tf", _FRAME, PROTOBUF):
+                in_map, transform = scene.robot_pose(rid, p.x, p.y, p.theta, ns)
+                server.publish(pose_topic, in_map, ns)
+                server.publish("/tf", transform, ns)
         robot = self.robots.get(rid)
         if robot is not None and msg.orderId == robot.mission_id:
             self._progress(rid, robot, msg, ns)
@@ -108,6 +130,10 @@ class LiveView:
             factor = time_factor({"information": [i.model_dump() for i in msg.information or ()]}, 1.0)
             robot.delay_s = round((self.clock() - robot.since_s) * factor - stops[done - 1].eta_s, 1)
             robot.done = done
+        now = self.clock()
+        if done == robot.shown and now - robot.shown_at < PROGRESS_EVERY_S:
+            return
+        robot.shown, robot.shown_at = done, now
         doc = {"robot": rid, "mission_id": robot.mission_id, "stops_done": done, "stops": len(stops),
                "next_stop": stops[done].id if done < len(stops) else "", "delay_s": robot.delay_s}
         self.server.publish_json(f"/robots/{rid}/progress", json.dumps(doc).encode("utf-8"), "patrol.Progress", PROGRESS_SCHEMA, ns)

@@ -127,9 +127,14 @@ class MissionLog:
     def sent(self, key: str, msg: Order | TrajectoryMessage) -> None:
         self._guarded(lambda: self.recorder.write_model(key, msg))
 
-    def received(self, key: str, msg: State | Connection) -> None:
+    def received(self, key: str, msg: State | Connection, data: bytes | None = None) -> None:
+        """A state or connection taken: its bytes as received (``data``; else ``msg`` encoded),
+        and for a state with a position the robot's pose and frame."""
         def write():
-            self.recorder.write_model(key, msg)
+            if data is None:
+                self.recorder.write_model(key, msg)
+            else:
+                self.recorder.write(key, data, f"patrol.{type(msg).__name__}", type(msg))
             if isinstance(msg, State) and msg.agvPosition is not None:
                 p, ns = msg.agvPosition, self.recorder.clock()
                 in_map, transform = scene.robot_pose(msg.serialNumber, p.x, p.y, p.theta, ns)

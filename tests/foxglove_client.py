@@ -20,9 +20,9 @@ MESSAGE_DATA = 0x01  # binary opcode: subscription id (u32), log time (u64), pay
 
 
 class FoxgloveClient:
-    def __init__(self, url: str):
+    def __init__(self, url: str, ssl=None):
         self._stack = ExitStack()
-        self.ws = self._stack.enter_context(connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10, max_size=None, proxy=None))
+        self.ws = self._stack.enter_context(connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None, proxy=None, ssl=ssl))
         self.info: dict = {}
         self.channels: dict[int, dict] = {}  # channel id -> its advertisement
         self._subs: dict[int, dict] = {}  # subscription id -> channel

@@ -163,3 +163,77 @@ def _replays_in_order(record: Path, speed: float, topic: str) -> None:
 
 def test_a_record_from_before_the_sdk_replays_to_foxglove():
     _replays_in_order(OLD_RECORD, speed=0.5, topic="/robots/dog-1/pose")
+
+
+def test_the_live_view_over_tls_takes_the_certificates_secure_config_makes(tmp_path):
+    import ssl
+
+    pytest.importorskip("cryptography")
+    from mission.live import open_live_view
+    from transport.secure import SERVICE_CN, make_certs
+
+    certs = make_certs(tmp_path / "certs", [SERVICE_CN])
+    site = load_site(make_site(tmp_path / "site", points=2, robots=1))
+    view = open_live_view(site, "127.0.0.1:0", certs)
+    try:
+        assert view.server.url.startswith("wss://127.0.0.1:")
+        trust = ssl.create_default_context(cafile=str(certs / "ca.pem"))
+        client = FoxgloveClient(view.server.url, ssl=trust)
+        try:
+            client.until(lambda: "/map" in client.topics(), 10, "the map's channel over TLS")
+            client.subscribe("/map")
+            client.until(lambda: client.of("/map"), 5, "the map over TLS")
+        finally:
+            client.close()
+        with pytest.raises(Exception):  # a client that does not trust the site's CA gets nothing
+            FoxgloveClient(view.server.url, ssl=ssl.create_default_context())
+        with pytest.raises(Exception):  # nor one that does not speak TLS
+            FoxgloveClient(view.server.url.replace("wss://", "ws://"))
+    finally:
+        view.close()
+    with pytest.raises(TransportError, match="mission-service.pem"):
+        open_live_view(site, "127.0.0.1:0", tmp_path / "nowhere")
+
+
+def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_site():
+    """configs/foxglove/patrol.json: every topic its panels name is one the demo site's live view
+    publishes, and its 3D panel is on the map frame."""
+    from mission.live import LiveView
+    from transport.live import LiveServer
+
+    layout = json.loads((ROOT / "configs" / "foxglove" / "patrol.json").read_text())
+    panels = layout["configById"]
+    site = load_site(ROOT / "configs" / "sites" / "demo" / "site.yaml")
+    view = LiveView(site, LiveServer("127.0.0.1", 0))
+    try:
+        from mission.plan import plan_site
+        from mission.robot import RobotSim
+        from mission.vda import build_order
+        from transport.messages import timestamp
+
+        plan = plan_site(site)
+        view.plan_written(plan)
+        for rp in plan.robots:
+            order, traj = build_order(rp, plan.mission_id, 0, 1, timestamp(0), site.config.site)
+            sim = RobotSim(rp.robot.id, rp.robot.manufacturer, rp.robot.start, site.config.site)
+            sim.accept_order(order, 0.0)
+            sim.accept_trajectory(traj, 0.0)
+            view.received(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/state", sim.state(1.0, timestamp(1.0)))
+        published = set(view.server._channels)
+    finally:
+        view.close()
+    three_d = panels["3D!patrol"]
+    assert three_d["followTf"] == "map" and set(three_d["topics"]) <= published
+    named = {p["topicPath"].strip('"') for k, p in panels.items() if "topicPath" in p} | {panels["RosOut!log"]["topicToRender"]}
+    assert named <= published | {"/log"}, named - published
+    ids = set()
+
+    def leaves(node):
+        if isinstance(node, str):
+            ids.add(node)
+        else:
+            leaves(node["first"])
+            leaves(node["second"])
+
+    leaves(layout["layout"])
+    assert ids == set(panels)

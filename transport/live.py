@@ -87,13 +87,20 @@ class LiveServer:
         for topic, (encoding, name, schema_encoding, data) in channels.items():
             self.channel(topic, Schema(name=name, encoding=schema_encoding, data=data), encoding)
 
+    def watched(self, topic: str, schema: Schema, encoding: str) -> bool:
+        """Whether a client is subscribed to ``topic`` (its channel made, and so advertised, if
+        new): what nobody watches need not be built."""
+        ch = self._channels.get(topic) or self.channel(topic, schema, encoding)
+        return ch.has_sinks()
+
     def send(self, topic: str, data: bytes, schema: Schema, encoding: str, log_time: int | None = None) -> None:
         self.channel(topic, schema, encoding).log(data, log_time=time.time_ns() if log_time is None else log_time)
 
     def publish(self, topic: str, msg, log_time: int | None = None) -> bytes:
         """Send a Foxglove SDK message; returns its bytes."""
+        ch = self._channels.get(topic) or self.channel(topic, schema_of(type(msg)), PROTOBUF)
         data = msg.encode()
-        self.send(topic, data, schema_of(type(msg)), PROTOBUF, log_time)
+        ch.log(data, log_time=time.time_ns() if log_time is None else log_time)
         return data
 
     def publish_json(self, topic: str, data: bytes, schema_name: str, schema_doc: dict, log_time: int | None = None) -> None:

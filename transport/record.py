@@ -36,8 +36,7 @@ SIGNATURE_KEY = "signature"
 
 
 def _chain(h, topic: str, log_time: int, data: bytes) -> None:
-    h.update(topic.encode("utf-8") + b"\0" + log_time.to_bytes(8, "little") + len(data).to_bytes(8, "little"))
-    h.update(data)
+    h.update(b"".join((topic.encode("utf-8"), b"\0", log_time.to_bytes(8, "little"), len(data).to_bytes(8, "little"), data)))
 
 
 class _File(io.RawIOBase):

@@ -270,7 +270,7 @@ class MissionService:
                 log.warning("message on %s refused: %s", key, d.reason)
                 self.recorder.write(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
             elif isinstance(d, c.Record):
-                self.recorder.write(d.mission, lambda mlog: mlog.received(key, msg))
+                self.recorder.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
             elif isinstance(d, c.Note):
                 (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
                 if d.kind not in QUIET:

@@ -70,7 +70,8 @@ class Note:
 
 @dataclass(frozen=True)
 class Record:
-    """Keep the message just received in the mission's record."""
+    """Keep the message just received in the mission's record (mission ``""``: the robot is on
+    none of ours; only the live view shows it)."""
 
     mission: str
 
@@ -199,7 +200,7 @@ class ServiceCore:
         if blocked is not None:
             out.append(Blocked(prog.order_id, robot, blocked))
         if st.orderId != prog.order_id or not prog.order_id:
-            return out
+            return out + [Record("")]
         out.append(Record(prog.order_id))
         # every planned node up to the last one it reports, also those passed while we could
         # not hear it (the service or the link down)
