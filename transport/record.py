@@ -341,6 +341,24 @@ def _records(path, ends: list | None = None) -> Iterator:
             return
 
 
+CHUNK_OPCODE = 0x06
+CHUNK_HEADER = 9 + 44  # opcode, record length; start and end time, sizes, CRC, compression "zstd", records length
+
+
+def _lost_tail(path, end: int, size: int) -> int:
+    """Bytes after the last complete record that held something. The SDK's writer puts a chunk's
+    header on disk when the chunk begins and its messages only when it is flushed: a tail that is
+    no more than such a header held no message (what was not yet flushed is lost with or without
+    it, and no reader could have known of it)."""
+    tail = size - end
+    if 0 < tail <= CHUNK_HEADER:
+        with open(path, "rb") as f:
+            f.seek(end)
+            if f.read(1) == bytes([CHUNK_OPCODE]):
+                return 0
+    return max(0, tail)
+
+
 def _numbered(messages) -> int:
     """How many messages were written before the cut, from their sequence numbers: counted per
     channel from 1 (the SDK's writer), or across the file from 0 (records written before the SDK was used)."""
@@ -395,7 +413,7 @@ def recover(path, out_path) -> int:
             w.add_metadata(md.name, dict(md.metadata))
         meta = {md.name: dict(md.metadata) for md in metadata}
         size = Path(path).stat().st_size
-        lost = max(0, size - (ends[-1] if ends else 0))
+        lost = _lost_tail(path, ends[-1] if ends else 0, size)
         numbered = _numbered(messages)
         w.add_metadata(DIGEST_KEY, {"sha256": h.hexdigest(), "messages": str(n), "recovered": "true", "lost_bytes": str(lost),
                                     "source_bytes": str(size), "messages_numbered": str(numbered),
