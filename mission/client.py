@@ -6,7 +6,7 @@ import json
 import time
 
 from planner.errors import PlanningError
-from transport.keys import blockages_key
+from transport.keys import blockages_key, control_key
 from transport.zenoh import missions_key
 
 
@@ -18,6 +18,12 @@ def request_mission(session, site_name: str, request: dict, timeout: float = 120
 def request_blockages(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
     """Add (``{"add": {...}}``), clear (``{"clear": id}``) or list (``{}``) the service's blockages."""
     return _ask(session, blockages_key(site_name), site_name, request, timeout)
+
+
+def request_control(session, site_name: str, request: dict, timeout: float = 30.0) -> dict:
+    """Cancel a mission, pause or resume robots (``{"cancel": {...}}``, ``{"pause": {...}}``,
+    ``{"resume": {...}}``); the reply says what each robot did."""
+    return _ask(session, control_key(site_name), site_name, request, timeout)
 
 
 def _ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:

@@ -96,6 +96,17 @@ class LiveView:
             entity = scene.route_entity(rp, index.get(rid, 0), ns, now, self.site.zone)
             self.server.latch("/routes", rid, scene.fm.SceneUpdate(entities=[entity]), ns)
 
+    def shifted(self, robot: str, delay_s: float) -> None:
+        """The robot stood paused ``delay_s``: its route's ETAs again, that much later."""
+        known = self.robots.get(robot)
+        if known is None:
+            return
+        known.since_s += delay_s
+        ns = self._ns()
+        index = {r.id: k for k, r in enumerate(self.site.config.robots)}
+        entity = scene.route_entity(known.plan, index.get(robot, 0), ns, known.since_s, self.site.zone)
+        self.server.latch("/routes", robot, scene.fm.SceneUpdate(entities=[entity]), ns)
+
     def sent(self, key: str, msg) -> None:
         if isinstance(msg, Order):
             self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.Order", _schema(Order))

@@ -52,6 +52,11 @@ def software_version() -> str:
         return "0+unknown"
 
 
+def starts_of(request: dict) -> dict:
+    """The ``starts`` of a request as stored or recorded (``Request.to_dict``), as Start values."""
+    return {rid: Start(v[0], int(v[1]), tuple(v[2])) for rid, v in request.get("starts", {}).items()}
+
+
 @dataclass(frozen=True)
 class Start:
     """Where a robot's plan begins: its start pose (node ``<robot>:start``, sequenceId 0), or for

@@ -11,6 +11,15 @@ reached; its last node once the order is done): the robot drives on to that node
 the old order asked there, then follows the update's trajectory. A lower orderUpdateId is stale
 and refused, an equal one is a duplicate and ignored. Refusals are reported in the state's
 ``errors``.
+
+Instant actions (VDA 5050 ``instantActions``): ``cancelOrder`` stops the robot where it is (it
+keeps the orderId, reports no nodes or edges left, the order's actions not done FAILED, and
+takes a new order at once; with no order running the action FAILS with ``noOrderToCancel``);
+``startPause`` / ``stopPause`` stand it still and let it go on where it was (its timeline moves
+later by the pause; ``paused`` in the state); ``stateRequest`` has a state sent at once;
+``factsheetRequest`` has its factsheet sent again. Each is reported in ``actionStates``
+(FINISHED, or FAILED with the reason) until the next order; an action type it does not know
+FAILS.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from transport.messages import (
     Error,
     ErrorReference,
     Info,
+    InstantActions,
     NodeState,
     Order,
     State,
@@ -45,6 +55,8 @@ from transport.zenoh import alive_key, cached_publisher, late_joiner_subscriber,
 from transport.errors import TransportError
 
 MAX_ERRORS = 8
+MAX_INSTANT = 16  # instant actions' states kept in the state
+ACTIONS = ("inspect", "cancelOrder", "startPause", "stopPause", "stateRequest", "factsheetRequest")  # what it can do
 OBSTACLE_MARGIN_M = 0.3  # it stops where its centre would come this close to its obstacle (its footprint touching it)
 OBSTACLE_SEEN_S = 20.0  # it sees the obstacle (and reports it) this long, in trajectory time, before it would stop
 # (an update stitches at the robot's next node: one seen after that node is passed, between the
@@ -71,6 +83,50 @@ class RobotSim:
         self.errors: list[Error] = []
         self.header_id = 0
         self.last_node = ("", 0)
+        self.paused_at: float | None = None  # clock time it stopped for a pause
+        self.cancelled = False  # its order was cancelled: it stands where it stopped
+        self.instant: list[ActionState] = []  # the instant actions' states, until the next order
+        self.requested: list[str] = []  # "state" / "factsheet": what an instant action asked to be sent
+        self._failed: tuple[ActionState, ...] = ()  # a cancelled order's actions that were not done
+
+    # --- instant actions ----------------------------------------------------------------------
+    def instant_actions(self, actions, now: float) -> None:
+        """Carry out instant actions (see the module docstring)."""
+        for a in actions:
+            status, why = "FINISHED", None
+            if a.actionType == "cancelOrder":
+                if self.order is None or self.cancelled or self.finished(now):
+                    status, why = "FAILED", "noOrderToCancel: no order is running"
+                else:
+                    self._cancel(now)
+            elif a.actionType == "startPause":
+                if self.paused_at is None:
+                    self._advance(now)
+                    self.paused_at = now
+            elif a.actionType == "stopPause":
+                if self.paused_at is not None:
+                    if self.t_start is not None:
+                        self.t_start += now - self.paused_at  # the rest of its timeline moves later by the pause
+                    self.paused_at = None
+            elif a.actionType in ("stateRequest", "factsheetRequest"):
+                self.requested.append("state" if a.actionType == "stateRequest" else "factsheet")
+            else:
+                status, why = "FAILED", f"unsupported action type {a.actionType!r}"
+            self.instant = [s for s in self.instant if s.actionId != a.actionId][-(MAX_INSTANT - 1):]
+            self.instant.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status, resultDescription=why))
+
+    def _cancel(self, now: float) -> None:
+        """Stop where it is: the order stays named, nothing of it is left to do."""
+        self._advance(now)
+        if self.trajectory is not None and self.t_start is not None:
+            x, y, yaw, _v = self._sample(min(max(self._tau(now), 0.0), self.trajectory.t[-1]))
+            self.pose = (x, y, yaw)
+            self._failed = tuple(a for a in self._action_states(now) if a.actionStatus != "FINISHED")
+        else:
+            self._failed = tuple(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus="WAITING")
+                                 for n in self.order.nodes for a in n.actions)
+        self._failed = tuple(a.model_copy(update={"actionStatus": "FAILED", "resultDescription": "order cancelled"}) for a in self._failed)
+        self.cancelled, self.trajectory, self.t_start, self.queued, self.pending, self.stitches = True, None, None, [], None, {}
 
     # --- inputs -----------------------------------------------------------------------------
     def _refuse(self, kind: str, order: Order, why: str) -> None:
@@ -79,7 +135,7 @@ class RobotSim:
         self.errors = (self.errors + [Error(errorType=kind, errorReferences=refs, errorDescription=why, errorLevel="WARNING")])[-MAX_ERRORS:]
 
     def finished(self, now: float) -> bool:
-        if self.trajectory is None or self.t_start is None:
+        if self.cancelled or self.trajectory is None or self.t_start is None:
             return True
         return self._tau(now) >= self.trajectory.stops[-1].depart_s
 
@@ -97,6 +153,9 @@ class RobotSim:
             return False
         elif order.orderUpdateId == cur.orderUpdateId:
             return False  # a duplicate
+        elif self.cancelled:
+            self._refuse("orderUpdateError", order, f"order {cur.orderId} was cancelled: it takes no update")
+            return False
         else:
             want = self.next_node(now)
             first = order.nodes[0] if order.nodes else None
@@ -110,6 +169,7 @@ class RobotSim:
             return False
         if cur is None or order.orderId != cur.orderId:  # a new order: idle until its trajectory comes
             self.trajectory, self.t_start, self.queued, self.stitches = None, None, [], {}
+            self.cancelled, self.instant, self._failed = False, [], ()  # (stale action states must not hold the new order up)
         self.order = order
         if self.pending is not None and (self.pending.orderId, self.pending.orderUpdateId) == (order.orderId, order.orderUpdateId):
             self._begin(self.pending, now)
@@ -147,6 +207,8 @@ class RobotSim:
 
     # --- outputs ----------------------------------------------------------------------------
     def _tau(self, now: float) -> float:
+        if self.paused_at is not None:
+            now = min(now, self.paused_at)  # it stands still while paused
         tau = (now - self.t_start) * self.speed
         halt = self._halt(self.trajectory)
         if halt is not None and tau >= halt - self.sees_s:
@@ -213,14 +275,14 @@ class RobotSim:
             return State(**base, orderId=self.order.orderId if self.order else "", orderUpdateId=self.order.orderUpdateId if self.order else 0,
                          lastNodeId=self.last_node[0], lastNodeSequenceId=self.last_node[1], nodeStates=(), edgeStates=(),
                          agvPosition=AgvPosition(x=x, y=y, theta=th, mapId=self.map_id, positionInitialized=True),
-                         velocity=Velocity(vx=0.0, vy=0.0, omega=0.0), driving=False, actionStates=(), batteryState=battery,
+                         velocity=Velocity(vx=0.0, vy=0.0, omega=0.0), driving=False, paused=self.paused_at is not None,
+                         actionStates=(self._failed if self.cancelled else ()) + tuple(self.instant), batteryState=battery,
                          errors=tuple(self.errors))
         tr = self.trajectory
         tau = min(max(self._tau(now), 0.0), tr.t[-1])
-        t = np.asarray(tr.t)
-        x, y = float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y))
-        yaw = float(tr.yaw[min(int(np.searchsorted(t, tau)), len(t) - 1)])
-        v = float(np.interp(tau, t, tr.v))
+        x, y, yaw, v = self._sample(tau)
+        if self.paused_at is not None:
+            v = 0.0
         self.pose = (x, y, yaw)
         seq = self.last_node[1]
         done = tau >= tr.stops[-1].depart_s
@@ -229,25 +291,41 @@ class RobotSim:
             for n in self.order.nodes if n.sequenceId > seq)
         edge_states = () if done else tuple(
             EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released) for e in self.order.edges if e.sequenceId > seq)
-        when = {s.sequenceId: s for s in tr.stops}
-        if self.queued:  # an update waits: the current timing holds up to its stitching node only
-            when = {q: st for q, st in when.items() if q <= self.queued[0][0][1]}
-        actions = []
-        for n in self.order.nodes:
-            st = when.get(n.sequenceId)
-            for a in n.actions:
-                if st is None or tau < st.eta_s:
-                    status = "WAITING"
-                elif tau < st.depart_s:
-                    status = "RUNNING"
-                else:
-                    status = "FINISHED"
-                actions.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status))
         return State(**base, orderId=self.order.orderId, orderUpdateId=self.order.orderUpdateId, lastNodeId=self.last_node[0],
                      lastNodeSequenceId=seq, nodeStates=node_states, edgeStates=edge_states,
                      agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=self.map_id, positionInitialized=True),
-                     velocity=Velocity(vx=v, vy=0.0, omega=0.0), driving=bool(v > 1e-6 and not done), actionStates=tuple(actions),
-                     batteryState=battery, errors=tuple(self.errors))
+                     velocity=Velocity(vx=v, vy=0.0, omega=0.0), driving=bool(v > 1e-6 and not done), paused=self.paused_at is not None,
+                     actionStates=self._action_states(now, tau) + tuple(self.instant), batteryState=battery, errors=tuple(self.errors))
+
+    def _action_states(self, now: float, tau: float | None = None) -> tuple[ActionState, ...]:
+        tau = min(max(self._tau(now), 0.0), self.trajectory.t[-1]) if tau is None else tau
+        return action_states(self.order, self.trajectory, self.queued, tau)
+
+    def _sample(self, tau: float) -> tuple[float, float, float, float]:
+        tr = self.trajectory
+        t = np.asarray(tr.t)
+        yaw = float(tr.yaw[min(int(np.searchsorted(t, tau)), len(t) - 1)])
+        return float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y)), yaw, float(np.interp(tau, t, tr.v))
+
+
+def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float) -> tuple[ActionState, ...]:
+    """An order's actions at trajectory time ``tau``: WAITING before their node, RUNNING there,
+    FINISHED after (with an update queued, the timing holds up to its stitching node only)."""
+    when = {s.sequenceId: s for s in tr.stops}
+    if queued:
+        when = {q: st for q, st in when.items() if q <= queued[0][0][1]}
+    actions = []
+    for n in order.nodes:
+        st = when.get(n.sequenceId)
+        for a in n.actions:
+            if st is None or tau < st.eta_s:
+                status = "WAITING"
+            elif tau < st.depart_s:
+                status = "RUNNING"
+            else:
+                status = "FINISHED"
+            actions.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status))
+    return tuple(actions)
 
 
 def _cleared(sample) -> bool:
@@ -276,6 +354,7 @@ class RobotNode:
         self.subs = [
             late_joiner_subscriber(session, robot_key(m, s, "order"), self._on_order),
             late_joiner_subscriber(session, robot_key(m, s, "trajectory"), self._on_trajectory),
+            session.declare_subscriber(robot_key(m, s, "instantActions"), self._on_instant),  # (never cached: they act once)
         ]
         self.thread = threading.Thread(target=self._run, name=f"robot-{s}", daemon=True)
         self.thread.start()
@@ -326,6 +405,21 @@ class RobotNode:
             except Exception as exc:
                 self.failures += 1
                 self.log(f"{self.sim.serial}: trajectory handling failed: {exc!r}")
+
+    def _on_instant(self, sample) -> None:
+        msg = self._decode(InstantActions, sample)
+        if msg is None or msg.serialNumber != self.sim.serial:
+            return
+        try:
+            with self._lock:
+                self.sim.instant_actions(msg.actions, self.clock())
+                self.sim.requested = []  # (a stateRequest: the state below)
+        except Exception as exc:
+            self.failures += 1
+            self.log(f"{self.sim.serial}: instant actions failed: {exc!r}")
+            return
+        self.log(f"{self.sim.serial}: instant actions " + ", ".join(a.actionType for a in msg.actions))
+        self.publish_state()  # what they did is reported at once (and a stateRequest is answered)
 
     def publish_state(self) -> State:
         with self._lock:

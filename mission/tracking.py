@@ -112,6 +112,8 @@ class RobotProgress:
     lost: bool = False
     dropped: str = ""  # why the robot left the mission before its end (liveliness lost, refused its order)
     refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
+    cancel: str = ""  # the actionId of a cancelOrder sent and not yet FINISHED or FAILED
+    cancelled: str = ""  # the order was cancelled: where the robot stopped
 
 
 def passed(prog: RobotProgress) -> list[Node]:

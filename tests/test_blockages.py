@@ -65,10 +65,10 @@ def test_the_core_names_the_running_robots_whose_route_ahead_enters_a_blockage(s
     core.dispatched(plan, plan.robots, False, 0.0)
     rid = plan.robots[0].robot.id
     ahead = on_route_ahead(plan, 0.0)
-    assert core.entering(ahead) == {plan.mission_id: (rid,)}
-    assert core.entering(square(-50.0, -50.0, 1.0)) == {}  # nowhere near
+    assert c.entering(core, ahead) == {plan.mission_id: (rid,)}
+    assert c.entering(core, square(-50.0, -50.0, 1.0)) == {}  # nowhere near
     core.progress[rid].finished = True
-    assert core.entering(ahead) == {}  # done: nothing to re-plan
+    assert c.entering(core, ahead) == {}  # done: nothing to re-plan
 
 
 def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives_a_restart(site_path, tmp_path):

@@ -111,11 +111,11 @@ def test_zones_are_drawn_in_the_plan_picture(yard, free_plan, tmp_path):
 
 
 def test_zones_are_in_the_record_and_the_record_audits(yard, free_plan, tmp_path):
-    import json
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     from mission.audit import audit
     from mission.mission_log import MissionLog
-    from transport.record import read
 
     poly = square_on_route(free_plan, 0.5, 3.0)
     site = load_site(with_zones(yard, tmp_path, [{"id": "bay-slow", "kind": "speed", "max_speed": 0.3, "polygon": poly}]))
@@ -123,8 +123,9 @@ def test_zones_are_in_the_record_and_the_record_audits(yard, free_plan, tmp_path
     mlog = MissionLog(tmp_path / "records", plan)
     mlog.close()
     path = next((tmp_path / "records").rglob("*.mcap"))
-    scenes = [json.loads(d) for t, _s, _l, d in read(path).messages if t == "/routes"]
-    zone = next(e for e in scenes[-1]["entities"] if e["id"] == "zone/bay-slow")
-    assert [[p["x"], p["y"]] for p in zone["lines"][0]["points"][:-1]] == poly and "0.3 m/s" in zone["texts"][0]["text"]
+    with open(path, "rb") as f:  # the zones' channel: foxglove.SceneUpdate in protobuf
+        scenes = [m for _s, c, _m, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/zones"])]
+    zone = next(e for e in scenes[-1].entities if e.id == "zone/bay-slow")
+    assert [[p.x, p.y] for p in zone.lines[0].points[:-1]] == poly and "0.3 m/s" in zone.texts[0].text
     report = audit(path)
     assert report.ok, report

@@ -38,6 +38,15 @@ def blockages_key(site: str) -> str:
     return f"{ROOT}/{site}/blockages"
 
 
+def control_key(site: str) -> str:
+    """The service's operator control queryable (cancel, pause, resume)."""
+    return f"{ROOT}/{site}/control"
+
+
+def control_pattern() -> str:
+    return f"{ROOT}/*/control"
+
+
 def missions_pattern() -> str:
     return f"{ROOT}/*/missions"
 

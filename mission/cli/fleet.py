@@ -1,4 +1,4 @@
-"""The commands on the link: ``serve``, ``robot``, ``router``, ``request``, ``demo``, ``missions``, ``secure-config``."""
+"""The commands on the link: ``serve``, ``robot``, ``router``, ``request``, ``block``, ``cancel``, ``pause``, ``resume``, ``demo``, ``missions``, ``secure-config``."""
 
 from __future__ import annotations
 
@@ -249,6 +249,41 @@ def _cmd_blockages(args) -> int:
     return 0
 
 
+def _site_name(text: str) -> str:
+    """``--site``: a site's name, or its site file (whose ``site`` key names it)."""
+    if Path(text).is_file():
+        import yaml
+
+        doc = yaml.safe_load(Path(text).read_text(encoding="utf-8"))
+        if not isinstance(doc, dict) or not isinstance(doc.get("site"), str):
+            raise ConfigError(f"{text}: no 'site' name in this site file")
+        return doc["site"]
+    return text
+
+
+def _cmd_control(args) -> int:
+    """``cancel``, ``pause`` and ``resume``: one request to the service's control queryable."""
+    from mission.client import request_control
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    site = _site_name(args.site)
+    robots = _ids(args.robots)
+    if args.command == "cancel":
+        request = {"cancel": {"mission_id": args.mission, "robots": robots}}
+    else:
+        request = {args.command: {"robots": robots}}
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        reply = request_control(session, site, request, args.timeout)
+    finally:
+        session.close()
+    for r in reply["robots"]:
+        _say(f"{r['robot']}: {r['status']}" + (f", {r['detail']}" if r["detail"] else ""))
+    if args.json:
+        print(json.dumps(reply))
+    return 0 if all(r["status"] != "pending" for r in reply["robots"]) else EXIT_PLANNING
+
+
 def _cmd_demo(args) -> int:
     """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
     import time
@@ -374,6 +409,8 @@ def add(sub) -> None:
         link_args(cmd)
         cmd.set_defaults(func=_cmd_blockages)
 
+    _add_control(sub)
+
     demo = sub.add_parser("demo", help="service + simulated robots on loopback", description="Run the service and one simulated robot per robot of the site in one process, dispatch the patrol and wait for it to finish.")
     site_args(demo, default=DEMO)
     demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
@@ -382,3 +419,19 @@ def add(sub) -> None:
     demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
     foxglove_args(demo)
     demo.set_defaults(func=_cmd_demo)
+
+
+def _add_control(sub) -> None:
+    """``cancel``, ``pause``, ``resume`` (DESIGN §5)."""
+    for name, what in (("cancel", "cancel a running mission (VDA 5050 cancelOrder): its robots stop where they are"),
+                       ("pause", "stand robots still (startPause): a person in the yard"), ("resume", "let paused robots go on (stopPause)")):
+        cmd = sub.add_parser(name, help=what, description=f"{what[0].upper()}{what[1:]}, through the running service; "
+                             "prints what each robot did once its state shows it.")
+        cmd.add_argument("--site", required=True, help="the site's name (or its site file)")
+        if name == "cancel":
+            cmd.add_argument("--mission", required=True, metavar="ID", help="the running mission")
+        cmd.add_argument("--robots", required=name != "cancel", help="comma-separated robot ids" + (" (default: all of the mission's)" if name == "cancel" else ""))
+        cmd.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the reply (default 30)")
+        cmd.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
+        link_args(cmd)
+        cmd.set_defaults(func=_cmd_control)

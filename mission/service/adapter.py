@@ -32,6 +32,7 @@ from mission.errors import PlanningError, RequestError
 from mission.plan import Plan, plan_site
 from mission.service import core as c
 from mission.service.blockages import Blockages
+from mission.service.control import Control
 from mission.service.common import (
     LOST_GRACE_S,
     check_room,
@@ -46,12 +47,11 @@ from mission.service.requests import RequestQueue
 from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
 from mission.vda import build_order
 from transport.errors import TransportError
-from transport.keys import alive_pattern, blockages_key, missions_key, parse_alive_key, robot_key
+from transport.keys import alive_pattern, blockages_key, control_key, missions_key, parse_alive_key, robot_key
 from transport.messages import Connection, State, decode, encode, timestamp
 from transport.zenoh import cached_publisher, sample_connection, sample_is_put
 
-WARN = {"robot lost", "incomplete", "order refused"}  # mission events logged as warnings
-QUIET = {"reached", "incomplete"}  # ... and those only logged, not recorded as events
+CONTROL = {"paused", "resumed", "cancelled"}  # mission events a control request waits for
 
 
 class GraceTimers:
@@ -116,12 +116,14 @@ class MissionService:
                                                                    lambda sample, rid=r.id, h=handler: h(sample, rid)))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
         public = lambda text: text.replace(str(site.path), f"site {site.config.site}")  # noqa: E731
-        self.requests = RequestQueue(self.handle, self.counts, public)
-        self.queryable = session.declare_queryable(missions_key(site.config.site), self.requests.on_query)
         self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
-        self.blockage_requests = RequestQueue(self.blockages.handle, self.counts, public)
-        self.blockage_queryable = session.declare_queryable(blockages_key(site.config.site), self.blockage_requests.on_query)
         self.recorder.blockages(self.blockages.current())
+        self.control = Control(self)  # operator control: cancel, pause, resume (VDA 5050 instant actions)
+        # the queryables: mission requests, blockages, control; each request queue has a worker of its own
+        self.queues = [RequestQueue(h, self.counts, public) for h in (self.handle, self.blockages.handle, self.control.handle)]
+        self.requests = self.queues[0]
+        self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
+                           for key, q in zip((missions_key, blockages_key, control_key), self.queues)]
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -148,7 +150,7 @@ class MissionService:
                                     + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
                                     + " ...), or ask again when it is done")
             plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}",
-                             blockages=self.blockages.current())
+                             starts=self.standing(req["robots"]) or None, blockages=self.blockages.current())
             self.dispatch(plan)
         return reply_of(plan)
 
@@ -156,6 +158,11 @@ class MissionService:
         """Robot id -> the mission it is out on, for those of ``robots`` ('all' or ids) that are."""
         with self.lock:
             return self.core.busy(self.robot_ids(robots))
+
+    def standing(self, robots) -> dict:
+        """Where the robots away from home stand (a new mission begins there)."""
+        with self.lock:
+            return c.where(self.core, self.robot_ids(robots), {r.id: r.start for r in self.site.config.robots})
 
     def robot_ids(self, robots) -> list[str]:
         return [r.id for r in self.site.config.robots] if robots == "all" else list(robots)
@@ -266,20 +273,12 @@ class MissionService:
     def apply(self, decisions, key: str = "", payload: bytes = b"", msg=None) -> None:
         """Carry out the core's decisions (under the lock; planning goes to threads of its own)."""
         for d in decisions:
-            if isinstance(d, c.Refuse):
-                log.warning("message on %s refused: %s", key, d.reason)
-                self.recorder.write(self.core.mission_of(d.robot), lambda mlog, d=d: mlog.refused(key, payload, d.reason))
-            elif isinstance(d, c.Record):
-                self.recorder.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
-            elif isinstance(d, c.Note):
-                (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
-                if d.kind not in QUIET:
-                    self.recorder.write(d.mission, lambda mlog, d=d: mlog.event(d.kind, d.robot, d.text))
-            elif isinstance(d, c.Alarm):
-                log.error("ALARM %s", d.text)
-                self.recorder.write(d.mission, lambda mlog, d=d: mlog.event("alarm", d.robot, d.text))
-                if self.state is not None and d.mission:
-                    self.state.alarm(d.mission, d.robot, d.text, self.clock())
+            if isinstance(d, (c.Refuse, c.Record, c.Note, c.Alarm, c.Shifted)):  # logged and recorded
+                self.recorder.decided(d, self.core.mission_of(getattr(d, "robot", "")), key, payload, msg)
+                if isinstance(d, c.Note) and d.kind in CONTROL:
+                    self.lock.notify_all()  # (a control request waits for these)
+            elif isinstance(d, c.Instant):
+                self.control.send(d)
             elif isinstance(d, c.Save):
                 if self.state is not None and self.core.progress[d.robot].order_id:
                     self.state.robot_changed(self.core.progress[d.robot].order_id, self.core.row(d.robot), self.clock())
@@ -320,13 +319,14 @@ class MissionService:
     def close(self) -> None:
         with self.lock:
             self.timers.close()
-        for obj in (self.queryable, self.blockage_queryable, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
+        self.control.close()
+        for obj in (*self.queryables, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
             try:
                 obj.undeclare()
             except Exception:
                 pass
-        self.requests.close()
-        self.blockage_requests.close()
+        for q in self.queues:
+            q.close()
         with self.lock:
             self.recorder.close()
         if self.state is not None:

@@ -14,6 +14,7 @@ import json
 import re
 
 from mission.errors import ConfigError, PlanningError, RequestError
+from mission.service import core as c
 from mission.service.common import log
 from planner.polygons import problem
 from transport.messages import decode_json
@@ -110,7 +111,7 @@ class Blockages:
         """Re-plan every running robot whose remaining route enters the new blockage."""
         svc = self.service
         with svc.lock:
-            entering = svc.core.entering(poly)
+            entering = c.entering(svc.core, poly)
             for mission in svc.core.plans:
                 mlog = svc.recorder.of(mission)
                 if mlog is not None:

@@ -17,6 +17,25 @@ from dataclasses import dataclass, field
 from mission.errors import PlanningError, RequestError
 from mission.nodes import Node
 from mission.plan import Plan, Start
+from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
+    Alarm,
+    Blocked,
+    ClearOrder,
+    Ended,
+    Finished,
+    Instant,
+    Note,
+    Record,
+    Refusal,
+    Refuse,
+    Replan,
+    Save,
+    Shifted,
+    StartGrace,
+    StopGrace,
+    Update,
+)
+from mission.service.operator import CANCELLED, OperatorControl
 from mission.tracking import (
     RobotProgress,
     StateGate,
@@ -36,133 +55,9 @@ class NotYet(PlanningError):
     reported on its order yet (just dispatched)."""
 
 
-FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them)
+FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them; and operator.CANCELLED)
 MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
-
-
-# --- decisions ---------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Refuse:
-    """A report not believed: keep it in the record as refused, with the reason."""
-
-    robot: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class Alarm:
-    """Something an operator must see (log, mission event, ``patrol missions``)."""
-
-    mission: str
-    robot: str
-    text: str
-
-
-@dataclass(frozen=True)
-class Note:
-    """A mission event for the record and the log (``kind`` as the record names it)."""
-
-    mission: str
-    robot: str
-    kind: str
-    text: str = ""
-
-
-@dataclass(frozen=True)
-class Record:
-    """Keep the message just received in the mission's record (mission ``""``: the robot is on
-    none of ours; only the live view shows it)."""
-
-    mission: str
-
-
-@dataclass(frozen=True)
-class Save:
-    """The robot's progress changed: write it to the durable state."""
-
-    robot: str
-
-
-@dataclass(frozen=True)
-class ClearOrder:
-    """The robot's part is over: clear its cached order and trajectory."""
-
-    robot: str
-
-
-@dataclass(frozen=True)
-class StartGrace:
-    """The robot went silent: start its grace period (``ServiceCore.grace_over`` when it runs out)."""
-
-    robot: str
-
-
-@dataclass(frozen=True)
-class StopGrace:
-    """The robot is heard again: its grace period ends without loss."""
-
-    robot: str
-
-
-@dataclass(frozen=True)
-class Refusal:
-    """The robot refused its order or an update: decide with ``ServiceCore.after_refusal``."""
-
-    mission: str
-    robot: str
-    update_id: int
-    kind: str
-    why: str
-
-
-@dataclass(frozen=True)
-class Blocked:
-    """The robot reports its path blocked by ``polygon``: add it as a blockage (the service's
-    blockages re-plan the running robots around it)."""
-
-    mission: str
-    robot: str
-    polygon: tuple
-
-
-@dataclass(frozen=True)
-class Replan:
-    """Plan ``points`` ('all': every point of the mission not yet passed) again for ``robots``
-    from where they are, and send the updates; ``then_home``: a robot whose points went to
-    others, to be sent home afterwards."""
-
-    mission: str
-    points: object
-    robots: tuple[str, ...]
-    why: str = ""
-    then_home: str = ""
-    retry_of: str = ""  # a refused update planned again for this robot: if it cannot be, the robot is dropped
-
-
-@dataclass(frozen=True)
-class Ended:
-    """The mission is over: close its record, store how it ended."""
-
-    mission: str
-    status: str
-    note: str
-
-
-@dataclass(frozen=True)
-class Finished:
-    """A robot finished its part (wake whoever waits; queued patrols may go)."""
-
-    robot: str
-    mission: str
-
-
-@dataclass(frozen=True)
-class Update:
-    """What a route update starts from: the robots that can take it, where each will stitch, and
-    the points still to plan."""
-
-    starts: dict
-    points: list
+AWAY_M = 0.2  # a robot further than this from its home pose (the orders' allowedDeviationXY) begins a new mission where it stands
 
 
 # --- the core ------------------------------------------------------------------------------------
@@ -177,8 +72,10 @@ class ServiceCore:
     started: dict = field(default_factory=dict)  # mission id -> service time at dispatch
     incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
     ended: set = field(default_factory=set)  # missions whose end was decided
+    operator: OperatorControl = field(init=False)  # cancel, pause, resume
 
     def __post_init__(self) -> None:
+        self.operator = OperatorControl(self)
         for rid, manufacturer in self.robots:
             self.progress.setdefault(rid, RobotProgress())
             self.gates.setdefault(rid, StateGate(rid, manufacturer))
@@ -199,8 +96,13 @@ class ServiceCore:
         blocked = take_blockage(prog, st.errors)
         if blocked is not None:
             out.append(Blocked(prog.order_id, robot, blocked))
+        out += self.operator.paused_or_not(robot, st, now)
         if st.orderId != prog.order_id or not prog.order_id:
             return out + [Record("")]
+        if prog.cancel:
+            out += self.operator.cancel_outcome(robot, prog, st)
+            if prog.finished:
+                return out + [Record(prog.order_id)]
         out.append(Record(prog.order_id))
         # every planned node up to the last one it reports, also those passed while we could
         # not hear it (the service or the link down)
@@ -277,7 +179,9 @@ class ServiceCore:
 
     def reassign(self, mission: str, gone: str, home: bool) -> list:
         """The points of robot ``gone`` to the mission's robots still in it, or the mission is incomplete."""
-        others = tuple(rp.robot.id for rp in self.plans[mission].robots if rp.robot.id != gone and not self.progress[rp.robot.id].lost)
+        others = tuple(rp.robot.id for rp in self.plans[mission].robots
+                       if rp.robot.id != gone and not self.progress[rp.robot.id].lost and not self.progress[rp.robot.id].cancel
+                       and not self.progress[rp.robot.id].cancelled)
         what = self.progress[gone].dropped or "lost"
         if not others:
             return self.give_up(mission, f"robot {gone} {what} and no other robot to take its points")
@@ -311,12 +215,14 @@ class ServiceCore:
             if rid not in mission_robots:
                 raise RequestError(f"mission request: robot {rid!r} is not in mission {mission}")
             prog = self.progress[rid]
-            start = None if prog.lost or prog.finished else self.next_node(mission, rid)
+            if prog.cancel and robots != "all":
+                raise RequestError(f"mission request: robot {rid!r} of mission {mission} is being cancelled: it takes no update")
+            start = None if prog.lost or prog.finished or prog.cancel else self.next_node(mission, rid)
             if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
                 starts[rid] = start
         if not starts:
             waiting = any(not self.progress[rid].lost and not self.progress[rid].finished for rid in (mission_robots if robots == "all" else robots))
-            raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, gone or silent)")
+            raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
         stitched = {s.node_id for s in starts.values()}
         return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
 
@@ -374,29 +280,11 @@ class ServiceCore:
         self.ended.add(mission)
         reason = self.incomplete.get(mission, "")
         out = [f"{rp.robot.id} {p.dropped or 'lost'}" for rp, p in zip(plan.robots, progs) if p.lost]
+        cancelled = [f"{rp.robot.id} {p.cancelled}" for rp, p in zip(plan.robots, progs) if p.cancelled]
+        if cancelled:
+            return [Ended(mission, CANCELLED, "cancelled by the operator: " + "; ".join(cancelled))]
         note = reason or (f"robots out: {'; '.join(out)}; their points re-assigned" if out else "")
         return [Ended(mission, INCOMPLETE if reason else FINISHED, note)]
-
-    def entering(self, polygon) -> dict:
-        """Mission id -> the robots of it (running, not finished, not out) whose route still to
-        drive comes within their radius of ``polygon`` (from the last node they passed on)."""
-        from planner.polygons import distance
-
-        out: dict = {}
-        for mission, plan in self.plans.items():
-            if mission in self.ended:
-                continue
-            for rp in plan.robots:
-                prog = self.progress[rp.robot.id]
-                if prog.order_id != mission or prog.finished or prog.lost:
-                    continue
-                passed_ids = {n.id for n in prog.reached}
-                since = max((st.eta_s for st in rp.timed.stops if st.id in passed_ids), default=0.0)
-                traj = rp.timed.trajectory
-                ahead = traj.t >= since
-                if ahead.any() and (distance(polygon, traj.x[ahead], traj.y[ahead]) <= rp.robot.radius).any():
-                    out.setdefault(mission, []).append(rp.robot.id)
-        return {m: tuple(r) for m, r in out.items()}
 
     def ready(self, runs) -> list:
         """Of queued patrols ``runs`` ((run, robot ids) in the order they were due), those whose
@@ -415,3 +303,38 @@ class ServiceCore:
         plan = self.plans.get(mission)
         return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
                    for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)
+
+
+def where(core: ServiceCore, robots, homes: dict) -> dict:
+    """Robot id -> Start for those of ``robots`` that stand away from their home pose
+    (``homes``: id -> (x, y, theta)), as their last state says (a cancelled patrol left them
+    there): a new mission begins where such a robot is, at its node ``<robot>:here``."""
+    out = {}
+    for rid in robots:
+        st = core.progress[rid].last_state if rid in core.progress else None
+        p = st.agvPosition if st is not None else None
+        if p is not None and ((p.x - homes[rid][0]) ** 2 + (p.y - homes[rid][1]) ** 2) ** 0.5 > AWAY_M:
+            out[rid] = Start(f"{rid}:here", 0, (round(p.x, 3), round(p.y, 3), round(p.theta, 4)))
+    return out
+
+
+def entering(core: ServiceCore, polygon) -> dict:
+    """Mission id -> the robots of it (running, not finished, not out) whose route still to
+    drive comes within their radius of ``polygon`` (from the last node they passed on)."""
+    from planner.polygons import distance
+
+    out: dict = {}
+    for mission, plan in core.plans.items():
+        if mission in core.ended:
+            continue
+        for rp in plan.robots:
+            prog = core.progress[rp.robot.id]
+            if prog.order_id != mission or prog.finished or prog.lost:
+                continue
+            passed_ids = {n.id for n in prog.reached}
+            since = max((st.eta_s for st in rp.timed.stops if st.id in passed_ids), default=0.0)
+            traj = rp.timed.trajectory
+            ahead = traj.t >= since
+            if ahead.any() and (distance(polygon, traj.x[ahead], traj.y[ahead]) <= rp.robot.radius).any():
+                out.setdefault(mission, []).append(rp.robot.id)
+    return {m: tuple(r) for m, r in out.items()}

@@ -34,7 +34,7 @@ class Patrols:
             return
         try:
             plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}",
-                             blockages=svc.blockages.current())
+                             starts=svc.standing(run.request["robots"]) or None, blockages=svc.blockages.current())
             svc.dispatch(plan)
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)

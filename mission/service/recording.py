@@ -9,12 +9,17 @@ from pathlib import Path
 
 from mission.errors import PlanningError
 from mission.mission_log import MissionLog, record_path
-from mission.plan import Plan, Start, plan_site
+from mission.plan import Plan, plan_site, starts_of
+from mission.service import decisions as c
 from mission.service.common import log, merged
 from mission.store import StateStore
 from transport.errors import TransportError
 from transport.record import read as read_record
 from transport.record import recover
+
+
+WARN = {"robot lost", "incomplete", "order refused"}  # mission events logged as warnings
+QUIET = {"reached", "incomplete"}  # ... and those only logged, not recorded as events
 
 
 class Recorder:
@@ -80,6 +85,27 @@ class Recorder:
             write(mlog)
         self._to_live(write)
 
+    def decided(self, d, robot_mission: str, key: str, payload: bytes, msg) -> None:
+        """Log and record one of the core's decisions about what happened (``core.Refuse``,
+        ``Record``, ``Note``, ``Alarm``, ``Shifted``) for a message on ``key`` (``payload``
+        decoded as ``msg``); ``robot_mission``: the mission of the decision's robot."""
+        if isinstance(d, c.Refuse):
+            log.warning("message on %s refused: %s", key, d.reason)
+            self.write(robot_mission, lambda mlog: mlog.refused(key, payload, d.reason))
+        elif isinstance(d, c.Record):
+            self.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
+        elif isinstance(d, c.Note):
+            (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
+            if d.kind not in QUIET:
+                self.write(d.mission, lambda mlog: mlog.event(d.kind, d.robot, d.text))
+        elif isinstance(d, c.Alarm):
+            log.error("ALARM %s", d.text)
+            self.write(d.mission, lambda mlog: mlog.event("alarm", d.robot, d.text))
+            if self.state is not None and d.mission:
+                self.state.alarm(d.mission, d.robot, d.text, self.clock())
+        elif isinstance(d, c.Shifted):  # a robot stood paused: the live view shows its ETAs that much later
+            self._to_live(lambda view: view.shifted(d.robot, d.delay_s))
+
     def blockages(self, active) -> None:
         """The set of blockages changed: the live view shows ``active``."""
         self._to_live(lambda view: view.blockages(active))
@@ -132,13 +158,12 @@ def rebuild(site, m) -> tuple[Plan, Plan]:
     from its requests (plans are deterministic)."""
     req0 = m.revisions[0]
     first = plan_site(site, points=req0["points"], robots=req0["robots"], label=req0.get("label"), elapsed_s=req0.get("elapsed_s", 0.0),
-                      blockages=req0.get("blockages", ()))
+                      starts=starts_of(req0) or None, blockages=req0.get("blockages", ()))
     if first.mission_id != m.id:
         raise PlanningError(f"the site file, map or software changed since it was planned (re-planning gives {first.mission_id})")
     current = first
     for req in m.revisions[1:]:
-        starts = {rid: Start(v[0], int(v[1]), tuple(v[2])) for rid, v in req.get("starts", {}).items()}
-        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts, mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0),
+        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts_of(req), mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0),
                         blockages=req.get("blockages", ()))
         current = merged(current, upd)
     return first, current

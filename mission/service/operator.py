@@ -1,0 +1,141 @@
+"""Operator control, pure: what cancelling a mission, pausing and resuming robots send (VDA 5050
+instant actions) and what the robots' states then mean. Part of the service's core
+(``ServiceCore.operator``), under the same lock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from mission.errors import RequestError
+from mission.service.decisions import Alarm, ClearOrder, Finished, Instant, Note, Save, Shifted
+from mission.tracking import RobotProgress
+
+CANCELLED = "cancelled"  # how a cancelled mission ends (as mission.store names it)
+
+
+@dataclass
+class OperatorControl:
+    """The operator's cancels and pauses over the core's robots and plans."""
+
+    core: object  # the ServiceCore
+    paused: set = field(default_factory=set)  # robots the operator paused
+    held: dict = field(default_factory=dict)  # robot -> the paused robots of its mission it waits for
+    stopped_since: dict = field(default_factory=dict)  # robot -> service time its state first said paused
+    actions: int = 0  # instant actions sent (their ids count on)
+
+    def _action_id(self, kind: str, robot: str) -> str:
+        self.actions += 1
+        return f"{kind}:{robot}:{self.actions}"
+
+    def cancel(self, mission: str, robots) -> list:
+        """Cancel ``mission`` for ``robots`` ('all' or ids): a ``cancelOrder`` to each of them
+        still driving it. RequestError when there is no such running mission or nothing to cancel."""
+        plan = self.core.plans.get(mission)
+        if plan is None or mission in self.core.ended:
+            raise RequestError(f"cancel: no running mission {mission!r}")
+        ids = [rp.robot.id for rp in plan.robots]
+        for rid in ([] if robots == "all" else robots):
+            if rid not in ids:
+                raise RequestError(f"cancel: robot {rid!r} is not in mission {mission} (its robots: {', '.join(ids)})")
+        out: list = []
+        for rid in ids if robots == "all" else robots:
+            prog = self.core.progress[rid]
+            if prog.order_id != mission or prog.finished or prog.lost or prog.cancel:
+                continue  # done, out, or already being cancelled: a repeated cancel changes nothing
+            prog.cancel = self._action_id("cancelOrder", rid)
+            out += [Instant(mission, rid, (("cancelOrder", prog.cancel),)), Note(mission, rid, "cancel requested", prog.cancel)]
+        if not out:
+            raise RequestError(f"cancel: mission {mission}: nothing left to cancel (its robots are done, out or already being cancelled)")
+        return out
+
+    def cancel_outcome(self, robot: str, prog: RobotProgress, st) -> list:
+        """The robot's state on a cancel it was sent: stopped (FINISHED) or not (FAILED)."""
+        done = next((a for a in st.actionStates if a.actionId == prog.cancel and a.actionStatus in ("FINISHED", "FAILED")), None)
+        if done is None:
+            return []
+        mission, prog.cancel = prog.order_id, ""
+        if done.actionStatus == "FAILED":
+            return [Alarm(mission, robot, f"cancel of {mission} failed at {robot}: {done.resultDescription or 'no reason given'}")]
+        p = st.agvPosition
+        where = f"stopped at ({p.x:.2f}, {p.y:.2f})" if p is not None else "stopped"
+        prog.cancelled, prog.finished = f"{where} after node {st.lastNodeId} (sequenceId {st.lastNodeSequenceId})", True
+        return [Save(robot), ClearOrder(robot), Note(mission, robot, "cancelled", prog.cancelled), Finished(robot, mission),
+                *self.core.close_if_done(mission)]
+
+    def _known(self, robots, what: str) -> None:
+        for rid in robots:
+            if rid not in self.core.progress:
+                raise RequestError(f"{what}: unknown robot {rid!r} (the site's robots: {', '.join(sorted(self.core.progress))})")
+
+    def _waits_ahead(self, robot: str) -> bool:
+        """Has the robot's plan a wait (to let another robot pass) at a node it has not left yet?"""
+        prog = self.core.progress[robot]
+        plan = self.core.plans.get(prog.order_id)
+        if plan is None or plan.fleet is None or prog.finished or prog.lost:
+            return False
+        passed_ids = {n.id for n in prog.reached}
+        return any(w.robot == robot and w.at not in passed_ids for w in plan.fleet.waits)
+
+    def _stops(self, robot: str) -> bool:
+        return robot in self.paused or any(self.held.get(robot, ()))
+
+    def pause(self, robots) -> list:
+        """Stand ``robots`` still (``startPause``). A robot of the same mission whose plan waits
+        somewhere ahead for another robot is held too, until they go on: a pause must not undo
+        the waits that keep robots apart (which robot a wait is for, the plan does not say)."""
+        self._known(robots, "pause")
+        out: list = []
+        for rid in robots:
+            if rid in self.paused:
+                continue
+            before = self._stops(rid)
+            self.paused.add(rid)
+            mission = self.core.progress[rid].order_id
+            if not before:
+                out += [Instant(mission, rid, (("startPause", self._action_id("startPause", rid)),)), Note(mission, rid, "pause requested")]
+            plan = self.core.plans.get(mission)
+            for rp in (plan.robots if plan is not None and mission not in self.core.ended else ()):
+                other = rp.robot.id
+                if other != rid and self.core.progress[other].order_id == mission and self._waits_ahead(other):
+                    was = self._stops(other)
+                    self.held.setdefault(other, set()).add(rid)
+                    if not was:
+                        out += [Instant(mission, other, (("startPause", self._action_id("startPause", other)),)),
+                                Note(mission, other, "held", f"waits for paused {rid}")]
+        return out
+
+    def resume(self, robots) -> list:
+        """Let paused ``robots`` go on (``stopPause``), and those held for them."""
+        self._known(robots, "resume")
+        out: list = []
+        for rid in robots:
+            if rid not in self.paused:
+                continue
+            self.paused.discard(rid)
+            for other, by in list(self.held.items()):
+                by.discard(rid)
+                if not by:
+                    del self.held[other]
+                    if other not in self.paused:
+                        out.append(Instant(self.core.progress[other].order_id, other, (("stopPause", self._action_id("stopPause", other)),)))
+            if not self._stops(rid):
+                out += [Instant(self.core.progress[rid].order_id, rid, (("stopPause", self._action_id("stopPause", rid)),)),
+                        Note(self.core.progress[rid].order_id, rid, "resume requested")]
+        return out
+
+    def paused_or_not(self, robot: str, st, now: float) -> list:
+        """A state saying the robot stands paused, or goes on after a pause (its ETAs move later)."""
+        mission = self.core.progress[robot].order_id
+        if st.paused and robot not in self.stopped_since:
+            self.stopped_since[robot] = now
+            p = st.agvPosition
+            return [Note(mission, robot, "paused", f"at ({p.x:.2f}, {p.y:.2f})" if p is not None else "")]
+        if not st.paused and robot in self.stopped_since:
+            delay = round(now - self.stopped_since.pop(robot), 1)
+            return [Note(mission, robot, "resumed", f"after {delay:g} s: its ETAs are {delay:g} s later"), Shifted(mission, robot, delay)]
+        return []
+
+    def is_paused(self, robot: str) -> bool:
+        """Does the robot's last state say it stands paused?"""
+        return robot in self.stopped_since
