@@ -6,7 +6,8 @@ Checks, each a line of the report, any failure making the audit fail:
 3. the plan re-computed from the recorded inputs (site file and map attached to the record, the
    recorded request) is identical to the recorded first plan, byte for byte;
 and then, per robot: which stops were reached and when, against the planned ETA (time since
-the dispatch), and the largest distance of a reported position from the planned trajectory.
+the dispatch), the largest distance of a reported position from the planned trajectory, and
+for a robot whose part the operator cancelled, where it stopped.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from mission.config import load_site
 from mission.plan import plan_site, software_version, starts_of
-from mission.mission_log import PLAN_TOPIC
+from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.keys import parse_robot_key
@@ -43,6 +44,7 @@ class RobotReport:
     max_deviation_m: float = 0.0
     states: int = 0
     time_factor: float = 1.0  # a simulated robot's: reached times are in the robot's time (wall time x this)
+    cancelled: str = ""  # its part was cancelled by the operator: where it stopped
 
 
 @dataclass
@@ -175,6 +177,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
         return
     plan = json.loads(recorded)
+    events = [json.loads(d) for topic, _s, _t, d in contents.messages if topic == EVENTS_TOPIC]
     dispatch_t = {}
     for topic, _s, t, data in contents.messages:
         robot_topic = parse_robot_key(topic)
@@ -197,6 +200,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
                 if pos is not None and st["orderId"] == plan["mission_id"]:
                     xs.append(pos["x"])
                     ys.append(pos["y"])
+        robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
         robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
         for k, stop in enumerate(rp["stops"]):
             when = reached.get((stop["id"], 2 * (k + 1)))

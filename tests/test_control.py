@@ -179,7 +179,7 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     from transport.record import read
 
     records = tmp_path / "missions"
-    with serving(site, records_dir=records, speed=4.0) as (bus, service, robots, _):
+    with serving(site, records_dir=records, speed=8.0) as (bus, service, robots, _):
         time.sleep(0.3)
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
@@ -205,7 +205,7 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
         assert "no running mission" in capsys.readouterr().err
         assert service.wait_finished(mid, 5.0)
         # a new patrol at once: the robots start where they stopped, and finish it
-        again = request_mission(bus.open(), site.config.site, {})
+        again = request_mission(bus.open(), site.config.site, {"points": [site.config.inspection[0].id]})
         plan = service.core.plans[again["mission_id"]]
         for rp in plan.robots:
             assert np.linalg.norm(stopped[rp.robot.id] - homes[rp.robot.id]) > 0.5
@@ -218,6 +218,7 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     (record,) = [p for p in records.rglob("*.mcap") if p.stem == mid]
     report = audit(record)
     assert report.ok, report.checks
+    assert all(r.cancelled.startswith("stopped at") for r in report.robots)  # the audit says where each stopped
     events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
     assert {e["robot"] for e in events if e["kind"] == "cancelled"} == {dog1, dog2}
     assert [e["kind"] for e in events if e["robot"] == dog1].count("paused") == 1

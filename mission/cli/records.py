@@ -37,7 +37,7 @@ def _cmd_audit(args) -> int:
         done = [s for s in r.stops if s.reached_s is not None]
         clock = f"; times in the robot's time (it ran at {r.time_factor:g}x)" if r.time_factor != 1.0 else ""
         _say(f"  {r.robot}: {len(done)}/{_n(len(r.stops), 'stop')} reached, {_n(r.states, 'state')}, "
-             f"largest deviation from the plan {r.max_deviation_m:.2f} m{clock}")
+             f"largest deviation from the plan {r.max_deviation_m:.2f} m{clock}" + (f"; CANCELLED, {r.cancelled}" if r.cancelled else ""))
         for st in r.stops:
             when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
             _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
