@@ -37,10 +37,14 @@ from transport.messages import (
     Connection,
     TIME_FACTOR_INFO,
     EdgeState,
+    AgvAction,
     Error,
     ErrorReference,
+    Factsheet,
     Info,
     InstantActions,
+    PhysicalParameters,
+    ProtocolFeatures,
     NodeState,
     Order,
     State,
@@ -308,6 +312,29 @@ class RobotSim:
         return float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y)), yaw, float(np.interp(tau, t, tr.v))
 
 
+def limits_of(robot, speed_max: float | None = None) -> dict:
+    """The factsheet limits of a simulated robot made to a site's robot (mission.config.RobotConfig):
+    its limits as the site says, or a top speed of ``speed_max`` (a vehicle slower than the site thinks)."""
+    return {"speed_max": robot.vmax if speed_max is None else speed_max, "acceleration_max": robot.amax,
+            "deceleration_max": robot.bmax, "radius": robot.radius}
+
+
+def factsheet(serial: str, manufacturer: str, header_id: int, stamp: str, speed_max: float, acceleration_max: float,
+              deceleration_max: float, radius: float, actions=ACTIONS) -> Factsheet:
+    """A simulated robot's VDA 5050 factsheet: a differential-drive inspection robot of
+    footprint radius ``radius`` with these limits, that can do ``actions``."""
+    scopes = {"inspect": ("NODE",)}
+    return Factsheet(
+        headerId=header_id, timestamp=stamp, manufacturer=manufacturer, serialNumber=serial,
+        typeSpecification={"seriesName": "patrol-sim", "seriesDescription": "simulated substation inspection robot", "agvKinematic": "DIFF",
+                           "agvClass": "CARRIER", "maxLoadMass": 0.0, "localizationTypes": ["NATURAL"], "navigationTypes": ["AUTONOMOUS"]},
+        physicalParameters=PhysicalParameters(speedMin=0.0, speedMax=speed_max, accelerationMax=acceleration_max, decelerationMax=deceleration_max,
+                                              heightMax=1.0, width=2 * radius, length=2 * radius),
+        protocolLimits={"maxStringLens": {}, "maxArrayLens": {}, "timing": {"minOrderInterval": 0.0, "minStateInterval": 0.05}},
+        protocolFeatures=ProtocolFeatures(agvActions=tuple(AgvAction(actionType=a, actionScopes=scopes.get(a, ("INSTANT",))) for a in actions)),
+        agvGeometry={}, loadSpecification={})
+
+
 def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float) -> tuple[ActionState, ...]:
     """An order's actions at trajectory time ``tau``: WAITING before their node, RUNNING there,
     FINISHED after (with an update queued, the timing holds up to its stitching node only)."""
@@ -338,14 +365,19 @@ class RobotNode:
     """A RobotSim on a Zenoh session. ``close()`` publishes OFFLINE and undeclares everything."""
 
     def __init__(self, session, sim: RobotSim, rate_hz: float = 10.0, clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None):
+                 wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None, limits: dict | None = None):
+        """``limits``: speed_max, acceleration_max, deceleration_max, radius for its factsheet
+        (published at start, cached, and again on a factsheetRequest); None: no factsheet."""
         self.session, self.sim, self.rate_hz, self.clock, self.wall, self.log = session, sim, rate_hz, clock, wall, log
+        self.limits = limits
         m, s = sim.manufacturer, sim.serial
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.token = session.liveliness().declare_token(alive_key(m, s))
         self.connection = cached_publisher(session, robot_key(m, s, "connection"))
         self.state_pub = reliable_publisher(session, robot_key(m, s, "state"))
+        self.factsheet_pub = cached_publisher(session, robot_key(m, s, "factsheet"))
+        self.publish_factsheet()
         self.bad_messages = 0  # refused as malformed
         self.received = {"order": 0, "trajectory": 0}
         self.failures = 0  # handling raised: a bug (the robot goes on)
@@ -413,13 +445,22 @@ class RobotNode:
         try:
             with self._lock:
                 self.sim.instant_actions(msg.actions, self.clock())
-                self.sim.requested = []  # (a stateRequest: the state below)
+                asked, self.sim.requested = self.sim.requested, []
         except Exception as exc:
             self.failures += 1
             self.log(f"{self.sim.serial}: instant actions failed: {exc!r}")
             return
         self.log(f"{self.sim.serial}: instant actions " + ", ".join(a.actionType for a in msg.actions))
+        if "factsheet" in asked:
+            self.publish_factsheet()
         self.publish_state()  # what they did is reported at once (and a stateRequest is answered)
+
+    def publish_factsheet(self) -> None:
+        if self.limits is not None:
+            with self._lock:
+                self.sim.header_id += 1
+                fs = factsheet(self.sim.serial, self.sim.manufacturer, self.sim.header_id, timestamp(self.wall()), **self.limits)
+            self.factsheet_pub.put(encode(fs))
 
     def publish_state(self) -> State:
         with self._lock:

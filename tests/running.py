@@ -7,7 +7,7 @@ import time
 from contextlib import contextmanager
 
 from mission.client import request_mission
-from mission.robot import RobotNode, RobotSim
+from mission.robot import RobotNode, RobotSim, limits_of
 from mission.service import MissionService
 from transport.loopback import Bus, free_endpoint
 from transport.zenoh import LinkOptions, open_session
@@ -29,9 +29,10 @@ def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
         time.sleep(0.05)
 
 
-def start_robot(bus, site, robot_id, speed=SPEED):
+def start_robot(bus, site, robot_id, speed=SPEED, speed_max=None):
+    """A simulated robot of the site on the bus, publishing its factsheet (``speed_max``: its top speed, default the site's vmax)."""
     r = site.robot(robot_id)
-    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
+    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20, limits=limits_of(r, speed_max))
 
 
 class Routed:

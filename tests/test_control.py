@@ -225,3 +225,75 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     actions = [json.loads(d) for t, _s, _l, d in read(record).messages if t.endswith(f"/{dog1}/instantActions")]
     assert [a["actions"][0]["actionType"] for a in actions] == ["startPause", "stopPause", "cancelOrder"]
     assert audit(next(p for p in records.rglob("*.mcap") if p.stem == again["mission_id"])).ok  # re-planned from where they stood
+
+
+@pytest.fixture(scope="module")
+def schemas():
+    import json
+
+    import jsonschema
+
+    from tests.conftest import data_dir
+
+    d = data_dir() / "vda5050-2.1.0"
+    if not (d / "factsheet.schema").is_file():
+        pytest.skip(f"official VDA 5050 schemas not found in {d}")
+    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text()))
+            for name in ("factsheet", "instantActions", "state")}
+
+
+def test_the_robots_factsheet_and_instant_action_states_are_valid_vda5050(site, plan, schemas):
+    import json
+
+    from mission.robot import factsheet, limits_of
+    from transport.messages import encode
+
+    r = site.config.robots[0]
+    fs = factsheet(r.id, r.manufacturer, 1, timestamp(NOW), **limits_of(r))
+    schemas["factsheet"].validate(json.loads(encode(fs)))
+    fleet = Fleet(site, plan)
+    rid = plan.robots[0].robot.id
+    out = fleet.core.operator.pause([rid]) + fleet.core.operator.cancel(plan.mission_id, [rid])
+    for d in kinds(out, c.Instant):
+        msg = InstantActions(headerId=1, timestamp=timestamp(NOW), manufacturer="patrol", serialNumber=d.robot,
+                             actions=[{"actionType": k, "actionId": i, "blockingType": "HARD"} for k, i in d.actions])
+        schemas["instantActions"].validate(json.loads(encode(msg)))
+    carry_out(fleet, out, 1.0)
+    fleet.sims[rid].instant_actions(InstantActions(headerId=2, timestamp=timestamp(NOW), manufacturer="patrol", serialNumber=rid,
+                                                   actions=[{"actionType": "dance", "actionId": "x", "blockingType": "NONE"}]).actions, 1.0)
+    st = fleet.state(rid, 2.0)
+    schemas["state"].validate(json.loads(encode(st)))
+    status = {a.actionType: (a.actionStatus, a.resultDescription) for a in st.actionStates}
+    assert status["startPause"][0] == "FINISHED" and status["cancelOrder"][0] == "FINISHED" and st.paused
+    assert status["dance"] == ("FAILED", "unsupported action type 'dance'")
+
+
+def test_a_factsheet_below_the_sites_limits_refuses_the_robot_naming_the_keys(site, tmp_path):
+    """A vehicle whose factsheet says it is slower than the site's vmax for it gets no orders:
+    a request for it is refused naming the site's key and the factsheet's; the others go on."""
+    import time
+
+    from mission.client import request_mission
+    from mission.errors import PlanningError
+    from mission.factsheets import problems
+    from mission.robot import factsheet, limits_of
+    from tests.running import serving, start_robot, wait_for
+
+    slow, fine = site.config.robots[0], site.config.robots[1]
+    fs = factsheet(slow.id, slow.manufacturer, 1, timestamp(NOW), **{**limits_of(slow, slow.vmax / 2), "actions": ("inspect",)})
+    said = problems(site, slow.id, fs)
+    assert said[0] == f"site.yaml: robots[0] ({slow.id}).vmax {slow.vmax:g} exceeds the vehicle's factsheet physicalParameters.speedMax {slow.vmax / 2:g}"
+    assert any("no 'cancelOrder' (INSTANT)" in p for p in said)
+    assert problems(site, fine.id, factsheet(fine.id, fine.manufacturer, 1, timestamp(NOW), **limits_of(fine))) == []
+
+    with serving(site) as (bus, service, robots, _):
+        wait_for(lambda: len(service.control.factsheets) == 2, 10, "both factsheets")
+        robots[slow.id].close()
+        robots[slow.id] = start_robot(bus, site, slow.id, speed_max=slow.vmax / 2)  # the vehicle swapped for a slower one
+        wait_for(lambda: slow.id in service.control.unfit, 10, "the slower vehicle's factsheet")
+        client = bus.open()
+        with pytest.raises(PlanningError, match=rf"robots\[0\] \({slow.id}\)\.vmax .* exceeds the vehicle's factsheet physicalParameters\.speedMax"):
+            request_mission(client, site.config.site, {})
+        reply = request_mission(client, site.config.site, {"robots": [fine.id]})
+        assert service.wait_finished(reply["mission_id"], 60)
+        assert robots[slow.id].sim.order is None  # it never got one

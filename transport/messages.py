@@ -24,7 +24,7 @@ MAX_ORDER_NODES = 5000  # an order longer than this is refused (a 200-point patr
 MAX_ITEMS = 20_000  # any JSON array longer than this is refused before validation (trajectories: MAX_SAMPLES)
 MAX_SAMPLES = 2_000_000  # trajectory samples per array (a 2 km route at 0.1 s is about 30 000)
 # smaller limits where nothing legitimate comes near them, so a flood of big junk costs less memory
-PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024,
+PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024, "Factsheet": 256 * 1024,
                   "mission request": 1024 * 1024}
 MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
 
@@ -222,6 +222,43 @@ class Connection(_Header):
 
 class InstantActions(_Header):
     actions: tuple[Action, ...]
+
+
+class PhysicalParameters(_Msg):
+    speedMin: float
+    speedMax: float
+    accelerationMax: float
+    decelerationMax: float
+    heightMin: float | None = None
+    heightMax: float
+    width: float
+    length: float
+
+
+class AgvAction(_Msg):
+    actionType: str
+    actionDescription: str | None = None
+    actionScopes: tuple[Literal["INSTANT", "NODE", "EDGE"], ...]
+    actionParameters: tuple[dict, ...] | None = None
+    resultDescription: str | None = None
+    blockingTypes: tuple[Literal["NONE", "SOFT", "HARD"], ...] | None = None  # (the 2.1.0 schema's enum on this array admits none: leave it out)
+
+
+class ProtocolFeatures(_Msg):
+    optionalParameters: tuple[dict, ...] = ()
+    agvActions: tuple[AgvAction, ...]
+
+
+class Factsheet(_Header):
+    """A vehicle's factsheet: what it is and can do (the parts the master reads are typed)."""
+
+    typeSpecification: dict
+    physicalParameters: PhysicalParameters
+    protocolLimits: dict
+    protocolFeatures: ProtocolFeatures
+    agvGeometry: dict
+    loadSpecification: dict
+    vehicleConfig: dict | None = None
 
 
 class StopEta(_Msg):

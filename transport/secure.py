@@ -58,9 +58,9 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
     for r in robots:
         rules += [
             {"id": f"{r} reports", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": _robot_keys(r, ["state", "connection"])},
+             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet"])},
             {"id": f"{r} is heard", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
-             "key_exprs": _robot_keys(r, ["state", "connection"])},  # (a publisher sends only when it knows of a subscriber)
+             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet"])},  # (a publisher sends only when it knows of a subscriber)
             {"id": f"{r} is alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
              "key_exprs": [alive_pattern(r)]},
             {"id": f"{r} listens", "permission": "allow", "flows": ["ingress", "egress"],

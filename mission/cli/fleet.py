@@ -138,7 +138,7 @@ def _cmd_secure_config(args) -> int:
 
 
 def _cmd_robot(args) -> int:
-    from mission.robot import RobotNode, RobotSim
+    from mission.robot import RobotNode, RobotSim, limits_of
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
@@ -150,7 +150,7 @@ def _cmd_robot(args) -> int:
     obstacle = _polygon(args.obstacle, "--obstacle") if args.obstacle else None
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle),
-                     rate_hz=args.rate, log=_say)
+                     rate_hz=args.rate, log=_say, limits=limits_of(robot, args.speed_max))
     _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
     try:
         stop.wait()
@@ -293,7 +293,7 @@ def _cmd_demo(args) -> int:
 
     from mission.client import request_mission
     from mission.outputs import write_plan_outputs
-    from mission.robot import RobotNode, RobotSim
+    from mission.robot import RobotNode, RobotSim, limits_of
     from mission.service import MissionService
     from transport.loopback import Bus
 
@@ -305,7 +305,8 @@ def _cmd_demo(args) -> int:
     robots = []
     try:
         for r in site.config.robots:
-            robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10))
+            robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10,
+                                    limits=limits_of(r)))
         time.sleep(0.5)  # let the sessions meet
         _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol"
              + (f"; Foxglove live view on {live.server.url}" if live is not None else ""))
@@ -377,6 +378,8 @@ def add(sub) -> None:
     robot.add_argument("--id", required=True, help="robot id in the site file")
     robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
     robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    robot.add_argument("--speed-max", type=float, metavar="M_S", help="the top speed its factsheet states (default: the site's vmax for it); "
+                       "below the site's vmax, the service refuses to send it orders")
     robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)

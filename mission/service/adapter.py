@@ -141,6 +141,7 @@ class MissionService:
             self.counts["expired"] += 1
             raise RequestError(f"mission request: dropped unplanned: it waited {waited_s:.1f} s, longer than its caller's "
                                f"timeout_s {req['timeout_s']:g}")
+        self.control.check_fit(self.robot_ids(req["robots"]))
         if "mission_id" in req:
             plan = self.replan(req["mission_id"], req["points"], req["robots"])
         else:

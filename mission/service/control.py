@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import time
 
-from mission.errors import RequestError
+from mission.errors import PlanningError, RequestError
+from mission.factsheets import problems
 from mission.service.common import log
 from mission.service.decisions import Instant
-from transport.messages import Action, InstantActions, decode_json, encode, timestamp
-from transport.zenoh import reliable_publisher, robot_key
+from transport.errors import TransportError
+from transport.messages import Action, Factsheet, InstantActions, decode, decode_json, encode, timestamp
+from transport.zenoh import late_joiner_subscriber, reliable_publisher, robot_key
 
 CONTROL_WAIT_S = 10.0  # a control request is answered when the robots confirm, or after this long
 
@@ -45,12 +47,44 @@ def parse_control_request(payload: bytes) -> tuple[str, str, object]:
 
 
 class Control:
-    """The control side of one ``MissionService``."""
+    """The control side of one ``MissionService``: instant actions out, factsheets in."""
 
     def __init__(self, service):
         self.service = service
         self.publishers = {r.id: reliable_publisher(service.session, robot_key(r.manufacturer, r.id, "instantActions"))
                            for r in service.site.config.robots}
+        self.unfit: dict[str, str] = {}  # robot -> why its factsheet says it cannot do what the site asks
+        self.factsheets = {}  # robot -> its last factsheet
+        self.subscribers = [late_joiner_subscriber(service.session, robot_key(r.manufacturer, r.id, "factsheet"),
+                                                   lambda sample, rid=r.id: self._on_factsheet(sample, rid)) for r in service.site.config.robots]
+
+    def _on_factsheet(self, sample, robot: str) -> None:
+        svc = self.service
+        try:
+            fs = decode(Factsheet, sample.payload.to_bytes())
+            if fs.serialNumber != robot:
+                raise TransportError(f"Factsheet: the body names {fs.serialNumber}, the key is {robot}'s")
+        except TransportError as exc:
+            log.warning("factsheet of %s refused: %s", robot, exc)
+            return
+        why = "; ".join(problems(svc.site, robot, fs))
+        with svc.lock:
+            self.factsheets[robot] = fs
+            if why:
+                self.unfit[robot] = why
+            else:
+                self.unfit.pop(robot, None)
+        if why:
+            log.error("ALARM robot %s will get no orders: %s", robot, why)
+        else:
+            log.info("factsheet of %s: fits the site (speedMax %g m/s)", robot, fs.physicalParameters.speedMax)
+
+    def check_fit(self, robot_ids) -> None:
+        """PlanningError naming the site's key when a robot's factsheet says it cannot do what the site asks."""
+        with self.service.lock:
+            bad = [(rid, self.unfit[rid]) for rid in robot_ids if rid in self.unfit]
+        if bad:
+            raise PlanningError("refused by the vehicles' factsheets: " + "; ".join(why for _rid, why in bad))
 
     def send(self, d) -> None:
         """Carry out a ``core.Instant``: the actions to the robot, and into the mission's record."""
@@ -97,7 +131,7 @@ class Control:
         return {"robot": robot, "status": "paused" if verb == "pause" else "running", "detail": ""}
 
     def close(self) -> None:
-        for p in self.publishers.values():
+        for p in (*self.subscribers, *self.publishers.values()):
             try:
                 p.undeclare()
             except Exception:

@@ -33,6 +33,7 @@ class Patrols:
             log.info("scheduled patrol %s queued: %s", run.key, ", ".join(f"{r} is out on {m}" for r, m in sorted(busy.items())))
             return
         try:
+            svc.control.check_fit(svc.robot_ids(run.request["robots"]))
             plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}",
                              starts=svc.standing(run.request["robots"]) or None, blockages=svc.blockages.current())
             svc.dispatch(plan)
