@@ -271,8 +271,6 @@ def test_the_robots_factsheet_and_instant_action_states_are_valid_vda5050(site, 
 def test_a_factsheet_below_the_sites_limits_refuses_the_robot_naming_the_keys(site, tmp_path):
     """A vehicle whose factsheet says it is slower than the site's vmax for it gets no orders:
     a request for it is refused naming the site's key and the factsheet's; the others go on."""
-    import time
-
     from mission.client import request_mission
     from mission.errors import PlanningError
     from mission.factsheets import problems
