@@ -17,6 +17,7 @@ from mission.config import load_site
 from mission.errors import RequestError
 from mission.plan import plan_site
 from mission.service import MissionService
+from mission.service import core as c
 from mission.service.blockages import parse_blockage_request
 from mission.service.core import ServiceCore
 from planner.polygons import distance

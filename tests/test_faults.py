@@ -58,7 +58,7 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         for r in site.config.robots:
             s = open_session(LinkOptions(connect=(endpoint,)))
             sessions.append(s)
-            robots[r.id] = RobotNode(s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=3.0), rate_hz=20)
+            robots[r.id] = RobotNode(s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=5.0), rate_hz=20)
         client = open_session(LinkOptions(connect=(endpoint,)))
         sessions.append(client)
         reply = wait_for(lambda: _try_request(client, site.config.site, {}), 60, "the service to answer")
@@ -168,7 +168,7 @@ def test_duplicate_orders_and_repeated_or_out_of_order_states_change_nothing(sit
         return (s.declare_subscriber(robot_key("patrol", "dog-1", "order"), lambda m: seen["orders"].append(m.payload.to_bytes())),
                 s.declare_subscriber(robot_key("patrol", "dog-1", "state"), lambda m: seen["states"].append(m.payload.to_bytes())))
 
-    with mission(site, {"robots": ["dog-1"]}, speed=10.0, before=listen) as (bus, service, robots, reply, _subs):
+    with mission(site, {"robots": ["dog-1"]}, speed=30.0, before=listen) as (bus, service, robots, reply, _subs):
         sim, prog = robots["dog-1"].sim, service.core.progress["dog-1"]
         wait_for(lambda: len(prog.reached) >= 2 and seen["orders"], 60, "dog-1 to reach two stops")
         order = decode(Order, seen["orders"][-1])
@@ -200,7 +200,7 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
 
     site = load_site(site_path)
     records = tmp_path / "missions"
-    with routed(site, speed=10.0, records_dir=records) as link:
+    with routed(site, speed=20.0, records_dir=records) as link:
         service, client = link.service, link.client
         reply = wait_for(lambda: _try_request(client, site.config.site, {"robots": ["dog-1"]}), 30, "the service to answer")
         prog = service.core.progress["dog-1"]
