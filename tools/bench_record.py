@@ -75,18 +75,14 @@ class BeforeTheSdk:
 
 
 CLIENT = r"""
-import json, sys, time
+import json, sys
 from websockets.sync.client import connect
-frames, subscribed, quiet_since = 0, set(), None
+frames, subscribed = 0, set()
 with connect(sys.argv[1], subprotocols=["foxglove.sdk.v1"], max_size=None, proxy=None) as ws:
     while True:
         try:
-            raw = ws.recv(timeout=0.2)
-        except TimeoutError:
-            if quiet_since is not None and time.monotonic() - quiet_since > 1.0:
-                break
-            continue
-        except Exception:
+            raw = ws.recv()
+        except Exception:  # the server stopped: the bench is over
             break
         if isinstance(raw, str):
             msg = json.loads(raw)
@@ -97,7 +93,6 @@ with connect(sys.argv[1], subprotocols=["foxglove.sdk.v1"], max_size=None, proxy
                 print("subscribed", flush=True)
         else:
             frames += 1
-            quiet_since = time.monotonic()
 print(frames, flush=True)
 """
 
@@ -127,11 +122,13 @@ class Watched:
         self.view.received(key, st, data)
 
     def close(self) -> None:
-        out, _ = self.client.communicate(timeout=60)  # it stops a second after the last frame
+        time.sleep(1.0)  # the last frames reach it
+        self.view.close()  # ... and it stops with the server
+        out, _ = self.client.communicate(timeout=60)
         self.frames = int(out.split()[-1])
-        self.view.close()
 
 
+BATCH = 200  # states fed to the live view between pauses that let the client read what was sent
 ROUNDS = 10  # the states are fed in this many rounds, the three ways in turn: the machine's noise hits all three alike
 
 
@@ -174,10 +171,15 @@ def main(argv=None) -> int:
         for k in range(ROUNDS):
             chunk = states[k * size:(k + 1) * size]
             for name, feed in (("baseline", baseline.received), ("record", recorded), ("live", watched.received))[:: 1 if k % 2 else -1]:
-                t0 = time.perf_counter()
-                for key, st, data in chunk:
-                    feed(key, st, data)
-                per[name].append((time.perf_counter() - t0) / max(1, len(chunk)))
+                spent = 0.0
+                for j in range(0, len(chunk), BATCH):  # the client keeps up (a slow one is dropped by the server)
+                    t0 = time.perf_counter()
+                    for key, st, data in chunk[j:j + BATCH]:
+                        feed(key, st, data)
+                    spent += time.perf_counter() - t0
+                    if name == "live":
+                        time.sleep(0.05)
+                per[name].append(spent / max(1, len(chunk)))
         baseline.close()
         watched.close()
         frames = watched.frames
