@@ -382,6 +382,7 @@ class RobotNode:
         self.received = {"order": 0, "trajectory": 0}
         self.failures = 0  # handling raised: a bug (the robot goes on)
         self.muted_until = 0.0  # clock time until which no state is sent (mute(): a link that drops reports)
+        self.drop_orders = 0  # the next this many orders are lost on the way (a lossy link, for tests)
         self._connection("ONLINE")
         self.subs = [
             late_joiner_subscriber(session, robot_key(m, s, "order"), self._on_order),
@@ -409,6 +410,10 @@ class RobotNode:
 
     def _on_order(self, sample) -> None:
         self.received["order"] += 1
+        if self.drop_orders > 0:  # (a lossy link, for tests: this order never arrived)
+            self.drop_orders -= 1
+            self.log(f"{self.sim.serial}: an order lost on the way")
+            return
         if _cleared(sample):
             self.log(f"{self.sim.serial}: no current order (the service cleared its last one)")
             return

@@ -113,6 +113,8 @@ class RobotProgress:
     dropped: str = ""  # why the robot left the mission before its end (liveliness lost, refused its order)
     refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
     cancel: str = ""  # the actionId of a cancelOrder sent and not yet FINISHED or FAILED
+    sent_at: float | None = None  # when its current order (update) was sent, until a state echoes it
+    resends: int = 0  # times that order was sent again, unacknowledged
     cancelled: str = ""  # the order was cancelled: where the robot stopped
 
 

@@ -295,3 +295,29 @@ def test_a_factsheet_below_the_sites_limits_refuses_the_robot_naming_the_keys(si
         reply = request_mission(client, site.config.site, {"robots": [fine.id]})
         assert service.wait_finished(reply["mission_id"], 60)
         assert robots[slow.id].sim.order is None  # it never got one
+
+
+def test_an_order_and_an_update_lost_on_the_way_are_sent_again(site, monkeypatch):
+    """Orders the robot's state does not echo in time are resent, the same orderUpdateId: a lost
+    first order, then a lost update; the mission ends with every point, nothing refused."""
+    import time
+
+    from mission.client import request_mission
+    from tests.running import serving, wait_for
+
+    monkeypatch.setattr(c, "ACK_TIMEOUT_S", 0.5)
+    with serving(site, speed=20.0) as (bus, service, robots, _):
+        rid = site.config.robots[0].id
+        robots[rid].drop_orders = 1  # its first order is lost
+        time.sleep(0.3)
+        reply = request_mission(bus.open(), site.config.site, {"robots": [rid]})
+        mid = reply["mission_id"]
+        wait_for(lambda: service.core.progress[rid].resends >= 1 and robots[rid].sim.order is not None, 10, "the order sent again")
+        assert robots[rid].sim.order.orderUpdateId == 0 and robots[rid].received["order"] >= 2
+        wait_for(lambda: len(service.core.progress[rid].reached) >= 1, 20, f"{rid} to reach a stop")
+        robots[rid].drop_orders = 1  # and now an update is lost
+        stops = [s for s in reply["robots"][0]["stops"] if not s.endswith(":start")]
+        request_mission(bus.open(), site.config.site, {"mission_id": mid, "points": stops[:-1]})
+        wait_for(lambda: robots[rid].sim.order.orderUpdateId == 1, 10, "the update sent again")
+        assert service.wait_finished(mid, 60) and robots[rid].sim.errors == []
+        assert stops[-1] not in {n.id for n in service.core.progress[rid].reached}

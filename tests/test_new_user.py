@@ -86,6 +86,7 @@ def test_a_refused_order_reaches_the_service_and_the_mission_goes_on(site_path, 
     state = json.loads(_missions_json(records))
     row = next(m for m in state if m["mission_id"] == mid)
     assert row["status"] == "finished" and "dog-2 refused its order" in row["reason"]
+    assert any("dog-2 rejected orderUpdateId 0" in a and "orderError" in a for a in row["alarms"])  # the operator sees the rejection
     record = next(records.rglob(f"{mid}.mcap"))
     events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
     assert any(e["kind"] == "order refused" and e["robot"] == "dog-2" and "busy" in e["text"] for e in events)

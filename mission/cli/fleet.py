@@ -378,8 +378,7 @@ def add(sub) -> None:
     robot.add_argument("--id", required=True, help="robot id in the site file")
     robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
     robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
-    robot.add_argument("--speed-max", type=float, metavar="M_S", help="the top speed its factsheet states (default: the site's vmax for it); "
-                       "below the site's vmax, the service refuses to send it orders")
+    robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")
     robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)

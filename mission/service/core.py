@@ -29,6 +29,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Refusal,
     Refuse,
     Replan,
+    Resend,
     Save,
     Shifted,
     StartGrace,
@@ -57,6 +58,8 @@ class NotYet(PlanningError):
 
 FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them; and operator.CANCELLED)
 MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
+ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
+MAX_RESENDS = 3  # ... this many times, then an alarm
 AWAY_M = 0.2  # a robot further than this from its home pose (the orders' allowedDeviationXY) begins a new mission where it stands
 
 
@@ -97,6 +100,7 @@ class ServiceCore:
         if blocked is not None:
             out.append(Blocked(prog.order_id, robot, blocked))
         out += self.operator.paused_or_not(robot, st, now)
+        out += acknowledged(robot, prog, st, now)
         if st.orderId != prog.order_id or not prog.order_id:
             return out + [Record("")]
         if prog.cancel:
@@ -162,7 +166,9 @@ class ServiceCore:
     def after_refusal(self, r: Refusal) -> list:
         """A refused first order drops the robot (its points go to the others); a refused update
         is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times."""
-        out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}")]
+        out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}"),
+                     Alarm(r.mission, r.robot, f"{r.robot} rejected orderUpdateId {r.update_id} of {r.mission} ({r.kind}: {r.why}); "
+                                               + ("planned again from where it is" if r.update_id > 0 else "its points go to the others"))]
         if r.update_id > 0 and len(self.progress[r.robot].refusals) <= MAX_UPDATE_RETRIES:
             return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
                                  retry_of=r.robot)]
@@ -256,6 +262,7 @@ class ServiceCore:
                 prog.stops = tuple(passed(prog)) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
+            prog.sent_at, prog.resends = now, 0
             ids[rp.robot.id] = prog.update_id
         return ids
 
@@ -338,3 +345,25 @@ def entering(core: ServiceCore, polygon) -> dict:
             if ahead.any() and (distance(polygon, traj.x[ahead], traj.y[ahead]) <= rp.robot.radius).any():
                 out.setdefault(mission, []).append(rp.robot.id)
     return {m: tuple(r) for m, r in out.items()}
+
+
+def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
+    """Has the robot's state echoed its current order? If not in ``ACK_TIMEOUT_S``, it is sent
+    again (the same orderId and orderUpdateId: a vehicle that has it ignores it), at most
+    ``MAX_RESENDS`` times; a refusal is handled as one, never resent."""
+    if prog.sent_at is None or prog.finished or prog.lost:
+        return []
+    if st.orderId == prog.order_id and st.orderUpdateId >= prog.update_id:
+        prog.sent_at = None
+        return []
+    if any(u == prog.update_id for u, _kind in prog.refusals if isinstance(u, int)) or now - prog.sent_at < ACK_TIMEOUT_S:
+        return []
+    if prog.resends >= MAX_RESENDS:
+        prog.sent_at = None
+        return [Alarm(prog.order_id, robot, f"{robot} has not acknowledged orderUpdateId {prog.update_id} of {prog.order_id} "
+                                            f"after {MAX_RESENDS} resends")]
+    prog.resends += 1
+    prog.sent_at = now
+    return [Resend(prog.order_id, robot, prog.update_id),
+            Note(prog.order_id, robot, "order resent", f"orderUpdateId {prog.update_id} not acknowledged within {ACK_TIMEOUT_S:g} s "
+                                                       f"(resend {prog.resends} of {MAX_RESENDS})")]

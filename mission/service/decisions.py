@@ -145,3 +145,12 @@ class Update:
 
     starts: dict
     points: list
+
+
+@dataclass(frozen=True)
+class Resend:
+    """The robot's state has not echoed its current order (``update_id``) in time: send it again."""
+
+    mission: str
+    robot: str
+    update_id: int
