@@ -55,7 +55,7 @@ from transport.messages import (
     timestamp,
 )
 from mission.tracking import BLOCKED
-from transport.zenoh import alive_key, cached_publisher, late_joiner_subscriber, reliable_publisher, robot_key
+from transport.zenoh import RobotLink
 from transport.errors import TransportError
 
 MAX_ERRORS = 8
@@ -355,69 +355,73 @@ def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float) -> tu
     return tuple(actions)
 
 
-def _cleared(sample) -> bool:
-    """The service cleared the key (a DELETE, which a late joiner's cache query gives back as an
-    empty sample): there is no current order."""
-    return str(sample.kind).endswith("DELETE") or len(sample.payload) == 0
-
-
 class RobotNode:
-    """A RobotSim on a Zenoh session. ``close()`` publishes OFFLINE and undeclares everything."""
+    """A RobotSim on a link: a Zenoh session (``transport.zenoh.RobotLink``: late-joiner
+    subscriptions, a liveliness token) or any link with the same ``put`` / ``subscribe`` /
+    ``close`` (``transport.mqtt.MqttRobotLink``: a plain VDA 5050 vehicle on MQTT).
+    ``close()`` publishes OFFLINE and undeclares everything."""
 
     def __init__(self, session, sim: RobotSim, rate_hz: float = 10.0, clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None, limits: dict | None = None):
+                 wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None, limits: dict | None = None,
+                 link=None):
         """``limits``: speed_max, acceleration_max, deceleration_max, radius for its factsheet
-        (published at start, cached, and again on a factsheetRequest); None: no factsheet."""
+        (published at start, cached, and again on a factsheetRequest); None: no factsheet.
+        ``link``: where it talks (default: ``session``, a Zenoh session)."""
         self.session, self.sim, self.rate_hz, self.clock, self.wall, self.log = session, sim, rate_hz, clock, wall, log
         self.limits = limits
-        m, s = sim.manufacturer, sim.serial
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.token = session.liveliness().declare_token(alive_key(m, s))
-        self.connection = cached_publisher(session, robot_key(m, s, "connection"))
-        self.state_pub = reliable_publisher(session, robot_key(m, s, "state"))
-        self.factsheet_pub = cached_publisher(session, robot_key(m, s, "factsheet"))
-        self.publish_factsheet()
+        self.link = link if link is not None else RobotLink(session, sim.manufacturer, sim.serial)
         self.bad_messages = 0  # refused as malformed
         self.received = {"order": 0, "trajectory": 0}
         self.failures = 0  # handling raised: a bug (the robot goes on)
         self.muted_until = 0.0  # clock time until which no state is sent (mute(): a link that drops reports)
         self.drop_orders = 0  # the next this many orders are lost on the way (a lossy link, for tests)
+        self.publish_factsheet()
         self._connection("ONLINE")
-        self.subs = [
-            late_joiner_subscriber(session, robot_key(m, s, "order"), self._on_order),
-            late_joiner_subscriber(session, robot_key(m, s, "trajectory"), self._on_trajectory),
-            session.declare_subscriber(robot_key(m, s, "instantActions"), self._on_instant),  # (never cached: they act once)
-        ]
-        self.thread = threading.Thread(target=self._run, name=f"robot-{s}", daemon=True)
+        self.link.subscribe({"order": self._on_order, "trajectory": self._on_trajectory, "instantActions": self._on_instant})
+        self.thread = threading.Thread(target=self._run, name=f"robot-{sim.serial}", daemon=True)
         self.thread.start()
 
-    def _connection(self, state: str) -> None:
+    @classmethod
+    def over_mqtt(cls, broker: str, sim: RobotSim, **kw) -> RobotNode:
+        """The robot as a plain VDA 5050 vehicle on an MQTT broker (``HOST:PORT``), its last
+        will a retained CONNECTIONBROKEN."""
+        from transport.mqtt import MqttRobotLink
+
+        sim.header_id += 1
+        will = encode(Connection(headerId=sim.header_id, timestamp=timestamp(kw.get("wall", time.time)()), manufacturer=sim.manufacturer,
+                                 serialNumber=sim.serial, connectionState="CONNECTIONBROKEN"))
+        return cls(None, sim, link=MqttRobotLink(broker, sim.manufacturer, sim.serial, will), **kw)
+
+    def connection_message(self, state: str) -> bytes:
         sim = self.sim
         sim.header_id += 1
-        msg = Connection(headerId=sim.header_id, timestamp=timestamp(self.wall()), manufacturer=sim.manufacturer, serialNumber=sim.serial,
-                         connectionState=state)
-        self.connection.put(encode(msg))
+        return encode(Connection(headerId=sim.header_id, timestamp=timestamp(self.wall()), manufacturer=sim.manufacturer,
+                                 serialNumber=sim.serial, connectionState=state))
 
-    def _decode(self, model, sample):
-        """The sample as ``model``, or None (counted and logged) if it is malformed."""
+    def _connection(self, state: str) -> None:
+        self.link.put("connection", self.connection_message(state))
+
+    def _decode(self, model, data: bytes):
+        """The message as ``model``, or None (counted and logged) if it is malformed."""
         try:
-            return decode(model, sample.payload.to_bytes())
+            return decode(model, data)
         except TransportError as exc:
             self.bad_messages += 1
             self.log(f"{self.sim.serial}: refused a malformed message: {exc}")
             return None
 
-    def _on_order(self, sample) -> None:
+    def _on_order(self, data: bytes) -> None:
         self.received["order"] += 1
         if self.drop_orders > 0:  # (a lossy link, for tests: this order never arrived)
             self.drop_orders -= 1
             self.log(f"{self.sim.serial}: an order lost on the way")
             return
-        if _cleared(sample):
+        if not data:
             self.log(f"{self.sim.serial}: no current order (the service cleared its last one)")
             return
-        order = self._decode(Order, sample)
+        order = self._decode(Order, data)
         if order is None:
             return
         try:
@@ -430,11 +434,11 @@ class RobotNode:
         self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} "
                  + ("taken" if taken else f"not taken: {self.sim.refusal(order)}"))
 
-    def _on_trajectory(self, sample) -> None:
+    def _on_trajectory(self, data: bytes) -> None:
         self.received["trajectory"] += 1
-        if _cleared(sample):
+        if not data:
             return
-        msg = self._decode(TrajectoryMessage, sample)
+        msg = self._decode(TrajectoryMessage, data)
         if msg is not None:
             try:
                 with self._lock:
@@ -443,8 +447,8 @@ class RobotNode:
                 self.failures += 1
                 self.log(f"{self.sim.serial}: trajectory handling failed: {exc!r}")
 
-    def _on_instant(self, sample) -> None:
-        msg = self._decode(InstantActions, sample)
+    def _on_instant(self, data: bytes) -> None:
+        msg = self._decode(InstantActions, data)
         if msg is None or msg.serialNumber != self.sim.serial:
             return
         try:
@@ -465,12 +469,12 @@ class RobotNode:
             with self._lock:
                 self.sim.header_id += 1
                 fs = factsheet(self.sim.serial, self.sim.manufacturer, self.sim.header_id, timestamp(self.wall()), **self.limits)
-            self.factsheet_pub.put(encode(fs))
+            self.link.put("factsheet", encode(fs))
 
     def publish_state(self) -> State:
         with self._lock:
             st = self.sim.state(self.clock(), timestamp(self.wall()))
-        self.state_pub.put(encode(st))
+        self.link.put("state", encode(st))
         return st
 
     def _run(self) -> None:
@@ -495,8 +499,6 @@ class RobotNode:
         self.thread.join(timeout=5)
         try:
             self._connection("OFFLINE")
-            for s in self.subs:
-                s.undeclare()
-            self.token.undeclare()
+            self.link.close()
         except Exception:
             pass

@@ -122,3 +122,40 @@ def late_joiner_subscriber(session: zenoh.Session, key: str, callback: Callable)
 def reliable_publisher(session: zenoh.Session, key: str):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
 
+
+
+def _payload(sample) -> bytes:
+    """A sample's bytes; b"" for a DELETE (which a late joiner's cache query gives back as an
+    empty sample): the key was cleared."""
+    return b"" if str(sample.kind).endswith("DELETE") else sample.payload.to_bytes()
+
+
+class RobotLink:
+    """A vehicle's VDA 5050 topics on a Zenoh session: it ``put``s ``state`` (reliable),
+    ``connection`` and ``factsheet`` (cached for late subscribers), holds its liveliness token,
+    and ``subscribe``s to its ``order`` and ``trajectory`` (late joiner: the cached last one too)
+    and ``instantActions`` (never cached: they act once). Callbacks get the bytes (b"": cleared)."""
+
+    CACHED = ("connection", "factsheet")
+
+    def __init__(self, session, manufacturer: str, serial: str):
+        self.session, self.manufacturer, self.serial = session, manufacturer, serial
+        self.token = session.liveliness().declare_token(alive_key(manufacturer, serial))
+        self.publishers = {t: (cached_publisher if t in self.CACHED else reliable_publisher)(session, robot_key(manufacturer, serial, t))
+                           for t in ("state", *self.CACHED)}
+        self.subscribers = []
+
+    def put(self, topic: str, data: bytes) -> None:
+        self.publishers[topic].put(data)
+
+    def subscribe(self, handlers: dict) -> None:
+        for topic, handler in handlers.items():
+            key = robot_key(self.manufacturer, self.serial, topic)
+            on = (lambda sample, h=handler: h(_payload(sample)))
+            self.subscribers.append(self.session.declare_subscriber(key, on) if topic == "instantActions"
+                                    else late_joiner_subscriber(self.session, key, on))
+
+    def close(self) -> None:
+        for s in self.subscribers:
+            s.undeclare()
+        self.token.undeclare()

@@ -148,15 +148,36 @@ def _cmd_robot(args) -> int:
     if not args.speed > 0:
         raise UsageError(f"--speed must be > 0, got {args.speed}")
     obstacle = _polygon(args.obstacle, "--obstacle") if args.obstacle else None
-    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    node = RobotNode(session, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle),
-                     rate_hz=args.rate, log=_say, limits=limits_of(robot, args.speed_max))
-    _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x; Ctrl-C to stop")
+    sim = RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle)
+    options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
+    session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    node = RobotNode.over_mqtt(args.mqtt, sim, **options) if args.mqtt else RobotNode(session, sim, **options)
+    _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x" + (f" on MQTT {args.mqtt}" if args.mqtt else "") + "; Ctrl-C to stop")
     try:
         stop.wait()
     finally:
         node.close()
+        if session is not None:
+            session.close()
+    return 0
+
+
+def _cmd_mqtt_bridge(args) -> int:
+    """``patrol mqtt-bridge --broker HOST:PORT``: VDA 5050 between an MQTT broker and the Zenoh keys."""
+    from transport.mqtt import MqttBridge
+    from transport.zenoh import DEFAULT_ENDPOINT, open_session
+
+    _logging()
+    stop = _stop_event()
+    session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    bridge = MqttBridge(session, args.broker, log=_say)
+    _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...); Ctrl-C to stop")
+    try:
+        stop.wait()
+    finally:
+        bridge.close()
         session.close()
+    _say(f"mqtt-bridge: {bridge.counts['to_zenoh']} messages to Zenoh, {bridge.counts['to_mqtt']} to MQTT")
     return 0
 
 
@@ -373,15 +394,7 @@ def add(sub) -> None:
     sec.add_argument("--make-certs", action="store_true", help="also write a throw-away CA and certificates into --certs")
     sec.set_defaults(func=_cmd_secure_config)
 
-    robot = sub.add_parser("robot", help="run a simulated robot", description="A simulated robot following its orders (default: connect to tcp/127.0.0.1:7447).")
-    site_args(robot)
-    robot.add_argument("--id", required=True, help="robot id in the site file")
-    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
-    robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
-    robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")
-    robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
-    link_args(robot)
-    robot.set_defaults(func=_cmd_robot)
+    _add_robot(sub)
 
     router = sub.add_parser("router", help="run a Zenoh router", description="A Zenoh router for multi-host deployments (default: listen on tcp/127.0.0.1:7447).")
     link_args(router)
@@ -424,7 +437,13 @@ def add(sub) -> None:
 
 
 def _add_control(sub) -> None:
-    """``cancel``, ``pause``, ``resume`` (DESIGN §5)."""
+    """``cancel``, ``pause``, ``resume``, ``mqtt-bridge`` (DESIGN §5)."""
+    bridge = sub.add_parser("mqtt-bridge", help="VDA 5050 between an MQTT broker and the Zenoh link",
+                            description="Carry every VDA 5050 topic (uagv/v2/{manufacturer}/{serial}/{topic}) between an MQTT broker and "
+                                        "the Zenoh keys, with the standard's QoS and retain rules.")
+    bridge.add_argument("--broker", required=True, metavar="HOST:PORT", help="the MQTT broker, e.g. 127.0.0.1:1883")
+    link_args(bridge)
+    bridge.set_defaults(func=_cmd_mqtt_bridge)
     for name, what in (("cancel", "cancel a running mission (VDA 5050 cancelOrder): its robots stop where they are"),
                        ("pause", "stand robots still (startPause): a person in the yard"), ("resume", "let paused robots go on (stopPause)")):
         cmd = sub.add_parser(name, help=what, description=f"{what[0].upper()}{what[1:]}, through the running service; "
@@ -437,3 +456,17 @@ def _add_control(sub) -> None:
         cmd.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
         link_args(cmd)
         cmd.set_defaults(func=_cmd_control)
+
+
+def _add_robot(sub) -> None:
+    """``robot``: a simulated robot, on Zenoh or (``--mqtt``) a plain MQTT vehicle."""
+    robot = sub.add_parser("robot", help="run a simulated robot", description="A simulated robot following its orders (default: connect to tcp/127.0.0.1:7447).")
+    site_args(robot)
+    robot.add_argument("--id", required=True, help="robot id in the site file")
+    robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
+    robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    robot.add_argument("--mqtt", metavar="HOST:PORT", help="be a plain VDA 5050 vehicle on this MQTT broker instead of Zenoh (patrol mqtt-bridge links it)")
+    robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")
+    robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
+    link_args(robot)
+    robot.set_defaults(func=_cmd_robot)

@@ -1,0 +1,46 @@
+"""A real Mosquitto broker for tests, on a free loopback port (Debian package ``mosquitto``)."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+
+def mosquitto_binary() -> str | None:
+    return shutil.which("mosquitto") or next((p for p in ("/usr/sbin/mosquitto", "/usr/bin/mosquitto") if Path(p).is_file()), None)
+
+
+@contextmanager
+def broker(folder: Path):
+    """``127.0.0.1:PORT`` of a Mosquitto started for the with block (skips when there is none)."""
+    binary = mosquitto_binary()
+    if binary is None:
+        pytest.skip("no mosquitto here (Debian package 'mosquitto'; .ci/run installs it): the MQTT tests need a real broker")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    conf = folder / "mosquitto.conf"
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+    log = open(folder / "mosquitto.log", "wb")
+    proc = subprocess.Popen([binary, "-c", str(conf)], stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise AssertionError(f"mosquitto did not start: {(folder / 'mosquitto.log').read_text()[-500:]}") from None
+                time.sleep(0.05)
+        yield f"127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        log.close()
