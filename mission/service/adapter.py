@@ -280,9 +280,9 @@ class MissionService:
                     self.lock.notify_all()  # (a control request waits for these)
             elif isinstance(d, c.Instant):
                 self.control.send(d)
-            elif isinstance(d, c.Resend):  # the same order again: the robot's current plan, with its orderUpdateId
+            elif isinstance(d, c.Resend):  # the same order again (off Zenoh's callback thread, as every dispatch)
                 rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
-                self.publish(d.mission, (rp,), {d.robot: d.update_id}, "resent")
+                threading.Thread(target=self.publish, args=(d.mission, (rp,), {d.robot: d.update_id}, "resent"), daemon=True).start()
             elif isinstance(d, c.Save):
                 if self.state is not None and self.core.progress[d.robot].order_id:
                     self.state.robot_changed(self.core.progress[d.robot].order_id, self.core.row(d.robot), self.clock())
