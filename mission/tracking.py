@@ -184,7 +184,8 @@ def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...
 
 def has_finished(prog: RobotProgress, st) -> bool:
     """A robot has finished its part when its state shows the order done (no nodes or edges
-    left, not driving, every action finished), echoes the latest update, and every planned
-    node was passed."""
-    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in st.actionStates)
+    left, not driving, every action of the order finished: instant actions' states, a FAILED
+    one among them, do not count), echoes the latest update, and every planned node was passed."""
+    ours = [a for a in st.actionStates if a.actionId.startswith(prog.order_id + ":")]  # the order's node actions, not instant ones
+    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in ours)
     return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(prog.reached) >= len(prog.stops)

@@ -82,6 +82,9 @@ def test_a_patrol_dispatched_on_zenoh_is_driven_by_an_mqtt_only_robot(tmp_path, 
             assert service.wait_finished(reply["mission_id"], 60)
             assert [n.id for n in service.core.progress[r.id].reached] == reply["robots"][0]["stops"]
             assert robot.sim.errors == [] and bridge.counts["to_mqtt"] >= 2 and bridge.counts["to_zenoh"] > 10
+            # on its ONLINE the service asked it for its state and its factsheet, through the bridge
+            asked = [a["actionType"] for t, p, _r, _q in spy.got if t.endswith("/instantActions") for a in json.loads(p)["actions"]]
+            assert {"stateRequest", "factsheetRequest"} <= set(asked)
             # the connection message is retained on the broker: a client that comes later gets it
             late = Spy(address, mqtt_topic(r.manufacturer, r.id, "connection"))
             wait_for(lambda: late.got, 5, "the retained connection message")

@@ -156,5 +156,6 @@ def test_finished_needs_the_order_done_the_update_echoed_and_every_node_passed()
     assert has_finished(prog, state())
     assert not has_finished(prog, state(update_id=0))  # the last update not acknowledged yet
     assert not has_finished(prog, state(driving=True))
-    assert not has_finished(prog, state(actions=(ActionState(actionId="x", actionStatus="RUNNING"),)))
+    assert not has_finished(prog, state(actions=(ActionState(actionId="m-1:2:inspect", actionStatus="RUNNING"),)))
+    assert has_finished(prog, state(actions=(ActionState(actionId="cancelOrder:dog-1:1", actionStatus="FAILED"),)))  # an instant action's
     assert not has_finished(progress((Node("A", 2), Node("dog-1:start", 6))), state())  # B never passed

@@ -250,9 +250,9 @@ class MissionService:
                 self.apply([c.Refuse(robot_id, str(exc))], key, payload)
             return
         with self.lock:
-            if msg.connectionState == "ONLINE":
-                self.core.online(robot_id, sample_connection(sample))
             self.apply([c.Record(self.core.mission_of(robot_id))], key, payload, msg)
+            if msg.connectionState == "ONLINE":
+                self.apply(self.core.online(robot_id, sample_connection(sample)))
 
     def _on_alive(self, sample) -> None:
         robot_id, alive = parse_alive_key(str(sample.key_expr)), sample_is_put(sample)

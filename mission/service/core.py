@@ -122,9 +122,13 @@ class ServiceCore:
             out += self.close_if_done(prog.order_id)
         return out
 
-    def online(self, robot: str, connection: str) -> None:
-        """The robot said ONLINE: a (re)started robot counts its headerIds afresh."""
+    def online(self, robot: str, connection: str) -> list:
+        """The robot said ONLINE: a (re)started robot counts its headerIds afresh, and is asked
+        for its state and its factsheet at once."""
         self.gates[robot].new_connection(connection)
+        op = self.operator
+        return [Instant(self.mission_of(robot), robot, (("stateRequest", op._action_id("stateRequest", robot)),
+                                                        ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
 
     def row(self, robot: str):
         """The robot's progress as the durable state keeps it (mission.store.RobotRow)."""

@@ -25,6 +25,7 @@ class OperatorControl:
     actions: int = 0  # instant actions sent (their ids count on)
 
     def _action_id(self, kind: str, robot: str) -> str:
+        """A new instant action's id: ``<type>:<robot>:<n>``."""
         self.actions += 1
         return f"{kind}:{robot}:{self.actions}"
 
