@@ -9,7 +9,8 @@
   late sees them at once;
 - ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
 - ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
-  the plan at the last stop reached, in the robot's time), on each stop and every second;
+  the plan at the last stop reached, in the robot's time, whether it stands paused), on each stop
+  and every second;
 - the VDA 5050 orders and states on their Zenoh keys (JSON, our models' schemas); a state when
   its order, last node, driving, pause or errors change, else twice a second (poses go at the
   robot's rate);
@@ -35,7 +36,8 @@ from transport.secure import SERVICE_CN
 
 PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
                    "properties": {"robot": {"type": "string"}, "mission_id": {"type": "string"}, "stops_done": {"type": "integer"},
-                                  "stops": {"type": "integer"}, "next_stop": {"type": "string"}, "delay_s": {"type": "number"}}}
+                                  "stops": {"type": "integer"}, "next_stop": {"type": "string"}, "delay_s": {"type": "number"},
+                                  "paused": {"type": "boolean"}}}
 
 
 PROGRESS_EVERY_S = 1.0  # a robot's progress is published when it changes, and at least this often
@@ -146,7 +148,7 @@ class LiveView:
             return
         robot.shown, robot.shown_at = done, now
         doc = {"robot": rid, "mission_id": robot.mission_id, "stops_done": done, "stops": len(stops),
-               "next_stop": stops[done].id if done < len(stops) else "", "delay_s": robot.delay_s}
+               "next_stop": stops[done].id if done < len(stops) else "", "delay_s": robot.delay_s, "paused": bool(msg.paused)}
         self.server.publish_json(f"/robots/{rid}/progress", json.dumps(doc).encode("utf-8"), "patrol.Progress", PROGRESS_SCHEMA, ns)
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
