@@ -321,3 +321,14 @@ def test_an_order_and_an_update_lost_on_the_way_are_sent_again(site, monkeypatch
         wait_for(lambda: robots[rid].sim.order.orderUpdateId == 1, 10, "the update sent again")
         assert service.wait_finished(mid, 60) and robots[rid].sim.errors == []
         assert stops[-1] not in {n.id for n in service.core.progress[rid].reached}
+
+
+def test_a_robot_that_says_online_is_asked_for_its_state_and_factsheet_and_gets_its_order_again(site, plan):
+    fleet = Fleet(site, plan)
+    rid = plan.robots[0].robot.id
+    out = fleet.core.online(rid, "conn-2")
+    (asked,) = kinds(out, c.Instant)
+    assert [k for k, _i in asked.actions] == ["stateRequest", "factsheetRequest"]
+    assert kinds(out, c.Resend) == [c.Resend(plan.mission_id, rid, 0)]  # its current order, where no cache keeps it
+    fleet.run([rid], plan.robots[0].duration_s + 5.0)
+    assert fleet.core.progress[rid].finished and kinds(fleet.core.online(rid, "conn-3"), c.Resend) == []  # done: nothing to send

@@ -123,12 +123,13 @@ class ServiceCore:
         return out
 
     def online(self, robot: str, connection: str) -> list:
-        """The robot said ONLINE: a (re)started robot counts its headerIds afresh, and is asked
-        for its state and its factsheet at once."""
+        """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
         self.gates[robot].new_connection(connection)
-        op = self.operator
-        return [Instant(self.mission_of(robot), robot, (("stateRequest", op._action_id("stateRequest", robot)),
-                                                        ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
+        op, prog = self.operator, self.progress[robot]
+        out: list = [Instant(prog.order_id, robot, (("stateRequest", op._action_id("stateRequest", robot)), ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
+        if prog.order_id in self.plans and not prog.finished and not prog.lost and not prog.cancel:
+            out.append(Resend(prog.order_id, robot, prog.update_id))  # (where no cache keeps it, as on MQTT; a duplicate is ignored)
+        return out
 
     def row(self, robot: str):
         """The robot's progress as the durable state keeps it (mission.store.RobotRow)."""
