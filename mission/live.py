@@ -7,6 +7,7 @@
 - ``/map`` (foxglove.Grid), ``/zones`` (zones and blockages) and ``/routes`` (each robot's route
   and stops, labelled with their ETA in the site's local time): latched, so a client that joins
   late sees them at once;
+- ``/base`` (latched too): what each robot's latest order releases (its base) and not yet (its horizon);
 - ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
 - ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
   the plan at the last stop reached, in the robot's time, whether it stands paused), on each stop
@@ -112,6 +113,8 @@ class LiveView:
     def sent(self, key: str, msg) -> None:
         if isinstance(msg, Order):
             self.server.publish_json(key, msg.model_dump_json(exclude_none=True).encode("utf-8"), "patrol.Order", _schema(Order))
+            ns = self._ns()
+            self.server.latch("/base", msg.serialNumber, scene.base_scene(msg, ns), ns)
 
     def received(self, key: str, msg, data: bytes | None = None) -> None:
         """A state taken (``data``: its bytes as received): the state, the pose, the progress."""

@@ -6,7 +6,8 @@ trajectory sent and every state and connection received (on their Zenoh keys, sc
 models), service events (``patrol/events``), and for Foxglove the map (``/map``,
 foxglove.Grid), the routes with stop markers (``/routes``, foxglove.SceneUpdate), each robot's
 reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame, and ``map -> <id>`` on ``/tf``),
-the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate). Foxglove's
+the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate), and each
+order's base and horizon (``/base``, foxglove.SceneUpdate). Foxglove's
 messages are protobuf with the official schemas (``mission.scene`` builds them).
 Files go to ``<records>/<YYYY-MM-DD>/<mission_id>.mcap`` (UTC date of the dispatch).
 """
@@ -125,7 +126,11 @@ class MissionLog:
         self._guarded(write)
 
     def sent(self, key: str, msg: Order | TrajectoryMessage) -> None:
-        self._guarded(lambda: self.recorder.write_model(key, msg))
+        def write():
+            self.recorder.write_model(key, msg)
+            if isinstance(msg, Order):  # what it releases: base and horizon
+                self.recorder.write_message("/base", scene.base_scene(msg, self.recorder.clock()))
+        self._guarded(write)
 
     def received(self, key: str, msg: State | Connection, data: bytes | None = None) -> None:
         """A state or connection taken: its bytes as received (``data``; else ``msg`` encoded),

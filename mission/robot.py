@@ -161,11 +161,11 @@ class RobotSim:
             self._refuse("orderUpdateError", order, f"order {cur.orderId} was cancelled: it takes no update")
             return False
         else:
-            want = self.next_node(now)
+            want, which = self.stitch_node(now)
             first = order.nodes[0] if order.nodes else None
             if first is None or (first.nodeId, first.sequenceId) != want:
                 got = (first.nodeId, first.sequenceId) if first else None
-                self._refuse("orderUpdateError", order, f"update must start at the next node {want}, starts at {got}")
+                self._refuse("orderUpdateError", order, f"update must start at the {which} {want}, starts at {got}")
                 return False
             self.stitches[order.orderUpdateId] = want
         if not order.nodes or len(order.edges) != len(order.nodes) - 1:
@@ -200,6 +200,14 @@ class RobotSim:
         self.trajectory, self.t_start = msg, now
         self.last_node = (msg.stops[0].nodeId, msg.stops[0].sequenceId)
 
+    def stitch_node(self, now: float) -> tuple[tuple[str, int], str]:
+        """Where an update must start: the last node of the base when the order has a horizon
+        (nodes not released), else the next node."""
+        base = [n for n in self.order.nodes if n.released]
+        if len(base) < len(self.order.nodes):
+            return (base[-1].nodeId, base[-1].sequenceId), "last base node"
+        return self.next_node(now), "next node"
+
     def next_node(self, now: float) -> tuple[str, int]:
         """The first node of the current order (its latest update) not yet reached, the one its
         state reports first (the last node reached when the order is done)."""
@@ -214,33 +222,23 @@ class RobotSim:
         if self.paused_at is not None:
             now = min(now, self.paused_at)  # it stands still while paused
         tau = (now - self.t_start) * self.speed
-        halt = self._halt(self.trajectory)
+        cap = self._base_end(self.trajectory)
+        if cap is not None and tau > cap:  # at the end of its base: it waits there (its timeline with it)
+            self.t_start += (tau - cap) / self.speed
+            tau = cap
+        halt = halt_time(self, self.trajectory)
         if halt is not None and tau >= halt - self.sees_s:
-            self._report_blocked(self.trajectory)
+            report_blocked(self, self.trajectory)
         return tau if halt is None else min(tau, halt)
 
-    def _halt(self, tr) -> float | None:
-        """When the robot, driving ``tr``, stops before its obstacle (None: its path is clear)."""
-        if self.obstacle is None or tr is None:
+    def _base_end(self, tr) -> float | None:
+        """When the robot, driving ``tr``, leaves the last released node of its order (the end of
+        its base, where it must wait for more); None when the whole order is released."""
+        if tr is None or self.order is None or all(n.released for n in self.order.nodes):
             return None
-        key = (tr.orderId, tr.orderUpdateId)
-        if key not in self._halts:
-            from planner.polygons import distance
-
-            near = np.nonzero(distance(self.obstacle, np.asarray(tr.x), np.asarray(tr.y)) <= OBSTACLE_MARGIN_M)[0]
-            self._halts[key] = float(tr.t[max(int(near[0]) - 1, 0)]) if len(near) else None
-        return self._halts[key]
-
-    def _report_blocked(self, tr) -> None:
-        """Its path is blocked ahead: a VDA 5050 error naming the order and the polygon, once."""
-        if any(e.errorType == BLOCKED and {r.referenceKey: r.referenceValue for r in e.errorReferences}.get("orderUpdateId")
-               == str(tr.orderUpdateId) for e in self.errors):
-            return
-        refs = (ErrorReference(referenceKey="orderId", referenceValue=tr.orderId),
-                ErrorReference(referenceKey="orderUpdateId", referenceValue=str(tr.orderUpdateId)),
-                ErrorReference(referenceKey="polygon", referenceValue=" ".join(f"{x!r},{y!r}" for x, y in self.obstacle)))
-        self.errors = (self.errors + [Error(errorType=BLOCKED, errorReferences=refs, errorLevel="WARNING",
-                                            errorDescription="path blocked ahead: stopped before it")])[-MAX_ERRORS:]
+        released = {n.sequenceId for n in self.order.nodes if n.released}
+        ends = [st.depart_s for st in tr.stops if st.sequenceId in released]
+        return max(ends) if ends else 0.0
 
     def _advance(self, now: float) -> None:
         if self.trajectory is None or self.t_start is None:
@@ -310,6 +308,31 @@ class RobotSim:
         t = np.asarray(tr.t)
         yaw = float(tr.yaw[min(int(np.searchsorted(t, tau)), len(t) - 1)])
         return float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y)), yaw, float(np.interp(tau, t, tr.v))
+
+
+def halt_time(sim: RobotSim, tr) -> float | None:
+    """When the robot, driving ``tr``, stops before its obstacle (None: its path is clear)."""
+    if sim.obstacle is None or tr is None:
+        return None
+    key = (tr.orderId, tr.orderUpdateId)
+    if key not in sim._halts:
+        from planner.polygons import distance
+
+        near = np.nonzero(distance(sim.obstacle, np.asarray(tr.x), np.asarray(tr.y)) <= OBSTACLE_MARGIN_M)[0]
+        sim._halts[key] = float(tr.t[max(int(near[0]) - 1, 0)]) if len(near) else None
+    return sim._halts[key]
+
+
+def report_blocked(sim: RobotSim, tr) -> None:
+    """Its path is blocked ahead: a VDA 5050 error naming the order and the polygon, once."""
+    if any(e.errorType == BLOCKED and {r.referenceKey: r.referenceValue for r in e.errorReferences}.get("orderUpdateId")
+           == str(tr.orderUpdateId) for e in sim.errors):
+        return
+    refs = (ErrorReference(referenceKey="orderId", referenceValue=tr.orderId),
+            ErrorReference(referenceKey="orderUpdateId", referenceValue=str(tr.orderUpdateId)),
+            ErrorReference(referenceKey="polygon", referenceValue=" ".join(f"{x!r},{y!r}" for x, y in sim.obstacle)))
+    sim.errors = (sim.errors + [Error(errorType=BLOCKED, errorReferences=refs, errorLevel="WARNING",
+                                        errorDescription="path blocked ahead: stopped before it")])[-MAX_ERRORS:]
 
 
 def limits_of(robot, speed_max: float | None = None) -> dict:

@@ -6,6 +6,7 @@ record (``mission.mission_log``) and the live view (``mission.live``).
   dispatch time and the site's zone are given);
 - ``zones_scene``: keep-out zones (red), speed zones (amber) and blockages (magenta) as closed
   outlines with a label; it replaces the whole previous set (a blockage cleared disappears);
+- ``base_scene``: what an order releases (its base) and what it does not yet (its horizon);
 - ``robot_pose``: a reported position as ``PoseInFrame`` and the ``map -> <robot>`` transform.
 """
 
@@ -85,6 +86,23 @@ def zones_scene(zones, blockages, ns: int) -> fm.SceneUpdate:
         entities.append(_outline(f"blockage/{ident}", polygon, BLOCKAGE, f"{ident}: blocked", ns))
     return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=fx.stamp(ns), type=fm.SceneEntityDeletionType.All, id="")],
                           entities=entities)
+
+
+def base_scene(order, ns: int) -> fm.SceneUpdate:
+    """What an order releases: its base (the released nodes, a thick white line through them)
+    and its horizon (the rest, thin grey), as entity ``base/<robot>``."""
+    pts = [(n.nodePosition.x, n.nodePosition.y, n.released) for n in order.nodes if n.nodePosition is not None]
+    n_base = sum(1 for _x, _y, r in pts if r)  # (the base is the order's beginning)
+    base = [fx.point(x, y, 0.1) for x, y, _r in pts[:n_base]]
+    horizon = [fx.point(x, y, 0.1) for x, y, _r in pts[max(n_base - 1, 0):]] if n_base < len(pts) else []
+    lines = []
+    if len(base) >= 2:
+        lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.35, points=base,
+                                      color=fx.colour(1, 1, 1, 0.9)))
+    if len(horizon) >= 2:
+        lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.08, points=horizon,
+                                      color=fx.colour(0.6, 0.6, 0.6, 0.8)))
+    return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=f"base/{order.serialNumber}", lines=lines)])
 
 
 def robot_pose(robot: str, x: float, y: float, theta: float, ns: int) -> tuple[fm.PoseInFrame, fm.FrameTransform]:

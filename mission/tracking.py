@@ -115,6 +115,8 @@ class RobotProgress:
     cancel: str = ""  # the actionId of a cancelOrder sent and not yet FINISHED or FAILED
     sent_at: float | None = None  # when its current order (update) was sent, until a state echoes it
     resends: int = 0  # times that order was sent again, unacknowledged
+    from_stop: int = 0  # the stop of its plan the current order begins after (an order update that extended the base)
+    replanning: bool = False  # a route update is being planned from where its base ends: the base is not extended meanwhile
     cancelled: str = ""  # the order was cancelled: where the robot stopped
 
 

@@ -41,7 +41,7 @@ from mission.service.common import (
     parse_request,
     reply_of,
 )
-from mission.service.jobs import Patrols, carry_out, resume_missions
+from mission.service.jobs import Patrols, carry_out, resume_missions, standing, when_ready
 from mission.service.recording import Recorder
 from mission.service.requests import RequestQueue
 from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
@@ -98,7 +98,7 @@ class MissionService:
         if self.state is not None:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
         self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
-        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s)
         self.header_id = 0
         self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
         self.timers = GraceTimers(lost_grace_s, self._grace_over)
@@ -151,7 +151,7 @@ class MissionService:
                                     + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
                                     + " ...), or ask again when it is done")
             plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}",
-                             starts=self.standing(req["robots"]) or None, blockages=self.blockages.current())
+                             starts=standing(self, req["robots"]) or None, blockages=self.blockages.current())
             self.dispatch(plan)
         return reply_of(plan)
 
@@ -160,21 +160,19 @@ class MissionService:
         with self.lock:
             return self.core.busy(self.robot_ids(robots))
 
-    def standing(self, robots) -> dict:
-        """Where the robots away from home stand (a new mission begins there)."""
-        with self.lock:
-            return c.where(self.core, self.robot_ids(robots), {r.id: r.start for r in self.site.config.robots})
-
     def robot_ids(self, robots) -> list[str]:
         return [r.id for r in self.site.config.robots] if robots == "all" else list(robots)
 
     def replan(self, mission_id: str, points, robots) -> Plan:
         """A route update of a running mission, from each chosen robot's next node."""
-        with self.lock:
-            upd = self.core.update(mission_id, points, robots)
-            elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
-        plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id, elapsed_s=elapsed,
-                         blockages=self.blockages.current())
+        upd = when_ready(lambda: self.core.update(mission_id, points, robots), self.lock)
+        elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
+        try:
+            plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id,
+                             elapsed_s=elapsed, blockages=self.blockages.current())
+        finally:
+            with self.lock:
+                c.planned(self.core, upd.starts)
         with self.lock:
             useful = self.core.worth_sending(plan)
         if useful:
@@ -197,9 +195,10 @@ class MissionService:
                     self.state.mission_started(plan.mission_id, self.site.config.site, request.to_dict(), self.core.started[plan.mission_id], rows)
         self.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")
 
-    def publish(self, mission_id: str, sent, ids: dict, kind: str) -> None:
+    def publish(self, mission_id: str, sent, ids: dict, kind: str, from_stops: dict | None = None) -> None:
         for rp in sent:
-            order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site)
+            order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site,
+                                      self.core.release_s, (from_stops or {}).get(rp.robot.id, 0))
             order_pub, traj_pub = self.publishers[rp.robot.id]
             with self.lock:
                 self.recorder.write(mission_id, lambda m, rp=rp, traj=traj, order=order: (
@@ -280,9 +279,11 @@ class MissionService:
                     self.lock.notify_all()  # (a control request waits for these)
             elif isinstance(d, c.Instant):
                 self.control.send(d)
-            elif isinstance(d, c.Resend):  # the same order again (off Zenoh's callback thread, as every dispatch)
+            elif isinstance(d, (c.Resend, c.Extend)):  # the same order again, or more of the route (off Zenoh's callback thread)
                 rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
-                threading.Thread(target=self.publish, args=(d.mission, (rp,), {d.robot: d.update_id}, "resent"), daemon=True).start()
+                args = (d.mission, (rp,), {d.robot: d.update_id}, "extend" if isinstance(d, c.Extend) else "resent",
+                        {d.robot: self.core.progress[d.robot].from_stop})
+                threading.Thread(target=self.publish, args=args, daemon=True).start()
             elif isinstance(d, c.Save):
                 if self.state is not None and self.core.progress[d.robot].order_id:
                     self.state.robot_changed(self.core.progress[d.robot].order_id, self.core.row(d.robot), self.clock())

@@ -22,6 +22,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Blocked,
     ClearOrder,
     Ended,
+    Extend,
     Finished,
     Instant,
     Note,
@@ -75,6 +76,7 @@ class ServiceCore:
     started: dict = field(default_factory=dict)  # mission id -> service time at dispatch
     incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
     ended: set = field(default_factory=set)  # missions whose end was decided
+    release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
 
     def __post_init__(self) -> None:
@@ -116,6 +118,7 @@ class ServiceCore:
                 for k, n in enumerate(new)]
         if new:
             out.append(Save(robot))
+        out += extension(self, robot, prog, st, now)
         if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
             prog.finished = True
             out += [Save(robot), ClearOrder(robot), Note(prog.order_id, robot, "finished"), Finished(robot, prog.order_id)]
@@ -228,13 +231,19 @@ class ServiceCore:
             prog = self.progress[rid]
             if prog.cancel and robots != "all":
                 raise RequestError(f"mission request: robot {rid!r} of mission {mission} is being cancelled: it takes no update")
+            if self.release_s is not None and prog.sent_at is not None and not (prog.lost or prog.finished):
+                raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
             start = None if prog.lost or prog.finished or prog.cancel else self.next_node(mission, rid)
             if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
                 starts[rid] = start
         if not starts:
             waiting = any(not self.progress[rid].lost and not self.progress[rid].finished for rid in (mission_robots if robots == "all" else robots))
             raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
-        stitched = {s.node_id for s in starts.values()}
+        stitched = {s.node_id for s in starts.values()}  # ... and the base before it is driven as it is
+        for rid in starts:  # (with a horizon: every node of its base; and the base is not extended while the update is planned)
+            self.progress[rid].replanning = self.release_s is not None
+            ahead = self.progress[rid].last_state.nodeStates
+            stitched |= {n.nodeId for n in ahead if n.released} if not all(n.released for n in ahead) else set()
         return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
 
     def next_node(self, mission: str, robot: str) -> Start | None:
@@ -243,7 +252,8 @@ class ServiceCore:
         st = self.progress[robot].last_state
         if st is None or st.orderId != mission or not st.nodeStates:
             return None
-        nxt = st.nodeStates[0]
+        base = [n for n in st.nodeStates if n.released]  # with a horizon, an update starts where the base ends
+        nxt = base[-1] if base and len(base) < len(st.nodeStates) else st.nodeStates[0]
         pos = nxt.nodePosition
         return Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
 
@@ -263,11 +273,14 @@ class ServiceCore:
             prog = self.progress[rp.robot.id]
             if update and prog.order_id == plan.mission_id:
                 prog.update_id += 1
-                # the nodes it really passed, the stitching node, then the update's
-                prog.stops = tuple(passed(prog)) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
+                # the nodes before the stitching node (passed, or on its base still to drive), the stitching node, then the update's
+                ahead = prog.last_state.nodeStates if prog.last_state is not None else ()
+                before = sorted({*passed(prog), *(Node(n.nodeId, n.sequenceId) for n in ahead if n.sequenceId < rp.start.sequence_id)},
+                                key=lambda n: n.seq)
+                prog.stops = tuple(before) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
-            prog.sent_at, prog.resends = now, 0
+            prog.sent_at, prog.resends, prog.from_stop, prog.replanning = now, 0, 0, False
             ids[rp.robot.id] = prog.update_id
         return ids
 
@@ -297,18 +310,6 @@ class ServiceCore:
             return [Ended(mission, CANCELLED, "cancelled by the operator: " + "; ".join(cancelled))]
         note = reason or (f"robots out: {'; '.join(out)}; their points re-assigned" if out else "")
         return [Ended(mission, INCOMPLETE if reason else FINISHED, note)]
-
-    def ready(self, runs) -> list:
-        """Of queued patrols ``runs`` ((run, robot ids) in the order they were due), those whose
-        robots are all back; of two sharing a robot, the earlier one."""
-        taken: set = set()
-        out = []
-        for run, ids in runs:
-            if self.busy(ids) or set(ids) & taken:
-                continue
-            taken |= set(ids)
-            out.append(run)
-        return out
 
     def finished(self, mission: str) -> bool:
         """Has every robot of the mission still in it finished?"""
@@ -372,3 +373,48 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     return [Resend(prog.order_id, robot, prog.update_id),
             Note(prog.order_id, robot, "order resent", f"orderUpdateId {prog.update_id} not acknowledged within {ACK_TIMEOUT_S:g} s "
                                                        f"(resend {prog.resends} of {MAX_RESENDS})")]
+
+
+def extension(core: ServiceCore, robot: str, prog: RobotProgress, st, now: float) -> list:
+    """With a horizon: when the robot's planned time to the end of its base falls under half the
+    release window, an order update from there releases the next part (its ``orderUpdateId``
+    counted here). Nothing while its last order is not echoed yet."""
+    if (core.release_s is None or prog.finished or prog.lost or prog.cancel or prog.replanning or prog.sent_at is not None
+            or st.orderUpdateId != prog.update_id):
+        return []
+    plan = core.plans.get(prog.order_id)
+    rp = next((r for r in plan.robots if r.robot.id == robot), None) if plan is not None else None
+    if rp is None or all(n.released for n in st.nodeStates):
+        return []
+    base = [n.sequenceId for n in st.nodeStates if n.released]
+    end = ((max(base) if base else st.lastNodeSequenceId) - rp.start.sequence_id) // 2 - 1  # stop index of the base's end (-1: its start)
+    last = (st.lastNodeSequenceId - rp.start.sequence_id) // 2 - 1
+    stops = rp.timed.stops
+    if not 0 <= end < len(stops) - 1:
+        return []
+    left = stops[end].eta_s - (stops[last].depart_s if last >= 0 else 0.0)
+    if left > core.release_s / 2:
+        return []
+    prog.update_id += 1
+    prog.sent_at, prog.resends, prog.from_stop = now, 0, end + 1
+    return [Extend(prog.order_id, robot, end + 1, prog.update_id), Save(robot),
+            Note(prog.order_id, robot, "base extended", f"orderUpdateId {prog.update_id}: from {stops[end].id} on")]
+
+
+def ready(core: ServiceCore, runs) -> list:
+    """Of queued patrols ``runs`` ((run, robot ids) in the order they were due), those whose
+    robots are all back; of two sharing a robot, the earlier one."""
+    taken: set = set()
+    out = []
+    for run, ids in runs:
+        if core.busy(ids) or set(ids) & taken:
+            continue
+        taken |= set(ids)
+        out.append(run)
+    return out
+
+
+def planned(core: ServiceCore, robots) -> None:
+    """A route update for ``robots`` was planned (or could not be): their bases may be extended again."""
+    for rid in robots:
+        core.progress[rid].replanning = False

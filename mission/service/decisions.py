@@ -154,3 +154,14 @@ class Resend:
     mission: str
     robot: str
     update_id: int
+
+
+@dataclass(frozen=True)
+class Extend:
+    """Release more of the robot's route: an order update (``update_id``) from the end of its
+    base, its plan from stop ``from_stop`` on."""
+
+    mission: str
+    robot: str
+    from_stop: int
+    update_id: int

@@ -7,7 +7,7 @@ import time
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.plan import plan_site
 from mission.service.common import log
-from mission.service.core import NotYet, Replan
+from mission.service.core import NotYet, Replan, ready
 from mission.service.recording import rebuild, recovered
 from mission.store import ACTIVE, INCOMPLETE
 
@@ -35,7 +35,7 @@ class Patrols:
         try:
             svc.control.check_fit(svc.robot_ids(run.request["robots"]))
             plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}",
-                             starts=svc.standing(run.request["robots"]) or None, blockages=svc.blockages.current())
+                             starts=standing(svc, run.request["robots"]) or None, blockages=svc.blockages.current())
             svc.dispatch(plan)
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
@@ -51,26 +51,40 @@ class Patrols:
         """Dispatch the queued patrols whose robots are back, in the order they were due."""
         svc = self.service
         with svc.lock:
-            start = svc.core.ready([(run, svc.robot_ids(run.request["robots"])) for run in self.queued])
+            start = ready(svc.core, [(run, svc.robot_ids(run.request["robots"])) for run in self.queued])
             self.queued = [run for run in self.queued if run not in start]
         for run in start:
             self.run(run)
 
 
+def standing(svc, robots) -> dict:
+    """Where the robots away from home stand (a new mission begins there)."""
+    from mission.service.core import where
+
+    with svc.lock:
+        return where(svc.core, svc.robot_ids(robots), {r.id: r.start for r in svc.site.config.robots})
+
+
 NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
+
+
+def when_ready(decide, lock):
+    """``decide()`` under ``lock``, tried again while it raises NotYet (robots that have not
+    reported on their latest order yet), at most ``NOT_YET_TRIES`` times."""
+    for attempt in range(NOT_YET_TRIES):
+        try:
+            with lock:
+                return decide()
+        except NotYet:
+            if attempt == NOT_YET_TRIES - 1:
+                raise
+            time.sleep(NOT_YET_WAIT_S)
 
 
 def carry_out(svc, d: Replan) -> None:
     """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
     try:
-        for attempt in range(NOT_YET_TRIES):
-            try:
-                svc.replan(d.mission, d.points, d.robots)
-                break
-            except NotYet:
-                if attempt == NOT_YET_TRIES - 1:
-                    raise
-                time.sleep(NOT_YET_WAIT_S)
+        svc.replan(d.mission, d.points, d.robots)  # (waits while the robots have not reported on their orders yet)
     except (ConfigError, PlanningError, RequestError) as exc:
         with svc.lock:
             if d.retry_of:  # a refused update that cannot be planned again: the robot is out
