@@ -219,6 +219,7 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
             sim.accept_order(order, 0.0)
             sim.accept_trajectory(traj, 0.0)
             view.received(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/state", sim.state(1.0, timestamp(1.0)))
+            view.sent(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/order", order)
         published = set(view.server._channels)
     finally:
         view.close()
