@@ -179,7 +179,7 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     from transport.record import read
 
     records = tmp_path / "missions"
-    with serving(site, records_dir=records, speed=8.0) as (bus, service, robots, _):
+    with serving(site, records_dir=records, speed=12.0) as (bus, service, robots, _):
         time.sleep(0.3)
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]

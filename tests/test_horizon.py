@@ -80,7 +80,7 @@ def test_a_patrol_with_a_horizon_runs_to_its_end_over_zenoh_its_base_extended_as
     from transport.record import read
 
     records = tmp_path / "missions"
-    with serving(site, records_dir=records, speed=20.0) as (bus, service, robots, _):
+    with serving(site, records_dir=records, speed=30.0) as (bus, service, robots, _):
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
         rid = reply["robots"][0]["robot"]
