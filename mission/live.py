@@ -15,7 +15,8 @@
 - the VDA 5050 orders and states on their Zenoh keys (JSON, our models' schemas); a state when
   its order, last node, driving, pause or errors change, else twice a second (poses go at the
   robot's rate);
-- ``/log`` (foxglove.Log): the service's log lines (``LogToLive``).
+- ``/log`` (foxglove.Log): the service's log lines (``LogToLive``); a client that subscribes
+  later gets the last ``LOG_KEPT`` first.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
 
 
 PROGRESS_EVERY_S = 1.0  # a robot's progress is published when it changes, and at least this often
+LOG_KEPT = 200  # the service's last log lines, sent to a client that subscribes later
 STATE_EVERY_S = 0.5  # ... its VDA 5050 state likewise (order, last node, driving, paused, errors)
 
 
@@ -194,6 +196,6 @@ class LogToLive(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self.server.publish("/log", fx.log_line(record.levelname, record.name, record.getMessage(), int(record.created * 1e9)))
+            self.server.recent("/log", fx.log_line(record.levelname, record.name, record.getMessage(), int(record.created * 1e9)), LOG_KEPT)
         except Exception:  # a closed server must not break logging
             pass

@@ -86,12 +86,14 @@ def test_serve_with_foxglove_shows_the_patrol_live_and_a_late_client_still_gets_
         # a client that joins now still gets the map, the zones and the routes
         late = FoxgloveClient(url)
         clients.append(late)
-        late.until(lambda: {"/map", "/routes"} <= set(late.topics()), 10, "the channels (late client)")
-        late.subscribe("/map", "/routes")
+        late.until(lambda: {"/map", "/routes", "/log"} <= set(late.topics()), 10, "the channels (late client)")
+        late.subscribe("/map", "/routes", "/log")
         (_, grid), = late.until(lambda: late.of("/map"), 5, "the map (late client)")
         assert (grid.column_count, len(grid.data) // grid.column_count) == (site.grid.occ.shape[1], site.grid.occ.shape[0])
         assert {e.id for _t, u in late.until(lambda: late.of("/routes"), 5, "the routes (late client)") for e in u.entities} == {"route/dog-1", "route/dog-2"}
         early.until(lambda: any(m["stops_done"] >= 1 for _t, m in early.of("/robots/dog-1/progress")), 60, "dog-1 to reach a stop")
+        # ... and the service's recent log lines, the dispatch among them (sent before it came)
+        late.until(lambda: any("dispatch" in m.message for _t, m in late.of("/log")), 5, "the recent log lines (late client)")
     finally:
         for c in clients:
             c.close()

@@ -5,7 +5,8 @@ unless asked.
 ``LiveServer.publish`` sends a Foxglove SDK message (protobuf, the official schema) or ``send``
 raw bytes with a given schema; a channel is made on a topic's first use. Messages that a client
 joining late must still see (the map, the zones, the current routes) are ``latch``ed: kept per
-(topic, key) and sent again whenever a client subscribes to the topic. ``play`` plays recorded
+(topic, key) and sent again whenever a client subscribes to the topic; a log's ``recent`` lines
+likewise. ``play`` plays recorded
 messages to a server in (scaled) time. Listens on 127.0.0.1 unless another host is given.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -63,6 +65,7 @@ class LiveServer:
         self.context = foxglove.Context()
         self._channels: dict[str, Channel] = {}
         self._latched: dict[str, dict[str, tuple[bytes, int]]] = {}  # topic -> key -> (data, log time)
+        self._recent: dict[str, deque] = {}  # topic -> its last messages (data, log time)
         self._lock = threading.RLock()
         self.subscribed = threading.Event()  # set once a client has subscribed to a channel
         cert, key = tls if tls is not None else (None, None)
@@ -122,11 +125,20 @@ class LiveServer:
         with self._lock:
             self._latched.setdefault(topic, {})[key] = (data, log_time)
 
+    def recent(self, topic: str, msg, keep: int, log_time: int | None = None) -> None:
+        """Publish ``msg`` and keep the last ``keep`` of ``topic`` (in order) for clients that
+        subscribe later (a log's recent lines)."""
+        t = time.time_ns() if log_time is None else log_time
+        data = self.publish(topic, msg, t)
+        with self._lock:
+            kept = self._recent.setdefault(topic, deque(maxlen=keep))
+            kept.append((data, t))
+
     def _resend(self, topic: str) -> None:
-        """A client subscribed: what is latched on the topic goes out again."""
+        """A client subscribed: what is latched on the topic, and its recent messages, go out again."""
         self.subscribed.set()
         with self._lock:
-            kept = list(self._latched.get(topic, {}).values())
+            kept = list(self._latched.get(topic, {}).values()) + list(self._recent.get(topic, ()))
             ch = self._channels.get(topic)
         for data, t in kept:
             ch.log(data, log_time=t)
