@@ -21,22 +21,16 @@ from pathlib import Path
 import foxglove
 from foxglove import Channel, Schema
 
+from transport.addresses import LOOPBACK, host_port
 from transport.errors import TransportError
 from transport.foxglove import JSON, PROTOBUF, json_schema, schema_of
 
-DEFAULT_HOST = "127.0.0.1"
+DEFAULT_HOST = LOOPBACK
 
 
 def parse_address(text: str) -> tuple[str, int]:
-    """``[HOST:]PORT`` -> (host, port); the host is 127.0.0.1 unless given."""
-    host, _, port = str(text).rpartition(":")
-    try:
-        number = int(port)
-    except ValueError:
-        raise TransportError(f"--foxglove {text!r}: expected [HOST:]PORT, e.g. 8765 or 127.0.0.1:8765") from None
-    if not 0 <= number <= 65535:
-        raise TransportError(f"--foxglove {text!r}: port must be 0-65535")
-    return (host.strip("[]") or DEFAULT_HOST), number
+    """``[HOST:]PORT`` -> (host, port); the host is 127.0.0.1 unless given (port 0: a free one)."""
+    return host_port(text, "--foxglove", "[HOST:]PORT, e.g. 8765 or 127.0.0.1:8765", 0)
 
 
 def tls_files(certs_dir, name: str) -> tuple[bytes, bytes]:

@@ -22,6 +22,7 @@ import json
 import threading
 from collections.abc import Callable
 
+from transport.addresses import host_port
 from transport.errors import TransportError
 from transport.keys import PREFIX, parse_robot_key, robot_key
 
@@ -46,14 +47,7 @@ def parse_mqtt_topic(topic: str) -> tuple[str, str, str] | None:
 
 def parse_broker(text: str) -> tuple[str, int]:
     """``HOST:PORT`` (or ``PORT``, on 127.0.0.1) of an MQTT broker."""
-    host, _, port = str(text).rpartition(":")
-    try:
-        number = int(port)
-    except ValueError:
-        raise TransportError(f"MQTT broker {text!r}: expected HOST:PORT, e.g. 127.0.0.1:1883") from None
-    if not 0 < number <= 65535:
-        raise TransportError(f"MQTT broker {text!r}: port must be 1-65535")
-    return host or "127.0.0.1", number
+    return host_port(text, "MQTT broker", "HOST:PORT, e.g. 127.0.0.1:1883", 1)
 
 
 def _client(name: str):
