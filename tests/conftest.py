@@ -15,6 +15,19 @@ def data_dir() -> Path:
     return Path(os.environ.get("PATROL_DATA", ROOT.parent / "shared" / "data"))
 
 
+def vda_validators(*names: str) -> dict:
+    """Validators of the official VDA 5050 2.1.0 JSON schemas (``order``, ``state``, ...); the
+    test skips, saying where it looked, when they are not there."""
+    import json
+
+    import jsonschema
+
+    d = data_dir() / "vda5050-2.1.0"
+    if not all((d / f"{name}.schema").is_file() for name in names):
+        pytest.skip(f"official VDA 5050 schemas not found in {d}")
+    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text())) for name in names}
+
+
 @pytest.fixture(scope="session")
 def movingai() -> Path:
     d = data_dir() / "movingai"

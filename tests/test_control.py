@@ -122,27 +122,24 @@ def test_pause_stands_the_robot_still_and_resume_goes_on_later_by_the_pause(site
 
 def test_pausing_a_robot_holds_a_neighbour_whose_plan_waits_ahead(site, plan):
     """A robot whose plan waits (to let another pass) is held while another robot of its
-    mission is paused, and let go when it resumes."""
-    fleet = Fleet(site, plan)
-    a, b = (rp.robot.id for rp in plan.robots)
-    waits = plan.fleet.waits if plan.fleet is not None else ()
-    if not waits:  # make one: the rule is about the plan's waits, whatever made them
-        from dataclasses import replace
+    mission is paused, and let go when it resumes; pausing the one that waits holds nobody."""
+    from dataclasses import replace
 
-        from mission.plan import Wait
-        fake = replace(plan, fleet=replace(plan.fleet, waits=(Wait(b, plan.robots[1].stop_ids[0], 3.0),))) if plan.fleet else None
-        if fake is None:
-            pytest.skip("this plan has no fleet report")
-        fleet.core.plans[plan.mission_id] = fake
-        b = fake.fleet.waits[0].robot
-    waiter = next(w.robot for w in fleet.core.plans[plan.mission_id].fleet.waits)
-    paused = a if waiter != a else b
-    out = fleet.core.operator.pause([paused])
-    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([paused, waiter])
-    assert any(d.kind == "held" and d.robot == waiter for d in kinds(out, c.Note))
-    out = fleet.core.operator.resume([paused])
-    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([paused, waiter])
+    from mission.plan import FleetReport, Wait
+
+    fleet = Fleet(site, plan)
+    other, waiter = (rp.robot.id for rp in plan.robots)
+    wait = Wait(waiter, plan.robots[1].stop_ids[0], 3.0)  # the rule is about the plan's waits, whatever made them
+    fleet.core.plans[plan.mission_id] = replace(plan, fleet=FleetReport(margin_m=0.5, delay_s=3.0, waits=(wait,), unresolved=()))
+    out = fleet.core.operator.pause([other])
+    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([other, waiter])
+    assert all(d.actions[0][0] == "startPause" for d in kinds(out, c.Instant))
+    assert [(d.kind, d.robot) for d in kinds(out, c.Note) if d.kind == "held"] == [("held", waiter)]
+    out = fleet.core.operator.resume([other])
+    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([other, waiter])
     assert all(d.actions[0][0] == "stopPause" for d in kinds(out, c.Instant))
+    out = fleet.core.operator.pause([waiter])  # its own plan's wait is no reason to hold the other
+    assert [d.robot for d in kinds(out, c.Instant)] == [waiter]
 
 
 @pytest.mark.parametrize("payload, says", [
@@ -229,17 +226,9 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
 
 @pytest.fixture(scope="module")
 def schemas():
-    import json
+    from tests.conftest import vda_validators
 
-    import jsonschema
-
-    from tests.conftest import data_dir
-
-    d = data_dir() / "vda5050-2.1.0"
-    if not (d / "factsheet.schema").is_file():
-        pytest.skip(f"official VDA 5050 schemas not found in {d}")
-    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text()))
-            for name in ("factsheet", "instantActions", "state")}
+    return vda_validators("factsheet", "instantActions", "state")
 
 
 def test_the_robots_factsheet_and_instant_action_states_are_valid_vda5050(site, plan, schemas):

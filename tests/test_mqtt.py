@@ -6,14 +6,13 @@ from __future__ import annotations
 import json
 import threading
 
-import jsonschema
 import pytest
 
 from mission.client import request_mission
 from mission.config import load_site
 from mission.robot import RobotNode, RobotSim, limits_of
 from mission.service import MissionService
-from tests.conftest import data_dir
+from tests.conftest import vda_validators
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
 from tests.sites import make_site
@@ -33,11 +32,7 @@ def test_topics_follow_the_standards_layout_and_a_bad_broker_address_is_refused(
 
 @pytest.fixture(scope="module")
 def schemas():
-    d = data_dir() / "vda5050-2.1.0"
-    if not (d / "order.schema").is_file():
-        pytest.skip(f"official VDA 5050 schemas not found in {d}")
-    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text()))
-            for name in ("order", "state", "connection", "instantActions", "factsheet")}
+    return vda_validators("order", "state", "connection", "instantActions", "factsheet")
 
 
 class Spy:

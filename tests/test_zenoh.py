@@ -17,7 +17,7 @@ from mission.plan import plan_site
 from mission.service import MissionService
 from mission.vda import build_order
 from planner import PlanningError
-from tests.conftest import data_dir
+from tests.conftest import data_dir, vda_validators
 from tests.running import GRACE_S, Bus, mission, routed, start_robot, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
@@ -35,10 +35,7 @@ from transport.zenoh import PREFIX, LinkOptions, late_joiner_subscriber, session
 
 @pytest.fixture(scope="module")
 def schemas():
-    d = data_dir() / "vda5050-2.1.0"
-    if not (d / "order.schema").is_file():
-        pytest.skip(f"official VDA 5050 schemas not found in {d}")
-    return {name: jsonschema.Draft202012Validator(json.loads((d / f"{name}.schema").read_text())) for name in ("order", "state", "connection")}
+    return vda_validators("order", "state", "connection")
 
 
 @pytest.fixture(scope="module")
