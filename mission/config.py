@@ -137,7 +137,7 @@ class PlannerConfig(_Model):
     order_time_limit_s: float = Field(120.0, gt=0, description="guided search time; a safety net for descent, s")
     order_solutions: int | None = Field(None, gt=0, description="guided search: stop after this many solutions (deterministic)")
     fleet_search: Literal["auto", "ortools", "pyvrp"] = "auto"  # auto: OR-Tools up to PYVRP_ABOVE points, PyVRP above
-    fleet_iterations: int = Field(300, gt=0, description="pyvrp: iterations per solve (deterministic, seed 1)")
+    fleet_iterations: int = Field(200, gt=0, description="pyvrp: iterations per solve (deterministic, seed 1)")
     release_ahead_s: float | None = Field(None, gt=0, description="VDA 5050 base: release each robot's route only this far "
                                           "ahead (planned seconds), the rest as its horizon, extended by order updates as it drives; "
                                           "default: the whole route released")

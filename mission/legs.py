@@ -22,7 +22,7 @@ from mission.nodes import start_node
 from planner.route import Segment, Waypoint, search_segment
 from planner.timing import Stop, leg_seconds
 
-LEG_ROUNDS = 3  # orders made on the learnt matrix before the last one is taken as it is (measured: BENCHMARKS.md)
+LEG_ROUNDS = 4  # orders made on the learnt matrix before the last one is taken as it is (measured: BENCHMARKS.md)
 
 
 class Legs:

@@ -13,7 +13,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import metadata
 
 import numpy as np
@@ -154,13 +154,15 @@ class TooLong:
 
 @dataclass(frozen=True)
 class Limits:
-    """What the plan could not do: points not served, windows missed, missions too long, and
-    the factors by which the order's travel times were scaled to meet them (robot id -> factor)."""
+    """What the plan could not do: points not served, windows missed, missions too long; how
+    often the points were ordered again because the timing missed a window or a max_mission_s,
+    and the factors by which the order's travel times were then scaled (robot id -> factor)."""
 
     unserved: tuple[Unserved, ...] = ()
     late: tuple[Late, ...] = ()
     over_max_mission: tuple[TooLong, ...] = ()
     calibration: tuple[tuple[str, float], ...] = ()
+    reorders: int = 0
 
     @property
     def missed(self) -> int:
@@ -172,6 +174,8 @@ class Limits:
                      "over_max_mission": [x.to_dict() for x in self.over_max_mission]}
         if self.calibration:
             out["calibration"] = dict(self.calibration)
+        if self.reorders:
+            out["reorders"] = self.reorders
         return out
 
 
@@ -240,6 +244,7 @@ class Plan:
     stages_s: Stages = Stages()
     fleet: FleetReport | None = None  # (one robot: nothing to keep apart)
     limits: Limits = Limits()
+    costs: tuple[np.ndarray, ...] = field(default=(), repr=False)  # the order's final travel times per robot (``mission.legs``); not part of the plan
 
     def to_dict(self) -> dict:
         """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
@@ -372,9 +377,10 @@ def _battery(robot_cfgs, elapsed_s: float) -> list:
     return [None if r.max_mission_s is None else r.max_mission_s - elapsed_s for r in robot_cfgs]
 
 
-def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float = 0.0, hint_s: float | None = None) -> Routing:
+def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float = 0.0, initial: Routing | None = None) -> Routing:
     """One Tour per robot over the selected points, and the points none can serve within the
-    time windows and mission limits."""
+    time windows and mission limits. ``initial``: a split known to be close (the previous
+    round's), where the fleet search (PyVRP) starts."""
     pc = site.config.planner
     windows, battery = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
     constrained = any(w is not None for w in windows) or any(b is not None for b in battery)
@@ -386,7 +392,7 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
         from mission.vrp import pyvrp_routes
 
         return pyvrp_routes(matrices, closed, allowed, windows, battery, [p.dwell for p in point_cfgs], iterations=pc.fleet_iterations,
-                            hint_s=hint_s)
+                            initial=None if initial is None else [o.sequence for o in initial.orders])
     routing = ortools_routes(
         matrices, closed, allowed, search=pc.order_search, time_limit_s=pc.order_time_limit_s, span_weight=10.0, solutions=pc.order_solutions,
         windows=windows, max_duration_s=battery, dwell_s=[p.dwell for p in point_cfgs],
@@ -536,12 +542,11 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     # learnt ones barely change (measured); its estimate is still the sum of its timed legs
     learning = len(robot_cfgs) > 1 or bool(windows) or bool(battery)
     routing = Routing(())
-    for _ in range(CALIBRATION_ROUNDS):
+    for reorders in range(CALIBRATION_ROUNDS):
         tried = []
         for rnd in range(LEG_ROUNDS):  # order, time the legs it uses, order again on what was learnt
             scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
-            hint = max(o.cost_s for o in routing.orders) if rnd and routing.orders else None  # (the previous round's makespan)
-            routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s, hint)
+            routing = choose_orders(site, robot_cfgs, point_cfgs, scaled, elapsed_s, routing if rnd else None)
             tried.append(routing)
             if legs.learn(routing.orders, closed) == 0 or not learning or rnd == LEG_ROUNDS - 1:
                 break
@@ -562,11 +567,12 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         factors = [f * max(1.0, _driving_ratio(rp, point_cfgs)) for f, rp in zip(factors, raw)]
     cut_off = tuple(Unserved(p.id, f"cut off by the blockages {', '.join(b for b, _ in blockages)}") for p in cut)
     limits = Limits(unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s) + cut_off, late, too_long,
-                    tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else ())
+                    tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else (), reorders)
     t4 = clock()
     version = software_version()
     stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
-    return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet, limits)
+    return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet, limits,
+                tuple(scaled))
 
 
 def plan_mission(site_path, points="all", robots="all", on_progress: Callable | None = None) -> Plan:

@@ -7,8 +7,9 @@ robot's own start depot (and return, or an open end), time windows on the inspec
 point its robot may not serve cost more than any mission), and optional points at a prize
 larger than any route when there are windows or limits (a point left out is reported by the
 caller with its reason). PyVRP minimises the total time; the makespan (the last robot back) is
-found by bisection on a common shift duration, keeping the best split that serves as many
-points. Deterministic: a fixed seed and a fixed number of iterations per solve, never a clock,
+found by bisection on a common shift duration, from an even share of the least total time (or a
+split known to be close), keeping the best split that serves as many points, each solve
+started from the best split so far. Deterministic: a fixed seed and a fixed number of iterations per solve, never a clock,
 so an audit re-plans the same order on any machine.
 """
 
@@ -84,11 +85,13 @@ def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]
 
 
 def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
-                 dwell_s=None, iterations: int = 300, seed: int = 1, bisections: int = 8, hint_s: float | None = None):
+                 dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None):
     """Split n points between V robots and order them for the least makespan (see the module
-    docstring); arguments as ``mission.ordering.ortools_routes``. ``hint_s``: a makespan known
-    to be close (the previous round's, on nearly the same matrices): the bisection then starts
-    within 10 % of it and takes half the solves. Returns a ``Routing``."""
+    docstring); arguments as ``mission.ordering.ortools_routes``. ``initial``: each robot's
+    points of a split known to be close (the previous round's, on nearly the same matrices):
+    the search starts from it. Every solve after the first starts from the best split so far
+    (a warm start: measured, BENCHMARKS.md, it reaches a better makespan in fewer iterations
+    than solving each bound afresh). Returns a ``Routing``."""
     import pyvrp
     from pyvrp.stop import MaxIterations
 
@@ -99,39 +102,53 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     max_duration_s = list(max_duration_s) if max_duration_s is not None else [None] * n_vehicles
     dwell_s = list(dwell_s) if dwell_s is not None else [0.0] * n
 
-    def solve(bound_ms):
+    def span_ms(seqs) -> int:
+        return int(np.rint(max(tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]) for v, s in enumerate(seqs)) * _MS))
+
+    def solve(bound_ms, start):
         data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
+        init = None if start is None else pyvrp.Solution(data, [pyvrp.Route(data, list(s), v) for v, s in enumerate(start) if s])
         with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
             warnings.simplefilter("ignore")
-            result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False)
+            result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
+                                 initial_solution=init)
         best = result.best
         if not best.is_feasible():
             return None
         seqs, spans = _routes(best, n_vehicles)
-        served = sum(len(s) for s in seqs)
         if any(allowed is not None and v not in allowed[p] for v, s in enumerate(seqs) for p in s):
             return None
-        return served, max(spans), seqs
+        return sum(len(s) for s in seqs), max(spans), seqs
 
-    first = solve(int(hint_s * 1.1 * _MS)) if hint_s else None
-    lo = int(hint_s * 0.9 * _MS) if first is not None else 0
-    if first is None:
-        first = solve(None)
-    else:
-        bisections = max(1, bisections // 2)
-    if first is None:
+    if initial is not None:  # bounded by the split known, searched from it
+        initial = [tuple(s) for s in initial]
+        best = solve(span_ms(initial), initial)
+        lo = int(best[1] * 0.9) if best is not None else 0
+    else:  # the least total time, and from it a first guess: an even share of it
+        free = solve(None, None)
+        if free is None:
+            raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
+        share = sum(tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
+        lo = int(share * 0.97)
+        best = solve(int(share * 1.1), None) if n_vehicles > 1 else free
+        if best is None or best[0] < free[0]:
+            best = free
+    if best is None:
+        best = solve(None, initial)
+        lo = 0
+    if best is None:
         raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
-    best, hi = first, first[1]
+    hi = best[1]
     for _ in range(bisections):  # the least common shift that still serves as many points
         mid = (lo + hi) // 2
         if mid <= lo:
             break
-        found = solve(mid)
-        if found is not None and found[0] >= best[0]:
+        found = solve(mid, best[2])
+        if found is not None and found[0] >= best[0] and found[1] <= best[1]:
             best, hi = found, min(found[1], mid)
         else:
             lo = mid
-    method = f"pyvrp-{iterations}x{bisections + 1}"
+    method = f"pyvrp-{iterations}x{bisections}"
     orders = tuple(Tour(tuple(s), tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]), method) for v, s in enumerate(best[2]))
     served = {p for s in best[2] for p in s}
     return Routing(orders, tuple(p for p in range(n) if p not in served))

@@ -29,6 +29,7 @@ import numpy as np
 import toppra
 import toppra.algorithm
 import toppra.constraint
+from numba import njit
 
 from planner.errors import ConfigError, PlanningError
 from planner.smooth import Leg, SmoothRoute
@@ -173,16 +174,54 @@ class LegProfile:
         return s, v, a
 
 
-def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
-    """Time-optimal rest-to-rest motion along ``leg``. Raises PlanningError with TOPP-RA's return
-    code and ``where`` if the problem has no solution."""
+def _problem(leg: Leg, limits: MotionLimits, where: str) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The leg's TOPP-RA problem: its ``speed_limits``, its gridpoints and the limit at each."""
     lims = speed_limits(leg, limits)
-    if leg.length_m < 1e-4:
-        return LegProfile(leg, 0.0, None, np.array([0.0]), lims)
     if lims["v_lim"].min() <= 0.0:
         raise PlanningError(f"{where}: the speed limit is zero at s = {leg.s[np.argmin(lims['v_lim'])]:.2f} m")
     grid = _gridpoints(leg, limits, lims["zones"])
-    vlim = _interval_limits(leg, lims["v_lim"], grid)
+    return lims, grid, _interval_limits(leg, lims["v_lim"], grid)
+
+
+@njit(cache=True)
+def _greedy_s(grid, vlim, amax, bmax):
+    """Rest to rest along gridpoints ``grid`` under speed limits ``vlim``: the controllable sets
+    backwards (x = v^2 at most vlim^2 and what braking at bmax can bring to rest), the greedy
+    step forwards (at most amax), each interval at constant acceleration."""
+    n = grid.shape[0]
+    reach = np.empty(n)
+    reach[n - 1] = 0.0
+    for i in range(n - 2, -1, -1):
+        reach[i] = min(vlim[i] * vlim[i], reach[i + 1] + 2.0 * (grid[i + 1] - grid[i]) * bmax)
+    t, x = 0.0, 0.0
+    for i in range(n - 1):
+        ds = grid[i + 1] - grid[i]
+        nxt = max(min(x + 2.0 * ds * amax, reach[i + 1]), 0.0)
+        speed = math.sqrt(x) + math.sqrt(nxt)
+        if speed <= 0.0:  # (a leg too short to move along at all: TOPP-RA fails on it too)
+            return np.inf
+        t += 2.0 * ds / speed
+        x = nxt
+    return t
+
+
+def drive_s(leg: Leg, limits: MotionLimits, where: str = "leg") -> float:
+    """The duration ``time_leg`` finds for ``leg``, without TOPP-RA: on a path that is its own
+    arc length, TOPP-RA's problem has the closed form of ``_greedy_s`` (the same gridpoints and
+    limits; they agree to TOPP-RA's solver tolerance, 1e-7 typically and 1e-5 at most in the
+    tests), about 15x faster. For what a leg costs the ordering."""
+    if leg.length_m < 1e-4:
+        return 0.0
+    _, grid, vlim = _problem(leg, limits, where)
+    return float(_greedy_s(grid, vlim, float(limits.amax), float(limits.bmax)))
+
+
+def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
+    """Time-optimal rest-to-rest motion along ``leg``. Raises PlanningError with TOPP-RA's return
+    code and ``where`` if the problem has no solution."""
+    if leg.length_m < 1e-4:
+        return LegProfile(leg, 0.0, None, np.array([0.0]), speed_limits(leg, limits))
+    lims, grid, vlim = _problem(leg, limits, where)
     length = leg.length_m
     path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
 
@@ -294,15 +333,15 @@ def _turn(yaw0: float, yaw1: float, limits: MotionLimits) -> tuple[float, float]
 
 def leg_seconds(route: SmoothRoute, stop: Stop, limits: MotionLimits, start_yaw: float | None = None) -> float:
     """What one stop-to-stop route adds to a timeline, as ``time_route`` counts it: the in-place
-    turn onto each of its legs, the legs driven rest to rest (TOPP-RA), the turn to the stop's
-    heading and the dwell there (without sampling the trajectory)."""
+    turn onto each of its legs, the legs driven rest to rest (``drive_s``: TOPP-RA's time), the
+    turn to the stop's heading and the dwell there (without sampling the trajectory)."""
     t, yaw = 0.0, start_yaw
     for j, leg in enumerate(route.legs):
         if leg.length_m < 1e-4:
             continue
         if yaw is not None:
             t += _turn(yaw, float(leg.heading[0]), limits)[1]
-        t += time_leg(leg, limits, f"route to stop {stop.id!r}, leg {j}").duration
+        t += drive_s(leg, limits, f"route to stop {stop.id!r}, leg {j}")
         yaw = float(leg.heading[-1])
     if stop.yaw is not None and yaw is not None:
         t += _turn(yaw, stop.yaw, limits)[1]
@@ -317,7 +356,8 @@ def time_route(
     dt: float = 0.1,
 ) -> TimedRoute:
     """Chain ``routes[i]`` (from the previous stop, or the start, to ``stops[i]``): turn in place
-    to each leg's heading, drive it (TOPP-RA), at each stop turn to its heading, dwell, go on."""
+    to each leg's heading, drive it (TOPP-RA), at each stop
+    turn to its heading, dwell, go on."""
     if len(routes) != len(stops):
         raise PlanningError(f"{len(routes)} routes for {len(stops)} stops: need one route per stop")
     if not dt > 0:

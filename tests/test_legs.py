@@ -54,7 +54,7 @@ def test_a_timed_leg_is_what_the_timeline_gives_it(yard):
     stops = rp.timed.stops
     departs = [0.0, *(st.depart_s for st in stops)]
     for k, (i, j) in enumerate(zip(nodes[:-1], nodes[1:])):
-        assert legs.leg_s(0, i, j) == pytest.approx(departs[k + 1] - departs[k], abs=1e-6)
+        assert legs.leg_s(0, i, j) == pytest.approx(departs[k + 1] - departs[k], rel=1e-6)  # (drive_s: TOPP-RA's time to 1e-6)
     # and the guesses for legs not timed keep their rest-to-rest ratio
     learnt = Legs(site, [robot], points, travel_matrices(site, [robot], points))
     learnt.learn([rp.order], [True])

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from planner import ConfigError, Grid, PlanningError, load_map, plan_path
 from planner.smooth import Leg, planning_grid, smooth_path
-from planner.timing import MotionLimits, Stop, time_leg, time_route
+from planner.timing import MotionLimits, Stop, drive_s, time_leg, time_route
 from tests.checks import check_trajectory
 
 LIMITS = MotionLimits(vmax=1.2, amax=0.5, bmax=0.8, alat_max=0.5, yaw_rate_max=0.8, radius=0.4)
@@ -118,6 +118,30 @@ def test_narrow_corridor_lowers_the_speed():
     # clearance in the corridor is about 0.8 m - 0.07 m: the narrow limit is well below vmax
     assert traj.v[inside].max() < 0.8 * LIMITS.vmax
     assert traj.v[outside].max() == pytest.approx(LIMITS.vmax, rel=0.01)
+
+
+def test_the_closed_form_drive_time_is_topp_ras(demo_map):
+    """What a leg costs the ordering (``drive_s``) is TOPP-RA's duration for it, on real legs
+    with corners (lateral limits), narrow passages, a speed zone and asymmetric limits."""
+    grid = load_map(demo_map)
+    zone = (((20.0, 0.0), (60.0, 0.0), (60.0, 80.0), (20.0, 80.0)), 0.3)
+    cases = [LIMITS, MotionLimits(0.9, 0.3, 1.1, 0.3, 1.0, radius=0.35, narrow_clearance_m=1.5),
+             MotionLimits(1.5, 0.8, 0.4, 0.6, 0.8, radius=0.4, speed_zones=(zone,))]
+    legs = []
+    for a, b in [((4.0, 4.0), (112.0, 74.0)), ((37.0, 43.0), (77.0, 51.0)), ((38.6, 15.0), (57.0, 51.0))]:
+        route, _ = route_on(grid, a, b, 0.4)
+        legs += list(route.legs)
+    legs.append(straight_leg(0.05))
+    compared = 0
+    for limits in cases:
+        for leg in legs:
+            exact = time_leg(leg, limits).duration
+            assert drive_s(leg, limits) == pytest.approx(exact, rel=1e-5)  # (TOPP-RA's solver tolerance)
+            compared += 1
+    assert compared >= 3 * 4
+    # a different answer is told apart: the same leg under a lower bmax takes longer
+    slower = MotionLimits(1.2, 0.5, 0.2, 0.5, 0.8, radius=0.4)
+    assert drive_s(legs[0], slower) > time_leg(legs[0], LIMITS).duration + 1.0
 
 
 def test_in_place_turns_and_dwell_in_the_timeline():

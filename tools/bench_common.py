@@ -23,8 +23,8 @@ def site_parser(description: str, robots: int, long_runs: int) -> argparse.Argum
     ap.add_argument("--resolution", type=float, default=0.05)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--robots", type=int, default=robots)
-    ap.add_argument("--long-runs", type=int, default=long_runs, help="long OR-Tools runs to compare the order with")
-    ap.add_argument("--long-seconds", type=float, default=60.0)
+    ap.add_argument("--long-runs", type=int, default=long_runs, help="long runs of the other solver to compare the order with")
+    ap.add_argument("--long-seconds", type=float, default=60.0, help="seconds of each long OR-Tools run (bench_fleet)")
     ap.add_argument("--clutter", type=float, default=0.0, metavar="SPACING_M", help="a cluttered yard: pillars every SPACING_M m")
     ap.add_argument("--speeds", default="", help="the robots' vmax, comma-separated, in turn")
     return ap

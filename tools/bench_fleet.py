@@ -5,8 +5,9 @@ timing, conflict resolution).
 
 Reports the fleet plan's time and stages; its makespan (the last robot back) against the ideal,
 one robot's patrol of all the points divided by the number of robots (that plan is made in the
-same run); the estimated makespan against the best of several long OR-Tools runs on the same
-matrices; and the waits added to keep the robots apart.
+same run); the estimated makespan against the best of several long OR-Tools runs (guided local
+search, different first solutions) on the travel times the final order was made on; and the
+waits added to keep the robots apart.
 
     python tools/bench_fleet.py [--width-m 300] [--height-m 200] [--resolution 0.05] [--points 200]
         [--robots 3] [--long-runs 2] [--long-seconds 60]
@@ -21,7 +22,7 @@ import time
 from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
 from mission.ordering import ortools_routes
-from mission.plan import plan_site, travel_matrices
+from mission.plan import plan_site
 
 
 def main(argv=None) -> int:
@@ -57,17 +58,19 @@ def main(argv=None) -> int:
         fleet = plan.fleet
         print(f"conflicts: {len(fleet.waits) if fleet else 0} waits adding {fleet.delay_s if fleet else 0.0:.1f} s, "
               f"{len(fleet.unresolved) if fleet else 0} unresolved\n")
-        # estimated makespan against long guided runs on the same matrices
+        # estimated makespan against the other solver's long runs on the same matrices: the
+        # travel times the final order was made on (the legs learnt from the route chain)
         robots = list(site.config.robots)
         points = list(site.config.inspection)
-        matrices = travel_matrices(site, robots, points)
+        matrices = list(plan.costs)
+        allowed = [[v for v, r in enumerate(robots) if r.id in site.reach[p.id]] for p in points]
         ours = max(rp.order.cost_s for rp in plan.robots)
         print("| long run | first solution | seconds | estimated makespan s | ours vs it |")
         print("|---|---|---|---|---|")
         best = None
         for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
             t = time.perf_counter()
-            routing = ortools_routes(matrices, [r.return_to_start for r in robots], search="guided", time_limit_s=args.long_seconds,
+            routing = ortools_routes(matrices, [r.return_to_start for r in robots], allowed, search="guided", time_limit_s=args.long_seconds,
                                      span_weight=10.0, first_solution=first)
             dt = time.perf_counter() - t
             theirs = max(o.cost_s for o in routing.orders)

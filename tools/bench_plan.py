@@ -2,12 +2,13 @@
 """Mission planning at scale: a generated 300 m x 200 m site at 5 cm with 200 inspection points
 and one robot, planned whole (validation, cost matrix, order, segments + smoothing + timing).
 
-Reports each stage's time and share, the process's peak memory, and the order's quality: its
-estimated mission time against the best of several long OR-Tools runs (different first
-solutions, many more solutions), since the exact optimum of 200 points is not known.
+Reports each stage's time and share, the process's peak memory, and the order's quality on the
+travel times it was made on (one robot without limits orders on the rest-to-rest matrix): its
+cost against the best of several long runs of the other solver, PyVRP (different seeds,
+``--long-iterations`` each), since the exact optimum of 200 points is not known.
 
     python tools/bench_plan.py [--width-m 300] [--height-m 200] [--resolution 0.05] [--points 200]
-        [--long-runs 3] [--long-seconds 60]
+        [--long-runs 3] [--long-iterations 5000]
 """
 
 from __future__ import annotations
@@ -19,12 +20,14 @@ import time
 
 from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
-from mission.ordering import ortools_routes
+from mission.ordering import tour_cost
 from mission.plan import travel_matrices
+from mission.vrp import pyvrp_routes
 
 
 def main(argv=None) -> int:
     ap = site_parser(__doc__.splitlines()[0], robots=1, long_runs=3)
+    ap.add_argument("--long-iterations", type=int, default=5000, help="PyVRP iterations of each long run")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         site_path = generated_site(tmp, args)
@@ -47,18 +50,21 @@ def main(argv=None) -> int:
         print(leg_errors(site, plan))
         if args.long_runs < 1:
             return 0
-        # order quality against long runs on the same travel-time matrix
+        # order quality against the other solver's long runs on the matrix the order was made on
         (T,) = travel_matrices(site, [rp.robot], list(site.config.inspection))
+        closed = rp.robot.return_to_start
+        ours = tour_cost(T, rp.order.sequence, closed)
         best = None
-        print("| long run | first solution | seconds | estimated s | ours vs it |")
-        print("|---|---|---|---|---|")
-        for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
+        print(f"order on the rest-to-rest matrix: {ours:.1f} s\n")
+        print("| long run | seed | iterations | seconds | cost s | ours vs it |")
+        print("|---|---|---|---|---|---|")
+        for seed in range(1, args.long_runs + 1):
             t = time.perf_counter()
-            (o,) = ortools_routes([T], [rp.robot.return_to_start], search="guided", time_limit_s=args.long_seconds, first_solution=first).orders
+            (o,) = pyvrp_routes([T], [closed], iterations=args.long_iterations, seed=seed, bisections=0).orders
             dt = time.perf_counter() - t
             best = o.cost_s if best is None else min(best, o.cost_s)
-            print(f"| {k + 1} | {first} | {dt:.0f} | {o.cost_s:.1f} | {(rp.order.cost_s / o.cost_s - 1) * 100:+.2f}% |")
-        print(f"\nours {rp.order.cost_s:.1f} s vs best of long runs {best:.1f} s: gap {(rp.order.cost_s / best - 1) * 100:+.2f}%")
+            print(f"| {seed} | {seed} | {args.long_iterations} | {dt:.0f} | {o.cost_s:.1f} | {(ours / o.cost_s - 1) * 100:+.2f}% |")
+        print(f"\nours {ours:.1f} s vs best of long runs {best:.1f} s: gap {(ours / best - 1) * 100:+.2f}%")
     return 0
 
 

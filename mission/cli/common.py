@@ -74,6 +74,9 @@ def _report_limits(plan) -> int:
         _say(f"  LATE {late.robot} at {late.id}: arrives {late.eta_s:.0f} s, window {late.window_s[0]:.0f}-{late.window_s[1]:.0f} s")
     for over in lim.over_max_mission:
         _say(f"  TOO LONG {over.robot}: {over.duration_s:.0f} s, max_mission_s {over.max_mission_s:.0f} s")
+    if lim.reorders:
+        factors = ", ".join(f"{r} x{f:.3f}" for r, f in lim.calibration)
+        _say(f"  ordered again {_n(lim.reorders, 'time')} to meet the windows and max_mission_s (driving times scaled: {factors})")
     return lim.missed
 
 
