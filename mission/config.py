@@ -456,15 +456,27 @@ def load_site(path, allow_outside: bool = False) -> Site:
         grid = load_map(map_path)
     except ConfigError as exc:
         raise ConfigError(f"{path}: map: {exc}") from None
-    pr = cfg.planner.planning_resolution
     maps = _keepout_maps(cfg, grid)
     try:
-        planning = {r.id: planning_grid(maps[r.id] if maps else grid, r.radius, pr) for r in cfg.robots}
+        planning = _planning_grids(cfg, grid, maps)
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
     _check_zones(path, cfg)
     reach = _check_geometry(path, cfg, grid, planning)
     return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
+
+
+def _planning_grids(cfg: SiteConfig, grid: Grid, maps: dict | None) -> dict:
+    """Robot id -> its planning grid; robots of one radius on one map share it (made once)."""
+    made: dict = {}
+    out = {}
+    for r in cfg.robots:
+        source = maps[r.id] if maps else grid
+        key = (id(source), r.radius)
+        if key not in made:
+            made[key] = planning_grid(source, r.radius, cfg.planner.planning_resolution)
+        out[r.id] = made[key]
+    return out
 
 
 def _keepout_maps(cfg: SiteConfig, grid: Grid) -> dict | None:
@@ -523,11 +535,15 @@ def _doubts(path: Path, cfg: SiteConfig) -> list[str]:
     return out
 
 
-def _components(grid: Grid) -> np.ndarray:
-    """Connected components of the free cells under the search's moves (8-connected without
-    corner cutting equals 4-connected for connectivity)."""
-    labels, _ = ndimage.label(~grid.occ)
-    return labels
+def _components(planning: dict) -> dict:
+    """Robot id -> the connected components of the free cells of its planning grid under the
+    search's moves (8-connected without corner cutting equals 4-connected for connectivity);
+    labelled once per grid (robots may share one)."""
+    made: dict = {}
+    for g in planning.values():
+        if id(g) not in made:
+            made[id(g)] = ndimage.label(~g.occ)[0]
+    return {rid: made[id(g)] for rid, g in planning.items()}
 
 
 def _check_pose(where: str, grid: Grid, x: float, y: float, radius: float, whose: str) -> None:
@@ -555,7 +571,7 @@ def blocked(site: Site, blockages) -> Site:
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps = _keepout_maps(cfg, site.grid)
-    planning = {r.id: planning_grid(maps[r.id], r.radius, cfg.planner.planning_resolution) for r in cfg.robots}
+    planning = _planning_grids(cfg, site.grid, maps)
     reach = _reach(cfg, planning)
     out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
     cache[blockages] = out
@@ -564,7 +580,7 @@ def blocked(site: Site, blockages) -> Site:
 
 def _reach(cfg: SiteConfig, planning: dict) -> dict:
     """Point id -> the robots whose start connects to it on their planning grid (maybe none)."""
-    comps = {rid: _components(g) for rid, g in planning.items()}
+    comps = _components(planning)
     home = {}
     for r in cfg.robots:
         pg = planning[r.id]
@@ -586,7 +602,7 @@ def _reach(cfg: SiteConfig, planning: dict) -> dict:
 
 def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> dict:
     """Check every start and point against the map; returns point id -> robots that reach it."""
-    comps = {rid: _components(g) for rid, g in planning.items()}
+    comps = _components(planning)
     reach = {}
     for i, r in enumerate(cfg.robots):
         where = f"{path}: robots[{i}] ({r.id}).start"

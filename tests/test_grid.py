@@ -164,6 +164,24 @@ def test_clearance_matches_brute_force():
     assert np.allclose(g.clearance_m, brute_clearance(occ, 0.1))
 
 
+@pytest.mark.parametrize("shape, density", [((13, 17), 0.08), ((120, 90), 0.02), ((200, 7), 0.4), ((64, 64), 0.0)])
+def test_the_distance_transform_is_scipys_bit_for_bit(shape, density, demo_map):
+    """The parallel EDT behind the clearance gives scipy's exact distances to the last bit (so
+    inflation, and every plan, is what it was), on random grids, an empty one and the demo map."""
+    from scipy import ndimage
+
+    from planner.grid import _squared_edt
+
+    occ = np.random.default_rng(3).random(shape) < density
+    for grid in (Grid.from_array(occ, resolution=0.05), load_map(demo_map)):
+        free = np.pad(~grid.occ, 1, constant_values=False)
+        edt = ndimage.distance_transform_edt(free)
+        assert np.array_equal(np.sqrt(_squared_edt(~free)), edt)
+        scipys = np.maximum(edt[1:-1, 1:-1] - math.sqrt(0.5), 0.0) * grid.resolution
+        scipys[grid.occ] = 0.0
+        assert np.array_equal(grid.clearance_m, scipys)
+
+
 def test_inflate_blocks_exactly_cells_within_radius():
     occ = np.zeros((31, 31), bool)
     occ[15, 15] = True
