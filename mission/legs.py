@@ -4,11 +4,14 @@ The cost matrices start as the shortest path on each robot's cost grid driven re
 (``mission.plan.travel_matrices``), which knows nothing of narrow-passage limits, corner
 slow-downs or in-place turns. ``Legs`` makes them the robot's real time where it matters: every
 leg an order uses is planned and timed exactly as the final route will be (search → smooth →
-TOPP-RA, ``planner.route``; from the point's inspection heading to the next point's, dwell
-included: a robot stops at every point, so legs are exactly pairwise), its matrix entry set to
-that time, and every leg not yet timed scaled by the median ratio of timed to rest-to-rest
-driving this robot has shown so far (an unbiased guess, so the order does not run to the legs
-that were never timed). Ordering again on the learnt matrix until the order uses only timed
+TOPP-RA's time, ``planner.timing.leg_seconds``; from the point's inspection heading to the next
+point's, dwell included: a robot stops at every point, so legs are exactly pairwise), its matrix
+entry set to that time, and every leg not yet timed scaled by the GUESS_QUANTILE-th percentile
+of the ratios of timed to rest-to-rest driving this robot has shown so far. The median would be
+unbiased over all legs, but the order picks the legs whose guess is too low and then finds
+them longer (the winner's curse); a guess a little above the median keeps it from running to
+legs never timed (measured over four seeds of the 200-point bench: makespan 2478 s on average
+with the 65th percentile, 2495 s with the median, and fewer legs to time). Ordering again on the learnt matrix until the order uses only timed
 legs (``mission.plan.plan_site`` keeps the best order tried, each costed on its timed legs)
 makes its estimate the timed patrol's. The searched segments are kept, and the plan's
 segments come from them: the same computation, so the plan is what it would be without.
@@ -23,6 +26,7 @@ from planner.route import Segment, Waypoint, search_segment
 from planner.timing import Stop, leg_seconds
 
 LEG_ROUNDS = 4  # orders made on the learnt matrix before the last one is taken as it is (measured: BENCHMARKS.md)
+GUESS_QUANTILE = 65  # percentile of the timed / rest-to-rest ratios a leg not timed yet is guessed at (see above)
 
 
 class Legs:
@@ -87,15 +91,15 @@ class Legs:
         return new
 
     def _guess(self, k: int) -> None:
-        """The legs of robot k not timed yet: rest-to-rest driving times the median ratio of
-        timed to rest-to-rest driving on its timed legs."""
+        """The legs of robot k not timed yet: rest-to-rest driving times the GUESS_QUANTILE-th
+        percentile of the ratios of timed to rest-to-rest driving on its timed legs."""
         base, timed, T = self.base[k], self.timed[k], self.matrices[k]
         drive_base = base - self.dwell[None, :]
         known = timed & np.isfinite(base) & (drive_base > 1e-9)
         np.fill_diagonal(known, False)
         if not known.any():
             return
-        ratio = float(np.median((T[known] - self.dwell[np.nonzero(known)[1]]) / drive_base[known]))
+        ratio = float(np.percentile((T[known] - self.dwell[np.nonzero(known)[1]]) / drive_base[known], GUESS_QUANTILE))
         guess = ~timed & np.isfinite(base)
         T[guess] = (drive_base * ratio + self.dwell[None, :])[guess]
 

@@ -1,4 +1,4 @@
-"""The fleet split by PyVRP (hybrid genetic search): points to robots and their order, for the least makespan.
+"""The fleet split by PyVRP (iterated local search): points to robots and their order, for the least makespan.
 
 The same model as ``mission.ordering.ortools_routes`` (and the same ``Routing`` out): one
 travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
@@ -23,6 +23,10 @@ import numpy as np
 from planner import PlanningError
 
 _MS = 1000  # PyVRP works in integers: milliseconds
+# from a split known to be close (the previous round's), the least makespan is sought within
+# NEAR below it, in NEAR_BISECTIONS solves (measured: as short as 5 solves from 10 %, in 80 % of
+# the time; BENCHMARKS.md)
+NEAR, NEAR_BISECTIONS = 0.04, 3
 
 
 def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
@@ -74,6 +78,13 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
     return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations)
 
 
+def _solution(data, seqs):
+    """The PyVRP solution of each robot's points in order."""
+    import pyvrp
+
+    return pyvrp.Solution(data, [pyvrp.Route(data, list(s), v) for v, s in enumerate(seqs) if s])
+
+
 def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]]:
     """Each robot's points (0-based) in order, and each robot's route duration (ms)."""
     seqs, spans = [()] * n_vehicles, [0] * n_vehicles
@@ -85,13 +96,16 @@ def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]
 
 
 def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
-                 dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None):
+                 dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None,
+                 neighbours: int = 20):
     """Split n points between V robots and order them for the least makespan (see the module
     docstring); arguments as ``mission.ordering.ortools_routes``. ``initial``: each robot's
     points of a split known to be close (the previous round's, on nearly the same matrices):
-    the search starts from it. Every solve after the first starts from the best split so far
-    (a warm start: measured, BENCHMARKS.md, it reaches a better makespan in fewer iterations
-    than solving each bound afresh). Returns a ``Routing``."""
+    the search starts from it (and bisects at most NEAR_BISECTIONS times, within NEAR below).
+    Every solve after the first starts from the best split so far (a warm start: measured,
+    BENCHMARKS.md, it reaches a better makespan in fewer iterations than solving each bound
+    afresh). ``neighbours``: PyVRP's granular neighbourhood (20: as good as its default 50 on
+    the 200-point bench, in half the time). Returns a ``Routing``."""
     import pyvrp
     from pyvrp.stop import MaxIterations
 
@@ -102,16 +116,19 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     max_duration_s = list(max_duration_s) if max_duration_s is not None else [None] * n_vehicles
     dwell_s = list(dwell_s) if dwell_s is not None else [0.0] * n
 
-    def span_ms(seqs) -> int:
-        return int(np.rint(max(tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]) for v, s in enumerate(seqs)) * _MS))
+    params = pyvrp.SolveParams(neighbourhood=pyvrp.search.NeighbourhoodParams(num_neighbours=neighbours))
+
+    def span_ms(seqs) -> int:  # (in PyVRP's own integers, so that split is within the bound)
+        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)
+        return max(route.duration() for route in _solution(data, seqs).routes())
 
     def solve(bound_ms, start):
         data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
-        init = None if start is None else pyvrp.Solution(data, [pyvrp.Route(data, list(s), v) for v, s in enumerate(start) if s])
+        init = None if start is None else _solution(data, start)
         with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
             warnings.simplefilter("ignore")
             result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
-                                 initial_solution=init)
+                                 initial_solution=init, params=params)
         best = result.best
         if not best.is_feasible():
             return None
@@ -123,7 +140,8 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     if initial is not None:  # bounded by the split known, searched from it
         initial = [tuple(s) for s in initial]
         best = solve(span_ms(initial), initial)
-        lo = int(best[1] * 0.9) if best is not None else 0
+        lo = int(best[1] * (1.0 - NEAR)) if best is not None else 0
+        bisections = min(bisections, NEAR_BISECTIONS)
     else:  # the least total time, and from it a first guess: an even share of it
         free = solve(None, None)
         if free is None:

@@ -105,3 +105,17 @@ def test_the_same_answer_on_every_run():
     Ts = matrices(rng, 15)
     a, b = (pyvrp_routes(Ts, [True, True], iterations=100) for _ in range(2))
     assert [o.sequence for o in a.orders] == [o.sequence for o in b.orders]
+
+
+def test_a_warm_start_is_never_worse_than_the_split_it_starts_from():
+    """A later round starts from the previous round's split: the answer is at most as long."""
+    rng = np.random.default_rng(4)
+    Ts = matrices(rng, 40)
+    initial = [tuple(range(0, 40, 2)), tuple(range(1, 40, 2))]  # a poor split, every other point
+    start = max(tour_cost(T, seq, True) for T, seq in zip(Ts, initial))
+    r = pyvrp_routes(Ts, [True, True], iterations=30, bisections=2, initial=initial)
+    assert sorted(r.orders[0].sequence + r.orders[1].sequence) == list(range(40)) and r.unserved == ()
+    assert makespan(r) < start
+    # from a split already found, it keeps one as short
+    again = pyvrp_routes(Ts, [True, True], iterations=30, bisections=2, initial=[o.sequence for o in r.orders])
+    assert makespan(again) <= makespan(r) + 1e-3

@@ -31,16 +31,17 @@ def site_parser(description: str, robots: int, long_runs: int) -> argparse.Argum
 
 
 def leg_errors(site, plan) -> str:
-    """Per robot: how far the rest-to-rest model, and that model scaled by the robot's median
-    timed / rest-to-rest ratio (the guess for legs not timed yet), are from each timed leg of
-    the plan (|error| median, p90, max; markdown)."""
+    """Per robot: how far the rest-to-rest model, and that model scaled by the robot's timed /
+    rest-to-rest ratio at ``mission.legs.GUESS_QUANTILE`` (the guess for legs not timed yet),
+    are from each timed leg of the plan (|error| median, p90, max; markdown)."""
     import numpy as np
 
+    from mission.legs import GUESS_QUANTILE
     from mission.plan import travel_matrices
 
     points = list(site.config.inspection)
     index = {p.id: i + 1 for i, p in enumerate(points)}
-    lines = ["| robot | legs | rest-to-rest: median / p90 / max error | scaled by the median ratio: median / p90 / max |",
+    lines = ["| robot | legs | rest-to-rest: median / p90 / max error | scaled by the ratio's percentile: median / p90 / max |",
              "|---|---|---|---|"]
     for rp in plan.robots:
         (T,) = travel_matrices(site, [rp.robot], points)
@@ -50,7 +51,7 @@ def leg_errors(site, plan) -> str:
         timed = np.array([st.depart_s - st.wait_s for st in rp.timed.stops]) - left  # (a wait to let another pass aside)
         base = np.array([T[i, j] for i, j in zip(nodes[:-1], nodes[1:])])
         dw = dwell[nodes[1:]]
-        ratio = np.median((timed - dw) / np.maximum(base - dw, 1e-9))
+        ratio = np.percentile((timed - dw) / np.maximum(base - dw, 1e-9), GUESS_QUANTILE)
         guess = (base - dw) * ratio + dw
 
         def stats(est):
