@@ -138,15 +138,26 @@ def _interval_limits(leg: Leg, v_lim: np.ndarray, grid: np.ndarray) -> np.ndarra
     idx = np.searchsorted(leg.s, grid)  # first sample at or after each gridpoint
     idx = np.clip(idx, 0, len(leg.s) - 1)
     n = len(grid)
-    interval = np.empty(n - 1)
-    for i in range(n - 1):
-        lo = max(idx[i] - 1, 0)  # the sample before the interval bounds it too (linear in between)
-        hi = min(idx[i + 1] + 1, len(leg.s))
-        interval[i] = v_lim[lo:hi].min()
+    interval = _interval_min(np.ascontiguousarray(v_lim, dtype=np.float64), idx)
     at = np.empty(n)
     at[0], at[-1] = interval[0], interval[-1]
     at[1:-1] = np.minimum(interval[:-1], interval[1:])
     return at
+
+
+@njit(cache=True)
+def _interval_min(v_lim, idx):
+    """The least of v_lim over each interval's samples, and the sample before it (the limit is
+    linear in between)."""
+    out = np.empty(len(idx) - 1)
+    for i in range(len(idx) - 1):
+        lo = max(idx[i] - 1, 0)
+        hi = min(idx[i + 1] + 1, len(v_lim))
+        m = v_lim[lo]
+        for j in range(lo + 1, hi):
+            m = min(m, v_lim[j])
+        out[i] = m
+    return out
 
 
 @dataclass(frozen=True, eq=False)
