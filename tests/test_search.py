@@ -19,7 +19,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from planner import ConfigError, Grid, PlanningError, load_map, plan_path
 from planner.scenarios import load_scen, run_problems, spread_sample
-from planner.search import _key_layout, resolve_options
+from planner.search import _key_layout, distance_matrix, resolve_options
 
 SMALL = ["arena.map", "den312d.map", "lak303d.map", "maze-32-32-2.map", "room-32-32-4.map", "Berlin_0_256.map"]
 SCEN = {
@@ -154,6 +154,26 @@ def test_presets_against_dijkstra(problem):
     for name, first in (("optimal", optimal), ("improved", improved), ("traditional", traditional)):
         again = plan_path(grid, start, goal, algorithm=name)
         assert np.array_equal(again.cells, first.cells) and again.expanded == first.expanded
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 0.4))
+def test_the_distance_matrix_is_every_pairs_shortest_path(seed, density):
+    """Each row's search stops once every other cell is settled: every entry is still the plain
+    Dijkstra's, unreachable pairs inf, a cell given twice at 0 from itself."""
+    rng = np.random.default_rng(seed)
+    occ = rng.random((14, 17)) < density
+    free = np.argwhere(~occ)
+    if len(free) < 2:
+        return
+    pick = free[rng.integers(0, len(free), 7)]
+    cells = np.array([(c, r) for r, c in pick] + [(pick[0][1], pick[0][0])])  # (and the first again)
+    D = distance_matrix(Grid.from_array(occ), cells)
+    for i, (c, r) in enumerate(cells):
+        ref = reference_costs(occ, (c, r), corner_cutting=False)
+        for j, (c2, r2) in enumerate(cells):
+            assert D[i, j] == pytest.approx(ref[r2, c2], abs=1e-9) or (np.isinf(D[i, j]) and np.isinf(ref[r2, c2]))
+    assert D[0, -1] == 0.0 == D[-1, 0] and np.allclose(D, D.T, rtol=1e-12, atol=0.0)  # (the moves are symmetric)
 
 
 @settings(max_examples=60, deadline=None)
