@@ -402,6 +402,38 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
     return Routing(orders, routing.unserved)
 
 
+def limits_missed(sequence, T: np.ndarray, closed: bool, windows: Sequence, battery_s: float | None, dwell: np.ndarray) -> int:
+    """How many windows and max_mission_s one robot's order misses on the travel times T (node
+    0 its start; T[i, j] includes the dwell at j): the inspection at a point begins on arrival
+    or when its window opens, whichever is later."""
+    t, node, missed = 0.0, 0, 0
+    for p in sequence:
+        begin = t + T[node, p + 1] - dwell[p + 1]
+        w = windows[p]
+        if w is not None:
+            begin = max(begin, w[0])
+            missed += begin > w[1] + 1e-9
+        t, node = begin + dwell[p + 1], p + 1
+    if closed and sequence:
+        t += T[node, 0]
+    return missed + (battery_s is not None and t > battery_s + 1e-9)
+
+
+def best_tried(tried: Sequence[Routing], matrices, closed, windows, battery, dwell: np.ndarray) -> Routing:
+    """Of the orders tried while the legs were learnt, each costed again on the travel times
+    learnt since (``matrices``): the one that leaves the fewest points out, then misses the
+    fewest windows and max_mission_s, then brings the last robot back soonest, then takes the
+    least time in all."""
+    costed = [Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
+                            for o, T, c in zip(r.orders, matrices, closed)), r.unserved) for r in tried]
+
+    def key(r: Routing):
+        missed = sum(limits_missed(o.sequence, T, c, windows, b, dwell) for o, T, c, b in zip(r.orders, matrices, closed, battery))
+        return len(r.unserved), missed, max((o.cost_s for o in r.orders), default=0.0), sum(o.cost_s for o in r.orders)
+
+    return min(costed, key=key)
+
+
 def unserved_reasons(robot_cfgs, point_cfgs, matrices, unserved, elapsed_s: float = 0.0) -> tuple[Unserved, ...]:
     """Why each point left out could not be served, from the travel-time matrices."""
     windows, battery = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
@@ -550,12 +582,8 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
             tried.append(routing)
             if legs.learn(routing.orders, closed) == 0 or not learning or rnd == LEG_ROUNDS - 1:
                 break
-        # every order tried now costs what its timed legs cost: take the best (fewest points
-        # left out, then the last robot back soonest, then the least time in all)
         scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
-        tried = [Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
-                               for o, T, c in zip(r.orders, scaled, closed)), r.unserved) for r in tried]
-        routing = min(tried, key=lambda r: (len(r.unserved), max((o.cost_s for o in r.orders), default=0.0), sum(o.cost_s for o in r.orders)))
+        routing = best_tried(tried, scaled, closed, _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s), dwell)
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))

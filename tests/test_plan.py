@@ -147,6 +147,10 @@ def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited
     impossible = first["dog-2"][-1]
     assert impossible in unserved and "window closes at 1 s" in unserved[impossible]
     assert plan.limits.late == () and plan.limits.over_max_mission == ()
+    # the order's estimate is the timed patrol's, so ordering again for the limits is needed
+    # at most once; how often it ran is in the plan (when it ran)
+    assert plan.limits.reorders <= 1
+    assert plan.to_dict()["limits"].get("reorders", 0) == plan.limits.reorders
     served = set()
     for rp in plan.robots:
         check_trajectory(rp.timed, rp.robot.limits())
@@ -163,6 +167,31 @@ def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited
                 assert rp.robot.id in p.robots
     assert served | set(unserved) == set(cfg) and not served & set(unserved)  # every point served or reported
     assert plan_site(site).to_json() == plan.to_json()
+
+
+def test_of_the_orders_tried_the_best_is_one_that_meets_the_limits():
+    """An order whose timed legs turned out longer may break a window or a max_mission_s it met
+    on the guesses: the plan takes one that keeps them, even if its last robot is back later."""
+    from mission.ordering import Routing, Tour
+    from mission.plan import best_tried, limits_missed
+
+    dwell = np.array([0.0, 5.0, 5.0])
+    T = np.array([[0.0, 15.0, 25.0], [10.0, 0.0, 15.0], [20.0, 15.0, 0.0]])  # (the dwell at j included)
+    windows = [None, (0.0, 25.0)]  # point 1's inspection begins by 25 s
+    assert limits_missed((0, 1), T, False, windows, None, dwell) == 0  # it begins at 15 + 15 - 5 = 25 s
+    assert limits_missed((1, 0), T, False, windows, None, dwell) == 0  # at 25 - 5 = 20 s
+    assert limits_missed((0, 1), T, False, [None, (0.0, 24.0)], None, dwell) == 1
+    assert limits_missed((0, 1), T, True, windows, 49.9, dwell) == 1  # back at 25 + 5 + 20 = 50 s
+    assert limits_missed((0, 1), T, True, windows, 50.0, dwell) == 0
+    assert limits_missed((1,), T, True, [None, (30.0, 40.0)], 54.9, dwell) == 1  # waits to 30 s, back at 55 s
+    assert limits_missed((1,), T, True, [None, (30.0, 40.0)], 55.0, dwell) == 0
+    assert limits_missed((1,), T, True, [None, (0.0, 10.0)], 54.0, dwell) == 1  # too late, and no battery limit missed
+    quick = Routing((Tour((0, 1), 0.0, "x"), Tour((), 0.0, "x")))  # 30 s
+    slow = Routing((Tour((1, 0), 0.0, "x"), Tour((), 0.0, "x")))  # 40 s
+    tight = [None, (0.0, 24.0)]  # the quick one is late at point 1
+    chosen = best_tried([quick, slow], [T, T], [False, False], tight, [None, None], dwell)
+    assert chosen.orders[0].sequence == (1, 0) and chosen.orders[0].cost_s == pytest.approx(40.0)
+    assert best_tried([quick, slow], [T, T], [False, False], windows, [None, None], dwell).orders[0].sequence == (0, 1)
 
 
 def test_patrol_plan_says_what_it_could_not_serve(limited, tmp_path, capsys):

@@ -16,7 +16,7 @@ from mission.config import load_site
 from mission.plan import plan_site
 
 
-def site_parser(description: str, robots: int, long_runs: int) -> argparse.ArgumentParser:
+def site_parser(description: str, robots: int, long_runs: int, long_iterations: int = 2000) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--width-m", type=float, default=300.0)
     ap.add_argument("--height-m", type=float, default=200.0)
@@ -24,7 +24,8 @@ def site_parser(description: str, robots: int, long_runs: int) -> argparse.Argum
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--robots", type=int, default=robots)
     ap.add_argument("--long-runs", type=int, default=long_runs, help="long runs of the other solver to compare the order with")
-    ap.add_argument("--long-seconds", type=float, default=60.0, help="seconds of each long OR-Tools run (bench_fleet)")
+    ap.add_argument("--long-seconds", type=float, default=60.0, help="seconds of each long OR-Tools run")
+    ap.add_argument("--long-iterations", type=int, default=long_iterations, help="PyVRP iterations per solve of each long PyVRP run")
     ap.add_argument("--clutter", type=float, default=0.0, metavar="SPACING_M", help="a cluttered yard: pillars every SPACING_M m")
     ap.add_argument("--speeds", default="", help="the robots' vmax, comma-separated, in turn")
     return ap

@@ -5,12 +5,14 @@ timing, conflict resolution).
 
 Reports the fleet plan's time and stages; its makespan (the last robot back) against the ideal,
 one robot's patrol of all the points divided by the number of robots (that plan is made in the
-same run); the estimated makespan against the best of several long OR-Tools runs (guided local
-search, different first solutions) on the travel times the final order was made on; and the
-waits added to keep the robots apart.
+same run); the estimated makespan against the best of several long runs of the other solver on
+the travel times the final order was made on (OR-Tools guided local search from different first
+solutions when PyVRP made the order, PyVRP with different seeds and ``--long-iterations`` when
+OR-Tools did); and the waits added to keep the robots apart.
 
     python tools/bench_fleet.py [--width-m 300] [--height-m 200] [--resolution 0.05] [--points 200]
-        [--robots 3] [--long-runs 2] [--long-seconds 60]
+        [--robots 3] [--long-runs 2] [--long-seconds 60] [--long-iterations 2000] [--clutter SPACING_M]
+        [--speeds V1,V2,...]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from bench_common import estimate_table, generated_site, leg_errors, load_and_pl
 
 from mission.ordering import ortools_routes
 from mission.plan import plan_site
+from mission.vrp import pyvrp_routes
 
 
 def main(argv=None) -> int:
@@ -63,19 +66,27 @@ def main(argv=None) -> int:
         robots = list(site.config.robots)
         points = list(site.config.inspection)
         matrices = list(plan.costs)
+        closed = [r.return_to_start for r in robots]
         allowed = [[v for v, r in enumerate(robots) if r.id in site.reach[p.id]] for p in points]
         ours = max(rp.order.cost_s for rp in plan.robots)
-        print("| long run | first solution | seconds | estimated makespan s | ours vs it |")
+        pyvrp_chosen = plan.robots[0].order.method.startswith("pyvrp")
+        print(f"our order by {plan.robots[0].order.method}; long runs of {'OR-Tools (guided local search)' if pyvrp_chosen else 'PyVRP'}:\n")
+        print("| long run | start | seconds | estimated makespan s | ours vs it |")
         print("|---|---|---|---|---|")
         best = None
-        for k, first in enumerate(["PATH_CHEAPEST_ARC", "SAVINGS", "PARALLEL_CHEAPEST_INSERTION"][: args.long_runs]):
+        for k in range(args.long_runs):
             t = time.perf_counter()
-            routing = ortools_routes(matrices, [r.return_to_start for r in robots], allowed, search="guided", time_limit_s=args.long_seconds,
-                                     span_weight=10.0, first_solution=first)
+            if pyvrp_chosen:
+                start = ["PATH_CHEAPEST_ARC", "SAVINGS", "PARALLEL_CHEAPEST_INSERTION"][k % 3]
+                routing = ortools_routes(matrices, closed, allowed, search="guided", time_limit_s=args.long_seconds, span_weight=10.0,
+                                         first_solution=start)
+            else:
+                start = f"seed {k + 1}"
+                routing = pyvrp_routes(matrices, closed, allowed, iterations=args.long_iterations, seed=k + 1, bisections=8)
             dt = time.perf_counter() - t
             theirs = max(o.cost_s for o in routing.orders)
             best = theirs if best is None else min(best, theirs)
-            print(f"| {k + 1} | {first} | {dt:.0f} | {theirs:.1f} | {(ours / theirs - 1) * 100:+.2f}% |")
+            print(f"| {k + 1} | {start} | {dt:.0f} | {theirs:.1f} | {(ours / theirs - 1) * 100:+.2f}% |")
         if best is not None:
             print(f"\nestimated makespan: ours {ours:.1f} s vs best long run {best:.1f} s: gap {(ours / best - 1) * 100:+.2f}%")
     return 0

@@ -26,8 +26,7 @@ from mission.vrp import pyvrp_routes
 
 
 def main(argv=None) -> int:
-    ap = site_parser(__doc__.splitlines()[0], robots=1, long_runs=3)
-    ap.add_argument("--long-iterations", type=int, default=5000, help="PyVRP iterations of each long run")
+    ap = site_parser(__doc__.splitlines()[0], robots=1, long_runs=3, long_iterations=5000)
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         site_path = generated_site(tmp, args)
