@@ -231,6 +231,8 @@ def _routing_model(matrices, closed, allowed, span_weight, windows, max_duration
         waiting = big if any(w is not None for w in windows) else 0
         routing.AddDimensionWithVehicleTransits(transits, waiting, big, True, "time")
         dim = routing.GetDimensionOrDie("time")
+        for v in range(n_vehicles):  # every robot leaves at the dispatch: a wait for a window counts in its span
+            dim.CumulVar(routing.Start(v)).SetRange(0, 0)
         if n_vehicles > 1:
             dim.SetGlobalSpanCostCoefficient(int(span_weight))
         for p, w in enumerate(windows):

@@ -2,7 +2,8 @@
 
 The same model as ``mission.ordering.ortools_routes`` (and the same ``Routing`` out): one
 travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
-robot's own start depot (and return, or an open end), time windows on the inspection's begin,
+robot's own start depot (and return, or an open end), leaving at the dispatch (PyVRP would
+otherwise start a route late to hide a wait for a window from its duration), time windows on the inspection's begin,
 ``max_mission_s`` as the robot's shift duration, point-robot restrictions (the edges into a
 point its robot may not serve cost more than any mission), and optional points at a prize
 larger than any route when there are windows or limits (a point left out is reported by the
@@ -73,7 +74,8 @@ def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms:
         limit = [x for x in (bound_ms, None if max_duration_s[v] is None else int(np.floor(max_duration_s[v] * _MS))) if x is not None]
         end_depot = v if closed[v] else n_vehicles + open_ends.index(v)
         vehicle_types.append(pyvrp.VehicleType(1, start_depot=v, end_depot=end_depot, profile=v, unit_distance_cost=0,
-                                               unit_duration_cost=1, shift_duration=min(limit) if limit else np.iinfo(np.int64).max))
+                                               unit_duration_cost=1, shift_duration=min(limit) if limit else np.iinfo(np.int64).max,
+                                               start_late=0))  # (every robot leaves at the dispatch: a wait for a window counts)
     zeros = [np.zeros((size, size), dtype=np.int64) for _ in matrices]
     return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations)
 

@@ -119,3 +119,41 @@ def test_a_warm_start_is_never_worse_than_the_split_it_starts_from():
     # from a split already found, it keeps one as short
     again = pyvrp_routes(Ts, [True, True], iterations=30, bisections=2, initial=[o.sequence for o in r.orders])
     assert makespan(again) <= makespan(r) + 1e-3
+
+
+def _with_waits(T, seq, closed, windows, dwell):
+    """A robot's mission time with its waits for windows to open (inf if one closes first)."""
+    t, node = 0.0, 0
+    for p in seq:
+        begin = t + T[node, p + 1] - dwell[p]
+        if windows[p] is not None:
+            if begin > windows[p][1]:
+                return np.inf
+            begin = max(begin, windows[p][0])
+        t, node = begin + dwell[p], p + 1
+    return t + (T[node, 0] if closed and seq else 0.0)
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_with_time_windows_the_makespan_is_the_exhaustive_optimum(seed):
+    """Windows that make a robot wait or forbid an order: the makespan, waits included, is the
+    best of every split and every order that meets them."""
+    rng = np.random.default_rng(seed)
+    dwell = np.full(6, 8.0)
+    Ts = matrices(rng, 6, dwell=dwell)
+    windows = [None] * 6
+    windows[1] = (150.0, 260.0)  # not before 150 s: a wait unless visited late
+    windows[3] = (0.0, Ts[1][0, 4] + 30.0)  # early, for either robot
+    closed = [True, True]
+    n = 6
+    best = np.inf
+    for owners in itertools.product(range(2), repeat=n):
+        span = 0.0
+        for v, T in enumerate(Ts):
+            mine = [p for p in range(n) if owners[p] == v]
+            span = max(span, min(_with_waits(T, perm, closed[v], windows, dwell) for perm in itertools.permutations(mine)))
+        best = min(best, span)
+    r = pyvrp_routes(Ts, closed, windows=windows, dwell_s=dwell, iterations=300)
+    assert r.unserved == () and sorted(r.orders[0].sequence + r.orders[1].sequence) == list(range(n))
+    ours = max(_with_waits(T, o.sequence, c, windows, dwell) for T, o, c in zip(Ts, r.orders, closed))
+    assert np.isfinite(best) and ours == pytest.approx(best, rel=1e-3)
