@@ -2,16 +2,17 @@
 
 The same model as ``mission.ordering.ortools_routes`` (and the same ``Routing`` out): one
 travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
-robot's own start depot (and return, or an open end), leaving at the dispatch (PyVRP would
-otherwise start a route late to hide a wait for a window from its duration), time windows on the inspection's begin,
-``max_mission_s`` as the robot's shift duration, point-robot restrictions (the edges into a
-point its robot may not serve cost more than any mission), and optional points at a prize
-larger than any route when there are windows or limits (a point left out is reported by the
-caller with its reason). PyVRP minimises the total time; the makespan (the last robot back) is
-found by bisection on a common shift duration, from an even share of the least total time (or a
-split known to be close), keeping the best split that serves as many points, each solve
-started from the best split so far. Deterministic: a fixed seed and a fixed number of iterations per solve, never a clock,
-so an audit re-plans the same order on any machine.
+robot's own start depot (and return, or an open end), every robot leaving at the dispatch
+(PyVRP would otherwise start a route late and so hide a wait for a window from its duration),
+time windows on the inspection's begin, ``max_mission_s`` as the robot's shift duration,
+point-robot restrictions (the edges into a point its robot may not serve cost more than any
+mission), and optional points at a prize larger than any route when there are windows or
+limits (a point left out is reported by the caller with its reason). PyVRP minimises the total
+time; the makespan (the last robot back) is found by bisection on a common shift duration, from
+an even share of the least total time (or a split known to be close), keeping the best split
+that serves as many points, each solve started from the best split so far. Deterministic: a
+fixed seed and a fixed number of iterations per solve, never a clock, so an audit re-plans the
+same order on any machine.
 """
 
 from __future__ import annotations
