@@ -13,8 +13,9 @@ them longer (the winner's curse); a guess a little above the median keeps it fro
 legs never timed (measured over four seeds of the 200-point bench: makespan 2478 s on average
 with the 65th percentile, 2495 s with the median, and fewer legs to time). Ordering again on
 the learnt matrix until the order uses only timed legs (``mission.plan.plan_site`` keeps the
-best order tried, each costed on its timed legs) makes its estimate the timed patrol's. The searched segments are kept, and the plan's
-segments come from them: the same computation, so the plan is what it would be without.
+best order tried, each costed on its timed legs) makes its estimate the timed patrol's. The
+searched segments are kept, and the plan's segments come from them: the same computation, so
+the plan is what it would be without.
 """
 
 from __future__ import annotations

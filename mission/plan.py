@@ -564,8 +564,9 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     t1 = clock()
     matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()
-    windows = {p.id: w for p, w in zip(point_cfgs, _windows(point_cfgs, elapsed_s)) if w is not None}
-    battery = {r.id: b for r, b in zip(robot_cfgs, _battery(robot_cfgs, elapsed_s)) if b is not None}
+    window_list, battery_list = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
+    windows = {p.id: w for p, w in zip(point_cfgs, window_list) if w is not None}
+    battery = {r.id: b for r, b in zip(robot_cfgs, battery_list) if b is not None}
     dwell = np.array([0.0] + [p.dwell for p in point_cfgs])
     factors = [1.0] * len(robot_cfgs)
     legs = Legs(site, robot_cfgs, point_cfgs, matrices, starts)
@@ -583,7 +584,7 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
             if legs.learn(routing.orders, closed) == 0 or not learning or rnd == LEG_ROUNDS - 1:
                 break
         scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
-        routing = best_tried(tried, scaled, closed, _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s), dwell)
+        routing = best_tried(tried, scaled, closed, window_list, battery_list, dwell)
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))

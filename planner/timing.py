@@ -367,8 +367,7 @@ def time_route(
     dt: float = 0.1,
 ) -> TimedRoute:
     """Chain ``routes[i]`` (from the previous stop, or the start, to ``stops[i]``): turn in place
-    to each leg's heading, drive it (TOPP-RA), at each stop
-    turn to its heading, dwell, go on."""
+    to each leg's heading, drive it (TOPP-RA), at each stop turn to its heading, dwell, go on."""
     if len(routes) != len(stops):
         raise PlanningError(f"{len(routes)} routes for {len(stops)} stops: need one route per stop")
     if not dt > 0:
