@@ -258,9 +258,10 @@ class MissionService:
         with self.lock:
             if robot_id not in self.core.progress:
                 return
+            # logged before the state changes, so whoever sees the change finds the line
+            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")
             self.apply(self.core.alive(robot_id, alive, self.lost_grace_s, robot_id in self.timers))
             self.lock.notify_all()
-        log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")
 
     def _grace_over(self, robot_id: str) -> None:
         with self.lock:
