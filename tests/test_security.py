@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mission.cli import main
-from mission.client import request_mission
+from mission.client import request_blockages, request_control, request_mission
 from mission.config import load_site
 from mission.plan import plan_site
 from mission.robot import RobotNode, RobotSim
@@ -125,6 +125,16 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         again = request_mission(operator, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[1].id]})
         assert service.wait_finished(again["mission_id"], 60.0)
         assert robots["dog-1"].sim.order.orderId == again["mission_id"] and heard == []
+        # the operator fences an area off and clears it, and asks for control; the intruder can do neither
+        fence = {"add": {"id": "works", "polygon": [[1.0, 1.0], [3.0, 1.0], [3.0, 3.0]], "reason": "maintenance"}}
+        assert [b["id"] for b in request_blockages(operator, site.config.site, fence)["blockages"]] == ["works"]
+        with pytest.raises(PlanningError, match="no mission service is reachable"):
+            request_blockages(intruder, site.config.site, {"clear": "works"}, timeout=2.0)
+        assert request_blockages(operator, site.config.site, {"clear": "works"})["blockages"] == []
+        with pytest.raises(PlanningError, match="the service refused the request: .*no running mission"):
+            request_control(operator, site.config.site, {"cancel": {"mission_id": again["mission_id"]}})
+        with pytest.raises(PlanningError, match="no mission service is reachable"):
+            request_control(intruder, site.config.site, {"pause": {"robots": ["dog-1"]}}, timeout=2.0)
         eaves.undeclare()
         for node in robots.values():
             node.close()

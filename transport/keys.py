@@ -43,6 +43,10 @@ def control_key(site: str) -> str:
     return f"{ROOT}/{site}/control"
 
 
+def blockages_pattern() -> str:
+    return f"{ROOT}/*/blockages"
+
+
 def control_pattern() -> str:
     return f"{ROOT}/*/control"
 

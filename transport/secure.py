@@ -11,8 +11,8 @@ certificate's common name and allows by default nothing:
 - robot ``R`` may publish only ``.../R/state`` and ``.../R/connection``, declare its liveliness
   token ``patrol/alive/*/R``, and subscribe to (and fetch the cached last sample of) only its
   own ``order``, ``instantActions`` and ``trajectory``;
-- an operator (CN ``operator``) may only send mission requests and control requests (cancel,
-  pause, resume);
+- an operator (CN ``operator``) may only send mission requests, blockage requests (fence off,
+  clear, list) and control requests (cancel, pause, resume);
 - anyone else, even with a certificate from the same CA, gets nothing through.
 
 ``router_config`` and ``client_config`` give the json5 documents; ``make_certs`` writes a
@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from transport.errors import TransportError
-from transport.keys import EVERYTHING, alive_pattern, control_pattern, missions_pattern, robot_pattern
+from transport.keys import EVERYTHING, alive_pattern, blockages_pattern, control_pattern, missions_pattern, robot_pattern
 
 SERVICE_CN = "mission-service"
 OPERATOR_CN = "operator"
@@ -50,7 +50,7 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
         {"id": "service", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
          "key_exprs": [EVERYTHING, f"{EVERYTHING}/{_ADV}"]},
         {"id": "operator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
-         "key_exprs": [missions_pattern(), control_pattern()]},
+         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern()]},
     ]
     subjects = [{"id": "service", "cert_common_names": [service_cn]}, {"id": "operator", "cert_common_names": [operator_cn]}]
     policies = [{"id": "service", "rules": ["service"], "subjects": ["service"]},
