@@ -29,6 +29,16 @@ def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
         time.sleep(0.05)
 
 
+def refused_only_in_a_race(sim) -> bool:
+    """Whether every refusal of a simulated robot is the one race a route update may lose (it
+    reached the node the update stitched at while the update was on its way), each followed by a
+    later update it took (the service plans it again from where it is). Stale, repeated or
+    foreign orders are never refused in a sound run."""
+    raced = [e for e in sim.errors if e.errorDescription.startswith("update must start at the next node")]
+    refused = [int(ref.referenceValue) for e in raced for ref in e.errorReferences if ref.referenceKey == "orderUpdateId"]
+    return len(raced) == len(sim.errors) and (not refused or sim.order.orderUpdateId > max(refused))
+
+
 def start_robot(bus, site, robot_id, speed=SPEED, speed_max=None):
     """A simulated robot of the site on the bus, publishing its factsheet (``speed_max``: its top speed, default the site's vmax)."""
     r = site.robot(robot_id)

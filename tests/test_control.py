@@ -292,7 +292,7 @@ def test_an_order_and_an_update_lost_on_the_way_are_sent_again(site, monkeypatch
     import time
 
     from mission.client import request_mission
-    from tests.running import serving, wait_for
+    from tests.running import refused_only_in_a_race, serving, wait_for
 
     monkeypatch.setattr(c, "ACK_TIMEOUT_S", 0.5)
     with serving(site, speed=20.0) as (bus, service, robots, _):
@@ -307,8 +307,9 @@ def test_an_order_and_an_update_lost_on_the_way_are_sent_again(site, monkeypatch
         robots[rid].drop_orders = 1  # and now an update is lost
         stops = [s for s in reply["robots"][0]["stops"] if not s.endswith(":start")]
         request_mission(bus.open(), site.config.site, {"mission_id": mid, "points": stops[:-1]})
-        wait_for(lambda: robots[rid].sim.order.orderUpdateId == 1, 10, "the update sent again")
-        assert service.wait_finished(mid, 60) and robots[rid].sim.errors == []
+        wait_for(lambda: robots[rid].sim.order.orderUpdateId >= 1, 10, "the update sent again")
+        assert robots[rid].received["order"] >= 4  # the first order twice, the update lost and then sent again
+        assert service.wait_finished(mid, 60) and refused_only_in_a_race(robots[rid].sim), robots[rid].sim.errors
         assert stops[-1] not in {n.id for n in service.core.progress[rid].reached}
 
 

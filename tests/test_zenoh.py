@@ -18,7 +18,7 @@ from mission.service import MissionService
 from mission.vda import build_order
 from planner import PlanningError
 from tests.conftest import data_dir, vda_validators
-from tests.running import GRACE_S, Bus, mission, routed, start_robot, wait_for
+from tests.running import GRACE_S, Bus, mission, refused_only_in_a_race, routed, start_robot, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import (
@@ -154,10 +154,12 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
         keep = [p for p in stops[:-1] if p != dropped]
         update = request_mission(client, site.config.site, {"mission_id": mid, "points": keep})
         assert update["mission_id"] == mid
-        assert wait_for(lambda: robot.sim.order.orderUpdateId == 1)
+        assert wait_for(lambda: robot.sim.order.orderUpdateId >= 1)  # (2 when 1 lost the race to its stitching node)
         first = robot.sim.order.nodes[0]  # the update starts at a node of the first order, not at the start
         assert first.sequenceId > 0 and first.nodeId in stops
         assert service.wait_finished(mid, 60.0)
+        taken = robot.sim.order.orderUpdateId
+        assert refused_only_in_a_race(robot.sim), robot.sim.errors
         assert dropped not in [r.id for r in prog.reached]
         assert [r.id for r in prog.reached][-1] == "dog-1:start"
         # the robot's states carry the update; all of them are valid
@@ -165,7 +167,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
             states = [json.loads(p) for p in recorder.states if b'"dog-1"' in p]
         for st in states:
             schemas["state"].validate(st)
-        assert {st["orderUpdateId"] for st in states if st["orderId"] == mid} == {0, 1}
+        assert {0, taken} <= {st["orderUpdateId"] for st in states if st["orderId"] == mid} <= set(range(taken + 1))
         # a stale update (0 after 1) and an inconsistent one are refused and reported
         order0 = robot.sim.order.model_copy(update={"orderUpdateId": 0})
         pub = service.publishers["dog-1"][0]
@@ -175,7 +177,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
                                                    "edges": robot.sim.order.edges[1:]})
         pub.put(encode(wrong))
         assert wait_for(lambda: any("must start at the next node" in (e.errorDescription or "") for e in robot.sim.errors))
-        assert robot.sim.order.orderUpdateId == 1
+        assert robot.sim.order.orderUpdateId == taken
         assert any(e.errorType == "orderUpdateError" for e in robot.publish_state().errors)
     finally:
         robot.close()
