@@ -160,6 +160,17 @@ def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
     return None
 
 
+def overtaken(plan, robot: str, st) -> bool:
+    """Whether the robot's state shows it past the node its current update (in the mission's
+    ``plan``) stitches at: the update lost a race on its way, or the robot's reports did not reach
+    the service for a while. Either way its refusal is no fault of the robot's."""
+    rp = next((rp for rp in plan.robots if rp.robot.id == robot), None) if plan is not None else None
+    if rp is None or rp.start.sequence_id <= 0:  # (an update stitches after the start)
+        return False
+    horizon = any(not n.released for n in st.nodeStates)  # with one, it waits at the stitching node: being there is in time
+    return st.lastNodeSequenceId > rp.start.sequence_id or (st.lastNodeSequenceId == rp.start.sequence_id and not horizon)
+
+
 BLOCKED = "pathBlocked"  # a robot's error: its path ahead is blocked; the "polygon" reference says where
 
 

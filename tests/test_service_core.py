@@ -172,8 +172,39 @@ def test_a_refused_order_drops_the_robot_and_a_refused_update_is_planned_again(s
     # a refused update (orderUpdateId > 0) of b: planned again from where it is, for b alone
     fleet.core.progress[b].update_id = 1
     (refusal,) = kinds(_refusing(fleet, b, 2.0, 1, "orderUpdateError"), c.Refusal)
-    (retry,) = kinds(fleet.core.after_refusal(refusal), c.Replan)
+    out = fleet.core.after_refusal(refusal)
+    (retry,) = kinds(out, c.Replan)
     assert retry.robots == (b,) and retry.retry_of == b and retry.points == fleet.core.outstanding([b])
+    assert not refusal.overtaken and f"{b} rejected orderUpdateId 1" in kinds(out, c.Alarm)[0].text
+
+
+def test_an_update_the_robot_overtook_is_planned_again_without_an_alarm(site, plan):
+    """The robot reached the node an update stitches at while the update was on its way: it
+    refuses it (the real simulator's rule), and the core plans it again from where the robot is,
+    with a note and no alarm (the robot did nothing wrong)."""
+    from mission.service.common import merged
+
+    fleet = Fleet(site, plan)
+    rp = plan.robots[0]
+    rid, sim = rp.robot.id, fleet.sims[rp.robot.id]
+    t = rp.timed.stops[0].eta_s + 0.5
+    fleet.run([rid], t)
+    upd = fleet.core.update(plan.mission_id, "all", [rid])
+    new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
+    ids = fleet.core.dispatched(merged(plan, new), new.robots, True, NOW + t)
+    order, _traj = build_order(new.robots[0], plan.mission_id, ids[rid], 1, timestamp(NOW + t), site.config.site)
+    stitch = upd.starts[rid]
+    late = next(s.depart_s for s in rp.timed.stops if s.id == stitch.node_id) + 0.5  # it has left that node
+    assert not sim.accept_order(order, late) and "update must start at the next node" in sim.errors[-1].errorDescription
+    (refusal,) = kinds(fleet.report(rid, late), c.Refusal)
+    assert refusal.overtaken and refusal.update_id == 1
+    out = fleet.core.after_refusal(refusal)
+    assert kinds(out, c.Alarm) == []
+    assert "it had passed the node the update starts at" in kinds(out, c.Note)[0].text
+    (retry,) = kinds(out, c.Replan)
+    assert retry.robots == (rid,) and retry.retry_of == rid
+    # the retry starts past the node it overtook
+    assert fleet.core.update(plan.mission_id, "all", [rid]).starts[rid].sequence_id > stitch.sequence_id
 
 
 def test_route_updates_are_refused_naming_what_is_wrong(site, plan):

@@ -258,8 +258,7 @@ class MissionService:
         with self.lock:
             if robot_id not in self.core.progress:
                 return
-            # logged before the state changes, so whoever sees the change finds the line
-            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")
+            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")  # (before the change it logs)
             self.apply(self.core.alive(robot_id, alive, self.lost_grace_s, robot_id in self.timers))
             self.lock.notify_all()
 

@@ -43,6 +43,7 @@ from mission.tracking import (
     StateGate,
     has_finished,
     outstanding,
+    overtaken,
     passed,
     planned_nodes,
     points_left,
@@ -97,7 +98,7 @@ class ServiceCore:
         out.append(StopGrace(robot))  # it reports: whatever the liveliness said, it is there
         refused = take_refusal(prog, st.errors)
         if refused is not None:
-            out.append(Refusal(prog.order_id, robot, *refused))
+            out.append(Refusal(prog.order_id, robot, *refused, overtaken=refused[0] > 0 and overtaken(self.plans.get(prog.order_id), robot, st)))
         blocked = take_blockage(prog, st.errors)
         if blocked is not None:
             out.append(Blocked(prog.order_id, robot, blocked))
@@ -173,10 +174,9 @@ class ServiceCore:
 
     def after_refusal(self, r: Refusal) -> list:
         """A refused first order drops the robot (its points go to the others); a refused update
-        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times."""
-        out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}"),
-                     Alarm(r.mission, r.robot, f"{r.robot} rejected orderUpdateId {r.update_id} of {r.mission} ({r.kind}: {r.why}); "
-                                               + ("planned again from where it is" if r.update_id > 0 else "its points go to the others"))]
+        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times. An
+        update the robot overtook is no fault of the robot's: noted, without an alarm."""
+        out = refusal_said(r)
         if r.update_id > 0 and len(self.progress[r.robot].refusals) <= MAX_UPDATE_RETRIES:
             return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
                                  retry_of=r.robot)]
@@ -316,6 +316,16 @@ class ServiceCore:
         plan = self.plans.get(mission)
         return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
                    for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)
+
+
+def refusal_said(r: Refusal) -> list:
+    """The record's note of a refusal, and the operator's alarm unless the robot overtook the update."""
+    out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}"
+                      + (" (it had passed the node the update starts at; planned again from where it is)" if r.overtaken else ""))]
+    if not r.overtaken:
+        out.append(Alarm(r.mission, r.robot, f"{r.robot} rejected orderUpdateId {r.update_id} of {r.mission} ({r.kind}: {r.why}); "
+                                             + ("planned again from where it is" if r.update_id > 0 else "its points go to the others")))
+    return out
 
 
 def where(core: ServiceCore, robots, homes: dict) -> dict:

@@ -77,6 +77,7 @@ class Refusal:
     update_id: int
     kind: str
     why: str
+    overtaken: bool = False  # the robot had passed the node the update stitches at (see tracking.overtaken)
 
 
 @dataclass(frozen=True)
