@@ -131,7 +131,9 @@ def test_reports_lost_for_a_while_still_count_and_a_refused_update_is_planned_ag
         assert set(keep) <= set(reached) and stops[-1] not in reached  # nothing unheard is lost, the dropped point skipped
         assert len(reached) == len(set(reached))
     record = Path(next(m for m in open_state(records).missions() if m.id == mid).records[0])
-    assert any(e["kind"] == "order refused" and "update must start at the next node" in e["text"] for e in _events(record))
+    assert any(e["kind"] == "order refused" and "update must start at the next node" in e["text"]
+               and "it had passed the node the update starts at" in e["text"] for e in _events(record))
+    assert not any("rejected" in a for a in _alarms(records, mid))  # overtaken, not the robot's fault: no alarm
     assert audit(record).ok
 
 
