@@ -258,7 +258,7 @@ class MissionService:
         with self.lock:
             if robot_id not in self.core.progress:
                 return
-            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")  # (before the change it logs)
+            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")  # (first: who sees the change sees it)
             self.apply(self.core.alive(robot_id, alive, self.lost_grace_s, robot_id in self.timers))
             self.lock.notify_all()
 
