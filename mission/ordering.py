@@ -187,7 +187,7 @@ def ortools_routes(
             i = solution.Value(routing.NextVar(i))
         served |= set(seq)
         seq = tuple(seq)
-        orders.append(Tour(seq, tour_cost(_sub(matrices[v], seq), range(len(seq)), closed[v]), method))
+        orders.append(Tour(seq, tour_cost(matrices[v], seq, closed[v]), method))
     return Routing(tuple(orders), tuple(p for p in range(n) if p not in served))
 
 

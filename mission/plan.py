@@ -27,7 +27,6 @@ from mission.ordering import (
     Tour,
     order_points,
     ortools_routes,
-    _sub,
     refine,
     time_matrix,
     tour_cost,
@@ -424,7 +423,7 @@ def best_tried(tried: Sequence[Routing], matrices, closed, windows, battery, dwe
     learnt since (``matrices``): the one that leaves the fewest points out, then misses the
     fewest windows and max_mission_s, then brings the last robot back soonest, then takes the
     least time in all."""
-    costed = [Routing(tuple(replace(o, cost_s=tour_cost(_sub(T, o.sequence), range(len(o.sequence)), c))
+    costed = [Routing(tuple(replace(o, cost_s=tour_cost(T, o.sequence, c))
                             for o, T, c in zip(r.orders, matrices, closed)), r.unserved) for r in tried]
 
     def key(r: Routing):

@@ -112,7 +112,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     import pyvrp
     from pyvrp.stop import MaxIterations
 
-    from mission.ordering import Routing, Tour, _sub, tour_cost
+    from mission.ordering import Routing, Tour, tour_cost
 
     n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
     windows = list(windows) if windows is not None else [None] * n
@@ -149,7 +149,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         free = solve(None, None)
         if free is None:
             raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
-        share = sum(tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
+        share = sum(tour_cost(matrices[v], s, closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
         lo = int(share * 0.97)
         best = solve(int(share * 1.1), None) if n_vehicles > 1 else free
         if best is None or best[0] < free[0]:
@@ -170,6 +170,6 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         else:
             lo = mid
     method = f"pyvrp-{iterations}x{bisections}"
-    orders = tuple(Tour(tuple(s), tour_cost(_sub(matrices[v], s), range(len(s)), closed[v]), method) for v, s in enumerate(best[2]))
+    orders = tuple(Tour(tuple(s), tour_cost(matrices[v], s, closed[v]), method) for v, s in enumerate(best[2]))
     served = {p for s in best[2] for p in s}
     return Routing(orders, tuple(p for p in range(n) if p not in served))
