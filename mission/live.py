@@ -8,6 +8,7 @@
   and stops, labelled with their ETA in the site's local time): latched, so a client that joins
   late sees them at once;
 - ``/base`` (latched too): what each robot's latest order releases (its base) and not yet (its horizon);
+- ``/holds`` (latched too): each robot the precedence holds, where, and the spaces it waits for;
 - ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
 - ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
   the plan at the last stop reached, in the robot's time, whether it stands paused), on each stop
@@ -142,8 +143,7 @@ class LiveView:
 
     def _progress(self, rid: str, robot: _Robot, msg: State, ns: int) -> None:
         stops = robot.plan.timed.stops
-        first = robot.plan.start.sequence_id
-        done = sum(1 for k in range(len(stops)) if first + 2 * (k + 1) <= msg.lastNodeSequenceId)
+        done = sum(1 for seq in _stop_seqs(robot.plan) if seq <= msg.lastNodeSequenceId)
         if done > robot.done:
             factor = time_factor({"information": [i.model_dump() for i in msg.information or ()]}, 1.0)
             robot.delay_s = round((self.clock() - robot.since_s) * factor - stops[done - 1].eta_s, 1)
@@ -155,6 +155,16 @@ class LiveView:
         doc = {"robot": rid, "mission_id": robot.mission_id, "stops_done": done, "stops": len(stops),
                "next_stop": stops[done].id if done < len(stops) else "", "delay_s": robot.delay_s, "paused": bool(msg.paused)}
         self.server.publish_json(f"/robots/{rid}/progress", json.dumps(doc).encode("utf-8"), "patrol.Progress", PROGRESS_SCHEMA, ns)
+
+    def hold(self, robot: str, at, spaces, text: str) -> None:
+        """``robot`` stands held by the precedence at ``at``, for ``spaces`` ((id, x, y), ...)."""
+        ns = self._ns()
+        self.server.latch("/holds", robot, scene.hold_scene(robot, at, spaces, text, ns), ns)
+
+    def unhold(self, robot: str) -> None:
+        """``robot``'s hold is over."""
+        self.server.latch("/holds", robot, None)
+        self.server.publish("/holds", scene.hold_gone(robot, self._ns()))
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
         """(Events reach the view as the service's log lines.)"""
@@ -174,6 +184,13 @@ class LiveView:
     def close(self) -> None:
         logging.getLogger("patrol").removeHandler(self._handler)
         self.server.close()
+
+
+def _stop_seqs(rp) -> list[int]:
+    """The sequenceIds of a robot plan's timeline stops, in order."""
+    from mission.vda import order_nodes
+
+    return [n.seq for n in order_nodes(rp) if n.stop is not None and n.stop >= 0]
 
 
 def open_live_view(site: Site, address: str, certs_dir=None, clock=time.time) -> LiveView:

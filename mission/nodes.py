@@ -22,3 +22,21 @@ def start_node(robot_id: str) -> str:
 def is_start_node(node_id: str) -> bool:
     """Is this node a robot's start pose rather than an inspection point?"""
     return node_id.endswith(START_SUFFIX)
+
+
+VIA_MARK = ":via-"  # a node the precedence adds on a robot's route is "<robot>:via-<n>" (mission.traffic.routes)
+
+
+def via_node(robot_id: str, k: int) -> str:
+    """The id of the k-th via of a robot's route (a node with no action)."""
+    return f"{robot_id}{VIA_MARK}{k}"
+
+
+def is_via_node(node_id: str) -> bool:
+    """Is this node a via the precedence added (where a robot may wait, or says it has left a space)?"""
+    return VIA_MARK in node_id
+
+
+def is_point(node_id: str) -> bool:
+    """Is this node an inspection point (not a start, a place a robot stood, or a via)?"""
+    return not (is_start_node(node_id) or is_via_node(node_id) or node_id.endswith(":here"))

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 
 from mission.figures import draw_plan, draw_speed_profile, draw_timeline
-from mission.nodes import is_start_node
+from mission.nodes import is_point
 from mission.text import counted as _n
 
 
@@ -23,7 +23,7 @@ def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
         grid = plan.site.grid
         robots = []
         for rp in plan.robots:
-            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if not is_start_node(st.id)]
+            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if is_point(st.id)]
             robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
         unserved = [(u.id, *plan.site.point(u.id).pose[:2]) for u in plan.limits.unserved]
         served = sum(len(r[2]) for r in robots)

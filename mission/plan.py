@@ -19,7 +19,6 @@ from importlib import metadata
 import numpy as np
 
 from mission.config import RobotConfig, Site, blocked, load_site
-from mission.fleet import resolve
 from mission.nodes import start_node
 from mission.ordering import (
     EXACT_MAX,
@@ -36,6 +35,7 @@ from mission.legs import LEG_ROUNDS, Legs
 from planner.route import Segment, time_chain
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, with_wait
+from mission.traffic.planning import FleetReport, Unresolved, Wait, keep_apart
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
 # the fleet search by default: OR-Tools descent up to this many points (PyVRP reached the same
@@ -78,6 +78,9 @@ class RobotPlan:
     stop_ids: tuple[str, ...]
     segments: tuple[Segment, ...]
     timed: TimedRoute
+    drive: TimedRoute | None = None  # what the robot drives: ``timed`` without the waits for others (None: the same)
+    vias: tuple = ()  # nodes the precedence adds (mission.traffic.routes.Via)
+    gates: tuple = ()  # (node, ((robot, node, space), ...)): it leaves that node once each robot has reached its node
 
     @property
     def length_m(self) -> float:
@@ -179,46 +182,6 @@ class Limits:
 
 
 @dataclass(frozen=True)
-class Wait:
-    """A wait added to keep robots apart: ``robot`` waits ``wait_s`` at node ``at`` before leaving it."""
-
-    robot: str
-    at: str
-    wait_s: float
-
-    def to_dict(self) -> dict:
-        return {"robot": self.robot, "at": self.at, "before_leaving": True, "wait_s": self.wait_s}
-
-
-@dataclass(frozen=True)
-class Unresolved:
-    """Two robots that still come too close (mission.fleet could not resolve it by waiting)."""
-
-    robots: tuple[str, str]
-    t0_s: float
-    t1_s: float
-    min_distance_m: float
-    reason: str
-
-    def to_dict(self) -> dict:
-        return {"robots": list(self.robots), "t0_s": self.t0_s, "t1_s": self.t1_s, "min_distance_m": self.min_distance_m, "reason": self.reason}
-
-
-@dataclass(frozen=True)
-class FleetReport:
-    """How the robots' routes were kept apart: the margin, the total delay, the waits, what is left."""
-
-    margin_m: float
-    delay_s: float
-    waits: tuple[Wait, ...]
-    unresolved: tuple[Unresolved, ...]
-
-    def to_dict(self) -> dict:
-        return {"margin_m": self.margin_m, "delay_s": self.delay_s, "waits": [w.to_dict() for w in self.waits],
-                "unresolved": [u.to_dict() for u in self.unresolved]}
-
-
-@dataclass(frozen=True)
 class Stages:
     """Seconds per pipeline stage (not part of the plan's identity)."""
 
@@ -292,6 +255,8 @@ def _robot_dict(rp: RobotPlan) -> dict:
             for seg in rp.segments
         ],
         "trajectory": {k: getattr(traj, k).tolist() for k in ("t", "x", "y", "yaw", "v", "a", "s")},
+        "vias": [v.to_dict() for v in rp.vias],
+        "gates": [{"node": k, "after": [{"robot": r, "node": m, "space": sp} for r, m, sp in needs]} for k, needs in rp.gates],
     }
 
 
@@ -515,21 +480,6 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour
     return RobotPlan(robot, start, order, tuple(s.id for s in stops), chain.segments, chain.timed)
 
 
-def keep_apart(site: Site, plans: tuple) -> tuple[tuple, FleetReport | None]:
-    """Resolve the space-time conflicts between the robots' timed routes (mission.fleet)."""
-    if len(plans) < 2:
-        return plans, None
-    pc = site.config.planner
-    res = resolve([rp.timed for rp in plans], [rp.robot.radius for rp in plans], pc.conflict_margin_m, pc.dt)
-    plans = tuple(replace(rp, timed=t) for rp, t in zip(plans, res.timed))
-    report = FleetReport(
-        pc.conflict_margin_m, res.delay_s,
-        tuple(Wait(plans[k].robot.id, plans[k].stop_ids[s] if s >= 0 else plans[k].start.node_id, w) for k, s, w in res.waits),
-        tuple(Unresolved((plans[c.a].robot.id, plans[c.b].robot.id), c.t0_s, c.t1_s, c.min_distance_m, c.reason) for c in res.unresolved),
-    )
-    return plans, report
-
-
 def mission_id_for(site: Site, request: Request, version: str) -> str:
     h = hashlib.sha256()
     for part in (site.digest, site.grid.digest, json.dumps(request.to_dict(), sort_keys=True), version):
@@ -586,7 +536,8 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         routing = best_tried(tried, scaled, closed, window_list, battery_list, dwell)
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
-        plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw))
+        plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw), windows,
+                                  meet_windows)
         late, too_long = check_limits(plans, windows, battery)
         if not (late or too_long):
             break

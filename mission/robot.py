@@ -20,6 +20,13 @@ later by the pause; ``paused`` in the state); ``stateRequest`` has a state sent 
 ``factsheetRequest`` has its factsheet sent again. Each is reported in ``actionStates``
 (FINISHED, or FAILED with the reason) until the next order; an action type it does not know
 FAILS.
+
+Like a real robot it can run behind its plan, without telling anyone: ``slow`` drives its
+trajectory that many times slower than planned, and ``stops`` (``OwnStops``) make it stand
+still on its own now and then (a person in front of it, a safety-field stop, a localisation
+recovery), seeded, so a run can be repeated. Where its base ends at a node it would have
+passed at speed, it stops there at once (a real vehicle brakes to it: the precedence puts such
+nodes far enough back).
 """
 
 from __future__ import annotations
@@ -67,12 +74,46 @@ OBSTACLE_SEEN_S = 20.0  # it sees the obstacle (and reports it) this long, in tr
 # robot and its next node, leaves the robot stopped before it)
 
 
+class OwnStops:
+    """When a robot stands still on its own: every ``every_s`` seconds on average (of its own
+    time: exponential gaps) for ``for_s`` on average (uniform between half and one and a half
+    times it), drawn from ``seed``."""
+
+    def __init__(self, every_s: float, for_s: float, seed: int = 0, fixed: tuple = ()):
+        if not (every_s > 0 and for_s >= 0):
+            raise ValueError(f"own stops need every_s > 0 and for_s >= 0, got {every_s!r}, {for_s!r}")
+        self.every_s, self.for_s = float(every_s), float(for_s)
+        self.rng = np.random.default_rng(seed)
+        self.fixed = list(fixed)  # ((gap, for), ...) drawn first, in order (a scripted stop, for tests)
+
+    @classmethod
+    def once(cls, at_s: float, for_s: float) -> OwnStops:
+        """A single stop ``at_s`` robot seconds after its first order, for ``for_s`` seconds (then none)."""
+        return cls(1e12, 0.0, fixed=((at_s, for_s),))
+
+    def draw(self, after: float) -> tuple[float, float]:
+        """The next stop: (seconds after ``after``, how long), in robot seconds."""
+        if self.fixed:
+            gap, dur = self.fixed.pop(0)
+            return after + gap, dur
+        at = after + float(self.rng.exponential(self.every_s))
+        return at, float(self.rng.uniform(0.5, 1.5)) * self.for_s
+
+
 class RobotSim:
     """The robot's state machine (no I/O)."""
 
     def __init__(self, serial: str, manufacturer: str, start_xy_theta, map_id: str, speed: float = 1.0, obstacle=None,
-                 sees_s: float = OBSTACLE_SEEN_S):
+                 sees_s: float = OBSTACLE_SEEN_S, slow: float = 1.0, stops: OwnStops | None = None):
         self.serial, self.manufacturer, self.map_id, self.speed = serial, manufacturer, map_id, float(speed)
+        if not slow >= 1.0:
+            raise ValueError(f"slow must be >= 1 (times slower than planned), got {slow!r}")
+        self.rate = self.speed / float(slow)  # trajectory seconds per clock second
+        self.own = stops
+        self._own_next: tuple[float, float] | None = None  # (clock time, clock seconds) of its next own stop
+        self.standing_until: float | None = None  # clock time its current own stop ends
+        self.own_stopped_s = 0.0  # robot seconds it has stood on its own
+        self.capped = False  # it stands at the end of its base
         # a polygon the robot finds its path blocked by: it stops before it and reports it
         self.obstacle = tuple(tuple(map(float, v)) for v in obstacle) if obstacle else None
         self.sees_s = float(sees_s)  # how far ahead (trajectory time) it sees the obstacle
@@ -218,13 +259,43 @@ class RobotSim:
         return (ahead[0].nodeId, ahead[0].sequenceId) if ahead else self.last_node
 
     # --- outputs ----------------------------------------------------------------------------
+    def _stand(self, now: float) -> float:
+        """Its own stops (``OwnStops``): the clock time up to which it has driven, ``now`` or when
+        its current stop began; a stop wholly past moved its timeline later by its length (a
+        stop when it stood anyway, done or held, costs nothing)."""
+        if self.own is None or self.t_start is None or self.trajectory is None:
+            return now
+        if self._own_next is None:
+            at, dur = self.own.draw(0.0)
+            self._own_next = (self.t_start + at / self.speed, dur / self.speed)
+        begin, dur = self._own_next
+        while now >= begin + dur:
+            moving = self.paused_at is None and (begin - self.t_start) * self.rate < self._base_cap(begin) - 1e-9
+            if moving:
+                self.t_start += dur
+                self.own_stopped_s += dur * self.speed
+            at, d = self.own.draw(0.0)
+            begin, dur = begin + dur + at / self.speed, d / self.speed
+            self._own_next = (begin, dur)
+        self.standing_until = begin + dur if now >= begin else None
+        return min(now, begin)
+
+    def _base_cap(self, when: float) -> float:
+        """The trajectory time it may not drive past at clock time ``when`` (its base's end, its end)."""
+        tr = self.trajectory
+        cap = self._base_end(tr)
+        end = float(tr.stops[-1].depart_s) if tr.stops else float(tr.t[-1])
+        return min(cap, end) if cap is not None else end
+
     def _tau(self, now: float) -> float:
         if self.paused_at is not None:
             now = min(now, self.paused_at)  # it stands still while paused
-        tau = (now - self.t_start) * self.speed
+        now = self._stand(now)
+        tau = (now - self.t_start) * self.rate
         cap = self._base_end(self.trajectory)
+        self.capped = cap is not None and tau >= cap
         if cap is not None and tau > cap:  # at the end of its base: it waits there (its timeline with it)
-            self.t_start += (tau - cap) / self.speed
+            self.t_start += (tau - cap) / self.rate
             tau = cap
         halt = halt_time(self, self.trajectory)
         if halt is not None and tau >= halt - self.sees_s:
@@ -250,7 +321,7 @@ class RobotSim:
             leave = at.depart_s if at is not None else self.trajectory.t[-1]
             if tau < leave:
                 break
-            self.t_start += leave / self.speed  # left the stitching node: the update's trajectory starts here
+            self.t_start += leave / self.rate  # left the stitching node: the update's trajectory starts here
             self.trajectory = msg
             self.queued.pop(0)
             tau = self._tau(now)
@@ -283,8 +354,8 @@ class RobotSim:
         tr = self.trajectory
         tau = min(max(self._tau(now), 0.0), tr.t[-1])
         x, y, yaw, v = self._sample(tau)
-        if self.paused_at is not None:
-            v = 0.0
+        if self.paused_at is not None or self.standing_until is not None or self.capped:
+            v = 0.0  # paused, stopped on its own, or waiting at its base's end
         self.pose = (x, y, yaw)
         seq = self.last_node[1]
         done = tau >= tr.stops[-1].depart_s

@@ -7,15 +7,19 @@ record (``mission.mission_log``) and the live view (``mission.live``).
 - ``zones_scene``: keep-out zones (red), speed zones (amber) and blockages (magenta) as closed
   outlines with a label; it replaces the whole previous set (a blockage cleared disappears);
 - ``base_scene``: what an order releases (its base) and what it does not yet (its horizon);
+- ``hold_scene``: a robot held by the precedence: a red ring where it waits, a line to each
+  space it waits to be left, and whom it waits for;
 - ``robot_pose``: a reported position as ``PoseInFrame`` and the ``map -> <robot>`` transform.
 """
 
 from __future__ import annotations
 
+import math
 from datetime import datetime, timezone
 
 from foxglove import messages as fm
 
+from mission.nodes import is_via_node
 from transport import foxglove as fx
 
 COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]
@@ -44,7 +48,7 @@ def route_entity(rp, index: int, ns: int, dispatched_s: float | None = None, zon
                             points=[fx.point(x, y, 0.05) for x, y in zip(traj.x[::step].tolist(), traj.y[::step].tolist())],
                             color=fx.colour(r, g, b))
     spheres, texts = [], []
-    for i, st in enumerate(rp.timed.stops, start=1):
+    for i, st in enumerate((st for st in rp.timed.stops if not is_via_node(st.id)), start=1):
         spheres.append(fm.SpherePrimitive(pose=fx.pose(st.x, st.y, 0.3), size=fx.vector(0.6, 0.6, 0.6), color=fx.colour(r, g, b, 0.9)))
         texts.append(fm.TextPrimitive(pose=fx.pose(st.x, st.y, 0.9), billboard=True, font_size=12.0, scale_invariant=True,
                                       color=fx.colour(1, 1, 1), text=f"{i} {st.id} ETA {eta_text(st.eta_s, dispatched_s, zone)}"))
@@ -103,6 +107,30 @@ def base_scene(order, ns: int) -> fm.SceneUpdate:
         lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.08, points=horizon,
                                       color=fx.colour(0.6, 0.6, 0.6, 0.8)))
     return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=f"base/{order.serialNumber}", lines=lines)])
+
+
+HELD = (0.9, 0.1, 0.1)
+
+
+def hold_scene(robot: str, at, spaces, text: str, ns: int) -> fm.SceneUpdate:
+    """Robot ``robot`` held at ``at`` (x, y) until the spaces ``spaces`` ((id, x, y), ...) are
+    left: entity ``hold/<robot>``."""
+    x, y = at
+    ring = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, pose=fx.pose(0, 0), thickness=0.12,
+                            points=[fx.point(x + 0.9 * math.cos(a), y + 0.9 * math.sin(a), 0.15) for a in [k * math.pi / 12 for k in range(24)]],
+                            color=fx.colour(*HELD))
+    links = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=fx.pose(0, 0), thickness=0.06,
+                              points=[fx.point(x, y, 0.15), fx.point(sx, sy, 0.15)], color=fx.colour(*HELD, 0.7)) for _id, sx, sy in spaces]
+    marks = [fm.SpherePrimitive(pose=fx.pose(sx, sy, 0.2), size=fx.vector(0.5, 0.5, 0.5), color=fx.colour(*HELD, 0.6)) for _id, sx, sy in spaces]
+    label = fm.TextPrimitive(pose=fx.pose(x, y, 1.4), billboard=True, font_size=13.0, scale_invariant=True, color=fx.colour(*HELD),
+                             text=f"{robot} holds {text}")
+    return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=f"hold/{robot}", lines=[ring, *links],
+                                                   spheres=marks, texts=[label])])
+
+
+def hold_gone(robot: str, ns: int) -> fm.SceneUpdate:
+    return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=fx.stamp(ns), type=fm.SceneEntityDeletionType.MatchingId,
+                                                            id=f"hold/{robot}")])
 
 
 def robot_pose(robot: str, x: float, y: float, theta: float, ns: int) -> tuple[fm.PoseInFrame, fm.FrameTransform]:

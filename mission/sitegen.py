@@ -10,6 +10,10 @@ it, with dwell times by equipment kind. Deterministic: the same arguments give t
 
     python tools/gen_site.py OUT_DIR (or python -m mission.sitegen OUT_DIR) [--width-m 120] [--height-m 80] [--resolution 0.1]
         [--points 30] [--robots 2] [--planning-resolution 0.1]
+
+Two small layouts for traffic (``--layout corridor|crossing``): two rooms joined by one corridor
+too narrow for two robots to pass, each robot inspecting the other room; and a crossroads of
+lanes between four blocks, three robots whose routes cross in the middle.
 """
 
 from __future__ import annotations
@@ -190,6 +194,60 @@ def site_yaml(name: str, points: list[dict], robots: int, width_m: float, planni
     }
 
 
+CORRIDOR_WIDTH_M = 2.4  # two robots of radius 0.4 m with a margin of 0.5 m cannot pass in it
+
+
+def corridor(resolution: float = 0.1, corridor_m: float = 8.0) -> tuple[Grid, dict]:
+    """Two 12 m x 10 m rooms joined by a corridor ``CORRIDOR_WIDTH_M`` wide and ``corridor_m``
+    long; dog-1 starts in the west room and inspects the east one, dog-2 the other way round."""
+    w, h = 2 * 12.0 + corridor_m + 2.0, 12.0
+    y = Yard(w, h, resolution)
+    y.box(0.0, 0.0, w, h)
+    y.clear(1.0, 1.0, 13.0, 11.0)
+    y.clear(13.0 + corridor_m, 1.0, 25.0 + corridor_m, 11.0)
+    y.clear(12.0, 6.0 - CORRIDOR_WIDTH_M / 2, 14.0 + corridor_m, 6.0 + CORRIDOR_WIDTH_M / 2)
+    east = 13.0 + corridor_m
+    points = [{"id": "E1", "pose": [east + 5.0, 9.0, math.pi / 2], "dwell": 10.0, "robots": ["dog-1"]},
+              {"id": "E2", "pose": [east + 8.0, 3.0, -math.pi / 2], "dwell": 10.0, "robots": ["dog-1"]},
+              {"id": "W1", "pose": [8.0, 9.0, math.pi / 2], "dwell": 10.0, "robots": ["dog-2"]},
+              {"id": "W2", "pose": [5.0, 3.0, -math.pi / 2], "dwell": 10.0, "robots": ["dog-2"]}]
+    starts = [[3.0, 6.0, 0.0], [east + 10.0, 6.0, math.pi]]
+    return Grid(y.occ, resolution, (0.0, 0.0, 0.0), "gen_site corridor"), {"points": points, "starts": starts}
+
+
+def crossing(resolution: float = 0.1, lane_m: float = 3.0) -> tuple[Grid, dict]:
+    """A 30 m square yard with four blocks leaving two lanes ``lane_m`` wide that cross in the
+    middle; three robots start at the ends of the lanes (west, south, east) and each inspects
+    points at the far ends, so their routes cross at the crossroads."""
+    size = 30.0
+    y = Yard(size, size, resolution)
+    y.box(0.0, 0.0, size, size)
+    y.clear(1.0, 1.0, size - 1.0, size - 1.0)
+    lo, hi = size / 2 - lane_m / 2, size / 2 + lane_m / 2
+    for x0, y0, x1, y1 in ((4.0, 4.0, lo, lo), (hi, 4.0, size - 4.0, lo), (4.0, hi, lo, size - 4.0), (hi, hi, size - 4.0, size - 4.0)):
+        y.box(x0, y0, x1, y1)
+    c, far = size / 2, size - 2.5
+    points = [{"id": "NE", "pose": [far, far - 1.0, 0.0], "dwell": 10.0, "robots": ["dog-1"]},
+              {"id": "SE", "pose": [far, 3.5, 0.0], "dwell": 10.0, "robots": ["dog-1"]},
+              {"id": "N1", "pose": [c, far, math.pi / 2], "dwell": 10.0, "robots": ["dog-2"]},
+              {"id": "NW", "pose": [3.5, far, math.pi / 2], "dwell": 10.0, "robots": ["dog-2"]},
+              {"id": "SW", "pose": [2.5, 3.5, math.pi], "dwell": 10.0, "robots": ["dog-3"]},
+              {"id": "W1", "pose": [2.5, c + 4.0, math.pi], "dwell": 10.0, "robots": ["dog-3"]}]
+    starts = [[2.5, c, 0.0], [c, 2.5, math.pi / 2], [far, c, math.pi]]
+    return Grid(y.occ, resolution, (0.0, 0.0, 0.0), "gen_site crossing"), {"points": points, "starts": starts}
+
+
+def traffic_yaml(name: str, spec: dict, planner: dict | None = None) -> dict:
+    """The site YAML of a traffic layout (``corridor`` or ``crossing``)."""
+    robots = [{"id": f"dog-{k + 1}", "start": start, "radius": ROBOT_RADIUS, "vmax": 1.0, "amax": 0.5, "bmax": 0.8,
+               "alat_max": 0.5, "yaw_rate_max": 0.8, "return_to_start": True} for k, start in enumerate(spec["starts"])]
+    return {"site": name, "map": "map.yaml", "planner": {"algorithm": "improved", "weight_max": 1.5, **(planner or {})},
+            "robots": robots, "inspection": spec["points"]}
+
+
+LAYOUTS = {"corridor": corridor, "crossing": crossing}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out_dir", type=Path)
@@ -203,8 +261,21 @@ def main(argv=None) -> int:
     ap.add_argument("--clutter", type=float, default=0.0, metavar="SPACING_M",
                     help="a cluttered yard: pillars every SPACING_M metres on the free ground (e.g. 3)")
     ap.add_argument("--speeds", default="", help="the robots' vmax, comma-separated, in turn (default 1.2 each)")
+    ap.add_argument("--layout", choices=("yard", *LAYOUTS), default="yard",
+                    help="yard (default): a substation; corridor, crossing: small sites for traffic (their own size, points and robots)")
     args = ap.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
+    if args.layout != "yard":
+        grid, spec = LAYOUTS[args.layout](args.resolution)
+        save_ros_map(grid, args.out_dir / "map.yaml", "map.pgm")
+        doc = traffic_yaml(args.name or f"gen-{args.layout}", spec)
+        tmp = args.out_dir / "site.yaml.tmp"
+        tmp.write_text(f"# generated by tools/gen_site.py --layout {args.layout} --resolution {args.resolution}\n"
+                       + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120), encoding="utf-8")
+        tmp.replace(args.out_dir / "site.yaml")
+        print(f"wrote {args.out_dir}/map.yaml and site.yaml ({args.layout}: {len(spec['points'])} points, {len(spec['starts'])} robots)",
+              file=sys.stderr)
+        return 0
     grid, equipment = layout(args.width_m, args.height_m, args.resolution)
     if args.clutter > 0:
         grid = cluttered(grid, equipment, args.clutter)

@@ -21,7 +21,7 @@ from mission.errors import StateError
 from mission.nodes import Node
 
 STATE_FILE = "state.sqlite"
-SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms
+SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms (the holds table was added later, beside: files of either read both ways)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -40,6 +40,8 @@ CREATE TABLE IF NOT EXISTS records (
     PRIMARY KEY (mission_id, part));
 CREATE TABLE IF NOT EXISTS alarms (
     mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS holds (
+    mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, until REAL);
 CREATE TABLE IF NOT EXISTS blockages (
     site TEXT NOT NULL, id TEXT NOT NULL, polygon TEXT NOT NULL, reason TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, id));
 CREATE TABLE IF NOT EXISTS schedule_runs (
@@ -88,6 +90,7 @@ class MissionRow:
     robots: tuple[RobotRow, ...] = ()
     records: tuple[str, ...] = ()
     alarms: tuple[str, ...] = ()
+    holds: tuple[dict, ...] = ()  # {robot, text, at, until (None: still held)}: the robots held by the precedence
 
     def to_dict(self) -> dict:
         return {
@@ -95,7 +98,7 @@ class MissionRow:
             "started_at": self.started_at, "updated_at": self.updated_at, "revisions": len(self.revisions),
             "robots": [{"robot": r.robot, "order_update_id": r.update_id, "stops": len(r.stops), "reached": len(r.reached),
                         "finished": r.finished, "lost": r.lost} for r in self.robots],
-            "records": list(self.records), "alarms": list(self.alarms),
+            "records": list(self.records), "alarms": list(self.alarms), "holds": list(self.holds),
         }
 
 
@@ -198,6 +201,14 @@ class StateStore:
     def alarm(self, mission_id: str, robot: str, text: str, at: float) -> None:
         self._tx([("INSERT INTO alarms VALUES (?, ?, ?, ?)", (mission_id, robot, text[:500], at))])
 
+    def hold(self, mission_id: str, robot: str, text: str, at: float) -> None:
+        """A robot of the mission stands held by the precedence (``text``: where, for whom)."""
+        self._tx([("INSERT INTO holds VALUES (?, ?, ?, ?, NULL)", (mission_id, robot, text[:500], at))])
+
+    def hold_ended(self, mission_id: str, robot: str, at: float) -> None:
+        """The robot's hold is over (it was let go)."""
+        self._tx([("UPDATE holds SET until=? WHERE mission_id=? AND robot=? AND until IS NULL", (at, mission_id, robot))])
+
     def schedule_run(self, site: str, key: str, status: str, at: float, mission_id: str = "") -> None:
         self._tx([("INSERT OR REPLACE INTO schedule_runs VALUES (?, ?, ?, ?, ?)", (key, site, mission_id, status, at))])
 
@@ -236,7 +247,9 @@ class StateStore:
                 parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
                 alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
                     "SELECT robot, text FROM alarms WHERE mission_id=? ORDER BY at", (mid,)))
-                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms))
+                holds = tuple({"robot": r, "text": t, "at": a, "until": u} for r, t, a, u in self._db.execute(
+                    "SELECT robot, text, at, until FROM holds WHERE mission_id=? ORDER BY at, robot", (mid,)))
+                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms, holds))
         return out
 
     def records_of(self, mission_id: str) -> list[str]:

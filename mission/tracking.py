@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import datetime
 
-from mission.nodes import Node, is_start_node
+from mission.nodes import Node, is_point
 
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
@@ -115,9 +115,13 @@ class RobotProgress:
     cancel: str = ""  # the actionId of a cancelOrder sent and not yet FINISHED or FAILED
     sent_at: float | None = None  # when its current order (update) was sent, until a state echoes it
     resends: int = 0  # times that order was sent again, unacknowledged
-    from_stop: int = 0  # the stop of its plan the current order begins after (an order update that extended the base)
+    from_node: int = 0  # the node of its plan the current order begins at (an order update that extended the base)
+    through: int = 0  # the last node of its plan released to it (its base's end)
     replanning: bool = False  # a route update is being planned from where its base ends: the base is not extended meanwhile
     cancelled: str = ""  # the order was cancelled: where the robot stopped
+    held: tuple | None = None  # (node, service time, needs): it stands held at a gate of the precedence
+    still_since: float | None = None  # service time since which its reported position has not moved
+    last_xy: tuple | None = None  # its last reported position
 
 
 def passed(prog: RobotProgress) -> list[Node]:
@@ -126,8 +130,21 @@ def passed(prog: RobotProgress) -> list[Node]:
 
 
 def planned_nodes(rp) -> tuple[Node, ...]:
-    """A robot plan's nodes after its first, with the sequenceIds its order gives them."""
-    return tuple(Node(sid, rp.start.sequence_id + 2 * (k + 1)) for k, sid in enumerate(rp.stop_ids))
+    """A robot plan's nodes after its first (stops and vias), with the sequenceIds its order gives them."""
+    from mission.vda import order_nodes
+
+    return tuple(Node(n.id, n.seq) for n in order_nodes(rp)[1:])
+
+
+def reached_index(rp, prog: RobotProgress) -> int:
+    """The furthest node of robot plan ``rp`` (node 0 where it begins) the robot has reported
+    reaching, on its current order; -1 before it has reached the first."""
+    st = prog.last_state
+    seqs = [n.seq for n in prog.reached]
+    if st is not None and st.orderId == prog.order_id:
+        seqs.append(st.lastNodeSequenceId)
+    top = max(seqs, default=-1)
+    return (top - rp.start.sequence_id) // 2 if top >= rp.start.sequence_id else -1
 
 
 def outstanding(progs) -> list[str]:
@@ -135,14 +152,14 @@ def outstanding(progs) -> list[str]:
     out: list[str] = []
     for prog in progs:
         done = {n.id for n in prog.reached}
-        out += [n.id for n in prog.stops if not is_start_node(n.id) and n.id not in done and n.id not in out]
+        out += [n.id for n in prog.stops if is_point(n.id) and n.id not in done and n.id not in out]
     return out
 
 
 def points_left(prog: RobotProgress) -> bool:
     """Has the robot an inspection point still to pass?"""
     done = {n.seq for n in prog.reached}
-    return any(not is_start_node(n.id) and n.seq not in done for n in prog.stops)
+    return any(is_point(n.id) and n.seq not in done for n in prog.stops)
 
 
 def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:

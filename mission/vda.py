@@ -1,20 +1,27 @@
 """From a robot's plan to VDA 5050 messages: one order (and our trajectory message) per robot.
 
-Nodes are where the robot begins (its start, or for an update the node it stitches at) and its
-stops in order; a node at an inspection point carries an
-``inspect`` action (blockingType HARD, the dwell in actionParameters). Edges are the route
-between consecutive stops, with ``maxSpeed`` (the highest planned speed on it), ``length`` and
-the smoothed path as a degree-1 NURBS. Node sequenceIds are even (0, 2, 4, ...; an update goes on
-from the stitching node's), edge ones odd, as VDA 5050 counts them. With ``release_s`` only the stops planned within that
-many seconds are released (the base); the rest is the horizon, which the service releases by
-order updates as the robot drives (``from_stop``: such an update, from where the base ended).
+Nodes are where the robot begins (its start, or for an update the node it stitches at), its
+stops in order, and the vias the precedence added between them (``mission.traffic.routes``: no
+action; where the robot may wait before a shared space, or says it has left one). A node at an
+inspection point carries an ``inspect`` action (blockingType HARD, the dwell in
+actionParameters). Edges are the route between consecutive nodes, with ``maxSpeed`` (the
+highest planned speed on it), ``length`` and the smoothed path as a degree-1 NURBS. Node
+sequenceIds are even (node k of a plan is ``start + 2k``; an update goes on from the stitching
+node's), edge ones odd, as VDA 5050 counts them. Only the nodes up to ``through`` are released
+(the base; by default those planned within ``release_s`` seconds, or all); the rest is the
+horizon, which the service releases by order updates (``from_node``: such an update, from
+where the base ended). The trajectory message carries the route as the robot drives it
+(``RobotPlan.drive``: without the plan's waits for other robots, which the base enforces).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from mission.plan import RobotPlan
+from mission.traffic.routes import node_times, route_nodes
 from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node, NodePosition, NurbsTrajectory, Order, StopEta, TrajectoryMessage
 
 NURBS_SPACING_M = 0.5  # control points of an edge's polyline at most this far apart
@@ -38,68 +45,126 @@ def _nurbs(route, spacing: float = NURBS_SPACING_M) -> NurbsTrajectory:
     return NurbsTrajectory(degree=1, knotVector=tuple(knots), controlPoints=tuple(ControlPoint(x=x, y=y) for x, y in pts))
 
 
-def released_through(rp: RobotPlan, from_stop: int, release_s: float | None) -> int:
-    """The index of the last stop an order starting at stop ``from_stop`` releases: those whose
-    planned arrival is at most ``release_s`` after it begins (at least its first; all of them
-    when ``release_s`` is None)."""
-    stops = rp.timed.stops
+class OrderNode(NamedTuple):
+    """A node of a robot plan's orders: id, sequenceId, position, metres along the route, when
+    its drive timeline reaches and leaves it, and its timeline stop (-1: where it begins,
+    None: a via)."""
+
+    id: str
+    seq: int
+    x: float
+    y: float
+    s_m: float
+    eta_s: float
+    depart_s: float
+    stop: int | None
+
+
+def order_nodes(rp: RobotPlan) -> tuple[OrderNode, ...]:
+    """Every node of ``rp``'s route, from where it begins (node 0), with its sequenceId."""
+    timed = rp.drive or rp.timed
+    nodes = route_nodes(rp.start.node_id, rp.start.pose[:2], timed, rp.vias)
+    eta, dep = node_times(nodes, timed)
+    return tuple(OrderNode(n.id, rp.start.sequence_id + 2 * k, n.x, n.y, n.s_m, float(eta[k]), float(dep[k]), n.stop)
+                 for k, n in enumerate(nodes))
+
+
+def released_through(rp: RobotPlan, from_node: int, release_s: float | None, nodes=None) -> int:
+    """The index of the last node an order starting at node ``from_node`` releases: those
+    planned to be reached at most ``release_s`` after it leaves that node (at least the next
+    one; all of them when ``release_s`` is None)."""
+    nodes = nodes or order_nodes(rp)
     if release_s is None:
-        return len(stops) - 1
-    t0 = stops[from_stop - 1].depart_s if from_stop > 0 else 0.0
-    last = from_stop
-    while last + 1 < len(stops) and stops[last + 1].eta_s - t0 <= release_s:
+        return len(nodes) - 1
+    t0 = nodes[from_node].depart_s
+    last = min(from_node + 1, len(nodes) - 1)
+    while last + 1 < len(nodes) and nodes[last + 1].eta_s - t0 <= release_s:
         last += 1
     return last
 
 
+def _polyline(rp: RobotPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The whole route as dense samples (s, x, y) in metres along it, and the joints of line and curve."""
+    ss, xs, ys, joints = [], [], [], []
+    bounds = [0.0] + [st.s_m for st in rp.timed.stops]
+    for seg, begin in zip(rp.segments, bounds):
+        off = begin
+        for leg in seg.route.legs:
+            ss.append(off + leg.s)
+            xs.append(leg.x)
+            ys.append(leg.y)
+            joints.append(off + leg.knots)
+            off += leg.length_m if leg.length_m >= 1e-4 else 0.0
+    s, x, y = np.concatenate(ss), np.concatenate(xs), np.concatenate(ys)
+    keep = np.concatenate([[True], np.diff(s) > 1e-9])
+    return s[keep], x[keep], y[keep], np.concatenate(joints)
+
+
+def _nurbs(line, s0: float, s1: float, spacing: float = NURBS_SPACING_M) -> NurbsTrajectory:
+    """Degree-1 NURBS along the route from ``s0`` to ``s1`` metres: control points about
+    ``spacing`` apart (every joint of line and curve kept) and a clamped knot vector by chord length."""
+    s, x, y, joints = line
+    marks = np.unique(np.concatenate([np.arange(s0, s1, spacing), joints[(joints > s0) & (joints < s1)], [s0, s1]]))
+    xs, ys = np.interp(marks, s, x), np.interp(marks, s, y)
+    pts = [(float(a), float(b)) for i, (a, b) in enumerate(zip(xs, ys)) if i == 0 or (a, b) != (xs[i - 1], ys[i - 1])]
+    if len(pts) == 1:
+        pts = pts * 2
+    d = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.array(pts), axis=0).T))])
+    u = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
+    knots = [0.0, *np.clip(u, 0.0, 1.0).tolist(), 1.0]  # m + degree + 1 knots
+    return NurbsTrajectory(degree=1, knotVector=tuple(knots), controlPoints=tuple(ControlPoint(x=px, y=py) for px, py in pts))
+
+
 def build_order(rp: RobotPlan, order_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
-                release_s: float | None = None, from_stop: int = 0) -> tuple[Order, TrajectoryMessage]:
-    """The order and trajectory message of one robot plan; from stop ``from_stop`` on (an update
-    that extends the base: its first node is the stop before, where the robot's base ended, and
-    the trajectory starts when it leaves it), with the stops up to ``release_s`` planned seconds
-    ahead released and the rest as the horizon (None: all released)."""
+                release_s: float | None = None, from_node: int = 0, through: int | None = None) -> tuple[Order, TrajectoryMessage]:
+    """The order and trajectory message of one robot plan, from node ``from_node`` on (an update
+    that extends the base: its first node is where the robot's base ended, and the trajectory
+    starts when it leaves it), released through node ``through`` (default: the nodes planned
+    within ``release_s`` seconds, all when None), the rest as the horizon."""
     robot = rp.robot
-    nodes, edges, etas = [], [], []
-    traj = rp.timed.trajectory
-    base_end = released_through(rp, from_stop, release_s)
-    if from_stop == 0:
-        first_id, first_seq, (x0, y0, th0), t0 = rp.start.node_id, rp.start.sequence_id, rp.start.pose, 0.0
-    else:
-        prev = rp.timed.stops[from_stop - 1]
-        first_id, first_seq, t0 = prev.id, rp.start.sequence_id + 2 * from_stop, prev.depart_s
-        x0, y0, th0 = prev.x, prev.y, float(traj.yaw[min(int(np.searchsorted(traj.t, t0 - 1e-9)), len(traj.t) - 1)])
-    nodes.append(Node(nodeId=first_id, sequenceId=first_seq, released=True,
-                      nodePosition=NodePosition(x=x0, y=y0, theta=th0, allowedDeviationXY=0.2, mapId=map_id)))
-    etas.append(StopEta(nodeId=first_id, sequenceId=first_seq, eta_s=0.0, depart_s=0.0))
-    for k in range(from_stop, len(rp.timed.stops)):
-        seg, st = rp.segments[k], rp.timed.stops[k]
-        seq, released = rp.start.sequence_id + 2 * (k + 1), k <= base_end
+    timed = rp.drive or rp.timed
+    traj = timed.trajectory
+    nodes = order_nodes(rp)
+    base_end = released_through(rp, from_node, release_s, nodes) if through is None else max(through, from_node)
+    line = _polyline(rp)
+    first = nodes[from_node]
+    t0 = first.depart_s if from_node else 0.0
+    th0 = rp.start.pose[2] if from_node == 0 else _yaw(traj, t0)
+    out_nodes = [Node(nodeId=first.id, sequenceId=first.seq, released=True,
+                      nodePosition=NodePosition(x=first.x, y=first.y, theta=th0, allowedDeviationXY=0.2, mapId=map_id))]
+    edges, etas = [], [StopEta(nodeId=first.id, sequenceId=first.seq, eta_s=0.0, depart_s=0.0)]
+    for k in range(from_node + 1, len(nodes)):
+        n, prev = nodes[k], nodes[k - 1]
+        released = k <= base_end
         actions = ()
-        if st.dwell_s > 0:
+        st = timed.stops[n.stop] if n.stop is not None and n.stop >= 0 else None
+        if st is not None and st.dwell_s > 0:
             actions = (
                 Action(
                     actionType="inspect",
-                    actionId=f"{order_id}:{seq}:inspect",
-                    actionDescription=f"inspect {st.id}",
+                    actionId=f"{order_id}:{n.seq}:inspect",
+                    actionDescription=f"inspect {n.id}",
                     blockingType="HARD",
-                    actionParameters=(ActionParameter(key="pointId", value=st.id), ActionParameter(key="dwell_s", value=st.dwell_s)),
+                    actionParameters=(ActionParameter(key="pointId", value=n.id), ActionParameter(key="dwell_s", value=st.dwell_s)),
                 ),
             )
-        theta = float(traj.yaw[min(int(np.searchsorted(traj.t, st.depart_s - 1e-9)), len(traj.t) - 1)])
-        nodes.append(Node(nodeId=st.id, sequenceId=seq, released=released, actions=actions,
-                          nodePosition=NodePosition(x=st.x, y=st.y, theta=theta, allowedDeviationXY=0.2, mapId=map_id)))
-        t_prev = rp.timed.stops[k - 1].depart_s if k > 0 else 0.0
-        moving = (traj.t >= t_prev) & (traj.t <= st.eta_s)
+        out_nodes.append(Node(nodeId=n.id, sequenceId=n.seq, released=released, actions=actions,
+                              nodePosition=NodePosition(x=n.x, y=n.y, theta=_yaw(traj, n.depart_s), allowedDeviationXY=0.2, mapId=map_id)))
+        moving = (traj.t >= prev.depart_s - 1e-9) & (traj.t <= n.eta_s + 1e-9)
         vmax_edge = float(traj.v[moving].max()) if moving.any() else robot.vmax
-        edges.append(Edge(edgeId=f"{seg.start_id}->{seg.goal_id}#{seq - 1}", sequenceId=seq - 1, released=released,
-                          startNodeId=nodes[-2].nodeId, endNodeId=st.id, maxSpeed=min(max(vmax_edge, 1e-3), robot.vmax),
-                          length=seg.route.length_m, trajectory=_nurbs(seg.route)))
-        etas.append(StopEta(nodeId=st.id, sequenceId=seq, eta_s=st.eta_s - t0, depart_s=st.depart_s - t0))
+        edges.append(Edge(edgeId=f"{prev.id}->{n.id}#{n.seq - 1}", sequenceId=n.seq - 1, released=released,
+                          startNodeId=prev.id, endNodeId=n.id, maxSpeed=min(max(vmax_edge, 1e-3), robot.vmax),
+                          length=max(n.s_m - prev.s_m, 0.0), trajectory=_nurbs(line, prev.s_m, n.s_m)))
+        etas.append(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s - t0, depart_s=n.depart_s - t0))
     header = {"headerId": header_id, "timestamp": stamp, "manufacturer": robot.manufacturer, "serialNumber": robot.id}
-    order = Order(**header, orderId=order_id, orderUpdateId=update_id, nodes=tuple(nodes), edges=tuple(edges))
+    order = Order(**header, orderId=order_id, orderUpdateId=update_id, nodes=tuple(out_nodes), edges=tuple(edges))
     keep = traj.t >= t0 - 1e-9  # (an update that extends the base: the trajectory from where it leaves the stitching node)
     samples = {k: tuple(float(v) for v in getattr(traj, k)[keep]) for k in ("t", "x", "y", "yaw", "v", "a", "s")}
-    if from_stop:
+    if from_node:
         samples["t"] = tuple(max(t - t0, 0.0) for t in samples["t"])
     message = TrajectoryMessage(**header, orderId=order_id, orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=tuple(etas), **samples)
     return order, message
+
+
+def _yaw(traj, t: float) -> float:
+    return float(traj.yaw[min(int(np.searchsorted(traj.t, t - 1e-9)), len(traj.t) - 1)])

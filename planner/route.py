@@ -68,10 +68,12 @@ def search_segment(planning: Grid, grid: Grid, radius_m: float, a: Waypoint, b: 
     return Segment(a.id, b.id, path, route)
 
 
-def time_chain(segments: Sequence[Segment], stops: Sequence[Stop], limits: MotionLimits, start_yaw: float = 0.0, dt: float = 0.1) -> Chain:
-    """The last step of the chain: time the segments' routes, rest to rest between stops."""
+def time_chain(segments: Sequence[Segment], stops: Sequence[Stop], limits: MotionLimits, start_yaw: float = 0.0, dt: float = 0.1,
+               cache: dict | None = None) -> Chain:
+    """The last step of the chain: time the segments' routes, rest to rest between stops
+    (``cache``: legs timed before, see ``planner.timing.time_route``)."""
     try:
-        timed = time_route([s.route for s in segments], stops, limits, start_yaw=start_yaw, dt=dt)
+        timed = time_route([s.route for s in segments], stops, limits, start_yaw=start_yaw, dt=dt, cache=cache)
     except PlanningError as exc:
         raise PlanningError(f"timing: {exc}") from None
     return Chain(tuple(segments), timed)

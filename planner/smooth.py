@@ -387,3 +387,47 @@ def _make_leg(pieces, frame: _Frame, ds: float) -> Leg:
         clearance=frame.clearance(x, y),
         knots=np.unique(np.asarray(knots)),
     )
+
+
+def _cut_leg(leg: Leg, u: float) -> tuple[Leg, Leg]:
+    """A leg cut at ``u`` metres (0 < u < its length): the piece before and the piece after."""
+    names = ("x", "y", "heading", "kappa", "clearance")
+    at = {k: float(np.interp(u, leg.s, getattr(leg, k))) for k in names}
+    before, after = leg.s < u - 1e-9, leg.s > u + 1e-9
+    a = {k: np.concatenate([getattr(leg, k)[before], [at[k]]]) for k in names}
+    b = {k: np.concatenate([[at[k]], getattr(leg, k)[after]]) for k in names}
+    knots_a = np.concatenate([leg.knots[leg.knots < u - 1e-9], [u]])
+    knots_b = np.concatenate([[0.0], leg.knots[leg.knots > u + 1e-9] - u])
+    first = Leg(np.concatenate([leg.s[before], [u]]), knots=knots_a, **a)
+    second = Leg(np.concatenate([[0.0], leg.s[after] - u]), knots=knots_b, **b)
+    return first, second
+
+
+def split_route(route: SmoothRoute, u: float) -> tuple[SmoothRoute, SmoothRoute]:
+    """``route`` cut at ``u`` metres from its start (0 < u < its length) into the route to the
+    cut, which ends at rest there, and the route on from it. The counts (turns, rounded and
+    kept corners) stay with the first; the waypoints are split at the cut."""
+    offset = 0.0
+    legs = route.legs
+    for k, leg in enumerate(legs):
+        if u <= offset + leg.length_m + 1e-9:
+            break
+        offset += leg.length_m
+    local = u - offset
+    if local <= 1e-3:
+        first, second = legs[:k], legs[k:]
+    elif local >= leg.length_m - 1e-3:
+        first, second = legs[: k + 1], legs[k + 1:]
+    else:
+        a, b = _cut_leg(leg, local)
+        first, second = (*legs[:k], a), (b, *legs[k + 1:])
+    if not first or not second:
+        raise PlanningError(f"cannot cut a {route.length_m:.2f} m route at {u:.2f} m: the cut must lie inside it")
+    cut = np.array([[first[-1].x[-1], first[-1].y[-1]]])
+    wp = np.asarray(route.waypoints)
+    # waypoints by their distance along the route: those the first part reaches stay with it
+    reached = np.cumsum(np.concatenate([[0.0], np.hypot(*np.diff(wp, axis=0).T)])) < u - 1e-9
+    head = np.concatenate([wp[reached], cut])
+    tail = np.concatenate([cut, wp[~reached]])
+    return (SmoothRoute(tuple(first), head, route.turns_before, route.turns_after, route.rounded, route.kept),
+            SmoothRoute(tuple(second), tail, 0, 0, 0, 0))

@@ -266,7 +266,8 @@ class Stop:
 @dataclass(frozen=True)
 class StopTime:
     """When the robot is at a stop: arrival (ETA), in-place turn to its heading, dwell, a wait
-    (to let another robot pass), departure = eta + turn + dwell + wait."""
+    (to let another robot pass), departure = eta + turn + dwell + wait; ``s_m`` how far along
+    the route (metres) the stop lies."""
 
     id: str
     x: float
@@ -276,6 +277,7 @@ class StopTime:
     dwell_s: float
     depart_s: float
     wait_s: float = 0.0
+    s_m: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -365,9 +367,12 @@ def time_route(
     limits: MotionLimits,
     start_yaw: float | None = None,
     dt: float = 0.1,
+    cache: dict | None = None,
 ) -> TimedRoute:
     """Chain ``routes[i]`` (from the previous stop, or the start, to ``stops[i]``): turn in place
-    to each leg's heading, drive it (TOPP-RA), at each stop turn to its heading, dwell, go on."""
+    to each leg's heading, drive it (TOPP-RA), at each stop turn to its heading, dwell, go on.
+    ``cache``: Leg -> LegProfile of legs timed before (the same leg object is not timed again;
+    new ones are added)."""
     if len(routes) != len(stops):
         raise PlanningError(f"{len(routes)} routes for {len(stops)} stops: need one route per stop")
     if not dt > 0:
@@ -388,7 +393,11 @@ def time_route(
                 if dur > 0:
                     events.append(("turn", t, t + dur, (x0, y0, yaw, delta, s_total)))
                     t += dur
-            prof = time_leg(leg, limits, where)
+            prof = cache.get(leg) if cache is not None else None
+            if prof is None:
+                prof = time_leg(leg, limits, where)
+                if cache is not None:
+                    cache[leg] = prof
             events.append(("move", t, t + prof.duration, (prof, s_total)))
             profiles.append(prof)
             offsets.append(s_total)
@@ -409,7 +418,7 @@ def time_route(
         if stop.dwell_s > 0:
             events.append(("dwell", t, t + stop.dwell_s, (x, y, yaw if yaw is not None else 0.0, s_total)))
             t += stop.dwell_s
-        stop_times.append(StopTime(stop.id, x, y, eta, turn_s, float(stop.dwell_s), t))
+        stop_times.append(StopTime(stop.id, x, y, eta, turn_s, float(stop.dwell_s), t, s_m=s_total))
     traj = _sample(events, t, dt, routes, start_yaw)
     return TimedRoute(tuple(stop_times), traj, tuple(profiles), np.asarray(offsets), t, s_total)
 

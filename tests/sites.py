@@ -34,3 +34,12 @@ def fresh_copy(site_dir: Path, tmp_path: Path) -> Path:
     path = site_dir / f"site-{tmp_path.name}.yaml"
     path.write_text((site_dir / "site.yaml").read_text())
     return path
+
+
+def traffic_site(folder: Path, layout: str, **planner) -> Path:
+    """A small site of mission.sitegen's traffic layouts (``corridor`` or ``crossing``)."""
+    sitegen.main([str(folder), "--layout", layout, "--name", f"test-{layout}"])
+    path = folder / "site.yaml"
+    if planner:
+        edit_site(path, lambda d: d["planner"].update(planner))
+    return path

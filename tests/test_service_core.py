@@ -5,16 +5,18 @@ states, the finish, a silent and a lost robot, refusals, route updates, a resume
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from mission.config import load_site
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, is_start_node
+from mission.nodes import Node, is_start_node, is_via_node
 from mission.plan import plan_site
 from mission.robot import RobotSim
 from mission.service import core as c
 from mission.store import RobotRow
-from mission.vda import build_order
+from mission.vda import build_order, order_nodes
 from tests.sites import make_site
 from transport.messages import timestamp
 
@@ -28,7 +30,16 @@ def site(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def plan(site):
-    return plan_site(site)
+    """The site's plan without its precedence (its vias kept): the rules here are the service's
+    own; the precedence has its tests in test_traffic.py."""
+    full = plan_site(site)
+    return replace(full, fleet=replace(full.fleet, passages=()),
+                   robots=tuple(replace(rp, gates=(), timed=rp.drive or rp.timed) for rp in full.robots))
+
+
+def stops(rp):
+    """The robot plan's timeline stops that are not vias (its points and its way home)."""
+    return [st for st in rp.timed.stops if not is_via_node(st.id)]
 
 
 class Fleet:
@@ -42,7 +53,8 @@ class Fleet:
         for rp in plan.robots:
             r = rp.robot
             sim = self.sims[r.id] = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=1.0)
-            order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site)
+            prog = self.core.progress[r.id]
+            order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site, through=prog.through)
             assert sim.accept_order(order, 0.0) and sim.errors == []
             sim.accept_trajectory(traj, 0.0)
             self.headers[r.id] = 0
@@ -54,7 +66,21 @@ class Fleet:
         return st
 
     def report(self, robot: str, t: float, **kw) -> list:
-        return self.core.state(robot, self.state(robot, t, **kw), "conn", NOW + t)
+        out = self.core.state(robot, self.state(robot, t, **kw), "conn", NOW + t)
+        self.deliver(out, t)
+        return out
+
+    def deliver(self, decisions, t: float) -> None:
+        """What the adapter would send for the core's decisions: the base extensions (order updates)."""
+        for d in decisions:
+            if isinstance(d, c.Extend):
+                prog = self.core.progress[d.robot]
+                rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
+                order, traj = build_order(rp, d.mission, d.update_id, 1, timestamp(NOW + t), self.site.config.site,
+                                          from_node=prog.from_node, through=prog.through)
+                sim = self.sims[d.robot]
+                assert sim.accept_order(order, t), sim.errors[-1]
+                sim.accept_trajectory(traj, t)
 
     def run(self, robots, until: float, dt: float = 0.5) -> list:
         out, t = [], 0.0
@@ -75,7 +101,7 @@ def test_states_take_each_robot_through_its_stops_to_the_end(site, plan):
     out = fleet.run(robots, max(rp.duration_s for rp in plan.robots) + 5.0)
     for rp in plan.robots:
         reached = [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached" and d.robot == rp.robot.id]
-        assert reached == list(rp.stop_ids)  # every stop once, in order, the way home included
+        assert reached == [s for s in rp.stop_ids if not is_via_node(s)]  # every stop once, in order, the way home included
         assert [d.robot for d in kinds(out, c.ClearOrder)].count(rp.robot.id) == 1
         assert fleet.core.progress[rp.robot.id].finished
     assert sorted(d.robot for d in kinds(out, c.Finished)) == sorted(robots)
@@ -88,9 +114,9 @@ def test_repeated_and_out_of_order_states_change_nothing(site, plan):
     fleet = Fleet(site, plan)
     rp = plan.robots[0]
     rid = rp.robot.id
-    t_first = rp.timed.stops[0].eta_s + 0.1
+    t_first = stops(rp)[0].eta_s + 0.1
     out = fleet.report(rid, t_first, header=10)
-    assert [d.text.split(" ")[0] for d in kinds(out, c.Note)] == [rp.stop_ids[0]] and kinds(out, c.Save)
+    assert [d.text.split(" ")[0] for d in kinds(out, c.Note)] == [stops(rp)[0].id] and kinds(out, c.Save)
     before = list(fleet.core.progress[rid].reached)
     assert fleet.report(rid, t_first + 1.0, header=10) == []  # the same headerId again: ignored, not refused
     assert fleet.report(rid, t_first + 1.0, header=9) == []  # an older one
@@ -116,7 +142,7 @@ def test_a_silent_robot_gets_its_grace_and_a_lost_one_hands_its_points_over(site
     fleet = Fleet(site, plan)
     (a, b) = (rp.robot.id for rp in plan.robots)
     core = fleet.core
-    fleet.run([a, b], plan.robots[0].timed.stops[0].eta_s + 0.5)  # a has passed its first stop
+    fleet.run([a, b], stops(plan.robots[0])[0].eta_s + 0.5)  # a has passed its first stop
     assert core.alive(a, True, 10.0, in_grace=False) == [c.StopGrace(a)]
     out = core.alive(a, False, 10.0, in_grace=False)
     assert out[0] == c.StartGrace(a) and out[1].kind == "robot silent"
@@ -187,14 +213,14 @@ def test_an_update_the_robot_overtook_is_planned_again_without_an_alarm(site, pl
     fleet = Fleet(site, plan)
     rp = plan.robots[0]
     rid, sim = rp.robot.id, fleet.sims[rp.robot.id]
-    t = rp.timed.stops[0].eta_s + 0.5
+    t = stops(rp)[0].eta_s + 0.5
     fleet.run([rid], t)
     upd = fleet.core.update(plan.mission_id, "all", [rid])
     new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
     ids = fleet.core.dispatched(merged(plan, new), new.robots, True, NOW + t)
     order, _traj = build_order(new.robots[0], plan.mission_id, ids[rid], 1, timestamp(NOW + t), site.config.site)
     stitch = upd.starts[rid]
-    late = next(s.depart_s for s in rp.timed.stops if s.id == stitch.node_id) + 0.5  # it has left that node
+    late = next(n.depart_s for n in order_nodes(rp) if n.id == stitch.node_id) + 0.5  # it has left that node
     assert not sim.accept_order(order, late) and "update must start at the next node" in sim.errors[-1].errorDescription
     (refusal,) = kinds(fleet.report(rid, late), c.Refusal)
     assert refusal.overtaken and refusal.update_id == 1
@@ -232,9 +258,9 @@ def test_an_update_sets_the_stops_after_what_was_passed_and_counts_once_echoed(s
     fleet = Fleet(site, plan)
     rp = plan.robots[0]
     rid = rp.robot.id
-    t = rp.timed.stops[0].eta_s + 0.5
+    t = stops(rp)[0].eta_s + 0.5
     fleet.run([rid], t)
-    upd = fleet.core.update(plan.mission_id, [s for s in rp.stop_ids if not is_start_node(s)][1:2], [rid])
+    upd = fleet.core.update(plan.mission_id, [s.id for s in stops(rp) if not is_start_node(s.id)][1:2], [rid])
     new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
     ids = fleet.core.dispatched(plan, new.robots, True, NOW + t)
     prog = fleet.core.progress[rid]
@@ -250,7 +276,7 @@ def test_a_resumed_core_takes_up_progress_and_counts_nodes_passed_while_it_was_d
     fleet = Fleet(site, plan)
     rp = plan.robots[0]
     rid = rp.robot.id
-    fleet.run([rid], rp.timed.stops[0].eta_s + 0.5)
+    fleet.run([rid], stops(rp)[0].eta_s + 0.5)
     prog = fleet.core.progress[rid]
     rows = [RobotRow(r, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
             for r, p in fleet.core.progress.items() if p.order_id]
@@ -259,6 +285,6 @@ def test_a_resumed_core_takes_up_progress_and_counts_nodes_passed_while_it_was_d
     assert [x.robot.id for x in to_send] == [x.robot.id for x in plan.robots]
     assert again.progress[rid].reached == prog.reached
     # the service was down while the robot passed its second stop: the first state after counts it
-    t = rp.timed.stops[1].depart_s + 0.1
+    t = stops(rp)[1].depart_s + 0.1
     out = again.state(rid, fleet.state(rid, t), "conn", NOW + t)
-    assert [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached"] == [rp.stop_ids[1]]
+    assert [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached"] == [stops(rp)[1].id]

@@ -102,6 +102,9 @@ def _cmd_missions(args) -> int:
             _say(f"    {part}")
         for alarm in m.alarms:
             _say(f"    ALARM {alarm}")
+        for h in m.holds:
+            how = f"held {h['until'] - h['at']:.1f} s" if h["until"] is not None else "holding now"
+            _say(f"    HOLD {h['robot']} {how} {h['text']}")
     return 0
 
 
@@ -138,7 +141,7 @@ def _cmd_secure_config(args) -> int:
 
 
 def _cmd_robot(args) -> int:
-    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.robot import OwnStops, RobotNode, RobotSim, limits_of
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
@@ -148,7 +151,12 @@ def _cmd_robot(args) -> int:
     if not args.speed > 0:
         raise UsageError(f"--speed must be > 0, got {args.speed}")
     obstacle = _polygon(args.obstacle, "--obstacle") if args.obstacle else None
-    sim = RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle)
+    if not args.slow >= 1.0:
+        raise UsageError(f"--slow must be >= 1 (times slower than planned), got {args.slow}")
+    if args.stop_every is not None and not (args.stop_every > 0 and args.stop_for >= 0):
+        raise UsageError(f"--stop-every must be > 0 and --stop-for >= 0, got {args.stop_every}, {args.stop_for}")
+    own = OwnStops(args.stop_every, args.stop_for, args.seed) if args.stop_every is not None else None
+    sim = RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle, slow=args.slow, stops=own)
     options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
     session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     node = RobotNode.over_mqtt(args.mqtt, sim, **options) if args.mqtt else RobotNode(session, sim, **options)
@@ -468,5 +476,10 @@ def _add_robot(sub) -> None:
     robot.add_argument("--mqtt", metavar="HOST:PORT", help="be a plain VDA 5050 vehicle on this MQTT broker instead of Zenoh (patrol mqtt-bridge links it)")
     robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")
     robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
+    robot.add_argument("--slow", type=float, default=1.0, metavar="FACTOR",
+                       help="drive this many times slower than planned, without telling the service (default 1)")
+    robot.add_argument("--stop-every", type=float, metavar="S", help="stand still on its own every S seconds on average (of its time), unannounced")
+    robot.add_argument("--stop-for", type=float, default=20.0, metavar="S", help="... for S seconds on average (default 20)")
+    robot.add_argument("--seed", type=int, default=0, help="seed of its own stops (default 0)")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)

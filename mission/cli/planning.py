@@ -23,7 +23,7 @@ from mission.errors import UsageError
 def _cmd_plan(args) -> int:
     from tqdm import tqdm
 
-    from mission.nodes import is_start_node
+    from mission.nodes import is_point, is_start_node
     from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
 
@@ -43,12 +43,18 @@ def _cmd_plan(args) -> int:
     _say(f"mission {plan.mission_id}: {_n(len(plan.request.points), 'point')}, {_n(len(plan.robots), 'robot')}")
     missed = _report_limits(plan)
     for rp in plan.robots:
-        inspected = sum(1 for sid in rp.stop_ids if not is_start_node(sid))
+        inspected = sum(1 for sid in rp.stop_ids if is_point(sid))
         back = " + the way back" if rp.stop_ids and is_start_node(rp.stop_ids[-1]) else ""
         _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
-        _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}")
+        _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}  wait")
+        waits = {w.at: w for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.robot == rp.robot.id}
+        if rp.start.node_id in waits:
+            w = waits[rp.start.node_id]
+            _say(f"  {'':>3}  {rp.start.node_id:<16} {'':>8} {_clock(w.wait_s):>8}  {w.wait_s:.0f} s for {', '.join(w.for_robots)}")
         for i, st in enumerate(rp.timed.stops, start=1):
-            _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}")
+            w = waits.get(st.id)
+            why = f"  {st.wait_s:.0f} s for {', '.join(w.for_robots)}" if w is not None else ""
+            _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}{why}")
     stages = ", ".join(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items())
     _say(f"\nstages: {stages}")
     _say(f"wrote {', '.join(str(p) for p in written)}")

@@ -195,10 +195,15 @@ class MissionService:
                     self.state.mission_started(plan.mission_id, self.site.config.site, request.to_dict(), self.core.started[plan.mission_id], rows)
         self.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")
 
-    def publish(self, mission_id: str, sent, ids: dict, kind: str, from_stops: dict | None = None) -> None:
+    def publish(self, mission_id: str, sent, ids: dict, kind: str) -> None:
+        """Publish each robot's current order (as its progress says: from which node, released how far)."""
         for rp in sent:
+            with self.lock:
+                prog = self.core.progress[rp.robot.id]
+                through = prog.through if prog.through >= 0 else self.core.passage.first_through(mission_id, rp, self.clock())
+                start = prog.from_node if prog.through >= 0 else 0
             order, traj = build_order(rp, mission_id, ids[rp.robot.id], self._next_header(), timestamp(self.clock()), self.site.config.site,
-                                      self.core.release_s, (from_stops or {}).get(rp.robot.id, 0))
+                                      from_node=start, through=through)
             order_pub, traj_pub = self.publishers[rp.robot.id]
             with self.lock:
                 self.recorder.write(mission_id, lambda m, rp=rp, traj=traj, order=order: (
@@ -273,7 +278,7 @@ class MissionService:
     def apply(self, decisions, key: str = "", payload: bytes = b"", msg=None) -> None:
         """Carry out the core's decisions (under the lock; planning goes to threads of its own)."""
         for d in decisions:
-            if isinstance(d, (c.Refuse, c.Record, c.Note, c.Alarm, c.Shifted)):  # logged and recorded
+            if isinstance(d, (c.Refuse, c.Record, c.Note, c.Alarm, c.Shifted, c.Hold)):  # logged and recorded
                 self.recorder.decided(d, self.core.mission_of(getattr(d, "robot", "")), key, payload, msg)
                 if isinstance(d, c.Note) and d.kind in CONTROL:
                     self.lock.notify_all()  # (a control request waits for these)
@@ -281,8 +286,7 @@ class MissionService:
                 self.control.send(d)
             elif isinstance(d, (c.Resend, c.Extend)):  # the same order again, or more of the route (off Zenoh's callback thread)
                 rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
-                args = (d.mission, (rp,), {d.robot: d.update_id}, "extend" if isinstance(d, c.Extend) else "resent",
-                        {d.robot: self.core.progress[d.robot].from_stop})
+                args = (d.mission, (rp,), {d.robot: d.update_id}, "extend" if isinstance(d, c.Extend) else "resent")
                 threading.Thread(target=self.publish, args=args, daemon=True).start()
             elif isinstance(d, c.Save):
                 if self.state is not None and self.core.progress[d.robot].order_id:

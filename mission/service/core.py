@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node
+from mission.nodes import Node, is_via_node
 from mission.plan import Plan, Start
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
     Alarm,
@@ -24,6 +24,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Ended,
     Extend,
     Finished,
+    Hold,
     Instant,
     Note,
     Record,
@@ -38,6 +39,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Update,
 )
 from mission.service.operator import CANCELLED, OperatorControl
+from mission.service.passage import Passage
 from mission.tracking import (
     RobotProgress,
     StateGate,
@@ -77,11 +79,13 @@ class ServiceCore:
     started: dict = field(default_factory=dict)  # mission id -> service time at dispatch
     incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
     ended: set = field(default_factory=set)  # missions whose end was decided
-    release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything
+    release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything (unless shared)
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
+    passage: Passage = field(init=False)  # the precedence: bases, holds, switches
 
     def __post_init__(self) -> None:
         self.operator = OperatorControl(self)
+        self.passage = Passage(self)
         for rid, manufacturer in self.robots:
             self.progress.setdefault(rid, RobotProgress())
             self.gates.setdefault(rid, StateGate(rid, manufacturer))
@@ -95,6 +99,7 @@ class ServiceCore:
             return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
         prog = self.progress[robot]
         prog.last_state = st
+        self.passage.moved(prog, st, now)
         out.append(StopGrace(robot))  # it reports: whatever the liveliness said, it is there
         refused = take_refusal(prog, st.errors)
         if refused is not None:
@@ -115,11 +120,13 @@ class ServiceCore:
         # not hear it (the service or the link down)
         new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId)
         prog.reached.extend(new)
-        out += [Note(prog.order_id, robot, "reached", f"{n.id} ({len(prog.reached) - len(new) + k + 1}/{len(prog.stops)})")
-                for k, n in enumerate(new)]
+        stops = [n for n in prog.stops if not is_via_node(n.id)]  # (the vias the precedence added are no stops to report)
+        done = sum(1 for n in prog.reached if not is_via_node(n.id))
+        seen = [n for n in new if not is_via_node(n.id)]
+        out += [Note(prog.order_id, robot, "reached", f"{n.id} ({done - len(seen) + k + 1}/{len(stops)})") for k, n in enumerate(seen)]
         if new:
             out.append(Save(robot))
-        out += extension(self, robot, prog, st, now)
+        out += self.passage.release(prog.order_id, now)
         if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
             prog.finished = True
             out += [Save(robot), ClearOrder(robot), Note(prog.order_id, robot, "finished"), Finished(robot, prog.order_id)]
@@ -231,7 +238,7 @@ class ServiceCore:
             prog = self.progress[rid]
             if prog.cancel and robots != "all":
                 raise RequestError(f"mission request: robot {rid!r} of mission {mission} is being cancelled: it takes no update")
-            if self.release_s is not None and prog.sent_at is not None and not (prog.lost or prog.finished):
+            if self.passage.horizon(mission, rid) and prog.sent_at is not None and not (prog.lost or prog.finished):
                 raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
             start = None if prog.lost or prog.finished or prog.cancel else self.next_node(mission, rid)
             if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
@@ -241,7 +248,7 @@ class ServiceCore:
             raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
         stitched = {s.node_id for s in starts.values()}  # ... and the base before it is driven as it is
         for rid in starts:  # (with a horizon: every node of its base; and the base is not extended while the update is planned)
-            self.progress[rid].replanning = self.release_s is not None
+            self.progress[rid].replanning = self.passage.horizon(mission, rid)
             ahead = self.progress[rid].last_state.nodeStates
             stitched |= {n.nodeId for n in ahead if n.released} if not all(n.released for n in ahead) else set()
         return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
@@ -280,8 +287,11 @@ class ServiceCore:
                 prog.stops = tuple(before) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
-            prog.sent_at, prog.resends, prog.from_stop, prog.replanning = now, 0, 0, False
+            prog.sent_at, prog.resends, prog.from_node, prog.replanning, prog.held = now, 0, 0, False, None
             ids[rp.robot.id] = prog.update_id
+        self.passage.planned(plan, sent, update)
+        for rp in sent:
+            self.progress[rp.robot.id].through = self.passage.first_through(plan.mission_id, rp, now)
         return ids
 
     def resumed(self, plan: Plan, started: float, robots) -> tuple:
@@ -290,9 +300,12 @@ class ServiceCore:
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started
         for r in robots:
+            # (how far its base goes is learnt from its next state: through -1 until then)
             self.progress[r.robot] = RobotProgress(order_id=plan.mission_id, stops=r.stops, reached=list(r.reached), finished=r.finished,
-                                                   lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive)
-        return tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
+                                                   lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1)
+        left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
+        self.passage.planned(plan, left, update=True)
+        return left
 
     def close_if_done(self, mission: str) -> list:
         """The mission's end, once every robot of it has finished or is out."""
@@ -383,32 +396,6 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     return [Resend(prog.order_id, robot, prog.update_id),
             Note(prog.order_id, robot, "order resent", f"orderUpdateId {prog.update_id} not acknowledged within {ACK_TIMEOUT_S:g} s "
                                                        f"(resend {prog.resends} of {MAX_RESENDS})")]
-
-
-def extension(core: ServiceCore, robot: str, prog: RobotProgress, st, now: float) -> list:
-    """With a horizon: when the robot's planned time to the end of its base falls under half the
-    release window, an order update from there releases the next part (its ``orderUpdateId``
-    counted here). Nothing while its last order is not echoed yet."""
-    if (core.release_s is None or prog.finished or prog.lost or prog.cancel or prog.replanning or prog.sent_at is not None
-            or st.orderUpdateId != prog.update_id):
-        return []
-    plan = core.plans.get(prog.order_id)
-    rp = next((r for r in plan.robots if r.robot.id == robot), None) if plan is not None else None
-    if rp is None or all(n.released for n in st.nodeStates):
-        return []
-    base = [n.sequenceId for n in st.nodeStates if n.released]
-    end = ((max(base) if base else st.lastNodeSequenceId) - rp.start.sequence_id) // 2 - 1  # stop index of the base's end (-1: its start)
-    last = (st.lastNodeSequenceId - rp.start.sequence_id) // 2 - 1
-    stops = rp.timed.stops
-    if not 0 <= end < len(stops) - 1:
-        return []
-    left = stops[end].eta_s - (stops[last].depart_s if last >= 0 else 0.0)
-    if left > core.release_s / 2:
-        return []
-    prog.update_id += 1
-    prog.sent_at, prog.resends, prog.from_stop = now, 0, end + 1
-    return [Extend(prog.order_id, robot, end + 1, prog.update_id), Save(robot),
-            Note(prog.order_id, robot, "base extended", f"orderUpdateId {prog.update_id}: from {stops[end].id} on")]
 
 
 def ready(core: ServiceCore, runs) -> list:

@@ -160,9 +160,21 @@ class Resend:
 @dataclass(frozen=True)
 class Extend:
     """Release more of the robot's route: an order update (``update_id``) from the end of its
-    base, its plan from stop ``from_stop`` on."""
+    base, its plan from node ``from_node`` on."""
 
     mission: str
     robot: str
-    from_stop: int
+    from_node: int
     update_id: int
+
+
+@dataclass(frozen=True)
+class Hold:
+    """The robot stands held at a gate of the precedence (``text``: where, and whom it waits
+    for), at ``at`` (x, y); ``spaces``: (id, x, y) of the spaces it waits to be left."""
+
+    mission: str
+    robot: str
+    text: str
+    at: tuple
+    spaces: tuple

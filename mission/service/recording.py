@@ -98,6 +98,16 @@ class Recorder:
             (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
             if d.kind not in QUIET:
                 self.write(d.mission, lambda mlog: mlog.event(d.kind, d.robot, d.text))
+            if d.kind == "released":  # a hold is over
+                if self.state is not None:
+                    self.state.hold_ended(d.mission, d.robot, self.clock())
+                self._to_live(lambda view: view.unhold(d.robot))
+        elif isinstance(d, c.Hold):
+            log.warning("mission %s: %s holds %s", d.mission, d.robot, d.text)
+            self.write(d.mission, lambda mlog: mlog.event("hold", d.robot, d.text))
+            if self.state is not None:
+                self.state.hold(d.mission, d.robot, d.text, self.clock())
+            self._to_live(lambda view: view.hold(d.robot, d.at, d.spaces, d.text))
         elif isinstance(d, c.Alarm):
             log.error("ALARM %s", d.text)
             self.write(d.mission, lambda mlog: mlog.event("alarm", d.robot, d.text))

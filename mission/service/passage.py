@@ -1,0 +1,152 @@
+"""The precedence as the service carries it out, pure: part of the core (``ServiceCore.passage``),
+under the same lock.
+
+Per running mission it keeps the precedence (``mission.traffic.release.Precedence``, rebuilt
+from every dispatch and route update) and, on every state any robot sends, decides for each
+robot of the mission: how far its base goes (``Extend``: an order update that releases more of
+its route, up to its next gate whose needs are not met and no further than its window), whether
+it now stands held at a gate (a ``Hold`` note for the log, the record, ``patrol missions`` and
+the live view, naming whom it waits for) or was let go, and whether a passage order is switched
+because the robot it waits for has stood still too long (``mission.traffic.release``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from mission.service.decisions import Extend, Hold, Note, Save
+from mission.traffic import release as tr
+from mission.tracking import reached_index
+
+
+@dataclass
+class Passage:
+    """The precedence of the core's running missions (see the module docstring)."""
+
+    core: object  # the ServiceCore
+    missions: dict = field(default_factory=dict)  # mission id -> Precedence, or None (nothing shared)
+    freed: set = field(default_factory=set)  # (mission, robot): an operator released the space a robot out of it held
+
+    def planned(self, plan, sent: tuple, update: bool) -> None:
+        """A dispatch or route update: the precedence of the robots it sent (an update covers
+        every robot of the mission still driving)."""
+        from mission.vda import order_nodes
+
+        pre = tr.Precedence.of(plan, order_nodes)
+        if pre is not None and update:  # (a merged plan: the precedence is that of the robots the last revision planned)
+            keep = set(plan.request.robots) & {rp.robot.id for rp in plan.robots}
+            pre.nodes = {r: n for r, n in pre.nodes.items() if r in keep}
+            pre.gates = {r: g for r, g in pre.gates.items() if r in keep}
+        self.missions[plan.mission_id] = pre
+
+    def window(self, mission: str, robot: str) -> float | None:
+        return tr.window_of(self.missions.get(mission), robot, self.core.release_s)
+
+    def horizon(self, mission: str, robot: str) -> bool:
+        """Is the robot released a part at a time (its orders have a horizon)?"""
+        return self.window(mission, robot) is not None or self.missions.get(mission) is not None
+
+    def where(self, mission: str, now: float) -> dict:
+        """What the rules need of each robot of the mission (``release.Where``)."""
+        plan = self.core.plans[mission]
+        out = {}
+        for rp in plan.robots:
+            rid = rp.robot.id
+            prog = self.core.progress[rid]
+            if prog.order_id != mission:
+                out[rid] = tr.Where(out="finished")
+                continue
+            kind = ("stopped" if prog.cancelled or prog.dropped else "lost" if prog.lost else "finished" if prog.finished else "")
+            standing = now - prog.still_since if prog.still_since is not None else 0.0
+            out[rid] = tr.Where(reached_index(rp, prog), prog.through, kind, standing, (mission, rid) in self.freed)
+        return out
+
+    def first_through(self, mission: str, rp, now: float) -> int:
+        """The base of a robot's new order: from its node 0, as far as the precedence lets it."""
+        from mission.vda import order_nodes
+
+        pre = self.missions.get(mission)
+        return tr.next_through(pre, rp.robot.id, order_nodes(rp), 0, self.where(mission, now), self.window(mission, rp.robot.id))
+
+    def moved(self, prog, st, now: float) -> None:
+        """Keep when the robot last moved (a leader standing still long enough may be overtaken)."""
+        p = st.agvPosition
+        xy = (p.x, p.y) if p is not None else None
+        if xy is None:
+            return
+        if prog.last_xy is None or abs(xy[0] - prog.last_xy[0]) + abs(xy[1] - prog.last_xy[1]) > 0.05 or st.driving:
+            prog.last_xy, prog.still_since = xy, now
+        elif prog.still_since is None:
+            prog.still_since = now
+
+    def release(self, mission: str, now: float) -> list:
+        """For each robot of ``mission``: holds begun or ended, switches, base extensions."""
+        plan = self.core.plans.get(mission)
+        if plan is None or mission in self.core.ended:
+            return []
+        from mission.vda import order_nodes
+
+        pre = self.missions.get(mission)
+        out: list = []
+        where = self.where(mission, now)
+        for rp in plan.robots:
+            rid = rp.robot.id
+            prog = self.core.progress[rid]
+            if prog.order_id != mission or prog.finished or prog.lost or prog.cancel:
+                continue
+            if pre is not None and rid in pre.nodes:
+                out += self._held(mission, rid, prog, pre, where, now)
+            out += self._extend(mission, rp, prog, pre, where, now, order_nodes)
+        return out
+
+    def _held(self, mission: str, rid: str, prog, pre, where: dict, now: float) -> list:
+        needs = tr.holding(pre, rid, where)
+        out: list = []
+        if needs and prog.held is None:
+            node = pre.nodes[rid][prog.through]
+            prog.held = (prog.through, now, tuple(needs))
+            text = f"at {node.id}: {tr.held_text(pre, needs)}"
+            spaces = tuple((sp, pre.spaces[sp].x, pre.spaces[sp].y) for _o, _m, sp in needs if sp in pre.spaces)
+            out.append(Hold(mission, rid, text, (node.x, node.y), spaces))
+        if needs and prog.held is not None:
+            for space in tr.switchable(pre, rid, where, now - prog.held[1]):
+                leader = pre.passages[space].robots[0]
+                tr.switch(pre, space)
+                out.append(Note(mission, rid, "switched", f"{rid} passes {pre.where_is(space)} before {leader}: "
+                                                          f"{leader} has stood still {where[leader].standing_s:.0f} s"))
+        return out
+
+    def _extend(self, mission: str, rp, prog, pre, where: dict, now: float, order_nodes) -> list:
+        st = prog.last_state
+        if prog.replanning or prog.sent_at is not None or st is None or st.orderId != mission or st.orderUpdateId != prog.update_id:
+            return []
+        nodes = order_nodes(rp)
+        rid = rp.robot.id
+        if prog.through < 0:  # (resumed after a restart: its state says where its base ends)
+            base = [n.sequenceId for n in st.nodeStates if n.released]
+            prog.through = min(max(((max(base) if base else st.lastNodeSequenceId) - rp.start.sequence_id) // 2, 0), len(nodes) - 1)
+            prog.from_node = max(where[rid].reached, 0)
+        if prog.through >= len(nodes) - 1:
+            return []
+        window = self.window(mission, rid)
+        gated = pre is not None and (prog.through in pre.gates.get(rid, {}) or prog.through in tr.entries(pre, rid))
+        nxt = tr.next_through(pre, rid, nodes, prog.through, where, window)
+        if nxt <= prog.through:
+            return []
+        if not gated and window is not None:  # the base ended where the window did: extend when half of it is left
+            left = nodes[prog.through].eta_s - nodes[max(where[rid].reached, 0)].depart_s
+            if left > window / 2:
+                return []
+        out: list = []
+        if prog.held is not None:
+            node, since, _needs = prog.held
+            prog.held = None
+            out.append(Note(mission, rid, "released", f"at {nodes[node].id} after {now - since:.1f} s"))
+        prog.update_id += 1
+        prog.sent_at, prog.resends, prog.from_node, prog.through = now, 0, prog.through, nxt
+        return out + [Extend(mission, rid, prog.from_node, prog.update_id), Save(rid),
+                      Note(mission, rid, "base extended", f"orderUpdateId {prog.update_id}: from {nodes[prog.from_node].id} to {nodes[nxt].id}")]
+
+    def free(self, mission: str, robot: str) -> None:
+        """An operator releases the space ``robot`` (out of the mission) held: others may pass."""
+        self.freed.add((mission, robot))

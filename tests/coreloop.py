@@ -1,0 +1,88 @@
+"""The mission service's pure core driving simulated robots, without sockets: what the adapter
+would carry out of its decisions (orders and base extensions, instant actions) delivered at
+once, the robots' states fed back, every robot's position watched from outside."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mission.robot import RobotSim
+from mission.service import core as c
+from mission.vda import build_order
+from transport.messages import InstantActions, timestamp
+
+NOW = 1_800_000_000.0  # service time at dispatch
+
+
+class CoreLoop:
+    """A core that dispatched ``plan`` to simulated robots (``sims``: robot id -> RobotSim, made
+    with ``sim_of`` if not given); ``run`` steps them all and returns what an observer saw."""
+
+    def __init__(self, site, plan, sims: dict | None = None, **sim_options):
+        self.site, self.plan = site, plan
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s)
+        self.sims = sims or {rp.robot.id: sim_of(rp.robot, site, **sim_options.get(rp.robot.id, {})) for rp in plan.robots}
+        self.headers = {rid: 0 for rid in self.sims}
+        self.decisions: list = []
+        self.closest: dict = {}
+        self.finished_at: dict = {}  # robot -> mission time the core saw it finish
+        self.t = 0.0
+        ids = self.core.dispatched(plan, plan.robots, False, NOW)
+        for rp in plan.robots:
+            self._send(plan.mission_id, rp, ids[rp.robot.id], 0.0)
+
+    def _send(self, mission: str, rp, update_id: int, t: float) -> None:
+        prog = self.core.progress[rp.robot.id]
+        order, traj = build_order(rp, mission, update_id, 1, timestamp(NOW + t), self.site.config.site,
+                                  from_node=prog.from_node, through=prog.through)
+        sim = self.sims[rp.robot.id]
+        sim.accept_order(order, t)
+        sim.accept_trajectory(traj, t)
+
+    def deliver(self, decisions, t: float) -> None:
+        for d in decisions:
+            if isinstance(d, (c.Extend, c.Resend)):
+                rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
+                self._send(d.mission, rp, d.update_id, t)
+            elif isinstance(d, c.Instant):
+                sim = self.sims[d.robot]
+                msg = InstantActions(headerId=1, timestamp=timestamp(NOW + t), manufacturer=sim.manufacturer, serialNumber=sim.serial,
+                                     actions=tuple({"actionType": k, "actionId": a, "blockingType": "HARD"} for k, a in d.actions))
+                sim.instant_actions(msg.actions, t)
+
+    def step(self, dt: float) -> None:
+        self.t += dt
+        t = self.t
+        for rid, sim in self.sims.items():
+            self.headers[rid] += 1
+            st = sim.state(t, timestamp(NOW + t)).model_copy(update={"headerId": self.headers[rid]})
+            out = self.core.state(rid, st, "conn", NOW + t)
+            self.decisions += out
+            self.finished_at.update({d.robot: t for d in out if isinstance(d, c.Finished)})
+            self.deliver(out, t)
+        pos = {rid: sim.pose[:2] for rid, sim in self.sims.items()}
+        ids = sorted(pos)
+        for k, a in enumerate(ids):
+            for b in ids[k + 1:]:
+                d = float(np.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
+                self.closest[(a, b)] = min(self.closest.get((a, b), np.inf), d)
+
+    def run(self, until: float, dt: float = 0.2) -> bool:
+        """Step until the mission ended or ``until`` (mission seconds); True if it ended."""
+        while self.t < until:
+            self.step(dt)
+            if self.plan.mission_id in self.core.ended:
+                return True
+        return False
+
+    def ended(self):
+        return next((d for d in self.decisions if isinstance(d, c.Ended)), None)
+
+    def of_kind(self, kind) -> list:
+        return [d for d in self.decisions if isinstance(d, kind)]
+
+
+def sim_of(robot, site, **options) -> RobotSim:
+    """A simulated robot of the site's ``robot`` at speed 1 (mission seconds), with ``options``
+    (``slow``, ``stops``) as RobotSim takes them."""
+    return RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=1.0, **options)

@@ -1,0 +1,140 @@
+"""Execution by precedence (mission.traffic) on real plans of two small sites: a corridor too
+narrow for two robots to pass, and a crossroads of three robots. The pure core (no sockets):
+the plan's precedence and schedule, a simulation under random delays, and the mission service's
+core driving simulated robots that run late and stop on their own."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mission.config import load_site
+from mission.nodes import is_via_node
+from mission.plan import plan_site
+from mission.robot import OwnStops
+from mission.service import core as c
+from mission.traffic import release
+from mission.traffic.execution import Delays, earliest, simulate
+from mission.traffic.planning import runs_of
+from tests.checks import check_trajectory
+from tests.coreloop import CoreLoop
+from tests.sites import traffic_site
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    site = load_site(traffic_site(tmp_path_factory.mktemp("corridor"), "corridor"))
+    return site, plan_site(site)
+
+
+@pytest.fixture(scope="module")
+def crossing(tmp_path_factory):
+    site = load_site(traffic_site(tmp_path_factory.mktemp("crossing"), "crossing"))
+    return site, plan_site(site)
+
+
+def limit_of(plan, a: str, b: str) -> float:
+    ra, rb = (plan.site.robot(r).radius for r in (a, b))
+    return ra + rb + plan.site.config.planner.conflict_margin_m
+
+
+def test_the_corridor_is_passed_one_robot_at_a_time(corridor):
+    site, plan = corridor
+    fleet = plan.fleet
+    corridor_spaces = [sp for sp in fleet.spaces if 13.0 < sp.x < 21.0 and sp.robots == ("dog-1", "dog-2")]
+    assert corridor_spaces, "the corridor is a space the two robots share"
+    # dog-2 waits once, before the corridor, at a node of its own, for dog-1 (one wait, not many small ones)
+    (wait,) = fleet.waits
+    assert (wait.robot, wait.for_robots) == ("dog-2", ("dog-1",)) and is_via_node(wait.at) and wait.wait_s > 10.0
+    dog2 = next(rp for rp in plan.robots if rp.robot.id == "dog-2")
+    held = next(st for st in dog2.timed.stops if st.id == wait.at)
+    assert held.x > 21.0 and held.wait_s == pytest.approx(wait.wait_s)  # east of the corridor's mouth: it has not entered
+    # the robot comes to rest there under its limits: the route was cut and timed through it
+    for rp in plan.robots:
+        check_trajectory(rp.timed, site.limits(rp.robot.id))
+        check_trajectory(rp.drive, site.limits(rp.robot.id))
+        assert rp.duration_s == pytest.approx(rp.drive.duration_s + sum(w.wait_s for w in fleet.waits if w.robot == rp.robot.id))
+    # every need names a node of the other robot, and the graph has no cycle
+    sched = earliest(runs_of(plan.robots))
+    assert sched.stuck == ()
+    for rp in plan.robots:
+        assert rp.duration_s == pytest.approx(sched.end_s(rp.robot.id), abs=2 * site.config.planner.dt)
+
+
+def test_same_inputs_same_precedence(corridor):
+    site, plan = corridor
+    again = plan_site(site)
+    assert again.to_json() == plan.to_json()
+
+
+def _random_delays(draw, runs, max_stop_s: float = 60.0):
+    factor = {r.robot: draw(st.floats(0.2, 1.0)) for r in runs}
+    stops = {r.robot: [(draw(st.floats(0.0, r.duration_s)), draw(st.floats(0.0, max_stop_s))) for _ in range(draw(st.integers(0, 2)))]
+             for r in runs}
+    return Delays(factor, stops)
+
+
+@pytest.mark.parametrize("which", ["corridor", "crossing"])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_no_delay_can_make_robots_meet_or_wait_for_each_other_for_ever(which, data, request):
+    site, plan = request.getfixturevalue(which)
+    runs = runs_of(plan.robots)
+    out = simulate(runs, _random_delays(data.draw, runs), dt=0.1)
+    assert not out.deadlock, out.finished
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), (closest, limit) in out.closest.items():
+        assert closest >= limit - margin / 2, (a, b, closest, limit)
+
+
+@pytest.mark.parametrize("which", ["corridor", "crossing"])
+def test_with_no_delay_the_patrol_takes_the_plans_time(which, request):
+    """The mission service's core, robots that run as planned: they finish when the plan says."""
+    site, plan = request.getfixturevalue(which)
+    loop = CoreLoop(site, plan)
+    assert loop.run(600.0, dt=0.1) and loop.ended().status == c.FINISHED
+    for rp in plan.robots:
+        arrived = rp.timed.stops[-1].eta_s  # (a robot is done once home: the last turn there is its own)
+        assert abs(loop.finished_at[rp.robot.id] - arrived) <= 0.01 * arrived + 0.3, rp.robot.id
+    assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())
+    assert not loop.of_kind(c.Alarm)
+
+
+@pytest.mark.parametrize("which", ["corridor", "crossing"])
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_the_service_keeps_late_and_stopping_robots_apart(which, data, request):
+    """The service's core and simulated robots that run slower than planned and stop on their
+    own (neither told to the service): no contact, and every patrol finishes."""
+    site, plan = request.getfixturevalue(which)
+    options = {}
+    for rp in plan.robots:
+        slow = data.draw(st.sampled_from([1.0, 1.5, 3.0]))
+        stops = data.draw(st.one_of(st.none(), st.tuples(st.floats(15.0, 80.0), st.floats(5.0, 40.0), st.integers(0, 99))))
+        options[rp.robot.id] = {"slow": slow, "stops": OwnStops(*stops) if stops else None}
+    loop = CoreLoop(site, plan, **options)
+    assert loop.run(3000.0, dt=0.25), "the patrol did not finish: a deadlock"
+    assert loop.ended().status == c.FINISHED
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), closest in loop.closest.items():
+        assert closest >= limit_of(plan, a, b) - margin / 2, (a, b, closest)
+
+
+def test_a_robot_held_behind_a_stopped_one_passes_first_after_a_while(corridor, monkeypatch):
+    """dog-1, first through the corridor, stops on its own before it for 90 s: dog-2, held at the
+    corridor's other end, is let through first once dog-1 has stood still for a while."""
+    site, plan = corridor
+    held = {}
+    for switching in (True, False):
+        if not switching:
+            monkeypatch.setattr(release, "SWITCH_AFTER_S", 1e9)
+        loop = CoreLoop(site, plan, **{"dog-1": {"stops": OwnStops.once(3.0, 90.0)}})
+        assert loop.run(1000.0, dt=0.1)
+        switched = [d for d in loop.of_kind(c.Note) if d.kind == "switched"]
+        assert bool(switched) == switching
+        held[switching] = sum(float(d.text.split(" after ")[1].split(" s")[0]) for d in loop.of_kind(c.Note)
+                              if d.kind == "released" and d.robot == "dog-2")
+        assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())
+    assert held[True] < held[False] - 30.0  # (without: it waited the whole stop and dog-1's way through)
