@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mission.config import load_site
-from mission.plan import plan_site, software_version, starts_of
+from mission.plan import plan_request, software_version
 from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
@@ -81,8 +81,7 @@ def _replan(contents, inputs: dict) -> str:
             target.write_bytes(data)
         site = load_site(root / inputs["site_file"])
         request = json.loads(inputs["request"])
-        return plan_site(site, points=request["points"], robots=request["robots"], label=request.get("label"), starts=starts_of(request) or None,
-                         elapsed_s=request.get("elapsed_s", 0.0), blockages=request.get("blockages", ())).to_json()
+        return plan_request(site, request).to_json()
 
 
 def _first_plan(contents) -> str:

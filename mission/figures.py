@@ -197,13 +197,15 @@ def draw_smooth_route(path, grid: Grid, route, cells: np.ndarray | None, title: 
     return _save(fig, path)
 
 
-def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=()) -> Path:
+def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits=()) -> Path:
     """The mission on the map: keep-out zones (red, hatched) and speed zones (amber, with their
     limit), per robot its routes (arrows: the driving direction), numbered stops with the
-    heading the robot inspects in, and its start pose; points not served as red crosses.
+    heading the robot inspects in, and its start pose; points not served as red crosses; where
+    a robot waits for another to leave a shared space, a red octagon with the wait.
 
     robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y, yaw) in order
-    and start (x, y, yaw); unserved: (label, x, y); zones: mission.config.ZoneConfig.
+    and start (x, y, yaw); unserved: (label, x, y); zones: mission.config.ZoneConfig; waits:
+    (x, y, label).
     """
     fig, ax, _ = _map_axes(grid, title)
     span = max(grid.size_m)
@@ -224,6 +226,11 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=()) -> Pa
         _direction_arrows(ax, routes, colour, every_m=max(2.0, span / 25))
         _draw_stops(ax, stops, colour, arrow_m=max(1.5, span / 28))
         _draw_start(ax, *start, colour)
+    for x, y, label in waits:
+        ax.plot(x, y, "8", color="#d62728", ms=9, mec="k", zorder=6)
+        ax.annotate(label, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=6, color="#d62728", zorder=6)
+    if waits:
+        ax.plot([], [], "8", color="#d62728", mec="k", ms=8, ls="none", label=f"waits for another robot ({len(waits)})")
     for label, x, y in unserved:
         ax.plot(x, y, "X", color="#d62728", ms=12, mec="k", zorder=5)
         ax.annotate(f"{label} (not served)", (x, y), xytext=(6, -9), textcoords="offset points", fontsize=6, color="#d62728")
@@ -244,14 +251,17 @@ def draw_timeline(path, robots, title: str, start=None) -> Path:
     """Fleet timeline: per robot, driving (blue), turning in place (grey), inspecting (orange) and
     waiting for another robot to pass (red); each arrival labelled with its stop id.
 
-    robots: sequence of (robot_id, stop_times) with planner.timing.StopTime values. start: a
-    datetime for clock times on the axis (seconds from dispatch without it).
+    robots: sequence of (robot_id, stop_times) or (robot_id, stop_times, start_wait_s) with
+    planner.timing.StopTime values (start_wait_s: how long it waits before it leaves its start).
+    start: a datetime for clock times on the axis (seconds from dispatch without it).
     """
     fig, ax = plt.subplots(figsize=(12, 1.6 + 0.9 * len(robots)), dpi=120)
-    for k, (robot_id, stops) in enumerate(robots):
+    for k, (robot_id, stops, *first) in enumerate(robots):
         y = len(robots) - 1 - k
         end = stops[-1].depart_s if stops else 0.0
         ax.barh(y, end, left=0, height=0.5, color="#aec7e8")
+        if first and first[0] > 0:
+            ax.barh(y, first[0], left=0, height=0.5, color="#d62728")
         for st in stops:
             if st.turn_s > 0:
                 ax.barh(y, st.turn_s, left=st.eta_s, height=0.5, color="#7f7f7f")
@@ -262,7 +272,7 @@ def draw_timeline(path, robots, title: str, start=None) -> Path:
             ax.plot([st.eta_s], [y + 0.3], "v", color="k", ms=3)
             ax.annotate(st.id, (st.eta_s, y + 0.32), rotation=60, fontsize=5.5, ha="left", va="bottom")
     ax.set_yticks(range(len(robots)))
-    ax.set_yticklabels([r for r, _ in reversed(robots)])
+    ax.set_yticklabels([r[0] for r in reversed(robots)])
     ax.set_ylim(-0.6, len(robots) + 0.3)
     if start is not None:
         import datetime as _dt

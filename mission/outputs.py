@@ -27,10 +27,15 @@ def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
             robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
         unserved = [(u.id, *plan.site.point(u.id).pose[:2]) for u in plan.limits.unserved]
         served = sum(len(r[2]) for r in robots)
+        where = {(rp.robot.id, st.id): (st.x, st.y) for rp in plan.robots for st in rp.timed.stops}
+        where.update({(rp.robot.id, rp.start.node_id): rp.start.pose[:2] for rp in plan.robots})  # (node 0 first: a wait there is at the start)
+        marks = [(*where[(w.robot, w.at)], f"{w.robot} waits {w.wait_s:.0f} s for {', '.join(w.for_robots)}")
+                 for w in (plan.fleet.waits if plan.fleet is not None else ()) if (w.robot, w.at) in where]
         draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
-                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved, zones=plan.site.config.zones)
-        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops) for rp in plan.robots], f"{plan.mission_id}: timeline",
-                      start=start)
+                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved, zones=plan.site.config.zones, waits=marks)
+        first = {w.robot: w.wait_s for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.node == 0}
+        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
+                      f"{plan.mission_id}: timeline", start=start)
         for rp in plan.robots:
             draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, plan.site.limits(rp.robot.id), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
         written = []

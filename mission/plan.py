@@ -104,6 +104,7 @@ class Request:
     elapsed_s: float = 0.0
     starts: tuple[tuple[str, Start], ...] = ()
     blockages: tuple[tuple[str, tuple], ...] = ()  # (id, polygon) of the paths found blocked, planned around
+    fixed: tuple[tuple[str, tuple[str, ...]], ...] = ()  # robots that keep their order (a route update): (id, point ids)
 
     def to_dict(self) -> dict:
         out: dict = {"points": list(self.points), "robots": list(self.robots)}
@@ -115,6 +116,8 @@ class Request:
             out["starts"] = {rid: [st.node_id, st.sequence_id, list(st.pose)] for rid, st in self.starts}
         if self.blockages:
             out["blockages"] = [[b, [list(v) for v in poly]] for b, poly in self.blockages]
+        if self.fixed:
+            out["fixed"] = {r: list(ps) for r, ps in self.fixed}
         return out
 
 
@@ -489,7 +492,7 @@ def mission_id_for(site: Site, request: Request, version: str) -> str:
 
 def plan_site(site: Site, points="all", robots="all", on_progress: Callable | None = None, clock=None,
               starts: dict | None = None, mission_id: str | None = None, label: str | None = None,
-              elapsed_s: float = 0.0, blockages=()) -> Plan:
+              elapsed_s: float = 0.0, blockages=(), fixed: dict | None = None) -> Plan:
     """Plan one patrol on a loaded site. on_progress(robot_id, done, total) reports the cost
     matrix; clock() (default time.perf_counter) times the stages. For a route update, ``starts``
     maps robot ids to the Start they stitch at, ``mission_id`` is kept, and ``elapsed_s`` (how
@@ -500,21 +503,28 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     ``Plan.limits.unserved`` with the reason; windows missed and missions too long on the
     final timing in ``limits.late`` and ``limits.over_max_mission``. ``blockages`` ((id,
     polygon) pairs) are kept out of like keep-out zones; points they cut off are left out and
-    listed in ``limits.unserved``."""
+    listed in ``limits.unserved``. ``fixed`` (robot id -> point ids, for a route update) are
+    robots that keep their order: planned from their start through those points as they are,
+    so that the precedence covers every robot still driving (``mission.traffic``)."""
     clock = clock or time.perf_counter
     t0 = clock()
     blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
     site = blocked(site, blockages)
     cut: list = []
+    fixed = {str(r): tuple(ps) for r, ps in sorted((fixed or {}).items())}
+    if fixed:
+        robots = [r for r in ([x.id for x in site.config.robots] if robots in (None, "all") else robots) if r not in fixed]
     robot_cfgs, point_cfgs = _select(site, points, robots, cut if blockages else None)
+    kept = {r: [site.point(p) for p in ps] for r, ps in fixed.items()}
     request = Request(tuple(p.id for p in point_cfgs), tuple(r.id for r in robot_cfgs), label, elapsed_s,
-                      tuple(sorted((starts or {}).items())), blockages)
+                      tuple(sorted((starts or {}).items())), blockages, tuple(fixed.items()))
     point_cfgs = [p for p in point_cfgs if p not in cut]
     t1 = clock()
     matrices = travel_matrices(site, robot_cfgs, point_cfgs, on_progress, starts)
     t2 = clock()
     window_list, battery_list = _windows(point_cfgs, elapsed_s), _battery(robot_cfgs, elapsed_s)
     windows = {p.id: w for p, w in zip(point_cfgs, window_list) if w is not None}
+    windows.update({p.id: w for ps in kept.values() for p, w in zip(ps, _windows(ps, elapsed_s)) if w is not None})
     battery = {r.id: b for r, b in zip(robot_cfgs, battery_list) if b is not None}
     dwell = np.array([0.0] + [p.dwell for p in point_cfgs])
     factors = [1.0] * len(robot_cfgs)
@@ -536,7 +546,10 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         routing = best_tried(tried, scaled, closed, window_list, battery_list, dwell)
         t3 = clock()
         raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
-        plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in raw), windows,
+        rank = {r.id: k for k, r in enumerate(site.config.robots)}  # (the site's order: priority when keeping apart)
+        every = sorted(raw + [plan_robot(site, site.robot(r), ps, Tour(tuple(range(len(ps))), 0.0, "kept"), (starts or {}).get(r))
+                              for r, ps in kept.items()], key=lambda rp: rank[rp.robot.id])
+        plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in every), windows,
                                   meet_windows)
         late, too_long = check_limits(plans, windows, battery)
         if not (late or too_long):
@@ -552,6 +565,14 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
     return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet, limits,
                 tuple(scaled))
+
+
+def plan_request(site: Site, request: dict, mission_id: str | None = None) -> Plan:
+    """The plan of a recorded or stored request (``Request.to_dict``), again: plans are
+    deterministic, so this is the plan it gave (``mission_id``: an update's mission)."""
+    return plan_site(site, points=request["points"], robots=request["robots"], label=request.get("label"),
+                     starts=starts_of(request) or None, mission_id=mission_id, elapsed_s=request.get("elapsed_s", 0.0),
+                     blockages=request.get("blockages", ()), fixed=request.get("fixed"))
 
 
 def plan_mission(site_path, points="all", robots="all", on_progress: Callable | None = None) -> Plan:

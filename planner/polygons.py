@@ -89,3 +89,17 @@ def block(grid: Grid, polygons) -> Grid:
         hit = distance(p, xs, ys) <= half
         occ[grid.rows - 1 - rows_up[hit], cols[hit]] = True
     return Grid(occ, res, grid.origin, grid.source)
+
+
+def around(points, radius_m: float, sides: int = 12) -> list[tuple[float, float]]:
+    """The convex polygon around ``points`` ((x, y) metres) and a disc of ``radius_m`` about
+    each: the convex hull of ``sides``-gons circumscribing those discs, counter-clockwise."""
+    from scipy.spatial import ConvexHull
+
+    p = as_array(points)
+    r = radius_m / np.cos(np.pi / sides)  # (the polygon's edges touch the circle, so it covers the disc)
+    a = np.arange(sides) * 2.0 * np.pi / sides
+    ring = np.stack([np.cos(a), np.sin(a)], axis=1) * r
+    cloud = (p[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+    hull = ConvexHull(cloud)
+    return [(float(round(x, 4)), float(round(y, 4))) for x, y in cloud[hull.vertices]]

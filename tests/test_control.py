@@ -120,28 +120,6 @@ def test_pause_stands_the_robot_still_and_resume_goes_on_later_by_the_pause(site
         fleet.core.operator.pause(["ghost"])
 
 
-def test_pausing_a_robot_holds_a_neighbour_whose_plan_waits_ahead(site, plan):
-    """A robot whose plan waits (to let another pass) is held while another robot of its
-    mission is paused, and let go when it resumes; pausing the one that waits holds nobody."""
-    from dataclasses import replace
-
-    from mission.plan import FleetReport, Wait
-
-    fleet = Fleet(site, plan)
-    other, waiter = (rp.robot.id for rp in plan.robots)
-    wait = Wait(waiter, plan.robots[1].stop_ids[0], 3.0)  # the rule is about the plan's waits, whatever made them
-    fleet.core.plans[plan.mission_id] = replace(plan, fleet=FleetReport(margin_m=0.5, delay_s=3.0, waits=(wait,), unresolved=()))
-    out = fleet.core.operator.pause([other])
-    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([other, waiter])
-    assert all(d.actions[0][0] == "startPause" for d in kinds(out, c.Instant))
-    assert [(d.kind, d.robot) for d in kinds(out, c.Note) if d.kind == "held"] == [("held", waiter)]
-    out = fleet.core.operator.resume([other])
-    assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted([other, waiter])
-    assert all(d.actions[0][0] == "stopPause" for d in kinds(out, c.Instant))
-    out = fleet.core.operator.pause([waiter])  # its own plan's wait is no reason to hold the other
-    assert [d.robot for d in kinds(out, c.Instant)] == [waiter]
-
-
 @pytest.mark.parametrize("payload, says", [
     (b'{"cancel": {}}', "mission_id"),
     (b'{"cancel": {"mission_id": "m", "robots": "dog-1"}}', "robots"),

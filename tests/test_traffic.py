@@ -138,3 +138,27 @@ def test_a_robot_held_behind_a_stopped_one_passes_first_after_a_while(corridor, 
                               if d.kind == "released" and d.robot == "dog-2")
         assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())
     assert held[True] < held[False] - 30.0  # (without: it waited the whole stop and dog-1's way through)
+
+
+def test_a_paused_robot_holds_exactly_those_that_pass_after_it(corridor):
+    """The operator pauses dog-1 in the corridor: dog-2 is held at its gate by the precedence
+    (no pause is sent to it) and goes on once dog-1, resumed, has left; nobody is held for a
+    paused dog-2, whose way dog-1 no longer crosses."""
+    site, plan = corridor
+    loop = CoreLoop(site, plan)
+    dog1 = next(rp for rp in plan.robots if rp.robot.id == "dog-1")
+    in_corridor = next(t for t, x in zip(dog1.drive.trajectory.t, dog1.drive.trajectory.x) if x > 16.0)
+    loop.run(in_corridor)
+    out = loop.core.operator.pause(["dog-1"])
+    assert [d.robot for d in out if isinstance(d, c.Instant)] == ["dog-1"]
+    loop.deliver(out, loop.t)
+    loop.run(loop.t + 60.0)
+    assert loop.sims["dog-1"].paused_at is not None
+    (hold,) = [d for d in loop.of_kind(c.Hold) if d.robot == "dog-2"]
+    assert "dog-1 has not left" in hold.text
+    assert not [d for d in loop.of_kind(c.Note) if d.kind == "released" and d.robot == "dog-2"]
+    out = loop.core.operator.resume(["dog-1"])
+    loop.deliver(out, loop.t)
+    assert loop.run(loop.t + 600.0) and loop.ended().status == c.FINISHED
+    assert [d for d in loop.of_kind(c.Note) if d.kind == "released" and d.robot == "dog-2"]
+    assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())

@@ -267,6 +267,9 @@ def _cmd_blockages(args) -> int:
     else:
         request = {}
     reply = _ask(args, site, request_blockages, request)
+    if "cleared" in reply:
+        c = reply["cleared"]
+        _say(f"cleared {c['id']}" + (f": released the space of {c['robot']} ({c['reason']})" if c.get("robot") else ""))
     _say(f"{_n(len(reply['blockages']), 'active blockage')} on {site.config.site}"
          + "".join(f"\n  {b['id']}: {' '.join(f'{x:g},{y:g}' for x, y in b['polygon'])}  {b['reason']}" for b in reply["blockages"]))
     for u in reply["updated"]:

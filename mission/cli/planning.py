@@ -47,9 +47,9 @@ def _cmd_plan(args) -> int:
         back = " + the way back" if rp.stop_ids and is_start_node(rp.stop_ids[-1]) else ""
         _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
         _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}  wait")
-        waits = {w.at: w for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.robot == rp.robot.id}
-        if rp.start.node_id in waits:
-            w = waits[rp.start.node_id]
+        mine = [w for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.robot == rp.robot.id]
+        waits = {w.at: w for w in mine if w.node != 0}
+        for w in (w for w in mine if w.node == 0):  # before it leaves where it begins
             _say(f"  {'':>3}  {rp.start.node_id:<16} {'':>8} {_clock(w.wait_s):>8}  {w.wait_s:.0f} s for {', '.join(w.for_robots)}")
         for i, st in enumerate(rp.timed.stops, start=1):
             w = waits.get(st.id)

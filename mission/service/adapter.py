@@ -168,8 +168,8 @@ class MissionService:
         upd = when_ready(lambda: self.core.update(mission_id, points, robots), self.lock)
         elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
         try:
-            plan = plan_site(self.site, points=upd.points, robots=sorted(upd.starts), starts=upd.starts, mission_id=mission_id,
-                             elapsed_s=elapsed, blockages=self.blockages.current())
+            plan = plan_site(self.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
+                             mission_id=mission_id, elapsed_s=elapsed, blockages=self.blockages.current(), fixed=upd.fixed)
         finally:
             with self.lock:
                 c.planned(self.core, upd.starts)
@@ -301,6 +301,10 @@ class MissionService:
             elif isinstance(d, c.Refusal):
                 log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why)
                 self.apply(self.core.after_refusal(d))
+            elif isinstance(d, c.Reserve):
+                self.blockages.reserve(d)
+            elif isinstance(d, c.Unreserve):
+                self.blockages.unreserve(d.robot)
             elif isinstance(d, c.Blocked):
                 threading.Thread(target=self.blockages.reported, args=(d,), name="blocked", daemon=True).start()
             elif isinstance(d, c.Replan):

@@ -74,15 +74,23 @@ class Blockages:
         svc = self.service
         kind, arg = parse_blockage_request(payload)
         updated, unserved = [], []
+        cleared = None
         if kind == "clear":
             with svc.lock:
                 if arg not in self.active:
                     raise RequestError(f"blockages request: no active blockage {arg!r}")
-                del self.active[arg]
+                poly, why = self.active.pop(arg)
+                cleared = {"id": arg, "reason": why}
+                if arg.startswith("lost-"):  # an operator frees the space a lost robot held: the others may pass there
+                    robot = arg.removeprefix("lost-")
+                    mission = svc.core.mission_of(robot)
+                    if mission:
+                        svc.core.passage.free(mission, robot)
+                    cleared["robot"] = robot
                 svc.recorder.blockages(self.current())
             if svc.state is not None:
                 svc.state.blockage_cleared(svc.site.config.site, arg)
-            log.info("blockage %s cleared", arg)
+            log.info("blockage %s cleared%s", arg, f" ({why})" if why else "")
         elif kind == "add":
             ident, poly, reason = arg
             with svc.lock:
@@ -92,7 +100,37 @@ class Blockages:
                 svc.state.blockage_added(svc.site.config.site, ident, poly, reason, svc.clock())
             log.warning("blockage %s added: %s", ident, reason or "no reason given")
             updated, unserved = self._replan_around(ident, poly, reason)
-        return {"blockages": self.listing(), "updated": updated, "unserved": unserved}
+        reply = {"blockages": self.listing(), "updated": updated, "unserved": unserved}
+        if cleared is not None:
+            reply["cleared"] = cleared
+        return reply
+
+    def reserve(self, d) -> None:
+        """A lost robot's space (``core.Reserve``) becomes the blockage ``lost-<robot>``: the
+        re-plan that hands its points over (which follows) keeps out of it."""
+        svc = self.service
+        ident = f"lost-{d.robot}"
+        with svc.lock:
+            self.active[ident] = (d.polygon, d.text)
+            svc.recorder.blockages(self.current())
+            mlog = svc.recorder.of(d.mission)
+            if mlog is not None:
+                mlog.event("space reserved", d.robot, f"{ident}: {d.text}")
+        if svc.state is not None:
+            svc.state.blockage_added(svc.site.config.site, ident, d.polygon, d.text, svc.clock())
+        log.warning("%s", d.text)
+
+    def unreserve(self, robot: str) -> None:
+        """The robot is seen again: its reserved space is free."""
+        svc = self.service
+        ident = f"lost-{robot}"
+        with svc.lock:
+            if self.active.pop(ident, None) is None:
+                return
+            svc.recorder.blockages(self.current())
+        if svc.state is not None:
+            svc.state.blockage_cleared(svc.site.config.site, ident)
+        log.info("%s is seen again: %s cleared", robot, ident)
 
     def reported(self, d) -> None:
         """A robot found its path blocked (``core.Blocked``): the polygon becomes a blockage."""

@@ -32,6 +32,8 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Refuse,
     Replan,
     Resend,
+    Reserve,
+    Unreserve,
     Save,
     Shifted,
     StartGrace,
@@ -162,7 +164,7 @@ class ServiceCore:
             out: list = [StopGrace(robot)]
             if prog.lost and not prog.finished and not prog.dropped:  # back: it follows its current order again
                 prog.lost = False
-                out += [Save(robot), Note(prog.order_id, robot, "robot back", "liveliness regained")]
+                out += [Save(robot), Note(prog.order_id, robot, "robot back", "liveliness regained"), Unreserve(robot)]
             return out
         if prog.order_id and not prog.finished and not prog.lost and not in_grace:
             # a lost link or a lost robot? wait: a router restart takes every token away at once
@@ -176,8 +178,9 @@ class ServiceCore:
         if prog.alive or prog.finished or prog.lost or not prog.order_id:
             return []
         prog.lost = True
+        reserve = self.passage.reserve(prog.order_id, robot)
         return [Save(robot), Note(prog.order_id, robot, "robot lost", f"no liveliness and no state for {grace_s:g} s"),
-                *self.reassign(prog.order_id, robot, home=True)]
+                *([reserve] if reserve is not None else []), *self.reassign(prog.order_id, robot, home=True)]
 
     def after_refusal(self, r: Refusal) -> list:
         """A refused first order drops the robot (its points go to the others); a refused update
@@ -246,12 +249,29 @@ class ServiceCore:
         if not starts:
             waiting = any(not self.progress[rid].lost and not self.progress[rid].finished for rid in (mission_robots if robots == "all" else robots))
             raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
+        # the mission's other robots still driving keep their order, but are planned again from
+        # where their bases end with the others, so that the precedence covers them all
+        fixed = {}
+        if self.passage.missions.get(mission) is not None:
+            asked = set(points) if points != "all" else set()
+            for rid in mission_robots:
+                prog = self.progress[rid]
+                if rid in starts or prog.order_id != mission or prog.lost or prog.finished or prog.cancel:
+                    continue
+                if prog.sent_at is not None:
+                    raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
+                start = self.next_node(mission, rid)
+                if start is not None:
+                    starts[rid] = start
+                    fixed[rid] = [p for p in self.outstanding([rid]) if p not in asked]
         stitched = {s.node_id for s in starts.values()}  # ... and the base before it is driven as it is
         for rid in starts:  # (with a horizon: every node of its base; and the base is not extended while the update is planned)
             self.progress[rid].replanning = self.passage.horizon(mission, rid)
             ahead = self.progress[rid].last_state.nodeStates
             stitched |= {n.nodeId for n in ahead if n.released} if not all(n.released for n in ahead) else set()
-        return Update(starts, [p for p in wanted if p not in reached and p not in stitched])
+        fixed = {r: tuple(p for p in ps if p not in reached and p not in stitched) for r, ps in fixed.items()}
+        kept = {p for ps in fixed.values() for p in ps}
+        return Update(starts, [p for p in wanted if p not in reached and p not in stitched and p not in kept], fixed)
 
     def next_node(self, mission: str, robot: str) -> Start | None:
         """The node a robot will reach next on ``mission`` (where an update stitches), as its
@@ -266,7 +286,10 @@ class ServiceCore:
 
     def worth_sending(self, plan: Plan) -> tuple:
         """The robot plans of an update worth sending: a robot with no point left before and
-        none now keeps its order (an update would only repeat its way home)."""
+        none now keeps its order (an update would only repeat its way home), unless the update
+        has a precedence (then every robot of it gets its gates)."""
+        if plan.fleet is not None and plan.fleet.passages:
+            return plan.robots
         return tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]))
 
     def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:

@@ -141,11 +141,12 @@ class Shifted:
 
 @dataclass(frozen=True)
 class Update:
-    """What a route update starts from: the robots that can take it, where each will stitch, and
-    the points still to plan."""
+    """What a route update starts from: the robots that can take it, where each will stitch, the
+    points still to plan, and the robots that keep their order (robot -> point ids)."""
 
     starts: dict
     points: list
+    fixed: dict = None
 
 
 @dataclass(frozen=True)
@@ -178,3 +179,22 @@ class Hold:
     text: str
     at: tuple
     spaces: tuple
+
+
+@dataclass(frozen=True)
+class Reserve:
+    """A robot was lost where it stood or drove its base: keep every plan out of ``polygon``
+    (a blockage ``lost-<robot>``, ``text`` saying whose and where) until it is seen again or an
+    operator clears it."""
+
+    mission: str
+    robot: str
+    polygon: tuple
+    text: str
+
+
+@dataclass(frozen=True)
+class Unreserve:
+    """The robot is seen again: its reserved space is free."""
+
+    robot: str

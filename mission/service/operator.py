@@ -20,7 +20,6 @@ class OperatorControl:
 
     core: object  # the ServiceCore
     paused: set = field(default_factory=set)  # robots the operator paused
-    held: dict = field(default_factory=dict)  # robot -> the paused robots of its mission it waits for
     stopped_since: dict = field(default_factory=dict)  # robot -> service time its state first said paused
     actions: int = 0  # instant actions sent (their ids count on)
 
@@ -69,60 +68,30 @@ class OperatorControl:
             if rid not in self.core.progress:
                 raise RequestError(f"{what}: unknown robot {rid!r} (the site's robots: {', '.join(sorted(self.core.progress))})")
 
-    def _waits_ahead(self, robot: str) -> bool:
-        """Has the robot's plan a wait (to let another robot pass) at a node it has not left yet?"""
-        prog = self.core.progress[robot]
-        plan = self.core.plans.get(prog.order_id)
-        if plan is None or plan.fleet is None or prog.finished or prog.lost:
-            return False
-        passed_ids = {n.id for n in prog.reached}
-        return any(w.robot == robot and w.at not in passed_ids for w in plan.fleet.waits)
-
-    def _stops(self, robot: str) -> bool:
-        return robot in self.paused or any(self.held.get(robot, ()))
-
     def pause(self, robots) -> list:
-        """Stand ``robots`` still (``startPause``). A robot of the same mission whose plan waits
-        somewhere ahead for another robot is held too, until they go on: a pause must not undo
-        the waits that keep robots apart (which robot a wait is for, the plan does not say)."""
+        """Stand ``robots`` still (``startPause``). Nobody else need be paused with them: the
+        precedence holds exactly the robots that must pass after a paused one (at their gates,
+        by their bases), and lets the others go on."""
         self._known(robots, "pause")
         out: list = []
         for rid in robots:
             if rid in self.paused:
                 continue
-            before = self._stops(rid)
             self.paused.add(rid)
             mission = self.core.progress[rid].order_id
-            if not before:
-                out += [Instant(mission, rid, (("startPause", self._action_id("startPause", rid)),)), Note(mission, rid, "pause requested")]
-            plan = self.core.plans.get(mission)
-            for rp in (plan.robots if plan is not None and mission not in self.core.ended else ()):
-                other = rp.robot.id
-                if other != rid and self.core.progress[other].order_id == mission and self._waits_ahead(other):
-                    was = self._stops(other)
-                    self.held.setdefault(other, set()).add(rid)
-                    if not was:
-                        out += [Instant(mission, other, (("startPause", self._action_id("startPause", other)),)),
-                                Note(mission, other, "held", f"waits for paused {rid}")]
+            out += [Instant(mission, rid, (("startPause", self._action_id("startPause", rid)),)), Note(mission, rid, "pause requested")]
         return out
 
     def resume(self, robots) -> list:
-        """Let paused ``robots`` go on (``stopPause``), and those held for them."""
+        """Let paused ``robots`` go on (``stopPause``)."""
         self._known(robots, "resume")
         out: list = []
         for rid in robots:
             if rid not in self.paused:
                 continue
             self.paused.discard(rid)
-            for other, by in list(self.held.items()):
-                by.discard(rid)
-                if not by:
-                    del self.held[other]
-                    if other not in self.paused:
-                        out.append(Instant(self.core.progress[other].order_id, other, (("stopPause", self._action_id("stopPause", other)),)))
-            if not self._stops(rid):
-                out += [Instant(self.core.progress[rid].order_id, rid, (("stopPause", self._action_id("stopPause", rid)),)),
-                        Note(self.core.progress[rid].order_id, rid, "resume requested")]
+            mission = self.core.progress[rid].order_id
+            out += [Instant(mission, rid, (("stopPause", self._action_id("stopPause", rid)),)), Note(mission, rid, "resume requested")]
         return out
 
     def paused_or_not(self, robot: str, st, now: float) -> list:

@@ -12,11 +12,16 @@ because the robot it waits for has stood still too long (``mission.traffic.relea
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
-from mission.service.decisions import Extend, Hold, Note, Save
+import numpy as np
+
+from mission.service.decisions import Extend, Hold, Note, Reserve, Save
 from mission.traffic import release as tr
 from mission.tracking import reached_index
+
+RESERVE_AHEAD_M = 10.0  # of a lost robot's released base, this much is kept out of beside where it was last seen
 
 
 @dataclass
@@ -26,6 +31,7 @@ class Passage:
     core: object  # the ServiceCore
     missions: dict = field(default_factory=dict)  # mission id -> Precedence, or None (nothing shared)
     freed: set = field(default_factory=set)  # (mission, robot): an operator released the space a robot out of it held
+    counts: Counter = field(default_factory=Counter)  # holds and switches so far
 
     def planned(self, plan, sent: tuple, update: bool) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
@@ -33,10 +39,14 @@ class Passage:
         from mission.vda import order_nodes
 
         pre = tr.Precedence.of(plan, order_nodes)
-        if pre is not None and update:  # (a merged plan: the precedence is that of the robots the last revision planned)
-            keep = set(plan.request.robots) & {rp.robot.id for rp in plan.robots}
-            pre.nodes = {r: n for r, n in pre.nodes.items() if r in keep}
-            pre.gates = {r: g for r, g in pre.gates.items() if r in keep}
+        if update:  # (a merged plan: the precedence is that of the robots the last revision planned)
+            mine = {rp.robot.id for rp in sent}
+            if all(self.core.progress[r].lost for r in mine):
+                return  # a lost robot sent home (for when it comes back): the others' precedence stands
+            if pre is not None:
+                keep = set(plan.request.robots) & {rp.robot.id for rp in plan.robots}
+                pre.nodes = {r: n for r, n in pre.nodes.items() if r in keep}
+                pre.gates = {r: g for r, g in pre.gates.items() if r in keep}
         self.missions[plan.mission_id] = pre
 
     def window(self, mission: str, robot: str) -> float | None:
@@ -58,7 +68,8 @@ class Passage:
                 continue
             kind = ("stopped" if prog.cancelled or prog.dropped else "lost" if prog.lost else "finished" if prog.finished else "")
             standing = now - prog.still_since if prog.still_since is not None else 0.0
-            out[rid] = tr.Where(reached_index(rp, prog), prog.through, kind, standing, (mission, rid) in self.freed)
+            reached = reached_index(rp, prog)
+            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached))
         return out
 
     def first_through(self, mission: str, rp, now: float) -> int:
@@ -108,10 +119,12 @@ class Passage:
             text = f"at {node.id}: {tr.held_text(pre, needs)}"
             spaces = tuple((sp, pre.spaces[sp].x, pre.spaces[sp].y) for _o, _m, sp in needs if sp in pre.spaces)
             out.append(Hold(mission, rid, text, (node.x, node.y), spaces))
+            self.counts["holds"] += 1
         if needs and prog.held is not None:
             for space in tr.switchable(pre, rid, where, now - prog.held[1]):
                 leader = pre.passages[space].robots[0]
                 tr.switch(pre, space)
+                self.counts["switches"] += 1
                 out.append(Note(mission, rid, "switched", f"{rid} passes {pre.where_is(space)} before {leader}: "
                                                           f"{leader} has stood still {where[leader].standing_s:.0f} s"))
         return out
@@ -134,7 +147,8 @@ class Passage:
         if nxt <= prog.through:
             return []
         if not gated and window is not None:  # the base ended where the window did: extend when half of it is left
-            left = nodes[prog.through].eta_s - nodes[max(where[rid].reached, 0)].depart_s
+            here = where[rid].at_s if where[rid].at_s is not None else nodes[max(where[rid].reached, 0)].depart_s
+            left = nodes[prog.through].eta_s - here
             if left > window / 2:
                 return []
         out: list = []
@@ -150,3 +164,50 @@ class Passage:
     def free(self, mission: str, robot: str) -> None:
         """An operator releases the space ``robot`` (out of the mission) held: others may pass."""
         self.freed.add((mission, robot))
+
+    def reserve(self, mission: str, robot: str, ahead_m: float = RESERVE_AHEAD_M):
+        """The space a lost robot may be in: where it was last seen, and its base ahead of it
+        (it may drive on without being heard) up to ``ahead_m``, widened by its radius and the
+        margin; a ``Reserve`` decision (None: it was never seen on this mission)."""
+        from planner.polygons import around
+        from mission.vda import order_nodes
+
+        prog = self.core.progress[robot]
+        plan = self.core.plans.get(mission)
+        st = prog.last_state
+        if plan is None or st is None or st.agvPosition is None:
+            return None
+        rp = next(rp for rp in plan.robots if rp.robot.id == robot)
+        pts = [(st.agvPosition.x, st.agvPosition.y)]
+        nodes = order_nodes(rp)
+        k = max(reached_index(rp, prog), 0)
+        if 0 <= prog.through < len(nodes) and prog.through > k:
+            traj = (rp.drive or rp.timed).trajectory
+            sel = (traj.t >= nodes[k].depart_s) & (traj.t <= nodes[prog.through].eta_s)
+            sel &= traj.s <= (traj.s[sel].min() if sel.any() else 0.0) + ahead_m
+            pts += list(zip(traj.x[sel][::5].tolist(), traj.y[sel][::5].tolist()))
+        margin = plan.site.config.planner.conflict_margin_m
+        poly = tuple(around(pts, rp.robot.radius + margin))
+        x, y = pts[0]
+        return Reserve(mission, robot, poly, f"{robot} lost at ({x:.2f}, {y:.2f}): its space is kept out of until it is seen again "
+                                             f"or an operator clears lost-{robot}")
+
+
+def _at(rp, prog, reached: int) -> float | None:
+    """Where the robot is as a time of its drive timeline: its reported position, on its route
+    between the last node it reached and the end of its base (None: no position, or before it
+    reached its first node)."""
+    from mission.vda import order_nodes
+
+    st = prog.last_state
+    if st is None or st.agvPosition is None or reached < 0 or st.orderId != prog.order_id:
+        return None
+    nodes = order_nodes(rp)
+    end = nodes[min(max(prog.through, reached), len(nodes) - 1)]
+    traj = (rp.drive or rp.timed).trajectory
+    lo = int(np.searchsorted(traj.t, nodes[reached].depart_s - 1e-9))
+    hi = int(np.searchsorted(traj.t, end.eta_s + 1e-9, side="right"))
+    if hi <= lo:
+        return float(nodes[reached].depart_s)
+    d = np.hypot(traj.x[lo:hi] - st.agvPosition.x, traj.y[lo:hi] - st.agvPosition.y)
+    return float(max(traj.t[lo + int(np.argmin(d))], nodes[reached].depart_s))

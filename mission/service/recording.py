@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mission.errors import PlanningError
 from mission.mission_log import MissionLog, record_path
-from mission.plan import Plan, plan_site, starts_of
+from mission.plan import Plan, plan_request
 from mission.service import decisions as c
 from mission.service.common import log, merged
 from mission.store import StateStore
@@ -166,14 +166,10 @@ def recovered(path_text: str) -> Path | None:
 def rebuild(site, m) -> tuple[Plan, Plan]:
     """A stored mission's (mission.store.MissionRow) first plan and its current one, re-planned
     from its requests (plans are deterministic)."""
-    req0 = m.revisions[0]
-    first = plan_site(site, points=req0["points"], robots=req0["robots"], label=req0.get("label"), elapsed_s=req0.get("elapsed_s", 0.0),
-                      starts=starts_of(req0) or None, blockages=req0.get("blockages", ()))
+    first = plan_request(site, m.revisions[0])
     if first.mission_id != m.id:
         raise PlanningError(f"the site file, map or software changed since it was planned (re-planning gives {first.mission_id})")
     current = first
     for req in m.revisions[1:]:
-        upd = plan_site(site, points=req["points"], robots=req["robots"], starts=starts_of(req), mission_id=m.id, elapsed_s=req.get("elapsed_s", 0.0),
-                        blockages=req.get("blockages", ()))
-        current = merged(current, upd)
+        current = merged(current, plan_request(site, req, mission_id=m.id))
     return first, current

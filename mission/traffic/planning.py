@@ -41,10 +41,11 @@ class Wait:
     wait_s: float
     for_robots: tuple[str, ...] = ()
     spaces: tuple[str, ...] = ()
+    node: int = -1  # the index of node ``at`` on the robot's route (0: where it begins)
 
     def to_dict(self) -> dict:
-        return {"robot": self.robot, "at": self.at, "before_leaving": True, "wait_s": self.wait_s, "for": list(self.for_robots),
-                "spaces": list(self.spaces)}
+        return {"robot": self.robot, "at": self.at, "node": self.node, "before_leaving": True, "wait_s": self.wait_s,
+                "for": list(self.for_robots), "spaces": list(self.spaces)}
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,7 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows) -> tuple[tuple, 
             before = timed.duration_s
             timed = with_wait(timed, stop, h.wait_s)
             waits.append(Wait(rid, node.id, timed.duration_s - before, tuple(sorted({r for r, _m in h.needs})),
-                              tuple(sorted({sp for _r, _m, sp in dict(gates[rid]).get(h.node, ())}))))
+                              tuple(sorted({sp for _r, _m, sp in dict(gates[rid]).get(h.node, ())})), h.node))
         out.append(replace(rp, timed=timed, drive=rp.timed, vias=vias[rid], gates=gates[rid]))
     unresolved = tuple(Unresolved((plans[c.a].robot.id, plans[c.b].robot.id), c.t0_s, c.t1_s, c.min_distance_m, c.reason) for c in ref.unresolved)
     report = FleetReport(pc.conflict_margin_m, float(sum(w.wait_s for w in waits)), tuple(waits), unresolved, traffic.spaces, found,

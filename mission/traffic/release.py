@@ -6,11 +6,11 @@ whom, when a passage order is switched.
 ``Where``: the furthest node of its current plan it has reported, the last node released to it,
 whether it is out of the mission (and how), and how long it has stood still.
 
-- A need (robot o, node m) is met once o has reached m, or o has finished. A robot out of the
-  mission (lost, cancelled, dropped) meets it only if it can no longer enter the space: it was
-  released no further than its gate before it (a lost robot may still drive its base). Else
-  the space stays reserved for it until it is seen again or an operator releases it
-  (``released``).
+- A need (robot o, node m) is met once o has reached m, or o has finished. A robot that
+  stopped for good (cancelled, dropped) meets it if it stopped before the space. A lost robot
+  does not: it may be anywhere on its base, so the space stays reserved for it until it is
+  seen again or an operator releases it (``released``; the service also keeps every new plan
+  out of where it was, ``mission.service.passage.reserve``).
 - ``next_through``: a robot whose base ends at node ``through`` may be released on up to the
   first gate whose needs are not met, and no further than ``window_s`` of planned driving past
   ``through`` (VDA 5050's base; the rest stays its horizon). Into a space it passes first it is
@@ -51,6 +51,7 @@ class Where:
     out: str = ""
     standing_s: float = 0.0
     released: bool = False
+    at_s: float | None = None  # where it is, as the time its drive timeline is there (None: at its last node)
 
 
 @dataclass
@@ -90,14 +91,11 @@ def met(pre: Precedence, need, where: dict) -> bool:
     w = where.get(other)
     if w is None or w.out == "finished" or w.reached >= node or w.released:
         return True
-    if w.out in ("lost", "stopped"):
+    if w.out == "stopped":  # it stands where it stopped, for good: in the way only if it got into the space
         p = pre.passages.get(space)
-        if p is None:
-            return False
-        entry = p.entry[p.robots.index(other)] if other in p.robots else 0
-        furthest = w.through if w.out == "lost" else w.reached
-        return furthest < entry
-    return False
+        entry = p.entry[p.robots.index(other)] if p is not None and other in p.robots else 0
+        return w.reached < entry
+    return False  # (a lost robot may be anywhere on its base: its space stays reserved)
 
 
 def unmet(pre: Precedence, robot: str, node: int, where: dict) -> list:
@@ -125,7 +123,7 @@ def next_through(pre: Precedence | None, robot: str, nodes, through: int, where:
     gates = pre.gates.get(robot, {}) if pre is not None else {}
     soft = entries(pre, robot)
     w = where.get(robot, Where())
-    here = nodes[max(w.reached, 0)].depart_s  # where it is, in its planned time
+    here = w.at_s if w.at_s is not None else nodes[max(w.reached, 0)].depart_s  # where it is, in its planned time
 
     def stops_at(k: int) -> bool:
         if k in gates and unmet(pre, robot, k, where):

@@ -1,0 +1,148 @@
+"""Soak runs of execution by precedence over real Zenoh: a mission service on a loopback bus,
+simulated robots that run late and stop on their own (``Behaviour``; the service is told of
+neither), and an observer that only reads the robots' own VDA 5050 states.
+
+``soak_run`` dispatches one patrol and reports what the observer saw: every pair's closest
+approach (the states' positions put on one clock by their timestamps, interpolated), whether
+the mission finished or stalled (a deadlock), its makespan in the robots' time, how often a
+robot was held and how often an order was switched. ``tools/soak_traffic.py`` runs it many
+times; the tests run it a few.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Behaviour:
+    """How one robot runs behind its plan: ``slow`` times slower, standing still on its own every
+    ``stop_every_s`` (None: never) for ``stop_for_s`` on average (its own seconds), ``seed``."""
+
+    slow: float = 1.0
+    stop_every_s: float | None = None
+    stop_for_s: float = 20.0
+    seed: int = 0
+
+    def sim_options(self) -> dict:
+        from mission.robot import OwnStops
+
+        own = OwnStops(self.stop_every_s, self.stop_for_s, self.seed) if self.stop_every_s else None
+        return {"slow": self.slow, "stops": own}
+
+
+@dataclass(frozen=True)
+class SoakRun:
+    """What the observer saw of one patrol (times in the robots' seconds from the dispatch)."""
+
+    closest: dict  # (robot, robot) -> metres between their reported centres at the closest
+    radii: dict  # (robot, robot) -> the sum of their radii, metres
+    margin_m: float  # the site's conflict_margin_m
+    status: str  # how the mission ended ('finished', ...), or 'stalled' when it did not end in time
+    makespan_s: float  # from the first state on the order to the last robot's state saying it is home, done
+    planned_s: float  # the plan's: when its last robot arrives home
+    holds: int = 0
+    switches: int = 0
+
+    @property
+    def contact(self) -> bool:
+        """Did two robots come closer than their radii plus half the margin?"""
+        return any(d < self.radii[k] + self.margin_m / 2 for k, d in self.closest.items())
+
+    @property
+    def deadlock(self) -> bool:
+        return self.status == "stalled"
+
+
+def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: float = 50.0, timeout_s: float | None = None,
+             request: dict | None = None) -> SoakRun:
+    """One patrol of ``site`` over a fresh loopback bus (see the module docstring);
+    ``behaviour``: robot id -> Behaviour (default: as planned)."""
+    from mission.client import request_mission
+    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.service import MissionService
+    from mission.tracking import parse_stamp
+    from transport.loopback import Bus
+    from transport.messages import State, decode
+    from transport.zenoh import robot_key
+
+    behaviour = behaviour or {}
+    bus = Bus()
+    service = MissionService(site, bus.service_session, lost_grace_s=max(10.0 / speed, 2.0))
+    seen: dict = {r.id: [] for r in site.config.robots}
+    orders: dict = {}  # order id -> when a robot's state first named it
+    done: dict = {}  # (order id, robot) -> when its state first said it was home with nothing left
+    lock = threading.Lock()
+    observer = bus.open()
+
+    def on_state(sample, rid):
+        try:
+            st = decode(State, sample.payload.to_bytes())
+        except Exception:
+            return
+        t = parse_stamp(st.timestamp)
+        if t is not None and st.agvPosition is not None:
+            with lock:
+                seen[rid].append((t, st.agvPosition.x, st.agvPosition.y))
+                if st.orderId and st.orderId not in orders:
+                    orders[st.orderId] = t
+                if st.orderId and not st.nodeStates and not st.driving and st.lastNodeId.endswith(":start") and st.lastNodeSequenceId > 0:
+                    done.setdefault((st.orderId, rid), t)
+
+    subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, "state"), lambda s, rid=r.id: on_state(s, rid))
+            for r in site.config.robots]
+    robots = {}
+    try:
+        for r in site.config.robots:
+            sim = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed, **behaviour.get(r.id, Behaviour()).sim_options())
+            robots[r.id] = RobotNode(bus.open(), sim, rate_hz=rate_hz, limits=limits_of(r))
+        time.sleep(0.3)
+        t0 = time.time()
+        reply = request_mission(bus.open(), site.config.site, request or {})
+        mid = reply["mission_id"]
+        plan = service.core.plans[mid]
+        planned = max(rp.timed.stops[-1].eta_s for rp in plan.robots)
+        slowest = max((b.slow for b in behaviour.values()), default=1.0)
+        stops = sum(b.stop_for_s * 1.5 * (planned * slowest / b.stop_every_s + 1) for b in behaviour.values() if b.stop_every_s)
+        budget = timeout_s if timeout_s is not None else (3.0 * planned * slowest + stops) / speed + 30.0
+        ended = service.wait_finished(mid, budget)
+        t_end = time.time()
+        status = "finished" if ended else "stalled"
+        counts = dict(service.core.passage.counts)
+    finally:
+        for s in subs:
+            s.undeclare()
+        for node in robots.values():
+            node.close()
+        service.close()
+        bus.close()
+    with lock:
+        tracks = {rid: np.array(v) for rid, v in seen.items() if v}
+    radius = {r.id: r.radius for r in site.config.robots}
+    closest, radii = {}, {}
+    ids = sorted(tracks)
+    for k, a in enumerate(ids):
+        for b in ids[k + 1:]:
+            closest[(a, b)] = _closest(tracks[a], tracks[b])
+            radii[(a, b)] = radius[a] + radius[b]
+    ends = [t for (o, _r), t in done.items() if o == mid]
+    makespan = (max(ends) - orders[mid]) * speed if ended and ends and mid in orders else (t_end - t0) * speed
+    return SoakRun(closest, radii, site.config.planner.conflict_margin_m, status, makespan, planned,
+                   counts.get("holds", 0), counts.get("switches", 0))
+
+
+def _closest(a: np.ndarray, b: np.ndarray) -> float:
+    """The least distance between two tracks (t, x, y rows), each interpolated onto the other's
+    times within the span both cover."""
+    lo, hi = max(a[0, 0], b[0, 0]), min(a[-1, 0], b[-1, 0])
+    ts = np.unique(np.concatenate([a[:, 0], b[:, 0]]))
+    ts = ts[(ts >= lo) & (ts <= hi)]
+    if len(ts) == 0:
+        return float("inf")
+    ax, ay = np.interp(ts, a[:, 0], a[:, 1]), np.interp(ts, a[:, 0], a[:, 2])
+    bx, by = np.interp(ts, b[:, 0], b[:, 1]), np.interp(ts, b[:, 0], b[:, 2])
+    return float(np.hypot(ax - bx, ay - by).min())
