@@ -202,6 +202,6 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
         robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
         for k, stop in enumerate(rp["stops"]):
-            when = reached.get((stop["id"], 2 * (k + 1)))
+            when = reached.get((stop["id"], stop.get("seq", 2 * (k + 1))))  # (records before 0.3.0: stops were every node)
             robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
         report.robots.append(robot)

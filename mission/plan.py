@@ -19,7 +19,7 @@ from importlib import metadata
 import numpy as np
 
 from mission.config import RobotConfig, Site, blocked, load_site
-from mission.nodes import start_node
+from mission.nodes import is_point, start_node
 from mission.ordering import (
     EXACT_MAX,
     Routing,
@@ -81,6 +81,12 @@ class RobotPlan:
     drive: TimedRoute | None = None  # what the robot drives: ``timed`` without the waits for others (None: the same)
     vias: tuple = ()  # nodes the precedence adds (mission.traffic.routes.Via)
     gates: tuple = ()  # (node, ((robot, node, space), ...)): it leaves that node once each robot has reached its node
+
+    @property
+    def point_ids(self) -> tuple[str, ...]:
+        """The inspection points it visits, in order (its stops less its way home and the vias
+        it comes to rest at to let another robot pass)."""
+        return tuple(s for s in self.stop_ids if is_point(s))
 
     @property
     def length_m(self) -> float:
@@ -231,13 +237,16 @@ class Plan:
 
 
 def _robot_dict(rp: RobotPlan) -> dict:
+    from mission.vda import order_nodes
+
     traj = rp.timed.trajectory
+    seqs = {n.stop: n.seq for n in order_nodes(rp) if n.stop is not None}
     return {
         "robot": rp.robot.id,
         "stops": [
-            {"id": st.id, "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s,
+            {"id": st.id, "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s,
              "wait_s": st.wait_s, "x": st.x, "y": st.y}
-            for st in rp.timed.stops
+            for k, st in enumerate(rp.timed.stops)
         ],
         "length_m": rp.length_m,
         "duration_s": rp.duration_s,

@@ -94,7 +94,7 @@ def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives
         sim = robots[rid].sim
         wait_for(lambda: sim.trajectory is not None and sim.trajectory.orderUpdateId == upd["order_update_id"], 20, "the update at the robot")
         # a second blockage on a point not yet inspected: that point is left out, and said so
-        left = [s for s in new.stop_ids[1:] if not s.endswith(":start")]
+        left = list(new.point_ids[1:])
         assert left, new.stop_ids
         p = site.point(left[-1])
         answer = request_blockages(client, site.config.site, {"add": {"id": "flooded", "polygon": square(p.pose[0], p.pose[1], 1.0)}})

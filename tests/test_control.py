@@ -13,7 +13,7 @@ from mission.plan import plan_site
 from mission.service import core as c
 from mission.service.control import parse_control_request
 from tests.sites import make_site
-from tests.test_service_core import NOW, Fleet, kinds
+from tests.test_service_core import NOW, Fleet, kinds, stops, without_precedence
 from transport.messages import InstantActions, timestamp
 
 
@@ -24,7 +24,7 @@ def site(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def plan(site):
-    return plan_site(site)
+    return without_precedence(plan_site(site))  # (how pausing holds the others: test_traffic.py)
 
 
 def carry_out(fleet, decisions, t):
@@ -43,7 +43,7 @@ def pose(fleet, robot, t):
 def test_a_cancel_mid_edge_stops_the_robot_where_it_is_and_ends_the_mission_cancelled(site, plan):
     fleet = Fleet(site, plan)
     rid = plan.robots[0].robot.id
-    mid_edge = (plan.robots[0].timed.stops[0].eta_s) / 2  # driving to its first stop
+    mid_edge = stops(plan.robots[0])[0].eta_s / 2  # driving to its first stop
     fleet.run([r.robot.id for r in plan.robots], mid_edge)
     out = fleet.core.operator.cancel(plan.mission_id, [rid])
     assert [(d.robot, d.actions[0][0]) for d in kinds(out, c.Instant)] == [(rid, "cancelOrder")]
@@ -73,7 +73,7 @@ def test_a_cancel_mid_edge_stops_the_robot_where_it_is_and_ends_the_mission_canc
 def test_a_cancel_at_a_node_and_of_a_mission_that_is_not_running(site, plan):
     fleet = Fleet(site, plan)
     rid = plan.robots[0].robot.id
-    at_node = plan.robots[0].timed.stops[0].eta_s + 0.5  # inspecting its first point
+    at_node = stops(plan.robots[0])[0].eta_s + 0.5  # inspecting its first point
     fleet.run([rid], at_node)
     out = fleet.core.operator.cancel(plan.mission_id, "all")
     assert sorted(d.robot for d in kinds(out, c.Instant)) == sorted(r.robot.id for r in plan.robots)
@@ -91,7 +91,7 @@ def test_pause_stands_the_robot_still_and_resume_goes_on_later_by_the_pause(site
     fleet = Fleet(site, plan)
     rp = plan.robots[0]
     rid = rp.robot.id
-    t = rp.timed.stops[0].eta_s / 2
+    t = stops(rp)[0].eta_s / 2
     fleet.run([rid], t)
     out = fleet.core.operator.pause([rid])
     assert [d.actions[0][0] for d in kinds(out, c.Instant) if d.robot == rid] == ["startPause"]

@@ -252,7 +252,7 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
         sim.accept_trajectory(t, now)  # a repeated trajectory changes nothing
         return o
 
-    rest = [s for s in p0.robots[0].stop_ids if not s.endswith(":start")][1:]
+    rest = list(p0.robots[0].point_ids[1:])
     assert sim.next_node(now)[0] == first.nodeId
     update(1, rest[:-1])  # stitched at the first point
     now = first.eta_s + 0.5 * (first.depart_s - first.eta_s)  # dwelling there, the update still waiting

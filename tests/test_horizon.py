@@ -10,7 +10,7 @@ import pytest
 from mission.config import load_site
 from mission.plan import plan_site
 from mission.robot import RobotSim
-from mission.vda import build_order, released_through
+from mission.vda import build_order, order_nodes, released_through
 from tests.sites import make_site
 from transport.messages import Order, decode, timestamp
 
@@ -37,10 +37,10 @@ def test_only_the_stops_within_the_window_are_released_and_the_rest_is_the_horiz
     assert all(etas[n.sequenceId] <= RELEASE_S for n in released[1:] if n.sequenceId != released[1].sequenceId)  # never ahead of the window
     assert [e.released for e in order.edges] == [n.released for n in order.nodes[1:]]
     # an update extending the base: from the base's end, the trajectory from where it leaves it
-    k = released_through(rp, 0, RELEASE_S)
-    upd, utraj = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_stop=k + 1)
+    k = released_through(rp, 0, RELEASE_S)  # (the node its base ends at)
+    upd, utraj = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
     assert (upd.nodes[0].nodeId, upd.nodes[0].sequenceId) == (released[-1].nodeId, released[-1].sequenceId)
-    t0 = rp.timed.stops[k].depart_s
+    t0 = order_nodes(rp)[k].depart_s
     assert np.isclose(utraj.x[0], np.interp(t0 + utraj.t[0], rp.timed.trajectory.t, rp.timed.trajectory.x), atol=1e-6)
 
 
@@ -59,9 +59,9 @@ def test_the_robot_never_drives_past_its_base_and_goes_on_when_it_is_extended(si
     assert [n.released for n in st.nodeStates] == [False] * len(st.nodeStates)
     # an update that does not start where the base ends is refused; one that does is taken
     k = released_through(rp, 0, RELEASE_S)
-    bad, _ = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_stop=k)
+    bad, _ = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_node=k - 1)
     assert not sim.accept_order(bad, wait) and "last base node" in sim.errors[-1].errorDescription
-    upd, utraj = build_order(rp, plan.mission_id, 1, 3, timestamp(0), "m", release_s=RELEASE_S, from_stop=k + 1)
+    upd, utraj = build_order(rp, plan.mission_id, 1, 3, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
     assert sim.accept_order(upd, wait)
     sim.accept_trajectory(utraj, wait)
     soon = sim.state(wait + 0.5, timestamp(wait + 0.5))  # it goes on from where it waited, without a jump

@@ -29,7 +29,7 @@ def test_one_robot_plan_end_to_end(one_robot):
     (rp,) = plan.robots
     points = [p.id for p in plan.site.config.inspection]
     assert rp.order.method == "exact"
-    visited = [s for s in rp.stop_ids if not s.endswith(":start")]
+    visited = list(rp.point_ids)
     assert sorted(visited) == sorted(points) and rp.stop_ids[-1] == "dog-1:start"
     stops = rp.timed.stops
     assert all(a.depart_s <= b.eta_s for a, b in zip(stops[:-1], stops[1:]))
@@ -51,9 +51,9 @@ def test_one_robot_plan_end_to_end(one_robot):
 def test_two_robots_share_the_points(two_robots):
     plan = plan_mission(two_robots)
     assert [rp.robot.id for rp in plan.robots] == ["dog-1", "dog-2"]
-    visited = [s for rp in plan.robots for s in rp.stop_ids if not s.endswith(":start")]
+    visited = [s for rp in plan.robots for s in rp.point_ids]
     assert sorted(visited) == sorted(p.id for p in plan.site.config.inspection)
-    assert all(len(rp.stop_ids) > 1 for rp in plan.robots)  # both robots work
+    assert all(rp.point_ids for rp in plan.robots)  # both robots work
 
 
 def test_plan_is_deterministic_bit_for_bit(two_robots):
@@ -105,7 +105,7 @@ def test_patrol_plan_bad_input_writes_nothing(one_robot, tmp_path, capsys):
 def test_demo_site_plans(demo_map):
     plan = plan_mission(demo_map.parent / "site.yaml")
     assert len(plan.robots) == 2
-    total = sum(len(rp.stop_ids) - 1 for rp in plan.robots)
+    total = sum(len(rp.point_ids) for rp in plan.robots)
     assert total == 30
     for rp in plan.robots:
         check_trajectory(rp.timed, rp.robot.limits())
@@ -117,7 +117,7 @@ def limited(tmp_path_factory):
     inspect (its camera), and a battery limit on dog-1."""
     path = make_site(tmp_path_factory.mktemp("limits"), points=9, robots=2)
     free = plan_mission(path)
-    first = {rp.robot.id: [s for s in rp.stop_ids if not s.endswith(":start")] for rp in free.robots}
+    first = {rp.robot.id: list(rp.point_ids) for rp in free.robots}
 
     def edit(doc):
         pts = {p["id"]: p for p in doc["inspection"]}

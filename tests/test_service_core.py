@@ -28,13 +28,16 @@ def site(tmp_path_factory):
     return load_site(make_site(tmp_path_factory.mktemp("core"), points=4, robots=2))
 
 
+def without_precedence(full):
+    """A plan without its precedence (its vias kept, its timeline the routes as driven): for the
+    service's own rules; the precedence has its tests in test_traffic.py."""
+    return replace(full, fleet=replace(full.fleet, passages=()) if full.fleet is not None else None,
+                   robots=tuple(replace(rp, gates=(), timed=rp.drive or rp.timed) for rp in full.robots))
+
+
 @pytest.fixture(scope="module")
 def plan(site):
-    """The site's plan without its precedence (its vias kept): the rules here are the service's
-    own; the precedence has its tests in test_traffic.py."""
-    full = plan_site(site)
-    return replace(full, fleet=replace(full.fleet, passages=()),
-                   robots=tuple(replace(rp, gates=(), timed=rp.drive or rp.timed) for rp in full.robots))
+    return without_precedence(plan_site(site))
 
 
 def stops(rp):

@@ -15,6 +15,7 @@ from mission.client import request_mission
 from mission.config import load_site
 from mission.plan import plan_site
 from mission.service import MissionService
+from mission.nodes import is_point, is_via_node
 from mission.vda import build_order
 from planner import PlanningError
 from tests.conftest import data_dir, vda_validators
@@ -83,9 +84,12 @@ def test_orders_valid_against_the_official_schema(site, schemas):
         assert order.nodes[0].nodeId == f"{rp.robot.id}:start"
         assert [n.sequenceId for n in order.nodes] == list(range(0, 2 * len(order.nodes), 2))
         assert [e.sequenceId for e in order.edges] == list(range(1, 2 * len(order.edges), 2))
-        for n in order.nodes[1:-1] if rp.robot.return_to_start else order.nodes[1:]:
-            (action,) = n.actions
-            assert action.blockingType == "HARD" and action.parameter("dwell_s") > 0
+        for n in order.nodes[1:]:
+            if is_point(n.nodeId):
+                (action,) = n.actions
+                assert action.blockingType == "HARD" and action.parameter("dwell_s") > 0
+            else:  # the way home, and the vias the precedence adds: no action
+                assert n.actions == ()
         for e in order.edges:
             k = e.trajectory
             assert k.degree == 1 and len(k.knotVector) == len(k.controlPoints) + 2
@@ -109,7 +113,7 @@ def test_service_and_two_robots_end_to_end(site, schemas):
     for r in reply["robots"]:
         prog = service.core.progress[r["robot"]]
         # every stop reported done, in the planned order
-        assert [x.id for x in prog.reached] == r["stops"]
+        assert [x.id for x in prog.reached if not is_via_node(x.id)] == r["stops"]
         last = [s for s in states if s["serialNumber"] == r["robot"]][-1]
         # after the order: same orderId, no node or edge states, not driving
         assert last["orderId"] == reply["mission_id"] and last["nodeStates"] == [] and last["edgeStates"] == [] and last["driving"] is False

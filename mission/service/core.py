@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from mission.errors import PlanningError, RequestError
 from mission.nodes import Node, is_via_node
 from mission.plan import Plan, Start
+from mission.vda import order_nodes
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
     Alarm,
     Blocked,
@@ -280,6 +281,11 @@ class ServiceCore:
         if st is None or st.orderId != mission or not st.nodeStates:
             return None
         base = [n for n in st.nodeStates if n.released]  # with a horizon, an update starts where the base ends
+        if not base and self.plans.get(mission) is not None:  # it stands at its base's end: there
+            rp = next((rp for rp in self.plans[mission].robots if rp.robot.id == robot), None)
+            at = next((n for n in order_nodes(rp) if n.seq == st.lastNodeSequenceId), None) if rp is not None else None
+            if at is not None:
+                return Start(at.id, at.seq, (at.x, at.y, _heading(rp, at)))
         nxt = base[-1] if base and len(base) < len(st.nodeStates) else st.nodeStates[0]
         pos = nxt.nodePosition
         return Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
@@ -305,8 +311,9 @@ class ServiceCore:
                 prog.update_id += 1
                 # the nodes before the stitching node (passed, or on its base still to drive), the stitching node, then the update's
                 ahead = prog.last_state.nodeStates if prog.last_state is not None else ()
-                before = sorted({*passed(prog), *(Node(n.nodeId, n.sequenceId) for n in ahead if n.sequenceId < rp.start.sequence_id)},
-                                key=lambda n: n.seq)
+                before = sorted({*(n for n in passed(prog) if n.seq < rp.start.sequence_id),
+                                 *(Node(n.nodeId, n.sequenceId) for n in ahead if n.sequenceId < rp.start.sequence_id)},
+                                key=lambda n: n.seq)  # (the stitching node itself follows: it may be reached already, at its base's end)
                 prog.stops = tuple(before) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
@@ -352,6 +359,14 @@ class ServiceCore:
         plan = self.plans.get(mission)
         return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
                    for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)
+
+
+def _heading(rp, node) -> float:
+    """The heading a robot plan has when it leaves ``node`` (an OrderNode)."""
+    import numpy as np
+
+    traj = (rp.drive or rp.timed).trajectory
+    return float(traj.yaw[min(int(np.searchsorted(traj.t, node.depart_s - 1e-9)), len(traj.t) - 1)])
 
 
 def refusal_said(r: Refusal) -> list:

@@ -180,14 +180,20 @@ class Passage:
         rp = next(rp for rp in plan.robots if rp.robot.id == robot)
         pts = [(st.agvPosition.x, st.agvPosition.y)]
         nodes = order_nodes(rp)
-        k = max(reached_index(rp, prog), 0)
-        if 0 <= prog.through < len(nodes) and prog.through > k:
+        k = reached_index(rp, prog)
+        if k >= 0 and 0 <= prog.through < len(nodes) and prog.through > k:
             traj = (rp.drive or rp.timed).trajectory
-            sel = (traj.t >= nodes[k].depart_s) & (traj.t <= nodes[prog.through].eta_s)
+            here = _at(rp, prog, k)  # (from where it was last seen on: what it drove before is free)
+            sel = (traj.t >= (here if here is not None else nodes[k].depart_s)) & (traj.t <= nodes[prog.through].eta_s)
             sel &= traj.s <= (traj.s[sel].min() if sel.any() else 0.0) + ahead_m
             pts += list(zip(traj.x[sel][::5].tolist(), traj.y[sel][::5].tolist()))
-        margin = plan.site.config.planner.conflict_margin_m
-        poly = tuple(around(pts, rp.robot.radius + margin))
+        # a plan keeps a robot's centre its radius and half a map cell off a blockage: the lost
+        # robot's footprint and the margin, less that half cell and the polygon's corners, keep
+        # another robot as far from it as the precedence does, and no further (a robot already
+        # waiting at a gate before the lost one's space can still be planned from there)
+        site = plan.site
+        slack = site.grid.resolution * 0.7072 + 0.03 * (rp.robot.radius + site.config.planner.conflict_margin_m) + 0.02
+        poly = tuple(around(pts, max(rp.robot.radius + site.config.planner.conflict_margin_m - slack, rp.robot.radius)))
         x, y = pts[0]
         return Reserve(mission, robot, poly, f"{robot} lost at ({x:.2f}, {y:.2f}): its space is kept out of until it is seen again "
                                              f"or an operator clears lost-{robot}")
