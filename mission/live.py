@@ -142,8 +142,8 @@ class LiveView:
             self._progress(rid, robot, msg, ns)
 
     def _progress(self, rid: str, robot: _Robot, msg: State, ns: int) -> None:
-        stops = robot.plan.timed.stops
-        done = sum(1 for seq in _stop_seqs(robot.plan) if seq <= msg.lastNodeSequenceId)
+        stops, seqs = _stops(robot.plan)
+        done = sum(1 for seq in seqs if seq <= msg.lastNodeSequenceId)
         if done > robot.done:
             factor = time_factor({"information": [i.model_dump() for i in msg.information or ()]}, 1.0)
             robot.delay_s = round((self.clock() - robot.since_s) * factor - stops[done - 1].eta_s, 1)
@@ -186,11 +186,13 @@ class LiveView:
         self.server.close()
 
 
-def _stop_seqs(rp) -> list[int]:
-    """The sequenceIds of a robot plan's timeline stops, in order."""
+def _stops(rp) -> tuple[list, list[int]]:
+    """A robot plan's stops (not the vias where it may wait for another) and their sequenceIds, in order."""
+    from mission.nodes import is_via_node
     from mission.vda import order_nodes
 
-    return [n.seq for n in order_nodes(rp) if n.stop is not None and n.stop >= 0]
+    nodes = [n for n in order_nodes(rp) if n.stop is not None and n.stop >= 0 and not is_via_node(n.id)]
+    return [rp.timed.stops[n.stop] for n in nodes], [n.seq for n in nodes]
 
 
 def open_live_view(site: Site, address: str, certs_dir=None, clock=time.time) -> LiveView:

@@ -47,6 +47,9 @@ class SoakRun:
     planned_s: float  # the plan's: when its last robot arrives home
     holds: int = 0
     switches: int = 0
+    reached: dict = field(default_factory=dict)  # robot -> {sequenceId: when its state first named it its last node}
+    ends: dict = field(default_factory=dict)  # robot -> when its state first said it was home, done
+    plan: object = None  # the mission's plan, as dispatched
 
     @property
     def contact(self) -> bool:
@@ -76,6 +79,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     seen: dict = {r.id: [] for r in site.config.robots}
     orders: dict = {}  # order id -> when a robot's state first named it
     done: dict = {}  # (order id, robot) -> when its state first said it was home with nothing left
+    nodes: dict = {}  # (order id, robot, sequenceId) -> when its state first named that node its last
     lock = threading.Lock()
     observer = bus.open()
 
@@ -92,6 +96,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
                     orders[st.orderId] = t
                 if st.orderId and not st.nodeStates and not st.driving and st.lastNodeId.endswith(":start") and st.lastNodeSequenceId > 0:
                     done.setdefault((st.orderId, rid), t)
+                nodes.setdefault((st.orderId, rid, st.lastNodeSequenceId), t)
 
     subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, "state"), lambda s, rid=r.id: on_state(s, rid))
             for r in site.config.robots]
@@ -131,8 +136,44 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
             radii[(a, b)] = radius[a] + radius[b]
     ends = [t for (o, _r), t in done.items() if o == mid]
     makespan = (max(ends) - orders[mid]) * speed if ended and ends and mid in orders else (t_end - t0) * speed
+    begin = orders.get(mid, t0)
+    reached = {}
+    for (o, rid, seq), t in nodes.items():
+        if o == mid:
+            reached.setdefault(rid, {})[seq] = (t - begin) * speed
     return SoakRun(closest, radii, site.config.planner.conflict_margin_m, status, makespan, planned,
-                   counts.get("holds", 0), counts.get("switches", 0))
+                   counts.get("holds", 0), counts.get("switches", 0), reached,
+                   {rid: (t - begin) * speed for (o, rid), t in done.items() if o == mid}, plan)
+
+
+def lateness(run: SoakRun, robot: str) -> tuple[float, float]:
+    """(how late ``robot`` finished against the plan, the most the robots it waited for were
+    late at the marks that let it go), robot seconds: a robot held behind a late one should
+    lose no more than that one's delay."""
+    from mission.vda import order_nodes
+
+    plan = run.plan
+    rp = next(rp for rp in plan.robots if rp.robot.id == robot)
+    own = run.ends.get(robot, float("inf")) - rp.timed.stops[-1].eta_s
+    waited = 0.0
+    for _node, needs in rp.gates:
+        for other, m, _space in needs:
+            orp = next(r for r in plan.robots if r.robot.id == other)
+            mark = order_nodes(orp)[m]
+            planned = _timeline_eta(orp, mark)
+            seen = run.reached.get(other, {}).get(mark.seq)
+            if seen is not None:
+                waited = max(waited, seen - planned)
+    return own, waited
+
+
+def _timeline_eta(rp, node) -> float:
+    """When the plan's timeline (its waits included) reaches ``node`` (an OrderNode)."""
+    from mission.traffic.routes import passing
+
+    if node.stop is not None and node.stop >= 0:
+        return rp.timed.stops[node.stop].eta_s
+    return passing(rp.timed.trajectory, node.s_m)
 
 
 def _closest(a: np.ndarray, b: np.ndarray) -> float:

@@ -130,10 +130,10 @@ def test_a_robot_held_behind_a_stopped_one_passes_first_after_a_while(corridor, 
     for switching in (True, False):
         if not switching:
             monkeypatch.setattr(release, "SWITCH_AFTER_S", 1e9)
-        loop = CoreLoop(site, plan, **{"dog-1": {"stops": OwnStops.once(3.0, 90.0)}})
+        loop = CoreLoop(site, plan, **{"dog-1": {"stops": OwnStops.once(1.0, 90.0)}})  # (well before it is released into the corridor)
         assert loop.run(1000.0, dt=0.1)
         switched = [d for d in loop.of_kind(c.Note) if d.kind == "switched"]
-        assert bool(switched) == switching
+        assert bool(switched) == switching, [(d.robot, getattr(d, "kind", "hold"), d.text) for d in loop.decisions if isinstance(d, (c.Note, c.Hold))]
         held[switching] = sum(float(d.text.split(" after ")[1].split(" s")[0]) for d in loop.of_kind(c.Note)
                               if d.kind == "released" and d.robot == "dog-2")
         assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())

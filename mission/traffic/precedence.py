@@ -66,10 +66,12 @@ class Space:
     y: float
     enter_m: tuple[float, float]
     leave_m: tuple[float, float]
+    parks: tuple[bool, bool] = (False, False)  # its route ends in the space: it never leaves it (only the second may)
 
     def to_dict(self) -> dict:
         return {"id": self.id, "robots": list(self.robots), "x": round(self.x, 3), "y": round(self.y, 3),
-                "enter_m": [round(v, 3) for v in self.enter_m], "leave_m": [round(v, 3) for v in self.leave_m]}
+                "enter_m": [round(v, 3) for v in self.enter_m], "leave_m": [round(v, 3) for v in self.leave_m],
+                "parks": list(self.parks)}
 
 
 @dataclass(frozen=True)
@@ -171,7 +173,8 @@ def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[flo
         ident = f"S{len(spaces) + 1}"
         leave = tuple(float(pair[k].s[min(ranges[k][1] + 1, len(pair[k].s) - 1)]) for k in (lead, follow))
         enter = tuple(float(pair[k].s[ranges[k][0]]) for k in (lead, follow))
-        spaces.append(Space(ident, (lp.robot, fp.robot), x, y, enter, leave))
+        parks = (False, ranges[follow][1] >= len(fp.s) - 1)
+        spaces.append(Space(ident, (lp.robot, fp.robot), x, y, enter, leave, parks))
         gates.append(Gate(lp.robot, _entry(lp, ranges[lead][0], speeds[lk], bmax[lk]), ident))
         gates += _staircase(ident, lp, fp, shared.need(of_i=lead == 0), refs[lk], refs[fk], speeds[fk], bmax[fk])
     return Traffic(tuple(spaces), tuple(gates), tuple(skipped))

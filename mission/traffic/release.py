@@ -174,7 +174,7 @@ def switchable(pre: Precedence, robot: str, where: dict, held_s: float) -> list[
     out = []
     for other, _node, space in holding(pre, robot, where):
         p = pre.passages.get(space)
-        if p is None or p.robots != (other, robot):
+        if p is None or p.robots != (other, robot) or p.parks[1]:  # (one that ends its route in it can never leave it first)
             continue
         lw = where.get(other)
         if lw is None or lw.out or lw.standing_s < SWITCH_AFTER_S or lw.through > p.entry[0]:
@@ -194,7 +194,7 @@ def switch(pre: Precedence, space: str) -> None:
     """Pass ``space`` the other way round (its second robot first): applied to ``pre``."""
     pre.gates = _switched_gates(pre, space)
     p = pre.passages[space]
-    pre.passages[space] = type(p)(p.space, p.robots[::-1], p.entry[::-1], p.leave[::-1])
+    pre.passages[space] = type(p)(p.space, p.robots[::-1], p.entry[::-1], p.leave[::-1], p.parks[::-1])
     pre.switched.append(space)
 
 

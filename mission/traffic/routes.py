@@ -128,6 +128,7 @@ class Passage:
     robots: tuple[str, str]
     entry: tuple[int, int]
     leave: tuple[int, int]
+    parks: tuple[bool, bool] = (False, False)  # its route ends in the space (it may only pass it second)
 
 
 def passages(traffic: Traffic, nodes: dict) -> tuple[dict, tuple[Passage, ...]]:
@@ -149,5 +150,5 @@ def passages(traffic: Traffic, nodes: dict) -> tuple[dict, tuple[Passage, ...]]:
             own = [g for g in traffic.gates if g.robot == r and g.space == sp.id]
             entry.append(gate_node(nodes[r], min(g.s_m for g in own)))
         leave = tuple(mark_node(nodes[r], s) for r, s in zip(sp.robots, sp.leave_m))
-        found.append(Passage(sp.id, sp.robots, tuple(entry), leave))
+        found.append(Passage(sp.id, sp.robots, tuple(entry), leave, sp.parks))
     return out, tuple(found)

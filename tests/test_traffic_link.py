@@ -1,0 +1,76 @@
+"""Execution by precedence over real Zenoh (``mission.soak``): the service, simulated robots
+that run late or stop on their own without telling it, and an observer reading only the robots'
+own states; plus what the operator sees of a hold (``patrol missions``, the record)."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from mission.config import load_site
+from mission.soak import Behaviour, lateness, soak_run
+from tests.sites import traffic_site
+
+SPEED = 25.0
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    return load_site(traffic_site(tmp_path_factory.mktemp("corridor"), "corridor"))
+
+
+@pytest.fixture(scope="module")
+def crossing(tmp_path_factory):
+    return load_site(traffic_site(tmp_path_factory.mktemp("crossing"), "crossing"))
+
+
+def _safe(run) -> None:
+    assert run.status == "finished", run
+    for pair, d in run.closest.items():
+        assert d >= run.radii[pair] + run.margin_m / 2, (pair, d)
+
+
+@pytest.mark.parametrize("behaviour", [Behaviour(slow=4.0), Behaviour(stop_every_s=15.0, stop_for_s=45.0, seed=3)],
+                         ids=["slow", "stops"])
+def test_a_late_robot_holds_the_other_at_the_corridor_and_they_never_meet(corridor, behaviour):
+    """dog-1 runs four times slower than planned, or stops on its own now and then; the service
+    hears of neither. dog-2 waits for it before the corridor, and loses no more than dog-1's delay."""
+    run = soak_run(corridor, {"dog-1": behaviour}, speed=SPEED)
+    _safe(run)
+    assert run.holds >= 1
+    own, waited = lateness(run, "dog-2")
+    assert waited > 5.0  # dog-1 was late where dog-2 waited for it
+    assert own <= 1.1 * waited + 5.0, (own, waited)  # (+5 s of the robots' time: the link's latency at 25x)
+
+
+def test_random_delays_on_the_crossroads(crossing):
+    """A small soak: three robots with random slow-downs and stops; tools/soak_traffic.py runs 100."""
+    rng = random.Random(7)
+    for _ in range(2):
+        behaviour = {r.id: Behaviour(rng.choice([1.0, 1.5, 2.5]), rng.choice([None, 30.0]), rng.uniform(5.0, 30.0), rng.randrange(1000))
+                     for r in crossing.config.robots}
+        _safe(soak_run(crossing, behaviour, speed=SPEED))
+
+
+def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, capsys):
+    from mission.cli import main
+    from mission.client import request_mission
+    from tests.running import serving
+    from transport.record import read
+
+    records = tmp_path / "missions"
+    with serving(corridor, records_dir=records, speed=SPEED) as (bus, service, _robots, _):
+        reply = request_mission(bus.open(), corridor.config.site, {})
+        assert service.wait_finished(reply["mission_id"], 60)
+    assert main(["missions", "--records", str(records)]) == 0
+    err = capsys.readouterr().err
+    assert "HOLD dog-2 held" in err and "dog-1 has not left" in err
+    assert main(["missions", "--records", str(records), "--json"]) == 0
+    (m,) = json.loads(capsys.readouterr().out)
+    assert m["holds"] and m["holds"][0]["robot"] == "dog-2" and m["holds"][0]["until"] > m["holds"][0]["at"]
+    (record,) = records.rglob("*.mcap")
+    events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
+    kinds = [e["kind"] for e in events if e.get("robot") == "dog-2"]
+    assert "hold" in kinds and "released" in kinds
