@@ -24,8 +24,9 @@ $(VENV)/.bench: $(VENV)/.base
 demo: $(VENV)/.base
 	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out
 
+# the suite on both cores (pytest-xdist: each worker its own ports and folders), the 15 slowest tests at the end
 test: $(VENV)/.test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --durations=15
 
 bench: $(VENV)/.bench
 	$(PY) tools/bench_search.py
