@@ -35,7 +35,7 @@ from mission.legs import LEG_ROUNDS, Legs
 from planner.route import Segment, time_chain
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, with_wait
-from mission.traffic.planning import FleetReport, Unresolved, Wait, keep_apart
+from mission.traffic.planning import FleetReport, keep_apart
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
 # the fleet search by default: OR-Tools descent up to this many points (PyVRP reached the same
@@ -198,6 +198,8 @@ class Stages:
     cost_matrix_s: float = 0.0
     order_s: float = 0.0
     segments_s: float = 0.0
+    reference_s: float = 0.0  # keeping robots apart by waiting: the reference schedule (mission.fleet)
+    precedence_s: float = 0.0  # ... and the precedence built from it, with its schedule and rests (mission.traffic)
 
     def items(self):
         return ((f.name, getattr(self, f.name)) for f in fields(self))
@@ -543,6 +545,7 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     # learnt ones barely change (measured); its estimate is still the sum of its timed legs
     learning = len(robot_cfgs) > 1 or bool(windows) or bool(battery)
     routing = Routing(())
+    apart = {"reference_s": 0.0, "precedence_s": 0.0}  # keep_apart's time (of the last ordering tried)
     for reorders in range(CALIBRATION_ROUNDS):
         tried = []
         for rnd in range(LEG_ROUNDS):  # order, time the legs it uses, order again on what was learnt
@@ -559,7 +562,7 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         every = sorted(raw + [plan_robot(site, site.robot(r), ps, Tour(tuple(range(len(ps))), 0.0, "kept"), (starts or {}).get(r))
                               for r, ps in kept.items()], key=lambda rp: rank[rp.robot.id])
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in every), windows,
-                                  meet_windows)
+                                  meet_windows, timings=apart, clock=clock)
         late, too_long = check_limits(plans, windows, battery)
         if not (late or too_long):
             break
@@ -571,7 +574,7 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
                     tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else (), reorders)
     t4 = clock()
     version = software_version()
-    stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+    stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3 - apart["reference_s"] - apart["precedence_s"], apart["reference_s"], apart["precedence_s"])
     return Plan(mission_id or mission_id_for(site, request, version), site, version, request, plans, stages, fleet, limits,
                 tuple(scaled))
 

@@ -222,6 +222,7 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
             sim.accept_trajectory(traj, 0.0)
             view.received(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/state", sim.state(1.0, timestamp(1.0)))
             view.sent(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/order", order)
+        view.hold("dog-2", (20.0, 10.0), (("S1", 22.0, 10.0),), "at dog-2:via-1: dog-1 has not left S1 at (22.0, 10.0)")
         published = set(view.server._channels)
     finally:
         view.close()
@@ -240,3 +241,32 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
 
     leaves(layout["layout"])
     assert ids == set(panels)
+
+
+def test_a_held_robot_is_drawn_where_it_waits_and_removed_when_it_goes_on():
+    """``/holds``: a red ring where the precedence holds a robot, a line to the space it waits
+    for, whom it waits for; a late client gets it too; gone once the robot is let go."""
+    from mission.live import LiveView
+    from tests.foxglove_client import FoxgloveClient
+    from transport.live import LiveServer
+
+    site = load_site(ROOT / "configs" / "sites" / "demo" / "site.yaml")
+    view = LiveView(site, LiveServer("127.0.0.1", 0))
+    try:
+        view.hold("dog-2", (20.0, 10.0), (("S1", 22.0, 10.0),), "at dog-2:via-1: dog-1 has not left S1 at (22.0, 10.0)")
+        client = FoxgloveClient(view.server.url)
+        try:
+            client.until(lambda: "/holds" in client.topics(), 5, "the /holds channel")
+            client.subscribe("/holds")
+            (_t, update), *_ = client.until(lambda: client.of("/holds"), 5, "the hold (late client)")
+            (entity,) = update.entities
+            assert entity.id == "hold/dog-2" and "dog-1 has not left S1" in entity.texts[0].text
+            ring, link = entity.lines
+            assert (link.points[0].x, link.points[1].x) == (20.0, 22.0) and len(ring.points) == 24
+            view.unhold("dog-2")
+            gone = client.until(lambda: [u for _t, u in client.of("/holds") if u.deletions], 5, "the hold removed")
+            assert gone[0].deletions[0].id == "hold/dog-2"
+        finally:
+            client.close()
+    finally:
+        view.close()

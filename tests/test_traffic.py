@@ -5,7 +5,6 @@ core driving simulated robots that run late and stop on their own."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

@@ -60,7 +60,11 @@ def main(argv=None) -> int:
               f"/ {n_robots} = {ideal:.0f} s: makespan / ideal = {makespan / ideal:.3f}")
         fleet = plan.fleet
         print(f"conflicts: {len(fleet.waits) if fleet else 0} waits adding {fleet.delay_s if fleet else 0.0:.1f} s, "
-              f"{len(fleet.unresolved) if fleet else 0} unresolved\n")
+              f"{len(fleet.unresolved) if fleet else 0} unresolved")
+        total = validation_s + plan_s
+        print(f"precedence: {len(fleet.spaces) if fleet else 0} shared spaces, {sum(len(rp.vias) for rp in plan.robots)} vias, "
+              f"{sum(len(rp.gates) for rp in plan.robots)} gates with needs; the reference schedule {plan.stages_s.reference_s:.2f} s, "
+              f"the precedence {plan.stages_s.precedence_s:.2f} s = {100 * plan.stages_s.precedence_s / total:.1f} % of the fleet plan\n")
         # estimated makespan against the other solver's long runs on the same matrices: the
         # travel times the final order was made on (the legs learnt from the route chain)
         robots = list(site.config.robots)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import random
 import sys
 import tempfile
@@ -83,6 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenarios", action="store_true", help="also the scenario targets (slow, stopping, no delay)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    logging.getLogger("patrol").setLevel(logging.ERROR)  # (the service's holds and releases: counted, not printed)
     rng = random.Random(args.seed)
     summary: dict = {"runs": 0, "finished": 0, "contacts": 0, "deadlocks": 0, "closest_minus_radii_m": None, "holds": 0, "switches": 0}
     t0 = time.time()

@@ -22,11 +22,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mission.fleet import resolve
-from mission.traffic.execution import Hold, Run, earliest
+from mission.traffic.execution import Run, earliest
 from mission.traffic.precedence import Skipped, Space, Traffic, build, occupancy
 from mission.nodes import is_via_node
 from mission.traffic.routes import Passage, node_times, passages, place_vias, route_nodes
 from mission.traffic.spaces import path_of
+from planner.errors import PlanningError
 from planner.route import Segment, time_chain
 from planner.smooth import split_route
 from planner.timing import Stop, with_wait
@@ -125,17 +126,24 @@ def with_rests(site, rp, rests, windows: dict, meet_windows):
     return replace(rp, stop_ids=ids, segments=chain.segments, timed=meet_windows(chain.timed, ids, windows))
 
 
-def keep_apart(site, plans: tuple, windows: dict, meet_windows) -> tuple[tuple, FleetReport | None]:
+def keep_apart(site, plans: tuple, windows: dict, meet_windows, timings: dict | None = None, clock=None) -> tuple[tuple, FleetReport | None]:
     """The robots' plans kept apart by precedence (see the module docstring): each with its
     vias, its gates (node terms), its route to drive (``drive``) and its timeline with the
     plan's waits (``timed``); the report. ``meet_windows(timed, stop_ids, windows)`` holds a
-    robot for the inspection windows (``mission.plan.meet_windows``)."""
+    robot for the inspection windows (``mission.plan.meet_windows``). ``timings`` (a dict) gets
+    the seconds of the reference schedule and of the precedence (``clock``, default
+    time.perf_counter)."""
     if len(plans) < 2:
         return plans, None
+    import time
+
+    clock = clock or time.perf_counter
+    t0 = clock()
     pc = site.config.planner
     plans = list(plans)
     radii = [rp.robot.radius for rp in plans]
     ref = resolve([rp.timed for rp in plans], radii, pc.conflict_margin_m, pc.dt)
+    t1 = clock()
     paths = [path_of(rp.robot.id, rp.robot.radius, rp.timed.trajectory.s, rp.timed.trajectory.x, rp.timed.trajectory.y) for rp in plans]
     refs = [occupancy(p, t.trajectory.t, t.trajectory.s) for p, t in zip(paths, ref.timed)]
     traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m)
@@ -158,6 +166,8 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows) -> tuple[tuple, 
             if rest:
                 plans[k] = with_rests(site, rp, rest, windows, meet_windows)
                 vias[rp.robot.id] = tuple(v for v in vias[rp.robot.id] if v not in rest)
+    if sched.stuck:  # (an acyclic precedence cannot: a bug, never a plan to send)
+        raise PlanningError(f"the precedence of {', '.join(sched.stuck)} has a cycle: they would wait for each other for ever")
     out, waits = [], []
     for rp in plans:
         rid = rp.robot.id
@@ -174,6 +184,8 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows) -> tuple[tuple, 
     unresolved = tuple(Unresolved((plans[c.a].robot.id, plans[c.b].robot.id), c.t0_s, c.t1_s, c.min_distance_m, c.reason) for c in ref.unresolved)
     report = FleetReport(pc.conflict_margin_m, float(sum(w.wait_s for w in waits)), tuple(waits), unresolved, traffic.spaces, found,
                          traffic.skipped)
+    if timings is not None:
+        timings["reference_s"], timings["precedence_s"] = t1 - t0, clock() - t1
     return tuple(out), report
 
 
@@ -203,4 +215,4 @@ def runs_of(plans, drive: bool = True) -> list[Run]:
     return out
 
 
-__all__ = ["FleetReport", "Hold", "Unresolved", "Wait", "keep_apart", "runs_of", "with_rests"]
+__all__ = ["FleetReport", "Unresolved", "Wait", "keep_apart", "runs_of", "with_rests"]
