@@ -40,3 +40,8 @@ def is_via_node(node_id: str) -> bool:
 def is_point(node_id: str) -> bool:
     """Is this node an inspection point (not a start, a place a robot stood, or a via)?"""
     return not (is_start_node(node_id) or is_via_node(node_id) or node_id.endswith(":here"))
+
+
+def without_vias(nodes) -> list:
+    """The nodes (``Node`` or anything with ``id``) that are stops: the vias left out."""
+    return [n for n in nodes if not is_via_node(n.id)]

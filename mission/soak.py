@@ -132,7 +132,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     ids = sorted(tracks)
     for k, a in enumerate(ids):
         for b in ids[k + 1:]:
-            closest[(a, b)] = _closest(tracks[a], tracks[b])
+            closest[(a, b)] = closest_approach(tracks[a], tracks[b])
             radii[(a, b)] = radius[a] + radius[b]
     ends = [t for (o, _r), t in done.items() if o == mid]
     makespan = (max(ends) - orders[mid]) * speed if ended and ends and mid in orders else (t_end - t0) * speed
@@ -176,7 +176,7 @@ def _timeline_eta(rp, node) -> float:
     return passing(rp.timed.trajectory, node.s_m)
 
 
-def _closest(a: np.ndarray, b: np.ndarray) -> float:
+def closest_approach(a: np.ndarray, b: np.ndarray) -> float:
     """The least distance between two tracks (t, x, y rows), each interpolated onto the other's
     times within the span both cover."""
     lo, hi = max(a[0, 0], b[0, 0]), min(a[-1, 0], b[-1, 0])

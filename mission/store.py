@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.errors import StateError
-from mission.nodes import Node
+from mission.nodes import Node, without_vias
 
 STATE_FILE = "state.sqlite"
 SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms (the holds table was added later, beside: files of either read both ways)
@@ -96,7 +96,7 @@ class MissionRow:
         return {
             "mission_id": self.id, "site": self.site, "status": self.status, "reason": self.reason,
             "started_at": self.started_at, "updated_at": self.updated_at, "revisions": len(self.revisions),
-            "robots": [{"robot": r.robot, "order_update_id": r.update_id, "stops": len(r.stops), "reached": len(r.reached),
+            "robots": [{"robot": r.robot, "order_update_id": r.update_id, "stops": len(without_vias(r.stops)), "reached": len(without_vias(r.reached)),
                         "finished": r.finished, "lost": r.lost} for r in self.robots],
             "records": list(self.records), "alarms": list(self.alarms), "holds": list(self.holds),
         }

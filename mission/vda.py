@@ -27,24 +27,6 @@ from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node
 NURBS_SPACING_M = 0.5  # control points of an edge's polyline at most this far apart
 
 
-def _nurbs(route, spacing: float = NURBS_SPACING_M) -> NurbsTrajectory:
-    """Degree-1 NURBS through the smoothed route: control points about ``spacing`` apart (every
-    joint of line and curve kept) and a clamped knot vector by chord length."""
-    xs, ys = [], []
-    for leg in route.legs:
-        marks = np.unique(np.concatenate([np.arange(0.0, leg.length_m, spacing), leg.knots, [leg.length_m]]))
-        x, y, _ = leg.at(marks)
-        xs.extend(x.tolist())
-        ys.extend(y.tolist())
-    pts = [(x, y) for i, (x, y) in enumerate(zip(xs, ys)) if i == 0 or (x, y) != (xs[i - 1], ys[i - 1])]
-    if len(pts) == 1:
-        pts = pts * 2
-    d = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.array(pts), axis=0).T))])
-    u = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
-    knots = [0.0, *np.clip(u, 0.0, 1.0).tolist(), 1.0]  # m + degree + 1 knots
-    return NurbsTrajectory(degree=1, knotVector=tuple(knots), controlPoints=tuple(ControlPoint(x=x, y=y) for x, y in pts))
-
-
 class OrderNode(NamedTuple):
     """A node of a robot plan's orders: id, sequenceId, position, metres along the route, when
     its drive timeline reaches and leaves it, and its timeline stop (-1: where it begins,

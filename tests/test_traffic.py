@@ -55,6 +55,11 @@ def test_the_corridor_is_passed_one_robot_at_a_time(corridor):
         check_trajectory(rp.timed, site.limits(rp.robot.id))
         check_trajectory(rp.drive, site.limits(rp.robot.id))
         assert rp.duration_s == pytest.approx(rp.drive.duration_s + sum(w.wait_s for w in fleet.waits if w.robot == rp.robot.id))
+    # what dog-2 is sent to drive has no wait in it: the base holds it, the clock does not (a wait is never driven twice)
+    from mission.vda import build_order
+
+    _order, traj = build_order(dog2, plan.mission_id, 0, 1, "2026-12-17T00:00:00.000Z", site.config.site)
+    assert traj.t[-1] == pytest.approx(dog2.drive.trajectory.t[-1]) and traj.t[-1] < dog2.timed.trajectory.t[-1] - wait.wait_s + 1e-6
     # every need names a node of the other robot, and the graph has no cycle
     sched = earliest(runs_of(plan.robots))
     assert sched.stuck == ()

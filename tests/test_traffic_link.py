@@ -74,3 +74,42 @@ def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, 
     events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
     kinds = [e["kind"] for e in events if e.get("robot") == "dog-2"]
     assert "hold" in kinds and "released" in kinds
+
+
+def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(corridor):
+    """A request to change the mission while dog-2 waits for dog-1: both robots get an update
+    (dog-1 keeps its points), the precedence is built again from where they are, and they still
+    never meet."""
+    import numpy as np
+
+    from mission.client import request_mission
+    from mission.soak import closest_approach
+    from mission.tracking import parse_stamp
+    from tests.running import serving, wait_for
+    from transport.messages import State, decode
+    from transport.zenoh import robot_key
+
+    seen = {"dog-1": [], "dog-2": []}
+
+    def on_state(sample, rid):
+        st = decode(State, sample.payload.to_bytes())
+        seen[rid].append((parse_stamp(st.timestamp), st.agvPosition.x, st.agvPosition.y))
+
+    with serving(corridor, speed=10.0) as (bus, service, robots, _):
+        watch = bus.open()
+        subs = [watch.declare_subscriber(robot_key("patrol", r, "state"), lambda s, r=r: on_state(s, r)) for r in seen]
+        reply = request_mission(bus.open(), corridor.config.site, {})
+        mid = reply["mission_id"]
+        wait_for(lambda: service.core.progress["dog-2"].held is not None, 30, "dog-2 held before the corridor")
+        dog2 = next(r for r in reply["robots"] if r["robot"] == "dog-2")["stops"]
+        request_mission(bus.open(), corridor.config.site, {"mission_id": mid, "robots": ["dog-2"], "points": [dog2[0]]})
+        assert service.wait_finished(mid, 90)
+        plan = service.core.plans[mid]
+        assert dict(plan.request.fixed).get("dog-1"), plan.request  # dog-1 kept its order, in the update with dog-2
+        assert {rp.robot.id for rp in plan.robots if rp.gates} >= {"dog-2"}
+        assert service.core.progress["dog-1"].update_id >= 1 and service.core.progress["dog-2"].update_id >= 1
+        for s in subs:
+            s.undeclare()
+    reached2 = {n.id for n in service.core.progress["dog-2"].reached}
+    assert dog2[0] in reached2 and dog2[1] not in reached2
+    assert closest_approach(np.array(seen["dog-1"]), np.array(seen["dog-2"])) >= 0.8 + 0.25

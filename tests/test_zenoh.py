@@ -221,6 +221,9 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         assert points <= done_by_1 | done_by_2  # nothing is left undone
         assert (set(planned["dog-2"]) & points) - done_by_2 <= done_by_1
         assert any("dog-2 lost, its remaining points handed to dog-1" in r.getMessage() for r in caplog.records)
+        # its space was kept out of while it was lost (the re-plan went round it), and freed when it was seen again
+        assert any("dog-2 lost at" in r.getMessage() and "lost-dog-2" in r.getMessage() for r in caplog.records)
+        assert any("lost-dog-2 cleared" in r.getMessage() for r in caplog.records)
         assert wait_for(lambda: service.state.missions()[0].status == "finished")
     finally:
         for r in robots.values():

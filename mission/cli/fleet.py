@@ -24,6 +24,7 @@ from mission.cli.common import (
     site_args,
 )
 from mission.errors import ConfigError, StateError, UsageError
+from mission.nodes import without_vias
 
 
 def _cmd_serve(args) -> int:
@@ -96,7 +97,7 @@ def _cmd_missions(args) -> int:
     _say(f"{_n(len(rows), 'mission')} in {path}")
     for m in rows:
         when = datetime.fromtimestamp(m.started_at, tz=zone).isoformat(timespec="seconds")
-        robots = ", ".join(f"{r.robot} {len(r.reached)}/{len(r.stops)}{' lost' if r.lost else ''}" for r in m.robots)
+        robots = ", ".join(f"{r.robot} {len(without_vias(r.reached))}/{len(without_vias(r.stops))}{' lost' if r.lost else ''}" for r in m.robots)
         _say(f"{when}  {m.id:<36} {m.status:<10} rev {len(m.revisions) - 1}  {robots}  {m.reason}")
         for part in m.records:
             _say(f"    {part}")
@@ -349,12 +350,12 @@ def _cmd_demo(args) -> int:
         with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
             deadline = time.monotonic() + longest / args.speed + 60.0
             while time.monotonic() < deadline and not service.wait_finished(reply["mission_id"], 0.5):
-                bar.update(sum(len(p.reached) for p in service.core.progress.values()) - bar.n)
-            bar.update(sum(len(p.reached) for p in service.core.progress.values()) - bar.n)
+                bar.update(sum(len(without_vias(p.reached)) for p in service.core.progress.values()) - bar.n)
+            bar.update(sum(len(without_vias(p.reached)) for p in service.core.progress.values()) - bar.n)
         ok = service.wait_finished(reply["mission_id"], 0.0)
         for r in reply["robots"]:
             prog = service.core.progress[r["robot"]]
-            _say(f"{r['robot']}: {len(prog.reached)}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
+            _say(f"{r['robot']}: {len(without_vias(prog.reached))}/{len(r['stops'])} stops done, {'finished' if prog.finished else 'NOT finished'}; "
                  f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
