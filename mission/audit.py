@@ -7,7 +7,12 @@ Checks, each a line of the report, any failure making the audit fail:
    recorded request) is identical to the recorded first plan, byte for byte;
 and then, per robot: which stops were reached and when, against the planned ETA (time since
 the dispatch), the largest distance of a reported position from the planned trajectory, and
-for a robot whose part the operator cancelled, where it stopped.
+for a robot whose part the operator cancelled, where it stopped. The robots' behaviour is a
+check too (4, "robots followed their plans"): a state more than ``DEVIATION_M`` off every
+route planned for its robot (the first plan and each update), or a robot the record says
+finished whose planned stops were not all reached, fails it, naming the robot and the time. A
+state the service refused is kept apart in the record (``patrol/refused``) and does not count
+against the robot.
 """
 
 from __future__ import annotations
@@ -84,6 +89,21 @@ def _replan(contents, inputs: dict) -> str:
         return plan_request(site, request).to_json()
 
 
+DEVIATION_M = 1.0  # a reported position further than this from every route planned for the robot is not its plan
+
+
+def _plans(contents) -> list[dict]:
+    """Every plan the record holds (the first, then each update's merged plan), decoded."""
+    out = []
+    for topic, _s, _t, data in contents.messages:
+        if topic == PLAN_TOPIC:
+            try:
+                out.append(json.loads(data))
+            except ValueError:
+                pass
+    return out
+
+
 def _first_plan(contents) -> str:
     for topic, _s, _t, data in contents.messages:
         if topic == PLAN_TOPIC:
@@ -94,19 +114,25 @@ def _first_plan(contents) -> str:
 def max_deviation(traj: dict, xs, ys) -> float:
     """Largest distance (m) of the points (xs, ys) from the planned trajectory's polyline: the
     nearest sample by KD-tree, then the exact distance to the two segments beside it."""
+    d = deviations(traj, xs, ys)
+    return float(d.max()) if len(d) else 0.0
+
+
+def deviations(traj: dict, xs, ys) -> np.ndarray:
+    """The distance (m) of each point (xs, ys) from the planned trajectory's polyline."""
     px, py = np.asarray(traj["x"], dtype=float), np.asarray(traj["y"], dtype=float)
     q = np.stack([np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)], axis=1)
     if len(q) == 0:
-        return 0.0
+        return np.zeros(0)
     if len(px) < 2:
-        return float(np.hypot(q[:, 0] - px[0], q[:, 1] - py[0]).max())
+        return np.hypot(q[:, 0] - px[0], q[:, 1] - py[0])
     _, i = cKDTree(np.stack([px, py], axis=1)).query(q)
     best = np.full(len(q), np.inf)
     for j in (np.clip(i - 1, 0, len(px) - 2), np.clip(i, 0, len(px) - 2)):
         ax, ay, dx, dy = px[j], py[j], px[j + 1] - px[j], py[j + 1] - py[j]
         t = np.clip(((q[:, 0] - ax) * dx + (q[:, 1] - ay) * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
         best = np.minimum(best, np.hypot(ax + t * dx - q[:, 0], ay + t * dy - q[:, 1]))
-    return float(best.max())
+    return best
 
 
 def time_factor(state: dict, default: float) -> float:
@@ -176,17 +202,19 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
         return
     plan = json.loads(recorded)
-    events = [json.loads(d) for topic, _s, _t, d in contents.messages if topic == EVENTS_TOPIC]
+    events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
     dispatch_t = {}
     for topic, _s, t, data in contents.messages:
         robot_topic = parse_robot_key(topic)
         if robot_topic is not None and robot_topic[2] == "order":
             dispatch_t.setdefault(robot_topic[1], t)
+    plans = _plans(contents)
+    faults: list[str] = []
     for rp in plan["robots"]:
         robot = RobotReport(rp["robot"])
         t0 = dispatch_t.get(rp["robot"])
         reached: dict[tuple[str, int], float] = {}
-        xs, ys = [], []
+        xs, ys, ts = [], [], []
         for topic, _s, t, data in contents.messages:
             if (parse_robot_key(topic) or ("", "", ""))[1:] == (rp["robot"], "state"):
                 st = json.loads(data)
@@ -199,9 +227,36 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
                 if pos is not None and st["orderId"] == plan["mission_id"]:
                     xs.append(pos["x"])
                     ys.append(pos["y"])
+                    ts.append(t)
         robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
         robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
         for k, stop in enumerate(rp["stops"]):
             when = reached.get((stop["id"], stop.get("seq", 2 * (k + 1))))  # (records before 0.3.0: stops were every node)
             robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
         report.robots.append(robot)
+        faults += _behaviour(rp["robot"], plans, events, reached, xs, ys, ts, t0)
+    report.check("robots followed their plans", not faults, "; ".join(faults[:5]) + (f" (+{len(faults) - 5} more)" if len(faults) > 5 else "")
+                 if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops")
+
+
+def _behaviour(robot: str, plans: list[dict], events: list[dict], reached: dict, xs, ys, ts, t0) -> list[str]:
+    """What a robot did that its plans do not account for: positions off every route planned
+    for it (the first, off by the most, with its time after the dispatch), and stops not reached
+    though the record says it finished."""
+    out = []
+    routes = [r for p in plans for r in p.get("robots", ()) if r.get("robot") == robot]
+    if xs and routes:
+        off = np.min([deviations(r["trajectory"], xs, ys) for r in routes], axis=0)
+        worst = int(np.argmax(off))
+        if off[worst] > DEVIATION_M:
+            when = f"{(ts[worst] - t0) / 1e9:.1f} s after the dispatch" if t0 is not None else "in the record"
+            out.append(f"{robot} reported ({xs[worst]:.2f}, {ys[worst]:.2f}), {off[worst]:.2f} m off its planned routes, {when}")
+    finished = [e for e in events if e.get("kind") == "finished" and e.get("robot") == robot]
+    if finished and routes:
+        last = routes[-1]
+        seen = {node for node, _seq in reached}
+        missing = [s["id"] for s in last["stops"] if ":via-" not in s["id"] and s["id"] not in seen]
+        if missing:
+            when = f" {(finished[0]['_t'] - t0) / 1e9:.1f} s after the dispatch" if t0 is not None else ""
+            out.append(f"{robot} is marked finished{when} with stops not reached: {', '.join(missing[:8])}")
+    return out

@@ -19,12 +19,21 @@ from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
-from scipy import ndimage
-
-from planner import ConfigError, Grid, load_map
+from planner import ConfigError
 from planner.presets import WEIGHT_MAX_LIMIT
-from planner.smooth import planning_grid, safety_margin_m
-from planner.timing import MotionLimits
+
+# (the map and its grids -- numpy, scipy, numba -- load only once a site file has been read and
+# validated: a file with a typo is refused before any of that is imported)
+
+# What a site file may hold (docs/site-files.md#limits): each refused with a clear error within
+# a second (libyaml reads 320 KiB of the densest numbers, a polygon's, in about 0.9 s; 2000
+# points with names and tags are about 270 KiB, read in 0.4 s)
+MAX_SITE_BYTES = 320 * 1024
+MAX_POINTS = 2000  # inspection points
+MAX_ROBOTS = 100
+MAX_ZONES = 500  # zones (polygons)
+MAX_POLYGON_POINTS = 1000  # vertices per zone (as per blockage)
+MAX_SCHEDULE = 500  # schedule entries
 
 DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _ID = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
@@ -172,7 +181,10 @@ class RobotConfig(_Model):
             raise ValueError("start must be finite numbers [x, y, yaw]")
         return self
 
-    def limits(self) -> MotionLimits:
+    def limits(self):
+        """The robot's ``planner.timing.MotionLimits``."""
+        from planner.timing import MotionLimits
+
         return MotionLimits(
             vmax=self.vmax,
             amax=self.amax,
@@ -238,7 +250,7 @@ class ZoneConfig(_Model):
 
     id: str = Field(pattern=_ID)
     kind: Literal["keepout", "speed"]
-    polygon: tuple[tuple[float, float], ...] = Field(min_length=3)
+    polygon: tuple[tuple[float, float], ...] = Field(min_length=3, max_length=MAX_POLYGON_POINTS)
     max_speed: float | None = Field(None, gt=0, description="speed zones: the speed limit inside, m/s")
     robots: tuple[str, ...] | None = None
 
@@ -265,11 +277,11 @@ class SiteConfig(_Model):
     site: str = Field(pattern=_ID)
     map: str
     planner: PlannerConfig = PlannerConfig()
-    robots: tuple[RobotConfig, ...] = Field(min_length=1)
-    inspection: tuple[PointConfig, ...] = Field(min_length=1)
-    schedule: tuple[ScheduleEntry, ...] = ()
+    robots: tuple[RobotConfig, ...] = Field(min_length=1, max_length=MAX_ROBOTS)
+    inspection: tuple[PointConfig, ...] = Field(min_length=1, max_length=MAX_POINTS)
+    schedule: tuple[ScheduleEntry, ...] = Field((), max_length=MAX_SCHEDULE)
     timezone: str | None = Field(None, description="IANA zone of the schedule's times; default: the host's")
-    zones: tuple[ZoneConfig, ...] = ()
+    zones: tuple[ZoneConfig, ...] = Field((), max_length=MAX_ZONES)
     blackout: tuple[DateRange, ...] = ()  # dates with no patrol at all (holidays, outages)
 
     @field_validator("timezone")
@@ -291,17 +303,17 @@ class Site:
     path: Path
     text: str  # the site YAML as read (recorded for audits)
     digest: str  # SHA-256 of ``text``
-    grid: Grid
+    grid: object  # planner.Grid: the map
     planning: dict  # robot id -> planning Grid
     reach: dict  # inspection point id -> tuple of the robot ids that can reach it
     warnings: tuple[str, ...] = ()  # accepted, but probably not what was meant (printed by the CLI)
     maps: dict | None = None  # robot id -> the map with its keep-out zones blocked (None: the map itself)
 
-    def map_for(self, robot_id: str) -> Grid:
+    def map_for(self, robot_id: str):
         """The map a robot plans on: the site's, with the keep-out zones that apply to it blocked."""
         return self.grid if self.maps is None else self.maps[robot_id]
 
-    def limits(self, robot_id: str) -> MotionLimits:
+    def limits(self, robot_id: str):
         """A robot's motion limits, with the speed zones that apply to it."""
         zones = tuple((z.polygon, z.max_speed) for z in self.config.zones if z.kind == "speed" and z.applies(robot_id))
         return replace(self.robot(robot_id).limits(), speed_zones=zones)
@@ -361,7 +373,7 @@ def _where(cfg: dict, loc: tuple) -> str:
 
 def _parse(path: Path, text: str) -> SiteConfig:
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # (libyaml's safe loader: 5x faster)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(raw, dict):
@@ -442,6 +454,9 @@ def load_site(path, allow_outside: bool = False) -> Site:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: site file not found")
+    size = path.stat().st_size
+    if size > MAX_SITE_BYTES:
+        raise ConfigError(f"{path}: {size} bytes, more than the {MAX_SITE_BYTES} a site file may have (docs/site-files.md#limits)")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
@@ -452,6 +467,8 @@ def load_site(path, allow_outside: bool = False) -> Site:
     if not map_path.is_file():
         raise ConfigError(f"{path}: map: {cfg.map!r} not found (looked for {map_path})")
     try:
+        from planner.grid import load_map
+
         grid = load_map(map_path)
     except ConfigError as exc:
         raise ConfigError(f"{path}: map: {exc}") from None
@@ -460,12 +477,12 @@ def load_site(path, allow_outside: bool = False) -> Site:
         planning = _planning_grids(cfg, grid, maps)
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
-    _check_zones(path, cfg)
+    _check_zones(path, cfg, grid)
     reach = _check_geometry(path, cfg, grid, planning)
     return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
 
 
-def _planning_grids(cfg: SiteConfig, grid: Grid, maps: dict | None) -> dict:
+def _planning_grids(cfg: SiteConfig, grid, maps: dict | None) -> dict:
     """Robot id -> its planning grid; robots of one radius on one map share it (made once)."""
     made: dict = {}
     out = {}
@@ -473,12 +490,14 @@ def _planning_grids(cfg: SiteConfig, grid: Grid, maps: dict | None) -> dict:
         source = maps[r.id] if maps else grid
         key = (id(source), r.radius)
         if key not in made:
+            from planner.smooth import planning_grid
+
             made[key] = planning_grid(source, r.radius, cfg.planner.planning_resolution)
         out[r.id] = made[key]
     return out
 
 
-def _keepout_maps(cfg: SiteConfig, grid: Grid) -> dict | None:
+def _keepout_maps(cfg: SiteConfig, grid) -> dict | None:
     """Robot id -> the map with the keep-out zones that apply to it blocked (before inflation,
     so no part of the footprint enters them); None without keep-out zones."""
     from planner.polygons import block
@@ -496,10 +515,15 @@ def _keepout_maps(cfg: SiteConfig, grid: Grid) -> dict | None:
     return out
 
 
-def _check_zones(path: Path, cfg: SiteConfig) -> None:
-    """A start or an inspection point inside a keep-out zone that applies to it is refused."""
-    from planner.polygons import inside
+def _check_zones(path: Path, cfg: SiteConfig, grid) -> None:
+    """A zone must lie on the map; a start or an inspection point inside a keep-out zone that
+    applies to it is refused."""
+    from planner.polygons import inside, problem
 
+    for i, z in enumerate(cfg.zones):
+        why = problem(z.polygon, grid.world_bounds)
+        if why:
+            raise ConfigError(f"{path}: zones[{i}] ({z.id}).polygon: {why}")
     for i, z in enumerate(cfg.zones):
         if z.kind != "keepout":
             continue
@@ -541,11 +565,13 @@ def _components(planning: dict) -> dict:
     made: dict = {}
     for g in planning.values():
         if id(g) not in made:
+            from scipy import ndimage
+
             made[id(g)] = ndimage.label(~g.occ)[0]
     return {rid: made[id(g)] for rid, g in planning.items()}
 
 
-def _check_pose(where: str, grid: Grid, x: float, y: float, radius: float, whose: str) -> None:
+def _check_pose(where: str, grid, x: float, y: float, radius: float, whose: str) -> None:
     """A pose must lie inside the map, outside obstacles, and ``radius`` from them."""
     col, row = grid.world_to_cell(x, y)
     if not grid.in_bounds(col, row):
@@ -555,6 +581,22 @@ def _check_pose(where: str, grid: Grid, x: float, y: float, radius: float, whose
     clear = grid.clearance_m[row, col]
     if clear < radius:
         raise ConfigError(f"{where}: ({x}, {y}) is {clear:.2f} m from an obstacle, less than {whose} {radius} m")
+
+
+def usable_blockages(site: Site, blockages) -> tuple[tuple, tuple]:
+    """``blockages`` ((id, polygon) pairs) split into those a plan can keep out of and those it
+    cannot ((id, why): not a finite, simple polygon on the map): one bad blockage must never
+    make every plan fail."""
+    from planner.polygons import problem
+
+    good, bad = [], []
+    for ident, poly in blockages:
+        try:
+            why = problem(poly, site.grid.world_bounds)
+        except Exception as exc:  # (whatever was stored: it is named, never a crash)
+            why = f"not a polygon ({type(exc).__name__})"
+        (bad.append((str(ident), why)) if why else good.append((str(ident), tuple(tuple(map(float, v)) for v in poly))))
+    return tuple(good), tuple(bad)
 
 
 def blocked(site: Site, blockages) -> Site:
@@ -599,7 +641,7 @@ def _reach(cfg: SiteConfig, planning: dict) -> dict:
     return out
 
 
-def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> dict:
+def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict) -> dict:
     """Check every start and point against the map; returns point id -> robots that reach it."""
     comps = _components(planning)
     reach = {}
@@ -609,6 +651,8 @@ def _check_geometry(path: Path, cfg: SiteConfig, grid: Grid, planning: dict) -> 
         pg = planning[r.id]
         pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
         if pg.occ[pr_, pc]:
+            from planner.smooth import safety_margin_m
+
             raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {safety_margin_m(grid):.3f} m margin)")
         reach[r.id] = comps[r.id][pr_, pc]
     min_radius = min(r.radius for r in cfg.robots)

@@ -18,7 +18,7 @@ from importlib import metadata
 
 import numpy as np
 
-from mission.config import RobotConfig, Site, blocked, load_site
+from mission.config import RobotConfig, Site, blocked, load_site, usable_blockages
 from mission.nodes import is_point, start_node
 from mission.ordering import (
     EXACT_MAX,
@@ -174,6 +174,7 @@ class Limits:
     over_max_mission: tuple[TooLong, ...] = ()
     calibration: tuple[tuple[str, float], ...] = ()
     reorders: int = 0
+    ignored_blockages: tuple[tuple[str, str], ...] = ()  # (id, why): blockages no plan can keep out of (not on the map, ...)
 
     @property
     def missed(self) -> int:
@@ -187,6 +188,8 @@ class Limits:
             out["calibration"] = dict(self.calibration)
         if self.reorders:
             out["reorders"] = self.reorders
+        if self.ignored_blockages:
+            out["ignored_blockages"] = [{"id": b, "why": w} for b, w in self.ignored_blockages]
         return out
 
 
@@ -519,13 +522,14 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     so that the precedence covers every robot still driving (``mission.traffic``)."""
     clock = clock or time.perf_counter
     t0 = clock()
-    blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
-    site = blocked(site, blockages)
+    blockages = tuple((str(b), tuple(tuple(v) for v in poly)) for b, poly in blockages)
+    usable, ignored = usable_blockages(site, blockages)  # (a bad one is named in the plan, never the reason it fails)
+    site = blocked(site, usable)
     cut: list = []
     fixed = {str(r): tuple(ps) for r, ps in sorted((fixed or {}).items())}
     if fixed:
         robots = [r for r in ([x.id for x in site.config.robots] if robots in (None, "all") else robots) if r not in fixed]
-    robot_cfgs, point_cfgs = _select(site, points, robots, cut if blockages else None)
+    robot_cfgs, point_cfgs = _select(site, points, robots, cut if usable else None)
     kept = {r: [site.point(p) for p in ps] for r, ps in fixed.items()}
     request = Request(tuple(p.id for p in point_cfgs), tuple(r.id for r in robot_cfgs), label, elapsed_s,
                       tuple(sorted((starts or {}).items())), blockages, tuple(fixed.items()))
@@ -569,9 +573,10 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         # the estimate was optimistic (turns at stops, smoothing): scale each robot's driving
         # times by what the timing found, and order again
         factors = [f * max(1.0, _driving_ratio(rp, point_cfgs)) for f, rp in zip(factors, raw)]
-    cut_off = tuple(Unserved(p.id, f"cut off by the blockages {', '.join(b for b, _ in blockages)}") for p in cut)
+    cut_off = tuple(Unserved(p.id, f"cut off by the blockages {', '.join(b for b, _ in usable)}") for p in cut)
     limits = Limits(unserved_reasons(robot_cfgs, point_cfgs, scaled, routing.unserved, elapsed_s) + cut_off, late, too_long,
-                    tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else (), reorders)
+                    tuple((r.id, f) for r, f in zip(robot_cfgs, factors)) if any(f != 1.0 for f in factors) else (), reorders,
+                    ignored)
     t4 = clock()
     version = software_version()
     stages = Stages(t1 - t0, t2 - t1, t3 - t2, t4 - t3 - apart["reference_s"] - apart["precedence_s"], apart["reference_s"], apart["precedence_s"])

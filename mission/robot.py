@@ -478,15 +478,15 @@ class RobotNode:
         self.thread.start()
 
     @classmethod
-    def over_mqtt(cls, broker: str, sim: RobotSim, **kw) -> RobotNode:
+    def over_mqtt(cls, broker: str, sim: RobotSim, tls=None, **kw) -> RobotNode:
         """The robot as a plain VDA 5050 vehicle on an MQTT broker (``HOST:PORT``), its last
-        will a retained CONNECTIONBROKEN."""
+        will a retained CONNECTIONBROKEN; ``tls``: (CA, certificate, key) files."""
         from transport.mqtt import MqttRobotLink
 
         sim.header_id += 1
         will = encode(Connection(headerId=sim.header_id, timestamp=timestamp(kw.get("wall", time.time)()), manufacturer=sim.manufacturer,
                                  serialNumber=sim.serial, connectionState="CONNECTIONBROKEN"))
-        return cls(None, sim, link=MqttRobotLink(broker, sim.manufacturer, sim.serial, will), **kw)
+        return cls(None, sim, link=MqttRobotLink(broker, sim.manufacturer, sim.serial, will, tls=tls), **kw)
 
     def connection_message(self, state: str) -> bytes:
         sim = self.sim

@@ -6,7 +6,11 @@
   ``FUTURE_S`` ahead or ``PAST_S`` behind), is refused;
 - headerIds are integers ordered per robot *within a connection* (the publishing Zenoh
   session): a repeated or older one is ignored, a jump of more than ``MAX_HEADER_JUMP`` is
-  refused (a poisoned headerId must not blind the service to the robot's later states); a new
+  refused (a poisoned headerId must not blind the service to the robot's later states), one of
+  more than ``JUMP_ALARM`` is taken with an alarm; a steady stream below a headerId taken
+  (``REGAIN_STATES`` states in a row, each newer than the one before) is the robot's own,
+  taken again with an alarm: one state far ahead (a forged one, where nothing tells the robot's
+  messages from another's: an unsecured MQTT broker behind one bridge) cannot silence it; a new
   connection (a restarted robot) starts counting afresh;
 - two connections reporting as the same robot at once (two robots started with one id) raise an
   alarm, once.
@@ -25,6 +29,8 @@ from mission.nodes import Node, is_point
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
 MAX_HEADER_JUMP = 100_000  # headerIds count messages; a larger step within a connection is refused
+JUMP_ALARM = 10_000  # ... a step larger than this is taken, with an alarm (a forged or replayed state?)
+REGAIN_STATES = 10  # this many states in a row, each newer than the last, below a headerId taken: the robot's own stream, taken again
 TWIN_WINDOW_S = 3.0  # two connections seen within this window report as one robot: an alarm
 
 
@@ -54,6 +60,7 @@ class StateGate:
     robot: str
     manufacturer: str
     last_header: dict = field(default_factory=dict)  # connection -> last headerId taken
+    behind: dict = field(default_factory=dict)  # connection -> (headerId, how many in a row) of a stream below it
     seen: dict = field(default_factory=dict)  # connection -> service time last seen
     twin_alarmed: bool = False
 
@@ -79,9 +86,20 @@ class StateGate:
         last = self.last_header.get(connection)
         if last is not None:
             if header_id <= last:
-                return Verdict(False, f"headerId {header_id} repeats or precedes {last}", alarm=alarm)
+                prev = self.behind.get(connection)
+                run = prev[1] + 1 if prev is not None and header_id > prev[0] else 1
+                self.behind[connection] = (header_id, run)
+                if run < REGAIN_STATES:
+                    return Verdict(False, f"headerId {header_id} repeats or precedes {last}", alarm=alarm)
+                self.behind.pop(connection, None)
+                self.last_header[connection] = header_id
+                return Verdict(True, alarm=alarm or f"{self.robot}: a state with headerId {last} came ahead of its own stream, which goes on "
+                                                    f"at {header_id}: a forged or replayed state? its own states are taken again")
             if header_id - last > MAX_HEADER_JUMP:
                 return Verdict(False, f"headerId jumps from {last} to {header_id}", refused=True, alarm=alarm)
+            if header_id - last > JUMP_ALARM and not alarm:
+                alarm = f"{self.robot}: headerId jumps from {last} to {header_id} (taken): a forged or replayed state?"
+        self.behind.pop(connection, None)
         self.last_header[connection] = header_id
         return Verdict(True, alarm=alarm)
 

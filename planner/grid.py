@@ -93,6 +93,16 @@ class Grid:
         """(width, height) in metres."""
         return self.cols * self.resolution, self.rows * self.resolution
 
+    @property
+    def world_bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) in world metres: the box around the map's four corners."""
+        w, h = self.size_m
+        ox, oy, yaw = self.origin
+        c, s = math.cos(yaw), math.sin(yaw)
+        xs = [ox + c * u - s * v for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
+        ys = [oy + s * u + c * v for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
+        return min(xs), min(ys), max(xs), max(ys)
+
     def in_bounds(self, col: int, row: int) -> bool:
         return 0 <= col < self.cols and 0 <= row < self.rows
 

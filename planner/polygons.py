@@ -38,32 +38,61 @@ def distance(polygon, x, y) -> np.ndarray:
     return np.where(inside(p, x, y), 0.0, best)
 
 
-def _cross(o, a, b) -> float:
-    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+MAX_POINTS = 1000  # vertices a polygon (a zone, a blockage) may have
+BOUNDS_MARGIN_M = 10.0  # a polygon may reach this far beyond the map (a zone drawn over its edge)
+MAX_COORD_M = 1e7  # no coordinate of any map is larger (10 000 km): a larger one is a mistake or an attack
 
 
-def _segments_cross(a, b, c, d) -> bool:
-    d1, d2, d3, d4 = _cross(c, d, a), _cross(c, d, b), _cross(a, b, c), _cross(a, b, d)
-    return (d1 > 0) != (d2 > 0) and (d3 > 0) != (d4 > 0) and min(abs(d1), abs(d2), abs(d3), abs(d4)) > 1e-12
+def outside(p: np.ndarray, bounds, margin_m: float = BOUNDS_MARGIN_M) -> int | None:
+    """The index of the first vertex of ``p`` (N, 2) outside ``bounds`` (x_min, y_min, x_max,
+    y_max) widened by ``margin_m``, or None."""
+    x0, y0, x1, y1 = bounds
+    bad = (p[:, 0] < x0 - margin_m) | (p[:, 0] > x1 + margin_m) | (p[:, 1] < y0 - margin_m) | (p[:, 1] > y1 + margin_m)
+    hit = np.nonzero(bad)[0]
+    return int(hit[0]) if len(hit) else None
 
 
-def problem(polygon) -> str:
-    """Why the polygon is no simple polygon of positive area, or "" when it is one."""
-    p = as_array(polygon)
+def problem(polygon, bounds=None, margin_m: float = BOUNDS_MARGIN_M) -> str:
+    """Why the polygon is no simple polygon of positive area (within ``bounds``, the map's
+    (x_min, y_min, x_max, y_max) widened by ``margin_m``, when given), or "" when it is one.
+    Simplicity is GEOS's (shapely), n log n in the vertices."""
+    import shapely
+
+    try:
+        p = as_array(polygon)
+    except (TypeError, ValueError):
+        return "must be a list of [x, y] points"
     if len(p) < 3:
         return f"needs at least 3 points, got {len(p)}"
+    if len(p) > MAX_POINTS:
+        return f"has {len(p)} points, more than the {MAX_POINTS} a polygon may have"
     if not np.isfinite(p).all():
         return "has a coordinate that is not a finite number"
-    area = 0.5 * abs(float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))))
-    if area < 1e-9:
+    if np.abs(p).max() > MAX_COORD_M:
+        return f"has a coordinate beyond ±{MAX_COORD_M:g} m"
+    if bounds is not None:
+        k = outside(p, bounds, margin_m)
+        if k is not None:
+            x0, y0, x1, y1 = bounds
+            return (f"point {k} ({p[k, 0]:g}, {p[k, 1]:g}) lies outside the map (x {x0:g} to {x1:g}, y {y0:g} to {y1:g} m, "
+                    f"with {margin_m:g} m to spare)")
+    centred = p - p.mean(axis=0)
+    spread = np.linalg.svd(centred, compute_uv=False)
+    if spread[0] == 0.0 or spread[1] <= 1e-12 * spread[0]:
         return "has no area (its points are on one line)"
-    n = len(p)
-    for i in range(n):
-        for j in range(i + 1, n):
-            if j == i + 1 or (i == 0 and j == n - 1):
-                continue  # neighbouring edges share a vertex
-            if _segments_cross(p[i], p[(i + 1) % n], p[j], p[(j + 1) % n]):
-                return f"is not simple: edge {i} crosses edge {j}"
+    ring = shapely.LinearRing(p)
+    if not shapely.is_simple(ring):
+        reason = shapely.is_valid_reason(shapely.Polygon(p))
+        where = ""
+        if "[" in reason:
+            try:
+                x, y = (float(v) for v in reason[reason.index("[") + 1:reason.index("]")].split()[:2])
+                where = f" near ({x:.2f}, {y:.2f})"
+            except ValueError:
+                pass
+        return f"is not simple: it crosses itself{where}"
+    if shapely.area(shapely.Polygon(p)) < 1e-9:
+        return "has no area (its points are on one line)"
     return ""
 
 

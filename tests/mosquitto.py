@@ -16,17 +16,22 @@ def mosquitto_binary() -> str | None:
     return shutil.which("mosquitto") or next((p for p in ("/usr/sbin/mosquitto", "/usr/bin/mosquitto") if Path(p).is_file()), None)
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @contextmanager
-def broker(folder: Path):
-    """``127.0.0.1:PORT`` of a Mosquitto started for the with block (skips when there is none)."""
+def broker(folder: Path, config=None):
+    """``127.0.0.1:PORT`` of a Mosquitto started for the with block (skips when there is none);
+    ``config(port) -> text``: its mosquitto.conf (default: anonymous, plain TCP)."""
     binary = mosquitto_binary()
     if binary is None:
         pytest.skip("no mosquitto here (Debian package 'mosquitto'; .ci/run installs it): the MQTT tests need a real broker")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     conf = folder / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+    conf.write_text(config(port) if config else f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
     log = open(folder / "mosquitto.log", "wb")
     proc = subprocess.Popen([binary, "-c", str(conf)], stdout=log, stderr=log)
     try:

@@ -68,13 +68,15 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         # a route update before the kill: dog-1 drops its last point (orderUpdateId 1)
         keep = [p for p in json.loads(json.dumps(_points(reply))) if p != dog1["stops"][-2]]
         request_mission(client, site.config.site, {"mission_id": mid, "points": keep})
-        wait_for(lambda: robots["dog-1"].sim.order.orderUpdateId == 1, 20, "update 1 at dog-1")
+        dropped = dog1["stops"][-2]  # (orderUpdateIds count the route update and every base extension)
+        wait_for(lambda: robots["dog-1"].sim.order.orderUpdateId >= 1 and dropped not in {n.nodeId for n in robots["dog-1"].sim.order.nodes},
+                 20, "the update at dog-1")
         time.sleep(1.5)  # states recorded and flushed
         service.send_signal(signal.SIGKILL)
         service.wait(10)
         row = mission_row(records, mid)
         assert row.status == "active" and len(row.revisions) == 2 and len(row.records) == 1
-        assert {r.robot: r.update_id for r in row.robots}["dog-1"] == 1
+        assert {r.robot: r.update_id for r in row.robots}["dog-1"] >= 1
         first_part = Path(row.records[0])
         with pytest.raises(Exception):
             read(first_part)  # cut short by the kill
@@ -85,7 +87,8 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         # continues the revision sequence: orderUpdateId 2
         keep2 = [p for p in keep if p != keep[-1]]
         assert wait_for(lambda: _try_request(client, site.config.site, {"mission_id": mid, "points": keep2}), 30, "update 2")
-        wait_for(lambda: any(r.sim.order.orderUpdateId >= 2 for r in robots.values()), 20, "update 2 at a robot")
+        wait_for(lambda: any(keep[-1] not in {n.nodeId for n in r.sim.order.nodes} and r.sim.order.orderUpdateId >= 2
+                             for r in robots.values()), 20, "update 2 at a robot")
         assert len(mission_row(records, mid).revisions) >= 3
         wait_for(lambda: mission_row(records, mid).status == "finished", 120, "the mission to finish")
         for r in robots.values():

@@ -164,3 +164,7 @@ def test_the_shipped_example_is_what_secure_config_writes(tmp_path):
     assert names == sorted(p.name for p in shipped.glob("*.json5"))
     for name in names:
         assert json.loads((tmp_path / name).read_text()) == json.loads((shipped / name).read_text()), name
+    acl = (tmp_path / "mosquitto.acl").read_text()
+    assert acl == (shipped / "mosquitto.acl").read_text()
+    conf = (tmp_path / "mosquitto.conf").read_text()  # (the ACL's path is where --out put it)
+    assert conf.replace(str(tmp_path), "configs/zenoh/secure") == (shipped / "mosquitto.conf").read_text()

@@ -18,7 +18,7 @@ CONNECTIONBROKEN (its last will) takes the token away.
 
 from __future__ import annotations
 
-import json
+import re
 import threading
 from collections.abc import Callable
 
@@ -76,9 +76,11 @@ class MqttRobotLink:
     ``transport.zenoh.RobotLink``). ``will``: the connection message the broker sends, retained,
     if the link breaks (CONNECTIONBROKEN)."""
 
-    def __init__(self, broker: str, manufacturer: str, serial: str, will: bytes):
+    def __init__(self, broker: str, manufacturer: str, serial: str, will: bytes, tls=None):
         self.manufacturer, self.serial = manufacturer, serial
         self.client = _client(f"vehicle-{manufacturer}-{serial}")
+        if tls is not None:  # (CA, certificate, key): a broker that knows a vehicle by its certificate
+            self.client.tls_set(ca_certs=str(tls[0]), certfile=str(tls[1]), keyfile=str(tls[2]))
         self.client.will_set(mqtt_topic(manufacturer, serial, "connection"), will, qos=1, retain=True)
         self.handlers: dict[str, Callable[[bytes], None]] = {}
         self.client.on_message = self._on_message
@@ -108,58 +110,151 @@ class MqttRobotLink:
         self.client.disconnect()
 
 
-class MqttBridge:
-    """See the module docstring: one MQTT client and one Zenoh session."""
+MAX_VEHICLES = 100  # vehicles a bridge serves when it is not told which (``vehicles``)
+_CHUNK = re.compile(r"[A-Za-z0-9_.:-]{1,64}")  # a manufacturer or serial number usable in a Zenoh key
+_TO_ZENOH_LIMITS = {"state": "State", "connection": "Connection", "factsheet": "Factsheet", "visualization": "State"}
 
-    def __init__(self, session, broker: str, log: Callable[[str], None] = lambda _m: None):
+
+class MqttBridge:
+    """See the module docstring: one MQTT client and one Zenoh session.
+
+    Every message from the broker is handled under its own guard: a topic that is no VDA 5050
+    topic of a vehicle it serves, an unusable key, or a payload too large, too deep or not JSON
+    is dropped, counted (``counts``) and logged with the reason, and the bridge goes on. It
+    serves ``vehicles`` ((manufacturer, serial) pairs; None: the first ``MAX_VEHICLES`` that
+    come). A vehicle's liveliness token and publishers go when it says OFFLINE (or its last
+    will, CONNECTIONBROKEN, comes); when the bridge's own MQTT link drops, every token goes, so
+    the service sees the vehicles silent and, if it lasts, lost. ``tls``: (CA, certificate,
+    key) files for a broker that wants client certificates."""
+
+    def __init__(self, session, broker: str, log: Callable[[str], None] = lambda _m: None, vehicles=None, tls=None):
         from transport.zenoh import cached_publisher, late_joiner_subscriber, reliable_publisher
 
         self.session, self.log = session, log
         self._cached, self._reliable = cached_publisher, reliable_publisher
+        self.vehicles = None if vehicles is None else {tuple(v) for v in vehicles}
         self.publishers: dict[str, object] = {}  # Zenoh key -> its publisher
         self.tokens: dict[tuple[str, str], object] = {}  # (manufacturer, serial) -> its liveliness token
-        self.counts = {"to_zenoh": 0, "to_mqtt": 0, "refused": 0}
+        self.seen: set = set()  # (manufacturer, serial) served so far
+        self.counts = {"to_zenoh": 0, "to_mqtt": 0, "refused": 0, "dropped": 0, "failed": 0}
+        self.told: set = set()  # reasons logged once
         self._lock = threading.Lock()
         self.client = _client("patrol-mqtt-bridge")
+        if tls is not None:
+            self.client.tls_set(ca_certs=str(tls[0]), certfile=str(tls[1]), keyfile=str(tls[2]))
         self.client.on_message = self._from_mqtt
+        self.client.on_disconnect = self._link_lost
         _connect(self.client, broker)
-        for topic in TO_ZENOH:
-            self.client.subscribe(f"{INTERFACE}/+/+/{topic}", qos=QOS.get(topic, 0))
+        self.client.on_connect = self._link_up  # (after the first CONNACK: on every reconnect)
+        self._subscribe()
         self.subscribers = [(late_joiner_subscriber(session, f"{PREFIX}/*/*/{t}", self._from_zenoh) if t != "instantActions"
                              else session.declare_subscriber(f"{PREFIX}/*/*/{t}", self._from_zenoh)) for t in FROM_ZENOH]
 
+    def _subscribe(self) -> None:
+        for topic in TO_ZENOH:
+            self.client.subscribe(f"{INTERFACE}/+/+/{topic}", qos=QOS.get(topic, 0))
+
+    def _link_up(self, _client, _userdata, _flags, rc, _props=None) -> None:
+        if not rc.is_failure:
+            self.log("mqtt-bridge: MQTT link back: subscribed again (the vehicles' retained connection messages bring their tokens back)")
+            self._subscribe()
+
+    def _link_lost(self, _client, _userdata, *_args) -> None:
+        """The bridge's MQTT link dropped: no vehicle behind it can be heard, so none is alive."""
+        self.withdraw("the bridge's MQTT link dropped")
+
+    def withdraw(self, why: str) -> None:
+        """Every vehicle's liveliness token goes (``why``)."""
+        with self._lock:
+            tokens, self.tokens = list(self.tokens.values()), {}
+        for token in tokens:
+            try:
+                token.undeclare()
+            except Exception:
+                pass
+        if tokens:
+            self.log(f"mqtt-bridge: {why}: the liveliness of {len(tokens)} vehicle(s) withdrawn")
+
+    def check(self) -> bool:
+        """Is the MQTT side up? If not, the vehicles' liveliness goes (a watchdog for the CLI)."""
+        up = self.client.is_connected()
+        if not up and self.tokens:
+            self.withdraw("the bridge's MQTT link is down")
+        return up
+
+    def _drop(self, what: str, why: str) -> None:
+        self.counts["dropped"] += 1
+        if why not in self.told and len(self.told) < 1000:
+            self.told.add(why)
+            self.log(f"mqtt-bridge: dropped {what[:120]!r}: {why}")
+
     def _from_mqtt(self, _client, _userdata, msg) -> None:
-        parsed = parse_mqtt_topic(msg.topic)
+        """One message from the broker, under its own guard: a bad one is dropped, never fatal."""
+        try:
+            self._carry(msg.topic, bytes(msg.payload))
+        except Exception as exc:  # a bug must not end the bridge's MQTT thread
+            self.counts["failed"] += 1
+            self.log(f"mqtt-bridge: a message on {msg.topic[:120]!r} failed: {type(exc).__name__}: {exc}")
+
+    def _carry(self, mqtt_key: str, data: bytes) -> None:
+        from transport.messages import decode_json
+
+        parsed = parse_mqtt_topic(mqtt_key)
         if parsed is None:
-            return
+            return self._drop(mqtt_key, "not a VDA 5050 topic uagv/v2/{manufacturer}/{serialNumber}/{topic}")
         manufacturer, serial, topic = parsed
-        data = bytes(msg.payload)
+        if topic not in TO_ZENOH:
+            return self._drop(mqtt_key, f"topic {topic!r} is not one a vehicle sends")
+        if not (_CHUNK.fullmatch(manufacturer) and _CHUNK.fullmatch(serial)):
+            return self._drop(mqtt_key, "manufacturer and serialNumber must be 1-64 letters, digits or _.:-")
+        vehicle = (manufacturer, serial)
+        if self.vehicles is not None and vehicle not in self.vehicles:
+            return self._drop(mqtt_key, f"{manufacturer}/{serial} is no vehicle of this bridge's sites")
+        if vehicle not in self.seen and len(self.seen) >= (len(self.vehicles) if self.vehicles is not None else MAX_VEHICLES):
+            return self._drop(mqtt_key, f"more than {MAX_VEHICLES} vehicles: {manufacturer}/{serial} is not served")
+        try:
+            doc = decode_json(data, _TO_ZENOH_LIMITS[topic])
+        except TransportError as exc:
+            return self._drop(mqtt_key, str(exc))
         key = robot_key(manufacturer, serial, topic)
         with self._lock:
+            self.seen.add(vehicle)
             pub = self.publishers.get(key)
             if pub is None:
                 make = self._cached if topic in ("connection", "factsheet") else self._reliable
                 pub = self.publishers[key] = make(self.session, key)
-            if topic == "connection":
-                self._liveliness(manufacturer, serial, data)
         pub.put(data)
         self.counts["to_zenoh"] += 1
+        if topic == "connection":
+            self._liveliness(manufacturer, serial, doc)
 
-    def _liveliness(self, manufacturer: str, serial: str, data: bytes) -> None:
-        """ONLINE: the vehicle gets a token on the Zenoh side; OFFLINE or CONNECTIONBROKEN: it goes."""
+    def _liveliness(self, manufacturer: str, serial: str, doc) -> None:
+        """ONLINE: the vehicle gets a token on the Zenoh side; OFFLINE or CONNECTIONBROKEN: it
+        goes, with the vehicle's publishers."""
         from transport.keys import alive_key
 
-        try:
-            state = json.loads(data).get("connectionState")
-        except (ValueError, AttributeError):
-            self.counts["refused"] += 1
-            return
-        token = self.tokens.pop((manufacturer, serial), None)
-        if state == "ONLINE":
-            self.tokens[(manufacturer, serial)] = token or self.session.liveliness().declare_token(alive_key(manufacturer, serial))
-        elif token is not None:
+        state = doc.get("connectionState") if isinstance(doc, dict) else None
+        with self._lock:
+            token = self.tokens.pop((manufacturer, serial), None)
+            if state == "ONLINE":
+                self.tokens[(manufacturer, serial)] = token or self.session.liveliness().declare_token(alive_key(manufacturer, serial))
+                return
+            if state not in ("OFFLINE", "CONNECTIONBROKEN"):
+                if token is not None:
+                    self.tokens[(manufacturer, serial)] = token
+                self.counts["refused"] += 1
+                return
+            gone = [k for k in self.publishers if k.startswith(robot_key(manufacturer, serial, ""))]
+            pubs = [self.publishers.pop(k) for k in gone]
+            self.seen.discard((manufacturer, serial))
+        if token is not None:
             token.undeclare()
-            self.log(f"mqtt-bridge: {manufacturer}/{serial} is {state}")
+        for pub in pubs:
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
+        self.log(f"mqtt-bridge: {manufacturer}/{serial} is {state}")
 
     def _from_zenoh(self, sample) -> None:
         parsed = parse_robot_key(str(sample.key_expr))
@@ -172,6 +267,7 @@ class MqttBridge:
     def close(self) -> None:
         for s in self.subscribers:
             s.undeclare()
+        self.client.on_disconnect = None
         with self._lock:
             for token in self.tokens.values():
                 token.undeclare()

@@ -13,7 +13,16 @@ certificate's common name and allows by default nothing:
   own ``order``, ``instantActions`` and ``trajectory``;
 - an operator (CN ``operator``) may only send mission requests, blockage requests (fence off,
   clear, list) and control requests (cancel, pause, resume);
+- the MQTT bridge (CN ``mqtt-bridge``) may do for the site's robots what each robot may do for
+  itself: publish their reports, hold their liveliness, hear their orders;
 - anyone else, even with a certificate from the same CA, gets nothing through.
+
+``mosquitto_config`` gives the same for VDA 5050 over MQTT, as deployments of it do: a
+Mosquitto broker with TLS and client certificates, each client's user name its certificate's
+common name (``use_identity_as_username``), and an ACL that lets vehicle R of manufacturer M
+write only ``uagv/v2/M/R/state|connection|factsheet|visualization`` and read only its own
+``order``, ``instantActions`` and ``trajectory``, and the bridge read every vehicle's reports
+and write their orders. A vehicle's certificate cannot speak as another vehicle.
 
 ``router_config`` and ``client_config`` give the json5 documents; ``make_certs`` writes a
 throw-away CA and certificates (for tests and trials: use your own PKI on a site).
@@ -32,6 +41,8 @@ from transport.keys import EVERYTHING, alive_pattern, blockages_pattern, control
 
 SERVICE_CN = "mission-service"
 OPERATOR_CN = "operator"
+BRIDGE_CN = "mqtt-bridge"  # the MQTT bridge, on both sides: its Zenoh role and its broker user
+BROKER_CN = "mqtt-broker"  # the Mosquitto broker's server certificate
 _ADV = "@adv/**"  # zenoh-ext's advanced pub/sub: cache queries and detection tokens below a key
 _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
         "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
@@ -55,6 +66,19 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
     subjects = [{"id": "service", "cert_common_names": [service_cn]}, {"id": "operator", "cert_common_names": [operator_cn]}]
     policies = [{"id": "service", "rules": ["service"], "subjects": ["service"]},
                 {"id": "operator", "rules": ["operator"], "subjects": ["operator"]}]
+    if robots:
+        rules += [
+            {"id": "bridge reports", "permission": "allow", "flows": ["ingress"], "messages": ["put", "liveliness_token"],
+             "key_exprs": [k for r in robots for k in _robot_keys(r, ["state", "connection", "factsheet", "visualization"])]
+             + [alive_pattern(r) for r in robots]},
+            {"id": "bridge listens", "permission": "allow", "flows": ["ingress", "egress"],
+             "messages": ["declare_subscriber", "query", "reply", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
+                          "put", "declare_queryable"],
+             "key_exprs": [k for r in robots for k in _robot_keys(r, ["order", "instantActions", "trajectory", "state", "connection",
+                                                                          "factsheet", "visualization"])]},
+        ]
+        subjects.append({"id": "bridge", "cert_common_names": [BRIDGE_CN]})
+        policies.append({"id": "bridge", "rules": ["bridge reports", "bridge listens"], "subjects": ["bridge"]})
     for r in robots:
         rules += [
             {"id": f"{r} reports", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
@@ -111,6 +135,52 @@ def _secured(mode: str, side: str, endpoint: str, certs_dir, name: str) -> dict:
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"link": {"protocols": ["tls"], "tls": _tls(certs_dir, name, side)}},
     }
+
+
+VEHICLE_WRITES = ("state", "connection", "factsheet", "visualization")
+VEHICLE_READS = ("order", "instantActions", "trajectory")
+
+
+def mosquitto_config(port: int, certs_dir, acl_path, host: str = "127.0.0.1") -> str:
+    """The broker's mosquitto.conf: one TLS listener on ``host:port`` that wants a client
+    certificate from the CA and takes its common name as the user name, and the ACL file."""
+    d = Path(certs_dir)
+    return "\n".join([
+        "# patrol secure-config: VDA 5050 over MQTT with client certificates (mosquitto -c this file)",
+        "per_listener_settings false",
+        "allow_anonymous false",
+        "persistence false",
+        f"acl_file {acl_path}",
+        f"listener {port} {host}",
+        f"cafile {d / 'ca.pem'}",
+        f"certfile {d / (BROKER_CN + '.pem')}",
+        f"keyfile {d / (BROKER_CN + '.key')}",
+        "require_certificate true",
+        "use_identity_as_username true",
+        "",
+    ])
+
+
+def mosquitto_acl(vehicles: Sequence[tuple[str, str]], bridge_cn: str = BRIDGE_CN) -> str:
+    """The broker's ACL for ``vehicles`` ((manufacturer, serial) pairs): see the module docstring."""
+    lines = ["# patrol secure-config: who may read and write which VDA 5050 topic (user = certificate common name)", "",
+             f"user {bridge_cn}"]
+    lines += [f"topic read uagv/v2/+/+/{t}" for t in VEHICLE_WRITES] + [f"topic write uagv/v2/+/+/{t}" for t in VEHICLE_READS]
+    for manufacturer, serial in vehicles:
+        lines += ["", f"user {serial}"]
+        lines += [f"topic write uagv/v2/{manufacturer}/{serial}/{t}" for t in VEHICLE_WRITES]
+        lines += [f"topic read uagv/v2/{manufacturer}/{serial}/{t}" for t in VEHICLE_READS]
+    return "\n".join(lines) + "\n"
+
+
+def mqtt_tls(certs_dir, name: str) -> tuple[Path, Path, Path]:
+    """(CA, certificate, key) of ``name`` in ``certs_dir``, for an MQTT client with a certificate."""
+    d = Path(certs_dir)
+    files = (d / "ca.pem", d / f"{name}.pem", d / f"{name}.key")
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise TransportError(f"MQTT TLS: {', '.join(missing)} not found (patrol secure-config --make-certs writes them)")
+    return files
 
 
 def write_config(doc: dict, path) -> Path:

@@ -111,11 +111,15 @@ def _cmd_missions(args) -> int:
 
 def _cmd_secure_config(args) -> int:
     from transport.secure import (
+        BRIDGE_CN,
+        BROKER_CN,
         OPERATOR_CN,
         SERVICE_CN,
         client_config,
         make_certs,
         make_signing_key,
+        mosquitto_acl,
+        mosquitto_config,
         router_config,
         write_config,
     )
@@ -123,7 +127,7 @@ def _cmd_secure_config(args) -> int:
     site = _load_site(args)
     robots = [r.id for r in site.config.robots]
     certs = Path(args.certs)
-    names = ["router", SERVICE_CN, OPERATOR_CN, *robots]
+    names = ["router", SERVICE_CN, OPERATOR_CN, BRIDGE_CN, *robots, BROKER_CN]
     if args.make_certs:
         make_certs(certs, names)
         _say(f"throw-away CA and certificates for {', '.join(names)} in {certs}/ (for trials: use your own PKI on a site)")
@@ -132,12 +136,20 @@ def _cmd_secure_config(args) -> int:
     certs = certs if not args.make_certs else certs.resolve()
     out = Path(args.out)
     written = [write_config(router_config(args.listen or args.endpoint, certs, robots), out / "router.json5")]
-    for name in names[1:]:
+    for name in names[1:-1]:
         written.append(write_config(client_config(args.endpoint, certs, name), out / f"{name}.json5"))
+    acl = out / "mosquitto.acl"
+    acl.write_text(mosquitto_acl([(r.manufacturer, r.id) for r in site.config.robots]), encoding="utf-8")
+    conf = out / "mosquitto.conf"
+    conf.write_text(mosquitto_config(args.mqtt_port, certs, acl), encoding="utf-8")  # (paths as given: mosquitto reads them from where it starts)
+    written += [conf, acl]
     _say("wrote " + ", ".join(str(p) for p in written))
     site_file = _site_path(args)
     _say(f"run: patrol router --zenoh-config {out / 'router.json5'}; patrol serve {site_file} --zenoh-config {out / (SERVICE_CN + '.json5')}; "
          f"patrol robot {site_file} --id {robots[0]} --zenoh-config {out / (robots[0] + '.json5')}")
+    _say(f"MQTT: mosquitto -c {conf}; patrol mqtt-bridge --broker 127.0.0.1:{args.mqtt_port} --mqtt-tls {certs} --site {site_file} "
+         f"--zenoh-config {out / (BRIDGE_CN + '.json5')}; patrol robot {site_file} --id {robots[0]} --mqtt 127.0.0.1:{args.mqtt_port} "
+         f"--mqtt-tls {certs}")
     return 0
 
 
@@ -160,6 +172,12 @@ def _cmd_robot(args) -> int:
     sim = RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle, slow=args.slow, stops=own)
     options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
     session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    if args.mqtt_tls and not args.mqtt:
+        raise UsageError("--mqtt-tls goes with --mqtt HOST:PORT (the robot's MQTT broker)")
+    if args.mqtt_tls:
+        from transport.secure import mqtt_tls
+
+        options["tls"] = mqtt_tls(args.mqtt_tls, robot.id)
     node = RobotNode.over_mqtt(args.mqtt, sim, **options) if args.mqtt else RobotNode(session, sim, **options)
     _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x" + (f" on MQTT {args.mqtt}" if args.mqtt else "") + "; Ctrl-C to stop")
     try:
@@ -176,13 +194,22 @@ def _cmd_mqtt_bridge(args) -> int:
     from transport.mqtt import MqttBridge
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
+    from mission.config import load_site
+    from transport.secure import BRIDGE_CN, mqtt_tls
+
     _logging()
     stop = _stop_event()
+    vehicles = None
+    if args.sites:
+        vehicles = [(r.manufacturer, r.id) for path in args.sites for r in load_site(path).config.robots]
+    tls = mqtt_tls(args.mqtt_tls, BRIDGE_CN) if args.mqtt_tls else None
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    bridge = MqttBridge(session, args.broker, log=_say)
-    _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...); Ctrl-C to stop")
+    bridge = MqttBridge(session, args.broker, log=_say, vehicles=vehicles, tls=tls)
+    _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...)"
+         + (f", {len(vehicles)} vehicles" if vehicles is not None else "") + "; Ctrl-C to stop")
     try:
-        stop.wait()
+        while not stop.wait(1.0):
+            bridge.check()  # (its MQTT link down: the vehicles' liveliness goes with it)
     finally:
         bridge.close()
         session.close()
@@ -404,6 +431,7 @@ def add(sub) -> None:
     sec.add_argument("--endpoint", default="tls/127.0.0.1:7447", help="the router's endpoint the clients connect to")
     sec.add_argument("--listen", help="the router's listen endpoint (default: --endpoint), e.g. tls/0.0.0.0:7447 on a site network")
     sec.add_argument("--make-certs", action="store_true", help="also write a throw-away CA and certificates into --certs")
+    sec.add_argument("--mqtt-port", type=int, default=8883, help="the TLS port of the Mosquitto config it writes (default 8883)")
     sec.set_defaults(func=_cmd_secure_config)
 
     _add_robot(sub)
@@ -454,6 +482,9 @@ def _add_control(sub) -> None:
                             description="Carry every VDA 5050 topic (uagv/v2/{manufacturer}/{serial}/{topic}) between an MQTT broker and "
                                         "the Zenoh keys, with the standard's QoS and retain rules.")
     bridge.add_argument("--broker", required=True, metavar="HOST:PORT", help="the MQTT broker, e.g. 127.0.0.1:1883")
+    bridge.add_argument("--site", action="append", metavar="SITE.yaml", dest="sites",
+                        help="serve only this site's robots (repeatable; default: the first 100 vehicles that come)")
+    bridge.add_argument("--mqtt-tls", metavar="CERTS", help="connect with the certificate mqtt-bridge.pem from CERTS (patrol secure-config)")
     link_args(bridge)
     bridge.set_defaults(func=_cmd_mqtt_bridge)
     for name, what in (("cancel", "cancel a running mission (VDA 5050 cancelOrder): its robots stop where they are"),
@@ -478,6 +509,7 @@ def _add_robot(sub) -> None:
     robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
     robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
     robot.add_argument("--mqtt", metavar="HOST:PORT", help="be a plain VDA 5050 vehicle on this MQTT broker instead of Zenoh (patrol mqtt-bridge links it)")
+    robot.add_argument("--mqtt-tls", metavar="CERTS", help="with --mqtt: connect with the robot's own certificate <id>.pem from CERTS")
     robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")
     robot.add_argument("--obstacle", metavar='"X,Y X,Y X,Y ..."', help="a polygon (map frame, m) the robot finds its path blocked by: it stops before it and reports it")
     robot.add_argument("--slow", type=float, default=1.0, metavar="FACTOR",

@@ -21,13 +21,13 @@ from mission.errors import UsageError
 
 
 def _cmd_plan(args) -> int:
+    site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node
     from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
 
-    site = _load_site(args)
     bars: dict = {}
 
     def progress(robot_id, done, total):

@@ -39,6 +39,7 @@ from mission.service.common import (
     log,
     merged,
     parse_request,
+    public_text,
     reply_of,
 )
 from mission.service.jobs import Patrols, carry_out, resume_missions, standing, when_ready
@@ -98,7 +99,8 @@ class MissionService:
         if self.state is not None:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
         self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
-        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s)
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
+                                  bounds=site.grid.world_bounds)
         self.header_id = 0
         self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
         self.timers = GraceTimers(lost_grace_s, self._grace_over)
@@ -115,7 +117,7 @@ class MissionService:
                 self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, topic),
                                                                    lambda sample, rid=r.id, h=handler: h(sample, rid)))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
-        public = lambda text: text.replace(str(site.path), f"site {site.config.site}")  # noqa: E731
+        public = self.public = lambda text: public_text(text, site)  # noqa: E731
         self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
         self.recorder.blockages(self.blockages.current())
         self.control = Control(self)  # operator control: cancel, pause, resume (VDA 5050 instant actions)

@@ -13,17 +13,19 @@ from __future__ import annotations
 import json
 import re
 
+from mission.config import usable_blockages
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.service import core as c
 from mission.service.common import log
-from planner.polygons import problem
+from planner.polygons import MAX_POINTS, problem
 from transport.messages import decode_json
 
 _ID = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 
 
-def parse_blockage_request(payload: bytes) -> tuple[str, object]:
-    """("list", None), ("clear", id) or ("add", (id, polygon, reason)); RequestError names what is wrong."""
+def parse_blockage_request(payload: bytes, bounds=None) -> tuple[str, object]:
+    """("list", None), ("clear", id) or ("add", (id, polygon, reason)); RequestError names what
+    is wrong. ``bounds``: the map's (x_min, y_min, x_max, y_max): a polygon must lie on it."""
     data = decode_json(payload, "blockages request") if payload else {}
     if not isinstance(data, dict) or len(data) > 1 or (data and next(iter(data)) not in ("add", "clear")):
         raise RequestError('blockages request: must be {} (list), {"add": {"id", "polygon", "reason"}} or {"clear": "<id>"}')
@@ -39,10 +41,10 @@ def parse_blockage_request(payload: bytes) -> tuple[str, object]:
     if not isinstance(add["id"], str) or not _ID.fullmatch(add["id"]):
         raise RequestError("blockages request: add.id must be 1-64 letters, digits or _.:-")
     poly = add["polygon"]
-    if not isinstance(poly, list) or len(poly) > 1000 or not all(
+    if not isinstance(poly, list) or len(poly) > MAX_POINTS or not all(
             isinstance(v, list) and len(v) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v) for v in poly):
         raise RequestError("blockages request: add.polygon must be a list of [x, y] points (metres)")
-    why = problem(poly)
+    why = problem(poly, bounds)
     if why:
         raise RequestError(f"blockages request: add.polygon {why}")
     reason = add.get("reason", "")
@@ -57,9 +59,14 @@ class Blockages:
     def __init__(self, service):
         self.service = service
         self.active: dict[str, tuple[tuple, str]] = {}  # id -> (polygon, reason)
-        if service.state is not None:
-            for b in service.state.blockages(service.site.config.site):
-                self.active[b["id"]] = (tuple(tuple(v) for v in b["polygon"]), b["reason"])
+        if service.state is not None:  # (a stored one no plan can keep out of is named and left out: the service starts)
+            stored = [(b["id"], b["polygon"], b["reason"]) for b in service.state.blockages(service.site.config.site)]
+            _good, bad = usable_blockages(service.site, [(i, p) for i, p, _r in stored])
+            for ident, why in bad:
+                log.error("ALARM blockage %s in the state file cannot be planned around and is left out: polygon %s", ident, why)
+            for ident, poly, reason in stored:
+                if ident not in dict(bad):
+                    self.active[ident] = (tuple(tuple(v) for v in poly), reason)
 
     def current(self) -> tuple:
         """(id, polygon) of every active blockage, by id: what plans keep out of."""
@@ -72,7 +79,7 @@ class Blockages:
 
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
         svc = self.service
-        kind, arg = parse_blockage_request(payload)
+        kind, arg = parse_blockage_request(payload, svc.site.grid.world_bounds)
         updated, unserved = [], []
         cleared = None
         if kind == "clear":
@@ -91,6 +98,8 @@ class Blockages:
             if svc.state is not None:
                 svc.state.blockage_cleared(svc.site.config.site, arg)
             log.info("blockage %s cleared%s", arg, f" ({why})" if why else "")
+            with svc.lock:
+                svc.apply(svc.core.passage.cleared(arg))
         elif kind == "add":
             ident, poly, reason = arg
             with svc.lock:
@@ -163,7 +172,12 @@ class Blockages:
                 plan = svc.replan(mission, points, list(robots))
             except (ConfigError, PlanningError, RequestError) as exc:
                 log.warning("mission %s: could not be re-planned around blockage %s: %s", mission, ident, exc)
-                unserved.append({"mission_id": mission, "id": "", "reason": f"not re-planned: {exc}"})
+                unserved.append({"mission_id": mission, "id": "", "reason": f"not re-planned: {svc.public(str(exc))}"})
+                with svc.lock:  # it never drives through: each robot stops before it (or where it is)
+                    for rid in robots:
+                        decisions, left = svc.core.passage.stop_before(mission, rid, ident, poly)
+                        svc.apply(decisions)
+                        unserved += [{"mission_id": mission, "id": p, "reason": f"behind blockage {ident}, no way around it"} for p in left]
                 continue
             with svc.lock:
                 for rp in plan.robots:
@@ -175,3 +189,4 @@ class Blockages:
                     if mlog is not None:
                         mlog.event("point left out", "", f"{u.id}: {u.reason}")
         return updated, unserved
+

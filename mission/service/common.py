@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -74,3 +75,12 @@ def merged(old: Plan, update: Plan) -> Plan:
     """A mission's plan after a route update: the updated robots' plans replace theirs."""
     mine = {rp.robot.id for rp in update.robots}
     return replace(update, robots=tuple(rp for rp in old.robots if rp.robot.id not in mine) + update.robots)
+
+
+_DIRS = re.compile(r"(?<![\w.])/(?:[^\s/:'\"()\[\]]+/)+")
+
+
+def public_text(text: str, site) -> str:
+    """An error as a requester may see it: the server's paths left out (the site file named by
+    its site, any other file by its name alone)."""
+    return _DIRS.sub("", text.replace(str(site.path), f"site {site.config.site}"))

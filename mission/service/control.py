@@ -25,6 +25,9 @@ from transport.zenoh import late_joiner_subscriber, reliable_publisher, robot_ke
 CONTROL_WAIT_S = 10.0  # a control request is answered when the robots confirm, or after this long
 
 
+MAX_ROBOT_IDS = 1000  # robots one control request may name
+
+
 def parse_control_request(payload: bytes) -> tuple[str, str, object]:
     """(verb, mission id or "", robots) of a control request; RequestError names what is wrong."""
     data = decode_json(payload, "control request") if payload else None
@@ -43,6 +46,10 @@ def parse_control_request(payload: bytes) -> tuple[str, str, object]:
         raise RequestError("control request: cancel.mission_id must name the mission")
     if verb != "cancel" and "mission_id" in body:
         raise RequestError(f"control request: {verb} takes robots, not a mission_id")
+    if isinstance(robots, list):
+        robots = list(dict.fromkeys(robots))  # (a robot named twice counts once)
+        if len(robots) > MAX_ROBOT_IDS:
+            raise RequestError(f"control request: {verb}.robots names {len(robots)} robots, more than the {MAX_ROBOT_IDS} allowed")
     return verb, mission, robots
 
 

@@ -83,6 +83,7 @@ class ServiceCore:
     incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
     ended: set = field(default_factory=set)  # missions whose end was decided
     release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything (unless shared)
+    bounds: tuple | None = None  # the map's (x_min, y_min, x_max, y_max): a state placing the robot off it is refused
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
 
@@ -96,6 +97,9 @@ class ServiceCore:
     # --- reports ---------------------------------------------------------------------------------
     def state(self, robot: str, st, connection: str, now: float) -> list:
         """A decoded state on ``robot``'s key, from ``connection`` at service time ``now``."""
+        off = off_map(st, self.bounds)
+        if off:
+            return [Refuse(robot, off)]
         verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
         out: list = [Alarm(self.progress[robot].order_id, robot, verdict.alarm)] if verdict.alarm else []
         if not verdict.take:
@@ -359,6 +363,26 @@ class ServiceCore:
         plan = self.plans.get(mission)
         return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
                    for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)
+
+
+def off_map(st, bounds) -> str:
+    """Why a state's position cannot be the robot's (not finite, or off the map by more than the
+    margin a zone may have), or ''."""
+    import math
+
+    from planner.polygons import BOUNDS_MARGIN_M
+
+    p = st.agvPosition
+    if p is None:
+        return ""
+    if not all(math.isfinite(v) for v in (p.x, p.y, p.theta)):
+        return "agvPosition is not a finite position"
+    if bounds is not None:
+        x0, y0, x1, y1 = bounds
+        m = BOUNDS_MARGIN_M
+        if not (x0 - m <= p.x <= x1 + m and y0 - m <= p.y <= y1 + m):
+            return f"agvPosition ({p.x:g}, {p.y:g}) is off the map (x {x0:g} to {x1:g}, y {y0:g} to {y1:g} m)"
+    return ""
 
 
 def _heading(rp, node) -> float:

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mission.service.decisions import Extend, Hold, Note, Reserve, Save
+from mission.nodes import is_point
+from mission.service.decisions import Alarm, Extend, Hold, Instant, Note, Reserve, Save
 from mission.traffic import release as tr
 from mission.tracking import reached_index
 
@@ -32,6 +33,8 @@ class Passage:
     missions: dict = field(default_factory=dict)  # mission id -> Precedence, or None (nothing shared)
     freed: set = field(default_factory=set)  # (mission, robot): an operator released the space a robot out of it held
     counts: Counter = field(default_factory=Counter)  # holds and switches so far
+    barriers: dict = field(default_factory=dict)  # (mission, robot) -> (node, blockage id): not released past that node
+    paused_for: set = field(default_factory=set)  # (mission, robot) paused because a blockage was already in its base
 
     def planned(self, plan, sent: tuple, update: bool) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
@@ -69,7 +72,8 @@ class Passage:
             kind = ("stopped" if prog.cancelled or prog.dropped else "lost" if prog.lost else "finished" if prog.finished else "")
             standing = now - prog.still_since if prog.still_since is not None else 0.0
             reached = reached_index(rp, prog)
-            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached))
+            barrier = self.barriers.get((mission, rid), (None, ""))[0]
+            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached), barrier)
         return out
 
     def first_through(self, mission: str, rp, now: float) -> int:
@@ -160,6 +164,52 @@ class Passage:
         prog.sent_at, prog.resends, prog.from_node, prog.through = now, 0, prog.through, nxt
         return out + [Extend(mission, rid, prog.from_node, prog.update_id), Save(rid),
                       Note(mission, rid, "base extended", f"orderUpdateId {prog.update_id}: from {nodes[prog.from_node].id} to {nodes[nxt].id}")]
+
+    def stop_before(self, mission: str, robot: str, ident: str, polygon) -> tuple[list, list[str]]:
+        """A blockage (``ident``) the robot's route enters and that it cannot be planned around:
+        it is released no further than the node before it enters, and if its base already
+        reaches in, it is paused where it is; an alarm names the points it leaves unserved.
+        Returns the decisions and those points."""
+        from planner.polygons import distance
+        from mission.vda import order_nodes
+
+        plan = self.core.plans.get(mission)
+        prog = self.core.progress[robot]
+        rp = next((rp for rp in plan.robots if rp.robot.id == robot), None) if plan is not None else None
+        if rp is None or prog.order_id != mission or prog.finished or prog.lost:
+            return [], []
+        nodes = order_nodes(rp)
+        traj = (rp.drive or rp.timed).trajectory
+        reached = reached_index(rp, prog)
+        here = _at(rp, prog, reached)
+        ahead = traj.t >= (here if here is not None else nodes[max(reached, 0)].depart_s)
+        inside = np.nonzero(ahead & (distance(polygon, traj.x, traj.y) <= rp.robot.radius))[0]
+        if not len(inside):
+            return [], []
+        s_in = float(traj.s[inside[0]])
+        barrier = max((k for k, n in enumerate(nodes) if n.s_m < s_in - 1e-6), default=0)
+        self.barriers[(mission, robot)] = (barrier, ident)
+        left = [n.id for n in nodes[barrier + 1:] if is_point(n.id)]
+        out: list = [Alarm(mission, robot, f"{robot} stops before blockage {ident}: no way around it; points left unserved: "
+                                          + (", ".join(left) or "none") + f" (until {ident} is cleared)")]
+        if prog.through > barrier or reached > barrier:  # it may be driving into it already: it stops where it is
+            out.append(Instant(mission, robot, (("startPause", self.core.operator._action_id("startPause", robot)),)))
+            self.core.operator.paused.add(robot)
+            self.paused_for.add((mission, robot))
+        return out, left
+
+    def cleared(self, ident: str) -> list:
+        """Blockage ``ident`` is gone: the robots it stopped may go on."""
+        out: list = []
+        for (mission, robot), (_node, b) in list(self.barriers.items()):
+            if b != ident:
+                continue
+            del self.barriers[(mission, robot)]
+            if (mission, robot) in self.paused_for:
+                self.paused_for.discard((mission, robot))
+                out += self.core.operator.resume([robot])
+            out.append(Note(mission, robot, "blockage cleared", f"{ident}: it may go on"))
+        return out
 
     def free(self, mission: str, robot: str) -> None:
         """An operator releases the space ``robot`` (out of the mission) held: others may pass."""

@@ -52,6 +52,7 @@ class Where:
     standing_s: float = 0.0
     released: bool = False
     at_s: float | None = None  # where it is, as the time its drive timeline is there (None: at its last node)
+    barrier: int | None = None  # a node it may not be released past (a blockage it has no way around)
 
 
 @dataclass
@@ -130,7 +131,7 @@ def next_through(pre: Precedence | None, robot: str, nodes, through: int, where:
             return True
         return k in soft and k > w.reached and nodes[k].eta_s - here > commit_s
 
-    if stops_at(through):
+    if stops_at(through) or (w.barrier is not None and through >= w.barrier):
         return through
     if window_s is None:
         limit = last
@@ -139,6 +140,8 @@ def next_through(pre: Precedence | None, robot: str, nodes, through: int, where:
         limit = min(through + 1, last)
         while limit + 1 <= last and nodes[limit + 1].eta_s - t0 <= window_s:
             limit += 1
+    if w.barrier is not None:
+        limit = min(limit, w.barrier)
     for k in range(through + 1, limit + 1):
         if stops_at(k):
             return k
