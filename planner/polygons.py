@@ -68,14 +68,14 @@ def problem(polygon, bounds=None, margin_m: float = BOUNDS_MARGIN_M) -> str:
         return f"has {len(p)} points, more than the {MAX_POINTS} a polygon may have"
     if not np.isfinite(p).all():
         return "has a coordinate that is not a finite number"
-    if np.abs(p).max() > MAX_COORD_M:
-        return f"has a coordinate beyond ±{MAX_COORD_M:g} m"
     if bounds is not None:
         k = outside(p, bounds, margin_m)
         if k is not None:
             x0, y0, x1, y1 = bounds
             return (f"point {k} ({p[k, 0]:g}, {p[k, 1]:g}) lies outside the map (x {x0:g} to {x1:g}, y {y0:g} to {y1:g} m, "
                     f"with {margin_m:g} m to spare)")
+    if np.abs(p).max() > MAX_COORD_M:
+        return f"has a coordinate beyond ±{MAX_COORD_M:g} m"
     centred = p - p.mean(axis=0)
     spread = np.linalg.svd(centred, compute_uv=False)
     if spread[0] == 0.0 or spread[1] <= 1e-12 * spread[0]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import subprocess
@@ -31,7 +32,9 @@ def broker(folder: Path, config=None):
         pytest.skip("no mosquitto here (Debian package 'mosquitto'; .ci/run installs it): the MQTT tests need a real broker")
     port = free_port()
     conf = folder / "mosquitto.conf"
-    conf.write_text(config(port) if config else f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+    # (as root, mosquitto would drop to user mosquitto, which cannot read the test's folder)
+    user = "user root\n" if hasattr(os, "geteuid") and os.geteuid() == 0 else ""
+    conf.write_text(user + (config(port) if config else f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"))
     log = open(folder / "mosquitto.log", "wb")
     proc = subprocess.Popen([binary, "-c", str(conf)], stdout=log, stderr=log)
     try:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 import threading
+import uuid
 from collections.abc import Callable
 
 from transport.addresses import host_port
@@ -139,7 +140,7 @@ class MqttBridge:
         self.counts = {"to_zenoh": 0, "to_mqtt": 0, "refused": 0, "dropped": 0, "failed": 0}
         self.told: set = set()  # reasons logged once
         self._lock = threading.Lock()
-        self.client = _client("patrol-mqtt-bridge")
+        self.client = _client(f"patrol-mqtt-bridge-{uuid.uuid4().hex[:8]}")  # (one id each: a broker drops a client whose id another takes)
         if tls is not None:
             self.client.tls_set(ca_certs=str(tls[0]), certfile=str(tls[1]), keyfile=str(tls[2]))
         self.client.on_message = self._from_mqtt
@@ -182,11 +183,13 @@ class MqttBridge:
             self.withdraw("the bridge's MQTT link is down")
         return up
 
-    def _drop(self, what: str, why: str) -> None:
+    def _drop(self, what: str, why: str, kind: str = "") -> None:
+        """Count a message dropped; the first of each ``kind`` of reason is logged."""
         self.counts["dropped"] += 1
-        if why not in self.told and len(self.told) < 1000:
-            self.told.add(why)
-            self.log(f"mqtt-bridge: dropped {what[:120]!r}: {why}")
+        kind = kind or why
+        if kind not in self.told and len(self.told) < 100:
+            self.told.add(kind)
+            self.log(f"mqtt-bridge: dropped {what[:120]!r}: {why} (more such are counted, not logged)")
 
     def _from_mqtt(self, _client, _userdata, msg) -> None:
         """One message from the broker, under its own guard: a bad one is dropped, never fatal."""
@@ -209,13 +212,13 @@ class MqttBridge:
             return self._drop(mqtt_key, "manufacturer and serialNumber must be 1-64 letters, digits or _.:-")
         vehicle = (manufacturer, serial)
         if self.vehicles is not None and vehicle not in self.vehicles:
-            return self._drop(mqtt_key, f"{manufacturer}/{serial} is no vehicle of this bridge's sites")
+            return self._drop(mqtt_key, f"{manufacturer}/{serial} is no vehicle of this bridge's sites", "not ours")
         if vehicle not in self.seen and len(self.seen) >= (len(self.vehicles) if self.vehicles is not None else MAX_VEHICLES):
-            return self._drop(mqtt_key, f"more than {MAX_VEHICLES} vehicles: {manufacturer}/{serial} is not served")
+            return self._drop(mqtt_key, f"more than {MAX_VEHICLES} vehicles: {manufacturer}/{serial} is not served", "cap")
         try:
             doc = decode_json(data, _TO_ZENOH_LIMITS[topic])
         except TransportError as exc:
-            return self._drop(mqtt_key, str(exc))
+            return self._drop(mqtt_key, str(exc), f"payload {topic}")
         key = robot_key(manufacturer, serial, topic)
         with self._lock:
             self.seen.add(vehicle)

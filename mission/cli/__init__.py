@@ -35,10 +35,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import signal
+
+    # run as the program: a SIGTERM before a long-running command has set up its own handling
+    # still ends it quietly
+    if argv is None and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        _say(f"patrol {args.command}: stopped")
+        return 130
     except (ConfigError, UsageError, StateError, RequestError) as exc:  # bad input: a file, a flag, the state
         _say(f"patrol {args.command}: error: {exc}")
         return EXIT_CONFIG

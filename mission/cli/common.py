@@ -98,15 +98,24 @@ def _logging(verbose: bool = True) -> None:
                         format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S")
 
 
-def _stop_event():
+def _stop_event(interrupt: bool = False):
     """An event set by SIGINT or SIGTERM; installed before any session opens, so a signal that
-    comes early still ends the command cleanly."""
+    comes early still ends the command cleanly. ``interrupt``: the signal also raises
+    KeyboardInterrupt in the main thread, to stop work in progress (drawing, waiting) at once;
+    ``finally`` blocks close what is open."""
     import signal
     import threading
 
     done = threading.Event()
+
+    def handler(*_):
+        first = not done.is_set()
+        done.set()
+        if interrupt and first:
+            raise KeyboardInterrupt
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, handler)
     return done
 
 

@@ -346,6 +346,7 @@ def _cmd_control(args) -> int:
 
 def _cmd_demo(args) -> int:
     """Service and simulated robots in one process, each on its own Zenoh session over loopback."""
+    import threading
     import time
     from datetime import datetime
 
@@ -358,6 +359,7 @@ def _cmd_demo(args) -> int:
     from transport.loopback import Bus
 
     _logging(verbose=False)
+    stop = _stop_event(interrupt=True)  # (SIGTERM or Ctrl-C: whatever it is doing stops; everything closed, the record too)
     site = _load_site(args)
     bus = Bus(args.listen)
     live = _live_view(args, site)
@@ -370,13 +372,21 @@ def _cmd_demo(args) -> int:
         time.sleep(0.5)  # let the sessions meet
         _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol"
              + (f"; Foxglove live view on {live.server.url}" if live is not None else ""))
-        reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"})
+        asked = threading.Thread(target=lambda: answer.append(_answer(request_mission, bus.open(), site.config.site,
+                                                                        {"points": "all", "robots": "all"})), daemon=True)
+        answer: list = []
+        asked.start()
+        while asked.is_alive():  # (in a thread: a SIGTERM while the service plans stops the demo at once)
+            asked.join(0.1)
+        reply = answer[0]
+        if isinstance(reply, Exception):
+            raise reply
         plan = service.core.plans[reply["mission_id"]]
         write_plan_outputs(plan, Path(args.out), start=datetime.fromtimestamp(service.core.started[plan.mission_id]))
         longest = max(r["duration_s"] for r in reply["robots"])
         with tqdm(total=sum(len(r["stops"]) for r in reply["robots"]), desc="stops done", unit="stop", file=sys.stderr, disable=None) as bar:
             deadline = time.monotonic() + longest / args.speed + 60.0
-            while time.monotonic() < deadline and not service.wait_finished(reply["mission_id"], 0.5):
+            while time.monotonic() < deadline and not stop.is_set() and not service.wait_finished(reply["mission_id"], 0.5):
                 bar.update(sum(len(without_vias(p.reached)) for p in service.core.progress.values()) - bar.n)
             bar.update(sum(len(without_vias(p.reached)) for p in service.core.progress.values()) - bar.n)
         ok = service.wait_finished(reply["mission_id"], 0.0)
@@ -387,13 +397,24 @@ def _cmd_demo(args) -> int:
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         return 0 if ok else EXIT_PLANNING
+    except KeyboardInterrupt:  # (SIGTERM or Ctrl-C, see _stop_event)
+        _say(f"demo: stopped; its mission left active in {args.records}/, the record closed")
+        return 0
     finally:
         for node in robots:
             node.close()
-        service.close()
+        service.close(wait_s=0.5)
         bus.close()
         if live is not None:
             live.close()
+
+
+def _answer(ask, *args):
+    """``ask(*args)``, or the exception it raised (for a caller in another thread)."""
+    try:
+        return ask(*args)
+    except Exception as exc:
+        return exc
 
 
 def foxglove_args(p) -> None:

@@ -93,6 +93,7 @@ class MissionService:
     def __init__(self, site: Site, session, clock: Callable[[], float] = time.time, records_dir=None, state: StateStore | None = None,
                  resume: bool = True, lost_grace_s: float = LOST_GRACE_S, fresh: bool = False, signing_key=None, live=None):
         self.site, self.session, self.clock, self.lost_grace_s = site, session, clock, lost_grace_s
+        self.closing = False
         if records_dir is not None:
             check_room(records_dir)
         self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
@@ -199,6 +200,8 @@ class MissionService:
 
     def publish(self, mission_id: str, sent, ids: dict, kind: str) -> None:
         """Publish each robot's current order (as its progress says: from which node, released how far)."""
+        if self.closing:
+            return
         for rp in sent:
             with self.lock:
                 prog = self.core.progress[rp.robot.id]
@@ -212,8 +215,13 @@ class MissionService:
                     m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj),
                     m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order),
                     m.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")))
-            traj_pub.put(encode(traj))
-            order_pub.put(encode(order))
+            try:
+                traj_pub.put(encode(traj))
+                order_pub.put(encode(order))
+            except Exception:  # (the service closing under a thread that publishes: nothing to tell)
+                if self.closing:
+                    return
+                raise
             log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
                      len(rp.stop_ids), rp.length_m, rp.duration_s)
 
@@ -331,7 +339,10 @@ class MissionService:
                 self.lock.wait(left)
         return True
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 5.0) -> None:
+        """Stop serving: timers, control, declarations, the request workers (each given ``wait_s``
+        to finish what it plans), the records (closed whole) and the state."""
+        self.closing = True
         with self.lock:
             self.timers.close()
         self.control.close()
@@ -340,8 +351,10 @@ class MissionService:
                 obj.undeclare()
             except Exception:
                 pass
+        for q in self.queues:  # (all told first: their workers stop side by side)
+            q.closed.set()
         for q in self.queues:
-            q.close()
+            q.close(wait_s)
         with self.lock:
             self.recorder.close()
         if self.state is not None:

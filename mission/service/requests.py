@@ -63,10 +63,11 @@ class RequestQueue:
             finally:
                 query.drop()
 
-    def close(self) -> None:
-        """Stop the worker; requests still waiting are told so rather than left to time out."""
+    def close(self, wait_s: float = 5.0) -> None:
+        """Stop the worker (waiting ``wait_s`` for a request it is planning); requests still
+        waiting are told so rather than left to time out."""
         self.closed.set()
-        self.worker.join(timeout=5)
+        self.worker.join(timeout=wait_s)
         while True:
             try:
                 _t, query = self.queue.get_nowait()

@@ -1,0 +1,204 @@
+"""Hostile MQTT (issue 26, findings 2-4), on a real Mosquitto: a forged state far ahead in
+headerId, messages that killed the bridge, a flood of made-up vehicles, a bridge cut from its
+broker; and the secured broker ``patrol secure-config`` writes, where a vehicle's certificate
+cannot speak as another vehicle."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+from mission.client import request_mission
+from mission.config import load_site
+from mission.robot import RobotNode, RobotSim, limits_of
+from mission.service import MissionService
+from tests.mosquitto import broker
+from tests.running import GRACE_S, wait_for
+from tests.sites import make_site
+from transport.loopback import Bus
+from transport.messages import encode
+from transport.mqtt import MAX_VEHICLES, MqttBridge, mqtt_topic, parse_broker
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    return load_site(make_site(tmp_path_factory.mktemp("mqtt-hostile"), points=3, robots=1))
+
+
+def _client(address: str, tls=None, name: str = ""):
+    import paho.mqtt.client as mqtt
+
+    host, port = parse_broker(address)
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=name, protocol=mqtt.MQTTv311)
+    if tls is not None:
+        c.tls_set(ca_certs=str(tls[0]), certfile=str(tls[1]), keyfile=str(tls[2]))
+    c.connect(host, port)
+    c.loop_start()
+    return c
+
+
+class Fleet:
+    """The service on Zenoh, the bridge, and the site's one robot on MQTT only."""
+
+    def __init__(self, site, address: str, speed: float = 20.0, **bridge):
+        r = site.config.robots[0]
+        self.bus = Bus()
+        self.logs: list[str] = []
+        self.service = MissionService(site, self.bus.service_session, lost_grace_s=GRACE_S)
+        self.bridge = MqttBridge(self.bus.open(), address, log=self.logs.append, **bridge)
+        self.robot = RobotNode.over_mqtt(address, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20,
+                                         limits=limits_of(r))
+        self.id = r.id
+        wait_for(lambda: self.service.core.progress[r.id].alive, 10, "the MQTT robot online through the bridge")
+
+    def close(self) -> None:
+        self.robot._stop.set()
+        self.bridge.close()
+        self.service.close()
+        self.bus.close()
+
+
+def test_a_forged_state_far_ahead_on_an_unsecured_broker_does_not_silence_the_robot(site, tmp_path, caplog):
+    caplog.set_level("INFO", logger="patrol.service")
+    with broker(tmp_path) as address:
+        fleet = Fleet(site, address)
+        try:
+            reply = request_mission(fleet.bus.open(), site.config.site, {})
+            wait_for(lambda: (st := fleet.service.core.progress[fleet.id].last_state) is not None and st.orderId == reply["mission_id"],
+                     10, "the robot on its order")
+            real = fleet.service.core.progress[fleet.id].last_state
+            forged = real.model_copy(update={"headerId": real.headerId + 90_000,
+                                             "agvPosition": real.agvPosition.model_copy(update={"x": real.agvPosition.x + 3.0})})
+            attacker = _client(address, name="anonymous")
+            attacker.publish(mqtt_topic("patrol", fleet.id, "state"), encode(forged)).wait_for_publish(5)
+            assert fleet.service.wait_finished(reply["mission_id"], 60)  # the real robot's stream won
+            assert any("came ahead of its own stream" in r.getMessage() or "headerId jumps" in r.getMessage()
+                       for r in caplog.records if "ALARM" in r.getMessage())
+            attacker.loop_stop()
+        finally:
+            fleet.close()
+
+
+def test_an_invalid_key_and_a_deep_payload_are_dropped_and_the_bridge_carries_the_patrol_on(site, tmp_path):
+    with broker(tmp_path) as address:
+        fleet = Fleet(site, address)
+        try:
+            attacker = _client(address, name="anonymous")
+            attacker.publish("uagv/v2/pa*trol/dog-1/state", b'{"headerId": 1}').wait_for_publish(5)
+            attacker.publish(mqtt_topic("patrol", fleet.id, "connection"), b"[" * 200_000).wait_for_publish(5)
+            attacker.publish(mqtt_topic("patrol", fleet.id, "state"), b"\xff not json").wait_for_publish(5)
+            wait_for(lambda: fleet.bridge.counts["dropped"] >= 3, 10, "the bad messages dropped")
+            assert fleet.bridge.counts["failed"] == 0
+            assert any("Zenoh key" in line or "letters, digits" in line for line in fleet.logs)
+            reply = request_mission(fleet.bus.open(), site.config.site, {})
+            assert fleet.service.wait_finished(reply["mission_id"], 60)
+            attacker.loop_stop()
+        finally:
+            fleet.close()
+
+
+def test_made_up_vehicles_get_no_token_and_one_gone_offline_leaves_nothing_behind(site, tmp_path):
+    def online(serial: str) -> bytes:
+        return json.dumps({"headerId": 1, "timestamp": "2026-12-17T00:00:00.000Z", "version": "2.1.0", "manufacturer": "patrol",
+                           "serialNumber": serial, "connectionState": "ONLINE"}).encode()
+
+    with broker(tmp_path) as address:
+        with Bus() as bus:
+            mine = MqttBridge(bus.open(), address, vehicles=[("patrol", site.config.robots[0].id)])
+            anyone = MqttBridge(bus.open(), address)
+            try:
+                attacker = _client(address, name="anonymous")
+                for k in range(3000):
+                    attacker.publish(mqtt_topic("patrol", f"fake-{k}", "connection"), online(f"fake-{k}"), qos=1)
+                wait_for(lambda: anyone.counts["to_zenoh"] + anyone.counts["dropped"] >= 3000, 30,
+                         f"the flood through (mine {mine.counts}, anyone {anyone.counts})")
+                assert len(mine.tokens) == 0 and len(mine.publishers) == 0  # not its site's vehicles
+                assert len(anyone.tokens) == MAX_VEHICLES and len(anyone.publishers) <= MAX_VEHICLES  # a cap, stated
+                # one vehicle goes OFFLINE: its token and its publishers go with it
+                attacker.publish(mqtt_topic("patrol", "fake-0", "connection"), online("fake-0").replace(b"ONLINE", b"OFFLINE"),
+                                 qos=1).wait_for_publish(5)
+                wait_for(lambda: ("patrol", "fake-0") not in anyone.tokens, 5, "fake-0's token gone")
+                assert not any("/fake-0/" in k for k in anyone.publishers)
+                attacker.loop_stop()
+            finally:
+                mine.close()
+                anyone.close()
+
+
+def test_a_bridge_cut_from_its_broker_takes_the_vehicles_liveliness_with_it(site, tmp_path):
+    import subprocess
+
+    with broker(tmp_path) as address:
+        fleet = Fleet(site, address)
+        try:
+            proc = next(p for p in _children("mosquitto"))
+            proc.terminate()
+            wait_for(lambda: not fleet.service.core.progress[fleet.id].alive, 15, "the robot's liveliness gone on the Zenoh side")
+            assert fleet.bridge.tokens == {}
+        finally:
+            fleet.close()
+    del subprocess
+
+
+def _children(name: str):
+    """The processes of this test run called ``name`` (the broker the fixture started)."""
+    import os
+    import signal as _signal
+
+    class Proc:
+        def __init__(self, pid: int):
+            self.pid = pid
+
+        def terminate(self) -> None:
+            os.kill(self.pid, _signal.SIGTERM)
+
+    me = os.getpid()
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{entry}/stat").read()
+        except OSError:
+            continue
+        if f"({name})" in stat and int(stat.split(") ")[1].split()[1]) == me:
+            yield Proc(int(entry))
+
+
+def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
+    from transport.secure import BRIDGE_CN, BROKER_CN, make_certs, mosquitto_acl, mosquitto_config, mqtt_tls
+
+    certs = make_certs(tmp_path / "certs", [BRIDGE_CN, BROKER_CN, "dog-1", "dog-2"])
+    acl = tmp_path / "mosquitto.acl"
+    acl.write_text(mosquitto_acl([("patrol", "dog-1"), ("patrol", "dog-2")]))
+    with broker(tmp_path, lambda port: mosquitto_config(port, certs, acl)) as address:
+        got, lock = [], threading.Lock()
+        bridge = _client(address, mqtt_tls(certs, BRIDGE_CN), name="bridge-spy")
+        bridge.on_message = lambda _c, _u, m: (lock.acquire(), got.append(m.topic), lock.release())
+        bridge.subscribe("uagv/v2/+/+/state", qos=0)
+        time.sleep(0.5)
+        dog1 = _client(address, mqtt_tls(certs, "dog-1"), name="dog-1")
+        dog1.publish(mqtt_topic("patrol", "dog-1", "state"), b"{}").wait_for_publish(5)
+        dog1.publish(mqtt_topic("patrol", "dog-2", "state"), b"{}").wait_for_publish(5)  # as another vehicle
+        wait_for(lambda: "uagv/v2/patrol/dog-1/state" in got, 5, "dog-1's own state at the bridge")
+        time.sleep(0.5)
+        assert got == ["uagv/v2/patrol/dog-1/state"]  # the broker dropped the one it wrote as dog-2
+        # and without a certificate of the site's CA there is no link at all
+        import paho.mqtt.client as mqtt
+        import ssl
+
+        host, port = parse_broker(address)
+        anon = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv311)
+        anon.tls_set(ca_certs=str(certs / "ca.pem"), cert_reqs=ssl.CERT_REQUIRED)
+        with pytest.raises((ssl.SSLError, OSError, ConnectionError)):
+            anon.connect(host, port)
+            anon.loop_start()
+            time.sleep(0.5)
+            if not anon.is_connected():
+                raise ConnectionError("no certificate, no link")
+        anon.loop_stop()
+        for c in (bridge, dog1):
+            c.loop_stop()
+            c.disconnect()
