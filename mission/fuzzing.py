@@ -208,3 +208,119 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
         log(f"{entry}: tried {sum(tried.values())} ({', '.join(f'{k} {v}' for k, v in tried.items())}); "
             + ", ".join(f"{k} {v}" for k, v in outcome.items()))
     return report
+
+
+# --- the surfaces added later: blockages, control, the MQTT bridge ----------------------------------
+def _hostile_requests(kind: str, rng: random.Random, site) -> bytes:
+    """A blockage or control request that must be refused (or only list): ``kind`` 'blockages'
+    or 'control'. Half malformed (``KINDS``), half well formed with hostile values."""
+    w, h = site.grid.size_m
+    if kind == "blockages":
+        valid = {"add": {"id": "fuzz", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]], "reason": "fuzz"}}
+        if rng.random() < 0.5:
+            return malformed(rng.choice(KINDS), valid, rng)
+        big = rng.choice([1e308, -1e308, 1e7, w * 10, 1e12])
+        choice = rng.randrange(6)
+        if choice == 0:  # off the map
+            poly = [[big, big], [-big, big], [big, -big]]
+        elif choice == 1:  # a bow-tie
+            poly = [[10, 10], [14, 14], [14, 10], [10, 14]]
+        elif choice == 2:  # on one line
+            poly = [[1, 1], [2, 2], [3, 3]]
+        elif choice == 3:  # too many points
+            poly = [[5 + 0.001 * i, 5 + (i % 2)] for i in range(rng.choice([1001, 5000]))]
+        elif choice == 4:  # not numbers
+            poly = [["1", 2], [None, 3], [True, 4]]
+        else:
+            return json.dumps(rng.choice([{"clear": f"nope-{rng.randrange(10**6)}"}, {"clear": "x" * 500}, {"add": {"id": "../../etc"}},
+                                          {"add": {"id": "a", "polygon": []}}, {"add": {"id": "a" * 65, "polygon": [[1, 1]] * 3}}])).encode()
+        return json.dumps({"add": {"id": f"fuzz-{rng.randrange(10**6)}", "polygon": poly, "reason": "x" * rng.choice([0, 10, 10_000])}}).encode()
+    valid = {"pause": {"robots": ["ghost"]}}  # (no mutation of it may pause the robot driving beside)
+    if rng.random() < 0.5:
+        return malformed(rng.choice(KINDS), valid, rng)
+    return json.dumps(rng.choice([
+        {"pause": {"robots": [f"ghost-{rng.randrange(10**6)}"]}}, {"resume": {"robots": ["ghost"] * rng.choice([2, 5000])}},
+        {"cancel": {"mission_id": f"nope-{rng.randrange(10**6)}"}}, {"cancel": {"mission_id": "", "robots": "all"}},
+        {"pause": {"robots": []}}, {"pause": {"robots": [1, 2]}}, {"stop": {}}, {"pause": {"robots": ["x" * 100_000]}},
+    ])).encode()
+
+
+def _hostile_mqtt(rng: random.Random, site) -> tuple[str, bytes]:
+    """A topic and payload the bridge must drop or carry harmlessly (never die of)."""
+    serial = rng.choice([r.id for r in site.config.robots] + ["ghost", "pa*trol", "a/b", "#", "$SYS", "x" * 200, ""])
+    topic = rng.choice(["state", "connection", "factsheet", "visualization", "order", "nope"])
+    key = rng.choice([f"uagv/v2/patrol/{serial}/{topic}", f"uagv/v2/{serial}/{serial}/{topic}", f"uagv/v1/patrol/{serial}/{topic}",
+                      f"uagv/v2/patrol/{serial}", "uagv/v2/patrol/dog-1/state/extra"])
+    template = {"headerId": 1, "timestamp": "2026-12-17T00:00:00.000Z", "version": "2.1.0", "manufacturer": "patrol",
+                "serialNumber": serial, "connectionState": rng.choice(["ONLINE", "OFFLINE", "BOGUS"])}
+    return key, malformed(rng.choice(KINDS), template, rng)
+
+
+def fuzz_surfaces(site, broker: str, n: int = 10_000, seed: int = 1, speed: float = 10.0, log=print) -> dict:
+    """``n`` generated messages each at the blockages queryable, the control queryable and the
+    MQTT bridge's broker side, while the site's first robot (an MQTT vehicle behind the bridge)
+    drives a patrol; returns the counts and whether the patrol finished. Every request must be
+    answered with an error (or a listing), none with an internal error; no blockage may be
+    stored; the bridge must go on."""
+    import paho.mqtt.client as mqtt
+
+    from mission.client import request_mission
+    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.service import MissionService
+    from transport.keys import blockages_key, control_key
+    from transport.loopback import Bus
+    from transport.mqtt import MqttBridge, parse_broker
+
+    rng = random.Random(seed)
+    robot = site.config.robots[0]
+    bus = Bus()
+    service = MissionService(site, bus.service_session)
+    bridge = MqttBridge(bus.open(), broker, log=lambda _m: None)
+    node = RobotNode.over_mqtt(broker, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=speed), rate_hz=10,
+                               limits=limits_of(robot))
+    host, port = parse_broker(broker)
+    attacker = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="fuzzer", protocol=mqtt.MQTTv311)
+    attacker.connect(host, port)
+    attacker.loop_start()
+    fuzzer = bus.open()
+    report: dict = {}
+    try:
+        deadline = time.monotonic() + 10
+        while not service.core.progress[robot.id].alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        reply = request_mission(fuzzer, site.config.site, {"robots": [robot.id]})
+        for name, key in (("blockages", blockages_key(site.config.site)), ("control", control_key(site.config.site))):
+            outcome = Counter()
+            for _ in range(n):
+                replies = list(fuzzer.get(key, payload=_hostile_requests(name, rng, site), timeout=10.0))
+                if not replies:
+                    outcome["no reply"] += 1
+                elif replies[0].err is not None:
+                    text = replies[0].err.payload.to_bytes().decode("utf-8", "replace")
+                    outcome["internal error" if "internal error" in text else "refused with a reason"] += 1
+                else:
+                    answer = json.loads(replies[0].ok.payload.to_bytes())
+                    listed = answer.get("blockages") == [] and not answer.get("updated") if name == "blockages" else False
+                    outcome["listed, nothing changed" if listed else "answered"] += 1
+            report[f"{name} queryable"] = outcome
+        for _ in range(n):
+            topic, payload = _hostile_mqtt(rng, site)
+            try:
+                attacker.publish(topic, payload)
+            except ValueError:  # (a topic paho itself refuses to send: '#' or '+' in it)
+                bridge.counts["refused by paho"] = bridge.counts.get("refused by paho", 0) + 1
+        time.sleep(1.0)
+        report["bridge (MQTT side)"] = Counter({k: v for k, v in bridge.counts.items() if v})
+        report["blockages stored"] = Counter({str(len(service.blockages.current())): 1})
+        report["failures"] = Counter({"service": service.counts["failures"], "bridge": bridge.counts["failed"]})
+        ok = service.wait_finished(reply["mission_id"], 120.0)
+        report["the patrol beside it"] = Counter({"finished" if ok else "NOT finished": 1})
+    finally:
+        attacker.loop_stop()
+        node.close()
+        bridge.close()
+        service.close()
+        bus.close()
+    for entry, outcome in report.items():
+        log(f"{entry}: " + ", ".join(f"{k} {v}" for k, v in outcome.items()))
+    return report

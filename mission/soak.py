@@ -116,6 +116,9 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         budget = timeout_s if timeout_s is not None else (3.0 * planned * slowest + stops) / speed + 30.0
         ended = service.wait_finished(mid, budget)
         t_end = time.time()
+        deadline = t_end + 3.0  # (the observer hears each robot's last state a little after the service)
+        while ended and time.time() < deadline and len([1 for (o, _r) in done if o == mid]) < len(plan.robots):
+            time.sleep(0.05)
         status = "finished" if ended else "stalled"
         counts = dict(service.core.passage.counts)
     finally:

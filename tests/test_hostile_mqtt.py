@@ -202,3 +202,25 @@ def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
         for c in (bridge, dog1):
             c.loop_stop()
             c.disconnect()
+
+
+def test_fuzzing_the_blockages_control_and_the_bridge_leaves_them_working(site, tmp_path):
+    """A hundred generated messages at each of the three surfaces (tools/fuzz_link.py
+    --surfaces sends 10 000): every request refused with a reason, nothing stored, no failure,
+    and the MQTT robot's patrol beside them finishes."""
+    import logging
+
+    from mission.fuzzing import fuzz_surfaces
+
+    logging.getLogger("patrol").setLevel(logging.ERROR)
+    try:
+        with broker(tmp_path) as address:
+            report = fuzz_surfaces(site, address, n=100, seed=3, speed=20.0, log=lambda _m: None)
+    finally:
+        logging.getLogger("patrol").setLevel(logging.NOTSET)
+    for name in ("blockages queryable", "control queryable"):
+        assert set(report[name]) <= {"refused with a reason", "listed, nothing changed"}, (name, report[name])
+    assert report["blockages stored"] == {"0": 1}
+    assert report["failures"] == {"service": 0, "bridge": 0}
+    assert report["bridge (MQTT side)"]["dropped"] > 10  # (and the rest carried: well formed, for the service to judge)
+    assert report["the patrol beside it"] == {"finished": 1}

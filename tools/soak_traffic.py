@@ -68,10 +68,14 @@ def scenarios(folder: Path, speed: float, log) -> dict:
         log(f"{name}: {out[name]}")
     for which in ("corridor", "crossing"):
         site = corridor if which == "corridor" else _site("crossing", folder)
-        run = soak_run(site, speed=speed)
-        out[f"no delay, {which}"] = {"status": run.status, "makespan_s": round(run.makespan_s, 2), "plan_s": round(run.planned_s, 2),
-                                     "ratio": round(run.makespan_s / run.planned_s, 4)}
-        log(f"no delay, {which}: {out[f'no delay, {which}']}")
+        for factor in sorted({5.0, 10.0, speed}):  # (the simulated robots' time factor: the link's latency grows with it)
+            ratios = []
+            for _ in range(3):
+                run = soak_run(site, speed=factor)
+                ratios.append(run.makespan_s / run.planned_s)
+            key = f"no delay, {which}, robots at {factor:g}x"
+            out[key] = {"plan_s": round(run.planned_s, 2), "makespan / plan": [round(r, 4) for r in ratios]}
+            log(f"{key}: {out[key]}")
     return out
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from mission.nodes import is_point
@@ -73,7 +75,8 @@ class Passage:
             standing = now - prog.still_since if prog.still_since is not None else 0.0
             reached = reached_index(rp, prog)
             barrier = self.barriers.get((mission, rid), (None, ""))[0]
-            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached), barrier)
+            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached), barrier,
+                                _factor(prog.last_state))
         return out
 
     def first_through(self, mission: str, rp, now: float) -> int:
@@ -153,7 +156,7 @@ class Passage:
         if not gated and window is not None:  # the base ended where the window did: extend when half of it is left
             here = where[rid].at_s if where[rid].at_s is not None else nodes[max(where[rid].reached, 0)].depart_s
             left = nodes[prog.through].eta_s - here
-            if left > window / 2:
+            if left > window / 2 + tr.LINK_S * where[rid].factor:
                 return []
         out: list = []
         if prog.held is not None:
@@ -267,3 +270,17 @@ def _at(rp, prog, reached: int) -> float | None:
         return float(nodes[reached].depart_s)
     d = np.hypot(traj.x[lo:hi] - st.agvPosition.x, traj.y[lo:hi] - st.agvPosition.y)
     return float(max(traj.t[lo + int(np.argmin(d))], nodes[reached].depart_s))
+
+
+def _factor(st) -> float:
+    """A simulated robot's time factor (its ``information``), 1 for a robot that reports none."""
+    from transport.messages import TIME_FACTOR_INFO
+
+    for info in (st.information or ()) if st is not None else ():
+        if info.infoType == TIME_FACTOR_INFO:
+            try:
+                value = float(info.infoDescription)
+            except (TypeError, ValueError):
+                return 1.0
+            return min(max(value, 1.0), 1000.0) if math.isfinite(value) else 1.0
+    return 1.0

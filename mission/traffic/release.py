@@ -35,7 +35,8 @@ from mission.traffic.execution import Run, earliest
 
 SHARED_AHEAD_S = 20.0  # a robot that shares space is released this far ahead (planned s) unless planner.release_ahead_s says
 SWITCH_AFTER_S = 10.0  # a leader standing still this long (service time) before a held robot may pass first
-COMMIT_S = 5.0  # a robot is released into a space it passes first this long (planned) before it gets there
+COMMIT_S = 5.0  # a robot is released into a space it passes first this long (planned) before it gets there ...
+LINK_S = 0.3  # ... plus this long of the service's time (an order update's way to it), in the robot's time
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class Where:
     released: bool = False
     at_s: float | None = None  # where it is, as the time its drive timeline is there (None: at its last node)
     barrier: int | None = None  # a node it may not be released past (a blockage it has no way around)
+    factor: float = 1.0  # its seconds per second of the service's (a simulated robot's time factor; 1 for a real one)
 
 
 @dataclass
@@ -126,10 +128,12 @@ def next_through(pre: Precedence | None, robot: str, nodes, through: int, where:
     w = where.get(robot, Where())
     here = w.at_s if w.at_s is not None else nodes[max(w.reached, 0)].depart_s  # where it is, in its planned time
 
+    lead = commit_s + LINK_S * w.factor
+
     def stops_at(k: int) -> bool:
         if k in gates and unmet(pre, robot, k, where):
             return True
-        return k in soft and k > w.reached and nodes[k].eta_s - here > commit_s
+        return k in soft and k > w.reached and nodes[k].eta_s - here > lead
 
     if stops_at(through) or (w.barrier is not None and through >= w.barrier):
         return through
