@@ -12,7 +12,11 @@ check too (4, "robots followed their plans"): a state more than ``DEVIATION_M`` 
 route planned for its robot (the first plan and each update), or a robot the record says
 finished whose planned stops were not all reached, fails it, naming the robot and the time. A
 state the service refused is kept apart in the record (``patrol/refused``) and does not count
-against the robot.
+against the robot. The readings are a check too (5, "readings graded as recorded"): each
+reading recorded (``patrol/readings``) must be what its robot's state carried for that
+inspection, and its grade what the rules give (``mission.results.grading``) for the point's
+measure in the recorded site file, with the inputs the grade names (the group's readings, the
+ambient, the baseline).
 """
 
 from __future__ import annotations
@@ -25,9 +29,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mission.config import load_site
+from mission.config import Site, load_site
 from mission.plan import plan_request, software_version
-from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC
+from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
+from mission.results.audit import regraded
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.keys import parse_robot_key
@@ -74,19 +79,23 @@ class AuditReport:
         }
 
 
-def _replan(contents, inputs: dict) -> str:
-    """The plan JSON re-computed from the record's own inputs, laid out as they were."""
+def recorded_site(contents, inputs: dict, folder) -> Site:
+    """The site as the record's inputs hold it, its files laid out in ``folder`` as they were."""
+    root = Path(folder).resolve()
+    for name, data in contents.attachments.items():
+        target = (root / name).resolve()
+        if root not in target.parents:
+            raise TransportError(f"attachment {name!r} would be written outside the audit folder")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    return load_site(root / inputs["site_file"])
+
+
+def _replan(contents, inputs: dict) -> tuple[str, Site]:
+    """The plan JSON re-computed from the record's own inputs, laid out as they were, and the site."""
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp).resolve()
-        for name, data in contents.attachments.items():
-            target = (root / name).resolve()
-            if root not in target.parents:
-                raise TransportError(f"attachment {name!r} would be written outside the audit folder")
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(data)
-        site = load_site(root / inputs["site_file"])
-        request = json.loads(inputs["request"])
-        return plan_request(site, request).to_json()
+        site = recorded_site(contents, inputs, tmp)
+        return plan_request(site, json.loads(inputs["request"])).to_json(), site
 
 
 DEVIATION_M = 1.0  # a reported position further than this from every route planned for the robot is not its plan
@@ -189,13 +198,16 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         report.check("recorded inputs", False, "no 'inputs' metadata")
         return
     report.mission_id = inputs.get("mission_id", "")
+    site = None
     try:
         recorded = _first_plan(contents)
         if inputs.get("version") != software_version():
             report.check("plan re-computed from the inputs", False,
                          f"recorded with version {inputs.get('version')}, this is {software_version()}: re-plan with that version")
+            with tempfile.TemporaryDirectory() as tmp:
+                site = recorded_site(contents, inputs, tmp)
         else:
-            again = _replan(contents, inputs)
+            again, site = _replan(contents, inputs)
             same = again == recorded
             report.check("plan re-computed from the inputs", same, "identical" if same else "the re-computed plan differs from the recorded one")
     except (TransportError, ConfigError, PlanningError, KeyError, ValueError) as exc:
@@ -235,6 +247,11 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
             robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
         report.robots.append(robot)
         faults += _behaviour(rp["robot"], plans, events, reached, xs, ys, ts, t0)
+    if site is not None:
+        wrong = regraded(contents, {p.id: p.measure for p in site.config.inspection})
+        n = sum(1 for topic, *_r in contents.messages if topic == READINGS_TOPIC)
+        report.check("readings graded as recorded", not wrong, "; ".join(wrong[:5]) + (f" (+{len(wrong) - 5} more)" if len(wrong) > 5 else "")
+                     if wrong else f"{n} readings, each as its robot's state carried it, each grade as the rules give")
     report.check("robots followed their plans", not faults, "; ".join(faults[:5]) + (f" (+{len(faults) - 5} more)" if len(faults) > 5 else "")
                  if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops")
 

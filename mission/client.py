@@ -6,7 +6,7 @@ import json
 import time
 
 from planner.errors import PlanningError
-from transport.keys import blockages_key, control_key
+from transport.keys import alarms_key, blockages_key, control_key
 from transport.zenoh import missions_key
 
 
@@ -24,6 +24,12 @@ def request_control(session, site_name: str, request: dict, timeout: float = 30.
     """Cancel a mission, pause or resume robots (``{"cancel": {...}}``, ``{"pause": {...}}``,
     ``{"resume": {...}}``); the reply says what each robot did."""
     return _ask(session, control_key(site_name), site_name, request, timeout)
+
+
+def request_alarms(session, site_name: str, request: dict, timeout: float = 30.0) -> dict:
+    """List the open findings (``{}``), or answer one (``{"ack": N, "by": NAME, "note": TEXT}``,
+    ``{"reject": N, ...}``: a false alarm)."""
+    return _ask(session, alarms_key(site_name), site_name, request, timeout)
 
 
 def _ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:

@@ -19,6 +19,7 @@ from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from mission.results.measure import MeasureConfig, OnFail
 from planner import ConfigError
 from planner.presets import WEIGHT_MAX_LIMIT
 
@@ -207,6 +208,8 @@ class PointConfig(_Model):
     tags: tuple[str, ...] = ()
     window_s: tuple[float, float] | None = Field(None, description="inspection starts between these seconds after the mission starts")
     robots: tuple[str, ...] | None = Field(None, min_length=1, description="only these robots may inspect it (e.g. the one with the right sensor)")
+    measure: MeasureConfig | None = Field(None, description="what it measures and its limits (mission.results)")
+    on_fail: OnFail = Field(OnFail(), description="when it is not read: retries, then skip, return or abort")
 
     @field_validator("pose", mode="before")
     @classmethod
@@ -409,6 +412,23 @@ def _check_references(path: Path, cfg: SiteConfig) -> None:
         for r in p.robots or ():
             if r not in robots:
                 raise ConfigError(f"{path}: inspection[{i}] ({p.id}).robots: unknown robot {r!r}")
+    by_id = {p.id: p for p in cfg.inspection}
+    groups: dict = {}
+    for i, p in enumerate(cfg.inspection):
+        m = p.measure
+        if m is None:
+            continue
+        if m.ambient is not None:
+            ref = by_id.get(m.ambient)
+            if ref is None or ref.measure is None or ref.measure.kind != "temperature" or ref.id == p.id:
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.ambient: {m.ambient!r} is not another temperature point of the site")
+        if m.group is not None:
+            groups.setdefault(m.group, []).append((i, p))
+    for name, members in groups.items():
+        units = {p.measure.unit for _i, p in members}
+        if len(units) > 1:
+            i, p = members[-1]
+            raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.group: group {name!r} mixes units {sorted(units)}: its members compare")
     points = {p.id for p in cfg.inspection} | {t for p in cfg.inspection for t in p.tags}
     for i, entry in enumerate(cfg.schedule):
         for r in entry.robots if entry.robots != "all" else ():

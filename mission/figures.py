@@ -321,3 +321,56 @@ def draw_speed_profile(path, timed, limits, title: str) -> Path:
     ax_a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
+
+
+STATUS_COLOURS = {"ok": "#2ca02c", "warn": "#ff9f1c", "alarm": "#d62728", "not-read": "#7f7f7f", "not visited": "#ffffff"}
+
+
+def draw_findings(path, grid: Grid, points, routes=(), title: str = "") -> Path:
+    """What a patrol found, on the map: each point (id, x, y, status) a disc coloured by its
+    status (green ok, amber warn, red alarm, grey not read, white not visited), the ones not ok
+    labelled; the robots' routes (lists of (x, y) arrays) faint beneath."""
+    fig, ax, _ = _map_axes(grid, title)
+    for k, route in enumerate(routes):
+        xy = np.asarray(route)
+        if len(xy):
+            ax.plot(xy[:, 0], xy[:, 1], color=ROBOT_COLOURS[k % len(ROBOT_COLOURS)], lw=0.8, alpha=0.35, zorder=3)
+    counts: dict = {}
+    for ident, x, y, status in points:
+        counts[status] = counts.get(status, 0) + 1
+        ax.plot(x, y, "o", color=STATUS_COLOURS.get(status, "#7f7f7f"), mec="k", ms=9 if status != "ok" else 7, zorder=5)
+        if status != "ok":
+            ax.annotate(f"{ident} {status}", (x, y), xytext=(7, 5), textcoords="offset points", fontsize=7, zorder=6,
+                        color="k", bbox={"boxstyle": "round,pad=0.15", "fc": "w", "ec": STATUS_COLOURS.get(status, "k"), "alpha": 0.9})
+    for status, colour in STATUS_COLOURS.items():
+        if counts.get(status):
+            ax.plot([], [], "o", color=colour, mec="k", ms=8, ls="none", label=f"{status} ({counts[status]})")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.85)
+    return _save(fig, path)
+
+
+def draw_trends(path, series, columns: int = 3) -> Path:
+    """Small charts, one per measured point: its values over its last patrols (the latest
+    marked by its status colour) with its limits as lines. series: (point id, unit, [(label,
+    value, status)], {limit name: value})."""
+    n = max(1, len(series))
+    rows = (n + columns - 1) // columns
+    fig, axes = plt.subplots(rows, columns, figsize=(3.3 * columns, 2.1 * rows), dpi=110, squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    styles = {"alarm": ("#d62728", "-"), "alarm_below": ("#d62728", "-"), "warn": ("#ff9f1c", "--"), "warn_below": ("#ff9f1c", "--")}
+    for ax, (ident, unit, points, limits) in zip(axes.flat, series):
+        xs = list(range(len(points)))
+        ys = [v for _l, v, _s in points]
+        ax.plot(xs, ys, "-", color="#1f77b4", lw=1.2)
+        ax.scatter(xs, ys, c=[STATUS_COLOURS.get(s, "#7f7f7f") for _l, _v, s in points], edgecolors="k", s=22, zorder=3)
+        for name, value in limits.items():
+            colour, ls = styles[name]
+            ax.axhline(value, color=colour, ls=ls, lw=0.9)
+        ax.set_title(f"{ident} [{unit}]", fontsize=8)
+        ax.set_xticks(xs, [l for l, _v, _s in points], fontsize=6, rotation=30)
+        ax.tick_params(axis="y", labelsize=6)
+        if len(xs) == 1:
+            ax.set_xlim(-0.5, 0.5)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -107,11 +107,11 @@ def _get(doc, path):
 
 def _templates(site, robot, silent) -> dict:
     """A valid payload of each kind the fuzzer corrupts."""
-    from mission.robot import RobotSim
+    from mission.robot import simulated
 
     plan = plan_site(site, robots=[robot.id], points=[site.config.inspection[0].id], label="fuzz template")
     order, traj = build_order(plan.robots[0], "fuzz-template", 0, 1, timestamp(time.time()), site.config.site)
-    sim_state = RobotSim(silent.id, silent.manufacturer, silent.start, site.config.site).state(0.0, timestamp(time.time()))
+    sim_state = simulated(site, silent.id).state(0.0, timestamp(time.time()))
     return {
         "request": {"points": [p.id for p in site.config.inspection[:2]], "robots": [robot.id, "NOPE-robot"]},
         "state": json.loads(encode(sim_state)),
@@ -166,7 +166,7 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
     import resource
 
     from mission.client import request_mission
-    from mission.robot import RobotNode, RobotSim
+    from mission.robot import RobotNode, simulated
     from mission.service import MissionService
     from transport.loopback import Bus
 
@@ -178,7 +178,7 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
     templates = _templates(site, robot, silent)
     bus = Bus()
     service = MissionService(site, bus.service_session)
-    node = RobotNode(bus.open(), RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=speed), rate_hz=20)
+    node = RobotNode(bus.open(), simulated(site, robot.id, speed=speed), rate_hz=20)
     fuzzer = bus.open()
     report: dict = {}
     try:
@@ -265,7 +265,7 @@ def fuzz_surfaces(site, broker: str, n: int = 10_000, seed: int = 1, speed: floa
     import paho.mqtt.client as mqtt
 
     from mission.client import request_mission
-    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
     from transport.keys import blockages_key, control_key
     from transport.loopback import Bus
@@ -276,7 +276,7 @@ def fuzz_surfaces(site, broker: str, n: int = 10_000, seed: int = 1, speed: floa
     bus = Bus()
     service = MissionService(site, bus.service_session)
     bridge = MqttBridge(bus.open(), broker, log=lambda _m: None)
-    node = RobotNode.over_mqtt(broker, RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=speed), rate_hz=10,
+    node = RobotNode.over_mqtt(broker, simulated(site, robot.id, speed=speed), rate_hz=10,
                                limits=limits_of(robot))
     host, port = parse_broker(broker)
     attacker = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="fuzzer", protocol=mqtt.MQTTv311)

@@ -9,6 +9,7 @@
   late sees them at once;
 - ``/base`` (latched too): what each robot's latest order releases (its base) and not yet (its horizon);
 - ``/holds`` (latched too): each robot the precedence holds, where, and the spaces it waits for;
+- ``/findings`` (latched too): each point read, coloured by its grade (``mission.results``);
 - ``/tf`` (``world -> map`` and ``map -> <robot>``), ``/robots/<id>/pose`` (foxglove.PoseInFrame);
 - ``/robots/<id>/progress`` (JSON: mission, stops done of all, the next stop, the delay against
   the plan at the last stop reached, in the robot's time, whether it stands paused), on each stop
@@ -165,6 +166,11 @@ class LiveView:
         """``robot``'s hold is over."""
         self.server.latch("/holds", robot, None)
         self.server.publish("/holds", scene.hold_gone(robot, self._ns()))
+
+    def reading(self, robot: str, reading, grade, final: bool, at) -> None:
+        """A point read (at ``at``, x y): shown coloured by its grade."""
+        ns = self._ns()
+        self.server.latch("/findings", reading.point, scene.finding_scene(reading.point, at, grade.status, grade.text, ns), ns)
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
         """(Events reach the view as the service's log lines.)"""

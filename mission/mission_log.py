@@ -7,7 +7,8 @@ models), service events (``patrol/events``), and for Foxglove the map (``/map``,
 foxglove.Grid), the routes with stop markers (``/routes``, foxglove.SceneUpdate), each robot's
 reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame, and ``map -> <id>`` on ``/tf``),
 the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate), and each
-order's base and horizon (``/base``, foxglove.SceneUpdate). Foxglove's
+order's base and horizon (``/base``, foxglove.SceneUpdate), and each reading with its grade
+(``patrol/readings``; ``/findings``, foxglove.SceneUpdate: the point coloured by its grade). Foxglove's
 messages are protobuf with the official schemas (``mission.scene`` builds them).
 Files go to ``<records>/<YYYY-MM-DD>/<mission_id>.mcap`` (UTC date of the dispatch).
 """
@@ -32,6 +33,8 @@ from transport.record import Recorder
 PLAN_TOPIC = "patrol/plan"
 EVENTS_TOPIC = "patrol/events"
 PLAN_SCHEMA = {"type": "object", "title": "patrol.Plan", "required": ["mission_id", "robots"]}
+READINGS_TOPIC = "patrol/readings"
+READINGS_SCHEMA = {"type": "object", "title": "patrol.Reading", "required": ["point", "robot", "attempt", "grade", "final"]}
 REFUSED_TOPIC = "patrol/refused"
 REFUSED_SCHEMA = {"type": "object", "title": "patrol.Refused", "required": ["key", "reason", "bytes", "payload"]}
 REFUSED_KEEP = 4096  # bytes of a refused payload kept in the record
@@ -151,6 +154,18 @@ class MissionLog:
         """A message received and refused (malformed, forged, absurd): kept, marked, with why."""
         doc = {"key": key, "reason": reason, "bytes": len(payload), "payload": payload[:REFUSED_KEEP].decode("utf-8", "replace")}
         self._guarded(lambda: self.recorder.write(REFUSED_TOPIC, json.dumps(doc).encode("utf-8"), "patrol.Refused", REFUSED_SCHEMA))
+
+    def reading(self, robot: str, reading, grade, final: bool, at) -> None:
+        """A reading and its grade (``mission.results.grading``; ``final``: not to be retried),
+        with the point (at ``at``, x y) coloured by it on ``/findings``; flushed (an audit checks them)."""
+        doc = {"point": reading.point, "robot": robot, "attempt": reading.attempt, "action": reading.action, "at": reading.at,
+               "value": reading.value, "unit": reading.unit, "reason": reading.reason, "final": final, "grade": grade.to_dict()}
+
+        def write():
+            self.recorder.write(READINGS_TOPIC, json.dumps(doc).encode("utf-8"), "patrol.Reading", READINGS_SCHEMA)
+            self.recorder.write_message("/findings", scene.finding_scene(reading.point, at, grade.status, grade.text, self.recorder.clock()))
+            self.recorder.flush()
+        self._guarded(write)
 
     def event(self, kind: str, robot: str = "", text: str = "") -> None:
         """Record a service event and flush: dispatches, updates and ends are on disk at once."""

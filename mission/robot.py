@@ -104,11 +104,13 @@ class RobotSim:
     """The robot's state machine (no I/O)."""
 
     def __init__(self, serial: str, manufacturer: str, start_xy_theta, map_id: str, speed: float = 1.0, obstacle=None,
-                 sees_s: float = OBSTACLE_SEEN_S, slow: float = 1.0, stops: OwnStops | None = None):
+                 sees_s: float = OBSTACLE_SEEN_S, slow: float = 1.0, stops: OwnStops | None = None, readings=None):
         self.serial, self.manufacturer, self.map_id, self.speed = serial, manufacturer, map_id, float(speed)
         if not slow >= 1.0:
             raise ValueError(f"slow must be >= 1 (times slower than planned), got {slow!r}")
         self.rate = self.speed / float(slow)  # trajectory seconds per clock second
+        self.readings = readings  # what it reads at its points (mission.results.simulated.Readings), or nothing
+        self.earlier: dict = {}  # actionId -> (Action, node sequenceId): the order's actions its updates no longer list
         self.own = stops
         self._own_next: tuple[float, float] | None = None  # (clock time, clock seconds) of its next own stop
         self.standing_until: float | None = None  # clock time its current own stop ends
@@ -209,12 +211,18 @@ class RobotSim:
                 self._refuse("orderUpdateError", order, f"update must start at the {which} {want}, starts at {got}")
                 return False
             self.stitches[order.orderUpdateId] = want
+            # (VDA 5050: action states are kept until a new order): those of the nodes passed and of
+            # the stitching node; the nodes after it are replaced by the update's
+            kept = {a.actionId for n in order.nodes for a in n.actions}
+            self.earlier.update({a.actionId: (a, n.sequenceId) for n in cur.nodes if n.sequenceId <= want[1] for a in n.actions
+                                 if a.actionId not in kept})
         if not order.nodes or len(order.edges) != len(order.nodes) - 1:
             self._refuse("validationError", order, "an order needs its nodes and one edge between consecutive nodes")
             return False
         if cur is None or order.orderId != cur.orderId:  # a new order: idle until its trajectory comes
             self.trajectory, self.t_start, self.queued, self.stitches = None, None, [], {}
             self.cancelled, self.instant, self._failed = False, [], ()  # (stale action states must not hold the new order up)
+            self.earlier = {}
         self.order = order
         if self.pending is not None and (self.pending.orderId, self.pending.orderUpdateId) == (order.orderId, order.orderUpdateId):
             self._begin(self.pending, now)
@@ -372,7 +380,7 @@ class RobotSim:
 
     def _action_states(self, now: float, tau: float | None = None) -> tuple[ActionState, ...]:
         tau = min(max(self._tau(now), 0.0), self.trajectory.t[-1]) if tau is None else tau
-        return action_states(self.order, self.trajectory, self.queued, tau)
+        return action_states(self.order, self.trajectory, self.queued, tau, self.readings, tuple(self.earlier.values()))
 
     def _sample(self, tau: float) -> tuple[float, float, float, float]:
         tr = self.trajectory
@@ -413,6 +421,16 @@ def limits_of(robot, speed_max: float | None = None) -> dict:
             "deceleration_max": robot.bmax, "radius": robot.radius}
 
 
+def simulated(site, robot_id: str, told: dict | None = None, day: str = "", **options) -> RobotSim:
+    """The simulated robot ``robot_id`` of ``site`` (a mission.config.Site), from its start,
+    reading the site's points (``mission.results.simulated``: plausible values of ``day``, or as
+    ``told``: point id -> a value, 'fail', a position word); ``options`` as RobotSim's."""
+    from mission.results.simulated import Readings
+
+    r = site.robot(robot_id)
+    return RobotSim(r.id, r.manufacturer, r.start, site.config.site, readings=Readings.of_site(site.config.inspection, told, day), **options)
+
+
 def factsheet(serial: str, manufacturer: str, header_id: int, stamp: str, speed_max: float, acceleration_max: float,
               deceleration_max: float, radius: float, actions=ACTIONS) -> Factsheet:
     """A simulated robot's VDA 5050 factsheet: a differential-drive inspection robot of
@@ -429,23 +447,33 @@ def factsheet(serial: str, manufacturer: str, header_id: int, stamp: str, speed_
         agvGeometry={}, loadSpecification={})
 
 
-def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float) -> tuple[ActionState, ...]:
+def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float, readings=None, earlier=()) -> tuple[ActionState, ...]:
     """An order's actions at trajectory time ``tau``: WAITING before their node, RUNNING there,
-    FINISHED after (with an update queued, the timing holds up to its stitching node only)."""
+    FINISHED after (with an update queued, the timing holds up to its stitching node only);
+    ``earlier``: (Action, node sequenceId) of the order's earlier updates that this one no longer
+    lists (a node passed, or the stitching node): their states are kept, as VDA 5050 keeps
+    action states until a new order. An inspection done carries its reading (``readings``:
+    mission.results.simulated.Readings): FINISHED with ``{"value", "unit"}``, or FAILED with the
+    reason."""
     when = {s.sequenceId: s for s in tr.stops}
     if queued:
         when = {q: st for q, st in when.items() if q <= queued[0][0][1]}
     actions = []
-    for n in order.nodes:
-        st = when.get(n.sequenceId)
-        for a in n.actions:
-            if st is None or tau < st.eta_s:
-                status = "WAITING"
-            elif tau < st.depart_s:
-                status = "RUNNING"
-            else:
-                status = "FINISHED"
-            actions.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status))
+    listed = [(a, n.sequenceId) for n in order.nodes for a in n.actions]
+    for k, (a, seq) in enumerate([*earlier, *listed]):
+        st = when.get(seq)
+        result = None
+        if st is None and k < len(earlier):  # (passed: its node is behind the trajectory now driven)
+            status = "FINISHED"
+        elif st is None or tau < st.eta_s:
+            status = "WAITING"
+        elif tau < st.depart_s:
+            status = "RUNNING"
+        else:
+            status = "FINISHED"
+        if status == "FINISHED" and readings is not None and a.actionType == "inspect":
+            status, result = readings.result(a.parameter("pointId"))
+        actions.append(ActionState(actionId=a.actionId, actionType=a.actionType, actionStatus=status, resultDescription=result))
     return tuple(actions)
 
 

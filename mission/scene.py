@@ -9,6 +9,8 @@ record (``mission.mission_log``) and the live view (``mission.live``).
 - ``base_scene``: what an order releases (its base) and what it does not yet (its horizon);
 - ``hold_scene``: a robot held by the precedence: a red ring where it waits, a line to each
   space it waits to be left, and whom it waits for;
+- ``finding_scene``: a point's latest grade (``mission.results``): a sphere on the point,
+  green ok, amber warn, red alarm, grey not read, labelled with the value and the rule;
 - ``robot_pose``: a reported position as ``PoseInFrame`` and the ``map -> <robot>`` transform.
 """
 
@@ -131,6 +133,19 @@ def hold_scene(robot: str, at, spaces, text: str, ns: int) -> fm.SceneUpdate:
 def hold_gone(robot: str, ns: int) -> fm.SceneUpdate:
     return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=fx.stamp(ns), type=fm.SceneEntityDeletionType.MatchingId,
                                                             id=f"hold/{robot}")])
+
+
+FINDING = {"ok": (0.2, 0.7, 0.3), "warn": (1.0, 0.7, 0.0), "alarm": (0.9, 0.1, 0.1), "not-read": (0.55, 0.55, 0.55)}
+
+
+def finding_scene(point: str, at, status: str, text: str, ns: int) -> fm.SceneUpdate:
+    """Point ``point`` at ``at`` (x, y) graded ``status``: entity ``finding/<point>``."""
+    x, y = at
+    rgb = FINDING.get(status, FINDING["not-read"])
+    ball = fm.SpherePrimitive(pose=fx.pose(x, y, 0.6), size=fx.vector(0.7, 0.7, 0.7), color=fx.colour(*rgb, 0.9))
+    label = fm.TextPrimitive(pose=fx.pose(x, y, 1.3), billboard=True, font_size=12.0, scale_invariant=True, color=fx.colour(*rgb),
+                             text=f"{point} {status.upper()}: {text}"[:160])
+    return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=fx.stamp(ns), frame_id="map", id=f"finding/{point}", spheres=[ball], texts=[label])])
 
 
 def robot_pose(robot: str, x: float, y: float, theta: float, ns: int) -> tuple[fm.PoseInFrame, fm.FrameTransform]:

@@ -66,7 +66,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     """One patrol of ``site`` over a fresh loopback bus (see the module docstring);
     ``behaviour``: robot id -> Behaviour (default: as planned)."""
     from mission.client import request_mission
-    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
     from mission.tracking import parse_stamp
     from transport.loopback import Bus
@@ -103,7 +103,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     robots = {}
     try:
         for r in site.config.robots:
-            sim = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed, **behaviour.get(r.id, Behaviour()).sim_options())
+            sim = simulated(site, r.id, speed=speed, **behaviour.get(r.id, Behaviour()).sim_options())
             robots[r.id] = RobotNode(bus.open(), sim, rate_hz=rate_hz, limits=limits_of(r))
         time.sleep(0.3)
         t0 = time.time()

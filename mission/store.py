@@ -40,6 +40,14 @@ CREATE TABLE IF NOT EXISTS records (
     PRIMARY KEY (mission_id, part));
 CREATE TABLE IF NOT EXISTS alarms (
     mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS readings (
+    mission_id TEXT NOT NULL, site TEXT NOT NULL, point TEXT NOT NULL, robot TEXT NOT NULL, attempt INTEGER NOT NULL, at REAL NOT NULL,
+    value TEXT NOT NULL, unit TEXT, status TEXT NOT NULL, rule TEXT NOT NULL, grade TEXT NOT NULL, final INTEGER NOT NULL,
+    action TEXT NOT NULL DEFAULT '');
+CREATE TABLE IF NOT EXISTS findings (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, site TEXT NOT NULL, mission_id TEXT NOT NULL, point TEXT NOT NULL, robot TEXT NOT NULL,
+    status TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, closed_by TEXT, closed_at REAL, note TEXT, rejected INTEGER NOT NULL DEFAULT 0,
+    resolved TEXT);
 CREATE TABLE IF NOT EXISTS holds (
     mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, until REAL);
 CREATE TABLE IF NOT EXISTS blockages (
@@ -208,6 +216,73 @@ class StateStore:
     def hold_ended(self, mission_id: str, robot: str, at: float) -> None:
         """The robot's hold is over (it was let go)."""
         self._tx([("UPDATE holds SET until=? WHERE mission_id=? AND robot=? AND until IS NULL", (at, mission_id, robot))])
+
+    # --- readings and findings (mission.results) ---------------------------------------------
+    def reading(self, site: str, mission_id: str, robot: str, reading, grade, final: bool) -> None:
+        """A reading and its grade (``mission.results.grading``); a point's later reading on the
+        same mission (a retry) is kept beside it. A good reading closes the point's open
+        not-read findings (it was read after all)."""
+        value = json.dumps(reading.value)
+        stmts = [("INSERT INTO readings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                  (mission_id, site, reading.point, robot, reading.attempt, reading.at, value, grade.unit, grade.status, grade.rule[:300],
+                   json.dumps(grade.to_dict()), int(final), reading.action))]
+        if grade.status != "not-read":
+            stmts.append(("UPDATE findings SET closed_at=?, resolved=? WHERE site=? AND point=? AND status='not-read' AND closed_at IS NULL",
+                          (reading.at, f"read on {mission_id}", site, reading.point)))
+        self._tx(stmts)
+
+    def finding(self, site: str, mission_id: str, point: str, robot: str, status: str, text: str, at: float) -> int:
+        """An open finding (a warning, an alarm, a point left unread); its number."""
+        with self._lock:
+            cur = self._db.execute("INSERT INTO findings (site, mission_id, point, robot, status, text, at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                   (site, mission_id, point, robot, status, text[:500], at))
+            return int(cur.lastrowid)
+
+    def close_finding(self, site: str, number: int, by: str, at: float, note: str, rejected: bool) -> dict | None:
+        """An operator answers a finding: acknowledged (or rejected: a false alarm), with a note."""
+        self._tx([("UPDATE findings SET closed_by=?, closed_at=?, note=?, rejected=? WHERE site=? AND id=? AND closed_at IS NULL",
+                   (by[:100], at, note[:500], int(rejected), site, number))])
+        return next((f for f in self.findings(site) if f["id"] == number), None)
+
+    def findings(self, site: str | None = None, open_only: bool = False, point: str | None = None) -> list[dict]:
+        """Findings, oldest first: {id, site, mission_id, point, robot, status, text, at, closed_by, closed_at, note, rejected, resolved}."""
+        sql, args = "SELECT id, site, mission_id, point, robot, status, text, at, closed_by, closed_at, note, rejected, resolved FROM findings", []
+        where = []
+        for cond, val in (("site=?", site), ("point=?", point)):
+            if val is not None:
+                where.append(cond)
+                args.append(val)
+        if open_only:
+            where.append("closed_at IS NULL")
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        with self._lock:
+            rows = self._db.execute(sql + " ORDER BY at, id", args).fetchall()
+        keys = ("id", "site", "mission_id", "point", "robot", "status", "text", "at", "closed_by", "closed_at", "note", "rejected", "resolved")
+        return [dict(zip(keys, r)) | {"rejected": bool(r[11])} for r in rows]
+
+    def readings(self, site: str | None = None, point: str | None = None, mission_id: str | None = None) -> list[dict]:
+        """Readings, oldest first: {mission_id, site, point, robot, attempt, at, value, unit, status, rule, grade, final, action}."""
+        sql, args, where = "SELECT mission_id, site, point, robot, attempt, at, value, unit, status, rule, grade, final, action FROM readings", [], []
+        for cond, val in (("site=?", site), ("point=?", point), ("mission_id=?", mission_id)):
+            if val is not None:
+                where.append(cond)
+                args.append(val)
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        with self._lock:
+            rows = self._db.execute(sql + " ORDER BY at, attempt", args).fetchall()
+        keys = ("mission_id", "site", "point", "robot", "attempt", "at", "value", "unit", "status", "rule", "grade", "final", "action")
+        return [dict(zip(keys, r)) | {"value": json.loads(r[6]), "grade": json.loads(r[10]), "final": bool(r[11])} for r in rows]
+
+    def history(self, site: str, points, of: int = 5, not_of: str | None = None) -> dict:
+        """Point id -> its last ``of`` good (ok) numeric values, oldest first: a baseline
+        (``not_of``: leaving out that mission's own)."""
+        out: dict = {}
+        for r in self.readings(site=site):
+            if r["point"] in points and r["mission_id"] != not_of and r["status"] == "ok" and isinstance(r["value"], (int, float)) and not isinstance(r["value"], bool):
+                out.setdefault(r["point"], []).append(r["value"])
+        return {p: v[-of:] for p, v in out.items()}
 
     def schedule_run(self, site: str, key: str, status: str, at: float, mission_id: str = "") -> None:
         self._tx([("INSERT OR REPLACE INTO schedule_runs VALUES (?, ?, ?, ?, ?)", (key, site, mission_id, status, at))])

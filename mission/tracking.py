@@ -180,6 +180,11 @@ def points_left(prog: RobotProgress) -> bool:
     return any(is_point(n.id) and n.seq not in done for n in prog.stops)
 
 
+def refused_updates(prog: RobotProgress) -> set[int]:
+    """The orderUpdateIds the robot refused (``prog.refusals`` holds blocked-path reports too)."""
+    return {k[0] for k in prog.refusals if len(k) == 2 and isinstance(k[0], int)}
+
+
 def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
     """(orderUpdateId, errorType, description) of a refusal, among a state's ``errors``, of the
     robot's current order update that was not handled yet (it is marked handled), or None."""
@@ -232,8 +237,9 @@ def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...
 
 def has_finished(prog: RobotProgress, st) -> bool:
     """A robot has finished its part when its state shows the order done (no nodes or edges
-    left, not driving, every action of the order finished: instant actions' states, a FAILED
-    one among them, do not count), echoes the latest update, and every planned node was passed."""
+    left, not driving, every action of the order over: FINISHED, or FAILED (an inspection that
+    could not read its point); instant actions' states do not count), echoes the latest update,
+    and every planned node was passed."""
     ours = [a for a in st.actionStates if a.actionId.startswith(prog.order_id + ":")]  # the order's node actions, not instant ones
-    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus == "FINISHED" for a in ours)
+    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus in ("FINISHED", "FAILED") for a in ours)
     return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(prog.reached) >= len(prog.stops)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mission.robot import RobotSim
+from mission.robot import RobotSim, simulated
 from mission.service import core as c
 from mission.vda import build_order
 from transport.messages import InstantActions, timestamp
@@ -20,7 +20,8 @@ class CoreLoop:
 
     def __init__(self, site, plan, sims: dict | None = None, **sim_options):
         self.site, self.plan = site, plan
-        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s)
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
+                                  points={p.id: p for p in site.config.inspection})
         self.sims = sims or {rp.robot.id: sim_of(rp.robot, site, **sim_options.get(rp.robot.id, {})) for rp in plan.robots}
         self.headers = {rid: 0 for rid in self.sims}
         self.decisions: list = []
@@ -85,4 +86,4 @@ class CoreLoop:
 def sim_of(robot, site, **options) -> RobotSim:
     """A simulated robot of the site's ``robot`` at speed 1 (mission seconds), with ``options``
     (``slow``, ``stops``) as RobotSim takes them."""
-    return RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=1.0, **options)
+    return simulated(site, robot.id, speed=1.0, **options)

@@ -7,7 +7,7 @@ import time
 from contextlib import contextmanager
 
 from mission.client import request_mission
-from mission.robot import RobotNode, RobotSim, limits_of
+from mission.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from transport.loopback import Bus, free_endpoint
 from transport.zenoh import LinkOptions, open_session
@@ -42,7 +42,7 @@ def refused_only_in_a_race(sim) -> bool:
 def start_robot(bus, site, robot_id, speed=SPEED, speed_max=None):
     """A simulated robot of the site on the bus, publishing its factsheet (``speed_max``: its top speed, default the site's vmax)."""
     r = site.robot(robot_id)
-    return RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20, limits=limits_of(r, speed_max))
+    return RobotNode(bus.open(), simulated(site, r.id, speed=speed), rate_hz=20, limits=limits_of(r, speed_max))
 
 
 class Routed:
@@ -57,7 +57,7 @@ class Routed:
         service_s, robot_s, self.client = self.sessions
         r = site.robot("dog-1")
         self.service = MissionService(site, service_s, records_dir=records_dir)  # the default grace: a router restart is no loss
-        self.robot = RobotNode(robot_s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20)
+        self.robot = RobotNode(robot_s, simulated(site, r.id, speed=speed), rate_hz=20)
 
     def start_router(self) -> None:
         self.router = open_session(LinkOptions(mode="router", listen=(self.endpoint,)))

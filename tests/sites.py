@@ -9,10 +9,11 @@ import yaml
 from mission import sitegen
 
 
-def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, **overrides) -> Path:
-    """A generated site; ``overrides`` replace top-level keys of the site YAML."""
+def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, measures=False, **overrides) -> Path:
+    """A generated site (``measures``: each point with what it measures); ``overrides`` replace
+    top-level keys of the site YAML."""
     sitegen.main([str(folder), "--width-m", str(width), "--height-m", str(height), "--points", str(points),
-                   "--robots", str(robots), "--name", "test-site"])
+                   "--robots", str(robots), "--name", "test-site", *(["--measures"] if measures else [])])
     path = folder / "site.yaml"
     if overrides:
         doc = yaml.safe_load(path.read_text())

@@ -141,7 +141,7 @@ def test_the_block_commands_talk_to_the_service_and_refuse_a_bad_polygon(site_pa
 
 def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around(site_path, tmp_path):
     from mission.client import request_mission
-    from mission.robot import OBSTACLE_MARGIN_M, RobotNode, RobotSim
+    from mission.robot import OBSTACLE_MARGIN_M, RobotNode, simulated
     from transport.loopback import Bus
 
     site = load_site(site_path)
@@ -158,7 +158,7 @@ def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around
     bus = Bus()
     records = tmp_path / "missions"
     service = MissionService(site, bus.service_session, records_dir=records)
-    node = RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=25.0, obstacle=poly, sees_s=150.0),
+    node = RobotNode(bus.open(), simulated(site, r.id, speed=25.0, obstacle=poly, sees_s=150.0),
                      rate_hz=20)  # (it sees it early: at 25x re-planning takes many seconds of its time)
     try:
         reply = request_mission(bus.open(), site.config.site, {})

@@ -17,7 +17,7 @@ import pytest
 from mission.audit import audit
 from mission.client import request_mission
 from mission.config import load_site
-from mission.robot import RobotNode, RobotSim
+from mission.robot import RobotNode, simulated
 from mission.store import StateStore
 from tests.running import free_endpoint, refused_only_in_a_race, wait_for
 from tests.sites import make_site
@@ -58,7 +58,7 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         for r in site.config.robots:
             s = open_session(LinkOptions(connect=(endpoint,)))
             sessions.append(s)
-            robots[r.id] = RobotNode(s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=5.0), rate_hz=20)
+            robots[r.id] = RobotNode(s, simulated(site, r.id, speed=5.0), rate_hz=20)
         client = open_session(LinkOptions(connect=(endpoint,)))
         sessions.append(client)
         reply = wait_for(lambda: _try_request(client, site.config.site, {}), 60, "the service to answer")
@@ -236,7 +236,7 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
 
     site = load_site(site_path)
     r = site.robot("dog-1")
-    sim = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=1.0)
+    sim = simulated(site, r.id, speed=1.0)
     p0 = plan_site(site, robots=["dog-1"])
     order, traj = build_order(p0.robots[0], p0.mission_id, 0, 1, "2026-12-13T00:00:00.000Z", site.config.site)
     assert sim.accept_order(order, 0.0)

@@ -9,7 +9,7 @@ import pytest
 
 from mission.config import load_site
 from mission.plan import plan_site
-from mission.robot import RobotSim
+from mission.robot import simulated
 from mission.vda import build_order, order_nodes, released_through
 from tests.sites import make_site
 from transport.messages import Order, decode, timestamp
@@ -47,7 +47,7 @@ def test_only_the_stops_within_the_window_are_released_and_the_rest_is_the_horiz
 def test_the_robot_never_drives_past_its_base_and_goes_on_when_it_is_extended(site, plan):
     rp = plan.robots[0]
     r = rp.robot
-    sim = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=1.0)
+    sim = simulated(site, r.id, speed=1.0)
     order, traj = build_order(rp, plan.mission_id, 0, 1, timestamp(0), "m", release_s=RELEASE_S)
     assert sim.accept_order(order, 0.0)
     sim.accept_trajectory(traj, 0.0)

@@ -13,7 +13,7 @@ import pytest
 
 from mission.client import request_mission
 from mission.config import load_site
-from mission.robot import RobotNode, RobotSim, limits_of
+from mission.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
@@ -49,7 +49,7 @@ class Fleet:
         self.logs: list[str] = []
         self.service = MissionService(site, self.bus.service_session, lost_grace_s=GRACE_S)
         self.bridge = MqttBridge(self.bus.open(), address, log=self.logs.append, **bridge)
-        self.robot = RobotNode.over_mqtt(address, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=speed), rate_hz=20,
+        self.robot = RobotNode.over_mqtt(address, simulated(site, r.id, speed=speed), rate_hz=20,
                                          limits=limits_of(r))
         self.id = r.id
         wait_for(lambda: self.service.core.progress[r.id].alive, 10, "the MQTT robot online through the bridge")
@@ -105,7 +105,10 @@ def test_made_up_vehicles_get_no_token_and_one_gone_offline_leaves_nothing_behin
         return json.dumps({"headerId": 1, "timestamp": "2026-12-17T00:00:00.000Z", "version": "2.1.0", "manufacturer": "patrol",
                            "serialNumber": serial, "connectionState": "ONLINE"}).encode()
 
-    with broker(tmp_path) as address:
+    # (a broker's queue per client is bounded, 1000 by default: past it, Mosquitto drops what the
+    # slower bridge has not taken yet; unbounded here, so that every made-up vehicle reaches both)
+    unbounded = lambda port: f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n"  # noqa: E731
+    with broker(tmp_path, unbounded) as address:
         with Bus() as bus:
             mine = MqttBridge(bus.open(), address, vehicles=[("patrol", site.config.robots[0].id)])
             anyone = MqttBridge(bus.open(), address)

@@ -22,7 +22,7 @@ from mission.audit import max_deviation
 from mission.client import request_mission
 from mission.cli import main
 from mission.config import load_site
-from mission.robot import RobotNode, RobotSim
+from mission.robot import RobotNode, simulated
 from tests.foxglove_client import FoxgloveClient
 from tests.running import free_endpoint, wait_for
 from tests.sites import make_site
@@ -75,7 +75,7 @@ def test_serve_with_foxglove_shows_the_patrol_live_and_a_late_client_still_gets_
         for r in site.config.robots:
             s = open_session(LinkOptions(connect=(endpoint,)))
             sessions.append(s)
-            robots.append(RobotNode(s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=20.0), rate_hz=20))
+            robots.append(RobotNode(s, simulated(site, r.id, speed=20.0), rate_hz=20))
         client = open_session(LinkOptions(connect=(endpoint,)))
         sessions.append(client)
         reply = wait_for(lambda: _try(lambda: request_mission(client, site.config.site, {}, timeout=5.0)), 60, "the service to answer")
@@ -209,7 +209,7 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
     view = LiveView(site, LiveServer("127.0.0.1", 0))
     try:
         from mission.plan import plan_site
-        from mission.robot import RobotSim
+        from mission.robot import simulated
         from mission.vda import build_order
         from transport.messages import timestamp
 
@@ -217,12 +217,16 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
         view.plan_written(plan)
         for rp in plan.robots:
             order, traj = build_order(rp, plan.mission_id, 0, 1, timestamp(0), site.config.site)
-            sim = RobotSim(rp.robot.id, rp.robot.manufacturer, rp.robot.start, site.config.site)
+            sim = simulated(site, rp.robot.id)
             sim.accept_order(order, 0.0)
             sim.accept_trajectory(traj, 0.0)
             view.received(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/state", sim.state(1.0, timestamp(1.0)))
             view.sent(f"patrol/uagv/v2/{rp.robot.manufacturer}/{rp.robot.id}/order", order)
         view.hold("dog-2", (20.0, 10.0), (("S1", 22.0, 10.0),), "at dog-2:via-1: dog-1 has not left S1 at (22.0, 10.0)")
+        from mission.results.grading import Reading, grade
+
+        r = Reading("T3-front", 112.0, "degC")
+        view.reading("dog-1", r, grade(site.point("T3-front").measure, r), True, (77.0, 43.0))
         published = set(view.server._channels)
     finally:
         view.close()
@@ -266,6 +270,34 @@ def test_a_held_robot_is_drawn_where_it_waits_and_removed_when_it_goes_on():
             view.unhold("dog-2")
             gone = client.until(lambda: [u for _t, u in client.of("/holds") if u.deletions], 5, "the hold removed")
             assert gone[0].deletions[0].id == "hold/dog-2"
+        finally:
+            client.close()
+    finally:
+        view.close()
+
+
+def test_a_point_read_is_shown_coloured_by_its_grade_to_a_late_client_too():
+    """``/findings``: each point read, a sphere coloured by its grade with the value and rule."""
+    from mission.live import LiveView
+    from mission.results.grading import Reading, grade
+    from mission.results.measure import MeasureConfig
+    from tests.foxglove_client import FoxgloveClient
+    from transport.live import LiveServer
+
+    site = load_site(ROOT / "configs" / "sites" / "demo" / "site.yaml")
+    view = LiveView(site, LiveServer("127.0.0.1", 0))
+    try:
+        r = Reading("T3-front", 112.0, "degC")
+        view.reading("dog-1", r, grade(MeasureConfig(kind="temperature", warn=80, alarm=100), r), True, (77.0, 43.0))
+        client = FoxgloveClient(view.server.url)
+        try:
+            client.until(lambda: "/findings" in client.topics(), 5, "the /findings channel")
+            client.subscribe("/findings")
+            (_t, update), *_ = client.until(lambda: client.of("/findings"), 5, "the finding (late client)")
+            (entity,) = update.entities
+            assert entity.id == "finding/T3-front" and entity.spheres[0].pose.position.x == 77.0
+            assert entity.spheres[0].color.r > 0.8 > entity.spheres[0].color.g  # red: an alarm
+            assert "T3-front ALARM: 112 degC: over its alarm (100 degC)" == entity.texts[0].text
         finally:
             client.close()
     finally:

@@ -10,7 +10,7 @@ import pytest
 
 from mission.client import request_mission
 from mission.config import load_site
-from mission.robot import RobotNode, RobotSim, limits_of
+from mission.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from tests.conftest import vda_validators
 from tests.mosquitto import broker
@@ -68,7 +68,7 @@ def test_a_patrol_dispatched_on_zenoh_is_driven_by_an_mqtt_only_robot(tmp_path, 
         bus = Bus()
         service = MissionService(site, bus.service_session, lost_grace_s=GRACE_S)
         bridge = MqttBridge(bus.open(), address)
-        robot = RobotNode.over_mqtt(address, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=30.0), rate_hz=20,
+        robot = RobotNode.over_mqtt(address, simulated(site, r.id, speed=30.0), rate_hz=20,
                                     limits=limits_of(r))
         try:
             wait_for(lambda: service.core.progress[r.id].alive and r.id in service.control.factsheets, 10,

@@ -125,7 +125,7 @@ def test_audit_passes_and_reports_the_robots(record, capsys):
     report = audit(record)
     assert report.ok, report.checks
     assert [c[0] for c in report.checks] == ["complete MCAP, CRCs valid", "SHA-256 digest of messages, attachments, metadata", "signature",
-                                            "plan re-computed from the inputs", "robots followed their plans"]
+                                            "plan re-computed from the inputs", "readings graded as recorded", "robots followed their plans"]
     assert len(report.robots) == 2
     for r in report.robots:
         assert r.states > 0 and all(s.reached_s is not None for s in r.stops)

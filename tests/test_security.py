@@ -15,7 +15,7 @@ from mission.cli import main
 from mission.client import request_blockages, request_control, request_mission
 from mission.config import load_site
 from mission.plan import plan_site
-from mission.robot import RobotNode, RobotSim
+from mission.robot import RobotNode, simulated
 from mission.service import MissionService
 from mission.vda import build_order
 from planner import PlanningError
@@ -91,7 +91,7 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         for r in site.config.robots:  # late joiners: their orders come from the service's cache, through the ACL
             s = session(zdir, r.id)
             opened.append(s)
-            robots[r.id] = RobotNode(s, RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=150.0), rate_hz=20)
+            robots[r.id] = RobotNode(s, simulated(site, r.id, speed=150.0), rate_hz=20)
         assert service.wait_finished(reply["mission_id"], 90.0)
 
         # dog-2 eavesdropping on dog-1's orders (another session with its certificate) hears nothing

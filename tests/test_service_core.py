@@ -13,7 +13,7 @@ from mission.config import load_site
 from mission.errors import PlanningError, RequestError
 from mission.nodes import Node, is_start_node, is_via_node
 from mission.plan import plan_site
-from mission.robot import RobotSim
+from mission.robot import simulated
 from mission.service import core as c
 from mission.store import RobotRow
 from mission.vda import build_order, order_nodes
@@ -55,7 +55,7 @@ class Fleet:
         self.sims, self.headers = {}, {}
         for rp in plan.robots:
             r = rp.robot
-            sim = self.sims[r.id] = RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=1.0)
+            sim = self.sims[r.id] = simulated(site, r.id, speed=1.0)
             prog = self.core.progress[r.id]
             order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site, through=prog.through)
             assert sim.accept_order(order, 0.0) and sim.errors == []

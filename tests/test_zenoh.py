@@ -201,8 +201,10 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         assert wait_for(lambda: len(service.core.progress["dog-2"].reached) >= 1)
         robots.pop("dog-2").close()  # dog-2 disappears mid-mission
         assert wait_for(lambda: service.core.progress["dog-2"].lost)
+        with service.lock:  # (its base may have been extended before: those are updates too)
+            before = {rid: service.core.progress[rid].update_id for rid in ("dog-1", "dog-2")}
         # its points go to dog-1; dog-2's current order becomes "from your next node, home"
-        assert wait_for(lambda: service.core.progress["dog-2"].update_id >= 1 and service.core.progress["dog-1"].update_id >= 1)
+        assert wait_for(lambda: service.core.progress["dog-2"].update_id > before["dog-2"] and service.core.progress["dog-1"].update_id > before["dog-1"])
         # (restarted only once the update is out: one that comes back while it is being sent may
         # take the order before it, refuse the update, and be planned again from where it is)
         r2 = site.robot("dog-2")

@@ -29,7 +29,7 @@ from mission.audit import audit
 from mission.vda import build_order
 from mission.plan import plan_mission
 from mission.mission_log import MissionLog
-from mission.robot import RobotSim
+from mission.robot import simulated
 from transport.messages import encode, timestamp
 from transport.zenoh import robot_key
 
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
         sims = []
         for rp in robots:
             order, traj = build_order(rp, plan.mission_id, 0, 1, timestamp(0), plan.site.config.site)
-            sim = RobotSim(rp.robot.id, rp.robot.manufacturer, rp.robot.start, plan.site.config.site)
+            sim = simulated(plan.site, rp.robot.id)
             sim.accept_order(order, 0.0)
             sim.accept_trajectory(traj, 0.0)
             sims.append((sim, robot_key(rp.robot.manufacturer, rp.robot.id, "state"), traj.t[-1]))

@@ -43,6 +43,16 @@ def control_key(site: str) -> str:
     return f"{ROOT}/{site}/control"
 
 
+def alarms_key(site: str) -> str:
+    """The site's findings: published as they come (warnings, alarms), and a queryable that
+    lists them and takes an operator's answer (**fixed**)."""
+    return f"{ROOT}/{site}/alarms"
+
+
+def alarms_pattern() -> str:
+    return f"{ROOT}/*/alarms"
+
+
 def blockages_pattern() -> str:
     return f"{ROOT}/*/blockages"
 

@@ -37,7 +37,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from transport.errors import TransportError
-from transport.keys import EVERYTHING, alive_pattern, blockages_pattern, control_pattern, missions_pattern, robot_pattern
+from transport.keys import EVERYTHING, alarms_pattern, alive_pattern, blockages_pattern, control_pattern, missions_pattern, robot_pattern
 
 SERVICE_CN = "mission-service"
 OPERATOR_CN = "operator"
@@ -61,11 +61,13 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
         {"id": "service", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
          "key_exprs": [EVERYTHING, f"{EVERYTHING}/{_ADV}"]},
         {"id": "operator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
-         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern()]},
+         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]},
+        {"id": "operator hears alarms", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["declare_subscriber", "put"],
+         "key_exprs": [alarms_pattern()]},
     ]
     subjects = [{"id": "service", "cert_common_names": [service_cn]}, {"id": "operator", "cert_common_names": [operator_cn]}]
     policies = [{"id": "service", "rules": ["service"], "subjects": ["service"]},
-                {"id": "operator", "rules": ["operator"], "subjects": ["operator"]}]
+                {"id": "operator", "rules": ["operator", "operator hears alarms"], "subjects": ["operator"]}]
     if robots:
         rules += [
             {"id": "bridge reports", "permission": "allow", "flows": ["ingress"], "messages": ["put", "liveliness_token"],

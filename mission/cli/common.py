@@ -171,3 +171,14 @@ def link_args(p) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 config file (e.g. a secured one: patrol secure-config); "
                    "the options above go on top, and without it the defaults (peer, 127.0.0.1, no multicast) apply")
 
+
+def site_name(text: str) -> str:
+    """``--site``: a site's name, or its site file (whose ``site`` key names it)."""
+    if Path(text).is_file():
+        import yaml
+
+        doc = yaml.safe_load(Path(text).read_text(encoding="utf-8"))
+        if not isinstance(doc, dict) or not isinstance(doc.get("site"), str):
+            raise ConfigError(f"{text}: no 'site' name in this site file")
+        return doc["site"]
+    return text

@@ -19,6 +19,7 @@ from mission.cli.common import (
     _say,
     _signing_key,
     _site_path,
+    site_name,
     _stop_event,
     link_args,
     site_args,
@@ -154,7 +155,7 @@ def _cmd_secure_config(args) -> int:
 
 
 def _cmd_robot(args) -> int:
-    from mission.robot import OwnStops, RobotNode, RobotSim, limits_of
+    from mission.robot import OwnStops, RobotNode, simulated, limits_of
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
@@ -169,7 +170,10 @@ def _cmd_robot(args) -> int:
     if args.stop_every is not None and not (args.stop_every > 0 and args.stop_for >= 0):
         raise UsageError(f"--stop-every must be > 0 and --stop-for >= 0, got {args.stop_every}, {args.stop_for}")
     own = OwnStops(args.stop_every, args.stop_for, args.seed) if args.stop_every is not None else None
-    sim = RobotSim(robot.id, robot.manufacturer, robot.start, site.config.site, speed=args.speed, obstacle=obstacle, slow=args.slow, stops=own)
+    try:
+        sim = simulated(site, robot.id, _told(args.readings), _today(), speed=args.speed, obstacle=obstacle, slow=args.slow, stops=own)
+    except ValueError as exc:  # (a point the site does not have)
+        raise ConfigError(str(exc)) from None
     options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
     session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     if args.mqtt_tls and not args.mqtt:
@@ -187,6 +191,22 @@ def _cmd_robot(args) -> int:
         if session is not None:
             session.close()
     return 0
+
+
+def _told(path) -> dict:
+    """``--readings FILE.yaml``: point id -> a value, ``fail``, a position word."""
+    from mission.results.simulated import load_readings
+
+    try:
+        return load_readings(path) if path else {}
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _today() -> str:
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).date().isoformat()
 
 
 def _cmd_mqtt_bridge(args) -> int:
@@ -309,24 +329,12 @@ def _cmd_blockages(args) -> int:
     return 0
 
 
-def _site_name(text: str) -> str:
-    """``--site``: a site's name, or its site file (whose ``site`` key names it)."""
-    if Path(text).is_file():
-        import yaml
-
-        doc = yaml.safe_load(Path(text).read_text(encoding="utf-8"))
-        if not isinstance(doc, dict) or not isinstance(doc.get("site"), str):
-            raise ConfigError(f"{text}: no 'site' name in this site file")
-        return doc["site"]
-    return text
-
-
 def _cmd_control(args) -> int:
     """``cancel``, ``pause`` and ``resume``: one request to the service's control queryable."""
     from mission.client import request_control
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
-    site = _site_name(args.site)
+    site = site_name(args.site)
     robots = _ids(args.robots)
     if args.command == "cancel":
         request = {"cancel": {"mission_id": args.mission, "robots": robots}}
@@ -354,7 +362,7 @@ def _cmd_demo(args) -> int:
 
     from mission.client import request_mission
     from mission.outputs import write_plan_outputs
-    from mission.robot import RobotNode, RobotSim, limits_of
+    from mission.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
     from transport.loopback import Bus
 
@@ -365,9 +373,11 @@ def _cmd_demo(args) -> int:
     live = _live_view(args, site)
     service = MissionService(site, bus.service_session, records_dir=args.records, resume=False, live=live)  # a demo starts afresh
     robots = []
+    readings = Path(args.readings) if args.readings else site.path.parent / "readings.yaml"  # (the demo site's: one point reads hot)
+    told = _told(readings) if args.readings or readings.is_file() else {}
     try:
         for r in site.config.robots:
-            robots.append(RobotNode(bus.open(), RobotSim(r.id, r.manufacturer, r.start, site.config.site, speed=args.speed), rate_hz=10,
+            robots.append(RobotNode(bus.open(), simulated(site, r.id, told, _today(), speed=args.speed), rate_hz=10,
                                     limits=limits_of(r)))
         time.sleep(0.5)  # let the sessions meet
         _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol"
@@ -396,6 +406,7 @@ def _cmd_demo(args) -> int:
                  f"planned {r['length_m']:.0f} m in {_clock(r['duration_s'])}")
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
+        _demo_results(service, reply["mission_id"], args)
         return 0 if ok else EXIT_PLANNING
     except KeyboardInterrupt:  # (SIGTERM or Ctrl-C, see _stop_event)
         _say(f"demo: stopped; its mission left active in {args.records}/, the record closed")
@@ -407,6 +418,28 @@ def _cmd_demo(args) -> int:
         bus.close()
         if live is not None:
             live.close()
+
+
+def _demo_results(service, mission_id: str, args) -> None:
+    """What the demo's patrol read, and its report (once its record is closed)."""
+    import time
+
+    from mission.results.report import write_report
+
+    grades = service.core.findings.grades(mission_id)
+    counts: dict = {}
+    for g in grades.values():
+        counts[g.status] = counts.get(g.status, 0) + 1
+    _say("demo: readings: " + (", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "none"))
+    for g in sorted(grades.values(), key=lambda g: g.point):
+        if g.status != "ok":
+            _say(f"  {g.status.upper()} {g.point}: {g.text}")
+    deadline = time.monotonic() + 5.0
+    while mission_id in service.recorder.logs and time.monotonic() < deadline:
+        time.sleep(0.1)
+    done = write_report(args.records, mission_id, Path(args.out) / "report")
+    _say(f"demo: report in {done.out_dir}/ (report.html, report.pdf, results.csv); patrol results --records {args.records} lists "
+         "every point's last reading")
 
 
 def _answer(ask, *args):
@@ -491,6 +524,8 @@ def add(sub) -> None:
     site_args(demo, default=DEMO)
     demo.add_argument("--speed", type=float, default=40.0, help="time factor of the simulated robots (default 40)")
     demo.add_argument("--out", default="out", help="folder for the plan and pictures (default ./out)")
+    demo.add_argument("--readings", metavar="FILE.yaml", help="what the robots read (default: readings.yaml beside the site file, if there; "
+                      "else plausible values)")
     demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
     demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
     foxglove_args(demo)
@@ -538,5 +573,7 @@ def _add_robot(sub) -> None:
     robot.add_argument("--stop-every", type=float, metavar="S", help="stand still on its own every S seconds on average (of its time), unannounced")
     robot.add_argument("--stop-for", type=float, default=20.0, metavar="S", help="... for S seconds on average (default 20)")
     robot.add_argument("--seed", type=int, default=0, help="seed of its own stops (default 0)")
+    robot.add_argument("--readings", metavar="FILE.yaml", help="what it reads at its points: point id -> a value, fail, or a position "
+                       "word (default: plausible values of the day, inside each point's limits)")
     link_args(robot)
     robot.set_defaults(func=_cmd_robot)

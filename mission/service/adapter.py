@@ -30,7 +30,9 @@ from dataclasses import replace
 from mission.config import Site
 from mission.errors import PlanningError, RequestError
 from mission.plan import Plan, plan_site
+from mission.results import ledger
 from mission.service import core as c
+from mission.service.alarms import Alarms
 from mission.service.blockages import Blockages
 from mission.service.control import Control
 from mission.service.common import (
@@ -48,7 +50,7 @@ from mission.service.requests import RequestQueue
 from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
 from mission.vda import build_order
 from transport.errors import TransportError
-from transport.keys import alive_pattern, blockages_key, control_key, missions_key, parse_alive_key, robot_key
+from transport.keys import alarms_key, alive_pattern, blockages_key, control_key, missions_key, parse_alive_key, robot_key
 from transport.messages import Connection, State, decode, encode, timestamp
 from transport.zenoh import cached_publisher, sample_connection, sample_is_put
 
@@ -101,8 +103,9 @@ class MissionService:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
         self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
         self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
-                                  bounds=site.grid.world_bounds)
+                                  bounds=site.grid.world_bounds, points={p.id: p for p in site.config.inspection})
         self.header_id = 0
+        self.updating: dict = {}  # mission id -> the lock its route updates are planned under, one at a time
         self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
         self.timers = GraceTimers(lost_grace_s, self._grace_over)
         self.patrols = Patrols(self)  # scheduled patrols, and those waiting for their robots
@@ -122,11 +125,12 @@ class MissionService:
         self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
         self.recorder.blockages(self.blockages.current())
         self.control = Control(self)  # operator control: cancel, pause, resume (VDA 5050 instant actions)
-        # the queryables: mission requests, blockages, control; each request queue has a worker of its own
-        self.queues = [RequestQueue(h, self.counts, public) for h in (self.handle, self.blockages.handle, self.control.handle)]
+        self.alarms = Alarms(self)  # what the patrol found: kept, published, answered
+        # the queryables: mission requests, blockages, control, findings; each request queue has a worker of its own
+        self.queues = [RequestQueue(h, self.counts, public) for h in (self.handle, self.blockages.handle, self.control.handle, self.alarms.handle)]
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
-                           for key, q in zip((missions_key, blockages_key, control_key), self.queues)]
+                           for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -153,10 +157,26 @@ class MissionService:
                 raise PlanningError("robots busy: " + ", ".join(f"{r} is out on mission {m}" for r, m in sorted(busy.items()))
                                     + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
                                     + " ...), or ask again when it is done")
-            plan = plan_site(self.site, points=req["points"], robots=req["robots"], label=f"dispatch {timestamp(self.clock())}",
-                             starts=standing(self, req["robots"]) or None, blockages=self.blockages.current())
-            self.dispatch(plan)
+            plan = self.new_patrol(req["points"], req["robots"], f"dispatch {timestamp(self.clock())}")
         return reply_of(plan)
+
+    def new_patrol(self, points, robots, label: str) -> Plan:
+        """Plan and dispatch a new mission (a request, a scheduled patrol), with the points left
+        unread before carried over into it (``results.ledger.carried``: until one is read, or an
+        operator answers its finding)."""
+        carried = []
+        if self.state is not None and points != "all":
+            points = self.site.point_ids(points)
+            carried = ledger.carried(points, self.state.findings(self.site.config.site, open_only=True), self.robot_ids(robots),
+                                     self.site.config.inspection)
+            points = [*points, *(p for p, _m in carried)]
+        plan = plan_site(self.site, points=points, robots=robots, label=label, starts=standing(self, robots) or None,
+                         blockages=self.blockages.current())
+        self.dispatch(plan)
+        for point, mission in carried:
+            log.info("mission %s: %s carried over: not read on mission %s", plan.mission_id, point, mission)
+            self.recorder.write(plan.mission_id, lambda mlog: mlog.event("carried over", "", f"{point}: not read on mission {mission}"))
+        return plan
 
     def busy(self, robots) -> dict:
         """Robot id -> the mission it is out on, for those of ``robots`` ('all' or ids) that are."""
@@ -166,9 +186,17 @@ class MissionService:
     def robot_ids(self, robots) -> list[str]:
         return [r.id for r in self.site.config.robots] if robots == "all" else list(robots)
 
-    def replan(self, mission_id: str, points, robots) -> Plan:
-        """A route update of a running mission, from each chosen robot's next node."""
-        upd = when_ready(lambda: self.core.update(mission_id, points, robots), self.lock)
+    def replan(self, mission_id: str, points, robots, again=()) -> Plan:
+        """A route update of a running mission, from each chosen robot's next node (``again``:
+        points passed already to visit again). One at a time per mission: an update planned
+        while another is, from the same states, would stitch where the robot no longer is."""
+        with self.lock:
+            one = self.updating.setdefault(mission_id, threading.Lock())
+        with one:
+            return self._replan(mission_id, points, robots, again)
+
+    def _replan(self, mission_id: str, points, robots, again) -> Plan:
+        upd = when_ready(lambda: self.core.update(mission_id, points, robots, again), self.lock)
         elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
         try:
             plan = plan_site(self.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
@@ -189,6 +217,8 @@ class MissionService:
             if update:  # the mission's robots not in this update keep their plans
                 plan = merged(self.core.plans[plan.mission_id], plan)
             ids = self.core.dispatched(plan, sent, update, self.clock())
+            if not update and self.state is not None:  # (each point's baseline: its last good readings)
+                self.core.findings.ledgers[plan.mission_id].history = self.state.history(self.site.config.site, set(plan.request.points))
             self.recorder.planned(plan, update)
             if self.state is not None:
                 rows = [self.core.row(rp.robot.id) for rp in sent]
@@ -311,6 +341,8 @@ class MissionService:
             elif isinstance(d, c.Refusal):
                 log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why)
                 self.apply(self.core.after_refusal(d))
+            elif isinstance(d, c.Graded):
+                self.alarms.graded(d)
             elif isinstance(d, c.Reserve):
                 self.blockages.reserve(d)
             elif isinstance(d, c.Unreserve):
@@ -346,6 +378,7 @@ class MissionService:
         with self.lock:
             self.timers.close()
         self.control.close()
+        self.alarms.close()
         for obj in (*self.queryables, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
             try:
                 obj.undeclare()

@@ -25,6 +25,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Ended,
     Extend,
     Finished,
+    Graded,
     Hold,
     Instant,
     Note,
@@ -42,6 +43,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
     Update,
 )
 from mission.service.operator import CANCELLED, OperatorControl
+from mission.service.findings import Findings
 from mission.service.passage import Passage
 from mission.tracking import (
     RobotProgress,
@@ -53,6 +55,7 @@ from mission.tracking import (
     planned_nodes,
     points_left,
     reached_nodes,
+    refused_updates,
     take_blockage,
     take_refusal,
 )
@@ -64,7 +67,7 @@ class NotYet(PlanningError):
 
 
 FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them; and operator.CANCELLED)
-MAX_UPDATE_RETRIES = 3  # refused updates re-planned from where the robot is, before it is given up
+MAX_UPDATE_RETRIES = 3  # refused updates in a row re-planned from where the robot is, before it is given up
 ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
 MAX_RESENDS = 3  # ... this many times, then an alarm
 AWAY_M = 0.2  # a robot further than this from its home pose (the orders' allowedDeviationXY) begins a new mission where it stands
@@ -84,12 +87,15 @@ class ServiceCore:
     ended: set = field(default_factory=set)  # missions whose end was decided
     release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything (unless shared)
     bounds: tuple | None = None  # the map's (x_min, y_min, x_max, y_max): a state placing the robot off it is refused
+    points: dict = field(default_factory=dict)  # point id -> PointConfig: what each point measures (mission.results)
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
+    findings: Findings = field(init=False)  # what the patrol reads
 
     def __post_init__(self) -> None:
         self.operator = OperatorControl(self)
         self.passage = Passage(self)
+        self.findings = Findings(self, self.points)
         for rid, manufacturer in self.robots:
             self.progress.setdefault(rid, RobotProgress())
             self.gates.setdefault(rid, StateGate(rid, manufacturer))
@@ -134,6 +140,7 @@ class ServiceCore:
         if new:
             out.append(Save(robot))
         out += self.passage.release(prog.order_id, now)
+        out += self.findings.on_state(robot, prog, st, now)
         if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
             prog.finished = True
             out += [Save(robot), ClearOrder(robot), Note(prog.order_id, robot, "finished"), Finished(robot, prog.order_id)]
@@ -189,10 +196,13 @@ class ServiceCore:
 
     def after_refusal(self, r: Refusal) -> list:
         """A refused first order drops the robot (its points go to the others); a refused update
-        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times. An
+        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times in a row. An
         update the robot overtook is no fault of the robot's: noted, without an alarm."""
         out = refusal_said(r)
-        if r.update_id > 0 and len(self.progress[r.robot].refusals) <= MAX_UPDATE_RETRIES:
+        prog = self.progress[r.robot]
+        taken = prog.last_state.orderUpdateId if prog.last_state is not None and prog.last_state.orderId == r.mission else -1
+        in_a_row = sum(1 for u in refused_updates(prog) if u > taken)  # (since the last update it took)
+        if r.update_id > 0 and in_a_row <= MAX_UPDATE_RETRIES:
             return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
                                  retry_of=r.robot)]
         return out + self.drop(r.mission, r.robot, f"refused its order ({r.kind}: {r.why})")
@@ -229,16 +239,21 @@ class ServiceCore:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
         return {r: p.order_id for r in robot_ids if (p := self.progress.get(r)) is not None and p.order_id and not p.finished and not p.lost}
 
-    def update(self, mission: str, points, robots) -> Update:
+    def update(self, mission: str, points, robots, again=()) -> Update:
         """Where a route update of ``mission`` starts: each chosen robot that reports on the
         mission stitches at its next node; ``points`` ('all': every one not yet passed) less
-        those passed or stitched at. RequestError / PlanningError when it cannot be done."""
+        those passed or stitched at (but ``again``: passed, to visit again). RequestError /
+        PlanningError when it cannot be done."""
         old = self.plans.get(mission)
         if old is None:
             raise RequestError(f"mission request: unknown mission_id {mission!r}")
         mission_robots = [rp.robot.id for rp in old.robots]
         wanted = self.outstanding(mission_robots) if points == "all" else list(points)
-        reached = {n.id for rid in mission_robots for n in self.progress[rid].reached}
+        retrying = self.findings.retrying(mission)  # (points to read again: passed, and planned again on purpose)
+        if robots != "all":
+            retrying = [p for p in retrying if any(self.findings.retry_by(mission, p) == rid for rid in robots)]
+        wanted += [p for p in retrying if p not in wanted]
+        reached = {n.id for rid in mission_robots for n in self.progress[rid].reached} - set(again) - set(retrying)
         starts = {}
         for rid in mission_robots if robots == "all" else robots:
             if rid not in mission_robots:
@@ -308,6 +323,7 @@ class ServiceCore:
         self.plans[plan.mission_id] = plan
         if not update:
             self.started[plan.mission_id] = now
+        self.findings.planned(plan.mission_id)
         ids = {}
         for rp in sent:
             prog = self.progress[rp.robot.id]
@@ -323,6 +339,7 @@ class ServiceCore:
                 self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
             prog.sent_at, prog.resends, prog.from_node, prog.replanning, prog.held = now, 0, 0, False, None
             ids[rp.robot.id] = prog.update_id
+            self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
         self.passage.planned(plan, sent, update)
         for rp in sent:
             self.progress[rp.robot.id].through = self.passage.first_through(plan.mission_id, rp, now)
@@ -447,7 +464,7 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     if st.orderId == prog.order_id and st.orderUpdateId >= prog.update_id:
         prog.sent_at = None
         return []
-    if any(u == prog.update_id for u, _kind in prog.refusals if isinstance(u, int)) or now - prog.sent_at < ACK_TIMEOUT_S:
+    if prog.update_id in refused_updates(prog) or now - prog.sent_at < ACK_TIMEOUT_S:
         return []
     if prog.resends >= MAX_RESENDS:
         prog.sent_at = None

@@ -102,6 +102,7 @@ class Replan:
     why: str = ""
     then_home: str = ""
     retry_of: str = ""  # a refused update planned again for this robot: if it cannot be, the robot is dropped
+    again: tuple[str, ...] = ()  # points passed already that are planned again (an inspection to retry)
 
 
 @dataclass(frozen=True)
@@ -198,3 +199,16 @@ class Unreserve:
     """The robot is seen again: its reserved space is free."""
 
     robot: str
+
+
+@dataclass(frozen=True)
+class Graded:
+    """A reading graded (``mission.results``): keep it, record it, and if ``grade`` is a warning
+    or an alarm (``worse``: it got worse than it was), publish and show it."""
+
+    mission: str
+    robot: str
+    reading: object  # mission.results.grading.Reading
+    grade: object  # mission.results.grading.Grade
+    worse: bool = False
+    final: bool = True  # (a not-read to be retried is not the point's last word)

@@ -34,9 +34,7 @@ class Patrols:
             return
         try:
             svc.control.check_fit(svc.robot_ids(run.request["robots"]))
-            plan = plan_site(svc.site, points=run.request["points"], robots=run.request["robots"], label=f"schedule {run.key}",
-                             starts=standing(svc, run.request["robots"]) or None, blockages=svc.blockages.current())
-            svc.dispatch(plan)
+            plan = svc.new_patrol(run.request["points"], run.request["robots"], f"schedule {run.key}")
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
             log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
@@ -84,7 +82,7 @@ def when_ready(decide, lock):
 def carry_out(svc, d: Replan) -> None:
     """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
     try:
-        svc.replan(d.mission, d.points, d.robots)  # (waits while the robots have not reported on their orders yet)
+        svc.replan(d.mission, d.points, d.robots, again=d.again)  # (waits while the robots have not reported on their orders yet)
     except (ConfigError, PlanningError, RequestError) as exc:
         with svc.lock:
             if d.retry_of:  # a refused update that cannot be planned again: the robot is out
@@ -130,6 +128,9 @@ def resume_missions(svc) -> None:
             continue
         with svc.lock:
             to_send = svc.core.resumed(current, m.started_at, m.robots)
+            site = svc.site.config.site  # (its readings so far, so that none is taken twice, and its points' baselines)
+            svc.core.findings.resumed(m.id, svc.state.readings(site=site, mission_id=m.id),
+                                      svc.state.history(site, set(current.request.points), not_of=m.id))
             previous = recovered(m.records[-1]) if m.records else None
             svc.recorder.resumed(first, current, previous)
         svc.publish(m.id, to_send, {rp.robot.id: svc.core.progress[rp.robot.id].update_id for rp in to_send}, "resent")

@@ -1,0 +1,58 @@
+"""The audit of a record's readings, pure: every reading recorded on ``patrol/readings`` must be
+what its robot's state carried for that inspection (the first state that reports the action
+done), and its grade what ``grading.grade`` gives for the point's measure, with the inputs the
+grade recorded (the group's readings, the ambient, the baseline). A fault names the point,
+the attempt and what differs."""
+
+from __future__ import annotations
+
+import json
+
+from mission.results.grading import Reading, grade
+from mission.results.ledger import reading_of
+
+
+def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") -> list[str]:
+    """Faults of the record's readings (see the module docstring); ``measures``: point id ->
+    its MeasureConfig (or None) in the recorded site file."""
+    from transport.keys import parse_robot_key
+
+    done: dict = {}  # action id -> (status, resultDescription) as the first state reporting it done said
+    faults: list[str] = []
+    for topic, _s, _t, data in contents.messages:
+        key = parse_robot_key(topic)
+        if key is not None and key[2] == "state":
+            try:
+                st = json.loads(data)
+            except ValueError:
+                continue
+            for a in st.get("actionStates") or ():
+                if isinstance(a, dict) and a.get("actionType") == "inspect" and a.get("actionStatus") in ("FINISHED", "FAILED"):
+                    done.setdefault(a.get("actionId"), (a["actionStatus"], a.get("resultDescription")))
+            continue
+        if topic != readings_topic:
+            continue
+        try:
+            doc = json.loads(data)
+            point, g = doc["point"], doc["grade"]
+            what = f"{point} (attempt {doc['attempt']})"
+        except (ValueError, KeyError, TypeError):
+            faults.append("a reading record that is not a reading")
+            continue
+        said = done.get(doc.get("action"))
+        if said is None:
+            faults.append(f"{what}: no state of its robot reports inspection {doc.get('action')!r} done")
+            continue
+        carried = reading_of(point, said[0], said[1], doc.get("robot", ""), "", 0.0, doc["attempt"])
+        if (carried.value, carried.unit) != (doc.get("value"), doc.get("unit")):
+            faults.append(f"{what}: recorded {doc.get('value')!r} {doc.get('unit') or ''}, the robot's state carried {carried.value!r}")
+            continue
+        m = measures.get(point)
+        if m is None:
+            continue
+        inputs = {k: v for c in g.get("checks", ()) for k, v in c.get("inputs", {}).items()}
+        again = grade(m, Reading(point, carried.value, carried.unit, carried.reason), group=inputs.get("members") or None,
+                      ambient=inputs.get("ambient"), history=[inputs["baseline"]] if "baseline" in inputs else ())
+        if (again.status, again.rule) != (g.get("status"), g.get("rule")):
+            faults.append(f"{what}: graded {g.get('status')} ({g.get('rule')}), the rules give {again.status} ({again.rule})")
+    return faults
