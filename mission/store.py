@@ -220,10 +220,13 @@ class StateStore:
     # --- readings and findings (mission.results) ---------------------------------------------
     def reading(self, site: str, mission_id: str, robot: str, reading, grade, final: bool) -> None:
         """A reading and its grade (``mission.results.grading``); a point's later reading on the
-        same mission (a retry) is kept beside it. A good reading closes the point's open
+        same mission (a retry) is kept beside it, the same reading graded again (its group read
+        since) replaces its row. A good reading closes the point's open
         not-read findings (it was read after all)."""
         value = json.dumps(reading.value)
-        stmts = [("INSERT INTO readings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        stmts = [("DELETE FROM readings WHERE mission_id=? AND robot=? AND point=? AND action=? AND action!=''",
+                  (mission_id, robot, reading.point, reading.action)),  # (graded again, with its group: one row a reading)
+                 ("INSERT INTO readings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                   (mission_id, site, reading.point, robot, reading.attempt, reading.at, value, grade.unit, grade.status, grade.rule[:300],
                    json.dumps(grade.to_dict()), int(final), reading.action))]
         if grade.status != "not-read":

@@ -217,6 +217,8 @@ def test_a_patrol_reads_grades_keeps_publishes_and_reports_and_an_operator_answe
         latest = summary.latest(state.readings(site=site.config.site), state.findings(site.config.site))
         assert {p["id"]: p["status"] for p in latest["points"] if p["status"] != "ok"} == EXPECTED
         assert {p["id"] for p in latest["points"]} == set(MEASURES)
+        rows = [x for x in state.readings(site=site.config.site) if x["mission_id"] == first]  # (a phase graded again as its
+        assert len({(x["point"], x["action"]) for x in rows}) == len(rows)  # group is read keeps one row)
         assert all(set(p) >= {"id", "status", "value", "unit", "at", "mission_id"} for p in latest["points"])
         # the unread point was retried once (a route update took the robot back), and is listed not-read
         tries = [x for x in state.readings(point="B1.2-CB") if x["mission_id"] == first]

@@ -104,6 +104,10 @@ def test_with_no_delay_the_patrol_takes_the_plans_time(which, request):
         assert abs(loop.finished_at[rp.robot.id] - arrived) <= 0.01 * arrived + 0.3, rp.robot.id
     assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())
     assert not loop.of_kind(c.Alarm)
+    # every robot's every point inspected and taken once (the robots number their actions alike)
+    taken = [(d.robot, d.reading.point) for d in loop.of_kind(c.Graded)]
+    assert sorted(taken) == sorted((rp.robot.id, s) for rp in plan.robots for s in rp.stop_ids if s in loop.core.points)
+    assert all(d.grade.status == "ok" for d in loop.of_kind(c.Graded))
 
 
 @pytest.mark.parametrize("which", ["corridor", "crossing"])

@@ -79,7 +79,7 @@ class Ledger:
 
     points: dict
     history: dict = field(default_factory=dict)
-    seen: set = field(default_factory=set)  # action ids taken
+    seen: set = field(default_factory=set)  # (robot, action id) taken
     attempts: Counter = field(default_factory=Counter)  # point -> inspections reported
     latest: dict = field(default_factory=dict)  # point -> its latest Reading
     grades: dict = field(default_factory=dict)  # point -> its Grade

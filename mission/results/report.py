@@ -140,7 +140,7 @@ table { border-collapse: collapse; width: 100%; margin: 0.4em 0; } th, td { bord
 th { background: #eee; } td.num { text-align: right; white-space: nowrap; }
 .ok { background: #e3f4e3; } .warn { background: #fff0d0; } .alarm { background: #fbd5d5; font-weight: bold; }
 .not-read { background: #e6e6e6; } .not-visited { background: #fff; color: #777; }
-.meta td { border: none; padding: 1px 8px 1px 0; } img { max-width: 100%; } .small { font-size: 8pt; color: #555; }
+.meta td { border: none; padding: 1px 8px 1px 0; } img { max-width: 100%; } img.trends { max-height: 245mm; display: block; margin: 0 auto; } h2 { break-after: avoid; } .small { font-size: 8pt; color: #555; }
 @page { size: A4; margin: 12mm; @bottom-right { content: "page " counter(page) " of " counter(pages); font-size: 8pt; } }
 """
 
@@ -159,7 +159,7 @@ def html(report: Report, images: dict) -> str:
            "</table>"]
     out.append("<h2>Alarms and warnings</h2>")
     if report.findings:
-        out.append("<table><tr><th>finding</th><th>point</th><th>status</th><th>value</th><th>rule</th><th>answer</th></tr>")
+        out.append("<table><tr><th>finding</th><th>point</th><th>status</th><th>reading and rule</th><th>robot, time</th><th>answer</th></tr>")
         for f in report.findings:
             how = (("rejected (false alarm)" if f["rejected"] else "acknowledged") + f" by {f['closed_by']}"
                    + (f": {f['note']}" if f.get("note") else "")) if f["closed_by"] else (f["resolved"] or "open")
@@ -194,7 +194,7 @@ def html(report: Report, images: dict) -> str:
         out.append("<p class='small'>Carried over into this patrol, not read before: " + e(", ".join(report.carried)) + "</p>")
     out.append("<h2>Trends over the last patrols</h2>")
     if images.get("trends"):
-        out.append(f"<img src='{e(images['trends'])}' alt='each measured point over its last patrols with its limits'>")
+        out.append(f"<img class='trends' src='{e(images['trends'])}' alt='each measured point over its last patrols with its limits'>")
     else:
         out.append("<p>No measured point has readings yet.</p>")
     out.append("<h2>The record</h2><ul>" + "".join(f"<li>{e(line)}</li>" for line in report.integrity) + "</ul>")

@@ -42,9 +42,9 @@ class Findings:
         refused = refused_updates(prog)
         out: list = []
         for aid, seq, status, desc in inspections(st, prog.order_id):
-            if aid in ledger.seen:
+            if (robot, aid) in ledger.seen:  # (every robot of a mission numbers its actions alike)
                 continue
-            ledger.seen.add(aid)
+            ledger.seen.add((robot, aid))
             point = self.point_of(prog.order_id, robot, seq, st.orderUpdateId, refused, prog)
             if point is None or not is_point(point):
                 continue
@@ -104,7 +104,7 @@ class Findings:
             g = row["grade"]
             grade = Grade(g["point"], g["status"], g["value"], g["unit"], g["rule"], g["text"],
                           tuple(Check(c["status"], c["rule"], c["inputs"]) for c in g.get("checks", ())))
-            ledger.seen.add(row["action"])
+            ledger.seen.add((row["robot"], row["action"]))
             ledger.attempts[row["point"]] = max(ledger.attempts[row["point"]], row["attempt"])
             ledger.latest[row["point"]] = Reading(row["point"], row["value"], row["unit"], "", row["robot"], mission, row["at"],
                                                   row["attempt"], row["action"])
