@@ -65,6 +65,33 @@ def missions_pattern() -> str:
     return f"{ROOT}/*/missions"
 
 
+def fleet_key(site: str) -> str:
+    """The site's status for a control room: its missions, robots, open alarms, next patrols."""
+    return f"{ROOT}/{site}/fleet"
+
+
+def history_key(site: str) -> str:
+    """The site's missions' history, asked over the mesh (``patrol missions --site --connect``)."""
+    return f"{ROOT}/{site}/history"
+
+
+def service_key(site: str) -> str:
+    """The site service's liveliness token."""
+    return f"{ROOT}/{site}/service"
+
+
+def anywhere(key: str) -> str:
+    """``key`` under any namespace (``**/`` matches none too): what a control room asks for."""
+    return f"**/{key}"
+
+
+def split_namespace(key: str) -> tuple[str, str]:
+    """(namespace, key) of a key seen from outside every namespace (a namespace is one chunk,
+    never our root's name): "site-a/patrol/site-a/fleet" -> ("site-a", "patrol/site-a/fleet")."""
+    head, _, rest = key.partition("/")
+    return ("", key) if head == ROOT else (head, rest)
+
+
 def alive_key(manufacturer: str, serial: str) -> str:
     return f"{ALIVE}/{manufacturer}/{serial}"
 

@@ -34,12 +34,18 @@ class LinkOptions:
     listen: Sequence[str] = field(default_factory=tuple)
     connect: Sequence[str] = field(default_factory=tuple)
     config_file: str | None = None
+    namespace: str | None = None  # every key of the session under it on the wire (a site of a mesh)
+
+
+NAMESPACE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
 def session_config(opts: LinkOptions) -> zenoh.Config:
     """A zenoh.Config for ``opts`` (see LinkOptions)."""
     if opts.mode not in (None, "peer", "client", "router"):
         raise TransportError(f"mode must be peer, client or router, got {opts.mode!r}")
+    if opts.namespace is not None and (not NAMESPACE.match(opts.namespace) or opts.namespace == "patrol"):
+        raise TransportError(f"namespace {opts.namespace!r}: 1-64 letters, digits or _.- (one key chunk, not 'patrol'), e.g. the site's name")
     try:
         cfg = zenoh.Config.from_file(str(opts.config_file)) if opts.config_file else zenoh.Config()
     except Exception as exc:  # zenoh raises its own error types for bad files
@@ -59,6 +65,8 @@ def session_config(opts: LinkOptions) -> zenoh.Config:
             cfg.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
             cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("timestamping/enabled", "true")
+        if opts.namespace:
+            cfg.insert_json5("namespace", json.dumps(opts.namespace))
     except Exception as exc:
         raise TransportError(f"bad zenoh endpoint in {list(opts.listen) + list(opts.connect)}: {exc}") from None
     return cfg

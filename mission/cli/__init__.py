@@ -3,7 +3,7 @@
 Subcommand names are **fixed** (DESIGN.md §5). ``--json`` prints one JSON document on stdout;
 human summaries and progress go to stderr. Bad input exits 2, an unanswerable request or a
 link that cannot be made exits 1, each with a message naming the file, key or id. One module
-per group of commands (``search``, ``planning``, ``fleet``, ``records``, ``results``), each command's parser
+per group of commands (``search``, ``planning``, ``fleet``, ``records``, ``results``, ``sites``), each command's parser
 beside its handler; every handler parses, calls library functions and prints. Imports are
 deferred per command, so ``patrol --help`` loads no planner.
 """
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mission.cli import fleet, planning, records, results, search
+from mission.cli import fleet, planning, records, results, search, sites
 from mission.cli.common import EXIT_CONFIG, EXIT_PLANNING, _say, _version
 from mission.errors import (
     ConfigError,
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
     parser.add_argument("--version", action="version", version=f"patrol {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for group in (search, planning, fleet, records, results):
+    for group in (search, planning, fleet, records, results, sites):
         group.add(sub)
     return parser
 

@@ -83,12 +83,14 @@ def _report_limits(plan) -> int:
 def _link(args, listen_default=(), connect_default=()):
     from transport.zenoh import LinkOptions
 
+    namespace = getattr(args, "namespace", None)
     if args.zenoh_config:  # the file says how to link; only options given on the command line go on top
-        return LinkOptions(mode=args.mode, listen=tuple(args.listen or ()), connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+        return LinkOptions(mode=args.mode, listen=tuple(args.listen or ()), connect=tuple(args.connect or ()), config_file=args.zenoh_config,
+                           namespace=namespace)
     mode = args.mode or "peer"
     listen = args.listen or (list(listen_default) if mode != "client" else [])
     connect = args.connect or list(connect_default)
-    return LinkOptions(mode=mode, listen=tuple(listen), connect=tuple(connect))
+    return LinkOptions(mode=mode, listen=tuple(listen), connect=tuple(connect), namespace=namespace)
 
 
 def _logging(verbose: bool = True) -> None:
@@ -170,6 +172,8 @@ def link_args(p) -> None:
     p.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh mode (default peer; with --zenoh-config, the file's)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 config file (e.g. a secured one: patrol secure-config); "
                    "the options above go on top, and without it the defaults (peer, 127.0.0.1, no multicast) apply")
+    p.add_argument("--namespace", metavar="NAME", help="a site on a mesh of sites: every key of this process under NAME on the wire, "
+                   "the same for every process of the site (its service, robots, bridge, tools; docs/deployment.md)")
 
 
 def site_name(text: str) -> str:

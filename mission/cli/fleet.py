@@ -69,11 +69,13 @@ def _live_view(args, site):
 
 
 def _cmd_missions(args) -> int:
-    from datetime import datetime
-
     from mission.config import site_zone
     from mission.store import STATE_FILE, StateStore
 
+    if args.connect or args.zenoh_config:  # a site's service over the mesh
+        from mission.cli.sites import remote_missions
+
+        return remote_missions(args)
     path = Path(args.records) / STATE_FILE
     if not path.is_file():
         raise StateError(f"{path}: no mission state here (patrol serve --records {args.records} writes it)")
@@ -89,25 +91,32 @@ def _cmd_missions(args) -> int:
     zone = site_zone(zone_name if isinstance(zone_name, str) else None)[0]
     store = StateStore(path)
     try:
-        rows = store.missions(site=site)
+        rows = [m.to_dict() for m in store.missions(site=site)]
     finally:
         store.close()
     if args.json:
-        print(json.dumps([m.to_dict() for m in rows]))
+        print(json.dumps(rows))
         return 0
     _say(f"{_n(len(rows), 'mission')} in {path}")
+    say_missions(rows, zone)
+    return 0
+
+
+def say_missions(rows: list[dict], zone) -> None:
+    """The missions (``patrol missions --json`` documents), one block each, times in ``zone``."""
+    from datetime import datetime
+
     for m in rows:
-        when = datetime.fromtimestamp(m.started_at, tz=zone).isoformat(timespec="seconds")
-        robots = ", ".join(f"{r.robot} {len(without_vias(r.reached))}/{len(without_vias(r.stops))}{' lost' if r.lost else ''}" for r in m.robots)
-        _say(f"{when}  {m.id:<36} {m.status:<10} rev {len(m.revisions) - 1}  {robots}  {m.reason}")
-        for part in m.records:
+        when = datetime.fromtimestamp(m["started_at"], tz=zone).isoformat(timespec="seconds")
+        robots = ", ".join(f"{r['robot']} {r['reached']}/{r['stops']}{' lost' if r['lost'] else ''}" for r in m["robots"])
+        _say(f"{when}  {m['mission_id']:<36} {m['status']:<10} rev {m['revisions'] - 1}  {robots}  {m['reason']}")
+        for part in m["records"]:
             _say(f"    {part}")
-        for alarm in m.alarms:
+        for alarm in m["alarms"]:
             _say(f"    ALARM {alarm}")
-        for h in m.holds:
+        for h in m["holds"]:
             how = f"held {h['until'] - h['at']:.1f} s" if h["until"] is not None else "holding now"
             _say(f"    HOLD {h['robot']} {how} {h['text']}")
-    return 0
 
 
 def _cmd_secure_config(args) -> int:
@@ -245,6 +254,8 @@ def _cmd_router(args) -> int:
         session_config,
     )
 
+    if args.namespace:
+        raise UsageError("patrol router: a router carries every namespace; give --namespace to the site's service, robots and tools")
     stop = _stop_event()
     if args.zenoh_config:
         opts = LinkOptions(mode=args.mode or "router", listen=tuple(args.listen or ()), connect=tuple(args.connect or ()), config_file=args.zenoh_config)
@@ -474,7 +485,10 @@ def add(sub) -> None:
     missions.add_argument("--records", default="missions", help="the service's records folder (default ./missions)")
     missions.add_argument("--site", help="only this site (its name or its site file)")
     missions.add_argument("--json", action="store_true", help="print the missions as JSON on stdout")
-    missions.set_defaults(func=_cmd_missions)
+    missions.add_argument("--timeout", type=float, default=10.0, metavar="S", help="with --connect: seconds to wait for the site (default 10)")
+    link_args(missions)
+    missions.epilog = "With --connect (or --zenoh-config), --site names a site of the mesh and its service answers over the link."
+    missions.set_defaults(func=_cmd_missions, mode=None)
 
     sec = sub.add_parser("secure-config", help="zenoh configs for a secured fleet link",
                          description="Write Zenoh configs for a TLS + access-control link: a router enforcing who may publish what, "

@@ -137,6 +137,9 @@ class MissionService:
             else:
                 for m in self.state.missions(site=site.config.site, status=ACTIVE):
                     self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
+        from mission.sites.adapter import SiteEndpoint
+
+        self.endpoint = SiteEndpoint(self)  # what a control room asks of the site, and the service's liveliness
         log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
 
     # --- requests and plans --------------------------------------------------------------------
@@ -379,6 +382,10 @@ class MissionService:
             self.timers.close()
         self.control.close()
         self.alarms.close()
+        try:
+            self.endpoint.close()
+        except Exception:
+            pass
         for obj in (*self.queryables, *self.subscribers, self.alive_sub, *(p for pubs in self.publishers.values() for p in pubs)):
             try:
                 obj.undeclare()

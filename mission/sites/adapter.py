@@ -1,0 +1,106 @@
+"""The wiring: a site service's liveliness token and its two queryables for a control room,
+and the control room's questions. What is said is built in ``mission.sites.status``."""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime, timezone
+
+from mission.service.common import log
+from mission.sites.status import fleet_view, history_doc, site_status, upcoming
+from transport.keys import anywhere, fleet_key, history_key, service_key, split_namespace
+
+ASK_S = 2.0  # how long the control room waits for the sites' answers
+
+
+class SiteEndpoint:
+    """What a site's service (``mission.service.MissionService``) shows a control room; the
+    queries are answered at once under the service's lock (they only read)."""
+
+    def __init__(self, service):
+        self.service = service
+        site = service.site.config.site
+        session = service.session
+        self.started_at = service.clock()
+        self.token = session.liveliness().declare_token(service_key(site))
+        self.queryables = [session.declare_queryable(fleet_key(site), lambda q: self._answer(q, fleet_key(site), self.status)),
+                           session.declare_queryable(history_key(site), self._on_history)]
+
+    def status(self) -> dict:
+        from mission.service.alarms import finding_doc
+
+        svc = self.service
+        site = svc.site.config.site
+        alarms = [finding_doc(f) for f in svc.state.findings(site, open_only=True)] if svc.state is not None else []
+        with svc.lock:
+            doc = site_status(site, self.started_at, svc.core, alarms,
+                              upcoming(svc.site, datetime.fromtimestamp(svc.clock(), tz=timezone.utc)))
+        return doc | {"timezone": svc.site.zone_name}
+
+    def history(self, since: float | None = None) -> dict:
+        svc = self.service
+        site = svc.site.config.site
+        if svc.state is None:
+            return {"site": site, "missions": [], "findings": [], "note": "this service keeps no state (no --records)"}
+        return history_doc(site, svc.state.missions(site=site), svc.state.findings(site), since)
+
+    def _on_history(self, query) -> None:
+        def since():
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            req = json.loads(raw) if raw.strip() else {}
+            value = req.get("since") if isinstance(req, dict) else None
+            return self.history(float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None)
+
+        self._answer(query, history_key(self.service.site.config.site), since)
+
+    def _answer(self, query, key: str, build) -> None:
+        try:
+            query.reply(key, json.dumps(build()))
+        except Exception as exc:  # (a reply that cannot be built is an error reply, never a dead callback)
+            log.warning("site query on %s failed: %s: %s", query.key_expr, type(exc).__name__, exc)
+            try:
+                query.reply_err(json.dumps({"error": f"{type(exc).__name__}: {exc}"}))
+            except Exception:
+                pass
+
+    def close(self) -> None:
+        for q in self.queryables:
+            q.undeclare()
+        self.token.undeclare()
+
+
+def ask_fleet(session, expect=(), timeout: float = ASK_S) -> dict:
+    """Every site that answers on this link (``patrol fleet``): liveliness of the services, then
+    one query for every site's status; ``expect``: site names that should be there."""
+    alive: dict = {}
+    for reply in session.liveliness().get(anywhere(service_key("*")), timeout=timeout):
+        if reply.ok is not None:
+            ns, key = split_namespace(str(reply.ok.key_expr))
+            alive[key.split("/")[1]] = ns
+    replies: dict = {}
+    deadline = time.monotonic() + timeout
+    for reply in session.get(anywhere(fleet_key("*")), timeout=max(0.1, deadline - time.monotonic())):
+        if reply.ok is None:
+            continue
+        ns, key = split_namespace(str(reply.ok.key_expr))
+        try:
+            doc = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:
+            continue
+        if isinstance(doc, dict) and isinstance(doc.get("site"), str):
+            replies[doc["site"]] = (ns, doc)
+    return fleet_view(alive, replies, expect)
+
+
+def ask_history(session, site: str, timeout: float = 10.0, since: float | None = None) -> dict:
+    """One site's history over the mesh (``patrol missions --site --connect``)."""
+    from mission.errors import PlanningError
+
+    body = json.dumps({"since": since} if since is not None else {})
+    for reply in session.get(anywhere(history_key(site)), payload=body, timeout=timeout):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+        raise PlanningError(f"site {site} refused: {reply.err.payload.to_bytes().decode(errors='replace')[:300]}")
+    raise PlanningError(f"no service of site {site!r} answered on {history_key(site)} (under any namespace) within {timeout:g} s: "
+                        "is its patrol serve running, and is the link to it up?")

@@ -1,0 +1,76 @@
+"""What a site tells a control room, and what the control room makes of the answers: pure."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+
+UPCOMING = 5  # next scheduled patrols a site lists
+HORIZON_DAYS = 7  # how far ahead it looks for them
+
+
+def robot_row(rid: str, prog, plans: dict) -> dict:
+    """One robot as the service knows it (``prog``: mission.tracking.RobotProgress)."""
+    st = prog.last_state
+    pos = st.agvPosition if st is not None else None
+    running = prog.order_id in plans and not prog.finished
+    return {"id": rid, "alive": bool(prog.alive), "lost": bool(prog.lost),
+            "mission_id": prog.order_id if running else "",
+            "state": "lost" if prog.lost else ("paused" if st is not None and st.paused else
+                                               ("driving" if st is not None and st.driving else ("idle" if not running else "waiting"))),
+            "last_node": st.lastNodeId if st is not None else "",
+            "position": [round(pos.x, 2), round(pos.y, 2)] if pos is not None else None,
+            "battery": round(st.batteryState.batteryCharge, 1) if st is not None and st.batteryState is not None else None}
+
+
+def upcoming(site, now: datetime, n: int = UPCOMING) -> list[dict]:
+    """The site's next ``n`` scheduled patrols after ``now`` (aware, any zone), in its local time."""
+    from mission.schedule import runs_on
+
+    local = now.astimezone(site.zone)
+    out = []
+    for k in range(HORIZON_DAYS + 1):
+        for run in runs_on(site, local.date() + timedelta(days=k)):
+            if run.when > local:
+                out.append({"key": run.key, "at": run.when.isoformat(timespec="minutes"), "robots": run.request["robots"]})
+        if len(out) >= n:
+            break
+    return out[:n]
+
+
+def site_status(site_name: str, started_at: float, core, alarms: list[dict], next_runs: list[dict]) -> dict:
+    """The site's answer on ``patrol/{site}/fleet``: its running missions, robots, open alarms
+    (``alarms``: the open findings, as ``patrol alarms`` lists them) and next patrols; ``started_at``: when its
+    service started (a restart shows as a later one)."""
+    running = [{"mission_id": mid, "status": "running", "robots": [rp.robot.id for rp in plan.robots]}
+               for mid, plan in sorted(core.plans.items()) if mid not in core.ended]
+    return {"site": site_name, "alive": True, "started_at": started_at, "missions": running,
+            "robots": [robot_row(rid, core.progress[rid], core.plans) for rid in sorted(core.progress)],
+            "alarms": list(alarms),
+            "next": next_runs}
+
+
+def history_doc(site_name: str, missions: list, findings: list[dict], since: float | None = None) -> dict:
+    """The site's answer on ``patrol/{site}/history``: its missions (mission.store rows, as
+    ``patrol missions --json`` prints them) and findings, those since ``since`` if given."""
+    rows = [m.to_dict() for m in missions if since is None or m.updated_at >= since]
+    return {"site": site_name, "missions": rows,
+            "findings": [f for f in findings if since is None or f["at"] >= since]}
+
+
+def fleet_view(alive: dict, replies: dict, expect=()) -> dict:
+    """The control room's view (``patrol fleet --json``, **fixed**): ``alive``: site -> the
+    namespace its service's token came from; ``replies``: site -> (namespace, its status);
+    ``expect``: sites that should be there. A site whose token is there but whose status did
+    not come is alive with nothing more known; one expected and absent is not alive."""
+    out = []
+    for name in sorted(set(alive) | set(replies) | set(expect)):
+        if name in replies:
+            ns, doc = replies[name]
+            out.append({**doc, "site": name, "namespace": ns, "alive": name in alive or bool(doc.get("alive"))})
+        elif name in alive:
+            out.append({"site": name, "namespace": alive[name], "alive": True, "missions": [], "robots": [], "alarms": [], "next": [],
+                        "note": "its service is alive and did not answer in time"})
+        else:
+            out.append({"site": name, "namespace": "", "alive": False, "missions": [], "robots": [], "alarms": [], "next": [],
+                        "note": "no answer: its service is not running or the link to it is down"})
+    return {"sites": out}
