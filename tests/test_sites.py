@@ -7,7 +7,6 @@ links: tests/test_mesh_netns.py.)"""
 from __future__ import annotations
 
 import json
-import time
 from types import SimpleNamespace
 
 import pytest
