@@ -253,3 +253,93 @@ def make_signing_key(folder) -> tuple[Path, Path]:
     private.chmod(0o600)
     public.write_bytes(key.public_key().public_bytes(Encoding.PEM, PublicFormat.SubjectPublicKeyInfo))
     return private, public
+
+
+# --- a mesh of sites (docs/deployment.md) -------------------------------------------------------
+CONTROL_CN = "control-room"  # the control room's router
+VIEWER_CN = "control-viewer"  # a control-room client that may read every site
+CONTROLLER_CN = "control-operator"  # ... and may also control them (requests, control, blockages, alarm answers)
+SITE_ROLES = ("router", SERVICE_CN, OPERATOR_CN, BRIDGE_CN)  # each site's own certificates, besides its robots'
+
+
+def mesh_cn(name: str, site: str) -> str:
+    """The common name of a site's certificate on a mesh: ``dog-1@site-a``, ``router@site-a``
+    (robot ids repeat across sites; their certificates never do)."""
+    return f"{name}@{site}"
+
+
+def _scoped(acl: dict, namespace: str, names: dict) -> dict:
+    """``acl`` for processes under ``namespace``: every key under it, common names renamed."""
+    rules = [{**r, "key_exprs": [f"{namespace}/{k}" for k in r["key_exprs"]]} for r in acl["rules"]]
+    subjects = [{**s, "cert_common_names": [names.get(cn, cn) for cn in s["cert_common_names"]]} for s in acl["subjects"]]
+    return {**acl, "rules": rules, "subjects": subjects}
+
+
+def site_access_control(site: str, robots: Sequence[str]) -> dict:
+    """A site router's ``access_control`` on a mesh: the site's own roles as ``access_control``
+    gives them, under the site's namespace and with the site's certificates, and the control
+    room's router allowed the site's own keys (``site/patrol/site/**``: its status, history,
+    liveliness, requests, alarms), never its robots' traffic."""
+    names = {SERVICE_CN: mesh_cn(SERVICE_CN, site), OPERATOR_CN: mesh_cn(OPERATOR_CN, site), BRIDGE_CN: mesh_cn(BRIDGE_CN, site),
+             **{r: mesh_cn(r, site) for r in robots}}
+    acl = _scoped(access_control(robots), site, names)
+    acl["rules"].append({"id": "control room", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
+                         "key_exprs": [f"{site}/patrol/{site}/**"]})
+    acl["subjects"].append({"id": "control room", "cert_common_names": [CONTROL_CN]})
+    acl["policies"].append({"id": "control room", "rules": ["control room"], "subjects": ["control room"]})
+    return acl
+
+
+def control_access_control(sites: Sequence[str]) -> dict:
+    """The control room router's ``access_control``: each site's router may carry only its
+    own site's keys (so nothing of site A reaches site B); a viewer may read every site's status,
+    history, liveliness and alarms; a controller may also send requests, control and answers."""
+    from transport.keys import fleet_key, history_key, service_key
+
+    reads = {"query": [fleet_key("*"), history_key("*")], "live": [service_key("*")], "hear": [alarms_pattern()]}
+    controls = [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]
+    rules, subjects, policies = [], [], []
+    for site in sites:
+        rules.append({"id": f"site {site}", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL, "key_exprs": [f"{site}/**"]})
+        subjects.append({"id": f"site {site}", "cert_common_names": [mesh_cn("router", site)]})
+        policies.append({"id": f"site {site}", "rules": [f"site {site}"], "subjects": [f"site {site}"]})
+    rules += [
+        {"id": "read", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
+         "key_exprs": [f"*/{k}" for k in reads["query"]]},
+        {"id": "liveliness", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["liveliness_query", "reply", "declare_liveliness_subscriber", "liveliness_token"],
+         "key_exprs": [f"**/{k}" for k in reads["live"]]},
+        {"id": "hear", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["declare_subscriber", "put"],
+         "key_exprs": [f"*/{k}" for k in reads["hear"]]},
+        {"id": "control", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
+         "key_exprs": [f"*/{k}" for k in controls]},
+    ]
+    subjects += [{"id": "viewer", "cert_common_names": [VIEWER_CN]}, {"id": "controller", "cert_common_names": [CONTROLLER_CN]}]
+    policies += [{"id": "viewer", "rules": ["read", "liveliness", "hear"], "subjects": ["viewer"]},
+                 {"id": "controller", "rules": ["read", "liveliness", "hear", "control"], "subjects": ["controller"]}]
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def control_router_config(listen: str, certs_dir, sites: Sequence[str]) -> dict:
+    """The control room's router: listens on ``listen`` (tls/) as ``control-room``, the site
+    routers and the control room's clients connect to it."""
+    return {**_secured("router", "listen", listen, certs_dir, CONTROL_CN), "access_control": control_access_control(sites)}
+
+
+def site_router_config(listen: str, control: str, certs_dir, site: str, robots: Sequence[str]) -> dict:
+    """A site's router: listens on ``listen`` (tls/, the site's network) for the site's
+    processes and connects to the control room's router at ``control`` (tls/), with one
+    certificate (``router@site``) both ways."""
+    if not control.startswith("tls/"):
+        raise TransportError(f"a site router connects to the control room over a tls/ endpoint, got {control!r}")
+    doc = _secured("router", "listen", listen, certs_dir, mesh_cn("router", site))
+    doc["connect"] = {"endpoints": [control]}
+    tls = doc["transport"]["link"]["tls"]
+    tls.update(connect_certificate=tls["listen_certificate"], connect_private_key=tls["listen_private_key"])
+    return {**doc, "access_control": site_access_control(site, robots)}
+
+
+def site_client_config(connect: str, certs_dir, name: str, site: str) -> dict:
+    """A process of ``site`` (its service, a robot, its operator, its bridge: ``name``) on the
+    mesh: the site's namespace, its own certificate ``name@site``."""
+    return {**client_config(connect, certs_dir, mesh_cn(name, site)), "namespace": site}

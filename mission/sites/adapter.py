@@ -70,26 +70,41 @@ class SiteEndpoint:
         self.token.undeclare()
 
 
-def ask_fleet(session, expect=(), timeout: float = ASK_S) -> dict:
-    """Every site that answers on this link (``patrol fleet``): liveliness of the services, then
-    one query for every site's status; ``expect``: site names that should be there."""
+def _services(session, site: str = "*", timeout: float = ASK_S) -> dict:
+    """Site -> the namespace its service's liveliness token comes from, as this link sees them."""
     alive: dict = {}
-    for reply in session.liveliness().get(anywhere(service_key("*")), timeout=timeout):
+    for reply in session.liveliness().get(anywhere(service_key(site)), timeout=timeout):
         if reply.ok is not None:
             ns, key = split_namespace(str(reply.ok.key_expr))
             alive[key.split("/")[1]] = ns
+    return alive
+
+
+def _at(ns: str, key: str) -> str:
+    """``key`` of a site under namespace ``ns``, as a process outside every namespace names it
+    (each asked by its own key: a mesh's access control allows a site's link only its own)."""
+    return f"{ns}/{key}" if ns else key
+
+
+def ask_fleet(session, expect=(), timeout: float = ASK_S) -> dict:
+    """Every site that answers on this link (``patrol fleet``): the services' liveliness, then
+    each site's status, asked of all at once and awaited together for ``timeout`` at most;
+    ``expect``: site names that should be there."""
+    t0 = time.monotonic()
+    alive = _services(session, timeout=timeout)
+    left = lambda: max(0.1, timeout - (time.monotonic() - t0))  # noqa: E731
+    pending = {site: (ns, session.get(_at(ns, fleet_key(site)), timeout=left())) for site, ns in alive.items()}
     replies: dict = {}
-    deadline = time.monotonic() + timeout
-    for reply in session.get(anywhere(fleet_key("*")), timeout=max(0.1, deadline - time.monotonic())):
-        if reply.ok is None:
-            continue
-        ns, key = split_namespace(str(reply.ok.key_expr))
-        try:
-            doc = json.loads(reply.ok.payload.to_bytes())
-        except ValueError:
-            continue
-        if isinstance(doc, dict) and isinstance(doc.get("site"), str):
-            replies[doc["site"]] = (ns, doc)
+    for site, (ns, handler) in pending.items():
+        for reply in handler:
+            if reply.ok is None:
+                continue
+            try:
+                doc = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(doc, dict) and doc.get("site") == site:
+                replies[site] = (ns, doc)
     return fleet_view(alive, replies, expect)
 
 
@@ -97,10 +112,13 @@ def ask_history(session, site: str, timeout: float = 10.0, since: float | None =
     """One site's history over the mesh (``patrol missions --site --connect``)."""
     from mission.errors import PlanningError
 
+    where = _services(session, site, min(timeout, ASK_S))
+    if site not in where:
+        raise PlanningError(f"no service of site {site!r} is alive on this link ({service_key(site)} under any namespace): "
+                            "is its patrol serve running, and is the link to it up?")
     body = json.dumps({"since": since} if since is not None else {})
-    for reply in session.get(anywhere(history_key(site)), payload=body, timeout=timeout):
+    for reply in session.get(_at(where[site], history_key(site)), payload=body, timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
         raise PlanningError(f"site {site} refused: {reply.err.payload.to_bytes().decode(errors='replace')[:300]}")
-    raise PlanningError(f"no service of site {site!r} answered on {history_key(site)} (under any namespace) within {timeout:g} s: "
-                        "is its patrol serve running, and is the link to it up?")
+    raise PlanningError(f"the service of site {site!r} did not answer on {history_key(site)} within {timeout:g} s")
