@@ -4,14 +4,15 @@ and the control room's questions. What is said is built in ``mission.sites.statu
 from __future__ import annotations
 
 import json
+import logging
 import time
 from datetime import datetime, timezone
 
-from mission.service.common import log
 from mission.sites.status import fleet_view, history_doc, site_status, upcoming
 from transport.keys import anywhere, fleet_key, history_key, service_key, split_namespace
 
 ASK_S = 2.0  # how long the control room waits for the sites' answers
+log = logging.getLogger("patrol.service")  # (the service's log: what a control room asks of the site)
 
 
 class SiteEndpoint:
