@@ -64,19 +64,34 @@ class AuditReport:
     checks: list[tuple[str, bool, str]] = field(default_factory=list)  # (name, passed, detail)
     mission_id: str = ""
     robots: list[RobotReport] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)  # checks this version cannot make (they count as passed; --strict fails them)
 
     def check(self, name: str, passed: bool, detail: str = "") -> None:
         self.checks.append((name, passed, detail))
         self.ok = self.ok and passed
+
+    def skip(self, name: str, detail: str) -> None:
+        """A check this version cannot make (a record of an earlier version to re-plan)."""
+        self.checks.append((name, True, detail))
+        self.skipped.append(name)
 
     def to_dict(self) -> dict:
         return {
             "path": self.path,
             "ok": self.ok,
             "mission_id": self.mission_id,
-            "checks": [{"check": n, "passed": p, "detail": d} for n, p, d in self.checks],
+            "checks": [{"check": n, "passed": p, "detail": d, "skipped": n in self.skipped} for n, p, d in self.checks],
             "robots": [asdict(r) for r in self.robots],
         }
+
+
+def replan_elsewhere(recorded: str | None, this: str) -> str:
+    """Why the re-plan check is skipped for a record of another version, and how to make it."""
+    if not recorded:
+        return f"the record names no version (this is {this}): re-plan it with the version that wrote it"
+    return (f"recorded with version {recorded}, this is {this} (it orders by other rules): re-plan it with {recorded}, installed beside "
+            f"this one: git worktree add ../patrol-{recorded} v{recorded} && python3 -m venv ../patrol-{recorded}/.venv && "
+            f"../patrol-{recorded}/.venv/bin/pip install -e ../patrol-{recorded} && ../patrol-{recorded}/.venv/bin/patrol audit FILE")
 
 
 def recorded_site(contents, inputs: dict, folder) -> Site:
@@ -202,8 +217,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
     try:
         recorded = _first_plan(contents)
         if inputs.get("version") != software_version():
-            report.check("plan re-computed from the inputs", False,
-                         f"recorded with version {inputs.get('version')}, this is {software_version()}: re-plan with that version")
+            report.skip("plan re-computed from the inputs", replan_elsewhere(inputs.get("version"), software_version()))
             with tempfile.TemporaryDirectory() as tmp:
                 site = recorded_site(contents, inputs, tmp)
         else:

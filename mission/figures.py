@@ -26,16 +26,41 @@ def _map_axes(grid: Grid, title: str, inflated: Grid | None = None):
     width_in = 10.0
     fig, ax = plt.subplots(figsize=(width_in, max(3.0, min(14.0, width_in * aspect + 0.8))), dpi=120)
     ox, oy, _ = grid.origin
+    rgb, (rows, cols) = map_image(grid.occ, inflated.occ if inflated is not None else None)
+    padded = (ox, ox + cols * grid.resolution, oy + h_m - rows * grid.resolution, oy + h_m)  # (a block-padded image: a little wider)
+    ax.imshow(rgb, extent=padded, origin="upper", interpolation="nearest")
     extent = (ox, ox + w_m, oy, oy + h_m)
-    rgb = np.ones((*grid.occ.shape, 3))
-    if inflated is not None:
-        rgb[inflated.occ] = (0.85, 0.85, 0.85)  # inflation band: blocked for the robot's centre
-    rgb[grid.occ] = (0.15, 0.15, 0.15)
-    ax.imshow(rgb, extent=extent, origin="upper", interpolation="nearest")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title)
     return fig, ax, extent
+
+
+MAP_PX = 2400  # the map's picture, at most this many pixels on its long side (the figure is 1200 wide)
+
+
+def map_image(occ: np.ndarray, inflated: np.ndarray | None = None, max_px: int = MAP_PX):
+    """The map as an RGB uint8 image at the picture's resolution, not the grid's: blocks of
+    cells pooled so that a block with any blocked cell is drawn blocked (a wall one cell thick
+    stays), and ((rows, cols) in cells the image covers, padding included)."""
+    f = max(1, -(-max(occ.shape) // max_px))
+    rows, cols = -(-occ.shape[0] // f) * f, -(-occ.shape[1] // f) * f
+
+    def pooled(a):
+        if f == 1:
+            return a
+        padded = np.zeros((rows, cols), dtype=bool)
+        padded[:a.shape[0], :a.shape[1]] = a
+        return padded.reshape(rows // f, f, cols // f, f).any(axis=(1, 3))
+
+    blocked = pooled(occ)
+    rgb = np.full((*blocked.shape, 3), 255, dtype=np.uint8)
+    if inflated is not None:
+        rgb[pooled(inflated)] = 217  # inflation band: blocked for the robot's centre
+    rgb[blocked] = 38
+    return rgb, (rows, cols)
 
 
 def draw_route(

@@ -12,14 +12,21 @@ from mission.nodes import is_point
 from mission.text import counted as _n
 
 
-def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
+def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = None) -> list[Path]:
     """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
     written to a temporary folder first and moved in at the end: a failure leaves nothing half
-    written. ``start`` (a datetime): the timeline shows clock times from it."""
+    written. ``start`` (a datetime): the timeline shows clock times from it. ``times``: filled
+    with the seconds each kind of output took ("plan.json", "plan.png", "timeline.png", "speed")."""
+    import time
+
+    times = times if times is not None else {}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=out_dir))
     try:
+        t = time.perf_counter()
         (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
+        times["plan.json"] = time.perf_counter() - t
+        t = time.perf_counter()
         grid = plan.site.grid
         robots = []
         for rp in plan.robots:
@@ -33,11 +40,14 @@ def write_plan_outputs(plan, out_dir: Path, start=None) -> list[Path]:
                  for w in (plan.fleet.waits if plan.fleet is not None else ()) if (w.robot, w.at) in where]
         draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
                   + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved, zones=plan.site.config.zones, waits=marks)
+        times["plan.png"], t = time.perf_counter() - t, time.perf_counter()
         first = {w.robot: w.wait_s for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.node == 0}
         draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
                       f"{plan.mission_id}: timeline", start=start)
+        times["timeline.png"], t = time.perf_counter() - t, time.perf_counter()
         for rp in plan.robots:
             draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, plan.site.limits(rp.robot.id), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
+        times["speed"] = time.perf_counter() - t
         written = []
         for f in sorted(tmp.iterdir()):
             target = out_dir / f.name

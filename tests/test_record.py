@@ -106,19 +106,27 @@ class JsonDecoders(McapDecoderFactory):
 def test_a_record_from_before_the_sdk_still_audits_and_replays(tmp_path):
     """0.1.0 wrote Foxglove's channels as JSON: such a record still passes every check of the
     file (CRCs, digest, signature), a bit flipped in it is still caught, it replays to a live view
-    unchanged, and its plan is to be re-computed with 0.1.0: 0.2.0 orders differently (the
-    audit says so instead of comparing)."""
+    unchanged, and its plan is to be re-computed with 0.1.0: 0.2.0 orders differently, so the
+    audit skips that check, says how, and passes (``--strict`` fails it); a changed byte fails."""
     report = audit(OLD_RECORD)
     checks = {name: (ok, detail) for name, ok, detail in report.checks}
     assert checks["complete MCAP, CRCs valid"][0] and checks["SHA-256 digest of messages, attachments, metadata"][0]
     assert checks["signature"][0]
-    assert checks["plan re-computed from the inputs"] == (False, "recorded with version 0.1.0, this is 0.2.0: re-plan with that version")
+    # the re-plan is skipped, naming the version and how to install it; everything else is checked, and the audit passes
+    passed, why = checks["plan re-computed from the inputs"]
+    assert passed and report.skipped == ["plan re-computed from the inputs"] and report.ok
+    assert "recorded with version 0.1.0, this is 0.2.0" in why and "git worktree add ../patrol-0.1.0 v0.1.0" in why and "pip install" in why
+    assert checks["robots followed their plans"][0]
     assert {r.robot for r in report.robots} == {"dog-1", "dog-2"} and all(s.reached_s is not None for r in report.robots for s in r.stops)
+    assert all(r.states > 0 and r.max_deviation_m < 0.5 for r in report.robots)
+    assert main(["audit", str(OLD_RECORD)]) == 0 and main(["audit", str(OLD_RECORD), "--strict"]) == 1
+    # one byte of one message changed: the audit fails
     contents = read(OLD_RECORD)
     assert contents.channels["/map"][:3] == ("json", "foxglove.Grid", "jsonschema")
     edited = tmp_path / "edited.mcap"
     rewrite(OLD_RECORD, edited, lambda topic, data: data.replace(b'"x":', b'"x": ') if topic == "/map" else data)
     assert not dict((name, ok) for name, ok, _ in audit(edited).checks)["SHA-256 digest of messages, attachments, metadata"]
+    assert main(["audit", str(edited)]) == 1
 
 
 def test_audit_passes_and_reports_the_robots(record, capsys):

@@ -145,6 +145,13 @@ def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_see
         # no order crossed sites: every order a site's robots got is one of its own missions
         for s in sites:
             assert {m for _r, m in s.orders} == {first[s.name], second[s.name]}
+        # a site's service restarting shows: the same site, alive, started later
+        before = {s["site"]: s["started_at"] for s in fleet(control)["sites"]}
+        a = sites[0]
+        a.service.close()
+        a.service = MissionService(a.site, a.open(), records_dir=tmp_path / a.name / "missions", lost_grace_s=GRACE_S)
+        wait_for(lambda: {s["site"]: s["started_at"] for s in fleet(control)["sites"]}.get("site-a", 0) > before["site-a"], 15,
+                 "site-a's restart seen in the control room")
         # a site that stays away: its service gone, the control room says so
         sites[1].service.close()
         wait_for(lambda: fleet(control, "--expect", "site-a,site-b")["code"] == 3, 10, "site-b's service seen gone")

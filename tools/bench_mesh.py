@@ -65,7 +65,7 @@ def worker(args) -> int:
     subs = [watch.declare_subscriber(robot_key(r.manufacturer, r.id, "order"),
                                      lambda s: s.payload.to_bytes() and lat.append(time.time() - parse_stamp(decode(Order, s.payload.to_bytes()).timestamp)))
             for r in site.config.robots]
-    robots = [RobotNode(client(), simulated(site, r.id, speed=args.speed), rate_hz=10, limits=limits_of(r)) for r in site.config.robots]
+    robots = [RobotNode(client(), simulated(site, r.id, speed=args.speed), rate_hz=args.rate, limits=limits_of(r)) for r in site.config.robots]
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     while not all(service.core.progress[r.id].alive for r in site.config.robots) and not stop.is_set():
@@ -124,6 +124,7 @@ def main() -> int:
     ap.add_argument("--robots", type=int, default=2)
     ap.add_argument("--points", type=int, default=3)
     ap.add_argument("--speed", type=float, default=40.0, help="the robots' time factor")
+    ap.add_argument("--rate", type=float, default=10.0, help="the robots' states per second (default 10)")
     ap.add_argument("--seconds", type=float, default=60.0, help="how long the sites patrol once all are up")
     ap.add_argument("--cut", type=float, default=0.0, metavar="S", help="every WAN link down for S seconds in the middle")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -165,7 +166,7 @@ def main() -> int:
             log = open(tmp / f"{name}.log", "wb")
             cmd = ["ip", "netns", "exec", ns, sys.executable, str(Path(__file__).resolve()), "--worker", str(site_file),
                    "--control", wans.get(name, ""), "--records", str(tmp / name / "missions"), "--result", str(tmp / f"{name}.json"),
-                   "--speed", str(args.speed)]
+                   "--speed", str(args.speed), "--rate", str(args.rate)]
             procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
             hosts.procs.append(procs[name])
         first = next(iter(wans.values()))
@@ -232,7 +233,7 @@ def main() -> int:
         lone = results.get("lone", {}).get("latency", [])
         mesh = [x for n, r in results.items() if n != "lone" for x in r["latency"]]
         missions = sum(len(r["missions"]) for n, r in results.items() if n != "lone")
-        print(f"## bench_mesh: {args.sites} sites x {args.robots} robots at {args.speed:g}x, {args.seconds:g} s of patrols"
+        print(f"## bench_mesh: {args.sites} sites x {args.robots} robots at {args.speed:g}x and {args.rate:g} states/s, {args.seconds:g} s of patrols"
               + (f", WAN down {args.cut:g} s" if args.cut else ""))
         print(f"sites up and answering after {up_s:.0f} s; {missions} patrols finished at the meshed sites, "
               f"{len(results.get('lone', {}).get('missions', []))} at the lone site")

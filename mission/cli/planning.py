@@ -21,7 +21,11 @@ from mission.errors import UsageError
 
 
 def _cmd_plan(args) -> int:
+    import time
+
+    t0 = time.perf_counter()
     site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
+    validated = time.perf_counter() - t0
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node
@@ -38,8 +42,12 @@ def _cmd_plan(args) -> int:
         if done >= total:
             bar.close()
 
+    t1 = time.perf_counter()
     plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
-    written = write_plan_outputs(plan, Path(args.out))
+    t2 = time.perf_counter()
+    outputs: dict = {}
+    written = write_plan_outputs(plan, Path(args.out), times=outputs)
+    t3 = time.perf_counter()
     _say(f"mission {plan.mission_id}: {_n(len(plan.request.points), 'point')}, {_n(len(plan.robots), 'robot')}")
     missed = _report_limits(plan)
     for rp in plan.robots:
@@ -55,8 +63,12 @@ def _cmd_plan(args) -> int:
             w = waits.get(st.id)
             why = f"  {st.wait_s:.0f} s for {', '.join(w.for_robots)}" if w is not None else ""
             _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}{why}")
-    stages = ", ".join(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items())
-    _say(f"\nstages: {stages}")
+    inside = sum(v for _k, v in plan.stages_s.items())
+    stages = ", ".join([f"validation {validated:.2f} s", f"loading {t1 - t0 - validated:.2f} s",
+                        *(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items()),
+                        *([f"planning, other {t2 - t1 - inside:.2f} s"] if t2 - t1 - inside >= 0.005 else []),
+                        *(f"{k} {v:.2f} s" for k, v in outputs.items()), f"writing, other {t3 - t2 - sum(outputs.values()):.2f} s"])
+    _say(f"\nstages: {stages}; total {time.perf_counter() - t0:.2f} s (of the command's wall time, all but the interpreter's start)")
     _say(f"wrote {', '.join(str(p) for p in written)}")
     if args.json:
         print(plan.to_json())

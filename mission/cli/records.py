@@ -32,7 +32,7 @@ def _cmd_audit(args) -> int:
         path = out
     report = audit(path, trusted_key=_public_key(args.public_key), accept_loss=args.accept_loss)
     for name, passed, detail in report.checks:
-        _say(f"  [{'ok' if passed else 'FAIL'}] {name}: {detail}")
+        _say(f"  [{'skip' if name in report.skipped else 'ok' if passed else 'FAIL'}] {name}: {detail}")
     for r in report.robots:
         done = [s for s in r.stops if s.reached_s is not None]
         clock = f"; times in the robot's time (it ran at {r.time_factor:g}x)" if r.time_factor != 1.0 else ""
@@ -41,10 +41,12 @@ def _cmd_audit(args) -> int:
         for st in r.stops:
             when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
             _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
-    _say(f"audit of {path}: {'passed' if report.ok else 'FAILED'}")
+    strict = args.strict and report.skipped
+    _say(f"audit of {path}: " + ("FAILED" if not report.ok else "FAILED (--strict: checks skipped)" if strict else "passed"
+                                  + (f", {len(report.skipped)} check(s) skipped" if report.skipped else "")))
     if args.json:
-        print(json.dumps(report.to_dict()))
-    return 0 if report.ok else EXIT_PLANNING
+        print(json.dumps(report.to_dict() | {"strict": bool(args.strict)}))
+    return 0 if report.ok and not strict else EXIT_PLANNING
 
 
 def _cmd_replay(args) -> int:
@@ -126,6 +128,7 @@ def add(sub) -> None:
     aud.add_argument("--accept-loss", action="store_true", help="a recovered record that lost its cut-short tail may pass (the loss is stated)")
     aud.add_argument("--public-key", metavar="PEM", help="the service's public key: the record must be signed with its private key")
     aud.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    aud.add_argument("--strict", action="store_true", help="a check skipped (the re-plan of a record an earlier version wrote) fails the audit")
     aud.set_defaults(func=_cmd_audit)
 
     rep = sub.add_parser("replay", help="replay a mission record over Zenoh", description="Republish a record's messages with their relative timing.")

@@ -1,0 +1,178 @@
+#!/usr/bin/env python3
+"""How the cost grows: a whole ``patrol plan --out`` over 50 to 800 points with 3, 5 and 10
+robots, on generated sites whose area grows with the points (300 m x 200 m at 200 points, the
+same density at every size).
+
+Each case runs in a process of its own (so its peak memory is its own): validation, every
+stage of the plan, the outputs and the pictures, timed; the peak resident memory; the
+makespan (the last robot back) against a lower bound stated and computed here:
+
+    LB = max( (MST + dwell) / R,  max over points p of min over robots r (t(r -> p) + dwell p + t(p -> r)) )
+
+with t the robots' rest-to-rest travel times on the planning cost grid (``travel_matrices``,
+the matrices the order is made on), MST the minimum spanning tree over the points and the
+robots' starts (every closed tour of all of them weighs at least that much; R tours from the
+starts together cover a spanning structure of it), dwell the time spent inspecting, R the
+number of robots (each of the same speed here); the second term: the farthest point must be
+reached and left by someone. It plots ``bench_scale.png`` (each stage's wall time against the
+points, per fleet size, log-log) and fits the order of growth of each stage.
+
+    python tools/bench_scale.py [--points 50,100,200,400,800] [--robots 3,5,10] [--resolution 0.1] [--out bench_scale.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def lower_bound(site, plan) -> float:
+    import numpy as np
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    from mission.plan import travel_matrices
+
+    points = [site.point(p) for p in plan.request.points]
+    robots = [rp.robot for rp in plan.robots]
+    mats = travel_matrices(site, robots, points)  # per robot: node 0 its start, 1..n the points (dwell at j included)
+    dwell = np.array([p.dwell for p in points])
+    n = len(points)
+    travel = [m - np.concatenate([[0.0], dwell])[None, :] for m in mats]  # without the dwell at the arrival
+    # the points and every start, by the smallest time any robot needs between them
+    pts = np.minimum.reduce([t[1:, 1:] for t in travel])
+    big = np.zeros((n + len(robots), n + len(robots)))
+    big[:n, :n] = pts
+    for k, t in enumerate(travel):
+        big[n + k, :n], big[:n, n + k] = t[0, 1:], t[1:, 0]
+        for j, t2 in enumerate(travel):
+            if j != k:
+                big[n + k, n + j] = big[n + j, n + k] = 1e-9  # (the starts: one depot, nothing to cross between them)
+    sym = np.minimum(big, big.T)
+    sym[~np.isfinite(sym)] = 0.0
+    np.fill_diagonal(sym, 0.0)
+    mst = float(minimum_spanning_tree(np.where(sym > 0, sym, 0)).sum())
+    l1 = (mst + dwell.sum()) / len(robots)
+    reach = np.min(np.stack([t[0, 1:] + dwell + t[1:, 0] for t in travel]), axis=0)
+    l2 = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
+    return max(l1, l2)
+
+
+def one_case(args) -> int:
+    """In its own process: plan the site, write the outputs, print the figures as JSON."""
+    import resource
+
+    from mission.config import load_site
+    from mission.outputs import write_plan_outputs
+    from mission.plan import plan_site
+
+    t0 = time.perf_counter()
+    site = load_site(args.case)
+    t1 = time.perf_counter()
+    plan = plan_site(site)
+    t2 = time.perf_counter()
+    outputs: dict = {}
+    with tempfile.TemporaryDirectory() as out:
+        write_plan_outputs(plan, Path(out), times=outputs)
+    t3 = time.perf_counter()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MB
+    stages = {"validation": t1 - t0, **{k.removesuffix("_s"): v for k, v in plan.stages_s.items()}, "outputs": outputs.get("plan.json", 0.0),
+              "pictures": sum(v for k, v in outputs.items() if k != "plan.json")}
+    stages["planning, other"] = max(0.0, (t2 - t1) - sum(v for k, v in plan.stages_s.items()))
+    makespan = max(rp.duration_s for rp in plan.robots)
+    lb = lower_bound(site, plan)
+    print(json.dumps({"stages": stages, "total": t3 - t0, "peak_mb": peak, "makespan": makespan, "lb": lb,
+                      "unserved": len(plan.limits.unserved)}))
+    return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", default="50,100,200,400,800")
+    ap.add_argument("--robots", default="3,5,10")
+    ap.add_argument("--resolution", type=float, default=0.1, help="the map's cell size in m (default 0.1)")
+    ap.add_argument("--out", default="bench_scale.png")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        return one_case(args)
+    from mission import sitegen
+
+    points = [int(v) for v in args.points.split(",")]
+    fleets = [int(v) for v in args.robots.split(",")]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        warm = Path(tmp) / "warm"
+        sitegen.main([str(warm), "--width-m", "60", "--height-m", "40", "--points", "3", "--robots", "2"])
+        subprocess.run([sys.executable, __file__, "--case", str(warm / "site.yaml")], capture_output=True, check=True)  # (JIT caches)
+        for r in fleets:
+            for n in points:
+                scale = math.sqrt(n / 200)
+                folder = Path(tmp) / f"s{n}-{r}"
+                sitegen.main([str(folder), "--width-m", f"{300 * scale:.0f}", "--height-m", f"{200 * scale:.0f}", "--resolution",
+                              str(args.resolution), "--points", str(n), "--robots", str(r), "--name", f"scale-{n}-{r}"])
+                t = time.perf_counter()
+                done = subprocess.run([sys.executable, __file__, "--case", str(folder / "site.yaml")], capture_output=True, text=True)
+                if done.returncode != 0:
+                    print(f"{n} points, {r} robots: failed: {done.stderr[-400:]}", file=sys.stderr)
+                    continue
+                res = json.loads(done.stdout.strip().splitlines()[-1]) | {"points": n, "robots": r, "wall": time.perf_counter() - t}
+                rows.append(res)
+                print(f"{n:>4} points, {r:>2} robots: {res['total']:.1f} s, peak {res['peak_mb']:.0f} MB, makespan {res['makespan']:.0f} s, "
+                      f"LB {res['lb']:.0f} s (+{(res['makespan'] / res['lb'] - 1) * 100:.1f} %)", file=sys.stderr)
+    stages = list(rows[0]["stages"]) if rows else []
+    print("| points | robots | site | " + " | ".join(stages) + " | total s | peak MB | makespan s | LB s | over LB |")
+    print("|" + "---|" * (len(stages) + 8))
+    for x in rows:
+        scale = math.sqrt(x["points"] / 200)
+        print(f"| {x['points']} | {x['robots']} | {300 * scale:.0f} x {200 * scale:.0f} m | " + " | ".join(f"{x['stages'][k]:.2f}" for k in stages)
+              + f" | {x['total']:.1f} | {x['peak_mb']:.0f} | {x['makespan']:.0f} | {x['lb']:.0f} | {(x['makespan'] / x['lb'] - 1) * 100:.1f} % |")
+    # order of growth: the slope of log(time) against log(points), per stage and fleet
+    import numpy as np
+
+    print("\n| stage | " + " | ".join(f"{r} robots: exponent" for r in fleets) + " |")
+    print("|---|" + "---|" * len(fleets))
+    for k in [*stages, "total"]:
+        cells = []
+        for r in fleets:
+            pts = [(x["points"], x["stages"][k] if k != "total" else x["total"]) for x in rows if x["robots"] == r]
+            pts = [(a, b) for a, b in pts if b > 1e-3]
+            cells.append(f"{np.polyfit(np.log([a for a, _ in pts]), np.log([b for _, b in pts]), 1)[0]:.2f}" if len(pts) >= 2 else "-")
+        print(f"| {k} | " + " | ".join(cells) + " |")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(fleets), figsize=(5 * len(fleets), 4.2), dpi=110, sharey=True, squeeze=False)
+    for ax, r in zip(axes[0], fleets):
+        mine = [x for x in rows if x["robots"] == r]
+        for k in [*stages, "total"]:
+            ys = [x["stages"][k] if k != "total" else x["total"] for x in mine]
+            if max(ys, default=0) < 0.05:
+                continue
+            ax.plot([x["points"] for x in mine], ys, marker="o", lw=2.2 if k == "total" else 1.2, label=k, color="k" if k == "total" else None)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{r} robots")
+        ax.set_xlabel("inspection points")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("wall time [s]")
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle("patrol plan --out: each stage against the points (log-log)")
+    fig.tight_layout()
+    fig.savefig(args.out, bbox_inches="tight")
+    print(f"\nwrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
