@@ -160,44 +160,76 @@ def _save(fig, path) -> Path:
 ROBOT_COLOURS = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f")
 
 
+def _joined(parts) -> np.ndarray:
+    """Arrays one after the other, a NaN between them: one line drawn in pieces, one artist."""
+    parts = [np.append(np.asarray(p, dtype=float), np.nan) for p in parts]
+    return np.concatenate(parts) if parts else np.array([])
+
+
 def _draw_routes(ax, routes, colour: str, label: str, mark_curves: bool) -> None:
-    """Legs of smoothed routes; rounded corners in red if ``mark_curves``; kept corners (turn in
-    place) as hollow squares."""
-    first = True
-    for r in routes:
-        for leg in r.legs:
-            ax.plot(leg.x, leg.y, color=colour, lw=2.0, label=label if first else None)
-            first = False
-            if mark_curves:
-                curved = np.abs(leg.kappa) > 1e-9
-                ax.plot(np.where(curved, leg.x, np.nan), np.where(curved, leg.y, np.nan), color="#d62728", lw=2.4)
-        for leg in r.legs[1:]:
-            ax.plot(leg.x[0], leg.y[0], "s", mfc="none", mec=colour, ms=8, mew=1.6)
+    """Each robot's routes as one line (legs apart by gaps), its in-place turns as one set of
+    hollow squares; with ``mark_curves``, the rounded corners in red."""
+    legs = [leg for r in routes for leg in r.legs]
+    if not legs:
+        return
+    ax.plot(_joined(leg.x for leg in legs), _joined(leg.y for leg in legs), color=colour, lw=2.0, label=label)
+    if mark_curves:
+        curved = [np.abs(leg.kappa) > 1e-9 for leg in legs]
+        ax.plot(_joined(np.where(c, leg.x, np.nan) for c, leg in zip(curved, legs)),
+                _joined(np.where(c, leg.y, np.nan) for c, leg in zip(curved, legs)), color="#d62728", lw=2.4)
+    turns = [(leg.x[0], leg.y[0]) for r in routes for leg in r.legs[1:]]
+    if turns:
+        tx, ty = zip(*turns)
+        ax.plot(tx, ty, "s", mfc="none", mec=colour, ms=8, mew=1.6, ls="none")
 
 
 def _draw_stops(ax, stops, colour: str, arrow_m: float = 2.0) -> None:
-    """Numbered stop markers; stops: (label, x, y) or (label, x, y, yaw) in visiting order. With
-    a yaw, an arrow shows where the robot (its camera) faces while it inspects."""
-    for i, (label, x, y, *yaw) in enumerate(stops, start=1):
-        if yaw:
-            ax.annotate("", xy=(x + arrow_m * np.cos(yaw[0]), y + arrow_m * np.sin(yaw[0])), xytext=(x, y),
-                        arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.4, "mutation_scale": 10}, zorder=6)
-        ax.plot(x, y, "o", color=colour, ms=11, mec="k", alpha=0.9, zorder=5)
-        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white", zorder=6)
-        ax.annotate(label, (x, y), xytext=(6, 5), textcoords="offset points", fontsize=6, zorder=6)
+    """Stops in order: a disc each (one set of markers), its number on it, its id beside it, and
+    the heading the robot inspects in as an arrow (one quiver)."""
+    if not stops:
+        return
+    from matplotlib.transforms import offset_copy
+
+    xs = np.array([st[1] for st in stops])
+    ys = np.array([st[2] for st in stops])
+    headed = [(st[1], st[2], st[3]) for st in stops if len(st) > 3]
+    if headed:
+        hx, hy, yaw = (np.array(v) for v in zip(*headed))
+        ax.quiver(hx, hy, arrow_m * np.cos(yaw), arrow_m * np.sin(yaw), angles="xy", scale_units="xy", scale=1.0, color="k",
+                  width=0.0022, headwidth=4.5, headlength=5, headaxislength=4.5, zorder=6)
+    ax.plot(xs, ys, "o", color=colour, ms=11, mec="k", alpha=0.9, ls="none", zorder=5)
+    beside = offset_copy(ax.transData, fig=ax.figure, x=6, y=5, units="points")
+    for i, (label, x, y, *_yaw) in enumerate(stops, start=1):
+        ax.text(x, y, str(i), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white", zorder=6)
+        ax.text(x, y, label, transform=beside, fontsize=6, zorder=6)
 
 
-def _direction_arrows(ax, routes, colour: str, every_m: float) -> None:
-    """Small arrowheads every ``every_m`` metres along the routes: which way the robot drives."""
+def _direction_arrows(ax, routes, colour: str, every_m: float, size_m: float | None = None) -> None:
+    """Small arrowheads along the routes every ``every_m`` metres, the driving direction: one
+    collection of triangles ``size_m`` long (default a little under a 100th of the map's span)."""
+    from matplotlib.collections import PolyCollection
+
+    xs, ys, hs = [], [], []
     for r in routes:
         for leg in r.legs:
             marks = np.arange(every_m / 2, leg.length_m, every_m)
-            if len(marks) == 0:
-                continue
-            x, y, heading = leg.at(marks)
-            for xi, yi, h in zip(x, y, heading):
-                ax.annotate("", xy=(xi + 0.01 * np.cos(h), yi + 0.01 * np.sin(h)), xytext=(xi, yi),
-                            arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 0, "mutation_scale": 12}, zorder=3)
+            if len(marks):
+                x, y, heading = leg.at(marks)
+                xs.append(x)
+                ys.append(y)
+                hs.append(heading)
+    if not xs:
+        return
+    x, y, h = np.concatenate(xs), np.concatenate(ys), np.concatenate(hs)
+    if size_m is None:
+        x0, x1 = ax.get_xlim()
+        y0, y1 = ax.get_ylim()
+        size_m = max(x1 - x0, y1 - y0) / 110
+    c, s_ = np.cos(h), np.sin(h)
+    tip = np.stack([x + 0.6 * size_m * c, y + 0.6 * size_m * s_], axis=1)
+    left = np.stack([x - 0.4 * size_m * c - 0.35 * size_m * s_, y - 0.4 * size_m * s_ + 0.35 * size_m * c], axis=1)
+    right = np.stack([x - 0.4 * size_m * c + 0.35 * size_m * s_, y - 0.4 * size_m * s_ - 0.35 * size_m * c], axis=1)
+    ax.add_collection(PolyCollection(np.stack([tip, left, right], axis=1), facecolors=colour, edgecolors="none", zorder=3))
 
 
 def _draw_start(ax, x: float, y: float, yaw: float, colour: str) -> None:
@@ -287,15 +319,16 @@ def draw_timeline(path, robots, title: str, start=None) -> Path:
         ax.barh(y, end, left=0, height=0.5, color="#aec7e8")
         if first and first[0] > 0:
             ax.barh(y, first[0], left=0, height=0.5, color="#d62728")
+        # (each kind of span one collection, the arrivals one set of markers: a few artists per robot)
+        for colour, spans in (("#7f7f7f", [(st.eta_s, st.turn_s) for st in stops if st.turn_s > 0]),
+                              ("#ff7f0e", [(st.eta_s + st.turn_s, st.dwell_s) for st in stops if st.dwell_s > 0]),
+                              ("#d62728", [(st.eta_s + st.turn_s + st.dwell_s, st.wait_s) for st in stops if st.wait_s > 0])):
+            if spans:
+                ax.broken_barh(spans, (y - 0.25, 0.5), color=colour)
+        if stops:
+            ax.plot([st.eta_s for st in stops], [y + 0.3] * len(stops), "v", color="k", ms=3, ls="none")
         for st in stops:
-            if st.turn_s > 0:
-                ax.barh(y, st.turn_s, left=st.eta_s, height=0.5, color="#7f7f7f")
-            if st.dwell_s > 0:
-                ax.barh(y, st.dwell_s, left=st.eta_s + st.turn_s, height=0.5, color="#ff7f0e")
-            if st.wait_s > 0:
-                ax.barh(y, st.wait_s, left=st.eta_s + st.turn_s + st.dwell_s, height=0.5, color="#d62728")
-            ax.plot([st.eta_s], [y + 0.3], "v", color="k", ms=3)
-            ax.annotate(st.id, (st.eta_s, y + 0.32), rotation=60, fontsize=5.5, ha="left", va="bottom")
+            ax.text(st.eta_s, y + 0.32, st.id, rotation=60, fontsize=5.5, ha="left", va="bottom", rotation_mode="anchor")
     ax.set_yticks(range(len(robots)))
     ax.set_yticklabels([r[0] for r in reversed(robots)])
     ax.set_ylim(-0.6, len(robots) + 0.3)
@@ -320,13 +353,16 @@ def draw_speed_profile(path, timed, limits, title: str) -> Path:
     """Two panels: v(s) against its limits (vmax, narrow passage, lateral acceleration), and
     a(t) against [-bmax, amax]. timed: planner.timing.TimedRoute; limits: MotionLimits."""
     fig, (ax_v, ax_a) = plt.subplots(2, 1, figsize=(10, 6.5), dpi=120)
-    for k, (prof, off) in enumerate(zip(timed.profiles, timed.leg_offsets_s)):
-        s = prof.leg.s + off
-        lims = prof.limits
-        lateral = np.minimum(lims["lateral"], limits.vmax * 1.5)
-        ax_v.plot(s, lateral, color="#ff7f0e", lw=0.9, label="lateral limit" if k == 0 else None)
-        ax_v.plot(s, lims["narrow"], color="#9467bd", lw=0.9, label="narrow-passage limit" if k == 0 else None)
-        ax_v.fill_between(s, 0, lims["v_lim"], color="#2ca02c", alpha=0.12, label="allowed" if k == 0 else None)
+    if timed.profiles:  # (every leg in one line each, legs apart by a gap: a few artists, not a few per leg)
+        def joined(values):
+            return np.concatenate([np.append(np.asarray(v, dtype=float), np.nan) for v in values])
+
+        s = joined(prof.leg.s + off for prof, off in zip(timed.profiles, timed.leg_offsets_s))
+        ax_v.plot(s, joined(np.minimum(p.limits["lateral"], limits.vmax * 1.5) for p in timed.profiles), color="#ff7f0e", lw=0.9,
+                  label="lateral limit")
+        ax_v.plot(s, joined(p.limits["narrow"] for p in timed.profiles), color="#9467bd", lw=0.9, label="narrow-passage limit")
+        v_lim = joined(p.limits["v_lim"] for p in timed.profiles)
+        ax_v.fill_between(s, 0, np.nan_to_num(v_lim), where=np.isfinite(v_lim), color="#2ca02c", alpha=0.12, label="allowed")
     traj = timed.trajectory
     ax_v.axhline(limits.vmax, color="k", ls="--", lw=0.8, label="vmax")
     moving = traj.v > 1e-9
@@ -339,8 +375,8 @@ def draw_speed_profile(path, timed, limits, title: str) -> Path:
     ax_a.plot(traj.t, traj.a, color="#1f77b4", lw=1.0, label="a")
     ax_a.axhline(limits.amax, color="#d62728", ls="--", lw=0.8, label="amax")
     ax_a.axhline(-limits.bmax, color="#d62728", ls=":", lw=0.8, label="-bmax")
-    for st in timed.stops:
-        ax_a.axvspan(st.eta_s, st.depart_s, color="#ff7f0e", alpha=0.15)
+    ax_a.broken_barh([(st.eta_s, st.depart_s - st.eta_s) for st in timed.stops], (0, 1), transform=ax_a.get_xaxis_transform(),
+                     color="#ff7f0e", alpha=0.15)  # (the stops: one collection)
     ax_a.set_xlabel("t [s]")
     ax_a.set_ylabel("a [m/s²]")
     ax_a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
