@@ -87,6 +87,28 @@ def test_patrol_plan_writes_outputs_and_reports(one_robot, tmp_path, capsys):
             assert im.format == "PNG"
     assert "ETA" in stderr and doc["robots"][0]["stops"][0]["id"] in stderr
     assert not [p for p in out.iterdir() if p.name.startswith(".plan-")]
+    # the stages line names every stage the wall time went to, the pictures too
+    stages = next(line for line in stderr.splitlines() if line.startswith("stages: "))
+    for name in ("validation", "cost_matrix", "order", "segments", "plan.json", "plan.png", "timeline.png", "speed", "total"):
+        assert f"{name} " in stages, (name, stages)
+
+
+def test_the_map_is_drawn_at_the_pictures_resolution_and_a_thin_wall_stays():
+    import numpy as np
+
+    from mission.figures import map_image
+
+    occ = np.zeros((5000, 7001), dtype=bool)
+    occ[:, 3500] = True  # a wall one cell thick
+    occ[1234, 17] = True  # a post of one cell
+    rgb, (rows, cols) = map_image(occ, max_px=2400)
+    f = cols // rgb.shape[1]
+    assert rgb.dtype == np.uint8 and max(rgb.shape[:2]) <= 2400 and (rows, cols) == (rgb.shape[0] * f, rgb.shape[1] * f)
+    assert rows >= 5000 and cols >= 7001 and f == 3
+    blocked = (rgb == 38).all(axis=2)
+    assert blocked[:, 3500 // f].all() and blocked.sum() == rgb.shape[0] + 1 and blocked[1234 // f, 17 // f]
+    small, _ = map_image(np.eye(10, dtype=bool))
+    assert (small[..., 0] == 38).sum() == 10  # (a small map: cell for pixel)
 
 
 def test_patrol_plan_bad_input_writes_nothing(one_robot, tmp_path, capsys):

@@ -35,9 +35,46 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def lower_bound(site, plan) -> float:
+def held_karp(d, upper: float, rounds: int = 300) -> float:
+    """The Held-Karp bound of the shortest closed tour through every node of the symmetric
+    metric ``d`` (node 0 the special node of the 1-trees): max over the node weights tried
+    of the cheapest 1-tree less twice their sum, by subgradient steps (Held and Karp 1971);
+    ``upper``: the length of some tour (the steps' scale)."""
     import numpy as np
     from scipy.sparse.csgraph import minimum_spanning_tree
+
+    n = len(d)
+    pi = np.zeros(n)
+    best, lam = 0.0, 2.0
+    since = 0
+    for _ in range(rounds):
+        w = d + pi[:, None] + pi[None, :]
+        np.fill_diagonal(w, 0.0)
+        sub = w[1:, 1:]
+        tree = minimum_spanning_tree(np.where(sub > 0, sub, 1e-12)).tocoo()
+        deg = np.zeros(n)
+        np.add.at(deg, tree.row + 1, 1)
+        np.add.at(deg, tree.col + 1, 1)
+        two = np.argsort(w[0, 1:])[:2] + 1
+        deg[0] = 2
+        deg[two] += 1
+        value = float(tree.data.sum() + w[0, two].sum() - 2 * pi.sum())
+        if value > best + 1e-9:
+            best, since = value, 0
+        else:
+            since += 1
+            if since >= 10:
+                lam, since = lam / 2, 0
+        g = deg - 2
+        if not g.any() or lam < 1e-4:
+            break
+        pi += lam * max(upper - value, 1e-9) / float(g @ g) * g
+    return best
+
+
+def lower_bound(site, plan) -> tuple[float, str]:
+    """A lower bound of the makespan (see the module docstring) and which term gave it."""
+    import numpy as np
 
     from mission.plan import travel_matrices
 
@@ -45,25 +82,21 @@ def lower_bound(site, plan) -> float:
     robots = [rp.robot for rp in plan.robots]
     mats = travel_matrices(site, robots, points)  # per robot: node 0 its start, 1..n the points (dwell at j included)
     dwell = np.array([p.dwell for p in points])
-    n = len(points)
     travel = [m - np.concatenate([[0.0], dwell])[None, :] for m in mats]  # without the dwell at the arrival
-    # the points and every start, by the smallest time any robot needs between them
-    pts = np.minimum.reduce([t[1:, 1:] for t in travel])
-    big = np.zeros((n + len(robots), n + len(robots)))
-    big[:n, :n] = pts
-    for k, t in enumerate(travel):
-        big[n + k, :n], big[:n, n + k] = t[0, 1:], t[1:, 0]
-        for j, t2 in enumerate(travel):
-            if j != k:
-                big[n + k, n + j] = big[n + j, n + k] = 1e-9  # (the starts: one depot, nothing to cross between them)
-    sym = np.minimum(big, big.T)
-    sym[~np.isfinite(sym)] = 0.0
-    np.fill_diagonal(sym, 0.0)
-    mst = float(minimum_spanning_tree(np.where(sym > 0, sym, 0)).sum())
-    l1 = (mst + dwell.sum()) / len(robots)
+    n = len(points)
+    d = np.zeros((n + 1, n + 1))  # node 0: every start as one depot (the nearest start to each point)
+    d[1:, 1:] = np.minimum.reduce([t[1:, 1:] for t in travel])
+    d[0, 1:] = np.min(np.stack([t[0, 1:] for t in travel]), axis=0)
+    d[1:, 0] = np.min(np.stack([t[1:, 0] for t in travel]), axis=0)
+    d = np.minimum(d, d.T)
+    reachable = np.isfinite(d).all(axis=0)
+    d = d[np.ix_(reachable, reachable)]
+    upper = sum(rp.duration_s for rp in plan.robots) - float(dwell.sum())  # (the patrols' travel: a tour's length, the steps' scale)
+    tours = held_karp(d, max(upper, 1.0))
+    work = (tours + dwell.sum()) / len(robots)
     reach = np.min(np.stack([t[0, 1:] + dwell + t[1:, 0] for t in travel]), axis=0)
-    l2 = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
-    return max(l1, l2)
+    far = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
+    return (work, "work") if work >= far else (far, "farthest point")
 
 
 def one_case(args) -> int:
@@ -88,8 +121,8 @@ def one_case(args) -> int:
               "pictures": sum(v for k, v in outputs.items() if k != "plan.json")}
     stages["planning, other"] = max(0.0, (t2 - t1) - sum(v for k, v in plan.stages_s.items()))
     makespan = max(rp.duration_s for rp in plan.robots)
-    lb = lower_bound(site, plan)
-    print(json.dumps({"stages": stages, "total": t3 - t0, "peak_mb": peak, "makespan": makespan, "lb": lb,
+    lb, term = lower_bound(site, plan)
+    print(json.dumps({"stages": stages, "total": t3 - t0, "peak_mb": peak, "makespan": makespan, "lb": lb, "lb_term": term,
                       "unserved": len(plan.limits.unserved)}))
     return 0
 
@@ -127,7 +160,7 @@ def main() -> int:
                 res = json.loads(done.stdout.strip().splitlines()[-1]) | {"points": n, "robots": r, "wall": time.perf_counter() - t}
                 rows.append(res)
                 print(f"{n:>4} points, {r:>2} robots: {res['total']:.1f} s, peak {res['peak_mb']:.0f} MB, makespan {res['makespan']:.0f} s, "
-                      f"LB {res['lb']:.0f} s (+{(res['makespan'] / res['lb'] - 1) * 100:.1f} %)", file=sys.stderr)
+                      f"LB {res['lb']:.0f} s ({res['lb_term']}; +{(res['makespan'] / res['lb'] - 1) * 100:.1f} %)", file=sys.stderr)
     stages = list(rows[0]["stages"]) if rows else []
     print("| points | robots | site | " + " | ".join(stages) + " | total s | peak MB | makespan s | LB s | over LB |")
     print("|" + "---|" * (len(stages) + 8))
