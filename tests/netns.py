@@ -26,7 +26,13 @@ def why_not() -> str:
     made = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
     if made.returncode != 0:
         return f"ip netns add fails here: {made.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    try:
+        veth = subprocess.run(["ip", "-n", probe, "link", "add", "pprobe0", "type", "veth", "peer", "name", "pprobe1"],
+                              capture_output=True, text=True)
+        if veth.returncode != 0:
+            return f"no veth links here: {veth.stderr.strip()}"
+    finally:
+        subprocess.run(["ip", "netns", "del", probe], capture_output=True)  # (its veths go with it)
     return ""
 
 
