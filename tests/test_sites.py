@@ -142,6 +142,8 @@ def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_see
             rows = missions_of(control, s.name)
             assert [m["mission_id"] for m in rows] == [first[s.name], second[s.name]]  # every mission, once
             assert all(m["status"] == "finished" for m in rows)
+        assert main(["missions", "--site", "site-a", "--connect", control, "--mode", "client"]) == 0  # (and as text)
+        assert main(["fleet", "--connect", control]) == 0
         # no order crossed sites: every order a site's robots got is one of its own missions
         for s in sites:
             assert {m for _r, m in s.orders} == {first[s.name], second[s.name]}

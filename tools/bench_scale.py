@@ -17,7 +17,7 @@ number of robots (each of the same speed here); the second term: the farthest po
 reached and left by someone. It plots ``bench_scale.png`` (each stage's wall time against the
 points, per fleet size, log-log) and fits the order of growth of each stage.
 
-    python tools/bench_scale.py [--points 50,100,200,400,800] [--robots 3,5,10] [--resolution 0.1] [--out bench_scale.png]
+    python tools/bench_scale.py [--points 50,100,200,400,800] [--robots 3,5,10] [--resolution 0.1] [--out docs/img/bench_scale.png]
 """
 
 from __future__ import annotations
@@ -132,11 +132,16 @@ def main() -> int:
     ap.add_argument("--points", default="50,100,200,400,800")
     ap.add_argument("--robots", default="3,5,10")
     ap.add_argument("--resolution", type=float, default=0.1, help="the map's cell size in m (default 0.1)")
-    ap.add_argument("--out", default="bench_scale.png")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "bench_scale.png"))
     ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--plot-only", metavar="ROWS.json", help="draw --out again from the rows an earlier run wrote beside it")
     args = ap.parse_args()
     if args.case:
         return one_case(args)
+    if args.plot_only:
+        rows = json.loads(Path(args.plot_only).read_text())
+        plot(rows, sorted({x["robots"] for x in rows}), args.out)
+        return 0
     from mission import sitegen
 
     points = [int(v) for v in args.points.split(",")]
@@ -180,31 +185,43 @@ def main() -> int:
             pts = [(a, b) for a, b in pts if b > 1e-3]
             cells.append(f"{np.polyfit(np.log([a for a, _ in pts]), np.log([b for _, b in pts]), 1)[0]:.2f}" if len(pts) >= 2 else "-")
         print(f"| {k} | " + " | ".join(cells) + " |")
+    Path(args.out).with_suffix(".json").write_text(json.dumps(rows, indent=1))
+    plot(rows, fleets, args.out)
+    print(f"\nwrote {args.out} and {Path(args.out).with_suffix('.json')}", file=sys.stderr)
+    return 0
+
+
+def plot(rows: list, fleets: list, out: str) -> None:
+    """Each stage's wall time against the points, one panel per fleet size (log-log), each
+    stage in the same colour in every panel."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    stages = [*rows[0]["stages"], "total"]
+    colours = dict(zip(stages, plt.get_cmap("tab10").colors))
+    colours["total"] = "k"
+    shown = [k for k in stages if max((x["stages"].get(k, x["total"]) if k != "total" else x["total"]) for x in rows) >= 0.05]
     fig, axes = plt.subplots(1, len(fleets), figsize=(5 * len(fleets), 4.2), dpi=110, sharey=True, squeeze=False)
     for ax, r in zip(axes[0], fleets):
-        mine = [x for x in rows if x["robots"] == r]
-        for k in [*stages, "total"]:
+        mine = sorted((x for x in rows if x["robots"] == r), key=lambda x: x["points"])
+        for k in shown:
             ys = [x["stages"][k] if k != "total" else x["total"] for x in mine]
-            if max(ys, default=0) < 0.05:
-                continue
-            ax.plot([x["points"] for x in mine], ys, marker="o", lw=2.2 if k == "total" else 1.2, label=k, color="k" if k == "total" else None)
+            ax.plot([x["points"] for x in mine], ys, marker="o", lw=2.2 if k == "total" else 1.2, label=k, color=colours[k])
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ticks = sorted({x["points"] for x in mine})
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.minorticks_off()
         ax.set_title(f"{r} robots")
         ax.set_xlabel("inspection points")
-        ax.grid(True, which="both", alpha=0.3)
+        ax.grid(True, which="major", alpha=0.3)
     axes[0][0].set_ylabel("wall time [s]")
     axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle("patrol plan --out: each stage against the points (log-log)")
     fig.tight_layout()
-    fig.savefig(args.out, bbox_inches="tight")
-    print(f"\nwrote {args.out}", file=sys.stderr)
-    return 0
+    fig.savefig(out, bbox_inches="tight")
 
 
 if __name__ == "__main__":

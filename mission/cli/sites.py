@@ -64,7 +64,11 @@ def remote_missions(args) -> int:
         print(json.dumps(doc["missions"]))
         return 0
     _say(f"{_n(len(doc['missions']), 'mission')} of site {name}, from its service")
-    say_missions(doc["missions"], site_zone(None)[0])
+    try:
+        zone = site_zone(doc.get("timezone"))[0]  # (times in the site's own zone)
+    except Exception:  # (a zone this host does not know: its own)
+        zone = site_zone(None)[0]
+    say_missions(doc["missions"], zone)
     return 0
 
 

@@ -44,7 +44,7 @@ class SiteEndpoint:
         site = svc.site.config.site
         if svc.state is None:
             return {"site": site, "missions": [], "findings": [], "note": "this service keeps no state (no --records)"}
-        return history_doc(site, svc.state.missions(site=site), svc.state.findings(site), since)
+        return history_doc(site, svc.state.missions(site=site), svc.state.findings(site), since) | {"timezone": svc.site.zone_name}
 
     def _on_history(self, query) -> None:
         def since():
