@@ -135,6 +135,13 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
             request_control(operator, site.config.site, {"cancel": {"mission_id": again["mission_id"]}})
         with pytest.raises(PlanningError, match="no mission service is reachable"):
             request_control(intruder, site.config.site, {"pause": {"robots": ["dog-1"]}}, timeout=2.0)
+        # the operator sees the site as a control room would (patrol fleet, patrol missions --connect); the intruder does not
+        from mission.sites.adapter import ask_fleet, ask_history
+
+        (mine,) = ask_fleet(operator, (site.config.site,))["sites"]
+        assert mine["alive"] and {r["id"] for r in mine["robots"]} == set(robots)
+        assert ask_history(operator, site.config.site)["site"] == site.config.site
+        assert [s["alive"] for s in ask_fleet(intruder, (site.config.site,), timeout=1.0)["sites"]] == [False]
         eaves.undeclare()
         for node in robots.values():
             node.close()

@@ -12,7 +12,8 @@ certificate's common name and allows by default nothing:
   token ``patrol/alive/*/R``, and subscribe to (and fetch the cached last sample of) only its
   own ``order``, ``instantActions`` and ``trajectory``;
 - an operator (CN ``operator``) may only send mission requests, blockage requests (fence off,
-  clear, list) and control requests (cancel, pause, resume);
+  clear, list), control requests (cancel, pause, resume) and alarm answers, and read the site's
+  status and history and its service's liveliness (``patrol fleet``, ``patrol missions --connect``);
 - the MQTT bridge (CN ``mqtt-bridge``) may do for the site's robots what each robot may do for
   itself: publish their reports, hold their liveliness, hear their orders;
 - anyone else, even with a certificate from the same CA, gets nothing through.
@@ -37,7 +38,18 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from transport.errors import TransportError
-from transport.keys import EVERYTHING, alarms_pattern, alive_pattern, blockages_pattern, control_pattern, missions_pattern, robot_pattern
+from transport.keys import (
+    EVERYTHING,
+    alarms_pattern,
+    alive_pattern,
+    blockages_pattern,
+    control_pattern,
+    fleet_key,
+    history_key,
+    missions_pattern,
+    robot_pattern,
+    service_key,
+)
 
 SERVICE_CN = "mission-service"
 OPERATOR_CN = "operator"
@@ -61,13 +73,16 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
         {"id": "service", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
          "key_exprs": [EVERYTHING, f"{EVERYTHING}/{_ADV}"]},
         {"id": "operator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
-         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]},
+         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern(), fleet_key("*"), history_key("*")]},
+        {"id": "operator sees the service", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["liveliness_query", "reply", "declare_liveliness_subscriber", "liveliness_token"],
+         "key_exprs": [service_key("*"), f"**/{service_key('*')}"]},
         {"id": "operator hears alarms", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["declare_subscriber", "put"],
          "key_exprs": [alarms_pattern()]},
     ]
     subjects = [{"id": "service", "cert_common_names": [service_cn]}, {"id": "operator", "cert_common_names": [operator_cn]}]
     policies = [{"id": "service", "rules": ["service"], "subjects": ["service"]},
-                {"id": "operator", "rules": ["operator", "operator hears alarms"], "subjects": ["operator"]}]
+                {"id": "operator", "rules": ["operator", "operator hears alarms", "operator sees the service"], "subjects": ["operator"]}]
     if robots:
         rules += [
             {"id": "bridge reports", "permission": "allow", "flows": ["ingress"], "messages": ["put", "liveliness_token"],
@@ -294,8 +309,6 @@ def control_access_control(sites: Sequence[str]) -> dict:
     """The control room router's ``access_control``: each site's router may carry only its
     own site's keys (so nothing of site A reaches site B); a viewer may read every site's status,
     history, liveliness and alarms; a controller may also send requests, control and answers."""
-    from transport.keys import fleet_key, history_key, service_key
-
     reads = {"query": [fleet_key("*"), history_key("*")], "live": [service_key("*")], "hear": [alarms_pattern()]}
     controls = [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]
     rules, subjects, policies = [], [], []

@@ -61,7 +61,7 @@ class SiteEndpoint:
         except Exception as exc:  # (a reply that cannot be built is an error reply, never a dead callback)
             log.warning("site query on %s failed: %s: %s", query.key_expr, type(exc).__name__, exc)
             try:
-                query.reply_err(json.dumps({"error": f"{type(exc).__name__}: {exc}"}))
+                query.reply_err(json.dumps({"error": self.service.public(f"{type(exc).__name__}: {exc}")}))  # (no server path)
             except Exception:
                 pass
 
