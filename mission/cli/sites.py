@@ -13,6 +13,8 @@ def _session(args):
 
     if getattr(args, "namespace", None):
         raise UsageError("--namespace: a control room asks every site, under its own namespace; give it no namespace")
+    if not args.connect and not args.zenoh_config:
+        raise UsageError("give --connect ENDPOINT (the control room's router, or a site's) or --zenoh-config FILE")
     return open_session(_link(args))
 
 
