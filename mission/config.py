@@ -619,6 +619,49 @@ def usable_blockages(site: Site, blockages) -> tuple[tuple, tuple]:
     return tuple(good), tuple(bad)
 
 
+def standing_free(site: Site, unblocked: Site, starts: dict) -> Site:
+    """``site`` (``unblocked`` with blockages) with the cells around where each robot of
+    ``starts`` (robot id -> a node with ``pose``) stands free again, where only a blockage
+    blocked them: in the planning grids within its radius and a cell, in the maps the route's
+    clearance is checked on within twice that. A blockage drawn over a robot (the space of a
+    lost robot beside it, kept out of) never leaves it unable to move: it is planned out of it
+    the shortest way, and the rest of the blockage is still kept out of."""
+    import numpy as np
+
+    def freed(g, base, x, y, reach_m):
+        col, row = (int(v) for v in g.world_to_cell(x, y))
+        if not g.in_bounds(col, row):
+            return None
+        k = int(math.ceil(reach_m / g.resolution)) + 1
+        r0, r1, c0, c1 = max(0, row - k), min(g.rows, row + k + 1), max(0, col - k), min(g.cols, col + k + 1)
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        free = ((rr - row) ** 2 + (cc - col) ** 2 <= k * k) & ~base.occ[r0:r1, c0:c1] & g.occ[r0:r1, c0:c1]
+        if not free.any():
+            return None
+        occ = g.occ.copy()
+        occ[r0:r1, c0:c1][free] = False
+        return replace(g, occ=occ)
+
+    planning, maps = dict(site.planning), dict(site.maps or {})
+    changed = False
+    for rid, start in sorted(starts.items()):
+        if rid not in planning:
+            continue
+        (x, y), radius = start.pose[:2], site.robot(rid).radius
+        col, row = (int(v) for v in planning[rid].world_to_cell(x, y))
+        if not planning[rid].in_bounds(col, row) or not planning[rid].occ[row, col]:
+            continue  # (it stands free: nothing to do)
+        for other in sorted(planning):
+            g = freed(planning[other], unblocked.planning[other], x, y, radius)
+            if g is not None:
+                planning[other], changed = g, True
+            if other in maps:
+                m = freed(maps[other], unblocked.map_for(other), x, y, 2 * radius)
+                if m is not None:
+                    maps[other], changed = m, True
+    return replace(site, planning=planning, maps=maps or site.maps) if changed else site
+
+
 def blocked(site: Site, blockages) -> Site:
     """The site with ``blockages`` ((id, polygon) pairs: paths found blocked at run time) as
     keep-out zones for every robot. Unlike a site file's zones, a blockage may cut off points:

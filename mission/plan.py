@@ -18,7 +18,7 @@ from importlib import metadata
 
 import numpy as np
 
-from mission.config import RobotConfig, Site, blocked, load_site, usable_blockages
+from mission.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
 from mission.nodes import is_point, start_node
 from mission.ordering import (
     EXACT_MAX,
@@ -524,7 +524,7 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
     t0 = clock()
     blockages = tuple((str(b), tuple(tuple(v) for v in poly)) for b, poly in blockages)
     usable, ignored = usable_blockages(site, blockages)  # (a bad one is named in the plan, never the reason it fails)
-    site = blocked(site, usable)
+    site = standing_free(blocked(site, usable), site, starts or {}) if usable else site
     cut: list = []
     fixed = {str(r): tuple(ps) for r, ps in sorted((fixed or {}).items())}
     if fixed:

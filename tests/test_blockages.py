@@ -214,3 +214,29 @@ def test_a_service_restarted_after_a_blockage_resumes_the_mission_around_it(site
     for part in sorted(records.rglob(f"{mid}*.mcap")):
         report = audit(part)
         assert report.ok, report.to_dict()
+
+
+def test_a_blockage_drawn_over_where_a_robot_stands_lets_it_out_and_keeps_the_rest(site_path):
+    """A lost robot's space, kept out of, may reach over another robot waiting beside it: that
+    robot is planned out of it the shortest way (the cells of its own footprint freed, only
+    where the blockage blocked them), never left unable to move, and the rest is kept out of."""
+    from mission.plan import Start
+
+    site = load_site(site_path)
+    plan = plan_site(site)
+    traj = plan.robots[0].timed.trajectory
+    k = int(np.nonzero(traj.v > 0.5)[0][len(np.nonzero(traj.v > 0.5)[0]) // 3])  # somewhere on its way, driving
+    x, y = float(traj.x[k]), float(traj.y[k])
+    here = Start("dog-1:via-here", 7, (x, y, float(traj.yaw[k])))
+    points = [p.id for p in site.config.inspection]
+    over = [("lost-dog-2", square(x + 1.25, y, 1.0))]  # 0.25 m from the robot's centre: its footprint is in it
+    again = plan_site(site, points=points, robots=["dog-1"], starts={"dog-1": here}, blockages=over)
+    out = again.robots[0].timed.trajectory
+    assert (out.x[0], out.y[0]) == pytest.approx((x, y), abs=0.06)
+    poly = over[0][1]
+    radius = site.robot("dog-1").radius
+    near = np.array([distance(poly, px, py) < radius - 1e-6 for px, py in zip(out.x, out.y)])  # its footprint over the blockage
+    assert near[0] and not near[np.argmax(~near):].any()  # it starts in it; once out of it, never in it again
+    left = int(np.argmax(~near))
+    assert np.hypot(out.x[left] - x, out.y[left] - y) < 1.0  # and out by a short way
+    assert min(distance(poly, px, py) for px, py in zip(out.x, out.y)) > 0.0  # its centre never inside

@@ -201,10 +201,11 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         assert wait_for(lambda: len(service.core.progress["dog-2"].reached) >= 1)
         robots.pop("dog-2").close()  # dog-2 disappears mid-mission
         assert wait_for(lambda: service.core.progress["dog-2"].lost)
-        with service.lock:  # (its base may have been extended before: those are updates too)
-            before = {rid: service.core.progress[rid].update_id for rid in ("dog-1", "dog-2")}
-        # its points go to dog-1; dog-2's current order becomes "from your next node, home"
-        assert wait_for(lambda: service.core.progress["dog-2"].update_id > before["dog-2"] and service.core.progress["dog-1"].update_id > before["dog-1"])
+        # its points go to dog-1; dog-2's current order becomes "from your next node, home" (both
+        # updates out once the service says so: a count of updates would also count the bases
+        # extended meanwhile, and one taken after the loss may come too late or too early)
+        assert wait_for(lambda: any("dog-2 told to go home when it comes back" in r.getMessage() for r in caplog.records), 30,
+                        "dog-2's points handed over and its way home sent")
         # (restarted only once the update is out: one that comes back while it is being sent may
         # take the order before it, refuse the update, and be planned again from where it is)
         r2 = site.robot("dog-2")

@@ -105,8 +105,9 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
     if start is None:
         return
     try:
+        own = f"lost-{robot_id}"  # (its own space, kept out of while it is lost, is no obstacle to itself: its home may be in it)
         plan = plan_site(svc.site, points=[], robots=[robot_id], starts={robot_id: start}, mission_id=mission_id,
-                         blockages=svc.blockages.current())
+                         blockages=tuple(b for b in svc.blockages.current() if b[0] != own))
     except (ConfigError, PlanningError) as exc:
         log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc)
         return
