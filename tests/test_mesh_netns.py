@@ -12,6 +12,7 @@ import pytest
 
 from mission.store import STATE_FILE, StateStore
 from tests.netns import Hosts, need_namespaces
+from tests.running import wait_for as wait
 from tests.sites import make_site
 
 CUT_S = 15.0  # (the 60 s of the target: tools/bench_mesh.py --cut 60)
@@ -36,17 +37,6 @@ def missions_in(records) -> list:
         return store.missions()
     finally:
         store.close()
-
-
-def wait(cond, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.5)
 
 
 def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_down(hosts, tmp_path):
