@@ -16,6 +16,14 @@ from pathlib import Path
 import pytest
 
 
+PATROL = ("-m", "mission.cli")  # what runs in a host unless told otherwise: the patrol command
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}  # (a tool's script finds the project too)
+
+
 def why_not() -> str:
     """Why namespaces cannot be made here ("" if they can)."""
     if not hasattr(os, "geteuid") or os.geteuid() != 0:
@@ -89,20 +97,22 @@ class Hosts:
     def up(self, ns: str, iface: str) -> None:
         _ip("link", "set", iface, "up", ns=ns)
 
-    def run(self, ns: str, name: str, *patrol_args: str) -> subprocess.Popen:
-        """``patrol ARGS`` inside host ``ns``; its output in FOLDER/NAME.log."""
+    @staticmethod
+    def _argv(ns: str, program, args) -> list[str]:
+        return ["ip", "netns", "exec", ns, sys.executable, *program, *args]
+
+    def run(self, ns: str, name: str, *args: str, program=PATROL) -> subprocess.Popen:
+        """``patrol ARGS`` (or ``python PROGRAM ARGS``) inside host ``ns``; its output in FOLDER/NAME.log."""
         log = open(self.folder / f"{name}.log", "wb")
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "mission.cli", *patrol_args],
-                                stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        proc = subprocess.Popen(self._argv(ns, program, args), stdout=log, stderr=subprocess.STDOUT, env=_env())
         proc.log_path = self.folder / f"{name}.log"  # type: ignore[attr-defined]
         log.close()
         self.procs.append(proc)
         return proc
 
-    def call(self, ns: str, *patrol_args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-        """``patrol ARGS`` inside host ``ns``, to its end."""
-        return subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-m", "mission.cli", *patrol_args],
-                              capture_output=True, text=True, timeout=timeout)
+    def call(self, ns: str, *args: str, program=PATROL, timeout: float = 60.0) -> subprocess.CompletedProcess:
+        """``patrol ARGS`` (or ``python PROGRAM ARGS``) inside host ``ns``, to its end."""
+        return subprocess.run(self._argv(ns, program, args), capture_output=True, text=True, timeout=timeout, env=_env())
 
     def log(self, proc) -> str:
         return Path(proc.log_path).read_text(errors="replace")

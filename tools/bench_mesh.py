@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -161,20 +159,19 @@ def main() -> int:
             site_file = make_site(tmp / name, points=args.points, robots=args.robots, site=name)
             workers[name] = (ns, site_file)
         hosts.run(ctl, "ctl-router", "router", *sum((["--listen", w] for w in wans.values()), []))
-        procs = {}
-        for name, (ns, site_file) in workers.items():
-            log = open(tmp / f"{name}.log", "wb")
-            cmd = ["ip", "netns", "exec", ns, sys.executable, str(Path(__file__).resolve()), "--worker", str(site_file),
-                   "--control", wans.get(name, ""), "--records", str(tmp / name / "missions"), "--result", str(tmp / f"{name}.json"),
-                   "--speed", str(args.speed), "--rate", str(args.rate)]
-            procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
-            hosts.procs.append(procs[name])
+        me = (str(Path(__file__).resolve()),)
+        procs = {name: hosts.run(ns, name, "--worker", str(site_file), "--control", wans.get(name, ""), "--records", str(tmp / name / "missions"),
+                                 "--result", str(tmp / f"{name}.json"), "--speed", str(args.speed), "--rate", str(args.rate), program=me)
+                 for name, (ns, site_file) in workers.items()}
         first = next(iter(wans.values()))
 
+        def in_ctl(*flags: str):
+            """This script's --ask mode in the control room's namespace: its JSON, or None."""
+            done = hosts.call(ctl, "--ask", first, *flags, program=me, timeout=300)
+            return json.loads(done.stdout) if done.returncode == 0 and done.stdout.strip() else None
+
         def asks(times: int) -> list:
-            done = subprocess.run(["ip", "netns", "exec", ctl, sys.executable, str(Path(__file__).resolve()), "--ask", first, "--times", str(times)],
-                                  capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
-            return json.loads(done.stdout) if done.returncode == 0 and done.stdout.strip() else []
+            return in_ctl("--times", str(times)) or []
 
         print(f"bench_mesh: {args.sites} sites + 1 lone site starting ({len(procs)} workers)", file=sys.stderr)
         while True:
@@ -210,9 +207,7 @@ def main() -> int:
                     back = time.monotonic() - cut_at - args.cut
                 time.sleep(1)
             cut_note = f"back in the control room {back:.1f} s after the links came up" if back is not None else "NOT all back within 120 s"
-            done = subprocess.run(["ip", "netns", "exec", ctl, sys.executable, str(Path(__file__).resolve()), "--ask", first, "--history",
-                                   ",".join(wans)], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
-            histories = json.loads(done.stdout) if done.returncode == 0 and done.stdout.strip() else {}
+            histories = in_ctl("--history", ",".join(wans)) or {}
         time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
         for p in procs.values():
             p.send_signal(signal.SIGTERM)
