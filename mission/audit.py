@@ -85,11 +85,9 @@ class AuditReport:
         }
 
 
-def replan_elsewhere(recorded: str | None, this: str) -> str:
+def replan_elsewhere(recorded: str, this: str) -> str:
     """Why the re-plan check is skipped for a record of another version, and how to make it."""
-    if not recorded:
-        return f"the record names no version (this is {this}): re-plan it with the version that wrote it"
-    return (f"recorded with version {recorded}, this is {this} (it orders by other rules): re-plan it with {recorded}, installed beside "
+    return (f"recorded with version {recorded}, this is {this}: re-plan it with {recorded}, installed beside "
             f"this one: git worktree add ../patrol-{recorded} v{recorded} && python3 -m venv ../patrol-{recorded}/.venv && "
             f"../patrol-{recorded}/.venv/bin/pip install -e ../patrol-{recorded} && ../patrol-{recorded}/.venv/bin/patrol audit FILE")
 
@@ -216,14 +214,18 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
     site = None
     try:
         recorded = _first_plan(contents)
-        if inputs.get("version") != software_version():
-            report.skip("plan re-computed from the inputs", replan_elsewhere(inputs.get("version"), software_version()))
-            with tempfile.TemporaryDirectory() as tmp:
-                site = recorded_site(contents, inputs, tmp)
-        else:
+        version = inputs.get("version")
+        if version == software_version():
             again, site = _replan(contents, inputs)
             same = again == recorded
             report.check("plan re-computed from the inputs", same, "identical" if same else "the re-computed plan differs from the recorded one")
+        else:
+            if version:
+                report.skip("plan re-computed from the inputs", replan_elsewhere(version, software_version()))
+            else:  # (every version writes its own: a record without one is not as written)
+                report.check("plan re-computed from the inputs", False, f"the record names no version (this is {software_version()})")
+            with tempfile.TemporaryDirectory() as tmp:
+                site = recorded_site(contents, inputs, tmp)
     except (TransportError, ConfigError, PlanningError, KeyError, ValueError) as exc:
         report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
         return
