@@ -127,6 +127,12 @@ def test_a_record_from_before_the_sdk_still_audits_and_replays(tmp_path):
     rewrite(OLD_RECORD, edited, lambda topic, data: data.replace(b'"x":', b'"x": ') if topic == "/map" else data)
     assert not dict((name, ok) for name, ok, _ in audit(edited).checks)["SHA-256 digest of messages, attachments, metadata"]
     assert main(["audit", str(edited)]) == 1
+    # a record that names no version is not skipped: its re-plan check fails
+    unversioned = tmp_path / "unversioned.mcap"
+    rewrite(OLD_RECORD, unversioned, lambda _t, data: data,
+            lambda name, m: {k: v for k, v in m.items() if k != "version"} if name == "inputs" else m)
+    passed, why = dict((n, (ok, d)) for n, ok, d in audit(unversioned).checks)["plan re-computed from the inputs"]
+    assert not passed and "names no version" in why
 
 
 def test_audit_passes_and_reports_the_robots(record, capsys):
@@ -142,8 +148,9 @@ def test_audit_passes_and_reports_the_robots(record, capsys):
     assert json.loads(capsys.readouterr().out)["ok"] is True
 
 
-def rewrite(src, dst, change):
-    """Copy a record message by message, applying change(topic, data) -> data."""
+def rewrite(src, dst, change, metadata=lambda name, m: m):
+    """Copy a record message by message, applying change(topic, data) -> data (and
+    metadata(name, record) -> record to each metadata record)."""
     with open(src, "rb") as f, open(dst, "wb") as g:
         reader = make_reader(f)
         w = Writer(g)
@@ -158,7 +165,7 @@ def rewrite(src, dst, change):
         for a in reader.iter_attachments():
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         for m in reader.iter_metadata():
-            w.add_metadata(m.name, m.metadata)
+            w.add_metadata(m.name, metadata(m.name, dict(m.metadata)))
         w.finish()
 
 
@@ -178,6 +185,12 @@ def test_an_edited_message_is_detected(record, tmp_path):
     (name, passed, detail) = report.checks[1]
     assert not passed and "altered" in detail
     assert main(["audit", str(edited)]) == 1
+    # a record that names no version is not skipped: its re-plan check fails
+    unversioned = tmp_path / "unversioned.mcap"
+    rewrite(OLD_RECORD, unversioned, lambda _t, data: data,
+            lambda name, m: {k: v for k, v in m.items() if k != "version"} if name == "inputs" else m)
+    passed, why = dict((n, (ok, d)) for n, ok, d in audit(unversioned).checks)["plan re-computed from the inputs"]
+    assert not passed and "names no version" in why
 
 
 def test_a_flipped_byte_is_detected(record, tmp_path):
