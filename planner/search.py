@@ -457,8 +457,14 @@ def _astar(cols_p, start, goal, heuristic, weight_max, corner_cutting, h_bits, h
 # --- distances between many cells: one multi-target Dijkstra per source ---------------------------
 def distance_matrix(grid: Grid, cells, on_progress=None) -> np.ndarray:
     """Shortest path lengths in cells between every pair of ``cells`` (Shape (n, 2), (col, row)),
-    8-connected without corner cutting. Row i comes from one Dijkstra out of cells[i] that stops
-    once every other cell is settled (n searches, not n^2). np.inf where not connected.
+    8-connected without corner cutting; np.inf where not connected.
+
+    The moves are symmetric, so each length is computed once and the matrix is exactly
+    symmetric: the cells are taken in order of their column, and the search out of the k-th
+    stops once every later one is settled (the last searches cover a corner of the map, not all
+    of it). Steps cost 1 or sqrt(2) and nothing else, so the search needs no heap: one
+    first-in-first-out queue per step length stays sorted by itself (``_dijkstra_targets``).
+    The searches run on all cores.
     on_progress(done, total) is called after each batch of sources."""
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     for k, c in enumerate(cells):
@@ -467,47 +473,65 @@ def distance_matrix(grid: Grid, cells, on_progress=None) -> np.ndarray:
     free = _padded_free(grid)
     idx = (cells[:, 1] + 1) * cols_p + (cells[:, 0] + 1)
     n = len(idx)
+    order = np.lexsort((cells[:, 1], cells[:, 0])).astype(np.int64)  # by column, then row
     out = np.empty((n, n))
     batch = max(2, min(n, 16))
     for lo in range(0, n, batch):
         hi = min(n, lo + batch)
-        out[lo:hi] = _dijkstra_rows(free, np.int64(cols_p), idx, np.int64(lo), np.int64(hi))
+        out[order[lo:hi]] = _dijkstra_rows(free, np.int64(cols_p), idx, order, np.int64(lo), np.int64(hi))
         if on_progress is not None:
             on_progress(hi, n)
+    upper = np.zeros((n, n), dtype=bool)  # (i, j) with j later than i in the order: searched from i
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    upper[rank[:, None] < rank[None, :]] = True
+    out = np.where(upper, out, out.T)
+    np.fill_diagonal(out, 0.0)
     return out
 
 
 @njit(cache=True)
 def _dijkstra_targets(free, cols_p, source, targets):
-    """g from ``source`` to each of ``targets`` (np.inf if unreachable); stops when all settled."""
+    """Lengths from ``source`` to each of ``targets`` (np.inf if unreachable); stops when all
+    are settled. Two FIFO queues, one per step length: the cells a settled cell reaches by a
+    cardinal step enter the first with its length + 1, by a diagonal one the second with + sqrt(2);
+    cells are settled in order of length, so each queue's keys only grow, and the smaller of the
+    two heads is the next to settle. A better length counts only if it is shorter by more than
+    _EPS (equal paths summed in another order): of equal paths, the first found stays."""
     n = free.size
     g = np.full(n, np.inf)
-    state = np.zeros(n, dtype=np.uint8)  # 0 unseen, 1 open, 2 settled
+    done = np.zeros(n, dtype=np.uint8)
     want = np.zeros(n, dtype=np.uint8)
-    pos = np.empty(n, dtype=np.int32)
-    heap = np.empty(2 * n, dtype=np.int64)  # one record per open cell at most: never grows
-    node_bits, mask = _node_mask(n)
     remaining = 0
     for t in targets:
         if want[t] == 0:
             want[t] = 1
             remaining += 1
+    cap = 1024 + 4 * int(math.sqrt(n))
+    q1, k1 = np.empty(cap, dtype=np.int64), np.empty(cap)
+    q2, k2 = np.empty(cap, dtype=np.int64), np.empty(cap)
+    h1 = t1 = h2 = t2 = 0
     off = _DX + _DY * cols_p
     g[source] = 0.0
-    state[source] = 1
-    _sift_up(heap, pos, 0, np.int64(0), np.int64(source), mask)
-    size = 1
-    seq = 1
-    while size > 0 and remaining > 0:
-        node = _pop(heap, pos, size, mask)
-        size -= 1
-        state[_ix(node)] = 2
+    q1[0], k1[0], t1 = source, 0.0, 1
+    while remaining > 0:
+        if h1 < t1 and (h2 >= t2 or k1[h1] <= k2[h2]):
+            node, key = q1[h1], k1[h1]
+            h1 += 1
+        elif h2 < t2:
+            node, key = q2[h2], k2[h2]
+            h2 += 1
+        else:
+            break
+        if done[_ix(node)] == 1 or key > g[_ix(node)]:
+            continue  # (settled already, or reached by a shorter path since)
+        done[_ix(node)] = 1
         if want[_ix(node)] == 1:
             remaining -= 1
         gnode = g[_ix(node)]
         for d in range(8):
             nb = node + off[d]
-            if free[_ix(nb)] == 0 or state[_ix(nb)] == 2:
+            if free[_ix(nb)] == 0 or done[_ix(nb)] == 1:
                 continue
             if d >= 4 and (free[_ix(node + off[_CARD_A[d]])] == 0 or free[_ix(node + off[_CARD_B[d]])] == 0):
                 continue
@@ -515,26 +539,44 @@ def _dijkstra_targets(free, cols_p, source, targets):
             if ng >= g[_ix(nb)] - _EPS:
                 continue
             g[_ix(nb)] = ng
-            key = np.int64(ng * _F_SCALE + 0.5)
-            seq_node = (np.int64(seq) << node_bits) | nb
-            seq += 1
-            if state[_ix(nb)] == 1:  # open: moves up, unless its key is unchanged (see _astar)
-                slot = pos[_ix(nb)]
-                if key < heap[_ix(2 * slot)]:
-                    _sift_up(heap, pos, slot, key, seq_node, mask)
+            if d < 4:
+                if t1 == len(q1):
+                    q1, k1, t1, h1 = _compact(q1, k1, h1, t1)
+                q1[t1], k1[t1] = nb, ng
+                t1 += 1
             else:
-                state[_ix(nb)] = 1
-                _sift_up(heap, pos, size, key, seq_node, mask)
-                size += 1
+                if t2 == len(q2):
+                    q2, k2, t2, h2 = _compact(q2, k2, h2, t2)
+                q2[t2], k2[t2] = nb, ng
+                t2 += 1
     out = np.empty(len(targets))
     for k in range(len(targets)):
         out[k] = g[targets[k]]
     return out
 
 
+@njit(cache=True)
+def _compact(q, k, head, tail):
+    """A full queue: its live entries moved to the front of one twice as large (or as large, if
+    half of it is spent)."""
+    live = tail - head
+    size = len(q) if live <= len(q) // 2 else 2 * len(q)
+    nq, nk = np.empty(size, dtype=q.dtype), np.empty(size)
+    nq[:live] = q[head:tail]
+    nk[:live] = k[head:tail]
+    return nq, nk, live, 0
+
+
 @njit(cache=True, parallel=True)
-def _dijkstra_rows(free, cols_p, targets, lo, hi):
-    rows = np.empty((hi - lo, len(targets)))
+def _dijkstra_rows(free, cols_p, idx, order, lo, hi):
+    """Rows order[lo:hi] of the matrix: from the k-th cell in ``order`` to every later one (the
+    entries of the cells before it are left to their own rows)."""
+    n = len(idx)
+    rows = np.full((hi - lo, n), np.inf)
     for i in prange(hi - lo):
-        rows[i] = _dijkstra_targets(free, cols_p, targets[lo + i], targets)
+        k = lo + i
+        later = order[k + 1:]
+        g = _dijkstra_targets(free, cols_p, idx[order[k]], idx[later])
+        for m in range(len(later)):
+            rows[i, later[m]] = g[m]
     return rows
