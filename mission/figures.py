@@ -183,13 +183,12 @@ def _draw_routes(ax, routes, colour: str, label: str, mark_curves: bool) -> None
         ax.plot(tx, ty, "s", mfc="none", mec=colour, ms=8, mew=1.6, ls="none")
 
 
-def _draw_stops(ax, stops, colour: str, arrow_m: float = 2.0) -> None:
-    """Stops in order: a disc each (one set of markers), its number on it, its id beside it, and
-    the heading the robot inspects in as an arrow (one quiver)."""
+def _draw_stops(ax, stops, colour: str, arrow_m: float = 2.0, labels: bool = True) -> None:
+    """Stops in order: a disc each (one set of markers), its number on it, and the heading the
+    robot inspects in as an arrow (one quiver); its id beside it unless ``labels`` is False
+    (``_stop_labels`` then places the ids of all robots' stops together)."""
     if not stops:
         return
-    from matplotlib.transforms import offset_copy
-
     xs = np.array([st[1] for st in stops])
     ys = np.array([st[2] for st in stops])
     headed = [(st[1], st[2], st[3]) for st in stops if len(st) > 3]
@@ -197,11 +196,42 @@ def _draw_stops(ax, stops, colour: str, arrow_m: float = 2.0) -> None:
         hx, hy, yaw = (np.array(v) for v in zip(*headed))
         ax.quiver(hx, hy, arrow_m * np.cos(yaw), arrow_m * np.sin(yaw), angles="xy", scale_units="xy", scale=1.0, color="k",
                   width=0.0022, headwidth=4.5, headlength=5, headaxislength=4.5, zorder=6)
-    ax.plot(xs, ys, "o", color=colour, ms=11, mec="k", alpha=0.9, ls="none", zorder=5)
-    beside = offset_copy(ax.transData, fig=ax.figure, x=6, y=5, units="points")
-    for i, (label, x, y, *_yaw) in enumerate(stops, start=1):
+    ax.plot(xs, ys, "o", color=colour, ms=STOP_PT, mec="k", alpha=0.9, ls="none", zorder=5)
+    for i, (_label, x, y, *_yaw) in enumerate(stops, start=1):
         ax.text(x, y, str(i), ha="center", va="center", fontsize=6.5, fontweight="bold", color="white", zorder=6)
-        ax.text(x, y, label, transform=beside, fontsize=6, zorder=6)
+    if labels:
+        _stop_labels(ax, [(label, x, y) for label, x, y, *_yaw in stops])
+
+
+STOP_PT = 11  # a stop's disc, points across
+LABEL_PT = 6  # a stop id's font size
+
+
+def _stop_labels(ax, stops) -> int:
+    """Each stop's id beside its disc, where it fits: a label that would cover another label or
+    another stop's disc is left out (on a crowded map the discs keep their numbers, and the ids
+    that can be read are drawn). ``stops``: (label, x, y) in the order to place them. Returns
+    how many were drawn."""
+    from matplotlib.transforms import offset_copy
+
+    if not stops:
+        return 0
+    ax.apply_aspect()  # (the axes' box as it will be drawn: an image keeps its aspect)
+    px = ax.figure.dpi / 72.0
+    at = ax.transData.transform(np.array([(x, y) for _l, x, y in stops], dtype=float))
+    r = STOP_PT * px / 2
+    discs = np.column_stack([at[:, 0] - r, at[:, 1] - r, at[:, 0] + r, at[:, 1] + r])
+    dx, dy, h = 6 * px, 5 * px, LABEL_PT * px * 1.2
+    beside = offset_copy(ax.transData, fig=ax.figure, x=6, y=5, units="points")
+    placed = np.empty((0, 4))
+    for k, (label, x, y) in enumerate(stops):
+        box = np.array([at[k, 0] + dx, at[k, 1] + dy - 0.2 * h, at[k, 0] + dx + 0.62 * LABEL_PT * px * len(label), at[k, 1] + dy + h])
+        others = np.vstack([placed, np.delete(discs, k, axis=0)])
+        if len(others) and np.any((others[:, 0] < box[2]) & (others[:, 2] > box[0]) & (others[:, 1] < box[3]) & (others[:, 3] > box[1])):
+            continue
+        ax.text(x, y, label, transform=beside, fontsize=LABEL_PT, zorder=6)
+        placed = np.vstack([placed, box])
+    return len(placed)
 
 
 def _direction_arrows(ax, routes, colour: str, every_m: float, size_m: float | None = None) -> None:
@@ -281,8 +311,9 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits
         n = len(stops)
         _draw_routes(ax, routes, colour, f"{robot_id} ({n} stop{'s' if n != 1 else ''})", mark_curves=False)
         _direction_arrows(ax, routes, colour, every_m=max(2.0, span / 25))
-        _draw_stops(ax, stops, colour, arrow_m=max(1.5, span / 28))
+        _draw_stops(ax, stops, colour, arrow_m=max(1.5, span / 28), labels=False)
         _draw_start(ax, *start, colour)
+    _stop_labels(ax, [(label, x, y) for _r, _routes, stops, _s in robots for label, x, y, *_yaw in stops])
     for x, y, label in waits:
         ax.plot(x, y, "8", color="#d62728", ms=9, mec="k", zorder=6)
         ax.annotate(label, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=6, color="#d62728", zorder=6)

@@ -12,12 +12,16 @@ from mission.nodes import is_point
 from mission.text import counted as _n
 
 
-def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = None) -> list[Path]:
+def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = None, drawn: dict | None = None) -> list[Path]:
     """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
     written to a temporary folder first and moved in at the end: a failure leaves nothing half
     written. ``start`` (a datetime): the timeline shows clock times from it. ``times``: filled
-    with the seconds each kind of output took ("plan.json", "plan.png", "timeline.png", "speed")."""
+    with the wall seconds of "plan.json" and of "pictures" (drawn side by side on all cores,
+    ``mission.pictures``); ``drawn``: with the seconds each kind of picture took to draw
+    ("plan.png", "timeline.png", "speed")."""
     import time
+
+    from mission.pictures import draw_all
 
     times = times if times is not None else {}
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -25,29 +29,13 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
     try:
         t = time.perf_counter()
         (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
-        times["plan.json"] = time.perf_counter() - t
-        t = time.perf_counter()
-        grid = plan.site.grid
-        robots = []
-        for rp in plan.robots:
-            stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if is_point(st.id)]
-            robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
-        unserved = [(u.id, *plan.site.point(u.id).pose[:2]) for u in plan.limits.unserved]
-        served = sum(len(r[2]) for r in robots)
-        where = {(rp.robot.id, st.id): (st.x, st.y) for rp in plan.robots for st in rp.timed.stops}
-        where.update({(rp.robot.id, rp.start.node_id): rp.start.pose[:2] for rp in plan.robots})  # (node 0 first: a wait there is at the start)
-        marks = [(*where[(w.robot, w.at)], f"{w.robot} waits {w.wait_s:.0f} s for {', '.join(w.for_robots)}")
-                 for w in (plan.fleet.waits if plan.fleet is not None else ()) if (w.robot, w.at) in where]
-        draw_plan(tmp / "plan.png", grid, robots, f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}"
-                  + (f", {len(unserved)} not served" if unserved else ""), unserved=unserved, zones=plan.site.config.zones, waits=marks)
-        times["plan.png"], t = time.perf_counter() - t, time.perf_counter()
-        first = {w.robot: w.wait_s for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.node == 0}
-        draw_timeline(tmp / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
-                      f"{plan.mission_id}: timeline", start=start)
-        times["timeline.png"], t = time.perf_counter() - t, time.perf_counter()
-        for rp in plan.robots:
-            draw_speed_profile(tmp / f"speed-{rp.robot.id}.png", rp.timed, plan.site.limits(rp.robot.id), f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s")
-        times["speed"] = time.perf_counter() - t
+        times["plan.json"], t = time.perf_counter() - t, time.perf_counter()
+        spent = draw_all(picture_jobs(plan, tmp, start))
+        times["pictures"] = time.perf_counter() - t
+        if drawn is not None:
+            for name, s in spent:
+                kind = "speed" if name.startswith("speed-") else name
+                drawn[kind] = drawn.get(kind, 0.0) + s
         written = []
         for f in sorted(tmp.iterdir()):
             target = out_dir / f.name
@@ -56,3 +44,33 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
         return written
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def picture_jobs(plan, folder: Path, start=None) -> list:
+    """The pictures of a plan, as ``mission.pictures`` jobs: (file name, function, arguments),
+    plain values only (the map without the grids derived from it)."""
+    from planner.grid import Grid
+
+    grid = plan.site.grid
+    grid = Grid(grid.occ, grid.resolution, grid.origin, grid.source)
+    robots = []
+    for rp in plan.robots:
+        stops = [(st.id, st.x, st.y, plan.site.point(st.id).pose[2]) for st in rp.timed.stops if is_point(st.id)]
+        robots.append((rp.robot.id, [seg.route for seg in rp.segments], stops, rp.robot.start))
+    unserved = [(u.id, *plan.site.point(u.id).pose[:2]) for u in plan.limits.unserved]
+    served = sum(len(r[2]) for r in robots)
+    where = {(rp.robot.id, st.id): (st.x, st.y) for rp in plan.robots for st in rp.timed.stops}
+    where.update({(rp.robot.id, rp.start.node_id): rp.start.pose[:2] for rp in plan.robots})  # (node 0 first: a wait there is at the start)
+    waits = plan.fleet.waits if plan.fleet is not None else ()
+    marks = [(*where[(w.robot, w.at)], f"{w.robot} waits {w.wait_s:.0f} s for {', '.join(w.for_robots)}") for w in waits if (w.robot, w.at) in where]
+    title = f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}" + (f", {len(unserved)} not served" if unserved else "")
+    first = {w.robot: w.wait_s for w in waits if w.node == 0}
+    jobs = [("plan.png", draw_plan, (folder / "plan.png", grid, robots, title),
+             {"unserved": unserved, "zones": tuple(plan.site.config.zones), "waits": marks}),
+            ("timeline.png", draw_timeline, (folder / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
+                                             f"{plan.mission_id}: timeline"), {"start": start})]
+    for rp in plan.robots:
+        name = f"speed-{rp.robot.id}.png"
+        jobs.append((name, draw_speed_profile, (folder / name, rp.timed, plan.site.limits(rp.robot.id),
+                                                f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s"), {}))
+    return jobs

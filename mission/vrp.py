@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from planner import PlanningError
+from planner.parallel import threads
 
 _MS = 1000  # PyVRP works in integers: milliseconds
 # from a split known to be close (the previous round's), the least makespan is sought within
@@ -112,8 +113,6 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     import pyvrp
     from pyvrp.stop import MaxIterations
 
-    from mission.ordering import Routing, Tour, tour_cost
-
     n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
     windows = list(windows) if windows is not None else [None] * n
     max_duration_s = list(max_duration_s) if max_duration_s is not None else [None] * n_vehicles
@@ -128,10 +127,8 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     def solve(bound_ms, start):
         data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
         init = None if start is None else _solution(data, start)
-        with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
-            warnings.simplefilter("ignore")
-            result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
-                                 initial_solution=init, params=params)
+        result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
+                             initial_solution=init, params=params)
         best = result.best
         if not best.is_feasible():
             return None
@@ -140,31 +137,64 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
             return None
         return sum(len(s) for s in seqs), max(spans), seqs
 
+    pool = threads()
+    ahead: dict = {}  # (bound, start) -> the solve started ahead, on another core
+
+    def solve_at(bound_ms, start):
+        """solve(bound_ms, start), or its answer if it was started ahead."""
+        key = (bound_ms, None if start is None else tuple(map(tuple, start)))
+        job = ahead.pop(key, None)
+        return job.result() if job is not None else solve(bound_ms, start)
+
+    def start_ahead(bound_ms, start):
+        key = (bound_ms, None if start is None else tuple(map(tuple, start)))
+        if pool is not None and key not in ahead:
+            ahead[key] = pool.submit(solve, bound_ms, start)
+
+    with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
+        warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
+        try:
+            return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations)
+        finally:
+            for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
+                job.cancel() or job.exception()
+
+
+def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int):
+    """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
+    step also starts the next one it would take if this one finds the bound too tight (same
+    bound rule, same start): half of the steps are taken in the time of one, and every answer
+    is the one the steps one after another give."""
+    from mission.ordering import Routing, Tour, tour_cost
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
     if initial is not None:  # bounded by the split known, searched from it
         initial = [tuple(s) for s in initial]
-        best = solve(span_ms(initial), initial)
+        best = solve_at(span_ms(initial), initial)
         lo = int(best[1] * (1.0 - NEAR)) if best is not None else 0
         bisections = min(bisections, NEAR_BISECTIONS)
     else:  # the least total time, and from it a first guess: an even share of it
-        free = solve(None, None)
+        free = solve_at(None, None)
         if free is None:
             raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
         share = sum(tour_cost(matrices[v], s, closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
         lo = int(share * 0.97)
-        best = solve(int(share * 1.1), None) if n_vehicles > 1 else free
+        best = solve_at(int(share * 1.1), None) if n_vehicles > 1 else free
         if best is None or best[0] < free[0]:
             best = free
     if best is None:
-        best = solve(None, initial)
+        best = solve_at(None, initial)
         lo = 0
     if best is None:
         raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
     hi = best[1]
-    for _ in range(bisections):  # the least common shift that still serves as many points
+    for step in range(bisections):  # the least common shift that still serves as many points
         mid = (lo + hi) // 2
         if mid <= lo:
             break
-        found = solve(mid, best[2])
+        if step + 1 < bisections and (mid + hi) // 2 > mid:
+            start_ahead((mid + hi) // 2, best[2])  # (the next step if this bound is too tight)
+        found = solve_at(mid, best[2])
         if found is not None and found[0] >= best[0] and found[1] <= best[1]:
             best, hi = found, min(found[1], mid)
         else:

@@ -118,7 +118,7 @@ def one_case(args) -> int:
     t3 = time.perf_counter()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MB
     stages = {"validation": t1 - t0, **{k.removesuffix("_s"): v for k, v in plan.stages_s.items()}, "outputs": outputs.get("plan.json", 0.0),
-              "pictures": sum(v for k, v in outputs.items() if k != "plan.json")}
+              "pictures": outputs.get("pictures", 0.0)}
     stages["planning, other"] = max(0.0, (t2 - t1) - sum(v for k, v in plan.stages_s.items()))
     makespan = max(rp.duration_s for rp in plan.robots)
     lb, term = lower_bound(site, plan)

@@ -26,11 +26,15 @@ def _cmd_plan(args) -> int:
     t0 = time.perf_counter()
     site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
     validated = time.perf_counter() - t0
+    from mission.pictures import warm
+
+    warm()  # (the drawing processes load matplotlib while the plan is made)
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node
     from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
+    from planner.parallel import cores
 
     bars: dict = {}
 
@@ -46,7 +50,8 @@ def _cmd_plan(args) -> int:
     plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
     t2 = time.perf_counter()
     outputs: dict = {}
-    written = write_plan_outputs(plan, Path(args.out), times=outputs)
+    drawn: dict = {}
+    written = write_plan_outputs(plan, Path(args.out), times=outputs, drawn=drawn)
     t3 = time.perf_counter()
     _say(f"mission {plan.mission_id}: {_n(len(plan.request.points), 'point')}, {_n(len(plan.robots), 'robot')}")
     missed = _report_limits(plan)
@@ -67,7 +72,9 @@ def _cmd_plan(args) -> int:
     stages = ", ".join([f"validation {validated:.2f} s", f"loading {t1 - t0 - validated:.2f} s",
                         *(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items()),
                         *([f"planning, other {t2 - t1 - inside:.2f} s"] if t2 - t1 - inside >= 0.005 else []),
-                        *(f"{k} {v:.2f} s" for k, v in outputs.items()), f"writing, other {t3 - t2 - sum(outputs.values()):.2f} s"])
+                        f"plan.json {outputs['plan.json']:.2f} s",
+                        f"pictures {outputs['pictures']:.2f} s ({_n(cores(), 'core')}: " + ", ".join(f"{k} {v:.2f} s" for k, v in drawn.items()) + ")",
+                        f"writing, other {t3 - t2 - sum(outputs.values()):.2f} s"])
     _say(f"\nstages: {stages}; total {time.perf_counter() - t0:.2f} s (of the command's wall time, all but the interpreter's start)")
     _say(f"wrote {', '.join(str(p) for p in written)}")
     if args.json:
