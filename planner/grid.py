@@ -311,22 +311,27 @@ def _load_ros(path: Path, unknown_free: bool) -> Grid:
             if im.mode in ("I;16", "I;16B", "I;16L", "I"):
                 pixels = np.asarray(im, dtype=np.float64) / 257.0  # 16-bit -> 0..255
             elif im.mode in ("L", "1", "P"):
-                pixels = np.asarray(im.convert("L"), dtype=np.float64)
+                pixels = np.asarray(im.convert("L"))  # (uint8: classified through a table of its 256 values)
             else:  # ROS averages the colour channels
                 pixels = np.asarray(im.convert("RGB"), dtype=np.float64).mean(axis=2)
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise ConfigError(f"{path}: cannot read image {image_path}: {exc}") from None
 
-    if mode == "raw":
-        blocked = pixels >= occupied * 100.0
-        unknown = (pixels > 100.0) | ((pixels > free * 100.0) & ~blocked)
-        blocked &= pixels <= 100.0
+    def classify(v):
+        if mode == "raw":
+            blocked = v >= occupied * 100.0
+            unknown = (v > 100.0) | ((v > free * 100.0) & ~blocked)
+            blocked &= v <= 100.0
+        else:
+            p = v / 255.0 if negate else (255.0 - v) / 255.0
+            blocked = p > occupied
+            unknown = ~blocked & ~(p < free)
+        return blocked if unknown_free else blocked | unknown
+
+    if pixels.dtype == np.uint8:
+        blocked = classify(np.arange(256, dtype=np.float64))[pixels]
     else:
-        p = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
-        blocked = p > occupied
-        unknown = ~blocked & ~(p < free)
-    if not unknown_free:
-        blocked = blocked | unknown
+        blocked = classify(pixels)
     return Grid(blocked, resolution, tuple(float(v) for v in origin), str(path))
 
 
@@ -368,22 +373,27 @@ def _squared_edt(blocked):
     rows, cols = blocked.shape
     big = float(rows * rows + cols * cols)
     f = np.empty((rows, cols))
-    for c in prange(cols):  # along each column: the distance to the nearest blocked cell
-        d = big
+    width = 64  # columns swept together, row by row (memory in order, not one column at a time)
+    for b in prange((cols + width - 1) // width):  # along each column: the distance to the nearest blocked cell
+        c0 = b * width
+        c1 = min(cols, c0 + width)
+        d = np.full(c1 - c0, big)
         for r in range(rows):
-            if blocked[r, c]:
-                d = 0.0
-            elif d < big:
-                d += 1.0
-            f[r, c] = d
-        d = big
+            for c in range(c0, c1):
+                if blocked[r, c]:
+                    d[c - c0] = 0.0
+                elif d[c - c0] < big:
+                    d[c - c0] += 1.0
+                f[r, c] = d[c - c0]
+        d[:] = big
         for r in range(rows - 1, -1, -1):
-            if blocked[r, c]:
-                d = 0.0
-            elif d < big:
-                d += 1.0
-            if d < f[r, c]:
-                f[r, c] = d
+            for c in range(c0, c1):
+                if blocked[r, c]:
+                    d[c - c0] = 0.0
+                elif d[c - c0] < big:
+                    d[c - c0] += 1.0
+                if d[c - c0] < f[r, c]:
+                    f[r, c] = d[c - c0]
     out = np.empty((rows, cols))
     for r in prange(rows):  # along each row: the lower envelope of the parabolas f + (c - k)^2
         g = np.empty(cols)
