@@ -7,7 +7,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from mission.figures import draw_plan, draw_speed_profile, draw_timeline
 from mission.nodes import is_point
 from mission.text import counted as _n
 
@@ -16,22 +15,25 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
     """plan.json, plan.png, timeline.png and speed-<robot>.png in ``out_dir``. Everything is
     written to a temporary folder first and moved in at the end: a failure leaves nothing half
     written. ``start`` (a datetime): the timeline shows clock times from it. ``times``: filled
-    with the wall seconds of "plan.json" and of "pictures" (drawn side by side on all cores,
-    ``mission.pictures``); ``drawn``: with the seconds each kind of picture took to draw
-    ("plan.png", "timeline.png", "speed")."""
+    with the wall seconds spent on "plan.json" and on "pictures" (drawn side by side on the
+    worker processes, ``mission.pictures``, while plan.json is written: the seconds waited for
+    them); ``drawn``: with the seconds each kind of picture took to draw ("plan.png",
+    "timeline.png", "speed")."""
     import time
 
-    from mission.pictures import draw_all
+    from mission.pictures import start_drawing
 
     times = times if times is not None else {}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".plan-", dir=out_dir))
     try:
         t = time.perf_counter()
+        drawing = start_drawing(picture_jobs(plan, tmp, start))  # (on the workers while plan.json is written here)
+        t1 = time.perf_counter()
         (tmp / "plan.json").write_text(plan.to_json(), encoding="utf-8")
-        times["plan.json"], t = time.perf_counter() - t, time.perf_counter()
-        spent = draw_all(picture_jobs(plan, tmp, start))
-        times["pictures"] = time.perf_counter() - t
+        t2 = time.perf_counter()
+        spent = drawing()
+        times["plan.json"], times["pictures"] = t2 - t1, (t1 - t) + (time.perf_counter() - t2)
         if drawn is not None:
             for name, s in spent:
                 kind = "speed" if name.startswith("speed-") else name
@@ -47,8 +49,9 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
 
 
 def picture_jobs(plan, folder: Path, start=None) -> list:
-    """The pictures of a plan, as ``mission.pictures`` jobs: (file name, function, arguments),
-    plain values only (the map without the grids derived from it)."""
+    """The pictures of a plan, as ``mission.pictures`` jobs: (file name, drawing function of
+    ``mission.figures`` by name, arguments), plain values only (the map without the grids
+    derived from it)."""
     from planner.grid import Grid
 
     grid = plan.site.grid
@@ -65,12 +68,12 @@ def picture_jobs(plan, folder: Path, start=None) -> list:
     marks = [(*where[(w.robot, w.at)], f"{w.robot} waits {w.wait_s:.0f} s for {', '.join(w.for_robots)}") for w in waits if (w.robot, w.at) in where]
     title = f"{plan.mission_id}: {_n(served, 'stop')}, {_n(len(robots), 'robot')}" + (f", {len(unserved)} not served" if unserved else "")
     first = {w.robot: w.wait_s for w in waits if w.node == 0}
-    jobs = [("plan.png", draw_plan, (folder / "plan.png", grid, robots, title),
+    jobs = [("plan.png", "draw_plan", (folder / "plan.png", grid, robots, title),
              {"unserved": unserved, "zones": tuple(plan.site.config.zones), "waits": marks}),
-            ("timeline.png", draw_timeline, (folder / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
+            ("timeline.png", "draw_timeline", (folder / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
                                              f"{plan.mission_id}: timeline"), {"start": start})]
     for rp in plan.robots:
         name = f"speed-{rp.robot.id}.png"
-        jobs.append((name, draw_speed_profile, (folder / name, rp.timed, plan.site.limits(rp.robot.id),
+        jobs.append((name, "draw_speed_profile", (folder / name, rp.timed, plan.site.limits(rp.robot.id),
                                                 f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s"), {}))
     return jobs

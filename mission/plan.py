@@ -32,10 +32,11 @@ from mission.ordering import (
 )
 from planner import ConfigError, PlanningError
 from mission.legs import LEG_ROUNDS, Legs
-from planner.route import Segment, time_chain
+from planner.route import Segment
 from planner.search import distance_matrix
-from planner.timing import Stop, TimedRoute, with_wait
+from planner.timing import Stop, TimedRoute, time_route, with_wait
 from mission.traffic.planning import FleetReport, keep_apart
+from mission.workers import run_all
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
 # the fleet search by default: OR-Tools descent up to this many points (PyVRP reached the same
@@ -474,12 +475,9 @@ def check_limits(plans: Sequence, windows: dict, battery: dict) -> tuple[tuple[L
     return tuple(late), tuple(long_)
 
 
-def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None,
-               legs: Legs | None = None) -> RobotPlan:
-    """Chain improved-A* segments from ``start`` (default: the robot's home) through the ordered
-    points (and back home if it returns to start), smooth and time them (the segments the
-    ordering searched already, in ``legs``, are taken from there)."""
-    pc = site.config.planner
+def _robot_legs(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None, legs: Legs | None):
+    """(start, stops, segments) of one robot's route: its legs searched and smoothed (taken from
+    ``legs`` where the ordering searched them already)."""
     start = start or home(robot)
     back = home(robot)
     poses = [(start.node_id, start.pose)] + [(point_cfgs[i].id, point_cfgs[i].pose) for i in order.sequence]
@@ -491,10 +489,53 @@ def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour
         legs = Legs(site, [robot], point_cfgs, [])
     try:
         segments = [legs.segment(robot, a_id, a, b_id, b) for (a_id, a), (b_id, b) in zip(poses[:-1], poses[1:])]
-        chain = time_chain(segments, stops, site.limits(robot.id), start_yaw=start.pose[2], dt=pc.dt)
     except PlanningError as exc:
         raise PlanningError(f"robot {robot.id}, {exc}") from None
-    return RobotPlan(robot, start, order, tuple(s.id for s in stops), chain.segments, chain.timed)
+    return start, stops, segments
+
+
+def _time_robot(robot_id: str, routes, stops, limits, start_yaw: float, dt: float) -> tuple[TimedRoute, list]:
+    """TOPP-RA over one robot's smoothed legs, as ``planner.route.time_chain`` (a worker
+    process's job: plain values in and out), and where each timed leg is in ``routes``
+    (route, leg): a copy sent back is tied to the caller's own legs again (``_own_legs``)."""
+    try:
+        timed = time_route(routes, stops, limits, start_yaw=start_yaw, dt=dt)
+    except PlanningError as exc:
+        raise PlanningError(f"robot {robot_id}, timing: {exc}") from None
+    where = {id(leg): (k, m) for k, r in enumerate(routes) for m, leg in enumerate(r.legs)}
+    return timed, [where[id(p.leg)] for p in timed.profiles]
+
+
+def _own_legs(timed: TimedRoute, segments, where) -> TimedRoute:
+    """``timed`` with each profile's leg the caller's object (legs are told apart by identity:
+    a later re-timing, ``mission.traffic``'s rests, takes the profiles of the legs it knows)."""
+    profiles = tuple(p if p.leg is segments[k].route.legs[m] else replace(p, leg=segments[k].route.legs[m])
+                     for p, (k, m) in zip(timed.profiles, where))
+    return timed if all(a is b for a, b in zip(profiles, timed.profiles)) else replace(timed, profiles=profiles)
+
+
+PARALLEL_LEGS = 40  # legs to time in one plan from which the robots are timed on the worker processes (fewer: not worth sending)
+
+
+def plan_robots(site: Site, wanted: Sequence, legs: Legs | None = None) -> list[RobotPlan]:
+    """``plan_robot`` for each (robot, point_cfgs, order, start) of ``wanted``, the robots timed
+    side by side on the worker processes (``mission.workers``) when there is enough to time:
+    the same plans as one after the other."""
+    pc = site.config.planner
+    prepared = [(robot, order, _robot_legs(site, robot, points, order, start, legs)) for robot, points, order, start in wanted]
+    jobs = [(_time_robot, (robot.id, [s.route for s in segments], stops, site.limits(robot.id), start.pose[2], pc.dt), {})
+            for robot, _order, (start, stops, segments) in prepared]
+    timed = run_all(jobs, worth=sum(len(segments) for _r, _o, (_st, _s, segments) in prepared) >= PARALLEL_LEGS)
+    return [RobotPlan(robot, start, order, tuple(s.id for s in stops), tuple(segments), _own_legs(t, segments, where))
+            for (robot, order, (start, stops, segments)), (t, where) in zip(prepared, timed)]
+
+
+def plan_robot(site: Site, robot: RobotConfig, point_cfgs: Sequence, order: Tour, start: Start | None = None,
+               legs: Legs | None = None) -> RobotPlan:
+    """Chain improved-A* segments from ``start`` (default: the robot's home) through the ordered
+    points (and back home if it returns to start), smooth and time them (the segments the
+    ordering searched already, in ``legs``, are taken from there)."""
+    return plan_robots(site, [(robot, point_cfgs, order, start)], legs)[0]
 
 
 def mission_id_for(site: Site, request: Request, version: str) -> str:
@@ -561,10 +602,11 @@ def plan_site(site: Site, points="all", robots="all", on_progress: Callable | No
         scaled = [_scaled_driving(T, f, dwell) for T, f in zip(legs.matrices, factors)]
         routing = best_tried(tried, scaled, closed, window_list, battery_list, dwell)
         t3 = clock()
-        raw = [plan_robot(site, r, point_cfgs, o, (starts or {}).get(r.id), legs) for r, o in zip(robot_cfgs, routing.orders)]
         rank = {r.id: k for k, r in enumerate(site.config.robots)}  # (the site's order: priority when keeping apart)
-        every = sorted(raw + [plan_robot(site, site.robot(r), ps, Tour(tuple(range(len(ps))), 0.0, "kept"), (starts or {}).get(r))
-                              for r, ps in kept.items()], key=lambda rp: rank[rp.robot.id])
+        timed = plan_robots(site, [(r, point_cfgs, o, (starts or {}).get(r.id)) for r, o in zip(robot_cfgs, routing.orders)]
+                            + [(site.robot(r), ps, Tour(tuple(range(len(ps))), 0.0, "kept"), (starts or {}).get(r)) for r, ps in kept.items()], legs)
+        raw = timed[:len(robot_cfgs)]
+        every = sorted(timed, key=lambda rp: rank[rp.robot.id])
         plans, fleet = keep_apart(site, tuple(replace(rp, timed=meet_windows(rp.timed, rp.stop_ids, windows)) for rp in every), windows,
                                   meet_windows, timings=apart, clock=clock)
         late, too_long = check_limits(plans, windows, battery)

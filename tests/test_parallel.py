@@ -62,13 +62,12 @@ def test_pictures_drawn_by_workers_are_the_files_drawn_here(monkeypatch, tmp_pat
 
 
 def test_an_error_in_a_drawing_is_raised_from_the_worker(monkeypatch, tmp_path):
-    from mission.figures import draw_speed_profile
     from mission.pictures import draw_all
 
     monkeypatch.setenv("PATROL_CORES", "2")
     with pytest.raises(AttributeError):  # (a timed route that is not one)
-        draw_all([("a.png", draw_speed_profile, (tmp_path / "a.png", None, None, "x"), {}),
-                  ("b.png", draw_speed_profile, (tmp_path / "b.png", None, None, "y"), {})])
+        draw_all([("a.png", "draw_speed_profile", (tmp_path / "a.png", None, None, "x"), {}),
+                  ("b.png", "draw_speed_profile", (tmp_path / "b.png", None, None, "y"), {})])
     assert not list(tmp_path.iterdir())
 
 

@@ -26,9 +26,9 @@ def _cmd_plan(args) -> int:
     t0 = time.perf_counter()
     site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
     validated = time.perf_counter() - t0
-    from mission.pictures import warm
+    from mission.workers import warm
 
-    warm()  # (the drawing processes load matplotlib while the plan is made)
+    warm()  # (the worker processes load TOPP-RA and matplotlib while the plan is made)
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node

@@ -1,0 +1,112 @@
+"""Worker processes, one per core, for the work that holds the GIL: timing routes with TOPP-RA
+and drawing pictures with matplotlib (threads would take turns on them).
+
+The workers come from a fork server (``multiprocessing``'s forkserver): a clean process started
+once, with the planner's timing and the figures imported once (``PRELOAD``), from which each
+worker is forked. That is safe in a process that runs other threads (Zenoh's, in ``patrol
+demo`` and the service), where forking the process itself is not. As with any start of
+multiprocessing but fork, a script run by its path that plans or draws on two cores must keep
+its work under ``if __name__ == "__main__":`` (the workers import it).
+
+A job is (function, positional arguments, keyword arguments): a module-level function and plain,
+picklable values, whose answer depends on them alone. ``run_all`` gives the answers in the jobs'
+order, so they are the same on any number of cores. On one core, or if the workers cannot be
+started or die, the jobs run here, one after the other.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from planner.parallel import cores, forget, once
+
+PRELOAD = ["planner.timing", "mission.figures"]
+
+
+def _ready() -> None:
+    """A worker's first job: time a short route and draw a little text, so that TOPP-RA and
+    the fonts are ready before the first real job."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    import numpy as np
+
+    from planner.smooth import Leg, SmoothRoute
+    from planner.timing import MotionLimits, Stop, time_route
+
+    fig = Figure(figsize=(1, 1), dpi=50)
+    fig.text(0.1, 0.5, "0 P1", fontsize=6, fontweight="bold")
+    fig.text(0.1, 0.2, "P1.1-CB", fontsize=6)
+    FigureCanvasAgg(fig).draw()
+    s = np.linspace(0.0, 2.0, 21)
+    zero = np.zeros_like(s)
+    leg = Leg(s, s.copy(), zero, zero, zero, zero + 5.0, np.array([0.0, 2.0]))
+    route = SmoothRoute((leg,), np.array([[0.0, 0.0], [2.0, 0.0]]), 0, 0, 0, 0)
+    time_route([route], [Stop("b", 0.0, 0.0)], MotionLimits(1.0, 0.5, 0.5, 1.0, 1.0))
+
+
+def processes() -> ProcessPoolExecutor | None:
+    """This process's workers (started on first use), or None on one core."""
+    n = cores()
+    return None if n < 2 else once("workers", lambda: _start(n))
+
+
+def _start(n: int) -> ProcessPoolExecutor:
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    return ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+
+
+def warm() -> None:
+    """Start the workers now, so that they import what they need while this process works
+    (``patrol plan`` calls this once the site is read). Does not wait: a worker is started
+    only once the fork server has imported ``PRELOAD``, so a thread waits for that."""
+    if cores() < 2:
+        return
+
+    def start() -> None:
+        pool = processes()
+        for _ in range(cores()):
+            pool.submit(_ready)
+
+    threading.Thread(target=start, name="patrol-workers", daemon=True).start()
+
+
+def run_all(jobs, worth: bool = True) -> list:
+    """Each job's answer, in order: on the workers when there are two jobs or more and
+    ``worth`` (the caller's judgement that the work outweighs sending it), else here. An error
+    in a job is raised as it is."""
+    return start_all(jobs, worth)()
+
+
+def start_all(jobs, worth: bool = True):
+    """``run_all`` begun: the jobs are sent to the workers now, and the function returned waits
+    for their answers (on one core it runs them when called)."""
+    jobs = list(jobs)
+    pool = processes() if worth and len(jobs) >= 2 else None
+    if pool is None:
+        return lambda: [fn(*args, **kwargs) for fn, args, kwargs in jobs]
+    try:
+        futures = [pool.submit(fn, *args, **kwargs) for fn, args, kwargs in jobs]
+    except BrokenProcessPool as exc:
+        return _here_instead(pool, exc, jobs)
+
+    def answers() -> list:
+        try:
+            return [f.result() for f in futures]
+        except BrokenProcessPool as exc:
+            return _here_instead(pool, exc, jobs)()
+
+    return answers
+
+
+def _here_instead(pool, exc, jobs):
+    print(f"worker processes stopped ({exc}); working here instead", file=sys.stderr)
+    forget("workers", pool)
+    pool.shutdown(wait=False, cancel_futures=True)
+    return lambda: [fn(*args, **kwargs) for fn, args, kwargs in jobs]
