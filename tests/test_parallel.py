@@ -99,3 +99,23 @@ def test_stop_ids_are_drawn_only_where_they_fit():
     for i, a in enumerate(boxes):
         for b in boxes[i + 1:]:
             assert not a.overlaps(b), (a, b)
+
+
+def test_robots_timed_by_the_workers_give_the_same_plan(monkeypatch, demo_map):
+    """The routes timed on the worker processes (forced on for the small demo site): the same
+    plan JSON as timed here, and each profile's leg is the plan's own segment's leg (a rest
+    re-times nothing it timed before)."""
+    import mission.plan as P
+    from mission.config import load_site
+
+    site = load_site(demo_map.parent / "site.yaml")
+    monkeypatch.setattr(P, "PARALLEL_LEGS", 0)
+    out = {}
+    for n in ("1", "2"):
+        monkeypatch.setenv("PATROL_CORES", n)
+        plan = P.plan_site(site)
+        out[n] = plan.to_json()
+        for rp in plan.robots:
+            legs = {id(leg) for seg in rp.segments for leg in seg.route.legs}
+            assert all(id(p.leg) in legs for p in rp.timed.profiles)
+    assert out["1"] == out["2"]
