@@ -123,6 +123,7 @@ class RobotSim:
         self.pose = tuple(float(v) for v in start_xy_theta)
         self.order: Order | None = None
         self.trajectory: TrajectoryMessage | None = None
+        self._arrays: tuple | None = None  # (trajectory, t, x, y, yaw, v) as arrays, for sampling
         self.pending: TrajectoryMessage | None = None
         self.t_start: float | None = None  # clock time at which the trajectory's t = 0
         self.stitches: dict[int, tuple[str, int]] = {}  # orderUpdateId -> the node that update starts at
@@ -384,9 +385,11 @@ class RobotSim:
 
     def _sample(self, tau: float) -> tuple[float, float, float, float]:
         tr = self.trajectory
-        t = np.asarray(tr.t)
-        yaw = float(tr.yaw[min(int(np.searchsorted(t, tau)), len(t) - 1)])
-        return float(np.interp(tau, t, tr.x)), float(np.interp(tau, t, tr.y)), yaw, float(np.interp(tau, t, tr.v))
+        if self._arrays is None or self._arrays[0] is not tr:  # (the message's tuples as arrays, once per trajectory)
+            self._arrays = (tr, *(np.asarray(v, dtype=float) for v in (tr.t, tr.x, tr.y, tr.yaw, tr.v)))
+        _tr, t, x, y, yaw, v = self._arrays
+        k = min(int(np.searchsorted(t, tau)), len(t) - 1)
+        return float(np.interp(tau, t, x)), float(np.interp(tau, t, y)), float(yaw[k]), float(np.interp(tau, t, v))
 
 
 def halt_time(sim: RobotSim, tr) -> float | None:

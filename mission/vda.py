@@ -16,6 +16,7 @@ where the base ended). The trajectory message carries the route as the robot dri
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import numpy as np
@@ -42,13 +43,22 @@ class OrderNode(NamedTuple):
     stop: int | None
 
 
+_NODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # RobotPlan -> its order_nodes (plans never change)
+
+
 def order_nodes(rp: RobotPlan) -> tuple[OrderNode, ...]:
-    """Every node of ``rp``'s route, from where it begins (node 0), with its sequenceId."""
+    """Every node of ``rp``'s route, from where it begins (node 0), with its sequenceId. Kept
+    with the plan: the service asks for them on every state a robot sends."""
+    known = _NODES.get(rp)
+    if known is not None:
+        return known
     timed = rp.drive or rp.timed
     nodes = route_nodes(rp.start.node_id, rp.start.pose[:2], timed, rp.vias)
     eta, dep = node_times(nodes, timed)
-    return tuple(OrderNode(n.id, rp.start.sequence_id + 2 * k, n.x, n.y, n.s_m, float(eta[k]), float(dep[k]), n.stop)
-                 for k, n in enumerate(nodes))
+    out = tuple(OrderNode(n.id, rp.start.sequence_id + 2 * k, n.x, n.y, n.s_m, float(eta[k]), float(dep[k]), n.stop)
+                for k, n in enumerate(nodes))
+    _NODES[rp] = out
+    return out
 
 
 def released_through(rp: RobotPlan, from_node: int, release_s: float | None, nodes=None) -> int:
