@@ -257,9 +257,14 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
 
     rest = list(p0.robots[0].point_ids[1:])
     assert sim.next_node(now)[0] == first.nodeId
-    update(1, rest[:-1])  # stitched at the first point
+    o1 = update(1, rest[:-1])  # stitched at the first point
     now = first.eta_s + 0.5 * (first.depart_s - first.eta_s)  # dwelling there, the update still waiting
-    o2 = update(2, rest[:-2])  # stitched at update 1's next node
+    # update 2 stitches at update 1's next node (the robot reaches that one whatever update 2
+    # says): it drops another of update 1's points, and the one update 1 dropped
+    dropped = [rest[-1], next(p for p in reversed(rest[:-1]) if p != o1.nodes[1].nodeId)]
+    kept = [p for p in rest if p not in dropped]
+    o2 = update(2, kept)
+    assert o2.nodes[0].nodeId == o1.nodes[1].nodeId
     assert sim.errors == [] and len(sim.queued) == 2
     reached = []
     while not sim.finished(now) and now < 10_000:
@@ -269,7 +274,7 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
             reached.append(st.lastNodeId)
     assert sim.finished(now) and sim.queued == [] and sim.trajectory.orderUpdateId == 2
     assert reached[-(len(o2.nodes) - 1):] == [n.nodeId for n in o2.nodes[1:]]  # ends on update 2's route, home last
-    assert set(reached) >= set(rest[:-2]) and not set(reached) & set(rest[-2:])  # the dropped points are not visited
+    assert set(reached) >= set(kept) and not set(reached) & set(dropped)  # the dropped points are not visited
 
 
 def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_with_the_reason(site_path, tmp_path):
