@@ -38,6 +38,7 @@ logging.getLogger("toppra").setLevel(logging.ERROR)
 
 _LINE_GRID_M = 0.25  # gridpoint spacing where the limit is constant
 _VARYING_GRID_M = 0.1  # gridpoint spacing in curves and narrow zones
+STILL_M = 1e-3  # a leg shorter than this is no motion (gridpoints closer than it are merged: it would have one)
 _MIN_GRIDPOINTS = 40  # rest to rest: the speed-up / brake switch falls within 1/40 of the leg
 
 
@@ -127,7 +128,7 @@ def _gridpoints(leg: Leg, limits: MotionLimits, caps: np.ndarray) -> np.ndarray:
         pts.append(vs[keep])
     grid = np.unique(np.clip(np.concatenate(pts), 0.0, length))
     # merge points closer than 1 mm (they make TOPP-RA's steps ill-conditioned)
-    keep = np.concatenate([[True], np.diff(grid) > 1e-3])
+    keep = np.concatenate([[True], np.diff(grid) > STILL_M])
     grid = grid[keep]
     grid[-1] = length
     return grid
@@ -221,7 +222,7 @@ def drive_s(leg: Leg, limits: MotionLimits, where: str = "leg") -> float:
     arc length, TOPP-RA's problem has the closed form of ``_greedy_s`` (the same gridpoints and
     limits; they agree to TOPP-RA's solver tolerance, 1e-7 typically and 1e-5 at most in the
     tests), about 15x faster. For what a leg costs the ordering."""
-    if leg.length_m < 1e-4:
+    if leg.length_m < STILL_M:
         return 0.0
     _, grid, vlim = _problem(leg, limits, where)
     return float(_greedy_s(grid, vlim, float(limits.amax), float(limits.bmax)))
@@ -230,7 +231,7 @@ def drive_s(leg: Leg, limits: MotionLimits, where: str = "leg") -> float:
 def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
     """Time-optimal rest-to-rest motion along ``leg``. Raises PlanningError with TOPP-RA's return
     code and ``where`` if the problem has no solution."""
-    if leg.length_m < 1e-4:
+    if leg.length_m < STILL_M:
         return LegProfile(leg, 0.0, None, np.array([0.0]), speed_limits(leg, limits))
     lims, grid, vlim = _problem(leg, limits, where)
     length = leg.length_m
@@ -350,7 +351,7 @@ def leg_seconds(route: SmoothRoute, stop: Stop, limits: MotionLimits, start_yaw:
     turn to the stop's heading and the dwell there (without sampling the trajectory)."""
     t, yaw = 0.0, start_yaw
     for j, leg in enumerate(route.legs):
-        if leg.length_m < 1e-4:
+        if leg.length_m < STILL_M:
             continue
         if yaw is not None:
             t += _turn(yaw, float(leg.heading[0]), limits)[1]
@@ -385,7 +386,7 @@ def time_route(
     for i, (route, stop) in enumerate(zip(routes, stops)):
         for j, leg in enumerate(route.legs):
             where = f"route to stop {stop.id!r}, leg {j}"
-            if leg.length_m < 1e-4:
+            if leg.length_m < STILL_M:
                 continue
             x0, y0, h0 = float(leg.x[0]), float(leg.y[0]), float(leg.heading[0])
             if yaw is not None:

@@ -82,6 +82,24 @@ def test_straight_leg_matches_the_analytic_profile(length):
     assert prof.duration == pytest.approx(analytic_duration(length, 1.2, 0.5, 0.8), rel=0.01)
 
 
+@pytest.mark.parametrize("length", [2e-4, 5e-4, 9e-4])
+def test_a_leg_shorter_than_a_millimetre_is_no_motion(length):
+    """(A robot standing a fraction of a millimetre from the node it is planned from: its
+    leg once had one gridpoint and failed the plan.) Timed as no motion, costed as nothing,
+    and a route of it and a real leg is timed as the real leg alone."""
+    from planner.timing import STILL_M, leg_seconds
+
+    tiny = straight_leg(length, ds=length / 4)
+    assert length < STILL_M
+    assert time_leg(tiny, LIMITS).duration == 0.0 and drive_s(tiny, LIMITS) == 0.0
+    assert leg_seconds(_route_of(tiny), Stop("end"), LIMITS, start_yaw=0.0) == 0.0
+    real = straight_leg(4.0)
+    both = time_route([_route_of(tiny), _route_of(real)], [Stop("a"), Stop("b")], LIMITS, start_yaw=0.0)
+    alone = time_route([_route_of(real)], [Stop("b")], LIMITS, start_yaw=0.0)
+    assert both.duration_s == pytest.approx(alone.duration_s, abs=1e-9)
+    check_trajectory(both, LIMITS)
+
+
 def test_braking_is_shorter_than_speeding_up_when_bmax_exceeds_amax():
     limits = MotionLimits(vmax=1.0, amax=0.4, bmax=1.2, alat_max=0.5, yaw_rate_max=1.0)
     leg = straight_leg(20.0)
