@@ -24,9 +24,10 @@ $(VENV)/.bench: $(VENV)/.base
 demo: $(VENV)/.base
 	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out
 
-# the suite on both cores (pytest-xdist: each worker its own ports and folders), the 15 slowest tests at the end
+# the suite in four workers on two cores (pytest-xdist: each worker its own ports and folders; the
+# network tests mostly wait on simulated robots, 0.7 of a core busy with two), the 15 slowest tests at the end
 test: $(VENV)/.test
-	$(PY) -m pytest -q -n 2 --durations=15
+	$(PY) -m pytest -q -n 4 --durations=15
 
 bench: $(VENV)/.bench
 	$(PY) tools/bench_search.py
