@@ -7,15 +7,19 @@ Each case runs in a process of its own (so its peak memory is its own): validati
 stage of the plan, the outputs and the pictures, timed; the peak resident memory; the
 makespan (the last robot back) against a lower bound stated and computed here:
 
-    LB = max( (MST + dwell) / R,  max over points p of min over robots r (t(r -> p) + dwell p + t(p -> r)) )
+    LB = max( (HK + dwell) / R,  max over points p of min over robots r (t(r -> p) + dwell p + t(p -> r)) )
 
 with t the robots' rest-to-rest travel times on the planning cost grid (``travel_matrices``,
-the matrices the order is made on), MST the minimum spanning tree over the points and the
-robots' starts (every closed tour of all of them weighs at least that much; R tours from the
-starts together cover a spanning structure of it), dwell the time spent inspecting, R the
+the matrices the order is made on), HK the Held-Karp bound (the best 1-tree under node
+penalties, ``held_karp``) of the shortest closed tour through the points and the robots'
+starts taken as one depot (R patrols from the starts, joined at the depot and shortcut, are
+such a tour, so together they are at least HK long), dwell the time spent inspecting, R the
 number of robots (each of the same speed here); the second term: the farthest point must be
-reached and left by someone. It plots ``bench_scale.png`` (each stage's wall time against the
-points, per fleet size, log-log) and fits the order of growth of each stage.
+reached and left by someone. Where the makespan goes beyond the first term is split exactly
+into the robots' imbalance, what the timing adds (turns, waits, driving beyond rest to rest)
+and the tours' travel beyond HK (``lower_bound``). It plots ``bench_scale.png`` (each stage's
+wall time against the points, per fleet size, log-log) and fits the order of growth of each
+stage. Peak memory is the planning process's, and its worker processes' beside it.
 
     python tools/bench_scale.py [--points 50,100,200,400,800] [--robots 3,5,10] [--resolution 0.1] [--out docs/img/bench_scale.png]
 """
@@ -72,8 +76,14 @@ def held_karp(d, upper: float, rounds: int = 300) -> float:
     return best
 
 
-def lower_bound(site, plan) -> tuple[float, str]:
-    """A lower bound of the makespan (see the module docstring) and which term gave it."""
+def lower_bound(site, plan) -> tuple[float, str, dict]:
+    """A lower bound of the makespan (see the module docstring), which term gave it, and where
+    the plan's makespan goes beyond the work term (``gap``, seconds):
+      imbalance: the last robot back after the robots' mean time;
+      timing: turns in place, waits for other robots, and driving beyond rest-to-rest on the
+        cost grid (smoothing, narrow passages), per robot on average;
+      travel: the plan's tours, rest to rest on the cost grid, beyond the Held-Karp bound, per robot.
+    makespan = (HK + dwell) / R + imbalance + timing + travel, exactly."""
     import numpy as np
 
     from mission.plan import travel_matrices
@@ -96,7 +106,39 @@ def lower_bound(site, plan) -> tuple[float, str]:
     work = (tours + dwell.sum()) / len(robots)
     reach = np.min(np.stack([t[0, 1:] + dwell + t[1:, 0] for t in travel]), axis=0)
     far = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
-    return (work, "work") if work >= far else (far, "farthest point")
+    from mission.ordering import tour_cost
+
+    durations = [rp.duration_s for rp in plan.robots]
+    driven = sum(tour_cost(t, rp.order.sequence, rp.robot.return_to_start) for t, rp in zip(travel, plan.robots))
+    r = len(robots)
+    mean = sum(durations) / r
+    gap = {"imbalance": max(durations) - mean, "timing": mean - (driven + dwell.sum()) / r, "travel": (driven - tours) / r,
+           "travel_over_hk": driven / tours - 1.0 if tours > 0 else 0.0}
+    return ((work, "work") if work >= far else (far, "farthest point")) + (gap,)
+
+
+def _descendants_peak_mb() -> float:
+    """The peak resident memory of this process's live descendants (the worker processes and
+    their fork server), summed, MB."""
+    import os
+
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    mine, total = {os.getpid()}, 0.0
+    for _ in range(4):
+        mine |= {p for p, pp in parent.items() if pp in mine}
+    for p in mine - {os.getpid()}:
+        try:
+            hwm = next(line for line in Path(f"/proc/{p}/status").read_text().splitlines() if line.startswith("VmHWM:"))
+            total += int(hwm.split()[1]) / 1024
+        except (OSError, StopIteration, ValueError):
+            pass
+    return total
 
 
 def one_case(args) -> int:
@@ -117,13 +159,14 @@ def one_case(args) -> int:
         write_plan_outputs(plan, Path(out), times=outputs)
     t3 = time.perf_counter()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MB
+    workers = _descendants_peak_mb()
     stages = {"validation": t1 - t0, **{k.removesuffix("_s"): v for k, v in plan.stages_s.items()}, "outputs": outputs.get("plan.json", 0.0),
               "pictures": outputs.get("pictures", 0.0)}
     stages["planning, other"] = max(0.0, (t2 - t1) - sum(v for k, v in plan.stages_s.items()))
     makespan = max(rp.duration_s for rp in plan.robots)
-    lb, term = lower_bound(site, plan)
+    lb, term, gap = lower_bound(site, plan)
     print(json.dumps({"stages": stages, "total": t3 - t0, "peak_mb": peak, "makespan": makespan, "lb": lb, "lb_term": term,
-                      "unserved": len(plan.limits.unserved)}))
+                      "unserved": len(plan.limits.unserved), "gap": gap, "workers_mb": workers}))
     return 0
 
 
@@ -164,15 +207,23 @@ def main() -> int:
                     continue
                 res = json.loads(done.stdout.strip().splitlines()[-1]) | {"points": n, "robots": r, "wall": time.perf_counter() - t}
                 rows.append(res)
-                print(f"{n:>4} points, {r:>2} robots: {res['total']:.1f} s, peak {res['peak_mb']:.0f} MB, makespan {res['makespan']:.0f} s, "
+                print(f"{n:>4} points, {r:>2} robots: {res['total']:.1f} s, peak {res['peak_mb']:.0f} MB (+{res.get('workers_mb', 0):.0f} MB workers), makespan {res['makespan']:.0f} s, "
                       f"LB {res['lb']:.0f} s ({res['lb_term']}; +{(res['makespan'] / res['lb'] - 1) * 100:.1f} %)", file=sys.stderr)
     stages = list(rows[0]["stages"]) if rows else []
-    print("| points | robots | site | " + " | ".join(stages) + " | total s | peak MB | makespan s | LB s | over LB |")
-    print("|" + "---|" * (len(stages) + 8))
+    print("| points | robots | site | " + " | ".join(stages) + " | total s | peak MB | workers MB | makespan s | LB s | over LB |")
+    print("|" + "---|" * (len(stages) + 9))
     for x in rows:
         scale = math.sqrt(x["points"] / 200)
         print(f"| {x['points']} | {x['robots']} | {300 * scale:.0f} x {200 * scale:.0f} m | " + " | ".join(f"{x['stages'][k]:.2f}" for k in stages)
-              + f" | {x['total']:.1f} | {x['peak_mb']:.0f} | {x['makespan']:.0f} | {x['lb']:.0f} | {(x['makespan'] / x['lb'] - 1) * 100:.1f} % |")
+              + f" | {x['total']:.1f} | {x['peak_mb']:.0f} | {x.get('workers_mb', 0):.0f} | {x['makespan']:.0f} | {x['lb']:.0f} | {(x['makespan'] / x['lb'] - 1) * 100:.1f} % |")
+    print("\n| points | robots | makespan s | work bound s | imbalance s | turns, waits, timing s | travel over HK s | tours over HK |")
+    print("|---|---|---|---|---|---|---|---|")
+    for x in rows:
+        g = x.get("gap")
+        if g:
+            work = x["makespan"] - g["imbalance"] - g["timing"] - g["travel"]
+            print(f"| {x['points']} | {x['robots']} | {x['makespan']:.0f} | {work:.0f} | {g['imbalance']:.0f} | {g['timing']:.0f} | {g['travel']:.0f} | "
+                  f"{g['travel_over_hk'] * 100:.1f} % |")
     # order of growth: the slope of log(time) against log(points), per stage and fleet
     import numpy as np
 
