@@ -2,8 +2,8 @@
 and drawing pictures with matplotlib (threads would take turns on them).
 
 The workers come from a fork server (``multiprocessing``'s forkserver): a clean process started
-once, with the planner's timing and the figures imported once (``PRELOAD``), from which each
-worker is forked. That is safe in a process that runs other threads (Zenoh's, in ``patrol
+once, with the planner's timing and the figures imported and warmed up once (``PRELOAD``),
+from which each worker is forked. That is safe in a process that runs other threads (Zenoh's, in ``patrol
 demo`` and the service), where forking the process itself is not. As with any start of
 multiprocessing but fork, a script run by its path that plans or draws on two cores must keep
 its work under ``if __name__ == "__main__":`` (the workers import it).
@@ -17,35 +17,12 @@ started or die, the jobs run here, one after the other.
 from __future__ import annotations
 
 import sys
-import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from planner.parallel import cores, forget, once
 
-PRELOAD = ["planner.timing", "mission.figures"]
-
-
-def _ready() -> None:
-    """A worker's first job: time a short route and draw a little text, so that TOPP-RA and
-    the fonts are ready before the first real job."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    import numpy as np
-
-    from planner.smooth import Leg, SmoothRoute
-    from planner.timing import MotionLimits, Stop, time_route
-
-    fig = Figure(figsize=(1, 1), dpi=50)
-    fig.text(0.1, 0.5, "0 P1", fontsize=6, fontweight="bold")
-    fig.text(0.1, 0.2, "P1.1-CB", fontsize=6)
-    FigureCanvasAgg(fig).draw()
-    s = np.linspace(0.0, 2.0, 21)
-    zero = np.zeros_like(s)
-    leg = Leg(s, s.copy(), zero, zero, zero, zero + 5.0, np.array([0.0, 2.0]))
-    route = SmoothRoute((leg,), np.array([[0.0, 0.0], [2.0, 0.0]]), 0, 0, 0, 0)
-    time_route([route], [Stop("b", 0.0, 0.0)], MotionLimits(1.0, 0.5, 0.5, 1.0, 1.0))
+PRELOAD = ["mission.warmup"]  # (TOPP-RA and matplotlib, imported and used once: mission/warmup.py)
 
 
 def processes() -> ProcessPoolExecutor | None:
@@ -54,27 +31,27 @@ def processes() -> ProcessPoolExecutor | None:
     return None if n < 2 else once("workers", lambda: _start(n))
 
 
-def _start(n: int) -> ProcessPoolExecutor:
+def _server():
     import multiprocessing
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
-    return ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+    return ctx
+
+
+def _start(n: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=n, mp_context=_server())
 
 
 def warm() -> None:
-    """Start the workers now, so that they import what they need while this process works
-    (``patrol plan`` calls this once the site is read). Does not wait: a worker is started
-    only once the fork server has imported ``PRELOAD``, so a thread waits for that."""
-    if cores() < 2:
-        return
+    """Start the fork server now, so that it imports and warms up what the workers need while
+    this process works (``patrol plan`` calls this once the request is read). Does not wait;
+    if this process ends first, the server ends with it."""
+    if cores() >= 2:
+        from multiprocessing import forkserver
 
-    def start() -> None:
-        pool = processes()
-        for _ in range(cores()):
-            pool.submit(_ready)
-
-    threading.Thread(target=start, name="patrol-workers", daemon=True).start()
+        _server()
+        forkserver.ensure_running()
 
 
 def run_all(jobs, worth: bool = True) -> list:

@@ -119,3 +119,39 @@ def test_robots_timed_by_the_workers_give_the_same_plan(monkeypatch, demo_map):
             legs = {id(leg) for seg in rp.segments for leg in seg.route.legs}
             assert all(id(p.leg) in legs for p in rp.timed.profiles)
     assert out["1"] == out["2"]
+
+
+def test_a_plan_refused_after_the_workers_were_started_ends_cleanly(demo_map, tmp_path):
+    """``patrol plan`` starts the workers' server once the request is read: a plan refused
+    right after (an unknown robot) exits 2 with its one-line error, no traceback of a worker,
+    and leaves no server behind."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "PATROL_CORES": "2"}
+    done = subprocess.run([sys.executable, "-m", "mission.cli", "plan", str(demo_map.parent / "site.yaml"), "--robots", "NOPE",
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 2 and "unknown robot 'NOPE'" in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _servers_of(done.args):
+        time.sleep(0.2)
+    assert not _servers_of(done.args)
+
+
+def _servers_of(args) -> list:
+    """Fork servers whose parent is gone (adopted by init) started from this checkout."""
+    from pathlib import Path
+
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            cmd = (d / "cmdline").read_bytes().decode(errors="replace")
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if "multiprocessing.forkserver" in cmd and "mission.warmup" in cmd and ppid == 1:
+            out.append(d.name)
+    return out

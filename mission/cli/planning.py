@@ -26,9 +26,10 @@ def _cmd_plan(args) -> int:
     t0 = time.perf_counter()
     site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
     validated = time.perf_counter() - t0
+    points, robots = _point_ids(site, args.points), _ids(args.robots)
     from mission.workers import warm
 
-    warm()  # (the worker processes load TOPP-RA and matplotlib while the plan is made)
+    warm()  # (the worker processes' server loads TOPP-RA and matplotlib while the plan is made)
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node
@@ -47,7 +48,7 @@ def _cmd_plan(args) -> int:
             bar.close()
 
     t1 = time.perf_counter()
-    plan = plan_site(site, points=_point_ids(site, args.points), robots=_ids(args.robots), on_progress=progress)
+    plan = plan_site(site, points=points, robots=robots, on_progress=progress)
     t2 = time.perf_counter()
     outputs: dict = {}
     drawn: dict = {}
