@@ -55,14 +55,19 @@ def held_karp(d, upper: float, rounds: int = 300) -> float:
         w = d + pi[:, None] + pi[None, :]
         np.fill_diagonal(w, 0.0)
         sub = w[1:, 1:]
-        tree = minimum_spanning_tree(np.where(sub > 0, sub, 1e-12)).tocoo()
+        # scipy takes a zero for no edge, and penalised weights may be zero or negative: every
+        # spanning tree has the same number of edges, so the weights are shifted to be at least
+        # 1 (the same tree is the least), and the tree is weighed on the weights themselves
+        shifted = sub - float(np.min(sub + np.diag(np.full(len(sub), np.inf)))) + 1.0
+        np.fill_diagonal(shifted, 0.0)
+        tree = minimum_spanning_tree(shifted).tocoo()
         deg = np.zeros(n)
         np.add.at(deg, tree.row + 1, 1)
         np.add.at(deg, tree.col + 1, 1)
         two = np.argsort(w[0, 1:])[:2] + 1
         deg[0] = 2
         deg[two] += 1
-        value = float(tree.data.sum() + w[0, two].sum() - 2 * pi.sum())
+        value = float(sub[tree.row, tree.col].sum() + w[0, two].sum() - 2 * pi.sum())
         if value > best + 1e-9:
             best, since = value, 0
         else:
