@@ -16,6 +16,7 @@ where the base ended). The trajectory message carries the route as the robot dri
 
 from __future__ import annotations
 
+import threading
 import weakref
 from typing import NamedTuple
 
@@ -44,12 +45,14 @@ class OrderNode(NamedTuple):
 
 
 _NODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # RobotPlan -> its order_nodes (plans never change)
+_NODES_LOCK = threading.Lock()  # (the service's threads ask together)
 
 
 def order_nodes(rp: RobotPlan) -> tuple[OrderNode, ...]:
     """Every node of ``rp``'s route, from where it begins (node 0), with its sequenceId. Kept
     with the plan: the service asks for them on every state a robot sends."""
-    known = _NODES.get(rp)
+    with _NODES_LOCK:
+        known = _NODES.get(rp)
     if known is not None:
         return known
     timed = rp.drive or rp.timed
@@ -57,7 +60,8 @@ def order_nodes(rp: RobotPlan) -> tuple[OrderNode, ...]:
     eta, dep = node_times(nodes, timed)
     out = tuple(OrderNode(n.id, rp.start.sequence_id + 2 * k, n.x, n.y, n.s_m, float(eta[k]), float(dep[k]), n.stop)
                 for k, n in enumerate(nodes))
-    _NODES[rp] = out
+    with _NODES_LOCK:
+        _NODES[rp] = out
     return out
 
 
