@@ -209,7 +209,7 @@ LABEL_PT = 6  # a stop id's font size
 
 def _stop_labels(ax, stops) -> int:
     """Each stop's id beside its disc, where it fits: a label that would cover another label or
-    another stop's disc is left out (on a crowded map the discs keep their numbers, and the ids
+    the middle of another stop's disc (its number) is left out (on a crowded map the discs keep their numbers, and the ids
     that can be read are drawn). ``stops``: (label, x, y) in the order to place them. Returns
     how many were drawn."""
     from matplotlib.transforms import offset_copy
@@ -219,7 +219,7 @@ def _stop_labels(ax, stops) -> int:
     ax.apply_aspect()  # (the axes' box as it will be drawn: an image keeps its aspect)
     px = ax.figure.dpi / 72.0
     at = ax.transData.transform(np.array([(x, y) for _l, x, y in stops], dtype=float))
-    r = STOP_PT * px / 2
+    r = STOP_PT * px / 4  # (half a disc's radius: an id may touch another disc's rim, never its number)
     discs = np.column_stack([at[:, 0] - r, at[:, 1] - r, at[:, 0] + r, at[:, 1] + r])
     dx, dy, h = 6 * px, 5 * px, LABEL_PT * px * 1.2
     beside = offset_copy(ax.transData, fig=ax.figure, x=6, y=5, units="points")
