@@ -72,8 +72,8 @@ def test_an_error_in_a_drawing_is_raised_from_the_worker(monkeypatch, tmp_path):
 
 
 def test_stop_ids_are_drawn_only_where_they_fit():
-    """Far apart, every stop has its id; packed, the ids drawn never overlap each other or
-    another stop's disc, and some are left out."""
+    """Far apart, every stop has its id; packed, the ids drawn never overlap each other, and
+    some are left out."""
     import matplotlib
 
     matplotlib.use("Agg")
