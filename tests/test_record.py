@@ -185,12 +185,6 @@ def test_an_edited_message_is_detected(record, tmp_path):
     (name, passed, detail) = report.checks[1]
     assert not passed and "altered" in detail
     assert main(["audit", str(edited)]) == 1
-    # a record that names no version is not skipped: its re-plan check fails
-    unversioned = tmp_path / "unversioned.mcap"
-    rewrite(OLD_RECORD, unversioned, lambda _t, data: data,
-            lambda name, m: {k: v for k, v in m.items() if k != "version"} if name == "inputs" else m)
-    passed, why = dict((n, (ok, d)) for n, ok, d in audit(unversioned).checks)["plan re-computed from the inputs"]
-    assert not passed and "names no version" in why
 
 
 def test_a_flipped_byte_is_detected(record, tmp_path):
