@@ -32,7 +32,9 @@ from scipy.spatial import cKDTree
 from mission.config import Site, load_site
 from mission.plan import plan_request, software_version
 from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
+from mission.nodes import order_of
 from mission.results.audit import regraded
+from mission.tracking import acked, passed_through
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.keys import parse_robot_key
@@ -243,16 +245,22 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         t0 = dispatch_t.get(rp["robot"])
         reached: dict[tuple[str, int], float] = {}
         xs, ys, ts = [], [], []
+        ours = {order_of(plan["mission_id"], rp["robot"]), plan["mission_id"]}  # (records of 0.2 and before: every robot's orderId was the mission's)
+        released = -1  # the highest sequenceId it reported released (mission.tracking.acked): what it never had, it never passed
         for topic, _s, t, data in contents.messages:
             if (parse_robot_key(topic) or ("", "", ""))[1:] == (rp["robot"], "state"):
                 st = json.loads(data)
                 robot.states += 1
                 robot.time_factor = time_factor(st, robot.time_factor)
+                if st["orderId"] not in ours:
+                    continue
+                nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
+                released = acked(nodes, released)
                 key = (st["lastNodeId"], st["lastNodeSequenceId"])
-                if t0 is not None and key not in reached and st["orderId"] == plan["mission_id"]:
+                if t0 is not None and key not in reached and passed_through(key[1], nodes, released) >= key[1]:
                     reached[key] = (t - t0) / 1e9 * robot.time_factor
                 pos = st.get("agvPosition")
-                if pos is not None and st["orderId"] == plan["mission_id"]:
+                if pos is not None:
                     xs.append(pos["x"])
                     ys.append(pos["y"])
                     ts.append(t)

@@ -32,6 +32,7 @@ from functools import cache
 from mission import scene
 from mission.audit import time_factor
 from mission.config import Site
+from mission.nodes import order_of
 from transport import foxglove as fx
 from transport.foxglove import JSON, PROTOBUF
 from transport.live import LiveServer, parse_address, tls_files
@@ -139,7 +140,7 @@ class LiveView:
                 server.publish(pose_topic, in_map, ns)
                 server.publish("/tf", transform, ns)
         robot = self.robots.get(rid)
-        if robot is not None and msg.orderId == robot.mission_id:
+        if robot is not None and msg.orderId == order_of(robot.mission_id, rid):
             self._progress(rid, robot, msg, ns)
 
     def _progress(self, rid: str, robot: _Robot, msg: State, ns: int) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+ORDER_MARK = "/"  # a robot's orderId in a mission is "<mission>/<robot>" (ids never hold a "/")
 START_SUFFIX = ":start"  # a robot's start pose is the node "<robot>:start" of its orders
 
 
@@ -12,6 +13,13 @@ class Node(NamedTuple):
 
     id: str
     seq: int
+
+
+def order_of(mission_id: str, robot_id: str) -> str:
+    """The VDA 5050 orderId of a robot's part in a mission: unique across the fleet and across
+    missions, as the standard asks, so that a state, an action or an error names one robot's
+    order of one mission (the actionIds within it are then unique too)."""
+    return f"{mission_id}{ORDER_MARK}{robot_id}"
 
 
 def start_node(robot_id: str) -> str:

@@ -224,6 +224,8 @@ class RobotSim:
             self.trajectory, self.t_start, self.queued, self.stitches = None, None, [], {}
             self.cancelled, self.instant, self._failed = False, [], ()  # (stale action states must not hold the new order up)
             self.earlier = {}
+            # (VDA 5050: it stands at the new order's first node; the last node of the order before is no node of this one)
+            self.last_node = (order.nodes[0].nodeId, order.nodes[0].sequenceId)
         self.order = order
         if self.pending is not None and (self.pending.orderId, self.pending.orderUpdateId) == (order.orderId, order.orderUpdateId):
             self._begin(self.pending, now)
@@ -354,8 +356,13 @@ class RobotSim:
         battery = BatteryState(batteryCharge=100.0, charging=False)
         if self.order is None or self.trajectory is None:
             x, y, th = self.pose
+            waiting = self.order is not None and not self.cancelled  # (taken, its trajectory still to come: every node ahead)
+            ahead = tuple(NodeState(nodeId=n.nodeId, sequenceId=n.sequenceId, released=n.released, nodePosition=n.nodePosition)
+                          for n in self.order.nodes if n.sequenceId > self.last_node[1]) if waiting else ()
+            edges = tuple(EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released)
+                          for e in self.order.edges if e.sequenceId > self.last_node[1]) if waiting else ()
             return State(**base, orderId=self.order.orderId if self.order else "", orderUpdateId=self.order.orderUpdateId if self.order else 0,
-                         lastNodeId=self.last_node[0], lastNodeSequenceId=self.last_node[1], nodeStates=(), edgeStates=(),
+                         lastNodeId=self.last_node[0], lastNodeSequenceId=self.last_node[1], nodeStates=ahead, edgeStates=edges,
                          agvPosition=AgvPosition(x=x, y=y, theta=th, mapId=self.map_id, positionInitialized=True),
                          velocity=Velocity(vx=0.0, vy=0.0, omega=0.0), driving=False, paused=self.paused_at is not None,
                          actionStates=(self._failed if self.cancelled else ()) + tuple(self.instant), batteryState=battery,

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mission.nodes import order_of
+
 
 @dataclass(frozen=True)
 class Behaviour:
@@ -117,7 +119,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         ended = service.wait_finished(mid, budget)
         t_end = time.time()
         deadline = t_end + 3.0  # (the observer hears each robot's last state a little after the service)
-        while ended and time.time() < deadline and len([1 for (o, _r) in done if o == mid]) < len(plan.robots):
+        while ended and time.time() < deadline and len([1 for (o, r) in done if o == order_of(mid, r)]) < len(plan.robots):
             time.sleep(0.05)
         status = "finished" if ended else "stalled"
         counts = dict(service.core.passage.counts)
@@ -137,16 +139,17 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         for b in ids[k + 1:]:
             closest[(a, b)] = closest_approach(tracks[a], tracks[b])
             radii[(a, b)] = radius[a] + radius[b]
-    ends = [t for (o, _r), t in done.items() if o == mid]
-    makespan = (max(ends) - orders[mid]) * speed if ended and ends and mid in orders else (t_end - t0) * speed
-    begin = orders.get(mid, t0)
+    ends = [t for (o, r), t in done.items() if o == order_of(mid, r)]
+    named = [orders[o] for o in (order_of(mid, rp.robot.id) for rp in plan.robots) if o in orders]  # (when the mission's orders were first named)
+    makespan = (max(ends) - min(named)) * speed if ended and ends and named else (t_end - t0) * speed
+    begin = min(named, default=t0)
     reached = {}
     for (o, rid, seq), t in nodes.items():
-        if o == mid:
+        if o == order_of(mid, rid):
             reached.setdefault(rid, {})[seq] = (t - begin) * speed
     return SoakRun(closest, radii, site.config.planner.conflict_margin_m, status, makespan, planned,
                    counts.get("holds", 0), counts.get("switches", 0), reached,
-                   {rid: (t - begin) * speed for (o, rid), t in done.items() if o == mid}, plan)
+                   {rid: (t - begin) * speed for (o, rid), t in done.items() if o == order_of(mid, rid)}, plan)
 
 
 def lateness(run: SoakRun, robot: str) -> tuple[float, float]:

@@ -34,7 +34,7 @@ CREATE TABLE IF NOT EXISTS revisions (
 CREATE TABLE IF NOT EXISTS robots (
     mission_id TEXT NOT NULL REFERENCES missions(id), robot TEXT NOT NULL, update_id INTEGER NOT NULL,
     stops TEXT NOT NULL, reached TEXT NOT NULL, finished INTEGER NOT NULL, lost INTEGER NOT NULL,
-    PRIMARY KEY (mission_id, robot));
+    acked INTEGER NOT NULL DEFAULT -1, PRIMARY KEY (mission_id, robot));
 CREATE TABLE IF NOT EXISTS records (
     mission_id TEXT NOT NULL REFERENCES missions(id), part INTEGER NOT NULL, path TEXT NOT NULL,
     PRIMARY KEY (mission_id, part));
@@ -70,6 +70,7 @@ class RobotRow:
     reached: tuple[Node, ...]
     finished: bool
     lost: bool
+    acked: int = -1  # the highest sequenceId it reported released (mission.tracking.acked)
 
 
 def _nodes_text(nodes) -> str:
@@ -137,6 +138,8 @@ class StateStore:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")  # WAL: a killed process loses no committed transaction
             self._db.executescript(_SCHEMA)
+            if "acked" not in {c[1] for c in self._db.execute("PRAGMA table_info(robots)")}:  # (a file of an earlier version)
+                self._db.execute("ALTER TABLE robots ADD COLUMN acked INTEGER NOT NULL DEFAULT -1")
             row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if row is None:
                 self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
@@ -193,8 +196,8 @@ class StateStore:
 
     @staticmethod
     def _robot_stmt(mission_id: str, r: RobotRow):
-        return ("INSERT OR REPLACE INTO robots VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (mission_id, r.robot, r.update_id, _nodes_text(r.stops), _nodes_text(r.reached), int(r.finished), int(r.lost)))
+        return ("INSERT OR REPLACE INTO robots (mission_id, robot, update_id, stops, reached, finished, lost, acked) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (mission_id, r.robot, r.update_id, _nodes_text(r.stops), _nodes_text(r.reached), int(r.finished), int(r.lost), r.acked))
 
     def robot_changed(self, mission_id: str, r: RobotRow, at: float) -> None:
         self._tx([self._robot_stmt(mission_id, r), ("UPDATE missions SET updated_at=? WHERE id=?", (at, mission_id))])
@@ -320,8 +323,9 @@ class StateStore:
             for mid, s, st, reason, t0, t1 in rows:
                 revs = tuple(json.loads(r) for (r,) in self._db.execute(
                     "SELECT request FROM revisions WHERE mission_id=? ORDER BY revision", (mid,)))
-                robots = tuple(RobotRow(r, u, _nodes(a), _nodes(b), bool(f), bool(lo)) for r, u, a, b, f, lo in
-                               self._db.execute("SELECT robot, update_id, stops, reached, finished, lost FROM robots WHERE mission_id=? ORDER BY robot", (mid,)))
+                robots = tuple(RobotRow(r, u, _nodes(a), _nodes(b), bool(f), bool(lo), ak) for r, u, a, b, f, lo, ak in
+                               self._db.execute("SELECT robot, update_id, stops, reached, finished, lost, acked FROM robots WHERE mission_id=? ORDER BY robot",
+                                                (mid,)))
                 parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
                 alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
                     "SELECT robot, text FROM alarms WHERE mission_id=? ORDER BY at", (mid,)))

@@ -15,8 +15,14 @@
 - two connections reporting as the same robot at once (two robots started with one id) raise an
   alarm, once.
 
-``reached_nodes`` reconciles progress from ``lastNodeSequenceId``: every planned node up to it
-counts as passed, so nodes passed while the service or the link was down are not lost.
+Progress comes from the robot's current order only: a state counts toward a mission when it
+carries the robot's orderId in it (``mission.nodes.order_of``) and an orderUpdateId the service
+sent. A node is reached when the robot has reported it released (in the ``nodeStates`` of a
+state of that order: ``acked``) and passed (``passed_through``: at or before
+``lastNodeSequenceId``, before every node still listed). ``reached_nodes`` then counts every
+planned node up to there, so nodes passed while the service or the link was down are not lost;
+a robot that names a last node it never had released (one left over from its previous order)
+counts nothing.
 """
 
 from __future__ import annotations
@@ -104,13 +110,36 @@ class StateGate:
         return Verdict(True, alarm=alarm)
 
 
-def reached_nodes(planned: tuple[Node, ...], already: set[int], last_node: str, last_seq: int) -> list[Node]:
+def marks(st) -> tuple[tuple[int, bool], ...]:
+    """(sequenceId, released) of each of a state's ``nodeStates``."""
+    return tuple((n.sequenceId, n.released) for n in st.nodeStates)
+
+
+def acked(nodes, before: int) -> int:
+    """The highest sequenceId the robot has reported released under its order: ``before`` (so
+    far) or one of ``nodes`` ((sequenceId, released) of the ``nodeStates`` of a state of that order)."""
+    return max([before, *(seq for seq, released in nodes if released)])
+
+
+def passed_through(last_seq: int, nodes, acked_seq: int) -> int:
+    """The highest sequenceId a state of the robot's order shows passed (``last_seq``: its
+    ``lastNodeSequenceId``; ``nodes``: its ``marks``): its last node, but no further than what
+    the robot had reported released (``acked_seq``) and before the first node it still lists
+    (VDA 5050: ``nodeStates`` holds every node not yet traversed)."""
+    ahead = min((seq for seq, _released in nodes), default=None)
+    limit = min(last_seq, acked_seq)
+    return limit if ahead is None else min(limit, ahead - 1)
+
+
+def reached_nodes(planned: tuple[Node, ...], already: set[int], last_node: str, last_seq: int, through: int | None = None) -> list[Node]:
     """The planned nodes newly passed by a robot whose last node is (``last_node``,
-    ``last_seq``): every planned node up to ``last_seq`` not in ``already`` (sequenceIds
-    reached), provided the last node is one of the plan's."""
+    ``last_seq``): every planned node up to ``through`` (default ``last_seq``; see
+    ``passed_through``) not in ``already`` (sequenceIds reached), provided the last node is one
+    of the plan's."""
     if Node(last_node, last_seq) not in planned:
         return []
-    return [n for n in planned if n.seq <= last_seq and n.seq not in already]
+    limit = last_seq if through is None else min(through, last_seq)
+    return [n for n in planned if n.seq <= limit and n.seq not in already]
 
 
 REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")  # VDA 5050 errors that refuse an order
@@ -120,7 +149,8 @@ REFUSALS = ("orderError", "orderUpdateError", "validationError", "noRouteError")
 class RobotProgress:
     """What the service knows of one robot in its current mission."""
 
-    order_id: str = ""
+    mission: str = ""  # the mission it is out on (or was, last)
+    order_id: str = ""  # its VDA 5050 orderId in that mission (mission.nodes.order_of)
     stops: tuple[Node, ...] = ()  # planned nodes after the order's first
     reached: list[Node] = field(default_factory=list)  # the nodes passed, in the order they were reported
     finished: bool = False
@@ -138,6 +168,7 @@ class RobotProgress:
     replanning: bool = False  # a route update is being planned from where its base ends: the base is not extended meanwhile
     cancelled: str = ""  # the order was cancelled: where the robot stopped
     held: tuple | None = None  # (node, service time, needs): it stands held at a gate of the precedence
+    acked: int = -1  # the highest sequenceId it has reported released under its order (``acked``)
     still_since: float | None = None  # service time since which its reported position has not moved
     last_xy: tuple | None = None  # its last reported position
 
@@ -159,8 +190,8 @@ def reached_index(rp, prog: RobotProgress) -> int:
     reaching, on its current order; -1 before it has reached the first."""
     st = prog.last_state
     seqs = [n.seq for n in prog.reached]
-    if st is not None and st.orderId == prog.order_id:
-        seqs.append(st.lastNodeSequenceId)
+    if st is not None and st.orderId == prog.order_id:  # (where it stands, as far as its reports prove it)
+        seqs.append(min(st.lastNodeSequenceId, max(passed_through(st.lastNodeSequenceId, marks(st), prog.acked), rp.start.sequence_id)))
     top = max(seqs, default=-1)
     return (top - rp.start.sequence_id) // 2 if top >= rp.start.sequence_id else -1
 
@@ -188,7 +219,7 @@ def refused_updates(prog: RobotProgress) -> set[int]:
 def take_refusal(prog: RobotProgress, errors) -> tuple[int, str, str] | None:
     """(orderUpdateId, errorType, description) of a refusal, among a state's ``errors``, of the
     robot's current order update that was not handled yet (it is marked handled), or None."""
-    if not prog.order_id or prog.finished or prog.lost:
+    if not prog.mission or prog.finished or prog.lost:
         return None
     for e in errors:
         refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}
@@ -217,7 +248,7 @@ BLOCKED = "pathBlocked"  # a robot's error: its path ahead is blocked; the "poly
 def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...] | None:
     """The polygon of a blocked-path report, among a state's ``errors``, for the robot's current
     order that was not handled yet (it is marked handled), or None (also for a malformed one)."""
-    if not prog.order_id or prog.finished or prog.lost:
+    if not prog.mission or prog.finished or prog.lost:
         return None
     for e in errors:
         refs = {r.referenceKey: r.referenceValue for r in e.errorReferences}

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mission.nodes import order_of
 from mission.plan import RobotPlan
 from mission.traffic.routes import node_times, route_nodes
 from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node, NodePosition, NurbsTrajectory, Order, StopEta, TrajectoryMessage
@@ -111,13 +112,15 @@ def _nurbs(line, s0: float, s1: float, spacing: float = NURBS_SPACING_M) -> Nurb
     return NurbsTrajectory(degree=1, knotVector=tuple(knots), controlPoints=tuple(ControlPoint(x=px, y=py) for px, py in pts))
 
 
-def build_order(rp: RobotPlan, order_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
+def build_order(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
                 release_s: float | None = None, from_node: int = 0, through: int | None = None) -> tuple[Order, TrajectoryMessage]:
-    """The order and trajectory message of one robot plan, from node ``from_node`` on (an update
+    """The order and trajectory message of one robot plan in mission ``mission_id`` (its orderId
+    ``mission.nodes.order_of``: the robot's own), from node ``from_node`` on (an update
     that extends the base: its first node is where the robot's base ended, and the trajectory
     starts when it leaves it), released through node ``through`` (default: the nodes planned
     within ``release_s`` seconds, all when None), the rest as the horizon."""
     robot = rp.robot
+    order_id = order_of(mission_id, robot.id)
     timed = rp.drive or rp.timed
     traj = timed.trajectory
     nodes = order_nodes(rp)

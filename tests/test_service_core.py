@@ -50,7 +50,7 @@ class Fleet:
 
     def __init__(self, site, plan):
         self.site, self.plan = site, plan
-        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots))
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), points={p.id: p for p in site.config.inspection})
         ids = self.core.dispatched(plan, plan.robots, False, NOW)
         self.sims, self.headers = {}, {}
         for rp in plan.robots:
@@ -182,7 +182,7 @@ def _refusing(fleet, rid, t, update_id, kind="orderError"):
     from transport.messages import Error, ErrorReference
 
     err = Error(errorType=kind, errorLevel="WARNING", errorDescription="no",
-                errorReferences=(ErrorReference(referenceKey="orderId", referenceValue=fleet.plan.mission_id),
+                errorReferences=(ErrorReference(referenceKey="orderId", referenceValue=fleet.core.progress[rid].order_id),
                                  ErrorReference(referenceKey="orderUpdateId", referenceValue=str(update_id))))
     st = fleet.state(rid, t).model_copy(update={"errors": (err,)})
     return fleet.core.state(rid, st, "conn", NOW + t)

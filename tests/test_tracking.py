@@ -128,7 +128,7 @@ def refusal(kind, order_id, update_id, why="no"):
 
 
 def progress(reached=(Node("A", 2),)):
-    return RobotProgress(order_id="m-1", stops=(Node("A", 2), Node("B", 4), Node("dog-1:start", 6)), reached=list(reached), update_id=1)
+    return RobotProgress(mission="m", order_id="m-1", stops=(Node("A", 2), Node("B", 4), Node("dog-1:start", 6)), reached=list(reached), update_id=1)
 
 
 def test_outstanding_points_and_points_left():

@@ -1,14 +1,17 @@
 """The audit of a record's readings, pure: every reading recorded on ``patrol/readings`` must be
-what its robot's state carried for that inspection (the first state that reports the action
-done), and its grade what ``grading.grade`` gives for the point's measure, with the inputs the
-grade recorded (the group's readings, the ambient, the baseline). A fault names the point,
-the attempt and what differs."""
+what its robot's state carried for that inspection (the first state of that robot that reports
+the action done: matched by robot and actionId, whose order part names the robot's order, so
+that records whose robots' orders shared one id audit too), and its grade what
+``grading.grade`` gives for the point's measure, with the inputs the grade recorded (the
+group's readings, the ambient, the baseline). A point the service marked not read without an
+inspection (its robot lost, the mission cancelled, no way to it) must be graded not-read.
+A fault names the point, the attempt and what differs."""
 
 from __future__ import annotations
 
 import json
 
-from mission.results.grading import Reading, grade
+from mission.results.grading import NOT_READ, Reading, grade
 from mission.results.ledger import reading_of
 
 
@@ -17,7 +20,7 @@ def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") 
     its MeasureConfig (or None) in the recorded site file."""
     from transport.keys import parse_robot_key
 
-    done: dict = {}  # action id -> (status, resultDescription) as the first state reporting it done said
+    done: dict = {}  # (robot, action id) -> (status, resultDescription) as the first state of that robot reporting it done said
     faults: list[str] = []
     for topic, _s, _t, data in contents.messages:
         key = parse_robot_key(topic)
@@ -28,7 +31,7 @@ def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") 
                 continue
             for a in st.get("actionStates") or ():
                 if isinstance(a, dict) and a.get("actionType") == "inspect" and a.get("actionStatus") in ("FINISHED", "FAILED"):
-                    done.setdefault(a.get("actionId"), (a["actionStatus"], a.get("resultDescription")))
+                    done.setdefault((key[1], a.get("actionId")), (a["actionStatus"], a.get("resultDescription")))
             continue
         if topic != readings_topic:
             continue
@@ -39,7 +42,11 @@ def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") 
         except (ValueError, KeyError, TypeError):
             faults.append("a reading record that is not a reading")
             continue
-        said = done.get(doc.get("action"))
+        if not doc.get("action"):  # (an outcome the service gave: no inspection to compare with)
+            if g.get("status") != NOT_READ:
+                faults.append(f"{what}: recorded {g.get('status')} with no inspection by a robot")
+            continue
+        said = done.get((doc.get("robot", ""), doc.get("action")))
         if said is None:
             faults.append(f"{what}: no state of its robot reports inspection {doc.get('action')!r} done")
             continue

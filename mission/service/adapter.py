@@ -209,6 +209,8 @@ class MissionService:
                 c.planned(self.core, upd.starts)
         with self.lock:
             useful = self.core.worth_sending(plan)
+            if not useful:
+                c.unserved(self.core, plan)
         if useful:
             self.dispatch(replace(plan, robots=useful), update=True)
         return plan
@@ -314,7 +316,7 @@ class MissionService:
         with self.lock:
             if not self.timers.expired(robot_id):
                 return
-            self.apply(self.core.grace_over(robot_id, self.lost_grace_s))
+            self.apply(self.core.grace_over(robot_id, self.lost_grace_s, self.clock()))
             self.lock.notify_all()
 
     # --- carrying out the core's decisions -----------------------------------------------------
@@ -332,8 +334,8 @@ class MissionService:
                 args = (d.mission, (rp,), {d.robot: d.update_id}, "extend" if isinstance(d, c.Extend) else "resent")
                 threading.Thread(target=self.publish, args=args, daemon=True).start()
             elif isinstance(d, c.Save):
-                if self.state is not None and self.core.progress[d.robot].order_id:
-                    self.state.robot_changed(self.core.progress[d.robot].order_id, self.core.row(d.robot), self.clock())
+                if self.state is not None and self.core.progress[d.robot].mission:
+                    self.state.robot_changed(self.core.progress[d.robot].mission, self.core.row(d.robot), self.clock())
             elif isinstance(d, c.ClearOrder):  # a robot that (re)joins later must never drive a finished order
                 for pub in self.publishers[d.robot]:
                     pub.delete()

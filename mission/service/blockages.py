@@ -181,7 +181,7 @@ class Blockages:
                 continue
             with svc.lock:
                 for rp in plan.robots:
-                    updated.append({"robot": rp.robot.id, "order_id": mission, "order_update_id": svc.core.progress[rp.robot.id].update_id})
+                    updated.append({"robot": rp.robot.id, "order_id": svc.core.progress[rp.robot.id].order_id, "order_update_id": svc.core.progress[rp.robot.id].update_id})
                 mlog = svc.recorder.of(mission)
                 for u in plan.limits.unserved:
                     unserved.append({"mission_id": mission, "id": u.id, "reason": u.reason})

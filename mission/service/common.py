@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mission.errors import RequestError, StateError
-from mission.nodes import is_via_node
+from mission.nodes import is_via_node, order_of
 from mission.plan import Plan
 from transport.messages import decode_json
 
@@ -67,7 +67,7 @@ def check_room(records_dir) -> None:
 def reply_of(plan: Plan) -> dict:
     """The reply to a mission request: the mission id, each robot's part, the points not served."""
     return {"mission_id": plan.mission_id, "unserved": [u.to_dict() for u in plan.limits.unserved],
-            "robots": [{"robot": rp.robot.id, "order_id": plan.mission_id, "stops": [s for s in rp.stop_ids if not is_via_node(s)], "length_m": rp.length_m,
+            "robots": [{"robot": rp.robot.id, "order_id": order_of(plan.mission_id, rp.robot.id), "stops": [s for s in rp.stop_ids if not is_via_node(s)], "length_m": rp.length_m,
                         "duration_s": rp.duration_s} for rp in plan.robots]}
 
 

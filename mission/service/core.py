@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, is_via_node
+from mission.nodes import Node, is_via_node, order_of
 from mission.plan import Plan, Start
 from mission.vda import order_nodes
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
@@ -50,8 +50,11 @@ from mission.tracking import (
     StateGate,
     has_finished,
     outstanding,
+    acked,
+    marks,
     overtaken,
     passed,
+    passed_through,
     planned_nodes,
     points_left,
     reached_nodes,
@@ -88,6 +91,7 @@ class ServiceCore:
     release_s: float | None = None  # VDA 5050 base: release this far ahead (planned seconds); None: everything (unless shared)
     bounds: tuple | None = None  # the map's (x_min, y_min, x_max, y_max): a state placing the robot off it is refused
     points: dict = field(default_factory=dict)  # point id -> PointConfig: what each point measures (mission.results)
+    now: float = 0.0  # the service time of the latest event it was told of (when an outcome it gives stands)
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
     findings: Findings = field(init=False)  # what the patrol reads
@@ -107,53 +111,59 @@ class ServiceCore:
         if off:
             return [Refuse(robot, off)]
         verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
-        out: list = [Alarm(self.progress[robot].order_id, robot, verdict.alarm)] if verdict.alarm else []
+        out: list = [Alarm(self.progress[robot].mission, robot, verdict.alarm)] if verdict.alarm else []
         if not verdict.take:
             return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
         prog = self.progress[robot]
         prog.last_state = st
+        self.now = max(self.now, now)
         self.passage.moved(prog, st, now)
         out.append(StopGrace(robot))  # it reports: whatever the liveliness said, it is there
         refused = take_refusal(prog, st.errors)
         if refused is not None:
-            out.append(Refusal(prog.order_id, robot, *refused, overtaken=refused[0] > 0 and overtaken(self.plans.get(prog.order_id), robot, st)))
+            out.append(Refusal(prog.mission, robot, *refused, overtaken=refused[0] > 0 and overtaken(self.plans.get(prog.mission), robot, st)))
         blocked = take_blockage(prog, st.errors)
         if blocked is not None:
-            out.append(Blocked(prog.order_id, robot, blocked))
+            out.append(Blocked(prog.mission, robot, blocked))
         out += self.operator.paused_or_not(robot, st, now)
         out += acknowledged(robot, prog, st, now)
-        if st.orderId != prog.order_id or not prog.order_id:
+        if st.orderId != prog.order_id or not prog.mission:
             return out + [Record("")]
+        if st.orderUpdateId > prog.update_id:  # (an update never sent: nothing it says is progress)
+            return out + [Refuse(robot, f"orderUpdateId {st.orderUpdateId} of {prog.order_id} was never sent (the latest is {prog.update_id})")]
         if prog.cancel:
             out += self.operator.cancel_outcome(robot, prog, st)
             if prog.finished:
-                return out + [Record(prog.order_id)]
-        out.append(Record(prog.order_id))
+                return out + [Record(prog.mission)]
+        out.append(Record(prog.mission))
         # every planned node up to the last one it reports, also those passed while we could
-        # not hear it (the service or the link down)
-        new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId)
+        # not hear it (the service or the link down), but none it was never released
+        ahead = marks(st)
+        prog.acked = acked(ahead, prog.acked)
+        new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId,
+                            passed_through(st.lastNodeSequenceId, ahead, prog.acked))
         prog.reached.extend(new)
         stops = [n for n in prog.stops if not is_via_node(n.id)]  # (the vias the precedence added are no stops to report)
         done = sum(1 for n in prog.reached if not is_via_node(n.id))
         seen = [n for n in new if not is_via_node(n.id)]
-        out += [Note(prog.order_id, robot, "reached", f"{n.id} ({done - len(seen) + k + 1}/{len(stops)})") for k, n in enumerate(seen)]
+        out += [Note(prog.mission, robot, "reached", f"{n.id} ({done - len(seen) + k + 1}/{len(stops)})") for k, n in enumerate(seen)]
         if new:
             out.append(Save(robot))
-        out += self.passage.release(prog.order_id, now)
+        out += self.passage.release(prog.mission, now)
         out += self.findings.on_state(robot, prog, st, now)
         if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
             prog.finished = True
-            out += [Save(robot), ClearOrder(robot), Note(prog.order_id, robot, "finished"), Finished(robot, prog.order_id)]
-            out += self.close_if_done(prog.order_id)
+            out += [Save(robot), ClearOrder(robot), Note(prog.mission, robot, "finished"), Finished(robot, prog.mission)]
+            out += self.close_if_done(prog.mission)
         return out
 
     def online(self, robot: str, connection: str) -> list:
         """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
         self.gates[robot].new_connection(connection)
         op, prog = self.operator, self.progress[robot]
-        out: list = [Instant(prog.order_id, robot, (("stateRequest", op._action_id("stateRequest", robot)), ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
-        if prog.order_id in self.plans and not prog.finished and not prog.lost and not prog.cancel:
-            out.append(Resend(prog.order_id, robot, prog.update_id))  # (where no cache keeps it, as on MQTT; a duplicate is ignored)
+        out: list = [Instant(prog.mission, robot, (("stateRequest", op._action_id("stateRequest", robot)), ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
+        if prog.mission in self.plans and not prog.finished and not prog.lost and not prog.cancel:
+            out.append(Resend(prog.mission, robot, prog.update_id))  # (where no cache keeps it, as on MQTT; a duplicate is ignored)
         return out
 
     def row(self, robot: str):
@@ -161,10 +171,10 @@ class ServiceCore:
         from mission.store import RobotRow
 
         p = self.progress[robot]
-        return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost)
+        return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost, p.acked)
 
     def mission_of(self, robot: str) -> str:
-        return self.progress[robot].order_id if robot in self.progress else ""
+        return self.progress[robot].mission if robot in self.progress else ""
 
     def alive(self, robot: str, alive: bool, grace_s: float, in_grace: bool) -> list:
         """The robot's liveliness token came (``alive``) or went; ``in_grace``: its grace period runs."""
@@ -176,23 +186,25 @@ class ServiceCore:
             out: list = [StopGrace(robot)]
             if prog.lost and not prog.finished and not prog.dropped:  # back: it follows its current order again
                 prog.lost = False
-                out += [Save(robot), Note(prog.order_id, robot, "robot back", "liveliness regained"), Unreserve(robot)]
+                out += [Save(robot), Note(prog.mission, robot, "robot back", "liveliness regained"), Unreserve(robot)]
             return out
-        if prog.order_id and not prog.finished and not prog.lost and not in_grace:
+        if prog.mission and not prog.finished and not prog.lost and not in_grace:
             # a lost link or a lost robot? wait: a router restart takes every token away at once
-            return [StartGrace(robot), Note(prog.order_id, robot, "robot silent", f"liveliness lost; lost after {grace_s:g} s unless it comes back")]
+            return [StartGrace(robot), Note(prog.mission, robot, "robot silent", f"liveliness lost; lost after {grace_s:g} s unless it comes back")]
         return []
 
-    def grace_over(self, robot: str, grace_s: float) -> list:
+    def grace_over(self, robot: str, grace_s: float, now: float | None = None) -> list:
         """The grace period passed with neither liveliness nor a state: the robot is lost, its
         points go to the mission's others and it is sent home."""
         prog = self.progress[robot]
-        if prog.alive or prog.finished or prog.lost or not prog.order_id:
+        if prog.alive or prog.finished or prog.lost or not prog.mission:
             return []
+        self.now = max(self.now, now if now is not None else self.now)
         prog.lost = True
-        reserve = self.passage.reserve(prog.order_id, robot)
-        return [Save(robot), Note(prog.order_id, robot, "robot lost", f"no liveliness and no state for {grace_s:g} s"),
-                *([reserve] if reserve is not None else []), *self.reassign(prog.order_id, robot, home=True)]
+        self.findings.kept_from(prog.mission, outstanding([prog]), f"robot {robot} lost (no liveliness and no state for {grace_s:g} s)")
+        reserve = self.passage.reserve(prog.mission, robot)
+        return [Save(robot), Note(prog.mission, robot, "robot lost", f"no liveliness and no state for {grace_s:g} s"),
+                *([reserve] if reserve is not None else []), *self.reassign(prog.mission, robot, home=True)]
 
     def after_refusal(self, r: Refusal) -> list:
         """A refused first order drops the robot (its points go to the others); a refused update
@@ -200,7 +212,7 @@ class ServiceCore:
         update the robot overtook is no fault of the robot's: noted, without an alarm."""
         out = refusal_said(r)
         prog = self.progress[r.robot]
-        taken = prog.last_state.orderUpdateId if prog.last_state is not None and prog.last_state.orderId == r.mission else -1
+        taken = prog.last_state.orderUpdateId if prog.last_state is not None and prog.last_state.orderId == prog.order_id else -1
         in_a_row = sum(1 for u in refused_updates(prog) if u > taken)  # (since the last update it took)
         if r.update_id > 0 and in_a_row <= MAX_UPDATE_RETRIES:
             return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
@@ -211,9 +223,10 @@ class ServiceCore:
         """Take a robot out of a running mission: its cached order is cleared (it never drives
         it later) and its points go to the mission's other robots."""
         prog = self.progress[robot]
-        if prog.order_id != mission or prog.finished or prog.lost:
+        if prog.mission != mission or prog.finished or prog.lost:
             return []
         prog.lost, prog.dropped = True, why
+        self.findings.kept_from(mission, outstanding([prog]), f"robot {robot} {why}")
         return [Save(robot), ClearOrder(robot), *self.reassign(mission, robot, home=False)]
 
     def reassign(self, mission: str, gone: str, home: bool) -> list:
@@ -229,6 +242,8 @@ class ServiceCore:
     def give_up(self, mission: str, why: str) -> list:
         """The mission cannot be completed: say why; it ends once its robots are done or gone."""
         self.incomplete[mission] = why
+        f = self.findings
+        f.kept_from(mission, [p for p in f.requested.get(mission, ()) if f.outcome(mission, p) is None and (mission, p) not in f.why], why)
         return [Note(mission, "", "incomplete", why), *self.close_if_done(mission)]
 
     # --- plans -------------------------------------------------------------------------------------
@@ -237,7 +252,7 @@ class ServiceCore:
 
     def busy(self, robot_ids) -> dict:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
-        return {r: p.order_id for r in robot_ids if (p := self.progress.get(r)) is not None and p.order_id and not p.finished and not p.lost}
+        return {r: p.mission for r in robot_ids if (p := self.progress.get(r)) is not None and p.mission and not p.finished and not p.lost}
 
     def update(self, mission: str, points, robots, again=()) -> Update:
         """Where a route update of ``mission`` starts: each chosen robot that reports on the
@@ -276,7 +291,7 @@ class ServiceCore:
             asked = set(points) if points != "all" else set()
             for rid in mission_robots:
                 prog = self.progress[rid]
-                if rid in starts or prog.order_id != mission or prog.lost or prog.finished or prog.cancel:
+                if rid in starts or prog.mission != mission or prog.lost or prog.finished or prog.cancel:
                     continue
                 if prog.sent_at is not None:
                     raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
@@ -296,8 +311,9 @@ class ServiceCore:
     def next_node(self, mission: str, robot: str) -> Start | None:
         """The node a robot will reach next on ``mission`` (where an update stitches), as its
         last state says, or None when it has not reported a node to go to on this mission."""
-        st = self.progress[robot].last_state
-        if st is None or st.orderId != mission or not st.nodeStates:
+        prog = self.progress[robot]
+        st = prog.last_state
+        if st is None or prog.mission != mission or st.orderId != prog.order_id or not st.nodeStates:
             return None
         base = [n for n in st.nodeStates if n.released]  # with a horizon, an update starts where the base ends
         if not base and self.plans.get(mission) is not None:  # it stands at its base's end: there
@@ -321,13 +337,16 @@ class ServiceCore:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
         robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId."""
         self.plans[plan.mission_id] = plan
+        self.now = max(self.now, now)
         if not update:
             self.started[plan.mission_id] = now
         self.findings.planned(plan.mission_id)
+        self.findings.asked(plan.mission_id, plan.request.points)
+        unserved(self, plan)
         ids = {}
         for rp in sent:
             prog = self.progress[rp.robot.id]
-            if update and prog.order_id == plan.mission_id:
+            if update and prog.mission == plan.mission_id:
                 prog.update_id += 1
                 # the nodes before the stitching node (passed, or on its base still to drive), the stitching node, then the update's
                 ahead = prog.last_state.nodeStates if prog.last_state is not None else ()
@@ -336,7 +355,7 @@ class ServiceCore:
                                 key=lambda n: n.seq)  # (the stitching node itself follows: it may be reached already, at its base's end)
                 prog.stops = tuple(before) + (Node(rp.start.node_id, rp.start.sequence_id),) + planned_nodes(rp)
             else:
-                self.progress[rp.robot.id] = prog = RobotProgress(order_id=plan.mission_id, stops=planned_nodes(rp), alive=prog.alive)
+                self.progress[rp.robot.id] = prog = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, rp.robot.id), stops=planned_nodes(rp), alive=prog.alive)
             prog.sent_at, prog.resends, prog.from_node, prog.replanning, prog.held = now, 0, 0, False, None
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
@@ -345,15 +364,19 @@ class ServiceCore:
             self.progress[rp.robot.id].through = self.passage.first_through(plan.mission_id, rp, now)
         return ids
 
-    def resumed(self, plan: Plan, started: float, robots) -> tuple:
+    def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
-        (``robots``: mission.store.RobotRow); returns the robot plans still to send."""
+        (``robots``: mission.store.RobotRow), the points asked of it (``requested``: those of
+        every revision); returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started
+        self.findings.planned(plan.mission_id)
+        self.findings.asked(plan.mission_id, [*requested, *plan.request.points])
         for r in robots:
             # (how far its base goes is learnt from its next state: through -1 until then)
-            self.progress[r.robot] = RobotProgress(order_id=plan.mission_id, stops=r.stops, reached=list(r.reached), finished=r.finished,
-                                                   lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1)
+            self.progress[r.robot] = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, r.robot), stops=r.stops, reached=list(r.reached), finished=r.finished,
+                                                   lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1,
+                                                   acked=r.acked)
         left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
         self.passage.planned(plan, left, update=True)
         return left
@@ -370,16 +393,33 @@ class ServiceCore:
         reason = self.incomplete.get(mission, "")
         out = [f"{rp.robot.id} {p.dropped or 'lost'}" for rp, p in zip(plan.robots, progs) if p.lost]
         cancelled = [f"{rp.robot.id} {p.cancelled}" for rp, p in zip(plan.robots, progs) if p.cancelled]
+        # every point asked of it ends with one outcome: those with none yet are not read, saying why
+        graded, unread = self.findings.close(mission, self.now, "the mission was cancelled" if cancelled else "no robot's order reached it")
         if cancelled:
-            return [Ended(mission, CANCELLED, "cancelled by the operator: " + "; ".join(cancelled))]
-        note = reason or (f"robots out: {'; '.join(out)}; their points re-assigned" if out else "")
-        return [Ended(mission, INCOMPLETE if reason else FINISHED, note)]
+            return graded + [Ended(mission, CANCELLED, "cancelled by the operator: " + "; ".join(cancelled) + unread_text(unread))]
+        note = "; ".join(n for n in (reason, f"robots out: {'; '.join(out)}" if out and not reason else "") if n)
+        return graded + [Ended(mission, INCOMPLETE if unread else FINISHED, (note + unread_text(unread)).removeprefix("; "))]
 
     def finished(self, mission: str) -> bool:
         """Has every robot of the mission still in it finished?"""
         plan = self.plans.get(mission)
-        return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].order_id == mission
+        return all(self.progress[rp.robot.id].finished and self.progress[rp.robot.id].mission == mission
                    for rp in (plan.robots if plan else ()) if not self.progress[rp.robot.id].lost)
+
+
+UNREAD_LISTED = 12  # of the points not read for one reason, a mission's end names this many, then counts the rest
+
+
+def unread_text(unread: list) -> str:
+    """The points not read ((point, why) pairs), grouped by why, for a mission's end note ('' when every point was read)."""
+    if not unread:
+        return ""
+    by: dict = {}
+    for p, why in unread:
+        by.setdefault(why, []).append(p)
+    parts = [", ".join(ps[:UNREAD_LISTED]) + (f" and {len(ps) - UNREAD_LISTED} more" if len(ps) > UNREAD_LISTED else "") + f" ({why})"
+             for why, ps in by.items()]
+    return f"; {len(unread)} point{'s' if len(unread) != 1 else ''} not read: " + "; ".join(parts)
 
 
 def off_map(st, bounds) -> str:
@@ -444,7 +484,7 @@ def entering(core: ServiceCore, polygon) -> dict:
             continue
         for rp in plan.robots:
             prog = core.progress[rp.robot.id]
-            if prog.order_id != mission or prog.finished or prog.lost:
+            if prog.mission != mission or prog.finished or prog.lost:
                 continue
             passed_ids = {n.id for n in prog.reached}
             since = max((st.eta_s for st in rp.timed.stops if st.id in passed_ids), default=0.0)
@@ -468,12 +508,12 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
         return []
     if prog.resends >= MAX_RESENDS:
         prog.sent_at = None
-        return [Alarm(prog.order_id, robot, f"{robot} has not acknowledged orderUpdateId {prog.update_id} of {prog.order_id} "
+        return [Alarm(prog.mission, robot, f"{robot} has not acknowledged orderUpdateId {prog.update_id} of {prog.mission} "
                                             f"after {MAX_RESENDS} resends")]
     prog.resends += 1
     prog.sent_at = now
-    return [Resend(prog.order_id, robot, prog.update_id),
-            Note(prog.order_id, robot, "order resent", f"orderUpdateId {prog.update_id} not acknowledged within {ACK_TIMEOUT_S:g} s "
+    return [Resend(prog.mission, robot, prog.update_id),
+            Note(prog.mission, robot, "order resent", f"orderUpdateId {prog.update_id} not acknowledged within {ACK_TIMEOUT_S:g} s "
                                                        f"(resend {prog.resends} of {MAX_RESENDS})")]
 
 
@@ -488,6 +528,12 @@ def ready(core: ServiceCore, runs) -> list:
         taken |= set(ids)
         out.append(run)
     return out
+
+
+def unserved(core: ServiceCore, plan: Plan) -> None:
+    """The points a plan (or route update) of a mission could not serve: why they may go unread."""
+    for u in plan.limits.unserved:
+        core.findings.kept_from(plan.mission_id, [u.id], f"not served: {u.reason}")
 
 
 def planned(core: ServiceCore, robots) -> None:

@@ -6,6 +6,13 @@ graded, and returned as ``Graded`` decisions (kept in the state, recorded, a war
 alarm published on ``patrol/{site}/alarms`` and shown); a point not read is retried as its
 ``on_fail`` says (a route update that visits it again later), then skipped, or the robot sent
 home (``return``), or the mission cancelled (``abort``).
+
+Every point asked of a mission (its dispatch and every route update: ``requested``) ends it
+with exactly one outcome: its reading, graded, or not-read with the reason. When the mission
+ends, ``close`` gives each point still without one a not-read grade naming why no robot read it
+(the last thing that kept one from it: its robot lost or dropped, the mission cancelled, a
+blockage with no way around it, no robot able to serve it), so that it stands in the point's
+history under the mission's id.
 """
 
 from __future__ import annotations
@@ -29,6 +36,8 @@ class Findings:
     ledgers: dict = field(default_factory=dict)  # mission id -> Ledger
     _before: dict = field(default_factory=dict)  # (mission, point) -> the grade last given
     nodes: dict = field(default_factory=dict)  # (mission, robot) -> update id -> {sequenceId: node id} of the orders sent
+    requested: dict = field(default_factory=dict)  # mission id -> {point id: None}: every point asked of it, in the order asked
+    why: dict = field(default_factory=dict)  # (mission, point) -> why it may go unread (the last thing that kept a robot from it)
 
     def planned(self, mission: str, history: dict | None = None) -> None:
         """A mission dispatched (``history``: point id -> its earlier good values); an update keeps its ledger."""
@@ -36,7 +45,7 @@ class Findings:
             self.ledgers[mission] = Ledger(self.points, dict(history or {}))
 
     def on_state(self, robot: str, prog, st, now: float) -> list:
-        ledger = self.ledgers.get(prog.order_id)
+        ledger = self.ledgers.get(prog.mission)
         if ledger is None or st.orderId != prog.order_id:
             return []
         refused = refused_updates(prog)
@@ -45,7 +54,7 @@ class Findings:
             if (robot, aid) in ledger.seen:  # (every robot of a mission numbers its actions alike)
                 continue
             ledger.seen.add((robot, aid))
-            point = self.point_of(prog.order_id, robot, seq, st.orderUpdateId, refused, prog)
+            point = self.point_of(prog.mission, robot, seq, st.orderUpdateId, refused, prog)
             if point is None or not is_point(point):
                 continue
             ledger.attempts[point] += 1
@@ -54,12 +63,12 @@ class Findings:
             cfg = ledger.points.get(point)
             if cfg is not None and cfg.measure is None:  # it measures nothing: inspected, or not
                 reading = Reading(point, None, None, "" if status == "FINISHED" else (desc or "the robot could not inspect it")[:200],
-                                  robot, prog.order_id, at, ledger.attempts[point], aid)
+                                  robot, prog.mission, at, ledger.attempts[point], aid)
                 mine = _unmeasured(point, reading, status == "FINISHED")
                 ledger.latest[point], ledger.grades[point] = reading, mine
                 grades = [mine]
             else:
-                reading = reading_of(point, status, desc, robot, prog.order_id, at, ledger.attempts[point], aid)
+                reading = reading_of(point, status, desc, robot, prog.mission, at, ledger.attempts[point], aid)
                 changed = ledger.take(reading)  # (its own, and its group's that changed with it)
                 mine = ledger.grades.get(point)
                 grades = ([mine] if mine is not None else []) + [g for g in changed if g.point != point]
@@ -67,11 +76,11 @@ class Findings:
             follow = ledger.after_failure(point) if failed else ""
             for g in grades:
                 r = ledger.latest.get(g.point, reading)
-                worse = g.status in ("warn", "alarm") and RANK[g.status] > RANK[getattr(self._before.get((prog.order_id, g.point)), "status", OK)]
-                self._before[(prog.order_id, g.point)] = g
-                out.append(Graded(prog.order_id, r.robot or robot, r, g, worse, final=not (g.point == point and follow == "retry")))
+                worse = g.status in ("warn", "alarm") and RANK[g.status] > RANK[getattr(self._before.get((prog.mission, g.point)), "status", OK)]
+                self._before[(prog.mission, g.point)] = g
+                out.append(Graded(prog.mission, r.robot or robot, r, g, worse, final=not (g.point == point and follow == "retry")))
             if failed:
-                out += self._follow(prog.order_id, robot, point, follow, mine)
+                out += self._follow(prog.mission, robot, point, follow, mine)
         return out
 
     def _follow(self, mission: str, robot: str, point: str, what: str, g: Grade) -> list:
@@ -83,9 +92,11 @@ class Findings:
             return [Note(mission, robot, "not read", f"{point}: {why}; it goes back to it later"),
                     Replan(mission, [*left, point], (robot,), why=f"{point} not read: retried", again=(point,))]
         if what == "return":
+            self.kept_from(mission, outstanding([self.core.progress[robot]]), f"{robot} went home after {point} was not read (on_fail: return)")
             return [Note(mission, robot, "not read", f"{point}: {why}; its patrol ends here (on_fail: return)"),
                     Replan(mission, [], (robot,), why=f"{point} not read: {robot} returns")]
         if what == "abort":
+            self.kept_from(mission, self.requested.get(mission, ()), f"the mission was aborted after {point} was not read (on_fail: abort)")
             out = [Note(mission, robot, "not read", f"{point}: {why}; the mission is aborted (on_fail: abort)")]
             try:
                 out += self.core.operator.cancel(mission, "all")
@@ -129,6 +140,60 @@ class Findings:
                 if seq in sent[u]:
                     return sent[u][seq]
         return next((n.id for n in prog.stops if n.seq == seq), None)  # (taken up after a restart: the stops it has)
+
+    def asked(self, mission: str, points) -> None:
+        """Points asked of ``mission`` (a dispatch or a route update): each ends it with an outcome."""
+        mine = self.requested.setdefault(mission, {})
+        for p in points:
+            if is_point(p):
+                mine.setdefault(p, None)
+
+    def kept_from(self, mission: str, points, why: str) -> None:
+        """``points`` of ``mission`` may now go unread because of ``why`` (a later reading
+        overrides it; a later reason replaces it)."""
+        for p in points:
+            if is_point(p):
+                self.why[(mission, p)] = why
+
+    def outcome(self, mission: str, point: str) -> Grade | None:
+        """The point's last word in ``mission``: its final grade (None: none yet, or a retry is due)."""
+        ledger = self.ledgers.get(mission)
+        if ledger is None or point in ledger.retry:
+            return None
+        return ledger.grades.get(point)
+
+    def close(self, mission: str, now: float, default: str) -> tuple[list, list]:
+        """The mission ends: a not-read ``Graded`` (final) for each point asked of it with no
+        outcome yet, its reason the last thing that kept a robot from it (else ``default``);
+        returns those decisions and (point, why) of every point not read, in the order asked."""
+        from mission.results.grading import grade
+
+        ledger = self.ledgers.setdefault(mission, Ledger(self.points))
+        out: list = []
+        unread: list = []
+        for p in self.requested.get(mission, ()):
+            g = self.outcome(mission, p)
+            if g is not None:
+                if g.status == NOT_READ:
+                    unread.append((p, g.text.removeprefix("not read: ")))
+                continue
+            why = self.why.get((mission, p), default)
+            robot = self._holder(mission, p)
+            reading = Reading(p, None, None, why, robot, mission, now, ledger.attempts[p] + 1, "")
+            cfg = self.points.get(p)
+            g = grade(cfg.measure, reading) if cfg is not None and cfg.measure is not None else _unmeasured(p, reading, False)
+            ledger.latest[p], ledger.grades[p] = reading, g
+            ledger.retry.pop(p, None)
+            out.append(Graded(mission, robot, reading, g, worse=False, final=True))
+            unread.append((p, why))
+        return out, unread
+
+    def _holder(self, mission: str, point: str) -> str:
+        """The robot whose order last held ``point`` in ``mission`` ('' when none did)."""
+        sent = {rid: s for (m, rid), s in self.nodes.items() if m == mission and s}
+        now = [rid for rid, s in sent.items() if point in s[max(s)].values()]  # (its latest order has it)
+        once = [rid for rid, s in sent.items() if any(point in nodes.values() for nodes in s.values())]
+        return (now or once or [""])[0]
 
     def retrying(self, mission: str) -> list:
         """The mission's points not read that are to be read again (passed, planned again)."""

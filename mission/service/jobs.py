@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from mission.errors import ConfigError, PlanningError, RequestError
+from mission.nodes import is_point
 from mission.plan import plan_site
 from mission.service.common import log
 from mission.service.core import NotYet, Replan, ready
@@ -81,8 +82,10 @@ def when_ready(decide, lock):
 
 def carry_out(svc, d: Replan) -> None:
     """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
+    with svc.lock:
+        had = {r: set(svc.core.outstanding([r])) for r in d.robots}  # (what each had before: the rest is handed to it)
     try:
-        svc.replan(d.mission, d.points, d.robots, again=d.again)  # (waits while the robots have not reported on their orders yet)
+        plan = svc.replan(d.mission, d.points, d.robots, again=d.again)  # (waits while the robots have not reported on their orders yet)
     except (ConfigError, PlanningError, RequestError) as exc:
         with svc.lock:
             if d.retry_of:  # a refused update that cannot be planned again: the robot is out
@@ -92,9 +95,18 @@ def carry_out(svc, d: Replan) -> None:
                 svc.apply(svc.core.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {exc}"))
         return
     if not d.retry_of:
-        log.info("mission %s: %s, its remaining points handed to %s", d.mission, d.why, ", ".join(d.robots))
+        log.info("mission %s: %s; %s", d.mission, d.why, handed_text(plan, had))
     if d.then_home:
         send_home(svc, d.mission, d.then_home)
+
+
+def handed_text(plan, had: dict) -> str:
+    """What a re-plan handed to whom (every robot with points in it got its order; ``had``:
+    robot id -> the points it had before) and what it could not."""
+    mine = [(rp.robot.id, [s for s in rp.stop_ids if is_point(s) and s not in had.get(rp.robot.id, ())]) for rp in plan.robots]
+    said = [f"{', '.join(ps)} handed to {rid} (in its order now)" for rid, ps in mine if ps]
+    said += [f"{u.id} not handed over: {u.reason}" for u in plan.limits.unserved]
+    return "; ".join(said) or "no point left to hand over"
 
 
 def send_home(svc, mission_id: str, robot_id: str) -> None:
@@ -128,7 +140,7 @@ def resume_missions(svc) -> None:
             log.warning("mission %s cannot be resumed: %s", m.id, exc)
             continue
         with svc.lock:
-            to_send = svc.core.resumed(current, m.started_at, m.robots)
+            to_send = svc.core.resumed(current, m.started_at, m.robots, [p for r in m.revisions for p in r.get("points", ())])
             site = svc.site.config.site  # (its readings so far, so that none is taken twice, and its points' baselines)
             svc.core.findings.resumed(m.id, svc.state.readings(site=site, mission_id=m.id),
                                       svc.state.history(site, set(current.request.points), not_of=m.id))

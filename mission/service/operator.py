@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 from mission.errors import RequestError
 from mission.service.decisions import Alarm, ClearOrder, Finished, Instant, Note, Save, Shifted
-from mission.tracking import RobotProgress
+from mission.tracking import RobotProgress, outstanding
 
 CANCELLED = "cancelled"  # how a cancelled mission ends (as mission.store names it)
 
@@ -41,7 +41,7 @@ class OperatorControl:
         out: list = []
         for rid in ids if robots == "all" else robots:
             prog = self.core.progress[rid]
-            if prog.order_id != mission or prog.finished or prog.lost or prog.cancel:
+            if prog.mission != mission or prog.finished or prog.lost or prog.cancel:
                 continue  # done, out, or already being cancelled: a repeated cancel changes nothing
             prog.cancel = self._action_id("cancelOrder", rid)
             out += [Instant(mission, rid, (("cancelOrder", prog.cancel),)), Note(mission, rid, "cancel requested", prog.cancel)]
@@ -54,12 +54,13 @@ class OperatorControl:
         done = next((a for a in st.actionStates if a.actionId == prog.cancel and a.actionStatus in ("FINISHED", "FAILED")), None)
         if done is None:
             return []
-        mission, prog.cancel = prog.order_id, ""
+        mission, prog.cancel = prog.mission, ""
         if done.actionStatus == "FAILED":
             return [Alarm(mission, robot, f"cancel of {mission} failed at {robot}: {done.resultDescription or 'no reason given'}")]
         p = st.agvPosition
         where = f"stopped at ({p.x:.2f}, {p.y:.2f})" if p is not None else "stopped"
         prog.cancelled, prog.finished = f"{where} after node {st.lastNodeId} (sequenceId {st.lastNodeSequenceId})", True
+        self.core.findings.kept_from(mission, outstanding([prog]), f"cancelled by the operator ({robot} {where})")
         return [Save(robot), ClearOrder(robot), Note(mission, robot, "cancelled", prog.cancelled), Finished(robot, mission),
                 *self.core.close_if_done(mission)]
 
@@ -78,7 +79,7 @@ class OperatorControl:
             if rid in self.paused:
                 continue
             self.paused.add(rid)
-            mission = self.core.progress[rid].order_id
+            mission = self.core.progress[rid].mission
             out += [Instant(mission, rid, (("startPause", self._action_id("startPause", rid)),)), Note(mission, rid, "pause requested")]
         return out
 
@@ -90,13 +91,13 @@ class OperatorControl:
             if rid not in self.paused:
                 continue
             self.paused.discard(rid)
-            mission = self.core.progress[rid].order_id
+            mission = self.core.progress[rid].mission
             out += [Instant(mission, rid, (("stopPause", self._action_id("stopPause", rid)),)), Note(mission, rid, "resume requested")]
         return out
 
     def paused_or_not(self, robot: str, st, now: float) -> list:
         """A state saying the robot stands paused, or goes on after a pause (its ETAs move later)."""
-        mission = self.core.progress[robot].order_id
+        mission = self.core.progress[robot].mission
         if st.paused and robot not in self.stopped_since:
             self.stopped_since[robot] = now
             p = st.agvPosition

@@ -68,7 +68,7 @@ class Passage:
         for rp in plan.robots:
             rid = rp.robot.id
             prog = self.core.progress[rid]
-            if prog.order_id != mission:
+            if prog.mission != mission:
                 out[rid] = tr.Where(out="finished")
                 continue
             kind = ("stopped" if prog.cancelled or prog.dropped else "lost" if prog.lost else "finished" if prog.finished else "")
@@ -110,7 +110,7 @@ class Passage:
         for rp in plan.robots:
             rid = rp.robot.id
             prog = self.core.progress[rid]
-            if prog.order_id != mission or prog.finished or prog.lost or prog.cancel:
+            if prog.mission != mission or prog.finished or prog.lost or prog.cancel:
                 continue
             if pre is not None and rid in pre.nodes:
                 out += self._held(mission, rid, prog, pre, where, now)
@@ -138,7 +138,7 @@ class Passage:
 
     def _extend(self, mission: str, rp, prog, pre, where: dict, now: float, order_nodes) -> list:
         st = prog.last_state
-        if prog.replanning or prog.sent_at is not None or st is None or st.orderId != mission or st.orderUpdateId != prog.update_id:
+        if prog.replanning or prog.sent_at is not None or st is None or st.orderId != prog.order_id or st.orderUpdateId != prog.update_id:
             return []
         nodes = order_nodes(rp)
         rid = rp.robot.id
@@ -179,7 +179,7 @@ class Passage:
         plan = self.core.plans.get(mission)
         prog = self.core.progress[robot]
         rp = next((rp for rp in plan.robots if rp.robot.id == robot), None) if plan is not None else None
-        if rp is None or prog.order_id != mission or prog.finished or prog.lost:
+        if rp is None or prog.mission != mission or prog.finished or prog.lost:
             return [], []
         nodes = order_nodes(rp)
         traj = (rp.drive or rp.timed).trajectory
@@ -193,6 +193,7 @@ class Passage:
         barrier = max((k for k, n in enumerate(nodes) if n.s_m < s_in - 1e-6), default=0)
         self.barriers[(mission, robot)] = (barrier, ident)
         left = [n.id for n in nodes[barrier + 1:] if is_point(n.id)]
+        self.core.findings.kept_from(mission, left, f"behind blockage {ident}: no way around it")
         out: list = [Alarm(mission, robot, f"{robot} stops before blockage {ident}: no way around it; points left unserved: "
                                           + (", ".join(left) or "none") + f" (until {ident} is cleared)")]
         if prog.through > barrier or reached > barrier:  # it may be driving into it already: it stops where it is

@@ -12,9 +12,9 @@ def robot_row(rid: str, prog, plans: dict) -> dict:
     """One robot as the service knows it (``prog``: mission.tracking.RobotProgress)."""
     st = prog.last_state
     pos = st.agvPosition if st is not None else None
-    running = prog.order_id in plans and not prog.finished
+    running = prog.mission in plans and not prog.finished
     return {"id": rid, "alive": bool(prog.alive), "lost": bool(prog.lost),
-            "mission_id": prog.order_id if running else "",
+            "mission_id": prog.mission if running else "",
             "state": "lost" if prog.lost else ("paused" if st is not None and st.paused else
                                                ("driving" if st is not None and st.driving else ("idle" if not running else "waiting"))),
             "last_node": st.lastNodeId if st is not None else "",
