@@ -231,46 +231,8 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
     except (TransportError, ConfigError, PlanningError, KeyError, ValueError) as exc:
         report.check("plan re-computed from the inputs", False, f"{type(exc).__name__}: {exc}")
         return
-    plan = json.loads(recorded)
-    events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
-    dispatch_t = {}
-    for topic, _s, t, data in contents.messages:
-        robot_topic = parse_robot_key(topic)
-        if robot_topic is not None and robot_topic[2] == "order":
-            dispatch_t.setdefault(robot_topic[1], t)
-    plans = _plans(contents)
-    faults: list[str] = []
-    for rp in plan["robots"]:
-        robot = RobotReport(rp["robot"])
-        t0 = dispatch_t.get(rp["robot"])
-        reached: dict[tuple[str, int], float] = {}
-        xs, ys, ts = [], [], []
-        ours = {order_of(plan["mission_id"], rp["robot"]), plan["mission_id"]}  # (records of 0.2 and before: every robot's orderId was the mission's)
-        released = -1  # the highest sequenceId it reported released (mission.tracking.acked): what it never had, it never passed
-        for topic, _s, t, data in contents.messages:
-            if (parse_robot_key(topic) or ("", "", ""))[1:] == (rp["robot"], "state"):
-                st = json.loads(data)
-                robot.states += 1
-                robot.time_factor = time_factor(st, robot.time_factor)
-                if st["orderId"] not in ours:
-                    continue
-                nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
-                released = acked(nodes, released)
-                key = (st["lastNodeId"], st["lastNodeSequenceId"])
-                if t0 is not None and key not in reached and passed_through(key[1], nodes, released) >= key[1]:
-                    reached[key] = (t - t0) / 1e9 * robot.time_factor
-                pos = st.get("agvPosition")
-                if pos is not None:
-                    xs.append(pos["x"])
-                    ys.append(pos["y"])
-                    ts.append(t)
-        robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
-        robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
-        for k, stop in enumerate(rp["stops"]):
-            when = reached.get((stop["id"], stop.get("seq", 2 * (k + 1))))  # (records before 0.3.0: stops were every node)
-            robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
-        report.robots.append(robot)
-        faults += _behaviour(rp["robot"], plans, events, reached, xs, ys, ts, t0)
+    robots, faults = robot_reports(contents, json.loads(recorded))
+    report.robots += robots
     if site is not None:
         wrong = regraded(contents, {p.id: p.measure for p in site.config.inspection})
         n = sum(1 for topic, *_r in contents.messages if topic == READINGS_TOPIC)
@@ -278,6 +240,67 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
                      if wrong else f"{n} readings, each as its robot's state carried it, each grade as the rules give")
     report.check("robots followed their plans", not faults, "; ".join(faults[:5]) + (f" (+{len(faults) - 5} more)" if len(faults) > 5 else "")
                  if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops")
+
+
+def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
+    """Per robot of the record's first ``plan`` (its JSON, decoded): the stops it reached and
+    when, how far it strayed, where a cancel stopped it; and the faults of what the robots did
+    (``_behaviour``). A stop counts as reached by the rule the service follows
+    (``mission.tracking``): from a state of the robot's own order, once it had the node released."""
+    events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
+    dispatch_t: dict = {}
+    states: dict = {}  # robot -> [(log time, state)]
+    for topic, _s, t, data in contents.messages:
+        robot_topic = parse_robot_key(topic)
+        if robot_topic is not None and robot_topic[2] == "order":
+            dispatch_t.setdefault(robot_topic[1], t)
+        elif robot_topic is not None and robot_topic[2] == "state":
+            states.setdefault(robot_topic[1], []).append((t, json.loads(data)))
+    plans = _plans(contents)
+    out, faults = [], []
+    for rp in plan["robots"]:
+        robot = RobotReport(rp["robot"])
+        t0 = dispatch_t.get(rp["robot"])
+        ours = {order_of(plan["mission_id"], rp["robot"]), plan["mission_id"]}  # (records of 0.2 and before: every robot's orderId was the mission's)
+        reached, xs, ys, ts = _followed(robot, states.get(rp["robot"], ()), ours, t0)
+        robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
+        robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
+        for k, stop in enumerate(rp["stops"]):
+            when = reached.get((stop["id"], stop.get("seq", 2 * (k + 1))))  # (records before 0.3.0: stops were every node)
+            robot.stops.append(StopReport(stop["id"], stop["eta_s"], when))
+        out.append(robot)
+        faults += _behaviour(rp["robot"], plans, events, reached, xs, ys, ts, t0)
+    return out, faults
+
+
+def robot_faults(contents) -> list[str]:
+    """The faults of what the robots did in a record's messages (``robot_reports`` on its first plan)."""
+    plans = _plans(contents)
+    return robot_reports(contents, plans[0])[1] if plans else ["the record holds no plan"]
+
+
+def _followed(robot: RobotReport, states, ours: set, t0) -> tuple[dict, list, list, list]:
+    """What a robot's ``states`` ((log time, state) of its key) of its orders ``ours`` show: the
+    nodes reached ((id, sequenceId) -> robot seconds after ``t0``) and the positions reported."""
+    reached: dict[tuple[str, int], float] = {}
+    xs, ys, ts = [], [], []
+    released = -1  # the highest sequenceId it reported released (mission.tracking.acked): what it never had, it never passed
+    for t, st in states:
+        robot.states += 1
+        robot.time_factor = time_factor(st, robot.time_factor)
+        if st.get("orderId") not in ours:
+            continue
+        nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
+        released = acked(nodes, released)
+        key = (st["lastNodeId"], st["lastNodeSequenceId"])
+        if t0 is not None and key not in reached and passed_through(key[1], nodes, released) >= key[1]:
+            reached[key] = (t - t0) / 1e9 * robot.time_factor
+        pos = st.get("agvPosition")
+        if pos is not None:
+            xs.append(pos["x"])
+            ys.append(pos["y"])
+            ts.append(t)
+    return reached, xs, ys, ts
 
 
 def _behaviour(robot: str, plans: list[dict], events: list[dict], reached: dict, xs, ys, ts, t0) -> list[str]:

@@ -71,6 +71,12 @@ def input_files(site: Site) -> dict[str, bytes]:
     return files
 
 
+def reading_doc(robot: str, reading, grade, final: bool) -> dict:
+    """A reading as the record keeps it on ``patrol/readings`` (what ``mission.results.audit`` checks)."""
+    return {"point": reading.point, "robot": robot, "attempt": reading.attempt, "action": reading.action, "at": reading.at,
+            "value": reading.value, "unit": reading.unit, "reason": reading.reason, "final": final, "grade": grade.to_dict()}
+
+
 class MissionLog:
     """The record of one mission."""
 
@@ -158,8 +164,7 @@ class MissionLog:
     def reading(self, robot: str, reading, grade, final: bool, at) -> None:
         """A reading and its grade (``mission.results.grading``; ``final``: not to be retried),
         with the point (at ``at``, x y) coloured by it on ``/findings``; flushed (an audit checks them)."""
-        doc = {"point": reading.point, "robot": robot, "attempt": reading.attempt, "action": reading.action, "at": reading.at,
-               "value": reading.value, "unit": reading.unit, "reason": reading.reason, "final": final, "grade": grade.to_dict()}
+        doc = reading_doc(robot, reading, grade, final)
 
         def write():
             self.recorder.write(READINGS_TOPIC, json.dumps(doc).encode("utf-8"), "patrol.Reading", READINGS_SCHEMA)

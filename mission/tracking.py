@@ -188,12 +188,17 @@ def planned_nodes(rp) -> tuple[Node, ...]:
 def reached_index(rp, prog: RobotProgress) -> int:
     """The furthest node of robot plan ``rp`` (node 0 where it begins) the robot has reported
     reaching, on its current order; -1 before it has reached the first."""
+    from mission.vda import order_nodes
+
     st = prog.last_state
+    nodes = order_nodes(rp)
     seqs = [n.seq for n in prog.reached]
-    if st is not None and st.orderId == prog.order_id:  # (where it stands, as far as its reports prove it)
+    # where it stands, as far as its reports prove it: a node of this plan (not one of an update
+    # it has not taken, nor of its order before), passed as far as it had it released
+    if st is not None and st.orderId == prog.order_id and any((n.id, n.seq) == (st.lastNodeId, st.lastNodeSequenceId) for n in nodes):
         seqs.append(min(st.lastNodeSequenceId, max(passed_through(st.lastNodeSequenceId, marks(st), prog.acked), rp.start.sequence_id)))
     top = max(seqs, default=-1)
-    return (top - rp.start.sequence_id) // 2 if top >= rp.start.sequence_id else -1
+    return min((top - rp.start.sequence_id) // 2, len(nodes) - 1) if top >= rp.start.sequence_id else -1
 
 
 def outstanding(progs) -> list[str]:

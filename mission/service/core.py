@@ -328,10 +328,12 @@ class ServiceCore:
     def worth_sending(self, plan: Plan) -> tuple:
         """The robot plans of an update worth sending: a robot with no point left before and
         none now keeps its order (an update would only repeat its way home), unless the update
-        has a precedence (then every robot of it gets its gates)."""
+        has a precedence (then every robot of it gets its gates), or the robot refused its last
+        update (the mission ends only once its state echoes one it took)."""
         if plan.fleet is not None and plan.fleet.passages:
             return plan.robots
-        return tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]))
+        refused = {rid for rid, p in self.progress.items() if p.update_id in refused_updates(p)}  # (its state must echo an update it takes)
+        return tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]) or rp.robot.id in refused)
 
     def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the

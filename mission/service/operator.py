@@ -1,6 +1,11 @@
 """Operator control, pure: what cancelling a mission, pausing and resuming robots send (VDA 5050
 instant actions) and what the robots' states then mean. Part of the service's core
 (``ServiceCore.operator``), under the same lock.
+
+Instant actions have no cache: one sent while a robot's link is down never reaches it. A cancel,
+pause or resume is therefore followed until the robot's ``actionStates`` report it FINISHED or
+FAILED, and sent again (the same actionId) every ``ACK_TIMEOUT_S`` of service time while they do
+not, at most ``MAX_RESENDS`` times, then an alarm.
 """
 
 from __future__ import annotations
@@ -12,6 +17,9 @@ from mission.service.decisions import Alarm, ClearOrder, Finished, Instant, Note
 from mission.tracking import RobotProgress, outstanding
 
 CANCELLED = "cancelled"  # how a cancelled mission ends (as mission.store names it)
+ACK_TIMEOUT_S = 3.0  # an instant action the robot's state does not report done this long (service time) is sent again ...
+MAX_RESENDS = 5  # ... this many times, then an alarm
+FOLLOWED = ("cancelOrder", "startPause", "stopPause")
 
 
 @dataclass
@@ -22,11 +30,36 @@ class OperatorControl:
     paused: set = field(default_factory=set)  # robots the operator paused
     stopped_since: dict = field(default_factory=dict)  # robot -> service time its state first said paused
     actions: int = 0  # instant actions sent (their ids count on)
+    unconfirmed: dict = field(default_factory=dict)  # robot -> [type, actionId, service time sent, resends] not yet reported done
 
     def _action_id(self, kind: str, robot: str) -> str:
-        """A new instant action's id: ``<type>:<robot>:<n>``."""
+        """A new instant action's id: ``<type>:<robot>:<n>``; a cancel, pause or resume is followed
+        until the robot reports it done (see the module docstring)."""
         self.actions += 1
-        return f"{kind}:{robot}:{self.actions}"
+        ident = f"{kind}:{robot}:{self.actions}"
+        if kind in FOLLOWED:
+            self.unconfirmed[robot] = [kind, ident, self.core.now, 0]
+        return ident
+
+    def confirm(self, robot: str, st, now: float) -> list:
+        """The robot's state on the instant action it was last sent: reported done, or sent again."""
+        sent = self.unconfirmed.get(robot)
+        if sent is None:
+            return []
+        kind, ident, at, resends = sent
+        if any(a.actionId == ident and a.actionStatus in ("FINISHED", "FAILED") for a in st.actionStates):
+            del self.unconfirmed[robot]
+            return []
+        if now - at < ACK_TIMEOUT_S:
+            return []
+        mission = self.core.progress[robot].mission
+        if resends >= MAX_RESENDS:
+            del self.unconfirmed[robot]
+            return [Alarm(mission, robot, f"{robot} has not reported {kind} ({ident}) done after {MAX_RESENDS} resends")]
+        sent[2:] = [now, resends + 1]
+        return [Instant(mission, robot, ((kind, ident),)),
+                Note(mission, robot, "instant action resent", f"{kind} ({ident}) not reported done within {ACK_TIMEOUT_S:g} s "
+                                                                f"(resend {resends + 1} of {MAX_RESENDS})")]
 
     def cancel(self, mission: str, robots) -> list:
         """Cancel ``mission`` for ``robots`` ('all' or ids): a ``cancelOrder`` to each of them
@@ -96,16 +129,18 @@ class OperatorControl:
         return out
 
     def paused_or_not(self, robot: str, st, now: float) -> list:
-        """A state saying the robot stands paused, or goes on after a pause (its ETAs move later)."""
+        """A state saying the robot stands paused, or goes on after a pause (its ETAs move later);
+        the instant action it was last sent, confirmed or sent again."""
         mission = self.core.progress[robot].mission
+        out = self.confirm(robot, st, now)
         if st.paused and robot not in self.stopped_since:
             self.stopped_since[robot] = now
             p = st.agvPosition
-            return [Note(mission, robot, "paused", f"at ({p.x:.2f}, {p.y:.2f})" if p is not None else "")]
+            return out + [Note(mission, robot, "paused", f"at ({p.x:.2f}, {p.y:.2f})" if p is not None else "")]
         if not st.paused and robot in self.stopped_since:
             delay = round(now - self.stopped_since.pop(robot), 1)
-            return [Note(mission, robot, "resumed", f"after {delay:g} s: its ETAs are {delay:g} s later"), Shifted(mission, robot, delay)]
-        return []
+            return out + [Note(mission, robot, "resumed", f"after {delay:g} s: its ETAs are {delay:g} s later"), Shifted(mission, robot, delay)]
+        return out
 
     def is_paused(self, robot: str) -> bool:
         """Does the robot's last state say it stands paused?"""
