@@ -250,10 +250,16 @@ def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
     events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
     dispatch_t: dict = {}
     states: dict = {}  # robot -> [(log time, state)]
+    released: dict = {}  # (robot, orderId, orderUpdateId) -> the last sequenceId the order sent released
     for topic, _s, t, data in contents.messages:
         robot_topic = parse_robot_key(topic)
         if robot_topic is not None and robot_topic[2] == "order":
             dispatch_t.setdefault(robot_topic[1], t)
+            try:
+                order = json.loads(data)
+                released[(robot_topic[1], order["orderId"], order["orderUpdateId"])] = max(n["sequenceId"] for n in order["nodes"] if n.get("released", True))
+            except (ValueError, KeyError, TypeError):
+                pass
         elif robot_topic is not None and robot_topic[2] == "state":
             states.setdefault(robot_topic[1], []).append((t, json.loads(data)))
     plans = _plans(contents)
@@ -262,7 +268,8 @@ def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
         robot = RobotReport(rp["robot"])
         t0 = dispatch_t.get(rp["robot"])
         ours = {order_of(plan["mission_id"], rp["robot"]), plan["mission_id"]}  # (records of 0.2 and before: every robot's orderId was the mission's)
-        reached, xs, ys, ts = _followed(robot, states.get(rp["robot"], ()), ours, t0)
+        mine = {(o, u): seq for (r, o, u), seq in released.items() if r == rp["robot"]}
+        reached, xs, ys, ts = _followed(robot, states.get(rp["robot"], ()), ours, t0, mine)
         robot.cancelled = next((e.get("text", "") for e in events if e.get("kind") == "cancelled" and e.get("robot") == rp["robot"]), "")
         robot.max_deviation_m = max_deviation(rp["trajectory"], xs, ys)
         for k, stop in enumerate(rp["stops"]):
@@ -279,9 +286,10 @@ def robot_faults(contents) -> list[str]:
     return robot_reports(contents, plans[0])[1] if plans else ["the record holds no plan"]
 
 
-def _followed(robot: RobotReport, states, ours: set, t0) -> tuple[dict, list, list, list]:
+def _followed(robot: RobotReport, states, ours: set, t0, sent: dict) -> tuple[dict, list, list, list]:
     """What a robot's ``states`` ((log time, state) of its key) of its orders ``ours`` show: the
-    nodes reached ((id, sequenceId) -> robot seconds after ``t0``) and the positions reported."""
+    nodes reached ((id, sequenceId) -> robot seconds after ``t0``; ``sent``: (orderId,
+    orderUpdateId) -> the last sequenceId it released) and the positions reported."""
     reached: dict[tuple[str, int], float] = {}
     xs, ys, ts = [], [], []
     released = -1  # the highest sequenceId it reported released (mission.tracking.acked): what it never had, it never passed
@@ -291,7 +299,7 @@ def _followed(robot: RobotReport, states, ours: set, t0) -> tuple[dict, list, li
         if st.get("orderId") not in ours:
             continue
         nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
-        released = acked(nodes, released)
+        released = acked(nodes, released, sent.get((st["orderId"], st.get("orderUpdateId")), -1))
         key = (st["lastNodeId"], st["lastNodeSequenceId"])
         if t0 is not None and key not in reached and passed_through(key[1], nodes, released) >= key[1]:
             reached[key] = (t - t0) / 1e9 * robot.time_factor

@@ -565,6 +565,7 @@ class RobotNode:
             return
         self.log(f"{self.sim.serial}: order {order.orderId} update {order.orderUpdateId} "
                  + ("taken" if taken else f"not taken: {self.sim.refusal(order)}"))
+        self.publish_state()  # (VDA 5050: a state on every event; an order taken or refused is one)
 
     def _on_trajectory(self, data: bytes) -> None:
         self.received["trajectory"] += 1

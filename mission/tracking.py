@@ -17,8 +17,9 @@
 
 Progress comes from the robot's current order only: a state counts toward a mission when it
 carries the robot's orderId in it (``mission.nodes.order_of``) and an orderUpdateId the service
-sent. A node is reached when the robot has reported it released (in the ``nodeStates`` of a
-state of that order: ``acked``) and passed (``passed_through``: at or before
+sent. A node is reached when the robot's reports show it released (listed released in the
+``nodeStates`` of a state of that order, or released by the update a state of the order it has
+taken up echoes: ``acked``) and passed (``passed_through``: at or before
 ``lastNodeSequenceId``, before every node still listed). ``reached_nodes`` then counts every
 planned node up to there, so nodes passed while the service or the link was down are not lost;
 a robot that names a last node it never had released (one left over from its previous order)
@@ -115,10 +116,16 @@ def marks(st) -> tuple[tuple[int, bool], ...]:
     return tuple((n.sequenceId, n.released) for n in st.nodeStates)
 
 
-def acked(nodes, before: int) -> int:
-    """The highest sequenceId the robot has reported released under its order: ``before`` (so
-    far) or one of ``nodes`` ((sequenceId, released) of the ``nodeStates`` of a state of that order)."""
-    return max([before, *(seq for seq, released in nodes if released)])
+def acked(nodes, before: int, echoed: int = -1) -> int:
+    """The highest sequenceId the robot has had released under its order, as its reports show:
+    ``before`` (so far), one of ``nodes`` ((sequenceId, released) of the ``nodeStates`` of a
+    state of that order), or ``echoed``, the last one released by the order update the state
+    echoes (as sent), once the robot has taken up the order (listed its nodes in a state: a
+    robot may drive a short release between two states; a state that names the order but never
+    listed a node of it has not taken it up)."""
+    if before < 0 and not nodes:
+        return before
+    return max([before, echoed, *(seq for seq, released in nodes if released)])
 
 
 def passed_through(last_seq: int, nodes, acked_seq: int) -> int:
@@ -168,7 +175,8 @@ class RobotProgress:
     replanning: bool = False  # a route update is being planned from where its base ends: the base is not extended meanwhile
     cancelled: str = ""  # the order was cancelled: where the robot stopped
     held: tuple | None = None  # (node, service time, needs): it stands held at a gate of the precedence
-    acked: int = -1  # the highest sequenceId it has reported released under its order (``acked``)
+    acked: int = -1  # the highest sequenceId it has had released under its order, as its reports show (``acked``)
+    released: dict = field(default_factory=dict)  # orderUpdateId -> the last sequenceId that update released (as sent)
     still_since: float | None = None  # service time since which its reported position has not moved
     last_xy: tuple | None = None  # its last reported position
 

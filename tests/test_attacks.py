@@ -21,6 +21,7 @@ from mission.errors import RequestError, StateError
 from mission.mission_log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request
 from mission.store import open_state
+from mission.nodes import order_of
 from tests.running import GRACE_S, Bus, serving, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
@@ -392,7 +393,7 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         time.sleep(0.3)
         client = bus.open()
         mid = request_mission(client, site.config.site, {})["mission_id"]
-        wait_for(lambda: all((st := service.core.progress[r].last_state) is not None and st.orderId == mid and st.nodeStates
+        wait_for(lambda: all((st := service.core.progress[r].last_state) is not None and st.orderId == order_of(mid, r) and st.nodeStates
                              for r in ("dog-1", "dog-2")), 20, "both robots on the mission (so every update is planned)")
         points = [p.id for p in site.config.inspection]
         before = service.counts["states"]

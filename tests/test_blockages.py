@@ -20,6 +20,7 @@ from mission.service import MissionService
 from mission.service import core as c
 from mission.service.blockages import parse_blockage_request
 from mission.service.core import ServiceCore
+from mission.nodes import order_of
 from planner.polygons import distance
 from tests.running import mission, wait_for
 from tests.sites import make_site
@@ -87,7 +88,7 @@ def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives
         answer = request_blockages(client, site.config.site, {"add": {"id": "fallen-tree", "polygon": poly, "reason": "a tree on the road"}})
         assert [b["id"] for b in answer["blockages"]] == ["fallen-tree"]
         (upd,) = answer["updated"]
-        assert upd["robot"] == rid and upd["order_id"] == mid and upd["order_update_id"] >= 1
+        assert upd["robot"] == rid and upd["order_id"] == order_of(mid, rid) and upd["order_update_id"] >= 1
         new = service.core.plans[mid].robots[0]
         traj = new.timed.trajectory
         assert distance(poly, traj.x, traj.y).min() >= new.robot.radius - 1e-6  # the update goes around it

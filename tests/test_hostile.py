@@ -14,6 +14,7 @@ import pytest
 from mission.client import request_blockages, request_control, request_mission
 from mission.config import load_site
 from mission.errors import ConfigError, PlanningError
+from mission.nodes import order_of
 from mission.plan import plan_site
 from tests.running import serving, wait_for
 from tests.sites import edit_site, fresh_copy, make_site
@@ -151,7 +152,7 @@ def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path)
     with serving(site, records_dir=records, speed=40.0) as (bus, service, _robots, _):
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
-        wait_for(lambda: (st := service.core.progress["dog-2"].last_state) is not None and st.orderId == mid, 20, "dog-2 on the mission")
+        wait_for(lambda: (st := service.core.progress["dog-2"].last_state) is not None and st.orderId == order_of(mid, "dog-2"), 20, "dog-2 on the mission")
         real = service.core.progress["dog-2"].last_state
         w, h = site.grid.size_m  # (on the map, far from dog-2's routes: its corner opposite the gate)
         forged = real.model_copy(update={"headerId": real.headerId + 90_000,

@@ -15,6 +15,7 @@ from mission.client import request_mission
 from mission.config import load_site
 from mission.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
+from mission.nodes import order_of
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
 from tests.sites import make_site
@@ -67,7 +68,7 @@ def test_a_forged_state_far_ahead_on_an_unsecured_broker_does_not_silence_the_ro
         fleet = Fleet(site, address)
         try:
             reply = request_mission(fleet.bus.open(), site.config.site, {})
-            wait_for(lambda: (st := fleet.service.core.progress[fleet.id].last_state) is not None and st.orderId == reply["mission_id"],
+            wait_for(lambda: (st := fleet.service.core.progress[fleet.id].last_state) is not None and st.orderId == order_of(reply["mission_id"], fleet.id),
                      10, "the robot on its order")
             real = fleet.service.core.progress[fleet.id].last_state
             forged = real.model_copy(update={"headerId": real.headerId + 90_000,

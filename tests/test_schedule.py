@@ -12,6 +12,7 @@ from PIL import Image
 
 from mission.cli import main
 from mission.config import load_site
+from mission.nodes import order_of
 from mission.schedule import Scheduler, queued_starts, runs_on
 from planner import ConfigError
 from tests.running import serving
@@ -129,7 +130,7 @@ def test_an_overlapping_patrol_is_queued_until_its_robot_is_back(overlap_path, t
         second = next(m for m, p in service.core.plans.items() if (p.request.label or "").startswith("schedule second"))
         assert service.wait_finished(second, 60.0) and service.patrols.queued == []
         sim = robots["dog-1"].sim
-        assert sim.order.orderId == second and not sim.errors  # taken, not refused as busy
+        assert sim.order.orderId == order_of(second, "dog-1") and not sim.errors  # taken, not refused as busy
 
 
 def test_patrol_schedule_shows_the_queued_start(overlap_path, capsys):

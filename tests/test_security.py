@@ -18,6 +18,7 @@ from mission.plan import plan_site
 from mission.robot import RobotNode, simulated
 from mission.service import MissionService
 from mission.vda import build_order
+from mission.nodes import order_of
 from planner import PlanningError
 from tests.running import free_endpoint
 from tests.sites import make_site
@@ -117,14 +118,14 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         with pytest.raises(PlanningError, match="no mission service is reachable"):  # denied: no route to it
             request_mission(intruder, site.config.site, {}, timeout=2.0)
         time.sleep(1.5)
-        assert robots["dog-1"].sim.order.orderId == reply["mission_id"]  # idle, and it took nothing forged
+        assert robots["dog-1"].sim.order.orderId == order_of(reply["mission_id"], "dog-1")  # idle, and it took nothing forged
         assert robots["dog-1"].sim.errors == []
         assert heard == []
-        assert service.core.progress["dog-1"].last_state.orderId == reply["mission_id"]
+        assert service.core.progress["dog-1"].last_state.orderId == order_of(reply["mission_id"], "dog-1")
         # the real service still commands: a new mission goes through
         again = request_mission(operator, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[1].id]})
         assert service.wait_finished(again["mission_id"], 60.0)
-        assert robots["dog-1"].sim.order.orderId == again["mission_id"] and heard == []
+        assert robots["dog-1"].sim.order.orderId == order_of(again["mission_id"], "dog-1") and heard == []
         # the operator fences an area off and clears it, and asks for control; the intruder can do neither
         fence = {"add": {"id": "works", "polygon": [[1.0, 1.0], [3.0, 1.0], [3.0, 3.0]], "reason": "maintenance"}}
         assert [b["id"] for b in request_blockages(operator, site.config.site, fence)["blockages"]] == ["works"]

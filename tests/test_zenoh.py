@@ -15,7 +15,7 @@ from mission.client import request_mission
 from mission.config import load_site
 from mission.plan import plan_site
 from mission.service import MissionService
-from mission.nodes import is_point, is_via_node
+from mission.nodes import is_point, is_via_node, order_of
 from mission.vda import build_order
 from planner import PlanningError
 from tests.conftest import data_dir, vda_validators
@@ -116,7 +116,7 @@ def test_service_and_two_robots_end_to_end(site, schemas):
         assert [x.id for x in prog.reached if not is_via_node(x.id)] == r["stops"]
         last = [s for s in states if s["serialNumber"] == r["robot"]][-1]
         # after the order: same orderId, no node or edge states, not driving
-        assert last["orderId"] == reply["mission_id"] and last["nodeStates"] == [] and last["edgeStates"] == [] and last["driving"] is False
+        assert last["orderId"] == order_of(reply["mission_id"], r["robot"]) == r["order_id"] and last["nodeStates"] == [] and last["edgeStates"] == [] and last["driving"] is False
         assert all(a["actionStatus"] == "FINISHED" for a in last["actionStates"])
 
 
@@ -171,7 +171,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
             states = [json.loads(p) for p in recorder.states if b'"dog-1"' in p]
         for st in states:
             schemas["state"].validate(st)
-        assert {0, taken} <= {st["orderUpdateId"] for st in states if st["orderId"] == mid} <= set(range(taken + 1))
+        assert {0, taken} <= {st["orderUpdateId"] for st in states if st["orderId"] == order_of(mid, "dog-1")} <= set(range(taken + 1))
         # a stale update (0 after 1) and an inconsistent one are refused and reported
         order0 = robot.sim.order.model_copy(update={"orderUpdateId": 0})
         pub = service.publishers["dog-1"][0]
@@ -223,7 +223,8 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         done_by_2 = {r.id for r in service.core.progress["dog-2"].reached}
         assert points <= done_by_1 | done_by_2  # nothing is left undone
         assert (set(planned["dog-2"]) & points) - done_by_2 <= done_by_1
-        assert any("dog-2 lost, its remaining points handed to dog-1" in r.getMessage() for r in caplog.records)
+        (handed,) = [r.getMessage() for r in caplog.records if "robot dog-2 lost;" in r.getMessage()]
+        assert "handed to dog-1 (in its order now)" in handed and "not handed over" not in handed
         # its space was kept out of while it was lost (the re-plan went round it), and freed when it was seen again
         assert any("dog-2 lost at" in r.getMessage() and "lost-dog-2" in r.getMessage() for r in caplog.records)
         assert any("lost-dog-2 cleared" in r.getMessage() for r in caplog.records)

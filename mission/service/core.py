@@ -139,7 +139,7 @@ class ServiceCore:
         # every planned node up to the last one it reports, also those passed while we could
         # not hear it (the service or the link down), but none it was never released
         ahead = marks(st)
-        prog.acked = acked(ahead, prog.acked)
+        prog.acked = acked(ahead, prog.acked, prog.released.get(st.orderUpdateId, -1))
         new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId,
                             passed_through(st.lastNodeSequenceId, ahead, prog.acked))
         prog.reached.extend(new)
@@ -363,7 +363,9 @@ class ServiceCore:
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
         self.passage.planned(plan, sent, update)
         for rp in sent:
-            self.progress[rp.robot.id].through = self.passage.first_through(plan.mission_id, rp, now)
+            prog = self.progress[rp.robot.id]
+            prog.through = self.passage.first_through(plan.mission_id, rp, now)
+            prog.released[prog.update_id] = order_nodes(rp)[prog.through].seq
         return ids
 
     def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
