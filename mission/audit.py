@@ -250,14 +250,17 @@ def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
     events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
     dispatch_t: dict = {}
     states: dict = {}  # robot -> [(log time, state)]
-    released: dict = {}  # (robot, orderId, orderUpdateId) -> the last sequenceId the order sent released
+    released: dict = {}  # (robot, orderId, orderUpdateId) -> (the last sequenceId the order sent released, its actions' ids, its nodes)
     for topic, _s, t, data in contents.messages:
         robot_topic = parse_robot_key(topic)
         if robot_topic is not None and robot_topic[2] == "order":
             dispatch_t.setdefault(robot_topic[1], t)
             try:
                 order = json.loads(data)
-                released[(robot_topic[1], order["orderId"], order["orderUpdateId"])] = max(n["sequenceId"] for n in order["nodes"] if n.get("released", True))
+                released[(robot_topic[1], order["orderId"], order["orderUpdateId"])] = (
+                    max(n["sequenceId"] for n in order["nodes"] if n.get("released", True)),
+                    {a["actionId"] for n in order["nodes"] for a in n.get("actions") or ()},
+                    {n["sequenceId"]: n["nodeId"] for n in order["nodes"]})
             except (ValueError, KeyError, TypeError):
                 pass
         elif robot_topic is not None and robot_topic[2] == "state":
@@ -288,27 +291,51 @@ def robot_faults(contents) -> list[str]:
 
 def _followed(robot: RobotReport, states, ours: set, t0, sent: dict) -> tuple[dict, list, list, list]:
     """What a robot's ``states`` ((log time, state) of its key) of its orders ``ours`` show: the
-    nodes reached ((id, sequenceId) -> robot seconds after ``t0``; ``sent``: (orderId,
-    orderUpdateId) -> the last sequenceId it released) and the positions reported."""
+    nodes reached ((id, sequenceId) -> robot seconds after ``t0``, also those passed between two
+    states, as the service counts them; ``sent``: (orderId, orderUpdateId) -> the last
+    sequenceId it released, its actions' ids and its nodes) and the positions reported."""
     reached: dict[tuple[str, int], float] = {}
     xs, ys, ts = [], [], []
-    released = -1  # the highest sequenceId it reported released (mission.tracking.acked): what it never had, it never passed
+    released = -1  # the highest sequenceId it had released as its reports show (mission.tracking.acked): what it never had, it never passed
+    cache: dict = {}
     for t, st in states:
         robot.states += 1
         robot.time_factor = time_factor(st, robot.time_factor)
         if st.get("orderId") not in ours:
             continue
-        nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
-        released = acked(nodes, released, sent.get((st["orderId"], st.get("orderUpdateId")), -1))
-        key = (st["lastNodeId"], st["lastNodeSequenceId"])
-        if t0 is not None and key not in reached and passed_through(key[1], nodes, released) >= key[1]:
-            reached[key] = (t - t0) / 1e9 * robot.time_factor
         pos = st.get("agvPosition")
         if pos is not None:
             xs.append(pos["x"])
             ys.append(pos["y"])
             ts.append(t)
+        nodes = tuple((n["sequenceId"], n.get("released", True)) for n in st.get("nodeStates") or ())
+        echoed = st.get("orderUpdateId")
+        through, actions, _nodes = sent.get((st["orderId"], echoed), (-1, set(), {}))
+        done = {a.get("actionId") for a in st.get("actionStates") or () if isinstance(a, dict) and a.get("actionStatus") in ("FINISHED", "FAILED")}
+        released = acked(nodes, released, through, done=not nodes and actions <= done)
+        known = _known_nodes(sent, st["orderId"], echoed, cache)
+        last = (st["lastNodeId"], st["lastNodeSequenceId"])
+        if t0 is None or known.get(last[1], last[0]) != last[0]:
+            continue
+        limit = passed_through(last[1], nodes, released)
+        for seq, node in sorted(known.items()):
+            if seq <= min(limit, last[1]) and (node, seq) not in reached:
+                reached[(node, seq)] = (t - t0) / 1e9 * robot.time_factor
+        if last not in reached and limit >= last[1]:
+            reached[last] = (t - t0) / 1e9 * robot.time_factor
     return reached, xs, ys, ts
+
+
+def _known_nodes(sent: dict, order_id: str, echoed, cache: dict) -> dict:
+    """SequenceId -> node id of an order as the updates sent up to ``echoed`` gave them (an
+    update renumbers the nodes after its stitching node)."""
+    if (order_id, echoed) not in cache:
+        known: dict = {}
+        for (o, u), (_r, _a, nodes) in sorted(sent.items(), key=lambda kv: kv[0][1]):
+            if o == order_id and isinstance(echoed, int) and u <= echoed:
+                known.update(nodes)
+        cache[(order_id, echoed)] = known
+    return cache[(order_id, echoed)]
 
 
 def _behaviour(robot: str, plans: list[dict], events: list[dict], reached: dict, xs, ys, ts, t0) -> list[str]:

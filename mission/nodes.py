@@ -22,6 +22,11 @@ def order_of(mission_id: str, robot_id: str) -> str:
     return f"{mission_id}{ORDER_MARK}{robot_id}"
 
 
+def inspect_action(order_id: str, seq: int) -> str:
+    """The actionId of the ``inspect`` action at node ``seq`` of an order: ``<order>:<sequenceId>:inspect``."""
+    return f"{order_id}:{seq}:inspect"
+
+
 def start_node(robot_id: str) -> str:
     """The node id of a robot's start pose (where it begins and returns to)."""
     return robot_id + START_SUFFIX

@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import datetime
 
-from mission.nodes import Node, is_point
+from mission.nodes import Node, inspect_action, is_point
 
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
@@ -116,14 +116,15 @@ def marks(st) -> tuple[tuple[int, bool], ...]:
     return tuple((n.sequenceId, n.released) for n in st.nodeStates)
 
 
-def acked(nodes, before: int, echoed: int = -1) -> int:
+def acked(nodes, before: int, echoed: int = -1, done: bool = False) -> int:
     """The highest sequenceId the robot has had released under its order, as its reports show:
     ``before`` (so far), one of ``nodes`` ((sequenceId, released) of the ``nodeStates`` of a
     state of that order), or ``echoed``, the last one released by the order update the state
     echoes (as sent), once the robot has taken up the order (listed its nodes in a state: a
     robot may drive a short release between two states; a state that names the order but never
-    listed a node of it has not taken it up)."""
-    if before < 0 and not nodes:
+    listed a node of it has not taken it up, unless it reports every action of the order
+    ``done``: an order it drove before its first state)."""
+    if before < 0 and not nodes and not done:
         return before
     return max([before, echoed, *(seq for seq, released in nodes if released)])
 
@@ -279,11 +280,19 @@ def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...
     return None
 
 
+def actions_done(prog: RobotProgress, st) -> bool:
+    """Does state ``st`` report every action of the robot's order over (FINISHED, or FAILED: an
+    inspection that could not read its point)? Those it lists, and the inspection of every
+    point of the order, listed or not (a state that never names them has not done them);
+    instant actions' states do not count."""
+    ours = {a.actionId: a.actionStatus for a in st.actionStates if a.actionId.startswith(prog.order_id + ":")}  # (the order's node actions)
+    every = {inspect_action(prog.order_id, n.seq) for n in prog.stops if is_point(n.id)}
+    return all(s in ("FINISHED", "FAILED") for s in ours.values()) and every <= set(ours)
+
+
 def has_finished(prog: RobotProgress, st) -> bool:
     """A robot has finished its part when its state shows the order done (no nodes or edges
-    left, not driving, every action of the order over: FINISHED, or FAILED (an inspection that
-    could not read its point); instant actions' states do not count), echoes the latest update,
-    and every planned node was passed."""
-    ours = [a for a in st.actionStates if a.actionId.startswith(prog.order_id + ":")]  # the order's node actions, not instant ones
-    done = not st.nodeStates and not st.edgeStates and not st.driving and all(a.actionStatus in ("FINISHED", "FAILED") for a in ours)
+    left, not driving, every action of the order over: ``actions_done``), echoes the latest
+    update, and every planned node was passed."""
+    done = not st.nodeStates and not st.edgeStates and not st.driving and actions_done(prog, st)
     return done and st.orderUpdateId == prog.update_id and not points_left(prog) and len(prog.reached) >= len(prog.stops)

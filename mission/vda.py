@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mission.nodes import order_of
+from mission.nodes import inspect_action, is_point, order_of
 from mission.plan import RobotPlan
 from mission.traffic.routes import node_times, route_nodes
 from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node, NodePosition, NurbsTrajectory, Order, StopEta, TrajectoryMessage
@@ -137,11 +137,11 @@ def build_order(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, 
         released = k <= base_end
         actions = ()
         st = timed.stops[n.stop] if n.stop is not None and n.stop >= 0 else None
-        if st is not None and st.dwell_s > 0:
+        if st is not None and is_point(n.id):  # (every point is inspected, a dwell of 0 too: its action says it was)
             actions = (
                 Action(
                     actionType="inspect",
-                    actionId=f"{order_id}:{n.seq}:inspect",
+                    actionId=inspect_action(order_id, n.seq),
                     actionDescription=f"inspect {n.id}",
                     blockingType="HARD",
                     actionParameters=(ActionParameter(key="pointId", value=n.id), ActionParameter(key="dwell_s", value=st.dwell_s)),

@@ -62,6 +62,7 @@ def operations(point_ids):
     return st.one_of(
         request,
         st.just(("again",)),
+        st.tuples(st.just("update"), st.integers(0, 3)),
         st.tuples(st.just("step"), st.integers(1, 25)),
         st.just(("cancel",)),
         st.tuples(st.just("pause"), robot),
@@ -107,7 +108,8 @@ def check(world: World) -> None:
         for rp in world.core.plans[mission].robots:
             rid = rp.robot.id
             done = [t for t, d in world.of_kind(c.Finished) if d.mission == mission and d.robot == rid]
-            if not done or world.core.progress[rid].cancelled and world.core.progress[rid].mission == mission:
+            cancelled = any(d.mission == mission and d.robot == rid and d.kind == "cancelled" for _t, d in world.of_kind(c.Note))
+            if not done or cancelled:  # (a cancelled robot stops where it is)
                 continue
             order = world.core.plans[mission]
             final = order.robots[[r.robot.id for r in order.robots].index(rid)].stop_ids[-1]

@@ -97,6 +97,21 @@ class World:
         if self.last_request is not None:
             self.op_request(*self.last_request)
 
+    def op_update(self, keep: int) -> None:
+        """An operator's route update of the running mission: every point of it but its ``keep``-th
+        last one still to do (taken out), or the same points when it has none left."""
+        mission = self._running()
+        if mission is None:
+            return
+        left = self.core.outstanding([rp.robot.id for rp in self.core.plans[mission].robots])
+        points = [p for k, p in enumerate(left) if k != len(left) - 1 - keep % max(len(left), 1)]
+        gone = self.core.withdrawn(mission, points, "all")
+        try:
+            self._update(mission, points, "all")
+        except (ConfigError, PlanningError, RequestError):
+            return
+        self.core.findings.withdraw(mission, gone)
+
     def op_step(self, n: int = 1) -> None:
         for _ in range(n):
             self.step()

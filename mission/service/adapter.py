@@ -153,7 +153,11 @@ class MissionService:
                                f"timeout_s {req['timeout_s']:g}")
         self.control.check_fit(self.robot_ids(req["robots"]))
         if "mission_id" in req:
+            with self.lock:  # (the points it takes out are due no outcome once it is out)
+                gone = self.core.withdrawn(req["mission_id"], req["points"], req["robots"])
             plan = self.replan(req["mission_id"], req["points"], req["robots"])
+            with self.lock:
+                self.core.findings.withdraw(req["mission_id"], gone)
         else:
             busy = self.busy(req["robots"])
             if busy:

@@ -51,6 +51,7 @@ from mission.tracking import (
     has_finished,
     outstanding,
     acked,
+    actions_done,
     marks,
     overtaken,
     passed,
@@ -139,7 +140,7 @@ class ServiceCore:
         # every planned node up to the last one it reports, also those passed while we could
         # not hear it (the service or the link down), but none it was never released
         ahead = marks(st)
-        prog.acked = acked(ahead, prog.acked, prog.released.get(st.orderUpdateId, -1))
+        prog.acked = acked(ahead, prog.acked, prog.released.get(st.orderUpdateId, -1), done=not ahead and actions_done(prog, st))
         new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId,
                             passed_through(st.lastNodeSequenceId, ahead, prog.acked))
         prog.reached.extend(new)
@@ -307,6 +308,16 @@ class ServiceCore:
         fixed = {r: tuple(p for p in ps if p not in reached and p not in stitched) for r, ps in fixed.items()}
         kept = {p for ps in fixed.values() for p in ps}
         return Update(starts, [p for p in wanted if p not in reached and p not in stitched and p not in kept], fixed)
+
+    def withdrawn(self, mission: str, points, robots) -> set:
+        """The points an operator's route update of ``mission`` for ``points`` ('all' or ids) and
+        ``robots`` ('all' or ids) takes out of it: those its robots had still to do that it no
+        longer asks for (once it is sent, no outcome is due for them: ``Findings.withdraw``)."""
+        plan = self.plans.get(mission)
+        if points == "all" or plan is None:
+            return set()
+        rids = [rp.robot.id for rp in plan.robots] if robots == "all" else [r for r in robots if r in self.progress]
+        return set(self.outstanding(rids)) - set(points)
 
     def next_node(self, mission: str, robot: str) -> Start | None:
         """The node a robot will reach next on ``mission`` (where an update stitches), as its

@@ -59,6 +59,7 @@ class Findings:
                 continue
             ledger.attempts[point] += 1
             ledger.retry.pop(point, None)
+            self.asked(prog.mission, [point])  # (what a robot inspected is an outcome of the mission, asked for still or not)
             at = parse_stamp(st.timestamp) or now
             cfg = ledger.points.get(point)
             if cfg is not None and cfg.measure is None:  # it measures nothing: inspected, or not
@@ -147,6 +148,14 @@ class Findings:
         for p in points:
             if is_point(p):
                 mine.setdefault(p, None)
+
+    def withdraw(self, mission: str, points) -> None:
+        """``points`` are no longer asked of ``mission`` (an operator's route update took them out):
+        those without an outcome are due none."""
+        mine = self.requested.get(mission, {})
+        for p in points:
+            if self.outcome(mission, p) is None:
+                mine.pop(p, None)
 
     def kept_from(self, mission: str, points, why: str) -> None:
         """``points`` of ``mission`` may now go unread because of ``why`` (a later reading
