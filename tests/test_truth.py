@@ -9,7 +9,9 @@ each, with every robot back and every mission run to its end:
 - the record of every mission passes the audit's checks of the robots and the readings.
 
 The examples hypothesis found are kept below as plain tests. ``PATROL_TRUTH_EXAMPLES`` sets
-how many sequences a run draws (500 by default)."""
+how many sequences a run draws (500 by default); ``PATROL_TRUTH_RANDOM=1`` draws other ones
+than the suite's fixed ones (a longer hunt: ``PATROL_TRUTH_EXAMPLES=5000 PATROL_TRUTH_RANDOM=1
+pytest tests/test_truth.py``)."""
 
 from __future__ import annotations
 
@@ -118,7 +120,8 @@ def check(world: World) -> None:
         assert world.audit_faults(mission) == [], mission
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+          derandomize=os.environ.get("PATROL_TRUTH_RANDOM") is None)  # (the same sequences every run, unless asked for others)
 @given(data=st.data())
 def test_every_point_ends_with_one_outcome_and_every_record_audits(site, data):
     point_ids = [p.id for p in site.config.inspection]
@@ -155,3 +158,23 @@ def test_a_resume_sent_while_the_robot_was_unheard_is_sent_again_until_it_says_s
     world = run(site, [("request", "all", "all"), ("block", 0), ("lose", "dog-1"), ("unblock",)])
     assert [d for _t, d in world.of_kind(c.Note) if d.kind == "instant action resent"]
     check(world)
+
+
+def test_after_a_cancel_at_the_start_an_order_driven_before_its_first_state_still_finishes(site):
+    """Cancelled where they stood (at home), then a patrol of one point: the other robot's
+    order only leads home, and it is done before its first state lists a node; its state
+    reports every action of the order done (it has none), so it finishes."""
+    check(run(site, [("request", "all", "all"), ("cancel",), ("step", 1), ("request", ["T1-rear"], "all")]))
+
+
+def test_a_robot_unheard_from_the_start_that_drove_its_order_meanwhile_audits(site):
+    """Its link down before its first state; lost, its points handed over; back after it drove
+    its whole order unheard: the nodes it passed between two states count (for the service and
+    for the audit alike)."""
+    check(run(site, [("request", "all", "all"), ("lose", "dog-2"), ("step", 4), ("step", 25)]))
+
+
+def test_an_operator_update_that_drops_the_point_a_robot_is_driving_to(site):
+    """The point dropped is the one the update stitches at: the robot drives to it anyway and
+    reads it, so it is an outcome of the mission after all."""
+    check(run(site, [("request", "all", "all"), ("step", 1), ("update", 1)]))
