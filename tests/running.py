@@ -29,6 +29,16 @@ def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
         time.sleep(0.05)
 
 
+def service_up(session, site_name: str, timeout: float = 60.0) -> None:
+    """Wait until the site's service has declared its liveliness token (it serves requests from
+    then on). Asking instead by retrying a request is no test: a request the service was slow to
+    answer has still been carried out, and the retry would be a second mission."""
+    from transport.keys import service_key
+
+    wait_for(lambda: any(True for _ in session.liveliness().get(service_key(site_name), timeout=1.0)), timeout,
+             f"the service of {site_name} to be up")
+
+
 def refused_only_in_a_race(sim) -> bool:
     """Whether every refusal of a simulated robot is the one race a route update may lose (it
     reached the node the update stitched at while the update was on its way), each followed by a

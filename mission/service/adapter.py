@@ -155,7 +155,7 @@ class MissionService:
         if "mission_id" in req:
             with self.lock:  # (the points it takes out are due no outcome once it is out)
                 gone = self.core.withdrawn(req["mission_id"], req["points"], req["robots"])
-            plan = self.replan(req["mission_id"], req["points"], req["robots"])
+            plan = self.replan(req["mission_id"], req["points"], req["robots"], withdrawn=gone)
             with self.lock:
                 self.core.findings.withdraw(req["mission_id"], gone)
         else:
@@ -193,16 +193,17 @@ class MissionService:
     def robot_ids(self, robots) -> list[str]:
         return [r.id for r in self.site.config.robots] if robots == "all" else list(robots)
 
-    def replan(self, mission_id: str, points, robots, again=()) -> Plan:
+    def replan(self, mission_id: str, points, robots, again=(), withdrawn=()) -> Plan:
         """A route update of a running mission, from each chosen robot's next node (``again``:
-        points passed already to visit again). One at a time per mission: an update planned
+        points passed already to visit again; ``withdrawn``: points an operator took out, kept
+        with the revision so that a restarted service owes no outcome for them either). One at a time per mission: an update planned
         while another is, from the same states, would stitch where the robot no longer is."""
         with self.lock:
             one = self.updating.setdefault(mission_id, threading.Lock())
         with one:
-            return self._replan(mission_id, points, robots, again)
+            return self._replan(mission_id, points, robots, again, withdrawn)
 
-    def _replan(self, mission_id: str, points, robots, again) -> Plan:
+    def _replan(self, mission_id: str, points, robots, again, withdrawn) -> Plan:
         upd = when_ready(lambda: self.core.update(mission_id, points, robots, again), self.lock)
         elapsed = round(max(0.0, self.clock() - self.core.started.get(mission_id, self.clock())), 3)
         try:
@@ -216,10 +217,10 @@ class MissionService:
             if not useful:
                 c.unserved(self.core, plan)
         if useful:
-            self.dispatch(replace(plan, robots=useful), update=True)
+            self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
         return plan
 
-    def dispatch(self, plan: Plan, update: bool = False) -> None:
+    def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
         """Publish each robot's trajectory, then its order (update 0, or the next update)."""
         sent, request = plan.robots, plan.request
         with self.lock:
@@ -232,7 +233,8 @@ class MissionService:
             if self.state is not None:
                 rows = [self.core.row(rp.robot.id) for rp in sent]
                 if update:
-                    self.state.revision_added(plan.mission_id, request.to_dict(), self.clock(), rows)
+                    self.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {})},
+                                              self.clock(), rows)
                 else:
                     self.state.mission_started(plan.mission_id, self.site.config.site, request.to_dict(), self.core.started[plan.mission_id], rows)
         self.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")

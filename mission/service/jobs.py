@@ -127,6 +127,17 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
     log.info("mission %s: %s told to go home when it comes back", mission_id, robot_id)
 
 
+def owed(revisions) -> list:
+    """The points a stored mission owes an outcome for: those its revisions asked for, less
+    those an operator's later update took out (its ``withdrawn``), in the order first asked."""
+    out: dict = {}
+    for r in revisions:
+        out.update((p, None) for p in (r.get("points") or ()) if p != "all")
+        for p in r.get("withdrawn", ()):
+            out.pop(p, None)
+    return list(out)
+
+
 def resume_missions(svc) -> None:
     """Take up every active mission of the service's site from its state file (after a restart
     or a kill): plans rebuilt, progress restored, the record's last part recovered if it was cut
@@ -140,7 +151,7 @@ def resume_missions(svc) -> None:
             log.warning("mission %s cannot be resumed: %s", m.id, exc)
             continue
         with svc.lock:
-            to_send = svc.core.resumed(current, m.started_at, m.robots, [p for r in m.revisions for p in r.get("points", ())])
+            to_send = svc.core.resumed(current, m.started_at, m.robots, owed(m.revisions))
             site = svc.site.config.site  # (its readings so far, so that none is taken twice, and its points' baselines)
             svc.core.findings.resumed(m.id, svc.state.readings(site=site, mission_id=m.id),
                                       svc.state.history(site, set(current.request.points), not_of=m.id))
