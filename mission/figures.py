@@ -335,14 +335,19 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits
     return _save(fig, path)
 
 
-def draw_timeline(path, robots, title: str, start=None) -> Path:
+def draw_timeline(path, robots, title: str, start=None, holds=None) -> Path:
     """Fleet timeline: per robot, driving (blue), turning in place (grey), inspecting (orange) and
-    waiting for another robot to pass (red); each arrival labelled with its stop id.
+    waiting for another robot to pass (red); each arrival labelled with its stop id, a hold of
+    the precedence with whom it waits for (in red), the way back with "home".
 
     robots: sequence of (robot_id, stop_times) or (robot_id, stop_times, start_wait_s) with
     planner.timing.StopTime values (start_wait_s: how long it waits before it leaves its start).
     start: a datetime for clock times on the axis (seconds from dispatch without it).
+    holds: (robot_id, stop id) -> the label of a hold there ("hold for dog-2").
     """
+    from mission.nodes import stop_kind
+
+    holds = holds or {}
     fig, ax = plt.subplots(figsize=(12, 1.6 + 0.9 * len(robots)), dpi=120)
     for k, (robot_id, stops, *first) in enumerate(robots):
         y = len(robots) - 1 - k
@@ -359,7 +364,10 @@ def draw_timeline(path, robots, title: str, start=None) -> Path:
         if stops:
             ax.plot([st.eta_s for st in stops], [y + 0.3] * len(stops), "v", color="k", ms=3, ls="none")
         for st in stops:
-            ax.text(st.eta_s, y + 0.32, st.id, rotation=60, fontsize=5.5, ha="left", va="bottom", rotation_mode="anchor")
+            kind = stop_kind(st.id)
+            label = holds.get((robot_id, st.id), "hold") if kind == "hold" else (kind if kind != "inspect" else st.id)
+            ax.text(st.eta_s, y + 0.32, label, rotation=60, fontsize=5.5, ha="left", va="bottom", rotation_mode="anchor",
+                    color="#d62728" if kind == "hold" else "k")
     ax.set_yticks(range(len(robots)))
     ax.set_yticklabels([r[0] for r in reversed(robots)])
     ax.set_ylim(-0.6, len(robots) + 0.3)

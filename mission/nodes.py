@@ -55,6 +55,17 @@ def is_point(node_id: str) -> bool:
     return not (is_start_node(node_id) or is_via_node(node_id) or node_id.endswith(":here"))
 
 
+def stop_kind(node_id: str) -> str:
+    """What a stop of a robot's timeline is: ``inspect`` (an inspection point), ``hold`` (a via
+    where the precedence makes it wait for another robot), ``home`` (its start, where it ends),
+    ``here`` (where it stood when an update was planned)."""
+    if is_via_node(node_id):
+        return "hold"
+    if is_start_node(node_id):
+        return "home"
+    return "here" if node_id.endswith(":here") else "inspect"
+
+
 def without_vias(nodes) -> list:
     """The nodes (``Node`` or anything with ``id``) that are stops: the vias left out."""
     return [n for n in nodes if not is_via_node(n.id)]

@@ -71,9 +71,38 @@ def picture_jobs(plan, folder: Path, start=None) -> list:
     jobs = [("plan.png", "draw_plan", (folder / "plan.png", grid, robots, title),
              {"unserved": unserved, "zones": tuple(plan.site.config.zones), "waits": marks}),
             ("timeline.png", "draw_timeline", (folder / "timeline.png", [(rp.robot.id, rp.timed.stops, first.get(rp.robot.id, 0.0)) for rp in plan.robots],
-                                             f"{plan.mission_id}: timeline"), {"start": start})]
+                                             f"{plan.mission_id}: timeline"),
+             {"start": start, "holds": {(w.robot, w.at): f"hold for {', '.join(w.for_robots)}" for w in waits if w.node != 0}})]
     for rp in plan.robots:
         name = f"speed-{rp.robot.id}.png"
         jobs.append((name, "draw_speed_profile", (folder / name, rp.timed, plan.site.limits(rp.robot.id),
                                                 f"{rp.robot.id}: speed profile, {rp.duration_s:.0f} s"), {}))
     return jobs
+
+
+def stop_table(rp, fleet) -> list[str]:
+    """A robot's plan as rows for people (``patrol plan``): its inspection stops numbered 1..n
+    with ETA and departure; a hold of the precedence as a row of its own, unnumbered, saying
+    where it is, whom it waits for and how long; the way back home last. ``fleet``: the plan's
+    FleetReport (None with one robot)."""
+    from mission.nodes import stop_kind
+    from mission.text import clock
+    from mission.traffic.planning import waits_at
+
+    rows = []
+    holds = waits_at(fleet, rp.robot.id)
+    for w in (w for w in (fleet.waits if fleet is not None else ()) if w.robot == rp.robot.id and w.node == 0):
+        rows.append(f"{'':>3}  {'hold at start':<16} {'':>8} {clock(w.wait_s):>8}  {w.text()}")  # before it leaves where it begins
+    n = 0
+    for st in rp.timed.stops:
+        kind = stop_kind(st.id)
+        w = holds.get(st.id)
+        why = f"  {w.text()}" if w is not None else ""
+        if kind == "inspect":
+            n += 1
+            rows.append(f"{n:>3}  {st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
+        elif kind == "hold":
+            rows.append(f"{'':>3}  {'hold':<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why or '  (none planned)'}  at ({st.x:.1f}, {st.y:.1f}) m")
+        else:
+            rows.append(f"{'':>3}  {kind + ' ' + st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
+    return rows

@@ -19,7 +19,7 @@ from importlib import metadata
 import numpy as np
 
 from mission.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
-from mission.nodes import is_point, start_node
+from mission.nodes import is_point, start_node, stop_kind
 from mission.ordering import (
     EXACT_MAX,
     Routing,
@@ -35,7 +35,7 @@ from mission.legs import LEG_ROUNDS, Legs
 from planner.route import Segment
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, time_route, with_wait
-from mission.traffic.planning import FleetReport, keep_apart
+from mission.traffic.planning import FleetReport, keep_apart, waits_at
 from mission.workers import run_all
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
@@ -235,23 +235,25 @@ class Plan:
             "request": self.request.to_dict(),
             "fleet": self.fleet.to_dict() if self.fleet is not None else {},
             "limits": self.limits.to_dict(),
-            "robots": [_robot_dict(rp) for rp in self.robots],
+            "robots": [_robot_dict(rp, self.fleet) for rp in self.robots],
         }
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), separators=(",", ":"))
 
 
-def _robot_dict(rp: RobotPlan) -> dict:
+def _robot_dict(rp: RobotPlan, plan_fleet) -> dict:
     from mission.vda import order_nodes
 
     traj = rp.timed.trajectory
     seqs = {n.stop: n.seq for n in order_nodes(rp) if n.stop is not None}
+    holds = waits_at(plan_fleet, rp.robot.id)
     return {
         "robot": rp.robot.id,
         "stops": [
-            {"id": st.id, "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s, "turn_s": st.turn_s,
-             "wait_s": st.wait_s, "x": st.x, "y": st.y}
+            {"id": st.id, "kind": stop_kind(st.id), "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s,
+             "turn_s": st.turn_s, "wait_s": st.wait_s, "x": st.x, "y": st.y,
+             **({"hold": holds[st.id].hold_dict()} if st.id in holds else {})}
             for k, st in enumerate(rp.timed.stops)
         ],
         "length_m": rp.length_m,

@@ -172,6 +172,7 @@ class RobotProgress:
     sent_at: float | None = None  # when its current order (update) was sent, until a state echoes it
     resends: int = 0  # times that order was sent again, unacknowledged
     from_node: int = 0  # the node of its plan the current order begins at (an order update that extended the base)
+    first_seq: int = 0  # the sequenceId of the node the order (update) last sent begins at: the actions after it are in that order
     through: int = 0  # the last node of its plan released to it (its base's end)
     replanning: bool = False  # a route update is being planned from where its base ends: the base is not extended meanwhile
     cancelled: str = ""  # the order was cancelled: where the robot stopped
@@ -283,10 +284,12 @@ def take_blockage(prog: RobotProgress, errors) -> tuple[tuple[float, float], ...
 def actions_done(prog: RobotProgress, st) -> bool:
     """Does state ``st`` report every action of the robot's order over (FINISHED, or FAILED: an
     inspection that could not read its point)? Those it lists, and the inspection of every
-    point of the order, listed or not (a state that never names them has not done them);
+    point of the order last sent, listed or not (a state that never names them has not done them);
     instant actions' states do not count."""
     ours = {a.actionId: a.actionStatus for a in st.actionStates if a.actionId.startswith(prog.order_id + ":")}  # (the order's node actions)
-    every = {inspect_action(prog.order_id, n.seq) for n in prog.stops if is_point(n.id)}
+    # (those after the node the last update begins at: a robot restarted meanwhile took that update
+    # as a new order and never had the actions of the nodes before, which earlier updates carried)
+    every = {inspect_action(prog.order_id, n.seq) for n in prog.stops if is_point(n.id) and n.seq > prog.first_seq}
     return all(s in ("FINISHED", "FAILED") for s in ours.values()) and every <= set(ours)
 
 

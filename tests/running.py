@@ -29,14 +29,20 @@ def wait_for(cond, timeout: float = 20.0, what: str = "the condition"):
         time.sleep(0.05)
 
 
-def service_up(session, site_name: str, timeout: float = 60.0) -> None:
-    """Wait until the site's service has declared its liveliness token (it serves requests from
-    then on). Asking instead by retrying a request is no test: a request the service was slow to
-    answer has still been carried out, and the retry would be a second mission."""
-    from transport.keys import service_key
+def ask_when_up(session, site_name: str, request: dict, timeout: float = 60.0) -> dict:
+    """``request_mission`` once the site's service is reachable. Only a query that no queryable
+    matched is asked again (the service never saw it); retrying a request that timed out would
+    be no test: the service may have carried it out, and the retry would be a second mission."""
+    from planner.errors import PlanningError
 
-    wait_for(lambda: any(True for _ in session.liveliness().get(service_key(site_name), timeout=1.0)), timeout,
-             f"the service of {site_name} to be up")
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return request_mission(session, site_name, request, timeout=timeout)
+        except PlanningError as exc:
+            if not str(exc).startswith("no mission service is reachable") or time.monotonic() > deadline:
+                raise
+        time.sleep(0.1)
 
 
 def refused_only_in_a_race(sim) -> bool:

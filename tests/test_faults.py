@@ -19,7 +19,7 @@ from mission.client import request_mission
 from mission.config import load_site
 from mission.robot import RobotNode, simulated
 from mission.store import StateStore
-from tests.running import free_endpoint, refused_only_in_a_race, service_up, wait_for
+from tests.running import ask_when_up, free_endpoint, refused_only_in_a_race, wait_for
 from tests.sites import make_site
 from transport.messages import encode
 from transport.record import read
@@ -61,8 +61,7 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
             robots[r.id] = RobotNode(s, simulated(site, r.id, speed=5.0), rate_hz=20)
         client = open_session(LinkOptions(connect=(endpoint,)))
         sessions.append(client)
-        service_up(client, site.config.site)
-        reply = request_mission(client, site.config.site, {}, timeout=60.0)
+        reply = ask_when_up(client, site.config.site, {})
         mid = reply["mission_id"]
         dog1 = next(r for r in reply["robots"] if r["robot"] == "dog-1")
         wait_for(lambda: robots["dog-1"].sim.last_node[1] >= 2, 60, "dog-1 to reach its first point")
@@ -87,7 +86,7 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         # the robots kept their orders (the resent ones are duplicates), and the next update
         # continues the revision sequence: orderUpdateId 2
         keep2 = [p for p in keep if p != keep[-1]]
-        assert request_mission(client, site.config.site, {"mission_id": mid, "points": keep2}, timeout=60.0)  # (it is up: it resumed)
+        assert ask_when_up(client, site.config.site, {"mission_id": mid, "points": keep2})
         wait_for(lambda: any(keep[-1] not in {n.nodeId for n in r.sim.order.nodes} and r.sim.order.orderUpdateId >= 2
                              for r in robots.values()), 20, "update 2 at a robot")
         assert len(mission_row(records, mid).revisions) >= 3
@@ -138,8 +137,7 @@ def test_sigterm_closes_the_record_cleanly_and_patrol_missions_lists_it(site_pat
     service = serve(site_path, records, endpoint, log_path)
     client = open_session(LinkOptions(connect=(endpoint,)))
     try:
-        service_up(client, site.config.site)
-        reply = request_mission(client, site.config.site, {"robots": ["dog-1"]}, timeout=60.0)
+        reply = ask_when_up(client, site.config.site, {"robots": ["dog-1"]})
         time.sleep(0.5)
         service.send_signal(signal.SIGTERM)
         assert service.wait(20) == 0
@@ -207,8 +205,7 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
     records = tmp_path / "missions"
     with routed(site, speed=20.0, records_dir=records) as link:
         service, client = link.service, link.client
-        service_up(client, site.config.site)
-        reply = request_mission(client, site.config.site, {"robots": ["dog-1"]}, timeout=60.0)
+        reply = ask_when_up(client, site.config.site, {"robots": ["dog-1"]})
         prog = service.core.progress["dog-1"]
         wait_for(lambda: len(prog.reached) >= 1, 60, "dog-1 to reach a stop")
         link.stop_router()  # the router goes away ...

@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from mission.nodes import order_of
 from mission.store import STATE_FILE, StateStore
 from tests.netns import Hosts, need_namespaces
 from tests.running import wait_for as wait
@@ -95,7 +96,7 @@ def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_do
         remote = json.loads(done.stdout)
         assert [m["mission_id"] for m in remote] == [ids[name]] and remote[0]["status"] == "finished"
         assert [m["mission_id"] for m in remote] == [m.id for m in missions_in(s["records"])]
-    # no order crossed sites: every order each robot took is its own site's
+    # no order crossed sites: every order each robot took is its own site's, its own
     for (name, rid), proc in robots.items():
         taken = set(re.findall(rf"{rid}: order (\S+) update", hosts.log(proc)))
-        assert taken == {ids[name]}, (name, rid, taken)
+        assert taken == {order_of(ids[name], rid)}, (name, rid, taken)

@@ -14,6 +14,7 @@ import pytest
 from mission.cli import main
 from mission.client import request_mission
 from mission.config import load_site
+from mission.nodes import order_of
 from mission.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from mission.sites.status import fleet_view, history_doc
@@ -144,9 +145,9 @@ def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_see
             assert all(m["status"] == "finished" for m in rows)
         assert main(["missions", "--site", "site-a", "--connect", control, "--mode", "client"]) == 0  # (and as text)
         assert main(["fleet", "--connect", control]) == 0
-        # no order crossed sites: every order a site's robots got is one of its own missions
+        # no order crossed sites: every order a site's robots got is one of its own missions, its robot's own
         for s in sites:
-            assert {m for _r, m in s.orders} == {first[s.name], second[s.name]}
+            assert {m for _r, m in s.orders} == {order_of(mid, rid) for mid in (first[s.name], second[s.name]) for rid in ("dog-1", "dog-2")}
         # a site's service restarting shows: the same site, alive, started later
         before = {s["site"]: s["started_at"] for s in fleet(control)["sites"]}
         a = sites[0]

@@ -151,11 +151,15 @@ def test_a_refusal_of_the_current_update_is_taken_once_and_others_are_not():
     assert take_refusal(prog, errs) is None
 
 
-def test_finished_needs_the_order_done_the_update_echoed_and_every_node_passed():
+def test_finished_needs_the_order_done_the_update_echoed_every_node_passed_and_every_inspection_reported():
     prog = progress((Node("A", 2), Node("B", 4), Node("dog-1:start", 6)))
-    assert has_finished(prog, state())
-    assert not has_finished(prog, state(update_id=0))  # the last update not acknowledged yet
-    assert not has_finished(prog, state(driving=True))
-    assert not has_finished(prog, state(actions=(ActionState(actionId="m-1:2:inspect", actionStatus="RUNNING"),)))
-    assert has_finished(prog, state(actions=(ActionState(actionId="cancelOrder:dog-1:1", actionStatus="FAILED"),)))  # an instant action's
-    assert not has_finished(progress((Node("A", 2), Node("dog-1:start", 6))), state())  # B never passed
+    done = tuple(ActionState(actionId=f"m-1:{q}:inspect", actionStatus="FINISHED") for q in (2, 4))
+    assert has_finished(prog, state(actions=done))
+    assert not has_finished(prog, state())  # every node passed, but no inspection reported yet: its readings may be on their way
+    assert not has_finished(prog, state(actions=done[:1]))  # B's inspection not reported
+    assert has_finished(prog, state(actions=(done[0], ActionState(actionId="m-1:4:inspect", actionStatus="FAILED"))))  # reported failed: done with it
+    assert not has_finished(prog, state(update_id=0, actions=done))  # the last update not acknowledged yet
+    assert not has_finished(prog, state(driving=True, actions=done))
+    assert not has_finished(prog, state(actions=(done[0], ActionState(actionId="m-1:4:inspect", actionStatus="RUNNING"))))
+    assert has_finished(prog, state(actions=(*done, ActionState(actionId="cancelOrder:dog-1:1", actionStatus="FAILED"))))  # an instant action's
+    assert not has_finished(progress((Node("A", 2), Node("dog-1:start", 6))), state(actions=done))  # B never passed

@@ -67,6 +67,29 @@ def test_the_corridor_is_passed_one_robot_at_a_time(corridor):
         assert rp.duration_s == pytest.approx(sched.end_s(rp.robot.id), abs=2 * site.config.planner.dt)
 
 
+def test_a_hold_is_shown_as_a_hold_not_as_a_stop(corridor):
+    """plan.json's stops and ``patrol plan``'s table tell an inspection stop from a hold of the
+    precedence: where it is, whom it waits for and how long the plan expects."""
+    from mission.outputs import stop_table
+
+    site, plan = corridor
+    (wait,) = plan.fleet.waits
+    doc = next(r for r in plan.to_dict()["robots"] if r["robot"] == "dog-2")
+    kinds = [s["kind"] for s in doc["stops"]]
+    assert kinds.count("hold") == 1 and kinds[-1] == "home" and set(kinds) == {"inspect", "hold", "home"}
+    hold = next(s for s in doc["stops"] if s["kind"] == "hold")
+    assert hold["id"] == wait.at and hold["hold"] == {"wait_s": wait.wait_s, "for": ["dog-1"], "spaces": list(wait.spaces)}
+    assert hold["wait_s"] == pytest.approx(wait.wait_s) and "hold" not in next(s for s in doc["stops"] if s["kind"] == "inspect")
+    rp = next(rp for rp in plan.robots if rp.robot.id == "dog-2")
+    rows = stop_table(rp, plan.fleet)
+    numbered = [r for r in rows if r[:3].strip()]
+    points = [s["id"] for s in doc["stops"] if s["kind"] == "inspect"]
+    assert [r.split()[1] for r in numbered] == points and [int(r.split()[0]) for r in numbered] == list(range(1, len(points) + 1))
+    (held,) = [r for r in rows if r.split()[0] == "hold"]
+    assert f"waits {wait.wait_s:.0f} s for dog-1" in held and f"at ({hold['x']:.1f}, {hold['y']:.1f}) m" in held and wait.at not in held
+    assert rows[-1].split()[:2] == ["home", "dog-2:start"]
+
+
 def test_same_inputs_same_precedence(corridor):
     site, plan = corridor
     again = plan_site(site)

@@ -18,6 +18,7 @@ from mission.cli.common import (
     site_args,
 )
 from mission.errors import UsageError
+from mission.outputs import stop_table, write_plan_outputs
 
 
 def _cmd_plan(args) -> int:
@@ -33,7 +34,6 @@ def _cmd_plan(args) -> int:
     from tqdm import tqdm
 
     from mission.nodes import is_point, is_start_node
-    from mission.outputs import write_plan_outputs
     from mission.plan import plan_site
     from planner.parallel import cores
 
@@ -61,14 +61,8 @@ def _cmd_plan(args) -> int:
         back = " + the way back" if rp.stop_ids and is_start_node(rp.stop_ids[-1]) else ""
         _say(f"\n{rp.robot.id}: {_n(inspected, 'stop')}{back}, {rp.length_m:.1f} m, {_clock(rp.duration_s)} (order: {rp.order.method})")
         _say(f"  {'#':>3}  {'stop':<16} {'ETA':>8} {'depart':>8}  wait")
-        mine = [w for w in (plan.fleet.waits if plan.fleet is not None else ()) if w.robot == rp.robot.id]
-        waits = {w.at: w for w in mine if w.node != 0}
-        for w in (w for w in mine if w.node == 0):  # before it leaves where it begins
-            _say(f"  {'':>3}  {rp.start.node_id:<16} {'':>8} {_clock(w.wait_s):>8}  {w.wait_s:.0f} s for {', '.join(w.for_robots)}")
-        for i, st in enumerate(rp.timed.stops, start=1):
-            w = waits.get(st.id)
-            why = f"  {st.wait_s:.0f} s for {', '.join(w.for_robots)}" if w is not None else ""
-            _say(f"  {i:>3}  {st.id:<16} {_clock(st.eta_s):>8} {_clock(st.depart_s):>8}{why}")
+        for line in stop_table(rp, plan.fleet):
+            _say("  " + line)
     inside = sum(v for _k, v in plan.stages_s.items())
     stages = ", ".join([f"validation {validated:.2f} s", f"loading {t1 - t0 - validated:.2f} s",
                         *(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in plan.stages_s.items()),

@@ -370,6 +370,7 @@ class ServiceCore:
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, rp.robot.id), stops=planned_nodes(rp), alive=prog.alive)
             prog.sent_at, prog.resends, prog.from_node, prog.replanning, prog.held = now, 0, 0, False, None
+            prog.first_seq = rp.start.sequence_id
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
         self.passage.planned(plan, sent, update)

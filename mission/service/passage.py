@@ -165,6 +165,7 @@ class Passage:
             out.append(Note(mission, rid, "released", f"at {nodes[node].id} after {now - since:.1f} s"))
         prog.update_id += 1
         prog.sent_at, prog.resends, prog.from_node, prog.through = now, 0, prog.through, nxt
+        prog.first_seq = nodes[prog.from_node].seq
         prog.released[prog.update_id] = nodes[nxt].seq
         return out + [Extend(mission, rid, prog.from_node, prog.update_id), Save(rid),
                       Note(mission, rid, "base extended", f"orderUpdateId {prog.update_id}: from {nodes[prog.from_node].id} to {nodes[nxt].id}")]

@@ -48,6 +48,21 @@ class Wait:
         return {"robot": self.robot, "at": self.at, "node": self.node, "before_leaving": True, "wait_s": self.wait_s,
                 "for": list(self.for_robots), "spaces": list(self.spaces)}
 
+    def hold_dict(self) -> dict:
+        """The hold as a stop of the plan shows it: how long it waits there, for whom, for which spaces."""
+        return {"wait_s": self.wait_s, "for": list(self.for_robots), "spaces": list(self.spaces)}
+
+    def text(self) -> str:
+        """As people read it: 'waits 12 s for dog-2 to leave S3'."""
+        spaces = f" to leave {', '.join(self.spaces)}" if self.spaces else ""
+        return f"waits {self.wait_s:.0f} s for {', '.join(self.for_robots) or 'another robot'}{spaces}"
+
+
+def waits_at(fleet, robot: str) -> dict:
+    """Stop id -> the precedence's ``Wait`` of ``robot`` there, for its stops after where it
+    begins (``fleet``: a FleetReport, or None with one robot)."""
+    return {w.at: w for w in (fleet.waits if fleet is not None else ()) if w.robot == robot and w.node != 0}
+
 
 @dataclass(frozen=True)
 class Unresolved:
@@ -215,4 +230,4 @@ def runs_of(plans, drive: bool = True) -> list[Run]:
     return out
 
 
-__all__ = ["FleetReport", "Unresolved", "Wait", "keep_apart", "runs_of", "with_rests"]
+__all__ = ["FleetReport", "Unresolved", "Wait", "keep_apart", "runs_of", "waits_at", "with_rests"]
