@@ -89,7 +89,9 @@ class MeasureConfig(_Model):
 class OnFail(_Model):
     """What the service does when a point is not read: ``retry`` that many more times (the
     robot goes back to it later in its patrol), then ``then``: ``skip`` it, ``return`` (end
-    this robot's patrol), or ``abort`` (the whole mission)."""
+    this robot's patrol), or ``abort`` (the whole mission). ``alarm``: a patrol that ends with
+    the point not read raises an alarm for it (published and logged as one), not only a finding."""
 
     retry: int = Field(1, ge=0, le=5)
     then: Literal["skip", "return", "abort"] = "skip"
+    alarm: bool = False

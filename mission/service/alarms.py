@@ -60,6 +60,7 @@ class Alarms:
         site = service.site.config.site
         self.publisher = service.session.declare_publisher(alarms_key(site))
         self.poses = {p.id: tuple(p.pose[:2]) for p in service.site.config.inspection}
+        self.alarm_unread = {p.id for p in service.site.config.inspection if p.on_fail.alarm}  # (on_fail: {alarm: true})
 
     def graded(self, d) -> None:
         """A ``core.Graded``: kept, recorded; a worsened warning or alarm, or a point left unread
@@ -78,13 +79,13 @@ class Alarms:
         doc = {"id": f"F{number}" if number else "", "site": site, "mission_id": d.mission, "robot": d.robot, "point": g.point,
                "status": g.status, "value": g.value, "unit": g.unit, "rule": g.rule, "text": g.text,
                "at": datetime.fromtimestamp(r.at, tz=timezone.utc).isoformat(timespec="milliseconds")}
-        if g.status != NOT_READ:
+        alarm = g.status == ALARM or (g.status == NOT_READ and g.point in self.alarm_unread)
+        if g.status != NOT_READ or alarm:
             try:
                 self.publisher.put(json.dumps(doc))
             except Exception:  # (closing)
                 log.exception("alarm not published")
-        (log.error if g.status == ALARM else log.warning)("%s %s %s: %s", "ALARM" if g.status == ALARM else g.status.upper(),
-                                                           doc["id"], g.point, g.text)
+        (log.error if alarm else log.warning)("%s %s %s: %s", "ALARM" if alarm else g.status.upper(), doc["id"], g.point, g.text)
         svc.recorder.write(d.mission, lambda mlog: mlog.event("finding", d.robot, f"{doc['id']} {g.point} {g.status}: {g.text}"))
 
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
