@@ -150,7 +150,10 @@ def test_a_silent_robot_gets_its_grace_and_a_lost_one_hands_its_points_over(site
     out = core.alive(a, False, 10.0, in_grace=False)
     assert out[0] == c.StartGrace(a) and out[1].kind == "robot silent"
     assert core.alive(a, False, 10.0, in_grace=True) == []  # already waiting
-    assert kinds(fleet.report(a, 30.0), c.StopGrace)  # a state is as good as liveliness
+    # a state heard meanwhile starts the grace again (lost: no liveliness and no state for 10 s); with its liveliness, stops it
+    assert kinds(fleet.report(a, 30.0), c.StartGrace) and not kinds(fleet.report(a, 30.5), c.StopGrace)
+    core.alive(a, True, 10.0, in_grace=True)
+    assert kinds(fleet.report(a, 31.0), c.StopGrace)
     core.alive(a, False, 10.0, in_grace=False)
     out = core.grace_over(a, 10.0)
     assert c.Save(a) in out and [d.kind for d in kinds(out, c.Note)] == ["robot lost"]

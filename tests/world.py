@@ -299,7 +299,7 @@ class World:
             elif isinstance(d, c.ClearOrder):
                 self.cached.pop(d.robot, None)
             elif isinstance(d, c.StartGrace):
-                self.grace.setdefault(d.robot, self.t)
+                self.grace[d.robot] = self.t  # (started, or again from a state heard without liveliness)
             elif isinstance(d, c.StopGrace):
                 self.grace.pop(d.robot, None)
             elif isinstance(d, c.Refusal):

@@ -58,7 +58,7 @@ CONTROL = {"paused", "resumed", "cancelled"}  # mission events a control request
 
 
 class GraceTimers:
-    """One timer per silent robot: ``on_expiry(robot)`` when its grace period runs out."""
+    """One timer per silent robot: ``on_expiry(robot, timer)`` when its grace period runs out."""
 
     def __init__(self, grace_s: float, on_expiry):
         self.grace_s, self.on_expiry = grace_s, on_expiry
@@ -69,8 +69,12 @@ class GraceTimers:
         return robot in self.running
 
     def start(self, robot: str) -> None:
-        timer = self.running[robot] = threading.Timer(self.grace_s, self.on_expiry, args=(robot,))
+        """Start the robot's grace period, or start it again (a state heard while its liveliness is gone)."""
+        if (old := self.running.pop(robot, None)) is not None:
+            old.cancel()
+        timer = threading.Timer(self.grace_s, lambda: self.on_expiry(robot, timer))
         timer.daemon = True
+        self.running[robot] = timer
         timer.start()
 
     def stop(self, robot: str) -> None:
@@ -78,9 +82,12 @@ class GraceTimers:
             timer.cancel()
             log.info("robot %s is back within the grace period", robot)
 
-    def expired(self, robot: str) -> bool:
-        """The robot's timer ran out and still counts (not stopped meanwhile, not closed)."""
-        return self.running.pop(robot, None) is not None and not self.closed
+    def expired(self, robot: str, timer) -> bool:
+        """The robot's ``timer`` ran out and still counts (not stopped nor started again meanwhile, not closed)."""
+        if self.closed or self.running.get(robot) is not timer:
+            return False
+        del self.running[robot]
+        return True
 
     def close(self) -> None:
         self.closed = True
@@ -318,9 +325,9 @@ class MissionService:
             self.apply(self.core.alive(robot_id, alive, self.lost_grace_s, robot_id in self.timers))
             self.lock.notify_all()
 
-    def _grace_over(self, robot_id: str) -> None:
+    def _grace_over(self, robot_id: str, timer) -> None:
         with self.lock:
-            if not self.timers.expired(robot_id):
+            if not self.timers.expired(robot_id, timer):
                 return
             self.apply(self.core.grace_over(robot_id, self.lost_grace_s, self.clock()))
             self.lock.notify_all()

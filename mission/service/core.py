@@ -119,7 +119,10 @@ class ServiceCore:
         prog.last_state = st
         self.now = max(self.now, now)
         self.passage.moved(prog, st, now)
-        out.append(StopGrace(robot))  # it reports: whatever the liveliness said, it is there
+        if prog.alive or not prog.mission or prog.finished or prog.lost:
+            out.append(StopGrace(robot))  # it reports and its liveliness is there
+        else:  # it reports, but its liveliness is gone: the grace runs again from this state (lost: neither for the grace period)
+            out.append(StartGrace(robot))
         refused = take_refusal(prog, st.errors)
         if refused is not None:
             out.append(Refusal(prog.mission, robot, *refused, overtaken=refused[0] > 0 and overtaken(self.plans.get(prog.mission), robot, st)))
