@@ -76,7 +76,7 @@ def test_every_record_the_stock_demo_writes_audits(tmp_path, capsys):
     assert all(aid.startswith(order_of(parts[0].stem, next(iter(robots))) + ":") for aid, robots in ids.items())
 
 
-def test_a_request_repeated_after_its_patrol_is_finished_only_once_the_robot_drove_it(tmp_path):
+def test_a_request_repeated_after_its_patrol_is_finished_only_once_the_robot_drove_it(tmp_path, capsys):
     site = load_site(make_site(tmp_path / "site", points=4, robots=1))
     records = tmp_path / "missions"
     speed = 40.0
@@ -91,6 +91,7 @@ def test_a_request_repeated_after_its_patrol_is_finished_only_once_the_robot_dro
         assert service.core.progress["dog-1"].order_id == order_of(again["mission_id"], "dog-1")
         wait_for(lambda: status_of(records, again["mission_id"]) in ("finished", "incomplete", "cancelled"), 90, "the second patrol to end")
         wait_for(lambda: again["mission_id"] not in service.recorder.logs, 10, "its record to be closed")
+        etas = {st.id: st.eta_s for st in service.core.plans[again["mission_id"]].robots[0].timed.stops}
     state = open_state(records)
     try:
         rows = {m.id: m for m in state.missions()}
@@ -104,7 +105,13 @@ def test_a_request_repeated_after_its_patrol_is_finished_only_once_the_robot_dro
     planned_s = max(r["duration_s"] for r in again["robots"])
     assert second.updated_at - second.started_at >= 0.5 * planned_s / speed
     assert sorted(r["point"] for r in readings) == sorted(ask["points"])
-    assert all(second.started_at <= r["at"] <= second.updated_at for r in readings)
+    assert all(second.started_at + 0.5 * etas[r["point"]] / speed <= r["at"] <= second.updated_at for r in readings)
+    # and patrol missions counts for each the stops reached under its own orders: all of them, once
+    assert main(["missions", "--records", str(records), "--json"]) == 0
+    listed = {m["mission_id"]: m for m in json.loads(capsys.readouterr().out)}
+    for m in (first["mission_id"], again["mission_id"]):
+        (robot,) = listed[m]["robots"]
+        assert robot["reached"] == robot["stops"] == len(ask["points"]) + 1 and robot["finished"]  # (+ the way home)
     for m in (first["mission_id"], again["mission_id"]):
         for part in rows[m].records:
             report = audit(Path(part))
