@@ -318,7 +318,7 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits
         ax.plot(x, y, "8", color="#d62728", ms=9, mec="k", zorder=6)
         ax.annotate(label, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=6, color="#d62728", zorder=6)
     if waits:
-        ax.plot([], [], "8", color="#d62728", mec="k", ms=8, ls="none", label=f"waits for another robot ({len(waits)})")
+        ax.plot([], [], "8", color="#d62728", mec="k", ms=8, ls="none", label=f"hold: waits for another robot ({len(waits)})")
     for label, x, y in unserved:
         ax.plot(x, y, "X", color="#d62728", ms=12, mec="k", zorder=5)
         ax.annotate(f"{label} (not served)", (x, y), xytext=(6, -9), textcoords="offset points", fontsize=6, color="#d62728")
@@ -343,7 +343,7 @@ def draw_timeline(path, robots, title: str, start=None, holds=None) -> Path:
     robots: sequence of (robot_id, stop_times) or (robot_id, stop_times, start_wait_s) with
     planner.timing.StopTime values (start_wait_s: how long it waits before it leaves its start).
     start: a datetime for clock times on the axis (seconds from dispatch without it).
-    holds: (robot_id, stop id) -> the label of a hold there ("hold for dog-2").
+    holds: (robot_id, stop id) -> the label of a hold at that via ("hold for dog-2").
     """
     from mission.nodes import stop_kind
 
@@ -365,9 +365,10 @@ def draw_timeline(path, robots, title: str, start=None, holds=None) -> Path:
             ax.plot([st.eta_s for st in stops], [y + 0.3] * len(stops), "v", color="k", ms=3, ls="none")
         for st in stops:
             kind = stop_kind(st.id)
-            label = holds.get((robot_id, st.id), "hold") if kind == "hold" else (kind if kind != "inspect" else st.id)
+            held = holds.get((robot_id, st.id)) if kind == "via" else None
+            label = held or (st.id if kind == "inspect" else kind)
             ax.text(st.eta_s, y + 0.32, label, rotation=60, fontsize=5.5, ha="left", va="bottom", rotation_mode="anchor",
-                    color="#d62728" if kind == "hold" else "k")
+                    color="#d62728" if held else "k")
     ax.set_yticks(range(len(robots)))
     ax.set_yticklabels([r[0] for r in reversed(robots)])
     ax.set_ylim(-0.6, len(robots) + 0.3)

@@ -56,11 +56,12 @@ def is_point(node_id: str) -> bool:
 
 
 def stop_kind(node_id: str) -> str:
-    """What a stop of a robot's timeline is: ``inspect`` (an inspection point), ``hold`` (a via
-    where the precedence makes it wait for another robot), ``home`` (its start, where it ends),
-    ``here`` (where it stood when an update was planned)."""
+    """What a stop of a robot's timeline is by its id: ``inspect`` (an inspection point),
+    ``via`` (a node the precedence added, where it comes to rest: a hold where the plan has it
+    wait, ``mission.traffic.planning.waits_at``), ``home`` (its start, where it ends), ``here``
+    (where it stood when an update was planned)."""
     if is_via_node(node_id):
-        return "hold"
+        return "via"
     if is_start_node(node_id):
         return "home"
     return "here" if node_id.endswith(":here") else "inspect"

@@ -101,8 +101,9 @@ def stop_table(rp, fleet) -> list[str]:
         if kind == "inspect":
             n += 1
             rows.append(f"{n:>3}  {st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
-        elif kind == "hold":
-            rows.append(f"{'':>3}  {'hold':<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why or '  (none planned)'}  at ({st.x:.1f}, {st.y:.1f}) m")
+        elif kind == "via":  # (a hold where the plan has it wait; else it only passes there)
+            rows.append(f"{'':>3}  {'hold' if w is not None else 'via':<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}"
+                        f"  at ({st.x:.1f}, {st.y:.1f}) m")
         else:
             rows.append(f"{'':>3}  {kind + ' ' + st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
     return rows

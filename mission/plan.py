@@ -251,7 +251,7 @@ def _robot_dict(rp: RobotPlan, plan_fleet) -> dict:
     return {
         "robot": rp.robot.id,
         "stops": [
-            {"id": st.id, "kind": stop_kind(st.id), "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s,
+            {"id": st.id, "kind": "hold" if st.id in holds and stop_kind(st.id) == "via" else stop_kind(st.id), "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s,
              "turn_s": st.turn_s, "wait_s": st.wait_s, "x": st.x, "y": st.y,
              **({"hold": holds[st.id].hold_dict()} if st.id in holds else {})}
             for k, st in enumerate(rp.timed.stops)

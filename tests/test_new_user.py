@@ -67,7 +67,7 @@ def test_a_refused_order_reaches_the_service_and_the_mission_goes_on(site_path, 
         order, traj = build_order(other.robots[0], "elsewhere-1", 0, 1, timestamp(time.time()), site.config.site)
         sim = robots["dog-2"].sim
         with robots["dog-2"]._lock:
-            sim.speed = 5.0  # long enough to be still at it when our order comes
+            sim.speed = sim.rate = 2.0  # long enough to be still at it when our order comes (its rate is what it drives by)
             assert sim.accept_order(order, robots["dog-2"].clock())
             sim.accept_trajectory(traj, robots["dog-2"].clock())
         time.sleep(0.3)

@@ -141,6 +141,37 @@ def test_a_state_in_another_robots_name_or_with_an_absurd_clock_is_refused(site,
     assert fleet.core.progress[a].last_state is None
 
 
+def test_a_grace_period_started_again_ends_later_on_the_same_timer_and_a_stopped_one_never_ends():
+    """``GraceTimers``: a state heard while the liveliness is gone moves the end of the grace
+    later without a second timer; the timer that fires first waits out the rest. (Fake clock for
+    the ends, real timers of a few milliseconds for the firing: nothing depends on how soon.)"""
+    import queue
+
+    from mission.service.adapter import GraceTimers
+
+    now = [0.0]
+    fired: queue.Queue = queue.Queue()
+    timers = GraceTimers(0.01, lambda robot, timer: fired.put((robot, timer)), clock=lambda: now[0])
+    timers.start("a")
+    (first,) = timers.running.values()
+    now[0] = 0.005
+    timers.start("a")  # (a state: the period runs again from here, to 0.015)
+    assert list(timers.running.values()) == [first]  # no second timer
+    robot, timer = fired.get(timeout=30)
+    assert (robot, timer) == ("a", first)
+    now[0] = 0.01
+    assert not timers.expired("a", timer) and "a" in timers  # not over yet: armed again for the rest
+    robot, again = fired.get(timeout=30)
+    assert again is not first and not timers.expired("a", first)  # the old timer no longer counts
+    now[0] = 0.02
+    assert timers.expired("a", again) and "a" not in timers  # over: the robot is lost
+    timers.start("b")
+    (b,) = timers.running.values()
+    timers.stop("b")  # (its liveliness came back)
+    assert "b" not in timers and not timers.expired("b", b)  # had it fired meanwhile, it would count for nothing
+    timers.close()
+
+
 def test_a_silent_robot_gets_its_grace_and_a_lost_one_hands_its_points_over(site, plan):
     fleet = Fleet(site, plan)
     (a, b) = (rp.robot.id for rp in plan.robots)

@@ -151,6 +151,19 @@ def test_a_refusal_of_the_current_update_is_taken_once_and_others_are_not():
     assert take_refusal(prog, errs) is None
 
 
+def test_after_an_update_only_the_inspections_of_the_order_last_sent_are_awaited():
+    """A robot restarted before an update took it as a new order: it never had the actions of
+    the nodes before the update's first (``first_seq``), which earlier updates carried."""
+    prog = progress((Node("A", 2), Node("B", 4), Node("dog-1:start", 6)))
+    prog.first_seq = 2  # the update began at A
+    only_b = (ActionState(actionId="m-1:4:inspect", actionStatus="FINISHED"),)
+    assert has_finished(prog, state(actions=only_b))  # A's inspection was an earlier update's
+    prog.first_seq = 0
+    assert not has_finished(prog, state(actions=only_b))  # the whole order: A's is awaited too
+    prog.first_seq = 2
+    assert not has_finished(prog, state(actions=(*only_b, ActionState(actionId="m-1:2:inspect", actionStatus="RUNNING"))))  # listed: must be over
+
+
 def test_finished_needs_the_order_done_the_update_echoed_every_node_passed_and_every_inspection_reported():
     prog = progress((Node("A", 2), Node("B", 4), Node("dog-1:start", 6)))
     done = tuple(ActionState(actionId=f"m-1:{q}:inspect", actionStatus="FINISHED") for q in (2, 4))

@@ -85,7 +85,7 @@ def test_a_hold_is_shown_as_a_hold_not_as_a_stop(corridor):
     numbered = [r for r in rows if r[:3].strip()]
     points = [s["id"] for s in doc["stops"] if s["kind"] == "inspect"]
     assert [r.split()[1] for r in numbered] == points and [int(r.split()[0]) for r in numbered] == list(range(1, len(points) + 1))
-    (held,) = [r for r in rows if r.split()[0] == "hold"]
+    (held,) = [r for r in rows if r.split()[:2] != ["hold", "at"] and r.split()[0] == "hold"]  # (not a hold at its start)
     assert f"waits {wait.wait_s:.0f} s for dog-1" in held and f"at ({hold['x']:.1f}, {hold['y']:.1f}) m" in held and wait.at not in held
     assert rows[-1].split()[:2] == ["home", "dog-2:start"]
 

@@ -39,6 +39,15 @@ def status_of(records: Path, mission_id: str) -> str:
         state.close()
 
 
+def not_read(records: Path, mission_id: str) -> set:
+    """The points the state file holds a not-read outcome of for ``mission_id``."""
+    state = open_state(records)
+    try:
+        return {r["point"] for r in state.readings(mission_id=mission_id) if r["status"] == "not-read"}
+    finally:
+        state.close()
+
+
 def outcomes(records: Path, mission_id: str, capsys) -> dict:
     """Point -> the statuses ``patrol results --point ID --json`` lists under ``mission_id``."""
     state = open_state(records)
@@ -131,7 +140,7 @@ def test_a_robot_killed_mid_patrol_leaves_each_point_one_outcome_and_the_mission
     heard: list = []
     listener = bus.open().declare_subscriber(alarms_key(site.config.site), lambda s: heard.append(json.loads(s.payload.to_bytes())))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    robot = subprocess.Popen([sys.executable, "-m", "mission.cli", "robot", str(site_path), "--id", "dog-1", "--speed", "10",
+    robot = subprocess.Popen([sys.executable, "-m", "mission.cli", "robot", str(site_path), "--id", "dog-1", "--speed", "3",
                               "--rate", "20", "--connect", bus.endpoint], env=env, cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -144,7 +153,8 @@ def test_a_robot_killed_mid_patrol_leaves_each_point_one_outcome_and_the_mission
         robot.wait(10)
         wait_for(lambda: status_of(records, mid) not in ("", "active"), 60, "the mission to end")
         wait_for(lambda: mid not in service.recorder.logs, 10, "its record to be closed")
-        wait_for(lambda: heard, 10, "the alarms of the points not read")
+        wait_for(lambda: (got := {a["point"] for a in heard if a["status"] == "not-read"}) and got == not_read(records, mid), 20,
+                 "the alarms of the points not read")
     finally:
         listener.undeclare()
         if robot.poll() is None:

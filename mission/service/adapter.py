@@ -58,35 +58,50 @@ CONTROL = {"paused", "resumed", "cancelled"}  # mission events a control request
 
 
 class GraceTimers:
-    """One timer per silent robot: ``on_expiry(robot, timer)`` when its grace period runs out."""
+    """One timer per silent robot: ``on_expiry(robot, timer)`` when it fires, and ``expired``
+    says whether the grace period is over. ``start`` again while one runs (a state heard while
+    the robot's liveliness is gone) moves the end later without a new timer: one that fires
+    before it waits out the rest."""
 
-    def __init__(self, grace_s: float, on_expiry):
-        self.grace_s, self.on_expiry = grace_s, on_expiry
+    def __init__(self, grace_s: float, on_expiry, clock: Callable[[], float] = time.monotonic):
+        self.grace_s, self.on_expiry, self.clock = grace_s, on_expiry, clock
         self.running: dict[str, threading.Timer] = {}
+        self.ends: dict[str, float] = {}  # robot -> when its grace period ends (clock time)
         self.closed = False
 
     def __contains__(self, robot: str) -> bool:
         return robot in self.running
 
     def start(self, robot: str) -> None:
-        """Start the robot's grace period, or start it again (a state heard while its liveliness is gone)."""
-        if (old := self.running.pop(robot, None)) is not None:
-            old.cancel()
-        timer = threading.Timer(self.grace_s, lambda: self.on_expiry(robot, timer))
+        """Start the robot's grace period, or start it again from now."""
+        self.ends[robot] = self.clock() + self.grace_s
+        if robot not in self.running:
+            self._arm(robot, self.grace_s)
+
+    def _arm(self, robot: str, after_s: float) -> None:
+        timer = threading.Timer(after_s, lambda: self.on_expiry(robot, timer))
         timer.daemon = True
         self.running[robot] = timer
         timer.start()
 
     def stop(self, robot: str) -> None:
+        self.ends.pop(robot, None)
         if (timer := self.running.pop(robot, None)) is not None:
             timer.cancel()
             log.info("robot %s is back within the grace period", robot)
 
     def expired(self, robot: str, timer) -> bool:
-        """The robot's ``timer`` ran out and still counts (not stopped nor started again meanwhile, not closed)."""
+        """The robot's ``timer`` ran out and its grace period is over: not stopped nor replaced
+        meanwhile, not closed, not started again (then it waits out the rest, and says no).
+        Called under the same lock as ``start`` and ``stop``."""
         if self.closed or self.running.get(robot) is not timer:
             return False
+        left = self.ends.get(robot, 0.0) - self.clock()
+        if left > 0:
+            self._arm(robot, left)
+            return False
         del self.running[robot]
+        self.ends.pop(robot, None)
         return True
 
     def close(self) -> None:
@@ -160,11 +175,9 @@ class MissionService:
                                f"timeout_s {req['timeout_s']:g}")
         self.control.check_fit(self.robot_ids(req["robots"]))
         if "mission_id" in req:
-            with self.lock:  # (the points it takes out are due no outcome once it is out)
+            with self.lock:  # (the points it takes out are due no outcome once it is planned)
                 gone = self.core.withdrawn(req["mission_id"], req["points"], req["robots"])
             plan = self.replan(req["mission_id"], req["points"], req["robots"], withdrawn=gone)
-            with self.lock:
-                self.core.findings.withdraw(req["mission_id"], gone)
         else:
             busy = self.busy(req["robots"])
             if busy:
@@ -220,6 +233,7 @@ class MissionService:
             with self.lock:
                 c.planned(self.core, upd.starts)
         with self.lock:
+            self.core.findings.withdraw(mission_id, withdrawn)  # (with the decision to send: nothing closes the mission between)
             useful = self.core.worth_sending(plan)
             if not useful:
                 c.unserved(self.core, plan)

@@ -320,7 +320,10 @@ class ServiceCore:
         if points == "all" or plan is None:
             return set()
         rids = [rp.robot.id for rp in plan.robots] if robots == "all" else [r for r in robots if r in self.progress]
-        return set(self.outstanding(rids)) - set(points)
+        gone = set(self.outstanding(rids)) - set(points)
+        if robots == "all":  # (and those asked that no robot's order holds: not served, or left by a robot that is out)
+            gone |= {p for p in self.findings.requested.get(mission, {}) if p not in points and self.findings.outcome(mission, p) is None}
+        return gone
 
     def next_node(self, mission: str, robot: str) -> Start | None:
         """The node a robot will reach next on ``mission`` (where an update stitches), as its
@@ -391,11 +394,12 @@ class ServiceCore:
         self.started[plan.mission_id] = started
         self.findings.planned(plan.mission_id)
         self.findings.asked(plan.mission_id, [*requested, *plan.request.points])
+        sent = {rp.robot.id: rp.start.sequence_id for rp in plan.robots}  # (its order is sent again from its plan's first node)
         for r in robots:
             # (how far its base goes is learnt from its next state: through -1 until then)
             self.progress[r.robot] = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, r.robot), stops=r.stops, reached=list(r.reached), finished=r.finished,
                                                    lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1,
-                                                   acked=r.acked)
+                                                   acked=r.acked, first_seq=sent[r.robot] if r.robot in sent else 0)
         left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
         self.passage.planned(plan, left, update=True)
         return left

@@ -112,6 +112,7 @@ class Findings:
         from mission.results.grading import Check
 
         ledger = self.ledgers[mission] = Ledger(self.points, dict(history))
+        self.asked(mission, [row["point"] for row in stored])  # (what a robot inspected is an outcome of the mission, as when it came)
         for row in stored:
             g = row["grade"]
             grade = Grade(g["point"], g["status"], g["value"], g["unit"], g["rule"], g["text"],
