@@ -132,6 +132,7 @@ class RobotSim:
         self.header_id = 0
         self.last_node = ("", 0)
         self.paused_at: float | None = None  # clock time it stopped for a pause
+        self.paused_pose: tuple | None = None  # (x, y, yaw) where it stopped for it
         self.cancelled = False  # its order was cancelled: it stands where it stopped
         self.instant: list[ActionState] = []  # the instant actions' states, until the next order
         self.requested: list[str] = []  # "state" / "factsheet": what an instant action asked to be sent
@@ -151,11 +152,17 @@ class RobotSim:
                 if self.paused_at is None:
                     self._advance(now)
                     self.paused_at = now
+                    # where it stands while paused: an update taken over meanwhile (a base extended at the
+                    # gate it waits at) re-samples its timeline on the update's own trajectory, a millimetre
+                    # off the old one's sample; a paused robot does not move
+                    self.paused_pose = None
+                    if self.trajectory is not None and self.t_start is not None:
+                        self.paused_pose = self._sample(min(max(self._tau(now), 0.0), self.trajectory.t[-1]))[:3]
             elif a.actionType == "stopPause":
                 if self.paused_at is not None:
                     if self.t_start is not None:
                         self.t_start += now - self.paused_at  # the rest of its timeline moves later by the pause
-                    self.paused_at = None
+                    self.paused_at, self.paused_pose = None, None
             elif a.actionType in ("stateRequest", "factsheetRequest"):
                 self.requested.append("state" if a.actionType == "stateRequest" else "factsheet")
             else:
@@ -370,6 +377,8 @@ class RobotSim:
         tr = self.trajectory
         tau = min(max(self._tau(now), 0.0), tr.t[-1])
         x, y, yaw, v = self._sample(tau)
+        if self.paused_at is not None and self.paused_pose is not None:
+            x, y, yaw = self.paused_pose
         if self.paused_at is not None or self.standing_until is not None or self.capped:
             v = 0.0  # paused, stopped on its own, or waiting at its base's end
         self.pose = (x, y, yaw)

@@ -163,9 +163,11 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
         link = ["--site", site.config.site, "--connect", bus.endpoint]
         assert main(["pause", *link, "--robots", dog1]) == 0
         assert f"{dog1}: paused" in capsys.readouterr().err
-        here = _position(service, dog1)
-        time.sleep(1.0)
-        assert np.allclose(_position(service, dog1), here) and service.core.progress[dog1].last_state.paused
+        here, before = _position(service, dog1), service.core.progress[dog1].last_state
+        time.sleep(1.0)  # (it may take updates meanwhile: a base extended at the gate it stands at; it stays where it is)
+        after = service.core.progress[dog1].last_state
+        assert np.allclose(_position(service, dog1), here) and after.paused, [
+            (st.headerId, st.orderUpdateId, st.lastNodeId, st.agvPosition.x, st.agvPosition.y) for st in (before, after)]
         assert main(["resume", *link, "--robots", dog1]) == 0
         assert f"{dog1}: running" in capsys.readouterr().err
         homes = {r.id: np.array(r.start[:2]) for r in site.config.robots}
