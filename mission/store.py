@@ -348,7 +348,7 @@ class StateStore:
         """The site's active blockages, by id: {id, polygon, reason, at}."""
         with self._lock:
             rows = self._db.execute("SELECT id, polygon, reason, at FROM blockages WHERE site=? ORDER BY id", (site,)).fetchall()
-        return [{"id": i, "polygon": json.loads(p), "reason": r, "at": a} for i, p, r, a in rows]
+        return [{"id": i, "polygon": _json_or_none(p), "reason": r, "at": a} for i, p, r, a in rows]
 
     def schedule_runs(self, site: str) -> list[dict]:
         with self._lock:
@@ -358,6 +358,14 @@ class StateStore:
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+
+def _json_or_none(text):
+    """A stored JSON value, or None where the row was damaged (the caller names and sets it aside)."""
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return None
 
 
 def open_state(records_dir, fresh: bool = False) -> StateStore:

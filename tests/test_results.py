@@ -308,6 +308,11 @@ def test_results_and_report_commands_print_the_fixed_shapes_and_refuse_what_is_n
     doc = json.loads(capsys.readouterr().out)
     assert doc["id"] == "T1-rear" and [(h["mission_id"], h["value"], h["status"]) for h in doc["history"]] == [(mission_id, 15.0, "alarm")]
     assert set(doc["history"][0]) == {"mission_id", "at", "value", "status"}
+    blocked = tmp_path / "blocked"  # (where report.pdf is a folder: refused before anything is written)
+    (blocked / "report.pdf").mkdir(parents=True)
+    capsys.readouterr()
+    assert main(["report", "--records", str(records), "--mission", mission_id, "--out", str(blocked)]) == 2
+    assert "report.pdf: not a file" in capsys.readouterr().err and [p.name for p in blocked.iterdir()] == ["report.pdf"]
     assert main(["report", "--records", str(records), "--mission", mission_id, "--out", str(tmp_path / "rep")]) == 0
     assert (tmp_path / "rep" / "report.pdf").stat().st_size > 10_000
     capsys.readouterr()

@@ -37,8 +37,14 @@ def _cmd_serve(args) -> int:
     site = _load_site(args)
     live = _live_view(args, site)
     session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
-    service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
-                             signing_key=_signing_key(args.signing_key), live=live)
+    try:
+        service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
+                                 signing_key=_signing_key(args.signing_key), live=live)
+    except BaseException:  # (a start that fails leaves no session, port or live view behind: the process ends)
+        session.close()
+        if live is not None:
+            live.close()
+        raise
     from datetime import datetime
 
     from mission.schedule import Scheduler

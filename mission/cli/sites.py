@@ -6,6 +6,7 @@ import json
 
 from mission.cli.common import _link, _n, _say, link_args, site_name
 from mission.errors import UsageError
+from mission.text import printable
 
 
 def _session(args):
@@ -33,18 +34,19 @@ def _cmd_fleet(args) -> int:
         print(json.dumps(view))
         return code
     _say(f"{_n(len(sites), 'site')}, {sum(s['alive'] for s in sites)} alive")
-    for s in sites:
-        _say(f"{s['site']}: " + ("alive" if s["alive"] else "NOT ALIVE") + (f" (namespace {s['namespace']})" if s["namespace"] else "")
-             + (f": {s['note']}" if s.get("note") else ""))
+    for s in sites:  # (what a site says is escaped for the terminal: a site may be hostile)
+        state = "alive" if s["alive"] else "NOT ALIVE"
+        _say(printable(f"{s['site']}: " + (f"MALFORMED ({state})" if s.get("malformed") else state)
+                       + (f" (namespace {s['namespace']})" if s["namespace"] else "") + (f": {s['note']}" if s.get("note") else "")))
         for m in s["missions"]:
-            _say(f"    mission {m['mission_id']} {m['status']} ({', '.join(m.get('robots', ()))})")
+            _say(printable(f"    mission {m['mission_id']} {m['status']} ({', '.join(m.get('robots', ()))})"))
         for r in s["robots"]:
             where = f" at {r['last_node']}" if r.get("last_node") else ""
-            _say(f"    robot {r['id']}: {r['state']}{where}" + ("" if r["alive"] else " (not alive)"))
+            _say(printable(f"    robot {r['id']}: {r['state']}{where}" + ("" if r["alive"] else " (not alive)")))
         for a in s.get("alarms", ()):
-            _say(f"    {a['status'].upper()} {a['id']} {a['point']}: {a['text']}")
+            _say(printable(f"    {a['status'].upper()} {a['id']} {a['point']}: {a['text']}"))
         for n in s.get("next", ()):
-            _say(f"    next {n['key']} at {n['at']}")
+            _say(printable(f"    next {n['key']} at {n['at']}"))
     return code
 
 

@@ -20,6 +20,7 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 
 from mission.results.grading import NOT_READ, Grade, Reading, grade
+from mission.text import control_free
 
 MAX_RESULT = 4096  # bytes of a resultDescription read as a reading
 
@@ -46,8 +47,8 @@ def reading_of(point: str, status: str, description: str | None, robot: str, mis
 
 
 def _reading_of(point: str, status: str, description: str | None, robot: str, mission: str, at: float, attempt: int) -> Reading:
-    if status == "FAILED":
-        return Reading(point, None, None, (description or "the robot could not read it")[:200], robot, mission, at, attempt)
+    if status == "FAILED":  # (its reason as words: no control characters reach a log, a terminal or a report)
+        return Reading(point, None, None, control_free(description or "")[:200] or "the robot could not read it", robot, mission, at, attempt)
     if description is None:
         return Reading(point, None, None, "the robot reported no reading", robot, mission, at, attempt)
     text = description.encode("utf-8", "replace")

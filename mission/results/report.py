@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import html as _html
 import io
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -207,13 +208,30 @@ def html(report: Report, images: dict) -> str:
 CSV_FIELDS = ("point", "name", "kind", "value", "unit", "limit", "status", "rule", "robot", "at", "attempts", "finding")
 
 
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what a spreadsheet may take for a formula (OWASP: CSV injection)
+
+
+def csv_cell(value) -> str:
+    """A cell of results.csv: a number as itself (a finite one; -3.5 stays a number); any
+    other text that a spreadsheet would run as a formula (it begins with = + - @, a tab or a
+    CR) is neutralised with a leading apostrophe, as OWASP's CSV-injection rule says."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return _value(value) if math.isfinite(value) else ""
+    text = "" if value is None else str(value)
+    return "'" + text if text.startswith(FORMULA_START) else text
+
+
 def csv_text(report: Report) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_FIELDS)
     for r in report.rows:
-        w.writerow([r.point, r.name, r.kind, _value(r.value), r.unit, r.limit, r.status, r.rule, r.robot, r.at, r.attempts, r.finding])
+        w.writerow([csv_cell(v) for v in (r.point, r.name, r.kind, r.value, r.unit, r.limit, r.status, r.rule, r.robot, r.at,
+                                          r.attempts, r.finding)])
     return buf.getvalue()
+
+
+REPORT_FILES = ("map.png", "trends.png", "report.html", "results.csv", "report.pdf")
 
 
 @dataclass
@@ -288,6 +306,11 @@ def write_report(records_dir, mission_id: str, out_dir) -> Written:
     carried = tuple(json.loads(d).get("text", "").split(":")[0] for topic, _s, _t, d in contents.messages
                     if topic == EVENTS_TOPIC and json.loads(d).get("kind") == "carried over")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"{out_dir}: not a folder: the report cannot be written there")
+    taken = [out_dir / n for n in REPORT_FILES if (out_dir / n).exists() and not (out_dir / n).is_file()]
+    if taken:  # (checked before anything is written: a report is written whole or not at all)
+        raise ConfigError(f"{taken[0]}: not a file (a folder?): the report's {taken[0].name} cannot replace it; move it away")
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_dir, prefix=".report-") as tmp:
         tmp = Path(tmp)
@@ -316,7 +339,7 @@ def write_report(records_dir, mission_id: str, out_dir) -> Written:
             warnings.simplefilter("ignore", DeprecationWarning)
             HTML(string=page, base_url=str(tmp)).write_pdf(tmp / "report.pdf")
         files = []
-        for name in ("map.png", "trends.png", "report.html", "results.csv", "report.pdf"):
+        for name in REPORT_FILES:
             if (tmp / name).exists():
                 os.replace(tmp / name, out_dir / name)
                 files.append(out_dir / name)

@@ -18,6 +18,7 @@ from datetime import datetime, timezone
 from mission.errors import RequestError
 from mission.results.grading import ALARM, NOT_READ, WARN
 from mission.service.common import log
+from mission.text import has_control
 from transport.keys import alarms_key
 from transport.messages import decode_json
 
@@ -40,10 +41,10 @@ def parse_alarms_request(payload: bytes) -> tuple[str, object]:
         number = int(number[1:])
     if isinstance(number, bool) or not isinstance(number, int) or number <= 0:
         raise RequestError(f"alarms request: {verb} must name a finding by its number (F12 or 12)")
-    if not isinstance(by, str) or not by.strip() or len(by) > 100:
-        raise RequestError("alarms request: by must name who answers (1-100 characters)")
-    if not isinstance(note, str) or len(note) > MAX_NOTE:
-        raise RequestError(f"alarms request: note must be text of at most {MAX_NOTE} characters")
+    if not isinstance(by, str) or not by.strip() or len(by) > 100 or has_control(by) or "\n" in by:
+        raise RequestError("alarms request: by must name who answers (1-100 characters, no control characters)")
+    if not isinstance(note, str) or len(note) > MAX_NOTE or has_control(note):
+        raise RequestError(f"alarms request: note must be text of at most {MAX_NOTE} characters, no control characters but line breaks")
     return verb, (number, by.strip(), note)
 
 

@@ -59,11 +59,14 @@ class Blockages:
     def __init__(self, service):
         self.service = service
         self.active: dict[str, tuple[tuple, str]] = {}  # id -> (polygon, reason)
+        self.left_out: dict[str, str] = {}  # id -> why: stored ones no plan can keep out of (an operator may still clear them)
         if service.state is not None:  # (a stored one no plan can keep out of is named and left out: the service starts)
             stored = [(b["id"], b["polygon"], b["reason"]) for b in service.state.blockages(service.site.config.site)]
             _good, bad = usable_blockages(service.site, [(i, p) for i, p, _r in stored])
             for ident, why in bad:
-                log.error("ALARM blockage %s in the state file cannot be planned around and is left out: polygon %s", ident, why)
+                self.left_out[ident] = why
+                log.error("ALARM blockage %s in the state file cannot be planned around and is left out: polygon %s "
+                          "(patrol unblock %s removes it)", ident, why, ident)
             for ident, poly, reason in stored:
                 if ident not in dict(bad):
                     self.active[ident] = (tuple(tuple(v) for v in poly), reason)
@@ -82,6 +85,12 @@ class Blockages:
         kind, arg = parse_blockage_request(payload, svc.site.grid.world_bounds)
         updated, unserved = [], []
         cleared = None
+        if kind == "clear" and arg in self.left_out:  # (one set aside at start: its row goes)
+            why = self.left_out.pop(arg)
+            if svc.state is not None:
+                svc.state.blockage_cleared(svc.site.config.site, arg)
+            log.info("blockage %s cleared (it was left out: polygon %s)", arg, why)
+            return {"blockages": self.listing(), "updated": [], "unserved": [], "cleared": {"id": arg, "reason": f"left out: {why}"}}
         if kind == "clear":
             with svc.lock:
                 if arg not in self.active:

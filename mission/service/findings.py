@@ -23,6 +23,7 @@ from mission.nodes import is_point
 from mission.results.grading import NOT_READ, OK, RANK, Grade, Reading
 from mission.results.ledger import Ledger, inspections, reading_of
 from mission.service.decisions import Graded, Note, Replan
+from mission.text import control_free
 from mission.tracking import outstanding, parse_stamp, refused_updates
 
 
@@ -63,7 +64,7 @@ class Findings:
             at = parse_stamp(st.timestamp) or now
             cfg = ledger.points.get(point)
             if cfg is not None and cfg.measure is None:  # it measures nothing: inspected, or not
-                reading = Reading(point, None, None, "" if status == "FINISHED" else (desc or "the robot could not inspect it")[:200],
+                reading = Reading(point, None, None, "" if status == "FINISHED" else control_free(desc or "")[:200] or "the robot could not inspect it",
                                   robot, prog.mission, at, ledger.attempts[point], aid)
                 mine = _unmeasured(point, reading, status == "FINISHED")
                 ledger.latest[point], ledger.grades[point] = reading, mine

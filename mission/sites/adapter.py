@@ -8,7 +8,7 @@ import logging
 import time
 from datetime import datetime, timezone
 
-from mission.sites.status import fleet_view, history_doc, site_status, upcoming
+from mission.sites.status import fleet_view, history_doc, read_status, site_status, upcoming
 from transport.keys import anywhere, fleet_key, history_key, service_key, split_namespace
 
 ASK_S = 2.0  # how long the control room waits for the sites' answers
@@ -96,17 +96,17 @@ def ask_fleet(session, expect=(), timeout: float = ASK_S) -> dict:
     left = lambda: max(0.1, timeout - (time.monotonic() - t0))  # noqa: E731
     pending = {site: (ns, session.get(_at(ns, fleet_key(site)), timeout=left())) for site, ns in alive.items()}
     replies: dict = {}
+    malformed: dict = {}
     for site, (ns, handler) in pending.items():
         for reply in handler:
             if reply.ok is None:
                 continue
-            try:
-                doc = json.loads(reply.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            if isinstance(doc, dict) and doc.get("site") == site:
+            doc, why = read_status(site, reply.ok.payload.to_bytes())
+            if doc is not None:
                 replies[site] = (ns, doc)
-    return fleet_view(alive, replies, expect)
+            else:
+                malformed[site] = (ns, why)
+    return fleet_view(alive, replies, expect, malformed)
 
 
 def ask_history(session, site: str, timeout: float = 10.0, since: float | None = None) -> dict:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta
 
+from pydantic import BaseModel, ConfigDict, ValidationError
+
 UPCOMING = 5  # next scheduled patrols a site lists
 HORIZON_DAYS = 7  # how far ahead it looks for them
 
@@ -57,14 +59,87 @@ def history_doc(site_name: str, missions: list, findings: list[dict], since: flo
             "findings": [f for f in findings if since is None or f["at"] >= since]}
 
 
-def fleet_view(alive: dict, replies: dict, expect=()) -> dict:
+MAX_STATUS_BYTES = 1_000_000  # a site's status larger than this is malformed (a real one is a few kB)
+
+
+class _Doc(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+class _Mission(_Doc):
+    mission_id: str
+    status: str
+    robots: list[str] = []
+
+
+class _Robot(_Doc):
+    id: str
+    alive: bool
+    state: str
+    last_node: str = ""
+
+
+class _Alarm(_Doc):
+    id: str
+    status: str
+    point: str
+    text: str
+
+
+class _Next(_Doc):
+    key: str
+    at: str
+
+
+class SiteStatus(_Doc):
+    """The schema of a site's answer on ``patrol/{site}/fleet`` (``site_status``), as far as a
+    control room reads it: more keys may come, those it reads must be of their types."""
+
+    site: str
+    alive: bool = True
+    missions: list[_Mission]
+    robots: list[_Robot]
+    alarms: list[_Alarm] = []
+    next: list[_Next] = []
+
+
+def read_status(site: str, raw: bytes) -> tuple[dict | None, str]:
+    """A site's status reply: (the document, '') or (None, why it is malformed): too large, not
+    JSON, not of the schema, or about another site."""
+    import json
+
+    if len(raw) > MAX_STATUS_BYTES:
+        return None, f"its status is {len(raw):,} bytes, over the {MAX_STATUS_BYTES:,} a control room reads"
+    try:
+        doc = json.loads(raw)
+    except ValueError as exc:
+        return None, f"its status is not JSON ({exc})"
+    try:
+        SiteStatus.model_validate(doc)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "the document"
+        return None, f"its status does not follow the schema: {where}: {first['msg']}"
+    if doc["site"] != site:
+        return None, f"its status names site {doc['site']!r}"
+    return doc, ""
+
+
+def fleet_view(alive: dict, replies: dict, expect=(), malformed=None) -> dict:
     """The control room's view (``patrol fleet --json``, **fixed**): ``alive``: site -> the
     namespace its service's token came from; ``replies``: site -> (namespace, its status);
-    ``expect``: sites that should be there. A site whose token is there but whose status did
-    not come is alive with nothing more known; one expected and absent is not alive."""
+    ``expect``: sites that should be there; ``malformed``: site -> (namespace, why) for those
+    whose status ``read_status`` refused. A site whose token is there but whose status did not
+    come is alive with nothing more known; one expected and absent is not alive; one whose
+    status was malformed is listed with why (``malformed``), and no site hides another."""
+    malformed = malformed or {}
     out = []
-    for name in sorted(set(alive) | set(replies) | set(expect)):
-        if name in replies:
+    for name in sorted(set(alive) | set(replies) | set(expect) | set(malformed)):
+        if name in malformed and name not in replies:
+            ns, why = malformed[name]
+            out.append({"site": name, "namespace": ns, "alive": name in alive, "missions": [], "robots": [], "alarms": [], "next": [],
+                        "malformed": why, "note": why})
+        elif name in replies:
             ns, doc = replies[name]
             out.append({**doc, "site": name, "namespace": ns, "alive": name in alive or bool(doc.get("alive"))})
         elif name in alive:

@@ -1,0 +1,229 @@
+"""Hostile input, round 2 (issue 34): what a deliberate attacker sends through the report's CSV,
+a site's status to the control room, and text meant for a terminal. Pure where the rule is pure;
+the control room's wiring over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import pytest
+
+from mission.cli import main
+from mission.results.report import Report, Row, csv_cell, csv_text
+from mission.sites.status import MAX_STATUS_BYTES, fleet_view, read_status
+from mission.text import printable
+from transport.keys import fleet_key, service_key
+from transport.loopback import Bus
+
+
+def _row(point="B1.2-CB", name="SF6 density", value=6.4, status="ok", robot="dog-1", text="", unit="bar"):
+    return Row(point, name, "pressure", value, unit, "warn_below 6", status, "limits", text, robot, "2026-12-23T08:00:00Z", 1, "")
+
+
+# --- CSV (OWASP: CSV injection) ----------------------------------------------------------------------
+@pytest.mark.parametrize("hostile", ["=1+1", "=HYPERLINK(\"http://x\",\"y\")", "+cmd|' /C calc'!A0", "@SUM(1+1)", "-2+3", "\tx", "\rx"])
+def test_a_cell_a_spreadsheet_would_run_is_neutralised_and_numbers_stay_numbers(hostile):
+    assert csv_cell(hostile) == "'" + hostile
+    assert csv_cell(-3.5) == "-3.5" and csv_cell(6.4) == "6.4" and csv_cell(0) == "0"
+    assert csv_cell(float("nan")) == "" and csv_cell(float("inf")) == "" and csv_cell(None) == ""
+    assert csv_cell("closed") == "closed" and csv_cell("a=b") == "a=b"
+
+
+def test_results_csv_holds_no_formula_whatever_the_robot_and_the_site_file_say():
+    rows = (_row(point="=HYPERLINK(\"http://evil\",\"x\")", name="+cmd|' /C calc'!A0"), _row(value="=1+1", robot="@SUM(1+1)"),
+            _row(value=-3.5, status="warn"))
+    report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), rows, (), ())
+    cells = list(csv.reader(io.StringIO(csv_text(report))))[1:]
+    assert all(not c.startswith(("=", "+", "@", "\t", "\r")) for row in cells for c in row)
+    assert cells[0][0] == "'=HYPERLINK(\"http://evil\",\"x\")" and cells[0][1] == "'+cmd|' /C calc'!A0"
+    assert cells[1][3] == "'=1+1" and cells[1][8] == "'@SUM(1+1)"
+    assert cells[2][3] == "-3.5"  # a negative reading is a number
+
+
+# --- text for a terminal ------------------------------------------------------------------------------
+def test_text_for_a_terminal_shows_control_and_bidi_characters_as_escapes():
+    assert printable("dog-1\x1b[2J\x1b[31m") == "dog-1\\x1b[2J\\x1b[31m"
+    assert printable("a\x00b\x07c\u202ed") == "a\\x00b\\x07c\\u202ed"
+    assert printable("B1.2-CB: 112 °C, ΔT 4") == "B1.2-CB: 112 °C, ΔT 4"  # (what people write stays as it is)
+
+
+def test_a_robots_reason_reaches_the_log_and_the_report_as_words_only():
+    from mission.results.ledger import reading_of
+
+    r = reading_of("C3", "FAILED", "lens\x00 fogged\x1b[2J\x07 \u202eup", "dog-1", "m", 0.0, 1, "a")
+    assert r.value is None and r.reason == "lens fogged[2J u" + "p"
+    assert reading_of("C3", "FAILED", "\x1b\x00", "dog-1", "m", 0.0, 1).reason == "the robot could not read it"  # (nothing left of it)
+
+
+@pytest.mark.parametrize("by, note", [("\x1b[2Jmaria", ""), ("maria", "ok\x00"), ("ma\u202eria", ""), ("maria\nroot", "")])
+def test_an_operator_name_or_note_with_control_characters_is_refused(by, note):
+    from mission.errors import RequestError
+    from mission.service.alarms import parse_alarms_request
+
+    with pytest.raises(RequestError, match="no control characters"):
+        parse_alarms_request(json.dumps({"ack": "F1", "by": by, "note": note}).encode())
+    assert parse_alarms_request(json.dumps({"ack": "F1", "by": "María", "note": "line one\nline two"}).encode())[1][1] == "María"
+
+
+# --- the control room survives every site -------------------------------------------------------------
+GOOD = {"site": "good", "alive": True, "missions": [], "robots": [{"id": "dog-1", "alive": True, "state": "idle", "last_node": ""}],
+        "alarms": [], "next": []}
+
+
+@pytest.mark.parametrize("raw, says", [
+    (b'{"site": "evil"}', "missions"),
+    (b'{"site": "evil", "missions": "x", "robots": []}', "missions"),
+    (b'{"site": "evil", "missions": [], "robots": [{"id": 7, "alive": true, "state": "idle"}]}', "robots.0.id"),
+    (b'[1, 2]', "the document"),
+    (b'{"site": ', "not JSON"),
+    (json.dumps({**GOOD, "site": "other"}).encode(), "names site 'other'"),
+    (b'{"site": "evil", "pad": "' + b"x" * MAX_STATUS_BYTES + b'"}', "bytes, over"),
+])
+def test_a_malformed_site_status_is_refused_saying_why(raw, says):
+    site = "good" if b'"other"' in raw else "evil"
+    doc, why = read_status(site, raw)
+    assert doc is None and says in why, why
+
+
+def test_one_malformed_site_is_listed_as_malformed_and_the_others_are_shown():
+    assert read_status("good", json.dumps(GOOD).encode()) == (GOOD, "")
+    view = fleet_view({"good": "", "evil": ""}, {"good": ("", GOOD)}, malformed={"evil": ("", "its status does not follow the schema")})
+    evil, good = view["sites"]
+    assert evil["site"] == "evil" and evil["malformed"] and evil["missions"] == [] and evil["alive"]
+    assert good["robots"] == GOOD["robots"] and "malformed" not in good
+
+
+def test_patrol_fleet_shows_every_site_though_one_answers_garbage_and_prints_no_escape_sequence(capsys):
+    bus = Bus()
+    evil, good = bus.open(), bus.open()
+    hostile = {**GOOD, "robots": [{"id": "dog\x1b[2J\x1b[31m", "alive": True, "state": "idle\u202e"}]}
+    decls = [evil.liveliness().declare_token(service_key("evil1")),
+             evil.declare_queryable(fleet_key("evil1"), lambda q: q.reply(fleet_key("evil1"), json.dumps({"site": "evil1"}))),
+             good.liveliness().declare_token(service_key("good")),
+             good.declare_queryable(fleet_key("good"), lambda q: q.reply(fleet_key("good"), json.dumps(hostile)))]
+    try:
+        capsys.readouterr()
+        assert main(["fleet", "--connect", bus.endpoint, "--json", "--expect", "evil1,good"]) == 0
+        sites = {s["site"]: s for s in json.loads(capsys.readouterr().out)["sites"]}
+        assert set(sites) == {"evil1", "good"}
+        assert "missions" in sites["evil1"]["malformed"] and sites["good"]["robots"][0]["id"] == "dog\x1b[2J\x1b[31m"
+        assert main(["fleet", "--connect", bus.endpoint]) == 0
+        err = capsys.readouterr().err
+        assert "\x1b" not in err and "\u202e" not in err and "dog\\x1b[2J\\x1b[31m" in err
+        assert "evil1: MALFORMED (alive)" in err
+    finally:
+        for d in decls:
+            d.undeclare()
+        bus.close()
+
+
+# --- start-up and stop ----------------------------------------------------------------------------------
+def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
+    import sqlite3
+
+    from mission.client import request_blockages
+    from mission.config import load_site
+    from mission.service import MissionService
+    from mission.store import STATE_FILE, open_state
+    from tests.sites import make_site
+
+    site = load_site(make_site(tmp_path / "site", points=2, robots=1))
+    records = tmp_path / "missions"
+    open_state(records).close()
+    db = sqlite3.connect(records / STATE_FILE)
+    db.executemany("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", [
+        (site.config.site, "torn", "{not json", "", 0.0),
+        (site.config.site, "huge", "[[-1e308, -1e308], [1e308, -1e308], [1e308, 1e308]]", "", 0.0),
+        (site.config.site, "fine", "[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]", "a pallet", 0.0)])
+    db.commit()
+    db.close()
+    caplog.set_level("INFO", logger="patrol.service")
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records)
+    try:
+        said = " ".join(r.getMessage() for r in caplog.records)
+        assert "blockage torn in the state file cannot be planned around and is left out" in said and "patrol unblock torn" in said
+        assert "blockage huge" in said
+        client = bus.open()
+        assert [b["id"] for b in request_blockages(client, site.config.site, {})["blockages"]] == ["fine"]
+        for ident in ("torn", "huge"):
+            assert request_blockages(client, site.config.site, {"clear": ident})["cleared"]["id"] == ident
+    finally:
+        service.close()
+        bus.close()
+    state = open_state(records)
+    try:
+        assert [b["id"] for b in state.blockages(site.config.site)] == ["fine"]  # both set-aside rows gone, the good one kept
+    finally:
+        state.close()
+
+
+def test_a_service_that_cannot_start_exits_with_the_reason_and_holds_no_port(tmp_path):
+    import os
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests.sites import make_site
+    from transport.loopback import free_endpoint
+
+    root = Path(__file__).resolve().parents[1]
+    site = make_site(tmp_path / "site", points=2, robots=1)
+    records = tmp_path / "missions"
+    records.mkdir()
+    (records / "state.sqlite").write_bytes(b"this is no sqlite file" * 100)
+    endpoint = free_endpoint()
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    done = subprocess.run([sys.executable, "-m", "mission.cli", "serve", str(site), "--records", str(records), "--listen", endpoint],
+                          capture_output=True, text=True, env=env, cwd=root, timeout=120)
+    assert done.returncode != 0 and "state.sqlite" in done.stderr and "Traceback" not in done.stderr, done.stderr[-2000:]
+    port = int(endpoint.rsplit(":", 1)[1])
+    with socket.socket() as s:  # (the port is free again: nothing of the process is left)
+        s.bind(("127.0.0.1", port))
+
+
+def test_a_service_whose_state_holds_a_torn_row_starts_and_stops_on_sigterm(tmp_path):
+    """Before, the torn row raised while the service was half built: its session stayed open and
+    the process lived on, ignoring SIGTERM, holding its port."""
+    import os
+    import signal
+    import sqlite3
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import yaml
+
+    from mission.store import STATE_FILE, open_state
+    from tests.sites import make_site
+    from transport.loopback import free_endpoint
+
+    root = Path(__file__).resolve().parents[1]
+    site = make_site(tmp_path / "site", points=2, robots=1)
+    records = tmp_path / "missions"
+    open_state(records).close()
+    db = sqlite3.connect(records / STATE_FILE)
+    db.execute("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", (yaml.safe_load(site.read_text())["site"], "torn", "{not json", "", 0.0))
+    db.commit()
+    db.close()
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "serve", str(site), "--records", str(records), "--listen", free_endpoint()],
+                                stdout=out, stderr=out, env=env, cwd=root)
+    try:
+        deadline = time.monotonic() + 120
+        while "Ctrl-C to stop" not in log.read_text(errors="replace"):
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")[-2000:]
+            time.sleep(0.1)
+        assert "blockage torn in the state file cannot be planned around and is left out" in log.read_text()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
