@@ -150,7 +150,7 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     from mission.cli import main
     from mission.client import request_mission
     from mission.store import open_state
-    from tests.running import serving, wait_for
+    from tests.running import refused_only_in_a_race, serving, wait_for
     from transport.record import read
 
     records = tmp_path / "missions"
@@ -188,9 +188,14 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
             assert np.linalg.norm(stopped[rp.robot.id] - homes[rp.robot.id]) > 0.5
             assert rp.start.node_id == f"{rp.robot.id}:here" and np.allclose(rp.start.pose[:2], stopped[rp.robot.id], atol=1e-3)
         assert service.wait_finished(again["mission_id"], 120)
-        assert all(r.sim.errors == [] for r in robots.values())
-    rows = {m.id: m for m in open_state(records).missions()}
+        for r in robots.values():  # (nothing refused but the one race a route update may lose)
+            assert refused_only_in_a_race(r.sim), r.sim.errors
+    state = open_state(records)
+    rows = {m.id: m for m in state.missions()}
     assert rows[mid].status == "cancelled" and "stopped at" in rows[mid].reason
+    outcomes = [(r["point"], r["status"]) for r in state.readings(mission_id=mid) if r["final"]]
+    assert len(outcomes) == len({p for p, _s in outcomes})  # each point of it one outcome (not the cancel's, then a failure's)
+    state.close()
     assert rows[again["mission_id"]].status == "finished"
     (record,) = [p for p in records.rglob("*.mcap") if p.stem == mid]
     report = audit(record)

@@ -47,14 +47,16 @@ class Findings:
 
     def on_state(self, robot: str, prog, st, now: float) -> list:
         ledger = self.ledgers.get(prog.mission)
-        if ledger is None or st.orderId != prog.order_id:
-            return []
+        if ledger is None or st.orderId != prog.order_id or prog.mission in self.core.ended:
+            return []  # (a mission that ended has given every point its outcome: what comes after is none)
         refused = refused_updates(prog)
         out: list = []
         for aid, seq, status, desc in inspections(st, prog.order_id):
             if (robot, aid) in ledger.seen:  # (every robot of a mission numbers its actions alike)
                 continue
             ledger.seen.add((robot, aid))
+            if status == "FAILED" and (prog.cancel or prog.cancelled):
+                continue  # (failed by the cancel, not by the robot: the mission's end says why they were not read)
             point = self.point_of(prog.mission, robot, seq, st.orderUpdateId, refused, prog)
             if point is None or not is_point(point):
                 continue
