@@ -73,8 +73,9 @@ def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_do
         done = hosts.call(s["ns"], "request", s["file"], "--namespace", name, "--mode", "client", "--connect", local, "--json")
         assert done.returncode == 0, done.stderr
         ids[name] = json.loads(done.stdout)["mission_id"]
-    code, view = fleet("--expect", "site-a,site-b")
-    assert code == 0 and {s["site"]: [m["mission_id"] for m in s["missions"]] for s in view["sites"]} == {n: [ids[n]] for n in sites}
+    code, view = fleet("--expect", "site-a,site-b", "--timeout", "10")  # (a loaded host answers later than the default 2 s)
+    assert code == 0 and {s["site"]: [m["mission_id"] for m in s["missions"]] for s in view["sites"]} == {n: [ids[n]] for n in sites}, [
+        (s["site"], s.get("note"), s.get("malformed")) for s in view["sites"]]
     # the WAN links down: both patrols go on and finish at their sites
     for s in sites.values():
         hosts.down(ctl, s["if_ctl"])

@@ -167,7 +167,7 @@ class Passage:
         prog.sent_at, prog.resends, prog.from_node, prog.through = now, 0, prog.through, nxt
         prog.first_seq = nodes[prog.from_node].seq
         prog.released[prog.update_id] = nodes[nxt].seq
-        return out + [Extend(mission, rid, prog.from_node, prog.update_id), Save(rid),
+        return out + [Save(rid), Extend(mission, rid, prog.from_node, prog.update_id),  # (kept before it is sent: a restart resends what the robot has)
                       Note(mission, rid, "base extended", f"orderUpdateId {prog.update_id}: from {nodes[prog.from_node].id} to {nodes[nxt].id}")]
 
     def stop_before(self, mission: str, robot: str, ident: str, polygon) -> tuple[list, list[str]]:
