@@ -227,3 +227,27 @@ def test_a_service_whose_state_holds_a_torn_row_starts_and_stops_on_sigterm(tmp_
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+
+
+# --- only valid values are shown as values ------------------------------------------------------------
+def test_a_value_graded_not_read_is_shown_nowhere_as_a_value():
+    from mission.results import summary
+
+    def reading(point, value, status, at):
+        return {"mission_id": "m", "site": "s", "point": point, "robot": "dog-1", "attempt": 1, "at": at, "value": value, "unit": "degC",
+                "status": status, "rule": "r", "grade": {"text": ""}, "final": True, "action": ""}
+
+    rows = [reading("T1", 1e308, "not-read", 1.0), reading("T2", float("nan"), "ok", 2.0), reading("T3", 41.5, "ok", 3.0)]
+    shown = {p["id"]: p["value"] for p in summary.latest(rows, [])["points"]}
+    assert shown == {"T1": None, "T2": None, "T3": 41.5}
+    assert [h["value"] for h in summary.history(rows, [], "T1")["history"]] == [None]
+
+
+def test_the_report_shows_units_as_people_write_them():
+    from mission.results.measure import unit_shown
+    from mission.results.report import html
+
+    assert (unit_shown("degC"), unit_shown("uA"), unit_shown("bar"), unit_shown(None)) == ("°C", "µA", "bar", "")
+    report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), (_row(value=41.5, unit="degC"),), (), ())
+    page = html(report, {})
+    assert "41.5 °C" in page and "degC" not in page

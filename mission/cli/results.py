@@ -7,6 +7,8 @@ from pathlib import Path
 
 from mission.cli.common import _link, _n, _say, link_args, site_name
 from mission.errors import StateError
+from mission.results.measure import unit_shown
+from mission.text import printable
 
 
 def _store(records: str):
@@ -33,13 +35,13 @@ def _cmd_results(args) -> int:
             raise StateError(f"{args.records}: no readings of point {args.point!r}" + (f" on site {site}" if site else ""))
         _say(f"{args.point}: {_n(len(doc['history']), 'patrol')}, {_n(doc['false_alarms'], 'false alarm')}")
         for h in doc["history"]:
-            _say(f"  {h['at']}  {h['status']:<8} {_value(h['value']):>10}  {h['mission_id']}")
+            _say(printable(f"  {h['at']}  {h['status']:<8} {_value(h['value']):>10}  {h['mission_id']}"))
     else:
         doc = summary.latest(readings, findings)
         _say(f"{_n(len(doc['points']), 'point')} read" + (f" on {site}" if site else "") + f" (state in {args.records})")
         for p in doc["points"]:
             false = f"  ({_n(p['false_alarms'], 'false alarm')})" if p["false_alarms"] else ""
-            _say(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {p['unit'] or '':<6} {p['at']}  {p['rule']}{false}")
+            _say(printable(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {unit_shown(p['unit']):<6} {p['at']}  {p['rule']}{false}"))
     if args.json:
         print(json.dumps(doc))
     return 0

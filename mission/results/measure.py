@@ -25,6 +25,14 @@ UNITS = {
     "count": ("count",),
     "position": ("state",),
 }
+SHOWN = {"degC": "°C", "uA": "µA"}  # how people write the units the site file spells in ASCII
+
+
+def unit_shown(unit) -> str:
+    """A unit as a report shows it to people: °C for degC, µA for uA; the others as they are."""
+    return SHOWN.get(unit, unit or "")
+
+
 DEFAULT_UNIT = {"temperature": "degC", "pressure": "bar", "level": "%", "current": "mA", "count": "count", "position": "state"}
 POSITIONS = ("open", "closed", "on", "off", "auto", "manual", "local", "remote", "earthed", "isolated", "in", "out")
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.results.grading import RANK
-from mission.results.summary import _finals, iso
+from mission.results.measure import unit_shown
+from mission.results.summary import _finals, iso, shown_value
 
 TREND_OF = 8  # patrols a trend chart shows
 NOT_VISITED = "not visited"
@@ -109,7 +110,7 @@ def build(mission, points, readings, findings, integrity, carried=()) -> Report:
             rows.append(Row(pid, p.name if p else "", m.kind if m else "", None, m.unit if m else "", limit_text(m), NOT_VISITED,
                             "", "no reading came: the robot did not reach it", finding=answer.get(pid, "")))
             continue
-        rows.append(Row(pid, p.name if p else "", m.kind if m else "", r["value"], r["unit"] or "", limit_text(m), r["status"], r["rule"],
+        rows.append(Row(pid, p.name if p else "", m.kind if m else "", shown_value(r), r["unit"] or "", limit_text(m), r["status"], r["rule"],
                         r["grade"].get("text", ""), r["robot"], iso(r["at"]), attempts.get(pid, 1), answer.get(pid, "")))
     rows.sort(key=lambda row: (-RANK.get(row.status, 2.5), planned.index(row.point)))  # (the alarms first)
     trends = []
@@ -117,7 +118,7 @@ def build(mission, points, readings, findings, integrity, carried=()) -> Report:
         p = by_id.get(pid)
         if p is None or p.measure is None or p.measure.kind == "position":
             continue
-        mine_up_to = [r for r in finals if r["point"] == pid and isinstance(r["value"], (int, float))]
+        mine_up_to = [r for r in finals if r["point"] == pid and isinstance(shown_value(r), (int, float))]  # (not-read: no point on it)
         if not mine_up_to:
             continue
         limits = {k: getattr(p.measure, k) for k in ("alarm", "warn", "warn_below", "alarm_below") if getattr(p.measure, k) is not None}
@@ -176,7 +177,7 @@ def html(report: Report, images: dict) -> str:
     for r in report.rows:
         cls = r.status.replace(" ", "-")
         out.append(f"<tr class='{e(cls)}'><td>{e(r.point)}<br><span class='small'>{e(r.name)}</span></td><td>{e(r.kind)}</td>"
-                   f"<td class='num'>{e(_value(r.value))} {e(r.unit)}</td><td class='small'>{e(r.limit)}</td><td>{e(r.status)}</td>"
+                   f"<td class='num'>{e(_value(r.value))} {e(unit_shown(r.unit))}</td><td class='small'>{e(r.limit)}</td><td>{e(r.status)}</td>"
                    f"<td class='small'>{e(r.rule)}</td><td class='small'>{e(r.robot)} {e(r.at)}{(' x' + str(r.attempts)) if r.attempts > 1 else ''}"
                    f"{('<br>' + e(r.finding)) if r.finding else ''}</td></tr>")
     out.append("</table>")

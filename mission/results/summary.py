@@ -9,6 +9,8 @@ findings on the point an operator rejected) and, for the latest, ``rule`` beside
 
 from __future__ import annotations
 
+import math
+
 from datetime import datetime, timezone
 
 
@@ -24,6 +26,15 @@ def _finals(readings) -> list[dict]:
         if r["final"] or key not in out or not out[key]["final"]:
             out[key] = r
     return sorted(out.values(), key=lambda r: (r["at"], r["point"]))
+
+
+def shown_value(r: dict):
+    """A stored reading's value as outputs show it: none for one graded not read (a value it
+    refused, 1e308 say, is no value), nor for a number that is not finite."""
+    v = r["value"]
+    if r["status"] == "not-read" or (isinstance(v, float) and not math.isfinite(v)):
+        return None
+    return v
 
 
 def false_alarms(findings) -> dict:
@@ -44,12 +55,12 @@ def latest(readings, findings, order=None) -> dict:
     rank = {p: k for k, p in enumerate(order or ())}
     fa = false_alarms(findings)
     points = sorted(last, key=lambda p: (rank.get(p, len(rank)), p))
-    return {"points": [{"id": p, "status": last[p]["status"], "value": last[p]["value"], "unit": last[p]["unit"], "at": iso(last[p]["at"]),
+    return {"points": [{"id": p, "status": last[p]["status"], "value": shown_value(last[p]), "unit": last[p]["unit"], "at": iso(last[p]["at"]),
                         "mission_id": last[p]["mission_id"], "rule": last[p]["rule"], "false_alarms": fa.get(p, 0)} for p in points]}
 
 
 def history(readings, findings, point: str) -> dict:
     """``{"id", "history": [{"mission_id", "at", "value", "status"}], "false_alarms"}``, oldest first."""
     rows = [r for r in _finals(readings) if r["point"] == point]
-    return {"id": point, "history": [{"mission_id": r["mission_id"], "at": iso(r["at"]), "value": r["value"], "status": r["status"]} for r in rows],
+    return {"id": point, "history": [{"mission_id": r["mission_id"], "at": iso(r["at"]), "value": shown_value(r), "status": r["status"]} for r in rows],
             "false_alarms": false_alarms(findings).get(point, 0)}
