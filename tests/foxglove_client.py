@@ -22,7 +22,9 @@ MESSAGE_DATA = 0x01  # binary opcode: subscription id (u32), log time (u64), pay
 class FoxgloveClient:
     def __init__(self, url: str, ssl=None):
         self._stack = ExitStack()
-        self.ws = self._stack.enter_context(connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None, proxy=None, ssl=ssl))
+        # (a TLS handshake on a loaded machine may take seconds; one that times out can leave
+        # websockets 17's sync client joining its reader thread for ever: a generous bound)
+        self.ws = self._stack.enter_context(connect(url, subprotocols=[SUBPROTOCOL], open_timeout=60, max_size=None, proxy=None, ssl=ssl))
         self.info: dict = {}
         self.channels: dict[int, dict] = {}  # channel id -> its advertisement
         self._subs: dict[int, dict] = {}  # subscription id -> channel
