@@ -45,6 +45,21 @@ def ask_when_up(session, site_name: str, request: dict, timeout: float = 60.0) -
         time.sleep(0.1)
 
 
+def audited(records_dir) -> int:
+    """Audit every MCAP record under ``records_dir`` (an honest record of one robot or many
+    audits); AssertionError naming the first that does not and its failed checks. Returns how
+    many there were."""
+    from pathlib import Path
+
+    from mission.audit import audit
+
+    parts = sorted(Path(records_dir).rglob("*.mcap"))
+    for part in parts:
+        report = audit(part)
+        assert report.ok, (part.name, [c for c in report.checks if not c[1]])
+    return len(parts)
+
+
 def refused_only_in_a_race(sim) -> bool:
     """Whether every refusal of a simulated robot is the one race a route update may lose (it
     reached the node the update stitched at while the update was on its way), each followed by a

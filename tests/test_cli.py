@@ -127,6 +127,9 @@ def test_demo_runs_service_and_robots_to_the_end(tmp_path, capsys):
     assert "completed" in err and err.count("finished;") == 2
     assert (tmp_path / "out" / "plan.json").is_file()
     assert len(list((tmp_path / "missions").rglob("*.mcap"))) == 1 and (tmp_path / "missions" / "state.sqlite").is_file()
+    from tests.running import audited
+
+    assert audited(tmp_path / "missions") == 1  # (two robots: the demo's record audits)
 
 
 def test_router_starts_and_stops_cleanly(tmp_path):

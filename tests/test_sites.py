@@ -18,7 +18,7 @@ from mission.nodes import order_of
 from mission.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from mission.sites.status import fleet_view, history_doc
-from tests.running import GRACE_S, wait_for
+from tests.running import GRACE_S, audited, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.keys import robot_key, split_namespace
@@ -148,6 +148,9 @@ def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_see
         # no order crossed sites: every order a site's robots got is one of its own missions, its robot's own
         for s in sites:
             assert {m for _r, m in s.orders} == {order_of(mid, rid) for mid in (first[s.name], second[s.name]) for rid in ("dog-1", "dog-2")}
+        for s in sites:  # (each site's two patrols of two robots: every record audits)
+            wait_for(lambda: not s.service.recorder.logs, 10, f"{s.name}'s records to be closed")
+            assert audited(tmp_path / s.name / "missions") == 2
         # a site's service restarting shows: the same site, alive, started later
         before = {s["site"]: s["started_at"] for s in fleet(control)["sites"]}
         a = sites[0]

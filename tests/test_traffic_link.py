@@ -57,7 +57,7 @@ def test_random_delays_on_the_crossroads(crossing):
 def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, capsys):
     from mission.cli import main
     from mission.client import request_mission
-    from tests.running import serving
+    from tests.running import audited, serving
     from transport.record import read
 
     records = tmp_path / "missions"
@@ -74,6 +74,7 @@ def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, 
     events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
     kinds = [e["kind"] for e in events if e.get("robot") == "dog-2"]
     assert "hold" in kinds and "released" in kinds
+    assert audited(records) == 1  # (two robots, one held by the other: the record audits)
 
 
 def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(corridor):

@@ -19,7 +19,7 @@ from mission.nodes import is_point, is_via_node, order_of
 from mission.vda import build_order
 from planner import PlanningError
 from tests.conftest import data_dir, vda_validators
-from tests.running import GRACE_S, Bus, mission, refused_only_in_a_race, routed, start_robot, wait_for
+from tests.running import GRACE_S, Bus, audited, mission, refused_only_in_a_race, routed, start_robot, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.messages import (
@@ -229,6 +229,8 @@ def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bu
         assert any("dog-2 lost at" in r.getMessage() and "lost-dog-2" in r.getMessage() for r in caplog.records)
         assert any("lost-dog-2 cleared" in r.getMessage() for r in caplog.records)
         assert wait_for(lambda: service.state.missions()[0].status == "finished")
+        wait_for(lambda: mid not in service.recorder.logs, 10, "the record to be closed")
+        assert audited(tmp_path / "missions") == 1  # (a robot lost, its points handed over, back and home: the record audits)
     finally:
         for r in robots.values():
             r.close()
