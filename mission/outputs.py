@@ -85,9 +85,8 @@ def stop_table(rp, fleet) -> list[str]:
     with ETA and departure; a hold of the precedence as a row of its own, unnumbered, saying
     where it is, whom it waits for and how long; the way back home last. ``fleet``: the plan's
     FleetReport (None with one robot)."""
-    from mission.nodes import stop_kind
     from mission.text import clock
-    from mission.traffic.planning import waits_at
+    from mission.traffic.planning import kind_of, waits_at
 
     rows = []
     holds = waits_at(fleet, rp.robot.id)
@@ -95,15 +94,14 @@ def stop_table(rp, fleet) -> list[str]:
         rows.append(f"{'':>3}  {'hold at start':<16} {'':>8} {clock(w.wait_s):>8}  {w.text()}")  # before it leaves where it begins
     n = 0
     for st in rp.timed.stops:
-        kind = stop_kind(st.id)
+        kind = kind_of(st.id, holds)
         w = holds.get(st.id)
         why = f"  {w.text()}" if w is not None else ""
         if kind == "inspect":
             n += 1
             rows.append(f"{n:>3}  {st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
-        elif kind == "via":  # (a hold where the plan has it wait; else it only passes there)
-            rows.append(f"{'':>3}  {'hold' if w is not None else 'via':<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}"
-                        f"  at ({st.x:.1f}, {st.y:.1f}) m")
+        elif kind in ("hold", "via"):  # (a hold where the plan has it wait; else it only passes there)
+            rows.append(f"{'':>3}  {kind:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}  at ({st.x:.1f}, {st.y:.1f}) m")
         else:
             rows.append(f"{'':>3}  {kind + ' ' + st.id:<16} {clock(st.eta_s):>8} {clock(st.depart_s):>8}{why}")
     return rows

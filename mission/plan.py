@@ -19,7 +19,7 @@ from importlib import metadata
 import numpy as np
 
 from mission.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
-from mission.nodes import is_point, start_node, stop_kind
+from mission.nodes import is_point, start_node
 from mission.ordering import (
     EXACT_MAX,
     Routing,
@@ -35,7 +35,7 @@ from mission.legs import LEG_ROUNDS, Legs
 from planner.route import Segment
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, time_route, with_wait
-from mission.traffic.planning import FleetReport, keep_apart, waits_at
+from mission.traffic.planning import FleetReport, keep_apart, kind_of, waits_at
 from mission.workers import run_all
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
@@ -251,7 +251,7 @@ def _robot_dict(rp: RobotPlan, plan_fleet) -> dict:
     return {
         "robot": rp.robot.id,
         "stops": [
-            {"id": st.id, "kind": "hold" if st.id in holds and stop_kind(st.id) == "via" else stop_kind(st.id), "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s,
+            {"id": st.id, "kind": kind_of(st.id, holds), "seq": seqs[k], "eta_s": st.eta_s, "depart_s": st.depart_s, "dwell_s": st.dwell_s,
              "turn_s": st.turn_s, "wait_s": st.wait_s, "x": st.x, "y": st.y,
              **({"hold": holds[st.id].hold_dict()} if st.id in holds else {})}
             for k, st in enumerate(rp.timed.stops)

@@ -399,7 +399,7 @@ class ServiceCore:
             # (how far its base goes is learnt from its next state: through -1 until then)
             self.progress[r.robot] = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, r.robot), stops=r.stops, reached=list(r.reached), finished=r.finished,
                                                    lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1,
-                                                   acked=r.acked, first_seq=sent[r.robot] if r.robot in sent else 0)
+                                                   acked=r.acked, first_seq=sent.get(r.robot, 0))
         left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
         self.passage.planned(plan, left, update=True)
         return left

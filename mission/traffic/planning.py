@@ -24,7 +24,7 @@ import numpy as np
 from mission.fleet import resolve
 from mission.traffic.execution import Run, earliest
 from mission.traffic.precedence import Skipped, Space, Traffic, build, occupancy
-from mission.nodes import is_via_node
+from mission.nodes import is_via_node, stop_kind
 from mission.traffic.routes import Passage, node_times, passages, place_vias, route_nodes
 from mission.traffic.spaces import path_of
 from planner.errors import PlanningError
@@ -45,8 +45,7 @@ class Wait:
     node: int = -1  # the index of node ``at`` on the robot's route (0: where it begins)
 
     def to_dict(self) -> dict:
-        return {"robot": self.robot, "at": self.at, "node": self.node, "before_leaving": True, "wait_s": self.wait_s,
-                "for": list(self.for_robots), "spaces": list(self.spaces)}
+        return {"robot": self.robot, "at": self.at, "node": self.node, "before_leaving": True, **self.hold_dict()}
 
     def hold_dict(self) -> dict:
         """The hold as a stop of the plan shows it: how long it waits there, for whom, for which spaces."""
@@ -62,6 +61,13 @@ def waits_at(fleet, robot: str) -> dict:
     """Stop id -> the precedence's ``Wait`` of ``robot`` there, for its stops after where it
     begins (``fleet``: a FleetReport, or None with one robot)."""
     return {w.at: w for w in (fleet.waits if fleet is not None else ()) if w.robot == robot and w.node != 0}
+
+
+def kind_of(stop_id: str, holds: dict) -> str:
+    """``mission.nodes.stop_kind`` of a stop, a via where ``holds`` (``waits_at``) has a wait
+    being a ``hold``."""
+    kind = stop_kind(stop_id)
+    return "hold" if kind == "via" and stop_id in holds else kind
 
 
 @dataclass(frozen=True)
@@ -230,4 +236,4 @@ def runs_of(plans, drive: bool = True) -> list[Run]:
     return out
 
 
-__all__ = ["FleetReport", "Unresolved", "Wait", "keep_apart", "runs_of", "waits_at", "with_rests"]
+__all__ = ["FleetReport", "Unresolved", "Wait", "keep_apart", "kind_of", "runs_of", "waits_at", "with_rests"]
