@@ -35,6 +35,7 @@ MAX_ROBOTS = 100
 MAX_ZONES = 500  # zones (polygons)
 MAX_POLYGON_POINTS = 1000  # vertices per zone (as per blockage)
 MAX_SCHEDULE = 500  # schedule entries
+MAX_VALUES = 400_000  # values in the document once its YAML aliases are expanded (320 KiB of numbers are about 80 000)
 
 DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _ID = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
@@ -293,8 +294,8 @@ class SiteConfig(_Model):
         if v is not None:
             try:
                 zoneinfo.ZoneInfo(v)
-            except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-                raise ValueError(f"unknown time zone {v!r}: give an IANA name like Europe/Berlin or America/New_York") from None
+            except (zoneinfo.ZoneInfoNotFoundError, ValueError, OSError):  # (OSError: a name too long for a file name)
+                raise ValueError(f"unknown time zone {v[:80]!r}: give an IANA name like Europe/Berlin or America/New_York") from None
         return v
 
 
@@ -377,10 +378,12 @@ def _where(cfg: dict, loc: tuple) -> str:
 def _parse(path: Path, text: str) -> SiteConfig:
     try:
         raw = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # (libyaml's safe loader: 5x faster)
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, ValueError) as exc:  # (ValueError: a scalar PyYAML cannot construct, as the date 2026-02-30)
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: a site file must be a mapping with site, map, robots, inspection")
+    if _expands_beyond(raw, MAX_VALUES):
+        raise ConfigError(f"{path}: its aliases expand to more than {MAX_VALUES:,} values, or refer to themselves")
     try:
         return SiteConfig.model_validate(raw)
     except ValidationError as exc:
@@ -393,6 +396,22 @@ def _parse(path: Path, text: str) -> SiteConfig:
                 msg = "missing key"
             lines.append(f"{path}: {_where(raw, err['loc'])}: {msg}")
         raise ConfigError("\n".join(lines)) from None
+
+
+def _expands_beyond(doc, limit: int) -> bool:
+    """Does the document, its YAML aliases expanded, hold more than ``limit`` values? (a few kB
+    of aliases can stand for billions, and a cycle for infinitely many; the walk stops at ``limit``)"""
+    stack, n = [doc], 0
+    while stack:
+        node = stack.pop()
+        n += 1
+        if n > limit:
+            return True
+        if isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return False
 
 
 def _check_references(path: Path, cfg: SiteConfig) -> None:
@@ -483,8 +502,12 @@ def load_site(path, allow_outside: bool = False) -> Site:
         raise ConfigError(f"{path}: not UTF-8 text ({exc})") from None
     cfg = _parse(path, text)
     _check_references(path, cfg)
-    map_path = resolve_inside(path, cfg.map, "map", allow_outside)
-    if not map_path.is_file():
+    try:
+        map_path = resolve_inside(path, cfg.map, "map", allow_outside)
+        is_file = map_path.is_file()
+    except (OSError, ValueError) as exc:  # (a NUL byte in it, a name too long)
+        raise ConfigError(f"{path}: map: {cfg.map[:80]!r} is no file name: {str(exc)[:100]}") from None
+    if not is_file:
         raise ConfigError(f"{path}: map: {cfg.map!r} not found (looked for {map_path})")
     try:
         from planner.grid import load_map

@@ -14,95 +14,11 @@ import random
 import time
 from collections import Counter
 
-from mission.vda import build_order
+from mission.mutations import KINDS, malformed
 from mission.plan import plan_site
-from transport.messages import MAX_DEPTH, MAX_PAYLOAD, encode, timestamp
+from mission.vda import build_order
+from transport.messages import encode, timestamp
 from transport.zenoh import missions_key, reliable_publisher, robot_key
-
-
-KINDS = ("random bytes", "invalid UTF-8", "not JSON", "wrong JSON type", "wrong field type", "missing field", "NaN / Infinity",
-         "huge array", "deep nesting", "oversized")
-
-
-def _paths(doc, prefix=()):
-    """Every (path) to a value inside a JSON document."""
-    out = []
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            out.append(prefix + (k,))
-            out += _paths(v, prefix + (k,))
-    elif isinstance(doc, list):
-        for i, v in enumerate(doc[:3]):
-            out.append(prefix + (i,))
-            out += _paths(v, prefix + (i,))
-    return out
-
-
-def _set(doc, path, value):
-    node = doc
-    for p in path[:-1]:
-        node = node[p]
-    node[path[-1]] = value
-
-
-def _delete(doc, path):
-    node = doc
-    for p in path[:-1]:
-        node = node[p]
-    if isinstance(node, dict):
-        node.pop(path[-1], None)
-    else:
-        node.pop(path[-1])
-
-
-def malformed(kind: str, valid: dict, rng: random.Random) -> bytes:
-    """One payload of ``kind``, derived from the ``valid`` document where it makes sense."""
-    if kind == "random bytes":
-        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 2048)))
-    if kind == "invalid UTF-8":
-        text = json.dumps(valid).encode()
-        cut = rng.randint(0, len(text))
-        return text[:cut] + rng.choice([b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\xf8\x88\x80\x80\x80"]) + text[cut:]
-    if kind == "not JSON":
-        text = json.dumps(valid)
-        # (no empty or blank payload: to the service that is the valid request "everything")
-        return rng.choice([text[: rng.randint(1, len(text) - 1)], text.replace('"', "'"), "{" + text, "undefined", "[{]"]).encode()
-    if kind == "wrong JSON type":
-        return json.dumps(rng.choice([[], [valid], 42, -1.5, "order", None, True, {"": {}}])).encode()
-    doc = json.loads(json.dumps(valid))
-    paths = _paths(doc)
-    if kind == "wrong field type":
-        for _ in range(rng.randint(1, 3)):
-            _set(doc, rng.choice(_paths(doc) or [("x",)]), rng.choice([None, "", "x" * 1000, -1, 2**63, 1e308, [], {}, [1, "a"], {"a": None}, True]))
-        return json.dumps(doc).encode()
-    if kind == "missing field":
-        _delete(doc, rng.choice([p for p in paths if len(p) <= 2]))
-        return json.dumps(doc).encode()
-    if kind == "NaN / Infinity":
-        _set(doc, rng.choice(paths), float(rng.choice(["nan", "inf", "-inf"])))
-        return json.dumps(doc).encode()  # (json.dumps writes NaN / Infinity, which JSON does not allow)
-    if kind == "huge array":
-        lists = [p for p in paths if isinstance(_get(doc, p), list)] or [rng.choice(paths)]
-        target = rng.choice(lists)
-        here = _get(doc, target)
-        item = json.dumps(here[0]) if isinstance(here, list) and here else "0"
-        _set(doc, target, "@@HUGE@@")
-        base = json.dumps(doc)
-        n = min(rng.choice([10_000, 100_000, 1_000_000]), (MAX_PAYLOAD - len(base)) // (len(item) + 1))
-        return base.replace('"@@HUGE@@"', "[" + ",".join([item] * max(n, 1)) + "]").encode()  # (built as text: cheap)
-    if kind == "deep nesting":
-        depth = rng.choice([MAX_DEPTH + 1, 1000, 100_000])
-        _set(doc, rng.choice(paths), "@")
-        return json.dumps(doc).replace('"@"', "[" * depth + "]" * depth).encode()
-    if kind == "oversized":
-        return b'{"pad": "' + b"x" * (MAX_PAYLOAD + rng.randint(1, 1000)) + b'"}'
-    raise ValueError(kind)
-
-
-def _get(doc, path):
-    for p in path:
-        doc = doc[p]
-    return doc
 
 
 def _templates(site, robot, silent) -> dict:

@@ -107,3 +107,110 @@ def test_fuzzing_the_link_over_loopback_leaves_it_working(templates):
         assert outcome["refused as malformed"] >= 3 * len(fuzz_link.KINDS)  # most are malformed by construction
     assert report["handler failures"][1] == {"service": 0, "robot": 0}
     assert report["valid mission afterwards"][1] == {"completed": 1}
+
+
+# --- site files (issue 34, item 11): hostile YAML variants of the demo site, no sockets ---------------------
+DEMO = ROOT / "configs/sites/demo"
+
+
+@pytest.fixture(scope="module")
+def site_folder(tmp_path_factory):
+    """A folder holding the demo's map beside the site file each example writes."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("hostile-site")
+    for name in ("map.yaml", "map.pgm", "readings.yaml"):
+        shutil.copy(DEMO / name, folder / name)
+    load_site(DEMO / "site.yaml")  # (the map's grids cached: each example loads in milliseconds)
+    return folder
+
+
+def loaded_or_refused_naming(path: Path):
+    """load_site(path): the Site, or None when it was refused with a ConfigError / UsageError that
+    names the file. Anything else escaping is the failure the fuzzing looks for."""
+    from mission.errors import UsageError
+    from planner import ConfigError
+
+    try:
+        return load_site(path)
+    except (ConfigError, UsageError) as exc:
+        assert str(path) in str(exc), f"the error does not name the file: {exc}"
+        return None
+
+
+def write_site(folder: Path, data: bytes) -> Path:
+    path = folder / "site.yaml"
+    path.write_bytes(data)
+    return path
+
+
+@pytest.mark.parametrize("snippet", [
+    "except: [2026-02-30]",  # a date that does not exist: PyYAML's constructor raised ValueError
+    "except: [!!int abc]",  # a tag whose constructor fails: ValueError
+    "except: [0x_]",  # a hexadecimal integer with no digits: ValueError
+])
+def test_a_yaml_scalar_that_cannot_be_constructed_is_a_config_error(site_folder, snippet):
+    text = (DEMO / "site.yaml").read_text().replace("  points: all\n", f"  points: all\n  {snippet}\n", 1)
+    assert loaded_or_refused_naming(write_site(site_folder, text.encode())) is None
+
+
+@pytest.mark.parametrize("zone", ["x" * 300, "Europe/" + "y" * 300])
+def test_a_time_zone_name_too_long_for_a_file_name_is_a_config_error(site_folder, zone):
+    text = (DEMO / "site.yaml").read_text() + f"timezone: {zone}\n"  # (zoneinfo raised OSError: file name too long)
+    assert loaded_or_refused_naming(write_site(site_folder, text.encode())) is None
+
+
+@pytest.mark.parametrize("name", ['"map.yaml\\0"', "x" * 5000])
+def test_a_map_name_that_is_no_file_name_is_a_config_error(site_folder, name):
+    text = (DEMO / "site.yaml").read_text().replace("map: map.yaml", f"map: {name}")  # (ValueError: embedded null byte; OSError: too long)
+    assert loaded_or_refused_naming(write_site(site_folder, text.encode())) is None
+
+
+@pytest.mark.parametrize("use", ["  except: *a9\n", "  at: *a9\n"])
+def test_an_alias_bomb_is_refused_within_a_second(site_folder, use):
+    """A 1 kB site file whose aliases expand to 387 million values: each error message printed
+    the value whole (65 s for ``except``), and a cycle of aliases never ends."""
+    import time
+
+    bomb = "a0: &a0 [x, x, x, x, x, x, x, x, x]\n" + "".join(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]\n" for i in range(1, 10))
+    text = bomb + (DEMO / "site.yaml").read_text().replace("  points: all\n", "  points: all\n" + use, 1)
+    t0 = time.monotonic()
+    assert loaded_or_refused_naming(write_site(site_folder, text.encode())) is None
+    assert time.monotonic() - t0 < 1.0
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.integers(0, 2**32 - 1))
+def test_hostile_variants_of_the_demo_site_are_loaded_or_refused_naming_the_file(site_folder, seed):
+    """Every kind of hostile site file (``mission.mutations.SITE_KINDS``: bytes, encodings,
+    nesting, alias bombs, YAML tags, dates that do not exist, wrong types, unknown keys, control
+    characters, paths and zones that are no names, points off the map ...) made from the demo's."""
+    from mission.mutations import hostile_site
+
+    _kind, data = hostile_site((DEMO / "site.yaml").read_text(), random.Random(seed))
+    loaded_or_refused_naming(write_site(site_folder, data))
+
+
+yaml_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=30) | st.dates().map(str),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=10), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_any_value_anywhere_in_the_demo_site_is_loaded_or_refused_naming_the_file(site_folder, data):
+    """Hypothesis puts any YAML value (any text, number, date, list, mapping) at any key of the
+    demo's site file, or a raw YAML scalar as written (``mission.mutations.RAW``)."""
+    import yaml
+
+    from mission import mutations
+
+    doc = yaml.safe_load((DEMO / "site.yaml").read_text())
+    path = data.draw(st.sampled_from(mutations._paths(doc)))
+    raw = data.draw(st.booleans())
+    value = "@@RAW@@" if raw else data.draw(yaml_values)
+    mutations._set(doc, path, value)
+    text = mutations._dump(doc, {"@@RAW@@": data.draw(st.sampled_from(mutations.RAW))} if raw else None)
+    loaded_or_refused_naming(write_site(site_folder, text))
