@@ -14,7 +14,7 @@ import random
 import time
 from collections import Counter
 
-from mission.mutations import KINDS, malformed
+from mission.mutations import KINDS, hostile_request, malformed
 from mission.plan import plan_site
 from mission.vda import build_order
 from transport.messages import encode, timestamp
@@ -127,40 +127,6 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
 
 
 # --- the surfaces added later: blockages, control, the MQTT bridge ----------------------------------
-def _hostile_requests(kind: str, rng: random.Random, site) -> bytes:
-    """A blockage or control request that must be refused (or only list): ``kind`` 'blockages'
-    or 'control'. Half malformed (``KINDS``), half well formed with hostile values."""
-    w, h = site.grid.size_m
-    if kind == "blockages":
-        valid = {"add": {"id": "fuzz", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]], "reason": "fuzz"}}
-        if rng.random() < 0.5:
-            return malformed(rng.choice(KINDS), valid, rng)
-        big = rng.choice([1e308, -1e308, 1e7, w * 10, 1e12])
-        choice = rng.randrange(6)
-        if choice == 0:  # off the map
-            poly = [[big, big], [-big, big], [big, -big]]
-        elif choice == 1:  # a bow-tie
-            poly = [[10, 10], [14, 14], [14, 10], [10, 14]]
-        elif choice == 2:  # on one line
-            poly = [[1, 1], [2, 2], [3, 3]]
-        elif choice == 3:  # too many points
-            poly = [[5 + 0.001 * i, 5 + (i % 2)] for i in range(rng.choice([1001, 5000]))]
-        elif choice == 4:  # not numbers
-            poly = [["1", 2], [None, 3], [True, 4]]
-        else:
-            return json.dumps(rng.choice([{"clear": f"nope-{rng.randrange(10**6)}"}, {"clear": "x" * 500}, {"add": {"id": "../../etc"}},
-                                          {"add": {"id": "a", "polygon": []}}, {"add": {"id": "a" * 65, "polygon": [[1, 1]] * 3}}])).encode()
-        return json.dumps({"add": {"id": f"fuzz-{rng.randrange(10**6)}", "polygon": poly, "reason": "x" * rng.choice([0, 10, 10_000])}}).encode()
-    valid = {"pause": {"robots": ["ghost"]}}  # (no mutation of it may pause the robot driving beside)
-    if rng.random() < 0.5:
-        return malformed(rng.choice(KINDS), valid, rng)
-    return json.dumps(rng.choice([
-        {"pause": {"robots": [f"ghost-{rng.randrange(10**6)}"]}}, {"resume": {"robots": ["ghost"] * rng.choice([2, 5000])}},
-        {"cancel": {"mission_id": f"nope-{rng.randrange(10**6)}"}}, {"cancel": {"mission_id": "", "robots": "all"}},
-        {"pause": {"robots": []}}, {"pause": {"robots": [1, 2]}}, {"stop": {}}, {"pause": {"robots": ["x" * 100_000]}},
-    ])).encode()
-
-
 def _hostile_mqtt(rng: random.Random, site) -> tuple[str, bytes]:
     """A topic and payload the bridge must drop or carry harmlessly (never die of)."""
     serial = rng.choice([r.id for r in site.config.robots] + ["ghost", "pa*trol", "a/b", "#", "$SYS", "x" * 200, ""])
@@ -208,7 +174,7 @@ def fuzz_surfaces(site, broker: str, n: int = 10_000, seed: int = 1, speed: floa
         for name, key in (("blockages", blockages_key(site.config.site)), ("control", control_key(site.config.site))):
             outcome = Counter()
             for _ in range(n):
-                replies = list(fuzzer.get(key, payload=_hostile_requests(name, rng, site), timeout=10.0))
+                replies = list(fuzzer.get(key, payload=hostile_request(name, rng, site), timeout=10.0))
                 if not replies:
                     outcome["no reply"] += 1
                 elif replies[0].err is not None:

@@ -79,8 +79,10 @@ def _copy(valid):
 
 
 # --- malformed: broken on the way in ----------------------------------------------------------------
-def malformed(kind: str, valid: dict, rng: random.Random) -> bytes:
-    """One payload of ``kind`` (``KINDS``), derived from the ``valid`` document where it makes sense."""
+def malformed(kind: str, valid: dict, rng: random.Random, limit: int = MAX_PAYLOAD) -> bytes:
+    """One payload of ``kind`` (``KINDS``), derived from the ``valid`` document where it makes
+    sense; ``limit``: the entry point's own size limit (bytes): huge arrays and oversized
+    payloads come just within or beyond it, or beyond the largest any entry point takes."""
     if kind == "random bytes":
         return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 2048)))
     if kind == "invalid UTF-8":
@@ -94,7 +96,9 @@ def malformed(kind: str, valid: dict, rng: random.Random) -> bytes:
     if kind == "wrong JSON type":
         return json.dumps(rng.choice([[], [valid], 42, -1.5, "order", None, True, {"": {}}])).encode()
     doc = _copy(valid)
-    paths = _paths(doc) or [("x",)]
+    if not _paths(doc):  # (an empty document: give the mutations a field to work on)
+        doc = {"x": [0]}
+    paths = _paths(doc)
     if kind == "wrong field type":
         for _ in range(rng.randint(1, 3)):
             _set(doc, rng.choice(_paths(doc) or [("x",)]), _copy(rng.choice(WRONG_VALUES)))
@@ -112,14 +116,14 @@ def malformed(kind: str, valid: dict, rng: random.Random) -> bytes:
         item = json.dumps(here[0]) if isinstance(here, list) and here else "0"
         _set(doc, target, "@@HUGE@@")
         base = json.dumps(doc)
-        n = min(rng.choice([10_000, 100_000, 1_000_000]), (MAX_PAYLOAD - len(base)) // (len(item) + 1))
+        n = min(rng.choice([10_000, 100_000, 1_000_000]), (rng.choice([limit, MAX_PAYLOAD]) - len(base)) // (len(item) + 1))
         return base.replace('"@@HUGE@@"', "[" + ",".join([item] * max(n, 1)) + "]").encode()  # (built as text: cheap)
     if kind == "deep nesting":
         depth = rng.choice([MAX_DEPTH + 1, 1000, 100_000])
         _set(doc, rng.choice(paths), "@")
         return json.dumps(doc).replace('"@"', "[" * depth + "]" * depth).encode()
     if kind == "oversized":
-        return b'{"pad": "' + b"x" * (MAX_PAYLOAD + rng.randint(1, 1000)) + b'"}'
+        return b'{"pad": "' + b"x" * (rng.choice([limit, MAX_PAYLOAD]) + rng.randint(1, 1000)) + b'"}'
     raise ValueError(kind)
 
 
@@ -202,15 +206,81 @@ def plausible(kind: str, valid: dict, rng: random.Random, bounds=(0.0, 0.0, 100.
     return json.dumps(doc).encode()
 
 
-def mutant(valid: dict, rng: random.Random, bounds=(0.0, 0.0, 100.0, 100.0), heavy: bool = True) -> tuple[str, bytes]:
-    """(kind, bytes): one malformed or plausible variant of ``valid``, half of each. ``heavy``
-    False leaves out the megabyte-sized kinds (huge array, oversized), for bounded runs."""
+def mutant(valid: dict, rng: random.Random, bounds=(0.0, 0.0, 100.0, 100.0), heavy: bool = True,
+           limit: int = MAX_PAYLOAD) -> tuple[str, bytes]:
+    """(kind, bytes): one malformed (``limit`` as there) or plausible variant of ``valid``, half
+    of each. ``heavy`` False leaves out the megabyte-sized kinds (huge array, oversized), for bounded runs."""
     if rng.random() < 0.5:
         kinds = KINDS if heavy else tuple(k for k in KINDS if k not in ("huge array", "oversized"))
         kind = rng.choice(kinds)
-        return kind, malformed(kind, valid, rng)
+        return kind, malformed(kind, valid, rng, limit)
     kind = rng.choice(PLAUSIBLE)
     return kind, plausible(kind, valid, rng, bounds)
+
+
+# --- requests to the service's queryables ------------------------------------------------------------
+def hostile_request(kind: str, rng: random.Random, site) -> bytes:
+    """A blockage or control request that must be refused (or only list): ``kind`` 'blockages'
+    or 'control'. Half malformed (``KINDS``), half well formed with hostile values."""
+    w, h = site.grid.size_m
+    if kind == "blockages":
+        valid = {"add": {"id": "fuzz", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]], "reason": "fuzz"}}
+        if rng.random() < 0.5:
+            return malformed(rng.choice(KINDS), valid, rng)
+        big = rng.choice([1e308, -1e308, 1e7, w * 10, 1e12])
+        choice = rng.randrange(6)
+        if choice == 0:  # off the map
+            poly = [[big, big], [-big, big], [big, -big]]
+        elif choice == 1:  # a bow-tie
+            poly = [[10, 10], [14, 14], [14, 10], [10, 14]]
+        elif choice == 2:  # on one line
+            poly = [[1, 1], [2, 2], [3, 3]]
+        elif choice == 3:  # too many points
+            poly = [[5 + 0.001 * i, 5 + (i % 2)] for i in range(rng.choice([1001, 5000]))]
+        elif choice == 4:  # not numbers
+            poly = [["1", 2], [None, 3], [True, 4]]
+        else:
+            return json.dumps(rng.choice([{"clear": f"nope-{rng.randrange(10**6)}"}, {"clear": "x" * 500}, {"add": {"id": "../../etc"}},
+                                          {"add": {"id": "a", "polygon": []}}, {"add": {"id": "a" * 65, "polygon": [[1, 1]] * 3}}])).encode()
+        return json.dumps({"add": {"id": f"fuzz-{rng.randrange(10**6)}", "polygon": poly, "reason": "x" * rng.choice([0, 10, 10_000])}}).encode()
+    valid = {"pause": {"robots": ["ghost"]}}  # (no mutation of it may pause the robot driving beside)
+    if rng.random() < 0.5:
+        return malformed(rng.choice(KINDS), valid, rng)
+    return json.dumps(rng.choice([
+        {"pause": {"robots": [f"ghost-{rng.randrange(10**6)}"]}}, {"resume": {"robots": ["ghost"] * rng.choice([2, 5000])}},
+        {"cancel": {"mission_id": f"nope-{rng.randrange(10**6)}"}}, {"cancel": {"mission_id": "", "robots": "all"}},
+        {"pause": {"robots": []}}, {"pause": {"robots": [1, 2]}}, {"stop": {}}, {"pause": {"robots": ["x" * 100_000]}},
+    ])).encode()
+
+
+ALARM_NUMBERS = ("F²", "F" + "9" * 5000, "F١٢", "F1e3", "F 1", "F-1", "F0", "F", "f1", "F1\x00", "F\u202e1", "F1.5", "F+1", "F٣",
+                 2**63, 2**64, -1, 0, 1.5, True, None, "1", 10**30, [], {}, "F999999")
+ALARM_NAMES = ("fuzz", "", " ", "x" * 101, "op\x1b[2J", "op\nroot", "\u202eop", "op\ud800", None, 1, "\t", "é" * 100, ["op"])
+ALARM_NOTES = ("", "x" * 501, "a\x00b", "\ud800", "line\nbreak", "\x1b[31mred", None, 5, "é" * 500, "=HYPERLINK(\"x\")")
+
+
+def hostile_alarms(rng: random.Random, site=None, heavy: bool = True) -> bytes:
+    """A request to the alarms queryable (``patrol/{site}/alarms``): half mutants of a list, an
+    ack and a reject, half an ack or reject with a hostile number, name or note."""
+    if rng.random() < 0.5:
+        template = rng.choice([{}, {"ack": "F1", "by": "fuzz", "note": "checked"}, {"reject": 2, "by": "fuzz", "note": ""}])
+        return mutant(template, rng, heavy=heavy)[1]
+    doc = {rng.choice(["ack", "reject"]): rng.choice(ALARM_NUMBERS), "by": rng.choice(ALARM_NAMES), "note": rng.choice(ALARM_NOTES)}
+    for key in rng.sample(["by", "note"], rng.randint(0, 2)):
+        doc.pop(key)
+    if rng.random() < 0.1:
+        doc[rng.choice(["ack", "reject", "list", "bogus"])] = rng.choice(ALARM_NUMBERS)
+    return json.dumps(doc).encode()
+
+
+def hostile_blockages(rng: random.Random, site, heavy: bool = True) -> bytes:
+    """A request to the blockages queryable (``patrol/{site}/blockages``): half ``hostile_request``,
+    half mutants of an add, a clear and a list."""
+    if rng.random() < 0.5:
+        return hostile_request("blockages", rng, site)
+    template = rng.choice([{"add": {"id": f"fuzz-{rng.randrange(100)}", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]], "reason": "fuzz"}},
+                           {"clear": f"fuzz-{rng.randrange(100)}"}, {}])
+    return mutant(template, rng, site.grid.world_bounds, heavy)[1]
 
 
 # --- site files -----------------------------------------------------------------------------------------

@@ -214,3 +214,104 @@ def test_any_value_anywhere_in_the_demo_site_is_loaded_or_refused_naming_the_fil
     mutations._set(doc, path, value)
     text = mutations._dump(doc, {"@@RAW@@": data.draw(st.sampled_from(mutations.RAW))} if raw else None)
     loaded_or_refused_naming(write_site(site_folder, text))
+
+
+# --- the control room's fleet status (issue 34, item 11): a hostile site's answer ---------------------------
+def real_status() -> dict:
+    return {"site": "evil", "alive": True, "started_at": 1.0, "missions": [{"mission_id": "m1", "status": "running", "robots": ["dog-1"]}],
+            "robots": [{"id": "dog-1", "alive": True, "lost": False, "mission_id": "m1", "state": "driving", "last_node": "T1",
+                        "position": [1.0, 2.0], "battery": 90.0}],
+            "alarms": [{"id": "F1", "site": "evil", "mission_id": "m1", "robot": "dog-1", "point": "T3", "status": "alarm", "text": "hot"}],
+            "next": [{"key": "morning", "at": "2026-12-24T08:30+01:00", "robots": ["dog-1"]}], "timezone": "Europe/Berlin"}
+
+
+@pytest.mark.parametrize("raw", [b"[" * 100_000, b'{"site": "evil", "missions": ' + b"[" * 50_000 + b"]" * 50_000 + b"}"])
+def test_a_site_status_nested_too_deep_is_malformed_not_a_crash(raw):
+    """json.loads raised RecursionError (not a ValueError): ask_fleet, and ``patrol fleet``, ended in a traceback."""
+    from mission.sites.status import read_status
+
+    doc, why = read_status("evil", raw)
+    assert doc is None and "nested deeper" in why
+
+
+@pytest.mark.parametrize("value", ["NaN", "Infinity", "-Infinity"])
+def test_a_site_status_with_nan_is_malformed(value):
+    """A status with NaN was taken, and ``patrol fleet --json`` printed NaN: no JSON document."""
+    from mission.sites.status import read_status
+
+    raw = json.dumps(real_status()).replace('"started_at": 1.0', f'"started_at": {value}').encode()
+    doc, why = read_status("evil", raw)
+    assert doc is None and "not valid JSON" in why
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_hostile_site_statuses_are_read_or_malformed(seed):
+    """Mutants of a real status (``mission.mutations.mutant``): read_status never raises, and what
+    it takes is a status ``patrol fleet`` can print, as JSON too."""
+    from mission.mutations import mutant
+    from mission.sites.status import MAX_STATUS_BYTES, read_status
+
+    _kind, raw = mutant(real_status(), random.Random(seed), heavy=seed % 4 == 0, limit=MAX_STATUS_BYTES)
+    doc, why = read_status("evil", raw)
+    assert (doc is None) == bool(why)
+    if doc is not None:
+        json.dumps(doc, allow_nan=False)
+        assert doc["site"] == "evil" and all(isinstance(r["id"], str) for r in doc["robots"])
+
+
+# --- the alarms queryable (issue 34, item 11) -----------------------------------------------------------------
+@pytest.mark.parametrize("number", ["F²", "F³1", "F" + "9" * 5000, "F١٢"])
+def test_a_finding_number_of_other_digits_or_too_long_is_refused(number):
+    """'F²'.isdigit() is true and int('²') a ValueError; 5000 digits are over int()'s limit: the
+    request was answered "internal error" with a traceback logged."""
+    from mission.service.alarms import parse_alarms_request
+
+    with pytest.raises(RequestError, match="must name a finding by its number"):
+        parse_alarms_request(json.dumps({"ack": number, "by": "maria"}).encode())
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_hostile_alarms_requests_are_parsed_or_refused_clearly(seed):
+    from mission.mutations import hostile_alarms
+    from mission.service.alarms import parse_alarms_request
+
+    payload = hostile_alarms(random.Random(seed), heavy=seed % 4 == 0)
+    try:
+        verb, arg = parse_alarms_request(payload)
+    except (RequestError, TransportError):
+        return
+    assert verb == "list" or (isinstance(arg[0], int) and 0 < arg[0] < 2**63 and arg[1].isprintable())
+
+
+# --- states in the service's core (issue 34, item 11): mutants of a robot's own, along its patrol ------------
+def test_mutants_of_a_robots_states_along_its_patrol_never_crash_the_core():
+    """The pure core follows a simulated robot's patrol (one point read hot); after each of its
+    states, two mutants of it (``mission.mutations.mutant``: malformed and plausible but wrong:
+    headerIds out of order, negative sequenceIds, positions off the map, control characters,
+    unknown enum values ...) come from another connection: each is refused by the decoder or
+    judged by the core, never an exception."""
+    from mission.mutations import mutant
+    from mission.robot import simulated
+    from mission.service import core as c
+    from tests.coreloop import NOW, CoreLoop
+
+    site = load_site(ROOT / "configs/sites/demo/site.yaml")
+    plan = plan_site(site, robots=["dog-1"], points=["T3-front", "T1-front"], label="fuzz core")
+    loop = CoreLoop(site, plan, sims={"dog-1": simulated(site, "dog-1", told={"T3-front": 112.0}, speed=1.0)})
+    rng, seen = random.Random(5), 0
+    while loop.t < 2000 and plan.mission_id not in loop.core.ended:
+        loop.step(1.0)
+        real = json.loads(encode(loop.sims["dog-1"].state(loop.t, timestamp(NOW + loop.t))))
+        for _ in range(2):
+            _kind, payload = mutant(real, rng, site.grid.world_bounds, heavy=False)
+            try:
+                st = decode(State, payload)
+            except TransportError:
+                continue
+            out = loop.core.state("dog-1", st, "fuzz", NOW + loop.t)
+            assert all(type(d).__module__ == c.Record.__module__ for d in out)
+            loop.deliver(out, loop.t)
+            seen += 1
+    assert seen > 100 and plan.mission_id in loop.core.ended

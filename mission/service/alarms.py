@@ -37,9 +37,10 @@ def parse_alarms_request(payload: bytes) -> tuple[str, object]:
     if verb is None or set(data) - {verb, "by", "note"}:
         raise RequestError(usage)
     number, by, note = data[verb], data.get("by"), data.get("note", "")
-    if isinstance(number, str) and number.upper().startswith("F") and number[1:].isdigit():
-        number = int(number[1:])
-    if isinstance(number, bool) or not isinstance(number, int) or number <= 0:
+    digits = number[1:] if isinstance(number, str) and number.upper().startswith("F") else ""
+    if digits.isascii() and digits.isdigit() and len(digits) <= 18:  # (not '²', which isdigit() takes and int() does not)
+        number = int(digits)
+    if isinstance(number, bool) or not isinstance(number, int) or not 0 < number < 2**63:
         raise RequestError(f"alarms request: {verb} must name a finding by its number (F12 or 12)")
     if not isinstance(by, str) or not by.strip() or len(by) > 100 or has_control(by) or "\n" in by:
         raise RequestError("alarms request: by must name who answers (1-100 characters, no control characters)")

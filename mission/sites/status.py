@@ -106,14 +106,15 @@ class SiteStatus(_Doc):
 def read_status(site: str, raw: bytes) -> tuple[dict | None, str]:
     """A site's status reply: (the document, '') or (None, why it is malformed): too large, not
     JSON, not of the schema, or about another site."""
-    import json
+    from transport.errors import TransportError
+    from transport.messages import decode_json
 
     if len(raw) > MAX_STATUS_BYTES:
         return None, f"its status is {len(raw):,} bytes, over the {MAX_STATUS_BYTES:,} a control room reads"
-    try:
-        doc = json.loads(raw)
-    except ValueError as exc:
-        return None, f"its status is not JSON ({exc})"
+    try:  # (as every message is read: no NaN, nothing nested deeper than a status is, valid UTF-8)
+        doc = decode_json(raw, "status")
+    except TransportError as exc:
+        return None, f"its status is not JSON a control room reads: {str(exc).removeprefix('status: ')}"
     try:
         SiteStatus.model_validate(doc)
     except ValidationError as exc:
