@@ -132,7 +132,7 @@ class MissionService:
         self.timers = GraceTimers(lost_grace_s, self._grace_over)
         self.patrols = Patrols(self)  # scheduled patrols, and those waiting for their robots
         self.counts = Counter({"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0})
-        self.received: Counter = Counter()  # state samples per key, good or bad
+        self.received: Counter = Counter()  # state, connection and factsheet samples per key, good or bad
         self.publishers = {r.id: (cached_publisher(session, robot_key(r.manufacturer, r.id, "order")),
                                   cached_publisher(session, robot_key(r.manufacturer, r.id, "trajectory"))) for r in site.config.robots}
         # one subscription per robot and topic, on its exact key: with access control a robot
@@ -317,6 +317,7 @@ class MissionService:
 
     def _on_connection(self, sample, robot_id: str) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        self.received[key] += 1
         try:
             msg = decode(Connection, payload)
             if msg.serialNumber != robot_id:

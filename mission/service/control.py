@@ -67,6 +67,7 @@ class Control:
 
     def _on_factsheet(self, sample, robot: str) -> None:
         svc = self.service
+        svc.received[str(sample.key_expr)] += 1
         try:
             fs = decode(Factsheet, sample.payload.to_bytes())
             if fs.serialNumber != robot:
