@@ -48,24 +48,29 @@ class Watch(logging.Handler):
     """Counts the tracebacks logged anywhere (records with exc_info) and the exceptions that end
     a thread, keeping the first few: ``with Watch() as watch: ...``."""
 
-    def __init__(self):
+    def __init__(self, log=lambda _m: None):
         super().__init__(logging.ERROR)
         self.count = 0
         self.first: list[str] = []
+        self.log = log  # (the first ones in full, traceback and all)
         self._hook = threading.excepthook
 
-    def _note(self, text: str) -> None:
+    def _note(self, text: str, exc_info) -> None:
+        import traceback
+
         self.count += 1
         if len(self.first) < 10:
             self.first.append(text[:400])
+            self.log(f"TRACEBACK {text}\n" + "".join(traceback.format_exception(*exc_info)))
 
     def emit(self, record) -> None:
         if record.exc_info:
             exc = record.exc_info[1]
-            self._note(f"{record.name}: {record.getMessage()[:200]}: {type(exc).__name__}: {exc}")
+            self._note(f"{record.name}: {record.getMessage()[:200]}: {type(exc).__name__}: {exc}", record.exc_info)
 
     def _thread(self, args) -> None:
-        self._note(f"thread {args.thread.name if args.thread else '?'}: {args.exc_type.__name__}: {args.exc_value}")
+        self._note(f"thread {args.thread.name if args.thread else '?'}: {args.exc_type.__name__}: {args.exc_value}",
+                   (args.exc_type, args.exc_value, args.exc_traceback))
         self._hook(args)
 
     def __enter__(self):
@@ -307,25 +312,6 @@ class Stand:
         while not done() and time.monotonic() < deadline:
             time.sleep(0.01)
 
-    def queryable(self, name: str, n: int, rng, heavy: bool = True) -> Counter:
-        """``n`` hostile requests to the alarms or the blockages queryable ('alarms', 'blockages')."""
-        from mission.mutations import hostile_alarms, hostile_blockages
-
-        key = (alarms_key if name == "alarms" else blockages_key)(self.name)
-        make = hostile_alarms if name == "alarms" else hostile_blockages
-        out: Counter = Counter()
-        every = max(1, n // PROBES)
-        for i in range(n):
-            verdict = classify(self.ask(key, make(rng, self.site, heavy)))
-            if verdict == "answered" and name == "blockages":
-                verdict = "answered (added, cleared or listed)"
-            out[verdict] += 1
-            if (i + 1) % every == 0:
-                self.probe()
-        self.tidy()
-        self.log(f"{name} queryable: " + ", ".join(f"{k} {v}" for k, v in out.items()))
-        return out
-
     # --- after ---------------------------------------------------------------------------------------
     def afterwards(self, points: int = 4) -> tuple[str, str]:
         """The second robot back, driving (or cancelled out of) what is left of the mission its
@@ -363,6 +349,26 @@ class Stand:
         self.bridge.close()
         self.service.close()
         self.bus.close()
+
+
+def fuzz_queryable(stand: Stand, name: str, n: int, rng, heavy: bool = True) -> Counter:
+    """``n`` hostile requests to the alarms or the blockages queryable ('alarms', 'blockages')."""
+    from mission.mutations import hostile_alarms, hostile_blockages
+
+    key = (alarms_key if name == "alarms" else blockages_key)(stand.name)
+    make = hostile_alarms if name == "alarms" else hostile_blockages
+    out: Counter = Counter()
+    every = max(1, n // PROBES)
+    for i in range(n):
+        verdict = classify(stand.ask(key, make(rng, stand.site, heavy)))
+        if verdict == "answered" and name == "blockages":
+            verdict = "answered (added, cleared or listed)"
+        out[verdict] += 1
+        if (i + 1) % every == 0:
+            stand.probe()
+    stand.tidy()
+    stand.log(f"{name} queryable: " + ", ".join(f"{k} {v}" for k, v in out.items()))
+    return out
 
 
 class HostileSites:
@@ -441,8 +447,9 @@ def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True) -> Cou
                 count = 2 if roll > 0.96 else 1
                 hostile.give(name, mode, [mutant(dict(real, site=name), rng, stand.site.grid.world_bounds, heavy, MAX_STATUS_BYTES)[1]
                                           for _ in range(count)])
-            if asks % 50 == 49:
-                hostile.churn(rng.choice(hostile.names))
+            churned = rng.choice(hostile.names) if asks % 50 == 49 else ""
+            if churned:  # (its token goes and comes back just before the ask: it may be seen gone)
+                hostile.churn(churned)
             before, asks = hostile.sent, asks + 1
             try:
                 view = ask_fleet(stand.fuzzer, expect=[stand.name], timeout=2.0)
@@ -454,7 +461,9 @@ def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True) -> Cou
             mine = sites.get(stand.name, {})
             shown = mine.get("alive") and not mine.get("malformed") and sorted(r["id"] for r in mine.get("robots", ())) == robots
             out["real site shown" if shown else "real site NOT shown"] += 1
-            out["hostile sites all listed" if set(hostile.names) <= set(sites) else "a hostile site HIDDEN"] += 1
+            out["hostile sites all listed" if set(hostile.names) - {churned} <= set(sites) else "a hostile site HIDDEN"] += 1
+            if churned:
+                out["the one whose token just came back: " + ("listed" if churned in sites else "not yet seen")] += 1
             out.update("hostile: listed malformed" if s.get("malformed") else "hostile: listed, no answer" if "did not answer" in str(s.get("note"))
                        else "hostile: listed with its status" for name, s in sites.items() if name in hostile.names)
             try:
@@ -511,7 +520,7 @@ def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed
 
     rng = random.Random(seed)
     report: dict = {}
-    with Watch() as watch:
+    with Watch(log) as watch:
         stand = Stand(site, broker, records, speed, log)
         try:
             stand.seed()
@@ -527,7 +536,7 @@ def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed
             report["fleet status (control room)"] = fuzz_fleet(stand, n, rng, fleet_sites, heavy) + _probed(stand, probes0)
             for name in ("alarms", "blockages"):
                 probes0 = stand.probes.copy()
-                report[f"{name} queryable"] = stand.queryable(name, n, rng, heavy) + _probed(stand, probes0)
+                report[f"{name} queryable"] = fuzz_queryable(stand, name, n, rng, heavy) + _probed(stand, probes0)
             report["patrols beside"] = Counter(stand.patrols)
             engaged, after = stand.afterwards()
             report["the fuzzed robot's mission"] = Counter({engaged: 1})

@@ -362,8 +362,9 @@ def _site_variant(kind: str, text: str, rng: random.Random, max_bytes: int) -> b
             mark = f"@@RAW{i}@@"
             raw[mark] = rng.choice(pool)
             _set(doc, rng.choice(_paths(doc)), mark)
-        if rng.random() < 0.3:
-            doc["schedule"][0]["except"] = [f"@@RAW{i}@@" for i in range(len(raw))]
+        entry = (doc.get("schedule") or [None])[0] if isinstance(doc.get("schedule"), list) else None
+        if rng.random() < 0.3 and isinstance(entry, dict):
+            entry["except"] = [f"@@RAW{i}@@" for i in range(len(raw))]
         return _dump(doc, raw)
     if kind == "map path":
         doc["map"] = rng.choice(MAP_PATHS)

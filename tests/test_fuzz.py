@@ -315,3 +315,94 @@ def test_mutants_of_a_robots_states_along_its_patrol_never_crash_the_core():
             loop.deliver(out, loop.t)
             seen += 1
     assert seen > 100 and plan.mission_id in loop.core.ended
+
+
+# --- every surface over the wire, bounded (tools/fuzz_link.py --every-surface runs 10 000 each) -------------
+def test_every_surface_fuzzed_beside_a_patrol_leaves_the_service_answering_and_nothing_lost(templates, tmp_path):
+    """``mission.fuzz_campaign.fuzz_every`` with 25 messages per surface (the megabyte-sized kinds
+    left out): a robot's state, connection and factsheet over Zenoh and over MQTT through the
+    bridge, the fleet status from hostile sites, the alarms and blockages queryables, beside a
+    patrol, over real Zenoh sessions and a real Mosquitto."""
+    from mission.fuzz_campaign import fuzz_every
+    from tests.mosquitto import broker
+
+    site, _ = templates
+    with broker(tmp_path) as address:
+        report = fuzz_every(site, address, tmp_path / "records", n=25, seed=3, speed=150.0, heavy=False, fleet_sites=4, log=lambda _m: None)
+    for over in ("zenoh", "mqtt"):
+        for topic in ("state", "connection", "factsheet"):
+            out = report[f"{topic} ({over})"]
+            assert out["handled by the service"] + out["bridge dropped"] == 25 and out["probes answered"] >= 1, (topic, over, out)
+            assert not out["not handled"] and not out["probes NOT answered"], (topic, over, out)
+    fleet = report["fleet status (control room)"]
+    assert fleet["status replies sent"] >= 25 and fleet["real site shown"] == fleet["asks"] == fleet["hostile sites all listed"], fleet
+    assert not (fleet["ask_fleet RAISED"] or fleet["view NOT JSON"] or fleet["a hostile site HIDDEN"]), fleet
+    for name in ("alarms", "blockages"):
+        out = report[f"{name} queryable"]
+        assert sum(out.values()) - out["probes answered"] == 25 and not (out["internal error"] or out["no reply"]), (name, out)
+    assert report["failures"] == {"service": 0, "bridge": 0, "robot": 0}
+    assert report["tracebacks logged"] == {"0": 1}, report["tracebacks logged"]
+    assert report["patrol afterwards"] == {"finished": 1} and report["probes"]["NOT answered"] == 0
+    assert report["stored before, after"] == {"all kept and readable, also after a restart": 1}
+
+
+# --- lone surrogates: valid JSON escapes (\ud800) that no UTF-8 encoder writes (SQLite, MCAP, logs) --------------
+def test_json_with_a_lone_surrogate_is_refused_as_it_is_read():
+    from transport.messages import decode_json
+
+    for text in (r'{"reason": "fu\ud800zz"}', r'["\udfff"]', r'{"\ud83d": 1}'):
+        with pytest.raises(TransportError, match="lone surrogate"):
+            decode_json(text.encode(), "blockages request")
+    assert decode_json(r'{"note": "\ud83d\ude00 \u00e9"}'.encode()) == {"note": "😀 é"}  # (a pair is one character)
+
+
+@pytest.fixture()
+def service(templates, tmp_path):
+    from mission.service import MissionService
+    from transport.loopback import Bus
+
+    site, _ = templates
+    with Bus() as bus:
+        svc = MissionService(site, bus.service_session, records_dir=tmp_path / "records")
+        try:
+            yield svc
+        finally:
+            svc.close()
+
+
+def test_a_blockage_whose_reason_holds_a_lone_surrogate_is_refused_and_not_half_added(service):
+    """Found by the fuzzing: SQLite raised UnicodeEncodeError on the reason after the blockage was
+    active in memory; the request was answered "internal error", the blockage kept out of plans
+    but not stored."""
+    from mission.service.requests import ANSWERABLE
+
+    payload = rb'{"add": {"id": "fuzz-3", "polygon": [[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]], "reason": "fu\ud800zz"}}'
+    with pytest.raises(ANSWERABLE):
+        service.blockages.handle(payload)
+    assert service.blockages.current() == () and service.state.blockages(service.site.config.site) == []
+
+
+def test_a_refusal_whose_description_holds_a_lone_surrogate_fails_no_handler(service):
+    """A robot's state refusing its order with errorDescription "bad\\ud800": the alarm's text
+    made SQLite raise inside the state handler (counts["failures"] 1, the decisions after it, the
+    re-plan among them, never carried out)."""
+    import time
+    from types import SimpleNamespace
+
+    from mission.nodes import order_of
+    from transport.keys import robot_key
+
+    svc = service
+    mission = svc.handle(json.dumps({"robots": ["dog-1"], "points": ["T1-front"]}).encode())["mission_id"]
+    r = svc.site.robot("dog-1")
+    state = {"headerId": 7, "timestamp": timestamp(time.time()), "version": "2.1.0", "manufacturer": r.manufacturer, "serialNumber": r.id,
+             "orderId": order_of(mission, r.id), "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": 0, "nodeStates": [],
+             "edgeStates": [], "driving": False, "actionStates": [], "batteryState": {"batteryCharge": 90.0, "charging": False},
+             "agvPosition": {"x": r.start[0], "y": r.start[1], "theta": r.start[2], "mapId": svc.site.config.site, "positionInitialized": True},
+             "errors": [{"errorType": "orderError", "errorLevel": "WARNING", "errorDescription": "bad\ud800",
+                         "errorReferences": [{"referenceKey": "orderId", "referenceValue": order_of(mission, r.id)},
+                                             {"referenceKey": "orderUpdateId", "referenceValue": "0"}]}]}
+    raw = json.dumps(state).encode()
+    svc._on_state(SimpleNamespace(key_expr=robot_key(r.manufacturer, r.id, "state"), payload=SimpleNamespace(to_bytes=lambda: raw),
+                                  timestamp=None), r.id)
+    assert svc.counts["failures"] == 0 and svc.counts["bad_states"] == 1

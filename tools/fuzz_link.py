@@ -117,18 +117,22 @@ def _every_surface(args) -> int:
     def log(message: str) -> None:
         print(f"[{time.time() - t0:7.1f} s] {message[:2000]}", file=out)
 
+    def row(entry: str, outcome) -> None:
+        print(f"| {entry} | {', '.join(f'{k} {v}' for k, v in outcome.items())} |", flush=True)
+
+    print(f"\n# fuzz_link --every-surface — {time.strftime('%Y-%m-%d')}, {args.messages} messages each, seed {args.seed}\n")
+    print("| surface | outcome |")
+    print("|---|---|")
     with _mosquitto() as broker, tempfile.TemporaryDirectory() as records:
         site = load_site(args.site)
         log(f"fuzzing every surface of {site.config.site}: {args.messages} messages each, seed {args.seed}, broker {broker}")
         report = fuzz_every(site, broker, Path(records), n=args.messages, seed=args.seed, speed=args.speed, heavy=not args.light, log=log)
+    for entry, outcome in report.items():  # (printed before the site files: a table even if they go wrong)
+        row(entry, outcome)
     log("site files ...")
     report["site files (load_site)"] = fuzz_site_files(args.site, n=args.messages, seed=args.seed, log=log)
-    print(f"\n# fuzz_link --every-surface — {time.strftime('%Y-%m-%d')}, {args.messages} messages each, seed {args.seed}, "
-          f"{time.time() - t0:.0f} s\n")
-    print("| surface | outcome |")
-    print("|---|---|")
-    for entry, outcome in report.items():
-        print(f"| {entry} | {', '.join(f'{k} {v}' for k, v in outcome.items())} |")
+    row("site files (load_site)", report["site files (load_site)"])
+    print(f"\n{time.time() - t0:.0f} s in all")
     clean = (report["failures"] == {"service": 0, "bridge": 0, "robot": 0} and report["tracebacks logged"] == {"0": 1}
              and report["patrol afterwards"] == {"finished": 1} and all(k.startswith("refused naming") or k.startswith("loaded") or
                                                                        k.startswith("slowest") for k in report["site files (load_site)"]))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from datetime import datetime, timezone
 from typing import Literal, TypeVar
 
@@ -346,9 +347,32 @@ def decode_json(payload: bytes, what: str = "message"):
     if _depth(text) > MAX_DEPTH:
         raise TransportError(f"{what}: JSON nested deeper than {MAX_DEPTH} levels")
     try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+        data = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except (ValueError, RecursionError) as exc:
         raise TransportError(f"{what}: not valid JSON ({exc})") from None
+    if _SURROGATE_ESCAPE.search(text) and _holds_lone_surrogate(data):
+        raise TransportError(f"{what}: a string holds a lone surrogate (\\ud800-\\udfff escaped alone): no UTF-8 text")
+    return data
+
+
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F]")  # (a surrogate escaped in JSON text: one of a pair, or alone)
+
+
+def _holds_lone_surrogate(data) -> bool:
+    """Does a string (or key) of the JSON value hold a surrogate code point? (json.loads joins an
+    escaped pair into one character: one left is alone, and SQLite, MCAP and logs cannot encode it)"""
+    stack = [data]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, str):
+            if any("\ud800" <= ch <= "\udfff" for ch in node):
+                return True
+        elif isinstance(node, dict):
+            stack.extend(node)
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return False
 
 
 def _reject_constant(name: str):
