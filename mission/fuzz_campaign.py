@@ -512,10 +512,11 @@ def kept(site, records, before: dict) -> str:
 
 
 def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed: float = 20.0, heavy: bool = True,
-               fleet_sites: int = 8, log=print) -> dict:
+               fleet_sites: int = 8, after_points: int = 4, log=print) -> dict:
     """Every service surface of the module docstring, ``n`` messages each; returns surface ->
-    Counter of outcomes, with the probes, failures, tracebacks, the patrol afterwards and what
-    stayed stored. ``records``: an empty folder for the service's state and records."""
+    Counter of outcomes, with the probes, failures, tracebacks, the patrol afterwards (of both
+    robots, ``after_points`` points) and what stayed stored. ``records``: an empty folder for
+    the service's state and records."""
     import random
 
     rng = random.Random(seed)
@@ -538,7 +539,7 @@ def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed
                 probes0 = stand.probes.copy()
                 report[f"{name} queryable"] = fuzz_queryable(stand, name, n, rng, heavy) + _probed(stand, probes0)
             report["patrols beside"] = Counter(stand.patrols)
-            engaged, after = stand.afterwards()
+            engaged, after = stand.afterwards(after_points)
             report["the fuzzed robot's mission"] = Counter({engaged: 1})
             report["patrol afterwards"] = Counter({after: 1})
             report["failures"] = Counter({"service": stand.service.counts["failures"], "bridge": stand.bridge.counts["failed"],

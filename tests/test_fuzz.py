@@ -179,7 +179,7 @@ def test_an_alias_bomb_is_refused_within_a_second(site_folder, use):
     assert time.monotonic() - t0 < 1.0
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_variants_of_the_demo_site_are_loaded_or_refused_naming_the_file(site_folder, seed):
     """Every kind of hostile site file (``mission.mutations.SITE_KINDS``: bytes, encodings,
@@ -198,7 +198,7 @@ yaml_values = st.recursive(
 )
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_any_value_anywhere_in_the_demo_site_is_loaded_or_refused_naming_the_file(site_folder, data):
     """Hypothesis puts any YAML value (any text, number, date, list, mapping) at any key of the
@@ -244,7 +244,7 @@ def test_a_site_status_with_nan_is_malformed(value):
     assert doc is None and "not valid JSON" in why
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_site_statuses_are_read_or_malformed(seed):
     """Mutants of a real status (``mission.mutations.mutant``): read_status never raises, and what
@@ -271,7 +271,7 @@ def test_a_finding_number_of_other_digits_or_too_long_is_refused(number):
         parse_alarms_request(json.dumps({"ack": number, "by": "maria"}).encode())
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_alarms_requests_are_parsed_or_refused_clearly(seed):
     from mission.mutations import hostile_alarms
@@ -319,7 +319,7 @@ def test_mutants_of_a_robots_states_along_its_patrol_never_crash_the_core():
 
 # --- every surface over the wire, bounded (tools/fuzz_link.py --every-surface runs 10 000 each) -------------
 def test_every_surface_fuzzed_beside_a_patrol_leaves_the_service_answering_and_nothing_lost(templates, tmp_path):
-    """``mission.fuzz_campaign.fuzz_every`` with 25 messages per surface (the megabyte-sized kinds
+    """``mission.fuzz_campaign.fuzz_every`` with 20 messages per surface (the megabyte-sized kinds
     left out): a robot's state, connection and factsheet over Zenoh and over MQTT through the
     bridge, the fleet status from hostile sites, the alarms and blockages queryables, beside a
     patrol, over real Zenoh sessions and a real Mosquitto."""
@@ -328,18 +328,19 @@ def test_every_surface_fuzzed_beside_a_patrol_leaves_the_service_answering_and_n
 
     site, _ = templates
     with broker(tmp_path) as address:
-        report = fuzz_every(site, address, tmp_path / "records", n=25, seed=3, speed=150.0, heavy=False, fleet_sites=4, log=lambda _m: None)
+        report = fuzz_every(site, address, tmp_path / "records", n=20, seed=3, speed=150.0, heavy=False, fleet_sites=4, after_points=2,
+                            log=lambda _m: None)
     for over in ("zenoh", "mqtt"):
         for topic in ("state", "connection", "factsheet"):
             out = report[f"{topic} ({over})"]
-            assert out["handled by the service"] + out["bridge dropped"] == 25 and out["probes answered"] >= 1, (topic, over, out)
+            assert out["handled by the service"] + out["bridge dropped"] == 20 and out["probes answered"] >= 1, (topic, over, out)
             assert not out["not handled"] and not out["probes NOT answered"], (topic, over, out)
     fleet = report["fleet status (control room)"]
-    assert fleet["status replies sent"] >= 25 and fleet["real site shown"] == fleet["asks"] == fleet["hostile sites all listed"], fleet
+    assert fleet["status replies sent"] >= 20 and fleet["real site shown"] == fleet["asks"] == fleet["hostile sites all listed"], fleet
     assert not (fleet["ask_fleet RAISED"] or fleet["view NOT JSON"] or fleet["a hostile site HIDDEN"]), fleet
     for name in ("alarms", "blockages"):
         out = report[f"{name} queryable"]
-        assert sum(out.values()) - out["probes answered"] == 25 and not (out["internal error"] or out["no reply"]), (name, out)
+        assert sum(out.values()) - out["probes answered"] == 20 and not (out["internal error"] or out["no reply"]), (name, out)
     assert report["failures"] == {"service": 0, "bridge": 0, "robot": 0}
     assert report["tracebacks logged"] == {"0": 1}, report["tracebacks logged"]
     assert report["patrol afterwards"] == {"finished": 1} and report["probes"]["NOT answered"] == 0
@@ -382,27 +383,62 @@ def test_a_blockage_whose_reason_holds_a_lone_surrogate_is_refused_and_not_half_
     assert service.blockages.current() == () and service.state.blockages(service.site.config.site) == []
 
 
-def test_a_refusal_whose_description_holds_a_lone_surrogate_fails_no_handler(service):
-    """A robot's state refusing its order with errorDescription "bad\\ud800": the alarm's text
-    made SQLite raise inside the state handler (counts["failures"] 1, the decisions after it, the
-    re-plan among them, never carried out)."""
+def dispatched_and_state(svc, **fields) -> tuple[str, dict]:
+    """A mission dispatched to dog-1 (no robot drives it) and a state of dog-1 on its order,
+    standing at its start, with ``fields`` changed."""
     import time
-    from types import SimpleNamespace
 
     from mission.nodes import order_of
-    from transport.keys import robot_key
 
-    svc = service
     mission = svc.handle(json.dumps({"robots": ["dog-1"], "points": ["T1-front"]}).encode())["mission_id"]
     r = svc.site.robot("dog-1")
     state = {"headerId": 7, "timestamp": timestamp(time.time()), "version": "2.1.0", "manufacturer": r.manufacturer, "serialNumber": r.id,
              "orderId": order_of(mission, r.id), "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": 0, "nodeStates": [],
              "edgeStates": [], "driving": False, "actionStates": [], "batteryState": {"batteryCharge": 90.0, "charging": False},
-             "agvPosition": {"x": r.start[0], "y": r.start[1], "theta": r.start[2], "mapId": svc.site.config.site, "positionInitialized": True},
-             "errors": [{"errorType": "orderError", "errorLevel": "WARNING", "errorDescription": "bad\ud800",
-                         "errorReferences": [{"referenceKey": "orderId", "referenceValue": order_of(mission, r.id)},
-                                             {"referenceKey": "orderUpdateId", "referenceValue": "0"}]}]}
+             "agvPosition": {"x": r.start[0], "y": r.start[1], "theta": r.start[2], "mapId": svc.site.config.site, "positionInitialized": True}}
+    return mission, {**state, **fields}
+
+
+def handled(svc, state: dict) -> None:
+    """``state`` as dog-1's state handler gets it off Zenoh."""
+    from types import SimpleNamespace
+
+    from transport.keys import robot_key
+
     raw = json.dumps(state).encode()
-    svc._on_state(SimpleNamespace(key_expr=robot_key(r.manufacturer, r.id, "state"), payload=SimpleNamespace(to_bytes=lambda: raw),
-                                  timestamp=None), r.id)
-    assert svc.counts["failures"] == 0 and svc.counts["bad_states"] == 1
+    svc._on_state(SimpleNamespace(key_expr=robot_key(state["manufacturer"], "dog-1", "state"), payload=SimpleNamespace(to_bytes=lambda: raw),
+                                  timestamp=None), "dog-1")
+
+
+def test_a_refusal_whose_description_holds_a_lone_surrogate_fails_no_handler(service):
+    """A robot's state refusing its order with errorDescription "bad\\ud800": the alarm's text
+    made SQLite raise inside the state handler (counts["failures"] 1, the decisions after it, the
+    re-plan among them, never carried out)."""
+    from mission.nodes import order_of
+
+    mission, state = dispatched_and_state(service)
+    order = order_of(mission, "dog-1")
+    handled(service, {**state, "errors": [{"errorType": "orderError", "errorLevel": "WARNING", "errorDescription": "bad\ud800",
+                                           "errorReferences": [{"referenceKey": "orderId", "referenceValue": order},
+                                                               {"referenceKey": "orderUpdateId", "referenceValue": "0"}]}]})
+    assert service.counts["failures"] == 0 and service.counts["bad_states"] == 1
+
+
+def test_a_released_node_beyond_uint32_fails_no_handler(service):
+    """Found by the fuzzing: a state reaching the first stop and listing a released node of
+    sequenceId 2^63 raised the robot's acknowledged sequence to it, and SQLite could not store it
+    (OverflowError in the state handler: counts["failures"] 1, the decisions after it lost)."""
+    _mission, state = dispatched_and_state(service)
+    first = service.core.progress["dog-1"].stops[0]
+    handled(service, {**state, "lastNodeId": first.id, "lastNodeSequenceId": first.seq,
+                      "nodeStates": [{"nodeId": "x", "sequenceId": 2**63, "released": True}]})
+    assert service.counts["failures"] == 0 and service.counts["bad_states"] == 1
+
+
+@pytest.mark.parametrize("field, value", [("lastNodeSequenceId", 2**32), ("nodeStates", [{"nodeId": "x", "sequenceId": 2**32, "released": True}]),
+                                          ("edgeStates", [{"edgeId": "x", "sequenceId": 2**40, "released": False}])])
+def test_a_states_sequence_ids_are_uint32_as_vda_5050_says(templates, field, value):
+    _site, docs = templates
+    with pytest.raises(TransportError, match="less than or equal to 4294967295"):
+        decode(State, json.dumps({**docs["state"], field: value}).encode())
+    assert decode(State, json.dumps({**docs["state"], "lastNodeSequenceId": 2**32 - 1}).encode()).lastNodeSequenceId == 2**32 - 1

@@ -28,6 +28,7 @@ MAX_SAMPLES = 2_000_000  # trajectory samples per array (a 2 km route at 0.1 s i
 PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024, "Factsheet": 256 * 1024,
                   "mission request": 1024 * 1024}
 MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
+UINT32_MAX = 2**32 - 1  # VDA 5050's sequenceIds are uint32: a state's larger one is refused (SQLite keeps what it acknowledges)
 
 
 def timestamp(unix_s: float) -> str:
@@ -117,7 +118,7 @@ class Order(_Header):
 
 class NodeState(_Msg):
     nodeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     nodeDescription: str | None = None
     released: bool
     nodePosition: NodePosition | None = None
@@ -125,7 +126,7 @@ class NodeState(_Msg):
 
 class EdgeState(_Msg):
     edgeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     edgeDescription: str | None = None
     released: bool
     trajectory: NurbsTrajectory | None = None
@@ -201,7 +202,7 @@ class State(_Header):
     orderUpdateId: int = Field(ge=0)
     zoneSetId: str | None = None
     lastNodeId: str
-    lastNodeSequenceId: int = Field(ge=0)
+    lastNodeSequenceId: int = Field(ge=0, le=UINT32_MAX)
     nodeStates: tuple[NodeState, ...]
     edgeStates: tuple[EdgeState, ...]
     agvPosition: AgvPosition | None = None
