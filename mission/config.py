@@ -505,6 +505,8 @@ def load_site(path, allow_outside: bool = False) -> Site:
     try:
         map_path = resolve_inside(path, cfg.map, "map", allow_outside)
         is_file = map_path.is_file()
+    except ConfigError:
+        raise
     except (OSError, ValueError) as exc:  # (a NUL byte in it, a name too long)
         raise ConfigError(f"{path}: map: {cfg.map[:80]!r} is no file name: {str(exc)[:100]}") from None
     if not is_file:
