@@ -72,6 +72,14 @@ def _connect(client, broker: str, timeout: float = 10.0) -> None:
         raise TransportError(f"MQTT broker {host}:{port}: no CONNACK within {timeout:g} s")
 
 
+def _disconnect(client) -> None:
+    """Say goodbye (DISCONNECT, after what was published before it), then stop the network
+    loop: the DISCONNECT wakes the loop, which ends at once, where stopping it first would
+    wait out its select (up to 1 s)."""
+    client.disconnect()
+    client.loop_stop()
+
+
 class MqttRobotLink:
     """A vehicle's VDA 5050 topics on an MQTT broker (``put`` / ``subscribe`` / ``close``, as
     ``transport.zenoh.RobotLink``). ``will``: the connection message the broker sends, retained,
@@ -107,8 +115,7 @@ class MqttRobotLink:
         self.client.socket().close()
 
     def close(self) -> None:
-        self.client.loop_stop()
-        self.client.disconnect()
+        _disconnect(self.client)
 
 
 MAX_VEHICLES = 100  # vehicles a bridge serves when it is not told which (``vehicles``)
@@ -280,5 +287,4 @@ class MqttBridge:
                     pub.undeclare()
                 except Exception:
                     pass
-        self.client.loop_stop()
-        self.client.disconnect()
+        _disconnect(self.client)
