@@ -37,6 +37,7 @@ from mission.service.blockages import Blockages
 from mission.service.control import Control
 from mission.service.common import (
     LOST_GRACE_S,
+    ServiceStopping,
     check_room,
     log,
     merged,
@@ -242,9 +243,12 @@ class MissionService:
         return plan
 
     def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
-        """Publish each robot's trajectory, then its order (update 0, or the next update)."""
+        """Publish each robot's trajectory, then its order (update 0, or the next update).
+        ServiceStopping once the service is stopping: nothing of the plan is sent or recorded."""
         sent, request = plan.robots, plan.request
         with self.lock:
+            if self.closing:  # (set under this lock: a plan finished as the service stops goes nowhere)
+                raise ServiceStopping(f"plan {plan.mission_id} not dispatched: the service is stopping")
             if update:  # the mission's robots not in this update keep their plans
                 plan = merged(self.core.plans[plan.mission_id], plan)
             ids = self.core.dispatched(plan, sent, update, self.clock())
@@ -380,17 +384,29 @@ class MissionService:
             elif isinstance(d, c.Unreserve):
                 self.blockages.unreserve(d.robot)
             elif isinstance(d, c.Blocked):
-                threading.Thread(target=self.blockages.reported, args=(d,), name="blocked", daemon=True).start()
+                self._aside(self.blockages.reported, d, name="blocked")
             elif isinstance(d, c.Replan):
-                threading.Thread(target=carry_out, args=(self, d), name="replan", daemon=True).start()
+                self._aside(carry_out, self, d, name="replan")
             elif isinstance(d, c.Finished):
                 self.lock.notify_all()
                 if self.patrols.queued:  # off Zenoh's callback thread: planning takes a while
-                    threading.Thread(target=self.patrols.run_queued, name="queued", daemon=True).start()
+                    self._aside(self.patrols.run_queued, name="queued")
             elif isinstance(d, c.Ended):
                 self.recorder.end(d.mission)
                 if self.state is not None:
                     self.state.mission_ended(d.mission, d.status, d.note, self.clock())
+
+    @staticmethod
+    def _aside(work, *args, name: str) -> None:
+        """``work(*args)`` on a thread of its own; one the service's stopping cuts short
+        (``ServiceStopping``) ends with a line in the log."""
+        def run():
+            try:
+                work(*args)
+            except ServiceStopping as exc:
+                log.info("%s dropped: %s", name, exc)
+
+        threading.Thread(target=run, name=name, daemon=True).start()
 
     def wait_finished(self, mission_id: str, timeout: float) -> bool:
         """Block until every robot of the mission has finished, or the timeout."""
@@ -404,10 +420,12 @@ class MissionService:
         return True
 
     def close(self, wait_s: float = 5.0) -> None:
-        """Stop serving: timers, control, declarations, the request workers (each given ``wait_s``
-        to finish what it plans), the records (closed whole) and the state."""
-        self.closing = True
+        """Stop serving: nothing dispatched from now on (``dispatch``), then timers, control,
+        declarations, the request workers (each given ``wait_s`` to finish the request it is
+        on; one still on it then is answered as cut short, and its plan goes nowhere), the
+        records (closed whole) and the state."""
         with self.lock:
+            self.closing = True
             self.timers.close()
         self.control.close()
         self.alarms.close()

@@ -16,7 +16,7 @@ import re
 from mission.config import usable_blockages
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.service import core as c
-from mission.service.common import log
+from mission.service.common import ServiceStopping, log
 from planner.polygons import MAX_POINTS, problem
 from transport.messages import decode_json
 
@@ -160,6 +160,8 @@ class Blockages:
         try:
             reply = self.handle(json.dumps(payload).encode())
             log.info("blockage %s-%d from %s: %d robots re-planned", d.robot, n, d.robot, len(reply["updated"]))
+        except ServiceStopping:
+            raise  # (no bug: the service stops, its caller says so)
         except Exception:  # a bug must not stop the service
             log.exception("the blockage %s reported could not be added", d.robot)
 

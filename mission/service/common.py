@@ -15,6 +15,12 @@ from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")
 
+class ServiceStopping(Exception):
+    """What asking the service to dispatch raises once it is stopping (``MissionService.close``
+    has begun): nothing more is sent or recorded. Not a RequestError: no caller retries it,
+    gives a mission up over it or records it; each drops what it was doing."""
+
+
 REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
 REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
 LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) before it counts as lost: a
