@@ -57,6 +57,20 @@ def main(argv=None) -> int:
     except TransportError as exc:  # a link that cannot be made, a message that is not what it must be
         _say(f"patrol {args.command}: error: {exc}")
         return EXIT_PLANNING
+    finally:
+        if argv is None:  # run as the program, and all it opened closed: the process ends
+            _leave_to_the_system()
+
+
+def _leave_to_the_system() -> None:
+    """Keep the interpreter's exit from walking every object left: its last garbage collections
+    go over all the planner, numba, pydantic and Zenoh made (some 200 000 objects), 0.3-1 s of
+    a stop on a loaded two-core machine, to free what the process's end frees anyway. Python
+    promises no finaliser at exit, and the commands close what they opened (sessions, records,
+    the state) themselves; the frozen objects are only never collected."""
+    import gc
+
+    gc.freeze()
 
 
 if __name__ == "__main__":

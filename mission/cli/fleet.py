@@ -28,40 +28,50 @@ from mission.errors import ConfigError, StateError, UsageError
 from mission.nodes import without_vias
 
 
+STOP_GRACE_S = 0.1  # what a request being worked on when the service is told to stop is given to finish (the stop takes < 1 s)
+
+
 def _cmd_serve(args) -> int:
+    import threading
+    from contextlib import ExitStack
+    from datetime import datetime
+
+    from mission.schedule import Scheduler
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
     _logging()
     stop = _stop_event()
     site = _load_site(args)
-    live = _live_view(args, site)
-    session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
-    try:
+    failed: list = []
+    with ExitStack() as opened:  # closed last opened first: the service, its session, the live view; a start that fails leaves none
+        live = _live_view(args, site)
+        if live is not None:
+            opened.callback(live.close)
+        session = open_session(_link(args, listen_default=[DEFAULT_ENDPOINT]))
+        opened.callback(session.close)
         service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
                                  signing_key=_signing_key(args.signing_key), live=live)
-    except BaseException:  # (a start that fails leaves no session, port or live view behind: the process ends)
-        session.close()
-        if live is not None:
-            live.close()
-        raise
-    from datetime import datetime
+        opened.callback(service.close, wait_s=STOP_GRACE_S)
+        scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
 
-    from mission.schedule import Scheduler
+        def schedule() -> None:  # (a thread: a patrol it is planning when the signal comes does not hold the stop up)
+            try:
+                while not stop.wait(1.0):  # the machine's clock, read in the site's zone
+                    scheduler.tick(datetime.now(site.zone))
+            except Exception as exc:  # (once stopping, what it was on goes nowhere: the service dispatches nothing more)
+                if not stop.is_set():
+                    failed.append(exc)
+                    stop.set()
 
-    scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
-    _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
-         f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
-    if live is not None:
-        _say(f"patrol serve: Foxglove live view on {live.server.url} (open it in the Foxglove app: Open connection)")
-    try:
-        while not stop.wait(1.0):  # the machine's clock, read in the site's zone
-            scheduler.tick(datetime.now(site.zone))
-    finally:
-        service.close()
-        session.close()
+        _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
+             f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
         if live is not None:
-            live.close()
+            _say(f"patrol serve: Foxglove live view on {live.server.url} (open it in the Foxglove app: Open connection)")
+        threading.Thread(target=schedule, name="schedule", daemon=True).start()
+        stop.wait()
+    if failed:
+        raise failed[0]
     return 0
 
 
@@ -190,14 +200,19 @@ def _cmd_robot(args) -> int:
     except ValueError as exc:  # (a point the site does not have)
         raise ConfigError(str(exc)) from None
     options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
-    session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     if args.mqtt_tls and not args.mqtt:
         raise UsageError("--mqtt-tls goes with --mqtt HOST:PORT (the robot's MQTT broker)")
     if args.mqtt_tls:
         from transport.secure import mqtt_tls
 
         options["tls"] = mqtt_tls(args.mqtt_tls, robot.id)
-    node = RobotNode.over_mqtt(args.mqtt, sim, **options) if args.mqtt else RobotNode(session, sim, **options)
+    session = None if args.mqtt else open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
+    try:
+        node = RobotNode.over_mqtt(args.mqtt, sim, **options) if args.mqtt else RobotNode(session, sim, **options)
+    except BaseException:  # (a start that fails leaves no session behind: its declarations would keep the process alive)
+        if session is not None:
+            session.close()
+        raise
     _say(f"patrol robot {robot.id}: waiting for orders at {args.speed}x" + (f" on MQTT {args.mqtt}" if args.mqtt else "") + "; Ctrl-C to stop")
     try:
         stop.wait()
@@ -239,7 +254,11 @@ def _cmd_mqtt_bridge(args) -> int:
         vehicles = [(r.manufacturer, r.id) for path in args.sites for r in load_site(path).config.robots]
     tls = mqtt_tls(args.mqtt_tls, BRIDGE_CN) if args.mqtt_tls else None
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    bridge = MqttBridge(session, args.broker, log=_say, vehicles=vehicles, tls=tls)
+    try:
+        bridge = MqttBridge(session, args.broker, log=_say, vehicles=vehicles, tls=tls)
+    except BaseException:  # (as _cmd_robot)
+        session.close()
+        raise
     _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...)"
          + (f", {len(vehicles)} vehicles" if vehicles is not None else "") + "; Ctrl-C to stop")
     try:
