@@ -4,14 +4,15 @@ SIGTERM (and SIGINT), from the signal to the process gone, each a real process o
 of 127.0.0.1, idle and at work; median and max over --runs, the exit status, and whether the
 port it listened on can be bound again at once.
 
-Cases: ``serve`` alone (up: its blockages queryable answers), ``serve`` while the demo patrol
-runs with two simulated robots (one robot is stopped first: ``robot, driving``; the other
-drives on while the service stops), ``robot`` idle beside a router, ``router`` alone and with a
-client robot connected, ``mqtt-bridge`` idle and with an MQTT vehicle (``patrol robot --mqtt``,
-stopped after it: ``robot, MQTT``) on a Mosquitto of its own (Debian ``mosquitto``; the MQTT
-cases are left out without it).
+Cases: ``serve`` alone (up: its blockages queryable answers); ``serve`` planning a request
+(stopped --plan-after-s after it, no robots); ``serve`` while the demo patrol runs with two
+simulated robots (one robot is stopped first: ``robot, driving``; the other drives on while
+the service stops); ``robot`` idle beside a router; ``router`` alone and with a client robot
+linked; ``mqtt-bridge`` idle and with an MQTT vehicle (``patrol robot --mqtt``, stopped after
+it: ``robot, MQTT``) on a Mosquitto of its own (Debian ``mosquitto``; the MQTT cases are left
+out without it); and, in this process, how long a Zenoh session's ``close()`` takes (``zenoh``).
 
-    python tools/bench_stop.py [--runs 5] [--signals TERM,INT] [--cases serve,robot,router,mqtt]
+    python tools/bench_stop.py [--runs 5] [--signals TERM,INT] [--cases serve,planning,robot,router,mqtt,zenoh]
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -44,8 +46,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--signals", default="TERM,INT", help="comma-separated: TERM, INT")
-    ap.add_argument("--cases", default="serve,robot,router,mqtt", help="comma-separated: serve, robot, router, mqtt")
+    ap.add_argument("--cases", default="serve,planning,robot,router,mqtt,zenoh",
+                    help="comma-separated: serve, planning, robot, router, mqtt, zenoh (Session.close alone)")
     ap.add_argument("--patrol-s", type=float, default=1.0, help="how long the patrol runs before the service is stopped")
+    ap.add_argument("--plan-after-s", type=float, default=0.5, help="how long after a request the service planning it is stopped")
     args = ap.parse_args(argv)
     signals = [getattr(signal, "SIG" + s.strip().upper()) for s in args.signals.split(",") if s.strip()]
     cases = {c.strip() for c in args.cases.split(",") if c.strip()}
@@ -61,6 +65,8 @@ def main(argv=None) -> int:
                     if "serve" in cases:
                         bench.serve_idle(sig)
                         bench.serve_patrol(sig, args.patrol_s)
+                    if "planning" in cases:
+                        bench.serve_planning(sig, args.plan_after_s)
                     if "robot" in cases:
                         bench.robot_idle(sig)
                     if "router" in cases:
@@ -71,6 +77,8 @@ def main(argv=None) -> int:
                         bench.bridge(sig, vehicle=True)
         finally:
             bench.close()
+    if "zenoh" in cases:
+        rows[("zenoh Session.close in this process (a peer linked, 8 declarations)", "-")] = [(session_close_s(), 0, True) for _ in range(args.runs)]
     print(f"| process, case | signal | runs | median s | max s | exit status | port free at once |  ({time.strftime('%Y-%m-%d')})")
     print("|---|---|---|---|---|---|---|")
     for (case, sig), got in rows.items():
@@ -83,6 +91,39 @@ def main(argv=None) -> int:
 
 def _progress(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
+
+
+def session_close_s() -> float:
+    """Seconds ``close()`` of a listening Zenoh session takes with a peer linked to it and a few
+    declarations of its own (publishers, subscribers, a queryable, a liveliness token): the
+    part of a stop that is Zenoh's."""
+    endpoint = free_endpoint()
+    session = open_session(LinkOptions(listen=(endpoint,)))
+    peer = open_session(LinkOptions(connect=(endpoint,)))
+    try:
+        held = [session.declare_publisher(f"bench/stop/{i}") for i in range(3)]
+        held += [session.declare_subscriber(f"bench/stop/{i}", lambda _s: None) for i in range(3)]
+        held += [session.declare_queryable("bench/stop/q", lambda q: q.drop()), session.liveliness().declare_token("bench/stop/alive")]
+        seen = peer.declare_subscriber("bench/stop/*", lambda _s: None)
+        for pub in held[:3]:
+            pub.put(b"x")
+        time.sleep(0.3)  # (the peer's declarations reach it)
+        t0 = time.perf_counter()
+        session.close()
+        took = time.perf_counter() - t0
+        seen.undeclare()
+    finally:
+        peer.close()
+    return took
+
+
+def _answer(ask, session, site_name: str) -> str:
+    """What a request got: "answered", or the error's words."""
+    try:
+        ask(session, site_name, {}, timeout=GONE_S)
+        return "answered"
+    except Exception as exc:
+        return f"{type(exc).__name__}: {str(exc)[:120]}"
 
 
 def _port(endpoint: str | None) -> int | None:
@@ -209,6 +250,25 @@ class Bench:
         self.record("serve, patrol running", sig, serve.stop(sig))
         for rid in others:
             robots[rid].stop(signal.SIGTERM)
+
+    def serve_planning(self, sig, after_s: float) -> None:
+        """Stopped ``after_s`` after a patrol request (the demo's takes it about 2 s to plan),
+        no robots: the request is being planned."""
+        endpoint = free_endpoint()
+        serve = self.start("serve", ["serve", SITE, "--records", self.tmp / f"records-{self.n}", "--listen", endpoint], endpoint)
+        serve.wait_until(lambda: serve.said("Ctrl-C to stop"), "patrol serve")
+        asker = open_session(LinkOptions(mode="client", connect=(endpoint,)))
+        answer: list = []
+        try:
+            request_blockages(asker, self.site.config.site, {}, timeout=UP_S)
+            thread = threading.Thread(target=lambda: answer.append(_answer(request_mission, asker, self.site.config.site)), daemon=True)
+            thread.start()
+            time.sleep(after_s)
+            self.record("serve, planning a request", sig, serve.stop(sig))
+            thread.join(GONE_S)
+        finally:
+            asker.close()
+        _progress(f"    the request: {answer[0] if answer else 'no answer'}")
 
     def robot_idle(self, sig) -> None:
         rid = self.site.config.robots[0].id
