@@ -59,8 +59,10 @@ def _cmd_serve(args) -> int:
             try:
                 while not stop.wait(1.0):  # the machine's clock, read in the site's zone
                     scheduler.tick(datetime.now(site.zone))
-            except Exception as exc:  # (once stopping, what it was on goes nowhere: the service dispatches nothing more)
-                if not stop.is_set():
+            except Exception as exc:
+                if stop.is_set():  # (what it was planning goes nowhere: the service dispatches nothing once stopping)
+                    _say(f"patrol serve: a scheduled patrol cut short by the stop: {exc}")
+                else:
                     failed.append(exc)
                     stop.set()
 
