@@ -165,16 +165,22 @@ class Proc:
 
     def stop(self, sig) -> tuple[float, int, bool]:
         """Send ``sig``; (seconds to the process gone, its exit status, its port free at once)."""
+        hung = threading.Event()
+
+        def kill() -> None:
+            hung.set()
+            self.popen.kill()
+
+        killer = threading.Timer(GONE_S, kill)  # (a blocking wait: Popen.wait with a timeout polls, in steps of up to 50 ms)
         t0 = time.perf_counter()
         self.popen.send_signal(sig)
-        try:
-            rc = self.popen.wait(GONE_S)
-        except subprocess.TimeoutExpired:
-            self.popen.kill()
-            self.popen.wait()
-            raise SystemExit(f"{self.log.name}: still alive {GONE_S:.0f} s after SIG{signal.Signals(sig).name[3:]}: "
-                             f"{self.log.read_text(errors='replace')[-1500:]}") from None
+        killer.start()
+        rc = self.popen.wait()
         took = time.perf_counter() - t0
+        killer.cancel()
+        if hung.is_set():
+            raise SystemExit(f"{self.log.name}: still alive {GONE_S:.0f} s after SIG{signal.Signals(sig).name[3:]}: "
+                             f"{self.log.read_text(errors='replace')[-1500:]}")
         return took, rc, _port_free(_port(self.listen))
 
     def end(self) -> None:
