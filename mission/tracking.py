@@ -4,16 +4,19 @@
 - the robot is the key's robot: a body naming another serial number (or manufacturer) is refused;
 - a timestamp that cannot be read, or is absurd against the service's clock (more than
   ``FUTURE_S`` ahead or ``PAST_S`` behind), is refused;
-- headerIds are integers ordered per robot *within a connection* (the publishing Zenoh
-  session): a repeated or older one is ignored, a jump of more than ``MAX_HEADER_JUMP`` is
-  refused (a poisoned headerId must not blind the service to the robot's later states), one of
-  more than ``JUMP_ALARM`` is taken with an alarm; a steady stream below a headerId taken
-  (``REGAIN_STATES`` states in a row, each newer than the one before) is the robot's own,
-  taken again with an alarm: one state far ahead (a forged one, where nothing tells the robot's
-  messages from another's: an unsecured MQTT broker behind one bridge) cannot silence it; a new
-  connection (a restarted robot) starts counting afresh;
-- two connections reporting as the same robot at once (two robots started with one id) raise an
-  alarm, once.
+- one robot, one stream: its states come in *streams*, runs of rising headerIds on one connection
+  (the publishing Zenoh session). A state goes on the stream it follows (at most ``STEP``
+  past its last headerId); a repeat is ignored; a jump of more than ``MAX_HEADER_JUMP`` is
+  refused (a poisoned headerId must not blind the service to the robot's later states); any
+  other state starts a stream of its own. A new stream is taken when the others have been silent
+  for ``FRESH_S`` (a robot restarted, a link back after an outage; an ONLINE connection message
+  starts the count afresh at once). Two streams heard at once (each after the other began: a
+  forged stream beside the robot's own, two robots started with one id, on one connection or
+  two) are a *doubt*: an alarm at once, no state of either taken, and nothing dispatched to the
+  robot (``Verdict.doubt``), until one of them has been silent for ``QUIET_S``; the one left is
+  then taken (``trusted_again``). Nothing tells a forger's messages from the robot's own on an
+  unsecured broker behind one bridge: the secured broker of ``patrol secure-config`` keeps the
+  forger out; this rule makes the forgery loud.
 
 Progress comes from the robot's current order only: a state counts toward a mission when it
 carries the robot's orderId in it (``mission.nodes.order_of``) and an orderUpdateId the service
@@ -36,20 +39,24 @@ from mission.nodes import Node, inspect_action, is_point
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
 MAX_HEADER_JUMP = 100_000  # headerIds count messages; a larger step within a connection is refused
-JUMP_ALARM = 10_000  # ... a step larger than this is taken, with an alarm (a forged or replayed state?)
-REGAIN_STATES = 10  # this many states in a row, each newer than the last, below a headerId taken: the robot's own stream, taken again
-TWIN_WINDOW_S = 3.0  # two connections seen within this window report as one robot: an alarm
+STEP = 1_000  # a state this far at most past a stream's last headerId goes on that stream (states lost on the way)
+FRESH_S = 2.0  # a new stream is taken at once only if every other stream of the robot has been silent this long (a restart, an outage)
+QUIET_S = 5.0  # a stream silent this long is over: a doubt lasts until one of two sources has been silent this long
 
 
 @dataclass(frozen=True)
 class Verdict:
     """What to do with one state: ``take`` it or not, ``reason`` when not (``refused``: a bad
-    report, recorded as such; not refused: a repeat, silently ignored), and an ``alarm`` to raise."""
+    report, recorded as such; not refused: a repeat, silently ignored), and an ``alarm`` to raise.
+    ``doubt``: why the robot's states cannot be trusted now (two sources), "" when they can;
+    ``trusted_again``: this state ended a doubt."""
 
     take: bool
     reason: str = ""
     refused: bool = False
     alarm: str = ""
+    doubt: str = ""
+    trusted_again: bool = False
 
 
 def parse_stamp(text: str) -> float | None:
@@ -61,20 +68,37 @@ def parse_stamp(text: str) -> float | None:
 
 
 @dataclass
+class Stream:
+    """A run of one robot's states on one connection, headerIds rising."""
+
+    connection: str
+    header: int  # its last headerId
+    first: float  # service time it was first heard
+    last: float  # ... and last
+
+
+def _overlap(a: Stream, b: Stream) -> bool:
+    """Each stream was heard after the other began: two sources at once (one that follows another,
+    as after a restart or an outage, is none)."""
+    return a.last >= b.first and b.last >= a.first
+
+
+@dataclass
 class StateGate:
     """Per-robot admission of states (see the module docstring)."""
 
     robot: str
     manufacturer: str
-    last_header: dict = field(default_factory=dict)  # connection -> last headerId taken
-    behind: dict = field(default_factory=dict)  # connection -> (headerId, how many in a row) of a stream below it
-    seen: dict = field(default_factory=dict)  # connection -> service time last seen
-    twin_alarmed: bool = False
+    streams: list = field(default_factory=list)  # Stream, each heard within QUIET_S
+    trusted: Stream | None = None  # the stream whose states are taken
+    doubt: str = ""  # why its states are not trusted now ("": they are)
 
     def new_connection(self, connection: str) -> None:
         """The robot said ONLINE: whatever came before on ``connection`` (the same one, if its
         messages carry a router's timestamps rather than their own) no longer orders its states."""
-        self.last_header.pop(connection, None)
+        self.streams = [s for s in self.streams if s.connection != connection]
+        if self.trusted is not None and self.trusted.connection == connection:
+            self.trusted = None
 
     def admit(self, serial: str, manufacturer: str, header_id: int, stamp: str, connection: str, now_s: float) -> Verdict:
         if serial != self.robot or manufacturer != self.manufacturer:
@@ -84,31 +108,45 @@ class StateGate:
             return Verdict(False, f"timestamp {stamp[:40]!r} is not ISO 8601", refused=True)
         if t > now_s + FUTURE_S or t < now_s - PAST_S:
             return Verdict(False, f"timestamp {stamp[:40]} is absurd against the service's clock", refused=True)
-        alarm = ""
-        others = [c for c, when in self.seen.items() if c != connection and now_s - when <= TWIN_WINDOW_S]
-        if others and connection in self.seen and not self.twin_alarmed:
-            self.twin_alarmed = True
-            alarm = f"two robots report as {self.robot} (connections {', '.join(sorted([connection, *others]))})"
-        self.seen[connection] = now_s
-        last = self.last_header.get(connection)
-        if last is not None:
-            if header_id <= last:
-                prev = self.behind.get(connection)
-                run = prev[1] + 1 if prev is not None and header_id > prev[0] else 1
-                self.behind[connection] = (header_id, run)
-                if run < REGAIN_STATES:
-                    return Verdict(False, f"headerId {header_id} repeats or precedes {last}", alarm=alarm)
-                self.behind.pop(connection, None)
-                self.last_header[connection] = header_id
-                return Verdict(True, alarm=alarm or f"{self.robot}: a state with headerId {last} came ahead of its own stream, which goes on "
-                                                    f"at {header_id}: a forged or replayed state? its own states are taken again")
-            if header_id - last > MAX_HEADER_JUMP:
-                return Verdict(False, f"headerId jumps from {last} to {header_id}", refused=True, alarm=alarm)
-            if header_id - last > JUMP_ALARM and not alarm:
-                alarm = f"{self.robot}: headerId jumps from {last} to {header_id} (taken): a forged or replayed state?"
-        self.behind.pop(connection, None)
-        self.last_header[connection] = header_id
-        return Verdict(True, alarm=alarm)
+        self.streams = [s for s in self.streams if now_s - s.last <= QUIET_S]
+        if self.trusted not in self.streams:
+            self.trusted = None
+        mine = [s for s in self.streams if s.connection == connection]
+        if any(s.header == header_id for s in mine):
+            return Verdict(False, f"headerId {header_id} repeats", doubt=self.doubt)
+        top = max((s.header for s in mine), default=None)
+        if top is not None and header_id - top > MAX_HEADER_JUMP:
+            return Verdict(False, f"headerId jumps from {top} to {header_id}", refused=True, doubt=self.doubt)
+        below = [s for s in mine if s.header < header_id <= s.header + STEP]
+        stream = max(below, key=lambda s: s.header) if below else None
+        if stream is None:
+            stream = Stream(connection, header_id, now_s, now_s)
+            self.streams.append(stream)
+        stream.header, stream.last = header_id, now_s
+        return self._judge(stream, now_s)
+
+    def _judge(self, stream: Stream, now_s: float) -> Verdict:
+        rival = next((s for s in self.streams if s is not stream and _overlap(s, stream)), None)
+        if rival is not None:  # two sources at once: nothing of either is taken while it lasts
+            alarm = ""
+            if not self.doubt:
+                self.doubt = alarm = self._why(stream, rival)
+            return Verdict(False, "its states come from two sources", alarm=alarm, doubt=self.doubt)
+        cleared = bool(self.doubt)
+        others = [s for s in self.streams if s is not stream]
+        if stream is self.trusted or cleared or all(now_s - s.last >= FRESH_S for s in others):
+            self.trusted, self.doubt = stream, ""
+            self.streams = [stream, *(s for s in others if not cleared)]
+            return Verdict(True, trusted_again=cleared)
+        return Verdict(False, f"headerId {stream.header} starts a new stream while another was heard {now_s - max(s.last for s in others):.1f} s ago")
+
+    def _why(self, a: Stream, b: Stream) -> str:
+        tail = "nothing is sent to it while this lasts"
+        if a.connection != b.connection:
+            return f"two robots report as {self.robot} (connections {', '.join(sorted([a.connection, b.connection]))}): {tail}"
+        low, high = sorted((a.header, b.header))
+        return (f"{self.robot}: its states come from two sources on one link (headerIds near {low} and {high}): "
+                f"a forged or replayed stream? {tail}")
 
 
 def marks(st) -> tuple[tuple[int, bool], ...]:

@@ -76,9 +76,55 @@ def test_a_forged_state_far_ahead_on_an_unsecured_broker_does_not_silence_the_ro
             attacker = _client(address, name="anonymous")
             attacker.publish(mqtt_topic("patrol", fleet.id, "state"), encode(forged)).wait_for_publish(5)
             assert fleet.service.wait_finished(reply["mission_id"], 60)  # the real robot's stream won
-            assert any("came ahead of its own stream" in r.getMessage() or "headerId jumps" in r.getMessage()
-                       for r in caplog.records if "ALARM" in r.getMessage())
+            assert any("its states come from two sources" in r.getMessage() for r in caplog.records if "ALARM" in r.getMessage())
             attacker.loop_stop()
+        finally:
+            fleet.close()
+
+
+def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_dispatched_while_they_last(site, tmp_path, caplog):
+    """Finding 6: a copy of the robot's state 5000 ahead in headerId, at (1, 1), every 0.3 s
+    through an unsecured broker. The alarm comes while the forger goes on; the service never shows
+    the robot at (1, 1); a patrol asked for meanwhile is withheld from it; once the forger stops,
+    the robot is trusted again, is sent its order, and the patrol ends finished."""
+    caplog.set_level("INFO", logger="patrol.service")
+    with broker(tmp_path) as address:
+        fleet = Fleet(site, address)
+        svc, rid = fleet.service, fleet.id
+        try:
+            wait_for(lambda: svc.core.progress[rid].last_state is not None, 10, "the robot's first state")
+            real = svc.core.progress[rid].last_state
+            attacker, stop, shown = _client(address, name="anonymous"), threading.Event(), []
+
+            def forge():
+                k = 0
+                while not stop.is_set():
+                    k += 1
+                    forged = real.model_copy(update={"headerId": real.headerId + 5000 + k,
+                                                     "agvPosition": real.agvPosition.model_copy(update={"x": 1.0, "y": 1.0})})
+                    attacker.publish(mqtt_topic("patrol", rid, "state"), encode(forged))
+                    st = svc.core.progress[rid].last_state  # (None from a dispatch until a state is taken)
+                    shown.append((st.agvPosition.x, st.agvPosition.y) if st is not None else None)
+                    stop.wait(0.3)
+
+            forger = threading.Thread(target=forge, daemon=True)
+            forger.start()
+            try:
+                wait_for(lambda: svc.core.withheld(rid), 20, "the doubt")
+                assert any("two sources" in r.getMessage() for r in caplog.records if "ALARM" in r.getMessage())
+                mid = request_mission(fleet.bus.open(), site.config.site, {})["mission_id"]
+                wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
+                assert fleet.robot.sim.order is None or fleet.robot.sim.order.orderId != order_of(mid, rid)  # (never reached the robot)
+                wait_for(lambda: len(shown) >= 8, 20, "a few more forged states")
+                assert svc.core.withheld(rid)  # (the forger goes on: so does the doubt)
+            finally:
+                stop.set()
+                forger.join()
+                attacker.loop_stop()
+            assert (1.0, 1.0) not in shown
+            assert svc.wait_finished(mid, 90)
+            assert fleet.robot.sim.order.orderId == order_of(mid, rid) and not svc.core.withheld(rid)
+            assert any("trusted again" in r.getMessage() for r in caplog.records)
         finally:
             fleet.close()
 

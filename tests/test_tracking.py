@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 
 from mission.nodes import Node
-from mission.tracking import MAX_HEADER_JUMP, StateGate, reached_nodes
+from mission.tracking import FRESH_S, MAX_HEADER_JUMP, QUIET_S, StateGate, reached_nodes
 from transport.messages import timestamp
 
 NOW = 1_800_000_000.0
@@ -40,7 +40,10 @@ def test_a_poisoned_header_id_does_not_blind_the_gate_to_later_states():
     poison = g.admit("dog-1", "patrol", 2 ** 62, STAMP, "a", NOW)
     assert not poison.take and poison.refused and "jumps" in poison.reason
     assert g.admit("dog-1", "patrol", 11, STAMP, "a", NOW + 0.1).take  # the real robot goes on
-    assert g.admit("dog-1", "patrol", 11 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2).take  # a big but possible step
+    # a big but possible step: after an outage (the stream silent meanwhile) it is taken; right
+    # after the robot's last state it is a second source, held back
+    assert not g.admit("dog-1", "patrol", 11 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2).take
+    assert g.admit("dog-1", "patrol", 12 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2 + FRESH_S).take
 
 
 def test_repeats_are_ignored_not_refused_and_a_new_connection_counts_afresh():
@@ -71,6 +74,50 @@ def test_two_robots_with_one_id_raise_one_alarm():
             alarms.append(v.alarm)
     raised = [a for a in alarms if a]
     assert len(raised) == 1 and "two robots report as dog-1" in raised[0]
+
+
+def test_a_forged_stream_beside_the_robots_own_is_a_doubt_at_once_for_as_long_as_it_lasts():
+    """Finding 6: a copy of the robot's state 5000 ahead in headerId, every 0.3 s, through one
+    bridge (one connection): the alarm comes on the robot's next state, nothing of either stream
+    is taken while both go on, and once the forger has been silent for QUIET_S the robot's own
+    stream is taken again (and said so)."""
+    g, t = gate(), NOW
+    assert g.admit("dog-1", "patrol", 100, STAMP, "bridge", t).take
+    forged = g.admit("dog-1", "patrol", 5100, STAMP, "bridge", t + 0.1)
+    assert not forged.take and not forged.alarm  # (held back: the robot's own stream was heard just now)
+    own = g.admit("dog-1", "patrol", 101, STAMP, "bridge", t + 0.2)
+    assert not own.take and "two sources on one link" in own.alarm and "near 101 and 5100" in own.alarm and own.doubt
+    verdicts = []
+    for k in range(1, 40):  # 12 s of both: every 0.3 s a forged one, every 0.1 s the robot's
+        verdicts.append(g.admit("dog-1", "patrol", 5100 + k, STAMP, "bridge", t + 0.2 + 0.3 * k))
+        for j in range(3):
+            verdicts.append(g.admit("dog-1", "patrol", 101 + 3 * k + j, STAMP, "bridge", t + 0.2 + 0.3 * k + 0.1 * j + 0.05))
+    assert not any(v.take for v in verdicts) and not any(v.alarm for v in verdicts)  # (one alarm for the episode)
+    assert all(v.doubt for v in verdicts) and g.doubt
+    stop = t + 0.2 + 0.3 * 39  # the forger stops; the robot goes on
+    h = 101 + 3 * 40
+    mine = [g.admit("dog-1", "patrol", h + k, STAMP, "bridge", stop + 0.1 * (k + 1)) for k in range(int(QUIET_S / 0.1) + 5)]
+    back = [v for v in mine if v.take]
+    assert back and back[0].trusted_again and not back[0].doubt and all(not v.trusted_again for v in back[1:])
+    assert all(not v.take for v in mine[:int(QUIET_S / 0.1) - 1])  # (until the forger has been silent QUIET_S)
+    assert g.doubt == ""
+
+
+def test_one_forged_state_is_a_short_doubt_and_a_restart_or_an_outage_is_none():
+    g = gate()
+    assert g.admit("dog-1", "patrol", 100, STAMP, "bridge", NOW).take
+    assert not g.admit("dog-1", "patrol", 5100, STAMP, "bridge", NOW + 0.1).take
+    assert g.admit("dog-1", "patrol", 101, STAMP, "bridge", NOW + 0.2).alarm  # a second source, once is enough
+    assert g.admit("dog-1", "patrol", 102, STAMP, "bridge", NOW + 0.2 + QUIET_S).trusted_again
+    # a restart without a connection message (headerIds from 1 again, the old stream silent)
+    g = gate()
+    assert g.admit("dog-1", "patrol", 900, STAMP, "bridge", NOW).take
+    v = g.admit("dog-1", "patrol", 1, STAMP, "bridge", NOW + FRESH_S)
+    assert v.take and not v.alarm and not v.doubt
+    assert g.admit("dog-1", "patrol", 2, STAMP, "bridge", NOW + FRESH_S + 0.1).take
+    # the link back after an outage: the robot counted on meanwhile
+    assert g.admit("dog-1", "patrol", 2 + 50_000, STAMP, "bridge", NOW + 60).take
+    assert g.doubt == ""
 
 
 def test_a_restart_alone_is_no_twin():

@@ -266,6 +266,11 @@ class MissionService:
             return
         for rp in sent:
             with self.lock:
+                why = self.core.withheld(rp.robot.id)
+                if why:  # (sent once the doubt is over: core.send_again)
+                    log.warning("%s %s update %d to %s withheld: %s", kind, mission_id, ids[rp.robot.id], rp.robot.id, why)
+                    self.recorder.write(mission_id, lambda m, rp=rp: m.event("withheld", rp.robot.id, why))
+                    continue
                 prog = self.core.progress[rp.robot.id]
                 through = prog.through if prog.through >= 0 else self.core.passage.first_through(mission_id, rp, self.clock())
                 start = prog.from_node if prog.through >= 0 else 0

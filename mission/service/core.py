@@ -96,6 +96,7 @@ class ServiceCore:
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
     findings: Findings = field(init=False)  # what the patrol reads
+    site_doubt: str = ""  # why the site's keys are not its own now (another service on them: ``site_conflict``)
 
     def __post_init__(self) -> None:
         self.operator = OperatorControl(self)
@@ -116,6 +117,8 @@ class ServiceCore:
         if not verdict.take:
             return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
         prog = self.progress[robot]
+        if verdict.trusted_again:  # one stream again: what was withheld meanwhile is sent now
+            out += [Note(prog.mission, robot, "trusted again", "its states come from one source again")] + self.send_again(robot, now)
         prog.last_state = st
         self.now = max(self.now, now)
         self.passage.moved(prog, st, now)
@@ -160,6 +163,33 @@ class ServiceCore:
             out += [Save(robot), ClearOrder(robot), Note(prog.mission, robot, "finished"), Finished(robot, prog.mission)]
             out += self.close_if_done(prog.mission)
         return out
+
+    def withheld(self, robot: str) -> str:
+        """Why nothing is dispatched to ``robot`` now ("": it may be): its site is claimed twice
+        (``site_conflict``), or its states come from two sources (``mission.tracking``)."""
+        gate = self.gates.get(robot)
+        return self.site_doubt or (gate.doubt if gate is not None else "")
+
+    def site_conflict(self, why: str, now: float) -> list:
+        """The site's keys are claimed by another service (``why``; "": no longer): an alarm, and
+        nothing dispatched to any robot while it lasts; when it ends, what was withheld is sent."""
+        was, self.site_doubt = self.site_doubt, why
+        if why and not was:  # (into each running mission's record, or the log alone)
+            text = f"{why}: nothing is sent to this site's robots while this lasts"
+            return [Alarm(mid, "", text) for mid in sorted(self.plans) if mid not in self.ended] or [Alarm("", "", text)]
+        if was and not why:
+            return [Note("", "", "trusted again", "this site's keys are its own again")] + [d for rid in sorted(self.progress)
+                                                                                              for d in self.send_again(rid, now)]
+        return []
+
+    def send_again(self, robot: str, now: float) -> list:
+        """The robot's current order, sent again (a dispatch or update withheld while it was in
+        doubt), if it is out on a mission; a robot that has it ignores it."""
+        prog = self.progress[robot]
+        if self.withheld(robot) or prog.mission not in self.plans or prog.finished or prog.lost or prog.cancel:
+            return []
+        prog.sent_at, prog.resends = now, 0
+        return [Resend(prog.mission, robot, prog.update_id)]
 
     def online(self, robot: str, connection: str) -> list:
         """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
