@@ -511,6 +511,7 @@ class RobotNode:
         self.session, self.sim, self.rate_hz, self.clock, self.wall, self.log = session, sim, rate_hz, clock, wall, log
         self.limits = limits
         self._lock = threading.Lock()
+        self._sending = threading.Lock()  # one state put at a time, in headerId order
         self._stop = threading.Event()
         self.link = link if link is not None else RobotLink(session, sim.manufacturer, sim.serial)
         self.bad_messages = 0  # refused as malformed
@@ -614,9 +615,10 @@ class RobotNode:
             self.link.put("factsheet", encode(fs))
 
     def publish_state(self) -> State:
-        with self._lock:
-            st = self.sim.state(self.clock(), timestamp(self.wall()))
-        self.link.put("state", encode(st))
+        with self._sending:  # (headerIds go out in the order they are given: the cycle and an event's state never swap)
+            with self._lock:
+                st = self.sim.state(self.clock(), timestamp(self.wall()))
+            self.link.put("state", encode(st))
         return st
 
     def _run(self) -> None:

@@ -75,12 +75,17 @@ class Stream:
     header: int  # its last headerId
     first: float  # service time it was first heard
     last: float  # ... and last
+    count: int = 1  # states heard on it
+    ahead: bool = False  # it began ahead of the stream taken on its connection (a jump of more than STEP)
 
 
-def _overlap(a: Stream, b: Stream) -> bool:
-    """Each stream was heard after the other began: two sources at once (one that follows another,
-    as after a restart or an outage, is none)."""
-    return a.last >= b.first and b.last >= a.first
+def _rivals(a: Stream, b: Stream) -> bool:
+    """Two sources at once: a stream that began ahead of the one taken, within ``FRESH_S`` of
+    it; or two that each went on after the other began (one that follows another, as after a
+    restart or an outage, is none; nor is one state alone a little behind: sent out of order)."""
+    if a.ahead or b.ahead:
+        return a.last > b.first - FRESH_S and b.last > a.first - FRESH_S
+    return a.count >= 2 and b.count >= 2 and a.last >= b.first and b.last >= a.first
 
 
 @dataclass
@@ -120,13 +125,14 @@ class StateGate:
         below = [s for s in mine if s.header < header_id <= s.header + STEP]
         stream = max(below, key=lambda s: s.header) if below else None
         if stream is None:
-            stream = Stream(connection, header_id, now_s, now_s)
+            taken = self.trusted if self.trusted is not None and self.trusted.connection == connection else None
+            stream = Stream(connection, header_id, now_s, now_s, 0, taken is not None and header_id > taken.header)
             self.streams.append(stream)
-        stream.header, stream.last = header_id, now_s
+        stream.header, stream.last, stream.count = header_id, now_s, stream.count + 1
         return self._judge(stream, now_s)
 
     def _judge(self, stream: Stream, now_s: float) -> Verdict:
-        rival = next((s for s in self.streams if s is not stream and _overlap(s, stream)), None)
+        rival = next((s for s in self.streams if s is not stream and _rivals(s, stream)), None)
         if rival is not None:  # two sources at once: nothing of either is taken while it lasts
             alarm = ""
             if not self.doubt:

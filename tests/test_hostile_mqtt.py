@@ -110,8 +110,8 @@ def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_disp
             forger = threading.Thread(target=forge, daemon=True)
             forger.start()
             try:
-                wait_for(lambda: svc.core.withheld(rid), 20, "the doubt")
-                assert any("two sources" in r.getMessage() for r in caplog.records if "ALARM" in r.getMessage())
+                wait_for(lambda: any("ALARM" in r.getMessage() and "two sources" in r.getMessage() for r in caplog.records), 20, "the alarm")
+                assert svc.core.withheld(rid)
                 mid = request_mission(fleet.bus.open(), site.config.site, {})["mission_id"]
                 wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
                 assert fleet.robot.sim.order is None or fleet.robot.sim.order.orderId != order_of(mid, rid)  # (never reached the robot)
@@ -274,3 +274,48 @@ def test_fuzzing_the_blockages_control_and_the_bridge_leaves_them_working(site, 
     assert report["failures"] == {"service": 0, "bridge": 0}
     assert report["bridge (MQTT side)"]["dropped"] > 10  # (and the rest carried: well formed, for the service to judge)
     assert report["the patrol beside it"] == {"finished": 1}
+
+
+def test_the_vehicle_cap_serves_known_vehicles_always_and_gives_a_silent_strangers_place_to_a_newcomer():
+    from transport.mqtt import VehicleCap
+
+    cap = VehicleCap(known={("patrol", "dog-1")}, others=True, cap=3, stale_s=60.0)
+    assert [cap.admit(("x", f"fake-{k}"), 0.0) for k in range(3)] == [(True, None)] * 3
+    assert cap.admit(("x", "fake-3"), 10.0) == (False, None)  # (full; none silent long enough)
+    assert cap.admit(("patrol", "dog-1"), 10.0) == (True, None)  # (a site's own robot: never counted)
+    assert cap.admit(("x", "fake-1"), 30.0) == (True, None)  # (served already: heard again)
+    assert cap.admit(("x", "fake-3"), 61.0) == (True, ("x", "fake-0"))  # (fake-0 silent 61 s: its place)
+    assert cap.admit(("x", "fake-4"), 62.0) == (True, ("x", "fake-2"))
+    assert cap.admit(("x", "fake-5"), 63.0) == (False, None)  # (fake-1 was heard at 30 s: silent 33 s only)
+    mine = VehicleCap(known={("patrol", "dog-1")}, others=False)
+    assert mine.admit(("x", "fake-0"), 0.0) == (False, None) and mine.admit(("patrol", "dog-1"), 0.0) == (True, None)
+
+
+def test_a_flood_of_made_up_vehicles_never_locks_out_the_sites_own_and_a_refused_vehicle_is_an_alarm(site, tmp_path):
+    """Finding 7: 3000 made-up serials fill the cap; the site's own robot, connecting after them,
+    is served (its token on the Zenoh side), and a vehicle refused for the cap is named in an
+    ALARM line of the bridge's log."""
+    def online(serial: str) -> bytes:
+        return json.dumps({"headerId": 1, "timestamp": "2026-12-17T00:00:00.000Z", "version": "2.1.0", "manufacturer": "patrol",
+                           "serialNumber": serial, "connectionState": "ONLINE"}).encode()
+
+    unbounded = lambda port: f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n"  # noqa: E731
+    own = site.config.robots[0].id
+    with broker(tmp_path, unbounded) as address:
+        with Bus() as bus:
+            logs: list[str] = []
+            bridge = MqttBridge(bus.open(), address, vehicles=[("patrol", own)], others=True, log=logs.append)
+            try:
+                attacker = _client(address, name="anonymous")
+                for k in range(3000):
+                    attacker.publish(mqtt_topic("patrol", f"fake-{k}", "connection"), online(f"fake-{k}"), qos=1)
+                attacker.publish(mqtt_topic("patrol", own, "connection"), online(own), qos=1).wait_for_publish(5)
+                wait_for(lambda: ("patrol", own) in bridge.tokens, 30, f"the site's own robot served ({bridge.counts})")
+                wait_for(lambda: bridge.counts["to_zenoh"] + bridge.counts["dropped"] >= 3001, 30, f"the flood through ({bridge.counts})")
+                assert len(bridge.tokens) == MAX_VEHICLES + 1 and bridge.counts["capped"] == 3000 - MAX_VEHICLES
+                alarms = [line for line in logs if line.startswith("ALARM mqtt-bridge:")]
+                assert alarms and f"patrol/fake-{MAX_VEHICLES} is not served" in alarms[0] and "--site" in alarms[0]
+                assert len(alarms) <= 100 + 3  # (named one by one up to a hundred, then one line per thousand)
+                attacker.loop_stop()
+            finally:
+                bridge.close()

@@ -251,3 +251,94 @@ def test_the_report_shows_units_as_people_write_them():
     report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), (_row(value=41.5, unit="degC"),), (), ())
     page = html(report, {})
     assert "41.5 °C" in page and "degC" not in page
+
+
+# --- two claimants are a conflict -------------------------------------------------------------------------
+def test_a_service_tells_its_own_claim_from_a_second_process_and_from_another_sites_service():
+    from mission.sites.status import claim_conflict
+
+    assert claim_conflict("a", "z1", {("a", "z1")}) == ""
+    twin = claim_conflict("a", "z1", {("a", "z1"), ("a", "z2")})
+    assert "site a is served by another process too (claimant z2)" in twin and "the service of" not in twin
+    other = claim_conflict("a", "z1", {("a", "z1"), ("b", "z3")})
+    assert "the service of site b is on this site's keys" in other and "--namespace" in other
+
+
+def test_a_site_two_services_answer_for_is_a_conflict_listing_each_and_a_site_without_namespace_is_warned_of():
+    from mission.sites.status import claims_seen
+
+    seen = claims_seen([("", "patrol/a/service"), ("", "patrol/a/service/z1"), ("x", "patrol/a/service/z2"), ("", "patrol/b/service"),
+                        ("c", "patrol/c/service/z9"), ("", "patrol/bad")])
+    assert seen == {"a": {"": {"z1"}, "x": {"z2"}}, "b": {"": {""}}, "c": {"c": {"z9"}}}
+    claimants = [{"namespace": "", "claimant": "z1", "status": "answered"}, {"namespace": "x", "claimant": "z2", "status": "no answer"}]
+    view = {s["site"]: s for s in fleet_view({"a": "", "b": "", "c": "c"}, {"b": ("", {**GOOD, "site": "b"}), "c": ("c", {**GOOD, "site": "c"})},
+                                              conflicts={"a": claimants})["sites"]}
+    assert view["a"]["conflict"] == claimants and view["a"]["robots"] == [] and "2 services answer for this site" in view["a"]["note"]
+    assert "without a namespace" in view["b"]["warning"] and view["b"]["robots"] == GOOD["robots"]  # (listed, not left out)
+    assert "warning" not in view["c"] and "warning" not in view["a"]
+
+
+def _site(tmp_path, name):
+    from mission.config import load_site
+    from tests.sites import make_site
+
+    folder = tmp_path / name
+    folder.mkdir()
+    return load_site(make_site(folder, points=2, robots=1, site=name))
+
+
+def test_two_services_for_one_site_alarm_withhold_every_order_and_the_control_room_lists_both(tmp_path, capsys, caplog):
+    from mission.client import request_mission
+    from mission.service import MissionService
+    from tests.running import wait_for
+
+    caplog.set_level("INFO", logger="patrol.service")
+    site = _site(tmp_path, "yard")
+    with Bus() as bus:
+        first = MissionService(site, bus.service_session)
+        second = MissionService(site, bus.open())  # (started by mistake beside it, no namespace)
+        try:
+            assert "served by another process too" in second.core.site_doubt  # (known before it could dispatch)
+            wait_for(lambda: sum("ALARM site yard is served by another process too" in r.getMessage() for r in caplog.records) == 2, 10,
+                     "the first service to see the second, and both to say so")
+            assert first.core.site_doubt
+            capsys.readouterr()
+            assert main(["fleet", "--connect", bus.endpoint, "--json"]) == 3
+            (entry,) = json.loads(capsys.readouterr().out)["sites"]
+            zids = sorted(str(s.endpoint.claimant) for s in (first, second))
+            assert sorted(c["claimant"] for c in entry["conflict"]) == zids and entry["robots"] == []
+            assert all(c["status"] == "answered" and c["robots"] == ["dog-1"] for c in entry["conflict"])
+            assert main(["fleet", "--connect", bus.endpoint]) == 3
+            err = capsys.readouterr().err
+            assert "yard: CONFLICT" in err and all(z in err for z in zids)
+            request_mission(bus.open(), "yard", {})  # (whichever of the two plans it, neither sends it)
+            wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
+            assert not any(r.getMessage().startswith("dispatch ") and "withheld" not in r.getMessage() for r in caplog.records)
+        finally:
+            second.close()
+        wait_for(lambda: any("trusted again" in r.getMessage() and "keys are its own again" in r.getMessage() for r in caplog.records), 10,
+                 "the first service on its own again")
+        assert not first.core.site_doubt
+        first.close()
+
+
+def test_two_sites_without_namespaces_on_one_link_are_both_listed_warned_of_and_dispatch_nothing(tmp_path, capsys):
+    from mission.service import MissionService
+    from tests.running import wait_for
+
+    a, b = _site(tmp_path, "north"), _site(tmp_path, "south")
+    with Bus() as bus:
+        services = [MissionService(a, bus.service_session), MissionService(b, bus.open())]
+        try:
+            wait_for(lambda: all(s.core.site_doubt for s in services), 10, "both services to see the other")
+            assert "the service of site south is on this site's keys" in services[0].core.site_doubt
+            assert "the service of site north is on this site's keys" in services[1].core.site_doubt
+            assert services[0].core.withheld("dog-1") and services[1].core.withheld("dog-1")
+            capsys.readouterr()
+            main(["fleet", "--connect", bus.endpoint, "--json"])
+            sites = {s["site"]: s for s in json.loads(capsys.readouterr().out)["sites"]}
+            assert set(sites) == {"north", "south"} and all("without a namespace" in s["warning"] for s in sites.values())
+            assert all(s["robots"][0]["id"] == "dog-1" for s in sites.values())
+        finally:
+            for s in services:
+                s.close()

@@ -40,10 +40,13 @@ def test_a_poisoned_header_id_does_not_blind_the_gate_to_later_states():
     poison = g.admit("dog-1", "patrol", 2 ** 62, STAMP, "a", NOW)
     assert not poison.take and poison.refused and "jumps" in poison.reason
     assert g.admit("dog-1", "patrol", 11, STAMP, "a", NOW + 0.1).take  # the real robot goes on
-    # a big but possible step: after an outage (the stream silent meanwhile) it is taken; right
-    # after the robot's last state it is a second source, held back
-    assert not g.admit("dog-1", "patrol", 11 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2).take
-    assert g.admit("dog-1", "patrol", 12 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2 + FRESH_S).take
+    # a big but possible step right after the robot's last state: a second source, an alarm at
+    # once, until it has been silent QUIET_S; after an outage (the stream silent meanwhile) it is taken
+    ahead = g.admit("dog-1", "patrol", 11 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.2)
+    assert not ahead.take and "two sources" in ahead.alarm
+    assert g.admit("dog-1", "patrol", 12, STAMP, "a", NOW + 0.3).doubt
+    assert g.admit("dog-1", "patrol", 13, STAMP, "a", NOW + 0.3 + QUIET_S).trusted_again
+    assert g.admit("dog-1", "patrol", 13 + MAX_HEADER_JUMP, STAMP, "a", NOW + 0.3 + QUIET_S + FRESH_S).take
 
 
 def test_repeats_are_ignored_not_refused_and_a_new_connection_counts_afresh():
@@ -83,10 +86,10 @@ def test_a_forged_stream_beside_the_robots_own_is_a_doubt_at_once_for_as_long_as
     stream is taken again (and said so)."""
     g, t = gate(), NOW
     assert g.admit("dog-1", "patrol", 100, STAMP, "bridge", t).take
-    forged = g.admit("dog-1", "patrol", 5100, STAMP, "bridge", t + 0.1)
-    assert not forged.take and not forged.alarm  # (held back: the robot's own stream was heard just now)
+    forged = g.admit("dog-1", "patrol", 5100, STAMP, "bridge", t + 0.1)  # (ahead of the stream taken, heard just now)
+    assert not forged.take and "two sources on one link" in forged.alarm and "near 100 and 5100" in forged.alarm
     own = g.admit("dog-1", "patrol", 101, STAMP, "bridge", t + 0.2)
-    assert not own.take and "two sources on one link" in own.alarm and "near 101 and 5100" in own.alarm and own.doubt
+    assert not own.take and not own.alarm and own.doubt
     verdicts = []
     for k in range(1, 40):  # 12 s of both: every 0.3 s a forged one, every 0.1 s the robot's
         verdicts.append(g.admit("dog-1", "patrol", 5100 + k, STAMP, "bridge", t + 0.2 + 0.3 * k))
@@ -106,8 +109,8 @@ def test_a_forged_stream_beside_the_robots_own_is_a_doubt_at_once_for_as_long_as
 def test_one_forged_state_is_a_short_doubt_and_a_restart_or_an_outage_is_none():
     g = gate()
     assert g.admit("dog-1", "patrol", 100, STAMP, "bridge", NOW).take
-    assert not g.admit("dog-1", "patrol", 5100, STAMP, "bridge", NOW + 0.1).take
-    assert g.admit("dog-1", "patrol", 101, STAMP, "bridge", NOW + 0.2).alarm  # a second source, once is enough
+    assert g.admit("dog-1", "patrol", 5100, STAMP, "bridge", NOW + 0.1).alarm  # a second source, once is enough
+    assert not g.admit("dog-1", "patrol", 101, STAMP, "bridge", NOW + 0.2).take
     assert g.admit("dog-1", "patrol", 102, STAMP, "bridge", NOW + 0.2 + QUIET_S).trusted_again
     # a restart without a connection message (headerIds from 1 again, the old stream silent)
     g = gate()
@@ -115,6 +118,10 @@ def test_one_forged_state_is_a_short_doubt_and_a_restart_or_an_outage_is_none():
     v = g.admit("dog-1", "patrol", 1, STAMP, "bridge", NOW + FRESH_S)
     assert v.take and not v.alarm and not v.doubt
     assert g.admit("dog-1", "patrol", 2, STAMP, "bridge", NOW + FRESH_S + 0.1).take
+    # one state out of order (a little behind) is ignored, not a second source
+    assert not g.admit("dog-1", "patrol", 1, STAMP, "bridge", NOW + FRESH_S + 0.2).take
+    v = g.admit("dog-1", "patrol", 3, STAMP, "bridge", NOW + FRESH_S + 0.3)
+    assert v.take and not v.doubt
     # the link back after an outage: the robot counted on meanwhile
     assert g.admit("dog-1", "patrol", 2 + 50_000, STAMP, "bridge", NOW + 60).take
     assert g.doubt == ""

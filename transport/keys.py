@@ -80,6 +80,26 @@ def service_key(site: str) -> str:
     return f"{ROOT}/{site}/service"
 
 
+def claim_key(site: str, claimant: str) -> str:
+    """A site service's claim on its site's keys: a liveliness token naming its process (its Zenoh
+    session's id), so that two services answering for one site, or one site's service on
+    another's keys, are seen as two (two tokens on ``service_key`` alone are one)."""
+    return f"{service_key(site)}/{claimant}"
+
+
+def claims_pattern(site: str = "*") -> str:
+    """Every service's liveliness, with its claim or without (``service_key`` and ``claim_key``)."""
+    return f"{service_key(site)}/**"
+
+
+def parse_claim_key(key: str) -> tuple[str, str] | None:
+    """(site, claimant) of a ``service_key`` ("" for the claimant) or ``claim_key``, or None."""
+    parts = key.split("/")
+    if len(parts) in (3, 4) and parts[0] == ROOT and parts[2] == "service" and parts[1] and all(parts):
+        return parts[1], (parts[3] if len(parts) == 4 else "")
+    return None
+
+
 def anywhere(key: str) -> str:
     """``key`` under any namespace (``**/`` matches none too): what a control room asks for."""
     return f"**/{key}"

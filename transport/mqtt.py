@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 import uuid
 from collections.abc import Callable
 
@@ -111,7 +112,40 @@ class MqttRobotLink:
         self.client.disconnect()
 
 
-MAX_VEHICLES = 100  # vehicles a bridge serves when it is not told which (``vehicles``)
+MAX_VEHICLES = 100  # vehicles not of its sites a bridge serves at most (all it serves when it is not told which: ``vehicles``)
+STALE_S = 60.0  # ... one of them silent this long gives its place up to a newcomer when the cap is full
+TOLD_CAPPED = 100  # vehicles refused for the cap that are named in the log, one line each; after them, one line per 1000
+
+
+class VehicleCap:
+    """Which vehicles a bridge serves (pure: the clock is passed in). The ``known`` ones (its
+    sites' robots) always, and never counted against the cap; if ``others``, vehicles it was
+    not told of too, at most ``cap`` of them at once: when they are that many, a newcomer takes
+    the place of the one silent longest if it has been silent ``stale_s``, and is refused
+    otherwise (the caller logs that, loudly)."""
+
+    def __init__(self, known=None, others: bool = True, cap: int = MAX_VEHICLES, stale_s: float = STALE_S):
+        self.known, self.others, self.cap, self.stale_s = set(known or ()), others, cap, stale_s
+        self.strangers: dict = {}  # vehicle -> when it was last heard, for those served that are not known
+
+    def admit(self, vehicle, now: float) -> tuple[bool, object]:
+        """(served, the stranger it replaces or None)."""
+        if vehicle in self.known:
+            return True, None
+        if not self.others:
+            return False, None
+        if vehicle in self.strangers or len(self.strangers) < self.cap:
+            self.strangers[vehicle] = now
+            return True, None
+        oldest = min(self.strangers, key=lambda v: (self.strangers[v], v))
+        if now - self.strangers[oldest] < self.stale_s:
+            return False, None
+        del self.strangers[oldest]
+        self.strangers[vehicle] = now
+        return True, oldest
+
+    def forget(self, vehicle) -> None:
+        self.strangers.pop(vehicle, None)
 _CHUNK = re.compile(r"[A-Za-z0-9_.:-]{1,64}")  # a manufacturer or serial number usable in a Zenoh key
 _TO_ZENOH_LIMITS = {"state": "State", "connection": "Connection", "factsheet": "Factsheet", "visualization": "State"}
 
@@ -122,23 +156,26 @@ class MqttBridge:
     Every message from the broker is handled under its own guard: a topic that is no VDA 5050
     topic of a vehicle it serves, an unusable key, or a payload too large, too deep or not JSON
     is dropped, counted (``counts``) and logged with the reason, and the bridge goes on. It
-    serves ``vehicles`` ((manufacturer, serial) pairs; None: the first ``MAX_VEHICLES`` that
-    come). A vehicle's liveliness token and publishers go when it says OFFLINE (or its last
+    serves ``vehicles`` ((manufacturer, serial) pairs, its sites' robots) always and, if
+    ``others`` (the default without ``vehicles``), up to ``MAX_VEHICLES`` vehicles it was not told
+    of (``VehicleCap``); a vehicle refused for that cap is logged as an ALARM. A vehicle's liveliness token and publishers go when it says OFFLINE (or its last
     will, CONNECTIONBROKEN, comes); when the bridge's own MQTT link drops, every token goes, so
     the service sees the vehicles silent and, if it lasts, lost. ``tls``: (CA, certificate,
     key) files for a broker that wants client certificates."""
 
-    def __init__(self, session, broker: str, log: Callable[[str], None] = lambda _m: None, vehicles=None, tls=None):
+    def __init__(self, session, broker: str, log: Callable[[str], None] = lambda _m: None, vehicles=None, tls=None, others: bool | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         from transport.zenoh import cached_publisher, late_joiner_subscriber, reliable_publisher
 
-        self.session, self.log = session, log
+        self.session, self.log, self.clock = session, log, clock
         self._cached, self._reliable = cached_publisher, reliable_publisher
         self.vehicles = None if vehicles is None else {tuple(v) for v in vehicles}
+        self.cap = VehicleCap(self.vehicles, others=self.vehicles is None if others is None else others)
         self.publishers: dict[str, object] = {}  # Zenoh key -> its publisher
         self.tokens: dict[tuple[str, str], object] = {}  # (manufacturer, serial) -> its liveliness token
-        self.seen: set = set()  # (manufacturer, serial) served so far
-        self.counts = {"to_zenoh": 0, "to_mqtt": 0, "refused": 0, "dropped": 0, "failed": 0}
+        self.counts = {"to_zenoh": 0, "to_mqtt": 0, "refused": 0, "dropped": 0, "failed": 0, "capped": 0}
         self.told: set = set()  # reasons logged once
+        self.capped: set = set()  # vehicles refused for the cap, named in the log
         self._lock = threading.Lock()
         self.client = _client(f"patrol-mqtt-bridge-{uuid.uuid4().hex[:8]}")  # (one id each: a broker drops a client whose id another takes)
         if tls is not None:
@@ -211,17 +248,20 @@ class MqttBridge:
         if not (_CHUNK.fullmatch(manufacturer) and _CHUNK.fullmatch(serial)):
             return self._drop(mqtt_key, "manufacturer and serialNumber must be 1-64 letters, digits or _.:-")
         vehicle = (manufacturer, serial)
-        if self.vehicles is not None and vehicle not in self.vehicles:
+        if self.vehicles is not None and vehicle not in self.vehicles and not self.cap.others:
             return self._drop(mqtt_key, f"{manufacturer}/{serial} is no vehicle of this bridge's sites", "not ours")
-        if vehicle not in self.seen and len(self.seen) >= (len(self.vehicles) if self.vehicles is not None else MAX_VEHICLES):
-            return self._drop(mqtt_key, f"more than {MAX_VEHICLES} vehicles: {manufacturer}/{serial} is not served", "cap")
         try:
             doc = decode_json(data, _TO_ZENOH_LIMITS[topic])
         except TransportError as exc:
             return self._drop(mqtt_key, str(exc), f"payload {topic}")
         key = robot_key(manufacturer, serial, topic)
         with self._lock:
-            self.seen.add(vehicle)
+            served, replaced = self.cap.admit(vehicle, self.clock())
+        if replaced is not None:
+            self._let_go(*replaced, f"silent {STALE_S:g} s, its place given to {manufacturer}/{serial}")
+        if not served:
+            return self._capped(manufacturer, serial)
+        with self._lock:
             pub = self.publishers.get(key)
             if pub is None:
                 make = self._cached if topic in ("connection", "factsheet") else self._reliable
@@ -238,26 +278,38 @@ class MqttBridge:
 
         state = doc.get("connectionState") if isinstance(doc, dict) else None
         with self._lock:
-            token = self.tokens.pop((manufacturer, serial), None)
             if state == "ONLINE":
-                self.tokens[(manufacturer, serial)] = token or self.session.liveliness().declare_token(alive_key(manufacturer, serial))
+                if (manufacturer, serial) not in self.tokens:
+                    self.tokens[(manufacturer, serial)] = self.session.liveliness().declare_token(alive_key(manufacturer, serial))
                 return
             if state not in ("OFFLINE", "CONNECTIONBROKEN"):
-                if token is not None:
-                    self.tokens[(manufacturer, serial)] = token
                 self.counts["refused"] += 1
                 return
-            gone = [k for k in self.publishers if k.startswith(robot_key(manufacturer, serial, ""))]
-            pubs = [self.publishers.pop(k) for k in gone]
-            self.seen.discard((manufacturer, serial))
-        if token is not None:
-            token.undeclare()
-        for pub in pubs:
+        self._let_go(manufacturer, serial, f"is {state}")
+
+    def _let_go(self, manufacturer: str, serial: str, why: str) -> None:
+        """A vehicle no longer served (``why``): its token and publishers go."""
+        with self._lock:
+            token = self.tokens.pop((manufacturer, serial), None)
+            pubs = [self.publishers.pop(k) for k in [k for k in self.publishers if k.startswith(robot_key(manufacturer, serial, ""))]]
+            self.cap.forget((manufacturer, serial))
+        for obj in ([token] if token is not None else []) + pubs:
             try:
-                pub.undeclare()
+                obj.undeclare()
             except Exception:
                 pass
-        self.log(f"mqtt-bridge: {manufacturer}/{serial} is {state}")
+        self.log(f"mqtt-bridge: {manufacturer}/{serial} {why}")
+
+    def _capped(self, manufacturer: str, serial: str) -> None:
+        """A vehicle refused because the cap on vehicles not of its sites is full: never silent."""
+        self.counts["capped"] += 1
+        self.counts["dropped"] += 1
+        first = (manufacturer, serial) not in self.capped and len(self.capped) < TOLD_CAPPED
+        if first or self.counts["capped"] % 1000 == 0:
+            self.capped.add((manufacturer, serial))
+            self.log(f"ALARM mqtt-bridge: {manufacturer}/{serial} is not served: {len(self.cap.strangers)} vehicles not of this bridge's "
+                     f"sites are served already (the cap; {self.counts['capped']} messages refused so far). Name the site's robots "
+                     "with --site SITE.yaml: they are always served")
 
     def _from_zenoh(self, sample) -> None:
         parsed = parse_robot_key(str(sample.key_expr))

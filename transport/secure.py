@@ -43,12 +43,12 @@ from transport.keys import (
     alarms_pattern,
     alive_pattern,
     blockages_pattern,
+    claims_pattern,
     control_pattern,
     fleet_key,
     history_key,
     missions_pattern,
     robot_pattern,
-    service_key,
 )
 
 SERVICE_CN = "mission-service"
@@ -76,7 +76,7 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
          "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern(), fleet_key("*"), history_key("*")]},
         {"id": "operator sees the service", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": ["liveliness_query", "reply", "declare_liveliness_subscriber", "liveliness_token"],
-         "key_exprs": [service_key("*"), f"**/{service_key('*')}"]},
+         "key_exprs": [claims_pattern(), f"**/{claims_pattern()}"]},
         {"id": "operator hears alarms", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["declare_subscriber", "put"],
          "key_exprs": [alarms_pattern()]},
     ]
@@ -309,7 +309,7 @@ def control_access_control(sites: Sequence[str]) -> dict:
     """The control room router's ``access_control``: each site's router may carry only its
     own site's keys (so nothing of site A reaches site B); a viewer may read every site's status,
     history, liveliness and alarms; a controller may also send requests, control and answers."""
-    reads = {"query": [fleet_key("*"), history_key("*")], "live": [service_key("*")], "hear": [alarms_pattern()]}
+    reads = {"query": [fleet_key("*"), history_key("*")], "live": [claims_pattern()], "hear": [alarms_pattern()]}
     controls = [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]
     rules, subjects, policies = [], [], []
     for site in sites:

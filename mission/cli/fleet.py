@@ -226,7 +226,7 @@ def _today() -> str:
 
 def _cmd_mqtt_bridge(args) -> int:
     """``patrol mqtt-bridge --broker HOST:PORT``: VDA 5050 between an MQTT broker and the Zenoh keys."""
-    from transport.mqtt import MqttBridge
+    from transport.mqtt import MAX_VEHICLES, MqttBridge
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     from mission.config import load_site
@@ -239,9 +239,10 @@ def _cmd_mqtt_bridge(args) -> int:
         vehicles = [(r.manufacturer, r.id) for path in args.sites for r in load_site(path).config.robots]
     tls = mqtt_tls(args.mqtt_tls, BRIDGE_CN) if args.mqtt_tls else None
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
-    bridge = MqttBridge(session, args.broker, log=_say, vehicles=vehicles, tls=tls)
+    bridge = MqttBridge(session, args.broker, log=_say, vehicles=vehicles, tls=tls, others=vehicles is None or args.others)
     _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...)"
-         + (f", {len(vehicles)} vehicles" if vehicles is not None else "") + "; Ctrl-C to stop")
+         + (f", {len(vehicles)} vehicles" if vehicles is not None else "") + (f" (and up to {MAX_VEHICLES} others)" if bridge.cap.others else "")
+         + "; Ctrl-C to stop")
     try:
         while not stop.wait(1.0):
             bridge.check()  # (its MQTT link down: the vehicles' liveliness goes with it)
@@ -559,7 +560,9 @@ def _add_control(sub) -> None:
                                         "the Zenoh keys, with the standard's QoS and retain rules.")
     bridge.add_argument("--broker", required=True, metavar="HOST:PORT", help="the MQTT broker, e.g. 127.0.0.1:1883")
     bridge.add_argument("--site", action="append", metavar="SITE.yaml", dest="sites",
-                        help="serve only this site's robots (repeatable; default: the first 100 vehicles that come)")
+                        help="serve this site's robots, always (repeatable; default: the first 100 vehicles that come)")
+    bridge.add_argument("--others", action="store_true",
+                        help="with --site: serve vehicles of no site too, up to 100 at once (the site's robots never wait for them)")
     bridge.add_argument("--mqtt-tls", metavar="CERTS", help="connect with the certificate mqtt-bridge.pem from CERTS (patrol secure-config)")
     link_args(bridge)
     bridge.set_defaults(func=_cmd_mqtt_bridge)

@@ -29,15 +29,23 @@ def _cmd_fleet(args) -> int:
     finally:
         session.close()
     sites = view["sites"]
-    code = 0 if all(s["alive"] for s in sites) else 3
+    code = 0 if all(s["alive"] and not s.get("conflict") for s in sites) else 3
     if args.json:
         print(json.dumps(view))
         return code
     _say(f"{_n(len(sites), 'site')}, {sum(s['alive'] for s in sites)} alive")
     for s in sites:  # (what a site says is escaped for the terminal: a site may be hostile)
         state = "alive" if s["alive"] else "NOT ALIVE"
-        _say(printable(f"{s['site']}: " + (f"MALFORMED ({state})" if s.get("malformed") else state)
-                       + (f" (namespace {s['namespace']})" if s["namespace"] else "") + (f": {s['note']}" if s.get("note") else "")))
+        state = "CONFLICT" if s.get("conflict") else (f"MALFORMED ({state})" if s.get("malformed") else state)
+        _say(printable(f"{s['site']}: {state}" + (f" (namespace {s['namespace']})" if s["namespace"] else "")
+                       + (f": {s['note']}" if s.get("note") else "")))
+        for c in s.get("conflict", ()):
+            _say(printable(f"    claimant {c['claimant'] or '(an older service)'} " + (f"under namespace {c['namespace']}" if c["namespace"] else "without namespace")
+                           + f": {c['status']}" + (f", robots {', '.join(c['robots'])}" if c.get("robots") else "")))
+        if s.get("claim_conflict"):  # (what the site's service itself says of the claims on its keys)
+            _say(printable(f"    ALARM: {s['claim_conflict']}"))
+        if s.get("warning"):
+            _say(printable(f"    WARNING: {s['warning']}"))
         for m in s["missions"]:
             _say(printable(f"    mission {m['mission_id']} {m['status']} ({', '.join(m.get('robots', ()))})"))
         for r in s["robots"]:

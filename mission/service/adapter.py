@@ -153,15 +153,15 @@ class MissionService:
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
                            for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
+        from mission.sites.adapter import SiteEndpoint
+
+        self.endpoint = SiteEndpoint(self)  # its liveliness and claim (before anything is resent), what a control room asks of the site
         if self.state is not None:
             if resume:
                 resume_missions(self)
             else:
                 for m in self.state.missions(site=site.config.site, status=ACTIVE):
                     self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
-        from mission.sites.adapter import SiteEndpoint
-
-        self.endpoint = SiteEndpoint(self)  # what a control room asks of the site, and the service's liveliness
         log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
 
     # --- requests and plans --------------------------------------------------------------------

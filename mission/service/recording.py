@@ -95,7 +95,8 @@ class Recorder:
         elif isinstance(d, c.Record):
             self.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
         elif isinstance(d, c.Note):
-            (log.warning if d.kind in WARN else log.info)("mission %s: %s %s", d.mission, f"{d.robot} {d.kind}".strip(), d.text)
+            (log.warning if d.kind in WARN else log.info)("%s: %s %s", f"mission {d.mission}" if d.mission else "site",
+                                                          f"{d.robot} {d.kind}".strip(), d.text)
             if d.kind not in QUIET:
                 self.write(d.mission, lambda mlog: mlog.event(d.kind, d.robot, d.text))
             if d.kind == "released":  # a hold is over

@@ -1,5 +1,6 @@
-"""The wiring: a site service's liveliness token and its two queryables for a control room,
-and the control room's questions. What is said is built in ``mission.sites.status``."""
+"""The wiring: a site service's liveliness tokens (``service_key``, and its claim on the site's
+keys, ``claim_key``, which it watches for others), its two queryables for a control room, and the
+control room's questions. What is said and decided is in ``mission.sites.status``."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ import logging
 import time
 from datetime import datetime, timezone
 
-from mission.sites.status import fleet_view, history_doc, read_status, site_status, upcoming
-from transport.keys import anywhere, fleet_key, history_key, service_key, split_namespace
+from mission.sites.status import claim_conflict, claims_seen, fleet_view, history_doc, read_status, site_status, upcoming
+from transport.keys import anywhere, claim_key, claims_pattern, fleet_key, history_key, parse_claim_key, service_key, split_namespace
+from transport.zenoh import sample_is_put
 
 ASK_S = 2.0  # how long the control room waits for the sites' answers
+CLAIMS_S = 1.0  # how long a starting service asks for the claims on its keys before it dispatches anything
 log = logging.getLogger("patrol.service")  # (the service's log: what a control room asks of the site)
 
 
@@ -24,9 +27,29 @@ class SiteEndpoint:
         site = service.site.config.site
         session = service.session
         self.started_at = service.clock()
-        self.token = session.liveliness().declare_token(service_key(site))
+        self.claimant = str(session.info.zid())
+        self.claims: set = set()  # (site, claimant) of every service's claim this service sees, its own too
+        self.tokens = [session.liveliness().declare_token(service_key(site)),
+                       session.liveliness().declare_token(claim_key(site, self.claimant))]
+        for reply in session.liveliness().get(claims_pattern(), timeout=CLAIMS_S):  # (before anything is dispatched)
+            if reply.ok is not None:
+                self._claim(str(reply.ok.key_expr), True)
+        self.watch = session.liveliness().declare_subscriber(claims_pattern(), lambda s: self._claim(str(s.key_expr), sample_is_put(s)),
+                                                             history=True)
         self.queryables = [session.declare_queryable(fleet_key(site), lambda q: self._answer(q, fleet_key(site), self.status)),
                            session.declare_queryable(history_key(site), self._on_history)]
+
+    def _claim(self, key: str, put: bool) -> None:
+        """A service's claim came or went: the site is its own, or it is not (``core.site_conflict``)."""
+        parsed = parse_claim_key(key)
+        if parsed is None or not parsed[1]:
+            return
+        svc = self.service
+        with svc.lock:
+            (self.claims.add if put else self.claims.discard)(parsed)
+            why = claim_conflict(svc.site.config.site, self.claimant, self.claims)
+            if why != svc.core.site_doubt:
+                svc.apply(svc.core.site_conflict(why, svc.clock()))
 
     def status(self) -> dict:
         from mission.service.alarms import finding_doc
@@ -37,7 +60,7 @@ class SiteEndpoint:
         with svc.lock:
             doc = site_status(site, self.started_at, svc.core, alarms,
                               upcoming(svc.site, datetime.fromtimestamp(svc.clock(), tz=timezone.utc)))
-        return doc | {"timezone": svc.site.zone_name}
+        return doc | {"timezone": svc.site.zone_name, "claimant": self.claimant} | ({"claim_conflict": svc.core.site_doubt} if svc.core.site_doubt else {})
 
     def history(self, since: float | None = None) -> dict:
         svc = self.service
@@ -66,19 +89,15 @@ class SiteEndpoint:
                 pass
 
     def close(self) -> None:
-        for q in self.queryables:
+        for q in (*self.queryables, self.watch, *self.tokens):
             q.undeclare()
-        self.token.undeclare()
 
 
 def _services(session, site: str = "*", timeout: float = ASK_S) -> dict:
-    """Site -> the namespace its service's liveliness token comes from, as this link sees them."""
-    alive: dict = {}
-    for reply in session.liveliness().get(anywhere(service_key(site)), timeout=timeout):
-        if reply.ok is not None:
-            ns, key = split_namespace(str(reply.ok.key_expr))
-            alive[key.split("/")[1]] = ns
-    return alive
+    """Site -> {namespace: claimants} of the services whose liveliness this link sees."""
+    keys = [split_namespace(str(reply.ok.key_expr)) for reply in session.liveliness().get(anywhere(claims_pattern(site)), timeout=timeout)
+            if reply.ok is not None]
+    return claims_seen(keys)
 
 
 def _at(ns: str, key: str) -> str:
@@ -89,31 +108,52 @@ def _at(ns: str, key: str) -> str:
 
 def ask_fleet(session, expect=(), timeout: float = ASK_S) -> dict:
     """Every site that answers on this link (``patrol fleet``): the services' liveliness, then
-    each site's status, asked of all at once and awaited together for ``timeout`` at most;
-    ``expect``: site names that should be there."""
+    each site's status, asked of all at once (every claimant's answer, none merged into another)
+    and awaited together for ``timeout`` at most; ``expect``: site names that should be there."""
+    from zenoh import ConsolidationMode
+
     t0 = time.monotonic()
-    alive = _services(session, timeout=timeout)
+    seen = _services(session, timeout=timeout)
     left = lambda: max(0.1, timeout - (time.monotonic() - t0))  # noqa: E731
-    pending = {site: (ns, session.get(_at(ns, fleet_key(site)), timeout=left())) for site, ns in alive.items()}
-    replies: dict = {}
-    malformed: dict = {}
-    for site, (ns, handler) in pending.items():
+    pending = [(site, ns, session.get(_at(ns, fleet_key(site)), timeout=left(), consolidation=ConsolidationMode.NONE))
+               for site, by_ns in sorted(seen.items()) for ns in sorted(by_ns)]
+    answers: dict = {}  # site -> [(namespace, doc or None, why)]
+    for site, ns, handler in pending:
         for reply in handler:
-            if reply.ok is None:
-                continue
-            doc, why = read_status(site, reply.ok.payload.to_bytes())
+            if reply.ok is not None:
+                answers.setdefault(site, []).append((ns, *read_status(site, reply.ok.payload.to_bytes())))
+    alive = {site: sorted(by_ns)[0] for site, by_ns in seen.items()}
+    replies, malformed, conflicts = {}, {}, {}
+    for site, by_ns in seen.items():
+        claimants = sorted((ns, c) for ns, cs in by_ns.items() for c in cs)
+        got = answers.get(site, [])
+        if len(claimants) > 1:
+            conflicts[site] = [_claimant(ns, c, got) for ns, c in claimants]
+            continue
+        for ns, doc, why in got:
             if doc is not None:
                 replies[site] = (ns, doc)
             else:
-                malformed[site] = (ns, why)
-    return fleet_view(alive, replies, expect, malformed)
+                malformed.setdefault(site, (ns, why))
+    return fleet_view(alive, replies, expect, malformed, conflicts)
+
+
+def _claimant(ns: str, claimant: str, answers) -> dict:
+    """One of the services answering for one site, and what its status said (``answers``:
+    (namespace, doc or None, why) of every answer for the site)."""
+    mine = [(doc, why) for n, doc, why in answers if n == ns and (doc or {}).get("claimant", "") == claimant]
+    doc, why = mine[0] if mine else (None, "no answer")
+    if doc is None:
+        return {"namespace": ns, "claimant": claimant, "status": why if mine else "no answer"}
+    return {"namespace": ns, "claimant": claimant, "status": "answered", "started_at": doc.get("started_at"),
+            "robots": [r["id"] for r in doc["robots"]], "missions": [m["mission_id"] for m in doc["missions"]]}
 
 
 def ask_history(session, site: str, timeout: float = 10.0, since: float | None = None) -> dict:
     """One site's history over the mesh (``patrol missions --site --connect``)."""
     from mission.errors import PlanningError
 
-    where = _services(session, site, min(timeout, ASK_S))
+    where = {name: sorted(by_ns)[0] for name, by_ns in _services(session, site, min(timeout, ASK_S)).items()}
     if site not in where:
         raise PlanningError(f"no service of site {site!r} is alive on this link ({service_key(site)} under any namespace): "
                             "is its patrol serve running, and is the link to it up?")

@@ -51,6 +51,39 @@ def site_status(site_name: str, started_at: float, core, alarms: list[dict], nex
             "next": next_runs}
 
 
+def claim_conflict(site: str, me: str, claims) -> str:
+    """What a site's service makes of the claims it sees on its keys (``claims``: (site,
+    claimant) of every service's ``claim_key`` token, its own ``me`` among them): "" when they
+    are its own alone; else why not: its site served by a second process too, or another
+    site's service on the same keys (sites without namespaces linked), whose robots it cannot
+    tell from its own."""
+    others = sorted({(s, c) for s, c in claims if c and c != me})
+    twins = [c for s, c in others if s == site]
+    foreign = sorted({s for s, _c in others if s != site})
+    why = []
+    if twins:
+        why.append(f"site {site} is served by another process too (claimant {', '.join(twins)}): two services would give its robots two orders")
+    if foreign:
+        why.append(f"the service of {'site' if len(foreign) == 1 else 'sites'} {', '.join(foreign)} is on this site's keys: "
+                   "their robots cannot be told from this site's (start each site with --namespace)")
+    return "; ".join(why)
+
+
+def claims_seen(keys) -> dict:
+    """Site -> {namespace: claimants} from the service liveliness a control room hears (``keys``:
+    (namespace, key) of each ``service_key`` and ``claim_key`` token; a service of an older
+    version holds only the first, claimant "")."""
+    from transport.keys import parse_claim_key
+
+    out: dict = {}
+    for ns, key in keys:
+        parsed = parse_claim_key(key)
+        if parsed is not None:
+            site, claimant = parsed
+            out.setdefault(site, {}).setdefault(ns, set()).add(claimant)
+    return {site: {ns: ({c for c in cs if c} or {""}) for ns, cs in by_ns.items()} for site, by_ns in out.items()}
+
+
 def history_doc(site_name: str, missions: list, findings: list[dict], since: float | None = None) -> dict:
     """The site's answer on ``patrol/{site}/history``: its missions (mission.store rows, as
     ``patrol missions --json`` prints them) and findings, those since ``since`` if given."""
@@ -125,17 +158,35 @@ def read_status(site: str, raw: bytes) -> tuple[dict | None, str]:
     return doc, ""
 
 
-def fleet_view(alive: dict, replies: dict, expect=(), malformed=None) -> dict:
+NO_NAMESPACE = ("its service runs without a namespace: linked with another site, the two sites' robots cannot be told apart "
+                "(start the site's service, robots and router with --namespace SITE)")
+
+
+def conflict_entry(site: str, claimants: list[dict]) -> dict:
+    """A site that more than one service answers for (``claimants``: each {"namespace",
+    "claimant"} and what its status said, if it answered): listed as a conflict, each claimant
+    shown, none believed."""
+    where = "; ".join(f"{c['claimant'] or 'a service'}" + (f" under namespace {c['namespace']}" if c["namespace"] else " without namespace")
+                      for c in claimants)
+    return {"site": site, "namespace": "", "alive": True, "missions": [], "robots": [], "alarms": [], "next": [],
+            "conflict": claimants, "note": f"{len(claimants)} services answer for this site ({where}): which one is the site's is not known"}
+
+
+def fleet_view(alive: dict, replies: dict, expect=(), malformed=None, conflicts=None) -> dict:
     """The control room's view (``patrol fleet --json``, **fixed**): ``alive``: site -> the
     namespace its service's token came from; ``replies``: site -> (namespace, its status);
     ``expect``: sites that should be there; ``malformed``: site -> (namespace, why) for those
-    whose status ``read_status`` refused. A site whose token is there but whose status did not
-    come is alive with nothing more known; one expected and absent is not alive; one whose
-    status was malformed is listed with why (``malformed``), and no site hides another."""
-    malformed = malformed or {}
+    whose status ``read_status`` refused; ``conflicts``: site -> its claimants, for those more
+    than one service answers for (``conflict_entry``). A site whose token is there but whose
+    status did not come is alive with nothing more known; one expected and absent is not alive;
+    one whose status was malformed is listed with why (``malformed``); one whose service has no
+    namespace carries a ``warning``; and no site hides another."""
+    malformed, conflicts = malformed or {}, conflicts or {}
     out = []
-    for name in sorted(set(alive) | set(replies) | set(expect) | set(malformed)):
-        if name in malformed and name not in replies:
+    for name in sorted(set(alive) | set(replies) | set(expect) | set(malformed) | set(conflicts)):
+        if name in conflicts:
+            out.append(conflict_entry(name, conflicts[name]))
+        elif name in malformed and name not in replies:
             ns, why = malformed[name]
             out.append({"site": name, "namespace": ns, "alive": name in alive, "missions": [], "robots": [], "alarms": [], "next": [],
                         "malformed": why, "note": why})
@@ -148,4 +199,7 @@ def fleet_view(alive: dict, replies: dict, expect=(), malformed=None) -> dict:
         else:
             out.append({"site": name, "namespace": "", "alive": False, "missions": [], "robots": [], "alarms": [], "next": [],
                         "note": "no answer: its service is not running or the link to it is down"})
+    for entry in out:
+        if entry["site"] in alive and not entry["namespace"] and entry["site"] not in conflicts:
+            entry["warning"] = NO_NAMESPACE
     return {"sites": out}
