@@ -217,13 +217,24 @@ def _children(name: str):
             yield Proc(int(entry))
 
 
-def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
-    from transport.secure import BRIDGE_CN, BROKER_CN, make_certs, mosquitto_acl, mosquitto_config, mqtt_tls
+def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(tmp_path):
+    """The broker ``patrol secure-config --make-certs`` configures (its mosquitto.conf, ACL and
+    certificates, as written): a vehicle's certificate cannot publish as another vehicle, and
+    neither a client without a certificate nor one whose certificate another CA signed gets a
+    link: a forger cannot publish at all."""
+    from mission.cli import main
+    from transport.secure import BRIDGE_CN, make_certs, mqtt_tls
 
-    certs = make_certs(tmp_path / "certs", [BRIDGE_CN, BROKER_CN, "dog-1", "dog-2"])
-    acl = tmp_path / "mosquitto.acl"
-    acl.write_text(mosquitto_acl([("patrol", "dog-1"), ("patrol", "dog-2")]))
-    with broker(tmp_path, lambda port: mosquitto_config(port, certs, acl)) as address:
+    pytest.importorskip("cryptography", reason="the certificates are made with the 'cryptography' package (test extra)")
+    (tmp_path / "site").mkdir()
+    site_path = make_site(tmp_path / "site", points=2, robots=2)
+    out, certs = tmp_path / "secure", tmp_path / "certs"
+    assert main(["secure-config", str(site_path), "--out", str(out), "--certs", str(certs), "--make-certs", "--mqtt-port", "8883"]) == 0
+    conf = (out / "mosquitto.conf").read_text()
+    assert "listener 8883 127.0.0.1" in conf and "require_certificate true" in conf
+    other = make_certs(tmp_path / "other-ca", ["dog-1"])  # (the forger's own CA: a certificate named like the robot)
+    (tmp_path / "broker").mkdir()
+    with broker(tmp_path / "broker", lambda port: conf.replace("listener 8883 ", f"listener {port} ")) as address:
         got, lock = [], threading.Lock()
         bridge = _client(address, mqtt_tls(certs, BRIDGE_CN), name="bridge-spy")
         bridge.on_message = lambda _c, _u, m: (lock.acquire(), got.append(m.topic), lock.release())
@@ -249,6 +260,13 @@ def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
             if not anon.is_connected():
                 raise ConnectionError("no certificate, no link")
         anon.loop_stop()
+        with pytest.raises((ssl.SSLError, OSError, ConnectionError)):  # (a certificate of another CA: refused at the handshake)
+            forger = _client(address, (certs / "ca.pem", other / "dog-1.pem", other / "dog-1.key"), name="forger")
+            time.sleep(0.5)
+            forger.loop_stop()
+            if not forger.is_connected():
+                raise ConnectionError("another CA's certificate, no link")
+        assert got == ["uagv/v2/patrol/dog-1/state"]
         for c in (bridge, dog1):
             c.loop_stop()
             c.disconnect()
