@@ -19,7 +19,9 @@ from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from mission.results import units
 from mission.results.measure import MeasureConfig, OnFail
+from mission.text import ID_PATTERN, char_name, first_control, printable
 from planner import ConfigError
 from planner.presets import WEIGHT_MAX_LIMIT
 
@@ -37,7 +39,6 @@ MAX_POLYGON_POINTS = 1000  # vertices per zone (as per blockage)
 MAX_SCHEDULE = 500  # schedule entries
 
 DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
-_ID = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
 
 
 def _full_pose(v):
@@ -155,7 +156,7 @@ class PlannerConfig(_Model):
 class RobotConfig(_Model):
     """One robot: its start pose and its motion limits (units in the README)."""
 
-    id: str = Field(pattern=_ID)
+    id: str = Field(pattern=ID_PATTERN)
     start: tuple[float, float, float]
     radius: float = Field(gt=0)
     vmax: float = Field(gt=0)
@@ -166,7 +167,7 @@ class RobotConfig(_Model):
     narrow_clearance_m: float = Field(1.0, ge=0)
     narrow_speed_min: float = Field(0.2, gt=0)
     return_to_start: bool = True
-    manufacturer: str = Field("patrol", pattern=_ID)
+    manufacturer: str = Field("patrol", pattern=ID_PATTERN)
     max_mission_s: float | None = Field(None, gt=0, description="longest mission the battery allows (return included), s")
 
     @field_validator("start", mode="before")
@@ -201,7 +202,7 @@ class RobotConfig(_Model):
 class PointConfig(_Model):
     """An inspection point: where the robot stops, which way it faces, how long it inspects."""
 
-    id: str = Field(pattern=_ID)
+    id: str = Field(pattern=ID_PATTERN)
     name: str = ""
     pose: tuple[float, float, float]
     dwell: float = Field(0.0, ge=0, description="inspection time at the point, s")
@@ -227,7 +228,7 @@ class PointConfig(_Model):
 class ScheduleEntry(_Model):
     """A daily patrol: at HH:MM on the given days, these robots visit these points."""
 
-    name: str = Field(pattern=_ID)
+    name: str = Field(pattern=ID_PATTERN)
     at: str
     days: tuple[Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"], ...] = DAYS
     robots: tuple[str, ...] | Literal["all"] = "all"
@@ -251,7 +252,7 @@ class ScheduleEntry(_Model):
 class ZoneConfig(_Model):
     """A keep-out or speed zone: a simple polygon in the map frame (metres), for every robot or those named."""
 
-    id: str = Field(pattern=_ID)
+    id: str = Field(pattern=ID_PATTERN)
     kind: Literal["keepout", "speed"]
     polygon: tuple[tuple[float, float], ...] = Field(min_length=3, max_length=MAX_POLYGON_POINTS)
     max_speed: float | None = Field(None, gt=0, description="speed zones: the speed limit inside, m/s")
@@ -277,7 +278,7 @@ class ZoneConfig(_Model):
 class SiteConfig(_Model):
     """The whole site file."""
 
-    site: str = Field(pattern=_ID)
+    site: str = Field(pattern=ID_PATTERN)
     map: str
     planner: PlannerConfig = PlannerConfig()
     robots: tuple[RobotConfig, ...] = Field(min_length=1, max_length=MAX_ROBOTS)
@@ -360,18 +361,42 @@ class Site:
 
 
 def _where(cfg: dict, loc: tuple) -> str:
-    """'robots[1] (dog-2).vmax' from a pydantic error location."""
+    """'robots[1] (dog-2).vmax' from a pydantic error location (ids and keys escaped for a
+    terminal: the error may be about the very characters they hold)."""
     out, node = "", cfg
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
             node = node[part] if isinstance(node, list) and part < len(node) else None
             if isinstance(node, dict) and isinstance(node.get("id") or node.get("name"), str):
-                out += f" ({node.get('id') or node.get('name')})"
+                out += f" ({printable(node.get('id') or node.get('name'))})"
         else:
-            out += f".{part}" if out else str(part)
+            out += f".{printable(part)}" if out else printable(part)
             node = node.get(part) if isinstance(node, dict) else None
     return out or "(top level)"
+
+
+def _check_text(path: Path, raw: dict) -> None:
+    """Refuse a site file whose text (any key or value: ids, names, tags, reasons, paths) holds
+    a control or format character (ESC, NUL, DEL, C1, the bidi overrides and isolates, a line
+    break): the site's text reaches logs, terminals, reports, CSV cells and Zenoh keys as it
+    is. The first such string, in the file's order, is named by its key path."""
+    why = "text in a site file reaches logs, terminals, reports and keys as it is: it must be printable (no control or bidi characters)"
+    todo = [((), raw)]
+    while todo:  # (depth first, in the file's order; no recursion however deep the YAML nests)
+        loc, node = todo.pop()
+        if isinstance(node, dict):
+            for key in node:
+                c = first_control(key, newlines=False) if isinstance(key, str) else ""
+                if c:
+                    raise ConfigError(f"{path}: {_where(raw, loc)}: the key {key[:80]!r} holds {char_name(c)}: {why}")
+            todo += reversed([(loc + (k,), v) for k, v in node.items()])
+        elif isinstance(node, list):
+            todo += reversed([(loc + (i,), v) for i, v in enumerate(node)])
+        elif isinstance(node, str):
+            c = first_control(node, newlines=False)
+            if c:
+                raise ConfigError(f"{path}: {_where(raw, loc)}: {node[:80]!r} holds {char_name(c)}: {why}")
 
 
 def _parse(path: Path, text: str) -> SiteConfig:
@@ -381,6 +406,7 @@ def _parse(path: Path, text: str) -> SiteConfig:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: a site file must be a mapping with site, map, robots, inspection")
+    _check_text(path, raw)
     try:
         return SiteConfig.model_validate(raw)
     except ValidationError as exc:
@@ -425,10 +451,11 @@ def _check_references(path: Path, cfg: SiteConfig) -> None:
         if m.group is not None:
             groups.setdefault(m.group, []).append((i, p))
     for name, members in groups.items():
-        units = {p.measure.unit for _i, p in members}
-        if len(units) > 1:
-            i, p = members[-1]
-            raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.group: group {name!r} mixes units {sorted(units)}: its members compare")
+        (_i, first), *others = members
+        for i, p in others:  # (degC and °C are one unit; degC and K are two: the members compare by their values)
+            if not units.same(p.measure.unit, first.measure.unit):
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.group: group {name!r} mixes units "
+                                  f"{sorted({first.measure.unit, p.measure.unit})}: its members compare")
     points = {p.id for p in cfg.inspection} | {t for p in cfg.inspection for t in p.tags}
     for i, entry in enumerate(cfg.schedule):
         for r in entry.robots if entry.robots != "all" else ():

@@ -454,6 +454,8 @@ def draw_trends(path, series, columns: int = 3) -> Path:
     """Small charts, one per measured point: its values over its last patrols (the latest
     marked by its status colour) with its limits as lines. series: (point id, unit, [(label,
     value, status)], {limit name: value})."""
+    from mission.results.units import shown
+
     n = max(1, len(series))
     rows = (n + columns - 1) // columns
     fig, axes = plt.subplots(rows, columns, figsize=(3.3 * columns, 2.1 * rows), dpi=110, squeeze=False)
@@ -468,7 +470,7 @@ def draw_trends(path, series, columns: int = 3) -> Path:
         for name, value in limits.items():
             colour, ls = styles[name]
             ax.axhline(value, color=colour, ls=ls, lw=0.9)
-        ax.set_title(f"{ident} [{unit}]", fontsize=8)
+        ax.set_title(f"{ident} [{shown(unit)}]", fontsize=8)
         ax.set_xticks(xs, [l for l, _v, _s in points], fontsize=6, rotation=30)
         ax.tick_params(axis="y", labelsize=6)
         if len(xs) == 1:

@@ -225,8 +225,9 @@ class StateStore:
         """A reading and its grade (``mission.results.grading``); a point's later reading on the
         same mission (a retry) is kept beside it, the same reading graded again (its group read
         since) replaces its row. A good reading closes the point's open
-        not-read findings (it was read after all)."""
-        value = json.dumps(reading.value)
+        not-read findings (it was read after all). The value kept is the grade's: in the point's
+        unit (a reading in another one converted; the record keeps it as the robot said it)."""
+        value = json.dumps(grade.value)
         stmts = [("DELETE FROM readings WHERE mission_id=? AND robot=? AND point=? AND action=? AND action!=''",
                   (mission_id, robot, reading.point, reading.action)),  # (graded again, with its group: one row a reading)
                  ("INSERT INTO readings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",

@@ -1,4 +1,13 @@
-"""Small words for people: counts with their nouns, durations as clock times."""
+"""Small words for people: counts with their nouns, durations as clock times; text from
+elsewhere made safe (``printable``, ``control_free``) or refused (``first_control``); and the one
+rule for ids (``ID_PATTERN``)."""
+
+import unicodedata
+
+# Ids (the site, robots and their manufacturers, points, zones, schedule entries, groups) become
+# Zenoh key chunks, record and file names and report cells: 1 to 64 letters, digits and _.:-,
+# beginning with a letter or digit. The one rule, for every id a site file gives.
+ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
 
 
 def counted(count: int, noun: str, plural: str | None = None) -> str:
@@ -37,6 +46,22 @@ def control_free(text: str) -> str:
     return "".join(c if c.isprintable() else (" " if c in "\t\n\r" else "") for c in text)
 
 
+def first_control(text: str, newlines: bool = True) -> str:
+    """The first control or format character of ``text``, '' if there is none: C0 and C1
+    controls and DEL, the bidi overrides and isolates (U+202A-U+202E, U+2066-U+2069), and what
+    else Unicode does not print (zero-width characters, line and paragraph separators, NBSP);
+    line breaks are allowed where ``newlines`` (a note of several lines)."""
+    if text.isprintable():
+        return ""
+    return next((c for c in text if not c.isprintable() and not (newlines and c == "\n")), "")
+
+
 def has_control(text: str) -> bool:
     """Does ``text`` hold a control or format character (refused in names and notes people type)?"""
-    return not text.replace("\n", "").isprintable()
+    return bool(first_control(text))
+
+
+def char_name(c: str) -> str:
+    """A character for an error message: 'U+202E RIGHT-TO-LEFT OVERRIDE', 'U+001B (a control character)'."""
+    name = unicodedata.name(c, "")
+    return f"U+{ord(c):04X} {name}" if name else f"U+{ord(c):04X} (a {'control' if unicodedata.category(c) == 'Cc' else 'format'} character)"

@@ -244,8 +244,8 @@ def test_a_value_graded_not_read_is_shown_nowhere_as_a_value():
 
 
 def test_the_report_shows_units_as_people_write_them():
-    from mission.results.measure import unit_shown
     from mission.results.report import html
+    from mission.results.units import shown as unit_shown
 
     assert (unit_shown("degC"), unit_shown("uA"), unit_shown("bar"), unit_shown(None)) == ("°C", "µA", "bar", "")
     report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), (_row(value=41.5, unit="degC"),), (), ())

@@ -297,7 +297,7 @@ def test_a_point_read_is_shown_coloured_by_its_grade_to_a_late_client_too():
             (entity,) = update.entities
             assert entity.id == "finding/T3-front" and entity.spheres[0].pose.position.x == 77.0
             assert entity.spheres[0].color.r > 0.8 > entity.spheres[0].color.g  # red: an alarm
-            assert "T3-front ALARM: 112 degC: over its alarm (100 degC)" == entity.texts[0].text
+            assert "T3-front ALARM: 112 °C: over its alarm (100 °C)" == entity.texts[0].text
         finally:
             client.close()
     finally:

@@ -64,7 +64,7 @@ def site(site_path):
 @pytest.mark.parametrize("measure, says", [
     ({"kind": "temperature", "alarm": 90, "colour": "red"}, r"inspection\[0\] \(T1-front\)\.measure\.colour"),
     ({"kind": "temperature", "warn": 95, "alarm": 90}, r"inspection\[0\] \(T1-front\)\.measure: .*warn \(95\) is above its alarm \(90\)"),
-    ({"kind": "pressure", "unit": "furlongs", "warn_below": 5}, r"inspection\[0\] \(T1-front\)\.measure: .*unit 'furlongs' is not one of a pressure's"),
+    ({"kind": "pressure", "unit": "furlongs", "warn_below": 5}, r"inspection\[0\] \(T1-front\)\.measure\.unit: unit 'furlongs' is a length \(fur\), not a pressure"),
     ({"kind": "position", "expect": "sideways"}, r"expect 'sideways' is not a position word"),
     ({"kind": "temperature", "alarm": float("nan")}, r"measure\.alarm: .*finite"),
 ])
@@ -135,7 +135,7 @@ def test_limits_and_history_grade_and_every_grade_says_its_rule_and_inputs():
     ("not json at all", "is not the JSON"), ('{"value": NaN, "unit": "degC"}', "is not the JSON"),
     ('{"value": 1e308, "unit": "degC"}', "no reading a sensor gives"), ('{"value": 1e999}', "no reading a sensor gives"),
     ('{"unit": "degC"}', 'has no "value"'), ('{"value": [1, 2]}', "neither a number nor a word"),
-    ('{"value": 31.0, "unit": "bar"}', "unit 'bar', the point measures degC"), ("[" * 200_000, "bytes is no reading"),
+    ('{"value": 31.0, "unit": "bar"}', "unit 'bar' is a pressure (bar), the point measures °C"), ("[" * 200_000, "bytes is no reading"),
     (None, "reported no reading"),
 ])
 def test_a_result_that_is_no_reading_is_graded_not_read_with_the_reason(description, why):
@@ -175,7 +175,7 @@ def test_simulated_readings_are_plausible_the_same_each_day_and_told_ones_are_ch
     assert {g.status for g in ledger.grades.values()} == {"ok"}
     bad = tmp_path / "r.yaml"
     bad.write_text("C1: hot\n")
-    with pytest.raises(ValueError, match=r"r.yaml: 'C1': 'hot' is not a number, 'fail' or a position word"):
+    with pytest.raises(ValueError, match=r"r.yaml: 'C1': 'hot' is not a number, 'fail', a position word"):
         load_readings(bad)
     with pytest.raises(ValueError, match="no inspection point 'X9'"):
         Readings.of_site(site.config.inspection, {"X9": 1.0})

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mission.cli.common import _link, _n, _say, link_args, site_name
 from mission.errors import StateError
-from mission.results.measure import unit_shown
+from mission.results.units import shown
 from mission.text import printable
 
 
@@ -41,7 +41,7 @@ def _cmd_results(args) -> int:
         _say(f"{_n(len(doc['points']), 'point')} read" + (f" on {site}" if site else "") + f" (state in {args.records})")
         for p in doc["points"]:
             false = f"  ({_n(p['false_alarms'], 'false alarm')})" if p["false_alarms"] else ""
-            _say(printable(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {unit_shown(p['unit']):<6} {p['at']}  {p['rule']}{false}"))
+            _say(printable(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {shown(p['unit']):<6} {p['at']}  {p['rule']}{false}"))
     if args.json:
         print(json.dumps(doc))
     return 0

@@ -13,6 +13,7 @@ import json
 
 from mission.results.grading import NOT_READ, Reading, grade
 from mission.results.ledger import reading_of
+from mission.results.units import shown
 
 
 def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") -> list[str]:
@@ -60,6 +61,12 @@ def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") 
         inputs = {k: v for c in g.get("checks", ()) for k, v in c.get("inputs", {}).items()}
         again = grade(m, Reading(point, carried.value, carried.unit, carried.reason), group=inputs.get("members") or None,
                       ambient=inputs.get("ambient"), history=[inputs["baseline"]] if "baseline" in inputs else ())
-        if (again.status, again.rule) != (g.get("status"), g.get("rule")):
+        if again.status != g.get("status") or not _same_rule(g.get("rule"), again.rule, m):
             faults.append(f"{what}: graded {g.get('status')} ({g.get('rule')}), the rules give {again.status} ({again.rule})")
     return faults
+
+
+def _same_rule(recorded, rule: str, measure) -> bool:
+    """Is the ``recorded`` rule ``rule``? Records written before units were shown as people
+    write them (0.2.0) spelled a limit's unit as the site file does: 'over its alarm (100 degC)'."""
+    return recorded == rule or recorded == rule.replace(f" {shown(measure.unit)})", f" {measure.unit})")

@@ -18,9 +18,18 @@ A reading is graded ``ok``, ``warn``, ``alarm`` or ``not-read`` by the worst of 
   pressure 5 % below (warn) or 10 % (alarm: SF6 leaking), a current 50 % above (warn) or
   100 % (alarm), a level 20 % away (warn), a counter that moved (warn).
 
-A reading that is no number (or none a sensor gives: beyond ±1e12), in another unit than the
-point's, or a position that is no position word is ``not-read``, with the reason; so is a point
-the robot reports it could not read. Never "fine" without a value.
+A reading is graded in the point's unit (``measure.unit``, as the site writes it): one that
+carries another unit pint converts into it is converted first (``mission.results.units``: 212
+°F is 100 °C), and the grade keeps both (its value in the point's unit; the limits check's
+``read`` and ``read unit`` as the robot said it). A reading with no unit is taken in the point's
+unit: the site file says what its sensors give. The standards' temperature differences (ΔT,
+δ's rise, the trend's rise) are in kelvin whatever the point's scale (a point in °F compares
+ΔT × 5/9 with 15 K).
+
+A reading that is no number (or none a sensor gives: beyond ±1e12, before or after its
+conversion), in a unit nobody knows or one that measures something else, or a position that is
+no position word is ``not-read``, with the reason; so is a point the robot reports it could not
+read. Never "fine" without a value.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ import math
 import statistics
 from dataclasses import dataclass, field
 
+from mission.results import units
 from mission.results.measure import POSITIONS
 
 OK, WARN, ALARM, NOT_READ = "ok", "warn", "alarm", "not-read"
@@ -83,20 +93,32 @@ class Grade:
                 "checks": [{"status": c.status, "rule": c.rule, "inputs": c.inputs} for c in self.checks]}
 
 
-def usable(measure, reading: Reading) -> str:
-    """Why the reading cannot be graded ('' when it can)."""
-    if reading.value is None:
-        return reading.reason or "no reading"
-    if measure.kind == "position":
-        if not isinstance(reading.value, str) or reading.value not in POSITIONS:
-            return f"{str(reading.value)[:40]!r} is no position word"
-        return ""
+def in_unit(measure, reading: Reading) -> tuple[object, str]:
+    """(the reading's value in the point's unit, '') when it can be graded, else (None, why not)."""
     v = reading.value
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > MAX_VALUE:
-        return f"{str(v)[:40]!r} is no reading a sensor gives"
-    if reading.unit not in (None, measure.unit):
-        return f"unit {str(reading.unit)[:20]!r}, the point measures {measure.unit}"
-    return ""
+    if v is None:
+        return None, reading.reason or "no reading"
+    if measure.kind == "position":
+        if not isinstance(v, str) or v not in POSITIONS:
+            return None, f"{str(v)[:40]!r} is no position word"
+        if reading.unit not in (None, measure.unit):
+            return None, f"unit {str(reading.unit)[:units.MAX_UNIT]!r}: a position reads a word ({measure.unit})"
+        return v, ""
+    if not _sensible(v):
+        return None, f"{str(v)[:40]!r} is no reading a sensor gives"
+    if reading.unit is None or reading.unit == measure.unit:
+        return v, ""
+    try:
+        v = units.convert(v, str(reading.unit), measure.unit)
+    except ValueError as exc:
+        return None, str(exc)
+    if not _sensible(v):
+        return None, f"{reading.value:g} {units.shown(reading.unit)} is {v:g} {units.shown(measure.unit)}: no reading a sensor gives"
+    return v, ""
+
+
+def _sensible(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= MAX_VALUE
 
 
 def grade(measure, reading: Reading, group: dict | None = None, ambient: float | None = None, history=()) -> Grade:
@@ -104,20 +126,22 @@ def grade(measure, reading: Reading, group: dict | None = None, ambient: float |
     ``group``: point id -> value of the other members of its group read this patrol;
     ``ambient``: the ambient temperature read this patrol; ``history``: its earlier good values,
     oldest first."""
-    why = usable(measure, reading)
+    v, why = in_unit(measure, reading)
     if why:
         return Grade(reading.point, NOT_READ, _kept(reading.value), measure.unit,
                      "not read", f"not read: {why}", (Check(NOT_READ, "not read", {"reason": why}),))
-    checks = [_limits(measure, reading.value)]
+    read = None if reading.unit is None or units.same(reading.unit, measure.unit) else (reading.value, reading.unit)  # (converted: as said)
+    checks = [_limits(measure, v, read)]
+    step = units.kelvin_step(measure.unit) if measure.kind == "temperature" else 1.0
     if measure.kind == "temperature" and group:
-        checks.append(_group(reading.value, group, ambient))
-    trend = _history(measure, reading.value, history)
+        checks.append(_group(v, group, ambient, step))
+    trend = _history(measure, v, history, step)
     if trend is not None:
         checks.append(trend)
     # the worst check decides; of equals, the limits speak for a warning or an alarm, the last
     # (most telling) check for an ok
     worst = max(enumerate(checks), key=lambda ic: (RANK[ic[1].status], -ic[0] if ic[1].status != OK else ic[0]))[1]
-    return Grade(reading.point, worst.status, reading.value, measure.unit, worst.rule, _say(measure, reading.value, worst), tuple(checks))
+    return Grade(reading.point, worst.status, v, measure.unit, worst.rule, _say(measure, v, worst, read), tuple(checks))
 
 
 def _kept(v):
@@ -129,26 +153,31 @@ def _kept(v):
     return None
 
 
-def _limits(measure, v) -> Check:
+def _limits(measure, v, read=None) -> Check:
     if measure.kind == "position":
         ok = v == measure.expect
         return Check(OK if ok else ALARM, "position as expected" if ok else "position not as expected", {"expect": measure.expect, "value": v})
+    said = {"read": read[0], "read unit": read[1]} if read else {}
     for limit, status, above in ((measure.alarm, ALARM, True), (measure.alarm_below, ALARM, False),
                                  (measure.warn, WARN, True), (measure.warn_below, WARN, False)):
         if limit is not None and ((v > limit) if above else (v < limit)):
             name = ("alarm" if status == ALARM else "warn") + ("" if above else "_below")
-            return Check(status, f"{'over' if above else 'under'} its {name} ({limit:g} {measure.unit})", {name: limit, "value": v})
+            return Check(status, f"{'over' if above else 'under'} its {name} ({limit:g} {units.shown(measure.unit)})", {name: limit, "value": v, **said})
     limits = {k: getattr(measure, k) for k in ("warn", "alarm", "warn_below", "alarm_below") if getattr(measure, k) is not None}
-    return Check(OK, "within its limits" if limits else "no limits", {**limits, "value": v})
+    return Check(OK, "within its limits" if limits else "no limits", {**limits, "value": v, **said})
 
 
-def _group(v: float, group: dict, ambient: float | None) -> Check:
-    """The comparison with similar components (NETA ΔT, or DL/T 664 δ with an ambient)."""
+def _group(v: float, group: dict, ambient: float | None, step: float = 1.0) -> Check:
+    """The comparison with similar components (NETA ΔT, or DL/T 664 δ with an ambient);
+    ``step``: kelvin per degree of the point's unit (the standards' thresholds are kelvin)."""
     ref = statistics.median(group.values())
     dt = v - ref
     inputs = {"value": v, "group median": ref, "members": dict(sorted(group.items())), "delta_t": round(dt, 3)}
+    dt *= step
+    if step != 1.0:
+        inputs["delta_t K"] = round(dt, 3)
     if ambient is not None:
-        rise = v - ambient
+        rise = (v - ambient) * step
         inputs["ambient"] = ambient
         if rise >= MIN_RISE_K:
             delta = dt / rise
@@ -170,13 +199,13 @@ def _group(v: float, group: dict, ambient: float | None) -> Check:
     return Check(OK, "NETA ΔT under 1 °C among similar components", inputs)
 
 
-def _history(measure, v, history) -> Check | None:
+def _history(measure, v, history, step: float = 1.0) -> Check | None:
     if measure.kind == "position" or not history:
         return None
     base = statistics.median(list(history)[-BASELINE_OF:])
     how, warn, alarm = TREND[measure.kind]
     if how == "rise K":
-        change = v - base
+        change = (v - base) * step
     elif how == "change":
         change = abs(v - base)
     else:
@@ -191,8 +220,10 @@ def _history(measure, v, history) -> Check | None:
     return Check(OK, "steady against its baseline", inputs)
 
 
-def _say(measure, v, check: Check) -> str:
-    what = f"reads {v}" if measure.kind == "position" else f"{v:g} {measure.unit}"
+def _say(measure, v, check: Check, read=None) -> str:
+    what = f"reads {v}" if measure.kind == "position" else f"{v:g} {units.shown(measure.unit)}"
+    if read:
+        what += f" (read {read[0]:g} {units.shown(read[1])})"
     return f"{what}: {check.rule}"
 
 

@@ -20,6 +20,7 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 
 from mission.results.grading import NOT_READ, Grade, Reading, grade
+from mission.results.units import convert
 from mission.text import control_free
 
 MAX_RESULT = 4096  # bytes of a resultDescription read as a reading
@@ -107,14 +108,21 @@ class Ledger:
         m = self.points[point].measure
         reading = self.latest[point]
         group = None
-        if m.group is not None:
-            group = {p: r.value for p, r in self.latest.items() if p != point and self.points[p].measure is not None
-                     and self.points[p].measure.group == m.group and _number(r.value)}
-        amb = self.latest.get(m.ambient) if m.ambient is not None else None
-        g = grade(m, reading, group, amb.value if amb is not None and _number(amb.value) else None, self.history.get(point, ()))
+        if m.group is not None:  # (its sisters' values as graded: in their unit, which is the point's)
+            group = {p: self.grades[p].value for p in self.latest if p != point and self.points[p].measure is not None
+                     and self.points[p].measure.group == m.group and self._graded(p)}
+        ambient = None
+        if m.ambient is not None and self._graded(m.ambient):  # (the ambient point's value, in this point's unit)
+            ambient = convert(self.grades[m.ambient].value, self.points[m.ambient].measure.unit, m.unit)
+        g = grade(m, reading, group, ambient, self.history.get(point, ()))
         before = self.grades.get(point)
         self.grades[point] = g
         return None if before is not None and (before.status, before.value, before.rule) == (g.status, g.value, g.rule) else g
+
+    def _graded(self, point: str) -> bool:
+        """Has ``point`` a number graded this patrol (a reading refused is none)?"""
+        g = self.grades.get(point)
+        return g is not None and g.status != NOT_READ and _number(g.value)
 
     def after_failure(self, point: str) -> str:
         """What a point not read (just now, its ``attempts`` so far) calls for: 'retry', or its

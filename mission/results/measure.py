@@ -2,11 +2,13 @@
 service does when it cannot read it (``inspection[].on_fail``): validated models, pure.
 
 ``measure`` names the ``kind`` (temperature, pressure, level, current, count, position) and its
-``unit`` (one of ``UNITS[kind]``), the limits (``warn`` and ``alarm`` above, ``warn_below`` and
-``alarm_below`` below; ``expect`` for a position), and optionally a comparison ``group`` (the
-phases of one bay, compared with each other: how the standards judge infrared readings) and an
-``ambient`` point (a temperature point read on the same patrol: the reference of DL/T 664's
-relative temperature difference).
+``unit`` (any unit of that kind that pint knows, kept as the site writes it: checked when the
+site loads by ``mission.results.units``; the kind's ``DEFAULT_UNIT`` when none is given), the
+limits (``warn`` and ``alarm`` above, ``warn_below`` and ``alarm_below`` below, in that unit;
+``expect`` for a position), and optionally a comparison ``group`` (the phases of one bay,
+compared with each other: how the standards judge infrared readings) and an ``ambient`` point
+(a temperature point read on the same patrol: the reference of DL/T 664's relative temperature
+difference).
 """
 
 from __future__ import annotations
@@ -14,26 +16,13 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+from mission.results import units
+from mission.text import ID_PATTERN
 
 KINDS = ("temperature", "pressure", "level", "current", "count", "position")
-UNITS = {
-    "temperature": ("degC", "°C", "K"),
-    "pressure": ("bar", "mbar", "kPa", "MPa", "psi"),
-    "level": ("%", "mm", "cm", "m"),
-    "current": ("mA", "A", "uA", "µA"),
-    "count": ("count",),
-    "position": ("state",),
-}
-SHOWN = {"degC": "°C", "uA": "µA"}  # how people write the units the site file spells in ASCII
-
-
-def unit_shown(unit) -> str:
-    """A unit as a report shows it to people: °C for degC, µA for uA; the others as they are."""
-    return SHOWN.get(unit, unit or "")
-
-
-DEFAULT_UNIT = {"temperature": "degC", "pressure": "bar", "level": "%", "current": "mA", "count": "count", "position": "state"}
+DEFAULT_UNIT = {"temperature": "degC", "pressure": "bar", "level": "%", "current": "mA", **units.WORDS}
 POSITIONS = ("open", "closed", "on", "off", "auto", "manual", "local", "remote", "earthed", "isolated", "in", "out")
 
 
@@ -45,13 +34,13 @@ class MeasureConfig(_Model):
     """What a point measures and its limits (see the module docstring)."""
 
     kind: Literal["temperature", "pressure", "level", "current", "count", "position"]
-    unit: str | None = None
+    unit: str | None = Field(None, description="as the site writes it (degC, °C, MPa, %); kept so, shown as people write it")
     warn: float | None = None
     alarm: float | None = None
     warn_below: float | None = None
     alarm_below: float | None = None
     expect: str | None = None
-    group: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$")
+    group: str | None = Field(None, pattern=ID_PATTERN)
     ambient: str | None = Field(None, description="a temperature point of the same patrol: the ambient reference (DL/T 664)")
 
     @field_validator("warn", "alarm", "warn_below", "alarm_below")
@@ -61,12 +50,17 @@ class MeasureConfig(_Model):
             raise ValueError("must be a finite number")
         return v
 
+    @field_validator("unit")
+    @classmethod
+    def _unit(cls, v, info: ValidationInfo):
+        if v is not None and "kind" in info.data:  # (a kind that is wrong is its own error)
+            units.fits(info.data["kind"], v)
+        return v
+
     @model_validator(mode="after")
     def _consistent(self):
-        unit = self.unit if self.unit is not None else DEFAULT_UNIT[self.kind]
-        if unit not in UNITS[self.kind]:
-            raise ValueError(f"unit {unit!r} is not one of a {self.kind}'s: {', '.join(UNITS[self.kind])}")
-        object.__setattr__(self, "unit", unit)
+        if self.unit is None:
+            object.__setattr__(self, "unit", DEFAULT_UNIT[self.kind])
         if self.kind == "position":
             if self.expect is None:
                 raise ValueError("a position needs expect: the word it should read (e.g. closed)")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.results.grading import RANK
-from mission.results.measure import unit_shown
+from mission.results.units import shown
 from mission.results.summary import _finals, iso, shown_value
 
 TREND_OF = 8  # patrols a trend chart shows
@@ -75,7 +75,7 @@ def limit_text(measure) -> str:
         return ""
     if measure.kind == "position":
         return f"expect {measure.expect}"
-    parts = [f"{name} {sign} {getattr(measure, key):g}" for key, name, sign in
+    parts = [f"{name} {sign} {getattr(measure, key):g} {shown(measure.unit)}" for key, name, sign in
              (("alarm", "alarm", ">"), ("warn", "warn", ">"), ("warn_below", "warn", "<"), ("alarm_below", "alarm", "<"))
              if getattr(measure, key) is not None]
     if measure.group:
@@ -177,7 +177,7 @@ def html(report: Report, images: dict) -> str:
     for r in report.rows:
         cls = r.status.replace(" ", "-")
         out.append(f"<tr class='{e(cls)}'><td>{e(r.point)}<br><span class='small'>{e(r.name)}</span></td><td>{e(r.kind)}</td>"
-                   f"<td class='num'>{e(_value(r.value))} {e(unit_shown(r.unit))}</td><td class='small'>{e(r.limit)}</td><td>{e(r.status)}</td>"
+                   f"<td class='num'>{e(_value(r.value))} {e(shown(r.unit))}</td><td class='small'>{e(r.limit)}</td><td>{e(r.status)}</td>"
                    f"<td class='small'>{e(r.rule)}</td><td class='small'>{e(r.robot)} {e(r.at)}{(' x' + str(r.attempts)) if r.attempts > 1 else ''}"
                    f"{('<br>' + e(r.finding)) if r.finding else ''}</td></tr>")
     out.append("</table>")
@@ -227,7 +227,7 @@ def csv_text(report: Report) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_FIELDS)
     for r in report.rows:
-        w.writerow([csv_cell(v) for v in (r.point, r.name, r.kind, r.value, r.unit, r.limit, r.status, r.rule, r.robot, r.at,
+        w.writerow([csv_cell(v) for v in (r.point, r.name, r.kind, r.value, shown(r.unit), r.limit, r.status, r.rule, r.robot, r.at,
                                           r.attempts, r.finding)])
     return buf.getvalue()
 

@@ -1,6 +1,7 @@
 """What a simulated robot reads at its points: plausible values, the same for the same point and
 day, unless told otherwise (``patrol robot --readings FILE.yaml``: point id -> a value, ``fail``,
-or a position word).
+a position word, or ``{value: V, unit: U}``: a reading in a unit of the robot's own, which the
+service converts into the point's or refuses).
 
 A reading travels as VDA 5050 puts the result of an action: the ``inspect`` action's state is
 FINISHED with ``resultDescription`` the JSON text ``{"value": ..., "unit": ...}``, or FAILED
@@ -21,8 +22,8 @@ FAIL = "fail"
 
 class Readings:
     """The readings of one simulated robot: ``measures`` point id -> MeasureConfig (points without
-    one read nothing and just inspect), ``told`` point id -> value | 'fail' | position word,
-    ``day`` the date the plausible values are drawn for."""
+    one read nothing and just inspect), ``told`` point id -> value | 'fail' | position word |
+    {"value", "unit"}, ``day`` the date the plausible values are drawn for."""
 
     def __init__(self, measures: dict, told: dict | None = None, day: str = ""):
         self.measures, self.told, self.day = dict(measures), dict(told or {}), day
@@ -45,6 +46,8 @@ class Readings:
             return "FAILED", "no reading: the camera could not find the target"
         if m is None and told is None:
             return "FINISHED", None
+        if isinstance(told, dict):  # (in a unit of its own)
+            return "FINISHED", json.dumps({"value": told["value"], "unit": told["unit"]})
         unit = m.unit if m is not None else None
         value = told if told is not None else plausible(m, point, self.day)
         return "FINISHED", json.dumps({"value": value, "unit": unit})
@@ -84,8 +87,9 @@ def plausible(measure, point: str, day: str):
 
 
 def load_readings(path) -> dict:
-    """A ``--readings`` file: YAML mapping point id -> a number, ``fail``, or a position word.
-    ValueError naming the file and the entry when it is not."""
+    """A ``--readings`` file: YAML mapping point id -> a number, ``fail``, a position word, or
+    ``{value: NUMBER, unit: TEXT}``. ValueError naming the file and the entry when it is not.
+    (The unit is not checked here: what the service does with one it does not know is the test.)"""
     import yaml
 
     path = Path(path)
@@ -97,8 +101,16 @@ def load_readings(path) -> dict:
         raise ValueError(f"{path}: must map point ids to a value, 'fail' or a position word")
     out = {}
     for point, value in doc.items():
-        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)) or value == FAIL or value in POSITIONS
-        if not isinstance(point, str) or not ok:
-            raise ValueError(f"{path}: {point!r}: {value!r} is not a number, 'fail' or a position word ({', '.join(POSITIONS)})")
+        if isinstance(point, str) and isinstance(value, dict) and set(value) == {"value", "unit"} and _number(value["value"]) \
+                and isinstance(value["unit"], str):
+            out[point] = value
+            continue
+        if not isinstance(point, str) or not (_number(value) or value == FAIL or value in POSITIONS):
+            raise ValueError(f"{path}: {point!r}: {value!r} is not a number, 'fail', a position word ({', '.join(POSITIONS)}) "
+                             "or {value: NUMBER, unit: TEXT}")
         out[point] = value
     return out
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
