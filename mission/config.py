@@ -20,7 +20,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from mission.results import units
-from mission.results.measure import MeasureConfig, OnFail
+from mission.results.measure import UNITS_LATER, MeasureConfig, OnFail
 from mission.text import ID_PATTERN, char_name, first_control, printable
 from planner import ConfigError
 from planner.presets import WEIGHT_MAX_LIMIT
@@ -408,7 +408,7 @@ def _parse(path: Path, text: str) -> SiteConfig:
         raise ConfigError(f"{path}: a site file must be a mapping with site, map, robots, inspection")
     _check_text(path, raw)
     try:
-        return SiteConfig.model_validate(raw)
+        cfg = SiteConfig.model_validate(raw, context={UNITS_LATER: True})
     except ValidationError as exc:
         lines = []
         for err in exc.errors():
@@ -419,6 +419,13 @@ def _parse(path: Path, text: str) -> SiteConfig:
                 msg = "missing key"
             lines.append(f"{path}: {_where(raw, err['loc'])}: {msg}")
         raise ConfigError("\n".join(lines)) from None
+    for i, p in enumerate(cfg.inspection):  # (the units, once the rest is sound: pint loads only then)
+        if p.measure is not None:
+            try:
+                units.fits(p.measure.kind, p.measure.unit)
+            except ValueError as exc:
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.unit: {exc}") from None
+    return cfg
 
 
 def _check_references(path: Path, cfg: SiteConfig) -> None:

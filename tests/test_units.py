@@ -48,8 +48,7 @@ def test_a_unit_nobody_knows_is_refused_naming_the_file_the_point_and_the_key(tm
     path = demo_copy(tmp_path, lambda d: _point(d, "T3-front")["measure"].update(unit="celcius"))
     with pytest.raises(ConfigError) as err:
         load_site(path)
-    assert str(err.value) == (f"{path}: inspection[3] (T3-front).measure.unit: unit 'celcius' is not a unit pint knows "
-                              "(UndefinedUnitError)")
+    assert str(err.value) == f"{path}: inspection[3] (T3-front).measure.unit: unit 'celcius' is not a unit pint knows"
 
 
 @pytest.mark.parametrize("measure, says", [
@@ -74,6 +73,7 @@ def test_a_unit_that_does_not_fit_the_kind_is_refused(tmp_path, measure, says):
 def test_units_as_people_write_them_load_and_sisters_in_one_unit_spelled_two_ways_compare(tmp_path):
     def edit(d):
         _point(d, "T1-front")["measure"]["unit"] = "°C"  # (its group's other member, T3-front, says degC)
+        _point(d, "C1")["measure"]["unit"] = "℃"  # (its sisters C3 and C4 say degC)
         _point(d, "T3-rear")["measure"] = {"kind": "level", "unit": "mm", "warn_below": 300.0}
         _point(d, "B1.2-CB")["measure"] = {"kind": "pressure", "unit": "MPa", "warn_below": 0.6, "alarm_below": 0.56}
         _point(d, "B1.3-CB")["measure"] = {"kind": "pressure", "unit": "psi", "warn_below": 87.0}
@@ -84,10 +84,25 @@ def test_units_as_people_write_them_load_and_sisters_in_one_unit_spelled_two_way
         _point(d, "B1.10-CB")["measure"] = {"kind": "count", "warn": 10}  # (no unit: the kind's own, count)
     site = load_site(demo_copy(tmp_path, edit))
     m = {p.id: p.measure for p in site.config.inspection}
-    assert (m["T1-front"].unit, m["T3-front"].unit, m["B1.10-CB"].unit) == ("°C", "degC", "count")  # (kept as written)
-    assert [shown(m[p].unit) for p in ("T1-front", "T3-front", "T3-rear", "B1.2-CB", "B1.4-CB", "B1.6-CB", "B1.7-CB", "B1.8-CB", "T1-rear")] == [
-        "°C", "°C", "mm", "MPa", "µA", "µA", "K", "°F", "%"]
+    assert (m["T1-front"].unit, m["T3-front"].unit, m["C1"].unit, m["B1.10-CB"].unit) == ("°C", "degC", "℃", "count")  # (as written)
+    assert [shown(m[p].unit) for p in ("T1-front", "T3-front", "C1", "T3-rear", "B1.2-CB", "B1.4-CB", "B1.6-CB", "B1.7-CB", "B1.8-CB", "T1-rear")] == [
+        "°C", "°C", "°C", "mm", "MPa", "µA", "µA", "K", "°F", "%"]
     assert (shown("kV"), shown("A"), shown("count"), shown("state"), shown(None)) == ("kV", "A", "count", "state", "")
+
+
+def test_a_site_file_with_a_typo_is_refused_before_pint_and_numpy_load_and_a_measure_alone_checks_its_unit(tmp_path):
+    import sys
+
+    from pydantic import ValidationError
+
+    typo = demo_copy(tmp_path, lambda d: d.update(planer=d.pop("planner")))
+    probe = ("import sys\nfrom mission.config import load_site\nfrom mission.errors import ConfigError\n"
+             f"try:\n    load_site({str(typo)!r})\nexcept ConfigError as exc:\n    print(exc)\n"
+             "print('pint' in sys.modules, 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=DEMO.parent.parent.parent).stdout
+    assert out.splitlines() == [f"{typo}: planer: unknown key", "False False"]
+    with pytest.raises(ValidationError, match="unit 'bar' is a pressure"):
+        MeasureConfig(kind="temperature", unit="bar")
 
 
 def test_every_site_shipped_under_configs_loads():
@@ -131,7 +146,7 @@ def test_a_reading_in_a_unit_nobody_knows_or_of_something_else_is_not_read_with_
         ledger.take(reading_of(point, "FINISHED", said, "dog-1", "m", 0.0, 1))
     why = {p: g.text for p, g in ledger.grades.items()}
     assert {g.status for g in ledger.grades.values()} == {"not-read"}
-    assert why["T3-front"] == "not read: unit 'glorp' is not a unit pint knows (UndefinedUnitError)"
+    assert why["T3-front"] == "not read: unit 'glorp' is not a unit pint knows"
     assert why["T1-front"] == "not read: unit 'bar' is a pressure (bar), the point measures °C"
     assert why["T1-rear"] == "not read: unit 'mm' is a length (mm), the point measures %"  # (a level in %: no conversion from mm)
     assert why["B3.1-CB"] == "not read: unit 'degC': a position reads a word (state)"

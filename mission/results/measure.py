@@ -23,6 +23,7 @@ from mission.text import ID_PATTERN
 
 KINDS = ("temperature", "pressure", "level", "current", "count", "position")
 DEFAULT_UNIT = {"temperature": "degC", "pressure": "bar", "level": "%", "current": "mA", **units.WORDS}
+UNITS_LATER = "units later"  # a validation context's key: MeasureConfig leaves its unit to the caller to check (units.fits)
 POSITIONS = ("open", "closed", "on", "off", "auto", "manual", "local", "remote", "earthed", "isolated", "in", "out")
 
 
@@ -53,7 +54,9 @@ class MeasureConfig(_Model):
     @field_validator("unit")
     @classmethod
     def _unit(cls, v, info: ValidationInfo):
-        if v is not None and "kind" in info.data:  # (a kind that is wrong is its own error)
+        # (a kind that is wrong is its own error; a site file's units are checked once the rest
+        # of it is sound, by mission.config: pint, and numpy under it, are not loaded to refuse a typo)
+        if v is not None and "kind" in info.data and not (info.context or {}).get(UNITS_LATER):
             units.fits(info.data["kind"], v)
         return v
 

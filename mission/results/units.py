@@ -60,8 +60,8 @@ def _unit(text: str):
         raise ValueError(f"a unit of {len(text)} characters is no unit")
     try:
         return _registry().parse_units(text)
-    except Exception as exc:  # (pint raises a dozen kinds, from its tokenizer to its definitions, on text nobody knows)
-        raise ValueError(f"unit {text[:MAX_UNIT]!r} is not a unit pint knows ({type(exc).__name__})") from None
+    except Exception:  # (pint raises a dozen kinds, from its tokenizer to its definitions, on text nobody knows)
+        raise ValueError(f"unit {text[:MAX_UNIT]!r} is not a unit pint knows") from None
 
 
 def fits(kind: str, unit: str) -> None:
