@@ -183,6 +183,27 @@ def test_conversions_are_pints_to_twelve_digits():
         convert(1, "mm", "degC")
 
 
+def test_the_audit_grades_a_converted_reading_again_and_takes_a_rule_as_earlier_records_spelled_it():
+    from types import SimpleNamespace
+
+    from mission.results.audit import regraded
+    from transport.keys import robot_key
+
+    def record(said: dict, rule: str):
+        state = {"actionStates": [{"actionId": "o:2:inspect", "actionType": "inspect", "actionStatus": "FINISHED",
+                                   "resultDescription": json.dumps(said)}]}
+        doc = {"point": "T3-front", "robot": "dog-1", "attempt": 1, "action": "o:2:inspect", **said,
+               "grade": {"status": "alarm", "rule": rule, "checks": [{"inputs": {}}]}}
+        return SimpleNamespace(messages=[(robot_key("patrol", "dog-1", "state"), "", 0, json.dumps(state)),
+                                         ("patrol/readings", "", 1, json.dumps(doc))])
+
+    measures = {"T3-front": MeasureConfig(kind="temperature", unit="degC", warn=80, alarm=100)}
+    assert regraded(record({"value": 230.0, "unit": "degF"}, "over its alarm (100 °C)"), measures) == []  # (110 °C)
+    assert regraded(record({"value": 112.0, "unit": "degC"}, "over its alarm (100 degC)"), measures) == []  # (written by 0.2.0)
+    assert regraded(record({"value": 112.0, "unit": "degC"}, "over its alarm (90 °C)"), measures) == [
+        "T3-front (attempt 1): graded alarm (over its alarm (90 °C)), the rules give alarm (over its alarm (100 °C))"]
+
+
 # --- a patrol in other units, kept, reported and shown ----------------------------------------------
 def test_a_patrol_read_in_fahrenheit_is_kept_audited_reported_and_shown_in_celsius_mpa_and_microamperes(tmp_path, capsys):
     from mission.audit import audit
