@@ -100,6 +100,7 @@ class MissionRow:
     records: tuple[str, ...] = ()
     alarms: tuple[str, ...] = ()
     holds: tuple[dict, ...] = ()  # {robot, text, at, until (None: still held)}: the robots held by the precedence
+    damaged: str = ""  # what of its stored rows cannot be read ("" when all can): such a mission is set aside, never resumed
 
     def to_dict(self) -> dict:
         return {
@@ -119,6 +120,7 @@ class StateStore:
     _db: sqlite3.Connection = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False, default_factory=threading.Lock)
     _backlog: list = field(init=False, repr=False, default_factory=list)
+    damaged_readings: set = field(init=False, repr=False, default_factory=set)  # (mission, point, attempt) of readings left out: not readable
     _header: int | None = field(init=False, repr=False, default=None)
     failing: str = field(init=False, default="")  # why the last transaction could not be written
     on_failure: object = field(init=False, repr=False, default=lambda _why: None)
@@ -280,7 +282,14 @@ class StateStore:
         with self._lock:
             rows = self._db.execute(sql + " ORDER BY at, attempt", args).fetchall()
         keys = ("mission_id", "site", "point", "robot", "attempt", "at", "value", "unit", "status", "rule", "grade", "final", "action")
-        return [dict(zip(keys, r)) | {"value": json.loads(r[6]), "grade": json.loads(r[10]), "final": bool(r[11])} for r in rows]
+        out = []
+        for r in rows:  # (a reading whose value or grade cannot be read is left out, and counted: ``damaged_readings``)
+            value, grade = _json_or_none(r[6]), _json_or_none(r[10])
+            if not isinstance(grade, dict) or (value is None and r[6] != "null"):
+                self.damaged_readings.add((r[0], r[2], r[4]))
+                continue
+            out.append(dict(zip(keys, r)) | {"value": value, "grade": grade, "final": bool(r[11])})
+        return out
 
     def history(self, site: str, points, of: int = 5, not_of: str | None = None) -> dict:
         """Point id -> its last ``of`` good (ok) numeric values, oldest first: a baseline
@@ -322,17 +331,26 @@ class StateStore:
             rows = self._db.execute(sql + " ORDER BY started_at, id", args).fetchall()
             out = []
             for mid, s, st, reason, t0, t1 in rows:
-                revs = tuple(json.loads(r) for (r,) in self._db.execute(
+                damaged = []
+                revs = tuple(_json_or_none(r) for (r,) in self._db.execute(
                     "SELECT request FROM revisions WHERE mission_id=? ORDER BY revision", (mid,)))
-                robots = tuple(RobotRow(r, u, _nodes(a), _nodes(b), bool(f), bool(lo), ak) for r, u, a, b, f, lo, ak in
-                               self._db.execute("SELECT robot, update_id, stops, reached, finished, lost, acked FROM robots WHERE mission_id=? ORDER BY robot",
-                                                (mid,)))
+                if not all(isinstance(r, dict) for r in revs):
+                    damaged.append("a revision's request is not a JSON object")
+                    revs = tuple(r for r in revs if isinstance(r, dict))
+                robots = []
+                for r, u, a, b, f, lo, ak in self._db.execute(
+                        "SELECT robot, update_id, stops, reached, finished, lost, acked FROM robots WHERE mission_id=? ORDER BY robot", (mid,)):
+                    try:
+                        robots.append(RobotRow(r, int(u), _nodes(a), _nodes(b), bool(f), bool(lo), int(ak)))
+                    except (TypeError, ValueError, AttributeError) as exc:
+                        damaged.append(f"robot {str(r)[:40]!r}'s progress cannot be read ({type(exc).__name__})")
+                robots = tuple(robots)
                 parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
                 alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
                     "SELECT robot, text FROM alarms WHERE mission_id=? ORDER BY at", (mid,)))
                 holds = tuple({"robot": r, "text": t, "at": a, "until": u} for r, t, a, u in self._db.execute(
                     "SELECT robot, text, at, until FROM holds WHERE mission_id=? ORDER BY at, robot", (mid,)))
-                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms, holds))
+                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms, holds, "; ".join(damaged)))
         return out
 
     def records_of(self, mission_id: str) -> list[str]:

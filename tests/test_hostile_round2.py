@@ -160,6 +160,53 @@ def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operat
         state.close()
 
 
+def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_service_starts_without_them(tmp_path, caplog):
+    """A revision that is not JSON, a robot's progress that cannot be read, a reading whose grade
+    is torn: each mission is ended incomplete saying why, the service starts and answers, and
+    nothing readable is lost."""
+    import sqlite3
+
+    from mission.client import request_mission
+    from mission.config import load_site
+    from mission.service import MissionService
+    from mission.store import STATE_FILE, open_state
+    from tests.sites import make_site
+
+    site = load_site(make_site(tmp_path / "site", points=2, robots=1))
+    name, records = site.config.site, tmp_path / "missions"
+    open_state(records).close()
+    db = sqlite3.connect(records / STATE_FILE)
+    good = '{"robots": "all", "points": "all"}'
+    db.executemany("INSERT INTO missions VALUES (?, ?, 'active', '', ?, ?)", [("m-torn-request", name, 1.0, 1.0), ("m-torn-robot", name, 2.0, 2.0)])
+    db.executemany("INSERT INTO revisions VALUES (?, 0, ?, 0.0)", [("m-torn-request", "{not json"), ("m-torn-robot", good)])
+    db.execute("INSERT INTO robots VALUES ('m-torn-robot', 'dog-1', 0, '[\"A#2\", 7]', '[]', 0, 0, -1)")
+    db.executemany("INSERT INTO readings VALUES (?, ?, 'P1', 'dog-1', 1, 5.0, ?, 'degC', 'ok', '', ?, 1, '')",
+                   [("m-old", name, "41.5", '{"status": "ok"}'), ("m-old", name, "42.0", "{torn")])
+    db.commit()
+    db.close()
+    caplog.set_level("INFO", logger="patrol.service")
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records)
+    try:
+        said = " ".join(r.getMessage() for r in caplog.records)
+        assert "mission m-torn-request cannot be resumed: its stored state is damaged: a revision's request is not a JSON object" in said
+        assert "mission m-torn-robot cannot be resumed: its stored state is damaged: robot 'dog-1''s progress cannot be read" in said
+        reply = request_mission(bus.open(), name, {})  # (it serves: a new patrol is planned and dispatched)
+        assert reply["mission_id"] in service.core.plans
+    finally:
+        service.close()
+        bus.close()
+    state = open_state(records)
+    try:
+        rows = {m.id: m for m in state.missions()}
+        assert rows["m-torn-request"].status == "incomplete" and "damaged" in rows["m-torn-request"].reason
+        assert rows["m-torn-robot"].status == "incomplete" and "progress cannot be read" in rows["m-torn-robot"].reason
+        assert [r["value"] for r in state.readings(mission_id="m-old")] == [41.5]  # (the torn one left out, and counted)
+        assert state.damaged_readings == {("m-old", "P1", 1)}
+    finally:
+        state.close()
+
+
 def test_a_service_that_cannot_start_exits_with_the_reason_and_holds_no_port(tmp_path):
     import os
     import socket

@@ -144,9 +144,14 @@ def resume_missions(svc) -> None:
     short and continued in a new part, each robot's current order published again (the same
     orderUpdateId: a robot that has it ignores it, one that lost it takes it)."""
     for m in svc.state.missions(site=svc.site.config.site, status=ACTIVE):
+        if m.damaged:  # (set aside: the service starts without it)
+            svc.state.mission_ended(m.id, INCOMPLETE, f"cannot resume: its stored state is damaged: {m.damaged}", svc.clock())
+            log.error("mission %s cannot be resumed: its stored state is damaged: %s; it is ended incomplete, the service starts without it",
+                      m.id, m.damaged)
+            continue
         try:
             first, current = rebuild(svc.site, m)
-        except (ConfigError, PlanningError) as exc:
+        except (ConfigError, PlanningError, KeyError, TypeError, ValueError) as exc:  # (a stored request of another shape: set aside too)
             svc.state.mission_ended(m.id, INCOMPLETE, f"cannot resume: {exc}", svc.clock())
             log.warning("mission %s cannot be resumed: %s", m.id, exc)
             continue
