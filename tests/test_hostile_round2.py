@@ -120,25 +120,35 @@ def test_patrol_fleet_shows_every_site_though_one_answers_garbage_and_prints_no_
 
 
 # --- start-up and stop ----------------------------------------------------------------------------------
-def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
+def _stored(records, *statements) -> None:
+    """Rows written straight into the state file of ``records`` (as a crash or a disk might leave
+    them): each (SQL, rows of its arguments)."""
     import sqlite3
+
+    from mission.store import STATE_FILE, open_state
+
+    open_state(records).close()
+    db = sqlite3.connect(records / STATE_FILE)
+    for sql, rows in statements:
+        db.executemany(sql, rows)
+    db.commit()
+    db.close()
+
+
+def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
 
     from mission.client import request_blockages
     from mission.config import load_site
     from mission.service import MissionService
-    from mission.store import STATE_FILE, open_state
+    from mission.store import open_state
     from tests.sites import make_site
 
     site = load_site(make_site(tmp_path / "site", points=2, robots=1))
     records = tmp_path / "missions"
-    open_state(records).close()
-    db = sqlite3.connect(records / STATE_FILE)
-    db.executemany("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", [
+    _stored(records, ("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", [
         (site.config.site, "torn", "{not json", "", 0.0),
         (site.config.site, "huge", "[[-1e308, -1e308], [1e308, -1e308], [1e308, 1e308]]", "", 0.0),
-        (site.config.site, "fine", "[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]", "a pallet", 0.0)])
-    db.commit()
-    db.close()
+        (site.config.site, "fine", "[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]", "a pallet", 0.0)]))
     caplog.set_level("INFO", logger="patrol.service")
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=records)
@@ -164,26 +174,21 @@ def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_servic
     """A revision that is not JSON, a robot's progress that cannot be read, a reading whose grade
     is torn: each mission is ended incomplete saying why, the service starts and answers, and
     nothing readable is lost."""
-    import sqlite3
 
     from mission.client import request_mission
     from mission.config import load_site
     from mission.service import MissionService
-    from mission.store import STATE_FILE, open_state
+    from mission.store import open_state
     from tests.sites import make_site
 
     site = load_site(make_site(tmp_path / "site", points=2, robots=1))
     name, records = site.config.site, tmp_path / "missions"
-    open_state(records).close()
-    db = sqlite3.connect(records / STATE_FILE)
     good = '{"robots": "all", "points": "all"}'
-    db.executemany("INSERT INTO missions VALUES (?, ?, 'active', '', ?, ?)", [("m-torn-request", name, 1.0, 1.0), ("m-torn-robot", name, 2.0, 2.0)])
-    db.executemany("INSERT INTO revisions VALUES (?, 0, ?, 0.0)", [("m-torn-request", "{not json"), ("m-torn-robot", good)])
-    db.execute("INSERT INTO robots VALUES ('m-torn-robot', 'dog-1', 0, '[\"A#2\", 7]', '[]', 0, 0, -1)")
-    db.executemany("INSERT INTO readings VALUES (?, ?, 'P1', 'dog-1', 1, 5.0, ?, 'degC', 'ok', '', ?, 1, '')",
-                   [("m-old", name, "41.5", '{"status": "ok"}'), ("m-old", name, "42.0", "{torn")])
-    db.commit()
-    db.close()
+    _stored(records, ("INSERT INTO missions VALUES (?, ?, 'active', '', ?, ?)", [("m-torn-request", name, 1.0, 1.0), ("m-torn-robot", name, 2.0, 2.0)]),
+            ("INSERT INTO revisions VALUES (?, 0, ?, 0.0)", [("m-torn-request", "{not json"), ("m-torn-robot", good)]),
+            ("INSERT INTO robots VALUES ('m-torn-robot', 'dog-1', 0, '[\"A#2\", 7]', '[]', 0, 0, -1)", [()]),
+            ("INSERT INTO readings VALUES (?, ?, 'P1', 'dog-1', 1, 5.0, ?, 'degC', 'ok', '', ?, 1, '')",
+             [("m-old", name, "41.5", '{"status": "ok"}'), ("m-old", name, "42.0", "{torn")]))
     caplog.set_level("INFO", logger="patrol.service")
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=records)
