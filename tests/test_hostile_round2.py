@@ -136,7 +136,6 @@ def _stored(records, *statements) -> None:
 
 
 def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
-
     from mission.client import request_blockages
     from mission.config import load_site
     from mission.service import MissionService
@@ -174,7 +173,6 @@ def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_servic
     """A revision that is not JSON, a robot's progress that cannot be read, a reading whose grade
     is torn: each mission is ended incomplete saying why, the service starts and answers, and
     nothing readable is lost."""
-
     from mission.client import request_mission
     from mission.config import load_site
     from mission.service import MissionService
