@@ -8,9 +8,9 @@
   (the publishing Zenoh session). A state goes on the stream it follows (at most ``STEP``
   past its last headerId); a repeat is ignored; a jump of more than ``MAX_HEADER_JUMP`` is
   refused (a poisoned headerId must not blind the service to the robot's later states); any
-  other state starts a stream of its own. A new stream is taken when the others have been silent
-  for ``FRESH_S`` (a robot restarted, a link back after an outage; an ONLINE connection message
-  starts the count afresh at once). Two streams heard at once (each after the other began: a
+  other state starts a stream of its own. A new stream is taken when the one taken so far has
+  been silent for ``FRESH_S`` (a robot restarted, a link back after an outage; an ONLINE
+  connection message starts the count afresh at once). Two streams heard at once (each after the other began: a
   forged stream beside the robot's own, two robots started with one id, on one connection or
   two) are a *doubt*: an alarm at once, no state of either taken, and nothing dispatched to the
   robot (``Verdict.doubt``), until one of them has been silent for ``QUIET_S``; the one left is
@@ -57,6 +57,7 @@ class Verdict:
     alarm: str = ""
     doubt: str = ""
     trusted_again: bool = False
+    held: bool = False  # not taken, but kept in the record as refused (a second source's, or one while in doubt)
 
 
 def parse_stamp(text: str) -> float | None:
@@ -137,14 +138,17 @@ class StateGate:
             alarm = ""
             if not self.doubt:
                 self.doubt = alarm = self._why(stream, rival)
-            return Verdict(False, "its states come from two sources", alarm=alarm, doubt=self.doubt)
+            return Verdict(False, "its states come from two sources", alarm=alarm, doubt=self.doubt, held=True)
         cleared = bool(self.doubt)
         others = [s for s in self.streams if s is not stream]
-        if stream is self.trusted or cleared or all(now_s - s.last >= FRESH_S for s in others):
+        if stream is self.trusted or cleared or self.trusted is None or now_s - self.trusted.last >= FRESH_S:
             self.trusted, self.doubt = stream, ""
             self.streams = [stream, *(s for s in others if not cleared)]
             return Verdict(True, trusted_again=cleared)
-        return Verdict(False, f"headerId {stream.header} starts a new stream while another was heard {now_s - max(s.last for s in others):.1f} s ago")
+        if stream.connection == self.trusted.connection and stream.header < self.trusted.header:  # (late, or a restart: ignored)
+            return Verdict(False, f"headerId {stream.header} precedes {self.trusted.header}")
+        return Verdict(False, f"headerId {stream.header} starts a new stream while the one taken was heard {now_s - self.trusted.last:.1f} s ago",
+                       held=True)
 
     def _why(self, a: Stream, b: Stream) -> str:
         tail = "nothing is sent to it while this lasts"

@@ -144,12 +144,13 @@ def test_a_blockage_that_leaves_no_way_stops_the_robots_before_it_with_an_alarm(
 # --- the audit judges what the robots did -----------------------------------------------------------
 def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path):
     from mission.audit import audit
+    from mission.tracking import FRESH_S
     from transport.messages import encode
     from transport.record import read
     from transport.zenoh import robot_key
 
     records = tmp_path / "missions"
-    with serving(site, records_dir=records, speed=40.0) as (bus, service, _robots, _):
+    with serving(site, records_dir=records, speed=40.0) as (bus, service, robots, _):
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
         wait_for(lambda: (st := service.core.progress["dog-2"].last_state) is not None and st.orderId == order_of(mid, "dog-2"), 20, "dog-2 on the mission")
@@ -159,8 +160,14 @@ def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path)
                                          "agvPosition": real.agvPosition.model_copy(update={"x": w - 2.0, "y": h - 2.0})})
         forger = bus.open()
         time.sleep(0.5)  # (its session knows the service's subscription)
+        # while dog-2's own states are heard, a second source is held back (kept as refused); once
+        # its link has been silent a while (a new stream is then taken: a restart?) the forgery is
+        # believed, and only the audit can tell
         forger.put(robot_key("patrol", "dog-2", "state"), encode(forged))
-        assert service.wait_finished(mid, 90)  # the real stream wins (a jump far ahead is taken, then its own stream again)
+        robots["dog-2"].mute(FRESH_S + 1.0)
+        time.sleep(FRESH_S + 0.5)
+        forger.put(robot_key("patrol", "dog-2", "state"), encode(forged.model_copy(update={"headerId": forged.headerId + 1})))
+        assert service.wait_finished(mid, 90)  # the real stream wins (its own stream again once the forger is silent)
     (record,) = records.rglob("*.mcap")
     report = audit(record)
     checks = {name: (ok, detail) for name, ok, detail in report.checks}

@@ -266,6 +266,10 @@ class MissionService:
             return
         for rp in sent:
             with self.lock:
+                if ids[rp.robot.id] < self.core.progress[rp.robot.id].update_id:  # (a resend overtaken by a later update: stale)
+                    log.info("%s %s update %d to %s not sent: update %d is out", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                             self.core.progress[rp.robot.id].update_id)
+                    continue
                 why = self.core.withheld(rp.robot.id)
                 if why:  # (sent once the doubt is over: core.send_again)
                     log.warning("%s %s update %d to %s withheld: %s", kind, mission_id, ids[rp.robot.id], rp.robot.id, why)

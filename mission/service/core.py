@@ -115,7 +115,7 @@ class ServiceCore:
         verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
         out: list = [Alarm(self.progress[robot].mission, robot, verdict.alarm)] if verdict.alarm else []
         if not verdict.take:
-            return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
+            return out + ([Refuse(robot, verdict.reason, quiet=not verdict.refused)] if verdict.refused or verdict.held else [])
         prog = self.progress[robot]
         if verdict.trusted_again:  # one stream again: what was withheld meanwhile is sent now
             out += [Note(prog.mission, robot, "trusted again", "its states come from one source again")] + self.send_again(robot, now)

@@ -7,10 +7,12 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Refuse:
-    """A report not believed: keep it in the record as refused, with the reason."""
+    """A report not believed: keep it in the record as refused, with the reason (``quiet``: and
+    not in the log, one line each: the states of a robot in doubt, which come many a second)."""
 
     robot: str
     reason: str
+    quiet: bool = False
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,8 @@ class Recorder:
         ``Record``, ``Note``, ``Alarm``, ``Shifted``) for a message on ``key`` (``payload``
         decoded as ``msg``); ``robot_mission``: the mission of the decision's robot."""
         if isinstance(d, c.Refuse):
-            log.warning("message on %s refused: %s", key, d.reason)
+            if not d.quiet:
+                log.warning("message on %s refused: %s", key, d.reason)
             self.write(robot_mission, lambda mlog: mlog.refused(key, payload, d.reason))
         elif isinstance(d, c.Record):
             self.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
