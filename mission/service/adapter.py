@@ -154,15 +154,15 @@ class MissionService:
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
                            for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
+        from mission.sites.adapter import SiteEndpoint
+
+        self.endpoint = SiteEndpoint(self)  # its liveliness and claim (before anything is resent), what a control room asks of the site
         if self.state is not None:
             if resume:
                 resume_missions(self)
             else:
                 for m in self.state.missions(site=site.config.site, status=ACTIVE):
                     self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
-        from mission.sites.adapter import SiteEndpoint
-
-        self.endpoint = SiteEndpoint(self)  # what a control room asks of the site, and the service's liveliness
         log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
 
     # --- requests and plans --------------------------------------------------------------------
@@ -270,6 +270,15 @@ class MissionService:
             return
         for rp in sent:
             with self.lock:
+                if ids[rp.robot.id] < self.core.progress[rp.robot.id].update_id:  # (a resend overtaken by a later update: stale)
+                    log.info("%s %s update %d to %s not sent: update %d is out", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                             self.core.progress[rp.robot.id].update_id)
+                    continue
+                why = self.core.withheld(rp.robot.id)
+                if why:  # (sent once the doubt is over: core.send_again)
+                    log.warning("%s %s update %d to %s withheld: %s", kind, mission_id, ids[rp.robot.id], rp.robot.id, why)
+                    self.recorder.write(mission_id, lambda m, rp=rp: m.event("withheld", rp.robot.id, why))
+                    continue
                 prog = self.core.progress[rp.robot.id]
                 through = prog.through if prog.through >= 0 else self.core.passage.first_through(mission_id, rp, self.clock())
                 start = prog.from_node if prog.through >= 0 else 0
