@@ -24,9 +24,11 @@ $(VENV)/.bench: $(VENV)/.base
 demo: $(VENV)/.base
 	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out
 
+# the import contracts of pyproject.toml (the wings' layers, the pure cores, no circles), then
 # the suite in four workers on two cores (pytest-xdist: each worker its own ports and folders; the
 # network tests mostly wait on simulated robots, 0.7 of a core busy with two), the 15 slowest tests at the end
 test: $(VENV)/.test
+	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest -q -n 4 --durations=15
 
 bench: $(VENV)/.bench

@@ -1,7 +1,9 @@
-"""The nodes of a robot's orders: an inspection point's id or a robot's start, with the order's sequenceId for it."""
+"""The nodes of a robot's orders: an inspection point's id or a robot's start, with the order's
+sequenceId for it; and a robot's progress in a mission as the state keeps it (``RobotRow``)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 ORDER_MARK = "/"  # a robot's orderId in a mission is "<mission>/<robot>" (ids never hold a "/")
@@ -70,3 +72,16 @@ def stop_kind(node_id: str) -> str:
 def without_vias(nodes) -> list:
     """The nodes (``Node`` or anything with ``id``) that are stops: the vias left out."""
     return [n for n in nodes if not is_via_node(n.id)]
+
+
+@dataclass(frozen=True)
+class RobotRow:
+    """One robot's progress in a mission: nodes as mission.tracking.Node (stored as "id#sequenceId")."""
+
+    robot: str
+    update_id: int
+    stops: tuple[Node, ...]
+    reached: tuple[Node, ...]
+    finished: bool
+    lost: bool
+    acked: int = -1  # the highest sequenceId it reported released (mission.tracking.acked)

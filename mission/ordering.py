@@ -276,3 +276,45 @@ def refine(T: np.ndarray, order: Tour, closed: bool, search: str = "descent", ti
     if alone.cost_s < order.cost_s - 1e-9:
         return Tour(tuple(order.sequence[i] for i in alone.sequence), alone.cost_s, f"{order.method}+{alone.method.removeprefix('ortools-')}")
     return order
+
+
+def held_karp(d, upper: float, rounds: int = 300) -> float:
+    """The Held-Karp bound of the shortest closed tour through every node of the symmetric
+    metric ``d`` (node 0 the special node of the 1-trees): max over the node weights tried
+    of the cheapest 1-tree less twice their sum, by subgradient steps (Held and Karp 1971);
+    ``upper``: the length of some tour (the steps' scale). How far a plan is from the best
+    possible (``tools/bench_scale.py``); tested against exhaustive tours."""
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    n = len(d)
+    pi = np.zeros(n)
+    best, lam = 0.0, 2.0
+    since = 0
+    for _ in range(rounds):
+        w = d + pi[:, None] + pi[None, :]
+        np.fill_diagonal(w, 0.0)
+        sub = w[1:, 1:]
+        # scipy takes a zero for no edge, and penalised weights may be zero or negative: every
+        # spanning tree has the same number of edges, so the weights are shifted to be at least
+        # 1 (the same tree is the least), and the tree is weighed on the weights themselves
+        shifted = sub - float(np.min(sub + np.diag(np.full(len(sub), np.inf)))) + 1.0
+        np.fill_diagonal(shifted, 0.0)
+        tree = minimum_spanning_tree(shifted).tocoo()
+        deg = np.zeros(n)
+        np.add.at(deg, tree.row + 1, 1)
+        np.add.at(deg, tree.col + 1, 1)
+        two = np.argsort(w[0, 1:])[:2] + 1
+        deg[0] = 2
+        deg[two] += 1
+        value = float(sub[tree.row, tree.col].sum() + w[0, two].sum() - 2 * pi.sum())
+        if value > best + 1e-9:
+            best, since = value, 0
+        else:
+            since += 1
+            if since >= 10:
+                lam, since = lam / 2, 0
+        g = deg - 2
+        if not g.any() or lam < 1e-4:
+            break
+        pi += lam * max(upper - value, 1e-9) / float(g @ g) * g
+    return best

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.errors import StateError
-from mission.nodes import Node, without_vias
+from mission.nodes import Node, RobotRow, without_vias  # noqa: F401  (RobotRow: as the state keeps a robot's progress)
 
 STATE_FILE = "state.sqlite"
 SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms (the holds table was added later, beside: files of either read both ways)
@@ -58,19 +58,6 @@ CREATE TABLE IF NOT EXISTS schedule_runs (
 """
 
 ACTIVE, FINISHED, INCOMPLETE = "active", "finished", "incomplete"
-
-
-@dataclass(frozen=True)
-class RobotRow:
-    """One robot's progress in a mission: nodes as mission.tracking.Node (stored as "id#sequenceId")."""
-
-    robot: str
-    update_id: int
-    stops: tuple[Node, ...]
-    reached: tuple[Node, ...]
-    finished: bool
-    lost: bool
-    acked: int = -1  # the highest sequenceId it reported released (mission.tracking.acked)
 
 
 def _nodes_text(nodes) -> str:

@@ -18,14 +18,16 @@ from __future__ import annotations
 
 import threading
 import weakref
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from mission.nodes import inspect_action, is_point, order_of
-from mission.plan import RobotPlan
 from mission.traffic.routes import node_times, route_nodes
 from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node, NodePosition, NurbsTrajectory, Order, StopEta, TrajectoryMessage
+
+if TYPE_CHECKING:  # (a plan's robot is given: the planning builds it and asks for its order nodes, with no import back)
+    from mission.plan import RobotPlan
 
 NURBS_SPACING_M = 0.5  # control points of an edge's polyline at most this far apart
 

@@ -1,4 +1,4 @@
-"""tools/bench_scale.py's lower bound of the makespan: its Held-Karp bound never exceeds the
+"""The lower bound of the makespan tools/bench_scale.py reports (``mission.ordering.held_karp``): its Held-Karp bound never exceeds the
 shortest closed tour (found by trying every order), on instances where the node penalties make
 weights zero or negative (a bound above the optimum once made the plans look closer to it than
 they were)."""
@@ -6,14 +6,11 @@ they were)."""
 from __future__ import annotations
 
 import itertools
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-from bench_scale import held_karp  # noqa: E402
+from mission.ordering import held_karp
 
 
 @pytest.mark.parametrize("seed", range(12))

@@ -11,7 +11,7 @@ import json
 import pytest
 
 from mission.cli import main
-from mission.results.report import Report, Row, csv_cell, csv_text
+from mission.views.report import Report, Row, csv_cell, csv_text
 from mission.sites.status import MAX_STATUS_BYTES, fleet_view, read_status
 from mission.text import printable
 from transport.keys import fleet_key, service_key
@@ -294,7 +294,7 @@ def test_a_value_graded_not_read_is_shown_nowhere_as_a_value():
 
 
 def test_the_report_shows_units_as_people_write_them():
-    from mission.results.report import html
+    from mission.views.report import html
     from mission.results.units import shown as unit_shown
 
     assert (unit_shown("degC"), unit_shown("uA"), unit_shown("bar"), unit_shown(None)) == ("°C", "µA", "bar", "")

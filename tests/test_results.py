@@ -200,7 +200,7 @@ def patrol(bus, site, service, points="all") -> str:
 def test_a_patrol_reads_grades_keeps_publishes_and_reports_and_an_operator_answers(site, tmp_path):
     from mission.audit import audit
     from mission.cli import main
-    from mission.results.report import write_report
+    from mission.views.report import write_report
     from mission.store import open_state
 
     records = tmp_path / "missions"

@@ -209,7 +209,7 @@ def test_a_patrol_read_in_fahrenheit_is_kept_audited_reported_and_shown_in_celsi
     from mission.audit import audit
     from mission.cli import main
     from mission.client import request_mission
-    from mission.results.report import write_report
+    from mission.views.report import write_report
     from mission.robot import RobotNode, limits_of, simulated
     from mission.service import MissionService
     from mission.store import open_state

@@ -26,8 +26,6 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def pct(values, q: float) -> float:
@@ -138,8 +136,8 @@ def main() -> int:
     if args.ask:
         return ask(args)
 
-    from tests.netns import Hosts, why_not
-    from tests.sites import make_site
+    from mission import sitegen
+    from transport.netns import Hosts, why_not
 
     reason = why_not()
     if reason:
@@ -156,7 +154,9 @@ def main() -> int:
             if name != "lone":
                 a_ctl, _a_site, if_ctl, _ = hosts.link(ctl, ns)
                 wans[name], ifaces[name] = f"tcp/{a_ctl}:7447", if_ctl
-            site_file = make_site(tmp / name, points=args.points, robots=args.robots, site=name)
+            sitegen.main([str(tmp / name), "--width-m", "80", "--height-m", "50", "--points", str(args.points), "--robots", str(args.robots),
+                          "--name", name])
+            site_file = tmp / name / "site.yaml"
             workers[name] = (ns, site_file)
         hosts.run(ctl, "ctl-router", "router", *sum((["--listen", w] for w in wans.values()), []))
         me = (str(Path(__file__).resolve()),)

@@ -24,15 +24,14 @@ from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from mission.client import request_mission  # noqa: E402
-from mission.config import load_site  # noqa: E402
-from mission.results.simulated import load_readings  # noqa: E402
-from mission.robot import RobotNode, limits_of, simulated  # noqa: E402
-from mission.service import MissionService  # noqa: E402
-from transport.keys import alarms_key  # noqa: E402
-from transport.loopback import Bus  # noqa: E402
+from mission.client import request_mission
+from mission.config import load_site
+from mission.results.simulated import load_readings
+from mission.robot import RobotNode, limits_of, simulated
+from mission.service import MissionService
+from transport.keys import alarms_key
+from transport.loopback import Bus
 
 
 def one_run(site, told: dict, speed: float, records: Path) -> tuple[list[float], float]:

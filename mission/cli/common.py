@@ -186,3 +186,20 @@ def site_name(text: str) -> str:
             raise ConfigError(f"{text}: no 'site' name in this site file")
         return doc["site"]
     return text
+
+
+def say_missions(rows: list[dict], zone) -> None:
+    """The missions (``patrol missions --json`` documents), one block each, times in ``zone``."""
+    from datetime import datetime
+
+    for m in rows:
+        when = datetime.fromtimestamp(m["started_at"], tz=zone).isoformat(timespec="seconds")
+        robots = ", ".join(f"{r['robot']} {r['reached']}/{r['stops']}{' lost' if r['lost'] else ''}" for r in m["robots"])
+        _say(f"{when}  {m['mission_id']:<36} {m['status']:<10} rev {m['revisions'] - 1}  {robots}  {m['reason']}")
+        for part in m["records"]:
+            _say(f"    {part}")
+        for alarm in m["alarms"]:
+            _say(f"    ALARM {alarm}")
+        for h in m["holds"]:
+            how = f"held {h['until'] - h['at']:.1f} s" if h["until"] is not None else "holding now"
+            _say(f"    HOLD {h['robot']} {how} {h['text']}")

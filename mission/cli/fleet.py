@@ -19,6 +19,7 @@ from mission.cli.common import (
     _say,
     _signing_key,
     _site_path,
+    say_missions,
     site_name,
     _stop_event,
     link_args,
@@ -118,23 +119,6 @@ def _cmd_missions(args) -> int:
     _say(f"{_n(len(rows), 'mission')} in {path}")
     say_missions(rows, zone)
     return 0
-
-
-def say_missions(rows: list[dict], zone) -> None:
-    """The missions (``patrol missions --json`` documents), one block each, times in ``zone``."""
-    from datetime import datetime
-
-    for m in rows:
-        when = datetime.fromtimestamp(m["started_at"], tz=zone).isoformat(timespec="seconds")
-        robots = ", ".join(f"{r['robot']} {r['reached']}/{r['stops']}{' lost' if r['lost'] else ''}" for r in m["robots"])
-        _say(f"{when}  {m['mission_id']:<36} {m['status']:<10} rev {m['revisions'] - 1}  {robots}  {m['reason']}")
-        for part in m["records"]:
-            _say(f"    {part}")
-        for alarm in m["alarms"]:
-            _say(f"    ALARM {alarm}")
-        for h in m["holds"]:
-            how = f"held {h['until'] - h['at']:.1f} s" if h["until"] is not None else "holding now"
-            _say(f"    HOLD {h['robot']} {how} {h['text']}")
 
 
 def _cmd_secure_config(args) -> int:
@@ -463,7 +447,7 @@ def _demo_results(service, mission_id: str, args) -> None:
     """What the demo's patrol read, and its report (once its record is closed)."""
     import time
 
-    from mission.results.report import write_report
+    from mission.views.report import write_report
 
     grades = service.core.findings.grades(mission_id)
     counts: dict = {}

@@ -52,7 +52,7 @@ def _value(v) -> str:
 
 
 def _cmd_report(args) -> int:
-    from mission.results.report import write_report
+    from mission.views.report import write_report
 
     done = write_report(args.records, args.mission, args.out)
     counts = done.report.counts()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from mission.cli.common import _link, _n, _say, link_args, site_name
+from mission.cli.common import _link, _n, _say, link_args, say_missions, site_name
 from mission.errors import UsageError
 from mission.text import printable
 
@@ -60,7 +60,6 @@ def _cmd_fleet(args) -> int:
 
 def remote_missions(args) -> int:
     """``patrol missions --site NAME --connect ENDPOINT``: that site's history over the mesh."""
-    from mission.cli.fleet import say_missions
     from mission.config import site_zone
     from mission.sites.adapter import ask_history
 

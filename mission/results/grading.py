@@ -229,3 +229,8 @@ def _say(measure, v, check: Check, read=None) -> str:
 
 def worst(statuses) -> str:
     return max(statuses, key=lambda s: RANK[s], default=OK)
+
+
+def finding_doc(f: dict) -> dict:
+    """A stored finding as requesters see it (its number as ``F<n>``): ``patrol alarms``, a site's status."""
+    return {**f, "id": f"F{f['id']}"}

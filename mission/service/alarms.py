@@ -16,7 +16,7 @@ import json
 from datetime import datetime, timezone
 
 from mission.errors import RequestError
-from mission.results.grading import ALARM, NOT_READ, WARN
+from mission.results.grading import ALARM, NOT_READ, WARN, finding_doc
 from mission.service.common import log
 from mission.text import has_control
 from transport.keys import alarms_key
@@ -46,11 +46,6 @@ def parse_alarms_request(payload: bytes) -> tuple[str, object]:
     if not isinstance(note, str) or len(note) > MAX_NOTE or has_control(note):
         raise RequestError(f"alarms request: note must be text of at most {MAX_NOTE} characters, no control characters but line breaks")
     return verb, (number, by.strip(), note)
-
-
-def finding_doc(f: dict) -> dict:
-    """A stored finding as requesters see it (its number as ``F<n>``)."""
-    return {**f, "id": f"F{f['id']}"}
 
 
 class Alarms:

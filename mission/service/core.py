@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, is_via_node, order_of
+from mission.nodes import Node, RobotRow, is_via_node, order_of
 from mission.plan import Plan, Start
 from mission.vda import order_nodes
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
@@ -201,9 +201,7 @@ class ServiceCore:
         return out
 
     def row(self, robot: str):
-        """The robot's progress as the durable state keeps it (mission.store.RobotRow)."""
-        from mission.store import RobotRow
-
+        """The robot's progress as the durable state keeps it (mission.nodes.RobotRow)."""
         p = self.progress[robot]
         return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost, p.acked)
 
@@ -418,7 +416,7 @@ class ServiceCore:
 
     def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
-        (``robots``: mission.store.RobotRow), the points asked of it (``requested``: those of
+        (``robots``: mission.nodes.RobotRow), the points asked of it (``requested``: those of
         every revision); returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started

@@ -52,7 +52,7 @@ class SiteEndpoint:
                 svc.apply(svc.core.site_conflict(why, svc.clock()))
 
     def status(self) -> dict:
-        from mission.service.alarms import finding_doc
+        from mission.results.grading import finding_doc
 
         svc = self.service
         site = svc.site.config.site
