@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mission.robot import RobotSim, simulated
+from mission.sim.robot import RobotSim, simulated
 from mission.service import core as c
-from mission.vda import build_order
+from mission.vda.orders import build_order
 from transport.messages import InstantActions, timestamp
 
 NOW = 1_800_000_000.0  # service time at dispatch

@@ -6,8 +6,8 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-from mission.client import request_mission
-from mission.robot import RobotNode, simulated, limits_of
+from mission.service.client import request_mission
+from mission.sim.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from transport.loopback import Bus, free_endpoint
 from transport.zenoh import LinkOptions, open_session
@@ -51,7 +51,7 @@ def audited(records_dir) -> int:
     many there were."""
     from pathlib import Path
 
-    from mission.audit import audit
+    from mission.audit.check import audit
 
     parts = sorted(Path(records_dir).rglob("*.mcap"))
     for part in parts:

@@ -1,4 +1,4 @@
-"""Small generated sites for tests (mission.sitegen), written into a temporary folder."""
+"""Small generated sites for tests (mission.site.sitegen), written into a temporary folder."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from mission import sitegen
+from mission.site import sitegen
 
 
 def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, measures=False, **overrides) -> Path:
@@ -38,7 +38,7 @@ def fresh_copy(site_dir: Path, tmp_path: Path) -> Path:
 
 
 def traffic_site(folder: Path, layout: str, **planner) -> Path:
-    """A small site of mission.sitegen's traffic layouts (``corridor`` or ``crossing``)."""
+    """A small site of mission.site.sitegen's traffic layouts (``corridor`` or ``crossing``)."""
     sitegen.main([str(folder), "--layout", layout, "--name", f"test-{layout}"])
     path = folder / "site.yaml"
     if planner:

@@ -13,15 +13,15 @@ from pathlib import Path
 
 import pytest
 
-from mission.audit import audit
+from mission.audit.check import audit
 from mission.cli import main
-from mission.client import request_mission
-from mission.config import load_site
+from mission.service.client import request_mission
+from mission.site.config import load_site
 from mission.errors import RequestError, StateError
-from mission.mission_log import REFUSED_TOPIC
+from mission.audit.log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request
-from mission.store import open_state
-from mission.nodes import order_of
+from mission.service.store import open_state
+from mission.site.nodes import order_of
 from tests.running import GRACE_S, Bus, serving, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError

@@ -1,4 +1,4 @@
-"""The lower bound of the makespan tools/bench_scale.py reports (``mission.ordering.held_karp``): its Held-Karp bound never exceeds the
+"""The lower bound of the makespan tools/bench_scale.py reports (``mission.planning.ordering.held_karp``): its Held-Karp bound never exceeds the
 shortest closed tour (found by trying every order), on instances where the node penalties make
 weights zero or negative (a bound above the optimum once made the plans look closer to it than
 they were)."""
@@ -10,7 +10,7 @@ import itertools
 import numpy as np
 import pytest
 
-from mission.ordering import held_karp
+from mission.planning.ordering import held_karp
 
 
 @pytest.mark.parametrize("seed", range(12))

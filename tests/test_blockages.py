@@ -11,16 +11,16 @@ import json
 import numpy as np
 import pytest
 
-from mission.audit import audit
-from mission.client import request_blockages
-from mission.config import load_site
+from mission.audit.check import audit
+from mission.service.client import request_blockages
+from mission.site.config import load_site
 from mission.errors import RequestError
-from mission.plan import plan_site
+from mission.planning.plan import plan_site
 from mission.service import MissionService
 from mission.service import core as c
 from mission.service.blockages import parse_blockage_request
 from mission.service.core import ServiceCore
-from mission.nodes import order_of
+from mission.site.nodes import order_of
 from planner.polygons import distance
 from tests.running import mission, wait_for
 from tests.sites import make_site
@@ -141,8 +141,8 @@ def test_the_block_commands_talk_to_the_service_and_refuse_a_bad_polygon(site_pa
 
 
 def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around(site_path, tmp_path):
-    from mission.client import request_mission
-    from mission.robot import OBSTACLE_MARGIN_M, RobotNode, simulated
+    from mission.service.client import request_mission
+    from mission.sim.robot import OBSTACLE_MARGIN_M, RobotNode, simulated
     from transport.loopback import Bus
 
     site = load_site(site_path)
@@ -180,7 +180,7 @@ def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around
 
 
 def test_a_service_restarted_after_a_blockage_resumes_the_mission_around_it(site_path, tmp_path):
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from tests.running import GRACE_S, start_robot
     from transport.loopback import Bus
 
@@ -221,7 +221,7 @@ def test_a_blockage_drawn_over_where_a_robot_stands_lets_it_out_and_keeps_the_re
     """A lost robot's space, kept out of, may reach over another robot waiting beside it: that
     robot is planned out of it the shortest way (the cells of its own footprint freed, only
     where the blockage blocked them), never left unable to move, and the rest is kept out of."""
-    from mission.plan import Start
+    from mission.planning.plan import Start
 
     site = load_site(site_path)
     plan = plan_site(site)

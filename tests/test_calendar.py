@@ -12,9 +12,9 @@ from datetime import date, datetime, timedelta, timezone
 import pytest
 
 from mission.cli import main
-from mission.config import load_site
+from mission.site.config import load_site
 from mission.errors import ConfigError
-from mission.schedule import Scheduler, runs_on, why_none
+from mission.site.schedule import Scheduler, runs_on, why_none
 from tests.sites import edit_site, make_site
 
 UTC = timezone.utc

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.config import load_site
+from mission.site.config import load_site
 from mission.errors import PlanningError, RequestError
-from mission.plan import plan_site
+from mission.planning.plan import plan_site
 from mission.service import core as c
 from mission.service.control import parse_control_request
 from tests.sites import make_site
@@ -146,10 +146,10 @@ def test_cancel_pause_and_resume_over_zenoh_with_the_cli(site, tmp_path, capsys)
     import json
     import time
 
-    from mission.audit import audit
+    from mission.audit.check import audit
     from mission.cli import main
-    from mission.client import request_mission
-    from mission.store import open_state
+    from mission.service.client import request_mission
+    from mission.service.store import open_state
     from tests.running import refused_only_in_a_race, serving, wait_for
     from transport.record import read
 
@@ -219,7 +219,7 @@ def schemas():
 def test_the_robots_factsheet_and_instant_action_states_are_valid_vda5050(site, plan, schemas):
     import json
 
-    from mission.robot import factsheet, limits_of
+    from mission.sim.robot import factsheet, limits_of
     from transport.messages import encode
 
     r = site.config.robots[0]
@@ -245,10 +245,10 @@ def test_the_robots_factsheet_and_instant_action_states_are_valid_vda5050(site, 
 def test_a_factsheet_below_the_sites_limits_refuses_the_robot_naming_the_keys(site, tmp_path):
     """A vehicle whose factsheet says it is slower than the site's vmax for it gets no orders:
     a request for it is refused naming the site's key and the factsheet's; the others go on."""
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from mission.errors import PlanningError
-    from mission.factsheets import problems
-    from mission.robot import factsheet, limits_of
+    from mission.site.factsheets import problems
+    from mission.sim.robot import factsheet, limits_of
     from tests.running import serving, start_robot, wait_for
 
     slow, fine = site.config.robots[0], site.config.robots[1]
@@ -276,7 +276,7 @@ def test_an_order_and_an_update_lost_on_the_way_are_sent_again(site, monkeypatch
     first order, then a lost update; the mission ends with every point, nothing refused."""
     import time
 
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from tests.running import refused_only_in_a_race, serving, wait_for
 
     monkeypatch.setattr(c, "ACK_TIMEOUT_S", 0.5)

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from mission.audit import audit
-from mission.client import request_mission
-from mission.config import load_site
-from mission.robot import RobotNode, simulated
-from mission.store import StateStore
+from mission.audit.check import audit
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated
+from mission.service.store import StateStore
 from tests.running import ask_when_up, free_endpoint, refused_only_in_a_race, wait_for
 from tests.sites import make_site
 from transport.messages import encode
@@ -231,8 +231,8 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
 def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site_path):
     """Two route updates in quick succession: the second starts at the first one's next node
     while the robot still dwells at the first one's stitching node."""
-    from mission.plan import Start, plan_site
-    from mission.vda import build_order
+    from mission.planning.plan import Start, plan_site
+    from mission.vda.orders import build_order
 
     site = load_site(site_path)
     r = site.robot("dog-1")
@@ -292,8 +292,8 @@ def test_a_lost_robot_with_no_one_to_take_over_leaves_the_mission_incomplete_wit
 
 def test_a_service_started_without_resuming_closes_what_was_left_active(site_path, tmp_path):
     from mission.service import MissionService
-    from mission.nodes import Node
-    from mission.store import RobotRow, open_state
+    from mission.site.nodes import Node
+    from mission.service.store import RobotRow, open_state
     from tests.running import Bus
 
     site = load_site(site_path)

@@ -1,4 +1,4 @@
-"""mission.fleet: space-time conflicts between robots found and resolved by waiting."""
+"""mission.traffic.conflicts: space-time conflicts between robots found and resolved by waiting."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.fleet import find_conflicts, resolve
+from mission.traffic.conflicts import find_conflicts, resolve
 from planner import Grid, plan_path
 from planner.smooth import planning_grid, smooth_path
 from planner.timing import MotionLimits, Stop, time_route, with_wait

@@ -14,13 +14,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission import fuzzing as fuzz_link
-from mission.config import load_site
+from mission.sim import fuzzing as fuzz_link
+from mission.site.config import load_site
 from mission.errors import RequestError
-from mission.plan import plan_site
-from mission.robot import RobotSim
+from mission.planning.plan import plan_site
+from mission.sim.robot import RobotSim
 from mission.service import parse_request
-from mission.vda import build_order
+from mission.vda.orders import build_order
 from transport.errors import TransportError
 from transport.messages import (
     Connection,

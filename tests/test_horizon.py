@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.config import load_site
-from mission.plan import plan_site
-from mission.robot import simulated
-from mission.vda import build_order, order_nodes, released_through
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
+from mission.sim.robot import simulated
+from mission.vda.orders import build_order, order_nodes, released_through
 from tests.sites import make_site
 from transport.messages import Order, decode, timestamp
 
@@ -74,8 +74,8 @@ def test_the_robot_never_drives_past_its_base_and_goes_on_when_it_is_extended(si
 def test_a_patrol_with_a_horizon_runs_to_its_end_over_zenoh_its_base_extended_as_it_drives(site, tmp_path):
     import json
 
-    from mission.audit import audit
-    from mission.client import request_mission
+    from mission.audit.check import audit
+    from mission.service.client import request_mission
     from tests.running import serving, wait_for
     from transport.record import read
 

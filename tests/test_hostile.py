@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from mission.client import request_blockages, request_control, request_mission
-from mission.config import load_site
+from mission.service.client import request_blockages, request_control, request_mission
+from mission.site.config import load_site
 from mission.errors import ConfigError, PlanningError
-from mission.nodes import order_of
-from mission.plan import plan_site
+from mission.site.nodes import order_of
+from mission.planning.plan import plan_site
 from tests.running import serving, wait_for
 from tests.sites import edit_site, fresh_copy, make_site
 
@@ -46,7 +46,7 @@ def test_a_blockage_off_the_map_is_refused_stored_nowhere_and_the_next_request_d
 
 def test_a_poisoned_blockage_in_the_state_file_is_named_and_plans_go_on(site, tmp_path, caplog):
     from mission.service import MissionService
-    from mission.store import open_state
+    from mission.service.store import open_state
     from transport.loopback import Bus
 
     records = tmp_path / "missions"
@@ -143,8 +143,8 @@ def test_a_blockage_that_leaves_no_way_stops_the_robots_before_it_with_an_alarm(
 
 # --- the audit judges what the robots did -----------------------------------------------------------
 def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path):
-    from mission.audit import audit
-    from mission.tracking import FRESH_S
+    from mission.audit.check import audit
+    from mission.vda.reports import FRESH_S
     from transport.messages import encode
     from transport.record import read
     from transport.zenoh import robot_key

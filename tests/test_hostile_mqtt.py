@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.robot import RobotNode, simulated, limits_of
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
-from mission.nodes import order_of
+from mission.site.nodes import order_of
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
 from tests.sites import make_site
@@ -278,7 +278,7 @@ def test_fuzzing_the_blockages_control_and_the_bridge_leaves_them_working(site, 
     and the MQTT robot's patrol beside them finishes."""
     import logging
 
-    from mission.fuzzing import fuzz_surfaces
+    from mission.sim.fuzzing import fuzz_surfaces
 
     logging.getLogger("patrol").setLevel(logging.ERROR)
     try:

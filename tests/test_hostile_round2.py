@@ -13,7 +13,7 @@ import pytest
 from mission.cli import main
 from mission.views.report import Report, Row, csv_cell, csv_text
 from mission.sites.status import MAX_STATUS_BYTES, fleet_view, read_status
-from mission.text import printable
+from mission.site.text import printable
 from transport.keys import fleet_key, service_key
 from transport.loopback import Bus
 
@@ -125,7 +125,7 @@ def _stored(records, *statements) -> None:
     them): each (SQL, rows of its arguments)."""
     import sqlite3
 
-    from mission.store import STATE_FILE, open_state
+    from mission.service.store import STATE_FILE, open_state
 
     open_state(records).close()
     db = sqlite3.connect(records / STATE_FILE)
@@ -136,10 +136,10 @@ def _stored(records, *statements) -> None:
 
 
 def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
-    from mission.client import request_blockages
-    from mission.config import load_site
+    from mission.service.client import request_blockages
+    from mission.site.config import load_site
     from mission.service import MissionService
-    from mission.store import open_state
+    from mission.service.store import open_state
     from tests.sites import make_site
 
     site = load_site(make_site(tmp_path / "site", points=2, robots=1))
@@ -173,10 +173,10 @@ def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_servic
     """A revision that is not JSON, a robot's progress that cannot be read, a reading whose grade
     is torn: each mission is ended incomplete saying why, the service starts and answers, and
     nothing readable is lost."""
-    from mission.client import request_mission
-    from mission.config import load_site
+    from mission.service.client import request_mission
+    from mission.site.config import load_site
     from mission.service import MissionService
-    from mission.store import open_state
+    from mission.service.store import open_state
     from tests.sites import make_site
 
     site = load_site(make_site(tmp_path / "site", points=2, robots=1))
@@ -248,7 +248,7 @@ def test_a_service_whose_state_holds_a_torn_row_starts_and_stops_on_sigterm(tmp_
 
     import yaml
 
-    from mission.store import STATE_FILE, open_state
+    from mission.service.store import STATE_FILE, open_state
     from tests.sites import make_site
     from transport.loopback import free_endpoint
 
@@ -295,7 +295,7 @@ def test_a_value_graded_not_read_is_shown_nowhere_as_a_value():
 
 def test_the_report_shows_units_as_people_write_them():
     from mission.views.report import html
-    from mission.results.units import shown as unit_shown
+    from mission.site.units import shown as unit_shown
 
     assert (unit_shown("degC"), unit_shown("uA"), unit_shown("bar"), unit_shown(None)) == ("°C", "µA", "bar", "")
     report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), (_row(value=41.5, unit="degC"),), (), ())
@@ -329,7 +329,7 @@ def test_a_site_two_services_answer_for_is_a_conflict_listing_each_and_a_site_wi
 
 
 def _site(tmp_path, name):
-    from mission.config import load_site
+    from mission.site.config import load_site
     from tests.sites import make_site
 
     folder = tmp_path / name
@@ -338,7 +338,7 @@ def _site(tmp_path, name):
 
 
 def test_two_services_for_one_site_alarm_withhold_every_order_and_the_control_room_lists_both(tmp_path, capsys, caplog):
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from mission.service import MissionService
     from tests.running import wait_for
 

@@ -1,4 +1,4 @@
-"""mission.legs, the ordering's cost model learnt from the route chain: on a real cluttered yard
+"""mission.planning.legs, the ordering's cost model learnt from the route chain: on a real cluttered yard
 (pillars every 3 m, two robots of unequal speed) the order's estimate is within 5 % of the timed
 patrol (the rest-to-rest model alone is off by a third there), a timed leg is exactly what the
 timeline gives that leg, the learnt plan is the same bit for bit in two processes, and a budgeted
@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission import sitegen
-from mission.config import load_site
-from mission.legs import Legs
-from mission.plan import plan_site, travel_matrices
+from mission.site import sitegen
+from mission.site.config import load_site
+from mission.planning.legs import Legs
+from mission.planning.plan import plan_site, travel_matrices
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,7 +65,7 @@ def test_a_timed_leg_is_what_the_timeline_gives_it(yard):
 
 
 def test_the_learnt_plan_is_the_same_in_two_processes(yard):
-    code = "import sys; from mission.plan import plan_mission; print(plan_mission(sys.argv[1]).to_json())"
+    code = "import sys; from mission.planning.plan import plan_mission; print(plan_mission(sys.argv[1]).to_json())"
     other = subprocess.run([sys.executable, "-c", code, str(yard)], capture_output=True, text=True, cwd=ROOT, check=True).stdout
     assert other == plan_site(load_site(yard)).to_json() + "\n" == plan_site(load_site(yard)).to_json() + "\n"
 

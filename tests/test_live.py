@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission.audit import max_deviation
-from mission.client import request_mission
+from mission.audit.check import max_deviation
+from mission.service.client import request_mission
 from mission.cli import main
-from mission.config import load_site
-from mission.robot import RobotNode, simulated
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated
 from tests.foxglove_client import FoxgloveClient
 from tests.running import free_endpoint, wait_for
 from tests.sites import make_site
@@ -171,7 +171,7 @@ def test_the_live_view_over_tls_takes_the_certificates_secure_config_makes(tmp_p
     import ssl
 
     pytest.importorskip("cryptography")
-    from mission.live import open_live_view
+    from mission.views.live import open_live_view
     from transport.secure import SERVICE_CN, make_certs
 
     certs = make_certs(tmp_path / "certs", [SERVICE_CN])
@@ -200,7 +200,7 @@ def test_the_live_view_over_tls_takes_the_certificates_secure_config_makes(tmp_p
 def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_site():
     """configs/foxglove/patrol.json: every topic its panels name is one the demo site's live view
     publishes, and its 3D panel is on the map frame."""
-    from mission.live import LiveView
+    from mission.views.live import LiveView
     from transport.live import LiveServer
 
     layout = json.loads((ROOT / "configs" / "foxglove" / "patrol.json").read_text())
@@ -208,9 +208,9 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
     site = load_site(ROOT / "configs" / "sites" / "demo" / "site.yaml")
     view = LiveView(site, LiveServer("127.0.0.1", 0))
     try:
-        from mission.plan import plan_site
-        from mission.robot import simulated
-        from mission.vda import build_order
+        from mission.planning.plan import plan_site
+        from mission.sim.robot import simulated
+        from mission.vda.orders import build_order
         from transport.messages import timestamp
 
         plan = plan_site(site)
@@ -250,7 +250,7 @@ def test_the_foxglove_layout_shows_what_the_live_view_publishes_for_the_demo_sit
 def test_a_held_robot_is_drawn_where_it_waits_and_removed_when_it_goes_on():
     """``/holds``: a red ring where the precedence holds a robot, a line to the space it waits
     for, whom it waits for; a late client gets it too; gone once the robot is let go."""
-    from mission.live import LiveView
+    from mission.views.live import LiveView
     from tests.foxglove_client import FoxgloveClient
     from transport.live import LiveServer
 
@@ -278,9 +278,9 @@ def test_a_held_robot_is_drawn_where_it_waits_and_removed_when_it_goes_on():
 
 def test_a_point_read_is_shown_coloured_by_its_grade_to_a_late_client_too():
     """``/findings``: each point read, a sphere coloured by its grade with the value and rule."""
-    from mission.live import LiveView
+    from mission.views.live import LiveView
     from mission.results.grading import Reading, grade
-    from mission.results.measure import MeasureConfig
+    from mission.site.measure import MeasureConfig
     from tests.foxglove_client import FoxgloveClient
     from transport.live import LiveServer
 

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from mission.nodes import order_of
-from mission.store import STATE_FILE, StateStore
+from mission.site.nodes import order_of
+from mission.service.store import STATE_FILE, StateStore
 from tests.netns import Hosts, need_namespaces
 from tests.running import wait_for as wait
 from tests.sites import make_site

@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
+from mission.service.client import request_mission
+from mission.site.config import load_site
 from mission.errors import PlanningError
-from mission.robot import RobotNode, limits_of, simulated
+from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from mission.sites.adapter import ask_fleet
 from tests.running import wait_for
@@ -114,6 +114,6 @@ def test_a_secured_mesh_keeps_each_site_to_itself_and_the_control_room_reads_the
 
 def _ask_at(session, site: str, what: str, request: dict, timeout: float = 3.0) -> dict:
     """A request to ``site``'s ``what`` queryable from outside every namespace (the control room)."""
-    from mission.client import _ask
+    from mission.service.client import _ask
 
     return _ask(session, f"{site}/patrol/{site}/{what}", site, request, timeout)

@@ -8,9 +8,9 @@ import threading
 
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.robot import RobotNode, simulated, limits_of
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from tests.conftest import vda_validators
 from tests.mosquitto import broker

@@ -9,13 +9,13 @@ import time
 
 import pytest
 
-from mission.audit import audit
+from mission.audit.check import audit
 from mission.cli import build_parser, main
-from mission.client import request_mission
-from mission.config import load_site
-from mission.figures import _busy_spans
-from mission.plan import plan_site
-from mission.vda import build_order
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.views.figures import _busy_spans
+from mission.planning.plan import plan_site
+from mission.vda.orders import build_order
 from planner import ConfigError, PlanningError
 from planner.timing import StopTime
 from tests.running import Bus, free_endpoint, serving, start_robot, wait_for
@@ -261,7 +261,7 @@ def test_site_file_as_argument_or_option_everywhere_and_help_defaults(site_path,
 
 
 def test_the_demo_site_is_found_outside_the_repository(tmp_path, monkeypatch):
-    from mission.config import demo_site
+    from mission.site.config import demo_site
 
     monkeypatch.chdir(tmp_path)
     path = demo_site()

@@ -1,4 +1,4 @@
-"""mission.ordering: exact DP against brute force, OR-Tools against the exact optimum,
+"""mission.planning.ordering: exact DP against brute force, OR-Tools against the exact optimum,
 travel-time costs, determinism, robots restricted to the points they can reach."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mission.ordering import (
+from mission.planning.ordering import (
     EXACT_MAX,
     brute_force_order,
     exact_order,

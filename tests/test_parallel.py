@@ -9,7 +9,7 @@ import hashlib
 import numpy as np
 import pytest
 
-from mission.vrp import pyvrp_routes
+from mission.planning.vrp import pyvrp_routes
 from planner.parallel import cores
 from tests.test_vrp import matrices
 
@@ -43,10 +43,10 @@ def test_the_fleet_search_is_the_same_on_one_core_and_two(monkeypatch, seed):
 
 
 def test_pictures_drawn_by_workers_are_the_files_drawn_here(monkeypatch, tmp_path, demo_map):
-    from mission.config import load_site
-    from mission.outputs import picture_jobs
-    from mission.pictures import draw_all
-    from mission.plan import plan_site
+    from mission.site.config import load_site
+    from mission.views.outputs import picture_jobs
+    from mission.views.pictures import draw_all
+    from mission.planning.plan import plan_site
 
     plan = plan_site(load_site(demo_map.parent / "site.yaml"))
     digests = {}
@@ -62,7 +62,7 @@ def test_pictures_drawn_by_workers_are_the_files_drawn_here(monkeypatch, tmp_pat
 
 
 def test_an_error_in_a_drawing_is_raised_from_the_worker(monkeypatch, tmp_path):
-    from mission.pictures import draw_all
+    from mission.views.pictures import draw_all
 
     monkeypatch.setenv("PATROL_CORES", "2")
     with pytest.raises(AttributeError):  # (a timed route that is not one)
@@ -79,7 +79,7 @@ def test_stop_ids_are_drawn_only_where_they_fit():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mission.figures import _stop_labels
+    from mission.views.figures import _stop_labels
 
     def labelled(xs, ys):
         fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
@@ -105,8 +105,8 @@ def test_robots_timed_by_the_workers_give_the_same_plan(monkeypatch, demo_map):
     """The routes timed on the worker processes (forced on for the small demo site): the same
     plan JSON as timed here, and each profile's leg is the plan's own segment's leg (a rest
     re-times nothing it timed before)."""
-    import mission.plan as P
-    from mission.config import load_site
+    import mission.planning.plan as P
+    from mission.site.config import load_site
 
     site = load_site(demo_map.parent / "site.yaml")
     monkeypatch.setattr(P, "PARALLEL_LEGS", 0)
@@ -152,6 +152,6 @@ def _servers_of(args) -> list:
             ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
         except (OSError, ValueError, IndexError):
             continue
-        if "multiprocessing.forkserver" in cmd and "mission.warmup" in cmd and ppid == 1:
+        if "multiprocessing.forkserver" in cmd and "mission.views.warmup" in cmd and ppid == 1:
             out.append(d.name)
     return out

@@ -1,4 +1,4 @@
-"""mission.plan and patrol plan, end to end on small generated sites and the demo site."""
+"""mission.planning.plan and patrol plan, end to end on small generated sites and the demo site."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from mission.cli import main
-from mission.plan import plan_mission
+from mission.planning.plan import plan_mission
 from tests.checks import check_trajectory
 from tests.sites import edit_site, make_site
 
@@ -96,7 +96,7 @@ def test_patrol_plan_writes_outputs_and_reports(one_robot, tmp_path, capsys):
 def test_the_map_is_drawn_at_the_pictures_resolution_and_a_thin_wall_stays():
     import numpy as np
 
-    from mission.figures import map_image
+    from mission.views.figures import map_image
 
     occ = np.zeros((5000, 7001), dtype=bool)
     occ[:, 3500] = True  # a wall one cell thick
@@ -156,8 +156,8 @@ def limited(tmp_path_factory):
 def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited, fleet_search):
     from dataclasses import replace
 
-    from mission.config import load_site
-    from mission.plan import plan_site
+    from mission.site.config import load_site
+    from mission.planning.plan import plan_site
 
     path, first = limited
     site = load_site(path)
@@ -194,8 +194,8 @@ def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited
 def test_of_the_orders_tried_the_best_is_one_that_meets_the_limits():
     """An order whose timed legs turned out longer may break a window or a max_mission_s it met
     on the guesses: the plan takes one that keeps them, even if its last robot is back later."""
-    from mission.ordering import Routing, Tour
-    from mission.plan import best_tried, limits_missed
+    from mission.planning.ordering import Routing, Tour
+    from mission.planning.plan import best_tried, limits_missed
 
     dwell = np.array([0.0, 5.0, 5.0])
     T = np.array([[0.0, 15.0, 25.0], [10.0, 0.0, 15.0], [20.0, 15.0, 0.0]])  # (the dwell at j included)
@@ -225,7 +225,7 @@ def test_patrol_plan_says_what_it_could_not_serve(limited, tmp_path, capsys):
 
 
 def test_bad_window_and_unknown_robot_are_refused(one_robot):
-    from mission.config import load_site
+    from mission.site.config import load_site
     from planner import ConfigError
 
     for key, value, msg in (("window_s", [50, 10], "window_s must be"), ("robots", ["dog-9"], "unknown robot 'dog-9'")):

@@ -16,9 +16,9 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from mission.audit import audit
+from mission.audit.check import audit
 from mission.cli import main
-from mission.config import load_site
+from mission.site.config import load_site
 from tests.running import Bus, mission
 from tests.sites import make_site
 from transport.record import read, recover
@@ -198,15 +198,20 @@ def test_a_flipped_byte_is_detected(record, tmp_path):
 
 
 def test_truncated_file_fails_and_recovers(record, tmp_path, capsys):
+    from mcap.reader import make_reader
+
     cut = tmp_path / "cut.mcap"
     data = record.read_bytes()
-    cut.write_bytes(data[: int(len(data) * 0.9)])  # a crash cuts the tail: the last chunk and the summary
+    with open(record, "rb") as f:  # (a crash cuts the tail: halfway into the last chunk, and the summary after it)
+        last = max(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    size = last.chunk_start_offset + last.chunk_length // 2  # (a 10 % cut may fall in the summary alone: nothing lost)
+    cut.write_bytes(data[:size])
     report = audit(cut)
     assert not report.ok and ("incomplete" in report.checks[0][2] or "damaged" in report.checks[0][2])
     # the cut-short tail is lost: the audit says how much and fails unless the loss is accepted
     assert main(["audit", str(cut), "--recover"]) == 1
     err = capsys.readouterr().err
-    assert "[FAIL] nothing lost in recovery" in err and f"of {len(data) * 9 // 10} bytes lost" in err
+    assert "[FAIL] nothing lost in recovery" in err and f"of {size} bytes lost" in err
     assert main(["audit", str(cut), "--recover", "--accept-loss"]) == 0, capsys.readouterr().err
     recovered = tmp_path / "cut.recovered.mcap"
     again = audit(recovered, accept_loss=True)
@@ -265,7 +270,7 @@ def test_a_record_cut_mid_mission_keeps_what_was_flushed(site, tmp_path):
 
 
 def test_max_deviation_is_the_distance_to_the_polyline():
-    from mission.audit import max_deviation
+    from mission.audit.check import max_deviation
 
     traj = {"x": [0.0, 10.0, 10.0], "y": [0.0, 0.0, 10.0]}
     assert max_deviation(traj, [5.0], [0.0]) == pytest.approx(0.0)

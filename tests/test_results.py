@@ -14,15 +14,15 @@ from datetime import datetime
 
 import pytest
 
-from mission.client import request_alarms, request_mission
-from mission.config import load_site
+from mission.service.client import request_alarms, request_mission
+from mission.site.config import load_site
 from mission.errors import ConfigError
 from mission.results import summary
 from mission.results.grading import Reading, grade
 from mission.results.ledger import Ledger, carried, reading_of
-from mission.results.measure import MeasureConfig
-from mission.results.simulated import Readings, load_readings
-from mission.robot import RobotNode, limits_of, simulated
+from mission.site.measure import MeasureConfig
+from mission.sim.readings import Readings, load_readings
+from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
@@ -198,10 +198,10 @@ def patrol(bus, site, service, points="all") -> str:
 
 
 def test_a_patrol_reads_grades_keeps_publishes_and_reports_and_an_operator_answers(site, tmp_path):
-    from mission.audit import audit
+    from mission.audit.check import audit
     from mission.cli import main
     from mission.views.report import write_report
-    from mission.store import open_state
+    from mission.service.store import open_state
 
     records = tmp_path / "missions"
     bus = Bus()
@@ -331,7 +331,7 @@ def test_a_robot_whose_results_are_hostile_is_graded_not_read_and_the_service_ke
     """A robot whose reading of each point is not JSON, NaN or 1e308 (over real Zenoh): each is
     not-read with its reason, none crashes the service, and a good reading before them is kept.
     (No retries here: at 100x a route update loses its race with the robot; they are tested above.)"""
-    from mission.store import open_state
+    from mission.service.store import open_state
 
     folder = tmp_path / "site"
     shutil.copytree(site_path.parent, folder)
@@ -367,7 +367,7 @@ def test_a_robot_whose_results_are_hostile_is_graded_not_read_and_the_service_ke
 
 
 def test_over_mqtt_the_same_results(site, tmp_path):
-    from mission.store import open_state
+    from mission.service.store import open_state
 
     records = tmp_path / "missions"
     r = site.robot("dog-1")

@@ -1,4 +1,4 @@
-"""mission.schedule: the day's runs, a simulated day in milliseconds, scheduled patrols dispatched
+"""mission.site.schedule: the day's runs, a simulated day in milliseconds, scheduled patrols dispatched
 to real robots on loopback (two days: two orders), tags, and patrol schedule."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import pytest
 from PIL import Image
 
 from mission.cli import main
-from mission.config import load_site
-from mission.nodes import order_of
-from mission.schedule import Scheduler, queued_starts, runs_on
+from mission.site.config import load_site
+from mission.site.nodes import order_of
+from mission.site.schedule import Scheduler, queued_starts, runs_on
 from planner import ConfigError
 from tests.running import serving
 from tests.sites import edit_site, make_site

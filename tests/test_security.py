@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 
 from mission.cli import main
-from mission.client import request_blockages, request_control, request_mission
-from mission.config import load_site
-from mission.plan import plan_site
-from mission.robot import RobotNode, simulated
+from mission.service.client import request_blockages, request_control, request_mission
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
+from mission.sim.robot import RobotNode, simulated
 from mission.service import MissionService
-from mission.vda import build_order
-from mission.nodes import order_of
+from mission.vda.orders import build_order
+from mission.site.nodes import order_of
 from planner import PlanningError
 from tests.running import free_endpoint
 from tests.sites import make_site

@@ -1,5 +1,5 @@
 """mission.service.core, the service's pure core, without sockets: real plans (search, TOPP-RA)
-on a generated site, simulated robots (mission.robot.RobotSim) driving them in simulated time,
+on a generated site, simulated robots (mission.sim.robot.RobotSim) driving them in simulated time,
 and every rule checked on the decisions it returns: stops reached, repeated and out-of-order
 states, the finish, a silent and a lost robot, refusals, route updates, a resume."""
 
@@ -9,14 +9,14 @@ from dataclasses import replace
 
 import pytest
 
-from mission.config import load_site
+from mission.site.config import load_site
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, is_start_node, is_via_node
-from mission.plan import plan_site
-from mission.robot import simulated
+from mission.site.nodes import Node, is_start_node, is_via_node
+from mission.planning.plan import plan_site
+from mission.sim.robot import simulated
 from mission.service import core as c
-from mission.store import RobotRow
-from mission.vda import build_order, order_nodes
+from mission.service.store import RobotRow
+from mission.vda.orders import build_order, order_nodes
 from tests.sites import make_site
 from transport.messages import timestamp
 

@@ -12,10 +12,10 @@ from types import SimpleNamespace
 import pytest
 
 from mission.cli import main
-from mission.client import request_mission
-from mission.config import load_site
-from mission.nodes import order_of
-from mission.robot import RobotNode, limits_of, simulated
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.site.nodes import order_of
+from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from mission.sites.status import fleet_view, history_doc
 from tests.running import GRACE_S, audited, wait_for

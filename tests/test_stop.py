@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.robot import RobotNode, simulated
-from mission.store import STATE_FILE, StateStore
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated
+from mission.service.store import STATE_FILE, StateStore
 from tests.running import ask_when_up, wait_for
 from tests.sites import make_site
 from transport.keys import alive_key, robot_key
@@ -140,7 +140,7 @@ def test_serve_stopped_while_it_plans_cuts_the_request_short_and_dispatches_noth
 
 def _answers(session, site_name: str) -> bool:
     """Whether the service answers its blockages queryable (it is up, its queryables declared)."""
-    from mission.client import request_blockages
+    from mission.service.client import request_blockages
 
     try:
         return "blockages" in request_blockages(session, site_name, {}, timeout=5.0)

@@ -1,4 +1,4 @@
-"""mission.tracking, the rules for what the service believes of a robot's reports, without
+"""mission.vda.reports, the rules for what the service believes of a robot's reports, without
 sockets: the key's robot, absurd timestamps, headerIds per connection, twins, and progress
 reconciled from lastNodeSequenceId."""
 
@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import time
 
-from mission.nodes import Node
-from mission.tracking import FRESH_S, MAX_HEADER_JUMP, QUIET_S, StateGate, reached_nodes
+from mission.site.nodes import Node
+from mission.vda.reports import FRESH_S, MAX_HEADER_JUMP, QUIET_S, StateGate, reached_nodes
 from transport.messages import timestamp
 
 NOW = 1_800_000_000.0
@@ -151,7 +151,7 @@ def test_the_gate_takes_real_time_stamps():
 
 
 # --- a robot's progress -------------------------------------------------------------------------------
-from mission.tracking import (  # noqa: E402
+from mission.vda.reports import (  # noqa: E402
     RobotProgress,
     has_finished,
     outstanding,

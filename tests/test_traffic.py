@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.config import load_site
-from mission.nodes import is_via_node
-from mission.plan import plan_site
-from mission.robot import OwnStops
+from mission.site.config import load_site
+from mission.site.nodes import is_via_node
+from mission.planning.plan import plan_site
+from mission.sim.robot import OwnStops
 from mission.service import core as c
 from mission.traffic import release
 from mission.traffic.execution import Delays, earliest, simulate
@@ -56,7 +56,7 @@ def test_the_corridor_is_passed_one_robot_at_a_time(corridor):
         check_trajectory(rp.drive, site.limits(rp.robot.id))
         assert rp.duration_s == pytest.approx(rp.drive.duration_s + sum(w.wait_s for w in fleet.waits if w.robot == rp.robot.id))
     # what dog-2 is sent to drive has no wait in it: the base holds it, the clock does not (a wait is never driven twice)
-    from mission.vda import build_order
+    from mission.vda.orders import build_order
 
     _order, traj = build_order(dog2, plan.mission_id, 0, 1, "2026-12-17T00:00:00.000Z", site.config.site)
     assert traj.t[-1] == pytest.approx(dog2.drive.trajectory.t[-1]) and traj.t[-1] < dog2.timed.trajectory.t[-1] - wait.wait_s + 1e-6
@@ -70,7 +70,7 @@ def test_the_corridor_is_passed_one_robot_at_a_time(corridor):
 def test_a_hold_is_shown_as_a_hold_not_as_a_stop(corridor):
     """plan.json's stops and ``patrol plan``'s table tell an inspection stop from a hold of the
     precedence: where it is, whom it waits for and how long the plan expects."""
-    from mission.outputs import stop_table
+    from mission.views.outputs import stop_table
 
     site, plan = corridor
     (wait,) = plan.fleet.waits

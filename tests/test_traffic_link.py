@@ -1,4 +1,4 @@
-"""Execution by precedence over real Zenoh (``mission.soak``): the service, simulated robots
+"""Execution by precedence over real Zenoh (``mission.sim.soak``): the service, simulated robots
 that run late or stop on their own without telling it, and an observer reading only the robots'
 own states; plus what the operator sees of a hold (``patrol missions``, the record)."""
 
@@ -9,8 +9,8 @@ import random
 
 import pytest
 
-from mission.config import load_site
-from mission.soak import Behaviour, lateness, soak_run
+from mission.site.config import load_site
+from mission.sim.soak import Behaviour, lateness, soak_run
 from tests.sites import traffic_site
 
 SPEED = 25.0
@@ -56,7 +56,7 @@ def test_random_delays_on_the_crossroads(crossing):
 
 def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, capsys):
     from mission.cli import main
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from tests.running import audited, serving
     from transport.record import read
 
@@ -83,9 +83,9 @@ def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(co
     never meet."""
     import numpy as np
 
-    from mission.client import request_mission
-    from mission.soak import closest_approach
-    from mission.tracking import parse_stamp
+    from mission.service.client import request_mission
+    from mission.sim.soak import closest_approach
+    from mission.vda.reports import parse_stamp
     from tests.running import serving, wait_for
     from transport.messages import State, decode
     from transport.zenoh import robot_key

@@ -21,8 +21,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.config import load_site
-from mission.plan import plan_site
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
 from mission.results.grading import NOT_READ
 from mission.service import core as c
 from tests.sites import make_site

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import yaml
 
-from mission.audit import audit
+from mission.audit.check import audit
 from mission.cli import main
-from mission.client import request_mission
-from mission.config import load_site
-from mission.nodes import order_of
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.site.nodes import order_of
 from mission.service import MissionService
-from mission.store import open_state
+from mission.service.store import open_state
 from tests.running import GRACE_S, ask_when_up, serving, wait_for
 from tests.sites import make_site
 from transport.keys import alarms_key

@@ -1,4 +1,4 @@
-"""Units through pint (mission.results.units) and clean text at site load, on copies of the demo
+"""Units through pint (mission.site.units) and clean text at site load, on copies of the demo
 site: a unit nobody knows, or one that measures something else, is refused naming the file, the
 point and the key; readings in another unit are converted before grading (°F against a °C
 limit) and one in a unit nobody knows is not read, with the reason; reports, results.csv and
@@ -16,12 +16,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mission.config import load_site
+from mission.site.config import load_site
 from mission.errors import ConfigError
 from mission.results.grading import Reading, grade
 from mission.results.ledger import Ledger, reading_of
-from mission.results.measure import MeasureConfig
-from mission.results.units import convert, shown
+from mission.site.measure import MeasureConfig
+from mission.site.units import convert, shown
 
 DEMO = Path(__file__).resolve().parent.parent / "configs" / "sites" / "demo"
 
@@ -96,7 +96,7 @@ def test_a_site_file_with_a_typo_is_refused_before_pint_and_numpy_load_and_a_mea
     from pydantic import ValidationError
 
     typo = demo_copy(tmp_path, lambda d: d.update(planer=d.pop("planner")))
-    probe = ("import sys\nfrom mission.config import load_site\nfrom mission.errors import ConfigError\n"
+    probe = ("import sys\nfrom mission.site.config import load_site\nfrom mission.errors import ConfigError\n"
              f"try:\n    load_site({str(typo)!r})\nexcept ConfigError as exc:\n    print(exc)\n"
              "print('pint' in sys.modules, 'numpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=DEMO.parent.parent.parent).stdout
@@ -163,7 +163,7 @@ def test_sisters_compare_by_kelvin_on_a_fahrenheit_site_and_an_ambient_in_kelvin
     # the trend's rise is in kelvin too: 15 °F over the baseline is 8.3 K, under its 10 K
     assert grade(f, Reading("L2", 115.0), history=[100.0] * 5).checks[-1].rule == "steady against its baseline"
     # an ambient point in K, its sisters in °C: δ from the ambient converted (300 K is 26.85 °C)
-    from mission.config import PointConfig
+    from mission.site.config import PointConfig
 
     points = {"AMB": PointConfig(id="AMB", pose=(0, 0, 0), measure={"kind": "temperature", "unit": "K"}),
               **{p: PointConfig(id=p, pose=(0, 0, 0), measure={"kind": "temperature", "unit": "degC", "group": "bay", "ambient": "AMB"})
@@ -206,13 +206,13 @@ def test_the_audit_grades_a_converted_reading_again_and_takes_a_rule_as_earlier_
 
 # --- a patrol in other units, kept, reported and shown ----------------------------------------------
 def test_a_patrol_read_in_fahrenheit_is_kept_audited_reported_and_shown_in_celsius_mpa_and_microamperes(tmp_path, capsys):
-    from mission.audit import audit
+    from mission.audit.check import audit
     from mission.cli import main
-    from mission.client import request_mission
+    from mission.service.client import request_mission
     from mission.views.report import write_report
-    from mission.robot import RobotNode, limits_of, simulated
+    from mission.sim.robot import RobotNode, limits_of, simulated
     from mission.service import MissionService
-    from mission.store import open_state
+    from mission.service.store import open_state
     from tests.running import GRACE_S, wait_for
     from transport.loopback import Bus
 

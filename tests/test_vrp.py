@@ -1,4 +1,4 @@
-"""mission.vrp, the fleet split by PyVRP: on small instances the makespan equals the exhaustive
+"""mission.planning.vrp, the fleet split by PyVRP: on small instances the makespan equals the exhaustive
 optimum (every split of the points between two robots, every order), with unequal robots,
 time windows, who may visit what, max_mission_s, unserved points reported, open routes, and
 the same answer on every run."""
@@ -10,8 +10,8 @@ import itertools
 import numpy as np
 import pytest
 
-from mission.ordering import tour_cost
-from mission.vrp import pyvrp_routes
+from mission.planning.ordering import tour_cost
+from mission.planning.vrp import pyvrp_routes
 
 
 def matrices(rng, n, speeds=(1.0, 1.4), dwell=None):

@@ -11,12 +11,12 @@ import time
 import jsonschema
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.plan import plan_site
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
 from mission.service import MissionService
-from mission.nodes import is_point, is_via_node, order_of
-from mission.vda import build_order
+from mission.site.nodes import is_point, is_via_node, order_of
+from mission.vda.orders import build_order
 from planner import PlanningError
 from tests.conftest import data_dir, vda_validators
 from tests.running import GRACE_S, Bus, audited, mission, refused_only_in_a_race, routed, start_robot, wait_for

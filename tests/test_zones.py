@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.config import load_site
+from mission.site.config import load_site
 from mission.errors import ConfigError
-from mission.plan import plan_site
+from mission.planning.plan import plan_site
 from planner.polygons import distance
 from tests.checks import check_trajectory
 from tests.sites import edit_site, fresh_copy, make_site
@@ -100,7 +100,7 @@ def test_a_point_inside_a_keepout_zone_is_refused_naming_both(yard, tmp_path):
 
 
 def test_zones_are_drawn_in_the_plan_picture(yard, free_plan, tmp_path):
-    from mission.outputs import write_plan_outputs
+    from mission.views.outputs import write_plan_outputs
 
     poly = square_on_route(free_plan, 0.5, 3.0)
     site = load_site(with_zones(yard, tmp_path, [{"id": "bay-slow", "kind": "speed", "max_speed": 0.3, "polygon": poly}]))
@@ -114,8 +114,8 @@ def test_zones_are_in_the_record_and_the_record_audits(yard, free_plan, tmp_path
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
-    from mission.audit import audit
-    from mission.mission_log import MissionLog
+    from mission.audit.check import audit
+    from mission.audit.log import MissionLog
 
     poly = square_on_route(free_plan, 0.5, 3.0)
     site = load_site(with_zones(yard, tmp_path, [{"id": "bay-slow", "kind": "speed", "max_speed": 0.3, "polygon": poly}]))

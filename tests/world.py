@@ -6,7 +6,7 @@ home after a loss, the stop before a blockage with no way round), grace periods 
 simulated time. Everything seen is kept: the core's decisions with their time, the robots'
 own states (the truth the invariants compare with), and per mission the messages its record
 would hold (its plans, orders, the states it took, its events, its readings), for the audit's
-own checks (``mission.audit.robot_faults``, ``mission.results.audit.regraded``).
+own checks (``mission.audit.check.robot_faults``, ``mission.results.audit.regraded``).
 
 The operations (``World.do``) are what the property test sequences draw from: requests (new
 or the same again), steps of time, cancels, pauses and resumes, robots lost and back, refused
@@ -19,16 +19,16 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
-from mission.audit import robot_faults
+from mission.audit.check import robot_faults
 from mission.errors import ConfigError, PlanningError, RequestError
-from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC, reading_doc
-from mission.nodes import order_of
-from mission.plan import plan_site
+from mission.audit.log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC, reading_doc
+from mission.site.nodes import order_of
+from mission.planning.plan import plan_site
 from mission.results.audit import regraded
-from mission.robot import simulated
+from mission.sim.robot import simulated
 from mission.service import core as c
 from mission.service.common import merged
-from mission.vda import build_order
+from mission.vda.orders import build_order
 from transport.keys import robot_key
 from transport.messages import InstantActions, timestamp
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mission import sitegen as gen_site
-from mission.config import load_site
-from mission.plan import plan_site
+from mission.site import sitegen as gen_site
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
 
 
 def site_parser(description: str, robots: int, long_runs: int, long_iterations: int = 2000) -> argparse.ArgumentParser:
@@ -33,12 +33,12 @@ def site_parser(description: str, robots: int, long_runs: int, long_iterations: 
 
 def leg_errors(site, plan) -> str:
     """Per robot: how far the rest-to-rest model, and that model scaled by the robot's timed /
-    rest-to-rest ratio at ``mission.legs.GUESS_QUANTILE`` (the guess for legs not timed yet),
+    rest-to-rest ratio at ``mission.planning.legs.GUESS_QUANTILE`` (the guess for legs not timed yet),
     are from each timed leg of the plan (|error| median, p90, max; markdown)."""
     import numpy as np
 
-    from mission.legs import GUESS_QUANTILE
-    from mission.plan import travel_matrices
+    from mission.planning.legs import GUESS_QUANTILE
+    from mission.planning.plan import travel_matrices
 
     points = list(site.config.inspection)
     index = {p.id: i + 1 for i, p in enumerate(points)}

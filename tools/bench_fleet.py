@@ -23,9 +23,9 @@ import time
 
 from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
-from mission.ordering import ortools_routes
-from mission.plan import plan_site
-from mission.vrp import pyvrp_routes
+from mission.planning.ordering import ortools_routes
+from mission.planning.plan import plan_site
+from mission.planning.vrp import pyvrp_routes
 
 
 def main(argv=None) -> int:

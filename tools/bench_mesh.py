@@ -35,14 +35,14 @@ def pct(values, q: float) -> float:
 
 # --- one site, in its own namespace ------------------------------------------------------------------
 def worker(args) -> int:
-    from mission.client import request_mission
-    from mission.config import load_site
-    from mission.robot import RobotNode, limits_of, simulated
+    from mission.service.client import request_mission
+    from mission.site.config import load_site
+    from mission.sim.robot import RobotNode, limits_of, simulated
     from mission.service import MissionService
     from transport.keys import robot_key
     from transport.messages import Order, decode
     from transport.zenoh import LinkOptions, open_session
-    from mission.tracking import parse_stamp
+    from mission.vda.reports import parse_stamp
 
     site = load_site(args.worker)
     name = site.config.site
@@ -136,7 +136,7 @@ def main() -> int:
     if args.ask:
         return ask(args)
 
-    from mission import sitegen
+    from mission.site import sitegen
     from transport.netns import Hosts, why_not
 
     reason = why_not()
@@ -216,7 +216,7 @@ def main() -> int:
         results = {n: json.loads((tmp / f"{n}.json").read_text()) for n in names if (tmp / f"{n}.json").is_file()}
         # every site's history as the control room had it after the cut, against the site's own
         if histories:
-            from mission.store import STATE_FILE, StateStore
+            from mission.service.store import STATE_FILE, StateStore
 
             for name, remote in histories.items():
                 store = StateStore(tmp / name / "missions" / STATE_FILE)

@@ -20,9 +20,9 @@ import time
 
 from bench_common import estimate_table, generated_site, leg_errors, load_and_plan, site_parser
 
-from mission.ordering import tour_cost
-from mission.plan import travel_matrices
-from mission.vrp import pyvrp_routes
+from mission.planning.ordering import tour_cost
+from mission.planning.plan import travel_matrices
+from mission.planning.vrp import pyvrp_routes
 
 
 def main(argv=None) -> int:

@@ -6,7 +6,7 @@ A real record of the demo site's plan (MissionLog, as the service writes it) rec
 robot-hour of simulated states per robot: 36 000 states from RobotSim following its planned
 trajectory (looped), each recorded as the service does (the State's bytes as received, the
 pose as foxglove.PoseInFrame and the map -> robot frame, through the Foxglove SDK), and then
-also published to a live view (``mission.live.LiveView`` on a real WebSocket server with a
+also published to a live view (``mission.views.live.LiveView`` on a real WebSocket server with a
 client subscribed to every channel). Side by side in this run, the baseline: how the records
 were written before the SDK (the State encoded again, a JSON foxglove.PoseInFrame, the hash
 chain, the mcap library's writer with zstd chunks).
@@ -25,11 +25,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mission.audit import audit
-from mission.vda import build_order
-from mission.plan import plan_mission
-from mission.mission_log import MissionLog
-from mission.robot import simulated
+from mission.audit.check import audit
+from mission.vda.orders import build_order
+from mission.planning.plan import plan_mission
+from mission.audit.log import MissionLog
+from mission.sim.robot import simulated
 from transport.messages import encode, timestamp
 from transport.zenoh import robot_key
 
@@ -98,14 +98,14 @@ print(frames, flush=True)
 
 
 class Watched:
-    """A live view (``mission.live.LiveView`` on a real server) with one WebSocket client
+    """A live view (``mission.views.live.LiveView`` on a real server) with one WebSocket client
     subscribed to every channel, in a process of its own (so that its work is not counted
     here); ``frames`` is what it received."""
 
     def __init__(self, site, plan, clock, first):
         import subprocess
 
-        from mission.live import LiveView
+        from mission.views.live import LiveView
         from transport.live import LiveServer
 
         self.server = LiveServer("127.0.0.1", 0)

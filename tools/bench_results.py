@@ -25,10 +25,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.results.simulated import load_readings
-from mission.robot import RobotNode, limits_of, simulated
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.readings import load_readings
+from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from transport.keys import alarms_key
 from transport.loopback import Bus

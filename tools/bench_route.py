@@ -24,7 +24,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mission.sitegen import substation
+from mission.site.sitegen import substation
 from planner import Grid
 from planner.route import Waypoint, route_chain
 from planner.smooth import planning_grid

@@ -48,7 +48,7 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
     makespan = (HK + dwell) / R + imbalance + timing + travel, exactly."""
     import numpy as np
 
-    from mission.plan import travel_matrices
+    from mission.planning.plan import travel_matrices
 
     points = [site.point(p) for p in plan.request.points]
     robots = [rp.robot for rp in plan.robots]
@@ -68,7 +68,7 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
     work = (tours + dwell.sum()) / len(robots)
     reach = np.min(np.stack([t[0, 1:] + dwell + t[1:, 0] for t in travel]), axis=0)
     far = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
-    from mission.ordering import held_karp, tour_cost
+    from mission.planning.ordering import held_karp, tour_cost
 
     durations = [rp.duration_s for rp in plan.robots]
     driven = sum(tour_cost(t, rp.order.sequence, rp.robot.return_to_start) for t, rp in zip(travel, plan.robots))
@@ -107,9 +107,9 @@ def one_case(args) -> int:
     """In its own process: plan the site, write the outputs, print the figures as JSON."""
     import resource
 
-    from mission.config import load_site
-    from mission.outputs import write_plan_outputs
-    from mission.plan import plan_site
+    from mission.site.config import load_site
+    from mission.views.outputs import write_plan_outputs
+    from mission.planning.plan import plan_site
 
     t0 = time.perf_counter()
     site = load_site(args.case)
@@ -147,7 +147,7 @@ def main() -> int:
         rows = json.loads(Path(args.plot_only).read_text())
         plot(rows, sorted({x["robots"] for x in rows}), args.out)
         return 0
-    from mission import sitegen
+    from mission.site import sitegen
 
     points = [int(v) for v in args.points.split(",")]
     fleets = [int(v) for v in args.robots.split(",")]

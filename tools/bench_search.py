@@ -250,7 +250,7 @@ def bench_weights(map_name: str, n_problems: int) -> dict:
 BIG_CHILD = r"""
 import json, resource, sys, time
 
-from mission.sitegen import substation
+from mission.site.sitegen import substation
 from planner import plan_path
 grid = substation(300.0, 200.0, 0.05)
 inflated = grid.inflate(0.4)

@@ -16,8 +16,8 @@ import argparse
 import sys
 import time
 
-from mission.config import load_site
-from mission.plan import plan_site
+from mission.site.config import load_site
+from mission.planning.plan import plan_site
 
 
 def main(argv=None) -> int:

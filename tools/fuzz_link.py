@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Fuzz the fleet link's message entry points over real Zenoh on loopback, and count
-(``mission.fuzzing``): every kind of malformed payload to the service's mission queryable and
+(``mission.sim.fuzzing``): every kind of malformed payload to the service's mission queryable and
 state subscriptions and to a robot's order and trajectory subscriptions, then a valid mission.
 Prints, per entry point and kind, what was tried and what happened.
 
@@ -10,7 +10,7 @@ Prints, per entry point and kind, what was tried and what happened.
 ``--surfaces`` starts a Mosquitto of its own on a free loopback port (Debian's ``mosquitto``) and
 sends ``--messages`` generated messages each to the blockages and control queryables and to the
 MQTT bridge's broker side, while an MQTT robot drives a patrol beside them
-(``mission.fuzzing.fuzz_surfaces``).
+(``mission.sim.fuzzing.fuzz_surfaces``).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from mission.config import load_site
-from mission.fuzzing import fuzz
+from mission.site.config import load_site
+from mission.sim.fuzzing import fuzz
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +54,7 @@ def _surfaces(args) -> int:
     import subprocess
     import tempfile
 
-    from mission.fuzzing import fuzz_surfaces
+    from mission.sim.fuzzing import fuzz_surfaces
 
     binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     with socket.socket() as s:

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Soak execution by precedence over real Zenoh (``mission.soak``): the corridor and crossroads
-sites of ``mission.sitegen``, robots that run slower than planned and stop on their own at random
+"""Soak execution by precedence over real Zenoh (``mission.sim.soak``): the corridor and crossroads
+sites of ``mission.site.sitegen``, robots that run slower than planned and stop on their own at random
 (seeded; the service is told of neither), watched from outside through their own states.
 
     python tools/soak_traffic.py [--runs 100] [--site crossing|corridor|SITE.yaml] [--speed 10] [--seed 1] [--json]
@@ -25,9 +25,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from mission import sitegen
-from mission.config import load_site
-from mission.soak import Behaviour, lateness, soak_run
+from mission.site import sitegen
+from mission.site.config import load_site
+from mission.sim.soak import Behaviour, lateness, soak_run
 
 
 def _site(which: str, folder: Path):

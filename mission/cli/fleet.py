@@ -26,7 +26,7 @@ from mission.cli.common import (
     site_args,
 )
 from mission.errors import ConfigError, StateError, UsageError
-from mission.nodes import without_vias
+from mission.site.nodes import without_vias
 
 
 STOP_GRACE_S = 0.1  # what a request being worked on when the service is told to stop is given to finish (the stop takes < 1 s)
@@ -37,7 +37,7 @@ def _cmd_serve(args) -> int:
     from contextlib import ExitStack
     from datetime import datetime
 
-    from mission.schedule import Scheduler
+    from mission.site.schedule import Scheduler
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
@@ -82,14 +82,14 @@ def _live_view(args, site):
     """The Foxglove live view asked for with ``--foxglove`` (None without it)."""
     if not getattr(args, "foxglove", None):
         return None
-    from mission.live import open_live_view
+    from mission.views.live import open_live_view
 
     return open_live_view(site, args.foxglove, getattr(args, "foxglove_tls", None))
 
 
 def _cmd_missions(args) -> int:
-    from mission.config import site_zone
-    from mission.store import STATE_FILE, StateStore
+    from mission.site.config import site_zone
+    from mission.service.store import STATE_FILE, StateStore
 
     if args.connect or args.zenoh_config:  # a site's service over the mesh
         from mission.cli.sites import remote_missions
@@ -166,7 +166,7 @@ def _cmd_secure_config(args) -> int:
 
 
 def _cmd_robot(args) -> int:
-    from mission.robot import OwnStops, RobotNode, simulated, limits_of
+    from mission.sim.robot import OwnStops, RobotNode, simulated, limits_of
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
@@ -211,7 +211,7 @@ def _cmd_robot(args) -> int:
 
 def _told(path) -> dict:
     """``--readings FILE.yaml``: point id -> a value, ``fail``, a position word."""
-    from mission.results.simulated import load_readings
+    from mission.sim.readings import load_readings
 
     try:
         return load_readings(path) if path else {}
@@ -230,7 +230,7 @@ def _cmd_mqtt_bridge(args) -> int:
     from transport.mqtt import MAX_VEHICLES, MqttBridge
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
-    from mission.config import load_site
+    from mission.site.config import load_site
     from transport.secure import BRIDGE_CN, mqtt_tls
 
     _logging()
@@ -283,7 +283,7 @@ def _cmd_router(args) -> int:
 
 
 def _cmd_request(args) -> int:
-    from mission.client import request_mission
+    from mission.service.client import request_mission
 
     site = _load_site(args)
     request = {"points": _point_ids(site, args.points), "robots": _ids(args.robots)}
@@ -328,7 +328,7 @@ def _polygon(text: str, flag: str = "--polygon") -> list[list[float]]:
 
 def _cmd_blockages(args) -> int:
     """``block``, ``unblock`` and ``blockages``: one request to the service's blockages queryable."""
-    from mission.client import request_blockages
+    from mission.service.client import request_blockages
 
     site = _load_site(args)
     if args.command == "block":
@@ -354,7 +354,7 @@ def _cmd_blockages(args) -> int:
 
 def _cmd_control(args) -> int:
     """``cancel``, ``pause`` and ``resume``: one request to the service's control queryable."""
-    from mission.client import request_control
+    from mission.service.client import request_control
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = site_name(args.site)
@@ -383,9 +383,9 @@ def _cmd_demo(args) -> int:
 
     from tqdm import tqdm
 
-    from mission.client import request_mission
-    from mission.outputs import write_plan_outputs
-    from mission.robot import RobotNode, simulated, limits_of
+    from mission.service.client import request_mission
+    from mission.views.outputs import write_plan_outputs
+    from mission.sim.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
     from transport.loopback import Bus
 

@@ -18,7 +18,7 @@ from mission.cli.common import (
     site_args,
 )
 from mission.errors import UsageError
-from mission.outputs import stop_table, write_plan_outputs
+from mission.views.outputs import stop_table, write_plan_outputs
 
 
 def _cmd_plan(args) -> int:
@@ -28,13 +28,13 @@ def _cmd_plan(args) -> int:
     site = _load_site(args)  # (first: a bad site file is refused before the planner and the pictures are loaded)
     validated = time.perf_counter() - t0
     points, robots = _point_ids(site, args.points), _ids(args.robots)
-    from mission.workers import warm
+    from mission.planning.workers import warm
 
     warm()  # (the worker processes' server loads TOPP-RA and matplotlib while the plan is made)
     from tqdm import tqdm
 
-    from mission.nodes import is_point, is_start_node
-    from mission.plan import plan_site
+    from mission.site.nodes import is_point, is_start_node
+    from mission.planning.plan import plan_site
     from planner.parallel import cores
 
     bars: dict = {}
@@ -85,11 +85,11 @@ def _cmd_schedule(args) -> int:
     from datetime import date as date_cls
     from datetime import datetime, timezone
 
-    from mission.figures import draw_day
-    from mission.plan import plan_site
+    from mission.views.figures import draw_day
+    from mission.planning.plan import plan_site
     from datetime import timedelta
 
-    from mission.schedule import queued_starts, runs_on, why_none
+    from mission.site.schedule import queued_starts, runs_on, why_none
 
     site = _load_site(args)
     try:

@@ -19,7 +19,7 @@ from mission.errors import ConfigError, UsageError
 
 
 def _cmd_audit(args) -> int:
-    from mission.audit import audit
+    from mission.audit.check import audit
     from transport.record import recover
 
     path = Path(args.file)

@@ -7,12 +7,12 @@ from pathlib import Path
 
 from mission.cli.common import _link, _n, _say, link_args, site_name
 from mission.errors import StateError
-from mission.results.units import shown
-from mission.text import printable
+from mission.site.units import shown
+from mission.site.text import printable
 
 
 def _store(records: str):
-    from mission.store import STATE_FILE, StateStore
+    from mission.service.store import STATE_FILE, StateStore
 
     path = Path(records) / STATE_FILE
     if not path.is_file():
@@ -67,7 +67,7 @@ def _cmd_report(args) -> int:
 
 def _cmd_alarms(args) -> int:
     """``alarms`` and ``ack``: one request to the service's alarms queryable."""
-    from mission.client import request_alarms
+    from mission.service.client import request_alarms
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = site_name(args.site)

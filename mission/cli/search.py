@@ -15,7 +15,7 @@ from planner.presets import PRESETS
 def _cmd_route(args) -> int:
     import numpy as np
 
-    from mission.figures import draw_route, draw_smooth_route, draw_speed_profile
+    from mission.views.figures import draw_route, draw_smooth_route, draw_speed_profile
     from planner import load_map, plan_path
     from planner.route import Waypoint, route_chain
     from planner.smooth import planning_grid

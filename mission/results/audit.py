@@ -13,7 +13,7 @@ import json
 
 from mission.results.grading import NOT_READ, Reading, grade
 from mission.results.ledger import reading_of
-from mission.results.units import shown
+from mission.site.units import shown
 
 
 def regraded(contents, measures: dict, readings_topic: str = "patrol/readings") -> list[str]:

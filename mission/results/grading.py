@@ -19,7 +19,7 @@ A reading is graded ``ok``, ``warn``, ``alarm`` or ``not-read`` by the worst of 
   100 % (alarm), a level 20 % away (warn), a counter that moved (warn).
 
 A reading is graded in the point's unit (``measure.unit``, as the site writes it): one that
-carries another unit pint converts into it is converted first (``mission.results.units``: 212
+carries another unit pint converts into it is converted first (``mission.site.units``: 212
 °F is 100 °C), and the grade keeps both (its value in the point's unit; the limits check's
 ``read`` and ``read unit`` as the robot said it). A reading with no unit is taken in the point's
 unit: the site file says what its sensors give. The standards' temperature differences (ΔT,
@@ -38,8 +38,8 @@ import math
 import statistics
 from dataclasses import dataclass, field
 
-from mission.results import units
-from mission.results.measure import POSITIONS
+from mission.site import units
+from mission.site.measure import POSITIONS
 
 OK, WARN, ALARM, NOT_READ = "ok", "warn", "alarm", "not-read"
 RANK = {OK: 0, WARN: 1, ALARM: 2, NOT_READ: 3}

@@ -20,8 +20,8 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 
 from mission.results.grading import NOT_READ, Grade, Reading, grade
-from mission.results.units import convert
-from mission.text import control_free
+from mission.site.units import convert
+from mission.site.text import control_free
 
 MAX_RESULT = 4096  # bytes of a resultDescription read as a reading
 
@@ -143,7 +143,7 @@ def _number(v) -> bool:
 
 def carried(points, open_findings, robots, site_points) -> list[tuple[str, str]]:
     """The points to carry into a new patrol of ``robots`` asked for ``points`` (ids): those an
-    open not-read finding names (``open_findings``: mission.store findings; an operator's ack
+    open not-read finding names (``open_findings``: mission.service.store findings; an operator's ack
     or reject closes one, and it is carried no more) that are not asked for already and that
     one of ``robots`` may inspect (``site_points``: the site's PointConfigs). (point, the
     mission it was not read on), in site order."""

@@ -1,4 +1,4 @@
-"""What ``patrol results`` prints, from the service's state (``mission.store``): pure functions
+"""What ``patrol results`` prints, from the service's state (``mission.service.store``): pure functions
 of the stored readings and findings.
 
 ``latest``: one entry per point, its last word (the final reading of its latest patrol: a

@@ -11,7 +11,7 @@ a scheduled patrol for one is queued until it is back.
 
 What the service believes and decides lives in the pure core (``mission.service.core``): this
 adapter decodes what Zenoh delivers, hands it to the core under one lock, and carries out the
-decisions it returns: publishing, timers, SQLite (``mission.store``), MCAP
+decisions it returns: publishing, timers, SQLite (``mission.service.store``), MCAP
 (``mission.service.recording``). Planning runs off Zenoh's threads (requests on the worker of
 ``mission.service.requests``, re-plans on threads of their own). A service started on a state
 file with active missions resumes them (``resume=True``): plans rebuilt from the stored
@@ -27,9 +27,9 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
-from mission.config import Site
+from mission.site.config import Site
 from mission.errors import PlanningError, RequestError
-from mission.plan import Plan, plan_site
+from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.alarms import Alarms
@@ -48,8 +48,8 @@ from mission.service.common import (
 from mission.service.jobs import Patrols, carry_out, resume_missions, standing, when_ready
 from mission.service.recording import Recorder
 from mission.service.requests import RequestQueue
-from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
-from mission.vda import build_order
+from mission.service.store import ACTIVE, INCOMPLETE, StateStore, open_state
+from mission.vda.orders import build_order
 from transport.errors import TransportError
 from transport.keys import alarms_key, alive_pattern, blockages_key, control_key, missions_key, parse_alive_key, robot_key
 from transport.messages import Connection, State, decode, encode, timestamp
@@ -124,7 +124,7 @@ class MissionService:
         self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
         if self.state is not None:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
-        self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
+        self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.views.live.LiveView
         self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
                                   bounds=site.grid.world_bounds, points={p.id: p for p in site.config.inspection})
         self.header_id = 0

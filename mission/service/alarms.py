@@ -18,7 +18,7 @@ from datetime import datetime, timezone
 from mission.errors import RequestError
 from mission.results.grading import ALARM, NOT_READ, WARN, finding_doc
 from mission.service.common import log
-from mission.text import has_control
+from mission.site.text import has_control
 from transport.keys import alarms_key
 from transport.messages import decode_json
 

@@ -9,8 +9,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from mission.errors import RequestError, StateError
-from mission.nodes import is_via_node, order_of
-from mission.plan import Plan
+from mission.site.nodes import is_via_node, order_of
+from mission.planning.plan import Plan
 from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 
 from mission.errors import PlanningError, RequestError
-from mission.factsheets import problems
+from mission.site.factsheets import problems
 from mission.service.common import log
 from mission.service.decisions import Instant
 from transport.errors import TransportError

@@ -1,6 +1,6 @@
 """The mission service's pure core: what the service believes and decides, without sockets, files or clocks.
 
-``ServiceCore`` holds each robot's progress (``mission.tracking.RobotProgress``), the running
+``ServiceCore`` holds each robot's progress (``mission.vda.reports.RobotProgress``), the running
 plans and the missions' ends. Events come in as values (a decoded VDA 5050 ``State`` with its
 connection and the service's time, a liveliness change, the grace period of a silent robot
 running out, a refusal handled, a plan dispatched) and decisions go out as values (the frozen
@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, RobotRow, is_via_node, order_of
-from mission.plan import Plan, Start
-from mission.vda import order_nodes
+from mission.site.nodes import Node, RobotRow, is_via_node, order_of
+from mission.planning.plan import Plan, Start
+from mission.vda.orders import order_nodes
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
     Alarm,
     Blocked,
@@ -45,7 +45,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
 from mission.service.operator import CANCELLED, OperatorControl
 from mission.service.findings import Findings
 from mission.service.passage import Passage
-from mission.tracking import (
+from mission.vda.reports import (
     RobotProgress,
     StateGate,
     has_finished,
@@ -70,7 +70,7 @@ class NotYet(PlanningError):
     reported on its order yet (just dispatched)."""
 
 
-FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them; and operator.CANCELLED)
+FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.service.store names them; and operator.CANCELLED)
 MAX_UPDATE_RETRIES = 3  # refused updates in a row re-planned from where the robot is, before it is given up
 ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
 MAX_RESENDS = 3  # ... this many times, then an alarm
@@ -166,7 +166,7 @@ class ServiceCore:
 
     def withheld(self, robot: str) -> str:
         """Why nothing is dispatched to ``robot`` now ("": it may be): its site is claimed twice
-        (``site_conflict``), or its states come from two sources (``mission.tracking``)."""
+        (``site_conflict``), or its states come from two sources (``mission.vda.reports``)."""
         gate = self.gates.get(robot)
         return self.site_doubt or (gate.doubt if gate is not None else "")
 
@@ -201,7 +201,7 @@ class ServiceCore:
         return out
 
     def row(self, robot: str):
-        """The robot's progress as the durable state keeps it (mission.nodes.RobotRow)."""
+        """The robot's progress as the durable state keeps it (mission.site.nodes.RobotRow)."""
         p = self.progress[robot]
         return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost, p.acked)
 
@@ -416,7 +416,7 @@ class ServiceCore:
 
     def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
-        (``robots``: mission.nodes.RobotRow), the points asked of it (``requested``: those of
+        (``robots``: mission.site.nodes.RobotRow), the points asked of it (``requested``: those of
         every revision); returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from mission.nodes import is_point
+from mission.site.nodes import is_point
 from mission.results.grading import NOT_READ, OK, RANK, Grade, Reading
 from mission.results.ledger import Ledger, inspections, reading_of
 from mission.service.decisions import Graded, Note, Replan
-from mission.text import control_free
-from mission.tracking import outstanding, parse_stamp, refused_updates
+from mission.site.text import control_free
+from mission.vda.reports import outstanding, parse_stamp, refused_updates
 
 
 @dataclass
@@ -111,7 +111,7 @@ class Findings:
 
     def resumed(self, mission: str, stored: list, history: dict) -> None:
         """A mission taken up after a restart: its ledger from the readings kept (``stored``:
-        mission.store readings of it), so none is taken twice."""
+        mission.service.store readings of it), so none is taken twice."""
         from mission.results.grading import Check
 
         ledger = self.ledgers[mission] = Ledger(self.points, dict(history))

@@ -5,12 +5,12 @@ from __future__ import annotations
 import time
 
 from mission.errors import ConfigError, PlanningError, RequestError
-from mission.nodes import is_point
-from mission.plan import plan_site
+from mission.site.nodes import is_point
+from mission.planning.plan import plan_site
 from mission.service.common import log
 from mission.service.core import NotYet, Replan, ready
 from mission.service.recording import rebuild, recovered
-from mission.store import ACTIVE, INCOMPLETE
+from mission.service.store import ACTIVE, INCOMPLETE
 
 
 class Patrols:
@@ -18,7 +18,7 @@ class Patrols:
 
     def __init__(self, service):
         self.service = service
-        self.queued: list = []  # scheduled runs (mission.schedule.Run) waiting for their robots
+        self.queued: list = []  # scheduled runs (mission.site.schedule.Run) waiting for their robots
 
     def run(self, run) -> None:
         """Plan and dispatch one scheduled patrol, or queue it while its robots are out on an

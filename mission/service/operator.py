@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 from mission.errors import RequestError
 from mission.service.decisions import Alarm, ClearOrder, Finished, Instant, Note, Save, Shifted
-from mission.tracking import RobotProgress, outstanding
+from mission.vda.reports import RobotProgress, outstanding
 
-CANCELLED = "cancelled"  # how a cancelled mission ends (as mission.store names it)
+CANCELLED = "cancelled"  # how a cancelled mission ends (as mission.service.store names it)
 ACK_TIMEOUT_S = 3.0  # an instant action the robot's state does not report done this long (service time) is sent again ...
 MAX_RESENDS = 5  # ... this many times, then an alarm
 FOLLOWED = ("cancelOrder", "startPause", "stopPause")

@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
-from mission.nodes import is_point
+from mission.site.nodes import is_point
 from mission.service.decisions import Alarm, Extend, Hold, Instant, Note, Reserve, Save
 from mission.traffic import release as tr
-from mission.tracking import reached_index
+from mission.vda.reports import reached_index
 
 RESERVE_AHEAD_M = 10.0  # of a lost robot's released base, this much is kept out of beside where it was last seen
 
@@ -41,7 +41,7 @@ class Passage:
     def planned(self, plan, sent: tuple, update: bool) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
         every robot of the mission still driving)."""
-        from mission.vda import order_nodes
+        from mission.vda.orders import order_nodes
 
         pre = tr.Precedence.of(plan, order_nodes)
         if update:  # (a merged plan: the precedence is that of the robots the last revision planned)
@@ -81,7 +81,7 @@ class Passage:
 
     def first_through(self, mission: str, rp, now: float) -> int:
         """The base of a robot's new order: from its node 0, as far as the precedence lets it."""
-        from mission.vda import order_nodes
+        from mission.vda.orders import order_nodes
 
         pre = self.missions.get(mission)
         return tr.next_through(pre, rp.robot.id, order_nodes(rp), 0, self.where(mission, now), self.window(mission, rp.robot.id))
@@ -102,7 +102,7 @@ class Passage:
         plan = self.core.plans.get(mission)
         if plan is None or mission in self.core.ended:
             return []
-        from mission.vda import order_nodes
+        from mission.vda.orders import order_nodes
 
         pre = self.missions.get(mission)
         out: list = []
@@ -176,7 +176,7 @@ class Passage:
         reaches in, it is paused where it is; an alarm names the points it leaves unserved.
         Returns the decisions and those points."""
         from planner.polygons import distance
-        from mission.vda import order_nodes
+        from mission.vda.orders import order_nodes
 
         plan = self.core.plans.get(mission)
         prog = self.core.progress[robot]
@@ -226,7 +226,7 @@ class Passage:
         (it may drive on without being heard) up to ``ahead_m``, widened by its radius and the
         margin; a ``Reserve`` decision (None: it was never seen on this mission)."""
         from planner.polygons import around
-        from mission.vda import order_nodes
+        from mission.vda.orders import order_nodes
 
         prog = self.core.progress[robot]
         plan = self.core.plans.get(mission)
@@ -259,7 +259,7 @@ def _at(rp, prog, reached: int) -> float | None:
     """Where the robot is as a time of its drive timeline: its reported position, on its route
     between the last node it reached and the end of its base (None: no position, or before it
     reached its first node)."""
-    from mission.vda import order_nodes
+    from mission.vda.orders import order_nodes
 
     st = prog.last_state
     if st is None or st.agvPosition is None or reached < 0 or st.orderId != prog.order_id:

@@ -1,4 +1,4 @@
-"""The mission service's records: one MCAP (``mission.mission_log``) per running mission, the alarm when one cannot be written, the parts after a restart.
+"""The mission service's records: one MCAP (``mission.audit.log``) per running mission, the alarm when one cannot be written, the parts after a restart.
 
 Not thread-safe: the service calls it under its lock."""
 
@@ -8,11 +8,11 @@ import time
 from pathlib import Path
 
 from mission.errors import PlanningError
-from mission.mission_log import MissionLog, record_path
-from mission.plan import Plan, plan_request
+from mission.audit.log import MissionLog, record_path
+from mission.planning.plan import Plan, plan_request
 from mission.service import decisions as c
 from mission.service.common import log, merged
-from mission.store import StateStore
+from mission.service.store import StateStore
 from transport.errors import TransportError
 from transport.record import read as read_record
 from transport.record import recover
@@ -24,7 +24,7 @@ QUIET = {"reached", "incomplete"}  # ... and those only logged, not recorded as 
 
 class Recorder:
     """The records of the running missions, in ``records_dir`` (None: nothing is recorded), and
-    the live view (``mission.live.LiveView``, if any), which is told everything a record is."""
+    the live view (``mission.views.live.LiveView``, if any), which is told everything a record is."""
 
     def __init__(self, records_dir, state: StateStore | None, clock, signing_key=None, live=None):
         self.records_dir, self.state, self.clock, self.signing_key, self.live = records_dir, state, clock, signing_key, live
@@ -166,7 +166,7 @@ def recovered(path_text: str) -> Path | None:
 
 
 def rebuild(site, m) -> tuple[Plan, Plan]:
-    """A stored mission's (mission.store.MissionRow) first plan and its current one, re-planned
+    """A stored mission's (mission.service.store.MissionRow) first plan and its current one, re-planned
     from its requests (plans are deterministic)."""
     first = plan_request(site, m.revisions[0])
     if first.mission_id != m.id:

@@ -11,7 +11,7 @@ HORIZON_DAYS = 7  # how far ahead it looks for them
 
 
 def robot_row(rid: str, prog, plans: dict) -> dict:
-    """One robot as the service knows it (``prog``: mission.tracking.RobotProgress)."""
+    """One robot as the service knows it (``prog``: mission.vda.reports.RobotProgress)."""
     st = prog.last_state
     pos = st.agvPosition if st is not None else None
     running = prog.mission in plans and not prog.finished
@@ -26,7 +26,7 @@ def robot_row(rid: str, prog, plans: dict) -> dict:
 
 def upcoming(site, now: datetime, n: int = UPCOMING) -> list[dict]:
     """The site's next ``n`` scheduled patrols after ``now`` (aware, any zone), in its local time."""
-    from mission.schedule import runs_on
+    from mission.site.schedule import runs_on
 
     local = now.astimezone(site.zone)
     out = []
@@ -85,7 +85,7 @@ def claims_seen(keys) -> dict:
 
 
 def history_doc(site_name: str, missions: list, findings: list[dict], since: float | None = None) -> dict:
-    """The site's answer on ``patrol/{site}/history``: its missions (mission.store rows, as
+    """The site's answer on ``patrol/{site}/history``: its missions (mission.service.store rows, as
     ``patrol missions --json`` prints them) and findings, those since ``since`` if given."""
     rows = [m.to_dict() for m in missions if since is None or m.updated_at >= since]
     return {"site": site_name, "missions": rows,

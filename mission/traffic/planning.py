@@ -2,7 +2,7 @@
 
 ``keep_apart`` takes each robot's timed route (driven with no wait for others) and:
 
-1. finds a schedule that keeps the robots apart by waiting (``mission.fleet.resolve``): the
+1. finds a schedule that keeps the robots apart by waiting (``mission.traffic.conflicts.resolve``): the
    reference, which says who passes each shared space first;
 2. builds the precedence from it (``mission.traffic.precedence``) and puts its gates and marks
    on the routes as vias (``mission.traffic.routes``);
@@ -21,10 +21,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mission.fleet import resolve
+from mission.traffic.conflicts import resolve
 from mission.traffic.execution import Run, earliest
 from mission.traffic.precedence import Skipped, Space, Traffic, build, occupancy
-from mission.nodes import is_via_node, stop_kind
+from mission.site.nodes import is_via_node, stop_kind
 from mission.traffic.routes import Passage, node_times, passages, place_vias, route_nodes
 from mission.traffic.spaces import path_of
 from planner.errors import PlanningError
@@ -64,7 +64,7 @@ def waits_at(fleet, robot: str) -> dict:
 
 
 def kind_of(stop_id: str, holds: dict) -> str:
-    """``mission.nodes.stop_kind`` of a stop, a via where ``holds`` (``waits_at``) has a wait
+    """``mission.site.nodes.stop_kind`` of a stop, a via where ``holds`` (``waits_at``) has a wait
     being a ``hold``."""
     kind = stop_kind(stop_id)
     return "hold" if kind == "via" and stop_id in holds else kind
@@ -151,7 +151,7 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows, timings: dict | 
     """The robots' plans kept apart by precedence (see the module docstring): each with its
     vias, its gates (node terms), its route to drive (``drive``) and its timeline with the
     plan's waits (``timed``); the report. ``meet_windows(timed, stop_ids, windows)`` holds a
-    robot for the inspection windows (``mission.plan.meet_windows``). ``timings`` (a dict) gets
+    robot for the inspection windows (``mission.planning.plan.meet_windows``). ``timings`` (a dict) gets
     the seconds of the reference schedule and of the precedence (``clock``, default
     time.perf_counter)."""
     if len(plans) < 2:

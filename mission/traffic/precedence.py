@@ -1,6 +1,6 @@
 """The precedence: who passes each shared space first, and where the other waits for it.
 
-From a schedule in which the robots never meet (the reference: ``mission.fleet.resolve``'s
+From a schedule in which the robots never meet (the reference: ``mission.traffic.conflicts.resolve``'s
 waits), every shared space (``mission.traffic.spaces``) is passed one robot first. That order
 becomes an Action Dependency Graph (Hönig et al., "Persistent and Robust Execution of MAPF
 Schedules in Warehouses", RA-L 2019), on positions along the routes instead of grid cells:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mission.nodes import via_node
+from mission.site.nodes import via_node
 from mission.traffic.precedence import Traffic
 
 MERGE_M = 0.3  # a gate or mark this close to an existing node (on the safe side) uses that node

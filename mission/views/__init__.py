@@ -1,9 +1,10 @@
-"""What people look at: the wing that turns plans, records and readings into pages and files.
+"""What people look at: the wing that turns plans, records and readings into pictures, pages and views.
 
-- ``report``: a mission's report (report.html, report.pdf, results.csv, map.png, trends.png),
-  built from the state file and the mission's record; written whole or not at all.
+- ``figures``: the drawings (matplotlib); ``pictures``: a plan's pictures, drawn on the workers;
+  ``outputs``: what ``patrol plan`` leaves in its folder (plan.json and its pictures), written whole;
+- ``report``: a mission's report (report.html, report.pdf, results.csv, map.png, trends.png);
+- ``live``: the live view of a site (Foxglove); ``warmup``: the worker processes readied once.
 
-It sits above the service, the audit and the results (it reads what they keep) and below the
-CLI; nothing below it imports it (``pyproject.toml``'s import contracts). The plan's pictures,
-the Foxglove scene and the live view are to follow it here (issue 35).
+Above the service, the audit and the results (it reads what they keep), below the simulation and
+the CLI.
 """

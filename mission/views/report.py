@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.results.grading import RANK
-from mission.results.units import shown
+from mission.site.units import shown
 from mission.results.summary import _finals, iso, shown_value
 
 TREND_OF = 8  # patrols a trend chart shows
@@ -84,7 +84,7 @@ def limit_text(measure) -> str:
 
 
 def build(mission, points, readings, findings, integrity, carried=()) -> Report:
-    """``mission``: mission.store MissionRow; ``points``: the site's PointConfigs; ``readings``:
+    """``mission``: mission.service.store MissionRow; ``points``: the site's PointConfigs; ``readings``:
     every stored reading of the site (for the trends; this mission's fill the table);
     ``findings``: the mission's; ``integrity``: one line per record part."""
     by_id = {p.id: p for p in points}
@@ -273,9 +273,9 @@ def write_report(records_dir, mission_id: str, out_dir) -> Written:
     import os
     import tempfile
 
-    from mission.audit import recorded_site
+    from mission.audit.check import recorded_site
     from mission.errors import ConfigError, StateError
-    from mission.store import STATE_FILE, StateStore
+    from mission.service.store import STATE_FILE, StateStore
     from transport.errors import TransportError
     from transport.record import read
 
@@ -300,9 +300,9 @@ def write_report(records_dir, mission_id: str, out_dir) -> Written:
         raise ConfigError(f"{first}: the mission's record cannot be read: {exc}") from None
     import json
 
-    from mission.audit import _plans
-    from mission.figures import draw_findings, draw_trends
-    from mission.mission_log import EVENTS_TOPIC
+    from mission.audit.check import _plans
+    from mission.views.figures import draw_findings, draw_trends
+    from mission.audit.log import EVENTS_TOPIC
 
     carried = tuple(json.loads(d).get("text", "").split(":")[0] for topic, _s, _t, d in contents.messages
                     if topic == EVENTS_TOPIC and json.loads(d).get("kind") == "carried over")

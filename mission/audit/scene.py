@@ -1,5 +1,5 @@
 """What Foxglove draws of a site and its missions, as SDK messages: pure builders shared by the
-record (``mission.mission_log``) and the live view (``mission.live``).
+record (``mission.audit.log``) and the live view (``mission.views.live``).
 
 - ``routes_scene``: each robot's route as a line strip, its stops as numbered spheres labelled
   with the stop id and its ETA (seconds after the dispatch, or a local clock time when the
@@ -21,7 +21,7 @@ from datetime import datetime, timezone
 
 from foxglove import messages as fm
 
-from mission.nodes import is_via_node
+from mission.site.nodes import is_via_node
 from transport import foxglove as fx
 
 COLOURS = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76)]

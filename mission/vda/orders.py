@@ -22,12 +22,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from mission.nodes import inspect_action, is_point, order_of
+from mission.site.nodes import inspect_action, is_point, order_of
 from mission.traffic.routes import node_times, route_nodes
 from transport.messages import Action, ActionParameter, ControlPoint, Edge, Node, NodePosition, NurbsTrajectory, Order, StopEta, TrajectoryMessage
 
 if TYPE_CHECKING:  # (a plan's robot is given: the planning builds it and asks for its order nodes, with no import back)
-    from mission.plan import RobotPlan
+    from mission.planning.plan import RobotPlan
 
 NURBS_SPACING_M = 0.5  # control points of an edge's polyline at most this far apart
 
@@ -117,7 +117,7 @@ def _nurbs(line, s0: float, s1: float, spacing: float = NURBS_SPACING_M) -> Nurb
 def build_order(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
                 release_s: float | None = None, from_node: int = 0, through: int | None = None) -> tuple[Order, TrajectoryMessage]:
     """The order and trajectory message of one robot plan in mission ``mission_id`` (its orderId
-    ``mission.nodes.order_of``: the robot's own), from node ``from_node`` on (an update
+    ``mission.site.nodes.order_of``: the robot's own), from node ``from_node`` on (an update
     that extends the base: its first node is where the robot's base ended, and the trajectory
     starts when it leaves it), released through node ``through`` (default: the nodes planned
     within ``release_s`` seconds, all when None), the rest as the horizon."""

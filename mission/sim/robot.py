@@ -61,7 +61,7 @@ from transport.messages import (
     encode,
     timestamp,
 )
-from mission.tracking import BLOCKED
+from mission.vda.reports import BLOCKED
 from transport.zenoh import RobotLink
 from transport.errors import TransportError
 
@@ -109,7 +109,7 @@ class RobotSim:
         if not slow >= 1.0:
             raise ValueError(f"slow must be >= 1 (times slower than planned), got {slow!r}")
         self.rate = self.speed / float(slow)  # trajectory seconds per clock second
-        self.readings = readings  # what it reads at its points (mission.results.simulated.Readings), or nothing
+        self.readings = readings  # what it reads at its points (mission.sim.readings.Readings), or nothing
         self.earlier: dict = {}  # actionId -> (Action, node sequenceId): the order's actions its updates no longer list
         self.own = stops
         self._own_next: tuple[float, float] | None = None  # (clock time, clock seconds) of its next own stop
@@ -434,17 +434,17 @@ def report_blocked(sim: RobotSim, tr) -> None:
 
 
 def limits_of(robot, speed_max: float | None = None) -> dict:
-    """The factsheet limits of a simulated robot made to a site's robot (mission.config.RobotConfig):
+    """The factsheet limits of a simulated robot made to a site's robot (mission.site.config.RobotConfig):
     its limits as the site says, or a top speed of ``speed_max`` (a vehicle slower than the site thinks)."""
     return {"speed_max": robot.vmax if speed_max is None else speed_max, "acceleration_max": robot.amax,
             "deceleration_max": robot.bmax, "radius": robot.radius}
 
 
 def simulated(site, robot_id: str, told: dict | None = None, day: str = "", **options) -> RobotSim:
-    """The simulated robot ``robot_id`` of ``site`` (a mission.config.Site), from its start,
-    reading the site's points (``mission.results.simulated``: plausible values of ``day``, or as
+    """The simulated robot ``robot_id`` of ``site`` (a mission.site.config.Site), from its start,
+    reading the site's points (``mission.sim.readings``: plausible values of ``day``, or as
     ``told``: point id -> a value, 'fail', a position word); ``options`` as RobotSim's."""
-    from mission.results.simulated import Readings
+    from mission.sim.readings import Readings
 
     r = site.robot(robot_id)
     return RobotSim(r.id, r.manufacturer, r.start, site.config.site, readings=Readings.of_site(site.config.inspection, told, day), **options)
@@ -472,7 +472,7 @@ def action_states(order: Order, tr: TrajectoryMessage, queued, tau: float, readi
     ``earlier``: (Action, node sequenceId) of the order's earlier updates that this one no longer
     lists (a node passed, or the stitching node): their states are kept, as VDA 5050 keeps
     action states until a new order. An inspection done carries its reading (``readings``:
-    mission.results.simulated.Readings): FINISHED with ``{"value", "unit"}``, or FAILED with the
+    mission.sim.readings.Readings): FINISHED with ``{"value", "unit"}``, or FAILED with the
     reason."""
     when = {s.sequenceId: s for s in tr.stops}
     if queued:

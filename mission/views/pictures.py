@@ -1,7 +1,7 @@
-"""A plan's pictures, drawn side by side on the worker processes (``mission.workers``):
+"""A plan's pictures, drawn side by side on the worker processes (``mission.planning.workers``):
 matplotlib holds the GIL while it lays out text and renders, so threads would take turns.
 
-A job is (file name, the name of a drawing function of ``mission.figures``, positional
+A job is (file name, the name of a drawing function of ``mission.views.figures``, positional
 arguments, keyword arguments) with plain, picklable values: the function is looked up where the
 job runs, so a process that only sends pictures never imports matplotlib. On one core they are
 drawn here, one after the other: the same files.
@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import time
 
-from mission.workers import start_all
+from mission.planning.workers import start_all
 
 
 def _draw(name: str, args, kwargs) -> float:
-    from mission import figures
+    from mission.views import figures
 
     t = time.perf_counter()
     getattr(figures, name)(*args, **kwargs)
@@ -30,6 +30,6 @@ def draw_all(jobs) -> list[tuple[str, float]]:
 
 def start_drawing(jobs):
     """``draw_all`` begun: the function returned waits for the pictures (see
-    ``mission.workers.start_all``)."""
+    ``mission.planning.workers.start_all``)."""
     waiting = start_all([(_draw, (fn, args, kwargs), {}) for _name, fn, args, kwargs in jobs])
     return lambda: [(name, s) for (name, *_rest), s in zip(jobs, waiting())]

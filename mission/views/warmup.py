@@ -1,4 +1,4 @@
-"""Imported once by the worker processes' fork server (``mission.workers.PRELOAD``): TOPP-RA,
+"""Imported once by the worker processes' fork server (``mission.planning.workers.PRELOAD``): TOPP-RA,
 matplotlib and their fonts loaded and used once, so that every worker forked from the server
 starts warm. Nothing else imports it.
 """
@@ -7,7 +7,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-import mission.figures  # noqa: F401  (the drawing functions the workers are sent)
+import mission.views.figures  # noqa: F401  (the drawing functions the workers are sent)
 from planner.smooth import Leg, SmoothRoute
 from planner.timing import MotionLimits, Stop, time_route
 

@@ -15,7 +15,7 @@ import json
 import math
 from pathlib import Path
 
-from mission.results.measure import POSITIONS
+from mission.site.measure import POSITIONS
 
 FAIL = "fail"
 

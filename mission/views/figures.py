@@ -291,7 +291,7 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits
     a robot waits for another to leave a shared space, a red octagon with the wait.
 
     robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y, yaw) in order
-    and start (x, y, yaw); unserved: (label, x, y); zones: mission.config.ZoneConfig; waits:
+    and start (x, y, yaw); unserved: (label, x, y); zones: mission.site.config.ZoneConfig; waits:
     (x, y, label).
     """
     fig, ax, _ = _map_axes(grid, title)
@@ -345,7 +345,7 @@ def draw_timeline(path, robots, title: str, start=None, holds=None) -> Path:
     start: a datetime for clock times on the axis (seconds from dispatch without it).
     holds: (robot_id, stop id) -> the label of a hold at that via ("hold for dog-2").
     """
-    from mission.nodes import stop_kind
+    from mission.site.nodes import stop_kind
 
     holds = holds or {}
     fig, ax = plt.subplots(figsize=(12, 1.6 + 0.9 * len(robots)), dpi=120)
@@ -454,7 +454,7 @@ def draw_trends(path, series, columns: int = 3) -> Path:
     """Small charts, one per measured point: its values over its last patrols (the latest
     marked by its status colour) with its limits as lines. series: (point id, unit, [(label,
     value, status)], {limit name: value})."""
-    from mission.results.units import shown
+    from mission.site.units import shown
 
     n = max(1, len(series))
     rows = (n + columns - 1) // columns

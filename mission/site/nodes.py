@@ -76,7 +76,7 @@ def without_vias(nodes) -> list:
 
 @dataclass(frozen=True)
 class RobotRow:
-    """One robot's progress in a mission: nodes as mission.tracking.Node (stored as "id#sequenceId")."""
+    """One robot's progress in a mission: nodes as mission.vda.reports.Node (stored as "id#sequenceId")."""
 
     robot: str
     update_id: int
@@ -84,4 +84,4 @@ class RobotRow:
     reached: tuple[Node, ...]
     finished: bool
     lost: bool
-    acked: int = -1  # the highest sequenceId it reported released (mission.tracking.acked)
+    acked: int = -1  # the highest sequenceId it reported released (mission.vda.reports.acked)

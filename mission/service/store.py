@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.errors import StateError
-from mission.nodes import Node, RobotRow, without_vias  # noqa: F401  (RobotRow: as the state keeps a robot's progress)
+from mission.site.nodes import Node, RobotRow, without_vias  # noqa: F401  (RobotRow: as the state keeps a robot's progress)
 
 STATE_FILE = "state.sqlite"
 SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms (the holds table was added later, beside: files of either read both ways)

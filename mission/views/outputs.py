@@ -7,8 +7,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from mission.nodes import is_point
-from mission.text import counted as _n
+from mission.site.nodes import is_point
+from mission.site.text import counted as _n
 
 
 def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = None, drawn: dict | None = None) -> list[Path]:
@@ -16,12 +16,12 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
     written to a temporary folder first and moved in at the end: a failure leaves nothing half
     written. ``start`` (a datetime): the timeline shows clock times from it. ``times``: filled
     with the wall seconds spent on "plan.json" and on "pictures" (drawn side by side on the
-    worker processes, ``mission.pictures``, while plan.json is written: the seconds waited for
+    worker processes, ``mission.views.pictures``, while plan.json is written: the seconds waited for
     them); ``drawn``: with the seconds each kind of picture took to draw ("plan.png",
     "timeline.png", "speed")."""
     import time
 
-    from mission.pictures import start_drawing
+    from mission.views.pictures import start_drawing
 
     times = times if times is not None else {}
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -49,8 +49,8 @@ def write_plan_outputs(plan, out_dir: Path, start=None, times: dict | None = Non
 
 
 def picture_jobs(plan, folder: Path, start=None) -> list:
-    """The pictures of a plan, as ``mission.pictures`` jobs: (file name, drawing function of
-    ``mission.figures`` by name, arguments), plain values only (the map without the grids
+    """The pictures of a plan, as ``mission.views.pictures`` jobs: (file name, drawing function of
+    ``mission.views.figures`` by name, arguments), plain values only (the map without the grids
     derived from it)."""
     from planner.grid import Grid
 
@@ -85,7 +85,7 @@ def stop_table(rp, fleet) -> list[str]:
     with ETA and departure; a hold of the precedence as a row of its own, unnumbered, saying
     where it is, whom it waits for and how long; the way back home last. ``fleet``: the plan's
     FleetReport (None with one robot)."""
-    from mission.text import clock
+    from mission.site.text import clock
     from mission.traffic.planning import kind_of, waits_at
 
     rows = []

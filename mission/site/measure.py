@@ -3,7 +3,7 @@ service does when it cannot read it (``inspection[].on_fail``): validated models
 
 ``measure`` names the ``kind`` (temperature, pressure, level, current, count, position) and its
 ``unit`` (any unit of that kind that pint knows, kept as the site writes it: checked when the
-site loads by ``mission.results.units``; the kind's ``DEFAULT_UNIT`` when none is given), the
+site loads by ``mission.site.units``; the kind's ``DEFAULT_UNIT`` when none is given), the
 limits (``warn`` and ``alarm`` above, ``warn_below`` and ``alarm_below`` below, in that unit;
 ``expect`` for a position), and optionally a comparison ``group`` (the phases of one bay,
 compared with each other: how the standards judge infrared readings) and an ``ambient`` point
@@ -18,8 +18,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from mission.results import units
-from mission.text import ID_PATTERN
+from mission.site import units
+from mission.site.text import ID_PATTERN
 
 KINDS = ("temperature", "pressure", "level", "current", "count", "position")
 DEFAULT_UNIT = {"temperature": "degC", "pressure": "bar", "level": "%", "current": "mA", **units.WORDS}
@@ -55,7 +55,7 @@ class MeasureConfig(_Model):
     @classmethod
     def _unit(cls, v, info: ValidationInfo):
         # (a kind that is wrong is its own error; a site file's units are checked once the rest
-        # of it is sound, by mission.config: pint, and numpy under it, are not loaded to refuse a typo)
+        # of it is sound, by mission.site.config: pint, and numpy under it, are not loaded to refuse a typo)
         if v is not None and "kind" in info.data and not (info.context or {}).get(UNITS_LATER):
             units.fits(info.data["kind"], v)
         return v

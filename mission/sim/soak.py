@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mission.nodes import order_of
+from mission.site.nodes import order_of
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class Behaviour:
     seed: int = 0
 
     def sim_options(self) -> dict:
-        from mission.robot import OwnStops
+        from mission.sim.robot import OwnStops
 
         own = OwnStops(self.stop_every_s, self.stop_for_s, self.seed) if self.stop_every_s else None
         return {"slow": self.slow, "stops": own}
@@ -67,10 +67,10 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
              request: dict | None = None) -> SoakRun:
     """One patrol of ``site`` over a fresh loopback bus (see the module docstring);
     ``behaviour``: robot id -> Behaviour (default: as planned)."""
-    from mission.client import request_mission
-    from mission.robot import RobotNode, simulated, limits_of
+    from mission.service.client import request_mission
+    from mission.sim.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
-    from mission.tracking import parse_stamp
+    from mission.vda.reports import parse_stamp
     from transport.loopback import Bus
     from transport.messages import State, decode
     from transport.zenoh import robot_key
@@ -156,7 +156,7 @@ def lateness(run: SoakRun, robot: str) -> tuple[float, float]:
     """(how late ``robot`` finished against the plan, the most the robots it waited for were
     late at the marks that let it go), robot seconds: a robot held behind a late one should
     lose no more than that one's delay."""
-    from mission.vda import order_nodes
+    from mission.vda.orders import order_nodes
 
     plan = run.plan
     rp = next(rp for rp in plan.robots if rp.robot.id == robot)

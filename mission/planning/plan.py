@@ -18,9 +18,9 @@ from importlib import metadata
 
 import numpy as np
 
-from mission.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
-from mission.nodes import is_point, start_node
-from mission.ordering import (
+from mission.site.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
+from mission.site.nodes import is_point, start_node
+from mission.planning.ordering import (
     EXACT_MAX,
     Routing,
     Tour,
@@ -31,12 +31,12 @@ from mission.ordering import (
     tour_cost,
 )
 from planner import ConfigError, PlanningError
-from mission.legs import LEG_ROUNDS, Legs
+from mission.planning.legs import LEG_ROUNDS, Legs
 from planner.route import Segment
 from planner.search import distance_matrix
 from planner.timing import Stop, TimedRoute, time_route, with_wait
 from mission.traffic.planning import FleetReport, keep_apart, kind_of, waits_at
-from mission.workers import run_all
+from mission.planning.workers import run_all
 
 CALIBRATION_ROUNDS = 4  # orderings tried when the timing misses a window or a max_mission_s
 # the fleet search by default: OR-Tools descent up to this many points (PyVRP reached the same
@@ -202,7 +202,7 @@ class Stages:
     cost_matrix_s: float = 0.0
     order_s: float = 0.0
     segments_s: float = 0.0
-    reference_s: float = 0.0  # keeping robots apart by waiting: the reference schedule (mission.fleet)
+    reference_s: float = 0.0  # keeping robots apart by waiting: the reference schedule (mission.traffic.conflicts)
     precedence_s: float = 0.0  # ... and the precedence built from it, with its schedule and rests (mission.traffic)
 
     def items(self):
@@ -221,7 +221,7 @@ class Plan:
     stages_s: Stages = Stages()
     fleet: FleetReport | None = None  # (one robot: nothing to keep apart)
     limits: Limits = Limits()
-    costs: tuple[np.ndarray, ...] = field(default=(), repr=False)  # the order's final travel times per robot (``mission.legs``); not part of the plan
+    costs: tuple[np.ndarray, ...] = field(default=(), repr=False)  # the order's final travel times per robot (``mission.planning.legs``); not part of the plan
 
     def to_dict(self) -> dict:
         """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
@@ -243,7 +243,7 @@ class Plan:
 
 
 def _robot_dict(rp: RobotPlan, plan_fleet) -> dict:
-    from mission.vda import order_nodes
+    from mission.vda.orders import order_nodes
 
     traj = rp.timed.trajectory
     seqs = {n.stop: n.seq for n in order_nodes(rp) if n.stop is not None}
@@ -373,7 +373,7 @@ def choose_orders(site: Site, robot_cfgs, point_cfgs, matrices, elapsed_s: float
         return Routing((order_points(matrices[0], closed[0], search=pc.order_search, time_limit_s=pc.order_time_limit_s, solutions=pc.order_solutions),))
     allowed = [[v for v, r in enumerate(robot_cfgs) if r.id in site.reach[p.id]] for p in point_cfgs]
     if len(robot_cfgs) > 1 and (pc.fleet_search == "pyvrp" or (pc.fleet_search == "auto" and len(point_cfgs) > PYVRP_ABOVE)):
-        from mission.vrp import pyvrp_routes
+        from mission.planning.vrp import pyvrp_routes
 
         return pyvrp_routes(matrices, closed, allowed, windows, battery, [p.dwell for p in point_cfgs], iterations=pc.fleet_iterations,
                             initial=None if initial is None else [o.sequence for o in initial.orders])
@@ -521,7 +521,7 @@ PARALLEL_LEGS = 40  # legs to time in one plan from which the robots are timed o
 
 def plan_robots(site: Site, wanted: Sequence, legs: Legs | None = None) -> list[RobotPlan]:
     """``plan_robot`` for each (robot, point_cfgs, order, start) of ``wanted``, the robots timed
-    side by side on the worker processes (``mission.workers``) when there is enough to time:
+    side by side on the worker processes (``mission.planning.workers``) when there is enough to time:
     the same plans as one after the other."""
     pc = site.config.planner
     prepared = [(robot, order, _robot_legs(site, robot, points, order, start, legs)) for robot, points, order, start in wanted]

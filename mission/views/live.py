@@ -29,10 +29,10 @@ import time
 from dataclasses import dataclass
 from functools import cache
 
-from mission import scene
-from mission.audit import time_factor
-from mission.config import Site
-from mission.nodes import order_of
+from mission.audit import scene
+from mission.audit.check import time_factor
+from mission.site.config import Site
+from mission.site.nodes import order_of
 from transport import foxglove as fx
 from transport.foxglove import JSON, PROTOBUF
 from transport.live import LiveServer, parse_address, tls_files
@@ -195,8 +195,8 @@ class LiveView:
 
 def _stops(rp) -> tuple[list, list[int]]:
     """A robot plan's stops (not the vias where it may wait for another) and their sequenceIds, in order."""
-    from mission.nodes import is_via_node
-    from mission.vda import order_nodes
+    from mission.site.nodes import is_via_node
+    from mission.vda.orders import order_nodes
 
     nodes = [n for n in order_nodes(rp) if n.stop is not None and n.stop >= 0 and not is_via_node(n.id)]
     return [rp.timed.stops[n.stop] for n in nodes], [n.seq for n in nodes]

@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mission.config import Site, load_site
-from mission.plan import plan_request, software_version
-from mission.mission_log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
-from mission.nodes import order_of
+from mission.site.config import Site, load_site
+from mission.planning.plan import plan_request, software_version
+from mission.audit.log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
+from mission.site.nodes import order_of
 from mission.results.audit import regraded
-from mission.tracking import acked, passed_through
+from mission.vda.reports import acked, passed_through
 from planner import ConfigError, PlanningError
 from transport.errors import TransportError
 from transport.keys import parse_robot_key
@@ -246,7 +246,7 @@ def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
     """Per robot of the record's first ``plan`` (its JSON, decoded): the stops it reached and
     when, how far it strayed, where a cancel stopped it; and the faults of what the robots did
     (``_behaviour``). A stop counts as reached by the rule the service follows
-    (``mission.tracking``): from a state of the robot's own order, once it had the node released."""
+    (``mission.vda.reports``): from a state of the robot's own order, once it had the node released."""
     events = [{**json.loads(d), "_t": t} for topic, _s, t, d in contents.messages if topic == EVENTS_TOPIC]  # (with their log time)
     dispatch_t: dict = {}
     states: dict = {}  # robot -> [(log time, state)]
@@ -296,7 +296,7 @@ def _followed(robot: RobotReport, states, ours: set, t0, sent: dict) -> tuple[di
     sequenceId it released, its actions' ids and its nodes) and the positions reported."""
     reached: dict[tuple[str, int], float] = {}
     xs, ys, ts = [], [], []
-    released = -1  # the highest sequenceId it had released as its reports show (mission.tracking.acked): what it never had, it never passed
+    released = -1  # the highest sequenceId it had released as its reports show (mission.vda.reports.acked): what it never had, it never passed
     cache: dict = {}
     for t, st in states:
         robot.states += 1

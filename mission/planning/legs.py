@@ -1,7 +1,7 @@
 """What a leg really costs: the ordering's travel times learnt from the route chain itself.
 
 The cost matrices start as the shortest path on each robot's cost grid driven rest to rest
-(``mission.plan.travel_matrices``), which knows nothing of narrow-passage limits, corner
+(``mission.planning.plan.travel_matrices``), which knows nothing of narrow-passage limits, corner
 slow-downs or in-place turns. ``Legs`` makes them the robot's real time where it matters: every
 leg an order uses is planned and timed exactly as the final route will be (search → smooth →
 TOPP-RA's time, ``planner.timing.leg_seconds``; from the point's inspection heading to the next
@@ -12,7 +12,7 @@ unbiased over all legs, but the order picks the legs whose guess is too low and 
 them longer (the winner's curse); a guess a little above the median keeps it from running to
 legs never timed (measured over four seeds of the 200-point bench: makespan 2478 s on average
 with the 65th percentile, 2495 s with the median, and fewer legs to time). Ordering again on
-the learnt matrix until the order uses only timed legs (``mission.plan.plan_site`` keeps the
+the learnt matrix until the order uses only timed legs (``mission.planning.plan.plan_site`` keeps the
 best order tried, each costed on its timed legs) makes its estimate the timed patrol's. The
 searched segments are kept, and the plan's segments come from them: the same computation, so
 the plan is what it would be without.
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mission.nodes import start_node
+from mission.site.nodes import start_node
 from planner.route import Segment, Waypoint, search_segment
 from planner.timing import Stop, leg_seconds
 

@@ -9,7 +9,7 @@ reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame, and ``map -> <id>`` 
 the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate), and each
 order's base and horizon (``/base``, foxglove.SceneUpdate), and each reading with its grade
 (``patrol/readings``; ``/findings``, foxglove.SceneUpdate: the point coloured by its grade). Foxglove's
-messages are protobuf with the official schemas (``mission.scene`` builds them).
+messages are protobuf with the official schemas (``mission.audit.scene`` builds them).
 Files go to ``<records>/<YYYY-MM-DD>/<mission_id>.mcap`` (UTC date of the dispatch).
 """
 
@@ -23,9 +23,9 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
-from mission import scene
-from mission.config import Site
-from mission.plan import Plan
+from mission.audit import scene
+from mission.site.config import Site
+from mission.planning.plan import Plan
 from transport import foxglove as fx
 from transport.messages import Connection, Order, State, TrajectoryMessage
 from transport.record import Recorder

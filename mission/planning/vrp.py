@@ -1,6 +1,6 @@
 """The fleet split by PyVRP (iterated local search): points to robots and their order, for the least makespan.
 
-The same model as ``mission.ordering.ortools_routes`` (and the same ``Routing`` out): one
+The same model as ``mission.planning.ordering.ortools_routes`` (and the same ``Routing`` out): one
 travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
 robot's own start depot (and return, or an open end), every robot leaving at the dispatch
 (PyVRP would otherwise start a route late and so hide a wait for a window from its duration),
@@ -103,7 +103,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
                  dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None,
                  neighbours: int = 20):
     """Split n points between V robots and order them for the least makespan (see the module
-    docstring); arguments as ``mission.ordering.ortools_routes``. ``initial``: each robot's
+    docstring); arguments as ``mission.planning.ordering.ortools_routes``. ``initial``: each robot's
     points of a split known to be close (the previous round's, on nearly the same matrices):
     the search starts from it (and bisects at most NEAR_BISECTIONS times, within NEAR below).
     Every solve after the first starts from the best split so far (a warm start: measured,
@@ -165,7 +165,7 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
     step also starts the next one it would take if this one finds the bound too tight (same
     bound rule, same start): half of the steps are taken in the time of one, and every answer
     is the one the steps one after another give."""
-    from mission.ordering import Routing, Tour, tour_cost
+    from mission.planning.ordering import Routing, Tour, tour_cost
 
     n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
     if initial is not None:  # bounded by the split known, searched from it

@@ -19,7 +19,7 @@
   forger out; this rule makes the forgery loud.
 
 Progress comes from the robot's current order only: a state counts toward a mission when it
-carries the robot's orderId in it (``mission.nodes.order_of``) and an orderUpdateId the service
+carries the robot's orderId in it (``mission.site.nodes.order_of``) and an orderUpdateId the service
 sent. A node is reached when the robot's reports show it released (listed released in the
 ``nodeStates`` of a state of that order, or released by the update a state of the order it has
 taken up echoes: ``acked``) and passed (``passed_through``: at or before
@@ -34,7 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import datetime
 
-from mission.nodes import Node, inspect_action, is_point
+from mission.site.nodes import Node, inspect_action, is_point
 
 FUTURE_S = 600.0  # a state stamped more than this ahead of the service's clock is refused
 PAST_S = 7 * 24 * 3600.0  # ... or more than this behind it
@@ -206,7 +206,7 @@ class RobotProgress:
     """What the service knows of one robot in its current mission."""
 
     mission: str = ""  # the mission it is out on (or was, last)
-    order_id: str = ""  # its VDA 5050 orderId in that mission (mission.nodes.order_of)
+    order_id: str = ""  # its VDA 5050 orderId in that mission (mission.site.nodes.order_of)
     stops: tuple[Node, ...] = ()  # planned nodes after the order's first
     reached: list[Node] = field(default_factory=list)  # the nodes passed, in the order they were reported
     finished: bool = False
@@ -238,7 +238,7 @@ def passed(prog: RobotProgress) -> list[Node]:
 
 def planned_nodes(rp) -> tuple[Node, ...]:
     """A robot plan's nodes after its first (stops and vias), with the sequenceIds its order gives them."""
-    from mission.vda import order_nodes
+    from mission.vda.orders import order_nodes
 
     return tuple(Node(n.id, n.seq) for n in order_nodes(rp)[1:])
 
@@ -246,7 +246,7 @@ def planned_nodes(rp) -> tuple[Node, ...]:
 def reached_index(rp, prog: RobotProgress) -> int:
     """The furthest node of robot plan ``rp`` (node 0 where it begins) the robot has reported
     reaching, on its current order; -1 before it has reached the first."""
-    from mission.vda import order_nodes
+    from mission.vda.orders import order_nodes
 
     st = prog.last_state
     nodes = order_nodes(rp)

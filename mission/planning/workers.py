@@ -22,7 +22,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 from planner.parallel import cores, forget, once
 
-PRELOAD = ["mission.warmup"]  # (TOPP-RA and matplotlib, imported and used once: mission/warmup.py)
+PRELOAD = ["mission.views.warmup"]  # (TOPP-RA and matplotlib, imported and used once: mission/views/warmup.py)
 
 
 def processes() -> ProcessPoolExecutor | None:

@@ -14,8 +14,8 @@ import random
 import time
 from collections import Counter
 
-from mission.vda import build_order
-from mission.plan import plan_site
+from mission.vda.orders import build_order
+from mission.planning.plan import plan_site
 from transport.messages import MAX_DEPTH, MAX_PAYLOAD, encode, timestamp
 from transport.zenoh import missions_key, reliable_publisher, robot_key
 
@@ -107,7 +107,7 @@ def _get(doc, path):
 
 def _templates(site, robot, silent) -> dict:
     """A valid payload of each kind the fuzzer corrupts."""
-    from mission.robot import simulated
+    from mission.sim.robot import simulated
 
     plan = plan_site(site, robots=[robot.id], points=[site.config.inspection[0].id], label="fuzz template")
     order, traj = build_order(plan.robots[0], "fuzz-template", 0, 1, timestamp(time.time()), site.config.site)
@@ -165,8 +165,8 @@ def fuzz(site, per_kind: int = 20, seed: int = 1, speed: float = 100.0, log=prin
     """Run the fuzzing on a fresh loopback bus; returns the counts (see the module docstring)."""
     import resource
 
-    from mission.client import request_mission
-    from mission.robot import RobotNode, simulated
+    from mission.service.client import request_mission
+    from mission.sim.robot import RobotNode, simulated
     from mission.service import MissionService
     from transport.loopback import Bus
 
@@ -264,8 +264,8 @@ def fuzz_surfaces(site, broker: str, n: int = 10_000, seed: int = 1, speed: floa
     stored; the bridge must go on."""
     import paho.mqtt.client as mqtt
 
-    from mission.client import request_mission
-    from mission.robot import RobotNode, simulated, limits_of
+    from mission.service.client import request_mission
+    from mission.sim.robot import RobotNode, simulated, limits_of
     from mission.service import MissionService
     from transport.keys import blockages_key, control_key
     from transport.loopback import Bus

@@ -8,7 +8,7 @@ the site: more transformers and longer, more numerous bay rows on a larger site.
 points stand in front of equipment (transformers front and back, breakers, capacitors), facing
 it, with dwell times by equipment kind. Deterministic: the same arguments give the same bytes.
 
-    python tools/gen_site.py OUT_DIR (or python -m mission.sitegen OUT_DIR) [--width-m 120] [--height-m 80] [--resolution 0.1]
+    python tools/gen_site.py OUT_DIR (or python -m mission.site.sitegen OUT_DIR) [--width-m 120] [--height-m 80] [--resolution 0.1]
         [--points 30] [--robots 2] [--planning-resolution 0.1]
 
 Two small layouts for traffic (``--layout corridor|crossing``): two rooms joined by one corridor

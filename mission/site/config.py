@@ -19,9 +19,9 @@ from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
-from mission.results import units
-from mission.results.measure import UNITS_LATER, MeasureConfig, OnFail
-from mission.text import ID_PATTERN, char_name, first_control, printable
+from mission.site import units
+from mission.site.measure import UNITS_LATER, MeasureConfig, OnFail
+from mission.site.text import ID_PATTERN, char_name, first_control, printable
 from planner import ConfigError
 from planner.presets import WEIGHT_MAX_LIMIT
 
