@@ -112,16 +112,11 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         reply = request_mission(bus.open(), site.config.site, request or {})
         mid = reply["mission_id"]
         plan = service.core.plans[mid]
-        planned = max(rp.timed.stops[-1].eta_s for rp in plan.robots)
-        slowest = max((b.slow for b in behaviour.values()), default=1.0)
-        stops = sum(b.stop_for_s * 1.5 * (planned * slowest / b.stop_every_s + 1) for b in behaviour.values() if b.stop_every_s)
-        budget = timeout_s if timeout_s is not None else (3.0 * planned * slowest + stops) / speed + 30.0
-        ended = service.wait_finished(mid, budget)
+        ended = service.wait_finished(mid, timeout_s if timeout_s is not None else _budget(plan, behaviour, speed))
         t_end = time.time()
         deadline = t_end + 3.0  # (the observer hears each robot's last state a little after the service)
         while ended and time.time() < deadline and len([1 for (o, r) in done if o == order_of(mid, r)]) < len(plan.robots):
             time.sleep(0.05)
-        status = "finished" if ended else "stalled"
         counts = dict(service.core.passage.counts)
     finally:
         for s in subs:
@@ -132,6 +127,20 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         bus.close()
     with lock:
         tracks = {rid: np.array(v) for rid, v in seen.items() if v}
+    return _result(site, plan, mid, ended, speed, t0, t_end, tracks, orders, done, nodes, counts)
+
+
+def _budget(plan, behaviour: dict, speed: float) -> float:
+    """How long (wall seconds) a patrol of ``plan`` may take with the robots' ``behaviour``."""
+    planned = max(rp.timed.stops[-1].eta_s for rp in plan.robots)
+    slowest = max((b.slow for b in behaviour.values()), default=1.0)
+    stops = sum(b.stop_for_s * 1.5 * (planned * slowest / b.stop_every_s + 1) for b in behaviour.values() if b.stop_every_s)
+    return (3.0 * planned * slowest + stops) / speed + 30.0
+
+
+def _result(site, plan, mid: str, ended: bool, speed: float, t0: float, t_end: float, tracks: dict, orders: dict, done: dict,
+            nodes: dict, counts: dict) -> SoakRun:
+    """What a soak's observer saw, in the robots' time: closest approaches, makespan, nodes reached."""
     radius = {r.id: r.radius for r in site.config.robots}
     closest, radii = {}, {}
     ids = sorted(tracks)
@@ -147,7 +156,8 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     for (o, rid, seq), t in nodes.items():
         if o == order_of(mid, rid):
             reached.setdefault(rid, {})[seq] = (t - begin) * speed
-    return SoakRun(closest, radii, site.config.planner.conflict_margin_m, status, makespan, planned,
+    planned = max(rp.timed.stops[-1].eta_s for rp in plan.robots)
+    return SoakRun(closest, radii, site.config.planner.conflict_margin_m, "finished" if ended else "stalled", makespan, planned,
                    counts.get("holds", 0), counts.get("switches", 0), reached,
                    {rid: (t - begin) * speed for (o, rid), t in done.items() if o == order_of(mid, rid)}, plan)
 
