@@ -1,4 +1,5 @@
-"""``plan_mission`` and ``plan_site``: from a site file to one timed patrol per robot (the values it returns are in ``mission.planning.values``).
+"""``plan_mission`` and ``plan_site``: from a site file to one timed patrol per robot (the
+values they return are in ``mission.planning.values``).
 
 Pipeline (values in, values out): site -> cost matrices (one multi-target Dijkstra per point on
 each robot's cost grid) -> travel-time matrices -> order (exact / OR-Tools) -> improved-A*
