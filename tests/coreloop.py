@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mission.sim.robot import RobotSim, simulated
+from mission.sim.motion import RobotSim
+
+from mission.sim.robot import simulated
 from mission.service import core as c
 from mission.vda.orders import build_order
 from transport.messages import InstantActions, timestamp

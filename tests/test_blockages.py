@@ -142,7 +142,8 @@ def test_the_block_commands_talk_to_the_service_and_refuse_a_bad_polygon(site_pa
 
 def test_a_robot_that_finds_its_path_blocked_reports_it_and_is_re_planned_around(site_path, tmp_path):
     from mission.service.client import request_mission
-    from mission.sim.robot import OBSTACLE_MARGIN_M, RobotNode, simulated
+    from mission.sim.motion import OBSTACLE_MARGIN_M
+    from mission.sim.robot import RobotNode, simulated
     from transport.loopback import Bus
 
     site = load_site(site_path)

@@ -18,7 +18,7 @@ from mission.sim import fuzzing as fuzz_link
 from mission.site.config import load_site
 from mission.errors import RequestError
 from mission.planning.plan import plan_site
-from mission.sim.robot import RobotSim
+from mission.sim.motion import RobotSim
 from mission.service import parse_request
 from mission.vda.orders import build_order
 from transport.errors import TransportError

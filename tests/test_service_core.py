@@ -1,5 +1,5 @@
 """mission.service.core, the service's pure core, without sockets: real plans (search, TOPP-RA)
-on a generated site, simulated robots (mission.sim.robot.RobotSim) driving them in simulated time,
+on a generated site, simulated robots (mission.sim.motion.RobotSim) driving them in simulated time,
 and every rule checked on the decisions it returns: stops reached, repeated and out-of-order
 states, the finish, a silent and a lost robot, refusals, route updates, a resume."""
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from mission.site.config import load_site
 from mission.site.nodes import is_via_node
 from mission.planning.plan import plan_site
-from mission.sim.robot import OwnStops
+from mission.sim.motion import OwnStops
 from mission.service import core as c
 from mission.traffic import release
 from mission.traffic.execution import Delays, earliest, simulate

@@ -23,7 +23,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mission.sim.robot import RobotNode, RobotSim
+from mission.sim.motion import RobotSim
+
+from mission.sim.robot import RobotNode
 from transport.messages import Edge, Node, NodePosition, Order, decode, encode, timestamp
 from transport.loopback import free_endpoint
 from transport.zenoh import PREFIX, LinkOptions, cached_publisher, late_joiner_subscriber, open_session, robot_key

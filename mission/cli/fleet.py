@@ -166,7 +166,8 @@ def _cmd_secure_config(args) -> int:
 
 
 def _cmd_robot(args) -> int:
-    from mission.sim.robot import OwnStops, RobotNode, simulated, limits_of
+    from mission.sim.motion import OwnStops
+    from mission.sim.robot import RobotNode, simulated, limits_of
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()

@@ -31,7 +31,7 @@ class Behaviour:
     seed: int = 0
 
     def sim_options(self) -> dict:
-        from mission.sim.robot import OwnStops
+        from mission.sim.motion import OwnStops
 
         own = OwnStops(self.stop_every_s, self.stop_for_s, self.seed) if self.stop_every_s else None
         return {"slow": self.slow, "stops": own}
