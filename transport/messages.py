@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from datetime import datetime, timezone
 from typing import Literal, TypeVar
 
@@ -27,6 +28,7 @@ MAX_SAMPLES = 2_000_000  # trajectory samples per array (a 2 km route at 0.1 s i
 PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024, "Factsheet": 256 * 1024,
                   "mission request": 1024 * 1024}
 MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
+UINT32_MAX = 2**32 - 1  # VDA 5050's sequenceIds are uint32: a state's larger one is refused (SQLite keeps what it acknowledges)
 
 
 def timestamp(unix_s: float) -> str:
@@ -116,7 +118,7 @@ class Order(_Header):
 
 class NodeState(_Msg):
     nodeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     nodeDescription: str | None = None
     released: bool
     nodePosition: NodePosition | None = None
@@ -124,7 +126,7 @@ class NodeState(_Msg):
 
 class EdgeState(_Msg):
     edgeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     edgeDescription: str | None = None
     released: bool
     trajectory: NurbsTrajectory | None = None
@@ -200,7 +202,7 @@ class State(_Header):
     orderUpdateId: int = Field(ge=0)
     zoneSetId: str | None = None
     lastNodeId: str
-    lastNodeSequenceId: int = Field(ge=0)
+    lastNodeSequenceId: int = Field(ge=0, le=UINT32_MAX)
     nodeStates: tuple[NodeState, ...]
     edgeStates: tuple[EdgeState, ...]
     agvPosition: AgvPosition | None = None
@@ -346,9 +348,32 @@ def decode_json(payload: bytes, what: str = "message"):
     if _depth(text) > MAX_DEPTH:
         raise TransportError(f"{what}: JSON nested deeper than {MAX_DEPTH} levels")
     try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+        data = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except (ValueError, RecursionError) as exc:
         raise TransportError(f"{what}: not valid JSON ({exc})") from None
+    if _SURROGATE_ESCAPE.search(text) and _holds_lone_surrogate(data):
+        raise TransportError(f"{what}: a string holds a lone surrogate (\\ud800-\\udfff escaped alone): no UTF-8 text")
+    return data
+
+
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F]")  # (a surrogate escaped in JSON text: one of a pair, or alone)
+
+
+def _holds_lone_surrogate(data) -> bool:
+    """Does a string (or key) of the JSON value hold a surrogate code point? (json.loads joins an
+    escaped pair into one character: one left is alone, and SQLite, MCAP and logs cannot encode it)"""
+    stack = [data]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, str):
+            if any("\ud800" <= ch <= "\udfff" for ch in node):
+                return True
+        elif isinstance(node, dict):
+            stack.extend(node)
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return False
 
 
 def _reject_constant(name: str):
