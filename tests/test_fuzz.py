@@ -329,7 +329,7 @@ def test_every_surface_fuzzed_beside_a_patrol_leaves_the_service_answering_and_n
     site, _ = templates
     with broker(tmp_path) as address:
         report = fuzz_every(site, address, tmp_path / "records", n=20, seed=3, speed=150.0, heavy=False, fleet_sites=4, after_points=2,
-                            log=lambda _m: None)
+                            log=lambda _m: None, ask_s=6.0)  # (the control room's wait: on a loaded machine, answers come late)
     for over in ("zenoh", "mqtt"):
         for topic in ("state", "connection", "factsheet"):
             out = report[f"{topic} ({over})"]

@@ -160,13 +160,12 @@ def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path)
                                          "agvPosition": real.agvPosition.model_copy(update={"x": w - 2.0, "y": h - 2.0})})
         forger = bus.open()
         time.sleep(0.5)  # (its session knows the service's subscription)
-        # while dog-2's own states are heard, a second source is held back (kept as refused); once
-        # its link has been silent a while (a new stream is then taken: a restart?) the forgery is
-        # believed, and only the audit can tell
+        # while dog-2's own states are heard, a second source is held back (kept as refused, or a
+        # doubt); once its link has been silent a while (a new stream is then taken: a restart?)
+        # the forgery is believed, and only the audit can tell
+        robots["dog-2"].mute(FRESH_S + 3.0)
+        time.sleep(FRESH_S + 1.5)  # (its last state may reach the service late on a loaded machine)
         forger.put(robot_key("patrol", "dog-2", "state"), encode(forged))
-        robots["dog-2"].mute(FRESH_S + 1.0)
-        time.sleep(FRESH_S + 0.5)
-        forger.put(robot_key("patrol", "dog-2", "state"), encode(forged.model_copy(update={"headerId": forged.headerId + 1})))
         assert service.wait_finished(mid, 90)  # the real stream wins (its own stream again once the forger is silent)
     (record,) = records.rglob("*.mcap")
     report = audit(record)

@@ -426,7 +426,7 @@ class HostileSites:
                 pass
 
 
-def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True) -> Counter:
+def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True, ask_s: float = 2.0) -> Counter:
     """``n`` hostile status replies from ``k`` hostile sites, mutants of the real site's status
     renamed, asked by ``ask_fleet`` beside the real site until ``n`` were sent: it must never
     raise, the real site must be shown as it is, no hostile site hidden, and what it returns
@@ -452,7 +452,7 @@ def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True) -> Cou
                 hostile.churn(churned)
             before, asks = hostile.sent, asks + 1
             try:
-                view = ask_fleet(stand.fuzzer, expect=[stand.name], timeout=2.0)
+                view = ask_fleet(stand.fuzzer, expect=[stand.name], timeout=ask_s)
             except Exception:  # what the fuzzing looks for: logged, so Watch counts it
                 logging.getLogger("patrol.fuzz").exception("ask_fleet raised")
                 out["ask_fleet RAISED"] += 1
@@ -512,7 +512,7 @@ def kept(site, records, before: dict) -> str:
 
 
 def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed: float = 20.0, heavy: bool = True,
-               fleet_sites: int = 8, after_points: int = 4, log=print) -> dict:
+               fleet_sites: int = 8, after_points: int = 4, log=print, ask_s: float = 2.0) -> dict:
     """Every service surface of the module docstring, ``n`` messages each; returns surface ->
     Counter of outcomes, with the probes, failures, tracebacks, the patrol afterwards (of both
     robots, ``after_points`` points) and what stayed stored. ``records``: an empty folder for
@@ -534,7 +534,7 @@ def fuzz_every(site, broker: str, records, n: int = 10_000, seed: int = 1, speed
                     report[f"{topic} ({over})"] = stand.topic(topic, over, n, rng, heavy) + _probed(stand, probes0)
                     stand.tidy()
             probes0 = stand.probes.copy()
-            report["fleet status (control room)"] = fuzz_fleet(stand, n, rng, fleet_sites, heavy) + _probed(stand, probes0)
+            report["fleet status (control room)"] = fuzz_fleet(stand, n, rng, fleet_sites, heavy, ask_s) + _probed(stand, probes0)
             for name in ("alarms", "blockages"):
                 probes0 = stand.probes.copy()
                 report[f"{name} queryable"] = fuzz_queryable(stand, name, n, rng, heavy) + _probed(stand, probes0)
