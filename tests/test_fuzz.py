@@ -14,13 +14,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission import fuzzing as fuzz_link
-from mission.config import load_site
+from mission.sim import fuzzing as fuzz_link
+from mission.site.config import load_site
 from mission.errors import RequestError
-from mission.plan import plan_site
-from mission.robot import RobotSim
+from mission.planning.plan import plan_site
+from mission.sim.motion import RobotSim
 from mission.service import parse_request
-from mission.vda import build_order
+from mission.vda.orders import build_order
 from transport.errors import TransportError
 from transport.messages import (
     Connection,
@@ -182,10 +182,10 @@ def test_an_alias_bomb_is_refused_within_a_second(site_folder, use):
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_variants_of_the_demo_site_are_loaded_or_refused_naming_the_file(site_folder, seed):
-    """Every kind of hostile site file (``mission.mutations.SITE_KINDS``: bytes, encodings,
+    """Every kind of hostile site file (``mission.sim.mutations.SITE_KINDS``: bytes, encodings,
     nesting, alias bombs, YAML tags, dates that do not exist, wrong types, unknown keys, control
     characters, paths and zones that are no names, points off the map ...) made from the demo's."""
-    from mission.mutations import hostile_site
+    from mission.sim.mutations import hostile_site
 
     _kind, data = hostile_site((DEMO / "site.yaml").read_text(), random.Random(seed))
     loaded_or_refused_naming(write_site(site_folder, data))
@@ -202,10 +202,10 @@ yaml_values = st.recursive(
 @given(st.data())
 def test_any_value_anywhere_in_the_demo_site_is_loaded_or_refused_naming_the_file(site_folder, data):
     """Hypothesis puts any YAML value (any text, number, date, list, mapping) at any key of the
-    demo's site file, or a raw YAML scalar as written (``mission.mutations.RAW``)."""
+    demo's site file, or a raw YAML scalar as written (``mission.sim.mutations.RAW``)."""
     import yaml
 
-    from mission import mutations
+    from mission.sim import mutations
 
     doc = yaml.safe_load((DEMO / "site.yaml").read_text())
     path = data.draw(st.sampled_from(mutations._paths(doc)))
@@ -247,9 +247,9 @@ def test_a_site_status_with_nan_is_malformed(value):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_site_statuses_are_read_or_malformed(seed):
-    """Mutants of a real status (``mission.mutations.mutant``): read_status never raises, and what
+    """Mutants of a real status (``mission.sim.mutations.mutant``): read_status never raises, and what
     it takes is a status ``patrol fleet`` can print, as JSON too."""
-    from mission.mutations import mutant
+    from mission.sim.mutations import mutant
     from mission.sites.status import MAX_STATUS_BYTES, read_status
 
     _kind, raw = mutant(real_status(), random.Random(seed), heavy=seed % 4 == 0, limit=MAX_STATUS_BYTES)
@@ -274,7 +274,7 @@ def test_a_finding_number_of_other_digits_or_too_long_is_refused(number):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_hostile_alarms_requests_are_parsed_or_refused_clearly(seed):
-    from mission.mutations import hostile_alarms
+    from mission.sim.mutations import hostile_alarms
     from mission.service.alarms import parse_alarms_request
 
     payload = hostile_alarms(random.Random(seed), heavy=seed % 4 == 0)
@@ -288,12 +288,12 @@ def test_hostile_alarms_requests_are_parsed_or_refused_clearly(seed):
 # --- states in the service's core (issue 34, item 11): mutants of a robot's own, along its patrol ------------
 def test_mutants_of_a_robots_states_along_its_patrol_never_crash_the_core():
     """The pure core follows a simulated robot's patrol (one point read hot); after each of its
-    states, two mutants of it (``mission.mutations.mutant``: malformed and plausible but wrong:
+    states, two mutants of it (``mission.sim.mutations.mutant``: malformed and plausible but wrong:
     headerIds out of order, negative sequenceIds, positions off the map, control characters,
     unknown enum values ...) come from another connection: each is refused by the decoder or
     judged by the core, never an exception."""
-    from mission.mutations import mutant
-    from mission.robot import simulated
+    from mission.sim.mutations import mutant
+    from mission.sim.robot import simulated
     from mission.service import core as c
     from tests.coreloop import NOW, CoreLoop
 
@@ -319,17 +319,17 @@ def test_mutants_of_a_robots_states_along_its_patrol_never_crash_the_core():
 
 # --- every surface over the wire, bounded (tools/fuzz_link.py --every-surface runs 10 000 each) -------------
 def test_every_surface_fuzzed_beside_a_patrol_leaves_the_service_answering_and_nothing_lost(templates, tmp_path):
-    """``mission.fuzz_campaign.fuzz_every`` with 20 messages per surface (the megabyte-sized kinds
+    """``mission.sim.fuzz_campaign.fuzz_every`` with 20 messages per surface (the megabyte-sized kinds
     left out): a robot's state, connection and factsheet over Zenoh and over MQTT through the
     bridge, the fleet status from hostile sites, the alarms and blockages queryables, beside a
     patrol, over real Zenoh sessions and a real Mosquitto."""
-    from mission.fuzz_campaign import fuzz_every
+    from mission.sim.fuzz_campaign import fuzz_every
     from tests.mosquitto import broker
 
     site, _ = templates
     with broker(tmp_path) as address:
         report = fuzz_every(site, address, tmp_path / "records", n=20, seed=3, speed=150.0, heavy=False, fleet_sites=4, after_points=2,
-                            log=lambda _m: None)
+                            log=lambda _m: None, ask_s=6.0)  # (the control room's wait: on a loaded machine, answers come late)
     for over in ("zenoh", "mqtt"):
         for topic in ("state", "connection", "factsheet"):
             out = report[f"{topic} ({over})"]
@@ -388,7 +388,7 @@ def dispatched_and_state(svc, **fields) -> tuple[str, dict]:
     standing at its start, with ``fields`` changed."""
     import time
 
-    from mission.nodes import order_of
+    from mission.site.nodes import order_of
 
     mission = svc.handle(json.dumps({"robots": ["dog-1"], "points": ["T1-front"]}).encode())["mission_id"]
     r = svc.site.robot("dog-1")
@@ -414,7 +414,7 @@ def test_a_refusal_whose_description_holds_a_lone_surrogate_fails_no_handler(ser
     """A robot's state refusing its order with errorDescription "bad\\ud800": the alarm's text
     made SQLite raise inside the state handler (counts["failures"] 1, the decisions after it, the
     re-plan among them, never carried out)."""
-    from mission.nodes import order_of
+    from mission.site.nodes import order_of
 
     mission, state = dispatched_and_state(service)
     order = order_of(mission, "dog-1")

@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from mission.client import request_blockages, request_control, request_mission
-from mission.config import load_site
+from mission.service.client import request_blockages, request_control, request_mission
+from mission.site.config import load_site
 from mission.errors import ConfigError, PlanningError
-from mission.nodes import order_of
-from mission.plan import plan_site
+from mission.site.nodes import order_of
+from mission.planning.plan import plan_site
 from tests.running import serving, wait_for
 from tests.sites import edit_site, fresh_copy, make_site
 
@@ -46,7 +46,7 @@ def test_a_blockage_off_the_map_is_refused_stored_nowhere_and_the_next_request_d
 
 def test_a_poisoned_blockage_in_the_state_file_is_named_and_plans_go_on(site, tmp_path, caplog):
     from mission.service import MissionService
-    from mission.store import open_state
+    from mission.service.store import open_state
     from transport.loopback import Bus
 
     records = tmp_path / "missions"
@@ -143,13 +143,14 @@ def test_a_blockage_that_leaves_no_way_stops_the_robots_before_it_with_an_alarm(
 
 # --- the audit judges what the robots did -----------------------------------------------------------
 def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path):
-    from mission.audit import audit
+    from mission.audit.check import audit
+    from mission.vda.reports import FRESH_S
     from transport.messages import encode
     from transport.record import read
     from transport.zenoh import robot_key
 
     records = tmp_path / "missions"
-    with serving(site, records_dir=records, speed=40.0) as (bus, service, _robots, _):
+    with serving(site, records_dir=records, speed=40.0) as (bus, service, robots, _):
         reply = request_mission(bus.open(), site.config.site, {})
         mid = reply["mission_id"]
         wait_for(lambda: (st := service.core.progress["dog-2"].last_state) is not None and st.orderId == order_of(mid, "dog-2"), 20, "dog-2 on the mission")
@@ -159,8 +160,13 @@ def test_the_audit_fails_a_record_where_a_robot_was_off_its_plan(site, tmp_path)
                                          "agvPosition": real.agvPosition.model_copy(update={"x": w - 2.0, "y": h - 2.0})})
         forger = bus.open()
         time.sleep(0.5)  # (its session knows the service's subscription)
+        # while dog-2's own states are heard, a second source is held back (kept as refused, or a
+        # doubt); once its link has been silent a while (a new stream is then taken: a restart?)
+        # the forgery is believed, and only the audit can tell
+        robots["dog-2"].mute(FRESH_S + 3.0)
+        time.sleep(FRESH_S + 1.5)  # (its last state may reach the service late on a loaded machine)
         forger.put(robot_key("patrol", "dog-2", "state"), encode(forged))
-        assert service.wait_finished(mid, 90)  # the real stream wins (a jump far ahead is taken, then its own stream again)
+        assert service.wait_finished(mid, 90)  # the real stream wins (its own stream again once the forger is silent)
     (record,) = records.rglob("*.mcap")
     report = audit(record)
     checks = {name: (ok, detail) for name, ok, detail in report.checks}

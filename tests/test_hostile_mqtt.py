@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from mission.client import request_mission
-from mission.config import load_site
-from mission.robot import RobotNode, simulated, limits_of
+from mission.service.client import request_mission
+from mission.site.config import load_site
+from mission.sim.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
-from mission.nodes import order_of
+from mission.site.nodes import order_of
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
 from tests.sites import make_site
@@ -76,9 +76,55 @@ def test_a_forged_state_far_ahead_on_an_unsecured_broker_does_not_silence_the_ro
             attacker = _client(address, name="anonymous")
             attacker.publish(mqtt_topic("patrol", fleet.id, "state"), encode(forged)).wait_for_publish(5)
             assert fleet.service.wait_finished(reply["mission_id"], 60)  # the real robot's stream won
-            assert any("came ahead of its own stream" in r.getMessage() or "headerId jumps" in r.getMessage()
-                       for r in caplog.records if "ALARM" in r.getMessage())
+            assert any("its states come from two sources" in r.getMessage() for r in caplog.records if "ALARM" in r.getMessage())
             attacker.loop_stop()
+        finally:
+            fleet.close()
+
+
+def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_dispatched_while_they_last(site, tmp_path, caplog):
+    """Finding 6: a copy of the robot's state 5000 ahead in headerId, at (1, 1), every 0.3 s
+    through an unsecured broker. The alarm comes while the forger goes on; the service never shows
+    the robot at (1, 1); a patrol asked for meanwhile is withheld from it; once the forger stops,
+    the robot is trusted again, is sent its order, and the patrol ends finished."""
+    caplog.set_level("INFO", logger="patrol.service")
+    with broker(tmp_path) as address:
+        fleet = Fleet(site, address)
+        svc, rid = fleet.service, fleet.id
+        try:
+            wait_for(lambda: svc.core.progress[rid].last_state is not None, 10, "the robot's first state")
+            real = svc.core.progress[rid].last_state
+            attacker, stop, shown = _client(address, name="anonymous"), threading.Event(), []
+
+            def forge():
+                k = 0
+                while not stop.is_set():
+                    k += 1
+                    forged = real.model_copy(update={"headerId": real.headerId + 5000 + k,
+                                                     "agvPosition": real.agvPosition.model_copy(update={"x": 1.0, "y": 1.0})})
+                    attacker.publish(mqtt_topic("patrol", rid, "state"), encode(forged))
+                    st = svc.core.progress[rid].last_state  # (None from a dispatch until a state is taken)
+                    shown.append((st.agvPosition.x, st.agvPosition.y) if st is not None else None)
+                    stop.wait(0.3)
+
+            forger = threading.Thread(target=forge, daemon=True)
+            forger.start()
+            try:
+                wait_for(lambda: any("ALARM" in r.getMessage() and "two sources" in r.getMessage() for r in caplog.records), 20, "the alarm")
+                assert svc.core.withheld(rid)
+                mid = request_mission(fleet.bus.open(), site.config.site, {})["mission_id"]
+                wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
+                assert fleet.robot.sim.order is None or fleet.robot.sim.order.orderId != order_of(mid, rid)  # (never reached the robot)
+                wait_for(lambda: len(shown) >= 8, 20, "a few more forged states")
+                assert svc.core.withheld(rid)  # (the forger goes on: so does the doubt)
+            finally:
+                stop.set()
+                forger.join()
+                attacker.loop_stop()
+            assert (1.0, 1.0) not in shown
+            assert svc.wait_finished(mid, 90)
+            assert fleet.robot.sim.order.orderId == order_of(mid, rid) and not svc.core.withheld(rid)
+            assert any("trusted again" in r.getMessage() for r in caplog.records)
         finally:
             fleet.close()
 
@@ -171,13 +217,24 @@ def _children(name: str):
             yield Proc(int(entry))
 
 
-def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
-    from transport.secure import BRIDGE_CN, BROKER_CN, make_certs, mosquitto_acl, mosquitto_config, mqtt_tls
+def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(tmp_path):
+    """The broker ``patrol secure-config --make-certs`` configures (its mosquitto.conf, ACL and
+    certificates, as written): a vehicle's certificate cannot publish as another vehicle, and
+    neither a client without a certificate nor one whose certificate another CA signed gets a
+    link: a forger cannot publish at all."""
+    from mission.cli import main
+    from transport.secure import BRIDGE_CN, make_certs, mqtt_tls
 
-    certs = make_certs(tmp_path / "certs", [BRIDGE_CN, BROKER_CN, "dog-1", "dog-2"])
-    acl = tmp_path / "mosquitto.acl"
-    acl.write_text(mosquitto_acl([("patrol", "dog-1"), ("patrol", "dog-2")]))
-    with broker(tmp_path, lambda port: mosquitto_config(port, certs, acl)) as address:
+    pytest.importorskip("cryptography", reason="the certificates are made with the 'cryptography' package (test extra)")
+    (tmp_path / "site").mkdir()
+    site_path = make_site(tmp_path / "site", points=2, robots=2)
+    out, certs = tmp_path / "secure", tmp_path / "certs"
+    assert main(["secure-config", str(site_path), "--out", str(out), "--certs", str(certs), "--make-certs", "--mqtt-port", "8883"]) == 0
+    conf = (out / "mosquitto.conf").read_text()
+    assert "listener 8883 127.0.0.1" in conf and "require_certificate true" in conf
+    other = make_certs(tmp_path / "other-ca", ["dog-1"])  # (the forger's own CA: a certificate named like the robot)
+    (tmp_path / "broker").mkdir()
+    with broker(tmp_path / "broker", lambda port: conf.replace("listener 8883 ", f"listener {port} ")) as address:
         got, lock = [], threading.Lock()
         bridge = _client(address, mqtt_tls(certs, BRIDGE_CN), name="bridge-spy")
         bridge.on_message = lambda _c, _u, m: (lock.acquire(), got.append(m.topic), lock.release())
@@ -203,6 +260,13 @@ def test_a_secured_broker_refuses_a_vehicle_speaking_as_another(site, tmp_path):
             if not anon.is_connected():
                 raise ConnectionError("no certificate, no link")
         anon.loop_stop()
+        with pytest.raises((ssl.SSLError, OSError, ConnectionError)):  # (a certificate of another CA: refused at the handshake)
+            forger = _client(address, (certs / "ca.pem", other / "dog-1.pem", other / "dog-1.key"), name="forger")
+            time.sleep(0.5)
+            forger.loop_stop()
+            if not forger.is_connected():
+                raise ConnectionError("another CA's certificate, no link")
+        assert got == ["uagv/v2/patrol/dog-1/state"]
         for c in (bridge, dog1):
             c.loop_stop()
             c.disconnect()
@@ -214,7 +278,7 @@ def test_fuzzing_the_blockages_control_and_the_bridge_leaves_them_working(site, 
     and the MQTT robot's patrol beside them finishes."""
     import logging
 
-    from mission.fuzzing import fuzz_surfaces
+    from mission.sim.fuzzing import fuzz_surfaces
 
     logging.getLogger("patrol").setLevel(logging.ERROR)
     try:
@@ -228,3 +292,48 @@ def test_fuzzing_the_blockages_control_and_the_bridge_leaves_them_working(site, 
     assert report["failures"] == {"service": 0, "bridge": 0}
     assert report["bridge (MQTT side)"]["dropped"] > 10  # (and the rest carried: well formed, for the service to judge)
     assert report["the patrol beside it"] == {"finished": 1}
+
+
+def test_the_vehicle_cap_serves_known_vehicles_always_and_gives_a_silent_strangers_place_to_a_newcomer():
+    from transport.mqtt import VehicleCap
+
+    cap = VehicleCap(known={("patrol", "dog-1")}, others=True, cap=3, stale_s=60.0)
+    assert [cap.admit(("x", f"fake-{k}"), 0.0) for k in range(3)] == [(True, None)] * 3
+    assert cap.admit(("x", "fake-3"), 10.0) == (False, None)  # (full; none silent long enough)
+    assert cap.admit(("patrol", "dog-1"), 10.0) == (True, None)  # (a site's own robot: never counted)
+    assert cap.admit(("x", "fake-1"), 30.0) == (True, None)  # (served already: heard again)
+    assert cap.admit(("x", "fake-3"), 61.0) == (True, ("x", "fake-0"))  # (fake-0 silent 61 s: its place)
+    assert cap.admit(("x", "fake-4"), 62.0) == (True, ("x", "fake-2"))
+    assert cap.admit(("x", "fake-5"), 63.0) == (False, None)  # (fake-1 was heard at 30 s: silent 33 s only)
+    mine = VehicleCap(known={("patrol", "dog-1")}, others=False)
+    assert mine.admit(("x", "fake-0"), 0.0) == (False, None) and mine.admit(("patrol", "dog-1"), 0.0) == (True, None)
+
+
+def test_a_flood_of_made_up_vehicles_never_locks_out_the_sites_own_and_a_refused_vehicle_is_an_alarm(site, tmp_path):
+    """Finding 7: 3000 made-up serials fill the cap; the site's own robot, connecting after them,
+    is served (its token on the Zenoh side), and a vehicle refused for the cap is named in an
+    ALARM line of the bridge's log."""
+    def online(serial: str) -> bytes:
+        return json.dumps({"headerId": 1, "timestamp": "2026-12-17T00:00:00.000Z", "version": "2.1.0", "manufacturer": "patrol",
+                           "serialNumber": serial, "connectionState": "ONLINE"}).encode()
+
+    unbounded = lambda port: f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n"  # noqa: E731
+    own = site.config.robots[0].id
+    with broker(tmp_path, unbounded) as address:
+        with Bus() as bus:
+            logs: list[str] = []
+            bridge = MqttBridge(bus.open(), address, vehicles=[("patrol", own)], others=True, log=logs.append)
+            try:
+                attacker = _client(address, name="anonymous")
+                for k in range(3000):
+                    attacker.publish(mqtt_topic("patrol", f"fake-{k}", "connection"), online(f"fake-{k}"), qos=1)
+                attacker.publish(mqtt_topic("patrol", own, "connection"), online(own), qos=1).wait_for_publish(5)
+                wait_for(lambda: ("patrol", own) in bridge.tokens, 30, f"the site's own robot served ({bridge.counts})")
+                wait_for(lambda: bridge.counts["to_zenoh"] + bridge.counts["dropped"] >= 3001, 30, f"the flood through ({bridge.counts})")
+                assert len(bridge.tokens) == MAX_VEHICLES + 1 and bridge.counts["capped"] == 3000 - MAX_VEHICLES
+                alarms = [line for line in logs if line.startswith("ALARM mqtt-bridge:")]
+                assert alarms and f"patrol/fake-{MAX_VEHICLES} is not served" in alarms[0] and "--site" in alarms[0]
+                assert len(alarms) <= 100 + 3  # (named one by one up to a hundred, then one line per thousand)
+                attacker.loop_stop()
+            finally:
+                bridge.close()

@@ -11,9 +11,9 @@ import json
 import pytest
 
 from mission.cli import main
-from mission.results.report import Report, Row, csv_cell, csv_text
+from mission.views.report import Report, Row, csv_cell, csv_text
 from mission.sites.status import MAX_STATUS_BYTES, fleet_view, read_status
-from mission.text import printable
+from mission.site.text import printable
 from transport.keys import fleet_key, service_key
 from transport.loopback import Bus
 
@@ -120,25 +120,34 @@ def test_patrol_fleet_shows_every_site_though_one_answers_garbage_and_prints_no_
 
 
 # --- start-up and stop ----------------------------------------------------------------------------------
-def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
+def _stored(records, *statements) -> None:
+    """Rows written straight into the state file of ``records`` (as a crash or a disk might leave
+    them): each (SQL, rows of its arguments)."""
     import sqlite3
 
-    from mission.client import request_blockages
-    from mission.config import load_site
+    from mission.service.store import STATE_FILE, open_state
+
+    open_state(records).close()
+    db = sqlite3.connect(records / STATE_FILE)
+    for sql, rows in statements:
+        db.executemany(sql, rows)
+    db.commit()
+    db.close()
+
+
+def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
+    from mission.service.client import request_blockages
+    from mission.site.config import load_site
     from mission.service import MissionService
-    from mission.store import STATE_FILE, open_state
+    from mission.service.store import open_state
     from tests.sites import make_site
 
     site = load_site(make_site(tmp_path / "site", points=2, robots=1))
     records = tmp_path / "missions"
-    open_state(records).close()
-    db = sqlite3.connect(records / STATE_FILE)
-    db.executemany("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", [
+    _stored(records, ("INSERT INTO blockages VALUES (?, ?, ?, ?, ?)", [
         (site.config.site, "torn", "{not json", "", 0.0),
         (site.config.site, "huge", "[[-1e308, -1e308], [1e308, -1e308], [1e308, 1e308]]", "", 0.0),
-        (site.config.site, "fine", "[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]", "a pallet", 0.0)])
-    db.commit()
-    db.close()
+        (site.config.site, "fine", "[[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]]", "a pallet", 0.0)]))
     caplog.set_level("INFO", logger="patrol.service")
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=records)
@@ -156,6 +165,47 @@ def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operat
     state = open_state(records)
     try:
         assert [b["id"] for b in state.blockages(site.config.site)] == ["fine"]  # both set-aside rows gone, the good one kept
+    finally:
+        state.close()
+
+
+def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_service_starts_without_them(tmp_path, caplog):
+    """A revision that is not JSON, a robot's progress that cannot be read, a reading whose grade
+    is torn: each mission is ended incomplete saying why, the service starts and answers, and
+    nothing readable is lost."""
+    from mission.service.client import request_mission
+    from mission.site.config import load_site
+    from mission.service import MissionService
+    from mission.service.store import open_state
+    from tests.sites import make_site
+
+    site = load_site(make_site(tmp_path / "site", points=2, robots=1))
+    name, records = site.config.site, tmp_path / "missions"
+    good = '{"robots": "all", "points": "all"}'
+    _stored(records, ("INSERT INTO missions VALUES (?, ?, 'active', '', ?, ?)", [("m-torn-request", name, 1.0, 1.0), ("m-torn-robot", name, 2.0, 2.0)]),
+            ("INSERT INTO revisions VALUES (?, 0, ?, 0.0)", [("m-torn-request", "{not json"), ("m-torn-robot", good)]),
+            ("INSERT INTO robots VALUES ('m-torn-robot', 'dog-1', 0, '[\"A#2\", 7]', '[]', 0, 0, -1)", [()]),
+            ("INSERT INTO readings VALUES (?, ?, 'P1', 'dog-1', 1, 5.0, ?, 'degC', 'ok', '', ?, 1, '')",
+             [("m-old", name, "41.5", '{"status": "ok"}'), ("m-old", name, "42.0", "{torn")]))
+    caplog.set_level("INFO", logger="patrol.service")
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records)
+    try:
+        said = " ".join(r.getMessage() for r in caplog.records)
+        assert "mission m-torn-request cannot be resumed: its stored state is damaged: a revision's request is not a JSON object" in said
+        assert "mission m-torn-robot cannot be resumed: its stored state is damaged: robot 'dog-1''s progress cannot be read" in said
+        reply = request_mission(bus.open(), name, {})  # (it serves: a new patrol is planned and dispatched)
+        assert reply["mission_id"] in service.core.plans
+    finally:
+        service.close()
+        bus.close()
+    state = open_state(records)
+    try:
+        rows = {m.id: m for m in state.missions()}
+        assert rows["m-torn-request"].status == "incomplete" and "damaged" in rows["m-torn-request"].reason
+        assert rows["m-torn-robot"].status == "incomplete" and "progress cannot be read" in rows["m-torn-robot"].reason
+        assert [r["value"] for r in state.readings(mission_id="m-old")] == [41.5]  # (the torn one left out, and counted)
+        assert state.damaged_readings == {("m-old", "P1", 1)}
     finally:
         state.close()
 
@@ -198,7 +248,7 @@ def test_a_service_whose_state_holds_a_torn_row_starts_and_stops_on_sigterm(tmp_
 
     import yaml
 
-    from mission.store import STATE_FILE, open_state
+    from mission.service.store import STATE_FILE, open_state
     from tests.sites import make_site
     from transport.loopback import free_endpoint
 
@@ -244,10 +294,101 @@ def test_a_value_graded_not_read_is_shown_nowhere_as_a_value():
 
 
 def test_the_report_shows_units_as_people_write_them():
-    from mission.results.measure import unit_shown
-    from mission.results.report import html
+    from mission.views.report import html
+    from mission.site.units import shown as unit_shown
 
     assert (unit_shown("degC"), unit_shown("uA"), unit_shown("bar"), unit_shown(None)) == ("°C", "µA", "bar", "")
     report = Report("site", "m", "finished", "", "2026-12-23", ("dog-1",), (_row(value=41.5, unit="degC"),), (), ())
     page = html(report, {})
     assert "41.5 °C" in page and "degC" not in page
+
+
+# --- two claimants are a conflict -------------------------------------------------------------------------
+def test_a_service_tells_its_own_claim_from_a_second_process_and_from_another_sites_service():
+    from mission.sites.status import claim_conflict
+
+    assert claim_conflict("a", "z1", {("a", "z1")}) == ""
+    twin = claim_conflict("a", "z1", {("a", "z1"), ("a", "z2")})
+    assert "site a is served by another process too (claimant z2)" in twin and "the service of" not in twin
+    other = claim_conflict("a", "z1", {("a", "z1"), ("b", "z3")})
+    assert "the service of site b is on this site's keys" in other and "--namespace" in other
+
+
+def test_a_site_two_services_answer_for_is_a_conflict_listing_each_and_a_site_without_namespace_is_warned_of():
+    from mission.sites.status import claims_seen
+
+    seen = claims_seen([("", "patrol/a/service"), ("", "patrol/a/service/z1"), ("x", "patrol/a/service/z2"), ("", "patrol/b/service"),
+                        ("c", "patrol/c/service/z9"), ("", "patrol/bad")])
+    assert seen == {"a": {"": {"z1"}, "x": {"z2"}}, "b": {"": {""}}, "c": {"c": {"z9"}}}
+    claimants = [{"namespace": "", "claimant": "z1", "status": "answered"}, {"namespace": "x", "claimant": "z2", "status": "no answer"}]
+    view = {s["site"]: s for s in fleet_view({"a": "", "b": "", "c": "c"}, {"b": ("", {**GOOD, "site": "b"}), "c": ("c", {**GOOD, "site": "c"})},
+                                              conflicts={"a": claimants})["sites"]}
+    assert view["a"]["conflict"] == claimants and view["a"]["robots"] == [] and "2 services answer for this site" in view["a"]["note"]
+    assert "without a namespace" in view["b"]["warning"] and view["b"]["robots"] == GOOD["robots"]  # (listed, not left out)
+    assert "warning" not in view["c"] and "warning" not in view["a"]
+
+
+def _site(tmp_path, name):
+    from mission.site.config import load_site
+    from tests.sites import make_site
+
+    folder = tmp_path / name
+    folder.mkdir()
+    return load_site(make_site(folder, points=2, robots=1, site=name))
+
+
+def test_two_services_for_one_site_alarm_withhold_every_order_and_the_control_room_lists_both(tmp_path, capsys, caplog):
+    from mission.service.client import request_mission
+    from mission.service import MissionService
+    from tests.running import wait_for
+
+    caplog.set_level("INFO", logger="patrol.service")
+    site = _site(tmp_path, "yard")
+    with Bus() as bus:
+        first = MissionService(site, bus.service_session)
+        second = MissionService(site, bus.open())  # (started by mistake beside it, no namespace)
+        try:
+            assert "served by another process too" in second.core.site_doubt  # (known before it could dispatch)
+            wait_for(lambda: sum("ALARM site yard is served by another process too" in r.getMessage() for r in caplog.records) == 2, 10,
+                     "the first service to see the second, and both to say so")
+            assert first.core.site_doubt
+            capsys.readouterr()
+            assert main(["fleet", "--connect", bus.endpoint, "--json"]) == 3
+            (entry,) = json.loads(capsys.readouterr().out)["sites"]
+            zids = sorted(str(s.endpoint.claimant) for s in (first, second))
+            assert sorted(c["claimant"] for c in entry["conflict"]) == zids and entry["robots"] == []
+            assert all(c["status"] == "answered" and c["robots"] == ["dog-1"] for c in entry["conflict"])
+            assert main(["fleet", "--connect", bus.endpoint]) == 3
+            err = capsys.readouterr().err
+            assert "yard: CONFLICT" in err and all(z in err for z in zids)
+            request_mission(bus.open(), "yard", {})  # (whichever of the two plans it, neither sends it)
+            wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
+            assert not any(r.getMessage().startswith("dispatch ") and "withheld" not in r.getMessage() for r in caplog.records)
+        finally:
+            second.close()
+        wait_for(lambda: any("trusted again" in r.getMessage() and "keys are its own again" in r.getMessage() for r in caplog.records), 10,
+                 "the first service on its own again")
+        assert not first.core.site_doubt
+        first.close()
+
+
+def test_two_sites_without_namespaces_on_one_link_are_both_listed_warned_of_and_dispatch_nothing(tmp_path, capsys):
+    from mission.service import MissionService
+    from tests.running import wait_for
+
+    a, b = _site(tmp_path, "north"), _site(tmp_path, "south")
+    with Bus() as bus:
+        services = [MissionService(a, bus.service_session), MissionService(b, bus.open())]
+        try:
+            wait_for(lambda: all(s.core.site_doubt for s in services), 10, "both services to see the other")
+            assert "the service of site south is on this site's keys" in services[0].core.site_doubt
+            assert "the service of site north is on this site's keys" in services[1].core.site_doubt
+            assert services[0].core.withheld("dog-1") and services[1].core.withheld("dog-1")
+            capsys.readouterr()
+            main(["fleet", "--connect", bus.endpoint, "--json"])
+            sites = {s["site"]: s for s in json.loads(capsys.readouterr().out)["sites"]}
+            assert set(sites) == {"north", "south"} and all("without a namespace" in s["warning"] for s in sites.values())
+            assert all(s["robots"][0]["id"] == "dog-1" for s in sites.values())
+        finally:
+            for s in services:
+                s.close()

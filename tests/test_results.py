@@ -14,15 +14,15 @@ from datetime import datetime
 
 import pytest
 
-from mission.client import request_alarms, request_mission
-from mission.config import load_site
+from mission.service.client import request_alarms, request_mission
+from mission.site.config import load_site
 from mission.errors import ConfigError
 from mission.results import summary
 from mission.results.grading import Reading, grade
 from mission.results.ledger import Ledger, carried, reading_of
-from mission.results.measure import MeasureConfig
-from mission.results.simulated import Readings, load_readings
-from mission.robot import RobotNode, limits_of, simulated
+from mission.site.measure import MeasureConfig
+from mission.sim.readings import Readings, load_readings
+from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService
 from tests.mosquitto import broker
 from tests.running import GRACE_S, wait_for
@@ -64,7 +64,7 @@ def site(site_path):
 @pytest.mark.parametrize("measure, says", [
     ({"kind": "temperature", "alarm": 90, "colour": "red"}, r"inspection\[0\] \(T1-front\)\.measure\.colour"),
     ({"kind": "temperature", "warn": 95, "alarm": 90}, r"inspection\[0\] \(T1-front\)\.measure: .*warn \(95\) is above its alarm \(90\)"),
-    ({"kind": "pressure", "unit": "furlongs", "warn_below": 5}, r"inspection\[0\] \(T1-front\)\.measure: .*unit 'furlongs' is not one of a pressure's"),
+    ({"kind": "pressure", "unit": "furlongs", "warn_below": 5}, r"inspection\[0\] \(T1-front\)\.measure\.unit: unit 'furlongs' is a length \(fur\), not a pressure"),
     ({"kind": "position", "expect": "sideways"}, r"expect 'sideways' is not a position word"),
     ({"kind": "temperature", "alarm": float("nan")}, r"measure\.alarm: .*finite"),
 ])
@@ -135,7 +135,7 @@ def test_limits_and_history_grade_and_every_grade_says_its_rule_and_inputs():
     ("not json at all", "is not the JSON"), ('{"value": NaN, "unit": "degC"}', "is not the JSON"),
     ('{"value": 1e308, "unit": "degC"}', "no reading a sensor gives"), ('{"value": 1e999}', "no reading a sensor gives"),
     ('{"unit": "degC"}', 'has no "value"'), ('{"value": [1, 2]}', "neither a number nor a word"),
-    ('{"value": 31.0, "unit": "bar"}', "unit 'bar', the point measures degC"), ("[" * 200_000, "bytes is no reading"),
+    ('{"value": 31.0, "unit": "bar"}', "unit 'bar' is a pressure (bar), the point measures °C"), ("[" * 200_000, "bytes is no reading"),
     (None, "reported no reading"),
 ])
 def test_a_result_that_is_no_reading_is_graded_not_read_with_the_reason(description, why):
@@ -175,7 +175,7 @@ def test_simulated_readings_are_plausible_the_same_each_day_and_told_ones_are_ch
     assert {g.status for g in ledger.grades.values()} == {"ok"}
     bad = tmp_path / "r.yaml"
     bad.write_text("C1: hot\n")
-    with pytest.raises(ValueError, match=r"r.yaml: 'C1': 'hot' is not a number, 'fail' or a position word"):
+    with pytest.raises(ValueError, match=r"r.yaml: 'C1': 'hot' is not a number, 'fail', a position word"):
         load_readings(bad)
     with pytest.raises(ValueError, match="no inspection point 'X9'"):
         Readings.of_site(site.config.inspection, {"X9": 1.0})
@@ -198,10 +198,10 @@ def patrol(bus, site, service, points="all") -> str:
 
 
 def test_a_patrol_reads_grades_keeps_publishes_and_reports_and_an_operator_answers(site, tmp_path):
-    from mission.audit import audit
+    from mission.audit.check import audit
     from mission.cli import main
-    from mission.results.report import write_report
-    from mission.store import open_state
+    from mission.views.report import write_report
+    from mission.service.store import open_state
 
     records = tmp_path / "missions"
     bus = Bus()
@@ -331,7 +331,7 @@ def test_a_robot_whose_results_are_hostile_is_graded_not_read_and_the_service_ke
     """A robot whose reading of each point is not JSON, NaN or 1e308 (over real Zenoh): each is
     not-read with its reason, none crashes the service, and a good reading before them is kept.
     (No retries here: at 100x a route update loses its race with the robot; they are tested above.)"""
-    from mission.store import open_state
+    from mission.service.store import open_state
 
     folder = tmp_path / "site"
     shutil.copytree(site_path.parent, folder)
@@ -367,7 +367,7 @@ def test_a_robot_whose_results_are_hostile_is_graded_not_read_and_the_service_ke
 
 
 def test_over_mqtt_the_same_results(site, tmp_path):
-    from mission.store import open_state
+    from mission.service.store import open_state
 
     records = tmp_path / "missions"
     r = site.robot("dog-1")

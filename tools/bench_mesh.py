@@ -26,8 +26,6 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def pct(values, q: float) -> float:
@@ -37,14 +35,14 @@ def pct(values, q: float) -> float:
 
 # --- one site, in its own namespace ------------------------------------------------------------------
 def worker(args) -> int:
-    from mission.client import request_mission
-    from mission.config import load_site
-    from mission.robot import RobotNode, limits_of, simulated
+    from mission.service.client import request_mission
+    from mission.site.config import load_site
+    from mission.sim.robot import RobotNode, limits_of, simulated
     from mission.service import MissionService
     from transport.keys import robot_key
     from transport.messages import Order, decode
     from transport.zenoh import LinkOptions, open_session
-    from mission.tracking import parse_stamp
+    from mission.vda.reports import parse_stamp
 
     site = load_site(args.worker)
     name = site.config.site
@@ -138,8 +136,8 @@ def main() -> int:
     if args.ask:
         return ask(args)
 
-    from tests.netns import Hosts, why_not
-    from tests.sites import make_site
+    from mission.site import sitegen
+    from transport.netns import Hosts, why_not
 
     reason = why_not()
     if reason:
@@ -156,7 +154,9 @@ def main() -> int:
             if name != "lone":
                 a_ctl, _a_site, if_ctl, _ = hosts.link(ctl, ns)
                 wans[name], ifaces[name] = f"tcp/{a_ctl}:7447", if_ctl
-            site_file = make_site(tmp / name, points=args.points, robots=args.robots, site=name)
+            sitegen.main([str(tmp / name), "--width-m", "80", "--height-m", "50", "--points", str(args.points), "--robots", str(args.robots),
+                          "--name", name])
+            site_file = tmp / name / "site.yaml"
             workers[name] = (ns, site_file)
         hosts.run(ctl, "ctl-router", "router", *sum((["--listen", w] for w in wans.values()), []))
         me = (str(Path(__file__).resolve()),)
@@ -216,7 +216,7 @@ def main() -> int:
         results = {n: json.loads((tmp / f"{n}.json").read_text()) for n in names if (tmp / f"{n}.json").is_file()}
         # every site's history as the control room had it after the cut, against the site's own
         if histories:
-            from mission.store import STATE_FILE, StateStore
+            from mission.service.store import STATE_FILE, StateStore
 
             for name, remote in histories.items():
                 store = StateStore(tmp / name / "missions" / STATE_FILE)

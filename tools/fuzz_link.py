@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Fuzz the fleet link's message entry points over real Zenoh on loopback, and count
-(``mission.fuzzing``): every kind of malformed payload to the service's mission queryable and
+(``mission.sim.fuzzing``): every kind of malformed payload to the service's mission queryable and
 state subscriptions and to a robot's order and trajectory subscriptions, then a valid mission.
 Prints, per entry point and kind, what was tried and what happened.
 
@@ -11,9 +11,9 @@ Prints, per entry point and kind, what was tried and what happened.
 ``--surfaces`` starts a Mosquitto of its own on a free loopback port (Debian's ``mosquitto``) and
 sends ``--messages`` generated messages each to the blockages and control queryables and to the
 MQTT bridge's broker side, while an MQTT robot drives a patrol beside them
-(``mission.fuzzing.fuzz_surfaces``).
+(``mission.sim.fuzzing.fuzz_surfaces``).
 
-``--every-surface`` does the same for every surface of issue 34 (``mission.fuzz_campaign``): a
+``--every-surface`` does the same for every surface of issue 34 (``mission.sim.fuzz_campaign``): a
 robot's state, connection and factsheet over Zenoh and over MQTT (through the bridge), the
 control room's fleet status from hostile sites, the alarms and blockages queryables, each with
 ``--messages`` mutants of real messages while the service is probed and a patrol runs beside;
@@ -30,8 +30,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from mission.config import load_site
-from mission.fuzzing import fuzz
+from mission.site.config import load_site
+from mission.sim.fuzzing import fuzz
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -92,7 +92,7 @@ def _mosquitto():
 
 
 def _surfaces(args) -> int:
-    from mission.fuzzing import fuzz_surfaces
+    from mission.sim.fuzzing import fuzz_surfaces
 
     with _mosquitto() as broker:
         t0 = time.time()
@@ -109,7 +109,7 @@ def _surfaces(args) -> int:
 def _every_surface(args) -> int:
     import tempfile
 
-    from mission.fuzz_campaign import fuzz_every, fuzz_site_files
+    from mission.sim.fuzz_campaign import fuzz_every, fuzz_site_files
 
     out = open(args.log, "a", buffering=1) if args.log else sys.stderr
     t0 = time.time()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mission.cli import fleet, planning, records, results, search, sites
+from mission.cli import fleet, link, planning, records, results, search, sites
 from mission.cli.common import EXIT_CONFIG, EXIT_PLANNING, _say, _version
 from mission.errors import (
     ConfigError,
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
     parser.add_argument("--version", action="version", version=f"patrol {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for group in (search, planning, fleet, records, results, sites):
+    for group in (search, planning, fleet, link, records, results, sites):
         group.add(sub)
     return parser
 
@@ -57,6 +57,20 @@ def main(argv=None) -> int:
     except TransportError as exc:  # a link that cannot be made, a message that is not what it must be
         _say(f"patrol {args.command}: error: {exc}")
         return EXIT_PLANNING
+    finally:
+        if argv is None:  # run as the program, and all it opened closed: the process ends
+            _leave_to_the_system()
+
+
+def _leave_to_the_system() -> None:
+    """Keep the interpreter's exit from walking every object left: its last garbage collections
+    go over all the planner, numba, pydantic and Zenoh made (some 200 000 objects), 0.3-1 s of
+    a stop on a loaded two-core machine, to free what the process's end frees anyway. Python
+    promises no finaliser at exit, and the commands close what they opened (sessions, records,
+    the state) themselves; the frozen objects are only never collected."""
+    import gc
+
+    gc.freeze()
 
 
 if __name__ == "__main__":

@@ -7,12 +7,12 @@ from pathlib import Path
 
 from mission.cli.common import _link, _n, _say, link_args, site_name
 from mission.errors import StateError
-from mission.results.measure import unit_shown
-from mission.text import printable
+from mission.site.units import shown
+from mission.site.text import printable
 
 
 def _store(records: str):
-    from mission.store import STATE_FILE, StateStore
+    from mission.service.store import STATE_FILE, StateStore
 
     path = Path(records) / STATE_FILE
     if not path.is_file():
@@ -41,7 +41,7 @@ def _cmd_results(args) -> int:
         _say(f"{_n(len(doc['points']), 'point')} read" + (f" on {site}" if site else "") + f" (state in {args.records})")
         for p in doc["points"]:
             false = f"  ({_n(p['false_alarms'], 'false alarm')})" if p["false_alarms"] else ""
-            _say(printable(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {unit_shown(p['unit']):<6} {p['at']}  {p['rule']}{false}"))
+            _say(printable(f"  {p['id']:<16} {p['status']:<8} {_value(p['value']):>10} {shown(p['unit']):<6} {p['at']}  {p['rule']}{false}"))
     if args.json:
         print(json.dumps(doc))
     return 0
@@ -52,7 +52,7 @@ def _value(v) -> str:
 
 
 def _cmd_report(args) -> int:
-    from mission.results.report import write_report
+    from mission.views.report import write_report
 
     done = write_report(args.records, args.mission, args.out)
     counts = done.report.counts()
@@ -67,7 +67,7 @@ def _cmd_report(args) -> int:
 
 def _cmd_alarms(args) -> int:
     """``alarms`` and ``ack``: one request to the service's alarms queryable."""
-    from mission.client import request_alarms
+    from mission.service.client import request_alarms
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     site = site_name(args.site)

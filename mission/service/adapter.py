@@ -11,7 +11,7 @@ a scheduled patrol for one is queued until it is back.
 
 What the service believes and decides lives in the pure core (``mission.service.core``): this
 adapter decodes what Zenoh delivers, hands it to the core under one lock, and carries out the
-decisions it returns: publishing, timers, SQLite (``mission.store``), MCAP
+decisions it returns: publishing, timers, SQLite (``mission.service.store``), MCAP
 (``mission.service.recording``). Planning runs off Zenoh's threads (requests on the worker of
 ``mission.service.requests``, re-plans on threads of their own). A service started on a state
 file with active missions resumes them (``resume=True``): plans rebuilt from the stored
@@ -27,9 +27,9 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
-from mission.config import Site
+from mission.site.config import Site
 from mission.errors import PlanningError, RequestError
-from mission.plan import Plan, plan_site
+from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.alarms import Alarms
@@ -37,6 +37,7 @@ from mission.service.blockages import Blockages
 from mission.service.control import Control
 from mission.service.common import (
     LOST_GRACE_S,
+    ServiceStopping,
     check_room,
     log,
     merged,
@@ -47,8 +48,8 @@ from mission.service.common import (
 from mission.service.jobs import Patrols, carry_out, resume_missions, standing, when_ready
 from mission.service.recording import Recorder
 from mission.service.requests import RequestQueue
-from mission.store import ACTIVE, INCOMPLETE, StateStore, open_state
-from mission.vda import build_order
+from mission.service.store import ACTIVE, INCOMPLETE, StateStore, open_state
+from mission.vda.orders import build_order
 from transport.errors import TransportError
 from transport.keys import alarms_key, alive_pattern, blockages_key, control_key, missions_key, parse_alive_key, robot_key
 from transport.messages import Connection, State, decode, encode, timestamp
@@ -123,7 +124,7 @@ class MissionService:
         self.state = state if state is not None else (open_state(records_dir, fresh) if records_dir is not None else None)
         if self.state is not None:
             self.state.on_failure = lambda why: self.recorder.alarm_all(list(self.core.plans), why)
-        self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.live.LiveView
+        self.recorder = Recorder(records_dir, self.state, clock, signing_key, live)  # live: a mission.views.live.LiveView
         self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
                                   bounds=site.grid.world_bounds, points={p.id: p for p in site.config.inspection})
         self.header_id = 0
@@ -153,15 +154,15 @@ class MissionService:
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
                            for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
+        from mission.sites.adapter import SiteEndpoint
+
+        self.endpoint = SiteEndpoint(self)  # its liveliness and claim (before anything is resent), what a control room asks of the site
         if self.state is not None:
             if resume:
                 resume_missions(self)
             else:
                 for m in self.state.missions(site=site.config.site, status=ACTIVE):
                     self.state.mission_ended(m.id, INCOMPLETE, "not resumed: a later service was started without resuming", self.clock())
-        from mission.sites.adapter import SiteEndpoint
-
-        self.endpoint = SiteEndpoint(self)  # what a control room asks of the site, and the service's liveliness
         log.info("serving %s on %s", site.config.site, missions_key(site.config.site))
 
     # --- requests and plans --------------------------------------------------------------------
@@ -242,9 +243,12 @@ class MissionService:
         return plan
 
     def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
-        """Publish each robot's trajectory, then its order (update 0, or the next update)."""
+        """Publish each robot's trajectory, then its order (update 0, or the next update).
+        ServiceStopping once the service is stopping: nothing of the plan is sent or recorded."""
         sent, request = plan.robots, plan.request
         with self.lock:
+            if self.closing:  # (set under this lock: a plan finished as the service stops goes nowhere)
+                raise ServiceStopping(f"plan {plan.mission_id} not dispatched: the service is stopping")
             if update:  # the mission's robots not in this update keep their plans
                 plan = merged(self.core.plans[plan.mission_id], plan)
             ids = self.core.dispatched(plan, sent, update, self.clock())
@@ -266,6 +270,15 @@ class MissionService:
             return
         for rp in sent:
             with self.lock:
+                if ids[rp.robot.id] < self.core.progress[rp.robot.id].update_id:  # (a resend overtaken by a later update: stale)
+                    log.info("%s %s update %d to %s not sent: update %d is out", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                             self.core.progress[rp.robot.id].update_id)
+                    continue
+                why = self.core.withheld(rp.robot.id)
+                if why:  # (sent once the doubt is over: core.send_again)
+                    log.warning("%s %s update %d to %s withheld: %s", kind, mission_id, ids[rp.robot.id], rp.robot.id, why)
+                    self.recorder.write(mission_id, lambda m, rp=rp: m.event("withheld", rp.robot.id, why))
+                    continue
                 prog = self.core.progress[rp.robot.id]
                 through = prog.through if prog.through >= 0 else self.core.passage.first_through(mission_id, rp, self.clock())
                 start = prog.from_node if prog.through >= 0 else 0
@@ -381,17 +394,29 @@ class MissionService:
             elif isinstance(d, c.Unreserve):
                 self.blockages.unreserve(d.robot)
             elif isinstance(d, c.Blocked):
-                threading.Thread(target=self.blockages.reported, args=(d,), name="blocked", daemon=True).start()
+                self._aside(self.blockages.reported, d, name="blocked")
             elif isinstance(d, c.Replan):
-                threading.Thread(target=carry_out, args=(self, d), name="replan", daemon=True).start()
+                self._aside(carry_out, self, d, name="replan")
             elif isinstance(d, c.Finished):
                 self.lock.notify_all()
                 if self.patrols.queued:  # off Zenoh's callback thread: planning takes a while
-                    threading.Thread(target=self.patrols.run_queued, name="queued", daemon=True).start()
+                    self._aside(self.patrols.run_queued, name="queued")
             elif isinstance(d, c.Ended):
                 self.recorder.end(d.mission)
                 if self.state is not None:
                     self.state.mission_ended(d.mission, d.status, d.note, self.clock())
+
+    @staticmethod
+    def _aside(work, *args, name: str) -> None:
+        """``work(*args)`` on a thread of its own; one the service's stopping cuts short
+        (``ServiceStopping``) ends with a line in the log."""
+        def run():
+            try:
+                work(*args)
+            except ServiceStopping as exc:
+                log.info("%s dropped: %s", name, exc)
+
+        threading.Thread(target=run, name=name, daemon=True).start()
 
     def wait_finished(self, mission_id: str, timeout: float) -> bool:
         """Block until every robot of the mission has finished, or the timeout."""
@@ -405,10 +430,12 @@ class MissionService:
         return True
 
     def close(self, wait_s: float = 5.0) -> None:
-        """Stop serving: timers, control, declarations, the request workers (each given ``wait_s``
-        to finish what it plans), the records (closed whole) and the state."""
-        self.closing = True
+        """Stop serving: nothing dispatched from now on (``dispatch``), then timers, control,
+        declarations, the request workers (each given ``wait_s`` to finish the request it is
+        on; one still on it then is answered as cut short, and its plan goes nowhere), the
+        records (closed whole) and the state."""
         with self.lock:
+            self.closing = True
             self.timers.close()
         self.control.close()
         self.alarms.close()

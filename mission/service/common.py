@@ -9,11 +9,17 @@ from dataclasses import replace
 from pathlib import Path
 
 from mission.errors import RequestError, StateError
-from mission.nodes import is_via_node, order_of
-from mission.plan import Plan
+from mission.site.nodes import is_via_node, order_of
+from mission.planning.plan import Plan
 from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")
+
+class ServiceStopping(Exception):
+    """What asking the service to dispatch raises once it is stopping (``MissionService.close``
+    has begun): nothing more is sent or recorded. Not a RequestError: no caller retries it,
+    gives a mission up over it or records it; each drops what it was doing."""
+
 
 REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
 REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once

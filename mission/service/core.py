@@ -1,6 +1,6 @@
 """The mission service's pure core: what the service believes and decides, without sockets, files or clocks.
 
-``ServiceCore`` holds each robot's progress (``mission.tracking.RobotProgress``), the running
+``ServiceCore`` holds each robot's progress (``mission.vda.reports.RobotProgress``), the running
 plans and the missions' ends. Events come in as values (a decoded VDA 5050 ``State`` with its
 connection and the service's time, a liveliness change, the grace period of a silent robot
 running out, a refusal handled, a plan dispatched) and decisions go out as values (the frozen
@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mission.errors import PlanningError, RequestError
-from mission.nodes import Node, is_via_node, order_of
-from mission.plan import Plan, Start
-from mission.vda import order_nodes
+from mission.site.nodes import Node, RobotRow, is_via_node, order_of
+from mission.planning.plan import Plan, Start
+from mission.vda.orders import order_nodes
 from mission.service.decisions import (  # noqa: F401  (the core's decisions, as c.Save etc.)
     Alarm,
     Blocked,
@@ -45,7 +45,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
 from mission.service.operator import CANCELLED, OperatorControl
 from mission.service.findings import Findings
 from mission.service.passage import Passage
-from mission.tracking import (
+from mission.vda.reports import (
     RobotProgress,
     StateGate,
     has_finished,
@@ -70,7 +70,7 @@ class NotYet(PlanningError):
     reported on its order yet (just dispatched)."""
 
 
-FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.store names them; and operator.CANCELLED)
+FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.service.store names them; and operator.CANCELLED)
 MAX_UPDATE_RETRIES = 3  # refused updates in a row re-planned from where the robot is, before it is given up
 ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
 MAX_RESENDS = 3  # ... this many times, then an alarm
@@ -96,6 +96,7 @@ class ServiceCore:
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
     findings: Findings = field(init=False)  # what the patrol reads
+    site_doubt: str = ""  # why the site's keys are not its own now (another service on them: ``site_conflict``)
 
     def __post_init__(self) -> None:
         self.operator = OperatorControl(self)
@@ -114,8 +115,10 @@ class ServiceCore:
         verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
         out: list = [Alarm(self.progress[robot].mission, robot, verdict.alarm)] if verdict.alarm else []
         if not verdict.take:
-            return out + ([Refuse(robot, verdict.reason)] if verdict.refused else [])
+            return out + ([Refuse(robot, verdict.reason, quiet=not verdict.refused)] if verdict.refused or verdict.held else [])
         prog = self.progress[robot]
+        if verdict.trusted_again:  # one stream again: what was withheld meanwhile is sent now
+            out += [Note(prog.mission, robot, "trusted again", "its states come from one source again")] + self.send_again(robot, now)
         prog.last_state = st
         self.now = max(self.now, now)
         self.passage.moved(prog, st, now)
@@ -161,6 +164,33 @@ class ServiceCore:
             out += self.close_if_done(prog.mission)
         return out
 
+    def withheld(self, robot: str) -> str:
+        """Why nothing is dispatched to ``robot`` now ("": it may be): its site is claimed twice
+        (``site_conflict``), or its states come from two sources (``mission.vda.reports``)."""
+        gate = self.gates.get(robot)
+        return self.site_doubt or (gate.doubt if gate is not None else "")
+
+    def site_conflict(self, why: str, now: float) -> list:
+        """The site's keys are claimed by another service (``why``; "": no longer): an alarm, and
+        nothing dispatched to any robot while it lasts; when it ends, what was withheld is sent."""
+        was, self.site_doubt = self.site_doubt, why
+        if why and not was:  # (into each running mission's record, or the log alone)
+            text = f"{why}: nothing is sent to this site's robots while this lasts"
+            return [Alarm(mid, "", text) for mid in sorted(self.plans) if mid not in self.ended] or [Alarm("", "", text)]
+        if was and not why:
+            return [Note("", "", "trusted again", "this site's keys are its own again")] + [d for rid in sorted(self.progress)
+                                                                                              for d in self.send_again(rid, now)]
+        return []
+
+    def send_again(self, robot: str, now: float) -> list:
+        """The robot's current order, sent again (a dispatch or update withheld while it was in
+        doubt), if it is out on a mission; a robot that has it ignores it."""
+        prog = self.progress[robot]
+        if self.withheld(robot) or prog.mission not in self.plans or prog.finished or prog.lost or prog.cancel:
+            return []
+        prog.sent_at, prog.resends = now, 0
+        return [Resend(prog.mission, robot, prog.update_id)]
+
     def online(self, robot: str, connection: str) -> list:
         """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
         self.gates[robot].new_connection(connection)
@@ -171,9 +201,7 @@ class ServiceCore:
         return out
 
     def row(self, robot: str):
-        """The robot's progress as the durable state keeps it (mission.store.RobotRow)."""
-        from mission.store import RobotRow
-
+        """The robot's progress as the durable state keeps it (mission.site.nodes.RobotRow)."""
         p = self.progress[robot]
         return RobotRow(robot, p.update_id, p.stops, tuple(p.reached), p.finished, p.lost, p.acked)
 
@@ -388,7 +416,7 @@ class ServiceCore:
 
     def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
-        (``robots``: mission.store.RobotRow), the points asked of it (``requested``: those of
+        (``robots``: mission.site.nodes.RobotRow), the points asked of it (``requested``: those of
         every revision); returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started

@@ -5,12 +5,12 @@ from __future__ import annotations
 import time
 
 from mission.errors import ConfigError, PlanningError, RequestError
-from mission.nodes import is_point
-from mission.plan import plan_site
+from mission.site.nodes import is_point
+from mission.planning.plan import plan_site
 from mission.service.common import log
 from mission.service.core import NotYet, Replan, ready
 from mission.service.recording import rebuild, recovered
-from mission.store import ACTIVE, INCOMPLETE
+from mission.service.store import ACTIVE, INCOMPLETE
 
 
 class Patrols:
@@ -18,7 +18,7 @@ class Patrols:
 
     def __init__(self, service):
         self.service = service
-        self.queued: list = []  # scheduled runs (mission.schedule.Run) waiting for their robots
+        self.queued: list = []  # scheduled runs (mission.site.schedule.Run) waiting for their robots
 
     def run(self, run) -> None:
         """Plan and dispatch one scheduled patrol, or queue it while its robots are out on an
@@ -144,9 +144,14 @@ def resume_missions(svc) -> None:
     short and continued in a new part, each robot's current order published again (the same
     orderUpdateId: a robot that has it ignores it, one that lost it takes it)."""
     for m in svc.state.missions(site=svc.site.config.site, status=ACTIVE):
+        if m.damaged:  # (set aside: the service starts without it)
+            svc.state.mission_ended(m.id, INCOMPLETE, f"cannot resume: its stored state is damaged: {m.damaged}", svc.clock())
+            log.error("mission %s cannot be resumed: its stored state is damaged: %s; it is ended incomplete, the service starts without it",
+                      m.id, m.damaged)
+            continue
         try:
             first, current = rebuild(svc.site, m)
-        except (ConfigError, PlanningError) as exc:
+        except (ConfigError, PlanningError, KeyError, TypeError, ValueError) as exc:  # (a stored request of another shape: set aside too)
             svc.state.mission_ended(m.id, INCOMPLETE, f"cannot resume: {exc}", svc.clock())
             log.warning("mission %s cannot be resumed: %s", m.id, exc)
             continue

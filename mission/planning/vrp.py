@@ -1,0 +1,205 @@
+"""The fleet split by PyVRP (iterated local search): points to robots and their order, for the least makespan.
+
+The same model as ``mission.planning.ordering.ortools_routes`` (and the same ``Routing`` out): one
+travel-time matrix per robot (a PyVRP profile each: robots differ in speed and radius), each
+robot's own start depot (and return, or an open end), every robot leaving at the dispatch
+(PyVRP would otherwise start a route late and so hide a wait for a window from its duration),
+time windows on the inspection's begin, ``max_mission_s`` as the robot's shift duration,
+point-robot restrictions (the edges into a point its robot may not serve cost more than any
+mission), and optional points at a prize larger than any route when there are windows or
+limits (a point left out is reported by the caller with its reason). PyVRP minimises the total
+time; the makespan (the last robot back) is found by bisection on a common shift duration, from
+an even share of the least total time (or a split known to be close), keeping the best split
+that serves as many points, each solve started from the best split so far. Deterministic: a
+fixed seed and a fixed number of iterations per solve, never a clock, so an audit re-plans the
+same order on any machine.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner import PlanningError
+from planner.parallel import threads
+
+_MS = 1000  # PyVRP works in integers: milliseconds
+# from a split known to be close (the previous round's), the least makespan is sought within
+# NEAR below it, in NEAR_BISECTIONS solves (measured: as short as 5 solves from 10 %, in 80 % of
+# the time; BENCHMARKS.md)
+NEAR, NEAR_BISECTIONS = 0.04, 3
+
+
+def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
+    import pyvrp
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    constrained = any(w is not None for w in windows) or any(m is not None for m in max_duration_s)
+    open_ends = [v for v in range(n_vehicles) if not closed[v]]
+    size = n_vehicles + n + len(open_ends)
+    locations = [pyvrp.Location(0, 0) for _ in range(size)]
+    depots = [pyvrp.Depot(v) for v in range(n_vehicles)] + [pyvrp.Depot(n_vehicles + n + k) for k in range(len(open_ends))]
+    dwell = np.rint(np.asarray(dwell_s, dtype=float) * _MS).astype(np.int64)
+    # an edge that must not be used costs more than any mission, a point left out more than any
+    # route: scaled to the data (PyVRP's penalties struggle with numbers far apart)
+    longest = max(float(np.max(T[np.isfinite(T)])) for T in matrices) * _MS
+    prize = int(longest * (n + 2))
+    big = 10 * prize
+    clients = []
+    for p in range(n):
+        w = windows[p]
+        tw = {} if w is None else {"tw_early": int(np.rint(w[0] * _MS)), "tw_late": int(np.rint(w[1] * _MS))}
+        clients.append(pyvrp.Client(n_vehicles + p, service_duration=int(dwell[p]), required=not constrained,
+                                    prize=prize if constrained else 0, **tw))
+    durations, vehicle_types = [], []
+    pts = np.arange(n_vehicles, n_vehicles + n)
+    for v, T in enumerate(matrices):
+        ms = np.where(np.isfinite(T), np.rint(np.asarray(T, dtype=float) * _MS), big).astype(np.int64)
+        D = np.full((size, size), big, dtype=np.int64)
+        np.fill_diagonal(D, 0)
+        drive = np.maximum(ms[:, 1:] - dwell[None, :], 0)  # the service (dwell) is PyVRP's own
+        D[np.ix_(pts, pts)] = drive[1:, :]
+        D[v, pts] = drive[0, :]
+        D[pts, v] = ms[1:, 0]
+        if not closed[v]:
+            end = n_vehicles + n + open_ends.index(v)
+            D[pts, end] = 0
+            D[v, end] = 0
+        if allowed is not None:
+            barred = [n_vehicles + p for p in range(n) if v not in allowed[p]]
+            D[barred, :] = big
+            D[:, barred] = big
+        np.fill_diagonal(D, 0)
+        durations.append(D)
+        limit = [x for x in (bound_ms, None if max_duration_s[v] is None else int(np.floor(max_duration_s[v] * _MS))) if x is not None]
+        end_depot = v if closed[v] else n_vehicles + open_ends.index(v)
+        vehicle_types.append(pyvrp.VehicleType(1, start_depot=v, end_depot=end_depot, profile=v, unit_distance_cost=0,
+                                               unit_duration_cost=1, shift_duration=min(limit) if limit else np.iinfo(np.int64).max,
+                                               start_late=0))  # (every robot leaves at the dispatch: a wait for a window counts)
+    zeros = [np.zeros((size, size), dtype=np.int64) for _ in matrices]
+    return pyvrp.ProblemData(locations, clients, depots, vehicle_types, zeros, durations)
+
+
+def _solution(data, seqs):
+    """The PyVRP solution of each robot's points in order."""
+    import pyvrp
+
+    return pyvrp.Solution(data, [pyvrp.Route(data, list(s), v) for v, s in enumerate(seqs) if s])
+
+
+def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]]:
+    """Each robot's points (0-based) in order, and each robot's route duration (ms)."""
+    seqs, spans = [()] * n_vehicles, [0] * n_vehicles
+    for route in solution.routes():
+        v = route.vehicle_type()
+        seqs[v] = tuple(a.idx for a in route if a.is_client())
+        spans[v] = route.duration()
+    return list(seqs), spans
+
+
+def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
+                 dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None,
+                 neighbours: int = 20):
+    """Split n points between V robots and order them for the least makespan (see the module
+    docstring); arguments as ``mission.planning.ordering.ortools_routes``. ``initial``: each robot's
+    points of a split known to be close (the previous round's, on nearly the same matrices):
+    the search starts from it (and bisects at most NEAR_BISECTIONS times, within NEAR below).
+    Every solve after the first starts from the best split so far (a warm start: measured,
+    BENCHMARKS.md, it reaches a better makespan in fewer iterations than solving each bound
+    afresh). ``neighbours``: PyVRP's granular neighbourhood (20: as good as its default 50 on
+    the 200-point bench, in half the time). Returns a ``Routing``."""
+    import pyvrp
+    from pyvrp.stop import MaxIterations
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    windows = list(windows) if windows is not None else [None] * n
+    max_duration_s = list(max_duration_s) if max_duration_s is not None else [None] * n_vehicles
+    dwell_s = list(dwell_s) if dwell_s is not None else [0.0] * n
+
+    params = pyvrp.SolveParams(neighbourhood=pyvrp.search.NeighbourhoodParams(num_neighbours=neighbours))
+
+    def span_ms(seqs) -> int:  # (in PyVRP's own integers, so that split is within the bound)
+        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)
+        return max(route.duration() for route in _solution(data, seqs).routes())
+
+    def solve(bound_ms, start):
+        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
+        init = None if start is None else _solution(data, start)
+        result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
+                             initial_solution=init, params=params)
+        best = result.best
+        if not best.is_feasible():
+            return None
+        seqs, spans = _routes(best, n_vehicles)
+        if any(allowed is not None and v not in allowed[p] for v, s in enumerate(seqs) for p in s):
+            return None
+        return sum(len(s) for s in seqs), max(spans), seqs
+
+    pool = threads()
+    ahead: dict = {}  # (bound, start) -> the solve started ahead, on another core
+
+    def solve_at(bound_ms, start):
+        """solve(bound_ms, start), or its answer if it was started ahead."""
+        key = (bound_ms, None if start is None else tuple(map(tuple, start)))
+        job = ahead.pop(key, None)
+        return job.result() if job is not None else solve(bound_ms, start)
+
+    def start_ahead(bound_ms, start):
+        key = (bound_ms, None if start is None else tuple(map(tuple, start)))
+        if pool is not None and key not in ahead:
+            ahead[key] = pool.submit(solve, bound_ms, start)
+
+    with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
+        warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
+        try:
+            return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations)
+        finally:
+            for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
+                job.cancel() or job.exception()
+
+
+def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int):
+    """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
+    step also starts the next one it would take if this one finds the bound too tight (same
+    bound rule, same start): half of the steps are taken in the time of one, and every answer
+    is the one the steps one after another give."""
+    from mission.planning.ordering import Routing, Tour, tour_cost
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    if initial is not None:  # bounded by the split known, searched from it
+        initial = [tuple(s) for s in initial]
+        best = solve_at(span_ms(initial), initial)
+        lo = int(best[1] * (1.0 - NEAR)) if best is not None else 0
+        bisections = min(bisections, NEAR_BISECTIONS)
+    else:  # the least total time, and from it a first guess: an even share of it
+        free = solve_at(None, None)
+        if free is None:
+            raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
+        share = sum(tour_cost(matrices[v], s, closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
+        lo = int(share * 0.97)
+        best = solve_at(int(share * 1.1), None) if n_vehicles > 1 else free
+        if best is None or best[0] < free[0]:
+            best = free
+    if best is None:
+        best = solve_at(None, initial)
+        lo = 0
+    if best is None:
+        raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
+    hi = best[1]
+    for step in range(bisections):  # the least common shift that still serves as many points
+        mid = (lo + hi) // 2
+        if mid <= lo:
+            break
+        if step + 1 < bisections and (mid + hi) // 2 > mid:
+            start_ahead((mid + hi) // 2, best[2])  # (the next step if this bound is too tight)
+        found = solve_at(mid, best[2])
+        if found is not None and found[0] >= best[0] and found[1] <= best[1]:
+            best, hi = found, min(found[1], mid)
+        else:
+            lo = mid
+    method = f"pyvrp-{iterations}x{bisections}"
+    orders = tuple(Tour(tuple(s), tour_cost(matrices[v], s, closed[v]), method) for v, s in enumerate(best[2]))
+    served = {p for s in best[2] for p in s}
+    return Routing(orders, tuple(p for p in range(n) if p not in served))

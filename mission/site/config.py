@@ -1,0 +1,801 @@
+"""Site files: the map, planner options, robots, inspection list and schedule, validated.
+
+``load_site(path)`` parses the YAML (safe loader), validates it into frozen pydantic models and
+checks it against the map: every error is a ``ConfigError`` naming the file, the key path
+(``robots[1] (dog-2).vmax``) and the reason. Paths in a site file are relative to it.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import functools
+import hashlib
+import math
+import re
+import zoneinfo
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from mission.site import units
+from mission.site.measure import UNITS_LATER, MeasureConfig, OnFail
+from mission.site.text import ID_PATTERN, char_name, first_control, printable
+from planner import ConfigError
+from planner.presets import WEIGHT_MAX_LIMIT
+
+# (the map and its grids -- numpy, scipy, numba -- load only once a site file has been read and
+# validated: a file with a typo is refused before any of that is imported)
+
+# What a site file may hold (docs/site-files.md#limits): each refused with a clear error within
+# a second (libyaml reads 320 KiB of the densest numbers, a polygon's, in about 0.9 s; 2000
+# points with names and tags are about 270 KiB, read in 0.4 s)
+MAX_SITE_BYTES = 320 * 1024
+MAX_POINTS = 2000  # inspection points
+MAX_ROBOTS = 100
+MAX_ZONES = 500  # zones (polygons)
+MAX_POLYGON_POINTS = 1000  # vertices per zone (as per blockage)
+MAX_SCHEDULE = 500  # schedule entries
+MAX_VALUES = 400_000  # values in the document once its YAML aliases are expanded (320 KiB of numbers are about 80 000)
+
+DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
+
+
+def _full_pose(v):
+    """A pose is [x, y, yaw]: the yaw (radians) says which way the robot faces, and has no default."""
+    if isinstance(v, (list, tuple)) and len(v) != 3:
+        raise ValueError(f"must be [x, y, yaw] (metres, metres, radians), got {len(v)} values {list(v)}"
+                         + (": the yaw is required" if len(v) == 2 else ""))
+    return v
+
+
+def _sexagesimal(v):
+    """YAML 1.1 reads an unquoted 22:00 as the integer 1320 (base 60): turn it back into HH:MM."""
+    if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+        return f"{v // 60:02d}:{v % 60:02d}"
+    return v
+
+
+def site_zone(name: str | None) -> tuple[_dt.tzinfo, str]:
+    """(zone, its name) for a site's ``timezone``; without one the host's: $TZ, else
+    /etc/localtime (named by /etc/timezone when there is one), else UTC."""
+    if name:
+        return zoneinfo.ZoneInfo(name), name
+    import os
+
+    tz = os.environ.get("TZ", "").lstrip(":")
+    if tz:
+        try:
+            return zoneinfo.ZoneInfo(tz), tz
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            pass
+    try:
+        with open("/etc/localtime", "rb") as f:
+            zone = zoneinfo.ZoneInfo.from_file(f)
+        label = Path("/etc/timezone").read_text().strip() if Path("/etc/timezone").is_file() else "the host's local time"
+        return zone, label
+    except OSError:
+        return _dt.timezone.utc, "UTC (the host has no zone)"
+
+
+def _date(v) -> _dt.date:
+    """A date as YAML gives it (a date, or a YYYY-MM-DD string)."""
+    if isinstance(v, _dt.datetime):
+        raise ValueError(f"must be a date YYYY-MM-DD, got the date and time {v!r}")
+    if isinstance(v, _dt.date):
+        return v
+    if isinstance(v, str):
+        try:
+            return _dt.date.fromisoformat(v.strip())
+        except ValueError:
+            pass
+    raise ValueError(f"must be a date YYYY-MM-DD, got {v!r}")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, populate_by_name=True)
+
+
+class DateRange(BaseModel):
+    """A date or an inclusive range of dates (``2026-12-24`` or ``2026-12-24..2026-12-26``), and why."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    first: _dt.date
+    last: _dt.date
+    reason: str = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _parse(cls, v):
+        if isinstance(v, dict) and "first" not in v:  # {from: ..., to: ..., reason: ...}
+            extra = set(v) - {"from", "to", "reason"}
+            if extra or "from" not in v:
+                raise ValueError(f"must be a date, 'FIRST..LAST', or {{from: DATE, to: DATE, reason: TEXT}}, got {v!r}")
+            return {"first": _date(v["from"]), "last": _date(v.get("to", v["from"])), "reason": str(v.get("reason", ""))}
+        if isinstance(v, str) and ".." in v:
+            a, b = v.split("..", 1)
+            return {"first": _date(a), "last": _date(b)}
+        if not isinstance(v, dict):
+            d = _date(v)
+            return {"first": d, "last": d}
+        return v
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.last < self.first:
+            raise ValueError(f"the range ends ({self.last}) before it begins ({self.first})")
+        return self
+
+    def covers(self, day: _dt.date) -> bool:
+        return self.first <= day <= self.last
+
+    def __str__(self) -> str:
+        span = str(self.first) if self.first == self.last else f"{self.first}..{self.last}"
+        return f"{span} ({self.reason})" if self.reason else span
+
+
+class PlannerConfig(_Model):
+    """Search and timing options for the whole site."""
+
+    algorithm: Literal["traditional", "improved", "optimal"] = "improved"
+    weight_max: float = Field(1.5, ge=1.0, le=WEIGHT_MAX_LIMIT, description="W of the adaptive weight")
+    planning_resolution: float | None = Field(None, gt=0, description="m per planning cell; default: the map's")
+    cost_resolution: float | None = Field(None, gt=0, description="m per cell of the ordering cost grid; default: about the smallest robot radius")
+    dt: float = Field(0.1, gt=0, le=5.0, description="trajectory sample period, s")
+    conflict_margin_m: float = Field(0.5, ge=0, description="robots keep their radii plus this apart, m")
+    order_search: Literal["descent", "guided"] = "descent"
+    order_time_limit_s: float = Field(120.0, gt=0, description="guided search time; a safety net for descent, s")
+    order_solutions: int | None = Field(None, gt=0, description="guided search: stop after this many solutions (deterministic)")
+    fleet_search: Literal["auto", "ortools", "pyvrp"] = "auto"  # auto: OR-Tools up to PYVRP_ABOVE points, PyVRP above
+    fleet_iterations: int = Field(200, gt=0, description="pyvrp: iterations per solve (deterministic, seed 1)")
+    release_ahead_s: float | None = Field(None, gt=0, description="VDA 5050 base: release each robot's route only this far "
+                                          "ahead (planned seconds), the rest as its horizon, extended by order updates as it drives; "
+                                          "default: the whole route released")
+
+
+class RobotConfig(_Model):
+    """One robot: its start pose and its motion limits (units in the README)."""
+
+    id: str = Field(pattern=ID_PATTERN)
+    start: tuple[float, float, float]
+    radius: float = Field(gt=0)
+    vmax: float = Field(gt=0)
+    amax: float = Field(gt=0)
+    bmax: float = Field(gt=0)
+    alat_max: float = Field(gt=0)
+    yaw_rate_max: float = Field(gt=0)
+    narrow_clearance_m: float = Field(1.0, ge=0)
+    narrow_speed_min: float = Field(0.2, gt=0)
+    return_to_start: bool = True
+    manufacturer: str = Field("patrol", pattern=ID_PATTERN)
+    max_mission_s: float | None = Field(None, gt=0, description="longest mission the battery allows (return included), s")
+
+    @field_validator("start", mode="before")
+    @classmethod
+    def _pose(cls, v):
+        return _full_pose(v)
+
+    @model_validator(mode="after")
+    def _limits(self):
+        if self.narrow_speed_min > self.vmax:
+            raise ValueError(f"narrow_speed_min ({self.narrow_speed_min}) must not exceed vmax ({self.vmax})")
+        if not all(math.isfinite(v) for v in self.start):
+            raise ValueError("start must be finite numbers [x, y, yaw]")
+        return self
+
+    def limits(self):
+        """The robot's ``planner.timing.MotionLimits``."""
+        from planner.timing import MotionLimits
+
+        return MotionLimits(
+            vmax=self.vmax,
+            amax=self.amax,
+            bmax=self.bmax,
+            alat_max=self.alat_max,
+            yaw_rate_max=self.yaw_rate_max,
+            radius=self.radius,
+            narrow_clearance_m=self.narrow_clearance_m,
+            narrow_speed_min=self.narrow_speed_min,
+        )
+
+
+class PointConfig(_Model):
+    """An inspection point: where the robot stops, which way it faces, how long it inspects."""
+
+    id: str = Field(pattern=ID_PATTERN)
+    name: str = ""
+    pose: tuple[float, float, float]
+    dwell: float = Field(0.0, ge=0, description="inspection time at the point, s")
+    tags: tuple[str, ...] = ()
+    window_s: tuple[float, float] | None = Field(None, description="inspection starts between these seconds after the mission starts")
+    robots: tuple[str, ...] | None = Field(None, min_length=1, description="only these robots may inspect it (e.g. the one with the right sensor)")
+    measure: MeasureConfig | None = Field(None, description="what it measures and its limits (mission.results)")
+    on_fail: OnFail = Field(OnFail(), description="when it is not read: retries, then skip, return or abort")
+
+    @field_validator("pose", mode="before")
+    @classmethod
+    def _pose(cls, v):
+        return _full_pose(v)
+
+    @field_validator("window_s")
+    @classmethod
+    def _window(cls, v):
+        if v is not None and not (0 <= v[0] <= v[1] and math.isfinite(v[1])):
+            raise ValueError(f"window_s must be [from, to] with 0 <= from <= to, finite, got {list(v)}")
+        return v
+
+
+class ScheduleEntry(_Model):
+    """A daily patrol: at HH:MM on the given days, these robots visit these points."""
+
+    name: str = Field(pattern=ID_PATTERN)
+    at: str
+    days: tuple[Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"], ...] = DAYS
+    robots: tuple[str, ...] | Literal["all"] = "all"
+    points: tuple[str, ...] | Literal["all"] = "all"
+    except_: tuple[_dt.date, ...] = Field((), alias="except", description="dates it does not run")
+
+    @field_validator("except_", mode="before")
+    @classmethod
+    def _except(cls, v):
+        return tuple(_date(d) for d in (v if isinstance(v, (list, tuple)) else [v]))
+
+    @field_validator("at", mode="before")
+    @classmethod
+    def _time(cls, v):
+        v = _sexagesimal(v)
+        if not isinstance(v, str) or not re.fullmatch(r"([01]?\d|2[0-3]):([0-5]\d)", v):
+            raise ValueError(f"must be a time of day HH:MM (24 h, 00:00 to 23:59), got {v!r}")
+        return v if len(v) == 5 else "0" + v
+
+
+class ZoneConfig(_Model):
+    """A keep-out or speed zone: a simple polygon in the map frame (metres), for every robot or those named."""
+
+    id: str = Field(pattern=ID_PATTERN)
+    kind: Literal["keepout", "speed"]
+    polygon: tuple[tuple[float, float], ...] = Field(min_length=3, max_length=MAX_POLYGON_POINTS)
+    max_speed: float | None = Field(None, gt=0, description="speed zones: the speed limit inside, m/s")
+    robots: tuple[str, ...] | None = None
+
+    @model_validator(mode="after")
+    def _shape(self):
+        from planner.polygons import problem
+
+        why = problem(self.polygon)
+        if why:
+            raise ValueError(f"polygon {why}")
+        if self.kind == "speed" and self.max_speed is None:
+            raise ValueError("a speed zone needs max_speed (m/s)")
+        if self.kind == "keepout" and self.max_speed is not None:
+            raise ValueError("a keep-out zone has no max_speed (nothing drives in it)")
+        return self
+
+    def applies(self, robot_id: str) -> bool:
+        return self.robots is None or robot_id in self.robots
+
+
+class SiteConfig(_Model):
+    """The whole site file."""
+
+    site: str = Field(pattern=ID_PATTERN)
+    map: str
+    planner: PlannerConfig = PlannerConfig()
+    robots: tuple[RobotConfig, ...] = Field(min_length=1, max_length=MAX_ROBOTS)
+    inspection: tuple[PointConfig, ...] = Field(min_length=1, max_length=MAX_POINTS)
+    schedule: tuple[ScheduleEntry, ...] = Field((), max_length=MAX_SCHEDULE)
+    timezone: str | None = Field(None, description="IANA zone of the schedule's times; default: the host's")
+    zones: tuple[ZoneConfig, ...] = Field((), max_length=MAX_ZONES)
+    blackout: tuple[DateRange, ...] = ()  # dates with no patrol at all (holidays, outages)
+
+    @field_validator("timezone")
+    @classmethod
+    def _zone(cls, v):
+        if v is not None:
+            try:
+                zoneinfo.ZoneInfo(v)
+            except (zoneinfo.ZoneInfoNotFoundError, ValueError, OSError):  # (OSError: a name too long for a file name)
+                raise ValueError(f"unknown time zone {v[:80]!r}: give an IANA name like Europe/Berlin or America/New_York") from None
+        return v
+
+
+@dataclass(frozen=True, eq=False)
+class Site:
+    """A validated site: the config, where it came from, the map and the per-robot planning grids."""
+
+    config: SiteConfig
+    path: Path
+    text: str  # the site YAML as read (recorded for audits)
+    digest: str  # SHA-256 of ``text``
+    grid: object  # planner.Grid: the map
+    planning: dict  # robot id -> planning Grid
+    reach: dict  # inspection point id -> tuple of the robot ids that can reach it
+    warnings: tuple[str, ...] = ()  # accepted, but probably not what was meant (printed by the CLI)
+    maps: dict | None = None  # robot id -> the map with its keep-out zones blocked (None: the map itself)
+
+    def map_for(self, robot_id: str):
+        """The map a robot plans on: the site's, with the keep-out zones that apply to it blocked."""
+        return self.grid if self.maps is None else self.maps[robot_id]
+
+    def limits(self, robot_id: str):
+        """A robot's motion limits, with the speed zones that apply to it."""
+        zones = tuple((z.polygon, z.max_speed) for z in self.config.zones if z.kind == "speed" and z.applies(robot_id))
+        return replace(self.robot(robot_id).limits(), speed_zones=zones)
+
+    @functools.cached_property
+    def _zone(self) -> tuple[_dt.tzinfo, str]:  # (read once: the scheduler asks every second)
+        return site_zone(self.config.timezone)
+
+    @property
+    def zone(self) -> _dt.tzinfo:
+        """The site's time zone (its ``timezone``, else the host's)."""
+        return self._zone[0]
+
+    @property
+    def zone_name(self) -> str:
+        return self._zone[1]
+
+    def robot(self, robot_id: str) -> RobotConfig:
+        for r in self.config.robots:
+            if r.id == robot_id:
+                return r
+        raise ConfigError(f"{self.path}: unknown robot {robot_id!r}; robots: {[r.id for r in self.config.robots]}")
+
+    def point_ids(self, names, what: str = "points"):
+        """'all', or the ids of the points that ``names`` name (ids, or tags of points), in site
+        order; an unknown name is a ConfigError naming ``what``."""
+        if names == "all":
+            return "all"
+        wanted = set(names)
+        known = {p.id for p in self.config.inspection} | {t for p in self.config.inspection for t in p.tags}
+        unknown = sorted(wanted - known)
+        if unknown:
+            raise ConfigError(f"{self.path}: {what}: unknown inspection point ids or tags {unknown}")
+        return [p.id for p in self.config.inspection if p.id in wanted or wanted & set(p.tags)]
+
+    def point(self, point_id: str) -> PointConfig:
+        for p in self.config.inspection:
+            if p.id == point_id:
+                return p
+        raise ConfigError(f"{self.path}: unknown inspection point {point_id!r}")
+
+
+def _where(cfg: dict, loc: tuple) -> str:
+    """'robots[1] (dog-2).vmax' from a pydantic error location (ids and keys escaped for a
+    terminal: the error may be about the very characters they hold)."""
+    out, node = "", cfg
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+            node = node[part] if isinstance(node, list) and part < len(node) else None
+            if isinstance(node, dict) and isinstance(node.get("id") or node.get("name"), str):
+                out += f" ({printable(node.get('id') or node.get('name'))})"
+        else:
+            out += f".{printable(part)}" if out else printable(part)
+            node = node.get(part) if isinstance(node, dict) else None
+    return out or "(top level)"
+
+
+def _check_text(path: Path, raw: dict) -> None:
+    """Refuse a site file whose text (any key or value: ids, names, tags, reasons, paths) holds
+    a control or format character (ESC, NUL, DEL, C1, the bidi overrides and isolates, a line
+    break): the site's text reaches logs, terminals, reports, CSV cells and Zenoh keys as it
+    is. The first such string, in the file's order, is named by its key path."""
+    why = "text in a site file reaches logs, terminals, reports and keys as it is: it must be printable (no control or bidi characters)"
+    todo = [((), raw)]
+    while todo:  # (depth first, in the file's order; no recursion however deep the YAML nests)
+        loc, node = todo.pop()
+        if isinstance(node, dict):
+            for key in node:
+                c = first_control(key, newlines=False) if isinstance(key, str) else ""
+                if c:
+                    raise ConfigError(f"{path}: {_where(raw, loc)}: the key {key[:80]!r} holds {char_name(c)}: {why}")
+            todo += reversed([(loc + (k,), v) for k, v in node.items()])
+        elif isinstance(node, list):
+            todo += reversed([(loc + (i,), v) for i, v in enumerate(node)])
+        elif isinstance(node, str):
+            c = first_control(node, newlines=False)
+            if c:
+                raise ConfigError(f"{path}: {_where(raw, loc)}: {node[:80]!r} holds {char_name(c)}: {why}")
+
+
+def _parse(path: Path, text: str) -> SiteConfig:
+    try:
+        raw = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # (libyaml's safe loader: 5x faster)
+    except (yaml.YAMLError, ValueError) as exc:  # (ValueError: a scalar PyYAML cannot construct, as the date 2026-02-30)
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a site file must be a mapping with site, map, robots, inspection")
+    if _expands_beyond(raw, MAX_VALUES):
+        raise ConfigError(f"{path}: its aliases expand to more than {MAX_VALUES:,} values, or refer to themselves")
+    _check_text(path, raw)
+    try:
+        cfg = SiteConfig.model_validate(raw, context={UNITS_LATER: True})
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            msg = err["msg"].removeprefix("Value error, ")
+            if err["type"] == "extra_forbidden":
+                msg = "unknown key"
+            elif err["type"] == "missing":
+                msg = "missing key"
+            lines.append(f"{path}: {_where(raw, err['loc'])}: {msg}")
+        raise ConfigError("\n".join(lines)) from None
+    for i, p in enumerate(cfg.inspection):  # (the units, once the rest is sound: pint loads only then)
+        if p.measure is not None:
+            try:
+                units.fits(p.measure.kind, p.measure.unit)
+            except ValueError as exc:
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.unit: {exc}") from None
+    return cfg
+
+
+def _expands_beyond(doc, limit: int) -> bool:
+    """Does the document, its YAML aliases expanded, hold more than ``limit`` values? (a few kB
+    of aliases can stand for billions, and a cycle for infinitely many; the walk stops at ``limit``)"""
+    stack, n = [doc], 0
+    while stack:
+        node = stack.pop()
+        n += 1
+        if n > limit:
+            return True
+        if isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return False
+
+
+def _check_references(path: Path, cfg: SiteConfig) -> None:
+    for key, items in (("robots", cfg.robots), ("inspection", cfg.inspection), ("schedule", cfg.schedule), ("zones", cfg.zones)):
+        seen: dict[str, int] = {}
+        for i, item in enumerate(items):
+            ident = getattr(item, "id", None) or item.name
+            if ident in seen:
+                raise ConfigError(f"{path}: {key}[{i}]: duplicate id {ident!r} (first at {key}[{seen[ident]}])")
+            seen[ident] = i
+    robots = {r.id for r in cfg.robots}
+    for i, z in enumerate(cfg.zones):
+        for r in z.robots or ():
+            if r not in robots:
+                raise ConfigError(f"{path}: zones[{i}] ({z.id}).robots: unknown robot {r!r}")
+    for i, p in enumerate(cfg.inspection):
+        for r in p.robots or ():
+            if r not in robots:
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).robots: unknown robot {r!r}")
+    by_id = {p.id: p for p in cfg.inspection}
+    groups: dict = {}
+    for i, p in enumerate(cfg.inspection):
+        m = p.measure
+        if m is None:
+            continue
+        if m.ambient is not None:
+            ref = by_id.get(m.ambient)
+            if ref is None or ref.measure is None or ref.measure.kind != "temperature" or ref.id == p.id:
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.ambient: {m.ambient!r} is not another temperature point of the site")
+        if m.group is not None:
+            groups.setdefault(m.group, []).append((i, p))
+    for name, members in groups.items():
+        (_i, first), *others = members
+        for i, p in others:  # (degC and °C are one unit; degC and K are two: the members compare by their values)
+            if not units.same(p.measure.unit, first.measure.unit):
+                raise ConfigError(f"{path}: inspection[{i}] ({p.id}).measure.group: group {name!r} mixes units "
+                                  f"{sorted({first.measure.unit, p.measure.unit})}: its members compare")
+    points = {p.id for p in cfg.inspection} | {t for p in cfg.inspection for t in p.tags}
+    for i, entry in enumerate(cfg.schedule):
+        for r in entry.robots if entry.robots != "all" else ():
+            if r not in robots:
+                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).robots: unknown robot {r!r}")
+        for p in entry.points if entry.points != "all" else ():
+            if p not in points:
+                raise ConfigError(f"{path}: schedule[{i}] ({entry.name}).points: unknown inspection point or tag {p!r}")
+    if cfg.planner.planning_resolution is not None and cfg.planner.cost_resolution is not None:
+        if cfg.planner.cost_resolution < cfg.planner.planning_resolution:
+            raise ConfigError(f"{path}: planner.cost_resolution must not be finer than planner.planning_resolution")
+
+
+DEMO_SITE = Path("configs") / "sites" / "demo" / "site.yaml"
+
+
+def demo_site() -> Path:
+    """The shipped demo site: ./configs/... in a checkout, the checkout the package runs from,
+    or the copy a wheel installs under <prefix>/share/substation-patrol/."""
+    import sys
+
+    here = Path(__file__).resolve()
+    candidates = [Path.cwd() / DEMO_SITE, *(p / DEMO_SITE for p in here.parents),
+                  Path(sys.prefix) / "share" / "substation-patrol" / "sites" / "demo" / "site.yaml"]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ConfigError(f"the demo site is not installed here (looked for {DEMO_SITE} from {Path.cwd()} and beside {here.parent}); "
+                      "name a site file")
+
+
+def resolve_inside(site_path: Path, name: str, key: str, allow_outside: bool = False) -> Path:
+    """A path named in a site file, relative to it; refused if it leaves the site's directory."""
+    base = site_path.parent.resolve()
+    target = (base / name).resolve()
+    if not allow_outside and base not in target.parents and target != base:
+        raise ConfigError(f"{site_path}: {key}: {name!r} points outside the site's directory {base}")
+    return target
+
+
+def load_site(path, allow_outside: bool = False) -> Site:
+    """Load, validate and check a site file against its map (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: site file not found")
+    size = path.stat().st_size
+    if size > MAX_SITE_BYTES:
+        raise ConfigError(f"{path}: {size} bytes, more than the {MAX_SITE_BYTES} a site file may have (docs/site-files.md#limits)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc})") from None
+    cfg = _parse(path, text)
+    _check_references(path, cfg)
+    try:
+        map_path = resolve_inside(path, cfg.map, "map", allow_outside)
+        is_file = map_path.is_file()
+    except ConfigError:
+        raise
+    except (OSError, ValueError) as exc:  # (a NUL byte in it, a name too long)
+        raise ConfigError(f"{path}: map: {cfg.map[:80]!r} is no file name: {str(exc)[:100]}") from None
+    if not is_file:
+        raise ConfigError(f"{path}: map: {cfg.map!r} not found (looked for {map_path})")
+    try:
+        from planner.grid import load_map
+
+        grid = load_map(map_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: map: {exc}") from None
+    maps = _keepout_maps(cfg, grid)
+    try:
+        planning = _planning_grids(cfg, grid, maps)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
+    _check_zones(path, cfg, grid)
+    reach = _check_geometry(path, cfg, grid, planning)
+    return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
+
+
+def _planning_grids(cfg: SiteConfig, grid, maps: dict | None) -> dict:
+    """Robot id -> its planning grid; robots of one radius on one map share it (made once)."""
+    made: dict = {}
+    out = {}
+    for r in cfg.robots:
+        source = maps[r.id] if maps else grid
+        key = (id(source), r.radius)
+        if key not in made:
+            from planner.smooth import planning_grid
+
+            made[key] = planning_grid(source, r.radius, cfg.planner.planning_resolution)
+        out[r.id] = made[key]
+    return out
+
+
+def _keepout_maps(cfg: SiteConfig, grid) -> dict | None:
+    """Robot id -> the map with the keep-out zones that apply to it blocked (before inflation,
+    so no part of the footprint enters them); None without keep-out zones."""
+    from planner.polygons import block
+
+    keepouts = [z for z in cfg.zones if z.kind == "keepout"]
+    if not keepouts:
+        return None
+    made: dict = {}
+    out = {}
+    for r in cfg.robots:
+        mine = tuple(z.id for z in keepouts if z.applies(r.id))
+        if mine not in made:
+            made[mine] = block(grid, [z.polygon for z in keepouts if z.id in mine])
+        out[r.id] = made[mine]
+    return out
+
+
+def _check_zones(path: Path, cfg: SiteConfig, grid) -> None:
+    """A zone must lie on the map; a start or an inspection point inside a keep-out zone that
+    applies to it is refused."""
+    from planner.polygons import inside, problem
+
+    for i, z in enumerate(cfg.zones):
+        why = problem(z.polygon, grid.world_bounds)
+        if why:
+            raise ConfigError(f"{path}: zones[{i}] ({z.id}).polygon: {why}")
+    for i, z in enumerate(cfg.zones):
+        if z.kind != "keepout":
+            continue
+        for j, r in enumerate(cfg.robots):
+            if z.applies(r.id) and inside(z.polygon, r.start[0], r.start[1]):
+                raise ConfigError(f"{path}: robots[{j}] ({r.id}).start: ({r.start[0]}, {r.start[1]}) is inside keep-out zone {z.id} (zones[{i}])")
+        for j, p in enumerate(cfg.inspection):
+            if inside(z.polygon, p.pose[0], p.pose[1]) and all(z.applies(r) for r in (p.robots or [r.id for r in cfg.robots])):
+                raise ConfigError(f"{path}: inspection[{j}] ({p.id}).pose: ({p.pose[0]}, {p.pose[1]}) is inside keep-out zone {z.id} "
+                                  f"(zones[{i}]): no robot may go there")
+
+
+# Limits beyond what any ground inspection robot has: accepted, with a warning (a unit slip?)
+PLAUSIBLE = {"vmax": 5.0, "amax": 5.0, "bmax": 10.0, "alat_max": 10.0, "yaw_rate_max": 2 * math.pi, "radius": 5.0}
+
+
+def _doubts(path: Path, cfg: SiteConfig) -> list[str]:
+    """What is valid but probably a mistake: yaws above 2 pi (degrees where radians are meant)
+    and motion limits no ground robot has."""
+    out = []
+    for i, r in enumerate(cfg.robots):
+        where = f"{path}: robots[{i}] ({r.id})"
+        for key, top in PLAUSIBLE.items():
+            value = getattr(r, key)
+            if value > top:
+                out.append(f"{where}.{key}: {value} is more than any ground robot has (above {top:g}); check the unit")
+        if abs(r.start[2]) > 2 * math.pi:
+            out.append(f"{where}.start: yaw {r.start[2]} is above 2 pi: yaws are radians, not degrees")
+    for i, p in enumerate(cfg.inspection):
+        if abs(p.pose[2]) > 2 * math.pi:
+            out.append(f"{path}: inspection[{i}] ({p.id}).pose: yaw {p.pose[2]} is above 2 pi: yaws are radians, not degrees")
+    return out
+
+
+def _components(planning: dict) -> dict:
+    """Robot id -> the connected components of the free cells of its planning grid under the
+    search's moves (8-connected without corner cutting equals 4-connected for connectivity);
+    labelled once per grid (robots may share one)."""
+    made: dict = {}
+    for g in planning.values():
+        if id(g) not in made:
+            from scipy import ndimage
+
+            made[id(g)] = ndimage.label(~g.occ)[0]
+    return {rid: made[id(g)] for rid, g in planning.items()}
+
+
+def _check_pose(where: str, grid, x: float, y: float, radius: float, whose: str) -> None:
+    """A pose must lie inside the map, outside obstacles, and ``radius`` from them."""
+    col, row = grid.world_to_cell(x, y)
+    if not grid.in_bounds(col, row):
+        raise ConfigError(f"{where}: ({x}, {y}) is outside the map ({grid.size_m[0]:.1f} m x {grid.size_m[1]:.1f} m)")
+    if grid.occ[row, col]:
+        raise ConfigError(f"{where}: ({x}, {y}) is inside an obstacle")
+    clear = grid.clearance_m[row, col]
+    if clear < radius:
+        raise ConfigError(f"{where}: ({x}, {y}) is {clear:.2f} m from an obstacle, less than {whose} {radius} m")
+
+
+def usable_blockages(site: Site, blockages) -> tuple[tuple, tuple]:
+    """``blockages`` ((id, polygon) pairs) split into those a plan can keep out of and those it
+    cannot ((id, why): not a finite, simple polygon on the map): one bad blockage must never
+    make every plan fail."""
+    from planner.polygons import problem
+
+    good, bad = [], []
+    for ident, poly in blockages:
+        try:
+            why = problem(poly, site.grid.world_bounds)
+        except Exception as exc:  # (whatever was stored: it is named, never a crash)
+            why = f"not a polygon ({type(exc).__name__})"
+        (bad.append((str(ident), why)) if why else good.append((str(ident), tuple(tuple(map(float, v)) for v in poly))))
+    return tuple(good), tuple(bad)
+
+
+def standing_free(site: Site, unblocked: Site, starts: dict) -> Site:
+    """``site`` (``unblocked`` with blockages) with the cells around where each robot of
+    ``starts`` (robot id -> a node with ``pose``) stands free again, where only a blockage
+    blocked them: in the planning grids within its radius and a cell, in the maps the route's
+    clearance is checked on within twice that. A blockage drawn over a robot (the space of a
+    lost robot beside it, kept out of) never leaves it unable to move: it is planned out of it
+    the shortest way, and the rest of the blockage is still kept out of."""
+    import numpy as np
+
+    def freed(g, base, x, y, reach_m):
+        col, row = (int(v) for v in g.world_to_cell(x, y))
+        if not g.in_bounds(col, row):
+            return None
+        k = int(math.ceil(reach_m / g.resolution)) + 1
+        r0, r1, c0, c1 = max(0, row - k), min(g.rows, row + k + 1), max(0, col - k), min(g.cols, col + k + 1)
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        free = ((rr - row) ** 2 + (cc - col) ** 2 <= k * k) & ~base.occ[r0:r1, c0:c1] & g.occ[r0:r1, c0:c1]
+        if not free.any():
+            return None
+        occ = g.occ.copy()
+        occ[r0:r1, c0:c1][free] = False
+        return replace(g, occ=occ)
+
+    planning, maps = dict(site.planning), dict(site.maps or {})
+    changed = False
+    for rid, start in sorted(starts.items()):
+        if rid not in planning:
+            continue
+        (x, y), radius = start.pose[:2], site.robot(rid).radius
+        col, row = (int(v) for v in planning[rid].world_to_cell(x, y))
+        if not planning[rid].in_bounds(col, row) or not planning[rid].occ[row, col]:
+            continue  # (it stands free: nothing to do)
+        for other in sorted(planning):
+            g = freed(planning[other], unblocked.planning[other], x, y, radius)
+            if g is not None:
+                planning[other], changed = g, True
+            if other in maps:
+                m = freed(maps[other], unblocked.map_for(other), x, y, 2 * radius)
+                if m is not None:
+                    maps[other], changed = m, True
+    return replace(site, planning=planning, maps=maps or site.maps) if changed else site
+
+
+def blocked(site: Site, blockages) -> Site:
+    """The site with ``blockages`` ((id, polygon) pairs: paths found blocked at run time) as
+    keep-out zones for every robot. Unlike a site file's zones, a blockage may cut off points:
+    their reach is then empty (the plan reports them), never an error. Kept per blockage set."""
+    blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
+    if not blockages:
+        return site
+    cache = site.__dict__.setdefault("_blocked", {})
+    if blockages in cache:
+        return cache[blockages]
+    extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
+    cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
+    maps = _keepout_maps(cfg, site.grid)
+    planning = _planning_grids(cfg, site.grid, maps)
+    reach = _reach(cfg, planning)
+    out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
+    cache[blockages] = out
+    return out
+
+
+def _reach(cfg: SiteConfig, planning: dict) -> dict:
+    """Point id -> the robots whose start connects to it on their planning grid (maybe none)."""
+    comps = _components(planning)
+    home = {}
+    for r in cfg.robots:
+        pg = planning[r.id]
+        c, row = pg.world_to_cell(r.start[0], r.start[1])
+        home[r.id] = None if pg.occ[row, c] else comps[r.id][row, c]
+    out = {}
+    for p in cfg.inspection:
+        ok = []
+        for r in cfg.robots:
+            if (p.robots is not None and r.id not in p.robots) or home[r.id] is None:
+                continue
+            pg = planning[r.id]
+            c, row = pg.world_to_cell(p.pose[0], p.pose[1])
+            if not pg.occ[row, c] and comps[r.id][row, c] == home[r.id]:
+                ok.append(r.id)
+        out[p.id] = tuple(ok)
+    return out
+
+
+def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict) -> dict:
+    """Check every start and point against the map; returns point id -> robots that reach it."""
+    comps = _components(planning)
+    reach = {}
+    for i, r in enumerate(cfg.robots):
+        where = f"{path}: robots[{i}] ({r.id}).start"
+        _check_pose(where, grid, r.start[0], r.start[1], r.radius, "the radius")
+        pg = planning[r.id]
+        pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
+        if pg.occ[pr_, pc]:
+            from planner.smooth import safety_margin_m
+
+            raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {safety_margin_m(grid):.3f} m margin)")
+        reach[r.id] = comps[r.id][pr_, pc]
+    min_radius = min(r.radius for r in cfg.robots)
+    out = {}
+    for i, p in enumerate(cfg.inspection):
+        where = f"{path}: inspection[{i}] ({p.id}).pose"
+        _check_pose(where, grid, p.pose[0], p.pose[1], min_radius, "the radius of every robot, the smallest being")
+        reachable = []
+        for r in cfg.robots:
+            if p.robots is not None and r.id not in p.robots:
+                continue
+            pg = planning[r.id]
+            pc, pr_ = pg.world_to_cell(p.pose[0], p.pose[1])
+            if not pg.occ[pr_, pc] and comps[r.id][pr_, pc] == reach[r.id]:
+                reachable.append(r.id)
+        if not reachable:
+            allowed = "" if p.robots is None else f" of its robots {list(p.robots)}"
+            raise ConfigError(f"{where}: no robot{allowed} can reach ({p.pose[0]}, {p.pose[1]}): it is not connected to the robot's start, or too close to an obstacle to plan to")
+        out[p.id] = tuple(reachable)
+    for i, r in enumerate(cfg.robots):
+        if not any(r.id in robots for robots in out.values()):
+            raise ConfigError(f"{path}: robots[{i}] ({r.id}).start: ({r.start[0]}, {r.start[1]}): no inspection point can be reached "
+                              f"from here (the start is cut off from every point, or every point names other robots)")
+    return out
