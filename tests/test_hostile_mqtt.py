@@ -167,6 +167,11 @@ def test_made_up_vehicles_get_no_token_and_one_gone_offline_leaves_nothing_behin
                          f"the flood through (mine {mine.counts}, anyone {anyone.counts})")
                 assert len(mine.tokens) == 0 and len(mine.publishers) == 0  # not its site's vehicles
                 assert len(anyone.tokens) == MAX_VEHICLES and len(anyone.publishers) <= MAX_VEHICLES  # a cap, stated
+                # a connection message on fake-1's topic naming another vehicle moves nothing
+                attacker.publish(mqtt_topic("patrol", "fake-1", "connection"), online("fake-2").replace(b"ONLINE", b"OFFLINE"),
+                                 qos=1).wait_for_publish(5)
+                wait_for(lambda: anyone.counts["refused"] >= 1, 5, "the message naming another vehicle refused")
+                assert ("patrol", "fake-1") in anyone.tokens
                 # one vehicle goes OFFLINE: its token and its publishers go with it
                 attacker.publish(mqtt_topic("patrol", "fake-0", "connection"), online("fake-0").replace(b"ONLINE", b"OFFLINE"),
                                  qos=1).wait_for_publish(5)

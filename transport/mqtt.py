@@ -276,6 +276,9 @@ class MqttBridge:
         pub.put(data)
         self.counts["to_zenoh"] += 1
         if topic == "connection":
+            if not isinstance(doc, dict) or (doc.get("manufacturer"), doc.get("serialNumber")) != (manufacturer, serial):
+                self.counts["refused"] += 1  # (a connection message naming another vehicle moves no vehicle's liveliness)
+                return
             self._liveliness(manufacturer, serial, doc)
 
     def _liveliness(self, manufacturer: str, serial: str, doc) -> None:
