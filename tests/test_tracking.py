@@ -230,3 +230,13 @@ def test_finished_needs_the_order_done_the_update_echoed_every_node_passed_and_e
     assert not has_finished(prog, state(actions=(done[0], ActionState(actionId="m-1:4:inspect", actionStatus="RUNNING"))))
     assert has_finished(prog, state(actions=(*done, ActionState(actionId="cancelOrder:dog-1:1", actionStatus="FAILED"))))  # an instant action's
     assert not has_finished(progress((Node("A", 2), Node("dog-1:start", 6))), state(actions=done))  # B never passed
+
+
+def test_a_flood_of_made_up_header_ids_keeps_few_streams_and_the_doubt_it_is():
+    from mission.vda.reports import MAX_STREAMS
+
+    g = gate()
+    assert g.admit("dog-1", "patrol", 100, STAMP, "bridge", NOW).take
+    for k in range(2000):  # (each one far from the others: a stream of its own)
+        g.admit("dog-1", "patrol", 10_000 + 5_000 * k, STAMP, "bridge", NOW + 0.001 * k)
+    assert len(g.streams) <= MAX_STREAMS and g.trusted is not None and g.trusted.header == 100 and g.doubt

@@ -42,6 +42,7 @@ MAX_HEADER_JUMP = 100_000  # headerIds count messages; a larger step within a co
 STEP = 1_000  # a state this far at most past a stream's last headerId goes on that stream (states lost on the way)
 FRESH_S = 2.0  # a new stream is taken at once only if every other stream of the robot has been silent this long (a restart, an outage)
 QUIET_S = 5.0  # a stream silent this long is over: a doubt lasts until one of two sources has been silent this long
+MAX_STREAMS = 16  # streams of one robot followed at once
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,8 @@ class StateGate:
             taken = self.trusted if self.trusted is not None and self.trusted.connection == connection else None
             stream = Stream(connection, header_id, now_s, now_s, 0, taken is not None and header_id > taken.header)
             self.streams.append(stream)
+            if len(self.streams) > MAX_STREAMS:  # (a flood of made-up headerIds: the longest silent go first, never the one taken)
+                self.streams.remove(min((s for s in self.streams if s is not self.trusted and s is not stream), key=lambda s: s.last))
         stream.header, stream.last, stream.count = header_id, now_s, stream.count + 1
         return self._judge(stream, now_s)
 
