@@ -240,3 +240,19 @@ def test_a_flood_of_made_up_header_ids_keeps_few_streams_and_the_doubt_it_is():
     for k in range(2000):  # (each one far from the others: a stream of its own)
         g.admit("dog-1", "patrol", 10_000 + 5_000 * k, STAMP, "bridge", NOW + 0.001 * k)
     assert len(g.streams) <= MAX_STREAMS and g.trusted is not None and g.trusted.header == 100 and g.doubt
+
+
+def test_one_forged_state_after_a_doubt_does_not_end_it_and_late_states_make_none():
+    g = gate()
+    for k in range(1, 7):
+        assert g.admit("dog-1", "patrol", k, STAMP, "a", NOW + 0.1 * k).take
+    g.admit("dog-1", "patrol", 5000, STAMP, "b", NOW + 0.7)
+    g.admit("dog-1", "patrol", 5001, STAMP, "b", NOW + 0.8)
+    g.admit("dog-1", "patrol", 7, STAMP, "a", NOW + 0.9)
+    assert g.doubt
+    forged = g.admit("dog-1", "patrol", 10, STAMP, "c", NOW + 1.0)  # (a stream of one state, on another link)
+    assert not forged.take and not forged.trusted_again and g.doubt
+    # states out of order (two late ones) from one robot: no doubt, no alarm
+    g = gate()
+    verdicts = [g.admit("dog-1", "patrol", h, STAMP, "a", NOW + 0.1 * k) for k, h in enumerate((1, 2, 3, 4, 5, 8, 6, 7, 9, 10))]
+    assert not any(v.alarm for v in verdicts) and not g.doubt and verdicts[-1].take and verdicts[-2].take

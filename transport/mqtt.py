@@ -261,6 +261,9 @@ class MqttBridge:
             doc = decode_json(data, _TO_ZENOH_LIMITS[topic])
         except TransportError as exc:
             return self._drop(mqtt_key, str(exc), f"payload {topic}")
+        if topic == "connection" and (not isinstance(doc, dict) or (doc.get("manufacturer"), doc.get("serialNumber")) != vehicle):
+            self.counts["refused"] += 1  # (a connection message naming another vehicle: carried nowhere, cached nowhere)
+            return self._drop(mqtt_key, "its body names another vehicle than its topic", "connection of another")
         key = robot_key(manufacturer, serial, topic)
         with self._lock:
             served, replaced = self.cap.admit(vehicle, self.clock())
@@ -276,9 +279,6 @@ class MqttBridge:
         pub.put(data)
         self.counts["to_zenoh"] += 1
         if topic == "connection":
-            if not isinstance(doc, dict) or (doc.get("manufacturer"), doc.get("serialNumber")) != (manufacturer, serial):
-                self.counts["refused"] += 1  # (a connection message naming another vehicle moves no vehicle's liveliness)
-                return
             self._liveliness(manufacturer, serial, doc)
 
     def _liveliness(self, manufacturer: str, serial: str, doc) -> None:

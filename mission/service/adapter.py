@@ -145,6 +145,9 @@ class MissionService:
                                                                    lambda sample, rid=r.id, h=handler: h(sample, rid)))
         self.alive_sub = session.liveliness().declare_subscriber(alive_pattern(), self._on_alive, history=True)
         public = self.public = lambda text: public_text(text, site)  # noqa: E731
+        from mission.sites.adapter import SiteEndpoint
+
+        self.endpoint = SiteEndpoint(self)  # its liveliness and claim (before any request is taken or anything resent), what a control room asks
         self.blockages = Blockages(self)  # paths found blocked: kept out of by every plan until cleared
         self.recorder.blockages(self.blockages.current())
         self.control = Control(self)  # operator control: cancel, pause, resume (VDA 5050 instant actions)
@@ -154,9 +157,6 @@ class MissionService:
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
                            for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
-        from mission.sites.adapter import SiteEndpoint
-
-        self.endpoint = SiteEndpoint(self)  # its liveliness and claim (before anything is resent), what a control room asks of the site
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -270,6 +270,8 @@ class MissionService:
             return
         for rp in sent:
             with self.lock:
+                if self.core.progress[rp.robot.id].mission != mission_id:  # (a resend of a mission the robot has left: stale)
+                    continue
                 if ids[rp.robot.id] < self.core.progress[rp.robot.id].update_id:  # (a resend overtaken by a later update: stale)
                     log.info("%s %s update %d to %s not sent: update %d is out", kind, mission_id, ids[rp.robot.id], rp.robot.id,
                              self.core.progress[rp.robot.id].update_id)

@@ -31,11 +31,11 @@ class SiteEndpoint:
         self.claims: set = set()  # (site, claimant) of every service's claim this service sees, its own too
         self.tokens = [session.liveliness().declare_token(service_key(site)),
                        session.liveliness().declare_token(claim_key(site, self.claimant))]
-        for reply in session.liveliness().get(claims_pattern(), timeout=CLAIMS_S):  # (before anything is dispatched)
+        self.watch = session.liveliness().declare_subscriber(claims_pattern(), lambda s: self._claim(str(s.key_expr), sample_is_put(s)),
+                                                             history=True)  # (first: a claim gone meanwhile is seen going)
+        for reply in session.liveliness().get(claims_pattern(), timeout=CLAIMS_S):  # (known before anything is dispatched)
             if reply.ok is not None:
                 self._claim(str(reply.ok.key_expr), True)
-        self.watch = session.liveliness().declare_subscriber(claims_pattern(), lambda s: self._claim(str(s.key_expr), sample_is_put(s)),
-                                                             history=True)
         self.queryables = [session.declare_queryable(fleet_key(site), lambda q: self._answer(q, fleet_key(site), self.status)),
                            session.declare_queryable(history_key(site), self._on_history)]
 

@@ -126,6 +126,10 @@ class StateGate:
             return Verdict(False, f"headerId jumps from {top} to {header_id}", refused=True, doubt=self.doubt)
         below = [s for s in mine if s.header < header_id <= s.header + STEP]
         stream = max(below, key=lambda s: s.header) if below else None
+        trusted = self.trusted
+        if (stream is None or stream is not trusted) and trusted is not None and trusted.connection == connection \
+                and header_id < trusted.header and now_s - trusted.last < FRESH_S:  # (late, or resent: never a stream of its own)
+            return Verdict(False, f"headerId {header_id} precedes {trusted.header}", doubt=self.doubt)
         if stream is None:
             taken = self.trusted if self.trusted is not None and self.trusted.connection == connection else None
             stream = Stream(connection, header_id, now_s, now_s, 0, taken is not None and header_id > taken.header)
@@ -142,8 +146,10 @@ class StateGate:
             if not self.doubt:
                 self.doubt = alarm = self._why(stream, rival)
             return Verdict(False, "its states come from two sources", alarm=alarm, doubt=self.doubt, held=True)
-        cleared = bool(self.doubt)
         others = [s for s in self.streams if s is not stream]
+        if self.doubt and (stream.count < 2 or others):  # (a doubt ends once every other source has been silent QUIET_S)
+            return Verdict(False, "its states come from two sources", doubt=self.doubt, held=True)
+        cleared = bool(self.doubt)
         if stream is self.trusted or cleared or self.trusted is None or now_s - self.trusted.last >= FRESH_S:
             self.trusted, self.doubt = stream, ""
             self.streams = [stream, *(s for s in others if not cleared)]
