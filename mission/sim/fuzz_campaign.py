@@ -371,6 +371,18 @@ def fuzz_queryable(stand: Stand, name: str, n: int, rng, heavy: bool = True) -> 
     return out
 
 
+def _until_seen(session, names, wait_s: float = 20.0) -> None:
+    """Until every site of ``names`` holds a service token this session can see (or ``wait_s``)."""
+    from transport.keys import anywhere, service_key
+
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        seen = {str(r.ok.key_expr).rsplit("/", 2)[-2] for r in session.liveliness().get(anywhere(service_key("*")), timeout=2.0) if r.ok is not None}
+        if set(names) <= seen:
+            return
+        time.sleep(0.05)
+
+
 class HostileSites:
     """``k`` hostile sites, each on a session of its own holding its service's liveliness token and
     answering its fleet key with what it is given (``give``), and tokens of odd shapes: a site
@@ -435,6 +447,7 @@ def fuzz_fleet(stand: Stand, n: int, rng, k: int = 8, heavy: bool = True, ask_s:
     from mission.sites.status import MAX_STATUS_BYTES
 
     hostile = HostileSites(stand.bus, k)
+    _until_seen(stand.fuzzer, hostile.names)  # (their tokens reach the control room's session a moment after they are declared)
     real = stand.service.endpoint.status()
     robots = sorted(r.id for r in stand.site.config.robots)
     out: Counter = Counter()
