@@ -6,11 +6,12 @@ import os
 import shutil
 import socket
 import subprocess
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+
+from transport.loopback import listening
 
 
 def mosquitto_binary() -> str | None:
@@ -38,15 +39,8 @@ def broker(folder: Path, config=None):
     log = open(folder / "mosquitto.log", "wb")
     proc = subprocess.Popen([binary, "-c", str(conf)], stdout=log, stderr=log)
     try:
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(f"mosquitto did not start: {(folder / 'mosquitto.log').read_text()[-500:]}") from None
-                time.sleep(0.05)
+        if not listening(port, proc):
+            raise AssertionError(f"mosquitto did not start: {(folder / 'mosquitto.log').read_text()[-500:]}")
         yield f"127.0.0.1:{port}"
     finally:
         proc.terminate()

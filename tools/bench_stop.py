@@ -38,7 +38,7 @@ GONE_S = 30.0  # how long it may take to exit before it counts as hung (and is k
 from mission.service.client import request_blockages, request_mission
 from mission.site.config import load_site
 from transport.keys import alive_key
-from transport.loopback import free_endpoint
+from transport.loopback import free_endpoint, listening
 from transport.zenoh import LinkOptions, open_session
 
 
@@ -312,15 +312,8 @@ class Bench:
         conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
                         + ("user root\n" if hasattr(os, "geteuid") and os.geteuid() == 0 else ""))  # (as root it would drop to user mosquitto)
         self.mosquitto = subprocess.Popen([binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                if self.mosquitto.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit("mosquitto did not start") from None
-                time.sleep(0.05)
+        if not listening(port, self.mosquitto):
+            raise SystemExit("mosquitto did not start")
         self._broker = f"127.0.0.1:{port}"
         return self._broker
 

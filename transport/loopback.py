@@ -9,6 +9,22 @@ import socket
 from transport.zenoh import LinkOptions, open_session
 
 
+def listening(port: int, proc, timeout_s: float = 10.0) -> bool:
+    """Wait until something listens on ``port`` of 127.0.0.1 (a server just started as ``proc``,
+    a subprocess.Popen): True once it does, False if ``proc`` ended or ``timeout_s`` passed first."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return True
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+
+
 def free_endpoint() -> str:
     """A TCP endpoint on a port of 127.0.0.1 that is free now."""
     with socket.socket() as s:
