@@ -16,7 +16,7 @@ import pytest
 from mission.audit.check import audit
 from mission.cli import main
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import RequestError, StateError
 from mission.audit.log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request

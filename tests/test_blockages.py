@@ -13,7 +13,7 @@ import pytest
 
 from mission.audit.check import audit
 from mission.service.client import request_blockages
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import RequestError
 from mission.planning.plan import plan_site
 from mission.service import MissionService

@@ -12,7 +12,7 @@ from datetime import date, datetime, timedelta, timezone
 import pytest
 
 from mission.cli import main
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError
 from mission.site.schedule import Scheduler, runs_on, why_none
 from tests.sites import edit_site, make_site

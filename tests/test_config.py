@@ -1,4 +1,4 @@
-"""mission.site.config: the demo site loads; every kind of bad site file is refused with the file,
+"""mission.site.loading: the demo site loads; every kind of bad site file is refused with the file,
 the key path and the reason."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from planner import ConfigError
 from tests.sites import edit_site, fresh_copy, make_site
 

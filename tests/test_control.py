@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import PlanningError, RequestError
 from mission.planning.plan import plan_site
 from mission.service import core as c

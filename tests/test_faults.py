@@ -16,7 +16,7 @@ import pytest
 
 from mission.audit.check import audit
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.robot import RobotNode, simulated
 from mission.service.store import StateStore
 from tests.running import ask_when_up, free_endpoint, refused_only_in_a_race, wait_for

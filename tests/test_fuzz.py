@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mission.sim import fuzzing as fuzz_link
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import RequestError
 from mission.planning.plan import plan_site
 from mission.sim.motion import RobotSim

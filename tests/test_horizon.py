@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 from mission.sim.robot import simulated
 from mission.vda.orders import build_order, order_nodes, released_through

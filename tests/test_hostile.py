@@ -12,7 +12,7 @@ import time
 import pytest
 
 from mission.service.client import request_blockages, request_control, request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError, PlanningError
 from mission.site.nodes import order_of
 from mission.planning.plan import plan_site

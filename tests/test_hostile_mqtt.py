@@ -12,7 +12,7 @@ import time
 import pytest
 
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.robot import RobotNode, simulated, limits_of
 from mission.service import MissionService
 from mission.site.nodes import order_of

@@ -137,7 +137,7 @@ def _stored(records, *statements) -> None:
 
 def test_a_damaged_stored_blockage_is_set_aside_the_service_starts_and_an_operator_can_clear_it(tmp_path, caplog):
     from mission.service.client import request_blockages
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.service import MissionService
     from mission.service.store import open_state
     from tests.sites import make_site
@@ -174,7 +174,7 @@ def test_active_missions_whose_stored_rows_are_torn_are_set_aside_and_the_servic
     is torn: each mission is ended incomplete saying why, the service starts and answers, and
     nothing readable is lost."""
     from mission.service.client import request_mission
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.service import MissionService
     from mission.service.store import open_state
     from tests.sites import make_site
@@ -329,7 +329,7 @@ def test_a_site_two_services_answer_for_is_a_conflict_listing_each_and_a_site_wi
 
 
 def _site(tmp_path, name):
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from tests.sites import make_site
 
     folder = tmp_path / name

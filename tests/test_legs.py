@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mission.site import sitegen
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.legs import Legs
 from mission.planning.plan import plan_site, travel_matrices
 

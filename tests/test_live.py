@@ -21,7 +21,7 @@ import pytest
 from mission.audit.check import max_deviation
 from mission.service.client import request_mission
 from mission.cli import main
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.robot import RobotNode, simulated
 from tests.foxglove_client import FoxgloveClient
 from tests.running import free_endpoint, wait_for

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import PlanningError
 from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService

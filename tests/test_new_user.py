@@ -12,7 +12,7 @@ import pytest
 from mission.audit.check import audit
 from mission.cli import build_parser, main
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.views.figures import _busy_spans
 from mission.planning.plan import plan_site
 from mission.vda.orders import build_order
@@ -261,7 +261,7 @@ def test_site_file_as_argument_or_option_everywhere_and_help_defaults(site_path,
 
 
 def test_the_demo_site_is_found_outside_the_repository(tmp_path, monkeypatch):
-    from mission.site.config import demo_site
+    from mission.site.loading import demo_site
 
     monkeypatch.chdir(tmp_path)
     path = demo_site()

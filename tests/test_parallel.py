@@ -43,7 +43,7 @@ def test_the_fleet_search_is_the_same_on_one_core_and_two(monkeypatch, seed):
 
 
 def test_pictures_drawn_by_workers_are_the_files_drawn_here(monkeypatch, tmp_path, demo_map):
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.views.outputs import picture_jobs
     from mission.views.pictures import draw_all
     from mission.planning.plan import plan_site
@@ -106,7 +106,7 @@ def test_robots_timed_by_the_workers_give_the_same_plan(monkeypatch, demo_map):
     plan JSON as timed here, and each profile's leg is the plan's own segment's leg (a rest
     re-times nothing it timed before)."""
     import mission.planning.plan as P
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
 
     site = load_site(demo_map.parent / "site.yaml")
     monkeypatch.setattr(P, "PARALLEL_LEGS", 0)

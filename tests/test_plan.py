@@ -156,7 +156,7 @@ def limited(tmp_path_factory):
 def test_windows_robot_restrictions_and_battery_hold_on_the_final_timing(limited, fleet_search):
     from dataclasses import replace
 
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.planning.plan import plan_site
 
     path, first = limited
@@ -225,7 +225,7 @@ def test_patrol_plan_says_what_it_could_not_serve(limited, tmp_path, capsys):
 
 
 def test_bad_window_and_unknown_robot_are_refused(one_robot):
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from planner import ConfigError
 
     for key, value, msg in (("window_s", [50, 10], "window_s must be"), ("robots", ["dog-9"], "unknown robot 'dog-9'")):

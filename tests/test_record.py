@@ -18,7 +18,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from mission.audit.check import audit
 from mission.cli import main
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from tests.running import Bus, mission
 from tests.sites import make_site
 from transport.record import read, recover

@@ -15,7 +15,7 @@ from datetime import datetime
 import pytest
 
 from mission.service.client import request_alarms, request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError
 from mission.results import summary
 from mission.results.grading import Reading, grade

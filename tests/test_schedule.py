@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from mission.cli import main
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.site.nodes import order_of
 from mission.site.schedule import Scheduler, queued_starts, runs_on
 from planner import ConfigError

@@ -13,7 +13,7 @@ import pytest
 
 from mission.cli import main
 from mission.service.client import request_blockages, request_control, request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 from mission.sim.robot import RobotNode, simulated
 from mission.service import MissionService

@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import PlanningError, RequestError
 from mission.site.nodes import Node, is_start_node, is_via_node
 from mission.planning.plan import plan_site

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError
 from tests.test_units import demo_copy
 

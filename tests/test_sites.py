@@ -13,7 +13,7 @@ import pytest
 
 from mission.cli import main
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.site.nodes import order_of
 from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService

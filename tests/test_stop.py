@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.robot import RobotNode, simulated
 from mission.service.store import STATE_FILE, StateStore
 from tests.running import ask_when_up, wait_for

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.site.nodes import is_via_node
 from mission.planning.plan import plan_site
 from mission.sim.motion import OwnStops

@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.soak import Behaviour, lateness, soak_run
 from tests.sites import traffic_site
 

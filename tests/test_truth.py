@@ -21,7 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 from mission.results.grading import NOT_READ
 from mission.service import core as c

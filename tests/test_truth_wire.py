@@ -18,7 +18,7 @@ import yaml
 from mission.audit.check import audit
 from mission.cli import main
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.site.nodes import order_of
 from mission.service import MissionService
 from mission.service.store import open_state

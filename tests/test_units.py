@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError
 from mission.results.grading import Reading, grade
 from mission.results.ledger import Ledger, reading_of
@@ -96,7 +96,7 @@ def test_a_site_file_with_a_typo_is_refused_before_pint_and_numpy_load_and_a_mea
     from pydantic import ValidationError
 
     typo = demo_copy(tmp_path, lambda d: d.update(planer=d.pop("planner")))
-    probe = ("import sys\nfrom mission.site.config import load_site\nfrom mission.errors import ConfigError\n"
+    probe = ("import sys\nfrom mission.site.loading import load_site\nfrom mission.errors import ConfigError\n"
              f"try:\n    load_site({str(typo)!r})\nexcept ConfigError as exc:\n    print(exc)\n"
              "print('pint' in sys.modules, 'numpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=DEMO.parent.parent.parent).stdout
@@ -163,7 +163,7 @@ def test_sisters_compare_by_kelvin_on_a_fahrenheit_site_and_an_ambient_in_kelvin
     # the trend's rise is in kelvin too: 15 °F over the baseline is 8.3 K, under its 10 K
     assert grade(f, Reading("L2", 115.0), history=[100.0] * 5).checks[-1].rule == "steady against its baseline"
     # an ambient point in K, its sisters in °C: δ from the ambient converted (300 K is 26.85 °C)
-    from mission.site.config import PointConfig
+    from mission.site.models import PointConfig
 
     points = {"AMB": PointConfig(id="AMB", pose=(0, 0, 0), measure={"kind": "temperature", "unit": "K"}),
               **{p: PointConfig(id=p, pose=(0, 0, 0), measure={"kind": "temperature", "unit": "degC", "group": "bay", "ambient": "AMB"})

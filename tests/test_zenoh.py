@@ -12,7 +12,7 @@ import jsonschema
 import pytest
 
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 from mission.service import MissionService
 from mission.site.nodes import is_point, is_via_node, order_of

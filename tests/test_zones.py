@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.errors import ConfigError
 from mission.planning.plan import plan_site
 from planner.polygons import distance

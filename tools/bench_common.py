@@ -12,7 +12,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 from mission.site import sitegen as gen_site
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 
 

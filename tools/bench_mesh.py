@@ -36,7 +36,7 @@ def pct(values, q: float) -> float:
 # --- one site, in its own namespace ------------------------------------------------------------------
 def worker(args) -> int:
     from mission.service.client import request_mission
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.sim.robot import RobotNode, limits_of, simulated
     from mission.service import MissionService
     from transport.keys import robot_key

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 from mission.service.client import request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.readings import load_readings
 from mission.sim.robot import RobotNode, limits_of, simulated
 from mission.service import MissionService

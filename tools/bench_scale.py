@@ -107,7 +107,7 @@ def one_case(args) -> int:
     """In its own process: plan the site, write the outputs, print the figures as JSON."""
     import resource
 
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.views.outputs import write_plan_outputs
     from mission.planning.plan import plan_site
 

@@ -16,7 +16,7 @@ import argparse
 import sys
 import time
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 
 

@@ -36,7 +36,7 @@ UP_S = 120.0  # how long a process may take to come up (a loaded machine)
 GONE_S = 30.0  # how long it may take to exit before it counts as hung (and is killed)
 
 from mission.service.client import request_blockages, request_mission
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from transport.keys import alive_key
 from transport.loopback import free_endpoint, listening
 from transport.zenoh import LinkOptions, open_session

@@ -30,7 +30,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.fuzzing import fuzz
 
 ROOT = Path(__file__).resolve().parents[1]

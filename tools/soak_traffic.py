@@ -26,7 +26,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from mission.site import sitegen
-from mission.site.config import load_site
+from mission.site.loading import load_site
 from mission.sim.soak import Behaviour, lateness, soak_run
 
 

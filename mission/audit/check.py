@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mission.site.config import Site, load_site
+from mission.site.loading import load_site
+from mission.site.models import Site
 from mission.planning.plan import plan_request, software_version
 from mission.audit.log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
 from mission.site.nodes import order_of

@@ -24,7 +24,7 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from mission.audit import scene
-from mission.site.config import Site
+from mission.site.models import Site
 from mission.planning.plan import Plan
 from transport import foxglove as fx
 from transport.messages import Connection, Order, State, TrajectoryMessage

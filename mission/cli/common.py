@@ -30,7 +30,7 @@ def _say(*parts) -> None:
 
 def _load_site(args):
     """The site of a command (positional or --site), its doubts printed on stderr."""
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
 
     site = load_site(_site_path(args))
     for w in site.warnings:
@@ -44,7 +44,7 @@ def _site_path(args) -> str:
         raise UsageError(f"two site files given: {pos} and --site {opt}")
     path = pos or opt or getattr(args, "site_default", None)
     if path == DEMO:
-        from mission.site.config import demo_site
+        from mission.site.loading import demo_site
 
         path = str(demo_site())
     if not path:

@@ -88,7 +88,7 @@ def _live_view(args, site):
 
 
 def _cmd_missions(args) -> int:
-    from mission.site.config import site_zone
+    from mission.site.models import site_zone
     from mission.service.store import STATE_FILE, StateStore
 
     if args.connect or args.zenoh_config:  # a site's service over the mesh

@@ -123,7 +123,7 @@ def _cmd_mqtt_bridge(args) -> int:
     from transport.mqtt import MAX_VEHICLES, MqttBridge
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from transport.secure import BRIDGE_CN, mqtt_tls
 
     _logging()

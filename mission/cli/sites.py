@@ -60,7 +60,7 @@ def _cmd_fleet(args) -> int:
 
 def remote_missions(args) -> int:
     """``patrol missions --site NAME --connect ENDPOINT``: that site's history over the mesh."""
-    from mission.site.config import site_zone
+    from mission.site.models import site_zone
     from mission.sites.adapter import ask_history
 
     if not args.site:
@@ -100,7 +100,7 @@ def add(sub) -> None:
 def _cmd_mesh_config(args) -> int:
     from pathlib import Path
 
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from transport.secure import (
         CONTROL_CN,
         CONTROLLER_CN,

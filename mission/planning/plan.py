@@ -18,7 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from mission.site.config import RobotConfig, Site, blocked, load_site, standing_free, usable_blockages
+from mission.site.loading import blocked, load_site, standing_free, usable_blockages
+from mission.site.models import RobotConfig, Site
 from mission.site.nodes import start_node
 from mission.planning.ordering import (
     EXACT_MAX,

@@ -12,7 +12,8 @@ from importlib import metadata
 
 import numpy as np
 
-from mission.site.config import RobotConfig, Site, blocked
+from mission.site.loading import blocked
+from mission.site.models import RobotConfig, Site
 from mission.site.nodes import is_point
 from mission.planning.ordering import Tour
 from planner.route import Segment

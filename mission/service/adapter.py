@@ -27,7 +27,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
-from mission.site.config import Site
+from mission.site.models import Site
 from mission.errors import PlanningError, RequestError
 from mission.planning.plan import Plan, plan_site
 from mission.results import ledger

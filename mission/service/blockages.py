@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import re
 
-from mission.site.config import usable_blockages
+from mission.site.loading import usable_blockages
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log

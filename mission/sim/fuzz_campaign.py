@@ -573,7 +573,7 @@ def _probed(stand, before: Counter) -> Counter:
 
 def fuzz_site_files(site_path, n: int = 10_000, seed: int = 1, log=print) -> Counter:
     """``n`` hostile variants of the site file ``site_path`` (``mission.sim.mutations.hostile_site``),
-    each loaded by ``mission.site.config.load_site`` from a folder beside a copy of its map: loaded,
+    each loaded by ``mission.site.loading.load_site`` from a folder beside a copy of its map: loaded,
     or refused with a ConfigError / UsageError naming the file; anything else is counted as
     escaped, with its type. Also the slowest load."""
     import random
@@ -581,7 +581,7 @@ def fuzz_site_files(site_path, n: int = 10_000, seed: int = 1, log=print) -> Cou
     import tempfile
     from pathlib import Path
 
-    from mission.site.config import load_site
+    from mission.site.loading import load_site
     from mission.errors import UsageError
     from mission.sim.mutations import hostile_site
     from planner import ConfigError

@@ -29,14 +29,14 @@ from transport.errors import TransportError
 from mission.sim.motion import ACTIONS, RobotSim
 
 def limits_of(robot, speed_max: float | None = None) -> dict:
-    """The factsheet limits of a simulated robot made to a site's robot (mission.site.config.RobotConfig):
+    """The factsheet limits of a simulated robot made to a site's robot (mission.site.models.RobotConfig):
     its limits as the site says, or a top speed of ``speed_max`` (a vehicle slower than the site thinks)."""
     return {"speed_max": robot.vmax if speed_max is None else speed_max, "acceleration_max": robot.amax,
             "deceleration_max": robot.bmax, "radius": robot.radius}
 
 
 def simulated(site, robot_id: str, told: dict | None = None, day: str = "", **options) -> RobotSim:
-    """The simulated robot ``robot_id`` of ``site`` (a mission.site.config.Site), from its start,
+    """The simulated robot ``robot_id`` of ``site`` (a mission.site.models.Site), from its start,
     reading the site's points (``mission.sim.readings``: plausible values of ``day``, or as
     ``told``: point id -> a value, 'fail', a position word); ``options`` as RobotSim's."""
     from mission.sim.readings import Readings

@@ -1,10 +1,15 @@
 """The site: what a site is, read from its files (the lowest wing: it imports no other).
 
-- ``config``: the site file's models and its loading (``load_site``: validated, every error
-  naming the file, key and id); ``measure`` and ``units``: what a point measures, in which unit;
+- ``models``: what a site is, the site file's frozen models and the loaded ``Site``; ``measure``
+  and ``units``: what a point measures, in which unit;
+- ``loading``: a site file read, validated and checked against its map (``load_site``: every
+  error naming the file, key and id), its grids made, and made again for run-time blockages;
 - ``schedule``: when patrols run, in the site's time zone; ``factsheets``: a vehicle against the site;
 - ``nodes``: the ids of the nodes of a robot's orders, and a robot's progress as kept (``RobotRow``);
 - ``sitegen``: generated sites (tests, benchmarks); ``text``: text as it enters and leaves.
 
-All pure but for the reading of files in ``config`` and the writing in ``sitegen``.
+The core is pure (``models`` and the rest: values in, values out, but for the host's time zone
+read by ``models.site_zone``); the adapters are the reading of files in ``loading`` and the
+writing in ``sitegen``. It may import ``planner`` (maps, grids, polygons, motion limits), never
+another wing of ``mission``, nor ``transport``.
 """

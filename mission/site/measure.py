@@ -55,7 +55,7 @@ class MeasureConfig(_Model):
     @classmethod
     def _unit(cls, v, info: ValidationInfo):
         # (a kind that is wrong is its own error; a site file's units are checked once the rest
-        # of it is sound, by mission.site.config: pint, and numpy under it, are not loaded to refuse a typo)
+        # of it is sound, by mission.site.loading: pint, and numpy under it, are not loaded to refuse a typo)
         if v is not None and "kind" in info.data and not (info.context or {}).get(UNITS_LATER):
             units.fits(info.data["kind"], v)
         return v

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date, datetime, time, timedelta, timezone
 
-from mission.site.config import DAYS, ScheduleEntry, Site
+from mission.site.models import DAYS, ScheduleEntry, Site
 
 
 @dataclass(frozen=True)

@@ -291,7 +291,7 @@ def draw_plan(path, grid: Grid, robots, title: str, unserved=(), zones=(), waits
     a robot waits for another to leave a shared space, a red octagon with the wait.
 
     robots: sequence of (robot_id, routes, stops, start) with stops (label, x, y, yaw) in order
-    and start (x, y, yaw); unserved: (label, x, y); zones: mission.site.config.ZoneConfig; waits:
+    and start (x, y, yaw); unserved: (label, x, y); zones: mission.site.models.ZoneConfig; waits:
     (x, y, label).
     """
     fig, ax, _ = _map_axes(grid, title)

@@ -31,7 +31,7 @@ from functools import cache
 
 from mission.audit import scene
 from mission.audit.check import time_factor
-from mission.site.config import Site
+from mission.site.models import Site
 from mission.site.nodes import order_of
 from transport import foxglove as fx
 from transport.foxglove import JSON, PROTOBUF
