@@ -24,8 +24,8 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-
 
 
 def pct(values, q: float) -> float:
@@ -114,7 +114,10 @@ def ask(args) -> int:
 
 
 # --- the run -------------------------------------------------------------------------------------------
-def main() -> int:
+ME = (str(Path(__file__).resolve()),)  # this script, run again in a namespace (--worker, --ask)
+
+
+def arguments() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sites", type=int, default=20)
     ap.add_argument("--robots", type=int, default=2)
@@ -130,13 +133,165 @@ def main() -> int:
     ap.add_argument("--ask", help=argparse.SUPPRESS)
     ap.add_argument("--times", type=int, default=10, help=argparse.SUPPRESS)
     ap.add_argument("--history", help=argparse.SUPPRESS)
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """The sites stood up: the control room's namespace, each meshed site's WAN address (of the
+    control router on its link) and link (the control room's end), every site's worker."""
+
+    hosts: object  # transport.netns.Hosts
+    tmp: Path
+    ctl: object
+    names: list  # the meshed sites, then "lone"
+    wans: dict  # meshed site -> "tcp/ADDRESS:7447"
+    ifaces: dict  # meshed site -> its link's interface in the control room's namespace
+    procs: dict  # site -> its worker process
+    first: str  # the WAN address the control room's asks connect to
+
+    def in_ctl(self, *flags: str):
+        """This script's --ask mode in the control room's namespace: its JSON, or None."""
+        done = self.hosts.call(self.ctl, "--ask", self.first, *flags, program=ME, timeout=300)
+        return json.loads(done.stdout) if done.returncode == 0 and done.stdout.strip() else None
+
+    def asks(self, times: int) -> list:
+        return self.in_ctl("--times", str(times)) or []
+
+
+@dataclass(frozen=True)
+class Measured:
+    ask_times: list  # the asks' {"s", "alive", "answered"}
+    cli: list  # (seconds, sites listed) of each whole `patrol fleet`
+    cut_note: str  # how the sites came back after the cut ('' without one)
+    results: dict  # site -> its worker's {"site", "latency", "missions"}
+
+
+def setup(hosts, tmp: Path, args) -> Mesh:
+    """The control room's namespace and router; a namespace, a site file and a worker per site."""
+    from mission.site import sitegen
+
+    ctl = hosts.host("ctl")
+    names = [f"site-{k:02d}" for k in range(args.sites)] + ["lone"]
+    wans, ifaces, workers = {}, {}, {}
+    for name in names:
+        ns = hosts.host(name)
+        if name != "lone":
+            a_ctl, _a_site, if_ctl, _ = hosts.link(ctl, ns)
+            wans[name], ifaces[name] = f"tcp/{a_ctl}:7447", if_ctl
+        sitegen.main([str(tmp / name), "--width-m", "80", "--height-m", "50", "--points", str(args.points), "--robots", str(args.robots),
+                      "--name", name])
+        site_file = tmp / name / "site.yaml"
+        workers[name] = (ns, site_file)
+    hosts.run(ctl, "ctl-router", "router", *sum((["--listen", w] for w in wans.values()), []))
+    procs = {name: hosts.run(ns, name, "--worker", str(site_file), "--control", wans.get(name, ""), "--records", str(tmp / name / "missions"),
+                             "--result", str(tmp / f"{name}.json"), "--speed", str(args.speed), "--rate", str(args.rate), program=ME)
+             for name, (ns, site_file) in workers.items()}
+    return Mesh(hosts, tmp, ctl, names, wans, ifaces, procs, next(iter(wans.values())))
+
+
+def wait_up(mesh: Mesh, args, t_start: float) -> float:
+    """Until every meshed site answers the control room; the seconds since ``t_start``."""
+    print(f"bench_mesh: {args.sites} sites + 1 lone site starting ({len(mesh.procs)} workers)", file=sys.stderr)
+    while True:
+        got = mesh.asks(1)
+        if got and got[-1]["answered"] == args.sites:
+            break
+        if time.monotonic() - t_start > 900:
+            raise SystemExit("bench_mesh: the sites did not all come up in 15 minutes")
+        time.sleep(3)
+    up_s = time.monotonic() - t_start
+    print(f"bench_mesh: all {args.sites} sites answer the control room after {up_s:.0f} s", file=sys.stderr)
+    return up_s
+
+
+def cut(mesh: Mesh, args, t0: float) -> tuple[str, dict]:
+    """In the middle of the patrols every WAN link down for ``--cut`` s: how the sites came back,
+    and every meshed site's history as the control room has it then."""
+    time.sleep(max(0.0, args.seconds / 2 - (time.monotonic() - t0)))
+    for iface in mesh.ifaces.values():
+        mesh.hosts.down(mesh.ctl, iface)
+    cut_at = time.monotonic()
+    print(f"bench_mesh: every WAN link down for {args.cut:g} s", file=sys.stderr)
+    time.sleep(args.cut)
+    for iface in mesh.ifaces.values():
+        mesh.hosts.up(mesh.ctl, iface)
+    back = None
+    while back is None and time.monotonic() - cut_at < args.cut + 120:
+        got = mesh.asks(1)
+        if got and got[-1]["answered"] == args.sites:
+            back = time.monotonic() - cut_at - args.cut
+        time.sleep(1)
+    cut_note = f"back in the control room {back:.1f} s after the links came up" if back is not None else "NOT all back within 120 s"
+    return cut_note, mesh.in_ctl("--history", ",".join(mesh.wans)) or {}
+
+
+def checked(mesh: Mesh, histories: dict) -> list:
+    """The sites whose history, as the control room had it after the cut, is the start of the
+    site's own, every mission once."""
+    from mission.service.store import STATE_FILE, StateStore
+
+    out = []
+    for name, remote in histories.items():
+        store = StateStore(mesh.tmp / name / "missions" / STATE_FILE)
+        own = [m.id for m in store.missions()]
+        store.close()
+        if len(set(remote)) == len(remote) and remote == own[:len(remote)]:
+            out.append(name)
+    return out
+
+
+def measure(mesh: Mesh, args) -> Measured:
+    """The asks and the whole commands, the cut if any, ``--seconds`` of patrols; then the
+    workers stopped and their results read."""
+    t0 = time.monotonic()
+    ask_times = mesh.asks(10)
+    cli = []
+    for _ in range(3):
+        c0 = time.monotonic()
+        done = mesh.hosts.call(mesh.ctl, "fleet", "--connect", mesh.first, "--json")
+        cli.append((time.monotonic() - c0, len(json.loads(done.stdout)["sites"]) if done.stdout.strip() else 0))
+    cut_note, histories = cut(mesh, args, t0) if args.cut > 0 else ("", {})
+    time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
+    for p in mesh.procs.values():
+        p.send_signal(signal.SIGTERM)
+    for p in mesh.procs.values():
+        p.wait(60)
+    tmp = mesh.tmp
+    results = {n: json.loads((tmp / f"{n}.json").read_text()) for n in mesh.names if (tmp / f"{n}.json").is_file()}
+    if histories:
+        cut_note += f"; every mission once in the control room's history of {len(checked(mesh, histories))}/{len(histories)} sites"
+    return Measured(ask_times, cli, cut_note, results)
+
+
+def report(args, up_s: float, m: Measured) -> None:
+    results, ask_times = m.results, m.ask_times
+    lone = results.get("lone", {}).get("latency", [])
+    meshed = [x for n, r in results.items() if n != "lone" for x in r["latency"]]
+    missions = sum(len(r["missions"]) for n, r in results.items() if n != "lone")
+    print(f"## bench_mesh: {args.sites} sites x {args.robots} robots at {args.speed:g}x and {args.rate:g} states/s, {args.seconds:g} s of patrols"
+          + (f", WAN down {args.cut:g} s" if args.cut else ""))
+    print(f"sites up and answering after {up_s:.0f} s; {missions} patrols finished at the meshed sites, "
+          f"{len(results.get('lone', {}).get('missions', []))} at the lone site")
+    print(f"patrol fleet, the ask (10 times): median {statistics.median(a['s'] for a in ask_times):.3f} s, "
+          f"max {max(a['s'] for a in ask_times):.3f} s, sites answered {min(a['answered'] for a in ask_times)}..{max(a['answered'] for a in ask_times)}"
+          if ask_times else "patrol fleet: no answer")
+    print("patrol fleet, the whole command with its interpreter start: " + ", ".join(f"{t:.2f} s ({n} sites)" for t, n in m.cli))
+    print(f"order to robot, meshed sites: {len(meshed)} orders, p50 {pct(meshed, 0.5) * 1000:.1f} ms, p99 {pct(meshed, 0.99) * 1000:.1f} ms")
+    print(f"order to robot, lone site:    {len(lone)} orders, p50 {pct(lone, 0.5) * 1000:.1f} ms, p99 {pct(lone, 0.99) * 1000:.1f} ms")
+    if meshed and lone:
+        print(f"p99 ratio meshed / lone: {pct(meshed, 0.99) / pct(lone, 0.99):.2f}")
+    if m.cut_note:
+        print(f"after the cut: {m.cut_note}")
+
+
+def main() -> int:
+    args = arguments()
     if args.worker:
         return worker(args)
     if args.ask:
         return ask(args)
 
-    from mission.site import sitegen
     from transport.netns import Hosts, why_not
 
     reason = why_not()
@@ -146,102 +301,9 @@ def main() -> int:
     hosts = Hosts(tmp)
     t_start = time.monotonic()
     try:
-        ctl = hosts.host("ctl")
-        names = [f"site-{k:02d}" for k in range(args.sites)] + ["lone"]
-        wans, ifaces, workers = {}, {}, {}
-        for name in names:
-            ns = hosts.host(name)
-            if name != "lone":
-                a_ctl, _a_site, if_ctl, _ = hosts.link(ctl, ns)
-                wans[name], ifaces[name] = f"tcp/{a_ctl}:7447", if_ctl
-            sitegen.main([str(tmp / name), "--width-m", "80", "--height-m", "50", "--points", str(args.points), "--robots", str(args.robots),
-                          "--name", name])
-            site_file = tmp / name / "site.yaml"
-            workers[name] = (ns, site_file)
-        hosts.run(ctl, "ctl-router", "router", *sum((["--listen", w] for w in wans.values()), []))
-        me = (str(Path(__file__).resolve()),)
-        procs = {name: hosts.run(ns, name, "--worker", str(site_file), "--control", wans.get(name, ""), "--records", str(tmp / name / "missions"),
-                                 "--result", str(tmp / f"{name}.json"), "--speed", str(args.speed), "--rate", str(args.rate), program=me)
-                 for name, (ns, site_file) in workers.items()}
-        first = next(iter(wans.values()))
-
-        def in_ctl(*flags: str):
-            """This script's --ask mode in the control room's namespace: its JSON, or None."""
-            done = hosts.call(ctl, "--ask", first, *flags, program=me, timeout=300)
-            return json.loads(done.stdout) if done.returncode == 0 and done.stdout.strip() else None
-
-        def asks(times: int) -> list:
-            return in_ctl("--times", str(times)) or []
-
-        print(f"bench_mesh: {args.sites} sites + 1 lone site starting ({len(procs)} workers)", file=sys.stderr)
-        while True:
-            got = asks(1)
-            if got and got[-1]["answered"] == args.sites:
-                break
-            if time.monotonic() - t_start > 900:
-                raise SystemExit("bench_mesh: the sites did not all come up in 15 minutes")
-            time.sleep(3)
-        up_s = time.monotonic() - t_start
-        print(f"bench_mesh: all {args.sites} sites answer the control room after {up_s:.0f} s", file=sys.stderr)
-        t0 = time.monotonic()
-        ask_times = asks(10)
-        cli = []
-        for _ in range(3):
-            c0 = time.monotonic()
-            done = hosts.call(ctl, "fleet", "--connect", first, "--json")
-            cli.append((time.monotonic() - c0, len(json.loads(done.stdout)["sites"]) if done.stdout.strip() else 0))
-        cut_note, histories, checked = "", {}, []
-        if args.cut > 0:
-            time.sleep(max(0.0, args.seconds / 2 - (time.monotonic() - t0)))
-            for name, iface in ifaces.items():
-                hosts.down(ctl, iface)
-            cut_at = time.monotonic()
-            print(f"bench_mesh: every WAN link down for {args.cut:g} s", file=sys.stderr)
-            time.sleep(args.cut)
-            for name, iface in ifaces.items():
-                hosts.up(ctl, iface)
-            back = None
-            while back is None and time.monotonic() - cut_at < args.cut + 120:
-                got = asks(1)
-                if got and got[-1]["answered"] == args.sites:
-                    back = time.monotonic() - cut_at - args.cut
-                time.sleep(1)
-            cut_note = f"back in the control room {back:.1f} s after the links came up" if back is not None else "NOT all back within 120 s"
-            histories = in_ctl("--history", ",".join(wans)) or {}
-        time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
-        for p in procs.values():
-            p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            p.wait(60)
-        results = {n: json.loads((tmp / f"{n}.json").read_text()) for n in names if (tmp / f"{n}.json").is_file()}
-        # every site's history as the control room had it after the cut, against the site's own
-        if histories:
-            from mission.service.store import STATE_FILE, StateStore
-
-            for name, remote in histories.items():
-                store = StateStore(tmp / name / "missions" / STATE_FILE)
-                own = [m.id for m in store.missions()]
-                store.close()
-                if len(set(remote)) == len(remote) and remote == own[:len(remote)]:
-                    checked.append(name)
-            cut_note += f"; every mission once in the control room's history of {len(checked)}/{len(histories)} sites"
-        lone = results.get("lone", {}).get("latency", [])
-        mesh = [x for n, r in results.items() if n != "lone" for x in r["latency"]]
-        missions = sum(len(r["missions"]) for n, r in results.items() if n != "lone")
-        print(f"## bench_mesh: {args.sites} sites x {args.robots} robots at {args.speed:g}x and {args.rate:g} states/s, {args.seconds:g} s of patrols"
-              + (f", WAN down {args.cut:g} s" if args.cut else ""))
-        print(f"sites up and answering after {up_s:.0f} s; {missions} patrols finished at the meshed sites, "
-              f"{len(results.get('lone', {}).get('missions', []))} at the lone site")
-        print(f"patrol fleet, the ask (10 times): median {statistics.median(a['s'] for a in ask_times):.3f} s, "
-              f"max {max(a['s'] for a in ask_times):.3f} s, sites answered {min(a['answered'] for a in ask_times)}..{max(a['answered'] for a in ask_times)}"
-              if ask_times else "patrol fleet: no answer")
-        print("patrol fleet, the whole command with its interpreter start: " + ", ".join(f"{t:.2f} s ({n} sites)" for t, n in cli))
-        print(f"order to robot, meshed sites: {len(mesh)} orders, p50 {pct(mesh, 0.5) * 1000:.1f} ms, p99 {pct(mesh, 0.99) * 1000:.1f} ms")
-        print(f"order to robot, lone site:    {len(lone)} orders, p50 {pct(lone, 0.5) * 1000:.1f} ms, p99 {pct(lone, 0.99) * 1000:.1f} ms")
-        if mesh and lone:
-            print(f"p99 ratio meshed / lone: {pct(mesh, 0.99) / pct(lone, 0.99):.2f}")
-        if cut_note:
-            print(f"after the cut: {cut_note}")
+        mesh = setup(hosts, tmp, args)
+        up_s = wait_up(mesh, args, t_start)
+        report(args, up_s, measure(mesh, args))
     finally:
         hosts.close()
     return 0

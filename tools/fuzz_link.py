@@ -18,7 +18,8 @@ robot's state, connection and factsheet over Zenoh and over MQTT (through the br
 control room's fleet status from hostile sites, the alarms and blockages queryables, each with
 ``--messages`` mutants of real messages while the service is probed and a patrol runs beside;
 then a patrol of both robots and what stayed stored; then the site files (``--messages``
-hostile variants of ``--site``). Progress goes to ``--log`` (default: stderr); the table to stdout.
+hostile variants of ``--site``: ``mission.sim.fuzz_files``). Progress goes to ``--log``
+(default: stderr); the table to stdout.
 """
 
 from __future__ import annotations
@@ -109,7 +110,8 @@ def _surfaces(args) -> int:
 def _every_surface(args) -> int:
     import tempfile
 
-    from mission.sim.fuzz_campaign import fuzz_every, fuzz_site_files
+    from mission.sim.fuzz_campaign import fuzz_every
+    from mission.sim.fuzz_files import fuzz_site_files
 
     out = open(args.log, "a", buffering=1) if args.log else sys.stderr
     t0 = time.time()

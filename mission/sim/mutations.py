@@ -1,4 +1,5 @@
-"""Hostile variants of valid documents, for the fuzzers (``mission.sim.fuzzing``, the tests): pure and seeded.
+"""Hostile variants of valid documents, for the fuzzers (``mission.sim.fuzzing``, ``fuzz_service``,
+``fuzz_fleet``, ``fuzz_files``; the tests): pure and seeded.
 
 Every variant is made from a real valid document (a VDA 5050 state, connection or factsheet, a
 site's status, a request, a site file) so that it reaches as deep as a near miss can:
