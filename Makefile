@@ -20,9 +20,10 @@ $(VENV)/.bench: $(VENV)/.base
 	touch $@
 
 # The demo patrol (30 inspection points, 2 robots): the mission service and two simulated robots
-# on 127.0.0.1 (accelerated 40x), dispatched and followed until both are back; plan + pictures in out/.
+# on 127.0.0.1 (accelerated 40x), dispatched and followed until both are back; plan + pictures in out/;
+# the operator's console beside it on http://127.0.0.1:8080/ (its login printed), up until Ctrl-C.
 demo: $(VENV)/.base
-	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out
+	$(VENV)/bin/patrol demo configs/sites/demo/site.yaml --speed 40 --out out --console
 
 # the import contracts of pyproject.toml (the wings' layers, the pure cores, no circles), then
 # the suite in four workers on two cores (pytest-xdist: each worker its own ports and folders; the

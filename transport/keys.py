@@ -70,6 +70,12 @@ def fleet_key(site: str) -> str:
     return f"{ROOT}/{site}/fleet"
 
 
+def console_key(site: str) -> str:
+    """What the site's service tells an operator's console (``patrol console``): the site as
+    drawn, what moves on it, a point's history, the findings, reports and records."""
+    return f"{ROOT}/{site}/console"
+
+
 def history_key(site: str) -> str:
     """The site's missions' history, asked over the mesh (``patrol missions --site --connect``)."""
     return f"{ROOT}/{site}/history"

@@ -68,6 +68,7 @@ class AuditReport:
     mission_id: str = ""
     robots: list[RobotReport] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)  # checks this version cannot make (they count as passed; --strict fails them)
+    operators: list[str] = field(default_factory=list)  # what people did to the mission, who and when (its "operator" events)
 
     def check(self, name: str, passed: bool, detail: str = "") -> None:
         self.checks.append((name, passed, detail))
@@ -85,6 +86,7 @@ class AuditReport:
             "mission_id": self.mission_id,
             "checks": [{"check": n, "passed": p, "detail": d, "skipped": n in self.skipped} for n, p, d in self.checks],
             "robots": [asdict(r) for r in self.robots],
+            "operators": list(self.operators),
         }
 
 
@@ -214,6 +216,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         report.check("recorded inputs", False, "no 'inputs' metadata")
         return
     report.mission_id = inputs.get("mission_id", "")
+    report.operators = operator_events(contents)
     site = None
     try:
         recorded = _first_plan(contents)
@@ -241,6 +244,19 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
                      if wrong else f"{n} readings, each as its robot's state carried it, each grade as the rules give")
     report.check("robots followed their plans", not faults, "; ".join(faults[:5]) + (f" (+{len(faults) - 5} more)" if len(faults) > 5 else "")
                  if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops")
+
+
+def operator_events(contents) -> list[str]:
+    """What people did to the mission (its ``operator`` events), each ``<UTC time> <text>``, in order."""
+    from datetime import datetime, timezone
+
+    out = []
+    for topic, _s, t, data in contents.messages:
+        if topic == EVENTS_TOPIC:
+            e = json.loads(data)
+            if e.get("kind") == "operator":
+                out.append(f"{datetime.fromtimestamp(t / 1e9, tz=timezone.utc).isoformat(timespec='seconds')} {e.get('text', '')}")
+    return out
 
 
 def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:

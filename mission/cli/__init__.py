@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mission.cli import fleet, link, planning, records, results, search, sites
+from mission.cli import console, fleet, link, planning, records, results, search, sites
 from mission.cli.common import EXIT_CONFIG, EXIT_PLANNING, _say, _version
 from mission.errors import (
     ConfigError,
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="patrol", description="Fleet mission planner for substation inspection robots.")
     parser.add_argument("--version", action="version", version=f"patrol {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for group in (search, planning, fleet, link, records, results, sites):
+    for group in (search, planning, fleet, link, records, results, sites, console):
         group.add(sub)
     return parser
 

@@ -165,9 +165,13 @@ def site_args(p, default=None) -> None:
     p.set_defaults(site_default=default)
 
 
-def link_args(p) -> None:
-    """--listen, --connect, --mode, --zenoh-config: one set for every command that opens a session."""
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447")
+def link_args(p, listen: bool = True) -> None:
+    """--listen, --connect, --mode, --zenoh-config: one set for every command that opens a session
+    (``listen``: False where --listen is the command's own, as for ``patrol console``)."""
+    if not listen:
+        p.set_defaults(listen=None)
+    else:
+        p.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh mode (default peer; with --zenoh-config, the file's)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 config file (e.g. a secured one: patrol secure-config); "

@@ -54,6 +54,9 @@ def _cmd_serve(args) -> int:
         service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
                                  signing_key=_signing_key(args.signing_key), live=live)
         opened.callback(service.close, wait_s=STOP_GRACE_S)
+        from mission.console.endpoint import ConsoleEndpoint
+
+        opened.callback(ConsoleEndpoint(service).close)  # (what an operator's console asks: patrol console)
         scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
 
         def schedule() -> None:  # (a thread: a patrol it is planning when the signal comes does not hold the stop up)
@@ -234,6 +237,10 @@ def _cmd_demo(args) -> int:
     bus = Bus(args.listen)
     live = _live_view(args, site)
     service = MissionService(site, bus.service_session, records_dir=args.records, resume=False, live=live)  # a demo starts afresh
+    from mission.console.endpoint import ConsoleEndpoint
+
+    endpoint = ConsoleEndpoint(service)
+    console = None
     robots = []
     readings = Path(args.readings) if args.readings else site.path.parent / "readings.yaml"  # (the demo site's: one point reads hot)
     told = _told(readings) if args.readings or readings.is_file() else {}
@@ -242,6 +249,8 @@ def _cmd_demo(args) -> int:
             robots.append(RobotNode(bus.open(), simulated(site, r.id, told, _today(), speed=args.speed), rate_hz=10,
                                     limits=limits_of(r)))
         time.sleep(0.5)  # let the sessions meet
+        if args.console:
+            console = _demo_console(bus, site, args)
         _say(f"demo: service on {bus.endpoint}, robots {', '.join(r.id for r in site.config.robots)} at {args.speed}x; requesting the patrol"
              + (f"; Foxglove live view on {live.server.url}" if live is not None else ""))
         asked = threading.Thread(target=lambda: answer.append(_answer(request_mission, bus.open(), site.config.site,
@@ -269,17 +278,39 @@ def _cmd_demo(args) -> int:
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         _demo_results(service, reply["mission_id"], args)
+        if console is not None:
+            _say(f"demo: the patrol is over; the console stays on {console.url} until Ctrl-C")
+            stop.wait()
         return 0 if ok else EXIT_PLANNING
     except KeyboardInterrupt:  # (SIGTERM or Ctrl-C, see _stop_event)
         _say(f"demo: stopped; its mission left active in {args.records}/, the record closed")
         return 0
     finally:
+        if console is not None:
+            console.close()
         for node in robots:
             node.close()
+        endpoint.close()
         service.close(wait_s=0.5)
         bus.close()
         if live is not None:
             live.close()
+
+
+def _demo_console(bus, site, args):
+    """The console beside the demo, with a login made for it (an admin, its password new each time)."""
+    import secrets
+    import tempfile
+
+    from mission.console.server import serve_console
+    from mission.console.users import add_user
+
+    users = Path(tempfile.mkdtemp(prefix="patrol-demo-console-")) / "users.json"
+    password = secrets.token_urlsafe(9)
+    add_user(users, "demo", "admin", password)
+    served = serve_console(bus.open(), site.config.site, users, args.console_listen)
+    _say(f"demo: console on {served.url}  log in as demo, password {password}")
+    return served
 
 
 def _demo_results(service, mission_id: str, args) -> None:
@@ -375,6 +406,9 @@ def add(sub) -> None:
                       "else plausible values)")
     demo.add_argument("--records", default="missions", help="folder for the mission's MCAP record (default ./missions)")
     demo.add_argument("--listen", metavar="ENDPOINT", help="zenoh endpoint of the service (default: a free port of 127.0.0.1)")
+    demo.add_argument("--console", action="store_true", help="serve the operator's console beside the patrol, with a login made for the "
+                      "demo, and keep it up after the patrol until Ctrl-C")
+    demo.add_argument("--console-listen", default="127.0.0.1:8080", metavar="HOST:PORT", help="where that console listens (default 127.0.0.1:8080)")
     foxglove_args(demo)
     demo.set_defaults(func=_cmd_demo)
 

@@ -16,6 +16,7 @@ from mission.cli.common import (
     link_args,
 )
 from mission.errors import ConfigError, UsageError
+from mission.site.text import printable
 
 
 def _cmd_audit(args) -> int:
@@ -41,6 +42,8 @@ def _cmd_audit(args) -> int:
         for st in r.stops:
             when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
             _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
+    for line in report.operators:
+        _say(printable(f"  operator: {line}"))
     strict = args.strict and report.skipped
     _say(f"audit of {path}: " + ("FAILED" if not report.ok else "FAILED (--strict: checks skipped)" if strict else "passed"
                                   + (f", {len(report.skipped)} check(s) skipped" if report.skipped else "")))

@@ -74,7 +74,7 @@ def _cmd_alarms(args) -> int:
     if args.command == "ack":
         request = {"reject" if args.reject else "ack": args.finding, "by": args.by, "note": args.note or ""}
     else:
-        request = {}
+        request = {"all": True} if args.all else {}
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     try:
         reply = request_alarms(session, site, request, args.timeout)
@@ -85,10 +85,11 @@ def _cmd_alarms(args) -> int:
         _say(f"{f['id']} {f['point']} {'rejected as a false alarm' if f['rejected'] else 'acknowledged'} by {f['closed_by']}"
              + (f": {f['note']}" if f["note"] else ""))
     else:
-        _say(f"{_n(len(reply['findings']), 'open finding')} on {site}")
+        _say(f"{_n(len(reply['findings']), 'finding' if args.command != 'ack' and args.all else 'open finding')} on {site}")
         for f in reply["findings"]:
             false = f"; {_n(f['false_alarms'], 'false alarm')} on this point" if f.get("false_alarms") else ""
-            _say(f"  {f['id']:<5} {f['status']:<8} {f['point']:<16} {f['text']}  ({f['robot']}, mission {f['mission_id']}{false})")
+            closed = f"; {'rejected' if f['rejected'] else 'acknowledged'} by {f['closed_by']}" if f.get("closed_at") is not None and f.get("closed_by") else ""
+            _say(printable(f"  {f['id']:<5} {f['status']:<8} {f['point']:<16} {f['text']}  ({f['robot']}, mission {f['mission_id']}{false}{closed})"))
     if args.json:
         print(json.dumps(reply))
     return 0
@@ -110,6 +111,7 @@ def add(sub) -> None:
     rep.set_defaults(func=_cmd_report)
     al = sub.add_parser("alarms", help="the open alarms of a site", description="List the open findings (warnings, alarms, points left "
                         "unread), through the running service.")
+    al.add_argument("--all", action="store_true", help="every finding, acknowledged and rejected ones too, newest first")
     ack = sub.add_parser("ack", help="answer an alarm", description="Acknowledge a finding (or --reject it: a false alarm), through the "
                          "running service; the answer is kept with it.")
     ack.add_argument("finding", metavar="ALARM", help="the finding's number (F12 or 12), as patrol alarms lists it")

@@ -4,7 +4,8 @@ the mission's MCAP (``patrol/readings``), warnings and alarms published on
 in the live view; and the same key's queryable, where an operator lists the open findings and
 answers one.
 
-A request is ``{}`` (list the open findings, each with its point's ``false_alarms``), or ``{"ack": N, "by": NAME, "note": TEXT}`` /
+A request is ``{}`` (list the open findings, each with its point's ``false_alarms``), ``{"all": true}``
+(every finding, answered ones too, newest first), or ``{"ack": N, "by": NAME, "note": TEXT}`` /
 ``{"reject": N, "by": NAME, "note": TEXT}`` (a false alarm); the reply is ``{"findings": [...]}``
 or the finding answered, or ``reply_err`` ``{"error"}``. Each published alarm is the JSON
 ``{"id", "site", "mission_id", "robot", "point", "status", "value", "unit", "rule", "text", "at"}``.
@@ -17,7 +18,7 @@ from datetime import datetime, timezone
 
 from mission.errors import RequestError
 from mission.results.grading import ALARM, NOT_READ, WARN, finding_doc
-from mission.service.common import log
+from mission.service.common import log, operator_event
 from mission.site.text import has_control
 from transport.keys import alarms_key
 from transport.messages import decode_json
@@ -33,6 +34,8 @@ def parse_alarms_request(payload: bytes) -> tuple[str, object]:
         raise RequestError(usage)
     if not data:
         return "list", None
+    if data == {"all": True}:
+        return "all", None
     verb = next((k for k in ("ack", "reject") if k in data), None)
     if verb is None or set(data) - {verb, "by", "note"}:
         raise RequestError(usage)
@@ -92,6 +95,8 @@ class Alarms:
         if svc.state is None:
             raise RequestError("alarms request: this service keeps no state (no --records): it has no findings")
         site = svc.site.config.site
+        if verb == "all":  # (every finding, open or answered, newest first)
+            return {"findings": [finding_doc(f) for f in sorted(svc.state.findings(site), key=lambda f: (f["at"], f["id"]), reverse=True)]}
         if verb == "list":  # (with each point's false alarms so far: how far to trust it)
             false = {}
             for f in svc.state.findings(site):
@@ -104,8 +109,8 @@ class Alarms:
         if known["closed_at"] is not None:
             raise RequestError(f"alarms request: F{number} was answered already ({known['closed_by'] or known['resolved']})")
         done = svc.state.close_finding(site, number, by, svc.clock(), note, verb == "reject")
-        log.info("finding F%d %s by %s%s", number, "rejected as a false alarm" if verb == "reject" else "acknowledged", by,
-                 f": {note}" if note else "")
+        operator_event(svc, [known["mission_id"]], known["robot"], f"{by}: F{number} {known['point']} "
+                       + ("rejected as a false alarm" if verb == "reject" else "acknowledged") + (f": {note}" if note else ""))
         return {"finding": finding_doc(done)}
 
     def close(self) -> None:

@@ -16,7 +16,7 @@ import re
 from mission.site.loading import usable_blockages
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.service import core as c
-from mission.service.common import ServiceStopping, log
+from mission.service.common import ServiceStopping, log, operator_event, operator_of
 from planner.polygons import MAX_POINTS, problem
 from transport.messages import decode_json
 
@@ -27,6 +27,8 @@ def parse_blockage_request(payload: bytes, bounds=None) -> tuple[str, object]:
     """("list", None), ("clear", id) or ("add", (id, polygon, reason)); RequestError names what
     is wrong. ``bounds``: the map's (x_min, y_min, x_max, y_max): a polygon must lie on it."""
     data = decode_json(payload, "blockages request") if payload else {}
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "by"}  # (who asks: operator_of)
     if not isinstance(data, dict) or len(data) > 1 or (data and next(iter(data)) not in ("add", "clear")):
         raise RequestError('blockages request: must be {} (list), {"add": {"id", "polygon", "reason"}} or {"clear": "<id>"}')
     if not data:
@@ -83,6 +85,12 @@ class Blockages:
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
         svc = self.service
         kind, arg = parse_blockage_request(payload, svc.site.grid.world_bounds)
+        by = operator_of(payload, "blockages request")
+        if by and kind != "list":
+            with svc.lock:
+                running = [m for m in svc.core.plans if m not in svc.core.ended]
+            operator_event(svc, running, "", f"{by}: blockage {arg if kind == 'clear' else arg[0]} "
+                           + ("cleared" if kind == "clear" else f"added ({arg[2] or 'no reason given'})"))
         updated, unserved = [], []
         cleared = None
         if kind == "clear" and arg in self.left_out:  # (one set aside at start: its row goes)

@@ -12,27 +12,28 @@ from transport.zenoh import missions_key
 
 def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
     """Ask the service for a mission; returns its reply or raises PlanningError with its error."""
-    return _ask(session, missions_key(site_name), site_name, {**request, "timeout_s": timeout}, timeout)
+    return ask(session, missions_key(site_name), site_name, {**request, "timeout_s": timeout}, timeout)
 
 
 def request_blockages(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
     """Add (``{"add": {...}}``), clear (``{"clear": id}``) or list (``{}``) the service's blockages."""
-    return _ask(session, blockages_key(site_name), site_name, request, timeout)
+    return ask(session, blockages_key(site_name), site_name, request, timeout)
 
 
 def request_control(session, site_name: str, request: dict, timeout: float = 30.0) -> dict:
     """Cancel a mission, pause or resume robots (``{"cancel": {...}}``, ``{"pause": {...}}``,
     ``{"resume": {...}}``); the reply says what each robot did."""
-    return _ask(session, control_key(site_name), site_name, request, timeout)
+    return ask(session, control_key(site_name), site_name, request, timeout)
 
 
 def request_alarms(session, site_name: str, request: dict, timeout: float = 30.0) -> dict:
     """List the open findings (``{}``), or answer one (``{"ack": N, "by": NAME, "note": TEXT}``,
     ``{"reject": N, ...}``: a false alarm)."""
-    return _ask(session, alarms_key(site_name), site_name, request, timeout)
+    return ask(session, alarms_key(site_name), site_name, request, timeout)
 
 
-def _ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:
+def ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:
+    """One request on ``key`` (a queryable of ``site_name``'s service): its reply, or PlanningError."""
     t0 = time.monotonic()
     for reply in session.get(key, payload=json.dumps(request), timeout=timeout):
         if reply.ok is not None:

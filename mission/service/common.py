@@ -10,6 +10,7 @@ from pathlib import Path
 
 from mission.errors import RequestError, StateError
 from mission.site.nodes import is_via_node, order_of
+from mission.site.text import has_control
 from mission.planning.plan import Plan
 from transport.messages import decode_json
 
@@ -21,10 +22,30 @@ class ServiceStopping(Exception):
     gives a mission up over it or records it; each drops what it was doing."""
 
 
-REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s"}
+REQUEST_KEYS = {"points", "robots", "mission_id", "timeout_s", "by"}
 REQUEST_QUEUE = 64  # requests waiting to be planned; more are refused at once
 LOST_GRACE_S = 10.0  # a robot's liveliness gone this long (no state either) before it counts as lost: a
 # router restart or a short link cut loses every token at once, and must not end the mission
+
+
+MAX_BY = 100
+
+
+def operator_of(payload: bytes, what: str) -> str:
+    """Who asks, as a request's ``by`` names them ("" when it names no one): the user a console
+    logged in, kept with what they did. RequestError when ``by`` is not a name."""
+    data = decode_json(payload, what) if payload else {}
+    by = data.get("by", "") if isinstance(data, dict) else ""
+    if not isinstance(by, str) or len(by) > MAX_BY or has_control(by) or "\n" in by or (by and not by.strip()):
+        raise RequestError(f"{what}: by must name who asks (1-{MAX_BY} characters, no control characters)")
+    return by.strip()
+
+
+def operator_event(service, missions, robot: str, text: str) -> None:
+    """An operator's act kept in the record of each of ``missions`` (``patrol audit`` lists them)."""
+    for mission in dict.fromkeys(m for m in missions if m):
+        service.recorder.write(mission, lambda mlog: mlog.event("operator", robot, text))
+    log.info("operator: %s", text)
 
 
 def parse_request(payload: bytes) -> dict:
@@ -48,6 +69,8 @@ def parse_request(payload: bytes) -> dict:
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
             raise RequestError("mission request: timeout_s must be a positive number of seconds")
         out["timeout_s"] = float(t)
+    if "by" in data:
+        out["by"] = operator_of(payload, "mission request")
     for key in ("points", "robots"):
         value = data.get(key, "all")
         if value != "all" and not (isinstance(value, list) and all(isinstance(v, str) for v in value) and len(value) <= 10_000):

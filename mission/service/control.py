@@ -16,7 +16,7 @@ import time
 
 from mission.errors import PlanningError, RequestError
 from mission.site.factsheets import problems
-from mission.service.common import log
+from mission.service.common import log, operator_event, operator_of
 from mission.service.decisions import Instant
 from transport.errors import TransportError
 from transport.messages import Action, Factsheet, InstantActions, decode, decode_json, encode, timestamp
@@ -33,6 +33,8 @@ def parse_control_request(payload: bytes) -> tuple[str, str, object]:
     data = decode_json(payload, "control request") if payload else None
     usage = ('control request: must be {"cancel": {"mission_id": ..., "robots": "all" | [ids]}}, '
              '{"pause": {"robots": [ids]}} or {"resume": {"robots": [ids]}}')
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "by"}  # (who asks: operator_of)
     if not isinstance(data, dict) or len(data) != 1 or next(iter(data)) not in ("cancel", "pause", "resume"):
         raise RequestError(usage)
     verb, body = next(iter(data.items()))
@@ -108,6 +110,7 @@ class Control:
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:
         svc = self.service
         verb, mission, robots = parse_control_request(payload)
+        by = operator_of(payload, "control request")
         with svc.lock:
             op = svc.core.operator
             if verb == "cancel":
@@ -117,6 +120,9 @@ class Control:
                 decisions = op.pause(robots) if verb == "pause" else op.resume(robots)
                 chosen = list(robots)
             svc.apply(decisions)
+            if by:
+                for rid in chosen:
+                    operator_event(svc, [mission or svc.core.progress[rid].mission], rid, f"{by}: {verb} {rid}")
             deadline = time.monotonic() + CONTROL_WAIT_S
             while not all(self._done(verb, rid) for rid in chosen) and (left := deadline - time.monotonic()) > 0:
                 svc.lock.wait(min(left, 0.2))
