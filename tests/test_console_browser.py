@@ -100,9 +100,11 @@ def test_an_operator_follows_blocks_pauses_and_answers_an_alarm_and_the_record_k
             assert abs(d["x"] - x) <= 0.5 and abs(d["y"] - y) <= 0.5
             back = page.evaluate(f"window.patrolView.toWorld({d['sx']}, {d['sy']})")
             assert abs(back[0] - x) <= 0.5 and abs(back[1] - y) <= 0.5  # (drawn on the map where the bus says)
-        wait_for(lambda: any(page.evaluate("window.patrolView.drawn()")[r]["header"] > first[r]["header"] + 5 for r in first), 20, "new states")
-        later = page.evaluate("window.patrolView.drawn()")
-        assert any(abs(later[r]["x"] - first[r]["x"]) + abs(later[r]["y"] - first[r]["y"]) > 0.05 for r in first), (first, later)
+        moved = lambda later: any(abs(later[r]["x"] - first[r]["x"]) + abs(later[r]["y"] - first[r]["y"]) > 0.05 for r in first)  # noqa: E731
+        later = wait_for(lambda: (lambda d: d if moved(d) else None)(page.evaluate("window.patrolView.drawn()")), 60, "a robot's mark to move")
+        for rid, d in later.items():  # (and still where the bus says)
+            x, y, _p = world.states[rid][d["header"]]
+            assert abs(d["x"] - x) <= 0.5 and abs(d["y"] - y) <= 0.5
         shot(page, "console-site")
         # pause dog-1 from the page: its state says paused (and it stays where a blockage can be drawn ahead of it)
         page.locator("#robots .robot", has_text="dog-1").get_by_role("button", name="Pause").click()

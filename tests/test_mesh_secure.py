@@ -114,6 +114,6 @@ def test_a_secured_mesh_keeps_each_site_to_itself_and_the_control_room_reads_the
 
 def _ask_at(session, site: str, what: str, request: dict, timeout: float = 3.0) -> dict:
     """A request to ``site``'s ``what`` queryable from outside every namespace (the control room)."""
-    from mission.service.client import _ask
+    from mission.service.client import ask
 
-    return _ask(session, f"{site}/patrol/{site}/{what}", site, request, timeout)
+    return ask(session, f"{site}/patrol/{site}/{what}", site, request, timeout)

@@ -76,7 +76,7 @@ class NodePosition(_Msg):
 
 class Node(_Msg):
     nodeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     nodeDescription: str | None = None
     released: bool
     nodePosition: NodePosition | None = None
@@ -97,7 +97,7 @@ class NurbsTrajectory(_Msg):
 
 class Edge(_Msg):
     edgeId: str
-    sequenceId: int = Field(ge=0)
+    sequenceId: int = Field(ge=0, le=UINT32_MAX)
     edgeDescription: str | None = None
     released: bool
     startNodeId: str

@@ -19,6 +19,7 @@ function el(tag, attrs, ...kids) {
   for (const k of kids.flat()) if (k !== null && k !== undefined && k !== false) e.append(k instanceof Node ? k : String(k));
   return e;
 }
+function put(node, ...kids) { node.replaceChildren(...kids.flat().filter((k) => k !== null && k !== undefined && k !== false)); }
 const can = (a) => state.me && state.me.abilities.includes(a);
 const enc = encodeURIComponent;
 function toast(text, bad) {
@@ -62,7 +63,7 @@ function showLogin() {
   clearTimers();
   state.me = null;
   document.getElementById("bar").hidden = true;
-  document.getElementById("view").replaceChildren();
+  put(document.getElementById("view"));
   document.getElementById("login-view").hidden = false;
   document.getElementById("login-user").focus();
 }
@@ -92,7 +93,7 @@ function nav() {
   }
   if (can("users")) links.push(["#/users", "Users"]);
   const here = location.hash.split("/").slice(0, 2).join("/");
-  n.replaceChildren(...links.map(([h, t]) => el("a", { href: h, "aria-current": h.split("/").slice(0, 2).join("/") === here ? "page" : null, text: t })));
+  put(n, ...links.map(([h, t]) => el("a", { href: h, "aria-current": h.split("/").slice(0, 2).join("/") === here ? "page" : null, text: t })));
   document.getElementById("who").textContent = `${state.me.user} (${state.me.role})`;
 }
 async function start() {
@@ -109,13 +110,13 @@ async function route() {
   if (site && site !== state.site) { state.site = site; state.doc = null; state.img = null; state.live = null; state.positions = {}; }
   nav();
   const view = document.getElementById("view");
-  view.replaceChildren(el("p", { class: "muted", text: "Loading…" }));
+  put(view, el("p", { class: "muted", text: "Loading…" }));
   try {
     if (state.site && !state.doc && page !== "sites" && page !== "users") state.doc = await api(`/api/site/${enc(state.site)}`);
     const pages = { site: sitePage, missions: missionsPage, alarms: alarmsPage, point: pointPage, schedule: schedulePage, sites: sitesPage, users: usersPage };
     await (pages[page] || sitePage)(view, page === "point" ? b : a === undefined ? undefined : b);
   } catch (e) {
-    view.replaceChildren(el("p", { class: "cut", role: "alert", text: `This page cannot be shown: ${e.message}` }));
+    put(view, el("p", { class: "cut", role: "alert", text: `This page cannot be shown: ${e.message}` }));
   }
 }
 
@@ -223,13 +224,13 @@ function details() {
   const box = document.getElementById("details");
   if (!box) return;
   const sel = state.selected;
-  if (!sel) { box.replaceChildren(el("p", { class: "muted", text: "Click a robot or a point on the map for its details." })); return; }
+  if (!sel) { put(box, el("p", { class: "muted", text: "Click a robot or a point on the map for its details." })); return; }
   const [kind, id] = [sel.slice(0, sel.indexOf(":")), sel.slice(sel.indexOf(":") + 1)];
   const live = state.live || { robots: [], grades: {} };
   if (kind === "robot") {
     const r = live.robots.find((x) => x.id === id) || { id };
     const pos = state.positions[id];
-    box.replaceChildren(el("h3", { text: `Robot ${id}` }), el("div", { class: "grid2" },
+    put(box, el("h3", { text: `Robot ${id}` }), el("div", { class: "grid2" },
       "State", el("span", { text: r.state || "" }), "Mission", el("span", { text: r.mission_id || "none" }),
       "Next node", el("span", { text: r.next || "" }), "Waits for", el("span", { text: r.waits_for || "nothing" }),
       "Last node", el("span", { text: r.last_node || "" }), "Position", el("span", { text: pos ? `${pos.x.toFixed(2)}, ${pos.y.toFixed(2)} m, heading ${(pos.theta * 180 / Math.PI).toFixed(0)}°` : "unknown" }),
@@ -238,7 +239,7 @@ function details() {
     const p = state.doc.points.find((x) => x.id === id);
     if (!p) return;
     const lim = p.measure || {};
-    box.replaceChildren(el("h3", { text: `Point ${p.id}` }), el("div", { class: "grid2" },
+    put(box, el("h3", { text: `Point ${p.id}` }), el("div", { class: "grid2" },
       "Name", el("span", { text: p.name || "" }), "Last grade", el("span", { class: `status-${live.grades[p.id] || ""}`, text: live.grades[p.id] || "not read yet" }),
       "Measures", el("span", { text: lim.kind ? `${lim.kind}${lim.unit ? " in " + lim.unit : ""}` : "nothing" }),
       "Limits", el("span", { text: [lim.warn !== undefined ? `warn ${lim.warn}` : "", lim.alarm !== undefined ? `alarm ${lim.alarm}` : ""].filter(Boolean).join(", ") || "none" })),
@@ -248,13 +249,13 @@ function details() {
 function sidePanels() {
   const live = state.live || { robots: [], blockages: [] };
   const robots = document.getElementById("robots");
-  if (robots) robots.replaceChildren(el("h2", { text: "Robots" }), ...live.robots.map((r) => el("div", { class: "robot" },
+  if (robots) put(robots, el("h2", { text: "Robots" }), ...live.robots.map((r) => el("div", { class: "robot" },
     el("div", {}, el("strong", { text: r.id }), " ", el("span", { class: "muted", text: `${r.state}${r.mission_id ? " on " + r.mission_id : ""}` })),
     r.next ? el("div", { text: `next ${r.next}` }) : null, r.waits_for ? el("div", { class: "status-warn", text: `waits: ${r.waits_for}` }) : null,
     el("div", { class: "row" }, el("button", { type: "button", onclick: () => { state.selected = "robot:" + r.id; details(); draw(); }, text: "Details" }),
       robotControls(r.id, r.paused_by_operator || r.state === "paused")))));
   const blocks = document.getElementById("blockages");
-  if (blocks) blocks.replaceChildren(el("h2", { text: "Blockages" }), live.blockages.length ? null : el("p", { class: "muted", text: "None." }),
+  if (blocks) put(blocks, el("h2", { text: "Blockages" }), live.blockages.length ? null : el("p", { class: "muted", text: "None." }),
     ...live.blockages.map((b) => el("div", { class: "row" }, el("strong", { text: b.id }), el("span", { text: b.reason || "" }),
       can("unblock") ? el("button", { type: "button", onclick: () => act("unblock", { id: b.id }, refreshLive), text: "Remove" }) : null)));
   if (live.error) toast(live.error, true);
@@ -305,7 +306,7 @@ async function sitePage(view) {
     el("button", { type: "button", onclick: () => { fit(canvas); draw(); }, text: "Fit" }),
     can("block") ? el("button", { type: "button", onclick: () => { state.drawing = { from: null, to: null }; canvas.classList.add("drawing"); document.getElementById("block-form").hidden = false; toast("Drag a rectangle on the map for the blockage"); }, text: "Add blockage" }) : null,
     el("span", { class: "legend muted" }, el("span", { text: "O ok" }), el("span", { text: "W warning" }), el("span", { text: "A alarm" }), el("span", { text: "N not read" }), el("span", { text: "· no reading" })));
-  view.replaceChildren(el("h1", { text: `Site ${state.site}` }), el("div", { class: "site" },
+  put(view, el("h1", { text: `Site ${state.site}` }), el("div", { class: "site" },
     el("div", {}, el("div", { class: "mapbox" }, tools, canvas), can("block") ? blockForm() : null),
     el("div", {}, el("div", { class: "panel", id: "details" }), el("div", { class: "panel", id: "robots" }), el("div", { class: "panel", id: "blockages" }))));
   if (!state.img) {
@@ -389,7 +390,7 @@ async function missionsPage(view, missionId) {
   if (missionId) parts.push(await missionDetail(rows.find((m) => m.mission_id === missionId), findings.findings));
   if (can("request")) parts.push(requestForm());
   parts.push(el("div", { class: "panel" }, el("h2", { text: "All missions" }), rows.length ? table : el("p", { class: "muted", text: "No mission yet." })));
-  view.replaceChildren(...parts);
+  put(view, ...parts);
 }
 async function missionDetail(m, findings) {
   if (!m) return el("p", { class: "cut", text: "No such mission on this site." });
@@ -419,7 +420,7 @@ async function missionDetail(m, findings) {
     const out = document.getElementById("audit");
     if (!out) return;
     out.className = a.ok ? "status-ok" : "status-alarm";
-    out.replaceChildren(el("strong", { text: `Audit: ${a.ok ? "passed" : "FAILED"}` }), el("ul", {}, a.checks.map((c) => el("li", { text: `[${c.skipped ? "skip" : c.passed ? "ok" : "FAIL"}] ${c.name}: ${c.detail}` }))),
+    put(out, el("strong", { text: `Audit: ${a.ok ? "passed" : "FAILED"}` }), el("ul", {}, a.checks.map((c) => el("li", { text: `[${c.skipped ? "skip" : c.passed ? "ok" : "FAIL"}] ${c.name}: ${c.detail}` }))),
       a.operators && a.operators.length ? el("div", {}, el("strong", { text: "Operator events" }), el("ul", {}, a.operators.map((o) => el("li", { text: o })))) : "");
   }).catch((e) => { const out = document.getElementById("audit"); if (out) out.textContent = `Audit: ${e.message}`; });
   return box;
@@ -455,7 +456,7 @@ async function alarmsPage(view) {
     shown = key;
     const open = doc.findings.filter((f) => f.closed_at === null || f.closed_at === undefined);
     const done = doc.findings.filter((f) => !(f.closed_at === null || f.closed_at === undefined));
-    view.replaceChildren(el("h1", { text: "Alarms" }), el("div", { class: "panel" }, el("h2", { text: `Open (${open.length})` }), findingsTable(open, true)),
+    put(view, el("h1", { text: "Alarms" }), el("div", { class: "panel" }, el("h2", { text: `Open (${open.length})` }), findingsTable(open, true)),
       el("div", { class: "panel" }, el("h2", { text: "Acknowledged and rejected" }), findingsTable(done, false)));
   };
   await paint();
@@ -487,7 +488,7 @@ async function pointPage(view, point) {
   const doc = await api(`/api/site/${enc(state.site)}/point/${enc(point)}`);
   const canvas = el("canvas", { width: "800", height: "300", role: "img", "aria-label": `readings of ${point} over time, with its limits` });
   const unit = (doc.point.measure || {}).unit || "";
-  view.replaceChildren(el("h1", { text: `Point ${point}` }), doc.point.name ? el("p", { text: doc.point.name }) : null,
+  put(view, el("h1", { text: `Point ${point}` }), doc.point.name ? el("p", { text: doc.point.name }) : null,
     el("div", { class: "panel" }, el("h2", { text: "Trend" }), canvas, el("p", { class: "muted", text: `${doc.false_alarms} false alarm(s) on this point` })),
     el("div", { class: "panel" }, el("h2", { text: "Each patrol" }), el("table", {}, el("thead", {}, el("tr", {}, ["When", "Value", "Grade", "Mission"].map((h) => el("th", { text: h })))),
       el("tbody", {}, doc.history.slice().reverse().map((r) => el("tr", {}, el("td", { text: localTime(r.at) }), el("td", { text: r.value === null ? "" : `${r.value} ${unit}` }),
@@ -500,7 +501,7 @@ async function schedulePage(view) {
   const sites = await api("/api/sites");
   const me = sites.sites.find((s) => s.site === state.site) || { next: [] };
   const entries = state.doc.schedule;
-  view.replaceChildren(el("h1", { text: `Schedule of ${state.site}` }), el("p", { class: "muted", text: `Times in the site's zone, ${state.doc.timezone}.` }),
+  put(view, el("h1", { text: `Schedule of ${state.site}` }), el("p", { class: "muted", text: `Times in the site's zone, ${state.doc.timezone}.` }),
     el("div", { class: "panel" }, el("h2", { text: "Next patrols" }), me.next.length ? el("table", {}, el("tbody", {}, me.next.map((n) => el("tr", {}, el("td", { text: n.key }), el("td", { text: n.at.replace("T", " ") }), el("td", { text: Array.isArray(n.robots) ? n.robots.join(", ") : n.robots })))))
       : el("p", { class: "muted", text: "None in the next days." })),
     el("div", { class: "panel" }, el("h2", { text: "Daily patrols" }), entries.length ? el("table", {}, el("thead", {}, el("tr", {}, ["Name", "At", "Days", "On"].map((h) => el("th", { text: h })))),
@@ -512,7 +513,7 @@ async function sitesPage(view) {
   const paint = async () => {
     const doc = await api("/api/sites");
     state.fleet = doc.sites;
-    view.replaceChildren(el("h1", { text: "Control room" }), el("table", { id: "sites" }, el("thead", {}, el("tr", {}, ["Site", "Link", "Missions", "Robots", "Open alarms", ""].map((h) => el("th", { text: h })))),
+    put(view, el("h1", { text: "Control room" }), el("table", { id: "sites" }, el("thead", {}, el("tr", {}, ["Site", "Link", "Missions", "Robots", "Open alarms", ""].map((h) => el("th", { text: h })))),
       el("tbody", {}, doc.sites.map((s) => el("tr", { "data-site": s.site }, el("td", {}, el("strong", { text: s.site }), s.namespace ? el("span", { class: "muted", text: ` (${s.namespace})` }) : null),
         el("td", { class: s.alive ? "status-ok" : "cut", text: s.alive ? "alive" : `cut off${s.last_heard ? ", last heard " + localTime(s.last_heard) : ""}` }),
         el("td", { text: s.missions.map((m) => m.mission_id).join(", ") || "none" }), el("td", { text: s.robots.map((r) => `${r.id} ${r.state}`).join(", ") }),
@@ -531,7 +532,7 @@ async function usersPage(view) {
     el("label", { for: "u-pass", text: "Password" }), el("input", { id: "u-pass", type: "password", autocomplete: "new-password", required: true, minlength: 8 })),
     el("div", { class: "row" }, el("button", { type: "submit", class: "primary", text: "Save user" })));
   form.addEventListener("submit", (ev) => { ev.preventDefault(); change({ name: form.querySelector("#u-name").value, role: form.querySelector("#u-role").value, password: form.querySelector("#u-pass").value }); });
-  view.replaceChildren(el("h1", { text: "Users" }), el("div", { class: "panel" }, el("table", {}, el("tbody", {}, doc.users.map((u) => el("tr", {}, el("td", { text: u.name }), el("td", { text: u.role }),
+  put(view, el("h1", { text: "Users" }), el("div", { class: "panel" }, el("table", {}, el("tbody", {}, doc.users.map((u) => el("tr", {}, el("td", { text: u.name }), el("td", { text: u.role }),
     el("td", {}, u.name === state.me.user ? el("span", { class: "muted", text: "you" }) : el("button", { type: "button", onclick: () => change({ name: u.name, remove: true }), text: "Remove" }))))))), form);
 }
 
