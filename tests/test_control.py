@@ -59,7 +59,7 @@ def test_a_cancel_mid_edge_stops_the_robot_where_it_is_and_ends_the_mission_canc
     assert {a.actionStatus for a in st.actionStates if a.actionType == "inspect"} == {"FAILED"}
     assert fleet.core.busy([rid]) == {}  # free for the next patrol
     with pytest.raises(PlanningError, match="no robot of it can take an update now .done, cancelled"):
-        fleet.core.update(plan.mission_id, "all", [rid])
+        fleet.core.updates.begin(plan.mission_id, "all", [rid])
     # the other robot finishes; the mission ends cancelled, saying where the robot stopped
     other = plan.robots[1].robot.id
     out = fleet.run([other], max(rp.duration_s for rp in plan.robots) + 5.0)

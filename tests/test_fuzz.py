@@ -406,8 +406,8 @@ def handled(svc, state: dict) -> None:
     from transport.keys import robot_key
 
     raw = json.dumps(state).encode()
-    svc._on_state(SimpleNamespace(key_expr=robot_key(state["manufacturer"], "dog-1", "state"), payload=SimpleNamespace(to_bytes=lambda: raw),
-                                  timestamp=None), "dog-1")
+    svc.inbox.on_state(SimpleNamespace(key_expr=robot_key(state["manufacturer"], "dog-1", "state"), payload=SimpleNamespace(to_bytes=lambda: raw),
+                                       timestamp=None), "dog-1")
 
 
 def test_a_refusal_whose_description_holds_a_lone_surrogate_fails_no_handler(service):

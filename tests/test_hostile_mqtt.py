@@ -111,19 +111,19 @@ def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_disp
             forger.start()
             try:
                 wait_for(lambda: any("ALARM" in r.getMessage() and "two sources" in r.getMessage() for r in caplog.records), 20, "the alarm")
-                assert svc.core.withheld(rid)
+                assert svc.core.trust.withheld(rid)
                 mid = request_mission(fleet.bus.open(), site.config.site, {})["mission_id"]
                 wait_for(lambda: any("withheld" in r.getMessage() for r in caplog.records), 20, "the order withheld")
                 assert fleet.robot.sim.order is None or fleet.robot.sim.order.orderId != order_of(mid, rid)  # (never reached the robot)
                 wait_for(lambda: len(shown) >= 8, 20, "a few more forged states")
-                assert svc.core.withheld(rid)  # (the forger goes on: so does the doubt)
+                assert svc.core.trust.withheld(rid)  # (the forger goes on: so does the doubt)
             finally:
                 stop.set()
                 forger.join()
                 attacker.loop_stop()
             assert (1.0, 1.0) not in shown
             assert svc.wait_finished(mid, 90)
-            assert fleet.robot.sim.order.orderId == order_of(mid, rid) and not svc.core.withheld(rid)
+            assert fleet.robot.sim.order.orderId == order_of(mid, rid) and not svc.core.trust.withheld(rid)
             assert any("trusted again" in r.getMessage() for r in caplog.records)
         finally:
             fleet.close()

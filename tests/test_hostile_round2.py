@@ -348,10 +348,10 @@ def test_two_services_for_one_site_alarm_withhold_every_order_and_the_control_ro
         first = MissionService(site, bus.service_session)
         second = MissionService(site, bus.open())  # (started by mistake beside it, no namespace)
         try:
-            assert "served by another process too" in second.core.site_doubt  # (known before it could dispatch)
+            assert "served by another process too" in second.core.trust.site_doubt  # (known before it could dispatch)
             wait_for(lambda: sum("ALARM site yard is served by another process too" in r.getMessage() for r in caplog.records) == 2, 10,
                      "the first service to see the second, and both to say so")
-            assert first.core.site_doubt
+            assert first.core.trust.site_doubt
             capsys.readouterr()
             assert main(["fleet", "--connect", bus.endpoint, "--json"]) == 3
             (entry,) = json.loads(capsys.readouterr().out)["sites"]
@@ -368,7 +368,7 @@ def test_two_services_for_one_site_alarm_withhold_every_order_and_the_control_ro
             second.close()
         wait_for(lambda: any("trusted again" in r.getMessage() and "keys are its own again" in r.getMessage() for r in caplog.records), 10,
                  "the first service on its own again")
-        assert not first.core.site_doubt
+        assert not first.core.trust.site_doubt
         first.close()
 
 
@@ -380,10 +380,10 @@ def test_two_sites_without_namespaces_on_one_link_are_both_listed_warned_of_and_
     with Bus() as bus:
         services = [MissionService(a, bus.service_session), MissionService(b, bus.open())]
         try:
-            wait_for(lambda: all(s.core.site_doubt for s in services), 10, "both services to see the other")
-            assert "the service of site south is on this site's keys" in services[0].core.site_doubt
-            assert "the service of site north is on this site's keys" in services[1].core.site_doubt
-            assert services[0].core.withheld("dog-1") and services[1].core.withheld("dog-1")
+            wait_for(lambda: all(s.core.trust.site_doubt for s in services), 10, "both services to see the other")
+            assert "the service of site south is on this site's keys" in services[0].core.trust.site_doubt
+            assert "the service of site north is on this site's keys" in services[1].core.trust.site_doubt
+            assert services[0].core.trust.withheld("dog-1") and services[1].core.trust.withheld("dog-1")
             capsys.readouterr()
             main(["fleet", "--connect", bus.endpoint, "--json"])
             sites = {s["site"]: s for s in json.loads(capsys.readouterr().out)["sites"]}

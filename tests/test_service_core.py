@@ -16,6 +16,7 @@ from mission.planning.plan import plan_site
 from mission.sim.robot import simulated
 from mission.service import core as c
 from mission.service.store import RobotRow
+from mission.service.updates import NotYet
 from mission.vda.orders import build_order, order_nodes
 from tests.sites import make_site
 from transport.messages import timestamp
@@ -177,26 +178,26 @@ def test_a_silent_robot_gets_its_grace_and_a_lost_one_hands_its_points_over(site
     (a, b) = (rp.robot.id for rp in plan.robots)
     core = fleet.core
     fleet.run([a, b], stops(plan.robots[0])[0].eta_s + 0.5)  # a has passed its first stop
-    assert core.alive(a, True, 10.0, in_grace=False) == [c.StopGrace(a)]
-    out = core.alive(a, False, 10.0, in_grace=False)
+    assert core.losses.alive(a, True, 10.0, in_grace=False) == [c.StopGrace(a)]
+    out = core.losses.alive(a, False, 10.0, in_grace=False)
     assert out[0] == c.StartGrace(a) and out[1].kind == "robot silent"
-    assert core.alive(a, False, 10.0, in_grace=True) == []  # already waiting
+    assert core.losses.alive(a, False, 10.0, in_grace=True) == []  # already waiting
     # a state heard meanwhile starts the grace again (lost: no liveliness and no state for 10 s); with its liveliness, stops it
     assert kinds(fleet.report(a, 30.0), c.StartGrace) and not kinds(fleet.report(a, 30.5), c.StopGrace)
-    core.alive(a, True, 10.0, in_grace=True)
+    core.losses.alive(a, True, 10.0, in_grace=True)
     assert kinds(fleet.report(a, 31.0), c.StopGrace)
-    core.alive(a, False, 10.0, in_grace=False)
-    out = core.grace_over(a, 10.0)
+    core.losses.alive(a, False, 10.0, in_grace=False)
+    out = core.losses.grace_over(a, 10.0)
     assert c.Save(a) in out and [d.kind for d in kinds(out, c.Note)] == ["robot lost"]
     (replan,) = kinds(out, c.Replan)
     assert replan == c.Replan(plan.mission_id, "all", (b,), why=f"robot {a} lost", then_home=a)
-    assert core.grace_over(a, 10.0) == []  # lost once
+    assert core.losses.grace_over(a, 10.0) == []  # lost once
     # the update for b: every point not yet passed by either robot, from b's next node
-    upd = core.update(plan.mission_id, "all", (b,))
+    upd = core.updates.begin(plan.mission_id, "all", (b,))
     passed = {n.id for n in core.progress[a].reached} | {n.id for n in core.progress[b].reached}
     assert set(upd.starts) == {b} and set(upd.points) == {p.id for p in site.config.inspection} - passed - {upd.starts[b].node_id}
     # back in time: it follows its order again
-    out = core.alive(a, True, 10.0, in_grace=False)
+    out = core.losses.alive(a, True, 10.0, in_grace=False)
     assert not core.progress[a].lost and [d.kind for d in kinds(out, c.Note)] == ["robot back"]
 
 
@@ -205,8 +206,8 @@ def test_the_only_robot_lost_leaves_the_mission_incomplete(site):
     fleet = Fleet(site, one)
     rid = one.robots[0].robot.id
     fleet.run([rid], 2.0)
-    fleet.core.alive(rid, False, 10.0, in_grace=False)
-    out = fleet.core.grace_over(rid, 10.0)
+    fleet.core.losses.alive(rid, False, 10.0, in_grace=False)
+    out = fleet.core.losses.grace_over(rid, 10.0)
     (ended,) = kinds(out, c.Ended)
     assert ended.status == c.INCOMPLETE and f"robot {rid} lost and no other robot to take its points" in ended.note
     assert kinds(out, c.Replan) == []
@@ -228,14 +229,14 @@ def test_a_refused_order_drops_the_robot_and_a_refused_update_is_planned_again(s
     (refusal,) = kinds(_refusing(fleet, a, 1.0, 0), c.Refusal)
     assert (refusal.robot, refusal.update_id, refusal.kind) == (a, 0, "orderError")
     assert kinds(_refusing(fleet, a, 1.5, 0), c.Refusal) == []  # the same refusal is handled once
-    out = fleet.core.after_refusal(refusal)
+    out = fleet.core.losses.after_refusal(refusal)
     assert c.ClearOrder(a) in out and fleet.core.progress[a].dropped.startswith("refused its order (orderError")
     (replan,) = kinds(out, c.Replan)
     assert replan.robots == (b,) and replan.points == "all" and replan.then_home == "" and not replan.retry_of
     # a refused update (orderUpdateId > 0) of b: planned again from where it is, for b alone
     fleet.core.progress[b].update_id = 1
     (refusal,) = kinds(_refusing(fleet, b, 2.0, 1, "orderUpdateError"), c.Refusal)
-    out = fleet.core.after_refusal(refusal)
+    out = fleet.core.losses.after_refusal(refusal)
     (retry,) = kinds(out, c.Replan)
     assert retry.robots == (b,) and retry.retry_of == b and retry.points == fleet.core.outstanding([b])
     assert not refusal.overtaken and f"{b} rejected orderUpdateId 1" in kinds(out, c.Alarm)[0].text
@@ -252,7 +253,7 @@ def test_an_update_the_robot_overtook_is_planned_again_without_an_alarm(site, pl
     rid, sim = rp.robot.id, fleet.sims[rp.robot.id]
     t = stops(rp)[0].eta_s + 0.5
     fleet.run([rid], t)
-    upd = fleet.core.update(plan.mission_id, "all", [rid])
+    upd = fleet.core.updates.begin(plan.mission_id, "all", [rid])
     new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
     ids = fleet.core.dispatched(merged(plan, new), new.robots, True, NOW + t)
     order, _traj = build_order(new.robots[0], plan.mission_id, ids[rid], 1, timestamp(NOW + t), site.config.site)
@@ -261,33 +262,33 @@ def test_an_update_the_robot_overtook_is_planned_again_without_an_alarm(site, pl
     assert not sim.accept_order(order, late) and "update must start at the next node" in sim.errors[-1].errorDescription
     (refusal,) = kinds(fleet.report(rid, late), c.Refusal)
     assert refusal.overtaken and refusal.update_id == 1
-    out = fleet.core.after_refusal(refusal)
+    out = fleet.core.losses.after_refusal(refusal)
     assert kinds(out, c.Alarm) == []
     assert "it had passed the node the update starts at" in kinds(out, c.Note)[0].text
     (retry,) = kinds(out, c.Replan)
     assert retry.robots == (rid,) and retry.retry_of == rid
     # the retry starts past the node it overtook
-    assert fleet.core.update(plan.mission_id, "all", [rid]).starts[rid].sequence_id > stitch.sequence_id
+    assert fleet.core.updates.begin(plan.mission_id, "all", [rid]).starts[rid].sequence_id > stitch.sequence_id
 
 
 def test_route_updates_are_refused_naming_what_is_wrong(site, plan):
     fleet = Fleet(site, plan)
     a, b = (rp.robot.id for rp in plan.robots)
     with pytest.raises(RequestError, match="unknown mission_id 'nope'"):
-        fleet.core.update("nope", "all", "all")
+        fleet.core.updates.begin("nope", "all", "all")
     with pytest.raises(RequestError, match="robot 'dog-9' is not in mission"):
-        fleet.core.update(plan.mission_id, "all", ["dog-9"])
-    with pytest.raises(c.NotYet, match="no robot of it can take an update now"):
-        fleet.core.update(plan.mission_id, "all", "all")  # no robot has reported yet: soon, perhaps
+        fleet.core.updates.begin(plan.mission_id, "all", ["dog-9"])
+    with pytest.raises(NotYet, match="no robot of it can take an update now"):
+        fleet.core.updates.begin(plan.mission_id, "all", "all")  # no robot has reported yet: soon, perhaps
     for rp in plan.robots:
         fleet.core.progress[rp.robot.id].lost = True
     with pytest.raises(PlanningError, match="no robot of it can take an update now") as info:
-        fleet.core.update(plan.mission_id, "all", "all")  # all gone: never
-    assert not isinstance(info.value, c.NotYet)
+        fleet.core.updates.begin(plan.mission_id, "all", "all")  # all gone: never
+    assert not isinstance(info.value, NotYet)
     for rp in plan.robots:
         fleet.core.progress[rp.robot.id].lost = False
     fleet.run([a], 1.0)
-    upd = fleet.core.update(plan.mission_id, "all", "all")
+    upd = fleet.core.updates.begin(plan.mission_id, "all", "all")
     assert set(upd.starts) == {a}
 
 
@@ -297,7 +298,7 @@ def test_an_update_sets_the_stops_after_what_was_passed_and_counts_once_echoed(s
     rid = rp.robot.id
     t = stops(rp)[0].eta_s + 0.5
     fleet.run([rid], t)
-    upd = fleet.core.update(plan.mission_id, [s.id for s in stops(rp) if not is_start_node(s.id)][1:2], [rid])
+    upd = fleet.core.updates.begin(plan.mission_id, [s.id for s in stops(rp) if not is_start_node(s.id)][1:2], [rid])
     new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
     ids = fleet.core.dispatched(plan, new.robots, True, NOW + t)
     prog = fleet.core.progress[rid]

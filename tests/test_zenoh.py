@@ -174,7 +174,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
         assert {0, taken} <= {st["orderUpdateId"] for st in states if st["orderId"] == order_of(mid, "dog-1")} <= set(range(taken + 1))
         # a stale update (0 after 1) and an inconsistent one are refused and reported
         order0 = robot.sim.order.model_copy(update={"orderUpdateId": 0})
-        pub = service.publishers["dog-1"][0]
+        pub = service.outbox.publishers["dog-1"][0]
         pub.put(encode(order0))
         assert wait_for(lambda: any("stale" in (e.errorDescription or "") for e in robot.sim.errors))
         wrong = robot.sim.order.model_copy(update={"orderUpdateId": 5, "nodes": robot.sim.order.nodes[1:],

@@ -28,6 +28,7 @@ from mission.results.audit import regraded
 from mission.sim.robot import simulated
 from mission.service import core as c
 from mission.service.common import merged
+from mission.service.updates import NotYet
 from mission.vda.orders import build_order
 from transport.keys import robot_key
 from transport.messages import InstantActions, timestamp
@@ -105,7 +106,7 @@ class World:
             return
         left = self.core.outstanding([rp.robot.id for rp in self.core.plans[mission].robots])
         points = [p for k, p in enumerate(left) if k != len(left) - 1 - keep % max(len(left), 1)]
-        gone = self.core.withdrawn(mission, points, "all")
+        gone = self.core.updates.withdrawn(mission, points, "all")
         try:
             self._update(mission, points, "all")
         except (ConfigError, PlanningError, RequestError):
@@ -134,13 +135,13 @@ class World:
         """Its link goes down: its liveliness token goes, its states are not heard."""
         if robot not in self.down:
             self.down.add(robot)
-            self.apply(self.core.alive(robot, False, GRACE_S, robot in self.grace))
+            self.apply(self.core.losses.alive(robot, False, GRACE_S, robot in self.grace))
 
     def op_back(self, robot: str) -> None:
         """Its link comes back: liveliness, ONLINE, and the order cached for it."""
         if robot in self.down:
             self.down.discard(robot)
-            self.apply(self.core.alive(robot, True, GRACE_S, robot in self.grace))
+            self.apply(self.core.losses.alive(robot, True, GRACE_S, robot in self.grace))
             if robot in self.cached:
                 self._deliver(robot, *self.cached[robot])
             self.apply(self.core.online(robot, "conn"))
@@ -204,7 +205,7 @@ class World:
         for rid, since in sorted(self.grace.items()):
             if self.t - since >= GRACE_S:
                 del self.grace[rid]
-                self.apply(self.core.grace_over(rid, GRACE_S, NOW + self.t))
+                self.apply(self.core.losses.grace_over(rid, GRACE_S, NOW + self.t))
         self.replans, waiting = [], self.replans
         for d, tries in waiting:
             self._replan(d, tries)
@@ -303,7 +304,7 @@ class World:
             elif isinstance(d, c.StopGrace):
                 self.grace.pop(d.robot, None)
             elif isinstance(d, c.Refusal):
-                self.apply(self.core.after_refusal(d))
+                self.apply(self.core.losses.after_refusal(d))
             elif isinstance(d, c.Replan):
                 self._replan(d, NOT_YET_STEPS)
             elif isinstance(d, c.Reserve):
@@ -325,14 +326,14 @@ class World:
 
     def _update(self, mission: str, points, robots, again=()):
         """A route update planned as the service plans one; None when nothing is worth sending."""
-        upd = self.core.update(mission, points, robots, again)
+        upd = self.core.updates.begin(mission, points, robots, again)
         try:
             plan = self.plan_site(self.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})),
                              starts=upd.starts, mission_id=mission, elapsed_s=round(self.t - (self.core.started[mission] - NOW), 3),
                              blockages=tuple(sorted(self.blockages.items())), fixed=upd.fixed)
         finally:
-            c.planned(self.core, upd.starts)
-        useful = self.core.worth_sending(plan)
+            self.core.updates.planned(upd.starts)
+        useful = self.core.updates.worth_sending(plan)
         if not useful:
             c.unserved(self.core, plan)
             return plan
@@ -342,7 +343,7 @@ class World:
     def _replan(self, d, tries: int) -> None:
         try:
             self._update(d.mission, d.points, d.robots, d.again)
-        except c.NotYet:
+        except NotYet:
             if tries > 0:
                 self.replans.append((d, tries - 1))
                 return
@@ -356,12 +357,12 @@ class World:
 
     def _replan_failed(self, d, why: str) -> None:
         if d.retry_of:
-            self.apply(self.core.drop(d.mission, d.retry_of, d.why))
+            self.apply(self.core.losses.drop(d.mission, d.retry_of, d.why))
         else:
-            self.apply(self.core.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {why}"))
+            self.apply(self.core.losses.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {why}"))
 
     def _home(self, mission: str, robot: str) -> None:
-        start = self.core.next_node(mission, robot)
+        start = self.core.updates.next_node(mission, robot)
         if start is None:
             return
         try:

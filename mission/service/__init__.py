@@ -1,8 +1,9 @@
 """The mission service: plans on request, publishes orders, follows the robots, re-plans around
 refusals and losses, records and resumes. ``core`` is what it believes and decides (pure: values
-in, decisions out); ``adapter`` carries that out over Zenoh, SQLite and MCAP; ``requests`` is
-the queue and worker for mission requests, ``recording`` the missions' records; ``common``
-holds the request format and limits."""
+in, decisions out), with its parts ``trust``, ``losses``, ``updates``, ``operator``, ``passage``
+and ``findings``; ``adapter`` carries that out over Zenoh (``inbox``, ``outbox``), SQLite
+(``store``, its ``tables``) and MCAP (``recording``), plans sent by ``dispatching``; ``requests``
+is the queue and worker for mission requests; ``common`` holds the request format and limits."""
 
 from mission.service.adapter import MissionService
 from mission.service.common import (

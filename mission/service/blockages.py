@@ -180,7 +180,7 @@ class Blockages:
             with svc.lock:
                 points = svc.core.outstanding(robots)
             try:
-                plan = svc.replan(mission, points, list(robots))
+                plan = svc.dispatcher.replan(mission, points, list(robots))
             except (ConfigError, PlanningError, RequestError) as exc:
                 log.warning("mission %s: could not be re-planned around blockage %s: %s", mission, ident, exc)
                 unserved.append({"mission_id": mission, "id": "", "reason": f"not re-planned: {svc.public(str(exc))}"})

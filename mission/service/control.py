@@ -98,7 +98,7 @@ class Control:
         """Carry out a ``core.Instant``: the actions to the robot, and into the mission's record."""
         svc = self.service
         r = svc.site.robot(d.robot)
-        msg = InstantActions(headerId=svc._next_header(), timestamp=timestamp(svc.clock()), manufacturer=r.manufacturer, serialNumber=r.id,
+        msg = InstantActions(headerId=svc.outbox.next_header(), timestamp=timestamp(svc.clock()), manufacturer=r.manufacturer, serialNumber=r.id,
                              actions=tuple(Action(actionType=kind, actionId=ident, blockingType="HARD") for kind, ident in d.actions))
         key = robot_key(r.manufacturer, r.id, "instantActions")
         svc.recorder.write(d.mission, lambda mlog: mlog.sent(key, msg))

@@ -4,17 +4,19 @@
 plans and the missions' ends. Events come in as values (a decoded VDA 5050 ``State`` with its
 connection and the service's time, a liveliness change, the grace period of a silent robot
 running out, a refusal handled, a plan dispatched) and decisions go out as values (the frozen
-dataclasses below): record this message, save this robot's progress, clear its cached order,
-start or stop a grace timer, hand these points to these robots, the mission is over. The
-adapter (``mission.service.adapter``) carries them out over Zenoh, SQLite and MCAP; it calls
-the core under one lock, so the core itself needs none.
+dataclasses of ``mission.service.decisions``): record this message, save this robot's progress,
+clear its cached order, start or stop a grace timer, hand these points to these robots, the
+mission is over. Its parts hold one concern each: whose states it believes (``trust``), robots
+lost and back (``losses``), route updates (``updates``), the operator's cancels and pauses
+(``operator``), the precedence (``passage``) and what the patrol reads (``findings``). The
+adapter (``mission.service.adapter``) carries the decisions out over Zenoh, SQLite and MCAP; it
+calls the core and its parts under one lock, so they need none.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from mission.errors import PlanningError, RequestError
 from mission.site.nodes import Node, RobotRow, is_via_node, order_of
 from mission.planning.plan import Plan, Start
 from mission.vda.orders import order_nodes
@@ -44,10 +46,12 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
 )
 from mission.service.operator import CANCELLED, OperatorControl
 from mission.service.findings import Findings
+from mission.service.losses import Losses
 from mission.service.passage import Passage
+from mission.service.trust import Trust
+from mission.service.updates import RouteUpdates
 from mission.vda.reports import (
     RobotProgress,
-    StateGate,
     has_finished,
     outstanding,
     acked,
@@ -57,7 +61,6 @@ from mission.vda.reports import (
     passed,
     passed_through,
     planned_nodes,
-    points_left,
     reached_nodes,
     refused_updates,
     take_blockage,
@@ -65,13 +68,7 @@ from mission.vda.reports import (
 )
 
 
-class NotYet(PlanningError):
-    """No robot can take an update now, but some may soon: they are in the mission and have not
-    reported on its order yet (just dispatched)."""
-
-
 FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.service.store names them; and operator.CANCELLED)
-MAX_UPDATE_RETRIES = 3  # refused updates in a row re-planned from where the robot is, before it is given up
 ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
 MAX_RESENDS = 3  # ... this many times, then an alarm
 AWAY_M = 0.2  # a robot further than this from its home pose (the orders' allowedDeviationXY) begins a new mission where it stands
@@ -84,7 +81,6 @@ class ServiceCore:
 
     robots: tuple[tuple[str, str], ...]
     progress: dict = field(default_factory=dict)  # robot id -> RobotProgress
-    gates: dict = field(default_factory=dict)  # robot id -> StateGate
     plans: dict = field(default_factory=dict)  # mission id -> Plan (the current one)
     started: dict = field(default_factory=dict)  # mission id -> service time at dispatch
     incomplete: dict = field(default_factory=dict)  # mission id -> why it cannot be completed
@@ -96,15 +92,19 @@ class ServiceCore:
     operator: OperatorControl = field(init=False)  # cancel, pause, resume
     passage: Passage = field(init=False)  # the precedence: bases, holds, switches
     findings: Findings = field(init=False)  # what the patrol reads
-    site_doubt: str = ""  # why the site's keys are not its own now (another service on them: ``site_conflict``)
+    trust: Trust = field(init=False)  # whose states are taken; what is withheld while in doubt
+    losses: Losses = field(init=False)  # robots silent, lost, dropped or back; their points handed over
+    updates: RouteUpdates = field(init=False)  # where route updates start, what they withdraw, what is worth sending
 
     def __post_init__(self) -> None:
         self.operator = OperatorControl(self)
         self.passage = Passage(self)
         self.findings = Findings(self, self.points)
-        for rid, manufacturer in self.robots:
+        for rid, _manufacturer in self.robots:
             self.progress.setdefault(rid, RobotProgress())
-            self.gates.setdefault(rid, StateGate(rid, manufacturer))
+        self.trust = Trust(self)
+        self.losses = Losses(self)
+        self.updates = RouteUpdates(self)
 
     # --- reports ---------------------------------------------------------------------------------
     def state(self, robot: str, st, connection: str, now: float) -> list:
@@ -112,13 +112,10 @@ class ServiceCore:
         off = off_map(st, self.bounds)
         if off:
             return [Refuse(robot, off)]
-        verdict = self.gates[robot].admit(st.serialNumber, st.manufacturer, st.headerId, st.timestamp, connection, now)
-        out: list = [Alarm(self.progress[robot].mission, robot, verdict.alarm)] if verdict.alarm else []
-        if not verdict.take:
-            return out + ([Refuse(robot, verdict.reason, quiet=not verdict.refused)] if verdict.refused or verdict.held else [])
+        taken, out = self.trust.admit(robot, st, connection, now)
+        if not taken:
+            return out
         prog = self.progress[robot]
-        if verdict.trusted_again:  # one stream again: what was withheld meanwhile is sent now
-            out += [Note(prog.mission, robot, "trusted again", "its states come from one source again")] + self.send_again(robot, now)
         prog.last_state = st
         self.now = max(self.now, now)
         self.passage.moved(prog, st, now)
@@ -142,20 +139,7 @@ class ServiceCore:
             out += self.operator.cancel_outcome(robot, prog, st)
             if prog.finished:
                 return out + [Record(prog.mission)]
-        out.append(Record(prog.mission))
-        # every planned node up to the last one it reports, also those passed while we could
-        # not hear it (the service or the link down), but none it was never released
-        ahead = marks(st)
-        prog.acked = acked(ahead, prog.acked, prog.released.get(st.orderUpdateId, -1), done=not ahead and actions_done(prog, st))
-        new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId,
-                            passed_through(st.lastNodeSequenceId, ahead, prog.acked))
-        prog.reached.extend(new)
-        stops = [n for n in prog.stops if not is_via_node(n.id)]  # (the vias the precedence added are no stops to report)
-        done = sum(1 for n in prog.reached if not is_via_node(n.id))
-        seen = [n for n in new if not is_via_node(n.id)]
-        out += [Note(prog.mission, robot, "reached", f"{n.id} ({done - len(seen) + k + 1}/{len(stops)})") for k, n in enumerate(seen)]
-        if new:
-            out.append(Save(robot))
+        out += [Record(prog.mission), *reached(robot, prog, st)]
         out += self.passage.release(prog.mission, now)
         out += self.findings.on_state(robot, prog, st, now)
         if not prog.finished and has_finished(prog, st):  # (an update counts once the robot's state echoes it)
@@ -164,36 +148,9 @@ class ServiceCore:
             out += self.close_if_done(prog.mission)
         return out
 
-    def withheld(self, robot: str) -> str:
-        """Why nothing is dispatched to ``robot`` now ("": it may be): its site is claimed twice
-        (``site_conflict``), or its states come from two sources (``mission.vda.reports``)."""
-        gate = self.gates.get(robot)
-        return self.site_doubt or (gate.doubt if gate is not None else "")
-
-    def site_conflict(self, why: str, now: float) -> list:
-        """The site's keys are claimed by another service (``why``; "": no longer): an alarm, and
-        nothing dispatched to any robot while it lasts; when it ends, what was withheld is sent."""
-        was, self.site_doubt = self.site_doubt, why
-        if why and not was:  # (into each running mission's record, or the log alone)
-            text = f"{why}: nothing is sent to this site's robots while this lasts"
-            return [Alarm(mid, "", text) for mid in sorted(self.plans) if mid not in self.ended] or [Alarm("", "", text)]
-        if was and not why:
-            return [Note("", "", "trusted again", "this site's keys are its own again")] + [d for rid in sorted(self.progress)
-                                                                                              for d in self.send_again(rid, now)]
-        return []
-
-    def send_again(self, robot: str, now: float) -> list:
-        """The robot's current order, sent again (a dispatch or update withheld while it was in
-        doubt), if it is out on a mission; a robot that has it ignores it."""
-        prog = self.progress[robot]
-        if self.withheld(robot) or prog.mission not in self.plans or prog.finished or prog.lost or prog.cancel:
-            return []
-        prog.sent_at, prog.resends = now, 0
-        return [Resend(prog.mission, robot, prog.update_id)]
-
     def online(self, robot: str, connection: str) -> list:
         """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
-        self.gates[robot].new_connection(connection)
+        self.trust.gates[robot].new_connection(connection)
         op, prog = self.operator, self.progress[robot]
         out: list = [Instant(prog.mission, robot, (("stateRequest", op._action_id("stateRequest", robot)), ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
         if prog.mission in self.plans and not prog.finished and not prog.lost and not prog.cancel:
@@ -208,76 +165,6 @@ class ServiceCore:
     def mission_of(self, robot: str) -> str:
         return self.progress[robot].mission if robot in self.progress else ""
 
-    def alive(self, robot: str, alive: bool, grace_s: float, in_grace: bool) -> list:
-        """The robot's liveliness token came (``alive``) or went; ``in_grace``: its grace period runs."""
-        prog = self.progress.get(robot)
-        if prog is None:
-            return []
-        prog.alive = alive
-        if alive:
-            out: list = [StopGrace(robot)]
-            if prog.lost and not prog.finished and not prog.dropped:  # back: it follows its current order again
-                prog.lost = False
-                out += [Save(robot), Note(prog.mission, robot, "robot back", "liveliness regained"), Unreserve(robot)]
-            return out
-        if prog.mission and not prog.finished and not prog.lost and not in_grace:
-            # a lost link or a lost robot? wait: a router restart takes every token away at once
-            return [StartGrace(robot), Note(prog.mission, robot, "robot silent", f"liveliness lost; lost after {grace_s:g} s unless it comes back")]
-        return []
-
-    def grace_over(self, robot: str, grace_s: float, now: float | None = None) -> list:
-        """The grace period passed with neither liveliness nor a state: the robot is lost, its
-        points go to the mission's others and it is sent home."""
-        prog = self.progress[robot]
-        if prog.alive or prog.finished or prog.lost or not prog.mission:
-            return []
-        self.now = max(self.now, now if now is not None else self.now)
-        prog.lost = True
-        self.findings.kept_from(prog.mission, outstanding([prog]), f"robot {robot} lost (no liveliness and no state for {grace_s:g} s)")
-        reserve = self.passage.reserve(prog.mission, robot)
-        return [Save(robot), Note(prog.mission, robot, "robot lost", f"no liveliness and no state for {grace_s:g} s"),
-                *([reserve] if reserve is not None else []), *self.reassign(prog.mission, robot, home=True)]
-
-    def after_refusal(self, r: Refusal) -> list:
-        """A refused first order drops the robot (its points go to the others); a refused update
-        is planned again from the robot's next node, at most ``MAX_UPDATE_RETRIES`` times in a row. An
-        update the robot overtook is no fault of the robot's: noted, without an alarm."""
-        out = refusal_said(r)
-        prog = self.progress[r.robot]
-        taken = prog.last_state.orderUpdateId if prog.last_state is not None and prog.last_state.orderId == prog.order_id else -1
-        in_a_row = sum(1 for u in refused_updates(prog) if u > taken)  # (since the last update it took)
-        if r.update_id > 0 and in_a_row <= MAX_UPDATE_RETRIES:
-            return out + [Replan(r.mission, self.outstanding([r.robot]), (r.robot,), why=f"refused its order ({r.kind}: {r.why})",
-                                 retry_of=r.robot)]
-        return out + self.drop(r.mission, r.robot, f"refused its order ({r.kind}: {r.why})")
-
-    def drop(self, mission: str, robot: str, why: str) -> list:
-        """Take a robot out of a running mission: its cached order is cleared (it never drives
-        it later) and its points go to the mission's other robots."""
-        prog = self.progress[robot]
-        if prog.mission != mission or prog.finished or prog.lost:
-            return []
-        prog.lost, prog.dropped = True, why
-        self.findings.kept_from(mission, outstanding([prog]), f"robot {robot} {why}")
-        return [Save(robot), ClearOrder(robot), *self.reassign(mission, robot, home=False)]
-
-    def reassign(self, mission: str, gone: str, home: bool) -> list:
-        """The points of robot ``gone`` to the mission's robots still in it, or the mission is incomplete."""
-        others = tuple(rp.robot.id for rp in self.plans[mission].robots
-                       if rp.robot.id != gone and not self.progress[rp.robot.id].lost and not self.progress[rp.robot.id].cancel
-                       and not self.progress[rp.robot.id].cancelled)
-        what = self.progress[gone].dropped or "lost"
-        if not others:
-            return self.give_up(mission, f"robot {gone} {what} and no other robot to take its points")
-        return [Replan(mission, "all", others, why=f"robot {gone} {what}", then_home=gone if home else "")]
-
-    def give_up(self, mission: str, why: str) -> list:
-        """The mission cannot be completed: say why; it ends once its robots are done or gone."""
-        self.incomplete[mission] = why
-        f = self.findings
-        f.kept_from(mission, [p for p in f.requested.get(mission, ()) if f.outcome(mission, p) is None and (mission, p) not in f.why], why)
-        return [Note(mission, "", "incomplete", why), *self.close_if_done(mission)]
-
     # --- plans -------------------------------------------------------------------------------------
     def outstanding(self, robot_ids) -> list[str]:
         return outstanding(self.progress[rid] for rid in robot_ids)
@@ -285,100 +172,6 @@ class ServiceCore:
     def busy(self, robot_ids) -> dict:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
         return {r: p.mission for r in robot_ids if (p := self.progress.get(r)) is not None and p.mission and not p.finished and not p.lost}
-
-    def update(self, mission: str, points, robots, again=()) -> Update:
-        """Where a route update of ``mission`` starts: each chosen robot that reports on the
-        mission stitches at its next node; ``points`` ('all': every one not yet passed) less
-        those passed or stitched at (but ``again``: passed, to visit again). RequestError /
-        PlanningError when it cannot be done."""
-        old = self.plans.get(mission)
-        if old is None:
-            raise RequestError(f"mission request: unknown mission_id {mission!r}")
-        mission_robots = [rp.robot.id for rp in old.robots]
-        wanted = self.outstanding(mission_robots) if points == "all" else list(points)
-        retrying = self.findings.retrying(mission)  # (points to read again: passed, and planned again on purpose)
-        if robots != "all":
-            retrying = [p for p in retrying if any(self.findings.retry_by(mission, p) == rid for rid in robots)]
-        wanted += [p for p in retrying if p not in wanted]
-        reached = {n.id for rid in mission_robots for n in self.progress[rid].reached} - set(again) - set(retrying)
-        starts = {}
-        for rid in mission_robots if robots == "all" else robots:
-            if rid not in mission_robots:
-                raise RequestError(f"mission request: robot {rid!r} is not in mission {mission}")
-            prog = self.progress[rid]
-            if prog.cancel and robots != "all":
-                raise RequestError(f"mission request: robot {rid!r} of mission {mission} is being cancelled: it takes no update")
-            if self.passage.horizon(mission, rid) and prog.sent_at is not None and not (prog.lost or prog.finished):
-                raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
-            start = None if prog.lost or prog.finished or prog.cancel else self.next_node(mission, rid)
-            if start is not None:  # (None: gone, done, or not yet reporting on this order: nothing to update)
-                starts[rid] = start
-        if not starts:
-            waiting = any(not self.progress[rid].lost and not self.progress[rid].finished for rid in (mission_robots if robots == "all" else robots))
-            raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
-        # the mission's other robots still driving keep their order, but are planned again from
-        # where their bases end with the others, so that the precedence covers them all
-        fixed = {}
-        if self.passage.missions.get(mission) is not None:
-            asked = set(points) if points != "all" else set()
-            for rid in mission_robots:
-                prog = self.progress[rid]
-                if rid in starts or prog.mission != mission or prog.lost or prog.finished or prog.cancel:
-                    continue
-                if prog.sent_at is not None:
-                    raise NotYet(f"mission {mission}: {rid} has not acknowledged its last order yet: its base may have moved")
-                start = self.next_node(mission, rid)
-                if start is not None:
-                    starts[rid] = start
-                    fixed[rid] = [p for p in self.outstanding([rid]) if p not in asked]
-        stitched = {s.node_id for s in starts.values()}  # ... and the base before it is driven as it is
-        for rid in starts:  # (with a horizon: every node of its base; and the base is not extended while the update is planned)
-            self.progress[rid].replanning = self.passage.horizon(mission, rid)
-            ahead = self.progress[rid].last_state.nodeStates
-            stitched |= {n.nodeId for n in ahead if n.released} if not all(n.released for n in ahead) else set()
-        fixed = {r: tuple(p for p in ps if p not in reached and p not in stitched) for r, ps in fixed.items()}
-        kept = {p for ps in fixed.values() for p in ps}
-        return Update(starts, [p for p in wanted if p not in reached and p not in stitched and p not in kept], fixed)
-
-    def withdrawn(self, mission: str, points, robots) -> set:
-        """The points an operator's route update of ``mission`` for ``points`` ('all' or ids) and
-        ``robots`` ('all' or ids) takes out of it: those its robots had still to do that it no
-        longer asks for (once it is sent, no outcome is due for them: ``Findings.withdraw``)."""
-        plan = self.plans.get(mission)
-        if points == "all" or plan is None:
-            return set()
-        rids = [rp.robot.id for rp in plan.robots] if robots == "all" else [r for r in robots if r in self.progress]
-        gone = set(self.outstanding(rids)) - set(points)
-        if robots == "all":  # (and those asked that no robot's order holds: not served, or left by a robot that is out)
-            gone |= {p for p in self.findings.requested.get(mission, {}) if p not in points and self.findings.outcome(mission, p) is None}
-        return gone
-
-    def next_node(self, mission: str, robot: str) -> Start | None:
-        """The node a robot will reach next on ``mission`` (where an update stitches), as its
-        last state says, or None when it has not reported a node to go to on this mission."""
-        prog = self.progress[robot]
-        st = prog.last_state
-        if st is None or prog.mission != mission or st.orderId != prog.order_id or not st.nodeStates:
-            return None
-        base = [n for n in st.nodeStates if n.released]  # with a horizon, an update starts where the base ends
-        if not base and self.plans.get(mission) is not None:  # it stands at its base's end: there
-            rp = next((rp for rp in self.plans[mission].robots if rp.robot.id == robot), None)
-            at = next((n for n in order_nodes(rp) if n.seq == st.lastNodeSequenceId), None) if rp is not None else None
-            if at is not None:
-                return Start(at.id, at.seq, (at.x, at.y, _heading(rp, at)))
-        nxt = base[-1] if base and len(base) < len(st.nodeStates) else st.nodeStates[0]
-        pos = nxt.nodePosition
-        return Start(nxt.nodeId, nxt.sequenceId, (pos.x, pos.y, pos.theta or 0.0))
-
-    def worth_sending(self, plan: Plan) -> tuple:
-        """The robot plans of an update worth sending: a robot with no point left before and
-        none now keeps its order (an update would only repeat its way home), unless the update
-        has a precedence (then every robot of it gets its gates), or the robot refused its last
-        update (the mission ends only once its state echoes one it took)."""
-        if plan.fleet is not None and plan.fleet.passages:
-            return plan.robots
-        refused = {rid for rid, p in self.progress.items() if p.update_id in refused_updates(p)}  # (its state must echo an update it takes)
-        return tuple(rp for rp in plan.robots if rp.order.sequence or points_left(self.progress[rp.robot.id]) or rp.robot.id in refused)
 
     def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
@@ -493,24 +286,6 @@ def off_map(st, bounds) -> str:
     return ""
 
 
-def _heading(rp, node) -> float:
-    """The heading a robot plan has when it leaves ``node`` (an OrderNode)."""
-    import numpy as np
-
-    traj = (rp.drive or rp.timed).trajectory
-    return float(traj.yaw[min(int(np.searchsorted(traj.t, node.depart_s - 1e-9)), len(traj.t) - 1)])
-
-
-def refusal_said(r: Refusal) -> list:
-    """The record's note of a refusal, and the operator's alarm unless the robot overtook the update."""
-    out: list = [Note(r.mission, r.robot, "order refused", f"orderUpdateId {r.update_id}: {r.kind}: {r.why}"
-                      + (" (it had passed the node the update starts at; planned again from where it is)" if r.overtaken else ""))]
-    if not r.overtaken:
-        out.append(Alarm(r.mission, r.robot, f"{r.robot} rejected orderUpdateId {r.update_id} of {r.mission} ({r.kind}: {r.why}); "
-                                             + ("planned again from where it is" if r.update_id > 0 else "its points go to the others")))
-    return out
-
-
 def where(core: ServiceCore, robots, homes: dict) -> dict:
     """Robot id -> Start for those of ``robots`` that stand away from their home pose
     (``homes``: id -> (x, y, theta)), as their last state says (a cancelled patrol left them
@@ -544,6 +319,23 @@ def entering(core: ServiceCore, polygon) -> dict:
             if ahead.any() and (distance(polygon, traj.x[ahead], traj.y[ahead]) <= rp.robot.radius).any():
                 out.setdefault(mission, []).append(rp.robot.id)
     return {m: tuple(r) for m, r in out.items()}
+
+
+def reached(robot: str, prog: RobotProgress, st) -> list:
+    """The nodes the robot's state says it has reached, added to its progress: every planned node
+    up to the last one it reports, also those passed while the service could not hear it (the
+    service or the link down), but none it was never released; a note for each stop, and its
+    progress saved."""
+    ahead = marks(st)
+    prog.acked = acked(ahead, prog.acked, prog.released.get(st.orderUpdateId, -1), done=not ahead and actions_done(prog, st))
+    new = reached_nodes(prog.stops, {n.seq for n in prog.reached}, st.lastNodeId, st.lastNodeSequenceId,
+                        passed_through(st.lastNodeSequenceId, ahead, prog.acked))
+    prog.reached.extend(new)
+    stops = [n for n in prog.stops if not is_via_node(n.id)]  # (the vias the precedence added are no stops to report)
+    done = sum(1 for n in prog.reached if not is_via_node(n.id))
+    seen = [n for n in new if not is_via_node(n.id)]
+    out: list = [Note(prog.mission, robot, "reached", f"{n.id} ({done - len(seen) + k + 1}/{len(stops)})") for k, n in enumerate(seen)]
+    return out + ([Save(robot)] if new else [])
 
 
 def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
@@ -586,8 +378,3 @@ def unserved(core: ServiceCore, plan: Plan) -> None:
     for u in plan.limits.unserved:
         core.findings.kept_from(plan.mission_id, [u.id], f"not served: {u.reason}")
 
-
-def planned(core: ServiceCore, robots) -> None:
-    """A route update for ``robots`` was planned (or could not be): their bases may be extended again."""
-    for rid in robots:
-        core.progress[rid].replanning = False

@@ -58,7 +58,7 @@ class ClearOrder:
 
 @dataclass(frozen=True)
 class StartGrace:
-    """The robot went silent: start its grace period (``ServiceCore.grace_over`` when it runs out)."""
+    """The robot went silent: start its grace period (``ServiceCore.losses.grace_over`` when it runs out)."""
 
     robot: str
 
@@ -72,7 +72,7 @@ class StopGrace:
 
 @dataclass(frozen=True)
 class Refusal:
-    """The robot refused its order or an update: decide with ``ServiceCore.after_refusal``."""
+    """The robot refused its order or an update: decide with ``ServiceCore.losses.after_refusal``."""
 
     mission: str
     robot: str

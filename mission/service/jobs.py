@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import time
-
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.site.nodes import is_point
 from mission.planning.plan import plan_site
 from mission.service.common import log
-from mission.service.core import NotYet, Replan, ready
+from mission.service.core import Replan, ready
 from mission.service.recording import rebuild, recovered
 from mission.service.store import ACTIVE, INCOMPLETE
 
@@ -35,7 +33,7 @@ class Patrols:
             return
         try:
             svc.control.check_fit(svc.robot_ids(run.request["robots"]))
-            plan = svc.new_patrol(run.request["points"], run.request["robots"], f"schedule {run.key}")
+            plan = svc.dispatcher.new_patrol(run.request["points"], run.request["robots"], f"schedule {run.key}")
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
             log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
@@ -56,43 +54,19 @@ class Patrols:
             self.run(run)
 
 
-def standing(svc, robots) -> dict:
-    """Where the robots away from home stand (a new mission begins there)."""
-    from mission.service.core import where
-
-    with svc.lock:
-        return where(svc.core, svc.robot_ids(robots), {r.id: r.start for r in svc.site.config.robots})
-
-
-NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
-
-
-def when_ready(decide, lock):
-    """``decide()`` under ``lock``, tried again while it raises NotYet (robots that have not
-    reported on their latest order yet), at most ``NOT_YET_TRIES`` times."""
-    for attempt in range(NOT_YET_TRIES):
-        try:
-            with lock:
-                return decide()
-        except NotYet:
-            if attempt == NOT_YET_TRIES - 1:
-                raise
-            time.sleep(NOT_YET_WAIT_S)
-
-
 def carry_out(svc, d: Replan) -> None:
     """Plan a Replan decision; when it cannot be planned, the core decides what follows."""
     with svc.lock:
         had = {r: set(svc.core.outstanding([r])) for r in d.robots}  # (what each had before: the rest is handed to it)
     try:
-        plan = svc.replan(d.mission, d.points, d.robots, again=d.again)  # (waits while the robots have not reported on their orders yet)
+        plan = svc.dispatcher.replan(d.mission, d.points, d.robots, again=d.again)  # (waits while the robots have not reported on their orders yet)
     except (ConfigError, PlanningError, RequestError) as exc:
         with svc.lock:
             if d.retry_of:  # a refused update that cannot be planned again: the robot is out
                 log.warning("mission %s: the refused update of %s cannot be planned again: %s", d.mission, d.retry_of, exc)
-                svc.apply(svc.core.drop(d.mission, d.retry_of, d.why))
+                svc.apply(svc.core.losses.drop(d.mission, d.retry_of, d.why))
             else:
-                svc.apply(svc.core.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {exc}"))
+                svc.apply(svc.core.losses.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {exc}"))
         return
     if not d.retry_of:
         log.info("mission %s: %s; %s", d.mission, d.why, handed_text(plan, had))
@@ -113,7 +87,7 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
     """The current order of a robot whose points went to others: from its next node straight
     home (an update it takes if it comes back, the same way as any update)."""
     with svc.lock:
-        start = svc.core.next_node(mission_id, robot_id)
+        start = svc.core.updates.next_node(mission_id, robot_id)
     if start is None:
         return
     try:
@@ -123,7 +97,7 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
     except (ConfigError, PlanningError) as exc:
         log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc)
         return
-    svc.dispatch(plan, update=True)
+    svc.dispatcher.dispatch(plan, update=True)
     log.info("mission %s: %s told to go home when it comes back", mission_id, robot_id)
 
 
@@ -162,7 +136,7 @@ def resume_missions(svc) -> None:
                                       svc.state.history(site, set(current.request.points), not_of=m.id))
             previous = recovered(m.records[-1]) if m.records else None
             svc.recorder.resumed(first, current, previous)
-        svc.publish(m.id, to_send, {rp.robot.id: svc.core.progress[rp.robot.id].update_id for rp in to_send}, "resent")
+        svc.outbox.publish(m.id, to_send, {rp.robot.id: svc.core.progress[rp.robot.id].update_id for rp in to_send}, "resent")
         log.info("resumed mission %s: %d robots still out", m.id, len(to_send))
         with svc.lock:
             svc.apply(svc.core.close_if_done(m.id))

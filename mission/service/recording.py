@@ -166,7 +166,7 @@ def recovered(path_text: str) -> Path | None:
 
 
 def rebuild(site, m) -> tuple[Plan, Plan]:
-    """A stored mission's (mission.service.store.MissionRow) first plan and its current one, re-planned
+    """A stored mission's (mission.service.tables.MissionRow) first plan and its current one, re-planned
     from its requests (plans are deterministic)."""
     first = plan_request(site, m.revisions[0])
     if first.mission_id != m.id:

@@ -6,7 +6,8 @@ so a request is enough to rebuild its plan exactly), each robot's progress (orde
 stops, stops reached, finished, lost), the MCAP part files of each mission, the schedule runs,
 and the last VDA 5050 headerId sent. Every change is its own transaction, committed before the
 service acts on it, so a SIGKILL loses nothing the service had done. ``patrol missions`` reads
-it.
+it. The tables, how a file is opened and checked, and how rows read back as values are
+``mission.service.tables``.
 """
 
 from __future__ import annotations
@@ -18,85 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.errors import StateError
-from mission.site.nodes import Node, RobotRow, without_vias  # noqa: F401  (RobotRow: as the state keeps a robot's progress)
+from mission.site.nodes import RobotRow  # noqa: F401  (as the state keeps a robot's progress)
+from mission.service.tables import MissionRow, connect, filtered, json_or_none, nodes_text, read_missions
 
 STATE_FILE = "state.sqlite"
-SCHEMA_VERSION = 2  # 2: stops as "id#sequenceId", alarms (the holds table was added later, beside: files of either read both ways)
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS missions (
-    id TEXT PRIMARY KEY, site TEXT NOT NULL, status TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '',
-    started_at REAL NOT NULL, updated_at REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS revisions (
-    mission_id TEXT NOT NULL REFERENCES missions(id), revision INTEGER NOT NULL, request TEXT NOT NULL, at REAL NOT NULL,
-    PRIMARY KEY (mission_id, revision));
-CREATE TABLE IF NOT EXISTS robots (
-    mission_id TEXT NOT NULL REFERENCES missions(id), robot TEXT NOT NULL, update_id INTEGER NOT NULL,
-    stops TEXT NOT NULL, reached TEXT NOT NULL, finished INTEGER NOT NULL, lost INTEGER NOT NULL,
-    acked INTEGER NOT NULL DEFAULT -1, PRIMARY KEY (mission_id, robot));
-CREATE TABLE IF NOT EXISTS records (
-    mission_id TEXT NOT NULL REFERENCES missions(id), part INTEGER NOT NULL, path TEXT NOT NULL,
-    PRIMARY KEY (mission_id, part));
-CREATE TABLE IF NOT EXISTS alarms (
-    mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS readings (
-    mission_id TEXT NOT NULL, site TEXT NOT NULL, point TEXT NOT NULL, robot TEXT NOT NULL, attempt INTEGER NOT NULL, at REAL NOT NULL,
-    value TEXT NOT NULL, unit TEXT, status TEXT NOT NULL, rule TEXT NOT NULL, grade TEXT NOT NULL, final INTEGER NOT NULL,
-    action TEXT NOT NULL DEFAULT '');
-CREATE TABLE IF NOT EXISTS findings (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, site TEXT NOT NULL, mission_id TEXT NOT NULL, point TEXT NOT NULL, robot TEXT NOT NULL,
-    status TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, closed_by TEXT, closed_at REAL, note TEXT, rejected INTEGER NOT NULL DEFAULT 0,
-    resolved TEXT);
-CREATE TABLE IF NOT EXISTS holds (
-    mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, until REAL);
-CREATE TABLE IF NOT EXISTS blockages (
-    site TEXT NOT NULL, id TEXT NOT NULL, polygon TEXT NOT NULL, reason TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, id));
-CREATE TABLE IF NOT EXISTS schedule_runs (
-    key TEXT NOT NULL, site TEXT NOT NULL, mission_id TEXT NOT NULL DEFAULT '', status TEXT NOT NULL, at REAL NOT NULL,
-    PRIMARY KEY (site, key));
-"""
-
 ACTIVE, FINISHED, INCOMPLETE = "active", "finished", "incomplete"
-
-
-def _nodes_text(nodes) -> str:
-    return json.dumps([f"{n.id}#{n.seq}" for n in nodes])
-
-
-def _nodes(text: str) -> tuple[Node, ...]:
-    out = []
-    for v in json.loads(text):
-        node, _, seq = v.rpartition("#")
-        out.append(Node(node, int(seq)))
-    return tuple(out)
-
-
-@dataclass(frozen=True)
-class MissionRow:
-    """One mission as stored: its status, requests by revision, robots and record parts."""
-
-    id: str
-    site: str
-    status: str
-    reason: str
-    started_at: float
-    updated_at: float
-    revisions: tuple[dict, ...] = ()
-    robots: tuple[RobotRow, ...] = ()
-    records: tuple[str, ...] = ()
-    alarms: tuple[str, ...] = ()
-    holds: tuple[dict, ...] = ()  # {robot, text, at, until (None: still held)}: the robots held by the precedence
-    damaged: str = ""  # what of its stored rows cannot be read ("" when all can): such a mission is set aside, never resumed
-
-    def to_dict(self) -> dict:
-        return {
-            "mission_id": self.id, "site": self.site, "status": self.status, "reason": self.reason,
-            "started_at": self.started_at, "updated_at": self.updated_at, "revisions": len(self.revisions),
-            "robots": [{"robot": r.robot, "order_update_id": r.update_id, "stops": len(without_vias(r.stops)), "reached": len(without_vias(r.reached)),
-                        "finished": r.finished, "lost": r.lost} for r in self.robots],
-            "records": list(self.records), "alarms": list(self.alarms), "holds": list(self.holds),
-        }
 
 
 @dataclass
@@ -114,28 +41,7 @@ class StateStore:
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.is_file() and self.path.stat().st_size == 0:
-            raise StateError(f"{self.path}: the state file is empty (0 bytes): the missions it held are gone; "
-                              "move it away, or start afresh (patrol serve --fresh)")
-        try:
-            self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
-            check = self._db.execute("PRAGMA quick_check").fetchone()
-            if check is None or check[0] != "ok":
-                raise StateError(f"{self.path}: the state file is damaged ({check[0] if check else 'no answer'}); "
-                                  "move it away, or start afresh (patrol serve --fresh)")
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")  # WAL: a killed process loses no committed transaction
-            self._db.executescript(_SCHEMA)
-            if "acked" not in {c[1] for c in self._db.execute("PRAGMA table_info(robots)")}:  # (a file of an earlier version)
-                self._db.execute("ALTER TABLE robots ADD COLUMN acked INTEGER NOT NULL DEFAULT -1")
-            row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-            if row is None:
-                self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
-            elif int(row[0]) != SCHEMA_VERSION:
-                raise StateError(f"{self.path}: state schema {row[0]}, this version reads {SCHEMA_VERSION}")
-        except sqlite3.DatabaseError as exc:
-            raise StateError(f"{self.path}: not a usable state file: {exc}") from None
+        self._db = connect(self.path)  # (checked, StateError when it cannot be used)
 
     def _tx(self, statements) -> None:
         """One transaction. When the disk is full the statements wait in memory, in order, and
@@ -186,7 +92,7 @@ class StateStore:
     @staticmethod
     def _robot_stmt(mission_id: str, r: RobotRow):
         return ("INSERT OR REPLACE INTO robots (mission_id, robot, update_id, stops, reached, finished, lost, acked) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (mission_id, r.robot, r.update_id, _nodes_text(r.stops), _nodes_text(r.reached), int(r.finished), int(r.lost), r.acked))
+                (mission_id, r.robot, r.update_id, nodes_text(r.stops), nodes_text(r.reached), int(r.finished), int(r.lost), r.acked))
 
     def robot_changed(self, mission_id: str, r: RobotRow, at: float) -> None:
         self._tx([self._robot_stmt(mission_id, r), ("UPDATE missions SET updated_at=? WHERE id=?", (at, mission_id))])
@@ -242,16 +148,8 @@ class StateStore:
 
     def findings(self, site: str | None = None, open_only: bool = False, point: str | None = None) -> list[dict]:
         """Findings, oldest first: {id, site, mission_id, point, robot, status, text, at, closed_by, closed_at, note, rejected, resolved}."""
-        sql, args = "SELECT id, site, mission_id, point, robot, status, text, at, closed_by, closed_at, note, rejected, resolved FROM findings", []
-        where = []
-        for cond, val in (("site=?", site), ("point=?", point)):
-            if val is not None:
-                where.append(cond)
-                args.append(val)
-        if open_only:
-            where.append("closed_at IS NULL")
-        if where:
-            sql += " WHERE " + " AND ".join(where)
+        sql, args = filtered("SELECT id, site, mission_id, point, robot, status, text, at, closed_by, closed_at, note, rejected, resolved FROM findings",
+                             (("site=?", site), ("point=?", point)), ("closed_at IS NULL",) if open_only else ())
         with self._lock:
             rows = self._db.execute(sql + " ORDER BY at, id", args).fetchall()
         keys = ("id", "site", "mission_id", "point", "robot", "status", "text", "at", "closed_by", "closed_at", "note", "rejected", "resolved")
@@ -259,19 +157,14 @@ class StateStore:
 
     def readings(self, site: str | None = None, point: str | None = None, mission_id: str | None = None) -> list[dict]:
         """Readings, oldest first: {mission_id, site, point, robot, attempt, at, value, unit, status, rule, grade, final, action}."""
-        sql, args, where = "SELECT mission_id, site, point, robot, attempt, at, value, unit, status, rule, grade, final, action FROM readings", [], []
-        for cond, val in (("site=?", site), ("point=?", point), ("mission_id=?", mission_id)):
-            if val is not None:
-                where.append(cond)
-                args.append(val)
-        if where:
-            sql += " WHERE " + " AND ".join(where)
+        sql, args = filtered("SELECT mission_id, site, point, robot, attempt, at, value, unit, status, rule, grade, final, action FROM readings",
+                             (("site=?", site), ("point=?", point), ("mission_id=?", mission_id)))
         with self._lock:
             rows = self._db.execute(sql + " ORDER BY at, attempt", args).fetchall()
         keys = ("mission_id", "site", "point", "robot", "attempt", "at", "value", "unit", "status", "rule", "grade", "final", "action")
         out = []
         for r in rows:  # (a reading whose value or grade cannot be read is left out, and counted: ``damaged_readings``)
-            value, grade = _json_or_none(r[6]), _json_or_none(r[10])
+            value, grade = json_or_none(r[6]), json_or_none(r[10])
             if not isinstance(grade, dict) or (value is None and r[6] != "null"):
                 self.damaged_readings.add((r[0], r[2], r[4]))
                 continue
@@ -303,42 +196,9 @@ class StateStore:
 
     # --- reads ------------------------------------------------------------------------------
     def missions(self, site: str | None = None, status: str | None = None) -> list[MissionRow]:
-        """Missions, oldest first, with their revisions, robots and record parts."""
-        sql, args = "SELECT id, site, status, reason, started_at, updated_at FROM missions", []
-        where = []
-        if site is not None:
-            where.append("site=?")
-            args.append(site)
-        if status is not None:
-            where.append("status=?")
-            args.append(status)
-        if where:
-            sql += " WHERE " + " AND ".join(where)
+        """Missions, oldest first, with their revisions, robots and record parts (``tables.read_missions``)."""
         with self._lock:
-            rows = self._db.execute(sql + " ORDER BY started_at, id", args).fetchall()
-            out = []
-            for mid, s, st, reason, t0, t1 in rows:
-                damaged = []
-                revs = tuple(_json_or_none(r) for (r,) in self._db.execute(
-                    "SELECT request FROM revisions WHERE mission_id=? ORDER BY revision", (mid,)))
-                if not all(isinstance(r, dict) for r in revs):
-                    damaged.append("a revision's request is not a JSON object")
-                    revs = tuple(r for r in revs if isinstance(r, dict))
-                robots = []
-                for r, u, a, b, f, lo, ak in self._db.execute(
-                        "SELECT robot, update_id, stops, reached, finished, lost, acked FROM robots WHERE mission_id=? ORDER BY robot", (mid,)):
-                    try:
-                        robots.append(RobotRow(r, int(u), _nodes(a), _nodes(b), bool(f), bool(lo), int(ak)))
-                    except (TypeError, ValueError, AttributeError) as exc:
-                        damaged.append(f"robot {str(r)[:40]!r}'s progress cannot be read ({type(exc).__name__})")
-                robots = tuple(robots)
-                parts = tuple(p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mid,)))
-                alarms = tuple(f"{r}: {t}" if r else t for r, t in self._db.execute(
-                    "SELECT robot, text FROM alarms WHERE mission_id=? ORDER BY at", (mid,)))
-                holds = tuple({"robot": r, "text": t, "at": a, "until": u} for r, t, a, u in self._db.execute(
-                    "SELECT robot, text, at, until FROM holds WHERE mission_id=? ORDER BY at, robot", (mid,)))
-                out.append(MissionRow(mid, s, st, reason, t0, t1, revs, robots, parts, alarms, holds, "; ".join(damaged)))
-        return out
+            return read_missions(self._db, site, status)
 
     def records_of(self, mission_id: str) -> list[str]:
         with self._lock:
@@ -354,7 +214,7 @@ class StateStore:
         """The site's active blockages, by id: {id, polygon, reason, at}."""
         with self._lock:
             rows = self._db.execute("SELECT id, polygon, reason, at FROM blockages WHERE site=? ORDER BY id", (site,)).fetchall()
-        return [{"id": i, "polygon": _json_or_none(p), "reason": r, "at": a} for i, p, r, a in rows]
+        return [{"id": i, "polygon": json_or_none(p), "reason": r, "at": a} for i, p, r, a in rows]
 
     def schedule_runs(self, site: str) -> list[dict]:
         with self._lock:
@@ -364,14 +224,6 @@ class StateStore:
     def close(self) -> None:
         with self._lock:
             self._db.close()
-
-
-def _json_or_none(text):
-    """A stored JSON value, or None where the row was damaged (the caller names and sets it aside)."""
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return None
 
 
 def open_state(records_dir, fresh: bool = False) -> StateStore:

@@ -40,7 +40,7 @@ class SiteEndpoint:
                            session.declare_queryable(history_key(site), self._on_history)]
 
     def _claim(self, key: str, put: bool) -> None:
-        """A service's claim came or went: the site is its own, or it is not (``core.site_conflict``)."""
+        """A service's claim came or went: the site is its own, or it is not (``core.trust.site_conflict``)."""
         parsed = parse_claim_key(key)
         if parsed is None or not parsed[1]:
             return
@@ -48,8 +48,8 @@ class SiteEndpoint:
         with svc.lock:
             (self.claims.add if put else self.claims.discard)(parsed)
             why = claim_conflict(svc.site.config.site, self.claimant, self.claims)
-            if why != svc.core.site_doubt:
-                svc.apply(svc.core.site_conflict(why, svc.clock()))
+            if why != svc.core.trust.site_doubt:
+                svc.apply(svc.core.trust.site_conflict(why, svc.clock()))
 
     def status(self) -> dict:
         from mission.results.grading import finding_doc
@@ -60,7 +60,7 @@ class SiteEndpoint:
         with svc.lock:
             doc = site_status(site, self.started_at, svc.core, alarms,
                               upcoming(svc.site, datetime.fromtimestamp(svc.clock(), tz=timezone.utc)))
-        return doc | {"timezone": svc.site.zone_name, "claimant": self.claimant} | ({"claim_conflict": svc.core.site_doubt} if svc.core.site_doubt else {})
+        return doc | {"timezone": svc.site.zone_name, "claimant": self.claimant} | ({"claim_conflict": svc.core.trust.site_doubt} if svc.core.trust.site_doubt else {})
 
     def history(self, since: float | None = None) -> dict:
         svc = self.service

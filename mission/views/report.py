@@ -84,7 +84,7 @@ def limit_text(measure) -> str:
 
 
 def build(mission, points, readings, findings, integrity, carried=()) -> Report:
-    """``mission``: mission.service.store MissionRow; ``points``: the site's PointConfigs; ``readings``:
+    """``mission``: mission.service.tables MissionRow; ``points``: the site's PointConfigs; ``readings``:
     every stored reading of the site (for the trends; this mission's fill the table);
     ``findings``: the mission's; ``integrity``: one line per record part."""
     by_id = {p.id: p for p in points}

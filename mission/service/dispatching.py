@@ -1,0 +1,121 @@
+"""Plans out to the robots: a new patrol, planned with the points left unread before carried
+over into it; a route update of a running mission, planned from where its robots are (one at a
+time per mission); either dispatched: the core told (``ServiceCore.dispatched``), the plan
+recorded (MCAP) and stored (SQLite), each robot's trajectory and order published
+(``mission.service.outbox``). Part of the adapter: planning runs on the caller's thread (a
+request's worker, a re-plan's own thread), the core is used under the service's lock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+from mission.planning.plan import Plan, plan_site
+from mission.results import ledger
+from mission.service import core as c
+from mission.service.common import ServiceStopping, log, merged
+from mission.service.updates import NotYet
+
+
+class Dispatcher:
+    """The plans of one ``MissionService``, planned and sent."""
+
+    def __init__(self, service):
+        self.service = service
+        self.updating: dict = {}  # mission id -> the lock its route updates are planned under, one at a time
+
+    def new_patrol(self, points, robots, label: str) -> Plan:
+        """Plan and dispatch a new mission (a request, a scheduled patrol), with the points left
+        unread before carried over into it (``results.ledger.carried``: until one is read, or an
+        operator answers its finding)."""
+        svc = self.service
+        carried = []
+        if svc.state is not None and points != "all":
+            points = svc.site.point_ids(points)
+            carried = ledger.carried(points, svc.state.findings(svc.site.config.site, open_only=True), svc.robot_ids(robots),
+                                     svc.site.config.inspection)
+            points = [*points, *(p for p, _m in carried)]
+        plan = plan_site(svc.site, points=points, robots=robots, label=label, starts=standing(svc, robots) or None,
+                         blockages=svc.blockages.current())
+        self.dispatch(plan)
+        for point, mission in carried:
+            log.info("mission %s: %s carried over: not read on mission %s", plan.mission_id, point, mission)
+            svc.recorder.write(plan.mission_id, lambda mlog: mlog.event("carried over", "", f"{point}: not read on mission {mission}"))
+        return plan
+
+    def replan(self, mission_id: str, points, robots, again=(), withdrawn=()) -> Plan:
+        """A route update of a running mission, from each chosen robot's next node (``again``:
+        points passed already to visit again; ``withdrawn``: points an operator took out, kept
+        with the revision so that a restarted service owes no outcome for them either). One at a time per mission: an update planned
+        while another is, from the same states, would stitch where the robot no longer is."""
+        svc = self.service
+        with svc.lock:
+            one = self.updating.setdefault(mission_id, threading.Lock())
+        with one:
+            return self._replan(mission_id, points, robots, again, withdrawn)
+
+    def _replan(self, mission_id: str, points, robots, again, withdrawn) -> Plan:
+        svc = self.service
+        upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again), svc.lock)
+        elapsed = round(max(0.0, svc.clock() - svc.core.started.get(mission_id, svc.clock())), 3)
+        try:
+            plan = plan_site(svc.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
+                             mission_id=mission_id, elapsed_s=elapsed, blockages=svc.blockages.current(), fixed=upd.fixed)
+        finally:
+            with svc.lock:
+                svc.core.updates.planned(upd.starts)
+        with svc.lock:
+            svc.core.findings.withdraw(mission_id, withdrawn)  # (with the decision to send: nothing closes the mission between)
+            useful = svc.core.updates.worth_sending(plan)
+            if not useful:
+                c.unserved(svc.core, plan)
+        if useful:
+            self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
+        return plan
+
+    def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
+        """Publish each robot's trajectory, then its order (update 0, or the next update).
+        ServiceStopping once the service is stopping: nothing of the plan is sent or recorded."""
+        svc = self.service
+        sent, request = plan.robots, plan.request
+        with svc.lock:
+            if svc.closing:  # (set under this lock: a plan finished as the service stops goes nowhere)
+                raise ServiceStopping(f"plan {plan.mission_id} not dispatched: the service is stopping")
+            if update:  # the mission's robots not in this update keep their plans
+                plan = merged(svc.core.plans[plan.mission_id], plan)
+            ids = svc.core.dispatched(plan, sent, update, svc.clock())
+            if not update and svc.state is not None:  # (each point's baseline: its last good readings)
+                svc.core.findings.ledgers[plan.mission_id].history = svc.state.history(svc.site.config.site, set(plan.request.points))
+            svc.recorder.planned(plan, update)
+            if svc.state is not None:
+                rows = [svc.core.row(rp.robot.id) for rp in sent]
+                if update:
+                    svc.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {})},
+                                             svc.clock(), rows)
+                else:
+                    svc.state.mission_started(plan.mission_id, svc.site.config.site, request.to_dict(), svc.core.started[plan.mission_id], rows)
+        svc.outbox.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")
+
+
+def standing(svc, robots) -> dict:
+    """Where the robots away from home stand (a new mission begins there)."""
+    with svc.lock:
+        return c.where(svc.core, svc.robot_ids(robots), {r.id: r.start for r in svc.site.config.robots})
+
+
+NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
+
+
+def when_ready(decide, lock):
+    """``decide()`` under ``lock``, tried again while it raises NotYet (robots that have not
+    reported on their latest order yet), at most ``NOT_YET_TRIES`` times."""
+    for attempt in range(NOT_YET_TRIES):
+        try:
+            with lock:
+                return decide()
+        except NotYet:
+            if attempt == NOT_YET_TRIES - 1:
+                raise
+            time.sleep(NOT_YET_WAIT_S)

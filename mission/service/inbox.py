@@ -1,0 +1,90 @@
+"""What Zenoh delivers to the mission service from its robots: each robot's ``state`` and
+``connection`` on its exact key (with access control a robot is told only of subscribers to its
+own keys) and the robots' liveliness tokens. Each sample is counted, decoded, handed to the core
+under the service's lock and the decisions carried out (``MissionService.apply``); one that does
+not decode is refused and recorded as such, and a bug in handling one never stops the service.
+"""
+
+from __future__ import annotations
+
+from mission.service.common import log
+from mission.service.decisions import Record, Refuse
+from transport.errors import TransportError
+from transport.keys import alive_pattern, parse_alive_key, robot_key
+from transport.messages import Connection, State, decode
+from transport.zenoh import sample_connection, sample_is_put
+
+
+class Inbox:
+    """The subscriptions of one ``MissionService``: its robots' states, connections and liveliness."""
+
+    def __init__(self, service):
+        self.service = service
+        session = service.session
+        self.subscribers = []
+        for r in service.site.config.robots:
+            for topic, handler in (("state", self.on_state), ("connection", self.on_connection)):
+                self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, topic),
+                                                                   lambda sample, rid=r.id, h=handler: h(sample, rid)))
+        self.subscribers.append(session.liveliness().declare_subscriber(alive_pattern(), self.on_alive, history=True))
+
+    def _heard(self, sample) -> tuple[str, bytes]:
+        """A sample's key and payload, counted as received on that key (good or bad)."""
+        key = str(sample.key_expr)
+        self.service.received[key] += 1
+        return key, sample.payload.to_bytes()
+
+    def on_state(self, sample, robot_id: str) -> None:
+        """A state on ``robot_id``'s key: decoded, judged by the core, recorded either way."""
+        svc = self.service
+        key, payload = self._heard(sample)
+        try:
+            st = decode(State, payload)
+        except TransportError as exc:
+            st, decisions = None, [Refuse(robot_id, str(exc))]
+        with svc.lock:
+            try:
+                if st is not None:
+                    decisions = svc.core.state(robot_id, st, sample_connection(sample), svc.clock())
+                if st is not None and svc.core.progress[robot_id].last_state is st:
+                    svc.counts["states"] += 1
+                elif any(isinstance(d, Refuse) for d in decisions):
+                    svc.counts["bad_states"] += 1
+                svc.apply(decisions, key, payload, st)
+            except Exception:  # a bug must not stop the service
+                svc.counts["failures"] += 1
+                log.exception("state from %s not handled", robot_id)
+
+    def on_connection(self, sample, robot_id: str) -> None:
+        """A connection message on ``robot_id``'s key: recorded; an ONLINE one told to the core (``ServiceCore.online``)."""
+        svc = self.service
+        key, payload = self._heard(sample)
+        try:
+            msg = decode(Connection, payload)
+            if msg.serialNumber != robot_id:
+                raise TransportError(f"Connection: the body names {msg.serialNumber}, the key is {robot_id}'s")
+        except TransportError as exc:
+            with svc.lock:
+                svc.apply([Refuse(robot_id, str(exc))], key, payload)
+            return
+        with svc.lock:
+            svc.apply([Record(svc.core.mission_of(robot_id))], key, payload, msg)
+            if msg.connectionState == "ONLINE":
+                svc.apply(svc.core.online(robot_id, sample_connection(sample)))
+
+    def on_alive(self, sample) -> None:
+        svc = self.service
+        robot_id, alive = parse_alive_key(str(sample.key_expr)), sample_is_put(sample)
+        with svc.lock:
+            if robot_id not in svc.core.progress:
+                return
+            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")  # (first: who sees the change sees it)
+            svc.apply(svc.core.losses.alive(robot_id, alive, svc.lost_grace_s, robot_id in svc.timers))
+            svc.lock.notify_all()
+
+    def close(self) -> None:
+        for sub in self.subscribers:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass

@@ -1,0 +1,88 @@
+"""The robots' orders and trajectories as the service publishes them over Zenoh.
+
+Each robot has a cached publisher (late joiners get the latest) on its ``order`` key and one on
+its ``trajectory`` key. ``publish`` sends each robot its current order as its progress in the
+core says (from which node, released how far), unless it is stale or withheld
+(``mission.service.trust``), and writes it into the mission's record; ``clear`` deletes a
+robot's cached order, so that one that (re)joins later never drives a finished order. Every
+message the service sends counts on one VDA 5050 headerId (``next_header``), kept in the state
+file across restarts.
+"""
+
+from __future__ import annotations
+
+from mission.service.common import log
+from mission.vda.orders import build_order
+from transport.keys import robot_key
+from transport.messages import encode, timestamp
+from transport.zenoh import cached_publisher
+
+
+class Outbox:
+    """The order side of one ``MissionService``: its publishers and headerIds."""
+
+    def __init__(self, service):
+        self.service = service
+        self.header_id = 0  # (without a state file: counted here)
+        self.publishers = {r.id: (cached_publisher(service.session, robot_key(r.manufacturer, r.id, "order")),
+                                  cached_publisher(service.session, robot_key(r.manufacturer, r.id, "trajectory")))
+                           for r in service.site.config.robots}
+
+    def publish(self, mission_id: str, sent, ids: dict, kind: str) -> None:
+        """Publish each robot's current order (as its progress says: from which node, released how far)."""
+        svc = self.service
+        if svc.closing:
+            return
+        for rp in sent:
+            with svc.lock:
+                if svc.core.progress[rp.robot.id].mission != mission_id:  # (a resend of a mission the robot has left: stale)
+                    continue
+                if ids[rp.robot.id] < svc.core.progress[rp.robot.id].update_id:  # (a resend overtaken by a later update: stale)
+                    log.info("%s %s update %d to %s not sent: update %d is out", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                             svc.core.progress[rp.robot.id].update_id)
+                    continue
+                why = svc.core.trust.withheld(rp.robot.id)
+                if why:  # (sent once the doubt is over: core.trust.send_again)
+                    log.warning("%s %s update %d to %s withheld: %s", kind, mission_id, ids[rp.robot.id], rp.robot.id, why)
+                    svc.recorder.write(mission_id, lambda m, rp=rp: m.event("withheld", rp.robot.id, why))
+                    continue
+                prog = svc.core.progress[rp.robot.id]
+                through = prog.through if prog.through >= 0 else svc.core.passage.first_through(mission_id, rp, svc.clock())
+                start = prog.from_node if prog.through >= 0 else 0
+            order, traj = build_order(rp, mission_id, ids[rp.robot.id], self.next_header(), timestamp(svc.clock()), svc.site.config.site,
+                                      from_node=start, through=through)
+            order_pub, traj_pub = self.publishers[rp.robot.id]
+            with svc.lock:
+                svc.recorder.write(mission_id, lambda m, rp=rp, traj=traj, order=order: (
+                    m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "trajectory"), traj),
+                    m.sent(robot_key(rp.robot.manufacturer, rp.robot.id, "order"), order),
+                    m.event(kind, rp.robot.id, f"orderUpdateId {ids[rp.robot.id]}")))
+            try:
+                traj_pub.put(encode(traj))
+                order_pub.put(encode(order))
+            except Exception:  # (the service closing under a thread that publishes: nothing to tell)
+                if svc.closing:
+                    return
+                raise
+            log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
+                     len(rp.stop_ids), rp.length_m, rp.duration_s)
+
+    def next_header(self) -> int:
+        """The next VDA 5050 headerId of a message the service sends (orders, instant actions)."""
+        state = self.service.state
+        if state is not None:
+            return state.next_header_id()
+        self.header_id += 1
+        return self.header_id
+
+    def clear(self, robot: str) -> None:
+        """Delete the robot's cached order and trajectory: a robot that (re)joins later must never drive a finished order."""
+        for pub in self.publishers[robot]:
+            pub.delete()
+
+    def close(self) -> None:
+        for pub in (p for pubs in self.publishers.values() for p in pubs):
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
