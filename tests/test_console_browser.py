@@ -210,6 +210,15 @@ def test_text_from_a_site_file_and_from_people_is_shown_as_text(tmp_path, browse
         page.locator("#details").get_by_text(hostile).wait_for()
         assert page.locator("img[src=x]").count() == 0 and page.locator("#blockages script").count() == 0
         shot(page, "console-hostile-text")
+        # a patrol requested from the page, of the points chosen, in the user's name
+        page.get_by_role("link", name="Missions").click()
+        page.locator("#r-points").select_option([p.id for p in world.site.config.inspection[:2]])
+        page.get_by_role("button", name="Request patrol").click()
+        page.locator("#mission h2").wait_for()
+        mission = page.locator("#mission h2").inner_text().split()[1].rstrip(":")
+        plan = world.service.core.plans[mission]
+        assert sorted(s for rp in plan.robots for s in rp.stop_ids if s in {p.id for p in world.site.config.inspection}) == sorted(
+            p.id for p in world.site.config.inspection[:2])
         time.sleep(0.5)
         assert dialogs == [] and not page.errors
     finally:

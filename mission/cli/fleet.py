@@ -298,14 +298,14 @@ def _cmd_demo(args) -> int:
 
 
 def _demo_console(bus, site, args):
-    """The console beside the demo, with a login made for it (an admin, its password new each time)."""
+    """The console beside the demo, with a login made for it (an admin, its password new each
+    time, kept beside the demo's records)."""
     import secrets
-    import tempfile
 
     from mission.console.server import serve_console
     from mission.console.users import add_user
 
-    users = Path(tempfile.mkdtemp(prefix="patrol-demo-console-")) / "users.json"
+    users = Path(args.records) / "console-users.json"
     password = secrets.token_urlsafe(9)
     add_user(users, "demo", "admin", password)
     served = serve_console(bus.open(), site.config.site, users, args.console_listen)

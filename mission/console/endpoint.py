@@ -25,12 +25,11 @@ from pathlib import Path
 
 from mission.console import answers
 from mission.errors import RequestError, StateError
+from mission.views.report import REPORT_FILES
 from transport.keys import console_key
 from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")
-REPORT_FILES = ("report.html", "report.pdf", "results.csv", "map.png", "trends.png")
-MEDIA = {".html": "text/html", ".pdf": "application/pdf", ".csv": "text/csv", ".png": "image/png", ".mcap": "application/octet-stream"}
 
 
 class ConsoleEndpoint:
@@ -45,6 +44,7 @@ class ConsoleEndpoint:
         self.reports_dir = Path(tempfile.mkdtemp(prefix="patrol-console-"))
         self.built: dict = {}  # mission id -> the updated_at its report was built at
         self.audits: dict = {}  # mission id -> (updated_at, verdict)
+        self.grades: tuple = ((), {})  # (the readings' mark they were built at, point -> its last grade)
         self.building = threading.Lock()
         self.pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="console")
         self.queryable = service.session.declare_queryable(console_key(service.site.config.site), self._on_query)
@@ -99,13 +99,18 @@ class ConsoleEndpoint:
         return self.service.state
 
     def _grades(self) -> dict:
+        """Point -> its last grade, built again only once a reading was kept since (a page asks
+        every second; the readings of months are many)."""
         from mission.results import summary
 
         state = self.service.state
         if state is None:
             return {}
         site = self.service.site.config.site
-        return {p["id"]: p["status"] for p in summary.latest(state.readings(site=site), state.findings(site))["points"]}
+        mark = state.readings_mark(site)
+        if self.grades[0] != mark:
+            self.grades = (mark, {p["id"]: p["status"] for p in summary.latest(state.readings(site=site), state.findings(site))["points"]})
+        return self.grades[1]
 
     def _point(self, point):
         from mission.results import summary

@@ -3,6 +3,7 @@ written whole or not at all and readable by its owner alone."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -83,24 +84,15 @@ def check_password(users: dict, name: str, password: str) -> str | None:
     same hash, so that the answer's time does not tell names)."""
     from argon2.exceptions import VerificationError
 
-    ph = _hasher()
     u = users.get(name)
     try:
-        ph.verify(u["hash"] if u else _DUMMY.get() or _DUMMY.make(ph), password)
+        _hasher().verify(u["hash"] if u else _no_user_hash(), password)
     except (VerificationError, ValueError):
         return None
     return u["role"] if u else None
 
 
-class _Dummy:
-    value = ""
-
-    def get(self) -> str:
-        return self.value
-
-    def make(self, ph) -> str:
-        self.value = ph.hash("no such user")
-        return self.value
-
-
-_DUMMY = _Dummy()
+@functools.cache
+def _no_user_hash() -> str:
+    """A hash no password of a user matches, checked for names that are no user's."""
+    return _hasher().hash("no such user")

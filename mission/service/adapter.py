@@ -39,6 +39,7 @@ from mission.service.common import (
     ServiceStopping,
     check_room,
     log,
+    operator_event,
     parse_request,
     public_text,
     reply_of,
@@ -174,6 +175,8 @@ class MissionService:
                                     + "; change that mission (patrol request --mission " + sorted(busy.values())[0]
                                     + " ...), or ask again when it is done")
             plan = self.dispatcher.new_patrol(req["points"], req["robots"], f"dispatch {timestamp(self.clock())}")
+        if req.get("by"):
+            operator_event(self, [plan.mission_id], "", f"{req['by']}: " + ("changed the patrol" if "mission_id" in req else "requested the patrol"))
         return reply_of(plan)
 
     def busy(self, robots) -> dict:

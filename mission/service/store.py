@@ -171,6 +171,12 @@ class StateStore:
             out.append(dict(zip(keys, r)) | {"value": value, "grade": grade, "final": bool(r[11])})
         return out
 
+    def readings_mark(self, site: str) -> tuple:
+        """(how many readings of ``site`` are kept, the latest one's time): it changes with every
+        reading kept, so what is built from them can be kept until it does."""
+        with self._lock:
+            return tuple(self._db.execute("SELECT COUNT(*), MAX(at) FROM readings WHERE site=?", (site,)).fetchone())
+
     def history(self, site: str, points, of: int = 5, not_of: str | None = None) -> dict:
         """Point id -> its last ``of`` good (ok) numeric values, oldest first: a baseline
         (``not_of``: leaving out that mission's own)."""
