@@ -11,13 +11,17 @@ its own process (``patrol console``), as at a site.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+PASSWORD = "bench password"
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -32,6 +36,95 @@ def proc_rss_mb(pid: int) -> float:
     return 0.0
 
 
+@dataclass
+class World:
+    """The site's service and robots on a loopback bus, and ``patrol console`` as a process."""
+
+    site: object
+    bus: object
+    service: object
+    endpoint: object
+    robots: list
+    console: subprocess.Popen
+    url: str
+    arrived: dict = field(default_factory=dict)  # (robot, headerId) -> when the bus carried it
+
+    def close(self) -> None:
+        self.console.terminate()
+        self.console.wait(10)
+        for r in self.robots:
+            r.close()
+        self.endpoint.close()
+        self.service.close(wait_s=0.5)
+        self.bus.close()
+
+
+def start(site_path: str, speed: float) -> World:
+    from mission.console.endpoint import ConsoleEndpoint
+    from mission.console.users import add_user
+    from mission.service import MissionService
+    from mission.service.client import request_mission
+    from mission.sim.robot import RobotNode, limits_of, simulated
+    from mission.site.loading import load_site
+    from transport.loopback import Bus, free_endpoint
+
+    site = load_site(site_path)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-console-"))
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=tmp / "missions", resume=False)
+    endpoint = ConsoleEndpoint(service)
+    robots = [RobotNode(bus.open(), simulated(site, r.id, speed=speed), rate_hz=10, limits=limits_of(r)) for r in site.config.robots]
+    users = tmp / "users.json"
+    add_user(users, "bench", "operator", PASSWORD)
+    port = free_endpoint().rsplit(":", 1)[1]
+    console = subprocess.Popen([sys.executable, "-m", "mission.cli", "console", site.config.site, "--users", str(users),
+                                "--connect", bus.endpoint, "--listen", f"127.0.0.1:{port}"], stderr=subprocess.DEVNULL)
+    world = World(site, bus, service, endpoint, robots, console, f"http://127.0.0.1:{port}/")
+    bus.open().declare_subscriber("patrol/uagv/v2/*/*/state", lambda s: world.arrived.setdefault(
+        (lambda d: (d["serialNumber"], d["headerId"]))(json.loads(s.payload.to_bytes())), time.monotonic()))
+    time.sleep(1.0)
+    request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"}, timeout=300)
+    return world
+
+
+def open_pages(chromium, world: World, n: int) -> tuple[list, list, list]:
+    """``n`` browsers logged in on the site page: (the pages, each login's seconds, each page's
+    seconds from the login's click to every robot drawn on the map)."""
+    pages, logins, ready = [], [], []
+    for k in range(n):
+        page = chromium.new_context(viewport={"width": 1280, "height": 800}).new_page()
+        page.goto(world.url)
+        page.get_by_label("User name").fill("bench")
+        page.get_by_label("Password").fill(PASSWORD)
+        t0 = time.monotonic()
+        with page.expect_response(lambda r: r.url.endswith("/api/login")):
+            page.get_by_role("button", name="Log in").click()
+        logins.append(time.monotonic() - t0)
+        while len(page.evaluate("window.patrolView.drawn()")) < len(world.site.config.robots):
+            time.sleep(0.02)
+        ready.append(time.monotonic() - t0)
+        pages.append(page)
+        print(f"browser {k + 1}/{n}: login {logins[-1]:.3f} s, site page ready {ready[-1]:.3f} s", file=sys.stderr)
+    return pages, logins, ready
+
+
+def follow(probe, world: World, seconds: float) -> tuple[list, float]:
+    """For ``seconds``, the page ``probe`` asked every 10 ms which state each mark shows: (each
+    new mark's delay after the bus carried its state, sorted; the console's share of a core)."""
+    lags, seen = [], set()
+    cpu0, t0 = proc_cpu_s(world.console.pid), time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        drawn = probe.evaluate("window.patrolView.drawn()")
+        now = time.monotonic()
+        for rid, d in drawn.items():
+            key = (rid, d["header"])
+            if key not in seen and key in world.arrived:
+                seen.add(key)
+                lags.append(now - world.arrived[key])
+        time.sleep(0.01)
+    return sorted(lags), (proc_cpu_s(world.console.pid) - cpu0) / (time.monotonic() - t0)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--site", default="configs/sites/demo/site.yaml")
@@ -41,82 +134,22 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
-    from mission.console.endpoint import ConsoleEndpoint
-    from mission.console.users import add_user
-    from mission.service import MissionService
-    from mission.service.client import request_mission
-    from mission.sim.robot import RobotNode, limits_of, simulated
-    from mission.site.loading import load_site
-    from transport.loopback import Bus, free_endpoint
-
-    site = load_site(args.site)
-    name = site.config.site
-    tmp = Path(tempfile.mkdtemp(prefix="bench-console-"))
-    bus = Bus()
-    service = MissionService(site, bus.service_session, records_dir=tmp / "missions", resume=False)
-    endpoint = ConsoleEndpoint(service)
-    robots = [RobotNode(bus.open(), simulated(site, r.id, speed=args.speed), rate_hz=10, limits=limits_of(r)) for r in site.config.robots]
-    arrived: dict = {}  # (robot, headerId) -> when the bus carried it
-    watch = bus.open()
-    import json
-
-    watch.declare_subscriber("patrol/uagv/v2/*/*/state", lambda s: arrived.setdefault(
-        (lambda d: (d["serialNumber"], d["headerId"]))(json.loads(s.payload.to_bytes())), time.monotonic()))
-    users = tmp / "users.json"
-    add_user(users, "bench", "operator", "bench password")
-    port = free_endpoint().rsplit(":", 1)[1]
-    console = subprocess.Popen([sys.executable, "-m", "mission.cli", "console", name, "--users", str(users), "--connect", bus.endpoint,
-                                "--listen", f"127.0.0.1:{port}"], stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}/"
+    world = start(args.site, args.speed)
     try:
-        time.sleep(1.0)
-        request_mission(bus.open(), name, {"points": "all", "robots": "all"})
         with sync_playwright() as pw:
             chromium = pw.chromium.launch(executable_path="/usr/bin/chromium", args=["--no-sandbox", "--disable-gpu"])
-            pages, logins, ready = [], [], []
-            for k in range(args.browsers):
-                page = chromium.new_context(viewport={"width": 1280, "height": 800}).new_page()
-                page.goto(url)
-                page.get_by_label("User name").fill("bench")
-                page.get_by_label("Password").fill("bench password")
-                t0 = time.monotonic()
-                with page.expect_response(lambda r: r.url.endswith("/api/login")):
-                    page.get_by_role("button", name="Log in").click()
-                logins.append(time.monotonic() - t0)
-                while len(page.evaluate("window.patrolView.drawn()")) < len(site.config.robots):
-                    time.sleep(0.02)
-                ready.append(time.monotonic() - t0)
-                pages.append(page)
-                print(f"browser {k + 1}/{args.browsers}: login {logins[-1]:.3f} s, site page ready {ready[-1]:.3f} s", file=sys.stderr)
-            cpu0, t0 = proc_cpu_s(console.pid), time.monotonic()
-            lags, probe = [], pages[0]
-            seen: set = set()
-            while time.monotonic() - t0 < args.seconds:
-                drawn = probe.evaluate("window.patrolView.drawn()")
-                now = time.monotonic()
-                for rid, d in drawn.items():
-                    key = (rid, d["header"])
-                    if key not in seen and key in arrived:
-                        seen.add(key)
-                        lags.append(now - arrived[key])
-                time.sleep(0.01)
-            cpu = (proc_cpu_s(console.pid) - cpu0) / (time.monotonic() - t0)
-            rss = proc_rss_mb(console.pid)
+            pages, logins, ready = open_pages(chromium, world, args.browsers)
+            lags, cpu = follow(pages[0], world, args.seconds)
+            rss = proc_rss_mb(world.console.pid)
             chromium.close()
-        lags.sort()
+        grid = world.site.grid
         print(f"logins: median {statistics.median(logins):.3f} s, max {max(logins):.3f} s")
-        print(f"site page ready: median {statistics.median(ready):.3f} s, max {max(ready):.3f} s ({site.grid.cols} x {site.grid.rows} map)")
+        print(f"site page ready: median {statistics.median(ready):.3f} s, max {max(ready):.3f} s ({grid.cols} x {grid.rows} map)")
         print(f"state on the bus -> mark on the screen: {len(lags)} marks, p50 {lags[len(lags) // 2]:.3f} s, "
-              f"p95 {lags[int(len(lags) * 0.95)]:.3f} s (every 10 ms the page was asked)")
-        print(f"console process with {args.browsers} browsers, {len(robots)} robots at 10 states/s: {rss:.0f} MB, {cpu * 100:.0f} % of a core")
+              f"p95 {lags[int(len(lags) * 0.95)]:.3f} s (the page asked every 10 ms)")
+        print(f"console process with {args.browsers} browsers, {len(world.robots)} robots at 10 states/s: {rss:.0f} MB, {cpu * 100:.0f} % of a core")
     finally:
-        console.terminate()
-        console.wait(10)
-        for r in robots:
-            r.close()
-        endpoint.close()
-        service.close(wait_s=0.5)
-        bus.close()
+        world.close()
     return 0
 
 

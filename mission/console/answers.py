@@ -1,5 +1,5 @@
 """What a site's service tells its console, pure: the site as drawn (its points, zones, robots
-and the map's place), what moves (the routes of the running missions, each robot's next node and
+and the map's place), what moves (the routes of the running missions, sent when they change, each robot's next node and
 what it waits for, the blockages, each point's last grade), a point's history and the findings.
 Built from the service's values (its site, its core, its state's rows) under its lock."""
 
@@ -57,11 +57,32 @@ def _waits_for(core, prog) -> str:
     return held_text(pre, prog.held[2]) if pre is not None else "the precedence"
 
 
+def _running(core):
+    """(mission id, robot plan) of each robot out on a running mission."""
+    for mid, plan in sorted(core.plans.items()):
+        if mid not in core.ended:
+            for rp in plan.robots:
+                prog = core.progress[rp.robot.id]
+                if prog.mission == mid and not prog.finished:
+                    yield mid, rp
+
+
+def routes_key(core) -> list:
+    """What the routes are drawn from: (mission, robot, orderUpdateId) of each robot out; it
+    changes with every route update, and only then."""
+    return [[mid, rp.robot.id, core.progress[rp.robot.id].update_id] for mid, rp in _running(core)]
+
+
+def routes_doc(core) -> dict:
+    """The running missions' routes, with their ``routes_key`` (a few hundred kB on a large
+    site: asked again only when the key changed)."""
+    return {"key": routes_key(core), "routes": [route_doc(rp, mid) for mid, rp in _running(core)]}
+
+
 def live_doc(core, blockages, grades: dict) -> dict:
-    """What moves: the running missions' routes, the robots (with ``next`` and ``waits_for``),
-    the active blockages ({"id", "polygon", "reason"}) and ``grades``: point -> its last status."""
-    routes = [route_doc(rp, mid) for mid, plan in sorted(core.plans.items()) if mid not in core.ended for rp in plan.robots
-              if core.progress[rp.robot.id].mission == mid and not core.progress[rp.robot.id].finished]
+    """What moves, but the routes (``routes_doc``; their ``routes_key`` is here): the robots
+    (with ``next`` and ``waits_for``), the active blockages ({"id", "polygon", "reason"}) and
+    ``grades``: point -> its last status."""
     robots = []
     for rid in sorted(core.progress):
         prog = core.progress[rid]
@@ -71,7 +92,7 @@ def live_doc(core, blockages, grades: dict) -> dict:
         running = bool(row["mission_id"])
         robots.append(row | {"theta": round(pos.theta, 3) if pos is not None else None, "paused_by_operator": core.operator.is_paused(rid),
                              "next": _next_node(prog) if running else "", "waits_for": _waits_for(core, prog) if running else ""})
-    return {"routes": routes, "robots": robots, "blockages": list(blockages), "grades": grades}
+    return {"routes_key": routes_key(core), "robots": robots, "blockages": list(blockages), "grades": grades}
 
 
 def findings_doc(findings: list[dict]) -> dict:

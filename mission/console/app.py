@@ -182,19 +182,19 @@ def ask(what: str, **args):
 async def live(request: Request, console: Console, s):
     site = request.path_params["site"]
     doc = await run_in_threadpool(console.link.live_of, site)
-    return JSONResponse(doc | {"positions": console.link.robots_at(site)})
+    return JSONResponse(doc | {"routes": console.link.routes_of(site), "positions": console.link.robots_at(site)})
 
 
 @guarded(access.VIEW)
 async def events(request: Request, console: Console, s):
     """Server-sent events while the session lasts: ``positions`` when a robot reported, ``live``
-    when what moves was asked again."""
+    when what moves was asked again, ``routes`` when the routes changed."""
     site = request.path_params["site"]
     await run_in_threadpool(console.link.namespace, site)
     token = request.cookies.get(COOKIE)
 
     async def stream():
-        seen, live_at = -1, None
+        seen, live_at, routes_at = -1, None, None
         yield "retry: 2000\n\n"
         while console.sessions.get(token, console.clock()) is not None:
             if await request.is_disconnected():
@@ -208,6 +208,10 @@ async def events(request: Request, console: Console, s):
             if got is not None and got[1] != live_at:
                 live_at = got[1]
                 yield f"event: live\ndata: {json.dumps(got[0])}\n\n"
+            routes = console.link.routes.get(site)
+            if routes is not None and routes[1] != routes_at:
+                routes_at = routes[1]
+                yield f"event: routes\ndata: {json.dumps(routes[0]['routes'])}\n\n"
             await asyncio.sleep(TICK_S)
 
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})

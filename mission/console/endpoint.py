@@ -3,7 +3,8 @@ worker off Zenoh's threads (a report takes seconds to build). A request is JSON
 ``{"what": ...}``:
 
 - ``site``: the site as drawn (``answers.site_doc``); ``map``: the map picture, PNG bytes;
-- ``live``: what moves (``answers.live_doc``); ``findings``: every finding, newest first;
+- ``live``: what moves (``answers.live_doc``), and ``routes``: the running missions' routes
+  (``answers.routes_doc``), asked when ``live``'s ``routes_key`` changed; ``findings``: every finding, newest first;
 - ``missions``: the missions' history (as ``patrol missions --json``);
 - ``point`` with ``id``: the point's readings, one per patrol, and its limits;
 - ``report`` with ``mission`` and ``file`` (report.html, report.pdf, results.csv, map.png,
@@ -83,6 +84,9 @@ class ConsoleEndpoint:
             grades = self._grades()
             with svc.lock:
                 return answers.live_doc(svc.core, svc.blockages.listing(), grades)
+        if what == "routes":
+            with svc.lock:
+                return answers.routes_doc(svc.core)
         if what == "findings":
             return answers.findings_doc(self._state().findings(svc.site.config.site))
         if what == "missions":
@@ -91,7 +95,7 @@ class ConsoleEndpoint:
             return self._point(req.get("id"))
         if what in ("report", "record", "audit"):
             return self._mission_file(what, req)
-        raise RequestError(f"console request: what must be site, map, live, findings, missions, point, report, record or audit, got {what!r}")
+        raise RequestError(f"console request: what must be site, map, live, routes, findings, missions, point, report, record or audit, got {what!r}")
 
     def _state(self):
         if self.service.state is None:

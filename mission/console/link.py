@@ -31,6 +31,7 @@ class ConsoleLink:
         self.positions: dict = {}  # (namespace, robot) -> {"x", "y", "theta", "at", "driving", "paused"}
         self.version = 0  # counts every position taken
         self.live: dict = {}  # site -> (its "what moves" doc, when asked)
+        self.routes: dict = {}  # site -> (its routes doc, when asked): asked again only when the live doc's routes_key changed
         self.followed: dict = {}  # site -> when a page last asked for it
         self.heard: dict = {}  # site -> the Unix time it last answered
         self.namespaces: dict = {} if site is None else {site: ""}
@@ -133,11 +134,19 @@ class ConsoleLink:
             got = self.live.get(site)
         return got[0] if got else {}
 
+    def routes_of(self, site: str) -> list:
+        """``site``'s running routes, as last asked (``live_of`` asks them when they changed)."""
+        got = self.routes.get(site)
+        return got[0]["routes"] if got else []
+
     def _refresh(self, site: str) -> None:
         try:
             doc = self.ask(site, "live", timeout=5.0)
+            had = self.routes.get(site)
+            if had is None or had[0]["key"] != doc["routes_key"]:
+                self.routes[site] = (self.ask(site, "routes", timeout=5.0), time.monotonic())
         except RequestError as exc:
-            doc = {"error": str(exc), "routes": [], "robots": [], "blockages": [], "grades": {}}
+            doc = {"error": str(exc), "routes_key": [], "robots": [], "blockages": [], "grades": {}}
         self.live[site] = (doc, time.monotonic())
 
     def _follow(self) -> None:
@@ -147,6 +156,7 @@ class ConsoleLink:
                 if now - at > FOLLOW_S:
                     del self.followed[site]
                     self.live.pop(site, None)
+                    self.routes.pop(site, None)
                 else:
                     self._refresh(site)
 

@@ -2,7 +2,7 @@
 // came from a site file, a reading or a person is put in as text (textContent), never as markup.
 "use strict";
 
-const state = { me: null, site: null, doc: null, live: null, positions: {}, img: null, view: { scale: 1, ox: 0, oy: 0 },
+const state = { me: null, site: null, doc: null, live: null, routes: [], positions: {}, img: null, view: { scale: 1, ox: 0, oy: 0 },
   selected: null, events: null, drawing: null, timers: [], fleet: [] };
 const COLOURS = ["#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"];
 const GRADE = { ok: ["#2e7d32", "O"], warn: ["#b26a00", "W"], alarm: ["#c62828", "A"], "not-read": ["#777", "N"] };
@@ -107,7 +107,7 @@ async function route() {
   clearTimers();
   const [, page, a, b] = location.hash.split("/").map(decodeURIComponent);
   const site = page === "sites" || page === "users" ? (state.me.site || state.site) : (a || state.me.site);
-  if (site && site !== state.site) { state.site = site; state.doc = null; state.img = null; state.live = null; state.positions = {}; }
+  if (site && site !== state.site) { state.site = site; state.doc = null; state.img = null; state.live = null; state.routes = []; state.positions = {}; }
   nav();
   const view = document.getElementById("view");
   put(view, el("p", { class: "muted", text: "Loading…" }));
@@ -167,13 +167,13 @@ function draw() {
     const [sx, sy] = toScreen(...z.polygon[0]);
     label(ctx, z.kind === "keepout" ? `${z.id}: keep out` : `${z.id}: ${z.max_speed} m/s`, sx + 3, sy - 4, z.kind === "keepout" ? "#b71c1c" : "#8a5300");
   }
-  const live = state.live || { routes: [], robots: [], blockages: [], grades: {} };
+  const live = state.live || { robots: [], blockages: [], grades: {} };
   for (const b of live.blockages) {
     polygon(ctx, b.polygon, "#c000c0", "rgba(200,0,200,.22)");
     const [sx, sy] = toScreen(...b.polygon[0]);
     label(ctx, `${b.id}: blocked`, sx + 3, sy - 4, "#8e008e");
   }
-  for (const r of live.routes) {
+  for (const r of state.routes) {
     ctx.beginPath();
     r.line.forEach(([x, y], i) => { const [sx, sy] = toScreen(x, y); i ? ctx.lineTo(sx, sy) : ctx.moveTo(sx, sy); });
     ctx.strokeStyle = robotColour(r.robot); ctx.lineWidth = 2.5; ctx.globalAlpha = 0.75; ctx.stroke(); ctx.globalAlpha = 1;
@@ -264,7 +264,9 @@ async function refreshLive() {
   try {
     const doc = await api(`/api/site/${enc(state.site)}/live`);
     state.positions = doc.positions || {};
+    state.routes = doc.routes || [];
     delete doc.positions;
+    delete doc.routes;
     state.live = doc;
     sidePanels(); details(); draw();
   } catch (_e) { /* shown on the next */ }
@@ -319,6 +321,7 @@ async function sitePage(view) {
   state.events = new EventSource(`/api/site/${enc(state.site)}/events`);
   state.events.addEventListener("positions", (ev) => { state.positions = JSON.parse(ev.data); draw(); if (state.selected && state.selected.startsWith("robot:")) details(); });
   state.events.addEventListener("live", (ev) => { state.live = JSON.parse(ev.data); sidePanels(); details(); draw(); });
+  state.events.addEventListener("routes", (ev) => { state.routes = JSON.parse(ev.data); draw(); });
   const onResize = () => draw();
   window.addEventListener("resize", onResize);
 }
