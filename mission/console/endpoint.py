@@ -37,11 +37,9 @@ class ConsoleEndpoint:
     """Beside a ``MissionService``: what its consoles ask (see the module docstring)."""
 
     def __init__(self, service):
-        from mission.console.picture import map_picture
-
         self.service = service
-        self.picture, where = map_picture(service.site.grid)
-        self.site = answers.site_doc(service.site, where)
+        self.drawn: tuple | None = None  # (the map picture, the site as drawn): made when a console first asks (0.6 s on a 5 cm map)
+        self.drawing = threading.Lock()
         self.reports_dir = Path(tempfile.mkdtemp(prefix="patrol-console-"))
         self.built: dict = {}  # mission id -> the updated_at its report was built at
         self.audits: dict = {}  # mission id -> (updated_at, verdict)
@@ -76,10 +74,8 @@ class ConsoleEndpoint:
         req = decode_json(raw, "console request") if raw else {}
         what = req.get("what") if isinstance(req, dict) else None
         svc = self.service
-        if what == "site":
-            return self.site
-        if what == "map":
-            return self.picture
+        if what in ("site", "map"):
+            return self._drawn()[what == "site"]
         if what == "live":
             grades = self._grades()
             with svc.lock:
@@ -96,6 +92,16 @@ class ConsoleEndpoint:
         if what in ("report", "record", "audit"):
             return self._mission_file(what, req)
         raise RequestError(f"console request: what must be site, map, live, routes, findings, missions, point, report, record or audit, got {what!r}")
+
+    def _drawn(self) -> tuple:
+        """(the map picture, the site as drawn), made once."""
+        from mission.console.picture import map_picture
+
+        with self.drawing:
+            if self.drawn is None:
+                picture, where = map_picture(self.service.site.grid)
+                self.drawn = (picture, answers.site_doc(self.service.site, where))
+            return self.drawn
 
     def _state(self):
         if self.service.state is None:
@@ -124,7 +130,7 @@ class ConsoleEndpoint:
             raise RequestError(f"console request: no point {str(point)[:80]!r} on site {site.config.site}")
         state = self._state()
         doc = summary.history(state.readings(site=site.config.site), state.findings(site.config.site), point)
-        return doc | {"point": next(p for p in self.site["points"] if p["id"] == point)}
+        return doc | {"point": next(p for p in self._drawn()[1]["points"] if p["id"] == point)}
 
     def _mission(self, mission_id):
         rows = self._state().missions(site=self.service.site.config.site)
