@@ -121,14 +121,18 @@ def _gridpoints(leg: Leg, limits: MotionLimits, caps: np.ndarray) -> np.ndarray:
         change = np.nonzero(caps[1:] != caps[:-1])[0]
         zone_edges = np.concatenate([zone_edges, leg.s[change], leg.s[change + 1]])
     n_uniform = max(_MIN_GRIDPOINTS, int(math.ceil(length / _LINE_GRID_M)) + 1)
+    # points closer than 1 mm, or an eighth of a leg of a few mm, are merged (they make TOPP-RA's
+    # steps ill-conditioned); the uniform ones are spaced over that, so that a leg of a few
+    # centimetres keeps its gridpoints (TOPP-RA needs 3 at least, or it cannot start from rest)
+    merge = min(STILL_M, length / 8)
+    n_uniform = min(n_uniform, math.ceil(length / merge))
     pts = [np.linspace(0.0, length, n_uniform), leg.knots, zone_edges]
     if varying.any():
         vs = leg.s[varying]
         keep = np.concatenate([[True], np.diff(np.floor(vs / _VARYING_GRID_M)) != 0])
         pts.append(vs[keep])
     grid = np.unique(np.clip(np.concatenate(pts), 0.0, length))
-    # merge points closer than 1 mm (they make TOPP-RA's steps ill-conditioned)
-    keep = np.concatenate([[True], np.diff(grid) > STILL_M])
+    keep = np.concatenate([[True], np.diff(grid) > merge])
     grid = grid[keep]
     grid[-1] = length
     return grid
@@ -192,6 +196,8 @@ def _problem(leg: Leg, limits: MotionLimits, where: str) -> tuple[dict, np.ndarr
     if lims["v_lim"].min() <= 0.0:
         raise PlanningError(f"{where}: the speed limit is zero at s = {leg.s[np.argmin(lims['v_lim'])]:.2f} m")
     grid = _gridpoints(leg, limits, lims["zones"])
+    if len(grid) < 3:  # (cannot happen for a leg over STILL_M; said by name rather than as an IndexError)
+        raise PlanningError(f"{where}: the {leg.length_m * 1000:.1f} mm leg has {len(grid)} gridpoints, too few to time")
     return lims, grid, _interval_limits(leg, lims["v_lim"], grid)
 
 

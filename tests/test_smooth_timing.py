@@ -100,6 +100,43 @@ def test_a_leg_shorter_than_a_millimetre_is_no_motion(length):
     check_trajectory(both, LIMITS)
 
 
+@pytest.mark.parametrize("length", [1.2e-3, 3e-3, 0.02, 0.038, 0.05])
+@pytest.mark.parametrize("ds", [None, 0.05])
+def test_a_leg_of_a_few_millimetres_or_centimetres_is_timed_as_the_analytic_profile(length, ds):
+    """(A robot stopped 2 cm from the node a new patrol starts it from: its leg's 40 uniform
+    gridpoints were all merged into one and the plan failed with an IndexError, the service
+    answering "internal error".) Legs from just over STILL_M to a few cm: TOPP-RA and the
+    closed form agree, both near the analytic rest-to-rest time, and the trajectory keeps the
+    limits."""
+    leg = straight_leg(length, ds=length / 3 if ds is None else min(ds, length))
+    analytic = analytic_duration(length, 1.2, 0.5, 0.8)
+    prof = time_leg(leg, LIMITS)
+    assert prof.duration == pytest.approx(analytic, rel=0.02)
+    assert drive_s(leg, LIMITS) == pytest.approx(prof.duration, abs=1e-5)  # (TOPP-RA's solver tolerance)
+    timed = time_route([_route_of(leg)], [Stop("b")], LIMITS, start_yaw=0.0, dt=0.01)
+    assert timed.trajectory.s[-1] == pytest.approx(length, abs=1e-9)
+    check_trajectory(timed, LIMITS)
+
+
+def test_a_plan_from_a_robot_standing_a_few_centimetres_from_a_point_is_made(tmp_path):
+    """A robot cancelled 2 cm from a point, planned again from where it stands (as a new patrol
+    after a cancel is): the plan is made, its first leg takes time, and it ends where it must."""
+    from mission.planning.plan import plan_site
+    from mission.planning.values import Start
+    from mission.site.loading import load_site
+    from tests.sites import make_site
+
+    site = load_site(make_site(tmp_path, points=4, robots=1))
+    point = site.config.inspection[0]
+    for off in (0.002, 0.02, 0.045):
+        here = Start("dog-1:stopped", 3, (point.pose[0] + off, point.pose[1], point.pose[2]))
+        plan = plan_site(site, points=[point.id], robots=["dog-1"], starts={"dog-1": here})
+        timed = plan.robots[0].timed
+        assert (timed.trajectory.x[0], timed.trajectory.y[0]) == pytest.approx(here.pose[:2], abs=1e-6)
+        assert plan.robots[0].point_ids == (point.id,) and timed.stops[0].eta_s > 0.0
+        assert (timed.stops[0].x, timed.stops[0].y) == pytest.approx(point.pose[:2], abs=1e-9)
+
+
 def test_braking_is_shorter_than_speeding_up_when_bmax_exceeds_amax():
     limits = MotionLimits(vmax=1.0, amax=0.4, bmax=1.2, alat_max=0.5, yaw_rate_max=1.0)
     leg = straight_leg(20.0)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from mission.site.nodes import start_node
+from planner.errors import PlanningError
 from planner.route import Segment, Waypoint, search_segment
 from planner.timing import Stop, leg_seconds
 
@@ -74,7 +75,10 @@ class Legs:
         a_id, a_pose = self._node(k, i, arriving=False)
         b_id, b_pose = self._node(k, j, arriving=True)
         seg = self.segment(robot, a_id, a_pose, b_id, b_pose)
-        return leg_seconds(seg.route, Stop(b_id, float(self.dwell[j]), b_pose[2]), self.site.limits(robot.id), start_yaw=a_pose[2])
+        try:
+            return leg_seconds(seg.route, Stop(b_id, float(self.dwell[j]), b_pose[2]), self.site.limits(robot.id), start_yaw=a_pose[2])
+        except PlanningError as e:
+            raise PlanningError(f"robot {robot.id!r}, from {a_id!r} to {b_id!r}: {e}") from e
 
     def learn(self, orders, closed) -> int:
         """Time every leg the orders use that was not timed yet; returns how many were new."""
