@@ -23,7 +23,7 @@ from planner.grid import Grid
 def test_each_role_may_what_the_one_below_may_and_more():
     assert access.allowed("viewer", "view") and not access.allowed("viewer", "acknowledge") and not access.allowed("viewer", "pause")
     assert all(access.allowed("operator", a) for a in access.ACT) and not access.allowed("operator", "users")
-    assert all(access.allowed("admin", a) for a in (*access.ACT, "users", "schedule", "view"))
+    assert all(access.allowed("admin", a) for a in (*access.ACT, "users", "switch", "view"))
     assert not access.allowed("root", "view") and not access.allowed("admin", "format-disk")
     assert access.abilities("viewer") == ["view"]
 
@@ -38,6 +38,12 @@ def test_the_name_recorded_is_the_users_never_a_typed_one():
         access.service_request("block", {"id": "b1", "polygon": [[0, 0], [1, 1]]}, "olga")
     with pytest.raises(RequestError, match="robots"):
         access.service_request("pause", {"robots": "all"}, "olga")
+    assert access.service_request("book", {"at": "2026-12-24T15:30", "robots": ["dog-1"]}, "olga") == (
+        "schedule", {"book": {"at": "2026-12-24T15:30", "points": "all", "robots": ["dog-1"]}, "by": "olga"})
+    assert access.service_request("switch", {"name": "morning", "on": False}, "root") == ("schedule", {"switch": "morning", "on": False, "by": "root"})
+    with pytest.raises(RequestError, match="on: must be true or false"):
+        access.service_request("switch", {"name": "morning", "on": "off"}, "root")
+    assert not access.allowed("operator", "switch") and access.allowed("operator", "book")
 
 
 def test_logins_are_slowed_after_five_failures_and_sessions_expire():

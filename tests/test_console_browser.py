@@ -225,6 +225,50 @@ def test_text_from_a_site_file_and_from_people_is_shown_as_text(tmp_path, browse
         world.close()
 
 
+def test_an_operator_books_a_patrol_for_a_time_and_an_admin_switches_a_daily_one_off(tmp_path, browser):
+    """Request patrol, start at a time: booked on the service's schedule in the operator's name,
+    listed on the Schedule page, removed there. An admin switches the morning patrol off (and
+    it stays off across a reload); an operator has no switch, a viewer no Remove either."""
+    from datetime import datetime, timedelta
+
+    world = World(tmp_path, robots=False)
+    try:
+        page = browser.page()
+        login(page, world.url, "olga", PASSWORD)
+        page.goto(f"{world.url}#/missions/{world.name}")
+        at = (datetime.now(world.site.zone) + timedelta(hours=2)).strftime("%Y-%m-%dT%H:%M")
+        page.locator("#request-form input[name=robot][value=dog-2]").uncheck()
+        page.locator("#r-at").fill(at)
+        page.get_by_role("button", name="Request patrol").click()
+        booked = page.locator("#booked tr[data-booking=B1]")
+        booked.wait_for()
+        assert at.replace("T", " ") in booked.inner_text() and "olga" in booked.inner_text() and "dog-1" in booked.inner_text()
+        (b,) = world.service.calendar.doc()["bookings"]
+        assert (b["by"], b["robots"], b["at"][:16]) == ("olga", ["dog-1"], at)
+        assert page.locator("#daily").get_by_role("button", name="Switch off").count() == 0  # (an operator's page has no switch)
+        admin = browser.page()
+        login(admin, world.url, "ada", PASSWORD)
+        admin.goto(f"{world.url}#/schedule/{world.name}")
+        admin.locator("#daily tr[data-entry=morning]").get_by_role("button", name="Switch off").click()
+        admin.locator("#daily tr[data-entry=morning]", has_text="off (switched by ada").wait_for()
+        admin.reload()
+        admin.locator("#daily tr[data-entry=morning]", has_text="off (switched by ada").wait_for()
+        assert all(n.get("entry") != "morning" for n in world.service.calendar.doc()["next"])
+        shot(admin, "console-schedule")
+        viewer = browser.page()
+        login(viewer, world.url, "vic", PASSWORD)
+        viewer.goto(f"{world.url}#/schedule/{world.name}")
+        viewer.locator("#booked tr[data-booking=B1]").wait_for()
+        assert viewer.get_by_role("button", name="Remove").count() == 0 and viewer.get_by_role("button", name="Switch on").count() == 0
+        page.reload()
+        page.locator("#booked tr[data-booking=B1]").get_by_role("button", name="Remove").click()
+        page.locator("#booked", has_text="None.").wait_for()
+        assert world.service.calendar.doc()["bookings"] == []
+        assert not page.errors and not admin.errors and not viewer.errors, (page.errors, admin.errors, viewer.errors)
+    finally:
+        world.close()
+
+
 def test_the_control_room_lists_two_sites_and_opens_one(tmp_path, browser):
     from mission.console.server import serve_console
     from mission.console.users import add_user

@@ -49,6 +49,16 @@ def alarms_key(site: str) -> str:
     return f"{ROOT}/{site}/alarms"
 
 
+def schedule_key(site: str) -> str:
+    """The site's schedule: its daily patrols (on or switched off), the patrols booked for a
+    time, and the requests that book, remove and switch them."""
+    return f"{ROOT}/{site}/schedule"
+
+
+def schedule_pattern() -> str:
+    return f"{ROOT}/*/schedule"
+
+
 def alarms_pattern() -> str:
     return f"{ROOT}/*/alarms"
 

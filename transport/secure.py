@@ -44,11 +44,13 @@ from transport.keys import (
     alive_pattern,
     blockages_pattern,
     claims_pattern,
+    console_key,
     control_pattern,
     fleet_key,
     history_key,
     missions_pattern,
     robot_pattern,
+    schedule_pattern,
 )
 
 SERVICE_CN = "mission-service"
@@ -73,7 +75,8 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
         {"id": "service", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL,
          "key_exprs": [EVERYTHING, f"{EVERYTHING}/{_ADV}"]},
         {"id": "operator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["query", "reply"],
-         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern(), fleet_key("*"), history_key("*")]},
+         "key_exprs": [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern(), schedule_pattern(), fleet_key("*"),
+                       history_key("*"), console_key("*")]},
         {"id": "operator sees the service", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": ["liveliness_query", "reply", "declare_liveliness_subscriber", "liveliness_token"],
          "key_exprs": [claims_pattern(), f"**/{claims_pattern()}"]},
@@ -309,8 +312,8 @@ def control_access_control(sites: Sequence[str]) -> dict:
     """The control room router's ``access_control``: each site's router may carry only its
     own site's keys (so nothing of site A reaches site B); a viewer may read every site's status,
     history, liveliness and alarms; a controller may also send requests, control and answers."""
-    reads = {"query": [fleet_key("*"), history_key("*")], "live": [claims_pattern()], "hear": [alarms_pattern()]}
-    controls = [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern()]
+    reads = {"query": [fleet_key("*"), history_key("*"), console_key("*")], "live": [claims_pattern()], "hear": [alarms_pattern()]}
+    controls = [missions_pattern(), blockages_pattern(), control_pattern(), alarms_pattern(), schedule_pattern()]
     rules, subjects, policies = [], [], []
     for site in sites:
         rules.append({"id": f"site {site}", "permission": "allow", "flows": ["ingress", "egress"], "messages": _ALL, "key_exprs": [f"{site}/**"]})

@@ -33,11 +33,9 @@ STOP_GRACE_S = 0.1  # what a request being worked on when the service is told to
 
 
 def _cmd_serve(args) -> int:
-    import threading
     from contextlib import ExitStack
     from datetime import datetime
 
-    from mission.site.schedule import Scheduler
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
@@ -57,24 +55,19 @@ def _cmd_serve(args) -> int:
         from mission.console.endpoint import ConsoleEndpoint
 
         opened.callback(ConsoleEndpoint(service).close)  # (what an operator's console asks: patrol console)
-        scheduler = Scheduler(site, service.patrols.run, datetime.now(site.zone))
 
-        def schedule() -> None:  # (a thread: a patrol it is planning when the signal comes does not hold the stop up)
-            try:
-                while not stop.wait(1.0):  # the machine's clock, read in the site's zone
-                    scheduler.tick(datetime.now(site.zone))
-            except Exception as exc:
-                if stop.is_set():  # (what it was planning goes nowhere: the service dispatches nothing once stopping)
-                    _say(f"patrol serve: a scheduled patrol cut short by the stop: {exc}")
-                else:
-                    failed.append(exc)
-                    stop.set()
+        def schedule_failed(exc) -> None:  # (the schedule's thread: a patrol it is planning when the signal comes does not hold the stop up)
+            if stop.is_set():  # (what it was planning goes nowhere: the service dispatches nothing once stopping)
+                _say(f"patrol serve: a scheduled patrol cut short by the stop: {exc}")
+            else:
+                failed.append(exc)
+                stop.set()
 
         _say(f"patrol serve: {site.config.site}, queryable {missions_key(site.config.site)}, records in {args.records}/, "
              f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
         if live is not None:
             _say(f"patrol serve: Foxglove live view on {live.server.url} (open it in the Foxglove app: Open connection)")
-        threading.Thread(target=schedule, name="schedule", daemon=True).start()
+        service.calendar.start(schedule_failed)
         stop.wait()
     if failed:
         raise failed[0]
@@ -129,6 +122,8 @@ def _cmd_request(args) -> int:
 
     site = _load_site(args)
     request = {"points": _point_ids(site, args.points), "robots": _ids(args.robots)}
+    if args.at:
+        return _book(args, site, request)
     if args.mission:
         request["mission_id"] = args.mission
     reply = _ask(args, site, request_mission, request)
@@ -136,6 +131,19 @@ def _cmd_request(args) -> int:
          + ", ".join(f"{r['robot']} {_n(len(r['stops']), 'stop')} {r['duration_s']:.0f} s" for r in reply["robots"]))
     for u in reply.get("unserved", []):
         _say(f"  NOT SERVED {u['id']}: {u['reason']}")
+    if args.json:
+        print(json.dumps(reply))
+    return 0
+
+
+def _book(args, site, request: dict) -> int:
+    """``patrol request --at``: the patrol booked for that time on the service's schedule."""
+    from mission.service.client import request_schedule
+
+    if args.mission:
+        raise UsageError("--at books a new patrol; a running mission (--mission) is changed at once")
+    reply = _ask(args, site, request_schedule, {"book": {"at": args.at, **request}})
+    _say(f"{reply['said']} ({site.zone_name}); patrol serve starts it then")
     if args.json:
         print(json.dumps(reply))
     return 0
@@ -278,8 +286,9 @@ def _cmd_demo(args) -> int:
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         _demo_results(service, reply["mission_id"], args)
-        if console is not None:
-            _say(f"demo: the patrol is over; the console stays on {console.url} until Ctrl-C")
+        if console is not None:  # (and the site's schedule runs meanwhile: its daily patrols, and those booked from the console)
+            service.calendar.start(lambda exc: _say(f"demo: the schedule stopped: {exc}"))
+            _say(f"demo: the patrol is over; the console stays on {console.url} until Ctrl-C; the site's schedule runs meanwhile")
             stop.wait()
         return 0 if ok else EXIT_PLANNING
     except KeyboardInterrupt:  # (SIGTERM or Ctrl-C, see _stop_event)
@@ -377,6 +386,8 @@ def add(sub) -> None:
     req.add_argument("--points", help="comma-separated inspection point ids or tags (default all)")
     req.add_argument("--robots", help="comma-separated robot ids (default all)")
     req.add_argument("--mission", metavar="ID", help="a running mission to change (a route update) instead of a new one")
+    req.add_argument("--at", metavar="TIME", help="book the patrol for a time instead of now: 2026-12-24T15:30 in the site's "
+                                                 "local time, or with an offset (the service's schedule keeps it)")
     req.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the reply (default 120)")
     req.add_argument("--json", action="store_true", help="print the service's reply as JSON on stdout")
     link_args(req)

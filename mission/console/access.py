@@ -7,8 +7,8 @@ from mission.errors import RequestError
 
 ROLES = ("viewer", "operator", "admin")  # each may do what the one before it may, and more
 VIEW = "view"
-ACT = ("acknowledge", "reject", "request", "pause", "resume", "cancel", "block", "unblock")  # an operator's
-ADMIN = ("users", "schedule")  # an admin's besides
+ACT = ("acknowledge", "reject", "request", "book", "unbook", "pause", "resume", "cancel", "block", "unblock")  # an operator's
+ADMIN = ("users", "switch")  # an admin's besides: the users, and the daily patrols switched on or off
 NEEDS = {VIEW: "viewer", **{a: "operator" for a in ACT}, **{a: "admin" for a in ADMIN}}
 
 
@@ -62,6 +62,15 @@ def service_request(action: str, body: dict, user: str) -> tuple[str, dict]:
                            "by": user}
     if action == "request":
         return "missions", {"points": _ids(body, "points"), "robots": _ids(body, "robots"), "by": user}
+    if action == "book":
+        return "schedule", {"book": {"at": _text(body, "at", 40, required=True), "points": _ids(body, "points"), "robots": _ids(body, "robots")},
+                            "by": user}
+    if action == "unbook":
+        return "schedule", {"unbook": _text(body, "id", 64, required=True), "by": user}
+    if action == "switch":
+        if not isinstance(body.get("on"), bool):
+            raise RequestError("on: must be true or false")
+        return "schedule", {"switch": _text(body, "name", 64, required=True), "on": body["on"], "by": user}
     if action == "block":
         poly = body.get("polygon")
         if not isinstance(poly, list) or len(poly) < 3 or len(poly) > 100 or not all(

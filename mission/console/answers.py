@@ -27,8 +27,7 @@ def site_doc(site, where: dict) -> dict:
     return {"site": cfg.site, "timezone": site.zone_name, "map": where,
             "points": [{"id": p.id, "name": p.name, "x": p.pose[0], "y": p.pose[1], "measure": _limits(p)} for p in cfg.inspection],
             "zones": [{"id": z.id, "kind": z.kind, "polygon": [list(v) for v in z.polygon], "max_speed": z.max_speed} for z in cfg.zones],
-            "robots": [{"id": r.id, "manufacturer": r.manufacturer, "radius": r.radius} for r in cfg.robots],
-            "schedule": [{"name": s.name, "at": s.at, "days": list(s.days)} for s in cfg.schedule]}
+            "robots": [{"id": r.id, "manufacturer": r.manufacturer, "radius": r.radius} for r in cfg.robots]}
 
 
 def route_doc(rp, mission_id: str) -> dict:

@@ -231,6 +231,12 @@ def act(action: str):
     return guarded(action, changes=True)(handler)
 
 
+@guarded(access.VIEW)
+async def schedule(request: Request, console: Console, s):
+    """The site's schedule as its service keeps it (mission.service.calendar)."""
+    return JSONResponse(await run_in_threadpool(console.link.request, request.path_params["site"], "schedule", {}))
+
+
 @guarded("users")
 async def users(request: Request, console: Console, s):
     return _users(console)
@@ -264,7 +270,8 @@ ROUTES = [
     Route(SITE + "/report/{mission}/{file}", ask("report", mission="mission", file="file")),
     Route(SITE + "/record/{mission}/{part:int}", ask("record", mission="mission", part="part")),
     Route(SITE + "/audit/{mission}", ask("audit", mission="mission")),
-    *[Route(SITE + f"/{a}", act(a), methods=["POST"]) for a in access.ACT],
+    Route(SITE + "/schedule", schedule),
+    *[Route(SITE + f"/{a}", act(a), methods=["POST"]) for a in (*access.ACT, "switch")],
     Mount("/static", StaticFiles(directory=STATIC)),
 ]
 

@@ -1,6 +1,6 @@
 """The console's side of Zenoh: the robots' states as they come (on the same VDA 5050 keys the
 service reads), the sites the link answers for, and the questions and requests to a site's
-service (its ``console``, ``missions``, ``blockages``, ``control`` and ``alarms`` queryables).
+service (its ``console``, ``missions``, ``blockages``, ``control``, ``alarms`` and ``schedule`` queryables).
 A site's "what moves" is asked once a second while a page follows it, shared by every page."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import time
 from mission.errors import RequestError
 from transport.errors import TransportError
 from transport.keys import (PREFIX, alarms_key, anywhere, blockages_key, console_key, control_key, fleet_key, missions_key,
-                            parse_robot_key, split_namespace)
+                            parse_robot_key, schedule_key, split_namespace)
 from transport.messages import State, decode
 
 LIVE_EVERY_S = 1.0  # what moves, asked of a followed site's service this often
 FOLLOW_S = 10.0  # a site no page has asked of for this long is no longer followed
 SITES_EVERY_S = 3.0  # the control room's list of sites, asked at most this often
-QUERIES = {"missions": missions_key, "blockages": blockages_key, "control": control_key, "alarms": alarms_key}
+QUERIES = {"missions": missions_key, "blockages": blockages_key, "control": control_key, "alarms": alarms_key, "schedule": schedule_key}
 
 
 class ConsoleLink:

@@ -32,6 +32,7 @@ from mission.errors import PlanningError, RequestError
 from mission.service import core as c
 from mission.service.alarms import Alarms
 from mission.service.blockages import Blockages
+from mission.service.calendar import Calendar
 from mission.service.control import Control
 from mission.service.dispatching import Dispatcher
 from mission.service.common import (
@@ -50,7 +51,7 @@ from mission.service.outbox import Outbox
 from mission.service.recording import Recorder
 from mission.service.requests import RequestQueue
 from mission.service.store import ACTIVE, INCOMPLETE, StateStore, open_state
-from transport.keys import alarms_key, blockages_key, control_key, missions_key
+from transport.keys import alarms_key, blockages_key, control_key, missions_key, schedule_key
 from transport.messages import timestamp
 
 CONTROL = {"paused", "resumed", "cancelled"}  # mission events a control request waits for
@@ -141,11 +142,13 @@ class MissionService:
         self.recorder.blockages(self.blockages.current())
         self.control = Control(self)  # operator control: cancel, pause, resume (VDA 5050 instant actions)
         self.alarms = Alarms(self)  # what the patrol found: kept, published, answered
-        # the queryables: mission requests, blockages, control, findings; each request queue has a worker of its own
-        self.queues = [RequestQueue(h, self.counts, public) for h in (self.handle, self.blockages.handle, self.control.handle, self.alarms.handle)]
+        self.calendar = Calendar(self)  # the daily patrols switched on or off, the patrols booked for a time (its clock: start)
+        # the queryables: mission requests, blockages, control, findings, schedule; each request queue has a worker of its own
+        handlers = (self.handle, self.blockages.handle, self.control.handle, self.alarms.handle, self.calendar.handle)
+        self.queues = [RequestQueue(h, self.counts, public) for h in handlers]
         self.requests = self.queues[0]
         self.queryables = [session.declare_queryable(key(site.config.site), q.on_query)
-                           for key, q in zip((missions_key, blockages_key, control_key, alarms_key), self.queues)]
+                           for key, q in zip((missions_key, blockages_key, control_key, alarms_key, schedule_key), self.queues)]
         if self.state is not None:
             if resume:
                 resume_missions(self)
@@ -271,6 +274,7 @@ class MissionService:
         with self.lock:
             self.closing = True
             self.timers.close()
+        self.calendar.close()
         self.control.close()
         self.alarms.close()
         try:

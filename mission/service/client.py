@@ -6,7 +6,7 @@ import json
 import time
 
 from planner.errors import PlanningError
-from transport.keys import alarms_key, blockages_key, control_key
+from transport.keys import alarms_key, blockages_key, control_key, schedule_key
 from transport.zenoh import missions_key
 
 
@@ -30,6 +30,12 @@ def request_alarms(session, site_name: str, request: dict, timeout: float = 30.0
     """List the open findings (``{}``), or answer one (``{"ack": N, "by": NAME, "note": TEXT}``,
     ``{"reject": N, ...}``: a false alarm)."""
     return ask(session, alarms_key(site_name), site_name, request, timeout)
+
+
+def request_schedule(session, site_name: str, request: dict, timeout: float = 30.0) -> dict:
+    """The schedule (``{}``), or a change to it: ``{"book": {"at": ..., "points": ..., "robots": ...}}``,
+    ``{"unbook": "B3"}``, ``{"switch": NAME, "on": false}`` (mission.service.calendar)."""
+    return ask(session, schedule_key(site_name), site_name, request, timeout)
 
 
 def ask(session, key: str, site_name: str, request: dict, timeout: float) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.site.nodes import is_point
 from mission.planning.plan import plan_site
-from mission.service.common import log
+from mission.service.common import log, operator_event
 from mission.service.core import Replan, ready
 from mission.service.recording import rebuild, recovered
 from mission.service.store import ACTIVE, INCOMPLETE
@@ -16,7 +16,7 @@ class Patrols:
 
     def __init__(self, service):
         self.service = service
-        self.queued: list = []  # scheduled runs (mission.site.schedule.Run) waiting for their robots
+        self.queued: list = []  # scheduled runs and bookings (mission.site.schedule.Run, Booking) waiting for their robots
 
     def run(self, run) -> None:
         """Plan and dispatch one scheduled patrol, or queue it while its robots are out on an
@@ -37,6 +37,8 @@ class Patrols:
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
             log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
+            if getattr(run, "by", ""):  # (a booking: who booked it, in the mission's record)
+                operator_event(svc, [plan.mission_id], "", f"{run.by}: booked the patrol for {run.when.isoformat(timespec='minutes')} ({run.id})")
             for u in plan.limits.unserved:
                 log.warning("scheduled patrol %s: point %s not served: %s", run.key, u.id, u.reason)
         except (ConfigError, PlanningError) as exc:

@@ -189,6 +189,27 @@ class StateStore:
     def schedule_run(self, site: str, key: str, status: str, at: float, mission_id: str = "") -> None:
         self._tx([("INSERT OR REPLACE INTO schedule_runs VALUES (?, ?, ?, ?, ?)", (key, site, mission_id, status, at))])
 
+    def booking_saved(self, site: str, booking, status: str) -> None:
+        """A booked patrol (mission.site.schedule.Booking) and where it stands: booked, started, removed, missed."""
+        request = json.dumps(booking.request)
+        self._tx([("INSERT OR REPLACE INTO bookings VALUES (?, ?, ?, ?, ?, ?)",
+                   (site, booking.id, booking.when.timestamp(), request, booking.by, status[:500]))])
+
+    def bookings(self, site: str) -> list[dict]:
+        """The site's bookings, in the order they were made: {id, at, request, by, status}."""
+        with self._lock:
+            rows = self._db.execute("SELECT id, at, request, by, status FROM bookings WHERE site=? ORDER BY rowid", (site,)).fetchall()
+        return [{"id": i, "at": a, "request": json_or_none(r) or {"points": [], "robots": []}, "by": b, "status": s} for i, a, r, b, s in rows]
+
+    def switch_saved(self, site: str, entry: str, on: bool, by: str, at: float) -> None:
+        self._tx([("INSERT OR REPLACE INTO schedule_switches VALUES (?, ?, ?, ?, ?)", (site, entry, int(on), by, at))])
+
+    def switches(self, site: str) -> dict:
+        """Daily patrol name -> (on, who switched it, when), for those an admin switched."""
+        with self._lock:
+            rows = self._db.execute("SELECT entry, is_on, by, at FROM schedule_switches WHERE site=?", (site,)).fetchall()
+        return {e: (bool(on), by, at) for e, on, by, at in rows}
+
     def next_header_id(self) -> int:
         """The next VDA 5050 headerId: it keeps counting across restarts."""
         with self._lock:

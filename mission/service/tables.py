@@ -45,6 +45,11 @@ CREATE TABLE IF NOT EXISTS holds (
     mission_id TEXT NOT NULL, robot TEXT NOT NULL, text TEXT NOT NULL, at REAL NOT NULL, until REAL);
 CREATE TABLE IF NOT EXISTS blockages (
     site TEXT NOT NULL, id TEXT NOT NULL, polygon TEXT NOT NULL, reason TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, id));
+CREATE TABLE IF NOT EXISTS bookings (
+    site TEXT NOT NULL, id TEXT NOT NULL, at REAL NOT NULL, request TEXT NOT NULL, by TEXT NOT NULL, status TEXT NOT NULL,
+    PRIMARY KEY (site, id));
+CREATE TABLE IF NOT EXISTS schedule_switches (
+    site TEXT NOT NULL, entry TEXT NOT NULL, is_on INTEGER NOT NULL, by TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, entry));
 CREATE TABLE IF NOT EXISTS schedule_runs (
     key TEXT NOT NULL, site TEXT NOT NULL, mission_id TEXT NOT NULL DEFAULT '', status TEXT NOT NULL, at REAL NOT NULL,
     PRIMARY KEY (site, key));

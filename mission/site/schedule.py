@@ -6,6 +6,8 @@ dates, with its robots and points ("all", or ids; a point entry may also name a 
 inspection points). Across DST changes: a time that does not exist on the spring-forward day
 runs at the first minute after the gap; a time that occurs twice on the fall-back day runs
 once, at the first.
+An entry an admin has switched off (``off``) does not run until it is switched on again; a
+``Booking`` is a patrol asked for once, at a time of its own (the operator's "start at").
 ``Scheduler.tick(now)`` dispatches every run whose time has come since the last tick, once per
 date: the clock is whatever the caller passes, so tests run a whole day in milliseconds. A
 patrol due while its robots are still out on an earlier one is queued and starts when they are
@@ -34,6 +36,42 @@ class Run:
         return f"{self.entry.name}@{self.when:%Y-%m-%dT%H:%M}"
 
 
+@dataclass(frozen=True)
+class Booking:
+    """A patrol asked for once, at ``when`` (aware): its id, the request (points and robots:
+    'all' or ids) and who booked it ("" when no one is named)."""
+
+    id: str
+    when: datetime
+    request: dict
+    by: str = ""
+
+    @property
+    def key(self) -> str:
+        return f"{self.id}@{self.when:%Y-%m-%dT%H:%M:%S}"
+
+
+def booking_time(text, zone, now: datetime) -> datetime:
+    """When a booking asks to start: ISO 8601 text, with an offset or in the site's local time
+    (``zone``), after ``now`` (aware) and at most BOOK_AHEAD_DAYS ahead. ValueError says why not."""
+    if not isinstance(text, str) or len(text) > 40:
+        raise ValueError("must be a date and time like 2026-12-24T15:30 (the site's local time) or with an offset")
+    try:
+        when = datetime.fromisoformat(text.strip())
+    except ValueError:
+        raise ValueError(f"{text!r} is not a date and time like 2026-12-24T15:30 (the site's local time)") from None
+    if when.tzinfo is None:
+        when = local_time(when.date(), when.time(), zone)
+    if _utc(when) <= _utc(now):
+        raise ValueError(f"{when.astimezone(zone).isoformat(timespec='minutes')} has passed (it is {now.astimezone(zone):%Y-%m-%d %H:%M:%S} at the site)")
+    if _utc(when) > _utc(now) + timedelta(days=BOOK_AHEAD_DAYS):
+        raise ValueError(f"at most {BOOK_AHEAD_DAYS} days ahead")
+    return when.astimezone(zone)
+
+
+BOOK_AHEAD_DAYS = 60
+
+
 def resolve_points(site: Site, entry: ScheduleEntry):
     """'all', or the point ids an entry names (ids, or tags of points), in site order."""
     return site.point_ids(entry.points, f"schedule entry {entry.name!r}")
@@ -56,14 +94,15 @@ def blacked_out(site: Site, day: date):
     return next((b for b in site.config.blackout if b.covers(day)), None)
 
 
-def runs_on(site: Site, day: date) -> list[Run]:
-    """The patrols scheduled on ``day`` (a local date of the site), in time order."""
+def runs_on(site: Site, day: date, off=frozenset()) -> list[Run]:
+    """The patrols scheduled on ``day`` (a local date of the site), in time order; ``off``: the
+    names of the entries switched off."""
     if blacked_out(site, day) is not None:
         return []
     weekday = DAYS[day.weekday()]
     out = []
     for entry in site.config.schedule:
-        if weekday not in entry.days or day in entry.except_:
+        if weekday not in entry.days or day in entry.except_ or entry.name in off:
             continue
         hh, mm = (int(v) for v in entry.at.split(":"))
         robots = "all" if entry.robots == "all" else list(entry.robots)
@@ -104,7 +143,8 @@ def _utc(t: datetime) -> datetime:
 
 
 class Scheduler:
-    """Dispatches scheduled runs: ``dispatch(run)`` for each run due since the previous tick."""
+    """Dispatches scheduled runs and bookings: ``dispatch(run)`` for each one due since the
+    previous tick."""
 
     def __init__(self, site: Site, dispatch: Callable[[Run], None], start: datetime):
         self.site, self.dispatch = site, dispatch
@@ -115,14 +155,16 @@ class Scheduler:
         """``t`` in the site's zone (a naive time is read as the site's wall clock)."""
         return t.replace(tzinfo=self.site.zone) if t.tzinfo is None else t.astimezone(self.site.zone)
 
-    def tick(self, now: datetime) -> list[Run]:
-        """Dispatch the runs with ``last < when <= now``; returns them."""
+    def tick(self, now: datetime, off=frozenset(), bookings=()) -> list:
+        """Dispatch the runs and ``bookings`` with ``last < when <= now`` (those of entries not
+        ``off``), in time order; returns them."""
         now = self._local(now)
-        due = []
+        due = [b for b in bookings if _utc(self.last) < _utc(b.when) <= _utc(now) and b.key not in self.done]
         day = self.last.date()
         while day <= now.date():
-            due += [r for r in runs_on(self.site, day) if _utc(self.last) < _utc(r.when) <= _utc(now) and r.key not in self.done]
+            due += [r for r in runs_on(self.site, day, off) if _utc(self.last) < _utc(r.when) <= _utc(now) and r.key not in self.done]
             day += timedelta(days=1)
+        due.sort(key=lambda r: (_utc(r.when), r.key))
         for run in due:
             self.done.append(run.key)
             self.dispatch(run)

@@ -24,19 +24,21 @@ def robot_row(rid: str, prog, plans: dict) -> dict:
             "battery": round(st.batteryState.batteryCharge, 1) if st is not None and st.batteryState is not None else None}
 
 
-def upcoming(site, now: datetime, n: int = UPCOMING) -> list[dict]:
-    """The site's next ``n`` scheduled patrols after ``now`` (aware, any zone), in its local time."""
+def upcoming(site, now: datetime, n: int = UPCOMING, off=frozenset(), bookings=()) -> list[dict]:
+    """The site's next ``n`` patrols after ``now`` (aware, any zone), in its local time: its
+    scheduled ones (less the entries switched ``off``) and the ``bookings`` (mission.site.schedule)."""
     from mission.site.schedule import runs_on
 
     local = now.astimezone(site.zone)
-    out = []
+    runs = [(b.when, {"key": b.key, "kind": "booked", "booking": b.id, "by": b.by}, b) for b in bookings if b.when > local]
     for k in range(HORIZON_DAYS + 1):
-        for run in runs_on(site, local.date() + timedelta(days=k)):
-            if run.when > local:
-                out.append({"key": run.key, "at": run.when.isoformat(timespec="minutes"), "robots": run.request["robots"]})
-        if len(out) >= n:
+        runs += [(r.when, {"key": r.key, "kind": "daily", "entry": r.entry.name}, r) for r in runs_on(site, local.date() + timedelta(days=k), off)
+                 if r.when > local]
+        if len(runs) >= n + len(bookings):
             break
-    return out[:n]
+    runs.sort(key=lambda t: (t[0], t[1]["key"]))
+    return [{**row, "at": when.astimezone(site.zone).isoformat(timespec="minutes"), "robots": run.request["robots"]}
+            for when, row, run in runs[:n]]
 
 
 def site_status(site_name: str, started_at: float, core, alarms: list[dict], next_runs: list[dict]) -> dict:

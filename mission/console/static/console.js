@@ -369,14 +369,26 @@ function requestForm() {
     ...state.doc.points.map((p) => el("option", { value: p.id, text: p.name ? `${p.id} (${p.name})` : p.id })));
   const f = el("form", { class: "panel", id: "request-form" }, el("h2", { text: "Request a patrol" }),
     el("div", { class: "grid2" }, el("span", { text: "Robots" }), el("div", { class: "row" }, robots),
-      el("label", { for: "r-points", text: "Points (none chosen: all)" }), points),
+      el("label", { for: "r-points", text: "Points (none chosen: all)" }), points,
+      el("span", { text: "Start" }), el("div", { class: "row" },
+        el("label", {}, el("input", { type: "radio", name: "start", value: "now", checked: true }), " now"),
+        el("label", {}, el("input", { type: "radio", name: "start", value: "at", id: "r-start-at" }), " at"),
+        el("input", { type: "datetime-local", id: "r-at", "aria-label": `start at, the site's local time (${state.doc.timezone})` }),
+        el("span", { class: "muted", text: `the site's local time, ${state.doc.timezone}` }))),
     el("div", { class: "row" }, el("button", { type: "submit", class: "primary", text: "Request patrol" })));
+  f.querySelector("#r-at").addEventListener("input", () => { f.querySelector("#r-start-at").checked = true; });
   f.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     const chosen = [...points.selectedOptions].map((o) => o.value);
     const rs = [...f.querySelectorAll("input[name=robot]:checked")].map((i) => i.value);
     if (!rs.length) { toast("choose at least one robot", true); return; }
     const body = { points: chosen.length ? chosen : "all", robots: rs.length === state.doc.robots.length ? "all" : rs };
+    if (f.querySelector("#r-start-at").checked) {
+      const at = f.querySelector("#r-at").value;
+      if (!at) { toast("choose when the patrol starts", true); return; }
+      await act("book", { ...body, at }, (reply) => { if (reply) { toast(reply.said); location.hash = `#/schedule/${enc(state.site)}`; } });
+      return;
+    }
     await act("request", body, (reply) => { if (reply && reply.mission_id) location.hash = `#/missions/${enc(state.site)}/${enc(reply.mission_id)}`; });
   });
   return f;
@@ -501,16 +513,29 @@ async function pointPage(view, point) {
 
 // --- schedule, sites, users ------------------------------------------------------------------
 async function schedulePage(view) {
-  const sites = await api("/api/sites");
-  const me = sites.sites.find((s) => s.site === state.site) || { next: [] };
-  const entries = state.doc.schedule;
-  put(view, el("h1", { text: `Schedule of ${state.site}` }), el("p", { class: "muted", text: `Times in the site's zone, ${state.doc.timezone}.` }),
-    el("div", { class: "panel" }, el("h2", { text: "Next patrols" }), me.next.length ? el("table", {}, el("tbody", {}, me.next.map((n) => el("tr", {}, el("td", { text: n.key }), el("td", { text: n.at.replace("T", " ") }), el("td", { text: Array.isArray(n.robots) ? n.robots.join(", ") : n.robots })))))
-      : el("p", { class: "muted", text: "None in the next days." })),
-    el("div", { class: "panel" }, el("h2", { text: "Daily patrols" }), entries.length ? el("table", {}, el("thead", {}, el("tr", {}, ["Name", "At", "Days", "On"].map((h) => el("th", { text: h })))),
-      el("tbody", {}, entries.map((e) => el("tr", {}, el("td", { text: e.name }), el("td", { text: e.at }), el("td", { text: e.days.join(" ") }),
-        el("td", { text: me.next.some((n) => n.key.startsWith(e.name)) ? "on" : "off (not in the next days)" })))))
-      : el("p", { class: "muted", text: "The site file has no schedule." })));
+  const doc = await api(`/api/site/${enc(state.site)}/schedule`);
+  const redo = (reply) => { if (reply) { toast(reply.said); route(); } };
+  const robots = (r) => (Array.isArray(r) ? r.join(", ") : r);
+  const table = (heads, rows, empty) => (rows.length ? el("table", {}, el("thead", {}, el("tr", {}, heads.map((h) => el("th", { text: h })))), el("tbody", {}, rows))
+    : el("p", { class: "muted", text: empty }));
+  put(view, el("h1", { text: `Schedule of ${state.site}` }),
+    el("p", { class: "muted", text: `Times in the site's zone, ${doc.timezone}; it is ${doc.now.slice(0, 16).replace("T", " ")} there.` }),
+    el("div", { class: "panel" }, el("h2", { text: "Next patrols" }), table(["When", "Patrol", "Robots"], doc.next.map((n) => el("tr", {},
+      el("td", { text: n.at.slice(0, 16).replace("T", " ") }), el("td", { text: n.kind === "booked" ? `${n.booking}, booked${n.by ? " by " + n.by : ""}` : `${n.entry} (daily)` }),
+      el("td", { text: robots(n.robots) }))), "None in the next days.")),
+    el("div", { class: "panel", id: "daily" }, el("h2", { text: "Daily patrols" }), table(["Name", "At", "Days", "Robots", "On", ""], doc.entries.map((e) => el("tr", { "data-entry": e.name },
+      el("td", { text: e.name }), el("td", { text: e.at }), el("td", { text: e.days.join(" ") }), el("td", { text: robots(e.robots) }),
+      el("td", { class: e.on ? "status-ok" : "status-warn", text: (e.on ? "on" : "off") + (e.switched_by ? ` (switched by ${e.switched_by}, ${e.switched_at.slice(0, 16).replace("T", " ")})` : "") }),
+      el("td", {}, can("switch") ? el("button", { type: "button", onclick: () => act("switch", { name: e.name, on: !e.on }, redo), text: e.on ? "Switch off" : "Switch on" }) : null))),
+    "The site file has no daily patrol.")),
+    el("div", { class: "panel", id: "booked" }, el("h2", { text: "Booked patrols" }), table(["Booking", "At", "Robots", "Points", "Booked by", ""], doc.bookings.map((b) => el("tr", { "data-booking": b.id },
+      el("td", { text: b.id }), el("td", { text: b.at.slice(0, 16).replace("T", " ") }), el("td", { text: robots(b.robots) }),
+      el("td", { text: Array.isArray(b.points) ? `${b.points.length} point(s)` : b.points }), el("td", { text: b.by }),
+      el("td", {}, can("unbook") ? el("button", { type: "button", onclick: () => act("unbook", { id: b.id }, redo), text: "Remove" }) : null))),
+    can("book") ? "None. Book one from Missions: Request a patrol, start at a time." : "None.")),
+    el("div", { class: "panel" }, el("h2", { text: "Last runs" }), table(["Patrol", "When", "Status", "Mission"], doc.runs.slice().reverse().map((r) => el("tr", {},
+      el("td", { text: r.key }), el("td", { text: r.at.slice(0, 16).replace("T", " ") }), el("td", { text: r.status }),
+      el("td", {}, r.mission_id ? el("a", { href: `#/missions/${enc(state.site)}/${enc(r.mission_id)}`, text: r.mission_id }) : null))), "None yet.")));
 }
 async function sitesPage(view) {
   const paint = async () => {
