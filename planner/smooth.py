@@ -184,6 +184,15 @@ class _Frame:
         return out
 
 
+def joins_its_cell(plan_grid: Grid, grid: Grid, radius_m: float, x: float, y: float) -> bool:
+    """Whether a robot of ``radius_m`` at the exact point (x, y) can move to the centre of its
+    cell on ``plan_grid`` (``grid``: the map at full resolution): what ``smooth_path`` asks of a
+    route's start and goal."""
+    col, row = plan_grid.world_to_cell(x, y)
+    cx, cy = plan_grid.cell_to_world(col, row)
+    return _frame_for(grid, radius_m).segment_free((float(x), float(y)), (float(cx), float(cy)))
+
+
 def _frame_for(grid: Grid, radius_m: float) -> _Frame:
     """The frame for (grid, radius), kept with the grid: every segment of a mission shares it."""
     return grid.derived(("smoothing frame", float(radius_m)), lambda: _Frame(grid, radius_m))

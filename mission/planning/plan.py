@@ -106,8 +106,15 @@ def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | 
     for (_radius, resolution), members in groups.items():
         cost_grid = site.planning[members[0].id].coarsen(resolution, blocked_if="all")
         begins = [((starts or {}).get(r.id) or home(r)).pose[:2] for r in members]
-        xy = [(p.pose[0], p.pose[1]) for p in point_cfgs] + begins
+        # (a point none of them reaches may lie in a cell blocked for their radius: searched from
+        # their first start instead, and made unreachable below, as every point they do not reach)
+        xy = [(p.pose[0], p.pose[1]) if any(r.id in site.reach[p.id] for r in members) else begins[0] for p in point_cfgs] + begins
         cells = np.array([cost_grid.world_to_cell(x, y) for x, y in xy])
+        for k, (col, row) in enumerate(cells):
+            if not cost_grid.in_bounds(col, row) or cost_grid.occ[row, col]:
+                what = f"inspection point {point_cfgs[k].id!r}" if k < len(point_cfgs) else f"the start of robot {members[k - len(point_cfgs)].id!r}"
+                raise PlanningError(f"{site.path}: {what} at ({xy[k][0]:.2f}, {xy[k][1]:.2f}) is on a blocked cell of the cost grid "
+                                    f"of robots {', '.join(r.id for r in members)} (radius {members[0].radius} m)")
         label = members[0].id if len(members) == 1 else f"{members[0].id} (+{len(members) - 1})"
         dist = distance_matrix(cost_grid, cells, on_progress=(lambda d, n, r=label: on_progress(r, d, n)) if on_progress else None)
         n = len(point_cfgs)

@@ -229,7 +229,7 @@ def load_site(path, allow_outside: bool = False) -> Site:
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
     _check_zones(path, cfg, grid)
-    reach = _check_geometry(path, cfg, grid, planning)
+    reach = _check_geometry(path, cfg, grid, planning, maps)
     return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
 
 
@@ -407,20 +407,24 @@ def blocked(site: Site, blockages) -> Site:
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps = _keepout_maps(cfg, site.grid)
     planning = _planning_grids(cfg, site.grid, maps)
-    reach = _reach(cfg, planning)
+    reach = _reach(cfg, planning, site.grid, maps)
     out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
     cache[blockages] = out
     return out
 
 
-def _reach(cfg: SiteConfig, planning: dict) -> dict:
-    """Point id -> the robots whose start connects to it on their planning grid (maybe none)."""
+def _reach(cfg: SiteConfig, planning: dict, grid, maps: dict | None) -> dict:
+    """Point id -> the robots that reach it (maybe none): its cell on their planning grid joined
+    to their start's, and its exact pose to its cell (``maps``: robot id -> its map with the
+    keep-out zones, where any; else ``grid``)."""
+    from planner.smooth import joins_its_cell
+
     comps = _components(planning)
     home = {}
     for r in cfg.robots:
         pg = planning[r.id]
         c, row = pg.world_to_cell(r.start[0], r.start[1])
-        home[r.id] = None if pg.occ[row, c] else comps[r.id][row, c]
+        home[r.id] = None if not pg.in_bounds(c, row) or pg.occ[row, c] else comps[r.id][row, c]
     out = {}
     for p in cfg.inspection:
         ok = []
@@ -429,43 +433,34 @@ def _reach(cfg: SiteConfig, planning: dict) -> dict:
                 continue
             pg = planning[r.id]
             c, row = pg.world_to_cell(p.pose[0], p.pose[1])
-            if not pg.occ[row, c] and comps[r.id][row, c] == home[r.id]:
+            if pg.in_bounds(c, row) and not pg.occ[row, c] and comps[r.id][row, c] == home[r.id] and joins_its_cell(pg, (maps or {}).get(r.id, grid), r.radius, *p.pose[:2]):
                 ok.append(r.id)
         out[p.id] = tuple(ok)
     return out
 
 
-def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict) -> dict:
-    """Check every start and point against the map; returns point id -> robots that reach it."""
-    comps = _components(planning)
-    reach = {}
+def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict, maps: dict | None = None) -> dict:
+    """Check every start and point against the map (``maps``: robot id -> its map with the
+    keep-out zones, where any); returns point id -> robots that reach it (``_reach``)."""
+    from planner.smooth import joins_its_cell
+
     for i, r in enumerate(cfg.robots):
         where = f"{path}: robots[{i}] ({r.id}).start"
         _check_pose(where, grid, r.start[0], r.start[1], r.radius, "the radius")
         pg = planning[r.id]
         pc, pr_ = pg.world_to_cell(r.start[0], r.start[1])
-        if pg.occ[pr_, pc]:
+        if pg.occ[pr_, pc] or not joins_its_cell(pg, (maps or {}).get(r.id, grid), r.radius, r.start[0], r.start[1]):
             from planner.smooth import safety_margin_m
 
             raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {safety_margin_m(grid):.3f} m margin)")
-        reach[r.id] = comps[r.id][pr_, pc]
+    out = _reach(cfg, planning, grid, maps)
     min_radius = min(r.radius for r in cfg.robots)
-    out = {}
     for i, p in enumerate(cfg.inspection):
         where = f"{path}: inspection[{i}] ({p.id}).pose"
         _check_pose(where, grid, p.pose[0], p.pose[1], min_radius, "the radius of every robot, the smallest being")
-        reachable = []
-        for r in cfg.robots:
-            if p.robots is not None and r.id not in p.robots:
-                continue
-            pg = planning[r.id]
-            pc, pr_ = pg.world_to_cell(p.pose[0], p.pose[1])
-            if not pg.occ[pr_, pc] and comps[r.id][pr_, pc] == reach[r.id]:
-                reachable.append(r.id)
-        if not reachable:
+        if not out[p.id]:
             allowed = "" if p.robots is None else f" of its robots {list(p.robots)}"
             raise ConfigError(f"{where}: no robot{allowed} can reach ({p.pose[0]}, {p.pose[1]}): it is not connected to the robot's start, or too close to an obstacle to plan to")
-        out[p.id] = tuple(reachable)
     for i, r in enumerate(cfg.robots):
         if not any(r.id in robots for robots in out.values()):
             raise ConfigError(f"{path}: robots[{i}] ({r.id}).start: ({r.start[0]}, {r.start[1]}): no inspection point can be reached "
