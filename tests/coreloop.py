@@ -4,11 +4,14 @@ once, the robots' states fed back, every robot's position watched from outside."
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from mission.sim.motion import RobotSim
 
 from mission.sim.robot import simulated
+from mission.site.nodes import is_via_node
 from mission.service import core as c
 from mission.vda.orders import build_order
 from transport.messages import InstantActions, timestamp
@@ -89,3 +92,68 @@ def sim_of(robot, site, **options) -> RobotSim:
     """A simulated robot of the site's ``robot`` at speed 1 (mission seconds), with ``options``
     (``slow``, ``stops``) as RobotSim takes them."""
     return simulated(site, robot.id, speed=1.0, **options)
+
+
+def without_precedence(full):
+    """A plan without its precedence (its vias kept, its timeline the routes as driven): for the
+    service's own rules; the precedence has its tests in tests/traffic/test_precedence.py."""
+    return replace(full, fleet=replace(full.fleet, passages=()) if full.fleet is not None else None,
+                   robots=tuple(replace(rp, gates=(), timed=rp.drive or rp.timed) for rp in full.robots))
+
+
+def stops(rp):
+    """The robot plan's timeline stops that are not vias (its points and its way home)."""
+    return [st for st in rp.timed.stops if not is_via_node(st.id)]
+
+
+class Fleet:
+    """A core that dispatched ``plan``, and one simulated robot per robot plan that took its order."""
+
+    def __init__(self, site, plan):
+        self.site, self.plan = site, plan
+        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), points={p.id: p for p in site.config.inspection})
+        ids = self.core.dispatched(plan, plan.robots, False, NOW)
+        self.sims, self.headers = {}, {}
+        for rp in plan.robots:
+            r = rp.robot
+            sim = self.sims[r.id] = simulated(site, r.id, speed=1.0)
+            prog = self.core.progress[r.id]
+            order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site, through=prog.through)
+            assert sim.accept_order(order, 0.0) and sim.errors == []
+            sim.accept_trajectory(traj, 0.0)
+            self.headers[r.id] = 0
+
+    def state(self, robot: str, t: float, header: int | None = None, connection: str = "conn"):
+        """The robot's state at mission time ``t`` (its next headerId unless given)."""
+        self.headers[robot] = header if header is not None else self.headers[robot] + 1
+        st = self.sims[robot].state(t, timestamp(NOW + t)).model_copy(update={"headerId": self.headers[robot]})
+        return st
+
+    def report(self, robot: str, t: float, **kw) -> list:
+        out = self.core.state(robot, self.state(robot, t, **kw), "conn", NOW + t)
+        self.deliver(out, t)
+        return out
+
+    def deliver(self, decisions, t: float) -> None:
+        """What the adapter would send for the core's decisions: the base extensions (order updates)."""
+        for d in decisions:
+            if isinstance(d, c.Extend):
+                prog = self.core.progress[d.robot]
+                rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
+                order, traj = build_order(rp, d.mission, d.update_id, 1, timestamp(NOW + t), self.site.config.site,
+                                          from_node=prog.from_node, through=prog.through)
+                sim = self.sims[d.robot]
+                assert sim.accept_order(order, t), sim.errors[-1]
+                sim.accept_trajectory(traj, t)
+
+    def run(self, robots, until: float, dt: float = 0.5) -> list:
+        out, t = [], 0.0
+        while t < until:
+            t += dt
+            for rid in robots:
+                out += self.report(rid, t)
+        return out
+
+
+def kinds(decisions, kind):
+    return [d for d in decisions if isinstance(d, kind)]

@@ -1,12 +1,16 @@
-"""Small generated sites for tests (mission.site.sitegen), written into a temporary folder."""
+"""Small generated sites for tests (mission.site.sitegen), and copies of the demo site, written
+into a temporary folder."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import yaml
 
 from mission.site import sitegen
+
+DEMO = Path(__file__).resolve().parents[1] / "configs" / "sites" / "demo"
 
 
 def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, measures=False, **overrides) -> Path:
@@ -43,4 +47,17 @@ def traffic_site(folder: Path, layout: str, **planner) -> Path:
     path = folder / "site.yaml"
     if planner:
         edit_site(path, lambda d: d["planner"].update(planner))
+    return path
+
+
+def demo_copy(folder: Path, edit=None) -> Path:
+    """The demo site (its site file, map and readings) copied into ``folder``, ``edit(doc)``
+    applied to the site file."""
+    for name in ("site.yaml", "map.yaml", "map.pgm"):
+        shutil.copy(DEMO / name, folder / name)
+    path = folder / "site.yaml"
+    if edit is not None:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        edit(doc)
+        path.write_text(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True), encoding="utf-8")
     return path

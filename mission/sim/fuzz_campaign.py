@@ -24,7 +24,7 @@ stored before must still be there and readable, in the state file and in a servi
 on it (``kept``). ``Watch`` counts every traceback logged and every exception that ended a
 thread: a crash anywhere shows there. ``fuzz_every`` tallies it all, surface by surface.
 ``mission.sim.fuzz_files.fuzz_site_files`` loads hostile variants of a site file (no service).
-``tools/fuzz_link.py --every-surface`` runs both and prints the table; ``tests/test_fuzz.py``
+``tools/fuzz_link.py --every-surface`` runs both and prints the table; ``tests/whole/test_fuzz.py``
 runs a bounded one.
 """
 

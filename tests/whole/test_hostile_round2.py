@@ -220,7 +220,7 @@ def test_a_service_that_cannot_start_exits_with_the_reason_and_holds_no_port(tmp
     from tests.sites import make_site
     from transport.loopback import free_endpoint
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     site = make_site(tmp_path / "site", points=2, robots=1)
     records = tmp_path / "missions"
     records.mkdir()
@@ -252,7 +252,7 @@ def test_a_service_whose_state_holds_a_torn_row_starts_and_stops_on_sigterm(tmp_
     from tests.sites import make_site
     from transport.loopback import free_endpoint
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     site = make_site(tmp_path / "site", points=2, robots=1)
     records = tmp_path / "missions"
     open_state(records).close()

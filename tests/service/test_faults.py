@@ -25,7 +25,7 @@ from transport.messages import encode
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def serve(site_path, records, endpoint, log_path):

@@ -27,7 +27,7 @@ from transport.messages import encode, timestamp
 from transport.secure import client_config, write_config
 from transport.zenoh import LinkOptions, open_session, robot_key
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -12,18 +12,7 @@ import pytest
 
 from mission.planning.ordering import tour_cost
 from mission.planning.vrp import pyvrp_routes
-
-
-def matrices(rng, n, speeds=(1.0, 1.4), dwell=None):
-    pts = rng.random((n + 1, 2)) * 100
-    D = np.hypot(*(pts[:, None] - pts[None]).transpose(2, 0, 1))
-    dwell = np.zeros(n) if dwell is None else dwell
-    out = []
-    for s in speeds:
-        T = D * s + np.r_[0.0, dwell][None, :]
-        np.fill_diagonal(T, 0.0)
-        out.append(T)
-    return out
+from tests.instances import matrices
 
 
 def best_makespan(Ts, closed, allowed=None, fits=lambda v, perm: True):

@@ -12,8 +12,8 @@ from mission.errors import PlanningError, RequestError
 from mission.planning.plan import plan_site
 from mission.service import core as c
 from mission.service.control import parse_control_request
+from tests.coreloop import NOW, Fleet, kinds, stops, without_precedence
 from tests.sites import make_site
-from tests.test_service_core import NOW, Fleet, kinds, stops, without_precedence
 from transport.messages import InstantActions, timestamp
 
 
@@ -24,7 +24,7 @@ def site(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def plan(site):
-    return without_precedence(plan_site(site))  # (how pausing holds the others: test_traffic.py)
+    return without_precedence(plan_site(site))  # (how pausing holds the others: tests/traffic/test_precedence.py)
 
 
 def carry_out(fleet, decisions, t):

@@ -28,7 +28,7 @@ from transport.messages import Connection, decode
 from transport.record import read
 from transport.zenoh import LinkOptions, late_joiner_subscriber, open_session
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "configs" / "sites" / "demo" / "site.yaml"
 GONE_S = 30.0  # how long a stop may take here before it counts as hung (the machine may be loaded)
 

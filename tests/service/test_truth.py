@@ -11,7 +11,7 @@ each, with every robot back and every mission run to its end:
 The examples hypothesis found are kept below as plain tests. ``PATROL_TRUTH_EXAMPLES`` sets
 how many sequences a run draws (500 by default); ``PATROL_TRUTH_RANDOM=1`` draws other ones
 than the suite's fixed ones (a longer hunt: ``PATROL_TRUTH_EXAMPLES=5000 PATROL_TRUTH_RANDOM=1
-pytest tests/test_truth.py``)."""
+pytest tests/service/test_truth.py``)."""
 
 from __future__ import annotations
 

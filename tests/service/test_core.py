@@ -5,23 +5,19 @@ states, the finish, a silent and a lost robot, refusals, route updates, a resume
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 
 from mission.site.loading import load_site
 from mission.errors import PlanningError, RequestError
 from mission.site.nodes import Node, is_start_node, is_via_node
 from mission.planning.plan import plan_site
-from mission.sim.robot import simulated
 from mission.service import core as c
 from mission.service.store import RobotRow
 from mission.service.updates import NotYet
 from mission.vda.orders import build_order, order_nodes
+from tests.coreloop import NOW, Fleet, kinds, stops, without_precedence
 from tests.sites import make_site
 from transport.messages import timestamp
-
-NOW = 1_800_000_000.0  # service time at dispatch
 
 
 @pytest.fixture(scope="module")
@@ -29,74 +25,9 @@ def site(tmp_path_factory):
     return load_site(make_site(tmp_path_factory.mktemp("core"), points=4, robots=2))
 
 
-def without_precedence(full):
-    """A plan without its precedence (its vias kept, its timeline the routes as driven): for the
-    service's own rules; the precedence has its tests in test_traffic.py."""
-    return replace(full, fleet=replace(full.fleet, passages=()) if full.fleet is not None else None,
-                   robots=tuple(replace(rp, gates=(), timed=rp.drive or rp.timed) for rp in full.robots))
-
-
 @pytest.fixture(scope="module")
 def plan(site):
     return without_precedence(plan_site(site))
-
-
-def stops(rp):
-    """The robot plan's timeline stops that are not vias (its points and its way home)."""
-    return [st for st in rp.timed.stops if not is_via_node(st.id)]
-
-
-class Fleet:
-    """A core that dispatched ``plan``, and one simulated robot per robot plan that took its order."""
-
-    def __init__(self, site, plan):
-        self.site, self.plan = site, plan
-        self.core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), points={p.id: p for p in site.config.inspection})
-        ids = self.core.dispatched(plan, plan.robots, False, NOW)
-        self.sims, self.headers = {}, {}
-        for rp in plan.robots:
-            r = rp.robot
-            sim = self.sims[r.id] = simulated(site, r.id, speed=1.0)
-            prog = self.core.progress[r.id]
-            order, traj = build_order(rp, plan.mission_id, ids[r.id], 1, timestamp(NOW), site.config.site, through=prog.through)
-            assert sim.accept_order(order, 0.0) and sim.errors == []
-            sim.accept_trajectory(traj, 0.0)
-            self.headers[r.id] = 0
-
-    def state(self, robot: str, t: float, header: int | None = None, connection: str = "conn"):
-        """The robot's state at mission time ``t`` (its next headerId unless given)."""
-        self.headers[robot] = header if header is not None else self.headers[robot] + 1
-        st = self.sims[robot].state(t, timestamp(NOW + t)).model_copy(update={"headerId": self.headers[robot]})
-        return st
-
-    def report(self, robot: str, t: float, **kw) -> list:
-        out = self.core.state(robot, self.state(robot, t, **kw), "conn", NOW + t)
-        self.deliver(out, t)
-        return out
-
-    def deliver(self, decisions, t: float) -> None:
-        """What the adapter would send for the core's decisions: the base extensions (order updates)."""
-        for d in decisions:
-            if isinstance(d, c.Extend):
-                prog = self.core.progress[d.robot]
-                rp = next(rp for rp in self.core.plans[d.mission].robots if rp.robot.id == d.robot)
-                order, traj = build_order(rp, d.mission, d.update_id, 1, timestamp(NOW + t), self.site.config.site,
-                                          from_node=prog.from_node, through=prog.through)
-                sim = self.sims[d.robot]
-                assert sim.accept_order(order, t), sim.errors[-1]
-                sim.accept_trajectory(traj, t)
-
-    def run(self, robots, until: float, dt: float = 0.5) -> list:
-        out, t = [], 0.0
-        while t < until:
-            t += dt
-            for rid in robots:
-                out += self.report(rid, t)
-        return out
-
-
-def kinds(decisions, kind):
-    return [d for d in decisions if isinstance(d, kind)]
 
 
 def test_states_take_each_robot_through_its_stops_to_the_end(site, plan):

@@ -9,7 +9,7 @@ import pytest
 
 from mission.site.loading import load_site
 from mission.errors import ConfigError
-from tests.test_units import demo_copy
+from tests.sites import demo_copy
 
 
 def _first(d: dict, key: str) -> dict:

@@ -2,7 +2,7 @@
 processes and real MCAP records: the stock demo's record audits; a request repeated right after
 its patrol is finished only once the robot drove it again, and both records audit; a robot
 process killed mid-patrol leaves every point it was asked for with one outcome of that mission,
-and the mission incomplete. (The rules themselves are tested without sockets: test_truth.py.)"""
+and the mission incomplete. (The rules themselves are tested without sockets: tests/service/test_truth.py.)"""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from transport.keys import alarms_key
 from transport.loopback import Bus
 from transport.record import read
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def status_of(records: Path, mission_id: str) -> str:

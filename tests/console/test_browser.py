@@ -16,7 +16,7 @@ import pytest
 from tests.browser import Browser, chromium_path, login, shot
 from tests.running import wait_for
 
-DEMO = Path(__file__).resolve().parent.parent / "configs" / "sites" / "demo" / "site.yaml"
+DEMO = Path(__file__).resolve().parents[2] / "configs" / "sites" / "demo" / "site.yaml"
 PASSWORD = "a password for tests"
 
 
@@ -228,7 +228,7 @@ def test_text_from_a_site_file_and_from_people_is_shown_as_text(tmp_path, browse
 def test_the_control_room_lists_two_sites_and_opens_one(tmp_path, browser):
     from mission.console.server import serve_console
     from mission.console.users import add_user
-    from tests.test_sites import Site
+    from tests.many_sites import Site
     from transport.loopback import free_endpoint
     from transport.zenoh import LinkOptions, open_session
 

@@ -11,7 +11,7 @@ import pytest
 
 from mission.planning.vrp import pyvrp_routes
 from planner.parallel import cores
-from tests.test_vrp import matrices
+from tests.instances import matrices
 
 
 def test_cores_follow_the_affinity_and_the_override(monkeypatch):

@@ -31,8 +31,8 @@ from transport.live import parse_address
 from transport.record import read
 from transport.zenoh import LinkOptions, open_session
 
-ROOT = Path(__file__).resolve().parents[1]
-OLD_RECORD = Path(__file__).parent / "data" / "v0-record.mcap"
+ROOT = Path(__file__).resolve().parents[2]
+OLD_RECORD = Path(__file__).parents[1] / "data" / "v0-record.mcap"
 
 
 def test_an_address_is_a_port_or_host_and_port():

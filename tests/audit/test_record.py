@@ -42,7 +42,7 @@ def record(site, tmp_path_factory):
 
 
 FOXGLOVE = {"/map": "foxglove.Grid", "/routes": "foxglove.SceneUpdate", "/zones": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform"}
-OLD_RECORD = Path(__file__).parent / "data" / "v0-record.mcap"  # written by 0.1.0 before the SDK: Foxglove channels in JSON
+OLD_RECORD = Path(__file__).parents[1] / "data" / "v0-record.mcap"  # written by 0.1.0 before the SDK: Foxglove channels in JSON
 
 
 def test_record_reads_back_with_the_mcap_reader(record):

@@ -11,10 +11,8 @@ import csv
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import pytest
-import yaml
 
 from mission.site.loading import load_site
 from mission.errors import ConfigError
@@ -22,21 +20,7 @@ from mission.results.grading import Reading, grade
 from mission.results.ledger import Ledger, reading_of
 from mission.site.measure import MeasureConfig
 from mission.site.units import convert, shown
-
-DEMO = Path(__file__).resolve().parent.parent / "configs" / "sites" / "demo"
-
-
-def demo_copy(folder: Path, edit=None) -> Path:
-    """The demo site (its site file, map and readings) copied into ``folder``, ``edit(doc)``
-    applied to the site file."""
-    for name in ("site.yaml", "map.yaml", "map.pgm"):
-        shutil.copy(DEMO / name, folder / name)
-    path = folder / "site.yaml"
-    if edit is not None:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-        edit(doc)
-        path.write_text(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True), encoding="utf-8")
-    return path
+from tests.sites import DEMO, demo_copy
 
 
 def _point(doc: dict, ident: str) -> dict:

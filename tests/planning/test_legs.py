@@ -19,7 +19,7 @@ from mission.site.loading import load_site
 from mission.planning.legs import Legs
 from mission.planning.plan import plan_site, travel_matrices
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,1 @@
+"""Tests of mission.audit: a mission's MCAP record and its audit."""

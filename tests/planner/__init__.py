@@ -1,0 +1,1 @@
+"""Tests of planner: the grid, the search, smoothing and timing."""

@@ -1,0 +1,1 @@
+"""Tests of mission.planning: ordering, the fleet split, legs, the plan, workers, zones."""

@@ -1,0 +1,1 @@
+"""Tests of mission.results: measures, grades, the ledger, alarms, reports."""

@@ -1,0 +1,1 @@
+"""Tests of mission.service: its pure core, operator control, blockages, faults, truth."""

@@ -1,0 +1,1 @@
+"""Tests of mission.traffic: conflicts and execution by precedence."""

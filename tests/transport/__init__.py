@@ -1,0 +1,1 @@
+"""Tests of transport: the Zenoh link, MQTT, the secured link."""

@@ -1,0 +1,1 @@
+"""Tests of mission.views: the Foxglove live view."""
