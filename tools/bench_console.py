@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """The console's figures (issue 36), in Debian's chromium through Playwright: a login made and
 checked, the site page ready (map drawn, routes and stops on it), a robot's state on the bus to
-its mark on the screen (p50 / p95), and the console process's memory and CPU with N browsers
-following the site. The service and simulated robots run in this process; the console runs as
+its mark on the screen (p50 / p95), the console process's memory and CPU with N browsers
+following the site, and a reading over its limit to its row on the Alarms page (the site's
+``readings.yaml`` makes one, as the demo's T3-front reads hot). The service and simulated robots run in this process; the console runs as
 its own process (``patrol console``), as at a site.
 
     python tools/bench_console.py [--site configs/sites/demo/site.yaml] [--browsers 20] [--seconds 20] [--speed 10]
@@ -48,6 +49,7 @@ class World:
     console: subprocess.Popen
     url: str
     arrived: dict = field(default_factory=dict)  # (robot, headerId) -> when the bus carried it
+    alarmed: dict = field(default_factory=dict)  # finding id -> when the service published it
 
     def close(self) -> None:
         self.console.terminate()
@@ -64,8 +66,10 @@ def start(site_path: str, speed: float) -> World:
     from mission.console.users import add_user
     from mission.service import MissionService
     from mission.service.client import request_mission
+    from mission.sim.readings import load_readings
     from mission.sim.robot import RobotNode, limits_of, simulated
     from mission.site.loading import load_site
+    from transport.keys import alarms_key
     from transport.loopback import Bus, free_endpoint
 
     site = load_site(site_path)
@@ -73,7 +77,10 @@ def start(site_path: str, speed: float) -> World:
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=tmp / "missions", resume=False)
     endpoint = ConsoleEndpoint(service)
-    robots = [RobotNode(bus.open(), simulated(site, r.id, speed=speed), rate_hz=10, limits=limits_of(r)) for r in site.config.robots]
+    told_file = Path(site_path).parent / "readings.yaml"
+    told = load_readings(told_file) if told_file.is_file() else {}
+    robots = [RobotNode(bus.open(), simulated(site, r.id, told, time.strftime("%Y-%m-%d"), speed=speed), rate_hz=10, limits=limits_of(r))
+              for r in site.config.robots]
     users = tmp / "users.json"
     add_user(users, "bench", "operator", PASSWORD)
     port = free_endpoint().rsplit(":", 1)[1]
@@ -82,6 +89,8 @@ def start(site_path: str, speed: float) -> World:
     world = World(site, bus, service, endpoint, robots, console, f"http://127.0.0.1:{port}/")
     bus.open().declare_subscriber("patrol/uagv/v2/*/*/state", lambda s: world.arrived.setdefault(
         (lambda d: (d["serialNumber"], d["headerId"]))(json.loads(s.payload.to_bytes())), time.monotonic()))
+    bus.open().declare_subscriber(alarms_key(site.config.site), lambda s: world.alarmed.setdefault(
+        json.loads(s.payload.to_bytes())["id"], time.monotonic()))
     time.sleep(1.0)
     request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"}, timeout=300)
     return world
@@ -125,12 +134,27 @@ def follow(probe, world: World, seconds: float) -> tuple[list, float]:
     return sorted(lags), (proc_cpu_s(world.console.pid) - cpu0) / (time.monotonic() - t0)
 
 
+def alarm_rows(page, world: World, timeout_s: float) -> list:
+    """``page`` on the Alarms page until the first alarm's row shows (at most ``timeout_s``): each
+    row's delay after the service published its finding, asked every 20 ms."""
+    page.goto(f"{world.url}#/alarms/{world.site.config.site}")
+    lags, t0 = {}, time.monotonic()
+    while time.monotonic() - t0 < timeout_s and not lags:
+        now = time.monotonic()
+        for fid in page.evaluate("[...document.querySelectorAll('table.findings tr[data-finding]')].map((r) => r.dataset.finding)"):
+            if fid in world.alarmed and fid not in lags:
+                lags[fid] = now - world.alarmed[fid]
+        time.sleep(0.02)
+    return sorted(lags.values())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--site", default="configs/sites/demo/site.yaml")
     ap.add_argument("--browsers", type=int, default=20)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--speed", type=float, default=10.0)
+    ap.add_argument("--alarm-wait", type=float, default=180.0, help="seconds to wait for the patrol's first alarm")
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
@@ -141,12 +165,15 @@ def main(argv=None) -> int:
             pages, logins, ready = open_pages(chromium, world, args.browsers)
             lags, cpu = follow(pages[0], world, args.seconds)
             rss = proc_rss_mb(world.console.pid)
+            alarms = alarm_rows(pages[-1], world, args.alarm_wait)
             chromium.close()
         grid = world.site.grid
         print(f"logins: median {statistics.median(logins):.3f} s, max {max(logins):.3f} s")
         print(f"site page ready: median {statistics.median(ready):.3f} s, max {max(ready):.3f} s ({grid.cols} x {grid.rows} map)")
         print(f"state on the bus -> mark on the screen: {len(lags)} marks, p50 {lags[len(lags) // 2]:.3f} s, "
               f"p95 {lags[int(len(lags) * 0.95)]:.3f} s (the page asked every 10 ms)")
+        print("reading over its limit -> its row on the Alarms page: " + (", ".join(f"{a:.3f} s" for a in alarms) if alarms else
+                                                                             f"no alarm within {args.alarm_wait:g} s"))
         print(f"console process with {args.browsers} browsers, {len(world.robots)} robots at 10 states/s: {rss:.0f} MB, {cpu * 100:.0f} % of a core")
     finally:
         world.close()

@@ -56,7 +56,8 @@ def summary(rows: list[dict]) -> dict:
     slowest = max(rows, key=lambda r: r["seconds"]) if rows else None
     return {"yards": len(rows), "outcomes": dict(by), "refusals": dict(kinds.most_common(8)),
             "slowest": {k: slowest[k] for k in ("seed", "resolution", "seconds")} if slowest else None,
-            "crashed": [{k: r[k] for k in ("seed", "resolution", "detail")} for r in rows if r["outcome"] == "crashed"]}
+            "crashed": [{k: r[k] for k in ("seed", "resolution", "detail")} for r in rows if r["outcome"] == "crashed"],
+            "refused_by_the_planner": [{k: r[k] for k in ("seed", "resolution", "detail")} for r in rows if r["outcome"] == "refused by the planner"]}
 
 
 def main(argv=None) -> int:
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
         print(f"{out['yards']} yards: " + ", ".join(f"{n} {k}" for k, n in sorted(out["outcomes"].items())))
         for kind, n in out["refusals"].items():
             print(f"  {n:4d} refused: {kind}")
+        for r in out["refused_by_the_planner"]:  # (the site check passed: the planner should have been able to)
+            print(f"refused by the planner, seed {r['seed']} at {r['resolution']} m: {r['detail']}")
         for c in out["crashed"]:
             print(f"CRASHED seed {c['seed']} at {c['resolution']} m:\n{c['detail']}")
         print(f"slowest: seed {out['slowest']['seed']} at {out['slowest']['resolution']} m, {out['slowest']['seconds']} s")

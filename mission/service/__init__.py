@@ -3,7 +3,8 @@ refusals and losses, records and resumes. ``core`` is what it believes and decid
 in, decisions out), with its parts ``trust``, ``losses``, ``updates``, ``operator``, ``passage``
 and ``findings``; ``adapter`` carries that out over Zenoh (``inbox``, ``outbox``), SQLite
 (``store``, its ``tables``) and MCAP (``recording``), plans sent by ``dispatching``; ``requests``
-is the queue and worker for mission requests; ``common`` holds the request format and limits."""
+is the queue and worker for mission requests; ``calendar`` the schedule it keeps (bookings, daily
+patrols switched off); ``common`` holds the request format and limits."""
 
 from mission.service.adapter import MissionService
 from mission.service.common import (

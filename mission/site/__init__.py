@@ -6,10 +6,11 @@
   error naming the file, key and id), its grids made, and made again for run-time blockages;
 - ``schedule``: when patrols run, in the site's time zone; ``factsheets``: a vehicle against the site;
 - ``nodes``: the ids of the nodes of a robot's orders, and a robot's progress as kept (``RobotRow``);
-- ``sitegen``: generated sites (tests, benchmarks); ``text``: text as it enters and leaves.
+- ``sitegen``: generated sites (tests, benchmarks), ``yards``: yards of other layouts (fuzzing);
+  ``text``: text as it enters and leaves.
 
 The core is pure (``models`` and the rest: values in, values out, but for the host's time zone
 read by ``models.site_zone``); the adapters are the reading of files in ``loading`` and the
-writing in ``sitegen``. It may import ``planner`` (maps, grids, polygons, motion limits), never
+writing in ``sitegen`` and ``yards``. It may import ``planner`` (maps, grids, polygons, motion limits), never
 another wing of ``mission``, nor ``transport``.
 """

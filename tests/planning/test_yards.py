@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import random
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mission.errors import ConfigError, PlanningError
@@ -19,8 +19,10 @@ from tests.checks import check_trajectory
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), resolution=st.sampled_from([0.05, 0.1]))
+@example(seed=17, resolution=0.05)  # (a point the larger robots cannot reach on a blocked cell of their cost grid: the plan failed)
+@example(seed=91, resolution=0.05)
 def test_a_yard_of_another_layout_plans_or_is_refused_naming_what_is_wrong(tmp_path_factory, seed, resolution):
-    spec = random_yard(random.Random(seed), resolution, max_points=6)
+    spec = random_yard(random.Random(seed), resolution, max_points=12)
     path = write_yard(spec, tmp_path_factory.mktemp("yard"))
     ids = [p[0] for p in spec.points] + [f"r{k + 1}" for k in range(len(spec.robots))]
     try:
