@@ -48,6 +48,7 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
     makespan = (HK + dwell) / R + imbalance + timing + travel, exactly."""
     import numpy as np
 
+    from mission.planning.ordering import held_karp, tour_cost
     from mission.planning.plan import travel_matrices
 
     points = [site.point(p) for p in plan.request.points]
@@ -68,7 +69,6 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
     work = (tours + dwell.sum()) / len(robots)
     reach = np.min(np.stack([t[0, 1:] + dwell + t[1:, 0] for t in travel]), axis=0)
     far = float(np.max(reach[np.isfinite(reach)])) if np.isfinite(reach).any() else 0.0
-    from mission.planning.ordering import held_karp, tour_cost
 
     durations = [rp.duration_s for rp in plan.robots]
     driven = sum(tour_cost(t, rp.order.sequence, rp.robot.return_to_start) for t, rp in zip(travel, plan.robots))

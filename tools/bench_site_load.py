@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""Where loading a site goes, and what a cache of the map's derived arrays would save
+(issue 37, item 1): each step of ``load_site`` timed in a fresh process (the imports, the map
+read, the compiled kernels' first load, the exact distance transform, the planning grids,
+their connected components, the checks), then, for the arrays a cache would keep, a verified
+read of them from disk (``np.load`` of an uncompressed ``.npy`` and a BLAKE2b check of its
+bytes, the least a cache that is never trusted corrupt must do) against making them again.
+
+    python tools/bench_site_load.py SITE.yaml [--runs 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def steps(site_path: str) -> dict:
+    """One cold run of the steps, in this process: seconds each."""
+    out, t = {}, time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        out[name] = round(now - t, 3)
+        t = now
+
+    import yaml
+
+    from mission.site import loading
+    from planner.grid import load_map
+    lap("imports")
+    grid = load_map(Path(site_path).parent / yaml.safe_load(Path(site_path).read_text())["map"])
+    lap("map read")
+    from planner.grid import Grid
+    Grid.from_array(np.zeros((8, 8), dtype=bool)).clearance_m
+    lap("compiled kernels' first load")
+    grid.clearance_m
+    lap("clearance (exact EDT)")
+    loading.load_site(site_path)
+    lap("load_site (again: the planning grids, components, checks)")
+    return out
+
+
+def cached_read(arrays: dict) -> dict:
+    """Seconds to write each array and to read it back verified, as a cache would."""
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, arr in arrays.items():
+            path = Path(tmp) / f"{name}.npy"
+            np.save(path, arr)
+            digest = hashlib.blake2b(memoryview(np.ascontiguousarray(arr)).cast("B"), digest_size=16).hexdigest()
+            t0 = time.perf_counter()
+            back = np.load(path, allow_pickle=False)
+            same = hashlib.blake2b(memoryview(back).cast("B"), digest_size=16).hexdigest() == digest
+            out[name] = {"MB": round(arr.nbytes / 1e6), "verified read s": round(time.perf_counter() - t0, 3), "same": same}
+    return out
+
+
+def derived(site_path: str) -> dict:
+    """The derived arrays of the site and the seconds each took to make (kernels warm)."""
+    from scipy import ndimage
+
+    from mission.site.loading import load_site
+    from planner.grid import load_map
+
+    site = load_site(site_path)
+    grid = load_map(site.path.parent / site.config.map)
+    t0 = time.perf_counter()
+    clearance = grid.clearance_m
+    t1 = time.perf_counter()
+    pg = next(iter(site.planning.values()))
+    labels, _ = ndimage.label(~pg.occ)
+    t2 = time.perf_counter()
+    return {"arrays": {"clearance": clearance, "components": labels}, "made s": {"clearance": round(t1 - t0, 3), "components": round(t2 - t1, 3)}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("site")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.case == "steps":
+        print(json.dumps(steps(args.site)))
+        return 0
+    runs = [json.loads(subprocess.run([sys.executable, __file__, args.site, "--case", "steps"], check=True, capture_output=True,
+                                      text=True).stdout) for _ in range(args.runs)]
+    print(f"load_site of {args.site}, each step in a fresh process (median of {args.runs}):")
+    for name in runs[0]:
+        print(f"  {name}: {statistics.median(r[name] for r in runs):.3f} s")
+    made = derived(args.site)
+    read = cached_read(made["arrays"])
+    for name, row in read.items():
+        print(f"  {name}: made {made['made s'][name]:.3f} s; a verified read of its {row['MB']} MB {row['verified read s']:.3f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
