@@ -22,6 +22,11 @@ wall time against the points, per fleet size, log-log) and fits the order of gro
 stage. Peak memory is the planning process's, and its worker processes' beside it.
 
     python tools/bench_scale.py [--points 50,100,200,400,800] [--robots 3,5,10] [--resolution 0.1] [--out docs/img/bench_scale.png]
+        [--peers 60,300] [--pyvrp-s 300]
+
+``--peers`` and ``--pyvrp-s`` hand the same time matrices the order was made on to OR-Tools
+routing (a makespan objective, guided local search, for each budget) and to PyVRP's plain
+solve, and print each one's makespan on those matrices and its time beside ours.
 """
 
 from __future__ import annotations
@@ -103,6 +108,40 @@ def _descendants_peak_mb() -> float:
     return total
 
 
+def peers(plan, budgets: list[float], pyvrp_s: float) -> dict:
+    """The same time matrices the order was made on (``plan.costs``) handed to OR-Tools routing
+    with a makespan objective (span cost 100 x the sum, guided local search, for each of
+    ``budgets`` seconds) and to PyVRP's plain solve (its least total time, ``pyvrp_s`` seconds):
+    each one's makespan and its seconds, beside our order's. A makespan is each tour's legs
+    timed as the plan times them (``Legs.leg_s``: turns, TOPP-RA's driving, dwell; the matrices
+    hold guesses for the legs our order did not use, which a peer's tours may take), without
+    the waits the precedence adds."""
+    from mission.planning.legs import Legs
+    from mission.planning.ordering import ortools_routes
+    from mission.planning.vrp import pyvrp_plain
+
+    mats = list(plan.costs)
+    robots = [rp.robot for rp in plan.robots]
+    closed = [r.return_to_start for r in robots]
+    points = [plan.site.point(p) for p in plan.request.points]
+    legs = Legs(plan.site, robots, points, mats)
+
+    def span(sequences) -> float:
+        return max(sum(legs.leg_s(v, i, j) for i, j in zip(nodes[:-1], nodes[1:]))
+                   for v, seq in enumerate(sequences) for nodes in [[0, *(p + 1 for p in seq), *([0] if closed[v] and seq else [])]])
+
+    out = {"ours": {"makespan": span([rp.order.sequence for rp in plan.robots]), "seconds": plan.stages_s.order_s}}
+    for b in budgets:
+        t = time.perf_counter()
+        r = ortools_routes(mats, closed, search="guided", time_limit_s=b, span_weight=100.0)
+        out[f"OR-Tools GLS {b:g} s"] = {"makespan": span([o.sequence for o in r.orders]), "seconds": time.perf_counter() - t, "unserved": len(r.unserved)}
+    if pyvrp_s:
+        t = time.perf_counter()
+        r = pyvrp_plain(mats, closed, [p.dwell for p in points], pyvrp_s)
+        out[f"PyVRP plain {pyvrp_s:g} s"] = {"makespan": span([o.sequence for o in r.orders]), "seconds": time.perf_counter() - t, "unserved": len(r.unserved)}
+    return out
+
+
 def one_case(args) -> int:
     """In its own process: plan the site, write the outputs, print the figures as JSON."""
     import resource
@@ -127,8 +166,9 @@ def one_case(args) -> int:
     stages["planning, other"] = max(0.0, (t2 - t1) - sum(v for k, v in plan.stages_s.items()))
     makespan = max(rp.duration_s for rp in plan.robots)
     lb, term, gap = lower_bound(site, plan)
+    against = peers(plan, [float(b) for b in args.peers.split(",")] if args.peers else [], args.pyvrp_s) if args.peers or args.pyvrp_s else {}
     print(json.dumps({"stages": stages, "total": t3 - t0, "peak_mb": peak, "makespan": makespan, "lb": lb, "lb_term": term,
-                      "unserved": len(plan.limits.unserved), "gap": gap, "workers_mb": workers}))
+                      "unserved": len(plan.limits.unserved), "gap": gap, "workers_mb": workers, "peers": against}))
     return 0
 
 
@@ -138,6 +178,8 @@ def main() -> int:
     ap.add_argument("--robots", default="3,5,10")
     ap.add_argument("--resolution", type=float, default=0.1, help="the map's cell size in m (default 0.1)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "bench_scale.png"))
+    ap.add_argument("--peers", metavar="S,S", help="also hand the order's matrices to OR-Tools (makespan, guided local search) for these budgets")
+    ap.add_argument("--pyvrp-s", type=float, default=0.0, help="also to PyVRP's plain solve for this many seconds")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--plot-only", metavar="ROWS.json", help="draw --out again from the rows an earlier run wrote beside it")
     args = ap.parse_args()
@@ -163,7 +205,8 @@ def main() -> int:
                 sitegen.main([str(folder), "--width-m", f"{300 * scale:.0f}", "--height-m", f"{200 * scale:.0f}", "--resolution",
                               str(args.resolution), "--points", str(n), "--robots", str(r), "--name", f"scale-{n}-{r}"])
                 t = time.perf_counter()
-                done = subprocess.run([sys.executable, __file__, "--case", str(folder / "site.yaml")], capture_output=True, text=True)
+                extra = [*(["--peers", args.peers] if args.peers else []), *(["--pyvrp-s", str(args.pyvrp_s)] if args.pyvrp_s else [])]
+                done = subprocess.run([sys.executable, __file__, "--case", str(folder / "site.yaml"), *extra], capture_output=True, text=True)
                 if done.returncode != 0:
                     print(f"{n} points, {r} robots: failed: {done.stderr[-400:]}", file=sys.stderr)
                     continue
@@ -186,6 +229,7 @@ def main() -> int:
             work = x["makespan"] - g["imbalance"] - g["timing"] - g["travel"]
             print(f"| {x['points']} | {x['robots']} | {x['makespan']:.0f} | {work:.0f} | {g['imbalance']:.0f} | {g['timing']:.0f} | {g['travel']:.0f} | "
                   f"{g['travel_over_hk'] * 100:.1f} % |")
+    peers_table(rows)
     # order of growth: the slope of log(time) against log(points), per stage and fleet
     import numpy as np
 
@@ -202,6 +246,23 @@ def main() -> int:
     plot(rows, fleets, args.out)
     print(f"\nwrote {args.out} and {Path(args.out).with_suffix('.json')}", file=sys.stderr)
     return 0
+
+
+def peers_table(rows: list) -> None:
+    """Our makespan on the order's matrices against the peers', and our order's time against theirs."""
+    rows = [x for x in rows if x.get("peers")]
+    if not rows:
+        return
+    print("\n| points | robots | ours: makespan s (order s) | " + " | ".join(k for k in rows[0]["peers"] if k != "ours")
+          + " | ours against the best |")
+    print("|---|---|---|" + "---|" * (len(rows[0]["peers"]) - 1) + "---|")
+    for x in rows:
+        p = x["peers"]
+        others = {k: v for k, v in p.items() if k != "ours"}
+        best = min(others.values(), key=lambda v: v["makespan"])
+        print(f"| {x['points']} | {x['robots']} | {p['ours']['makespan']:.0f} ({p['ours']['seconds']:.1f}) | "
+              + " | ".join(f"{v['makespan']:.0f} ({v['seconds']:.0f} s)" for v in others.values())
+              + f" | {(p['ours']['makespan'] / best['makespan'] - 1) * 100:+.1f} % in {p['ours']['seconds'] / best['seconds'] * 100:.0f} % of its time |")
 
 
 def plot(rows: list, fleets: list, out: str) -> None:

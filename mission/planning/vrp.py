@@ -99,6 +99,25 @@ def _routes(solution, n_vehicles: int) -> tuple[list[tuple[int, ...]], list[int]
     return list(seqs), spans
 
 
+def pyvrp_plain(matrices: Sequence[np.ndarray], closed: Sequence[bool], dwell_s: Sequence[float], seconds: float, seed: int = 1):
+    """PyVRP's own objective, the least total time, searched for ``seconds`` of wall time on the
+    same model as ``pyvrp_routes`` (no windows or limits): a peer to measure the fleet split
+    against (``tools/bench_scale.py --peers``), never used to plan (a clock is not reproducible)."""
+    import pyvrp
+    from pyvrp.stop import MaxRuntime
+
+    from mission.planning.ordering import Routing, Tour, tour_cost
+
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    data = _data(matrices, closed, None, [None] * n, [None] * n_vehicles, list(dwell_s), None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        best = pyvrp.solve(data, stop=MaxRuntime(seconds), seed=seed, display=False, collect_stats=False).best
+    seqs, _spans = _routes(best, n_vehicles)
+    return Routing(tuple(Tour(tuple(q), tour_cost(matrices[v], q, closed[v]), f"pyvrp-plain-{seconds:g}s") for v, q in enumerate(seqs)),
+                   tuple(p for p in range(n) if p not in {x for q in seqs for x in q}))
+
+
 def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None, windows=None, max_duration_s=None,
                  dwell_s=None, iterations: int = 200, seed: int = 1, bisections: int = 5, initial: Sequence[Sequence[int]] | None = None,
                  neighbours: int = 20):
