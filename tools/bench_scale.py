@@ -58,7 +58,7 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
 
     points = [site.point(p) for p in plan.request.points]
     robots = [rp.robot for rp in plan.robots]
-    mats = travel_matrices(site, robots, points)  # per robot: node 0 its start, 1..n the points (dwell at j included)
+    mats = travel_matrices(site, robots, points, nearest=None)  # per robot: node 0 its start, 1..n the points (dwell at j included; every pair exact)
     dwell = np.array([p.dwell for p in points])
     travel = [m - np.concatenate([[0.0], dwell])[None, :] for m in mats]  # without the dwell at the arrival
     n = len(points)

@@ -94,11 +94,18 @@ def home(robot: RobotConfig) -> Start:
     return Start(start_node(robot.id), 0, tuple(robot.start))
 
 
-def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None, starts: dict | None = None) -> list[np.ndarray]:
+NEAREST = 32  # the cost matrix's searches stop at each point's 32 nearest; the rest go through them (BENCHMARKS.md)
+
+
+def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | None = None, starts: dict | None = None,
+                    nearest: int | None = NEAREST) -> list[np.ndarray]:
     """Per robot: seconds from node i to node j (node 0 = its start, 1..n = the points), the
     shortest path on its cost grid (the planning grid coarsened optimistically, so no connection
     is lost) driven rest to rest, plus the dwell at j; np.inf where it cannot go. Robots of the
-    same radius share one cost grid and so one distance matrix (the points and all their starts)."""
+    same radius share one cost grid and so one distance matrix (the points and all their starts).
+    ``nearest``: exact to each point's nearest that many, the rest through them
+    (``planner.search.near_distance_matrix``: an upper bound, within a few per cent where not
+    exact); None: every pair exact (a lower bound's need)."""
     groups: dict = {}
     for robot in robot_cfgs:
         groups.setdefault((robot.radius, _cost_resolution(site, robot)), []).append(robot)
@@ -116,7 +123,8 @@ def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | 
                 raise PlanningError(f"{site.path}: {what} at ({xy[k][0]:.2f}, {xy[k][1]:.2f}) is on a blocked cell of the cost grid "
                                     f"of robots {', '.join(r.id for r in members)} (radius {members[0].radius} m)")
         label = members[0].id if len(members) == 1 else f"{members[0].id} (+{len(members) - 1})"
-        dist = distance_matrix(cost_grid, cells, on_progress=(lambda d, n, r=label: on_progress(r, d, n)) if on_progress else None)
+        dist = distance_matrix(cost_grid, cells, on_progress=(lambda d, n, r=label: on_progress(r, d, n)) if on_progress else None,
+                               nearest=nearest)
         n = len(point_cfgs)
         for k, r in enumerate(members):
             keep = [n + k, *range(n)]  # its start first, then the points

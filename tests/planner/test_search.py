@@ -176,6 +176,52 @@ def test_the_distance_matrix_is_every_pairs_shortest_path(seed, density):
     assert D[0, -1] == 0.0 == D[-1, 0] and np.allclose(D, D.T, rtol=1e-12, atol=0.0)  # (the moves are symmetric)
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 0.35), st.integers(1, 5))
+def test_the_near_distance_matrix_is_exact_to_the_nearest_and_never_shorter_than_the_way(seed, density, nearest):
+    """With ``nearest``: each cell's nearest that many (by way, ties as the search settles them)
+    are exact, no entry is shorter than the true way, the matrix is symmetric, and a pair is inf
+    exactly where the map does not connect it (walled-off pieces whose cells' nearest all lie
+    inside them are joined by a full search)."""
+    rng = np.random.default_rng(seed)
+    occ = rng.random((24, 31)) < density
+    occ[:, 15] = True  # a wall with one gap: cells on either side see their nearest on their own
+    occ[rng.integers(0, 24), 15] = False
+    free = np.argwhere(~occ)
+    n = 2 * nearest + 1 + int(rng.integers(0, 12))
+    if len(free) < n:
+        return
+    pick = free[rng.choice(len(free), n, replace=False)]
+    cells = np.array([(c, r) for r, c in pick])
+    grid = Grid.from_array(occ)
+    full, near = distance_matrix(grid, cells), distance_matrix(grid, cells, nearest=nearest)
+    assert np.array_equal(np.isinf(near), np.isinf(full)) and np.array_equal(near, near.T)
+    finite = np.isfinite(full)
+    assert np.all(near[finite] >= full[finite] - 1e-9)
+    for i in range(n):
+        ways = np.sort(full[i][np.isfinite(full[i])])
+        k = min(nearest + 1, len(ways))  # (itself first)
+        close = np.isfinite(full[i]) & (full[i] < ways[k - 1] - 1e-9)  # (strictly nearer than the k-th: settled whatever the ties)
+        assert np.allclose(near[i][close], full[i][close], rtol=0.0, atol=1e-9)
+
+
+def test_the_near_distance_matrix_of_a_plan_is_within_a_few_per_cent():
+    """On a yard's cost grid, 120 points with their 32 nearest (the plan's NEAREST): most pairs
+    exact, on average a quarter of a per cent over, none more than 20 % (measured: 85.7 %
+    exact, mean 1.0025, max 1.122; with 16 nearest the max is 1.435, with 8 2.86)."""
+    from mission.site.sitegen import substation
+
+    grid = substation(80.0, 50.0, 0.2)
+    free = np.argwhere(~grid.inflate(0.4).occ)
+    rng = np.random.default_rng(3)
+    cells = np.array([(c, r) for r, c in free[rng.choice(len(free), 120, replace=False)]])
+    grid = grid.inflate(0.4)
+    full, near = distance_matrix(grid, cells), distance_matrix(grid, cells, nearest=32)
+    ok = np.isfinite(full) & (full > 0)
+    over = near[ok] / full[ok]
+    assert np.mean(over < 1 + 1e-12) > 0.8 and over.mean() < 1.01 and over.max() < 1.2 and np.all(over >= 1 - 1e-12)
+
+
 @settings(max_examples=60, deadline=None)
 @given(grid_problems(), st.sampled_from(["euclidean", "octile", "chebyshev", "manhattan"]), st.booleans())
 def test_option_combinations_give_valid_paths(problem, heuristic, reopen):
