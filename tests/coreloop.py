@@ -70,6 +70,37 @@ class CoreLoop:
                 d = float(np.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
                 self.closest[(a, b)] = min(self.closest.get((a, b), np.inf), d)
 
+    def update(self, points, robots, between_s: float = 0.0, dt: float = 0.1):
+        """A route update of the mission as the service's dispatcher makes it
+        (``mission.service.dispatching``): where it starts (``updates.begin``, tried again while
+        a robot has not acknowledged its last order), the plan, ``between_s`` of the robots'
+        states taken while it is planned, then the update dispatched and sent. Returns the plan."""
+        from dataclasses import replace
+
+        from mission.planning.plan import plan_site
+        from mission.service.common import merged
+        from mission.service.updates import NotYet
+
+        core, mission = self.core, self.plan.mission_id
+        while True:
+            try:
+                upd = core.updates.begin(mission, points, robots)
+                break
+            except NotYet:
+                self.step(dt)
+        plan = plan_site(self.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})),
+                         starts=upd.starts, mission_id=mission, fixed=upd.fixed)
+        end = self.t + between_s
+        while self.t < end - 1e-9:
+            self.step(dt)
+        core.findings.withdraw(mission, core.updates.withdrawn(mission, points, robots))
+        sent = core.updates.worth_sending(plan)
+        ids = core.dispatched(merged(core.plans[mission], replace(plan, robots=sent)), sent, True, NOW + self.t)
+        core.updates.planned(upd.starts)
+        for rp in sent:
+            self._send(mission, rp, ids[rp.robot.id], self.t)
+        return plan
+
     def run(self, until: float, dt: float = 0.2) -> bool:
         """Step until the mission ended or ``until`` (mission seconds); True if it ended."""
         while self.t < until:

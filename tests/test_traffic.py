@@ -193,3 +193,34 @@ def test_a_paused_robot_holds_exactly_those_that_pass_after_it(corridor):
     assert loop.run(loop.t + 600.0) and loop.ended().status == c.FINISHED
     assert [d for d in loop.of_kind(c.Note) if d.kind == "released" and d.robot == "dog-2"]
     assert all(closest >= limit_of(plan, a, b) - 0.1 for (a, b), closest in loop.closest.items())
+
+
+def _robot_plan(plan, robot: str):
+    return next(rp for rp in plan.robots if rp.robot.id == robot)
+
+
+def _step_until(loop, cond, until: float, dt: float = 0.1) -> None:
+    while not cond():
+        assert loop.t < until, "the moment never came"
+        loop.step(dt)
+
+
+def test_a_robot_that_keeps_its_order_in_a_route_update_keeps_its_gates(corridor):
+    """A route update for dog-2 while it is held before the corridor: dog-1 keeps its order, planned
+    again with dog-2's so that the precedence covers both, and is held by its gates of it. The
+    operator pauses dog-2 in the corridor: dog-1, back from the east room, waits for it at the
+    corridor's mouth rather than driving in."""
+    site, plan = corridor
+    loop = CoreLoop(site, plan)
+    _step_until(loop, lambda: loop.core.progress["dog-2"].held is not None, 200.0)
+    points = [s for s in _robot_plan(plan, "dog-2").stop_ids if s in loop.core.points]
+    update = loop.update([points[0]], ["dog-2"])
+    assert dict(update.request.fixed).get("dog-1") and _robot_plan(update, "dog-1").gates
+    _step_until(loop, lambda: loop.sims["dog-2"].pose[0] < 19.0, loop.t + 120.0)  # (in the corridor, westbound)
+    loop.deliver(loop.core.operator.pause(["dog-2"]), loop.t)
+    loop.run(loop.t + 90.0)
+    (hold,) = [d for d in loop.of_kind(c.Hold) if d.robot == "dog-1"]
+    assert "dog-2 has not left" in hold.text and loop.sims["dog-1"].pose[0] > 21.0
+    loop.deliver(loop.core.operator.resume(["dog-2"]), loop.t)
+    assert loop.run(loop.t + 600.0) and loop.ended().status == c.FINISHED
+    assert loop.closest[("dog-1", "dog-2")] >= limit_of(plan, "dog-1", "dog-2") - 0.1

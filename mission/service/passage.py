@@ -49,7 +49,7 @@ class Passage:
             if all(self.core.progress[r].lost for r in mine):
                 return  # a lost robot sent home (for when it comes back): the others' precedence stands
             if pre is not None:
-                keep = set(plan.request.robots) & {rp.robot.id for rp in plan.robots}
+                keep = (set(plan.request.robots) | {r for r, _ps in plan.request.fixed}) & {rp.robot.id for rp in plan.robots}
                 pre.nodes = {r: n for r, n in pre.nodes.items() if r in keep}
                 pre.gates = {r: g for r, g in pre.gates.items() if r in keep}
         self.missions[plan.mission_id] = pre
