@@ -205,6 +205,29 @@ def _step_until(loop, cond, until: float, dt: float = 0.1) -> None:
         loop.step(dt)
 
 
+def test_a_route_update_keeps_the_others_out_of_the_base_a_robot_still_drives_before_it(corridor):
+    """dog-2 is held before the corridor while dog-1 drives through it, its base already released
+    beyond it (to E1). A route update for dog-2 then begins where each robot's base ends: dog-1
+    still drives the rest of the corridor under its order before the update takes over, a
+    stretch the update's precedence does not cover. dog-2 is not let into the corridor until
+    dog-1 has got to where its update begins, and they never meet."""
+    from mission.vda.orders import order_nodes
+
+    site, plan = corridor
+    loop = CoreLoop(site, plan)
+    nodes = order_nodes(_robot_plan(plan, "dog-1"))
+    _step_until(loop, lambda: loop.core.progress["dog-2"].held is not None and 14.0 < loop.sims["dog-1"].pose[0] < 20.0
+                and nodes[loop.core.progress["dog-1"].through].x > 23.0, 200.0)
+    points = [s for s in _robot_plan(plan, "dog-2").stop_ids if s in loop.core.points]
+    update = loop.update([points[0]], ["dog-2"])
+    assert dict(update.request.starts)["dog-1"].pose[0] > 23.0  # (dog-1's update begins beyond the corridor)
+    assert loop.run(loop.t + 600.0, dt=0.1) and loop.ended().status == c.FINISHED
+    margin = site.config.planner.conflict_margin_m
+    assert loop.closest[("dog-1", "dog-2")] >= limit_of(plan, "dog-1", "dog-2") - margin / 2
+    held = [d for d in loop.of_kind(c.Hold) if d.robot == "dog-2"]
+    assert len(held) >= 2 and "dog-1 has not left" in held[1].text and held[1].at[0] > 23.0  # (at its update's start, before the corridor)
+
+
 def test_a_robot_that_keeps_its_order_in_a_route_update_keeps_its_gates(corridor):
     """A route update for dog-2 while it is held before the corridor: dog-1 keeps its order, planned
     again with dog-2's so that the precedence covers both, and is held by its gates of it. The

@@ -47,7 +47,7 @@ from mission.service.decisions import (  # noqa: F401  (the core's decisions, as
 from mission.service.operator import CANCELLED, OperatorControl
 from mission.service.findings import Findings
 from mission.service.losses import Losses
-from mission.service.passage import Passage
+from mission.service.passage import Passage, lead_ins
 from mission.service.trust import Trust
 from mission.service.updates import RouteUpdates
 from mission.vda.reports import (
@@ -176,6 +176,7 @@ class ServiceCore:
     def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
         robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId."""
+        leads = lead_ins(self, self.plans.get(plan.mission_id), sent) if update else {}  # (where they are on the plan before)
         self.plans[plan.mission_id] = plan
         self.now = max(self.now, now)
         if not update:
@@ -200,7 +201,7 @@ class ServiceCore:
             prog.first_seq = rp.start.sequence_id
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
-        self.passage.planned(plan, sent, update)
+        self.passage.planned(plan, sent, update, leads)
         for rp in sent:
             prog = self.progress[rp.robot.id]
             prog.through = self.passage.first_through(plan.mission_id, rp, now)

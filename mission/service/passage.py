@@ -2,12 +2,14 @@
 under the same lock.
 
 Per running mission it keeps the precedence (``mission.traffic.release.Precedence``, rebuilt
-from every dispatch and route update) and, on every state any robot sends, decides for each
-robot of the mission: how far its base goes (``Extend``: an order update that releases more of
-its route, up to its next gate whose needs are not met and no further than its window), whether
-it now stands held at a gate (a ``Hold`` note for the log, the record, ``patrol missions`` and
-the live view, naming whom it waits for) or was let go, and whether a passage order is switched
-because the robot it waits for has stood still too long (``mission.traffic.release``).
+from every dispatch and route update; an update's also keeps each robot out of the rest of the
+base another still drives before the update takes over, ``lead_ins``) and, on every state any
+robot sends, decides for each robot of the mission: how far its base goes (``Extend``: an order
+update that releases more of its route, up to its next gate whose needs are not met and no
+further than its window), whether it now stands held at a gate (a ``Hold`` note for the log,
+the record, ``patrol missions`` and the live view, naming whom it waits for) or was let go, and
+whether a passage order is switched because the robot it waits for has stood still too long
+(``mission.traffic.release``).
 """
 
 from __future__ import annotations
@@ -38,9 +40,10 @@ class Passage:
     barriers: dict = field(default_factory=dict)  # (mission, robot) -> (node, blockage id): not released past that node
     paused_for: set = field(default_factory=set)  # (mission, robot) paused because a blockage was already in its base
 
-    def planned(self, plan, sent: tuple, update: bool) -> None:
+    def planned(self, plan, sent: tuple, update: bool, leads: dict | None = None) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
-        every robot of the mission still driving)."""
+        every robot of the mission still driving, and ``leads``, what each still drives before
+        its update begins: ``lead_ins``)."""
         from mission.vda.orders import order_nodes
 
         pre = tr.Precedence.of(plan, order_nodes)
@@ -52,6 +55,7 @@ class Passage:
                 keep = (set(plan.request.robots) | {r for r, _ps in plan.request.fixed}) & {rp.robot.id for rp in plan.robots}
                 pre.nodes = {r: n for r, n in pre.nodes.items() if r in keep}
                 pre.gates = {r: g for r, g in pre.gates.items() if r in keep}
+            pre = _guarded(pre, plan, sent, leads or {}, order_nodes)
         self.missions[plan.mission_id] = pre
 
     def window(self, mission: str, robot: str) -> float | None:
@@ -253,6 +257,60 @@ class Passage:
         x, y = pts[0]
         return Reserve(mission, robot, poly, f"{robot} lost at ({x:.2f}, {y:.2f}): its space is kept out of until it is seen again "
                                              f"or an operator clears lost-{robot}")
+
+
+def lead_ins(core, old, sent: tuple) -> dict:
+    """Robot -> what it still drives of its base before the node its route update (of ``sent``)
+    begins at, from where the ServiceCore ``core`` has it on ``old`` (the mission's plan the
+    update replaces): a ``traffic.spaces.Path``, for each robot not there yet."""
+    from mission.traffic.spaces import path_of
+    from mission.vda.orders import order_nodes
+
+    was = {rp.robot.id: rp for rp in old.robots} if old is not None else {}
+    out = {}
+    for rp in sent:
+        rid, prog = rp.robot.id, core.progress[rp.robot.id]
+        before = was.get(rid)
+        if before is None or prog.mission != old.mission_id or prog.finished or prog.lost:
+            continue
+        nodes = order_nodes(before)
+        stitch = next((k for k, n in enumerate(nodes) if n.seq == rp.start.sequence_id), None)
+        reached = reached_index(before, prog)
+        if stitch is None or reached >= stitch:
+            continue
+        here = _at(before, prog, reached)
+        traj = (before.drive or before.timed).trajectory
+        sel = (traj.t >= (here if here is not None else nodes[max(reached, 0)].depart_s) - 1e-9) & (traj.t <= nodes[stitch].eta_s + 1e-9)
+        if sel.any():
+            out[rid] = path_of(rid, rp.robot.radius, traj.s[sel], traj.x[sel], traj.y[sel])
+    return out
+
+
+def _guarded(pre, plan, sent: list, leads: dict, order_nodes):
+    """``pre`` (None: the update shares no space) with the gates that keep each robot of the
+    update ``sent`` out of what the others still drive before it (``leads``: robot -> Path)."""
+    from mission.traffic.precedence import lead_in
+    from mission.traffic.spaces import path_of
+
+    if not leads:
+        return pre
+    found = []
+    margin = plan.site.config.planner.conflict_margin_m
+    for rp in sent:
+        rid = rp.robot.id
+        traj = (rp.drive or rp.timed).trajectory
+        route = path_of(rid, rp.robot.radius, traj.s, traj.x, traj.y)
+        moving = np.concatenate([[True], np.diff(traj.s) > 1e-9])
+        speed = lambda s, t=traj, k=moving: float(np.interp(s, t.s[k], t.v[k]))  # noqa: E731  (the planned speed s metres along)
+        for other, lead in sorted(leads.items()):
+            got = lead_in(f"B{len(found) + 1}", lead, route, speed, rp.robot.bmax, margin) if other != rid else None
+            found += [got] if got is not None else []
+    if not found:
+        return pre
+    if pre is None:
+        pre = tr.Precedence({rp.robot.id: order_nodes(rp) for rp in sent}, {}, {}, {})
+    tr.lead_ins(pre, found)
+    return pre
 
 
 def _at(rp, prog, reached: int) -> float | None:

@@ -216,3 +216,25 @@ def _staircase(ident: str, lead: Path, follow: Path, need, ref_lead: Occupancy, 
             return out
         at = nxt
         s_gate = float(follow.s[lo + nxt]) - SPACING_M
+
+
+def lead_in(ident: str, lead: Path, path: Path, speed, bmax: float, margin_m: float) -> tuple[Space, Gate] | None:
+    """A route update against what a robot still drives before it: ``lead`` the rest of its
+    base up to the node its update begins at (driven under the order the update replaces, with
+    no gate left on it: it may be anywhere on it until it gets there), ``path`` the updated
+    route of another robot (``speed``, ``bmax`` as ``build`` takes them). The space they share,
+    ``lead``'s robot first (in it from the start, and out once it has reached its route's
+    beginning, 0 m along it), and the other's gate before its first position in it; None if
+    they never come too close."""
+    from scipy.spatial import cKDTree
+
+    limit = lead.radius + path.radius + margin_m
+    d, near = cKDTree(np.column_stack([lead.x, lead.y])).query(np.column_stack([path.x, path.y]), distance_upper_bound=limit)
+    close = np.nonzero(d < limit)[0]
+    if not len(close):
+        return None
+    first, last = int(close[0]), int(close[-1])
+    leave = float(path.s[min(last + 1, len(path.s) - 1)])
+    x, y = float(np.mean(lead.x[near[close]])), float(np.mean(lead.y[near[close]]))
+    space = Space(ident, (lead.robot, path.robot), x, y, (0.0, float(path.s[first])), (0.0, leave))
+    return space, Gate(path.robot, _entry(path, first, speed, bmax), ident, (Need(lead.robot, 0.0, ident),))

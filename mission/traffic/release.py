@@ -17,6 +17,10 @@ whether it is out of the mission (and how), and how long it has stood still.
   released only ``COMMIT_S`` before it gets there: until then the order may still be switched.
 - ``holding``: the robot stands at its base's end, a gate whose needs are not met: it is held
   (the service says so, and by whom).
+- ``lead_ins``: a route update begins where each robot's base ends, so a robot may still drive
+  the rest of its base under the order it replaces, a stretch the update's plan does not have.
+  Another robot whose updated route comes near that stretch waits before it until the robot has
+  reached its update's first node (``precedence.lead_in`` finds where).
 - ``switchable`` (Berndt et al., "Receding horizon re-ordering of multi-agent execution
   schedules", IEEE T-RO 2023): a robot held at a space whose first robot has stood still for
   ``SWITCH_AFTER_S`` and has not been released into it passes first instead, if that keeps the
@@ -184,7 +188,7 @@ def switchable(pre: Precedence, robot: str, where: dict, held_s: float) -> list[
         if p is None or p.robots != (other, robot) or p.parks[1]:  # (one that ends its route in it can never leave it first)
             continue
         lw = where.get(other)
-        if lw is None or lw.out or lw.standing_s < SWITCH_AFTER_S or lw.through > p.entry[0]:
+        if lw is None or lw.out or lw.standing_s < SWITCH_AFTER_S or lw.through > p.entry[0] or p.entry[0] < 0:
             continue
         mine, theirs = pre.nodes[robot], pre.nodes[other]
         pass_s = mine[p.leave[1]].eta_s - mine[p.entry[1]].depart_s  # the held robot through the space
@@ -195,6 +199,22 @@ def switchable(pre: Precedence, robot: str, where: dict, held_s: float) -> list[
         if _cycle_free(pre, trial, where):
             out.append(space)
     return out
+
+
+def lead_ins(pre: Precedence, found) -> None:
+    """Add to ``pre`` the spaces a route update shares with what robots still drive before it
+    (``found``: the (Space, Gate) pairs of ``precedence.lead_in``): each gate at the last node
+    of its robot at or before it, its need met once the robot first in the space has reached
+    its node 0. That robot enters it before its route begins (entry -1): stopped on the way, it
+    stays in the way; and it is never switched (its base is released already)."""
+    from mission.traffic.routes import Passage, gate_node, mark_node
+
+    for sp, gate in found:
+        nodes = pre.nodes[gate.robot]
+        k = gate_node(nodes, gate.s_m)
+        pre.gates.setdefault(gate.robot, {}).setdefault(k, []).append((sp.robots[0], 0, sp.id))
+        pre.passages[sp.id] = Passage(sp.id, sp.robots, (-1, k), (0, mark_node(nodes, sp.leave_m[1])))
+        pre.spaces[sp.id] = sp
 
 
 def switch(pre: Precedence, space: str) -> None:
