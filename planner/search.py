@@ -511,12 +511,11 @@ def near_distance_matrix(grid: Grid, cells: np.ndarray, nearest: int, on_progres
     free = _padded_free(grid)
     idx = (cells[:, 1] + 1) * cols_p + (cells[:, 0] + 1)
     n = len(idx)
-    every = np.arange(n, dtype=np.int64)
     exact = np.full((n, n), np.inf)
     batch = max(64, -(-n // 8))  # (eight reports of progress; each batch sets up its workspaces once)
     for lo in range(0, n, batch):
         hi = min(n, lo + batch)
-        exact[lo:hi] = _dijkstra_near(free, np.int64(cols_p), idx, every, np.int64(lo), np.int64(hi), np.int64(nearest))
+        exact[lo:hi] = _dijkstra_near(free, np.int64(cols_p), idx, np.int64(lo), np.int64(hi), np.int64(nearest))
         if on_progress is not None:
             on_progress(hi, n)
     exact = np.minimum(exact, exact.T)
@@ -539,7 +538,7 @@ def near_distance_matrix(grid: Grid, cells: np.ndarray, nearest: int, on_progres
 
 
 @njit(cache=True, parallel=True)
-def _dijkstra_near(free, cols_p, idx, every, lo, hi, nearest):
+def _dijkstra_near(free, cols_p, idx, lo, hi, nearest):
     """Rows lo..hi of ``near_distance_matrix``'s exact lengths: from cell k to its ``nearest``
     nearest cells (the others np.inf). Each core takes a share of the rows with one workspace
     of its own, put back after each search where it was touched (a search covers a
@@ -569,9 +568,15 @@ def _dijkstra_near(free, cols_p, idx, every, lo, hi, nearest):
 
 @njit(cache=True)
 def _near_search(free, cols_p, source, stop_after, g, state, touched):
-    """``_dijkstra_targets``' search on a workspace kept between searches: ``state`` marks the
-    targets (2), settled cells (1, or 3 for a target); it stops once ``stop_after`` targets are
-    settled. Returns (how many cells it touched, the touched list, grown if it had to be)."""
+    """Lengths from ``source``, on a workspace kept between searches: ``g`` (np.inf where not
+    reached) and ``state``, which marks the targets (2) and settled cells (1, or 3 for a
+    target); it stops once ``stop_after`` targets are settled. Two FIFO queues, one per step
+    length: the cells a settled cell reaches by a cardinal step enter the first with its length
+    + 1, by a diagonal one the second with + sqrt(2); cells are settled in order of length, so
+    each queue's keys only grow, and the smaller of the two heads is the next to settle. A
+    better length counts only if it is shorter by more than _EPS (equal paths summed in another
+    order): of equal paths, the first found stays. Returns (how many cells it touched, the
+    touched list, grown if it had to be), to put the workspace back."""
     cap = 1024
     q1, k1 = np.empty(cap, dtype=np.int64), np.empty(cap)
     q2, k2 = np.empty(cap, dtype=np.int64), np.empty(cap)
@@ -634,67 +639,21 @@ def _near_search(free, cols_p, source, stop_after, g, state, touched):
 @njit(cache=True)
 def _dijkstra_targets(free, cols_p, source, targets, stop_after=-1):
     """Lengths from ``source`` to each of ``targets`` (np.inf if unreachable); stops when all
-    are settled, or the nearest ``stop_after`` of them (when >= 0: the others left np.inf). Two FIFO queues, one per step length: the cells a settled cell reaches by a
-    cardinal step enter the first with its length + 1, by a diagonal one the second with + sqrt(2);
-    cells are settled in order of length, so each queue's keys only grow, and the smaller of the
-    two heads is the next to settle. A better length counts only if it is shorter by more than
-    _EPS (equal paths summed in another order): of equal paths, the first found stays."""
-    n = free.size
-    g = np.full(n, np.inf)
-    done = np.zeros(n, dtype=np.uint8)
-    want = np.zeros(n, dtype=np.uint8)
+    are settled, or the nearest ``stop_after`` of them (when >= 0: the others left np.inf).
+    The search is ``_near_search``'s, on a workspace of its own."""
+    g = np.full(free.size, np.inf)
+    state = np.zeros(free.size, dtype=np.uint8)
     remaining = 0
     for t in targets:
-        if want[t] == 0:
-            want[t] = 1
+        if state[t] == 0:
+            state[t] = 2
             remaining += 1
     if stop_after >= 0:
         remaining = min(remaining, stop_after)
-    cap = 1024 + 4 * int(math.sqrt(n))
-    q1, k1 = np.empty(cap, dtype=np.int64), np.empty(cap)
-    q2, k2 = np.empty(cap, dtype=np.int64), np.empty(cap)
-    h1 = t1 = h2 = t2 = 0
-    off = _DX + _DY * cols_p
-    g[source] = 0.0
-    q1[0], k1[0], t1 = source, 0.0, 1
-    while remaining > 0:
-        if h1 < t1 and (h2 >= t2 or k1[h1] <= k2[h2]):
-            node, key = q1[h1], k1[h1]
-            h1 += 1
-        elif h2 < t2:
-            node, key = q2[h2], k2[h2]
-            h2 += 1
-        else:
-            break
-        if done[_ix(node)] == 1 or key > g[_ix(node)]:
-            continue  # (settled already, or reached by a shorter path since)
-        done[_ix(node)] = 1
-        if want[_ix(node)] == 1:
-            remaining -= 1
-        gnode = g[_ix(node)]
-        for d in range(8):
-            nb = node + off[d]
-            if free[_ix(nb)] == 0 or done[_ix(nb)] == 1:
-                continue
-            if d >= 4 and (free[_ix(node + off[_CARD_A[d]])] == 0 or free[_ix(node + off[_CARD_B[d]])] == 0):
-                continue
-            ng = gnode + _STEP[d]
-            if ng >= g[_ix(nb)] - _EPS:
-                continue
-            g[_ix(nb)] = ng
-            if d < 4:
-                if t1 == len(q1):
-                    q1, k1, t1, h1 = _compact(q1, k1, h1, t1)
-                q1[t1], k1[t1] = nb, ng
-                t1 += 1
-            else:
-                if t2 == len(q2):
-                    q2, k2, t2, h2 = _compact(q2, k2, h2, t2)
-                q2[t2], k2[t2] = nb, ng
-                t2 += 1
+    _near_search(free, cols_p, source, remaining, g, state, np.empty(1024, dtype=np.int64))
     out = np.empty(len(targets))
     for k in range(len(targets)):
-        out[k] = g[targets[k]] if done[targets[k]] == 1 else np.inf
+        out[k] = g[targets[k]] if state[targets[k]] == 3 else np.inf
     return out
 
 
