@@ -27,11 +27,13 @@ demo: $(VENV)/.base
 
 # the import contracts of pyproject.toml (the wings' layers, the pure cores, no circles) and the
 # size rules (tools/check_sizes.py: modules 600 lines, classes 250, functions 80), then
+# the planner's kernels compiled once (tools/warm_kernels.py: not four times at once by the workers), then
 # the suite in four workers on two cores (pytest-xdist: each worker its own ports and folders; the
 # network tests mostly wait on simulated robots, 0.7 of a core busy with two), the 15 slowest tests at the end
 test: $(VENV)/.test
 	$(VENV)/bin/lint-imports --no-cache
 	$(PY) tools/check_sizes.py
+	$(PY) tools/warm_kernels.py
 	$(PY) -m pytest -q -n 4 --durations=15
 
 bench: $(VENV)/.bench
