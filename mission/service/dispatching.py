@@ -63,16 +63,25 @@ class Dispatcher:
         try:
             plan = plan_site(svc.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
                              mission_id=mission_id, elapsed_s=elapsed, blockages=svc.blockages.current(), fixed=upd.fixed)
-        finally:
+        except BaseException:
             with svc.lock:
                 svc.core.updates.planned(upd.starts)
+            raise
+        # the robots sent the update have their bases held until it is out (``ServiceCore.dispatched``
+        # frees them): a base extended in between, on the old plan, would make the update start
+        # behind the robot, and the robot refuse it
         with svc.lock:
             svc.core.findings.withdraw(mission_id, withdrawn)  # (with the decision to send: nothing closes the mission between)
             useful = svc.core.updates.worth_sending(plan)
             if not useful:
                 c.unserved(svc.core, plan)
+            svc.core.updates.planned([r for r in upd.starts if r not in {rp.robot.id for rp in useful}])
         if useful:
-            self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
+            try:
+                self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
+            finally:
+                with svc.lock:  # (sent: freed already; not sent, the service stopping: freed here)
+                    svc.core.updates.planned([rp.robot.id for rp in useful])
         return plan
 
     def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:

@@ -114,3 +114,35 @@ def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(co
     reached2 = {n.id for n in service.core.progress["dog-2"].reached}
     assert dog2[0] in reached2 and dog2[1] not in reached2
     assert closest_approach(np.array(seen["dog-1"]), np.array(seen["dog-2"])) >= 0.8 + 0.25
+
+
+def test_a_route_update_slow_to_go_out_is_still_taken_by_every_robot(corridor):
+    """The same update, its dispatch held back 1.5 s after it was planned (a busy service): the
+    robots' states meanwhile do not extend their bases on the old plan (they would, and the
+    update would then start behind the robot: refused, the robot dropped, the mission
+    incomplete). Every robot takes the update, none refuses it, and both finish."""
+    import time
+
+    from mission.service.client import request_mission
+    from tests.running import serving, wait_for
+
+    with serving(corridor, speed=10.0) as (bus, service, robots, _):
+        dispatch = service.dispatcher.dispatch
+
+        def slow(plan, update=False, withdrawn=()):
+            if update:
+                time.sleep(1.5)
+            return dispatch(plan, update=update, withdrawn=withdrawn)
+
+        service.dispatcher.dispatch = slow
+        reply = request_mission(bus.open(), corridor.config.site, {})
+        mid = reply["mission_id"]
+        wait_for(lambda: service.core.progress["dog-2"].held is not None, 30, "dog-2 held before the corridor")
+        dog2 = next(r for r in reply["robots"] if r["robot"] == "dog-2")["stops"]
+        request_mission(bus.open(), corridor.config.site, {"mission_id": mid, "robots": ["dog-2"], "points": [dog2[0]]})
+        assert service.wait_finished(mid, 90)
+        for rid in ("dog-1", "dog-2"):
+            prog = service.core.progress[rid]
+            assert prog.finished and not prog.lost and prog.update_id >= 1, (rid, prog)
+            refused = [e for st in [prog.last_state] if st is not None for e in st.errors if "update" in e.errorType.lower()]
+            assert not refused, (rid, refused)
