@@ -77,16 +77,30 @@ def test_holds_are_listed_in_patrol_missions_and_the_record(corridor, tmp_path, 
     assert audited(records) == 1  # (two robots, one held by the other: the record audits)
 
 
+def _updated_while_held(corridor, bus, service):
+    """The patrol requested; once dog-2 is held before the corridor, a route update of dog-2 to
+    its first point alone; waited for to the end. (mission id, dog-2's first stops)."""
+    from mission.service.client import request_mission
+    from tests.running import wait_for
+
+    reply = request_mission(bus.open(), corridor.config.site, {})
+    mid = reply["mission_id"]
+    wait_for(lambda: service.core.progress["dog-2"].held is not None, 30, "dog-2 held before the corridor")
+    dog2 = next(r for r in reply["robots"] if r["robot"] == "dog-2")["stops"]
+    request_mission(bus.open(), corridor.config.site, {"mission_id": mid, "robots": ["dog-2"], "points": [dog2[0]]})
+    assert service.wait_finished(mid, 90)
+    return mid, dog2
+
+
 def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(corridor):
     """A request to change the mission while dog-2 waits for dog-1: both robots get an update
     (dog-1 keeps its points), the precedence is built again from where they are, and they still
     never meet."""
     import numpy as np
 
-    from mission.service.client import request_mission
     from mission.sim.soak import closest_approach
     from mission.vda.reports import parse_stamp
-    from tests.running import serving, wait_for
+    from tests.running import serving
     from transport.messages import State, decode
     from transport.zenoh import robot_key
 
@@ -99,12 +113,7 @@ def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(co
     with serving(corridor, speed=10.0) as (bus, service, robots, _):
         watch = bus.open()
         subs = [watch.declare_subscriber(robot_key("patrol", r, "state"), lambda s, r=r: on_state(s, r)) for r in seen]
-        reply = request_mission(bus.open(), corridor.config.site, {})
-        mid = reply["mission_id"]
-        wait_for(lambda: service.core.progress["dog-2"].held is not None, 30, "dog-2 held before the corridor")
-        dog2 = next(r for r in reply["robots"] if r["robot"] == "dog-2")["stops"]
-        request_mission(bus.open(), corridor.config.site, {"mission_id": mid, "robots": ["dog-2"], "points": [dog2[0]]})
-        assert service.wait_finished(mid, 90)
+        mid, dog2 = _updated_while_held(corridor, bus, service)
         plan = service.core.plans[mid]
         assert dict(plan.request.fixed).get("dog-1"), plan.request  # dog-1 kept its order, in the update with dog-2
         assert {rp.robot.id for rp in plan.robots if rp.gates} >= {"dog-2"}
@@ -123,8 +132,7 @@ def test_a_route_update_slow_to_go_out_is_still_taken_by_every_robot(corridor):
     incomplete). Every robot takes the update, none refuses it, and both finish."""
     import time
 
-    from mission.service.client import request_mission
-    from tests.running import serving, wait_for
+    from tests.running import serving
 
     with serving(corridor, speed=10.0) as (bus, service, robots, _):
         dispatch = service.dispatcher.dispatch
@@ -135,12 +143,7 @@ def test_a_route_update_slow_to_go_out_is_still_taken_by_every_robot(corridor):
             return dispatch(plan, update=update, withdrawn=withdrawn)
 
         service.dispatcher.dispatch = slow
-        reply = request_mission(bus.open(), corridor.config.site, {})
-        mid = reply["mission_id"]
-        wait_for(lambda: service.core.progress["dog-2"].held is not None, 30, "dog-2 held before the corridor")
-        dog2 = next(r for r in reply["robots"] if r["robot"] == "dog-2")["stops"]
-        request_mission(bus.open(), corridor.config.site, {"mission_id": mid, "robots": ["dog-2"], "points": [dog2[0]]})
-        assert service.wait_finished(mid, 90)
+        mid, _dog2 = _updated_while_held(corridor, bus, service)
         for rid in ("dog-1", "dog-2"):
             prog = service.core.progress[rid]
             assert prog.finished and not prog.lost and prog.update_id >= 1, (rid, prog)
