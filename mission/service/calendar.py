@@ -201,7 +201,7 @@ class Calendar:
                 if run not in self.bookings:  # (removed meanwhile)
                     return
                 self.bookings.remove(run)
-                self._save(run, "started")
+                self._save(run, "due: dispatched, or queued while its robots are out (see the runs)")
         self.service.patrols.run(run)
 
     def start(self, on_failure) -> None:

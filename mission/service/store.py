@@ -190,7 +190,7 @@ class StateStore:
         self._tx([("INSERT OR REPLACE INTO schedule_runs VALUES (?, ?, ?, ?, ?)", (key, site, mission_id, status, at))])
 
     def booking_saved(self, site: str, booking, status: str) -> None:
-        """A booked patrol (mission.site.schedule.Booking) and where it stands: booked, started, removed, missed."""
+        """A booked patrol (mission.site.schedule.Booking) and where it stands: booked, due, removed, missed."""
         request = json.dumps(booking.request)
         self._tx([("INSERT OR REPLACE INTO bookings VALUES (?, ?, ?, ?, ?, ?)",
                    (site, booking.id, booking.when.timestamp(), request, booking.by, status[:500]))])

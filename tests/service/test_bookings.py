@@ -137,4 +137,4 @@ def test_a_patrol_booked_over_zenoh_starts_at_its_time_and_the_schedule_survives
     state = open_state(records)
     statuses = {b["id"]: b["status"] for b in state.bookings(site.config.site)}
     state.close()
-    assert statuses == {"B1": "started", "B2": "booked", "B3": "removed by ana", "B9": "missed: the service was not running at its time"}
+    assert statuses == {"B1": "due: dispatched, or queued while its robots are out (see the runs)", "B2": "booked", "B3": "removed by ana", "B9": "missed: the service was not running at its time"}
