@@ -24,7 +24,7 @@ def main() -> int:
 
     import numpy as np
 
-    from planner.search import distance_matrix
+    from planner.distances import distance_matrix
 
     with tempfile.TemporaryDirectory() as tmp:
         sitegen.main([str(Path(tmp) / "warm"), "--width-m", "80", "--height-m", "50", "--points", "9", "--robots", "2"])

@@ -34,7 +34,7 @@ from mission.planning.ordering import (
 from planner import ConfigError, PlanningError
 from mission.planning.legs import LEG_ROUNDS, Legs
 from planner.route import Segment
-from planner.search import distance_matrix
+from planner.distances import distance_matrix
 from planner.timing import Stop, TimedRoute, time_route, with_wait
 from mission.traffic.planning import keep_apart
 from mission.planning.workers import run_all
@@ -104,7 +104,7 @@ def travel_matrices(site: Site, robot_cfgs, point_cfgs, on_progress: Callable | 
     is lost) driven rest to rest, plus the dwell at j; np.inf where it cannot go. Robots of the
     same radius share one cost grid and so one distance matrix (the points and all their starts).
     ``nearest``: exact to each point's nearest that many, the rest through them
-    (``planner.search.near_distance_matrix``: an upper bound, within a few per cent where not
+    (``planner.distances.near_distance_matrix``: an upper bound, within a few per cent where not
     exact); None: every pair exact (a lower bound's need)."""
     groups: dict = {}
     for robot in robot_cfgs:

@@ -19,7 +19,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from planner import ConfigError, Grid, PlanningError, load_map, plan_path
 from planner.scenarios import load_scen, run_problems, spread_sample
-from planner.search import _key_layout, distance_matrix, resolve_options
+from planner.distances import distance_matrix
+from planner.search import _key_layout, resolve_options
 
 SMALL = ["arena.map", "den312d.map", "lak303d.map", "maze-32-32-2.map", "room-32-32-4.map", "Berlin_0_256.map"]
 SCEN = {
