@@ -110,6 +110,11 @@ def _speed_at(traj):
     return lambda x: float(np.interp(x, s, v))
 
 
+def _rests_of(traj) -> tuple[float, ...]:
+    """Where a sampled trajectory stands still (metres along its route): its start and stops."""
+    return tuple(float(s) for s in np.unique(traj.s[np.abs(traj.v) <= 1e-9]))
+
+
 def stops_of(site, rp) -> list[Stop]:
     """The ``planner.timing.Stop`` of each stop of a robot plan's timeline (to time it again)."""
     out = []
@@ -167,7 +172,8 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows, timings: dict | 
     t1 = clock()
     paths = [path_of(rp.robot.id, rp.robot.radius, rp.timed.trajectory.s, rp.timed.trajectory.x, rp.timed.trajectory.y) for rp in plans]
     refs = [occupancy(p, t.trajectory.t, t.trajectory.s) for p, t in zip(paths, ref.timed)]
-    traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m)
+    traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m,
+                    [_rests_of(rp.timed.trajectory) for rp in plans])
     vias = {}
     for rp, path in zip(plans, paths):
         rid = rp.robot.id

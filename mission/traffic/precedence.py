@@ -8,7 +8,9 @@ Schedules in Warehouses", RA-L 2019), on positions along the routes instead of g
 - the second robot gets *gates*: positions where it stops until the first has passed a mark.
   The first gate stands before the space, far enough back that the footprint is clear of it and
   a robot still at its planned speed there can stop before it under bmax
-  (backoff = v^2 / (2 bmax)). Inside a long space (two robots following on one road) more gates
+  (backoff = v^2 / (2 bmax)); where the robot comes to rest in that stretch anyway (a stop
+  just before the space), at that rest, so that it waits where the reference has it wait, and
+  not before a stop where it may first have to leave another space. Inside a long space (two robots following on one road) more gates
   follow, each released once the first robot is past the furthest position that conflicts
   with where the second may drive next (``Shared.need``): a staircase around the shared
   region of the coordination diagram, with no more steps than the reference schedule needs
@@ -112,10 +114,18 @@ class Occupancy:
 
     t_in: np.ndarray
     t_out: np.ndarray
+    t: np.ndarray | None = None  # the timed trajectory it was made from (t, s Shape (T,)), for ``leave``
+    s: np.ndarray | None = None
 
     def reach(self, path: Path, s_m: float) -> float:
         """When the robot first is ``s_m`` along its route."""
         return float(np.interp(s_m, path.s, self.t_in))
+
+    def leave(self, s_m: float) -> float:
+        """When the robot is last at or before ``s_m`` along its route: where it stands, when it
+        moves on (its wait there included)."""
+        k = int(np.searchsorted(self.s, s_m + 1e-9, side="right")) - 1
+        return float(self.t[max(k, 0)])
 
 
 def occupancy(path: Path, t: np.ndarray, s: np.ndarray) -> Occupancy:
@@ -127,7 +137,7 @@ def occupancy(path: Path, t: np.ndarray, s: np.ndarray) -> Occupancy:
     hi = np.clip(np.searchsorted(s, path.s + half, side="right") - 1, 0, len(t) - 1)
     t_in, t_out = t[lo], t[hi]
     t_out[-1] = np.inf  # it stays where its route ends
-    return Occupancy(t_in, t_out)
+    return Occupancy(t_in, t_out, t, s)
 
 
 def _first(shared: Shared, occ: list[Occupancy]) -> tuple[int | None, str]:
@@ -149,10 +159,14 @@ def _backoff_m(speed: float, bmax: float) -> float:
     return speed * speed / (2.0 * bmax)
 
 
-def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[float], margin_m: float) -> Traffic:
+def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[float], margin_m: float,
+          rests: list | None = None) -> Traffic:
     """The precedence of ``paths`` (one per robot) from the reference schedule ``refs``
     (``occupancy`` of each), ``speeds`` (callables s -> planned speed, m/s) and ``bmax``
-    (m/s^2) for the gates' backoff. Spaces the reference does not keep apart are ``skipped``."""
+    (m/s^2) for the gates' backoff, ``rests`` (per robot the positions, metres along its
+    route, where its plan comes to rest: its start and stops; none if not given). Spaces the
+    reference does not keep apart are ``skipped``."""
+    rests = rests if rests is not None else [()] * len(paths)
     spaces, gates, skipped = [], [], []
     for shared in shared_spaces(paths, margin_m):
         pair = (paths[shared.i], paths[shared.j])
@@ -175,22 +189,31 @@ def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[flo
         enter = tuple(float(pair[k].s[ranges[k][0]]) for k in (lead, follow))
         parks = (False, ranges[follow][1] >= len(fp.s) - 1)
         spaces.append(Space(ident, (lp.robot, fp.robot), x, y, enter, leave, parks))
-        gates.append(Gate(lp.robot, _entry(lp, ranges[lead][0], speeds[lk], bmax[lk]), ident))
-        gates += _staircase(ident, lp, fp, shared.need(of_i=lead == 0), refs[lk], refs[fk], speeds[fk], bmax[fk])
+        gates.append(Gate(lp.robot, _entry(lp, ranges[lead][0], speeds[lk], bmax[lk], rests[lk]), ident))
+        gates += _staircase(ident, lp, fp, shared.need(of_i=lead == 0), refs[lk], refs[fk], speeds[fk], bmax[fk], rests[fk])
     return Traffic(tuple(spaces), tuple(gates), tuple(skipped))
 
 
-def _entry(path: Path, first: int, speed, bmax: float) -> float:
+def _entry(path: Path, first: int, speed, bmax: float, rests=()) -> float:
     """Where a robot stops before entering a space at its sample ``first``: one sample before,
-    less the distance it needs to brake from its planned speed there (0: its start)."""
+    less the distance it needs to brake from its planned speed there (0: its start); or, if
+    its plan comes to rest between there and the space (nearer the sample before than the
+    space's first), at that rest: it stands there anyway, with no distance to brake. (A gate
+    backed off to before a rest would hold the robot before a stop where the reference has it
+    wait: it could then wait for a robot that waits for it to reach that stop.)"""
     s = float(path.s[first]) - SPACING_M
     s -= _backoff_m(float(speed(max(s, 0.0))), bmax)
-    return max(s, 0.0)
+    s = max(s, 0.0)
+    near = [float(r) for r in rests if s - 1e-9 <= r <= float(path.s[first]) - SPACING_M / 2]
+    return max(near, default=s)
 
 
-def _staircase(ident: str, lead: Path, follow: Path, need, ref_lead: Occupancy, ref_follow: Occupancy, speed, bmax: float) -> list[Gate]:
+def _staircase(ident: str, lead: Path, follow: Path, need, ref_lead: Occupancy, ref_follow: Occupancy, speed, bmax: float,
+               rests=()) -> list[Gate]:
     """The follower's gates in one space (see the module docstring): the first before it, then
-    as few inside it as the reference allows, each with the mark the leader must have passed."""
+    as few inside it as the reference allows, each with the mark the leader must have passed.
+    An entry gate at a rest is left, in the reference, when the follower moves on from it
+    (after any wait there), not when it arrives."""
     lo, n_req = need
     last = len(n_req) - 1
 
@@ -199,13 +222,14 @@ def _staircase(ident: str, lead: Path, follow: Path, need, ref_lead: Occupancy, 
 
     step = max(int(round(STEP_M / SPACING_M)), 1)
     candidates = list(range(step, last + 1, step))  # follower sample offsets where a gate may stand, inside the space
-    s_gate = _entry(follow, lo, speed, bmax)
+    s_gate = _entry(follow, lo, speed, bmax, rests)
+    resting = any(abs(float(r) - s_gate) <= 1e-9 for r in rests)
     out: list[Gate] = []
     at = -1  # the offset of the current gate (-1: the entry gate, before the space)
     while True:
         # the furthest stretch the reference drives from this gate without waiting: up to a
         # candidate c (a gate there), or through the whole space ("beyond")
-        t_here = ref_follow.reach(follow, s_gate)
+        t_here = ref_follow.leave(s_gate) if resting and at < 0 else ref_follow.reach(follow, s_gate)
         ahead = [c for c in candidates if c > at]
         options = [(c, mark(c - 1)) for c in ahead] + [(None, mark(last))]
         fits = [o for o in options if ref_lead.reach(lead, o[1]) <= t_here + TOLERANCE_S]
