@@ -137,7 +137,22 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         with pytest.raises(PlanningError, match="no mission service is reachable"):
             request_control(intruder, site.config.site, {"pause": {"robots": ["dog-1"]}}, timeout=2.0)
         # the operator sees the site as a control room would (patrol fleet, patrol missions --connect); the intruder does not
+        from mission.service.client import request_schedule
         from mission.sites.adapter import ask_fleet, ask_history
+
+        # ... and what a console asks: the robots' states, the schedule, the console key
+        states, spied = [], []
+        watch = operator.declare_subscriber(robot_key("patrol", "dog-1", "state"), lambda m: states.append(m))
+        spy_watch = intruder.declare_subscriber(robot_key("patrol", "dog-1", "state"), lambda m: spied.append(m))
+        assert [e["name"] for e in request_schedule(operator, site.config.site, {})["entries"]] == [e.name for e in site.config.schedule]
+        with pytest.raises(PlanningError, match="no mission service is reachable"):
+            request_schedule(intruder, site.config.site, {"switch": site.config.schedule[0].name, "on": False}, timeout=2.0)
+        deadline = time.monotonic() + 10.0
+        while not states and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert states and spied == []
+        watch.undeclare()
+        spy_watch.undeclare()
 
         (mine,) = ask_fleet(operator, (site.config.site,))["sites"]
         assert mine["alive"] and {r["id"] for r in mine["robots"]} == set(robots)
