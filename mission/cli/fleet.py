@@ -286,10 +286,8 @@ def _cmd_demo(args) -> int:
         _say(f"demo: mission {reply['mission_id']} {'completed' if ok else 'did not complete'}; {service.counts['states']} states received; "
              f"plan and pictures in {args.out}/, record in {args.records}/ (check it: patrol audit FILE)")
         _demo_results(service, reply["mission_id"], args)
-        if console is not None:  # (and the site's schedule runs meanwhile: its daily patrols, and those booked from the console)
-            service.calendar.start(lambda exc: _say(f"demo: the schedule stopped: {exc}"))
-            _say(f"demo: the patrol is over; the console stays on {console.url} until Ctrl-C; the site's schedule runs meanwhile")
-            stop.wait()
+        if console is not None:
+            _console_stays(console, service, stop)
         return 0 if ok else EXIT_PLANNING
     except KeyboardInterrupt:  # (SIGTERM or Ctrl-C, see _stop_event)
         _say(f"demo: stopped; its mission left active in {args.records}/, the record closed")
@@ -304,6 +302,17 @@ def _cmd_demo(args) -> int:
         bus.close()
         if live is not None:
             live.close()
+
+
+def _console_stays(console, service, stop) -> None:
+    """After the demo's patrol: the console up until Ctrl-C, and the site's schedule run
+    meanwhile (its daily patrols, and those booked from the console)."""
+    service.calendar.start(lambda exc: _say(f"demo: the schedule stopped: {exc}"))
+    _say(f"demo: the patrol is over; the console stays on {console.url} until Ctrl-C; the site's schedule runs meanwhile")
+    try:
+        stop.wait()
+    except KeyboardInterrupt:  # (the patrol was over: nothing is left active but what the schedule started since)
+        _say("demo: the console stopped")
 
 
 def _demo_console(bus, site, args):

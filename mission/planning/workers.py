@@ -40,7 +40,16 @@ def _server():
 
 
 def _start(n: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=n, mp_context=_server())
+    return ProcessPoolExecutor(max_workers=n, mp_context=_server(), initializer=_deaf_to_interrupts)
+
+
+def _deaf_to_interrupts() -> None:
+    """A worker leaves Ctrl-C to the process that started it, which stops them all (a Ctrl-C
+    at the terminal reaches every process of the group: each worker waiting for a job printed
+    a KeyboardInterrupt traceback as ``patrol demo --console`` ended)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def warm() -> None:
