@@ -348,7 +348,10 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     if st.orderId == prog.order_id and st.orderUpdateId >= prog.update_id:
         prog.sent_at = None
         return []
-    if prog.update_id in refused_updates(prog) or now - prog.sent_at < ACK_TIMEOUT_S:
+    if prog.update_id in refused_updates(prog):  # (a refusal is the robot's answer: nothing more to wait for, or resend)
+        prog.sent_at = None
+        return []
+    if now - prog.sent_at < ACK_TIMEOUT_S:
         return []
     if prog.resends >= MAX_RESENDS:
         prog.sent_at = None

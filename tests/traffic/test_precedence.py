@@ -247,3 +247,41 @@ def test_a_robot_that_keeps_its_order_in_a_route_update_keeps_its_gates(corridor
     loop.deliver(loop.core.operator.resume(["dog-2"]), loop.t)
     assert loop.run(loop.t + 600.0) and loop.ended().status == c.FINISHED
     assert loop.closest[("dog-1", "dog-2")] >= limit_of(plan, "dog-1", "dog-2") - 0.1
+
+
+def test_a_refused_update_of_a_patrol_with_a_precedence_is_planned_again_at_once(corridor):
+    """dog-2 refuses a route update (an orderUpdateError, as a vehicle reports one) while the
+    patrol has a precedence: its refusal is its answer to the update, so the retry the core
+    decides can begin at once. (It waited for an acknowledgement that never comes: 10 s, then
+    the robot was dropped and its points lost.)"""
+    from mission.service.updates import NotYet
+
+    site, plan = corridor
+    loop = CoreLoop(site, plan)
+    _step_until(loop, lambda: loop.core.progress["dog-2"].held is not None, 200.0)
+    sim = loop.sims["dog-2"]
+    real = sim.accept_order
+
+    def refuse_updates(order, t):
+        if order.orderUpdateId > 0:
+            sim._refuse("orderUpdateError", order, "refused for the test")
+            return False
+        return real(order, t)
+
+    sim.accept_order = refuse_updates
+    points = [s for s in _robot_plan(plan, "dog-2").stop_ids if s in loop.core.points]
+    loop.update([points[0]], ["dog-2"])
+    _step_until(loop, lambda: any(r.robot == "dog-2" for r in loop.of_kind(c.Refusal)), loop.t + 5.0)
+    (refusal,) = [r for r in loop.of_kind(c.Refusal) if r.robot == "dog-2"]
+    (retry,) = [d for d in loop.core.losses.after_refusal(refusal) if isinstance(d, c.Replan)]
+    assert retry.retry_of == "dog-2"
+    given_up = loop.t + 3.0  # (as the dispatcher does: tried again while a robot has not answered; dog-1 answers its own update)
+    while True:
+        try:
+            again = loop.core.updates.begin(plan.mission_id, retry.points, list(retry.robots))
+            break
+        except NotYet as exc:
+            if loop.t > given_up:
+                pytest.fail(f"the retry waits for an answer the robot gave already: {exc}")
+            loop.step(0.1)
+    assert "dog-2" in again.starts
