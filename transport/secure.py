@@ -97,9 +97,11 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
              "key_exprs": [k for r in robots for k in _robot_keys(r, ["order", "instantActions", "trajectory", "state", "connection",
                                                                           "factsheet", "visualization"])]},
         ]
-        rules.append({"id": "operator sees the robots", "permission": "allow", "flows": ["ingress", "egress"],  # (the console's map)
-                      "messages": ["declare_subscriber", "put"], "key_exprs": [k for r in robots for k in _robot_keys(r, ["state"])]})
-        policies[1]["rules"].append("operator sees the robots")
+        states = [k for r in robots for k in _robot_keys(r, ["state"])]  # (the console's map: heard, never sent)
+        rules += [{"id": "operator subscribes to the robots", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
+                   "key_exprs": states},
+                  {"id": "operator hears the robots", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": states}]
+        policies[1]["rules"] += ["operator subscribes to the robots", "operator hears the robots"]
         subjects.append({"id": "bridge", "cert_common_names": [BRIDGE_CN]})
         policies.append({"id": "bridge", "rules": ["bridge reports", "bridge listens"], "subjects": ["bridge"]})
     for r in robots:

@@ -58,8 +58,10 @@ class SiteEndpoint:
         site = svc.site.config.site
         alarms = [finding_doc(f) for f in svc.state.findings(site, open_only=True)] if svc.state is not None else []
         with svc.lock:
+            cal = getattr(svc, "calendar", None)  # (the daily patrols switched off, and the bookings: mission.service.calendar)
             doc = site_status(site, self.started_at, svc.core, alarms,
-                              upcoming(svc.site, datetime.fromtimestamp(svc.clock(), tz=timezone.utc)))
+                              upcoming(svc.site, datetime.fromtimestamp(svc.clock(), tz=timezone.utc),
+                                       off=cal.off() if cal else frozenset(), bookings=tuple(cal.bookings) if cal else ()))
         return doc | {"timezone": svc.site.zone_name, "claimant": self.claimant} | ({"claim_conflict": svc.core.trust.site_doubt} if svc.core.trust.site_doubt else {})
 
     def history(self, since: float | None = None) -> dict:

@@ -151,6 +151,18 @@ def test_only_the_service_commands_and_each_robot_speaks_for_itself(secured):
         while not states and time.monotonic() < deadline:
             time.sleep(0.1)
         assert states and spied == []
+        # ... but it may not speak for a robot: another operator's session hears no state it sent
+        listener = session(zdir, "operator")
+        opened.append(listener)
+        echoed = []
+        hear = listener.declare_subscriber(robot_key("patrol", "dog-1", "state"),
+                                           lambda m: echoed.append(m) if b"forged-by-operator" in m.payload.to_bytes() else None)
+        time.sleep(0.5)
+        last = service.core.progress["dog-1"].last_state
+        operator.put(robot_key("patrol", "dog-1", "state"), encode(last.model_copy(update={"orderId": "forged-by-operator"})))
+        time.sleep(1.0)
+        assert echoed == [] and service.core.progress["dog-1"].last_state.orderId != "forged-by-operator"
+        hear.undeclare()
         watch.undeclare()
         spy_watch.undeclare()
 
