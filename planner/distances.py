@@ -58,7 +58,7 @@ def near_distance_matrix(grid: Grid, cells: np.ndarray, nearest: int, on_progres
     them (Dijkstra on the graph of the exact lengths: never shorter than the true length, and
     equal to it wherever the true path passes that close to other cells). Where that graph
     falls apart into more pieces than the map's free space does (cells whose nearest all lie
-    on their own side), one full search from a cell of each piece joins them. Symmetric; np.inf
+    on their own side), one full search from a cell of that free region joins them all. Symmetric; np.inf
     only between cells the map does not connect."""
     from scipy import ndimage
     from scipy.sparse import csr_matrix
