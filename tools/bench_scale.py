@@ -17,7 +17,10 @@ such a tour, so together they are at least HK long), dwell the time spent inspec
 number of robots (each of the same speed here); the second term: the farthest point must be
 reached and left by someone. Where the makespan goes beyond the first term is split exactly
 into the robots' imbalance, what the timing adds (turns, waits, driving beyond rest to rest)
-and the tours' travel beyond HK (``lower_bound``). It plots ``bench_scale.png`` (each stage's
+and the tours' travel beyond HK (``lower_bound``). A second bound adds each point's least
+turn (``least_turns``: the robot faces the point's yaw while it dwells, and must come and go
+along directions the planning grid leaves free) to the work term, so what the makespan exceeds
+it by is not a turn that the points' places force. It plots ``bench_scale.png`` (each stage's
 wall time against the points, per fleet size, log-log) and fits the order of growth of each
 stage. Peak memory is the planning process's, and its worker processes' beside it.
 
@@ -81,7 +84,57 @@ def lower_bound(site, plan) -> tuple[float, str, dict]:
     mean = sum(durations) / r
     gap = {"imbalance": max(durations) - mean, "timing": mean - (driven + dwell.sum()) / r, "travel": (driven - tours) / r,
            "travel_over_hk": driven / tours - 1.0 if tours > 0 else 0.0}
+    turns = least_turns(site, plan)
+    gap["turns"] = sum(turning_s((rp.drive or rp.timed).trajectory) for rp in plan.robots) / r
+    gap["least_turns"] = float(turns.sum()) / r
+    gap["work_with_turns"] = work + gap["least_turns"]
     return ((work, "work") if work >= far else (far, "farthest point")) + (gap,)
+
+
+def turning_s(traj) -> float:
+    """Seconds the robot turns in place in its timed patrol: standing (v = 0) while its yaw changes."""
+    import numpy as np
+
+    still = (np.abs(traj.v[:-1]) < 1e-9) & (np.abs(traj.v[1:]) < 1e-9)
+    turning = still & (np.abs((np.diff(traj.yaw) + np.pi) % (2 * np.pi) - np.pi) > 1e-9)
+    return float(np.diff(traj.t)[turning].sum())
+
+
+TURN_RING_CELLS = 1.5  # how far along a direction the planning grid must be free for the robot to leave (or come) that way
+
+
+def least_turns(site, plan, directions: int = 720):
+    """Each point's least turn, seconds: the robot must face the point's yaw while it dwells, and
+    it arrives along some direction and leaves along some direction in which the planning grid
+    (inflated by its radius) is free at ``TURN_RING_CELLS`` cells from the point. The least turn
+    is the smallest rotation from a free arriving direction to the yaw plus the smallest from
+    the yaw to a free leaving direction, at the yaw rate of the quickest robot that reaches the
+    point. Zero where the robot can drive straight through along its yaw; a lower bound of the
+    turns any patrol makes there (the plan's legs start and end in those free directions)."""
+    import numpy as np
+
+    angles = np.linspace(-np.pi, np.pi, directions, endpoint=False)
+    out = []
+    for pid in plan.request.points:
+        p = site.point(pid)
+        best = np.inf
+        for rp in plan.robots:
+            if rp.robot.id not in site.reach[p.id]:
+                continue
+            grid = site.planning[rp.robot.id]
+            ring = TURN_RING_CELLS * grid.resolution
+            free = []
+            for a in angles:
+                col, row = grid.world_to_cell(p.pose[0] + ring * np.cos(a), p.pose[1] + ring * np.sin(a))
+                free.append(bool(grid.in_bounds(col, row) and not grid.occ[row, col]))
+            free = np.array(free)
+            if not free.any():
+                continue
+            off = np.abs((angles[free] - p.pose[2] + np.pi) % (2 * np.pi) - np.pi)  # leaving along a: |a - yaw|
+            back = np.abs((angles[free] + np.pi - p.pose[2] + np.pi) % (2 * np.pi) - np.pi)  # arriving from a: heading a + pi
+            best = min(best, (float(off.min()) + float(back.min())) / rp.robot.yaw_rate_max)
+        out.append(0.0 if not np.isfinite(best) else best)
+    return np.array(out)
 
 
 def _descendants_peak_mb() -> float:
@@ -221,14 +274,17 @@ def main() -> int:
         scale = math.sqrt(x["points"] / 200)
         print(f"| {x['points']} | {x['robots']} | {300 * scale:.0f} x {200 * scale:.0f} m | " + " | ".join(f"{x['stages'][k]:.2f}" for k in stages)
               + f" | {x['total']:.1f} | {x['peak_mb']:.0f} | {x.get('workers_mb', 0):.0f} | {x['makespan']:.0f} | {x['lb']:.0f} | {(x['makespan'] / x['lb'] - 1) * 100:.1f} % |")
-    print("\n| points | robots | makespan s | work bound s | imbalance s | turns, waits, timing s | travel over HK s | tours over HK |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| points | robots | makespan s | work bound s | imbalance s | turns, waits, timing s | of which turns s | of which least turns s | travel over HK s "
+          "| tours over HK | bound with least turns s | over it |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for x in rows:
         g = x.get("gap")
         if g:
             work = x["makespan"] - g["imbalance"] - g["timing"] - g["travel"]
-            print(f"| {x['points']} | {x['robots']} | {x['makespan']:.0f} | {work:.0f} | {g['imbalance']:.0f} | {g['timing']:.0f} | {g['travel']:.0f} | "
-                  f"{g['travel_over_hk'] * 100:.1f} % |")
+            turns = g.get("least_turns", 0.0)
+            bound = max(g.get("work_with_turns", work), x["lb"])
+            print(f"| {x['points']} | {x['robots']} | {x['makespan']:.0f} | {work:.0f} | {g['imbalance']:.0f} | {g['timing']:.0f} | {g.get('turns', 0.0):.0f} | {turns:.1f} | "
+                  f"{g['travel']:.0f} | {g['travel_over_hk'] * 100:.1f} % | {bound:.0f} | {(x['makespan'] / bound - 1) * 100:.1f} % |")
     peers_table(rows)
     # order of growth: the slope of log(time) against log(points), per stage and fleet
     import numpy as np
