@@ -94,10 +94,14 @@ def _link(args, listen_default=(), connect_default=()):
 
 
 def _logging(verbose: bool = True) -> None:
+    """The log: plain lines on stderr, or under systemd journal entries whose fields say the
+    mission, robot and point a line is about (``mission.operations.journal``)."""
     import logging
 
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
-                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    from mission.operations.journal import handler_for
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        handlers=[handler_for("%(asctime)s %(name)s: %(message)s", "%H:%M:%S")])
 
 
 def _stop_event(interrupt: bool = False):

@@ -22,6 +22,7 @@ def _password() -> str:
 def _cmd_console(args) -> int:
     from mission.console.server import serve_console
     from mission.console.users import add_user
+    from mission.operations.notify import Supervised
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     if args.target == "adduser":
@@ -42,10 +43,13 @@ def _cmd_console(args) -> int:
     session = open_session(_link(args, connect_default=[DEFAULT_ENDPOINT]))
     try:
         served = serve_console(session, site, args.users, args.listen_http, args.tls_cert, args.tls_key)
+        supervised = Supervised(lambda: "" if served.thread.is_alive() and not session.is_closed() else "its web server or Zenoh session is gone")
         try:
             _say(f"patrol console: {'control room' if site is None else site} on {served.url} (users in {args.users}); Ctrl-C to stop")
+            supervised.ready("serving the console")  # (under systemd: READY=1 and the watchdog's pings)
             stop.wait()
         finally:
+            supervised.stopping()
             served.close()
     finally:
         session.close()

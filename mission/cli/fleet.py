@@ -21,6 +21,7 @@ from mission.cli.common import (
     say_missions,
     site_name,
     _stop_event,
+    _version,
     link_args,
     site_args,
 )
@@ -36,10 +37,14 @@ def _cmd_serve(args) -> int:
     from contextlib import ExitStack
     from datetime import datetime
 
+    from mission.operations.endpoint import Watch, parse_address, serve_metrics
+    from mission.operations.notify import Supervised
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session
 
     _logging()
+    if args.metrics:
+        parse_address(args.metrics)  # (a malformed address refused before anything starts)
     stop = _stop_event()
     site = _load_site(args)
     failed: list = []
@@ -52,6 +57,10 @@ def _cmd_serve(args) -> int:
         service = MissionService(site, session, records_dir=args.records, fresh=args.fresh, lost_grace_s=args.lost_grace,
                                  signing_key=_signing_key(args.signing_key), live=live)
         opened.callback(service.close, wait_s=STOP_GRACE_S)
+        watch = Watch(service, _version())  # (what the metrics and the watchdog read)
+        if args.metrics:
+            served = serve_metrics(watch, *parse_address(args.metrics))
+            opened.callback(served.close)
         from mission.console.endpoint import ConsoleEndpoint
 
         opened.callback(ConsoleEndpoint(service).close)  # (what an operator's console asks: patrol console)
@@ -67,7 +76,12 @@ def _cmd_serve(args) -> int:
              f"{_n(len(site.config.schedule), 'scheduled patrol')} in {site.zone_name} (now {datetime.now(site.zone):%Y-%m-%d %H:%M %Z}); Ctrl-C to stop")
         if live is not None:
             _say(f"patrol serve: Foxglove live view on {live.server.url} (open it in the Foxglove app: Open connection)")
+        if args.metrics:
+            _say(f"patrol serve: metrics on {served.url}/metrics, health on {served.url}/healthz")
         service.calendar.start(schedule_failed)
+        supervised = Supervised(watch.alive)  # (under systemd: READY=1 now, the watchdog's pings, STOPPING=1 first on the way out)
+        supervised.ready(f"serving {site.config.site}")
+        opened.callback(supervised.stopping)
         stop.wait()
     if failed:
         raise failed[0]
@@ -375,6 +389,8 @@ def add(sub) -> None:
     serve.add_argument("--lost-grace", type=float, default=10.0, metavar="S",
                        help="seconds without liveliness or state before a robot counts as lost (default 10)")
     serve.add_argument("--signing-key", metavar="PEM", help="Ed25519 private key to sign the records with (patrol secure-config --make-certs)")
+    serve.add_argument("--metrics", metavar="HOST:PORT", help="serve Prometheus metrics on http://HOST:PORT/metrics and the health "
+                       "on /healthz (PORT alone: on 127.0.0.1; docs/operations.md lists the metrics)")
     foxglove_args(serve)
     serve.add_argument("--foxglove-tls", metavar="CERTS", help="serve the live view over TLS (wss://) with CERTS/mission-service.pem and .key "
                        "(patrol secure-config --make-certs writes them)")

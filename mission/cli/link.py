@@ -4,10 +4,13 @@ simulated robot, on Zenoh or as a plain MQTT vehicle), ``router`` and ``mqtt-bri
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from mission.cli.common import _link, _load_site, _logging, _say, _site_path, _stop_event, link_args, site_args
 from mission.errors import ConfigError, UsageError
+from mission.operations.health import loop_stalled
+from mission.operations.notify import Supervised
 
 
 STOP_GRACE_S = 0.1  # what a request being worked on when the service is told to stop is given to finish (the stop takes < 1 s)
@@ -141,14 +144,27 @@ def _cmd_mqtt_bridge(args) -> int:
     _say(f"patrol mqtt-bridge: MQTT {args.broker} (uagv/v2/...) <-> Zenoh (patrol/uagv/v2/...)"
          + (f", {len(vehicles)} vehicles" if vehicles is not None else "") + (f" (and up to {MAX_VEHICLES} others)" if bridge.cap.others else "")
          + "; Ctrl-C to stop")
+    ticked = [time.monotonic()]
+    supervised = Supervised(lambda: _session_closed(session) or loop_stalled(ticked[0], time.monotonic(), LOOP_STALE_S))
+    supervised.ready("bridging")  # (under systemd: READY=1, and the watchdog's pings while the loop below turns)
     try:
         while not stop.wait(1.0):
             bridge.check()  # (its MQTT link down: the vehicles' liveliness goes with it)
+            ticked[0] = time.monotonic()
     finally:
+        supervised.stopping()
         bridge.close()
         session.close()
     _say(f"mqtt-bridge: {bridge.counts['to_zenoh']} messages to Zenoh, {bridge.counts['to_mqtt']} to MQTT")
     return 0
+
+
+LOOP_STALE_S = 30.0  # the bridge's loop turns each second: this long without a turn, it is stuck
+
+
+def _session_closed(session) -> str:
+    """The watchdog's check of a command that lives by its Zenoh session ("" while it is open)."""
+    return "its Zenoh session is closed" if session.is_closed() else ""
 
 
 def _cmd_router(args) -> int:
@@ -168,9 +184,12 @@ def _cmd_router(args) -> int:
         opts = LinkOptions(mode="router", listen=tuple(args.listen or [DEFAULT_ENDPOINT]), connect=tuple(args.connect or ()))
     session = open_session(opts)
     _say(f"patrol router: listening on {json.loads(session_config(opts).get_json('listen/endpoints'))}; Ctrl-C to stop")
+    supervised = Supervised(lambda: _session_closed(session))  # (under systemd: READY=1 and the watchdog's pings)
+    supervised.ready("routing")
     try:
         stop.wait()
     finally:
+        supervised.stopping()
         session.close()
     return 0
 

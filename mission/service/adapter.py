@@ -131,6 +131,7 @@ class MissionService:
         self.patrols = Patrols(self)  # scheduled patrols, and those waiting for their robots
         self.counts = Counter({"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0})
         self.received: Counter = Counter()  # state, connection and factsheet samples per key, good or bad
+        self.observers: list = []  # told .planned(plan, update) of each plan dispatched, .acked(robot, s) of each order echoed (mission.operations)
         self.outbox = Outbox(self)  # each robot's order and trajectory, cached for late joiners
         self.inbox = Inbox(self)  # each robot's state and connection, on its exact key, and the liveliness of all
         self.dispatcher = Dispatcher(self)  # new patrols and route updates, planned and sent
@@ -222,7 +223,8 @@ class MissionService:
             elif isinstance(d, c.StopGrace):
                 self.timers.stop(d.robot)
             elif isinstance(d, c.Refusal):
-                log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why)
+                log.warning("%s refused mission %s update %d: %s: %s", d.robot, d.mission, d.update_id, d.kind, d.why,
+                            extra={"mission": d.mission, "robot": d.robot})
                 self.apply(self.core.losses.after_refusal(d))
             elif isinstance(d, c.Graded):
                 self.alarms.graded(d)

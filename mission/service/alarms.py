@@ -85,7 +85,8 @@ class Alarms:
                 self.publisher.put(json.dumps(doc))
             except Exception:  # (closing)
                 log.exception("alarm not published")
-        (log.error if alarm else log.warning)("%s %s %s: %s", "ALARM" if alarm else g.status.upper(), doc["id"], g.point, g.text)
+        (log.error if alarm else log.warning)("%s %s %s: %s", "ALARM" if alarm else g.status.upper(), doc["id"], g.point, g.text,
+                                              extra={"mission": d.mission, "robot": d.robot, "point": g.point})
         svc.recorder.write(d.mission, lambda mlog: mlog.event("finding", d.robot, f"{doc['id']} {g.point} {g.status}: {g.text}"))
 
     def handle(self, payload: bytes, waited_s: float = 0.0) -> dict:

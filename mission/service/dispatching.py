@@ -98,6 +98,8 @@ class Dispatcher:
             if not update and svc.state is not None:  # (each point's baseline: its last good readings)
                 svc.core.findings.ledgers[plan.mission_id].history = svc.state.history(svc.site.config.site, set(plan.request.points))
             svc.recorder.planned(plan, update)
+            for o in svc.observers:  # (its planning time, for the metrics)
+                o.planned(plan, update)
             if svc.state is not None:
                 rows = [svc.core.row(rp.robot.id) for rp in sent]
                 if update:

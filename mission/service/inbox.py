@@ -45,7 +45,12 @@ class Inbox:
         with svc.lock:
             try:
                 if st is not None:
-                    decisions = svc.core.state(robot_id, st, sample_connection(sample), svc.clock())
+                    sent, now = svc.core.progress[robot_id].sent_at, svc.clock()
+                    decisions = svc.core.state(robot_id, st, sample_connection(sample), now)
+                    p = svc.core.progress[robot_id]
+                    if sent is not None and p.sent_at is None and st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
+                        for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
+                            o.acked(robot_id, now - sent)
                 if st is not None and svc.core.progress[robot_id].last_state is st:
                     svc.counts["states"] += 1
                 elif any(isinstance(d, Refuse) for d in decisions):
@@ -78,7 +83,8 @@ class Inbox:
         with svc.lock:
             if robot_id not in svc.core.progress:
                 return
-            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)")  # (first: who sees the change sees it)
+            log.info("robot %s %s", robot_id, "is online" if alive else "is gone (liveliness lost)",  # (first: who sees the change sees it)
+                     extra={"robot": robot_id, "mission": svc.core.mission_of(robot_id)})
             svc.apply(svc.core.losses.alive(robot_id, alive, svc.lost_grace_s, robot_id in svc.timers))
             svc.lock.notify_all()
 

@@ -36,7 +36,7 @@ class Patrols:
             plan = svc.dispatcher.new_patrol(run.request["points"], run.request["robots"], f"schedule {run.key}")
             if svc.state is not None:
                 svc.state.schedule_run(site, run.key, "dispatched", svc.clock(), plan.mission_id)
-            log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id)
+            log.info("scheduled patrol %s dispatched as %s", run.key, plan.mission_id, extra={"mission": plan.mission_id})
             if getattr(run, "by", ""):  # (a booking: who booked it, in the mission's record)
                 operator_event(svc, [plan.mission_id], "", f"{run.by}: booked the patrol for {run.when.isoformat(timespec='minutes')} ({run.id})")
             for u in plan.limits.unserved:
@@ -71,7 +71,7 @@ def carry_out(svc, d: Replan) -> None:
                 svc.apply(svc.core.losses.give_up(d.mission, f"{d.why} and its points could not be re-assigned: {exc}"))
         return
     if not d.retry_of:
-        log.info("mission %s: %s; %s", d.mission, d.why, handed_text(plan, had))
+        log.info("mission %s: %s; %s", d.mission, d.why, handed_text(plan, had), extra={"mission": d.mission})
     if d.then_home:
         send_home(svc, d.mission, d.then_home)
 
@@ -97,10 +97,10 @@ def send_home(svc, mission_id: str, robot_id: str) -> None:
         plan = plan_site(svc.site, points=[], robots=[robot_id], starts={robot_id: start}, mission_id=mission_id,
                          blockages=tuple(b for b in svc.blockages.current() if b[0] != own))
     except (ConfigError, PlanningError) as exc:
-        log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc)
+        log.warning("mission %s: no way home for %s: %s", mission_id, robot_id, exc, extra={"mission": mission_id, "robot": robot_id})
         return
     svc.dispatcher.dispatch(plan, update=True)
-    log.info("mission %s: %s told to go home when it comes back", mission_id, robot_id)
+    log.info("mission %s: %s told to go home when it comes back", mission_id, robot_id, extra={"mission": mission_id, "robot": robot_id})
 
 
 def owed(revisions) -> list:

@@ -91,13 +91,13 @@ class Recorder:
         decoded as ``msg``); ``robot_mission``: the mission of the decision's robot."""
         if isinstance(d, c.Refuse):
             if not d.quiet:
-                log.warning("message on %s refused: %s", key, d.reason)
+                log.warning("message on %s refused: %s", key, d.reason, extra={"mission": robot_mission, "robot": getattr(d, "robot", "")})
             self.write(robot_mission, lambda mlog: mlog.refused(key, payload, d.reason))
         elif isinstance(d, c.Record):
             self.write(d.mission, lambda mlog: mlog.received(key, msg, payload))
         elif isinstance(d, c.Note):
             (log.warning if d.kind in WARN else log.info)("%s: %s %s", f"mission {d.mission}" if d.mission else "site",
-                                                          f"{d.robot} {d.kind}".strip(), d.text)
+                                                          f"{d.robot} {d.kind}".strip(), d.text, extra=about(d))
             if d.kind not in QUIET:
                 self.write(d.mission, lambda mlog: mlog.event(d.kind, d.robot, d.text))
             if d.kind == "released":  # a hold is over
@@ -105,13 +105,13 @@ class Recorder:
                     self.state.hold_ended(d.mission, d.robot, self.clock())
                 self._to_live(lambda view: view.unhold(d.robot))
         elif isinstance(d, c.Hold):
-            log.warning("mission %s: %s holds %s", d.mission, d.robot, d.text)
+            log.warning("mission %s: %s holds %s", d.mission, d.robot, d.text, extra=about(d))
             self.write(d.mission, lambda mlog: mlog.event("hold", d.robot, d.text))
             if self.state is not None:
                 self.state.hold(d.mission, d.robot, d.text, self.clock())
             self._to_live(lambda view: view.hold(d.robot, d.at, d.spaces, d.text))
         elif isinstance(d, c.Alarm):
-            log.error("ALARM %s", d.text)
+            log.error("ALARM %s", d.text, extra=about(d))
             self.write(d.mission, lambda mlog: mlog.event("alarm", d.robot, d.text))
             if self.state is not None and d.mission:
                 self.state.alarm(d.mission, d.robot, d.text, self.clock())
@@ -149,6 +149,13 @@ class Recorder:
             mlog.event("service stopped", "", "the record ends before the mission")
             mlog.close()
         self.logs.clear()
+
+
+def about(d) -> dict:
+    """What a decision's log line is about, kept as journal fields (mission.operations.journal):
+    its mission, robot, and the point a robot reached."""
+    point = d.text.split(" ", 1)[0] if getattr(d, "kind", "") == "reached" else ""
+    return {"mission": d.mission, "robot": d.robot, "point": point}
 
 
 def recovered(path_text: str) -> Path | None:
