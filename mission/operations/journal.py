@@ -101,9 +101,10 @@ class JournalHandler(logging.Handler):
         super().close()
 
 
-def handler_for(verbose_format: str, datefmt: str, env=None, path: str = SOCKET) -> logging.Handler:
+def handler_for(verbose_format: str, datefmt: str, env=None, path: str | None = None) -> logging.Handler:
     """Where a command's log goes: the journal (native protocol) when its stderr is the
-    journal's stream and the socket is there, else plain lines on stderr as ever."""
+    journal's stream and the socket (``path``, default ``SOCKET``) is there, else plain lines on stderr as ever."""
+    path = path or SOCKET
     if journal_stream(env) and os.path.exists(path):
         h: logging.Handler = JournalHandler(path)
         h.setFormatter(logging.Formatter("%(message)s"))  # (the journal keeps time, level and logger as fields)
