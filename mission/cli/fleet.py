@@ -37,7 +37,7 @@ def _cmd_serve(args) -> int:
     from contextlib import ExitStack
     from datetime import datetime
 
-    from mission.operations.endpoint import Watch, parse_address, serve_metrics
+    from mission.operations.exporter import Watch, parse_address, serve_metrics
     from mission.operations.notify import Supervised
     from mission.service import MissionService
     from transport.zenoh import DEFAULT_ENDPOINT, missions_key, open_session

@@ -1,6 +1,6 @@
 """What is wrong with the service (``/healthz``) and whether it is alive (systemd's watchdog): pure rules.
 
-``problems`` reads a ``mission.operations.figures.Snapshot`` and names each thing an IT person
+``problems`` reads a ``mission.operations.metrics.Snapshot`` and names each thing an IT person
 should act on, one ``Problem`` per thing, with the check it belongs to (``store``, ``disk``,
 ``robot``, ``link``, ``thread``, ``claim``). A service with problems still runs: health is what
 it says, not what restarts it. ``stalled`` is the watchdog's narrower rule: the service is
@@ -23,7 +23,7 @@ class Problem:
 
 
 def problems(snap, disk_low_bytes: int = DISK_LOW_BYTES) -> list[Problem]:
-    """Everything wrong in ``snap`` (a figures.Snapshot), in the order of ``CHECKS``."""
+    """Everything wrong in ``snap`` (a metrics.Snapshot), in the order of ``CHECKS``."""
     out: list[Problem] = []
     if snap.store_failing:
         out.append(Problem("store", f"the state store cannot be written: {snap.store_failing}"))

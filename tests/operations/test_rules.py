@@ -1,4 +1,4 @@
-"""The metrics' and the health's rules (mission.operations.figures, .health): pure, on snapshots
+"""The metrics' and the health's rules (mission.operations.metrics, .health): pure, on snapshots
 made by hand; the catalogue against docs/operations.md."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.operations.figures import CATALOGUE, METRICS, PLAN_BUCKETS_S, Snapshot, Spread, Tally, families, next_run_at
+from mission.operations.metrics import CATALOGUE, METRICS, PLAN_BUCKETS_S, Snapshot, Spread, Tally, families, next_run_at
 from mission.operations.health import DISK_LOW_BYTES, Problem, loop_stalled, problems, stalled, verdict
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "operations.md"

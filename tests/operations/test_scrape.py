@@ -12,7 +12,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from mission.cli import main
-from mission.operations.endpoint import Watch, serve_metrics
+from mission.operations.exporter import Watch, serve_metrics
 from mission.service import MissionService
 from mission.service.client import request_control, request_mission
 from mission.site.loading import load_site

@@ -1,6 +1,6 @@
 """What the service's metrics say (``patrol serve --metrics``), computed from a snapshot: pure.
 
-A ``Snapshot`` is what the adapter (``mission.operations.endpoint``) reads off a running
+A ``Snapshot`` is what the adapter (``mission.operations.exporter``) reads off a running
 service in one go: the site's status for a control room (``mission.sites.status.site_status``:
 running missions, robots, open findings, next patrols), the stored missions by status, the
 records folder's size and its disk, the service's counters and the timings it was fed
@@ -117,7 +117,7 @@ METRICS = (
     Metric("patrol_service_start_time_seconds", "gauge", (), "when this service started (Unix time): a restart shows as a jump",
            "time() - patrol_service_start_time_seconds"),
     Metric("patrol_missions", "gauge", ("status",), "missions in the state store by status (active, finished, incomplete, cancelled)",
-           "increase(patrol_missions{status=\"finished\"}[1d])"),
+           "delta(patrol_missions{status=\"finished\"}[1d])"),
     Metric("patrol_missions_running", "gauge", (), "missions under way now", "max_over_time(patrol_missions_running[1h])"),
     Metric("patrol_findings_open", "gauge", ("severity",), "findings not yet answered by an operator, by severity (alarm, warn, not-read)",
            "patrol_findings_open{severity=\"alarm\"} > 0"),

@@ -1,9 +1,9 @@
 """The metrics and health endpoint of ``patrol serve --metrics HOST:PORT``: the thin adapter.
 
-``Watch`` reads a running ``mission.service.MissionService`` into a ``figures.Snapshot`` (the
+``Watch`` reads a running ``mission.service.MissionService`` into a ``metrics.Snapshot`` (the
 site's status as a control room gets it, the stored missions, the records folder and its disk,
 the service's counters and the timings it is fed through ``MissionService.observers``);
-``PatrolCollector`` hands ``figures.families`` of a fresh snapshot to ``prometheus_client`` at
+``PatrolCollector`` hands ``metrics.families`` of a fresh snapshot to ``prometheus_client`` at
 each scrape; ``serve_metrics`` serves ``/metrics`` (Prometheus' text format) and ``/healthz``
 (``health.verdict``: 200 "ok" or 503 with the problems) on one port, 127.0.0.1 unless told.
 """
@@ -19,7 +19,7 @@ from pathlib import Path
 from socketserver import ThreadingMixIn
 from wsgiref.simple_server import WSGIRequestHandler, WSGIServer, make_server
 
-from mission.operations.figures import PLAN_BUCKETS_S, PLAN_KINDS, ROUND_TRIP_BUCKETS_S, Snapshot, Tally, families
+from mission.operations.metrics import PLAN_BUCKETS_S, PLAN_KINDS, ROUND_TRIP_BUCKETS_S, Snapshot, Tally, families
 from mission.operations.health import problems, stalled, verdict
 
 QUEUES = ("missions", "blockages", "control", "alarms", "schedule")  # MissionService.queues, in their order
@@ -105,7 +105,7 @@ def writable(path: Path) -> bool:
 
 
 class PatrolCollector:
-    """A ``prometheus_client`` collector: ``figures.families`` of a fresh snapshot at each scrape."""
+    """A ``prometheus_client`` collector: ``metrics.families`` of a fresh snapshot at each scrape."""
 
     def __init__(self, watch: Watch):
         self.watch = watch
