@@ -55,10 +55,7 @@ class Watch:
         svc = self.service
         status = svc.endpoint.status()
         state, records = svc.state, svc.recorder.records_dir
-        missions: dict = {}
-        if state is not None:
-            for m in state.missions(site=svc.site.config.site):
-                missions[m.status] = missions.get(m.status, 0) + 1
+        missions = state.mission_counts(svc.site.config.site) if state is not None else {}
         record_bytes, record_files = folder_size(records) if records is not None else (0, 0)
         disk = shutil.disk_usage(records) if records is not None and Path(records).is_dir() else None
         return Snapshot(

@@ -227,6 +227,11 @@ class StateStore:
         with self._lock:
             return read_missions(self._db, site, status)
 
+    def mission_counts(self, site: str) -> dict:
+        """Status -> how many of the site's missions have it (the metrics: one query, not every row read)."""
+        with self._lock:
+            return dict(self._db.execute("SELECT status, COUNT(*) FROM missions WHERE site=? GROUP BY status", (site,)).fetchall())
+
     def records_of(self, mission_id: str) -> list[str]:
         with self._lock:
             return [p for (p,) in self._db.execute("SELECT path FROM records WHERE mission_id=? ORDER BY part", (mission_id,))]
