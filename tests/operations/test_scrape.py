@@ -126,3 +126,54 @@ def test_the_metrics_and_the_health_follow_a_real_patrol(site, tmp_path):
 def test_patrol_serve_refuses_a_malformed_metrics_address(capsys):
     assert main(["serve", "--metrics", "localhost:http", "--records", "nowhere"]) == 2
     assert "--metrics must be HOST:PORT, e.g. 127.0.0.1:9101" in capsys.readouterr().err
+
+
+def test_patrol_serve_under_a_watchdog_says_ready_pings_serves_its_metrics_and_says_stopping(tmp_path):
+    """``patrol serve --metrics`` as systemd runs it: a real process, ``NOTIFY_SOCKET`` a socket
+    the test binds (standing for systemd) and ``WATCHDOG_USEC`` set; its health names the robots
+    that are not there, and SIGTERM ends it with STOPPING=1 and status 0."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    from transport.loopback import free_endpoint
+    from tests.sites import demo_copy
+
+    site = demo_copy(tmp_path)
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+        sock.bind(str(tmp_path / "notify"))
+        sock.settimeout(120)
+        env = os.environ | {"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "1000000"}
+        env.pop("WATCHDOG_PID", None)
+        proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "serve", str(site), "--records", str(tmp_path / "missions"),
+                                 "--listen", free_endpoint(), "--metrics", f"127.0.0.1:{port}"], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            ready = sock.recv(4096)
+            assert ready == b"READY=1\nSTATUS=serving demo-substation", ready
+            assert sock.recv(4096) == b"WATCHDOG=1"  # (alive: pinged at half the watchdog's time)
+            url = f"http://127.0.0.1:{port}"
+            code, body = health(url)
+            assert code == 503 and body.splitlines() == [f"link: robot {r} is not on the link (no liveliness): switched off, or its link is down"
+                                                         for r in ("dog-1", "dog-2")]
+            got = scrape(url)
+            assert got[("patrol_robots_alive", ())] == 0 and got[("patrol_missions", (("status", "active"),))] == 0
+            assert got[("patrol_schedule_next_run_timestamp_seconds", ())] > got[("patrol_service_start_time_seconds", ())]
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(60) == 0, proc.stderr.read()
+            said = []
+            sock.settimeout(0.0)
+            while True:
+                try:
+                    said.append(sock.recv(4096))
+                except BlockingIOError:
+                    break
+            assert said[-1] == b"STOPPING=1" and set(said[:-1]) <= {b"WATCHDOG=1"}
+            assert f"metrics on {url}/metrics, health on {url}/healthz" in proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
