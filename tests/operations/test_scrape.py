@@ -86,8 +86,9 @@ def test_the_metrics_and_the_health_follow_a_real_patrol(site, tmp_path):
         assert during[("patrol_plan_seconds_count", (("kind", "dispatch"),))] == 1  # the one plan, its time as the planner measured it
         assert during[("patrol_plan_seconds_sum", (("kind", "dispatch"),))] == pytest.approx(sum(v for _k, v in plan.stages_s.items()))
         assert during[("patrol_plan_seconds_count", (("kind", "update"),))] == 0
-        for r in ids:  # (an order to its echo: within the ack timeout, or it would have been resent)
-            assert 0 < during[("patrol_link_round_trip_seconds_sum", (("robot", r),))] < 3.0
+        for r in ids:  # (one order each, echoed once: its round trip taken once)
+            assert during[("patrol_link_round_trip_seconds_count", (("robot", r),))] == 1
+            assert during[("patrol_link_round_trip_seconds_sum", (("robot", r),))] > 0
         assert during[("patrol_healthy", ())] == 1 and health(url) == (200, "ok\n")
         # on with the patrol, to its end
         request_control(client, site.config.site, {"resume": {"robots": ids}})
