@@ -37,6 +37,13 @@ class CoreLoop:
         for rp in plan.robots:
             self._send(plan.mission_id, rp, ids[rp.robot.id], 0.0)
 
+    def next_mission(self, plan) -> None:
+        """Dispatch ``plan`` now (``self.t``), as the mission after the one before, and send its orders."""
+        self.plan = plan
+        ids = self.core.dispatched(plan, plan.robots, False, NOW + self.t)
+        for rp in plan.robots:
+            self._send(plan.mission_id, rp, ids[rp.robot.id], self.t)
+
     def _send(self, mission: str, rp, update_id: int, t: float) -> None:
         prog = self.core.progress[rp.robot.id]
         order, traj = build_order(rp, mission, update_id, 1, timestamp(NOW + t), self.site.config.site,

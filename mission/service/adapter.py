@@ -239,6 +239,7 @@ class MissionService:
                 if self.patrols.queued:  # off Zenoh's callback thread: planning takes a while
                     self._aside(self.patrols.run_queued, name="queued")
             elif isinstance(d, c.Ended):
+                self.dispatcher.updating.pop(d.mission, None)  # (an ended mission takes no more route updates)
                 self.recorder.end(d.mission)
                 if self.state is not None:
                     self.state.mission_ended(d.mission, d.status, d.note, self.clock())

@@ -202,6 +202,8 @@ class ServiceCore:
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
         self.passage.planned(plan, sent, update, leads)
+        if not update:
+            self.forget_ended()  # (the missions its robots were on before, ended: nothing more of them comes here)
         for rp in sent:
             prog = self.progress[rp.robot.id]
             prog.through = self.passage.first_through(plan.mission_id, rp, now)
@@ -244,6 +246,27 @@ class ServiceCore:
             return graded + [Ended(mission, CANCELLED, "cancelled by the operator: " + "; ".join(cancelled) + unread_text(unread))]
         note = "; ".join(n for n in (reason, f"robots out: {'; '.join(out)}" if out and not reason else "") if n)
         return graded + [Ended(mission, INCOMPLETE if unread else FINISHED, (note + unread_text(unread)).removeprefix("; "))]
+
+    def forget_ended(self) -> list[str]:
+        """Drop everything the core and its parts hold of the missions that ended and that no
+        robot's progress names any more (each robot's was replaced by a later mission's): their
+        plans, ledgers, precedence and notes. What comes after of them is in the durable state
+        (the mission, its readings and findings) and their records. Returns their ids."""
+        named = {p.mission for p in self.progress.values()}
+        gone = sorted(m for m in self.ended if m not in named)
+        for m in gone:
+            for kept in (self.plans, self.started, self.incomplete):
+                kept.pop(m, None)
+            self.ended.discard(m)
+            self.passage.forget(m)
+            self.findings.forget(m)
+        return gone
+
+    def holds(self) -> dict:
+        """How many missions each of the core's per-mission tables holds now (what
+        ``forget_ended`` keeps bounded: the tests and the soak check it)."""
+        return {"plans": len(self.plans), "started": len(self.started), "incomplete": len(self.incomplete), "ended": len(self.ended),
+                **self.passage.holds(), **self.findings.holds()}
 
     def finished(self, mission: str) -> bool:
         """Has every robot of the mission still in it finished?"""

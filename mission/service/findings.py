@@ -45,6 +45,19 @@ class Findings:
         if mission not in self.ledgers:
             self.ledgers[mission] = Ledger(self.points, dict(history or {}))
 
+    def forget(self, mission: str) -> None:
+        """An ended mission forgotten (``ServiceCore.forget_ended``): its ledger, orders and
+        reasons (its grades are in the durable state, and each point's history with them)."""
+        self.ledgers.pop(mission, None)
+        self.requested.pop(mission, None)
+        for kept in (self._before, self.nodes, self.why):
+            for k in [k for k in kept if k[0] == mission]:
+                del kept[k]
+
+    def holds(self) -> dict:
+        return {"ledgers": len(self.ledgers), "requested": len(self.requested), "graded": len(self._before), "orders": len(self.nodes),
+                "reasons": len(self.why)}
+
     def on_state(self, robot: str, prog, st, now: float) -> list:
         ledger = self.ledgers.get(prog.mission)
         if ledger is None or st.orderId != prog.order_id or prog.mission in self.core.ended:

@@ -58,6 +58,17 @@ class Passage:
             pre = _guarded(pre, plan, sent, leads or {}, order_nodes)
         self.missions[plan.mission_id] = pre
 
+    def forget(self, mission: str) -> None:
+        """An ended mission forgotten (``ServiceCore.forget_ended``): its precedence, barriers and releases."""
+        self.missions.pop(mission, None)
+        for kept in (self.freed, self.paused_for):
+            kept -= {k for k in kept if k[0] == mission}
+        for k in [k for k in self.barriers if k[0] == mission]:
+            del self.barriers[k]
+
+    def holds(self) -> dict:
+        return {"precedence": len(self.missions), "freed": len(self.freed), "barriers": len(self.barriers), "paused_for": len(self.paused_for)}
+
     def window(self, mission: str, robot: str) -> float | None:
         return tr.window_of(self.missions.get(mission), robot, self.core.release_s)
 

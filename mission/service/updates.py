@@ -39,7 +39,7 @@ class RouteUpdates:
         core = self.core
         old = core.plans.get(mission)
         if old is None:
-            raise RequestError(f"mission request: unknown mission_id {mission!r}")
+            raise RequestError(f"mission request: unknown mission_id {mission!r}: no such mission is running (one that ended takes no update)")
         mission_robots = [rp.robot.id for rp in old.robots]
         chosen = mission_robots if robots == "all" else robots
         wanted = core.outstanding(mission_robots) if points == "all" else list(points)

@@ -1,0 +1,105 @@
+"""What the mission service keeps of the missions it ran: nothing of one that ended once its
+robots are on the next (issue 38: memory flat over months of daily patrols). The pure rule on
+the core, then a short soak of the whole service over a loopback Zenoh bus; the long soak is
+``tools/soak_missions.py`` (figures in BENCHMARKS.md)."""
+
+from __future__ import annotations
+
+import gc
+import os
+import threading
+import time
+from dataclasses import replace
+
+import pytest
+
+from mission.planning.plan import plan_site
+from mission.service.client import request_mission
+from mission.site.loading import load_site
+from tests.coreloop import CoreLoop
+from tests.running import serving, wait_for
+from tests.sites import make_site
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    return load_site(make_site(tmp_path_factory.mktemp("memory"), points=4, robots=2))
+
+
+def mentions(core, mission: str) -> list[str]:
+    """Where the core or one of its parts still names ``mission``: a key of one of their tables
+    (the mission itself, or a tuple beginning with it), or a robot's progress."""
+    found = []
+    for owner, name in [(core, "core"), *((getattr(core, p), p) for p in ("passage", "findings", "operator", "trust", "losses", "updates"))]:
+        for attr, value in vars(owner).items():
+            if isinstance(value, (dict, set)) and any(k == mission or (isinstance(k, tuple) and k and k[0] == mission) for k in value):
+                found.append(f"{name}.{attr}")
+    found += [f"progress[{rid}]" for rid, p in core.progress.items() if p.mission == mission]
+    return found
+
+
+def test_the_core_holds_nothing_of_a_mission_once_its_robots_are_on_the_next(site):
+    base = plan_site(site)
+    horizon = max(rp.duration_s for rp in base.robots) * 3 + 60.0
+    loop = CoreLoop(site, replace(base, mission_id="m1"))
+    assert loop.run(horizon)
+    first = loop.core.holds()
+    # ended, and its robots' progress still names it: a late state of it is still told apart
+    assert "m1" in loop.core.ended and "m1" in loop.core.plans and mentions(loop.core, "m1")
+    for k in range(2, 6):
+        for _ in range(25):  # (the robots' last states, as they settle at home)
+            loop.step(0.2)
+        loop.next_mission(replace(base, mission_id=f"m{k}"))
+        assert mentions(loop.core, f"m{k - 1}") == []  # forgotten as its robots took the next one
+        assert loop.run(loop.t + horizon), f"m{k} did not end"
+        assert loop.core.holds() == first  # one mission's worth, however many ran
+    assert [d.status for d in loop.of_kind(type(loop.ended()))] == ["finished"] * 5
+
+
+def test_an_ended_mission_forgotten_takes_no_update_and_says_so(site):
+    from mission.errors import RequestError
+
+    base = plan_site(site)
+    loop = CoreLoop(site, replace(base, mission_id="m1"))
+    assert loop.run(max(rp.duration_s for rp in base.robots) * 3 + 60.0)
+    loop.step(5.0)
+    loop.next_mission(replace(base, mission_id="m2"))
+    with pytest.raises(RequestError, match="unknown mission_id 'm1': no such mission is running"):
+        loop.core.updates.begin("m1", "all", "all")
+
+
+MISSIONS, WARM = 24, 6  # missions run, and those before the counts are taken as the baseline
+OBJECTS_PER_MISSION = 150  # the most Python objects the service may gain a mission, on average after the warm-up
+
+
+def _held() -> tuple[int, int, int]:
+    """(threads, open file descriptors, live Python objects) of this process now."""
+    gc.collect()
+    return threading.active_count(), len(os.listdir("/proc/self/fd")), len(gc.get_objects())
+
+
+def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path):
+    """The whole service and two simulated robots over a loopback bus: ``MISSIONS`` short
+    missions back to back. After the warm-up, the threads and file descriptors stay exactly as
+    they were, the Python objects grow by no more than ``OBJECTS_PER_MISSION`` a mission on
+    average (a mission's plan alone is thousands), and the core holds one mission's worth."""
+    points = [p.id for p in site.config.inspection][:2]
+    samples, holds = [], []
+    with serving(site, records_dir=tmp_path / "records") as (bus, service, _robots, _):
+        client = bus.open()
+        time.sleep(0.3)
+        for k in range(1, MISSIONS + 1):
+            mid = request_mission(client, site.config.site, {"points": points, "robots": "all"})["mission_id"]
+            assert service.wait_finished(mid, 60.0), f"mission {k} did not finish"
+            wait_for(lambda: mid in service.core.ended and not service.busy("all"), what=f"mission {k}'s end")
+            wait_for(lambda: not [t for t in threading.enumerate() if t.name in ("replan", "blocked", "queued")], what="threads aside")
+            with service.lock:
+                holds.append(service.core.holds())
+            assert service.recorder.logs == {} and service.dispatcher.updating == {}
+            if k >= WARM:
+                samples.append(_held())
+    threads, fds, objects = zip(*samples)
+    assert set(threads) == {threads[0]}, threads
+    assert set(fds) == {fds[0]}, fds
+    assert (objects[-1] - objects[0]) / (len(objects) - 1) < OBJECTS_PER_MISSION, objects
+    assert all(h == holds[0] for h in holds[1:]), holds
