@@ -71,6 +71,11 @@ class World:
         self.requests = 0
         self.last_request = None
         self.faults: list = []  # what broke an invariant as it happened
+        # every mission's plan, dispatch time and points asked, as the core held them: the core
+        # forgets a mission once its robots are on the next (ServiceCore.forget_ended), the checks do not
+        self.plans: dict = {}
+        self.started: dict = {}
+        self.requested: dict = {}
 
     # --- the operations ------------------------------------------------------------------------
     def do(self, op: tuple) -> None:
@@ -261,6 +266,8 @@ class World:
         if update:
             plan = merged(self.core.plans[plan.mission_id], plan)
         ids = self.core.dispatched(plan, sent, update, NOW + self.t)
+        self.plans[plan.mission_id], self.started[plan.mission_id] = plan, self.core.started[plan.mission_id]
+        self.requested[plan.mission_id] = self.core.findings.requested[plan.mission_id]  # (the same dict: withdrawn and added points follow)
         self._write(plan.mission_id, PLAN_TOPIC, plan.to_json().encode())
         for rp in sent:
             self._send(plan.mission_id, rp, ids[rp.robot.id])

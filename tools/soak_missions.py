@@ -89,7 +89,13 @@ def slope_per_mission(rows: list[dict], key: str = "rss_mb", after: int = REFERE
     return float(np.polyfit(x, y, 1)[0])
 
 
-def plot(rows: list[dict], path: Path, title: str) -> None:
+def read_csv(path: Path) -> list[dict]:
+    """Rows of an earlier ``soak.csv``, numbers as numbers."""
+    with open(path, newline="") as f:
+        return [{k: (v if k in ("status", "mission_id") else float(v) if "." in v else int(v)) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def plot(rows: list[dict], path: Path, title: str, other: list[dict] | None = None, labels=("this run", "compared")) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -99,11 +105,15 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for ax, key, label in zip(axes, ("rss_mb", "threads", "fds", "state_mb"),
                               ("resident memory (MB)", "threads", "open file descriptors", "state file (MB)")):
-        ax.plot(n, [r[key] for r in rows], lw=1)
+        ax.plot(n, [r[key] for r in rows], lw=1, label=labels[0])
+        if other:
+            ax.plot([r["mission"] for r in other], [r[key] for r in other], lw=1, alpha=0.8, label=labels[1])
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         if key == "rss_mb":
-            ax.set_ylim(0, max(r[key] for r in rows) * 1.1)
+            ax.set_ylim(0, max(r[key] for r in [*rows, *(other or [])]) * 1.1)
+            if other:
+                ax.legend(loc="lower right")
     axes[-1].set_xlabel("missions ended")
     fig.suptitle(title)
     fig.tight_layout()
@@ -231,12 +241,18 @@ def main(argv=None) -> int:
     ap.add_argument("--mission-timeout", type=float, default=300.0, help="wall seconds one mission may take (default 300)")
     ap.add_argument("--settle", type=float, default=0.5, help="wall seconds after a mission ends before sampling (default 0.5)")
     ap.add_argument("--every", type=int, default=10, help="a progress line every this many missions")
+    ap.add_argument("--compare", type=Path, help="an earlier run's soak.csv, drawn beside this one")
+    ap.add_argument("--label", default="this run", help="this run's name on the plot, with --compare")
+    ap.add_argument("--compare-label", default="compared", help="the earlier run's name on the plot")
+    ap.add_argument("--plot-only", action="store_true", help="run nothing: plot OUT/soak.csv again (with --compare)")
     args = ap.parse_args(argv)
     args.points = [p for p in args.points.split(",") if p]
     sys.path.insert(0, str(ROOT))
-    rows = soak(args)
+    rows = read_csv(args.out / "soak.csv") if args.plot_only else soak(args)
+    other = read_csv(args.compare) if args.compare else None
     if rows:
-        plot(rows, args.out / "soak.png", f"patrol serve, {len(rows)} missions of {len(args.points)} points, {args.speed:g}x")
+        plot(rows, args.out / "soak.png", f"patrol serve, {len(rows)} missions of {len(args.points)} points, {args.speed:g}x", other,
+             (args.label, args.compare_label))
     print(summary(rows))
     print(f"wrote {args.out / 'soak.csv'} and {args.out / 'soak.png'}", file=sys.stderr)
     return 0

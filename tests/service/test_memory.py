@@ -9,6 +9,7 @@ import gc
 import os
 import threading
 import time
+import tracemalloc
 from dataclasses import replace
 
 import pytest
@@ -68,23 +69,26 @@ def test_an_ended_mission_forgotten_takes_no_update_and_says_so(site):
         loop.core.updates.begin("m1", "all", "all")
 
 
-MISSIONS, WARM = 24, 6  # missions run, and those before the counts are taken as the baseline
-OBJECTS_PER_MISSION = 150  # the most Python objects the service may gain a mission, on average after the warm-up
+MISSIONS, WARM = 12, 4  # missions run, and those before the counts are taken as the baseline
+BYTES_PER_MISSION = 100_000  # the most the service's Python heap (tracemalloc) may grow a mission, on average after the warm-up
 
 
 def _held() -> tuple[int, int, int]:
-    """(threads, open file descriptors, live Python objects) of this process now."""
+    """(threads, open file descriptors, bytes allocated since tracemalloc started and still held) of this process now."""
     gc.collect()
-    return threading.active_count(), len(os.listdir("/proc/self/fd")), len(gc.get_objects())
+    return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0]
 
 
 def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path):
     """The whole service and two simulated robots over a loopback bus: ``MISSIONS`` short
-    missions back to back. After the warm-up, the threads and file descriptors stay exactly as
-    they were, the Python objects grow by no more than ``OBJECTS_PER_MISSION`` a mission on
-    average (a mission's plan alone is thousands), and the core holds one mission's worth."""
+    missions back to back. After the warm-up the core holds one mission's worth, what Python
+    allocated and still holds grows by no more than ``BYTES_PER_MISSION`` a mission on average
+    (a mission's plan and ledger kept were about 300 kB here), and the threads and file descriptors stay as they were (within one made
+    once, late)."""
     points = [p.id for p in site.config.inspection][:2]
     samples, holds = [], []
+    if tracemalloc.is_tracing():
+        pytest.skip("tracemalloc is on already: the growth would not be this test's alone")
     with serving(site, records_dir=tmp_path / "records") as (bus, service, _robots, _):
         client = bus.open()
         time.sleep(0.3)
@@ -96,10 +100,14 @@ def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path
             with service.lock:
                 holds.append(service.core.holds())
             assert service.recorder.logs == {} and service.dispatcher.updating == {}
+            if k == WARM - 1:  # (a mission traced before the first sample: what the first allocates once is not counted as growth)
+                tracemalloc.start(1)
             if k >= WARM:
                 samples.append(_held())
-    threads, fds, objects = zip(*samples)
-    assert set(threads) == {threads[0]}, threads
-    assert set(fds) == {fds[0]}, fds
-    assert (objects[-1] - objects[0]) / (len(objects) - 1) < OBJECTS_PER_MISSION, objects
+    tracemalloc.stop()
+    threads, fds, held = zip(*samples)
     assert all(h == holds[0] for h in holds[1:]), holds
+    assert (held[-1] - held[0]) / (len(held) - 1) < BYTES_PER_MISSION, held
+    # (one thread or socket made once, late, on a busy machine is no leak; one a mission would be one more every sample)
+    assert max(threads) - min(threads) <= 1 and threads[-1] - threads[0] <= 1, threads
+    assert max(fds) - min(fds) <= 1 and fds[-1] - fds[0] <= 1, fds

@@ -94,8 +94,8 @@ def check(world: World) -> None:
     graded = [d for _t, d in world.of_kind(c.Graded) if d.final]
     ended = {d.mission: (t, d) for t, d in world.of_kind(c.Ended)}
     assert len(ended) == len(world.of_kind(c.Ended)), "a mission ended twice"
-    for mission in world.core.plans:
-        asked = list(world.core.findings.requested.get(mission, ()))
+    for mission in world.plans:
+        asked = list(world.requested.get(mission, ()))
         last = {d.grade.point: d for d in graded if d.mission == mission}  # (a group's members are graded again as their sisters are read)
         assert sorted(last) == sorted(asked), f"{mission}: outcomes for {sorted(last)}, the points asked {sorted(asked)}"
         t_end, end = ended[mission]
@@ -107,13 +107,13 @@ def check(world: World) -> None:
         for d in unread:
             assert d.reading.reason, f"{mission}: {d.grade.point} not read, and no reason why"
         # no mission ends before the last state of each robot that finished it
-        for rp in world.core.plans[mission].robots:
+        for rp in world.plans[mission].robots:
             rid = rp.robot.id
             done = [t for t, d in world.of_kind(c.Finished) if d.mission == mission and d.robot == rid]
             cancelled = any(d.mission == mission and d.robot == rid and d.kind == "cancelled" for _t, d in world.of_kind(c.Note))
             if not done or cancelled:  # (a cancelled robot stops where it is)
                 continue
-            order = world.core.plans[mission]
+            order = world.plans[mission]
             final = order.robots[[r.robot.id for r in order.robots].index(rid)].stop_ids[-1]
             home = [t for t, o, node, _seq, ahead in world.truth[rid] if o.endswith("/" + rid) and o.startswith(mission) and node == final and not ahead]
             assert home and min(home) <= done[0] <= t_end, f"{mission}: {rid} finished at {done[0]}, its own states said it was home at {home[:1]}"
@@ -135,10 +135,10 @@ def test_the_same_request_again_is_finished_only_once_driven(site):
     """The measured case: the same points and robots asked for again right after the first
     patrol ended; the robot still names its finished order's last node."""
     world = run(site, [("request", "all", ["dog-1"]), ("step", 400), ("again",), ("stale", "dog-1"), ("step", 3)])
-    first, second = sorted(world.core.plans, key=lambda m: world.core.started[m])
+    first, second = sorted(world.plans, key=lambda m: world.started[m])
     ends = {d.mission: t for t, d in world.of_kind(c.Ended)}
-    drove = world.core.plans[second].robots[0].duration_s
-    assert ends[second] - (world.core.started[second] - NOW) >= 0.95 * drove  # (not at its dispatch: once driven)
+    drove = world.plans[second].robots[0].duration_s
+    assert ends[second] - (world.started[second] - NOW) >= 0.95 * drove  # (not at its dispatch: once driven)
     assert {d.status for _t, d in world.of_kind(c.Ended)} == {c.FINISHED}
     check(world)
 
