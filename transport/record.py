@@ -258,6 +258,22 @@ def read(path) -> RecordContents:
         raise TransportError(f"{path}: damaged MCAP file: {type(exc).__name__}: {exc}") from None
 
 
+def stored_digest(path) -> dict[str, str]:
+    """The digest metadata a closed record stores ({} when it stores none), read from its
+    summary alone (the messages are not read). TransportError when the file cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            for m in reader.iter_metadata():
+                if m.name == DIGEST_KEY:
+                    return dict(m.metadata)
+        return {}
+    except OSError as exc:
+        raise TransportError(f"{path}: cannot read the record: {exc}") from None
+    except Exception as exc:  # McapError, struct.error, ...: damage
+        raise TransportError(f"{path}: damaged MCAP file: {type(exc).__name__}: {exc}") from None
+
+
 def metadata_digest(meta: dict[str, dict[str, str]]) -> str:
     """SHA-256 over the metadata records (but the digest and its signature), in a canonical form."""
     doc = {k: v for k, v in meta.items() if k not in (DIGEST_KEY, SIGNATURE_KEY)}

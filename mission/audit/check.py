@@ -11,6 +11,9 @@ for a robot whose part the operator cancelled, where it stopped. The robots' beh
 check too (4, "robots followed their plans"): a state more than ``DEVIATION_M`` off every
 route planned for its robot (the first plan and each update), or a robot the record says
 finished whose planned stops were not all reached, fails it, naming the robot and the time. A
+record keeps the robots' reports as ``mission.audit.sampling`` says (every state that changed
+something, every position off the plan, a pose every few seconds of the robot's time): these
+checks are judged on what it kept, and the report says which sampling that was. A
 state the service refused is kept apart in the record (``patrol/refused``) and does not count
 against the robot. The readings are a check too (5, "readings graded as recorded"): each
 reading recorded (``patrol/readings``) must be what its robot's state carried for that
@@ -27,12 +30,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mission.site.loading import load_site
 from mission.site.models import Site
 from mission.planning.plan import plan_request, software_version
-from mission.audit.log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC
+from mission.audit.log import EVENTS_TOPIC, PLAN_TOPIC, READINGS_TOPIC, SAMPLING_KEY
+from mission.audit.sampling import FULL, deviations
 from mission.site.nodes import order_of
 from mission.results.audit import regraded
 from mission.vda.reports import acked, passed_through
@@ -69,6 +72,7 @@ class AuditReport:
     robots: list[RobotReport] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)  # checks this version cannot make (they count as passed; --strict fails them)
     operators: list[str] = field(default_factory=list)  # what people did to the mission, who and when (its "operator" events)
+    sampling: str = ""  # what of the robots' reports the record kept, so what the robots' checks were judged on
 
     def check(self, name: str, passed: bool, detail: str = "") -> None:
         self.checks.append((name, passed, detail))
@@ -87,6 +91,7 @@ class AuditReport:
             "checks": [{"check": n, "passed": p, "detail": d, "skipped": n in self.skipped} for n, p, d in self.checks],
             "robots": [asdict(r) for r in self.robots],
             "operators": list(self.operators),
+            "sampling": self.sampling,
         }
 
 
@@ -145,23 +150,6 @@ def max_deviation(traj: dict, xs, ys) -> float:
     return float(d.max()) if len(d) else 0.0
 
 
-def deviations(traj: dict, xs, ys) -> np.ndarray:
-    """The distance (m) of each point (xs, ys) from the planned trajectory's polyline."""
-    px, py = np.asarray(traj["x"], dtype=float), np.asarray(traj["y"], dtype=float)
-    q = np.stack([np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)], axis=1)
-    if len(q) == 0:
-        return np.zeros(0)
-    if len(px) < 2:
-        return np.hypot(q[:, 0] - px[0], q[:, 1] - py[0])
-    _, i = cKDTree(np.stack([px, py], axis=1)).query(q)
-    best = np.full(len(q), np.inf)
-    for j in (np.clip(i - 1, 0, len(px) - 2), np.clip(i, 0, len(px) - 2)):
-        ax, ay, dx, dy = px[j], py[j], px[j + 1] - px[j], py[j + 1] - py[j]
-        t = np.clip(((q[:, 0] - ax) * dx + (q[:, 1] - ay) * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
-        best = np.minimum(best, np.hypot(ax + t * dx - q[:, 0], ay + t * dy - q[:, 1]))
-    return best
-
-
 def time_factor(state: dict, default: float) -> float:
     """The time factor a simulated robot reports in its state's ``information``."""
     for info in state.get("information") or ():
@@ -217,6 +205,7 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         return
     report.mission_id = inputs.get("mission_id", "")
     report.operators = operator_events(contents)
+    report.sampling = sampling_of(contents)
     site = None
     try:
         recorded = _first_plan(contents)
@@ -243,7 +232,18 @@ def _audit(path, report: AuditReport, trusted_key, accept_loss: bool) -> None:
         report.check("readings graded as recorded", not wrong, "; ".join(wrong[:5]) + (f" (+{len(wrong) - 5} more)" if len(wrong) > 5 else "")
                      if wrong else f"{n} readings, each as its robot's state carried it, each grade as the rules give")
     report.check("robots followed their plans", not faults, "; ".join(faults[:5]) + (f" (+{len(faults) - 5} more)" if len(faults) > 5 else "")
-                 if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops")
+                 if faults else f"every state within {DEVIATION_M:g} m of a route planned for its robot; every robot finished reached its stops"
+                 f" (judged on {report.sampling})")
+
+
+def sampling_of(contents) -> str:
+    """What the record kept of the robots' reports: its ``sampling`` metadata said in words
+    (a record of an earlier version kept them all)."""
+    meta = contents.metadata.get(SAMPLING_KEY)
+    if not meta:
+        return FULL
+    counts = "; ".join(f"{k.removeprefix('robot:')} {v}" for k, v in sorted(meta.items()) if k.startswith("robot:"))
+    return f"{meta.get('rule', 'a sampling the record does not describe')}" + (f" ({counts})" if counts else "")
 
 
 def operator_events(contents) -> list[str]:
@@ -280,8 +280,8 @@ def robot_reports(contents, plan: dict) -> tuple[list[RobotReport], list[str]]:
                     {n["sequenceId"]: n["nodeId"] for n in order["nodes"]})
             except (ValueError, KeyError, TypeError):
                 pass
-        elif robot_topic is not None and robot_topic[2] == "state":
-            states.setdefault(robot_topic[1], []).append((t, json.loads(data)))
+        elif robot_topic is not None and robot_topic[2] in ("state", "visualization"):
+            states.setdefault(robot_topic[1], []).append((t, json.loads(data) | {"_pose_only": robot_topic[2] == "visualization"}))
     plans = _plans(contents)
     out, faults = [], []
     for rp in plan["robots"]:
@@ -313,12 +313,21 @@ def _followed(robot: RobotReport, states, ours: set, t0, sent: dict) -> tuple[di
     sequenceId it released, its actions' ids and its nodes) and the positions reported."""
     reached: dict[tuple[str, int], float] = {}
     xs, ys, ts = [], [], []
+    ours_now = False  # the robot's last state was of one of its orders ``ours`` (a position report alone names no order)
     released = -1  # the highest sequenceId it had released as its reports show (mission.vda.reports.acked): what it never had, it never passed
     cache: dict = {}
     for t, st in states:
+        if st.get("_pose_only"):
+            pos = st.get("agvPosition")
+            if ours_now and isinstance(pos, dict):
+                xs.append(pos["x"])
+                ys.append(pos["y"])
+                ts.append(t)
+            continue
         robot.states += 1
         robot.time_factor = time_factor(st, robot.time_factor)
-        if st.get("orderId") not in ours:
+        ours_now = st.get("orderId") in ours
+        if not ours_now:
             continue
         pos = st.get("agvPosition")
         if pos is not None:

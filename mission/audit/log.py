@@ -2,8 +2,10 @@
 
 Inputs: the site YAML and the map files as attachments; mission id, site, request, digests and
 software version as metadata ``inputs``. Messages: the plan (``patrol/plan``), every order and
-trajectory sent and every state and connection received (on their Zenoh keys, schemas from our
-models), service events (``patrol/events``), and for Foxglove the map (``/map``,
+trajectory sent and every connection received, the states and position reports received as
+``mission.audit.sampling`` keeps them (every state that changed something, every position off
+the plan, and a pose per robot every few seconds of its time; the rule and the counts are the
+metadata ``sampling``), all on their Zenoh keys with schemas from our models, service events (``patrol/events``), and for Foxglove the map (``/map``,
 foxglove.Grid), the routes with stop markers (``/routes``, foxglove.SceneUpdate), each robot's
 reported pose (``/robots/<id>/pose``, foxglove.PoseInFrame, and ``map -> <id>`` on ``/tf``),
 the map frame (``/tf``), the zones and blockages (``/zones``, foxglove.SceneUpdate), and each
@@ -24,10 +26,12 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from mission.audit import scene
+from mission.audit.sampling import CHANGE_FIELDS, OFF_ROUTE_M, POSE_PERIOD_S, RULE, Sampler
 from mission.site.models import Site
 from mission.planning.plan import Plan
 from transport import foxglove as fx
-from transport.messages import Connection, Order, State, TrajectoryMessage
+from transport.keys import parse_robot_key
+from transport.messages import TIME_FACTOR_INFO, Connection, Order, State, TrajectoryMessage
 from transport.record import Recorder
 
 PLAN_TOPIC = "patrol/plan"
@@ -38,6 +42,8 @@ READINGS_SCHEMA = {"type": "object", "title": "patrol.Reading", "required": ["po
 REFUSED_TOPIC = "patrol/refused"
 REFUSED_SCHEMA = {"type": "object", "title": "patrol.Refused", "required": ["key", "reason", "bytes", "payload"]}
 REFUSED_KEEP = 4096  # bytes of a refused payload kept in the record
+SAMPLING_KEY = "sampling"  # metadata: the rule the states were kept by, and per robot how many were
+STATE_FIELDS = {*CHANGE_FIELDS, "batteryState"}  # what of a state the sampling looks at
 
 
 class Event(BaseModel):
@@ -91,6 +97,7 @@ class MissionLog:
         self.on_failure = on_failure or (lambda _why: None)
         self.signing_key = signing_key
         self.recorder = Recorder(path or record_path(records_dir, plan.mission_id, clock(), part), clock=clock)
+        self.sampler = Sampler()
         site = plan.site
         r = self.recorder
         for name, data in input_files(site).items():
@@ -128,6 +135,9 @@ class MissionLog:
             self.on_failure(self.failed)
 
     def plan_written(self, plan: Plan) -> None:
+        for rp in plan.robots:
+            self.sampler.planned(rp.robot.id, {"x": rp.timed.trajectory.x, "y": rp.timed.trajectory.y})
+
         def write():
             ns = self.recorder.clock()
             self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
@@ -141,20 +151,36 @@ class MissionLog:
                 self.recorder.write_message("/base", scene.base_scene(msg, self.recorder.clock()))
         self._guarded(write)
 
-    def received(self, key: str, msg: State | Connection, data: bytes | None = None) -> None:
-        """A state or connection taken: its bytes as received (``data``; else ``msg`` encoded),
-        and for a state with a position the robot's pose and frame."""
+    def received(self, key: str, msg, data: bytes | None = None) -> None:
+        """A state, connection or position report (``visualization``) taken: its bytes as
+        received (``data``; else ``msg`` encoded), and for one with a position the robot's pose
+        and frame; a state or position report only if the sampling keeps it (``keeps``)."""
+        if not self.keeps(key, msg):
+            return
+
         def write():
             if data is None:
                 self.recorder.write_model(key, msg)
             else:
                 self.recorder.write(key, data, f"patrol.{type(msg).__name__}", type(msg))
-            if isinstance(msg, State) and msg.agvPosition is not None:
-                p, ns = msg.agvPosition, self.recorder.clock()
+            p = getattr(msg, "agvPosition", None)
+            if p is not None:
+                ns = self.recorder.clock()
                 in_map, transform = scene.robot_pose(msg.serialNumber, p.x, p.y, p.theta, ns)
                 self.recorder.write_message(f"/robots/{msg.serialNumber}/pose", in_map, ns)
                 self.recorder.write_message("/tf", transform, ns)
         self._guarded(write)
+
+    def keeps(self, key: str, msg) -> bool:
+        """Whether the record keeps this message (``mission.audit.sampling``): a connection
+        always; a state or position report by the rule."""
+        parsed = parse_robot_key(key)
+        if isinstance(msg, Connection) or parsed is None or parsed[2] not in ("state", "visualization"):
+            return True
+        p = getattr(msg, "agvPosition", None)
+        doc = msg.model_dump(mode="json", include=STATE_FIELDS) if isinstance(msg, State) else None
+        factor = _factor(msg.information) if isinstance(msg, State) else None
+        return self.sampler.keep(parsed[1], self.recorder.clock(), doc, (p.x, p.y) if p is not None else None, factor)
 
     def refused(self, key: str, payload: bytes, reason: str) -> None:
         """A message received and refused (malformed, forged, absurd): kept, marked, with why."""
@@ -180,6 +206,9 @@ class MissionLog:
         self._guarded(write)
 
     def close(self) -> str:
+        sampling = {"rule": RULE, "pose_period_s": f"{POSE_PERIOD_S:g}", "off_route_m": f"{OFF_ROUTE_M:g}",
+                    **{f"robot:{k}": v for k, v in self.sampler.summary().items()}}
+        self._guarded(lambda: self.recorder.metadata(SAMPLING_KEY, sampling))
         try:
             return self.recorder.close(self.signing_key)
         except Exception as exc:
@@ -188,3 +217,14 @@ class MissionLog:
                 self.on_failure(self.failed)
             return ""
 
+
+
+def _factor(information) -> float | None:
+    """The time factor a simulated robot reports in its state's ``information`` (None: none)."""
+    for info in information or ():
+        if info.infoType == TIME_FACTOR_INFO:
+            try:
+                return float(info.infoDescription or "")
+            except ValueError:
+                return None
+    return None

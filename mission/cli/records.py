@@ -1,4 +1,5 @@
-"""``patrol audit`` and ``patrol replay``: check a mission record, play it back."""
+"""``patrol audit``, ``patrol replay`` and ``patrol records prune``: check a mission record, play
+it back, prune the records folder."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ from pathlib import Path
 from mission.cli.common import (
     EXIT_PLANNING,
     _link,
+    _load_site,
     _n,
     _public_key,
     _say,
+    _site_path,
     _stop_event,
     link_args,
 )
@@ -42,6 +45,8 @@ def _cmd_audit(args) -> int:
         for st in r.stops:
             when = f"{st.reached_s:8.1f} s" if st.reached_s is not None else "     not reached"
             _say(f"      {st.id:<16} planned {st.planned_eta_s:8.1f} s, reached {when}")
+    if report.sampling:
+        _say(f"  judged on: {report.sampling}")
     for line in report.operators:
         _say(printable(f"  operator: {line}"))
     strict = args.strict and report.skipped
@@ -123,6 +128,32 @@ def _replay_to_foxglove(args, contents, messages) -> int:
     return 0
 
 
+def _cmd_prune(args) -> int:
+    from datetime import datetime, timezone
+
+    from mission.service.recording import prune_records
+
+    settings = _load_site(args).config.records
+    if args.keep_days is None and settings.keep_days is None:
+        raise UsageError(f"{_site_path(args)}: records.keep_days is not set (records are kept for ever); set it, or give --keep-days")
+    report = prune_records(args.records, settings, dry_run=args.dry_run, keep_days=args.keep_days)
+    verb = "would be" if args.dry_run else "archived" if settings.expired == "archive" else "deleted"
+    when = datetime.fromtimestamp(report.cutoff, tz=timezone.utc).isoformat(timespec="seconds")
+    for r in report.records:
+        _say(f"  {r.mission_id} part {r.part}: {r.path} ({r.bytes / 1e6:.1f} MB) {verb}" + (f" -> {r.to}" if r.to else "")
+             + (f"; {r.note}" if r.note else ""))
+    _say(f"{_n(len(report.records), 'record part')} of missions ended before {when} ({report.keep_days} days) {verb}, "
+         f"{report.bytes / 1e6:.1f} MB" + (f"; {report.resumed} prune(s) a cut-short run had begun finished" if report.resumed else ""))
+    if report.state:
+        st = report.state
+        _say(f"state compacted: {st.get('readings', 0)} old readings folded into summaries, "
+             f"{sum(st.get(k, 0) for k in ('revisions', 'robots', 'holds'))} rows of ended missions dropped, "
+             f"{st['bytes_before'] / 1e6:.2f} MB -> {st['bytes_after'] / 1e6:.2f} MB")
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    return 0
+
+
 def add(sub) -> None:
     """Register these commands' parsers on ``sub``."""
     aud = sub.add_parser("audit", help="verify a mission record", description="Check a mission's MCAP record: complete, CRCs, digest, re-plan, stops, deviations.")
@@ -143,3 +174,29 @@ def add(sub) -> None:
                      "(127.0.0.1 unless a host is given); starts when a client subscribes")
     link_args(rep)
     rep.set_defaults(func=_cmd_replay)
+
+    rec = sub.add_parser("records", help="look after the records folder", description="The records folder of patrol serve.")
+    rsub = rec.add_subparsers(dest="records_command", required=True)
+    pru = rsub.add_parser("prune", help="delete or archive the records past records.keep_days",
+                          description="Delete (or archive, records.expired: archive) the records of missions that ended more than "
+                                      "records.keep_days ago, their digests kept in the state first; then compact the state. "
+                                      "Active missions are never touched. patrol serve does this itself once a day.")
+    pru.add_argument("site_file", nargs="?", metavar="SITE.yaml", help="the site file (its records: keys)")
+    pru.add_argument("--site", help="the site file (instead of the positional)")
+    pru.add_argument("--records", default="missions", help="the service's records folder (default ./missions)")
+    pru.add_argument("--keep-days", type=_positive_days, help="instead of the site's records.keep_days")
+    pru.add_argument("--dry-run", action="store_true", help="say what would be pruned; change nothing")
+    pru.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    pru.set_defaults(func=_cmd_prune)
+
+
+def _positive_days(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of days, got {text!r}") from None
+    if not 1 <= n <= 36500:
+        raise argparse.ArgumentTypeError(f"must be 1 to 36500 days, got {n}")
+    return n

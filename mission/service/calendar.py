@@ -4,7 +4,8 @@ kept in the state across restarts and dispatched by the service's own clock.
 
 ``parse_schedule_request`` and ``schedule_doc`` are pure; ``Calendar`` is the adapter: it
 answers ``patrol/{site}/schedule``, keeps what changes in the state file and ticks the
-``mission.site.schedule.Scheduler`` once a second in a thread of its own (``start``).
+``mission.site.schedule.Scheduler`` once a second in a thread of its own (``start``), which
+also prunes the records once a day (``Recorder.prune_daily``, by the site's ``records``).
 
 Requests (JSON; ``by`` names who asks, as on the other keys):
 - ``{}``: the schedule as it stands (``schedule_doc``);
@@ -210,6 +211,7 @@ class Calendar:
             try:
                 while not self.stopped.wait(1.0):
                     self.tick()
+                    self.service.recorder.prune_daily(self.service.site.config.records, self.service.clock())
             except Exception as exc:
                 on_failure(exc)
 

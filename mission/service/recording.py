@@ -1,4 +1,5 @@
-"""The mission service's records: one MCAP (``mission.audit.log``) per running mission, the alarm when one cannot be written, the parts after a restart.
+"""The mission service's records: one MCAP (``mission.audit.log``) per running mission, the alarm when one cannot be written, the parts after a restart,
+and their retention (``mission.retention``: the service prunes once a day; ``prune_records`` for ``patrol records prune``).
 
 Not thread-safe: the service calls it under its lock."""
 
@@ -12,7 +13,9 @@ from mission.audit.log import MissionLog, record_path
 from mission.planning.plan import Plan, plan_request
 from mission.service import decisions as c
 from mission.service.common import log, merged
-from mission.service.store import StateStore
+from mission.retention.expiry import due
+from mission.retention.pruning import PruneReport, prune
+from mission.service.store import ACTIVE, StateStore, open_state
 from transport.errors import TransportError
 from transport.record import read as read_record
 from transport.record import recover
@@ -29,6 +32,7 @@ class Recorder:
     def __init__(self, records_dir, state: StateStore | None, clock, signing_key=None, live=None):
         self.records_dir, self.state, self.clock, self.signing_key, self.live = records_dir, state, clock, signing_key, live
         self.logs: dict[str, MissionLog] = {}  # mission id -> its record, while the mission runs
+        self.pruned_at: float | None = None  # when the records were last pruned (None: not since the service started)
 
     def _to_live(self, write) -> None:
         if self.live is not None:
@@ -149,6 +153,38 @@ class Recorder:
             mlog.event("service stopped", "", "the record ends before the mission")
             mlog.close()
         self.logs.clear()
+
+
+    def prune_daily(self, settings, now: float) -> PruneReport | None:
+        """Prune the records by the site's ``settings`` (``RecordsConfig``) if a day has passed
+        since the last time (or none since the start); the missions being recorded are left
+        alone. A failure is logged and tried again the next day."""
+        if self.records_dir is None or self.state is None or settings.keep_days is None or not due(self.pruned_at, now):
+            return None
+        self.pruned_at = now
+        try:
+            report = prune(self.records_dir, settings, self.state, now, active=frozenset(self.logs))
+        except Exception:  # (a full disk, an archive disk gone: the missions go on; the state says what was begun)
+            log.exception("pruning the records in %s failed", self.records_dir)
+            return None
+        if report.records:
+            log.info("records pruned: %d older than %d days (%.1f MB) %s", len(report.records), settings.keep_days, report.bytes / 1e6,
+                     "archived" if settings.expired == "archive" else "deleted")
+        return report
+
+
+def prune_records(records_dir, settings, dry_run: bool = False, keep_days: int | None = None, now: float | None = None) -> PruneReport:
+    """``patrol records prune``: prune ``records_dir`` by the site's ``settings`` (``keep_days``
+    given: instead of the site's), its state file opened as the service opens it (active
+    missions, as the state says, are left alone)."""
+    if keep_days is not None:
+        settings = settings.model_copy(update={"keep_days": keep_days})
+    state = open_state(records_dir)
+    try:
+        active = frozenset(m.id for m in state.missions(status=ACTIVE))
+        return prune(records_dir, settings, state, now, active=active, dry_run=dry_run)
+    finally:
+        state.close()
 
 
 def recovered(path_text: str) -> Path | None:

@@ -50,6 +50,13 @@ CREATE TABLE IF NOT EXISTS bookings (
     PRIMARY KEY (site, id));
 CREATE TABLE IF NOT EXISTS schedule_switches (
     site TEXT NOT NULL, entry TEXT NOT NULL, is_on INTEGER NOT NULL, by TEXT NOT NULL, at REAL NOT NULL, PRIMARY KEY (site, entry));
+CREATE TABLE IF NOT EXISTS pruned (
+    mission_id TEXT NOT NULL, part INTEGER NOT NULL, path TEXT NOT NULL, action TEXT NOT NULL, to_path TEXT NOT NULL,
+    bytes INTEGER NOT NULL, file_sha256 TEXT NOT NULL, record_sha256 TEXT NOT NULL, note TEXT NOT NULL, at REAL NOT NULL,
+    done INTEGER NOT NULL, PRIMARY KEY (mission_id, part));
+CREATE TABLE IF NOT EXISTS reading_summaries (
+    site TEXT NOT NULL, point TEXT NOT NULL, status TEXT NOT NULL, n INTEGER NOT NULL, first_at REAL NOT NULL, last_at REAL NOT NULL,
+    min REAL, max REAL, sum REAL, PRIMARY KEY (site, point, status));
 CREATE TABLE IF NOT EXISTS schedule_runs (
     key TEXT NOT NULL, site TEXT NOT NULL, mission_id TEXT NOT NULL DEFAULT '', status TEXT NOT NULL, at REAL NOT NULL,
     PRIMARY KEY (site, key));
@@ -162,4 +169,47 @@ def read_missions(db: sqlite3.Connection, site: str | None = None, status: str |
         holds = tuple({"robot": r, "text": t, "at": a, "until": u} for r, t, a, u in db.execute(
             "SELECT robot, text, at, until FROM holds WHERE mission_id=? ORDER BY at, robot", (mid,)))
         out.append(MissionRow(mid, s, st, reason, t0, t1, revs, tuple(robots), parts, alarms, holds, "; ".join(damaged)))
+    return out
+
+
+_NUMERIC = "json_valid(value) AND json_type(value) IN ('integer', 'real')"
+_OLD_READINGS = f"""
+SELECT rowid FROM readings r WHERE at < :before AND mission_id NOT IN (SELECT id FROM missions WHERE status='active')
+AND rowid NOT IN (SELECT rowid FROM (SELECT rowid, ROW_NUMBER() OVER (PARTITION BY site, point ORDER BY at DESC, attempt DESC) AS k
+                                     FROM readings WHERE status='ok' AND {_NUMERIC}) WHERE k <= :baseline)"""
+
+
+def compact(db: sqlite3.Connection, before: float | None, baseline: int) -> dict:
+    """Fold what is older than ``before`` (s since the epoch; None: nothing) into what is still
+    read back, in one transaction: the readings, into per point and status summaries
+    (``reading_summaries``: how many, first and last, min, max and sum of the numeric values),
+    but the last ``baseline`` good numeric ones of each point (the baselines); the revisions,
+    robots' progress and holds of the missions ended before it (their line in ``missions``, their
+    record parts and alarms stay); the schedule's runs and the bookings done with. Returns how
+    many rows of each went."""
+    if before is None:
+        return {}
+    args = {"before": before, "baseline": baseline}
+    ended = "SELECT id FROM missions WHERE status != 'active' AND updated_at < :before"
+    db.execute("BEGIN IMMEDIATE")
+    try:
+        db.execute(f"""
+            INSERT INTO reading_summaries (site, point, status, n, first_at, last_at, min, max, sum)
+            SELECT site, point, status, COUNT(*), MIN(at), MAX(at),
+                   MIN(CASE WHEN {_NUMERIC} THEN CAST(value AS REAL) END), MAX(CASE WHEN {_NUMERIC} THEN CAST(value AS REAL) END),
+                   SUM(CASE WHEN {_NUMERIC} THEN CAST(value AS REAL) END)
+            FROM readings WHERE rowid IN ({_OLD_READINGS}) GROUP BY site, point, status
+            ON CONFLICT (site, point, status) DO UPDATE SET n = n + excluded.n, first_at = MIN(first_at, excluded.first_at),
+                last_at = MAX(last_at, excluded.last_at), min = MIN(COALESCE(min, excluded.min), COALESCE(excluded.min, min)),
+                max = MAX(COALESCE(max, excluded.max), COALESCE(excluded.max, max)), sum = COALESCE(sum, 0) + COALESCE(excluded.sum, 0)""",
+                   args)
+        out = {"readings": db.execute(f"DELETE FROM readings WHERE rowid IN ({_OLD_READINGS})", args).rowcount}
+        for table in ("revisions", "robots", "holds"):
+            out[table] = db.execute(f"DELETE FROM {table} WHERE mission_id IN ({ended})", args).rowcount
+        out["schedule_runs"] = db.execute("DELETE FROM schedule_runs WHERE at < :before", args).rowcount
+        out["bookings"] = db.execute("DELETE FROM bookings WHERE at < :before AND status != 'booked'", args).rowcount
+        db.execute("COMMIT")
+    except BaseException:
+        db.execute("ROLLBACK")
+        raise
     return out

@@ -269,6 +269,16 @@ class ZoneConfig(_Model):
         return self.robots is None or robot_id in self.robots
 
 
+class RecordsConfig(_Model):
+    """How long the mission records are kept (docs/records.md): ``keep_days`` after a mission
+    ended (None: for ever); then ``expired``: deleted, or moved into ``archive_dir`` (relative
+    to the records folder, or absolute: another disk)."""
+
+    keep_days: int | None = Field(None, ge=1, le=36500)
+    expired: Literal["delete", "archive"] = "delete"
+    archive_dir: str = Field("archive", min_length=1, max_length=1000)
+
+
 class SiteConfig(_Model):
     """The whole site file."""
 
@@ -281,6 +291,7 @@ class SiteConfig(_Model):
     timezone: str | None = Field(None, description="IANA zone of the schedule's times; default: the host's")
     zones: tuple[ZoneConfig, ...] = Field((), max_length=MAX_ZONES)
     blackout: tuple[DateRange, ...] = ()  # dates with no patrol at all (holidays, outages)
+    records: RecordsConfig = RecordsConfig()
 
     @field_validator("timezone")
     @classmethod
