@@ -12,7 +12,8 @@ one before only by where the robot is. The record keeps:
    robot (half the audit's limit, ``mission.audit.check.DEVIATION_M``): whatever the audit
    would find off the plan in the full stream is kept;
 3. otherwise one pose per robot every ``POSE_PERIOD_S`` seconds of the robot's time (wall time
-   times the time factor a simulated robot reports): the same poses at any time factor.
+   times the time factor a simulated robot reports): the first report in each such period, so
+   as many poses at any time factor that reports at least once a period.
 
 Position-only reports on the VDA 5050 ``visualization`` topic follow the same rule (they
 never change anything, so 2 and 3 decide). Everything the service sends, every event, every
@@ -113,8 +114,8 @@ class Sampler:
         if position is not None:
             if not keep and self.routes.get(robot) and self.off_route(robot, *position) > self.off_route_m:
                 keep = True
-            if not keep and (r.pose_t is None or r.clock - r.pose_t >= self.period_s):
-                keep = True
+            if not keep and (r.pose_t is None or r.clock // self.period_s > r.pose_t // self.period_s):
+                keep = True  # (the first report in each period of its time: as many at any time factor)
             if keep:
                 r.pose_t = r.clock
         r.kept += keep
