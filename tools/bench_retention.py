@@ -45,8 +45,46 @@ def kind_of(topic: str) -> str:
     return topic if topic.startswith("patrol/") else "foxglove (" + topic.split("/")[1] + ")"
 
 
-def one_patrol(site, speed: float, records: Path) -> dict:
-    """One patrol at ``speed``: the service and the robots on a fresh bus; its record measured."""
+def without_repeats(path: Path, out: Path) -> int:
+    """A copy of the record without the trajectories sent again unchanged (the same samples and
+    stops as the robot's last one: a base release), as the link's diet sends them (issue 38,
+    item 2, another change): the size the record would have; zstd chunks of 256 kB as the
+    service's recorder writes them."""
+    import json
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    last: dict = {}
+    with open(path, "rb") as f, open(out, "wb") as g:
+        reader = make_reader(f)
+        w = Writer(g, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        w.start()
+        ids, sids = {}, {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            parsed = parse_robot_key(channel.topic)
+            if parsed is not None and parsed[2] == "trajectory":
+                doc = json.loads(msg.data)
+                same = {k: v for k, v in doc.items() if k not in ("headerId", "timestamp", "orderUpdateId")}
+                if last.get(parsed[1]) == same:
+                    continue
+                last[parsed[1]] = same
+            if schema.id not in sids:
+                sids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in ids:
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id])
+            w.add_message(ids[channel.id], log_time=msg.log_time, data=msg.data, publish_time=msg.publish_time)
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, dict(m.metadata))
+        w.finish()
+    return out.stat().st_size
+
+
+def one_patrol(site, speed: float, records: Path, timeout_s: float) -> dict:
+    """One patrol at ``speed``: the service and the robots on a fresh bus; its record measured
+    (also when it did not finish within ``timeout_s``: the record then ends with the service)."""
     bus = Bus()
     service = MissionService(site, bus.service_session, records_dir=records, resume=False)
     nodes = [RobotNode(bus.open(), simulated(site, r.id, speed=speed), rate_hz=10.0, limits=limits_of(r)) for r in site.config.robots]
@@ -54,8 +92,7 @@ def one_patrol(site, speed: float, records: Path) -> dict:
         time.sleep(1.0)
         t0 = time.monotonic()
         reply = request_mission(bus.open(), site.config.site, {"points": "all", "robots": "all"}, timeout=600)
-        if not service.wait_finished(reply["mission_id"], 3600):
-            raise SystemExit(f"the patrol at {speed:g}x did not finish")
+        finished = service.wait_finished(reply["mission_id"], timeout_s)
         wall = time.monotonic() - t0
     finally:
         for node in nodes:
@@ -69,9 +106,11 @@ def one_patrol(site, speed: float, records: Path) -> dict:
         by_kind[kind_of(topic)] += len(data)
     t1 = time.perf_counter()
     report = audit(path)
-    return {"speed": speed, "wall_s": wall, "bytes": path.stat().st_size, "raw": sum(by_kind.values()), "by_kind": by_kind,
+    audit_s = time.perf_counter() - t1
+    projected = without_repeats(path, records / "projected.mcap.tmp")
+    return {"speed": speed, "wall_s": wall, "finished": finished, "bytes": path.stat().st_size, "raw": sum(by_kind.values()), "by_kind": by_kind,
             "messages": len(contents.messages), "sampling": contents.metadata.get("sampling", {}), "audit_ok": report.ok,
-            "audit_s": time.perf_counter() - t1, "state_bytes": (records / "state.sqlite").stat().st_size,
+            "audit_s": audit_s, "projected": projected, "state_bytes": (records / "state.sqlite").stat().st_size,
             "robot_s": max((s.planned_eta_s for r in report.robots for s in r.stops), default=0.0)}
 
 
@@ -81,6 +120,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-days", type=int, default=90)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--robots", type=int, default=3)
+    ap.add_argument("--timeout", type=float, default=1800.0, help="wall seconds a patrol may take before it is measured as it stands")
     args = ap.parse_args(argv)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -88,7 +128,7 @@ def main(argv=None) -> int:
         site = load_site(generated_site(Path(tmp) / "site", ns))
         for k, speed in enumerate(float(s) for s in args.speeds.split(",")):
             records = Path(tmp) / f"records-{k}"
-            runs.append(one_patrol(site, speed, records))
+            runs.append(one_patrol(site, speed, records, args.timeout))
             r = runs[-1]
             print(f"{speed:g}x: {r['bytes'] / 1e6:.2f} MB in {r['wall_s']:.0f} s, audit {'passed' if r['audit_ok'] else 'FAILED'}", file=sys.stderr)
             # the state compacted as the service does once a day (nothing old enough here: the VACUUM is what is measured)
@@ -104,11 +144,12 @@ def main(argv=None) -> int:
 def print_report(runs: list, args) -> None:
     print(f"# bench_retention — {time.strftime('%Y-%m-%d')}\n")
     print(f"{args.points} points, {args.robots} robots, 300 m x 200 m at 0.1 m; robots at 10 states/s of wall time\n")
-    print("| time factor | wall time | patrol (robot time) | record on disk | messages before compression | reports kept | audit |")
-    print("|---|---|---|---|---|---|---|")
+    print("| time factor | wall time | patrol (robot time) | record on disk | without the trajectories re-sent unchanged | "
+          "messages before compression | reports kept | audit |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in runs:
         kept = "; ".join(f"{k.removeprefix('robot:')}: {v.removeprefix('kept ')}" for k, v in sorted(r["sampling"].items()) if k.startswith("robot:"))
-        print(f"| {r['speed']:g}x | {r['wall_s']:.0f} s | {r['robot_s'] / 60:.0f} min | {r['bytes'] / 1e6:.2f} MB | {r['raw'] / 1e6:.1f} MB "
+        print(f"| {r['speed']:g}x | {r['wall_s']:.0f} s{'' if r['finished'] else ' (NOT finished)'} | {r['robot_s'] / 60:.0f} min | {r['bytes'] / 1e6:.2f} MB | {r['projected'] / 1e6:.2f} MB | {r['raw'] / 1e6:.1f} MB "
               f"({r['messages']} messages) | {kept} | {'passed' if r['audit_ok'] else 'FAILED'} in {r['audit_s']:.1f} s |")
     kinds = sorted({k for r in runs for k in r["by_kind"]}, key=lambda k: -max(r["by_kind"][k] for r in runs))
     print("\nMessages before compression, by kind (MB):\n")
@@ -116,13 +157,14 @@ def print_report(runs: list, args) -> None:
     print("|---|" + "---|" * len(runs))
     for k in kinds:
         print(f"| {k} | " + " | ".join(f"{r['by_kind'][k] / 1e6:.2f}" for r in runs) + " |")
-    worst = max(r["bytes"] for r in runs)
     state = max(r["state_compacted"] for r in runs)
-    year = args.keep_days * worst
-    print(f"\nA year of one patrol a day with keep_days {args.keep_days}: at most {args.keep_days} records on disk at once "
-          f"(the largest measured, {worst / 1e6:.2f} MB, each) = {year / 1e9:.2f} GB, and the state file "
-          f"({state / 1e6:.2f} MB after one patrol, compacted; it holds keep_days of readings and a line per mission)"
-          f": {'within' if year + 100 * state < 5e9 else 'OVER'} 5 GB.")
+    for what, key in (("as recorded", "bytes"), ("without the trajectories re-sent unchanged", "projected")):
+        worst = max(r[key] for r in runs)
+        year = args.keep_days * worst + args.keep_days * state
+        print(f"\nA year of one patrol a day with keep_days {args.keep_days}, {what}: at most {args.keep_days} records on disk at once "
+              f"(the largest measured, {worst / 1e6:.2f} MB, each) = {args.keep_days * worst / 1e9:.2f} GB, and the state file "
+              f"(bounded by its compaction to about keep_days patrols' rows: under {args.keep_days} x {state / 1e6:.2f} MB) = "
+              f"{year / 1e9:.2f} GB in all: {'within' if year < 5e9 else 'OVER'} 5 GB.")
 
 
 if __name__ == "__main__":

@@ -9,11 +9,12 @@ one before only by where the robot is. The record keeps:
    paused, safety, charging, the information it gives); the position, velocity, battery charge,
    header id and timestamp do not count;
 2. every report whose position is more than ``OFF_ROUTE_M`` from every route planned for its
-   robot (half the audit's limit, ``mission.audit.check.DEVIATION_M``): whatever the audit
-   would find off the plan in the full stream is kept;
+   robot (half the audit's limit, ``mission.audit.check.DEVIATION_M``) and not where the last
+   kept one was (``SAME_M``): whatever the audit would find off the plan in the full stream is kept;
 3. otherwise one pose per robot every ``POSE_PERIOD_S`` seconds of the robot's time (wall time
    times the time factor a simulated robot reports): the first report in each such period, so
-   as many poses at any time factor that reports at least once a period.
+   as many poses at any time factor that reports at least once a period; and only if it moved
+   ``MOVED_M`` since the last pose kept (a robot standing, held or waiting, adds nothing).
 
 Position-only reports on the VDA 5050 ``visualization`` topic follow the same rule (they
 never change anything, so 2 and 3 decide). Everything the service sends, every event, every
@@ -28,13 +29,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 POSE_PERIOD_S = 5.0  # robot seconds between two poses kept for a robot (when nothing changed)
-OFF_ROUTE_M = 0.5  # a position this far from every route planned for its robot is always kept
+OFF_ROUTE_M = 0.5  # a position this far from every route planned for its robot is always kept (unless it did not move)
+MOVED_M = 0.1  # a pose of a robot that moved less than this since the last one kept is not kept for the period
+SAME_M = 0.01  # an off-route position this near the last one kept is the same position
 CHANGE_FIELDS = ("orderId", "orderUpdateId", "zoneSetId", "lastNodeId", "lastNodeSequenceId", "nodeStates", "edgeStates",
                  "driving", "paused", "newBaseRequest", "actionStates", "operatingMode", "errors", "loads", "information",
                  "safetyState")
 RULE = (f"every state that changed something (order, update, last node, node and edge states, actions, errors, loads, "
         f"mode, driving, paused, safety, charging), every position more than {OFF_ROUTE_M:g} m off the robot's planned routes, "
-        f"and one pose per robot each {POSE_PERIOD_S:g} s of the robot's time")
+        f"and one pose per robot each {POSE_PERIOD_S:g} s of the robot's time when it moved")
 FULL = "every state received (a record written before decimation: nothing left out)"
 
 
@@ -67,6 +70,7 @@ def deviations(traj: dict, xs, ys, tree: cKDTree | None = None) -> np.ndarray:
 class _Robot:
     last: tuple | None = None  # the signature of its last kept state
     pose_t: float | None = None  # robot seconds of its last kept pose
+    pose_xy: tuple | None = None  # ... and where it was
     clock: float = 0.0  # robot seconds so far (wall time x its time factor, summed)
     wall: int | None = None  # ns of its last report
     factor: float = 1.0
@@ -112,12 +116,13 @@ class Sampler:
             keep = sig != r.last
             r.last = sig if keep else r.last
         if position is not None:
-            if not keep and self.routes.get(robot) and self.off_route(robot, *position) > self.off_route_m:
+            moved = float("inf") if r.pose_xy is None else float(np.hypot(position[0] - r.pose_xy[0], position[1] - r.pose_xy[1]))
+            if not keep and moved > SAME_M and self.routes.get(robot) and self.off_route(robot, *position) > self.off_route_m:
                 keep = True
-            if not keep and (r.pose_t is None or r.clock // self.period_s > r.pose_t // self.period_s):
+            if not keep and moved >= MOVED_M and (r.pose_t is None or r.clock // self.period_s > r.pose_t // self.period_s):
                 keep = True  # (the first report in each period of its time: as many at any time factor)
             if keep:
-                r.pose_t = r.clock
+                r.pose_t, r.pose_xy = r.clock, (position[0], position[1])
         r.kept += keep
         return keep
 

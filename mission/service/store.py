@@ -27,8 +27,64 @@ BASELINE_KEPT = 5  # good readings kept per point whatever their age: the baseli
 ACTIVE, FINISHED, INCOMPLETE = "active", "finished", "incomplete"
 
 
+class _Retention:
+    """The state's part in pruning the records (``mission.retention.pruning``) and keeping itself
+    bounded; mixed into ``StateStore`` (its ``_db``, ``_lock``, ``_tx``)."""
+
+    def record_parts(self) -> list:
+        """Every record part not yet pruned, with its mission's status and last change
+        (``mission.retention.expiry.Part``)."""
+        from mission.retention.expiry import Part
+
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT r.mission_id, r.part, r.path, m.status, m.updated_at FROM records r JOIN missions m ON m.id = r.mission_id "
+                "LEFT JOIN pruned p ON p.mission_id = r.mission_id AND p.part = r.part WHERE p.mission_id IS NULL "
+                "ORDER BY m.updated_at, r.mission_id, r.part").fetchall()
+        return [Part(*row) for row in rows]
+
+    def prune_begun(self, e, at: float) -> None:
+        """A record part is about to be pruned (``mission.retention.pruning.Pruned``): its digests, kept first."""
+        self._tx([("INSERT OR REPLACE INTO pruned VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0)",
+                   (e.mission_id, e.part, e.path, e.action, e.to, e.bytes, e.file_sha256, e.record_sha256, e.note[:500], at))])
+
+    def prune_done(self, e, at: float) -> None:
+        """It was pruned: an archived part now names its new path."""
+        stmts = [("UPDATE pruned SET done=1, at=? WHERE mission_id=? AND part=?", (at, e.mission_id, e.part))]
+        if e.action == "archive":
+            stmts.append(("UPDATE records SET path=? WHERE mission_id=? AND part=?", (e.to, e.mission_id, e.part)))
+        self._tx(stmts)
+
+    def prunes_pending(self) -> list:
+        """Prunes begun and not known to be done (a run cut short)."""
+        from mission.retention.pruning import Pruned
+
+        with self._lock:
+            rows = self._db.execute("SELECT mission_id, part, path, action, to_path, bytes, file_sha256, record_sha256, note "
+                                    "FROM pruned WHERE done=0 ORDER BY at").fetchall()
+        return [Pruned(*row) for row in rows]
+
+    def pruned(self) -> list[dict]:
+        """The record parts pruned, oldest first, with their digests as they were."""
+        keys = ("mission_id", "part", "path", "action", "to", "bytes", "file_sha256", "record_sha256", "note", "at", "done")
+        with self._lock:
+            rows = self._db.execute(f"SELECT {', '.join(k if k != 'to' else 'to_path' for k in keys)} FROM pruned ORDER BY at, mission_id, part").fetchall()
+        return [dict(zip(keys, r)) | {"done": bool(r[10])} for r in rows]
+
+    def compact(self, before: float | None, baseline: int = BASELINE_KEPT) -> dict:
+        """Keep the state bounded (``mission.service.tables.compact``) and vacuum it; what was done."""
+        from mission.service.tables import compact
+
+        with self._lock:
+            size = self.path.stat().st_size
+            done = compact(self._db, before, baseline)
+            self._db.execute("VACUUM")
+            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            return done | {"bytes_before": size, "bytes_after": self.path.stat().st_size}
+
+
 @dataclass
-class StateStore:
+class StateStore(_Retention):
     """The state file (see the module docstring). Safe to use from several threads."""
 
     path: Path
@@ -248,58 +304,6 @@ class StateStore:
         with self._lock:
             rows = self._db.execute("SELECT key, mission_id, status, at FROM schedule_runs WHERE site=? ORDER BY at, key", (site,)).fetchall()
         return [{"key": k, "mission_id": m, "status": s, "at": a} for k, m, s, a in rows]
-
-    # --- retention (mission.retention.pruning) ---------------------------------------------------
-    def record_parts(self) -> list:
-        """Every record part not yet pruned, with its mission's status and last change
-        (``mission.retention.expiry.Part``)."""
-        from mission.retention.expiry import Part
-
-        with self._lock:
-            rows = self._db.execute(
-                "SELECT r.mission_id, r.part, r.path, m.status, m.updated_at FROM records r JOIN missions m ON m.id = r.mission_id "
-                "LEFT JOIN pruned p ON p.mission_id = r.mission_id AND p.part = r.part WHERE p.mission_id IS NULL "
-                "ORDER BY m.updated_at, r.mission_id, r.part").fetchall()
-        return [Part(*row) for row in rows]
-
-    def prune_begun(self, e, at: float) -> None:
-        """A record part is about to be pruned (``mission.retention.pruning.Pruned``): its digests, kept first."""
-        self._tx([("INSERT OR REPLACE INTO pruned VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0)",
-                   (e.mission_id, e.part, e.path, e.action, e.to, e.bytes, e.file_sha256, e.record_sha256, e.note[:500], at))])
-
-    def prune_done(self, e, at: float) -> None:
-        """It was pruned: an archived part now names its new path."""
-        stmts = [("UPDATE pruned SET done=1, at=? WHERE mission_id=? AND part=?", (at, e.mission_id, e.part))]
-        if e.action == "archive":
-            stmts.append(("UPDATE records SET path=? WHERE mission_id=? AND part=?", (e.to, e.mission_id, e.part)))
-        self._tx(stmts)
-
-    def prunes_pending(self) -> list:
-        """Prunes begun and not known to be done (a run cut short)."""
-        from mission.retention.pruning import Pruned
-
-        with self._lock:
-            rows = self._db.execute("SELECT mission_id, part, path, action, to_path, bytes, file_sha256, record_sha256, note "
-                                    "FROM pruned WHERE done=0 ORDER BY at").fetchall()
-        return [Pruned(*row) for row in rows]
-
-    def pruned(self) -> list[dict]:
-        """The record parts pruned, oldest first, with their digests as they were."""
-        keys = ("mission_id", "part", "path", "action", "to", "bytes", "file_sha256", "record_sha256", "note", "at", "done")
-        with self._lock:
-            rows = self._db.execute(f"SELECT {', '.join(k if k != 'to' else 'to_path' for k in keys)} FROM pruned ORDER BY at, mission_id, part").fetchall()
-        return [dict(zip(keys, r)) | {"done": bool(r[10])} for r in rows]
-
-    def compact(self, before: float | None, baseline: int = BASELINE_KEPT) -> dict:
-        """Keep the state bounded (``mission.service.tables.compact``) and vacuum it; what was done."""
-        from mission.service.tables import compact
-
-        with self._lock:
-            size = self.path.stat().st_size
-            done = compact(self._db, before, baseline)
-            self._db.execute("VACUUM")
-            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            return done | {"bytes_before": size, "bytes_after": self.path.stat().st_size}
 
     def close(self) -> None:
         with self._lock:

@@ -49,6 +49,18 @@ def test_positions_alone_are_kept_once_per_period_of_robot_time_whatever_the_fac
     assert drive(s, 1.0, robot_s=600.0) == 120 and s.summary() == {"r": "kept 120 of 6000 reports"}
 
 
+def test_a_robot_standing_adds_nothing_but_what_changes():
+    s = Sampler()
+    s.planned("r", ROUTE)
+    assert s.keep("r", 0, STATE, (3.0, 0.0), 1.0)
+    kept = sum(s.keep("r", k * 100_000_000, STATE, (3.0 + 0.001 * (k % 3), 0.0), 1.0) for k in range(1, 6000))  # 10 min held, jittering
+    assert kept == 0
+    assert s.keep("r", 6000 * 100_000_000, STATE | {"driving": False}, (3.0, 0.0), 1.0)
+    held = STATE | {"driving": False}
+    off = [s.keep("r", (6001 + k) * 100_000_000, held, (3.0, 13.0), 1.0) for k in range(50)]  # standing 13 m off
+    assert off == [True] + [False] * 49  # (kept where it went; the same position again adds nothing)
+
+
 def test_a_report_that_changed_something_is_kept_and_one_that_only_moved_is_not():
     s = Sampler()
     s.planned("r", ROUTE)
@@ -118,7 +130,7 @@ def test_a_decimated_record_keeps_the_13_m_jump_and_the_audit_catches_it(plan, t
     assert report.ok, report.checks
     states = [m for m in read(path).messages if m[0].endswith("/state")]
     assert 0 < len(states) < fed  # decimated ...
-    assert "one pose per robot each 5 s of the robot's time" in report.sampling and f"kept {len(states)} of {fed} reports" in report.sampling
+    assert "one pose per robot each 5 s of the robot's time when it moved" in report.sampling and f"kept {len(states)} of {fed} reports" in report.sampling
     assert "judged on" in dict((n, d) for n, _p, d in report.checks)["robots followed their plans"]
 
     jumped, _ = _sampled_record(plan, tmp_path / "jump", fed // 2)
