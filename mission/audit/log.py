@@ -26,7 +26,7 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from mission.audit import scene
-from mission.audit.sampling import CHANGE_FIELDS, OFF_ROUTE_M, POSE_PERIOD_S, RULE, Sampler
+from mission.audit.sampling import OFF_ROUTE_M, POSE_PERIOD_S, RULE, Sampler, model_signature
 from mission.site.models import Site
 from mission.planning.plan import Plan
 from transport import foxglove as fx
@@ -43,7 +43,6 @@ REFUSED_TOPIC = "patrol/refused"
 REFUSED_SCHEMA = {"type": "object", "title": "patrol.Refused", "required": ["key", "reason", "bytes", "payload"]}
 REFUSED_KEEP = 4096  # bytes of a refused payload kept in the record
 SAMPLING_KEY = "sampling"  # metadata: the rule the states were kept by, and per robot how many were
-STATE_FIELDS = {*CHANGE_FIELDS, "batteryState"}  # what of a state the sampling looks at
 
 
 class Event(BaseModel):
@@ -178,9 +177,9 @@ class MissionLog:
         if isinstance(msg, Connection) or parsed is None or parsed[2] not in ("state", "visualization"):
             return True
         p = getattr(msg, "agvPosition", None)
-        doc = msg.model_dump(mode="json", include=STATE_FIELDS) if isinstance(msg, State) else None
+        sig = model_signature(msg) if isinstance(msg, State) else None
         factor = _factor(msg.information) if isinstance(msg, State) else None
-        return self.sampler.keep(parsed[1], self.recorder.clock(), doc, (p.x, p.y) if p is not None else None, factor)
+        return self.sampler.keep(parsed[1], self.recorder.clock(), sig, (p.x, p.y) if p is not None else None, factor)
 
     def refused(self, key: str, payload: bytes, reason: str) -> None:
         """A message received and refused (malformed, forged, absurd): kept, marked, with why."""

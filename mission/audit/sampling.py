@@ -24,6 +24,7 @@ connection message and every refused message is kept, whatever this rule says.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -45,6 +46,22 @@ def signature(doc: dict) -> tuple:
     """What of a state (its JSON, decoded) counts as a change: ``CHANGE_FIELDS`` and whether it charges."""
     battery = doc.get("batteryState")
     return (*(repr(doc.get(k)) for k in CHANGE_FIELDS), battery.get("charging") if isinstance(battery, dict) else None)
+
+
+_NODE = attrgetter("sequenceId", "released", "nodeId")
+_EDGE = attrgetter("sequenceId", "released", "edgeId")
+_ACTION = attrgetter("actionId", "actionStatus", "resultDescription")
+_LISTS = {"nodeStates": _NODE, "edgeStates": _EDGE, "actionStates": _ACTION}
+
+
+def model_signature(state) -> tuple:
+    """The same of a decoded state (``transport.messages.State``), without encoding it (the
+    service does this for every state it takes): its node and edge states by sequence id,
+    released and id (all the rest of them is the order's, which the orderId and update name),
+    its action states by id, status and result, the other fields as values."""
+    battery = getattr(state, "batteryState", None)
+    out = [tuple(map(_LISTS[k], getattr(state, k))) if k in _LISTS else getattr(state, k, None) for k in CHANGE_FIELDS]
+    return (*out, getattr(battery, "charging", None))
 
 
 def deviations(traj: dict, xs, ys, tree: cKDTree | None = None) -> np.ndarray:
@@ -97,13 +114,20 @@ class Sampler:
             known[key] = ({"x": x, "y": y}, cKDTree(np.stack([x, y], axis=1)) if len(x) >= 2 else None)
 
     def off_route(self, robot: str, x: float, y: float) -> float:
-        """How far (m) ``(x, y)`` is from the nearest route planned for ``robot`` (inf: none planned)."""
-        return min((float(deviations(r, [x], [y], tree)[0]) for r, tree in self.routes.get(robot, {}).values()), default=float("inf"))
+        """How far (m) ``(x, y)`` is from the nearest route planned for ``robot`` (inf: none
+        planned); at most ``off_route_m`` when it is within that of one (the nearest sample
+        of a route that near is enough to say so: the exact distance is no further)."""
+        best = float("inf")
+        for r, tree in self.routes.get(robot, {}).values():
+            if tree is not None and tree.query((x, y))[0] <= self.off_route_m:
+                return self.off_route_m
+            best = min(best, float(deviations(r, [x], [y], tree)[0]))
+        return best
 
-    def keep(self, robot: str, t_ns: int, doc: dict | None, position, factor: float | None = None) -> bool:
-        """Whether to record a report of ``robot`` logged at ``t_ns``: a state (``doc``, its JSON
-        decoded) or a position-only report (``doc`` None); ``position`` (x, y) or None;
-        ``factor`` the time factor it reports (None: as before)."""
+    def keep(self, robot: str, t_ns: int, sig, position, factor: float | None = None) -> bool:
+        """Whether to record a report of ``robot`` logged at ``t_ns``: a state (``sig``: its
+        ``signature`` or ``model_signature``) or a position-only report (``sig`` None);
+        ``position`` (x, y) or None; ``factor`` the time factor it reports (None: as before)."""
         r = self.robots.setdefault(robot, _Robot())
         r.factor = factor if factor is not None and np.isfinite(factor) and factor > 0 else r.factor
         if r.wall is not None and t_ns > r.wall:
@@ -111,8 +135,7 @@ class Sampler:
         r.wall = t_ns if r.wall is None else max(r.wall, t_ns)
         r.seen += 1
         keep = False
-        if doc is not None:
-            sig = signature(doc)
+        if sig is not None:
             keep = sig != r.last
             r.last = sig if keep else r.last
         if position is not None:

@@ -10,7 +10,7 @@ import pytest
 
 from mission.audit.check import audit
 from mission.audit.log import MissionLog
-from mission.audit.sampling import OFF_ROUTE_M, POSE_PERIOD_S, Sampler, signature
+from mission.audit.sampling import OFF_ROUTE_M, POSE_PERIOD_S, Sampler, model_signature, signature
 from mission.planning.plan import plan_site
 from mission.sim.robot import simulated
 from mission.site.loading import load_site
@@ -33,7 +33,7 @@ def drive(sampler: Sampler, factor: float, robot_s: float, hz: float = 10.0, doc
     for k in range(n):
         wall_ns = int(k / hz * 1e9)
         x = (k / hz * factor) * 0.5  # 0.5 m/s of robot time
-        kept += sampler.keep("r", wall_ns, doc, (x % 100.0, 0.1), factor)
+        kept += sampler.keep("r", wall_ns, signature(doc), (x % 100.0, 0.1), factor)
     return kept
 
 
@@ -52,11 +52,11 @@ def test_positions_alone_are_kept_once_per_period_of_robot_time_whatever_the_fac
 def test_a_robot_standing_adds_nothing_but_what_changes():
     s = Sampler()
     s.planned("r", ROUTE)
-    assert s.keep("r", 0, STATE, (3.0, 0.0), 1.0)
-    kept = sum(s.keep("r", k * 100_000_000, STATE, (3.0 + 0.001 * (k % 3), 0.0), 1.0) for k in range(1, 6000))  # 10 min held, jittering
+    assert s.keep("r", 0, signature(STATE), (3.0, 0.0), 1.0)
+    kept = sum(s.keep("r", k * 100_000_000, signature(STATE), (3.0 + 0.001 * (k % 3), 0.0), 1.0) for k in range(1, 6000))  # 10 min held
     assert kept == 0
-    assert s.keep("r", 6000 * 100_000_000, STATE | {"driving": False}, (3.0, 0.0), 1.0)
-    held = STATE | {"driving": False}
+    held = signature(STATE | {"driving": False})
+    assert s.keep("r", 6000 * 100_000_000, held, (3.0, 0.0), 1.0)
     off = [s.keep("r", (6001 + k) * 100_000_000, held, (3.0, 13.0), 1.0) for k in range(50)]  # standing 13 m off
     assert off == [True] + [False] * 49  # (kept where it went; the same position again adds nothing)
 
@@ -64,28 +64,45 @@ def test_a_robot_standing_adds_nothing_but_what_changes():
 def test_a_report_that_changed_something_is_kept_and_one_that_only_moved_is_not():
     s = Sampler()
     s.planned("r", ROUTE)
-    assert s.keep("r", 0, STATE, (1.0, 0.0), 1.0)
+    assert s.keep("r", 0, signature(STATE), (1.0, 0.0), 1.0)
     moved = STATE | {"batteryState": {"batteryCharge": 89.5, "charging": False}, "velocity": {"vx": 0.3}}
-    assert not s.keep("r", 100_000_000, moved, (1.1, 0.0), 1.0)  # position, battery charge, velocity: nothing changed
+    assert not s.keep("r", 100_000_000, signature(moved), (1.1, 0.0), 1.0)  # position, battery charge, velocity: nothing changed
     for change in ({"lastNodeId": "b", "lastNodeSequenceId": 2}, {"orderUpdateId": 1}, {"driving": False},
                    {"actionStates": [{"actionId": "i1", "actionStatus": "FINISHED", "resultDescription": "71.5 degC"}]},
                    {"errors": [{"errorType": "x", "errorLevel": "WARNING"}]}, {"paused": True}, {"operatingMode": "MANUAL"},
                    {"batteryState": {"batteryCharge": 89.0, "charging": True}}):
         doc = STATE | change
-        assert s.keep("r", 200_000_000, doc, (1.2, 0.0), 1.0), change
-        assert not s.keep("r", 300_000_000, doc, (1.3, 0.0), 1.0), change  # (the same again: no change)
-        assert s.keep("r", 400_000_000, STATE, (1.4, 0.0), 1.0)  # back as it was: a change
+        assert s.keep("r", 200_000_000, signature(doc), (1.2, 0.0), 1.0), change
+        assert not s.keep("r", 300_000_000, signature(doc), (1.3, 0.0), 1.0), change  # (the same again: no change)
+        assert s.keep("r", 400_000_000, signature(STATE), (1.4, 0.0), 1.0)  # back as it was: a change
     assert signature(STATE) == signature(STATE | {"agvPosition": {"x": 5.0}, "headerId": 9, "timestamp": "t"})
 
 
 @pytest.mark.parametrize("doc", [STATE, None], ids=["state", "visualization"])
 def test_a_position_off_the_plan_is_kept_at_once(doc):
+    doc = None if doc is None else signature(doc)
     s = Sampler()
     s.planned("r", ROUTE)
     s.keep("r", 0, doc, (10.0, 0.0), 1.0)
     assert not s.keep("r", 100_000_000, doc, (10.0, OFF_ROUTE_M - 0.1), 1.0)
     assert s.keep("r", 200_000_000, doc, (10.0, 13.0), 1.0)  # the 13 m jump
     assert not s.keep("r", 300_000_000, doc, (10.1, 0.0), 1.0)
+
+
+def test_a_decoded_state_and_its_json_change_together():
+    from transport.messages import State, decode, encode
+
+    a = decode(State, json.dumps({"headerId": 1, "timestamp": "2026-12-24T00:00:00.00Z", "version": "2.1.0", "manufacturer": "m",
+                                  "serialNumber": "r", "orderId": "o", "orderUpdateId": 0, "lastNodeId": "a", "lastNodeSequenceId": 0,
+                                  "nodeStates": [], "edgeStates": [], "driving": True, "actionStates": [],
+                                  "batteryState": {"batteryCharge": 90.0, "charging": False},
+                                  "agvPosition": {"x": 1.0, "y": 2.0, "theta": 0.0, "mapId": "m", "positionInitialized": True}}).encode())
+    moved = a.model_copy(update={"headerId": 2, "agvPosition": a.agvPosition.model_copy(update={"x": 3.0}),
+                                 "batteryState": a.batteryState.model_copy(update={"batteryCharge": 80.0})})
+    assert model_signature(moved) == model_signature(a) and signature(json.loads(encode(moved))) == signature(json.loads(encode(a)))
+    for change in ({"lastNodeId": "b"}, {"driving": False}, {"batteryState": a.batteryState.model_copy(update={"charging": True})}):
+        other = a.model_copy(update=change)
+        assert model_signature(other) != model_signature(a) and signature(json.loads(encode(other))) != signature(json.loads(encode(a)))
 
 
 def test_with_no_route_planned_a_position_is_not_judged_off_it():
