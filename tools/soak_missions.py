@@ -17,7 +17,7 @@ resident memory (VmRSS), its threads, its open file descriptors, and the size of
 It writes ``OUT/soak.csv`` (one row per mission) and ``OUT/soak.png`` (the four curves against
 the mission number), prints progress on stderr, and at the end the resident memory after the
 last mission as a ratio of its value after mission 50 (issue 38's target: within 5 %, with the
-threads and file descriptors constant). ``--missions`` can be cut short with Ctrl-C: what was
+threads and file descriptors constant). ``--missions`` can be cut short with Ctrl-C or SIGTERM: what was
 sampled is written all the same.
 """
 
@@ -248,6 +248,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     args.points = [p for p in args.points.split(",") if p]
     sys.path.insert(0, str(ROOT))
+
+    def stop(*_):
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM):  # (a run started in the background has SIGINT ignored: either stops it, what was sampled kept)
+        signal.signal(sig, stop)
     rows = read_csv(args.out / "soak.csv") if args.plot_only else soak(args)
     other = read_csv(args.compare) if args.compare else None
     if rows:
