@@ -46,12 +46,11 @@ def kind_of(topic: str) -> str:
 
 
 def without_repeats(path: Path, out: Path) -> int:
-    """A copy of the record without the trajectories sent again unchanged (the same samples and
-    stops as the robot's last one: a base release), as the link's diet sends them (issue 38,
-    item 2, another change): the size the record would have; zstd chunks of 256 kB as the
-    service's recorder writes them."""
-    import json
-
+    """A copy of the record with only the first trajectory sent to each robot: the link's diet
+    (issue 38, item 2, another change) sends one per order and again only on a re-plan, and
+    this patrol has none (no blockage, no robot lost; an update of the precedence releases base
+    and changes no route); the orders are kept as sent. The size the record would have; zstd
+    chunks of 256 kB as the service's recorder writes them."""
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
@@ -64,11 +63,9 @@ def without_repeats(path: Path, out: Path) -> int:
         for schema, channel, msg in reader.iter_messages(log_time_order=False):
             parsed = parse_robot_key(channel.topic)
             if parsed is not None and parsed[2] == "trajectory":
-                doc = json.loads(msg.data)
-                same = {k: v for k, v in doc.items() if k not in ("headerId", "timestamp", "orderUpdateId")}
-                if last.get(parsed[1]) == same:
+                if parsed[1] in last:
                     continue
-                last[parsed[1]] = same
+                last[parsed[1]] = True
             if schema.id not in sids:
                 sids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in ids:
@@ -144,7 +141,7 @@ def main(argv=None) -> int:
 def print_report(runs: list, args) -> None:
     print(f"# bench_retention — {time.strftime('%Y-%m-%d')}\n")
     print(f"{args.points} points, {args.robots} robots, 300 m x 200 m at 0.1 m; robots at 10 states/s of wall time\n")
-    print("| time factor | wall time | patrol (robot time) | record on disk | without the trajectories re-sent unchanged | "
+    print("| time factor | wall time | patrol (robot time) | record on disk | with one trajectory per robot | "
           "messages before compression | reports kept | audit |")
     print("|---|---|---|---|---|---|---|---|")
     for r in runs:
@@ -158,7 +155,7 @@ def print_report(runs: list, args) -> None:
     for k in kinds:
         print(f"| {k} | " + " | ".join(f"{r['by_kind'][k] / 1e6:.2f}" for r in runs) + " |")
     state = max(r["state_compacted"] for r in runs)
-    for what, key in (("as recorded", "bytes"), ("without the trajectories re-sent unchanged", "projected")):
+    for what, key in (("as recorded", "bytes"), ("with one trajectory per robot", "projected")):
         worst = max(r[key] for r in runs)
         year = args.keep_days * worst + args.keep_days * state
         print(f"\nA year of one patrol a day with keep_days {args.keep_days}, {what}: at most {args.keep_days} records on disk at once "
