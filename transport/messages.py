@@ -1,4 +1,4 @@
-"""Message models: VDA 5050 2.1 order, state, connection, instantActions, and our trajectory.
+"""Message models: VDA 5050 2.1 order, state, visualization, connection, instantActions, and our trajectory.
 
 Field names are the standard's (camelCase). The models are frozen pydantic models; ``encode``
 gives compact JSON bytes (fields in definition order, None left out), ``decode`` validates
@@ -25,7 +25,7 @@ MAX_ORDER_NODES = 5000  # an order longer than this is refused (a 200-point patr
 MAX_ITEMS = 20_000  # any JSON array longer than this is refused before validation (trajectories: MAX_SAMPLES)
 MAX_SAMPLES = 2_000_000  # trajectory samples per array (a 2 km route at 0.1 s is about 30 000)
 # smaller limits where nothing legitimate comes near them, so a flood of big junk costs less memory
-PAYLOAD_LIMITS = {"State": 256 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024, "Factsheet": 256 * 1024,
+PAYLOAD_LIMITS = {"State": 256 * 1024, "Visualization": 16 * 1024, "Connection": 64 * 1024, "Order": 2 * 1024 * 1024, "InstantActions": 256 * 1024, "Factsheet": 256 * 1024,
                   "mission request": 1024 * 1024}
 MAX_DEPTH = 32  # JSON nesting deeper than this is refused before parsing
 UINT32_MAX = 2**32 - 1  # VDA 5050's sequenceIds are uint32: a state's larger one is refused (SQLite keeps what it acknowledges)
@@ -216,6 +216,14 @@ class State(_Header):
     errors: tuple[Error, ...] = ()
     information: tuple[Info, ...] = ()
     safetyState: SafetyState = SafetyState()
+
+
+class Visualization(_Header):
+    """VDA 5050 visualization: the vehicle's position and velocity for display, sent more often
+    and far lighter than its state (every field but the header optional, as the standard has it)."""
+
+    agvPosition: AgvPosition | None = None
+    velocity: Velocity | None = None
 
 
 class Connection(_Header):

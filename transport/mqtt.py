@@ -154,7 +154,7 @@ class VehicleCap:
     def forget(self, vehicle) -> None:
         self.strangers.pop(vehicle, None)
 _CHUNK = re.compile(r"[A-Za-z0-9_.:-]{1,64}")  # a manufacturer or serial number usable in a Zenoh key
-_TO_ZENOH_LIMITS = {"state": "State", "connection": "Connection", "factsheet": "Factsheet", "visualization": "State"}
+_TO_ZENOH_LIMITS = {"state": "State", "connection": "Connection", "factsheet": "Factsheet", "visualization": "Visualization"}
 
 
 class MqttBridge:

@@ -140,7 +140,8 @@ def _payload(sample) -> bytes:
 
 class RobotLink:
     """A vehicle's VDA 5050 topics on a Zenoh session: it ``put``s ``state`` (reliable),
-    ``connection`` and ``factsheet`` (cached for late subscribers), holds its liveliness token,
+    ``visualization`` (dropped rather than queued when the link is congested: the next one is
+    as good), ``connection`` and ``factsheet`` (cached for late subscribers), holds its liveliness token,
     and ``subscribe``s to its ``order`` and ``trajectory`` (late joiner: the cached last one too)
     and ``instantActions`` (never cached: they act once). Callbacks get the bytes (b"": cleared)."""
 
@@ -151,6 +152,8 @@ class RobotLink:
         self.token = session.liveliness().declare_token(alive_key(manufacturer, serial))
         self.publishers = {t: (cached_publisher if t in self.CACHED else reliable_publisher)(session, robot_key(manufacturer, serial, t))
                            for t in ("state", *self.CACHED)}
+        self.publishers["visualization"] = session.declare_publisher(robot_key(manufacturer, serial, "visualization"),
+                                                                     congestion_control=zenoh.CongestionControl.DROP)
         self.subscribers = []
 
     def put(self, topic: str, data: bytes) -> None:

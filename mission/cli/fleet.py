@@ -235,7 +235,7 @@ def _cmd_demo(args) -> int:
 
     from mission.service.client import request_mission
     from mission.views.outputs import write_plan_outputs
-    from mission.sim.robot import RobotNode, simulated, limits_of
+    from mission.sim.robot import RobotNode, limits_of, link_rates, simulated
     from mission.service import MissionService
     from transport.loopback import Bus
 
@@ -255,7 +255,7 @@ def _cmd_demo(args) -> int:
     try:
         for r in site.config.robots:
             robots.append(RobotNode(bus.open(), simulated(site, r.id, told, _today(), speed=args.speed), rate_hz=10,
-                                    limits=limits_of(r)))
+                                    limits=limits_of(r), **link_rates(site)))
         time.sleep(0.5)  # let the sessions meet
         if args.console:
             console = _demo_console(bus, site, args)

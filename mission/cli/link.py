@@ -59,7 +59,7 @@ def _cmd_secure_config(args) -> int:
 
 def _cmd_robot(args) -> int:
     from mission.sim.motion import OwnStops
-    from mission.sim.robot import RobotNode, simulated, limits_of
+    from mission.sim.robot import RobotNode, limits_of, link_rates, simulated
     from transport.zenoh import DEFAULT_ENDPOINT, open_session
 
     _logging()
@@ -78,7 +78,7 @@ def _cmd_robot(args) -> int:
         sim = simulated(site, robot.id, _told(args.readings), _today(), speed=args.speed, obstacle=obstacle, slow=args.slow, stops=own)
     except ValueError as exc:  # (a point the site does not have)
         raise ConfigError(str(exc)) from None
-    options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max)}
+    options = {"rate_hz": args.rate, "log": _say, "limits": limits_of(robot, args.speed_max), **link_rates(site)}
     if args.mqtt_tls and not args.mqtt:
         raise UsageError("--mqtt-tls goes with --mqtt HOST:PORT (the robot's MQTT broker)")
     if args.mqtt_tls:
@@ -215,7 +215,8 @@ def _add_robot(sub) -> None:
     site_args(robot)
     robot.add_argument("--id", required=True, help="robot id in the site file")
     robot.add_argument("--speed", type=float, default=1.0, help="time factor: 10 drives ten times faster than real time (default 1)")
-    robot.add_argument("--rate", type=float, default=10.0, help="state messages per second (default 10)")
+    robot.add_argument("--rate", type=float, default=10.0, help="how often it looks at itself, per second (default 10): a state goes on each event "
+                       "and heartbeat, a position at the site's link.visualization_hz, never more often than this")
     robot.add_argument("--mqtt", metavar="HOST:PORT", help="be a plain VDA 5050 vehicle on this MQTT broker instead of Zenoh (patrol mqtt-bridge links it)")
     robot.add_argument("--mqtt-tls", metavar="CERTS", help="with --mqtt: connect with the robot's own certificate <id>.pem from CERTS")
     robot.add_argument("--speed-max", type=float, metavar="M_S", help="its factsheet's top speed (default: the site's vmax; below it, no orders)")

@@ -148,10 +148,37 @@ class ServiceCore:
             out += self.close_if_done(prog.mission)
         return out
 
+    def visualization(self, robot: str, vis, connection: str, now: float) -> list:
+        """A decoded VDA 5050 visualization on ``robot``'s key, from ``connection`` at service
+        time ``now``: where the robot is between its states (which come on events and a
+        heartbeat). From the connection and after the headerId of the last one taken, while
+        its states are trusted, its position and velocity go into its last state, and what hangs
+        on where it is follows: its base extended, a hold or a switch, an order not acknowledged
+        sent again. Recorded either way."""
+        prog = self.progress[robot]
+        st = prog.last_state
+        off = off_map(vis, self.bounds)
+        if off or vis.serialNumber != robot:
+            return [Refuse(robot, off or f"Visualization: the body names {vis.serialNumber}, the key is {robot}'s")]
+        seen = prog.visualized
+        trusted = self.trust.gates[robot].heard(connection, now)  # (from the source its states are taken from)
+        if not trusted or st is None or vis.agvPosition is None or self.trust.withheld(robot) \
+                or (seen is not None and seen[0] == connection and vis.headerId <= seen[1]):
+            return [Record(prog.mission if st is not None and st.orderId == prog.order_id else "")]
+        prog.visualized = (connection, vis.headerId)
+        prog.last_state = st.model_copy(update={"agvPosition": vis.agvPosition, "velocity": vis.velocity or st.velocity})
+        self.now = max(self.now, now)
+        self.passage.moved(prog, prog.last_state, now)
+        out: list = [*acknowledged(robot, prog, prog.last_state, now)]
+        if st.orderId != prog.order_id or not prog.mission or prog.finished:
+            return out + [Record("")]
+        return out + [Record(prog.mission), *self.passage.release(prog.mission, now)]
+
     def online(self, robot: str, connection: str) -> list:
         """The robot said ONLINE: its headerIds count afresh; it is asked for its state and factsheet, and sent its order again."""
         self.trust.gates[robot].new_connection(connection)
         op, prog = self.operator, self.progress[robot]
+        prog.visualized = None  # (its visualization's headerIds count afresh too)
         out: list = [Instant(prog.mission, robot, (("stateRequest", op._action_id("stateRequest", robot)), ("factsheetRequest", op._action_id("factsheetRequest", robot))))]
         if prog.mission in self.plans and not prog.finished and not prog.lost and not prog.cancel:
             out.append(Resend(prog.mission, robot, prog.update_id))  # (where no cache keeps it, as on MQTT; a duplicate is ignored)

@@ -1,5 +1,5 @@
-"""What Zenoh delivers to the mission service from its robots: each robot's ``state`` and
-``connection`` on its exact key (with access control a robot is told only of subscribers to its
+"""What Zenoh delivers to the mission service from its robots: each robot's ``state``,
+``visualization`` (its position between states) and ``connection`` on its exact key (with access control a robot is told only of subscribers to its
 own keys) and the robots' liveliness tokens. Each sample is counted, decoded, handed to the core
 under the service's lock and the decisions carried out (``MissionService.apply``); one that does
 not decode is refused and recorded as such, and a bug in handling one never stops the service.
@@ -11,7 +11,7 @@ from mission.service.common import log
 from mission.service.decisions import Record, Refuse
 from transport.errors import TransportError
 from transport.keys import alive_pattern, parse_alive_key, robot_key
-from transport.messages import Connection, State, decode
+from transport.messages import Connection, State, Visualization, decode
 from transport.zenoh import sample_connection, sample_is_put
 
 
@@ -23,7 +23,7 @@ class Inbox:
         session = service.session
         self.subscribers = []
         for r in service.site.config.robots:
-            for topic, handler in (("state", self.on_state), ("connection", self.on_connection)):
+            for topic, handler in (("state", self.on_state), ("visualization", self.on_visualization), ("connection", self.on_connection)):
                 self.subscribers.append(session.declare_subscriber(robot_key(r.manufacturer, r.id, topic),
                                                                    lambda sample, rid=r.id, h=handler: h(sample, rid)))
         self.subscribers.append(session.liveliness().declare_subscriber(alive_pattern(), self.on_alive, history=True))
@@ -54,6 +54,24 @@ class Inbox:
             except Exception:  # a bug must not stop the service
                 svc.counts["failures"] += 1
                 log.exception("state from %s not handled", robot_id)
+
+    def on_visualization(self, sample, robot_id: str) -> None:
+        """A visualization on ``robot_id``'s key: decoded, its position taken by the core
+        (``ServiceCore.visualization``), recorded as a state is."""
+        svc = self.service
+        key, payload = self._heard(sample)
+        try:
+            vis = decode(Visualization, payload)
+        except TransportError as exc:
+            vis, decisions = None, [Refuse(robot_id, str(exc))]
+        with svc.lock:
+            try:
+                if vis is not None:
+                    decisions = svc.core.visualization(robot_id, vis, sample_connection(sample), svc.clock())
+                svc.apply(decisions, key, payload, vis)
+            except Exception:  # a bug must not stop the service
+                svc.counts["failures"] += 1
+                log.exception("visualization from %s not handled", robot_id)
 
     def on_connection(self, sample, robot_id: str) -> None:
         """A connection message on ``robot_id``'s key: recorded; an ONLINE one told to the core (``ServiceCore.online``)."""

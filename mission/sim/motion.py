@@ -5,7 +5,10 @@ than the injected clock. ``mission.sim.robot`` puts it on a link.
 Order handling: a new orderId is taken when the robot is idle; the same orderId with a higher
 orderUpdateId is an update and must start at the robot's next node (the first node it has not
 reached; its last node once the order is done): the robot drives on to that node and does what
-the old order asked there, then follows the update's trajectory. A lower orderUpdateId is stale
+the old order asked there, then follows the update's trajectory. A trajectory goes once per
+route: an update that only releases more of it comes without one and is driven on the
+trajectory the robot has; one whose nodes are not on it and whose trajectory did not come is
+refused (``mission.vda.releases``). A lower orderUpdateId is stale
 and refused, an equal one is a duplicate and ignored. Refusals are reported in the state's
 ``errors``.
 
@@ -46,8 +49,10 @@ from transport.messages import (
     State,
     TrajectoryMessage,
     Velocity,
+    Visualization,
     timestamp,
 )
+from mission.vda.releases import off_route, same_route
 from mission.vda.reports import BLOCKED
 
 MAX_ERRORS = 8
@@ -175,7 +180,13 @@ class RobotSim:
                 got = (first.nodeId, first.sequenceId) if first else None
                 self._refuse("orderUpdateError", order, f"update must start at the {which} {want}, starts at {got}")
                 return False
-            self.stitches[order.orderUpdateId] = want
+            drives = self.queued[-1][1] if self.queued else self.trajectory
+            why = off_route(order, drives) if drives is not None and not self._pending_for(order) else ""
+            if why:  # (a route update's trajectory comes before its order: none came, so it cannot be driven)
+                self._refuse("orderUpdateError", order, f"update {order.orderUpdateId} is not on the route it drives ({why}) "
+                                                        "and no trajectory came for it")
+                return False
+            self.stitches[order.orderUpdateId] = want  # (a release too: a trajectory that still comes for it is taken over there)
             # (VDA 5050: action states are kept until a new order): those of the nodes passed and of
             # the stitching node; the nodes after it are replaced by the update's
             kept = {a.actionId for n in order.nodes for a in n.actions}
@@ -191,19 +202,42 @@ class RobotSim:
             # (VDA 5050: it stands at the new order's first node; the last node of the order before is no node of this one)
             self.last_node = (order.nodes[0].nodeId, order.nodes[0].sequenceId)
         self.order = order
-        if self.pending is not None and (self.pending.orderId, self.pending.orderUpdateId) == (order.orderId, order.orderUpdateId):
+        if self._pending_for(order):
             self._begin(self.pending, now)
+        elif self.trajectory is None and self.pending is not None and not off_route(order, self.pending):
+            self._begin(self.pending, now)  # (a late joiner: the route's trajectory came with an earlier update)
         return True
 
+    def waits_for_trajectory(self, order: Order) -> bool:
+        """Is ``order`` an update of its order that it could take but for its trajectory (not on
+        the route it drives, ``mission.vda.releases``, and none came for it yet)?"""
+        cur = self.order
+        if cur is None or order.orderId != cur.orderId or order.orderUpdateId <= cur.orderUpdateId or self.cancelled:
+            return False
+        drives = self.queued[-1][1] if self.queued else self.trajectory
+        return drives is not None and not self._pending_for(order) and off_route(order, drives) != ""
+
+    def _pending_for(self, order: Order) -> bool:
+        """Has the trajectory of exactly this update come already (before its order, as the service sends them)?"""
+        p = self.pending
+        return p is not None and (p.orderId, p.orderUpdateId) == (order.orderId, order.orderUpdateId)
+
     def accept_trajectory(self, msg: TrajectoryMessage, now: float) -> None:
+        """A trajectory message: the route of an update to come (kept until its order), of the
+        order it has (an update it took, taken over at its stitching node; or, driving nothing
+        yet, the route's trajectory of an earlier update that its order lies on:
+        ``mission.vda.releases``); a route it drives already changes nothing."""
         if msg.serialNumber != self.serial:
             return
-        if self.order is not None and (msg.orderId, msg.orderUpdateId) == (self.order.orderId, self.order.orderUpdateId):
-            have = [(t.orderId, t.orderUpdateId) for t in [self.trajectory, *(q for _s, q in self.queued)] if t is not None]
-            if (msg.orderId, msg.orderUpdateId) not in have:  # (a repeated trajectory changes nothing)
+        have = [t for t in [self.trajectory, *(q for _s, q in self.queued)] if t is not None]
+        if any((t.orderId, t.orderUpdateId) == (msg.orderId, msg.orderUpdateId) or same_route(t, msg) for t in have):
+            return  # (a repeated trajectory changes nothing)
+        cur = self.order
+        if cur is not None and msg.orderId == cur.orderId and msg.orderUpdateId <= cur.orderUpdateId:
+            if msg.orderUpdateId == cur.orderUpdateId or msg.orderUpdateId in self.stitches or (not have and not off_route(cur, msg)):
                 self._begin(msg, now)
-        else:
-            self.pending = msg
+            return  # (an older route than the one it drives: nothing to do)
+        self.pending = msg
 
     def _begin(self, msg: TrajectoryMessage, now: float) -> None:
         self.pending = None
@@ -213,8 +247,11 @@ class RobotSim:
             self._advance(now)
             return
         self.queued = []
-        self.trajectory, self.t_start = msg, now
-        self.last_node = (msg.stops[0].nodeId, msg.stops[0].sequenceId)
+        # it stands at its order's first node: the trajectory from when it leaves it (node 0: t = 0)
+        first = (self.order.nodes[0].nodeId, self.order.nodes[0].sequenceId) if self.order is not None else None
+        at = next((st for st in msg.stops if (st.nodeId, st.sequenceId) == first), msg.stops[0])
+        self.trajectory, self.t_start = msg, now - at.depart_s / self.rate
+        self.last_node = (at.nodeId, at.sequenceId)
 
     def stitch_node(self, now: float) -> tuple[tuple[str, int], str]:
         """Where an update must start: the last node of the base when the order has a horizon
@@ -312,8 +349,13 @@ class RobotSim:
                 return f"{e.errorType}: {e.errorDescription}"
         return "a duplicate of the order it has"
 
-    def state(self, now: float, stamp: str) -> State:
-        return reported_state(self, now, stamp)
+    def state(self, now: float, stamp: str, commit: bool = True) -> State:
+        """Its VDA 5050 state at ``now``, with the next headerId; ``commit=False``: a look at it
+        that is not sent (the headerId is used by the next state that is)."""
+        st = reported_state(self, now, stamp)
+        if commit:
+            self.header_id = st.headerId
+        return st
 
     def _action_states(self, now: float, tau: float | None = None) -> tuple[ActionState, ...]:
         tau = min(max(self._tau(now), 0.0), self.trajectory.t[-1]) if tau is None else tau
@@ -329,11 +371,10 @@ class RobotSim:
 
 
 def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
-    """The VDA 5050 state ``sim`` reports at ``now`` (its clock), stamped ``stamp``: where it is
-    on its order, what is left of it, its actions."""
+    """The VDA 5050 state ``sim`` reports at ``now`` (its clock), stamped ``stamp``, with the
+    headerId after its last: where it is on its order, what is left of it, its actions."""
     sim._advance(now)
-    sim.header_id += 1
-    base = {"headerId": sim.header_id, "timestamp": stamp, "manufacturer": sim.manufacturer, "serialNumber": sim.serial,
+    base = {"headerId": sim.header_id + 1, "timestamp": stamp, "manufacturer": sim.manufacturer, "serialNumber": sim.serial,
             "information": (Info(infoType=TIME_FACTOR_INFO, infoDescription=f"{sim.speed:g}", infoLevel="INFO"),)}
     battery = BatteryState(batteryCharge=100.0, charging=False)
     if sim.order is None or sim.trajectory is None:
@@ -350,13 +391,7 @@ def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
                      actionStates=(sim._failed if sim.cancelled else ()) + tuple(sim.instant), batteryState=battery,
                      errors=tuple(sim.errors))
     tr = sim.trajectory
-    tau = min(max(sim._tau(now), 0.0), tr.t[-1])
-    x, y, yaw, v = sim._sample(tau)
-    if sim.paused_at is not None and sim.paused_pose is not None:
-        x, y, yaw = sim.paused_pose
-    if sim.paused_at is not None or sim.standing_until is not None or sim.capped:
-        v = 0.0  # paused, stopped on its own, or waiting at its base's end
-    sim.pose = (x, y, yaw)
+    x, y, yaw, v, tau = driven(sim, now)
     seq = sim.last_node[1]
     done = tau >= tr.stops[-1].depart_s
     node_states = () if done else tuple(
@@ -369,6 +404,34 @@ def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
                  agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=sim.map_id, positionInitialized=True),
                  velocity=Velocity(vx=v, vy=0.0, omega=0.0), driving=bool(v > 1e-6 and not done), paused=sim.paused_at is not None,
                  actionStates=sim._action_states(now, tau) + tuple(sim.instant), batteryState=battery, errors=tuple(sim.errors))
+
+
+def driven(sim: RobotSim, now: float) -> tuple[float, float, float, float, float]:
+    """Where ``sim`` is at ``now`` on the trajectory it drives (it has one): x, y, yaw, its
+    speed (0 while paused, stopped on its own or waiting at its base's end) and the trajectory
+    time; kept as its pose."""
+    tr = sim.trajectory
+    tau = min(max(sim._tau(now), 0.0), tr.t[-1])
+    x, y, yaw, v = sim._sample(tau)
+    if sim.paused_at is not None and sim.paused_pose is not None:
+        x, y, yaw = sim.paused_pose
+    if sim.paused_at is not None or sim.standing_until is not None or sim.capped:
+        v = 0.0  # paused, stopped on its own, or waiting at its base's end
+    sim.pose = (x, y, yaw)
+    return x, y, yaw, v, tau
+
+
+def visualization(sim: RobotSim, now: float, stamp: str, header_id: int) -> Visualization:
+    """The VDA 5050 visualization ``sim`` sends at ``now``: its position and velocity, as its state would give them."""
+    sim._advance(now)
+    if sim.order is None or sim.trajectory is None:
+        (x, y, yaw), v = sim.pose, 0.0
+    else:
+        x, y, yaw, v, tau = driven(sim, now)
+        v = v if tau < sim.trajectory.stops[-1].depart_s else 0.0
+    return Visualization(headerId=header_id, timestamp=stamp, manufacturer=sim.manufacturer, serialNumber=sim.serial,
+                         agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=sim.map_id, positionInitialized=True),
+                         velocity=Velocity(vx=v, vy=0.0, omega=0.0))
 
 
 def carry_out_instant(sim: RobotSim, actions, now: float) -> None:

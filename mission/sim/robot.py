@@ -1,12 +1,20 @@
 """A simulated robot on a link (``RobotNode``): the simulated vehicle of ``mission.sim.motion``
 with late-joiner subscriptions to its order and trajectory, a liveliness token, ``connection``
-ONLINE/OFFLINE, its factsheet, and ``state`` at a steady rate, over Zenoh or MQTT; and
-``simulated``, a site's robot as a ``RobotSim``."""
+ONLINE/OFFLINE, its factsheet, ``state`` as VDA 5050 has it (on every event, and a heartbeat
+when nothing happens) and its position on the lighter ``visualization`` topic at a set rate,
+over Zenoh or MQTT; and ``simulated``, a site's robot as a ``RobotSim``.
+
+The rates are the site's (``link`` in the site file, ``link_rates``) and count in the robot's
+own time: at the real time factor that is wall time, and a robot simulated at 60x sends as
+many states and positions per patrol as a real one would. It looks at itself ``rate_hz``
+times a wall second: an event is reported within one such look, and faster than that no
+position goes out (at a high time factor that caps the visualization rate)."""
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 
 
@@ -26,7 +34,31 @@ from transport.messages import (
 )
 from transport.zenoh import RobotLink
 from transport.errors import TransportError
-from mission.sim.motion import ACTIONS, RobotSim
+from mission.sim.motion import ACTIONS, RobotSim, visualization
+from mission.site.models import LinkConfig
+
+# what makes a state an event (VDA 5050 2.1, 6.10: an order or update taken or refused, a node
+# passed, driving or paused changed, node, edge or action states, errors, the operating mode, ...):
+# any of these differing from the last state sent; the position and velocity alone do not
+EVENT_FIELDS = ("orderId", "orderUpdateId", "lastNodeId", "lastNodeSequenceId", "driving", "paused", "operatingMode", "nodeStates",
+                "edgeStates", "actionStates", "errors", "safetyState", "batteryState", "information", "zoneSetId")
+
+
+TRAJECTORY_WAIT_S = 5.0  # the longest a route update waits for its trajectory (clock seconds), then it is refused
+
+
+def what_changed(before: State | None, now: State) -> str:
+    """The first field that makes ``now`` an event beside the state sent ``before`` ('': only
+    the position, velocity and header moved)."""
+    if before is None:
+        return "first state"
+    return next((name for name in EVENT_FIELDS if getattr(before, name) != getattr(now, name)), "")
+
+
+def link_rates(site) -> dict:
+    """A RobotNode's rates as the site (mission.site.models.Site) sets them (``link``)."""
+    link = site.config.link
+    return {"heartbeat_s": link.state_heartbeat_s, "visualization_hz": link.visualization_hz}
 
 def limits_of(robot, speed_max: float | None = None) -> dict:
     """The factsheet limits of a simulated robot made to a site's robot (mission.site.models.RobotConfig):
@@ -69,12 +101,20 @@ class RobotNode:
 
     def __init__(self, session, sim: RobotSim, rate_hz: float = 10.0, clock: Callable[[], float] = time.monotonic,
                  wall: Callable[[], float] = time.time, log: Callable[[str], None] = lambda _m: None, limits: dict | None = None,
-                 link=None):
-        """``limits``: speed_max, acceleration_max, deceleration_max, radius for its factsheet
+                 link=None, heartbeat_s: float = LinkConfig().state_heartbeat_s, visualization_hz: float = LinkConfig().visualization_hz):
+        """``rate_hz``: how often it looks at itself (wall time); ``heartbeat_s``: a state at
+        least this often (robot seconds); ``visualization_hz``: positions per robot second (0:
+        none). ``limits``: speed_max, acceleration_max, deceleration_max, radius for its factsheet
         (published at start, cached, and again on a factsheetRequest); None: no factsheet.
         ``link``: where it talks (default: ``session``, a Zenoh session)."""
         self.session, self.sim, self.rate_hz, self.clock, self.wall, self.log = session, sim, rate_hz, clock, wall, log
+        self.heartbeat_s, self.visualization_hz = heartbeat_s, visualization_hz
         self.limits = limits
+        self.last_sent: State | None = None  # the last state sent, and when (clock time)
+        self.last_sent_at = 0.0
+        self.visualization_at: float | None = None  # when the last visualization went (clock time)
+        self.visualization_header = 0  # (VDA 5050: headerIds count per topic)
+        self.sent = Counter()  # states sent: "event" (with why), "heartbeat", "asked"
         self._lock = threading.Lock()
         self._sending = threading.Lock()  # one state put at a time, in headerId order
         self._stop = threading.Event()
@@ -84,6 +124,9 @@ class RobotNode:
         self.failures = 0  # handling raised: a bug (the robot goes on)
         self.muted_until = 0.0  # clock time until which no state is sent (mute(): a link that drops reports)
         self.drop_orders = 0  # the next this many orders are lost on the way (a lossy link, for tests)
+        # a route update's trajectory is sent just before its order, but comes on another subscriber and
+        # takes far longer to decode: an update that waits for its trajectory is kept aside until it comes
+        self.parked: tuple | None = None  # (order, clock time it is refused at if its trajectory has not come)
         self.publish_factsheet()
         self._connection("ONLINE")
         self.link.subscribe({"order": self._on_order, "trajectory": self._on_trajectory, "instantActions": self._on_instant})
@@ -131,6 +174,13 @@ class RobotNode:
         order = self._decode(Order, data)
         if order is None:
             return
+        with self._lock:
+            if self.sim.waits_for_trajectory(order):  # (taken or refused when its trajectory comes, or at the deadline)
+                self.parked = (order, self.clock() + TRAJECTORY_WAIT_S)
+                return
+        self._handle_order(order)
+
+    def _handle_order(self, order: Order) -> None:
         try:
             with self._lock:
                 taken = self.sim.accept_order(order, self.clock())
@@ -142,6 +192,16 @@ class RobotNode:
                  + ("taken" if taken else f"not taken: {self.sim.refusal(order)}"))
         self.publish_state()  # (VDA 5050: a state on every event; an order taken or refused is one)
 
+    def _parked_due(self, traj=None) -> None:
+        """The update kept aside for its trajectory, handled now if ``traj`` is its trajectory or its time is up."""
+        with self._lock:
+            parked = self.parked
+            if parked is None or not (self.clock() >= parked[1] or (
+                    traj is not None and (traj.orderId, traj.orderUpdateId) == (parked[0].orderId, parked[0].orderUpdateId))):
+                return
+            self.parked = None
+        self._handle_order(parked[0])
+
     def _on_trajectory(self, data: bytes) -> None:
         self.received["trajectory"] += 1
         if not data:
@@ -151,6 +211,7 @@ class RobotNode:
             try:
                 with self._lock:
                     self.sim.accept_trajectory(msg, self.clock())
+                self._parked_due(msg)
             except Exception as exc:
                 self.failures += 1
                 self.log(f"{self.sim.serial}: trajectory handling failed: {exc!r}")
@@ -180,19 +241,52 @@ class RobotNode:
             self.link.put("factsheet", encode(fs))
 
     def publish_state(self) -> State:
+        """Send its state now (an event: an order taken or refused, instant actions carried out, a stateRequest)."""
+        return self._state(lambda _st: "asked")
+
+    def _state(self, why_of) -> State | None:
+        """Its state now, sent if ``why_of(state)`` says why (a kind of event, or 'heartbeat');
+        None when it is not sent."""
         with self._sending:  # (headerIds go out in the order they are given: the cycle and an event's state never swap)
             with self._lock:
-                st = self.sim.state(self.clock(), timestamp(self.wall()))
+                now = self.clock()
+                st = self.sim.state(now, timestamp(self.wall()), commit=False)
+                why = why_of(st)
+                if not why:
+                    return None
+                self.sim.header_id = st.headerId
+                self.last_sent, self.last_sent_at = st, now
+            self.sent["heartbeat" if why == "heartbeat" else "asked" if why == "asked" else "event"] += 1
             self.link.put("state", encode(st))
         return st
+
+    def _cycle(self) -> None:
+        """One look at itself: a state if something happened or the heartbeat is due, a position if one is due."""
+        speed = self.sim.speed  # (robot seconds per clock second)
+
+        def why(st: State) -> str:
+            return what_changed(self.last_sent, st) or ("heartbeat" if (self.clock() - self.last_sent_at) * speed >= self.heartbeat_s else "")
+
+        self._state(why)
+        if self.visualization_hz <= 0:
+            return
+        now = self.clock()
+        if self.visualization_at is not None and (now - self.visualization_at) * speed < 1.0 / self.visualization_hz - 1e-9:
+            return
+        with self._lock:
+            self.visualization_header += 1
+            vis = visualization(self.sim, now, timestamp(self.wall()), self.visualization_header)
+        self.visualization_at = now
+        self.link.put("visualization", encode(vis))
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
         next_t = self.clock()
         while not self._stop.is_set():
             try:
+                self._parked_due()
                 if self.clock() >= self.muted_until:
-                    self.publish_state()
+                    self._cycle()
             except Exception as exc:  # keep reporting: a robot must not die of one bad cycle
                 self.log(f"{self.sim.serial}: state cycle failed: {exc}")
             next_t += period

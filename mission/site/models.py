@@ -147,6 +147,19 @@ class PlannerConfig(_Model):
                                           "default: the whole route released")
 
 
+class LinkConfig(_Model):
+    """How a robot reports over its link (VDA 5050 ``state`` and ``visualization``), in the
+    robot's own time (at the real time factor, wall time): a simulated robot at 60x reports as
+    often per patrol as a real one, so what a patrol sends is the same whatever the factor."""
+
+    state_heartbeat_s: float = Field(30.0, ge=1.0, le=600.0, description="a state at least this often (robot seconds) when "
+                                     "nothing happens; on every event at once")
+    visualization_hz: float = Field(2.0, ge=0.0, le=50.0, description="positions per robot second on the visualization topic "
+                                    "(0: none)")
+    horizon_nodes: int | None = Field(8, ge=1, le=10_000, description="an order carries at most this many unreleased nodes "
+                                      "past its base (its horizon); none: the whole route")
+
+
 class RobotConfig(_Model):
     """One robot: its start pose and its motion limits (units in the README)."""
 
@@ -275,6 +288,7 @@ class SiteConfig(_Model):
     site: str = Field(pattern=ID_PATTERN)
     map: str
     planner: PlannerConfig = PlannerConfig()
+    link: LinkConfig = LinkConfig()
     robots: tuple[RobotConfig, ...] = Field(min_length=1, max_length=MAX_ROBOTS)
     inspection: tuple[PointConfig, ...] = Field(min_length=1, max_length=MAX_POINTS)
     schedule: tuple[ScheduleEntry, ...] = Field((), max_length=MAX_SCHEDULE)

@@ -8,10 +8,12 @@ actionParameters). Edges are the route between consecutive nodes, with ``maxSpee
 highest planned speed on it), ``length`` and the smoothed path as a degree-1 NURBS. Node
 sequenceIds are even (node k of a plan is ``start + 2k``; an update goes on from the stitching
 node's), edge ones odd, as VDA 5050 counts them. Only the nodes up to ``through`` are released
-(the base; by default those planned within ``release_s`` seconds, or all); the rest is the
-horizon, which the service releases by order updates (``from_node``: such an update, from
-where the base ended). The trajectory message carries the route as the robot drives it
-(``RobotPlan.drive``: without the plan's waits for other robots, which the base enforces).
+(the base; by default those planned within ``release_s`` seconds, or all); after it come at
+most ``horizon`` nodes not released (the horizon), which the service releases by order
+updates (``from_node``: such an update, from where the base ended). The trajectory message
+carries the whole route as the robot drives it (``RobotPlan.drive``: without the plan's waits
+for other robots, which the base enforces), once per route: an update that only extends the
+base comes without one (``mission.vda.releases``: how the robot tells the two apart).
 """
 
 from __future__ import annotations
@@ -115,26 +117,36 @@ def _nurbs(line, s0: float, s1: float, spacing: float = NURBS_SPACING_M) -> Nurb
 
 
 def build_order(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
-                release_s: float | None = None, from_node: int = 0, through: int | None = None) -> tuple[Order, TrajectoryMessage]:
-    """The order and trajectory message of one robot plan in mission ``mission_id`` (its orderId
+                release_s: float | None = None, from_node: int = 0, through: int | None = None, horizon: int | None = None,
+                route_update: int | None = None) -> tuple[Order, TrajectoryMessage]:
+    """The order (``order_message``) and the route's trajectory message (``trajectory_message``,
+    named by orderUpdateId ``route_update``, default ``update_id``) of one robot plan."""
+    order = order_message(rp, mission_id, update_id, header_id, stamp, map_id, release_s, from_node, through, horizon)
+    return order, trajectory_message(rp, mission_id, update_id if route_update is None else route_update, header_id, stamp, map_id)
+
+
+def order_message(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, stamp: str, map_id: str,
+                  release_s: float | None = None, from_node: int = 0, through: int | None = None, horizon: int | None = None) -> Order:
+    """The VDA 5050 order of one robot plan in mission ``mission_id`` (its orderId
     ``mission.site.nodes.order_of``: the robot's own), from node ``from_node`` on (an update
-    that extends the base: its first node is where the robot's base ended, and the trajectory
-    starts when it leaves it), released through node ``through`` (default: the nodes planned
-    within ``release_s`` seconds, all when None), the rest as the horizon."""
+    that extends the base: its first node is where the robot's base ended), released through
+    node ``through`` (default: the nodes planned within ``release_s`` seconds, all when None),
+    then at most ``horizon`` nodes not released (None: the rest of the route), as VDA 5050 has
+    an update carry the stitching node, the new base and the horizon."""
     robot = rp.robot
     order_id = order_of(mission_id, robot.id)
     timed = rp.drive or rp.timed
     traj = timed.trajectory
     nodes = order_nodes(rp)
     base_end = released_through(rp, from_node, release_s, nodes) if through is None else max(through, from_node)
+    last = len(nodes) - 1 if horizon is None else min(len(nodes) - 1, base_end + horizon)
     line = _polyline(rp)
     first = nodes[from_node]
-    t0 = first.depart_s if from_node else 0.0
-    th0 = rp.start.pose[2] if from_node == 0 else _yaw(traj, t0)
+    th0 = rp.start.pose[2] if from_node == 0 else _yaw(traj, first.depart_s)
     out_nodes = [Node(nodeId=first.id, sequenceId=first.seq, released=True,
                       nodePosition=NodePosition(x=first.x, y=first.y, theta=th0, allowedDeviationXY=0.2, mapId=map_id))]
-    edges, etas = [], [StopEta(nodeId=first.id, sequenceId=first.seq, eta_s=0.0, depart_s=0.0)]
-    for k in range(from_node + 1, len(nodes)):
+    edges = []
+    for k in range(from_node + 1, last + 1):
         n, prev = nodes[k], nodes[k - 1]
         released = k <= base_end
         actions = ()
@@ -156,15 +168,23 @@ def build_order(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, 
         edges.append(Edge(edgeId=f"{prev.id}->{n.id}#{n.seq - 1}", sequenceId=n.seq - 1, released=released,
                           startNodeId=prev.id, endNodeId=n.id, maxSpeed=min(max(vmax_edge, 1e-3), robot.vmax),
                           length=max(n.s_m - prev.s_m, 0.0), trajectory=_nurbs(line, prev.s_m, n.s_m)))
-        etas.append(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s - t0, depart_s=n.depart_s - t0))
-    header = {"headerId": header_id, "timestamp": stamp, "manufacturer": robot.manufacturer, "serialNumber": robot.id}
-    order = Order(**header, orderId=order_id, orderUpdateId=update_id, nodes=tuple(out_nodes), edges=tuple(edges))
-    keep = traj.t >= t0 - 1e-9  # (an update that extends the base: the trajectory from where it leaves the stitching node)
-    samples = {k: tuple(float(v) for v in getattr(traj, k)[keep]) for k in ("t", "x", "y", "yaw", "v", "a", "s")}
-    if from_node:
-        samples["t"] = tuple(max(t - t0, 0.0) for t in samples["t"])
-    message = TrajectoryMessage(**header, orderId=order_id, orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=tuple(etas), **samples)
-    return order, message
+    return Order(headerId=header_id, timestamp=stamp, manufacturer=robot.manufacturer, serialNumber=robot.id, orderId=order_id,
+                 orderUpdateId=update_id, nodes=tuple(out_nodes), edges=tuple(edges))
+
+
+def trajectory_message(rp: RobotPlan, mission_id: str, update_id: int, header_id: int, stamp: str, map_id: str) -> TrajectoryMessage:
+    """Our trajectory message of one robot plan: the whole route as the robot drives it, from
+    its node 0 (t = 0 there), every node's ETA. It goes once per route (the order's first
+    update, and each route update), named by the orderUpdateId it came with
+    (``update_id``); the updates that only release more of it come without one, and the robot
+    drives them on it (``mission.vda.releases``)."""
+    robot = rp.robot
+    traj = (rp.drive or rp.timed).trajectory
+    etas = tuple(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s if k else 0.0, depart_s=n.depart_s if k else 0.0)
+                 for k, n in enumerate(order_nodes(rp)))  # (the robot stands at node 0 when its trajectory begins)
+    samples = {k: tuple(float(v) for v in getattr(traj, k)) for k in ("t", "x", "y", "yaw", "v", "a", "s")}
+    return TrajectoryMessage(headerId=header_id, timestamp=stamp, manufacturer=robot.manufacturer, serialNumber=robot.id,
+                             orderId=order_of(mission_id, robot.id), orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=etas, **samples)
 
 
 def _yaw(traj, t: float) -> float:

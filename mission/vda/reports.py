@@ -107,6 +107,16 @@ class StateGate:
         if self.trusted is not None and self.trusted.connection == connection:
             self.trusted = None
 
+    def heard(self, connection: str, now_s: float) -> bool:
+        """The robot's visualization (its position between states, which come on events and a
+        heartbeat) came on ``connection``: is it the connection of the stream taken? Then that
+        stream is heard now, as if a state had come: a robot quiet between events is no silent
+        source (a new stream, a forger's, does not take its place for being quiet)."""
+        if self.trusted is None or self.trusted.connection != connection:
+            return False
+        self.trusted.last = max(self.trusted.last, now_s)
+        return True
+
     def admit(self, serial: str, manufacturer: str, header_id: int, stamp: str, connection: str, now_s: float) -> Verdict:
         if serial != self.robot or manufacturer != self.manufacturer:
             return Verdict(False, f"the body names {manufacturer}/{serial}, the key is {self.manufacturer}/{self.robot}'s", refused=True)
@@ -236,6 +246,7 @@ class RobotProgress:
     held: tuple | None = None  # (node, service time, needs): it stands held at a gate of the precedence
     acked: int = -1  # the highest sequenceId it has had released under its order, as its reports show (``acked``)
     released: dict = field(default_factory=dict)  # orderUpdateId -> the last sequenceId that update released (as sent)
+    visualized: tuple | None = None  # (connection, headerId) of the last visualization taken: its position between states
     still_since: float | None = None  # service time since which its reported position has not moved
     last_xy: tuple | None = None  # its last reported position
 

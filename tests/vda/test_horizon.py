@@ -10,9 +10,10 @@ import pytest
 from mission.site.loading import load_site
 from mission.planning.plan import plan_site
 from mission.sim.robot import simulated
-from mission.vda.orders import build_order, order_nodes, released_through
+from mission.vda.orders import build_order, order_message, order_nodes, released_through
+from mission.vda.releases import off_route
 from tests.sites import make_site
-from transport.messages import Order, decode, timestamp
+from transport.messages import Order, TrajectoryMessage, decode, timestamp
 
 RELEASE_S = 40.0
 
@@ -36,12 +37,14 @@ def test_only_the_stops_within_the_window_are_released_and_the_rest_is_the_horiz
     assert order.nodes[: len(released)] == tuple(released)  # the base is the order's beginning
     assert all(etas[n.sequenceId] <= RELEASE_S for n in released[1:] if n.sequenceId != released[1].sequenceId)  # never ahead of the window
     assert [e.released for e in order.edges] == [n.released for n in order.nodes[1:]]
-    # an update extending the base: from the base's end, the trajectory from where it leaves it
+    # the trajectory is the whole route, from node 0, every node's ETA in it
+    assert [(s.nodeId, s.sequenceId) for s in traj.stops] == [(n.id, n.seq) for n in order_nodes(rp)]
+    assert np.isclose(traj.x[0], rp.timed.trajectory.x[0]) and len(traj.t) == len(rp.timed.trajectory.t)
+    # an update extending the base: from the base's end, a release driven on that trajectory (none of its own)
     k = released_through(rp, 0, RELEASE_S)  # (the node its base ends at)
-    upd, utraj = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
+    upd = order_message(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
     assert (upd.nodes[0].nodeId, upd.nodes[0].sequenceId) == (released[-1].nodeId, released[-1].sequenceId)
-    t0 = order_nodes(rp)[k].depart_s
-    assert np.isclose(utraj.x[0], np.interp(t0 + utraj.t[0], rp.timed.trajectory.t, rp.timed.trajectory.x), atol=1e-6)
+    assert off_route(upd, traj) == ""
 
 
 def test_the_robot_never_drives_past_its_base_and_goes_on_when_it_is_extended(site, plan):
@@ -61,14 +64,16 @@ def test_the_robot_never_drives_past_its_base_and_goes_on_when_it_is_extended(si
     k = released_through(rp, 0, RELEASE_S)
     bad, _ = build_order(rp, plan.mission_id, 1, 2, timestamp(0), "m", release_s=RELEASE_S, from_node=k - 1)
     assert not sim.accept_order(bad, wait) and "last base node" in sim.errors[-1].errorDescription
-    upd, utraj = build_order(rp, plan.mission_id, 1, 3, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
-    assert sim.accept_order(upd, wait)
-    sim.accept_trajectory(utraj, wait)
+    upd = order_message(rp, plan.mission_id, 1, 3, timestamp(0), "m", release_s=RELEASE_S, from_node=k)
+    assert sim.accept_order(upd, wait)  # (a release: no trajectory comes with it)
     soon = sim.state(wait + 0.5, timestamp(wait + 0.5))  # it goes on from where it waited, without a jump
     assert np.hypot(soon.agvPosition.x - end.nodePosition.x, soon.agvPosition.y - end.nodePosition.y) < 0.5
-    nxt = utraj.stops[1]
-    later = sim.state(wait + nxt.eta_s + 0.5, timestamp(wait + nxt.eta_s + 0.5))  # ... and reaches the next stop on time
+    at = next(i for i, s in enumerate(traj.stops) if s.sequenceId == end.sequenceId)
+    nxt = traj.stops[at + 1]
+    t = wait + nxt.eta_s - traj.stops[at].depart_s + 0.5
+    later = sim.state(t, timestamp(t))  # ... and reaches the next stop on time
     assert (later.lastNodeId, later.lastNodeSequenceId) == (nxt.nodeId, nxt.sequenceId)
+    assert sim.trajectory is traj  # on the trajectory it had
 
 
 def test_a_patrol_with_a_horizon_runs_to_its_end_over_zenoh_its_base_extended_as_it_drives(site, tmp_path):
@@ -98,9 +103,15 @@ def test_a_patrol_with_a_horizon_runs_to_its_end_over_zenoh_its_base_extended_as
     for o in orders:  # every order keeps a horizon until its last part is released, and its base is its beginning
         flags = [n.released for n in o.nodes]
         assert flags[0] and flags == sorted(flags, reverse=True)
+        assert flags.count(False) <= site.config.link.horizon_nodes  # (the horizon bounded)
     assert any(not all(n.released for n in o.nodes) for o in orders)
-    events = [json.loads(d)["kind"] for t, _s, _l, d in read(record).messages if t == "patrol/events"]
-    assert events.count("base extended") >= 1 and events.count("update") == 1
+    events = [json.loads(d) for t, _s, _l, d in read(record).messages if t == "patrol/events"]
+    kinds = [e["kind"] for e in events]
+    assert kinds.count("base extended") >= 1 and kinds.count("update") == 1
+    # the trajectory went with the order and with the route update, never with a base extended
+    replan = next(int(e["text"].split()[-1]) for e in events if e["kind"] == "update" and e.get("robot") == rid)
+    trajs = [decode(TrajectoryMessage, d) for t, _s, _l, d in read(record).messages if t.endswith(f"/{rid}/trajectory")]
+    assert [tr.orderUpdateId for tr in trajs] == [0, replan] and len(orders) > 2
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
