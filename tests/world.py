@@ -282,8 +282,8 @@ class World:
             self.refusing.discard(rid)
             sim._refuse("validationError", order, "refused for the test")
             return
-        if sim.accept_order(order, self.t):
-            sim.accept_trajectory(traj, self.t)
+        sim.accept_trajectory(traj, self.t)  # (first, as the service sends them: a route update is refused without its trajectory)
+        sim.accept_order(order, self.t)
 
     def apply(self, decisions) -> None:
         for d in decisions:

@@ -51,10 +51,13 @@ def say(text: str) -> None:
 
 
 class Tally:
-    """Bytes and samples per (robot, topic) of everything on ``patrol/**``."""
+    """Bytes and samples per (robot, topic) of everything on ``patrol/**`` from the dispatch on
+    (the first order or trajectory: what idle robots send while the patrol is planned would be
+    counted ``speed`` times over)."""
 
     def __init__(self):
         self.bytes, self.count, self.lock = Counter(), Counter(), threading.Lock()
+        self.started = False
 
     def on_sample(self, sample) -> None:
         key = str(sample.key_expr)
@@ -62,6 +65,9 @@ class Tally:
         robot, topic = (parsed[1], parsed[2]) if parsed is not None else ("(service)", key.split("/", 2)[-1])
         n = len(sample.payload.to_bytes())
         with self.lock:
+            self.started = self.started or topic in ("order", "trajectory")
+            if not self.started:
+                return
             self.bytes[(robot, topic)] += n
             self.count[(robot, topic)] += 1
 

@@ -97,7 +97,7 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
              "key_exprs": [k for r in robots for k in _robot_keys(r, ["order", "instantActions", "trajectory", "state", "connection",
                                                                           "factsheet", "visualization"])]},
         ]
-        states = [k for r in robots for k in _robot_keys(r, ["state"])]  # (the console's map: heard, never sent)
+        states = [k for r in robots for k in _robot_keys(r, ["state", "visualization"])]  # (the console's map: heard, never sent)
         rules += [{"id": "operator subscribes to the robots", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
                    "key_exprs": states},
                   {"id": "operator hears the robots", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": states}]
@@ -107,9 +107,9 @@ def access_control(robots: Sequence[str], service_cn: str = SERVICE_CN, operator
     for r in robots:
         rules += [
             {"id": f"{r} reports", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet"])},
+             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet", "visualization"])},
             {"id": f"{r} is heard", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
-             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet"])},  # (a publisher sends only when it knows of a subscriber)
+             "key_exprs": _robot_keys(r, ["state", "connection", "factsheet", "visualization"])},  # (a publisher sends only when it knows of a subscriber)
             {"id": f"{r} is alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
              "key_exprs": [alive_pattern(r)]},
             {"id": f"{r} listens", "permission": "allow", "flows": ["ingress", "egress"],

@@ -1,5 +1,5 @@
-"""The console's side of Zenoh: the robots' states as they come (on the same VDA 5050 keys the
-service reads), the sites the link answers for, and the questions and requests to a site's
+"""The console's side of Zenoh: the robots' states and positions (``visualization``) as they
+come (on the same VDA 5050 keys the service reads), the sites the link answers for, and the questions and requests to a site's
 service (its ``console``, ``missions``, ``blockages``, ``control``, ``alarms`` and ``schedule`` queryables).
 A site's "what moves" is asked once a second while a page follows it, shared by every page."""
 
@@ -13,7 +13,7 @@ from mission.errors import RequestError
 from transport.errors import TransportError
 from transport.keys import (PREFIX, alarms_key, anywhere, blockages_key, console_key, control_key, fleet_key, missions_key,
                             parse_robot_key, schedule_key, split_namespace)
-from transport.messages import State, decode
+from transport.messages import State, Visualization, decode
 
 LIVE_EVERY_S = 1.0  # what moves, asked of a followed site's service this often
 FOLLOW_S = 10.0  # a site no page has asked of for this long is no longer followed
@@ -36,8 +36,9 @@ class ConsoleLink:
         self.heard: dict = {}  # site -> the Unix time it last answered
         self.namespaces: dict = {} if site is None else {site: ""}
         self._sites: tuple = (0.0, [])
-        key = f"{PREFIX}/*/*/state"
+        key, vis = f"{PREFIX}/*/*/state", f"{PREFIX}/*/*/visualization"  # (states on events, positions between them)
         self.subscriber = session.declare_subscriber(key if site is not None else anywhere(key), self._on_state)
+        self.visualizations = session.declare_subscriber(vis if site is not None else anywhere(vis), self._on_state)
         self.closed = threading.Event()
         self.worker = threading.Thread(target=self._follow, name="console-live", daemon=True)
         self.worker.start()
@@ -48,16 +49,19 @@ class ConsoleLink:
         parsed = parse_robot_key(key)
         if parsed is None:
             return
+        model = State if parsed[2] == "state" else Visualization
         try:
-            st = decode(State, sample.payload.to_bytes())
+            st = decode(model, sample.payload.to_bytes())
         except TransportError:
             return  # (what the service refuses, the console does not draw)
         pos = st.agvPosition
         if pos is None or st.serialNumber != parsed[1]:
             return
         with self.lock:
-            self.positions[(ns, parsed[1])] = {"x": round(pos.x, 3), "y": round(pos.y, 3), "theta": round(pos.theta, 3), "at": time.time(),
-                                               "driving": bool(st.driving), "paused": bool(st.paused), "header": st.headerId}
+            was = self.positions.get((ns, parsed[1]), {})
+            flags = ({"driving": bool(st.driving), "paused": bool(st.paused), "header": st.headerId} if model is State  # (a position alone: as its last state said)
+                     else {k: was.get(k, False if k != "header" else 0) for k in ("driving", "paused", "header")})
+            self.positions[(ns, parsed[1])] = {"x": round(pos.x, 3), "y": round(pos.y, 3), "theta": round(pos.theta, 3), "at": time.time(), **flags}
             self.version += 1
 
     def robots_at(self, site: str) -> dict:
@@ -162,7 +166,8 @@ class ConsoleLink:
 
     def close(self) -> None:
         self.closed.set()
-        try:
-            self.subscriber.undeclare()
-        except Exception:
-            pass
+        for sub in (self.subscriber, self.visualizations):
+            try:
+                sub.undeclare()
+            except Exception:
+                pass

@@ -203,9 +203,9 @@ class RobotSim:
             self.last_node = (order.nodes[0].nodeId, order.nodes[0].sequenceId)
         self.order = order
         if self._pending_for(order):
-            self._begin(self.pending, now)
+            begin_route(self, self.pending, now)
         elif self.trajectory is None and self.pending is not None and not off_route(order, self.pending):
-            self._begin(self.pending, now)  # (a late joiner: the route's trajectory came with an earlier update)
+            begin_route(self, self.pending, now)  # (a late joiner: the route's trajectory came with an earlier update)
         return True
 
     def waits_for_trajectory(self, order: Order) -> bool:
@@ -223,35 +223,7 @@ class RobotSim:
         return p is not None and (p.orderId, p.orderUpdateId) == (order.orderId, order.orderUpdateId)
 
     def accept_trajectory(self, msg: TrajectoryMessage, now: float) -> None:
-        """A trajectory message: the route of an update to come (kept until its order), of the
-        order it has (an update it took, taken over at its stitching node; or, driving nothing
-        yet, the route's trajectory of an earlier update that its order lies on:
-        ``mission.vda.releases``); a route it drives already changes nothing."""
-        if msg.serialNumber != self.serial:
-            return
-        have = [t for t in [self.trajectory, *(q for _s, q in self.queued)] if t is not None]
-        if any((t.orderId, t.orderUpdateId) == (msg.orderId, msg.orderUpdateId) or same_route(t, msg) for t in have):
-            return  # (a repeated trajectory changes nothing)
-        cur = self.order
-        if cur is not None and msg.orderId == cur.orderId and msg.orderUpdateId <= cur.orderUpdateId:
-            if msg.orderUpdateId == cur.orderUpdateId or msg.orderUpdateId in self.stitches or (not have and not off_route(cur, msg)):
-                self._begin(msg, now)
-            return  # (an older route than the one it drives: nothing to do)
-        self.pending = msg
-
-    def _begin(self, msg: TrajectoryMessage, now: float) -> None:
-        self.pending = None
-        stitch = self.stitches.pop(msg.orderUpdateId, None)
-        if stitch is not None and self.trajectory is not None and self.trajectory.orderId == msg.orderId:
-            self.queued.append((stitch, msg))  # an update: taken over when the robot leaves the stitching node
-            self._advance(now)
-            return
-        self.queued = []
-        # it stands at its order's first node: the trajectory from when it leaves it (node 0: t = 0)
-        first = (self.order.nodes[0].nodeId, self.order.nodes[0].sequenceId) if self.order is not None else None
-        at = next((st for st in msg.stops if (st.nodeId, st.sequenceId) == first), msg.stops[0])
-        self.trajectory, self.t_start = msg, now - at.depart_s / self.rate
-        self.last_node = (at.nodeId, at.sequenceId)
+        take_trajectory(self, msg, now)
 
     def stitch_node(self, now: float) -> tuple[tuple[str, int], str]:
         """Where an update must start: the last node of the base when the order has a horizon
@@ -404,6 +376,41 @@ def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
                  agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=sim.map_id, positionInitialized=True),
                  velocity=Velocity(vx=v, vy=0.0, omega=0.0), driving=bool(v > 1e-6 and not done), paused=sim.paused_at is not None,
                  actionStates=sim._action_states(now, tau) + tuple(sim.instant), batteryState=battery, errors=tuple(sim.errors))
+
+
+def take_trajectory(sim: RobotSim, msg: TrajectoryMessage, now: float) -> None:
+    """A trajectory message: the route of an update to come (kept until its order), of the
+    order it has (an update it took, taken over at its stitching node; or, driving nothing
+    yet, the route's trajectory of an earlier update that its order lies on:
+    ``mission.vda.releases``); a route it drives already changes nothing."""
+    if msg.serialNumber != sim.serial:
+        return
+    have = [t for t in [sim.trajectory, *(q for _s, q in sim.queued)] if t is not None]
+    if any((t.orderId, t.orderUpdateId) == (msg.orderId, msg.orderUpdateId) or same_route(t, msg) for t in have):
+        return  # (a repeated trajectory changes nothing)
+    cur = sim.order
+    if cur is not None and msg.orderId == cur.orderId and msg.orderUpdateId <= cur.orderUpdateId:
+        if msg.orderUpdateId == cur.orderUpdateId or msg.orderUpdateId in sim.stitches or (not have and not off_route(cur, msg)):
+            begin_route(sim, msg, now)
+        return  # (an older route than the one it drives: nothing to do)
+    sim.pending = msg
+
+
+def begin_route(sim: RobotSim, msg: TrajectoryMessage, now: float) -> None:
+    """Drive ``msg``: an update's route, taken over when it leaves the update's stitching node;
+    else from its order's first node on."""
+    sim.pending = None
+    stitch = sim.stitches.pop(msg.orderUpdateId, None)
+    if stitch is not None and sim.trajectory is not None and sim.trajectory.orderId == msg.orderId:
+        sim.queued.append((stitch, msg))  # an update: taken over when the robot leaves the stitching node
+        sim._advance(now)
+        return
+    sim.queued = []
+    # it stands at its order's first node: the trajectory from when it leaves it (node 0: t = 0)
+    first = (sim.order.nodes[0].nodeId, sim.order.nodes[0].sequenceId) if sim.order is not None else None
+    at = next((st for st in msg.stops if (st.nodeId, st.sequenceId) == first), msg.stops[0])
+    sim.trajectory, sim.t_start = msg, now - at.depart_s / sim.rate
+    sim.last_node = (at.nodeId, at.sequenceId)
 
 
 def driven(sim: RobotSim, now: float) -> tuple[float, float, float, float, float]:

@@ -1,6 +1,6 @@
 """Soak runs of execution by precedence over real Zenoh: a mission service on a loopback bus,
 simulated robots that run late and stop on their own (``Behaviour``; the service is told of
-neither), and an observer that only reads the robots' own VDA 5050 states.
+neither), and an observer that only reads the robots' own VDA 5050 states and visualization.
 
 ``soak_run`` dispatches one patrol and reports what the observer saw: every pair's closest
 approach (the states' positions put on one clock by their timestamps, interpolated), whether
@@ -72,7 +72,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     from mission.service import MissionService
     from mission.vda.reports import parse_stamp
     from transport.loopback import Bus
-    from transport.messages import State, decode
+    from transport.messages import State, Visualization, decode
     from transport.zenoh import robot_key
 
     behaviour = behaviour or {}
@@ -100,13 +100,24 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
                     done.setdefault((st.orderId, rid), t)
                 nodes.setdefault((st.orderId, rid, st.lastNodeSequenceId), t)
 
-    subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, "state"), lambda s, rid=r.id: on_state(s, rid))
-            for r in site.config.robots]
+    def on_visualization(sample, rid):  # (the positions between states, which come on events)
+        try:
+            vis = decode(Visualization, sample.payload.to_bytes())
+        except Exception:
+            return
+        t = parse_stamp(vis.timestamp)
+        if t is not None and vis.agvPosition is not None:
+            with lock:
+                seen[rid].append((t, vis.agvPosition.x, vis.agvPosition.y))
+
+    subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, topic), lambda s, rid=r.id, h=h: h(s, rid))
+            for r in site.config.robots for topic, h in (("state", on_state), ("visualization", on_visualization))]
     robots = {}
     try:
         for r in site.config.robots:
             sim = simulated(site, r.id, speed=speed, **behaviour.get(r.id, Behaviour()).sim_options())
-            robots[r.id] = RobotNode(bus.open(), sim, rate_hz=rate_hz, limits=limits_of(r))
+            # a position at every look (rate_hz of wall time), as dense as the states it watched before they came on events
+            robots[r.id] = RobotNode(bus.open(), sim, rate_hz=rate_hz, limits=limits_of(r), visualization_hz=rate_hz / speed)
         time.sleep(0.3)
         t0 = time.time()
         reply = request_mission(bus.open(), site.config.site, request or {})
@@ -126,7 +137,7 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
         service.close()
         bus.close()
     with lock:
-        tracks = {rid: np.array(v) for rid, v in seen.items() if v}
+        tracks = {rid: np.array(sorted(v)) for rid, v in seen.items() if v}  # (states and visualization, on one clock)
     return _result(site, plan, mid, ended, speed, t0, t_end, tracks, orders, done, nodes, counts)
 
 

@@ -36,7 +36,7 @@ from mission.site.nodes import order_of
 from transport import foxglove as fx
 from transport.foxglove import JSON, PROTOBUF
 from transport.live import LiveServer, parse_address, tls_files
-from transport.messages import Order, State
+from transport.messages import Order, State, Visualization
 from transport.secure import SERVICE_CN
 
 PROGRESS_SCHEMA = {"type": "object", "title": "patrol.Progress",
@@ -122,7 +122,11 @@ class LiveView:
             self.server.latch("/base", msg.serialNumber, scene.base_scene(msg, ns), ns)
 
     def received(self, key: str, msg, data: bytes | None = None) -> None:
-        """A state taken (``data``: its bytes as received): the state, the pose, the progress."""
+        """A state taken (``data``: its bytes as received): the state, the pose, the progress;
+        a visualization taken (the robot's position between its states): the pose."""
+        if isinstance(msg, Visualization):
+            self._pose(msg.serialNumber, msg.agvPosition, self._ns())
+            return
         if not isinstance(msg, State):
             return
         ns, server, rid = self._ns(), self.server, msg.serialNumber
@@ -132,16 +136,20 @@ class LiveView:
             data = data if data is not None else msg.model_dump_json(exclude_none=True).encode("utf-8")
             server.send(key, data, _STATE, JSON, ns)
             self._states[rid] = (ns, gist)
-        p = msg.agvPosition
-        if p is not None:
-            pose_topic = f"/robots/{rid}/pose"
-            if server.watched(pose_topic, _POSE, PROTOBUF) or server.watched("/tf", _FRAME, PROTOBUF):
-                in_map, transform = scene.robot_pose(rid, p.x, p.y, p.theta, ns)
-                server.publish(pose_topic, in_map, ns)
-                server.publish("/tf", transform, ns)
+        self._pose(rid, msg.agvPosition, ns)
         robot = self.robots.get(rid)
         if robot is not None and msg.orderId == order_of(robot.mission_id, rid):
             self._progress(rid, robot, msg, ns)
+
+    def _pose(self, rid: str, p, ns: int) -> None:
+        """The robot's pose and its frame, at ``p`` (an AgvPosition; None: nothing)."""
+        if p is None:
+            return
+        pose_topic = f"/robots/{rid}/pose"
+        if self.server.watched(pose_topic, _POSE, PROTOBUF) or self.server.watched("/tf", _FRAME, PROTOBUF):
+            in_map, transform = scene.robot_pose(rid, p.x, p.y, p.theta, ns)
+            self.server.publish(pose_topic, in_map, ns)
+            self.server.publish("/tf", transform, ns)
 
     def _progress(self, rid: str, robot: _Robot, msg: State, ns: int) -> None:
         stops, seqs = _stops(robot.plan)

@@ -250,8 +250,8 @@ def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site
         start = Start(node, seq, (n.nodePosition.x, n.nodePosition.y, n.nodePosition.theta or 0.0))
         plan = plan_site(site, points=points, robots=["dog-1"], starts={"dog-1": start}, mission_id=p0.mission_id)
         o, t = build_order(plan.robots[0], p0.mission_id, k, k + 1, "2026-12-13T00:00:00.000Z", site.config.site)
+        sim.accept_trajectory(t, now)  # (its trajectory first, as the service sends them)
         assert sim.accept_order(o, now), sim.errors
-        sim.accept_trajectory(t, now)
         sim.accept_trajectory(t, now)  # a repeated trajectory changes nothing
         return o
 

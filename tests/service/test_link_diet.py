@@ -1,0 +1,95 @@
+"""The link on a diet over real Zenoh (issue 38, item 2): a patrol kept apart by precedence runs
+to its end with each robot's trajectory sent once while its base is released many times; the
+cached order and trajectory a late joiner gets match; the robots' states come on events and
+heartbeats, not at a steady 10 Hz, and their positions on ``visualization``, valid against the
+official schema."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from mission.site.loading import load_site
+from mission.vda.releases import off_route
+from tests.conftest import vda_validators
+from tests.running import audited, serving, wait_for
+from tests.sites import traffic_site
+from transport.keys import parse_robot_key, robot_key
+from transport.messages import Order, TrajectoryMessage, decode
+from transport.zenoh import late_joiner_subscriber, sample_is_put
+
+SPEED = 25.0
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    return load_site(traffic_site(tmp_path_factory.mktemp("corridor"), "corridor"))
+
+
+class Watch:
+    """Every robot message put on the bus: counted per (robot, topic), the payloads kept."""
+
+    def __init__(self, session):
+        self.count, self.kept, self.lock = Counter(), {}, threading.Lock()
+        self.sub = session.declare_subscriber("patrol/uagv/**", self.on)
+
+    def on(self, sample):
+        parsed = parse_robot_key(str(sample.key_expr))
+        if parsed is None or not sample_is_put(sample):  # (a DELETE: the cache cleared at the robot's end)
+            return
+        with self.lock:
+            self.count[(parsed[1], parsed[2])] += 1
+            self.kept.setdefault((parsed[1], parsed[2]), []).append(sample.payload.to_bytes())
+
+
+def cached(session, robot, topic, model):
+    """What a late joiner gets from the cache on the robot's ``topic`` key."""
+    got = []
+    sub = late_joiner_subscriber(session, robot_key(robot.manufacturer, robot.id, topic), lambda s: got.append(s.payload.to_bytes()))
+    try:
+        wait_for(lambda: got, 10, f"the cached {topic} of {robot.id}")
+    finally:
+        sub.undeclare()
+    return decode(model, got[-1])
+
+
+def test_a_patrol_by_precedence_sends_each_route_once_and_states_on_events(corridor, tmp_path):
+    from mission.service.client import request_mission
+
+    official = vda_validators("visualization", "order")
+    records = tmp_path / "missions"
+    with serving(corridor, records_dir=records, speed=SPEED) as (bus, service, robots, _):
+        watch = Watch(bus.open())
+        time.sleep(0.5)
+        watch.count.clear()
+        t0 = time.monotonic()
+        reply = request_mission(bus.open(), corridor.config.site, {})
+        mid = reply["mission_id"]
+        r = corridor.config.robots[0]
+        wait_for(lambda: service.core.progress[r.id].update_id >= 2, 60, f"{r.id}'s base released twice")
+        late = bus.open()  # a late joiner: the cached order (a later update) and the cached trajectory (the route's) go together
+        order, traj = cached(late, r, "order", Order), cached(late, r, "trajectory", TrajectoryMessage)
+        assert order.orderUpdateId > traj.orderUpdateId == 0 and off_route(order, traj) == ""
+        assert service.wait_finished(mid, 180)
+        wall_s = time.monotonic() - t0
+        time.sleep(0.5)
+        for rid, node in robots.items():
+            assert node.sim.errors == [], node.sim.errors
+            orders, trajs = watch.count[(rid, "order")], watch.count[(rid, "trajectory")]
+            assert trajs == 1 and orders >= 3, (rid, orders, trajs)  # its base released again and again, its route sent once
+            states, looks = watch.count[(rid, "state")], wall_s * node.rate_hz
+            assert states < looks / 3, (rid, states, looks)  # (at a steady rate it sent one a look)
+            assert node.sent["event"] > node.sent["heartbeat"] >= 1
+            vis = [json.loads(v) for v in watch.kept[(rid, "visualization")]]
+            assert len(vis) > states
+            for v in vis[:: max(1, len(vis) // 10)]:
+                assert not list(official["visualization"].iter_errors(v))
+            for o in watch.kept[(rid, "order")]:
+                assert not list(official["order"].iter_errors(json.loads(o)))
+        with service.lock:
+            assert service.core.passage.counts["holds"] >= 1  # (the precedence was at work)
+    assert audited(records) >= 1
