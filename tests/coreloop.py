@@ -42,8 +42,8 @@ class CoreLoop:
         order, traj = build_order(rp, mission, update_id, 1, timestamp(NOW + t), self.site.config.site,
                                   from_node=prog.from_node, through=prog.through)
         sim = self.sims[rp.robot.id]
+        sim.accept_trajectory(traj, t)  # (first, as the service sends them: a route update is refused without its trajectory)
         sim.accept_order(order, t)
-        sim.accept_trajectory(traj, t)
 
     def deliver(self, decisions, t: float) -> None:
         for d in decisions:

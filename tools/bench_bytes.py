@@ -94,8 +94,9 @@ def run(site, speed: float, state_hz: float, records: Path, timeout_s: float) ->
         planned = time.monotonic() - t0
         mission = reply["mission_id"]
         say(f"mission {mission} dispatched after {planned:.1f} s of planning; following it")
-        if not service.wait_finished(mission, timeout_s):
-            raise SystemExit(f"the patrol did not finish within {timeout_s:.0f} s")
+        finished = service.wait_finished(mission, timeout_s)
+        if not finished:  # (the rates over the part driven: what scales with the patrol is scaled by its time so far)
+            say(f"the patrol did not finish within {timeout_s:.0f} s: measured over the part driven")
         wall_s = time.monotonic() - t0 - planned
         time.sleep(1.0)  # the last messages arrive
         plan_s = max(r["duration_s"] for r in reply["robots"])
@@ -105,7 +106,7 @@ def run(site, speed: float, state_hz: float, records: Path, timeout_s: float) ->
         service.close(wait_s=1.0)
         sub.undeclare()
         bus.close()
-    return {"mission": mission, "wall_s": wall_s, "patrol_s": wall_s * speed, "plan_s": plan_s, "bytes": dict(tally.bytes),
+    return {"mission": mission, "finished": finished, "wall_s": wall_s, "patrol_s": wall_s * speed, "plan_s": plan_s, "bytes": dict(tally.bytes),
             "count": dict(tally.count), "link": extra}
 
 
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--speed", type=float, default=60.0, help="the simulated robots' time factor")
     ap.add_argument("--state-hz", type=float, default=10.0, help="RobotNode.rate_hz: how often a robot looks at itself, per wall second")
-    ap.add_argument("--timeout", type=float, default=1200.0, help="wall seconds the patrol may take")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="wall seconds the patrol may take (then the part driven is measured)")
     ap.add_argument("--json", action="store_true")
     ap.set_defaults(clutter=0.0, speeds="")
     args = ap.parse_args(argv)
@@ -154,7 +155,8 @@ def main(argv=None) -> int:
     table = per_hour(res, robots, args.speed, args.state_hz)
     topics = sorted({t for per in table.values() for t in per})
     print(f"# bench_bytes — {time.strftime('%Y-%m-%d')}\n")
-    print(f"{len(robots)} robots, {len(site.config.inspection)} points, at {args.speed:g}x: the patrol took {res['wall_s']:.0f} s of wall "
+    took = "took" if res["finished"] else "had not finished after"
+    print(f"{len(robots)} robots, {len(site.config.inspection)} points, at {args.speed:g}x: the patrol {took} {res['wall_s']:.0f} s of wall "
           f"time ({res['patrol_s'] / 60:.1f} min at 1x; planned {res['plan_s'] / 60:.1f} min); states "
           + ("on events and heartbeats" if event_driven_states() else f"at {args.state_hz:g} Hz of wall time")
           + (f", link {res['link']}" if res["link"] else "") + "\n")
@@ -165,7 +167,7 @@ def main(argv=None) -> int:
         cells = [f"{per[t][0]} msgs, {per[t][1] / 1e6:.2f} MB, **{per[t][2] / 1e6:.2f} MB/h**" if t in per else "—" for t in topics]
         print(f"| {robot} | " + " | ".join(cells) + f" | **{sum(v[2] for v in per.values()) / 1e6:.2f}** |")
     if args.json:
-        print(json.dumps({"speed": args.speed, "wall_s": res["wall_s"], "patrol_s": res["patrol_s"], "link": res["link"],
+        print(json.dumps({"speed": args.speed, "finished": res["finished"], "wall_s": res["wall_s"], "patrol_s": res["patrol_s"], "link": res["link"],
                           "per_robot": {r: {t: {"messages": v[0], "bytes": v[1], "bytes_per_hour": v[2]} for t, v in per.items()}
                                         for r, per in table.items()}}, indent=1))
     return 0

@@ -129,7 +129,7 @@ class MissionService:
         self.lock = threading.Condition()  # (reentrant) the core, the records and the timers are used under it
         self.timers = GraceTimers(lost_grace_s, self._grace_over)
         self.patrols = Patrols(self)  # scheduled patrols, and those waiting for their robots
-        self.counts = Counter({"requests": 0, "errors": 0, "states": 0, "bad_states": 0, "failures": 0, "expired": 0})
+        self.counts = Counter({"requests": 0, "errors": 0, "states": 0, "visualizations": 0, "bad_states": 0, "failures": 0, "expired": 0})
         self.received: Counter = Counter()  # state, connection and factsheet samples per key, good or bad
         self.outbox = Outbox(self)  # each robot's order and trajectory, cached for late joiners
         self.inbox = Inbox(self)  # each robot's state and connection, on its exact key, and the liveliness of all

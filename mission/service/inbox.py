@@ -67,7 +67,10 @@ class Inbox:
         with svc.lock:
             try:
                 if vis is not None:
-                    decisions = svc.core.visualization(robot_id, vis, sample_connection(sample), svc.clock())
+                    conn = sample_connection(sample)
+                    decisions = svc.core.visualization(robot_id, vis, conn, svc.clock())
+                    if svc.core.progress[robot_id].visualized == (conn, vis.headerId):  # (its position taken)
+                        svc.counts["visualizations"] += 1
                 svc.apply(decisions, key, payload, vis)
             except Exception:  # a bug must not stop the service
                 svc.counts["failures"] += 1

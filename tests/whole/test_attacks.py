@@ -396,19 +396,25 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         wait_for(lambda: all((st := service.core.progress[r].last_state) is not None and st.orderId == order_of(mid, r) and st.nodeStates
                              for r in ("dog-1", "dog-2")), 20, "both robots on the mission (so every update is planned)")
         points = [p.id for p in site.config.inspection]
-        before = service.counts["states"]
+
+        def reports():  # (states on events and heartbeats, positions between them: what the robots sent, what the service took)
+            sent = sum(n.sim.header_id + n.visualization_header for n in robots.values())
+            return sent, service.counts["states"] + service.counts["visualizations"]
+
+        sent0, before = reports()
         # 200 route updates at once, each planned (slow), their callers waiting 3 s at most
         pending = [client.get(f"patrol/{site.config.site}/missions",
                               payload=json.dumps({"mission_id": mid, "points": points[: 1 + k % len(points)], "timeout_s": 3.0}), timeout=3.0)
                    for k in range(200)]
         time.sleep(1.0)
-        during = service.counts["states"] - before  # states are handled while the flood waits
+        sent1, after = reports()
+        during = after - before  # states and positions are handled while the flood waits
         answers = []
         for replies in pending:
             for reply in replies:
                 answers.append(reply.ok.payload.to_bytes().decode() if reply.ok is not None else reply.err.payload.to_bytes().decode())
         busy = sum("the service is busy" in a for a in answers)
-        assert during >= 10, during  # two robots at 20 Hz for a second: never blocked behind the requests
+        assert sent1 - sent0 >= 6 and during >= sent1 - sent0 - 3, (sent1 - sent0, during)  # never blocked behind the requests
         assert busy >= 200 - REQUEST_QUEUE - 5, (busy, answers[:3])  # the queue holds REQUEST_QUEUE, the rest refused at once
         wait_for(lambda: service.requests.queue.empty(), 60, "the queue to drain")
         assert service.counts["errors"] >= busy
