@@ -160,11 +160,11 @@ class ServiceCore:
         off = off_map(vis, self.bounds)
         if off or vis.serialNumber != robot:
             return [Refuse(robot, off or f"Visualization: the body names {vis.serialNumber}, the key is {robot}'s")]
+        if st is None or not self.trust.gates[robot].heard(connection, now):  # (from the source its states are taken from)
+            return [Refuse(robot, "Visualization: not from the source the robot's states are taken from", quiet=True)]
         seen = prog.visualized
-        trusted = self.trust.gates[robot].heard(connection, now)  # (from the source its states are taken from)
-        if not trusted or st is None or vis.agvPosition is None or self.trust.withheld(robot) \
-                or (seen is not None and seen[0] == connection and vis.headerId <= seen[1]):
-            return [Record(prog.mission if st is not None and st.orderId == prog.order_id else "")]
+        if vis.agvPosition is None or self.trust.withheld(robot) or (seen is not None and seen[0] == connection and vis.headerId <= seen[1]):
+            return [Record(prog.mission if st.orderId == prog.order_id else "")]
         prog.visualized = (connection, vis.headerId)
         prog.last_state = st.model_copy(update={"agvPosition": vis.agvPosition, "velocity": vis.velocity or st.velocity})
         self.now = max(self.now, now)

@@ -93,3 +93,42 @@ def test_a_patrol_by_precedence_sends_each_route_once_and_states_on_events(corri
         with service.lock:
             assert service.core.passage.counts["holds"] >= 1  # (the precedence was at work)
     assert audited(records) >= 1
+
+
+def test_a_visualization_moves_the_robot_between_its_states_only_from_its_own_source(tmp_path):
+    """The service's core, pure: a visualization from the source the robot's states come on brings
+    its position up to date (and what hangs on it follows: an order not acknowledged sent again);
+    one from another source, out of order, or before any state is not taken."""
+    from mission.planning.plan import plan_site
+    from mission.service import core as c
+    from tests.coreloop import NOW, Fleet, without_precedence
+    from tests.sites import make_site
+    from transport.messages import AgvPosition, Visualization, timestamp
+
+    site = load_site(make_site(tmp_path, points=3, robots=1))
+    plan = without_precedence(plan_site(site))
+    fleet = Fleet(site, plan)
+    rid = plan.robots[0].robot.id
+    core = fleet.core
+
+    def vis(header, x, t, conn="conn"):
+        v = Visualization(headerId=header, timestamp=timestamp(NOW + t), manufacturer="patrol", serialNumber=rid,
+                          agvPosition=AgvPosition(x=x, y=4.0, theta=0.0, mapId="m", positionInitialized=True))
+        return core.visualization(rid, v, conn, NOW + t)
+
+    assert kinds_of(vis(1, 5.0, 0.1), c.Refuse)  # (no state yet: nobody to take it from)
+    fleet.report(rid, 1.0)
+    assert not kinds_of(vis(1, 5.0, 1.2), c.Refuse) and core.progress[rid].last_state.agvPosition.x == 5.0
+    assert kinds_of(vis(2, 9.0, 1.3, conn="forger"), c.Refuse) and core.progress[rid].last_state.agvPosition.x == 5.0
+    vis(1, 7.0, 1.4)  # (out of order: the same headerId again)
+    assert core.progress[rid].last_state.agvPosition.x == 5.0
+    vis(3, 6.0, 1.5)
+    assert core.progress[rid].last_state.agvPosition.x == 6.0
+    # an update the robot's state has not echoed is sent again on a visualization, its states being quiet
+    prog = core.progress[rid]
+    prog.update_id, prog.sent_at = prog.update_id + 1, NOW + 1.5
+    assert kinds_of(vis(4, 6.1, 1.5 + c.ACK_TIMEOUT_S + 0.1), c.Resend)
+
+
+def kinds_of(decisions, kind):
+    return [d for d in decisions if isinstance(d, kind)]
