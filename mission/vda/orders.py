@@ -32,6 +32,11 @@ if TYPE_CHECKING:  # (a plan's robot is given: the planning builds it and asks f
     from mission.planning.plan import RobotPlan
 
 NURBS_SPACING_M = 0.5  # control points of an edge's polyline at most this far apart
+# decimals the messages keep (the JSON of a float's 17 digits is most of a message): samples'
+# time to the microsecond, positions and arc length to 0.1 mm, yaw to 10 µrad,
+# speed and acceleration to 0.1 mm/s (/s); NURBS control points to 0.1 mm, knots to 1e-6
+SAMPLE_DIGITS = {"t": 6, "x": 4, "y": 4, "s": 4, "yaw": 5, "v": 4, "a": 4}
+POINT_DIGITS, KNOT_DIGITS = 4, 6
 
 
 class OrderNode(NamedTuple):
@@ -107,12 +112,13 @@ def _nurbs(line, s0: float, s1: float, spacing: float = NURBS_SPACING_M) -> Nurb
     s, x, y, joints = line
     marks = np.unique(np.concatenate([np.arange(s0, s1, spacing), joints[(joints > s0) & (joints < s1)], [s0, s1]]))
     xs, ys = np.interp(marks, s, x), np.interp(marks, s, y)
-    pts = [(float(a), float(b)) for i, (a, b) in enumerate(zip(xs, ys)) if i == 0 or (a, b) != (xs[i - 1], ys[i - 1])]
+    pts = [(round(float(a), POINT_DIGITS), round(float(b), POINT_DIGITS)) for i, (a, b) in enumerate(zip(xs, ys))
+           if i == 0 or (a, b) != (xs[i - 1], ys[i - 1])]
     if len(pts) == 1:
         pts = pts * 2
     d = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.array(pts), axis=0).T))])
     u = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
-    knots = [0.0, *np.clip(u, 0.0, 1.0).tolist(), 1.0]  # m + degree + 1 knots
+    knots = [0.0, *(round(k, KNOT_DIGITS) for k in np.clip(u, 0.0, 1.0).tolist()), 1.0]  # m + degree + 1 knots (rounding keeps their order)
     return NurbsTrajectory(degree=1, knotVector=tuple(knots), controlPoints=tuple(ControlPoint(x=px, y=py) for px, py in pts))
 
 
@@ -182,7 +188,9 @@ def trajectory_message(rp: RobotPlan, mission_id: str, update_id: int, header_id
     traj = (rp.drive or rp.timed).trajectory
     etas = tuple(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s if k else 0.0, depart_s=n.depart_s if k else 0.0)
                  for k, n in enumerate(order_nodes(rp)))  # (the robot stands at node 0 when its trajectory begins)
-    samples = {k: tuple(float(v) for v in getattr(traj, k)) for k in ("t", "x", "y", "yaw", "v", "a", "s")}
+    t = np.round(np.asarray(traj.t, dtype=float), SAMPLE_DIGITS["t"])
+    keep = np.concatenate([[True], np.diff(t) > 0])  # (a last sample within half a microsecond of the one before: dropped)
+    samples = {k: tuple(np.round(np.asarray(getattr(traj, k), dtype=float)[keep], SAMPLE_DIGITS[k]).tolist()) for k in SAMPLE_DIGITS}
     return TrajectoryMessage(headerId=header_id, timestamp=stamp, manufacturer=robot.manufacturer, serialNumber=robot.id,
                              orderId=order_of(mission_id, robot.id), orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=etas, **samples)
 
