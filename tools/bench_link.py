@@ -4,8 +4,8 @@
 1. Latency from ``put`` of an order (cached, reliable, congestion control BLOCK) on the service's
    session to its receipt and validation (decode) on a robot's session, both in this process,
    for orders of 50 and 500 nodes: p50 and p99 over --orders messages each.
-2. --robots simulated robots (RobotNode, idle) in one process, each on its own session,
-   publishing state at 10 Hz for --seconds; a subscriber counts what arrives per robot against
+2. --robots simulated robots (RobotNode, idle, a heartbeat at every look) in one process, each
+   on its own session, publishing state at 10 Hz for --seconds; a subscriber counts what arrives per robot against
    what each published (headerIds): lost = published - received.
 
     python tools/bench_link.py [--orders 300] [--robots 20] [--seconds 20]
@@ -90,7 +90,9 @@ def many_robots(n: int, seconds: float) -> dict:
         sessions.append(s)
     time.sleep(1.0)
     for k, s in enumerate(sessions):
-        nodes.append(RobotNode(s, RobotSim(f"r{k:02d}", "patrol", (float(k), 0.0, 0.0), "m"), rate_hz=10.0))
+        # (idle robots send states on events and heartbeats: a heartbeat at every look keeps the old 10 Hz stream)
+        nodes.append(RobotNode(s, RobotSim(f"r{k:02d}", "patrol", (float(k), 0.0, 0.0), "m"), rate_hz=10.0, heartbeat_s=0.1,
+                               visualization_hz=0.0))
     time.sleep(seconds)
     for node in nodes:
         node.close()

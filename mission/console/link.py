@@ -28,7 +28,7 @@ class ConsoleLink:
     def __init__(self, session, site: str | None, timeout: float = 30.0):
         self.session, self.site, self.timeout = session, site, timeout
         self.lock = threading.Lock()
-        self.positions: dict = {}  # (namespace, robot) -> {"x", "y", "theta", "at", "driving", "paused"}
+        self.positions: dict = {}  # (namespace, robot) -> {"x", "y", "theta", "at", "driving", "paused", "header": "state/12" or "visualization/40"}
         self.version = 0  # counts every position taken
         self.live: dict = {}  # site -> (its "what moves" doc, when asked)
         self.routes: dict = {}  # site -> (its routes doc, when asked): asked again only when the live doc's routes_key changed
@@ -58,10 +58,10 @@ class ConsoleLink:
         if pos is None or st.serialNumber != parsed[1]:
             return
         with self.lock:
-            was = self.positions.get((ns, parsed[1]), {})
-            flags = ({"driving": bool(st.driving), "paused": bool(st.paused), "header": st.headerId} if model is State  # (a position alone: as its last state said)
-                     else {k: was.get(k, False if k != "header" else 0) for k in ("driving", "paused", "header")})
-            self.positions[(ns, parsed[1])] = {"x": round(pos.x, 3), "y": round(pos.y, 3), "theta": round(pos.theta, 3), "at": time.time(), **flags}
+            was = self.positions.get((ns, parsed[1]), {})  # (a position alone: driving and paused as its last state said)
+            flags = {"driving": bool(st.driving), "paused": bool(st.paused)} if model is State else {k: was.get(k, False) for k in ("driving", "paused")}
+            self.positions[(ns, parsed[1])] = {"x": round(pos.x, 3), "y": round(pos.y, 3), "theta": round(pos.theta, 3), "at": time.time(),
+                                               "header": f"{parsed[2]}/{st.headerId}", **flags}  # (the message it came from)
             self.version += 1
 
     def robots_at(self, site: str) -> dict:

@@ -45,19 +45,22 @@ class World:
         self.users = tmp_path / "users.json"
         for name, role in (("olga", "operator"), ("vic", "viewer"), ("ada", "admin")):
             add_user(self.users, name, role, PASSWORD)
-        self.states: dict = {}  # robot -> {headerId: (x, y, paused)} as the bus carried them
+        self.states: dict = {}  # robot -> {"state/<headerId>" or "visualization/<headerId>": (x, y, paused)} as the bus carried them
         self.watch = self.bus.open()
         self.watch.declare_subscriber("patrol/uagv/v2/*/*/state", self._state)
+        self.watch.declare_subscriber("patrol/uagv/v2/*/*/visualization", self._state)
         self.console = serve_console(self.bus.open(), self.name, self.users, "127.0.0.1:0")
         self.url = self.console.url
 
     def _state(self, sample) -> None:
         doc = json.loads(sample.payload.to_bytes())
         pos = doc.get("agvPosition") or {}
-        self.states.setdefault(doc["serialNumber"], {})[doc["headerId"]] = (pos.get("x"), pos.get("y"), doc.get("paused"))
+        topic = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.states.setdefault(doc["serialNumber"], {})[f"{topic}/{doc['headerId']}"] = (pos.get("x"), pos.get("y"), doc.get("paused"))
 
     def last(self, robot: str):
-        got = self.states.get(robot, {})
+        """The robot's last state (x, y, paused) as the bus carried it."""
+        got = {int(k.split("/")[1]): v for k, v in self.states.get(robot, {}).items() if k.startswith("state/")}
         return got[max(got)] if got else None
 
     def request(self) -> str:
