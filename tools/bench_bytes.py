@@ -58,18 +58,23 @@ class Tally:
     def __init__(self):
         self.bytes, self.count, self.lock = Counter(), Counter(), threading.Lock()
         self.started = False
+        self.updates: dict = {}  # (robot, "order" | "trajectory") -> the orderUpdateId of each sample, in turn
 
     def on_sample(self, sample) -> None:
         key = str(sample.key_expr)
         parsed = parse_robot_key(key)
         robot, topic = (parsed[1], parsed[2]) if parsed is not None else ("(service)", key.split("/", 2)[-1])
-        n = len(sample.payload.to_bytes())
+        data = sample.payload.to_bytes()
+        n = len(data)
+        update = json.loads(data).get("orderUpdateId") if topic in ("order", "trajectory") and data else None
         with self.lock:
             self.started = self.started or topic in ("order", "trajectory")
             if not self.started:
                 return
             self.bytes[(robot, topic)] += n
             self.count[(robot, topic)] += 1
+            if update is not None:
+                self.updates.setdefault((robot, topic), []).append(update)
 
 
 def event_driven_states() -> bool:
@@ -107,7 +112,7 @@ def run(site, speed: float, state_hz: float, records: Path, timeout_s: float) ->
         sub.undeclare()
         bus.close()
     return {"mission": mission, "finished": finished, "wall_s": wall_s, "patrol_s": wall_s * speed, "plan_s": plan_s, "bytes": dict(tally.bytes),
-            "count": dict(tally.count), "link": extra}
+            "count": dict(tally.count), "updates": dict(tally.updates), "link": extra}
 
 
 def per_hour(res: dict, robots: list[str], speed: float, state_hz: float) -> dict:
@@ -169,7 +174,8 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps({"speed": args.speed, "finished": res["finished"], "wall_s": res["wall_s"], "patrol_s": res["patrol_s"], "link": res["link"],
                           "per_robot": {r: {t: {"messages": v[0], "bytes": v[1], "bytes_per_hour": v[2]} for t, v in per.items()}
-                                        for r, per in table.items()}}, indent=1))
+                                        for r, per in table.items()},
+                          "trajectories": {r: u for (r, t), u in res["updates"].items() if t == "trajectory"}}, indent=1))
     return 0
 
 

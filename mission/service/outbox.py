@@ -5,8 +5,8 @@ its ``trajectory`` key. ``publish`` sends each robot its current order as its pr
 core says (from which node, released how far, with at most the site's ``link.horizon_nodes``
 past its base), unless it is stale or withheld (``mission.service.trust``), and writes it into
 the mission's record. The trajectory goes once per route (``mission.vda.releases``): with a
-dispatch or a route update (a new robot plan), and again with a resend only while the robot's
-state has not shown it took the route; a base extended comes without one, and the cache keeps
+dispatch or a route update (a new robot plan), and again with a resend (a robot that ignores
+a route it drives already); a base extended comes without one, and the cache keeps
 the route's trajectory, which a late joiner takes with the cached order; ``clear`` deletes a
 robot's cached order, so that one that (re)joins later never drives a finished order. Every
 message the service sends counts on one VDA 5050 headerId (``next_header``), kept in the state
@@ -16,7 +16,6 @@ file across restarts.
 from __future__ import annotations
 
 from mission.service.common import log
-from mission.site.nodes import order_of
 from mission.vda.orders import order_message, trajectory_message
 from transport.keys import robot_key
 from transport.messages import encode, timestamp
@@ -55,7 +54,7 @@ class Outbox:
                 prog = svc.core.progress[rp.robot.id]
                 through = prog.through if prog.through >= 0 else svc.core.passage.first_through(mission_id, rp, svc.clock())
                 start = prog.from_node if prog.through >= 0 else 0
-                route = self._route(mission_id, rp, ids[rp.robot.id], kind, prog.last_state)
+                route = self._route(mission_id, rp, ids[rp.robot.id], kind)
             stamp, site = timestamp(svc.clock()), svc.site.config.site
             traj = None if route is None else trajectory_message(rp, mission_id, route, self.next_header(), stamp, site)
             order = order_message(rp, mission_id, ids[rp.robot.id], self.next_header(), stamp, site, from_node=start, through=through,
@@ -77,19 +76,18 @@ class Outbox:
             log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
                      len(rp.stop_ids), rp.length_m, rp.duration_s)
 
-    def _route(self, mission_id: str, rp, update_id: int, kind: str, last_state) -> int | None:
+    def _route(self, mission_id: str, rp, update_id: int, kind: str) -> int | None:
         """The orderUpdateId to send the robot's route (its trajectory message) under with this
         order, or None: it has it. A new robot plan (a dispatch, a route update; the first send
-        after the service started) goes with this update; a resend goes again under the id it
-        came with until the robot's state echoes that update or a later one; an extended base never."""
+        after the service started) goes with this update; a resend (not acknowledged, the robot
+        back ONLINE, perhaps restarted, where no cache keeps it, as on MQTT) again under the id it
+        came with; an extended base never."""
         rid = rp.robot.id
         known = self.routes.get(rid)
         if known is None or known[0] != mission_id or known[1] is not rp:
             self.routes[rid] = (mission_id, rp, update_id)
             return update_id
-        route = known[2]
-        took = last_state is not None and last_state.orderId == order_of(mission_id, rid) and last_state.orderUpdateId >= route
-        return route if kind != "extend" and not took else None
+        return known[2] if kind != "extend" else None
 
     def next_header(self) -> int:
         """The next VDA 5050 headerId of a message the service sends (orders, instant actions)."""
