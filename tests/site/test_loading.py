@@ -62,6 +62,19 @@ def test_non_positive_limits(site):
     expect(site, "robots[1] (dog-2).bmax")
 
 
+def test_the_link_rates_have_defaults_and_are_validated(site):
+    link = load_site(site).config.link
+    assert (link.state_heartbeat_s, link.visualization_hz, link.horizon_nodes) == (30.0, 2.0, 8)
+    edit_site(site, lambda d: d.update(link={"visualization_hz": -1}))
+    expect(site, "link.visualization_hz", "greater than or equal to 0")
+    edit_site(site, lambda d: d.update(link={"state_heartbeat_s": 0.5}))
+    expect(site, "link.state_heartbeat_s")
+    edit_site(site, lambda d: d.update(link={"heartbeat": 10}))
+    expect(site, "link.heartbeat", "unknown key")
+    edit_site(site, lambda d: d.update(link={"state_heartbeat_s": 10, "visualization_hz": 0, "horizon_nodes": None}))
+    assert load_site(site).config.link.horizon_nodes is None
+
+
 def test_missing_key_and_missing_map(site):
     edit_site(site, lambda d: d["robots"][0].pop("radius"))
     expect(site, "robots[0] (dog-1).radius", "missing key")
