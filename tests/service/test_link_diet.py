@@ -46,6 +46,15 @@ class Watch:
             self.kept.setdefault((parsed[1], parsed[2]), []).append(sample.payload.to_bytes())
 
 
+def resends(records, mission: str, robot: str) -> int:
+    """How many times the mission's record says the robot's order was sent again."""
+    from transport.record import read
+
+    (path,) = records.rglob(f"{mission}.mcap")
+    events = [json.loads(d) for t, _s, _l, d in read(path).messages if t == "patrol/events"]
+    return sum(1 for e in events if e["kind"] == "resent" and e.get("robot") == robot)
+
+
 def cached(session, robot, topic, model):
     """What a late joiner gets from the cache on the robot's ``topic`` key."""
     got = []
@@ -77,21 +86,24 @@ def test_a_patrol_by_precedence_sends_each_route_once_and_states_on_events(corri
         assert service.wait_finished(mid, 180)
         wall_s = time.monotonic() - t0
         time.sleep(0.5)
-        for rid, node in robots.items():
-            assert node.sim.errors == [], node.sim.errors
-            orders, trajs = watch.count[(rid, "order")], watch.count[(rid, "trajectory")]
-            assert trajs == 1 and orders >= 3, (rid, orders, trajs)  # its base released again and again, its route sent once
-            states, looks = watch.count[(rid, "state")], wall_s * node.rate_hz
-            assert states < looks / 3, (rid, states, looks)  # (at a steady rate it sent one a look)
-            assert node.sent["event"] > node.sent["heartbeat"] >= 1
-            vis = [json.loads(v) for v in watch.kept[(rid, "visualization")]]
-            assert len(vis) > states
-            for v in vis[:: max(1, len(vis) // 10)]:
-                assert not list(official["visualization"].iter_errors(v))
-            for o in watch.kept[(rid, "order")]:
-                assert not list(official["order"].iter_errors(json.loads(o)))
         with service.lock:
             assert service.core.passage.counts["holds"] >= 1  # (the precedence was at work)
+    # (the record closed: how often it says each robot's order was sent again)
+    for rid, node in robots.items():
+        assert node.sim.errors == [], node.sim.errors
+        orders, trajs = watch.count[(rid, "order")], watch.count[(rid, "trajectory")]
+        resent = resends(records, mid, rid)  # (a resend of an order not acknowledged in time carries the route again)
+        assert trajs == 1 + resent and orders >= 3 + resent, (rid, orders, trajs, resent)  # its base released again and again, its route sent once
+        assert {decode(TrajectoryMessage, d).orderUpdateId for d in watch.kept[(rid, "trajectory")]} == {0}
+        states, looks = watch.count[(rid, "state")], wall_s * node.rate_hz
+        assert states < looks / 3, (rid, states, looks)  # (at a steady rate it sent one a look)
+        assert node.sent["event"] > node.sent["heartbeat"] >= 1
+        vis = [json.loads(v) for v in watch.kept[(rid, "visualization")]]
+        assert len(vis) > states
+        for v in vis[:: max(1, len(vis) // 10)]:
+            assert not list(official["visualization"].iter_errors(v))
+        for o in watch.kept[(rid, "order")]:
+            assert not list(official["order"].iter_errors(json.loads(o)))
     assert audited(records) >= 1
 
 

@@ -111,7 +111,8 @@ def test_a_patrol_with_a_horizon_runs_to_its_end_over_zenoh_its_base_extended_as
     # the trajectory went with the order and with the route update, never with a base extended
     replan = next(int(e["text"].split()[-1]) for e in events if e["kind"] == "update" and e.get("robot") == rid)
     trajs = [decode(TrajectoryMessage, d) for t, _s, _l, d in read(record).messages if t.endswith(f"/{rid}/trajectory")]
-    assert [tr.orderUpdateId for tr in trajs] == [0, replan] and len(orders) > 2
+    resent = sum(1 for e in events if e["kind"] == "resent" and e.get("robot") == rid)  # (a resend carries the route again)
+    assert sorted({tr.orderUpdateId for tr in trajs}) == [0, replan] and len(trajs) == 2 + resent and len(orders) > 2 + resent
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
