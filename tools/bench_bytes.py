@@ -66,6 +66,8 @@ class Tally:
         robot, topic = (parsed[1], parsed[2]) if parsed is not None else ("(service)", key.split("/", 2)[-1])
         data = sample.payload.to_bytes()
         n = len(data)
+        if not n:  # (a DELETE: the cache of a robot's order and trajectory cleared at its end, no message)
+            return
         update = json.loads(data).get("orderUpdateId") if topic in ("order", "trajectory") and data else None
         with self.lock:
             self.started = self.started or topic in ("order", "trajectory")
