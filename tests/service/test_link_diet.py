@@ -97,7 +97,9 @@ def test_a_patrol_by_precedence_sends_each_route_once_and_states_on_events(corri
         assert {decode(TrajectoryMessage, d).orderUpdateId for d in watch.kept[(rid, "trajectory")]} == {0}
         states, looks = watch.count[(rid, "state")], wall_s * node.rate_hz
         assert states < looks / 3, (rid, states, looks)  # (at a steady rate it sent one a look)
-        assert node.sent["event"] > node.sent["heartbeat"] >= 1
+        # (states on events, far more than heartbeats: a heartbeat is due only after link.state_heartbeat_s of the
+        # robot's time without an event, which a patrol this busy may never have; tests/vda/test_releases.py times them)
+        assert node.sent["event"] > node.sent["heartbeat"]
         vis = [json.loads(v) for v in watch.kept[(rid, "visualization")]]
         assert len(vis) > states
         for v in vis[:: max(1, len(vis) // 10)]:

@@ -92,7 +92,14 @@ def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_disp
         fleet = Fleet(site, address)
         svc, rid = fleet.service, fleet.id
         try:
-            wait_for(lambda: svc.core.progress[rid].last_state is not None, 10, "the robot's first state")
+            # the robot's ONLINE message starts its headerIds afresh (the stream taken is let go) and may come after its
+            # first state (another topic): the forger begins only once a state after the ONLINE is taken, so that it forges
+            # beside a stream the service already follows (a robot reports on events and a heartbeat, not 10 times a second)
+            # (the ONLINE told to the core lets the stream taken go, then asks for a state: instant actions 1 and 2)
+            wait_for(lambda: svc.core.operator.actions >= 2, 10, "the robot's ONLINE")
+            gate = svc.core.trust.gates[rid]
+            wait_for(lambda: svc.core.progress[rid].last_state is not None and gate.trusted is not None, 20,
+                     "the robot's first state after its ONLINE")
             real = svc.core.progress[rid].last_state
             attacker, stop, shown = _client(address, name="anonymous"), threading.Event(), []
 
