@@ -3,7 +3,8 @@
 
 The 200-point, 3-robot site (``tools/gen_site.py --width-m 300 --height-m 200 --points 200
 --robots 3``, 0.1 m), the mission service and one simulated robot per robot
-(``mission.sim.robot.RobotNode``, 10 states a second of wall time) on a real Zenoh bus on
+(``mission.sim.robot.RobotNode`` at the site file's link rates: states on events and a heartbeat,
+positions on ``visualization``) on a real Zenoh bus on
 loopback; one full patrol (every point, every robot) at each time factor of ``--speeds``, one
 after the other, each in a fresh records folder. For each: the record's bytes on disk, what its
 messages weigh before compression by kind, how many of the robots' reports it kept
@@ -140,7 +141,7 @@ def main(argv=None) -> int:
 
 def print_report(runs: list, args) -> None:
     print(f"# bench_retention — {time.strftime('%Y-%m-%d')}\n")
-    print(f"{args.points} points, {args.robots} robots, 300 m x 200 m at 0.1 m; robots at 10 states/s of wall time\n")
+    print(f"{args.points} points, {args.robots} robots, 300 m x 200 m at 0.1 m; robots report at the site's link rates (states on events and a heartbeat)\n")
     print("| time factor | wall time | patrol (robot time) | record on disk | with one trajectory per robot | "
           "messages before compression | reports kept | audit |")
     print("|---|---|---|---|---|---|---|---|")
