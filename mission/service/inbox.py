@@ -34,52 +34,59 @@ class Inbox:
         self.service.received[key] += 1
         return key, sample.payload.to_bytes()
 
-    def on_state(self, sample, robot_id: str) -> None:
-        """A state on ``robot_id``'s key: decoded, judged by the core, recorded either way."""
+    def _take(self, sample, robot_id: str, model, judge, what: str, bad: str = "") -> None:
+        """A message of ``model`` on ``robot_id``'s key: decoded, ``judge(msg, connection, now)``
+        (under the service's lock) says what follows from it, recorded either way; one that does
+        not decode is refused (and counted in ``counts[bad]``, if given), and a bug in judging
+        it does not stop the service."""
         svc = self.service
         key, payload = self._heard(sample)
         try:
-            st = decode(State, payload)
+            msg = decode(model, payload)
         except TransportError as exc:
-            st, decisions = None, [Refuse(robot_id, str(exc))]
+            msg, decisions = None, [Refuse(robot_id, str(exc))]
         with svc.lock:
             try:
-                if st is not None:
-                    sent, now = svc.core.progress[robot_id].sent_at, svc.clock()
-                    decisions = svc.core.state(robot_id, st, sample_connection(sample), now)
-                    p = svc.core.progress[robot_id]
-                    if sent is not None and p.sent_at is None and st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
-                        for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
-                            o.acked(robot_id, now - sent)
-                if st is not None and svc.core.progress[robot_id].last_state is st:
-                    svc.counts["states"] += 1
-                elif any(isinstance(d, Refuse) for d in decisions):
-                    svc.counts["bad_states"] += 1
-                svc.apply(decisions, key, payload, st)
-            except Exception:  # a bug must not stop the service
+                if msg is not None:
+                    decisions = judge(msg, sample_connection(sample), svc.clock())
+                elif bad:
+                    svc.counts[bad] += 1
+                svc.apply(decisions, key, payload, msg)
+            except Exception:
                 svc.counts["failures"] += 1
-                log.exception("state from %s not handled", robot_id)
+                log.exception("%s from %s not handled", what, robot_id)
+
+    def on_state(self, sample, robot_id: str) -> None:
+        """A state on ``robot_id``'s key: judged by the core (``ServiceCore.state``)."""
+        svc = self.service
+
+        def judge(st, connection, now):
+            sent = svc.core.progress[robot_id].sent_at
+            decisions = svc.core.state(robot_id, st, connection, now)
+            p = svc.core.progress[robot_id]
+            if sent is not None and p.sent_at is None and st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
+                for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
+                    o.acked(robot_id, now - sent)
+            if p.last_state is st:
+                svc.counts["states"] += 1
+            elif any(isinstance(d, Refuse) for d in decisions):
+                svc.counts["bad_states"] += 1
+            return decisions
+
+        self._take(sample, robot_id, State, judge, "state", bad="bad_states")
 
     def on_visualization(self, sample, robot_id: str) -> None:
-        """A visualization on ``robot_id``'s key: decoded, its position taken by the core
+        """A visualization on ``robot_id``'s key: its position taken by the core
         (``ServiceCore.visualization``), recorded as a state is."""
         svc = self.service
-        key, payload = self._heard(sample)
-        try:
-            vis = decode(Visualization, payload)
-        except TransportError as exc:
-            vis, decisions = None, [Refuse(robot_id, str(exc))]
-        with svc.lock:
-            try:
-                if vis is not None:
-                    conn = sample_connection(sample)
-                    decisions = svc.core.visualization(robot_id, vis, conn, svc.clock())
-                    if svc.core.progress[robot_id].visualized == (conn, vis.headerId):  # (its position taken)
-                        svc.counts["visualizations"] += 1
-                svc.apply(decisions, key, payload, vis)
-            except Exception:  # a bug must not stop the service
-                svc.counts["failures"] += 1
-                log.exception("visualization from %s not handled", robot_id)
+
+        def judge(vis, connection, now):
+            decisions = svc.core.visualization(robot_id, vis, connection, now)
+            if svc.core.progress[robot_id].visualized == (connection, vis.headerId):  # (its position taken)
+                svc.counts["visualizations"] += 1
+            return decisions
+
+        self._take(sample, robot_id, Visualization, judge, "visualization")
 
     def on_connection(self, sample, robot_id: str) -> None:
         """A connection message on ``robot_id``'s key: recorded; an ONLINE one told to the core (``ServiceCore.online``)."""
