@@ -211,7 +211,9 @@ class Calendar:
             try:
                 while not self.stopped.wait(1.0):
                     self.tick()
-                    self.service.recorder.prune_daily(self.service.site.config.records, self.service.clock())
+                    with self.service.lock:  # (the records being written, seen under the lock; the pruning itself is not held under it)
+                        active = frozenset(self.service.recorder.logs)
+                    self.service.recorder.prune_daily(self.service.site.config.records, self.service.clock(), active)
             except Exception as exc:
                 on_failure(exc)
 

@@ -51,6 +51,7 @@ from mission.service.passage import Passage, lead_ins
 from mission.service.trust import Trust
 from mission.service.updates import RouteUpdates
 from mission.vda.reports import (
+    MAX_HEADER_JUMP,
     RobotProgress,
     has_finished,
     outstanding,
@@ -163,6 +164,8 @@ class ServiceCore:
         if st is None or not self.trust.gates[robot].heard(connection, now):  # (from the source its states are taken from)
             return [Refuse(robot, "Visualization: not from the source the robot's states are taken from", quiet=True)]
         seen = prog.visualized
+        if seen is not None and seen[0] == connection and vis.headerId - seen[1] > MAX_HEADER_JUMP:  # (one absurd headerId must not blind the service to the next)
+            return [Refuse(robot, f"Visualization: headerId jumps from {seen[1]} to {vis.headerId}", quiet=True)]
         if vis.agvPosition is None or self.trust.withheld(robot) or (seen is not None and seen[0] == connection and vis.headerId <= seen[1]):
             return [Record(prog.mission if st.orderId == prog.order_id else "")]
         prog.visualized = (connection, vis.headerId)

@@ -154,15 +154,16 @@ class Recorder:
             mlog.close()
         self.logs.clear()
 
-    def prune_daily(self, settings, now: float) -> PruneReport | None:
+    def prune_daily(self, settings, now: float, active: frozenset | None = None) -> PruneReport | None:
         """Prune the records by the site's ``settings`` (``RecordsConfig``) if a day has passed
-        since the last time (or none since the start); the missions being recorded are left
-        alone. A failure is logged and tried again the next day."""
+        since the last time (or none since the start); the missions being recorded (``active``:
+        taken under the service's lock by a caller outside it, as the schedule's thread is) are
+        left alone. A failure is logged and tried again the next day."""
         if self.records_dir is None or self.state is None or settings.keep_days is None or not due(self.pruned_at, now):
             return None
         self.pruned_at = now
         try:
-            report = prune(self.records_dir, settings, self.state, now, active=frozenset(self.logs))
+            report = prune(self.records_dir, settings, self.state, now, active=frozenset(self.logs) if active is None else active)
         except Exception:  # (a full disk, an archive disk gone: the missions go on; the state says what was begun)
             log.exception("pruning the records in %s failed", self.records_dir)
             return None

@@ -138,10 +138,13 @@ def test_a_visualization_moves_the_robot_between_its_states_only_from_its_own_so
     assert core.progress[rid].last_state.agvPosition.x == 5.0
     vis(3, 6.0, 1.5)
     assert core.progress[rid].last_state.agvPosition.x == 6.0
+    assert kinds_of(vis(2**32, 50.0, 1.5), c.Refuse)  # (a headerId far ahead is refused, as a state's is, and blinds nothing)
+    vis(4, 6.05, 1.5)
+    assert core.progress[rid].last_state.agvPosition.x == 6.05
     # an update the robot's state has not echoed is sent again on a visualization, its states being quiet
     prog = core.progress[rid]
     prog.update_id, prog.sent_at = prog.update_id + 1, NOW + 1.5
-    assert kinds_of(vis(4, 6.1, 1.5 + c.ACK_TIMEOUT_S + 0.1), c.Resend)
+    assert kinds_of(vis(5, 6.1, 1.5 + c.ACK_TIMEOUT_S + 0.1), c.Resend)
 
 
 def kinds_of(decisions, kind):
