@@ -176,14 +176,17 @@ _NUMERIC = "json_valid(value) AND json_type(value) IN ('integer', 'real')"
 _OLD_READINGS = f"""
 SELECT rowid FROM readings r WHERE at < :before AND mission_id NOT IN (SELECT id FROM missions WHERE status='active')
 AND rowid NOT IN (SELECT rowid FROM (SELECT rowid, ROW_NUMBER() OVER (PARTITION BY site, point ORDER BY at DESC, attempt DESC) AS k
-                                     FROM readings WHERE status='ok' AND {_NUMERIC}) WHERE k <= :baseline)"""
+                                     FROM readings WHERE status='ok' AND {_NUMERIC}) WHERE k <= :baseline)
+AND rowid NOT IN (SELECT rowid FROM (SELECT rowid, ROW_NUMBER() OVER (PARTITION BY site, point ORDER BY at DESC, attempt DESC) AS k
+                                     FROM readings) WHERE k = 1)"""  # (nor each point's last reading, whatever it was: what the console and results show as its latest)
 
 
 def compact(db: sqlite3.Connection, before: float | None, baseline: int) -> dict:
     """Fold what is older than ``before`` (s since the epoch; None: nothing) into what is still
     read back, in one transaction: the readings, into per point and status summaries
     (``reading_summaries``: how many, first and last, min, max and sum of the numeric values),
-    but the last ``baseline`` good numeric ones of each point (the baselines); the revisions,
+    but the last ``baseline`` good numeric ones of each point (the baselines) and its last of any
+    grade (an alarm stays its latest); the revisions,
     robots' progress and holds of the missions ended before it (their line in ``missions``, their
     record parts and alarms stay); the schedule's runs and the bookings done with. Returns how
     many rows of each went."""

@@ -70,3 +70,20 @@ def test_the_summaries_count_what_was_folded(tmp_path):
     assert status != "ok" and sorted(p0) == sorted(["ok", status]) and p0[status] == (1, 100.0, 100.0)  # (day 0's 100 degC, folded with its grade)
     assert sum(n for n, _lo, _hi in p0.values()) + len(state.readings(point="p0")) == 3
     state.close()
+
+
+def test_a_point_whose_last_reading_is_an_alarm_keeps_it_as_its_latest(tmp_path):
+    """A point read less often than keep_days: its last reading, an alarm, is not folded away,
+    so the console and ``patrol results`` do not show an older good one as its latest."""
+    state = StateStore(tmp_path / "state.sqlite")
+    for day in range(1, 3):
+        _patrol(state, day)
+    mid = "s-0002"
+    hot = Reading("p3", 120.0, "degC", robot="r", mission=mid, at=T0 + 2 * DAY_S + 900, action="p3-inspect-2")
+    assert grade(MEASURE, hot).status != "ok"
+    state.reading("s", mid, "r", hot, grade(MEASURE, hot), True)
+    state.compact(T0 + 400 * DAY_S, baseline=1)
+    kept = state.readings(point="p3")
+    assert kept[-1]["value"] == 120.0 and kept[-1]["status"] == grade(MEASURE, hot).status
+    assert any(r["status"] == "ok" for r in kept)  # (and the baseline: its last good one)
+    state.close()
