@@ -35,7 +35,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from bench_common import generated_site
+from bench_common import given_site, patrol_site_args
 from mission.service import MissionService
 from mission.service.client import request_mission
 from mission.sim.robot import RobotNode, limits_of, simulated
@@ -138,24 +138,14 @@ def per_hour(res: dict, robots: list[str], speed: float, state_hz: float) -> dic
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--site", help="an existing site.yaml (default: one generated as below)")
-    ap.add_argument("--width-m", type=float, default=300.0)
-    ap.add_argument("--height-m", type=float, default=200.0)
-    ap.add_argument("--resolution", type=float, default=0.1)
-    ap.add_argument("--points", type=int, default=200)
-    ap.add_argument("--robots", type=int, default=3)
+    patrol_site_args(ap)
     ap.add_argument("--speed", type=float, default=60.0, help="the simulated robots' time factor")
     ap.add_argument("--state-hz", type=float, default=10.0, help="RobotNode.rate_hz: how often a robot looks at itself, per wall second")
     ap.add_argument("--timeout", type=float, default=1200.0, help="wall seconds the patrol may take (then the part driven is measured)")
     ap.add_argument("--json", action="store_true")
-    ap.set_defaults(clutter=0.0, speeds="")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-bytes-") as tmp:
-        if args.site:
-            path = Path(args.site)
-        else:
-            say(f"generating the site: {args.width_m:g} x {args.height_m:g} m, {args.points} points, {args.robots} robots")
-            path = generated_site(Path(tmp) / "site", args)
+        path = given_site(args, tmp, say)
         site = load_site(path)
         res = run(site, args.speed, args.state_hz, Path(tmp) / "missions", args.timeout)
     robots = [r.id for r in site.config.robots]

@@ -81,6 +81,26 @@ def load_and_plan(site_path):
     return site, plan, t1 - t0, time.perf_counter() - t1
 
 
+def patrol_site_args(ap: argparse.ArgumentParser) -> None:
+    """The options of a benchmark that runs a patrol on a site: an existing ``--site``, or one
+    generated at 300 m x 200 m, 0.1 m, 200 points, 3 robots (``given_site``)."""
+    ap.add_argument("--site", help="an existing site.yaml (default: one generated as below)")
+    ap.add_argument("--width-m", type=float, default=300.0)
+    ap.add_argument("--height-m", type=float, default=200.0)
+    ap.add_argument("--resolution", type=float, default=0.1)
+    ap.add_argument("--points", type=int, default=200)
+    ap.add_argument("--robots", type=int, default=3)
+    ap.set_defaults(clutter=0.0, speeds="")
+
+
+def given_site(args, folder, say) -> Path:
+    """The site file ``--site`` names, or one generated into ``folder`` (``generated_site``)."""
+    if args.site:
+        return Path(args.site)
+    say(f"generating the site: {args.width_m:g} x {args.height_m:g} m at {args.resolution:g} m, {args.points} points, {args.robots} robots")
+    return generated_site(Path(folder) / "site", args)
+
+
 def generated_site(folder, args) -> Path:
     """Generate the benchmark site into ``folder`` and warm the JIT caches on a tiny one."""
     extra = (["--clutter", str(args.clutter)] if args.clutter else []) + (["--speeds", args.speeds] if args.speeds else [])

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_common import generated_site
+from bench_common import given_site, patrol_site_args
 from bench_replan_report import EVENTS, brief, print_summary, summary
 from mission.service import MissionService
 from mission.service import core as c
@@ -520,12 +520,7 @@ def one_run(site, args, k: int, records: Path) -> tuple[dict, list]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--site", help="an existing site.yaml (default: one generated as below)")
-    ap.add_argument("--width-m", type=float, default=300.0)
-    ap.add_argument("--height-m", type=float, default=200.0)
-    ap.add_argument("--resolution", type=float, default=0.1)
-    ap.add_argument("--points", type=int, default=200)
-    ap.add_argument("--robots", type=int, default=3)
+    patrol_site_args(ap)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--speed", type=float, default=20.0, help="the simulated robots' time factor")
     ap.add_argument("--state-hz", type=float, default=10.0, help="each robot's states per second (patrol robot's default: 10)")
@@ -536,7 +531,6 @@ def main(argv=None) -> int:
     ap.add_argument("--events", default=",".join(EVENTS), help="which, in this order, comma-separated")
     ap.add_argument("--log", help="the service's log (patrol.service, INFO and up) into this file")
     ap.add_argument("--json", action="store_true", help="the results as JSON on stdout (the summary on stderr)")
-    ap.set_defaults(clutter=0.0, speeds="")
     args = ap.parse_args(argv)
     args.events = [e for e in args.events.split(",") if e]
     if set(args.events) - set(EVENTS):
@@ -547,11 +541,7 @@ def main(argv=None) -> int:
         logging.getLogger("patrol.service").addHandler(handler)
         logging.getLogger("patrol.service").setLevel(logging.INFO)
     with tempfile.TemporaryDirectory(prefix="bench-replan-") as tmp:
-        if args.site:
-            path = Path(args.site)
-        else:
-            say(f"generating the site: {args.width_m:g} x {args.height_m:g} m at {args.resolution:g} m, {args.points} points, {args.robots} robots")
-            path = generated_site(Path(tmp) / "site", args)
+        path = given_site(args, tmp, say)
         site = load_site(path)
         runs, results = [], []
         for k in range(args.runs):
