@@ -85,33 +85,25 @@ def soak_run(site, behaviour: dict | None = None, speed: float = 10.0, rate_hz: 
     lock = threading.Lock()
     observer = bus.open()
 
-    def on_state(sample, rid):
+    def on_report(sample, rid, model):  # (a state, or the position between states, which come on events)
         try:
-            st = decode(State, sample.payload.to_bytes())
+            msg = decode(model, sample.payload.to_bytes())
         except Exception:
             return
-        t = parse_stamp(st.timestamp)
-        if t is not None and st.agvPosition is not None:
+        t = parse_stamp(msg.timestamp)
+        if t is not None and msg.agvPosition is not None:
             with lock:
-                seen[rid].append((t, st.agvPosition.x, st.agvPosition.y))
-                if st.orderId and st.orderId not in orders:
-                    orders[st.orderId] = t
-                if st.orderId and not st.nodeStates and not st.driving and st.lastNodeId.endswith(":start") and st.lastNodeSequenceId > 0:
-                    done.setdefault((st.orderId, rid), t)
-                nodes.setdefault((st.orderId, rid, st.lastNodeSequenceId), t)
+                seen[rid].append((t, msg.agvPosition.x, msg.agvPosition.y))
+                if model is not State:
+                    return
+                if msg.orderId and msg.orderId not in orders:
+                    orders[msg.orderId] = t
+                if msg.orderId and not msg.nodeStates and not msg.driving and msg.lastNodeId.endswith(":start") and msg.lastNodeSequenceId > 0:
+                    done.setdefault((msg.orderId, rid), t)
+                nodes.setdefault((msg.orderId, rid, msg.lastNodeSequenceId), t)
 
-    def on_visualization(sample, rid):  # (the positions between states, which come on events)
-        try:
-            vis = decode(Visualization, sample.payload.to_bytes())
-        except Exception:
-            return
-        t = parse_stamp(vis.timestamp)
-        if t is not None and vis.agvPosition is not None:
-            with lock:
-                seen[rid].append((t, vis.agvPosition.x, vis.agvPosition.y))
-
-    subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, topic), lambda s, rid=r.id, h=h: h(s, rid))
-            for r in site.config.robots for topic, h in (("state", on_state), ("visualization", on_visualization))]
+    subs = [observer.declare_subscriber(robot_key(r.manufacturer, r.id, topic), lambda s, rid=r.id, m=model: on_report(s, rid, m))
+            for r in site.config.robots for topic, model in (("state", State), ("visualization", Visualization))]
     robots = {}
     try:
         for r in site.config.robots:
