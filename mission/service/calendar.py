@@ -211,9 +211,11 @@ class Calendar:
             try:
                 while not self.stopped.wait(1.0):
                     self.tick()
-                    with self.service.lock:  # (the records being written, seen under the lock; the pruning itself is not held under it)
-                        active = frozenset(self.service.recorder.logs)
-                    self.service.recorder.prune_daily(self.service.site.config.records, self.service.clock(), active)
+                    recorder, settings, now = self.service.recorder, self.service.site.config.records, self.service.clock()
+                    if recorder.prune_due(settings, now):
+                        with self.service.lock:  # (the records being written, seen under the lock; the pruning itself is not held under it)
+                            active = frozenset(recorder.logs)
+                        recorder.prune_daily(settings, now, active)
             except Exception as exc:
                 on_failure(exc)
 

@@ -154,12 +154,16 @@ class Recorder:
             mlog.close()
         self.logs.clear()
 
+    def prune_due(self, settings, now: float) -> bool:
+        """Is a daily prune due: records kept with a ``keep_days``, and a day since the last?"""
+        return self.records_dir is not None and self.state is not None and settings.keep_days is not None and due(self.pruned_at, now)
+
     def prune_daily(self, settings, now: float, active: frozenset | None = None) -> PruneReport | None:
         """Prune the records by the site's ``settings`` (``RecordsConfig``) if a day has passed
         since the last time (or none since the start); the missions being recorded (``active``:
         taken under the service's lock by a caller outside it, as the schedule's thread is) are
         left alone. A failure is logged and tried again the next day."""
-        if self.records_dir is None or self.state is None or settings.keep_days is None or not due(self.pruned_at, now):
+        if not self.prune_due(settings, now):
             return None
         self.pruned_at = now
         try:
