@@ -152,6 +152,19 @@ class Grid:
         out.flags.writeable = False
         return out
 
+    def with_clearance(self, clearance_m: np.ndarray) -> Grid:
+        """This grid with ``clearance_m`` (Shape (rows, cols), float64, metres) given rather than
+        computed: one that ``clearance_m`` made earlier for the same occupancy, kept by a caller
+        that checked it is (the site's cache). Returns the grid itself."""
+        arr = np.asarray(clearance_m)
+        if arr.shape != self.occ.shape or arr.dtype != np.float64:
+            raise ConfigError(f"{self.source}: a clearance of {arr.dtype} {arr.shape} given for a grid of {self.occ.shape}")
+        if "clearance_m" not in self.__dict__:  # (where functools.cached_property keeps it)
+            arr = arr.view()
+            arr.flags.writeable = False
+            self.__dict__["clearance_m"] = arr
+        return self
+
     def inflate(self, radius_m: float) -> Grid:
         """The grid with every cell whose clearance is below ``radius_m`` blocked."""
         radius_m = float(radius_m)

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# The map cache (mission.site.cache_files) of the tests and of the commands they start: a
+# folder of this session's (each xdist worker its own), removed at its end; never the user's.
+_CACHE = tempfile.mkdtemp(prefix="patrol-test-cache-")
+os.environ["PATROL_CACHE"] = _CACHE
+atexit.register(shutil.rmtree, _CACHE, True)
 
 
 def data_dir() -> Path:

@@ -32,7 +32,7 @@ def _load_site(args):
     """The site of a command (positional or --site), its doubts printed on stderr."""
     from mission.site.loading import load_site
 
-    site = load_site(_site_path(args))
+    site = load_site(_site_path(args), cache=False if getattr(args, "no_cache", False) else getattr(args, "cache", None) or True)
     for w in site.warnings:
         _say(f"warning: {w}")
     return site
@@ -166,6 +166,9 @@ def site_args(p, default=None) -> None:
     """The site file, as SITE.yaml or --site SITE.yaml (both forms on every command)."""
     p.add_argument("site_file", nargs="?", metavar="SITE.yaml", help="site YAML file" + (f" (default: {default})" if default else ""))
     p.add_argument("--site", metavar="SITE.yaml", help="the same, as an option")
+    p.add_argument("--cache", metavar="DIR", help="where the map's derived grids are kept between runs (default: $PATROL_CACHE, "
+                   "else the user's cache folder; docs/site-files.md#the-map-cache)")
+    p.add_argument("--no-cache", action="store_true", help="derive the map's grids again, and keep nothing")
     p.set_defaults(site_default=default)
 
 

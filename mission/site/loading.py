@@ -3,8 +3,10 @@
 ``load_site(path)`` parses the YAML (safe loader), validates it into the frozen models of
 ``mission.site.models`` and checks it against the map: every error is a ``ConfigError`` naming
 the file, the key path (``robots[1] (dog-2).vmax``) and the reason. Paths in a site file are
-relative to it. ``blocked`` and ``standing_free`` make the same grids again for blockages found
-at run time.
+relative to it. What the map costs to derive (its clearance, the planning grids, their
+components, the points' checks) is kept in a cache and read back checked
+(``mission.site.cache_files``). ``blocked`` and ``standing_free`` make the same grids again for
+blockages found at run time.
 """
 
 from __future__ import annotations
@@ -194,8 +196,10 @@ def resolve_inside(site_path: Path, name: str, key: str, allow_outside: bool = F
     return target
 
 
-def load_site(path, allow_outside: bool = False) -> Site:
-    """Load, validate and check a site file against its map (see the module docstring)."""
+def load_site(path, allow_outside: bool = False, cache=True) -> Site:
+    """Load, validate and check a site file against its map (see the module docstring).
+    ``cache``: where what the map costs to derive is kept (``mission.site.cache_files.opened``:
+    True for the user's cache, False for none, a folder)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: site file not found")
@@ -217,24 +221,26 @@ def load_site(path, allow_outside: bool = False) -> Site:
         raise ConfigError(f"{path}: map: {cfg.map[:80]!r} is no file name: {str(exc)[:100]}") from None
     if not is_file:
         raise ConfigError(f"{path}: map: {cfg.map!r} not found (looked for {map_path})")
-    try:
-        from planner.grid import load_map
+    from mission.site.cache_files import Derived, opened
 
-        grid = load_map(map_path)
+    derived = Derived(opened(cache))
+    try:
+        grid = derived.map(map_path)
     except ConfigError as exc:
         raise ConfigError(f"{path}: map: {exc}") from None
-    maps = _keepout_maps(cfg, grid)
+    maps = _keepout_maps(cfg, grid, derived)
     try:
-        planning = _planning_grids(cfg, grid, maps)
+        planning = _planning_grids(cfg, grid, maps, derived)
     except ConfigError as exc:
         raise ConfigError(f"{path}: planner.planning_resolution: {exc}") from None
     _check_zones(path, cfg, grid)
-    reach = _check_geometry(path, cfg, grid, planning, maps)
+    reach = derived.checks(cfg, grid, planning, maps, lambda known: _check_geometry(path, cfg, grid, planning, maps, known))
     return Site(cfg, path, text, hashlib.sha256(text.encode("utf-8")).hexdigest(), grid, planning, reach, tuple(_doubts(path, cfg)), maps)
 
 
-def _planning_grids(cfg: SiteConfig, grid, maps: dict | None) -> dict:
-    """Robot id -> its planning grid; robots of one radius on one map share it (made once)."""
+def _planning_grids(cfg: SiteConfig, grid, maps: dict | None, derived=None) -> dict:
+    """Robot id -> its planning grid; robots of one radius on one map share it (made once;
+    ``derived``: a ``mission.site.cache_files.Derived`` that reads it back or keeps it)."""
     made: dict = {}
     out = {}
     for r in cfg.robots:
@@ -243,12 +249,12 @@ def _planning_grids(cfg: SiteConfig, grid, maps: dict | None) -> dict:
         if key not in made:
             from planner.smooth import planning_grid
 
-            made[key] = planning_grid(source, r.radius, cfg.planner.planning_resolution)
+            made[key] = (derived.planning if derived else planning_grid)(source, r.radius, cfg.planner.planning_resolution)
         out[r.id] = made[key]
     return out
 
 
-def _keepout_maps(cfg: SiteConfig, grid) -> dict | None:
+def _keepout_maps(cfg: SiteConfig, grid, derived=None) -> dict | None:
     """Robot id -> the map with the keep-out zones that apply to it blocked (before inflation,
     so no part of the footprint enters them); None without keep-out zones."""
     from planner.polygons import block
@@ -261,7 +267,7 @@ def _keepout_maps(cfg: SiteConfig, grid) -> dict | None:
     for r in cfg.robots:
         mine = tuple(z.id for z in keepouts if z.applies(r.id))
         if mine not in made:
-            made[mine] = block(grid, [z.polygon for z in keepouts if z.id in mine])
+            made[mine] = (derived.keepout if derived else block)(grid, [z.polygon for z in keepouts if z.id in mine])
         out[r.id] = made[mine]
     return out
 
@@ -309,11 +315,11 @@ def _doubts(path: Path, cfg: SiteConfig) -> list[str]:
     return out
 
 
-def _components(planning: dict) -> dict:
+def _components(planning: dict, known: dict | None = None) -> dict:
     """Robot id -> the connected components of the free cells of its planning grid under the
     search's moves (8-connected without corner cutting equals 4-connected for connectivity);
-    labelled once per grid (robots may share one)."""
-    made: dict = {}
+    labelled once per grid (robots may share one; ``known``: id of a grid -> its labels)."""
+    made: dict = dict(known or {})
     for g in planning.values():
         if id(g) not in made:
             from scipy import ndimage
@@ -413,13 +419,13 @@ def blocked(site: Site, blockages) -> Site:
     return out
 
 
-def _reach(cfg: SiteConfig, planning: dict, grid, maps: dict | None) -> dict:
+def _reach(cfg: SiteConfig, planning: dict, grid, maps: dict | None, known: dict | None = None) -> dict:
     """Point id -> the robots that reach it (maybe none): its cell on their planning grid joined
     to their start's, and its exact pose to its cell (``maps``: robot id -> its map with the
     keep-out zones, where any; else ``grid``)."""
     from planner.smooth import joins_its_cell
 
-    comps = _components(planning)
+    comps = _components(planning, known)
     home = {}
     for r in cfg.robots:
         pg = planning[r.id]
@@ -439,9 +445,10 @@ def _reach(cfg: SiteConfig, planning: dict, grid, maps: dict | None) -> dict:
     return out
 
 
-def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict, maps: dict | None = None) -> dict:
+def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict, maps: dict | None = None, known: dict | None = None) -> dict:
     """Check every start and point against the map (``maps``: robot id -> its map with the
-    keep-out zones, where any); returns point id -> robots that reach it (``_reach``)."""
+    keep-out zones, where any); returns point id -> robots that reach it (``_reach``; ``known``:
+    the planning grids' components, by id, where they were kept)."""
     from planner.smooth import joins_its_cell
 
     for i, r in enumerate(cfg.robots):
@@ -453,7 +460,7 @@ def _check_geometry(path: Path, cfg: SiteConfig, grid, planning: dict, maps: dic
             from planner.smooth import safety_margin_m
 
             raise ConfigError(f"{where}: ({r.start[0]}, {r.start[1]}) is too close to an obstacle to plan from (radius plus {safety_margin_m(grid):.3f} m margin)")
-    out = _reach(cfg, planning, grid, maps)
+    out = _reach(cfg, planning, grid, maps, known)
     min_radius = min(r.radius for r in cfg.robots)
     for i, p in enumerate(cfg.inspection):
         where = f"{path}: inspection[{i}] ({p.id}).pose"

@@ -22,6 +22,7 @@ from mission.audit.log import REFUSED_TOPIC
 from mission.service import MissionService, parse_request
 from mission.service.store import open_state
 from mission.site.nodes import order_of
+from tests.disks import small_tmpfs
 from tests.running import GRACE_S, Bus, serving, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
@@ -197,12 +198,7 @@ def test_a_lost_or_damaged_state_file_is_refused_unless_starting_afresh(site_pat
 
 
 def test_the_service_refuses_to_start_on_a_full_disk_and_a_disk_filling_up_stops_only_the_record(site_path, tmp_path):
-    if os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root")
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
-        pytest.skip("cannot mount a tmpfs here (needs CAP_SYS_ADMIN)")
+    mnt = small_tmpfs(tmp_path / "small", "64m")
     try:
         site = load_site(site_path)
         (mnt / "filler").write_bytes(b"\0" * (30 * 1024 * 1024))
