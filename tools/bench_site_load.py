@@ -4,7 +4,8 @@
 read, the compiled kernels' first load, the exact distance transform, the planning grids,
 their connected components, the checks), then, for the arrays a cache would keep, a verified
 read of them from disk (``np.load`` of an uncompressed ``.npy`` and a BLAKE2b check of its
-bytes, the least a cache that is never trusted corrupt must do) against making them again.
+bytes; and as the cache reads them, mapped and checked with xxh3-128) against making them
+again; and ``load_site`` from a cold and a warm cache (``mission.site.cache_files``).
 
     python tools/bench_site_load.py SITE.yaml [--runs 3]
 """
@@ -23,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mission.site import cache as rules
 
-def steps(site_path: str) -> dict:
-    """One cold run of the steps, in this process: seconds each."""
+
+def steps(site_path: str, cache_dir: str) -> dict:
+    """One cold run of the steps, in this process: seconds each (``cache_dir``: an empty folder)."""
     out, t = {}, time.perf_counter()
 
     def lap(name: str) -> None:
@@ -46,8 +49,12 @@ def steps(site_path: str) -> dict:
     lap("compiled kernels' first load")
     grid.clearance_m
     lap("clearance (exact EDT)")
-    loading.load_site(site_path)
+    loading.load_site(site_path, cache=False)
     lap("load_site (again: the planning grids, components, checks)")
+    loading.load_site(site_path, cache=cache_dir)
+    lap("load_site from a cold cache (made, and written)")
+    loading.load_site(site_path, cache=cache_dir)
+    lap("load_site from a warm cache (read back, checked)")
     return out
 
 
@@ -62,7 +69,13 @@ def cached_read(arrays: dict) -> dict:
             t0 = time.perf_counter()
             back = np.load(path, allow_pickle=False)
             same = hashlib.blake2b(memoryview(back).cast("B"), digest_size=16).hexdigest() == digest
-            out[name] = {"MB": round(arr.nbytes / 1e6), "verified read s": round(time.perf_counter() - t0, 3), "same": same}
+            t1 = time.perf_counter()
+            quick = rules.digest(arr)
+            t2 = time.perf_counter()
+            mapped = np.load(path, mmap_mode="r", allow_pickle=False).view(np.ndarray)
+            same = same and rules.digest(mapped) == quick
+            out[name] = {"MB": round(arr.nbytes / 1e6), "verified read s": round(t1 - t0, 3),
+                         "xxh3 mapped read s": round(time.perf_counter() - t2, 3), "same": same}
     return out
 
 
@@ -73,7 +86,7 @@ def derived(site_path: str) -> dict:
     from mission.site.loading import load_site
     from planner.grid import load_map
 
-    site = load_site(site_path)
+    site = load_site(site_path, cache=False)
     grid = load_map(site.path.parent / site.config.map)
     t0 = time.perf_counter()
     clearance = grid.clearance_m
@@ -91,7 +104,8 @@ def main(argv=None) -> int:
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.case == "steps":
-        print(json.dumps(steps(args.site)))
+        with tempfile.TemporaryDirectory() as cache_dir:
+            print(json.dumps(steps(args.site, cache_dir)))
         return 0
     runs = [json.loads(subprocess.run([sys.executable, __file__, args.site, "--case", "steps"], check=True, capture_output=True,
                                       text=True).stdout) for _ in range(args.runs)]
@@ -101,7 +115,8 @@ def main(argv=None) -> int:
     made = derived(args.site)
     read = cached_read(made["arrays"])
     for name, row in read.items():
-        print(f"  {name}: made {made['made s'][name]:.3f} s; a verified read of its {row['MB']} MB {row['verified read s']:.3f} s")
+        print(f"  {name}: made {made['made s'][name]:.3f} s; a verified read of its {row['MB']} MB {row['verified read s']:.3f} s "
+              f"(np.load + BLAKE2b), {row['xxh3 mapped read s']:.3f} s (mapped + xxh3-128, as mission.site.cache_files reads it)")
     return 0
 
 
