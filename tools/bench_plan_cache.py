@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """``patrol plan --out`` from a cold and a warm map cache, side by side (issue 37, item 1): the
-runs alternate, cold (an empty cache folder, filled by the run) then warm (the folder the first
-run filled), each a fresh process; wall time, peak RSS (the largest of the process and the
+runs alternate, no cache (``--no-cache``), cold (an empty cache folder, filled by the run), then
+warm (the folder the cold run filled), each a fresh process; wall time, peak RSS (the largest of the process and the
 workers it waited for), the command's own stages, and whether plan.json is the same bytes.
 
     python tools/bench_plan_cache.py SITE.yaml [--runs 3]
@@ -22,11 +22,12 @@ import time
 from pathlib import Path
 
 
-def run(site: str, cache: Path, out: Path) -> dict:
-    """One ``patrol plan`` in a fresh process: seconds, peak MB, stages, plan.json's digest."""
+def run(site: str, cache: Path | None, out: Path) -> dict:
+    """One ``patrol plan`` in a fresh process (``cache`` None: ``--no-cache``): seconds, peak
+    MB, stages, plan.json's digest."""
     patrol = Path(sys.executable).with_name("patrol")
     t0 = time.perf_counter()
-    proc = subprocess.Popen([str(patrol), "plan", site, "--out", str(out), "--cache", str(cache)],
+    proc = subprocess.Popen([str(patrol), "plan", site, "--out", str(out), *(["--cache", str(cache)] if cache else ["--no-cache"])],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     err = proc.stderr.read()
     _pid, status, usage = os.wait4(proc.pid, 0)
@@ -45,18 +46,18 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="bench-plan-cache-"))
-    rows: dict = {"cold": [], "warm": []}
+    rows: dict = {"no cache": [], "cold": [], "warm": []}
     try:
         for i in range(args.runs):
             cache = work / f"cache-{i}"
-            rows["cold"].append(run(args.site, cache, work / "out"))
-            rows["warm"].append(run(args.site, cache, work / "out"))
-            print(f"round {i + 1}: cold {rows['cold'][-1]['wall s']:.2f} s, warm {rows['warm'][-1]['wall s']:.2f} s", file=sys.stderr)
+            for name, where in (("no cache", None), ("cold", cache), ("warm", cache)):
+                rows[name].append(run(args.site, where, work / "out"))
+            print(f"round {i + 1}: " + ", ".join(f"{k} {v[-1]['wall s']:.2f} s" for k, v in rows.items()), file=sys.stderr)
             shutil.rmtree(cache)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     digests = {r["plan.json"] for rs in rows.values() for r in rs}
-    print(f"patrol plan --out {args.site}: {args.runs} cold and {args.runs} warm runs, alternating (median; min-max)")
+    print(f"patrol plan --out {args.site}: {args.runs} runs each with no cache, a cold and a warm one, alternating (median; min-max)")
     for name, rs in rows.items():
         walls, peaks = [r["wall s"] for r in rs], [r["peak MB"] for r in rs]
         print(f"  {name}: wall {statistics.median(walls):.2f} s ({min(walls):.2f}-{max(walls):.2f}), "

@@ -190,7 +190,11 @@ def _version() -> str:
             versions.append(f"{dist} unknown")
     here, plan = Path(__file__).parent, Path(planner.__file__).parent
     sources = [plan / "grid.py", plan / "smooth.py", plan / "polygons.py", here / "loading.py", here / "cache.py", Path(__file__)]
-    return ", ".join(versions) + ", source " + rules.key_of(*(p.read_bytes() for p in sources))[:16]
+    try:
+        source = rules.key_of(*(p.read_bytes() for p in sources))[:16]
+    except OSError:  # (installed without its source: the versions alone)
+        source = "unknown"
+    return ", ".join(versions) + ", source " + source
 
 
 def map_sources(map_path: Path) -> list | None:
