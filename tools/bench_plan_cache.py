@@ -36,7 +36,7 @@ def run(site: str, cache: Path | None, out: Path) -> dict:
         raise SystemExit(f"patrol plan failed:\n{err[-2000:]}")
     line = next(ln for ln in err.splitlines() if ln.startswith("stages:"))
     stages = {k: float(v) for k, v in re.findall(r"([a-z_.A-Z ,]+?) (\d+\.\d+) s", line.split(";")[0].removeprefix("stages:"))}
-    return {"wall s": wall, "peak MB": usage.ru_maxrss / 1024, "stages": {k.strip(" ,"): v for k, v in stages.items()},
+    return {"wall s": wall, "cpu s": usage.ru_utime + usage.ru_stime, "peak MB": usage.ru_maxrss / 1024, "stages": {k.strip(" ,"): v for k, v in stages.items()},
             "plan.json": hashlib.sha256((out / "plan.json").read_bytes()).hexdigest()[:16]}
 
 
@@ -61,6 +61,7 @@ def main(argv=None) -> int:
     for name, rs in rows.items():
         walls, peaks = [r["wall s"] for r in rs], [r["peak MB"] for r in rs]
         print(f"  {name}: wall {statistics.median(walls):.2f} s ({min(walls):.2f}-{max(walls):.2f}), "
+              f"CPU {statistics.median(r['cpu s'] for r in rs):.2f} s (the process and the children it waited for), "
               f"peak {statistics.median(peaks):.0f} MB ({min(peaks):.0f}-{max(peaks):.0f})")
         stages = {k: statistics.median(r["stages"].get(k, 0.0) for r in rs) for k in rs[0]["stages"]}
         print("    stages: " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))

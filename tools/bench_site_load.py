@@ -58,6 +58,39 @@ def steps(site_path: str, cache_dir: str) -> dict:
     return out
 
 
+def ready(site_path: str, cache_dir: str | None) -> dict:
+    """In this (fresh) process: ``load_site`` with the cache ``cache_dir`` (None: none), then
+    the planner's first search (what a plan pays next whatever the cache: numba's first kernel);
+    wall and CPU seconds of each."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    from mission.site.loading import load_site
+
+    load_site(site_path, cache=cache_dir or False)
+    w1, c1 = time.perf_counter(), time.process_time()
+    from planner.grid import Grid
+    from planner.search import plan_path
+
+    plan_path(Grid.from_array(np.zeros((8, 8), dtype=bool)), (0, 0), (7, 7))
+    w2, c2 = time.perf_counter(), time.process_time()
+    return {"load_site s": w1 - w0, "first search s": w2 - w1, "ready s": w2 - w0, "ready cpu s": c2 - c0}
+
+
+def side_by_side(site_path: str, runs: int) -> None:
+    """``ready`` with no cache and with a warm one, alternating, each in a fresh process."""
+    with tempfile.TemporaryDirectory() as cache_dir:
+        from mission.site.loading import load_site
+
+        load_site(site_path, cache=cache_dir)  # (filled once)
+        rows: dict = {"no cache": [], "warm cache": []}
+        for _ in range(runs):
+            for name, where in (("no cache", ""), ("warm cache", cache_dir)):
+                rows[name].append(json.loads(subprocess.run([sys.executable, __file__, site_path, "--case", "ready", "--cache-dir", where],
+                                                            check=True, capture_output=True, text=True).stdout))
+    print(f"a fresh process, load_site then the first search (median of {runs}, alternating):")
+    for name, rs in rows.items():
+        print(f"  {name}: " + ", ".join(f"{k} {statistics.median(r[k] for r in rs):.3f}" for k in rs[0]))
+
+
 def cached_read(arrays: dict) -> dict:
     """Seconds to write each array and to read it back verified, as a cache would."""
     out = {}
@@ -102,7 +135,11 @@ def main(argv=None) -> int:
     ap.add_argument("site")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--cache-dir", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.case == "ready":
+        print(json.dumps(ready(args.site, args.cache_dir or None)))
+        return 0
     if args.case == "steps":
         with tempfile.TemporaryDirectory() as cache_dir:
             print(json.dumps(steps(args.site, cache_dir)))
@@ -114,6 +151,7 @@ def main(argv=None) -> int:
         print(f"  {name}: {statistics.median(r[name] for r in runs):.3f} s")
     made = derived(args.site)
     read = cached_read(made["arrays"])
+    side_by_side(args.site, args.runs)
     for name, row in read.items():
         print(f"  {name}: made {made['made s'][name]:.3f} s; a verified read of its {row['MB']} MB {row['verified read s']:.3f} s "
               f"(np.load + BLAKE2b), {row['xxh3 mapped read s']:.3f} s (mapped + xxh3-128, as mission.site.cache_files reads it)")
