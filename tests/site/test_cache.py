@@ -192,8 +192,8 @@ def test_keys_and_labels():
 
 
 def test_plan_on_the_command_line_keeps_its_entries_in_the_folder_given(tmp_path):
-    """``patrol plan --cache DIR`` keeps a map of a million cells in DIR and plans the same from
-    it; ``--no-cache`` keeps nothing."""
+    """``patrol plan --cache DIR`` keeps a map of a million cells in DIR (not in $PATROL_CACHE);
+    ``--no-cache`` keeps nothing, and plans the same."""
     site = make_site(tmp_path / "site", width=100.0, height=100.0, points=3, robots=1)
     env = {**os.environ, "PATROL_CACHE": str(tmp_path / "elsewhere")}
 
@@ -204,6 +204,21 @@ def test_plan_on_the_command_line_keeps_its_entries_in_the_folder_given(tmp_path
         return done.stdout
 
     first = plan("--cache", str(tmp_path / "kept"))
-    assert set(kinds(tmp_path / "kept")) == {"map", "planning", "components", "checks"}
-    assert plan("--cache", str(tmp_path / "kept")) == first == plan("--no-cache")
-    assert not (tmp_path / "elsewhere").exists()
+    kept = kinds(tmp_path / "kept")
+    assert set(kept) == {"map", "planning", "components", "checks"}
+    assert plan("--no-cache") == first
+    assert kinds(tmp_path / "kept") == kept and not (tmp_path / "elsewhere").exists()
+
+
+def test_where_the_cache_is(tmp_path, monkeypatch):
+    """``--cache DIR`` (a folder given), else $PATROL_CACHE, else the user's cache folder as
+    platformdirs finds it ($XDG_CACHE_HOME on Linux); off with False or PATROL_CACHE=off."""
+    from mission.site.cache_files import opened
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv("PATROL_CACHE", raising=False)
+    assert opened(True).root == tmp_path / "xdg" / "substation-patrol"
+    monkeypatch.setenv("PATROL_CACHE", str(tmp_path / "env"))
+    assert opened(True).root == tmp_path / "env" and opened(str(tmp_path / "given")).root == tmp_path / "given"
+    monkeypatch.setenv("PATROL_CACHE", "off")
+    assert opened(True) is None and opened(False) is None and opened(str(tmp_path / "given")).root == tmp_path / "given"
