@@ -91,6 +91,42 @@ def side_by_side(site_path: str, runs: int) -> None:
         print(f"  {name}: " + ", ".join(f"{k} {statistics.median(r[k] for r in rs):.3f}" for k in rs[0]))
 
 
+def edits(site_path: str, runs: int) -> None:
+    """``load_site`` in a fresh process from a warm cache: of the same site, of the site with a
+    point moved (only the checks made again), with a robot's radius changed (its planning grid,
+    components and the checks made again); alternating."""
+    import yaml
+
+    site = Path(site_path)
+    code = "import sys, time; t = time.perf_counter(); from mission.site.loading import load_site; load_site(sys.argv[1], cache=sys.argv[2]); print(time.perf_counter() - t)"
+
+    def once(path, cache_dir) -> float:
+        return float(subprocess.run([sys.executable, "-c", code, str(path), cache_dir], capture_output=True, text=True, check=True).stdout)
+
+    def edited(name: str, edit) -> Path:
+        doc = yaml.safe_load(site.read_text())
+        edit(doc)
+        path = site.with_name(f".bench-{name}.yaml")  # (beside it: the map's path is relative)
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        return path
+
+    rows: dict = {"the same site": [], "a point moved": [], "a robot's radius changed": []}
+    with tempfile.TemporaryDirectory() as cache_dir:
+        once(site, cache_dir)
+        try:
+            for i in range(runs):
+                moved = edited(f"moved-{i}", lambda d: d["inspection"][0]["pose"].__setitem__(0, d["inspection"][0]["pose"][0] + 0.01 * (i + 1)))
+                wider = edited(f"radius-{i}", lambda d: d["robots"][0].__setitem__("radius", d["robots"][0]["radius"] + 0.01 * (i + 1)))
+                for name, path in zip(rows, (site, moved, wider)):
+                    rows[name].append(once(path, cache_dir))
+        finally:
+            for p in site.parent.glob(".bench-*.yaml"):
+                p.unlink()
+    print(f"load_site from a warm cache in a fresh process, imports included (median of {runs}, alternating):")
+    for name, seconds in rows.items():
+        print(f"  {name}: {statistics.median(seconds):.2f} s")
+
+
 def cached_read(arrays: dict) -> dict:
     """Seconds to write each array and to read it back verified, as a cache would."""
     out = {}
@@ -152,6 +188,7 @@ def main(argv=None) -> int:
     made = derived(args.site)
     read = cached_read(made["arrays"])
     side_by_side(args.site, args.runs)
+    edits(args.site, args.runs)
     for name, row in read.items():
         print(f"  {name}: made {made['made s'][name]:.3f} s; a verified read of its {row['MB']} MB {row['verified read s']:.3f} s "
               f"(np.load + BLAKE2b), {row['xxh3 mapped read s']:.3f} s (mapped + xxh3-128, as mission.site.cache_files reads it)")
