@@ -46,6 +46,7 @@ class MapCache:
         self.max_bytes = int(max_bytes if max_bytes is not None else _max_gb() * 1e9)
         self.min_cells = min_cells
         self.say = say
+        self.unwritable = False  # (a folder that cannot be written is said once, not for every entry)
 
     def key(self, kind: str, *parts) -> str:
         return rules.key_of(rules.FORMAT, _version(), kind, *parts)
@@ -107,7 +108,9 @@ class MapCache:
                 if not where.is_dir():  # (else another process wrote it first: the same entry)
                     raise
         except OSError as exc:
-            self.say(f"cache: {where} not written ({exc}); going on without it")
+            if not self.unwritable:
+                self.say(f"cache: {where} not written ({exc}); going on without it")
+            self.unwritable = True
         finally:
             if tmp is not None and tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)

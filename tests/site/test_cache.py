@@ -142,7 +142,7 @@ def test_a_failed_write_leaves_no_entry(site_dir, reference, tmp_path):
     try:
         lines: list = []
         site = load_site(site_dir / "site.yaml", cache=cache(mnt, lines))
-        assert lines and all("not written" in line for line in lines), lines
+        assert len(lines) == 1 and "not written" in lines[0], lines  # (said once, not for each entry)
         assert not any(d.name.startswith((".tmp-", "map-", "clearance-")) for d in mnt.iterdir())
         assert all((d / "manifest.json").is_file() for d in mnt.iterdir())  # (what fitted is whole)
         assert plan_site(site).to_json() == reference
