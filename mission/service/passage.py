@@ -39,6 +39,7 @@ class Passage:
     counts: Counter = field(default_factory=Counter)  # holds and switches so far
     barriers: dict = field(default_factory=dict)  # (mission, robot) -> (node, blockage id): not released past that node
     paused_for: set = field(default_factory=set)  # (mission, robot) paused because a blockage was already in its base
+    _seen: dict = field(default_factory=dict, repr=False)  # robot -> (what ``_placed`` read, its result): one look per state
 
     def planned(self, plan, sent: tuple, update: bool, leads: dict | None = None) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
@@ -88,10 +89,9 @@ class Passage:
                 continue
             kind = ("stopped" if prog.cancelled or prog.dropped else "lost" if prog.lost else "finished" if prog.finished else "")
             standing = now - prog.still_since if prog.still_since is not None else 0.0
-            reached = reached_index(rp, prog)
+            reached, at, factor = _placed(self._seen, rp, prog)
             barrier = self.barriers.get((mission, rid), (None, ""))[0]
-            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, _at(rp, prog, reached), barrier,
-                                _factor(prog.last_state))
+            out[rid] = tr.Where(reached, prog.through, kind, standing, (mission, rid) in self.freed, at, barrier, factor)
         return out
 
     def first_through(self, mission: str, rp, now: float) -> int:
@@ -322,6 +322,22 @@ def _guarded(pre, plan, sent: list, leads: dict, order_nodes):
         pre = tr.Precedence({rp.robot.id: order_nodes(rp) for rp in sent}, {}, {}, {})
     tr.lead_ins(pre, found)
     return pre
+
+
+def _placed(seen: dict, rp, prog) -> tuple:
+    """A robot's furthest node reached, its place on the drive timeline and its time factor:
+    worked out again only when what they are made of changed (every state asks for every
+    robot of its mission; most of them have not sent one since). ``seen``: robot -> (what they
+    were made of, they)."""
+    last = prog.reached[-1] if prog.reached else None
+    made_of = (rp, prog.last_state, last, len(prog.reached), prog.order_id, prog.acked, prog.through)
+    known = seen.get(rp.robot.id)
+    if known is not None and all(a is b or (type(a) in (int, str) and a == b) for a, b in zip(known[0], made_of)):
+        return known[1]
+    reached = reached_index(rp, prog)
+    got = (reached, _at(rp, prog, reached), _factor(prog.last_state))
+    seen[rp.robot.id] = (made_of, got)
+    return got
 
 
 def _at(rp, prog, reached: int) -> float | None:

@@ -31,6 +31,7 @@ nodes far enough back).
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -113,7 +114,7 @@ class RobotSim:
         self.pose = tuple(float(v) for v in start_xy_theta)
         self.order: Order | None = None
         self.trajectory: TrajectoryMessage | None = None
-        self._arrays: tuple | None = None  # (trajectory, t, x, y, yaw, v) as arrays, for sampling
+        self._arrays, self._ahead = None, None  # (trajectory, t, x, y, yaw, v) as arrays, for sampling; see ``_ahead``
         self.pending: TrajectoryMessage | None = None
         self.t_start: float | None = None  # clock time at which the trajectory's t = 0
         self.stitches: dict[int, tuple[str, int]] = {}  # orderUpdateId -> the node that update starts at
@@ -342,20 +343,38 @@ class RobotSim:
         return float(np.interp(tau, t, x)), float(np.interp(tau, t, y)), float(yaw[k]), float(np.interp(tau, t, v))
 
 
+def _ahead(sim: RobotSim, seq: int) -> tuple[tuple, tuple]:
+    """The node and edge states of ``sim``'s order after sequenceId ``seq`` (the models are
+    frozen: made once per order and node, not with every state)."""
+    order = sim.order
+    if sim._ahead is None or sim._ahead[0] is not order or sim._ahead[1] != seq:
+        nodes = tuple(NodeState(nodeId=n.nodeId, sequenceId=n.sequenceId, released=n.released, nodePosition=n.nodePosition)
+                      for n in order.nodes if n.sequenceId > seq)
+        edges = tuple(EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released) for e in order.edges if e.sequenceId > seq)
+        sim._ahead = (order, seq, nodes, edges)
+    return sim._ahead[2], sim._ahead[3]
+
+
+_FULL = BatteryState(batteryCharge=100.0, charging=False)  # (frozen models: one for every state)
+
+
+@functools.lru_cache(maxsize=64)
+def _factor_info(speed: float) -> tuple:
+    """The state's ``information``: the simulated robot's time factor."""
+    return (Info(infoType=TIME_FACTOR_INFO, infoDescription=f"{speed:g}", infoLevel="INFO"),)
+
+
 def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
     """The VDA 5050 state ``sim`` reports at ``now`` (its clock), stamped ``stamp``, with the
     headerId after its last: where it is on its order, what is left of it, its actions."""
     sim._advance(now)
     base = {"headerId": sim.header_id + 1, "timestamp": stamp, "manufacturer": sim.manufacturer, "serialNumber": sim.serial,
-            "information": (Info(infoType=TIME_FACTOR_INFO, infoDescription=f"{sim.speed:g}", infoLevel="INFO"),)}
-    battery = BatteryState(batteryCharge=100.0, charging=False)
+            "information": _factor_info(sim.speed)}
+    battery = _FULL
     if sim.order is None or sim.trajectory is None:
         x, y, th = sim.pose
         waiting = sim.order is not None and not sim.cancelled  # (taken, its trajectory still to come: every node ahead)
-        ahead = tuple(NodeState(nodeId=n.nodeId, sequenceId=n.sequenceId, released=n.released, nodePosition=n.nodePosition)
-                      for n in sim.order.nodes if n.sequenceId > sim.last_node[1]) if waiting else ()
-        edges = tuple(EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released)
-                      for e in sim.order.edges if e.sequenceId > sim.last_node[1]) if waiting else ()
+        ahead, edges = _ahead(sim, sim.last_node[1]) if waiting else ((), ())
         return State(**base, orderId=sim.order.orderId if sim.order else "", orderUpdateId=sim.order.orderUpdateId if sim.order else 0,
                      lastNodeId=sim.last_node[0], lastNodeSequenceId=sim.last_node[1], nodeStates=ahead, edgeStates=edges,
                      agvPosition=AgvPosition(x=x, y=y, theta=th, mapId=sim.map_id, positionInitialized=True),
@@ -366,11 +385,7 @@ def reported_state(sim: RobotSim, now: float, stamp: str) -> State:
     x, y, yaw, v, tau = driven(sim, now)
     seq = sim.last_node[1]
     done = tau >= tr.stops[-1].depart_s
-    node_states = () if done else tuple(
-        NodeState(nodeId=n.nodeId, sequenceId=n.sequenceId, released=n.released, nodePosition=n.nodePosition)
-        for n in sim.order.nodes if n.sequenceId > seq)
-    edge_states = () if done else tuple(
-        EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released) for e in sim.order.edges if e.sequenceId > seq)
+    node_states, edge_states = ((), ()) if done else _ahead(sim, seq)
     return State(**base, orderId=sim.order.orderId, orderUpdateId=sim.order.orderUpdateId, lastNodeId=sim.last_node[0],
                  lastNodeSequenceId=seq, nodeStates=node_states, edgeStates=edge_states,
                  agvPosition=AgvPosition(x=x, y=y, theta=yaw, mapId=sim.map_id, positionInitialized=True),

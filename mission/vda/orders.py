@@ -55,6 +55,7 @@ class OrderNode(NamedTuple):
 
 
 _NODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # RobotPlan -> its order_nodes (plans never change)
+_ROUTES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # RobotPlan -> its last trajectory message (the samples are the plan's)
 _NODES_LOCK = threading.Lock()  # (the service's threads ask together)
 
 
@@ -185,14 +186,21 @@ def trajectory_message(rp: RobotPlan, mission_id: str, update_id: int, header_id
     (``update_id``); the updates that only release more of it come without one, and the robot
     drives them on it (``mission.vda.releases``)."""
     robot = rp.robot
-    traj = (rp.drive or rp.timed).trajectory
-    etas = tuple(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s if k else 0.0, depart_s=n.depart_s if k else 0.0)
-                 for k, n in enumerate(order_nodes(rp)))  # (the robot stands at node 0 when its trajectory begins)
-    t = np.round(np.asarray(traj.t, dtype=float), SAMPLE_DIGITS["t"])
-    keep = np.concatenate([[True], np.diff(t) > 0])  # (a last sample within half a microsecond of the one before: dropped)
-    samples = {k: tuple(np.round(np.asarray(getattr(traj, k), dtype=float)[keep], SAMPLE_DIGITS[k]).tolist()) for k in SAMPLE_DIGITS}
-    return TrajectoryMessage(headerId=header_id, timestamp=stamp, manufacturer=robot.manufacturer, serialNumber=robot.id,
-                             orderId=order_of(mission_id, robot.id), orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=etas, **samples)
+    with _NODES_LOCK:
+        made = _ROUTES.get(rp)
+    if made is None or made.orderId != order_of(mission_id, robot.id) or made.mapId != map_id:
+        traj = (rp.drive or rp.timed).trajectory
+        etas = tuple(StopEta(nodeId=n.id, sequenceId=n.seq, eta_s=n.eta_s if k else 0.0, depart_s=n.depart_s if k else 0.0)
+                     for k, n in enumerate(order_nodes(rp)))  # (the robot stands at node 0 when its trajectory begins)
+        t = np.round(np.asarray(traj.t, dtype=float), SAMPLE_DIGITS["t"])
+        keep = np.concatenate([[True], np.diff(t) > 0])  # (a last sample within half a microsecond of the one before: dropped)
+        samples = {k: tuple(np.round(np.asarray(getattr(traj, k), dtype=float)[keep], SAMPLE_DIGITS[k]).tolist()) for k in SAMPLE_DIGITS}
+        made = TrajectoryMessage(headerId=header_id, timestamp=stamp, manufacturer=robot.manufacturer, serialNumber=robot.id,
+                                 orderId=order_of(mission_id, robot.id), orderUpdateId=update_id, mapId=map_id, dt=traj.dt, stops=etas, **samples)
+        with _NODES_LOCK:
+            _ROUTES[rp] = made
+    # (the samples are the plan's, validated once; the header, stamp and orderUpdateId are the message's own)
+    return made.model_copy(update={"headerId": header_id, "timestamp": stamp, "orderUpdateId": update_id})
 
 
 def _yaw(traj, t: float) -> float:
