@@ -133,7 +133,8 @@ def _start(args, out: Path, endpoint: str) -> tuple[subprocess.Popen, list[subpr
     patrol = str(Path(sys.executable).with_name("patrol"))
     site = str(args.site)
     serve = subprocess.Popen([patrol, "serve", "--site", site, "--records", str(out / "records"), "--fresh", "--listen", endpoint,
-                              "--lost-grace", str(args.lost_grace)], stdout=subprocess.DEVNULL, stderr=open(out / "serve.log", "w"))
+                              "--lost-grace", str(args.lost_grace)], stdout=subprocess.DEVNULL, stderr=open(out / "serve.log", "w"),
+                             env={**os.environ, **dict(kv.split("=", 1) for kv in args.serve_env)})
     from mission.site.loading import load_site
 
     robots = [subprocess.Popen([patrol, "robot", "--site", site, "--id", r.id, "--speed", str(args.speed), "--rate", "20",
@@ -150,7 +151,7 @@ def _one(session, site_name: str, args, records: Path) -> tuple[str, str]:
     deadline = time.monotonic() + args.mission_timeout
     while True:
         try:
-            reply = request_mission(session, site_name, {"points": args.points, "robots": "all"}, timeout=60.0)
+            reply = request_mission(session, site_name, {"points": args.points, "robots": "all"}, timeout=args.mission_timeout)
             break
         except PlanningError as exc:  # (the service not up yet, or the robots not back: asked again)
             if time.monotonic() > deadline:
@@ -192,6 +193,9 @@ def soak(args) -> list[dict]:
                 row = {"mission": k, "wall_s": round(time.monotonic() - t0, 1), "status": status, **sample(serve.pid),
                        "state_mb": state_mb(out / "records"), "records_mb": folder_mb(out / "records"), "mission_id": mid}
                 rows.append(row)
+                if args.smaps_every and (k == 1 or k % args.smaps_every == 0):
+                    (out / "smaps").mkdir(exist_ok=True)
+                    (out / "smaps" / f"mission-{k:04d}.txt").write_text(Path(f"/proc/{serve.pid}/smaps").read_text())
                 w.writerow({key: (round(v, 3) if isinstance(v, float) else v) for key, v in row.items()})
                 f.flush()
                 if k == 1 or k % args.every == 0:
@@ -240,6 +244,10 @@ def main(argv=None) -> int:
     ap.add_argument("--lost-grace", type=float, default=10.0)
     ap.add_argument("--mission-timeout", type=float, default=300.0, help="wall seconds one mission may take (default 300)")
     ap.add_argument("--settle", type=float, default=0.5, help="wall seconds after a mission ends before sampling (default 0.5)")
+    ap.add_argument("--serve-env", action="append", default=[], metavar="KEY=VALUE",
+                    help="an environment variable for patrol serve (repeatable; e.g. MALLOC_ARENA_MAX=2)")
+    ap.add_argument("--smaps-every", type=int, default=0, metavar="N",
+                    help="copy /proc/PID/smaps of patrol serve to OUT/smaps/mission-NNNN.txt after mission 1 and every N")
     ap.add_argument("--every", type=int, default=10, help="a progress line every this many missions")
     ap.add_argument("--compare", type=Path, help="an earlier run's soak.csv, drawn beside this one")
     ap.add_argument("--label", default="this run", help="this run's name on the plot, with --compare")

@@ -76,9 +76,61 @@ class _File(io.RawIOBase):
         self._f.close()
 
 
+class _Pooled:
+    """A Foxglove ``Context`` and the channels made in it, by topic, for one record at a time."""
+
+    def __init__(self):
+        import foxglove
+
+        self.context = foxglove.Context()
+        self.channels: dict[str, tuple[tuple, object]] = {}  # topic -> (encoding and schema, channel)
+
+    def channel(self, topic: str, schema, encoding: str):
+        """The channel of ``topic`` made for an earlier record if it had the same encoding and
+        schema, else a new one (the old one closed first: one channel a topic in a context)."""
+        from foxglove import Channel
+
+        key = (encoding, None) if schema is None else (encoding, schema.name, schema.encoding, bytes(schema.data))
+        made = self.channels.get(topic)
+        if made is not None and made[0] == key:
+            return made[1]
+        if made is not None:
+            made[1].close()
+        ch = Channel(topic, message_encoding=encoding, schema=schema, context=self.context)
+        self.channels[topic] = (key, ch)
+        return ch
+
+
+class Contexts:
+    """The Foxglove contexts of the records, each with its channels, used again by the next record
+    once one is closed. The SDK's Python side (``foxglove/channel.py`` of foxglove-sdk 0.30.3)
+    keeps every ``Channel`` it ever made in a module dict (``_channels_by_id``), its schema's bytes
+    with it, closed or not, its context dropped or not: new channels for every record grew
+    ``patrol serve`` by some 80 kB a two-robot mission (issue 38). As many contexts as records
+    were open at once; a record's file holds only the channels it logged to (the writer writes a
+    channel with its first message)."""
+
+    def __init__(self):
+        self._free: list[_Pooled] = []
+        self._lock = threading.Lock()
+
+    def take(self) -> _Pooled:
+        with self._lock:
+            if self._free:
+                return self._free.pop()
+        return _Pooled()
+
+    def give(self, pooled: _Pooled) -> None:
+        with self._lock:
+            self._free.append(pooled)
+
+
+CONTEXTS = Contexts()  # the process's; ``Recorder`` takes one for each record
+
+
 class Recorder:
-    """Writes one mission's MCAP file through the Foxglove SDK (its own ``Context``, so nothing
-    else logged in the process lands in it). ``clock()`` gives ns since the epoch (injectable).
+    """Writes one mission's MCAP file through the Foxglove SDK (a ``Context`` of its own while it
+    is open, from ``CONTEXTS``, so nothing else logged in the process lands in it). ``clock()`` gives ns since the epoch (injectable).
     Foxglove messages (``foxglove.messages``) go as protobuf with the official schemas; ours as
     JSON with a JSON schema."""
 
@@ -90,10 +142,10 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.clock, self.flush_s = clock, flush_s
         self._file = _File(self.path)
-        self._context = foxglove.Context()
+        self._pooled = CONTEXTS.take()
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size, compression_threads=0, profile="")
-        self._writer = foxglove.open_mcap(self._file, context=self._context, writer_options=options)
-        self._channels: dict[str, object] = {}
+        self._writer = foxglove.open_mcap(self._file, context=self._pooled.context, writer_options=options)
+        self._channels: dict[str, object] = {}  # topic -> its channel, for the topics of this record
         self._sha = hashlib.sha256()
         self._attached: dict[str, str] = {}  # attachment name -> SHA-256 of its data
         self._meta: dict[str, dict[str, str]] = {}  # metadata written, covered by the digest
@@ -110,9 +162,7 @@ class Recorder:
         """The channel of ``topic`` (made on first use): ``schema`` a ``foxglove.Schema``."""
         ch = self._channels.get(topic)
         if ch is None:
-            from foxglove import Channel
-
-            ch = self._channels[topic] = Channel(topic, message_encoding=encoding, schema=schema, context=self._context)
+            ch = self._channels[topic] = self._pooled.channel(topic, schema, encoding)
         return ch
 
     def log(self, topic: str, data: bytes, schema, encoding: str, log_time: int | None = None) -> None:
@@ -192,6 +242,7 @@ class Recorder:
                 self._file.sync_and_close()
             except RuntimeError as exc:  # the SDK's FoxgloveError
                 raise TransportError(f"{self.path}: cannot finish the record: {self._file.error or exc}") from None
+            CONTEXTS.give(self._pooled)  # (only once its writer is closed: a failed one's context is not used again)
             return digest
 
 

@@ -1,11 +1,13 @@
 """What the mission service keeps of the missions it ran: nothing of one that ended once its
 robots are on the next (issue 38: memory flat over months of daily patrols). The pure rule on
-the core, then a short soak of the whole service over a loopback Zenoh bus; the long soak is
-``tools/soak_missions.py`` (figures in BENCHMARKS.md)."""
+the core; the records' Foxglove channels, made once and used again (the SDK never gives back
+what a channel holds); then a short soak of the whole service over a loopback Zenoh bus; the
+long soak is ``tools/soak_missions.py`` (figures in BENCHMARKS.md)."""
 
 from __future__ import annotations
 
 import gc
+import json
 import os
 import threading
 import time
@@ -67,6 +69,68 @@ def test_an_ended_mission_forgotten_takes_no_update_and_says_so(site):
     loop.next_mission(replace(base, mission_id="m2"))
     with pytest.raises(RequestError, match="unknown mission_id 'm1': no such mission is running"):
         loop.core.updates.begin("m1", "all", "all")
+
+
+SCHEMA = {"type": "object", "properties": {"n": {"type": "integer"}}}
+
+
+def _write(rec, topics, n: int, schema=SCHEMA) -> dict[str, int]:
+    """One message ``{"n": n}`` on each topic; topic -> the id of the SDK channel it went on."""
+    for t in topics:
+        rec.write(t, json.dumps({"n": n}).encode(), "patrol.N", schema)
+    return {t: rec.channel(t, None).id() for t in topics}
+
+
+def _held_in(path) -> list[tuple[str, int]]:
+    from transport.record import read
+
+    return [(topic, json.loads(data)["n"]) for topic, _schema, _t, data in read(path).messages]
+
+
+def test_records_one_after_another_use_the_channels_of_those_before(tmp_path):
+    """The Foxglove SDK keeps every channel it ever made, with its schema's bytes, closed or not:
+    a service that made new channels for every mission's record grew some 80 kB a mission. A
+    record closed gives its channels to the next; each file still holds only its own messages
+    and channels."""
+    from transport.record import Recorder, read
+
+    ids = []
+    for k, topics in enumerate([("a", "b"), ("b", "c"), ("a", "b", "c"), ("c",)]):
+        rec = Recorder(tmp_path / f"r{k}.mcap")
+        ids.append(_write(rec, topics, k))
+        rec.close()
+        assert _held_in(tmp_path / f"r{k}.mcap") == [(t, k) for t in topics]
+        assert sorted(read(tmp_path / f"r{k}.mcap").channels) == sorted(topics)
+    assert ids[2] == {**ids[0], **ids[1]} and ids[3] == {"c": ids[1]["c"]}  # no channel made twice
+
+
+def test_records_open_at_once_each_have_their_own_channels(tmp_path):
+    from transport.record import Recorder
+
+    one, two = Recorder(tmp_path / "one.mcap"), Recorder(tmp_path / "two.mcap")
+    ids_one, ids_two = _write(one, ("a",), 1), _write(two, ("a",), 2)
+    _write(one, ("a",), 11)
+    two.close()
+    three = Recorder(tmp_path / "three.mcap")  # (two's channels, while one still writes to its own)
+    assert _write(three, ("a",), 3) == ids_two != ids_one
+    _write(one, ("a",), 12)
+    one.close(), three.close()
+    assert _held_in(tmp_path / "one.mcap") == [("a", 1), ("a", 11), ("a", 12)]
+    assert _held_in(tmp_path / "two.mcap") == [("a", 2)] and _held_in(tmp_path / "three.mcap") == [("a", 3)]
+
+
+def test_a_topic_with_another_schema_gets_a_channel_of_its_own(tmp_path):
+    from transport.record import Recorder, read
+
+    first = Recorder(tmp_path / "first.mcap")
+    before = _write(first, ("a",), 1)
+    first.close()
+    other = {"type": "object", "properties": {"n": {"type": "number"}}}
+    second = Recorder(tmp_path / "second.mcap")
+    assert _write(second, ("a",), 2, schema=other) != before
+    second.close()
+    assert json.loads(read(tmp_path / "second.mcap").channels["a"][3]) == other
+    assert _held_in(tmp_path / "second.mcap") == [("a", 2)]
 
 
 MISSIONS, WARM = 12, 4  # missions run, and those before the counts are taken as the baseline
