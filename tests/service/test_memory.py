@@ -137,18 +137,22 @@ MISSIONS, WARM = 12, 4  # missions run, and those before the counts are taken as
 BYTES_PER_MISSION = 100_000  # the most the service's Python heap (tracemalloc) may grow a mission, on average after the warm-up
 
 
-def _held() -> tuple[int, int, int]:
-    """(threads, open file descriptors, bytes allocated since tracemalloc started and still held) of this process now."""
+def _held() -> tuple[int, int, int, int]:
+    """(threads, open file descriptors, bytes allocated since tracemalloc started and still held,
+    Foxglove channels the SDK keeps) of this process now."""
+    from foxglove import channel as sdk
+
     gc.collect()
-    return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0]
+    return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0], len(sdk._channels_by_id)
 
 
 def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path):
     """The whole service and two simulated robots over a loopback bus: ``MISSIONS`` short
     missions back to back. After the warm-up the core holds one mission's worth, what Python
     allocated and still holds grows by no more than ``BYTES_PER_MISSION`` a mission on average
-    (a mission's plan and ledger kept were about 300 kB here), and the threads and file descriptors stay as they were (within one made
-    once, late)."""
+    (a mission's plan and ledger kept were about 300 kB here), the Foxglove SDK holds no more
+    channels (20 a mission's record made), and the threads and file descriptors stay as they
+    were (within one made once, late)."""
     points = [p.id for p in site.config.inspection][:2]
     samples, holds = [], []
     if tracemalloc.is_tracing():
@@ -169,8 +173,9 @@ def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path
             if k >= WARM:
                 samples.append(_held())
     tracemalloc.stop()
-    threads, fds, held = zip(*samples)
+    threads, fds, held, channels = zip(*samples)
     assert all(h == holds[0] for h in holds[1:]), holds
+    assert channels[-1] == channels[0], channels  # (the records' channels made once, whatever the missions)
     assert (held[-1] - held[0]) / (len(held) - 1) < BYTES_PER_MISSION, held
     # (one thread or socket made once, late, on a busy machine is no leak; one a mission would be one more every sample)
     assert max(threads) - min(threads) <= 1 and threads[-1] - threads[0] <= 1, threads
