@@ -3,6 +3,7 @@
 
     python tools/soak_missions.py [--missions 1000] [--speed 150] [--points T1-front,C4]
                                   [--site configs/sites/demo/site.yaml] [--out soak-missions/]
+                                  [--smaps-every N] [--serve-env KEY=VALUE ...]
 
 Three processes, as on a site: ``patrol serve`` listening on a free port of 127.0.0.1 (its
 records and state file in ``OUT/records``), and one ``patrol robot`` per robot of the site
@@ -12,7 +13,8 @@ every robot of the site and the few ``--points`` given (small missions keep the 
 service does the same work per mission whatever its size, in proportion), and waited for until
 the state file says it ended. After each one, the service's process is sampled from /proc: its
 resident memory (VmRSS), its threads, its open file descriptors, and the size of the state file
-(with its write-ahead log) and of the records folder.
+(with its write-ahead log) and of the records folder; with ``--smaps-every N``, a copy of its
+``/proc/PID/smaps`` after mission 1 and every N (``OUT/smaps/``: where the memory is, by mapping).
 
 It writes ``OUT/soak.csv`` (one row per mission) and ``OUT/soak.png`` (the four curves against
 the mission number), prints progress on stderr, and at the end the resident memory after the
