@@ -1,11 +1,13 @@
 """What the mission service keeps of the missions it ran: nothing of one that ended once its
 robots are on the next (issue 38: memory flat over months of daily patrols). The pure rule on
-the core, then a short soak of the whole service over a loopback Zenoh bus; the long soak is
-``tools/soak_missions.py`` (figures in BENCHMARKS.md)."""
+the core; the records' Foxglove channels, made once and used again (the SDK never gives back
+what a channel holds); then a short soak of the whole service over a loopback Zenoh bus; the
+long soak is ``tools/soak_missions.py`` (figures in BENCHMARKS.md)."""
 
 from __future__ import annotations
 
 import gc
+import json
 import os
 import threading
 import time
@@ -69,22 +71,88 @@ def test_an_ended_mission_forgotten_takes_no_update_and_says_so(site):
         loop.core.updates.begin("m1", "all", "all")
 
 
+SCHEMA = {"type": "object", "properties": {"n": {"type": "integer"}}}
+
+
+def _write(rec, topics, n: int, schema=SCHEMA) -> dict[str, int]:
+    """One message ``{"n": n}`` on each topic; topic -> the id of the SDK channel it went on."""
+    for t in topics:
+        rec.write(t, json.dumps({"n": n}).encode(), "patrol.N", schema)
+    return {t: rec.channel(t, None).id() for t in topics}
+
+
+def _held_in(path) -> list[tuple[str, int]]:
+    from transport.record import read
+
+    return [(topic, json.loads(data)["n"]) for topic, _schema, _t, data in read(path).messages]
+
+
+def test_records_one_after_another_use_the_channels_of_those_before(tmp_path):
+    """The Foxglove SDK keeps every channel it ever made, with its schema's bytes, closed or not:
+    a service that made new channels for every mission's record grew some 80 kB a mission. A
+    record closed gives its channels to the next; each file still holds only its own messages
+    and channels."""
+    from transport.record import Recorder, read
+
+    ids = []
+    for k, topics in enumerate([("a", "b"), ("b", "c"), ("a", "b", "c"), ("c",)]):
+        rec = Recorder(tmp_path / f"r{k}.mcap")
+        ids.append(_write(rec, topics, k))
+        rec.close()
+        assert _held_in(tmp_path / f"r{k}.mcap") == [(t, k) for t in topics]
+        assert sorted(read(tmp_path / f"r{k}.mcap").channels) == sorted(topics)
+    assert ids[2] == {**ids[0], **ids[1]} and ids[3] == {"c": ids[1]["c"]}  # no channel made twice
+
+
+def test_records_open_at_once_each_have_their_own_channels(tmp_path):
+    from transport.record import Recorder
+
+    one, two = Recorder(tmp_path / "one.mcap"), Recorder(tmp_path / "two.mcap")
+    ids_one, ids_two = _write(one, ("a",), 1), _write(two, ("a",), 2)
+    _write(one, ("a",), 11)
+    two.close()
+    three = Recorder(tmp_path / "three.mcap")  # (two's channels, while one still writes to its own)
+    assert _write(three, ("a",), 3) == ids_two != ids_one
+    _write(one, ("a",), 12)
+    one.close(), three.close()
+    assert _held_in(tmp_path / "one.mcap") == [("a", 1), ("a", 11), ("a", 12)]
+    assert _held_in(tmp_path / "two.mcap") == [("a", 2)] and _held_in(tmp_path / "three.mcap") == [("a", 3)]
+
+
+def test_a_topic_with_another_schema_gets_a_channel_of_its_own(tmp_path):
+    from transport.record import Recorder, read
+
+    first = Recorder(tmp_path / "first.mcap")
+    before = _write(first, ("a",), 1)
+    first.close()
+    other = {"type": "object", "properties": {"n": {"type": "number"}}}
+    second = Recorder(tmp_path / "second.mcap")
+    assert _write(second, ("a",), 2, schema=other) != before
+    second.close()
+    assert json.loads(read(tmp_path / "second.mcap").channels["a"][3]) == other
+    assert _held_in(tmp_path / "second.mcap") == [("a", 2)]
+
+
 MISSIONS, WARM = 12, 4  # missions run, and those before the counts are taken as the baseline
 BYTES_PER_MISSION = 100_000  # the most the service's Python heap (tracemalloc) may grow a mission, on average after the warm-up
 
 
-def _held() -> tuple[int, int, int]:
-    """(threads, open file descriptors, bytes allocated since tracemalloc started and still held) of this process now."""
+def _held() -> tuple[int, int, int, int]:
+    """(threads, open file descriptors, bytes allocated since tracemalloc started and still held,
+    Foxglove channels the SDK keeps) of this process now."""
+    from foxglove import channel as sdk
+
     gc.collect()
-    return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0]
+    return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0], len(sdk._channels_by_id)
 
 
 def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path):
     """The whole service and two simulated robots over a loopback bus: ``MISSIONS`` short
     missions back to back. After the warm-up the core holds one mission's worth, what Python
     allocated and still holds grows by no more than ``BYTES_PER_MISSION`` a mission on average
-    (a mission's plan and ledger kept were about 300 kB here), and the threads and file descriptors stay as they were (within one made
-    once, late)."""
+    (a mission's plan and ledger kept were about 300 kB here), the Foxglove SDK holds no more
+    channels (20 a mission's record made), and the threads and file descriptors stay as they
+    were (within one made once, late)."""
     points = [p.id for p in site.config.inspection][:2]
     samples, holds = [], []
     if tracemalloc.is_tracing():
@@ -105,8 +173,9 @@ def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path
             if k >= WARM:
                 samples.append(_held())
     tracemalloc.stop()
-    threads, fds, held = zip(*samples)
+    threads, fds, held, channels = zip(*samples)
     assert all(h == holds[0] for h in holds[1:]), holds
+    assert channels[-1] == channels[0], channels  # (the records' channels made once, whatever the missions)
     assert (held[-1] - held[0]) / (len(held) - 1) < BYTES_PER_MISSION, held
     # (one thread or socket made once, late, on a busy machine is no leak; one a mission would be one more every sample)
     assert max(threads) - min(threads) <= 1 and threads[-1] - threads[0] <= 1, threads
