@@ -116,17 +116,21 @@ def standing(svc, robots) -> dict:
         return c.where(svc.core, svc.robot_ids(robots), {r.id: r.start for r in svc.site.config.robots})
 
 
-NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
+NOT_YET_WAIT_S = 10.0  # a re-plan right after a dispatch waits this long in all for the robots to answer their orders
 
 
-def when_ready(decide, lock):
-    """``decide()`` under ``lock``, tried again while it raises NotYet (robots that have not
-    reported on their latest order yet), at most ``NOT_YET_TRIES`` times."""
-    for attempt in range(NOT_YET_TRIES):
-        try:
-            with lock:
+def when_ready(decide, lock, wait_s: float = NOT_YET_WAIT_S, clock=time.monotonic):
+    """``decide()`` under ``lock`` (a ``threading.Condition``), tried again while it raises NotYet
+    (robots that have not answered their latest order yet): each time the lock is notified (the
+    inbox notifies it when a robot's state acknowledges or refuses its order), for ``wait_s`` in
+    all; then the last NotYet is raised."""
+    deadline = clock() + wait_s
+    with lock:
+        while True:
+            try:
                 return decide()
-        except NotYet:
-            if attempt == NOT_YET_TRIES - 1:
-                raise
-            time.sleep(NOT_YET_WAIT_S)
+            except NotYet:
+                left = deadline - clock()
+                if left <= 0:
+                    raise
+                lock.wait(left)

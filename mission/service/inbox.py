@@ -64,9 +64,11 @@ class Inbox:
             sent = svc.core.progress[robot_id].sent_at
             decisions = svc.core.state(robot_id, st, connection, now)
             p = svc.core.progress[robot_id]
-            if sent is not None and p.sent_at is None and st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
-                for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
-                    o.acked(robot_id, now - sent)
+            if sent is not None and p.sent_at is None:
+                svc.lock.notify_all()  # (answered, echoed or refused: a route update waiting for it goes on)
+                if st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
+                    for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
+                        o.acked(robot_id, now - sent)
             if p.last_state is st:
                 svc.counts["states"] += 1
             elif any(isinstance(d, Refuse) for d in decisions):
@@ -81,7 +83,10 @@ class Inbox:
         svc = self.service
 
         def judge(vis, connection, now):
+            sent = svc.core.progress[robot_id].sent_at
             decisions = svc.core.visualization(robot_id, vis, connection, now)
+            if sent is not None and svc.core.progress[robot_id].sent_at is None:
+                svc.lock.notify_all()  # (as for a state)
             if svc.core.progress[robot_id].visualized == (connection, vis.headerId):  # (its position taken)
                 svc.counts["visualizations"] += 1
             return decisions
