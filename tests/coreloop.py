@@ -80,21 +80,24 @@ class CoreLoop:
                 d = float(np.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1]))
                 self.closest[(a, b)] = min(self.closest.get((a, b), np.inf), d)
 
-    def update(self, points, robots, between_s: float = 0.0, dt: float = 0.1):
+    def update(self, points, robots, between_s: float = 0.0, dt: float = 0.1, alone: bool = False):
         """A route update of the mission as the service's dispatcher makes it
         (``mission.service.dispatching``): where it starts (``updates.begin``, tried again while
         a robot has not acknowledged its last order), the plan, ``between_s`` of the robots'
-        states taken while it is planned, then the update dispatched and sent. Returns the plan."""
+        states taken while it is planned, then the update dispatched and sent. ``alone``: one
+        robot's update that yields to the others (``passage.yield_gates``; None is returned
+        where it cannot). Returns the plan."""
         from dataclasses import replace
 
         from mission.planning.plan import plan_site
         from mission.service.common import merged
+        from mission.service.passage import yield_gates
         from mission.service.updates import NotYet
 
         core, mission = self.core, self.plan.mission_id
         while True:
             try:
-                upd = core.updates.begin(mission, points, robots)
+                upd = core.updates.begin(mission, points, robots, alone=alone)
                 break
             except NotYet:
                 self.step(dt)
@@ -103,9 +106,17 @@ class CoreLoop:
         end = self.t + between_s
         while self.t < end - 1e-9:
             self.step(dt)
+        old = core.plans[mission]
+        if alone:
+            rp = yield_gates(core, mission, plan.robots[0])
+            if rp is None:
+                core.updates.planned(upd.starts)
+                return None
+            plan = replace(plan, robots=(rp,))
         core.findings.withdraw(mission, core.updates.withdrawn(mission, points, robots))
         sent = core.updates.worth_sending(plan)
-        ids = core.dispatched(merged(core.plans[mission], replace(plan, robots=sent)), sent, True, NOW + self.t)
+        whole = merged(old, replace(plan, robots=sent))
+        ids = core.dispatched(replace(whole, fleet=old.fleet) if alone else whole, sent, True, NOW + self.t, alone=alone)
         core.updates.planned(upd.starts)
         for rp in sent:
             self._send(mission, rp, ids[rp.robot.id], self.t)

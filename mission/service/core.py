@@ -203,9 +203,10 @@ class ServiceCore:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
         return {r: p.mission for r in robot_ids if (p := self.progress.get(r)) is not None and p.mission and not p.finished and not p.lost}
 
-    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
+    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float, alone: bool = False) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
-        robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId."""
+        robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId.
+        ``alone``: one robot's update that yields to the others (``Passage.planned``)."""
         leads = lead_ins(self, self.plans.get(plan.mission_id), sent) if update else {}  # (where they are on the plan before)
         self.plans[plan.mission_id] = plan
         self.now = max(self.now, now)
@@ -231,7 +232,7 @@ class ServiceCore:
             prog.first_seq = rp.start.sequence_id
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
-        self.passage.planned(plan, sent, update, leads)
+        self.passage.planned(plan, sent, update, leads, alone=alone)
         if not update:
             self.forget_ended()  # (the missions its robots were on before, ended: nothing more of them comes here)
         for rp in sent:

@@ -16,6 +16,7 @@ from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log, merged
+from mission.service.passage import yield_gates
 from mission.service.updates import NotYet
 
 
@@ -56,13 +57,26 @@ class Dispatcher:
         with one:
             return self._replan(mission_id, points, robots, again, withdrawn)
 
-    def _replan(self, mission_id: str, points, robots, again, withdrawn) -> Plan:
+    def _replan(self, mission_id: str, points, robots, again, withdrawn, alone: bool | None = None) -> Plan:
         svc = self.service
-        upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again), svc.lock)
+        if alone is None:  # one robot of a mission with a precedence: it yields to the others, who keep their orders
+            with svc.lock:
+                alone = robots != "all" and len(robots) == 1 and svc.core.passage.missions.get(mission_id) is not None
+        upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again, alone=alone), svc.lock)
         elapsed = round(max(0.0, svc.clock() - svc.core.started.get(mission_id, svc.clock())), 3)
         try:
             plan = plan_site(svc.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
                              mission_id=mission_id, elapsed_s=elapsed, blockages=svc.blockages.current(), fixed=upd.fixed)
+            if alone:
+                with svc.lock:
+                    rp = yield_gates(svc.core, mission_id, plan.robots[0]) if len(plan.robots) == 1 else None
+                if rp is None:  # (it begins in another's way, or another parks in it: all planned again)
+                    log.info("mission %s: the update of %s cannot yield to the others: every robot planned again", mission_id, robots[0],
+                             extra={"mission": mission_id})
+                    with svc.lock:
+                        svc.core.updates.planned(upd.starts)
+                    return self._replan(mission_id, points, robots, again, withdrawn, alone=False)
+                plan = replace(plan, robots=(rp,))
         except BaseException:
             with svc.lock:
                 svc.core.updates.planned(upd.starts)
@@ -78,23 +92,26 @@ class Dispatcher:
             svc.core.updates.planned([r for r in upd.starts if r not in {rp.robot.id for rp in useful}])
         if useful:
             try:
-                self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
+                self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn, alone=alone)
             finally:
                 with svc.lock:  # (sent: freed already; not sent, the service stopping: freed here)
                     svc.core.updates.planned([rp.robot.id for rp in useful])
         return plan
 
-    def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
+    def dispatch(self, plan: Plan, update: bool = False, withdrawn=(), alone: bool = False) -> None:
         """Publish each robot's trajectory, then its order (update 0, or the next update).
-        ServiceStopping once the service is stopping: nothing of the plan is sent or recorded."""
+        ``alone``: an update of one robot that yields to the others (the mission's precedence
+        and fleet report stand). ServiceStopping once the service is stopping: nothing of the
+        plan is sent or recorded."""
         svc = self.service
         sent, request = plan.robots, plan.request
         with svc.lock:
             if svc.closing:  # (set under this lock: a plan finished as the service stops goes nowhere)
                 raise ServiceStopping(f"plan {plan.mission_id} not dispatched: the service is stopping")
             if update:  # the mission's robots not in this update keep their plans
-                plan = merged(svc.core.plans[plan.mission_id], plan)
-            ids = svc.core.dispatched(plan, sent, update, svc.clock())
+                old = svc.core.plans[plan.mission_id]
+                plan = replace(merged(old, plan), fleet=old.fleet) if alone else merged(old, plan)
+            ids = svc.core.dispatched(plan, sent, update, svc.clock(), alone=alone)
             if not update and svc.state is not None:  # (each point's baseline: its last good readings)
                 svc.core.findings.ledgers[plan.mission_id].history = svc.state.history(svc.site.config.site, set(plan.request.points))
             svc.recorder.planned(plan, update)

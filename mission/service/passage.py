@@ -39,13 +39,19 @@ class Passage:
     counts: Counter = field(default_factory=Counter)  # holds and switches so far
     barriers: dict = field(default_factory=dict)  # (mission, robot) -> (node, blockage id): not released past that node
     paused_for: set = field(default_factory=set)  # (mission, robot) paused because a blockage was already in its base
+    holds_of: dict = field(default_factory=dict)  # (mission, robot) -> the others' holds before its yielding update (``yield_gates``)
 
-    def planned(self, plan, sent: tuple, update: bool, leads: dict | None = None) -> None:
+    def planned(self, plan, sent: tuple, update: bool, leads: dict | None = None, alone: bool = False) -> None:
         """A dispatch or route update: the precedence of the robots it sent (an update covers
         every robot of the mission still driving, and ``leads``, what each still drives before
-        its update begins: ``lead_ins``)."""
+        its update begins: ``lead_ins``). ``alone``: an update of one robot that yields to the
+        others (``yielded``): the mission's precedence stands, that robot's part replaced."""
         from mission.vda.orders import order_nodes
 
+        if alone and self.missions.get(plan.mission_id) is not None:
+            (rp,) = sent
+            yielded(self.missions[plan.mission_id], rp, order_nodes, self.holds_of.pop((plan.mission_id, rp.robot.id), ()))
+            return
         pre = tr.Precedence.of(plan, order_nodes)
         if update:  # (a merged plan: the precedence is that of the robots the last revision planned)
             mine = {rp.robot.id for rp in sent}
@@ -63,8 +69,9 @@ class Passage:
         self.missions.pop(mission, None)
         for kept in (self.freed, self.paused_for):
             kept -= {k for k in kept if k[0] == mission}
-        for k in [k for k in self.barriers if k[0] == mission]:
-            del self.barriers[k]
+        for kept in (self.barriers, self.holds_of):
+            for k in [k for k in kept if k[0] == mission]:
+                del kept[k]
 
     def holds(self) -> dict:
         return {"precedence": len(self.missions), "freed": len(self.freed), "barriers": len(self.barriers), "paused_for": len(self.paused_for)}
@@ -268,6 +275,73 @@ class Passage:
         x, y = pts[0]
         return Reserve(mission, robot, poly, f"{robot} lost at ({x:.2f}, {y:.2f}): its space is kept out of until it is seen again "
                                              f"or an operator clears lost-{robot}")
+
+
+def yield_gates(core, mission: str, rp):
+    """``rp``, one robot's route update planned alone, with the gates that make it yield to the
+    mission's other robots still driving, and their holds before it where it begins in their
+    way (``mission.traffic.yielding``): they keep their orders. The holds are kept for
+    ``Passage.planned`` (``core.passage.holds_of``). None where it cannot be done (the update
+    then plans them all again)."""
+    from dataclasses import replace
+
+    from mission.traffic import yielding as ty
+    from mission.traffic.routes import mark_node, place_vias, route_nodes
+    from mission.traffic.spaces import path_of
+    from mission.vda.orders import order_nodes
+
+    pre, plan = core.passage.missions.get(mission), core.plans.get(mission)
+    rid = rp.robot.id
+    if pre is None or plan is None or rid not in pre.nodes:
+        return None
+    others = []
+    for o in plan.robots:
+        oid, prog = o.robot.id, core.progress[o.robot.id]
+        if oid == rid or prog.mission != mission or prog.finished or prog.lost or prog.cancel or prog.cancelled:
+            continue
+        reached = reached_index(o, prog)
+        if reached < 0 or prog.through < 0:
+            return None  # (not yet on its plan as far as the service knows)
+        nodes = order_nodes(o)
+        traj = (o.drive or o.timed).trajectory
+        s0 = nodes[reached].s_m
+        sel = traj.s >= s0 - 1e-9
+        others.append(ty.Remaining(oid, path_of(oid, o.robot.radius, traj.s[sel] - s0, traj.x[sel], traj.y[sel]), s0,
+                                   np.array([n.s_m for n in nodes]), reached, prog.through))
+    traj = rp.timed.trajectory
+    route = path_of(rid, rp.robot.radius, traj.s, traj.x, traj.y)
+    moving = np.concatenate([[True], np.diff(traj.s) > 1e-9])
+    speed = lambda s: float(np.interp(s, traj.s[moving], traj.v[moving]))  # noqa: E731  (the planned speed s metres along)
+    rests = tuple(float(v) for v in np.unique(traj.s[np.abs(traj.v) <= 1e-9]))
+    found = ty.yield_gates(route, speed, rp.robot.bmax, others, plan.site.config.planner.conflict_margin_m, rests)
+    if found is None:
+        return None
+    gates, holds = found
+    vias = place_vias(rid, rp.timed, [(s, "gate") for s, _needs in gates] + [(m, "mark") for _o, _n, m, _sp in holds], route.at)
+    nodes = route_nodes(rp.start.node_id, rp.start.pose[:2], rp.timed, vias)
+    core.passage.holds_of[(mission, rid)] = tuple((o, n, mark_node(nodes, m), sp) for o, n, m, sp in holds)
+    return replace(rp, vias=vias, gates=ty.in_node_terms(gates, [n.s_m for n in nodes]))
+
+
+def yielded(pre, rp, order_nodes, holds=()) -> None:
+    """The precedence ``pre`` with robot plan ``rp`` (from ``yield_gates``) in place of the
+    route its robot had: its nodes and gates; the spaces it shared with the others gone; their
+    needs on its old route translated (``traffic.yielding.kept_needs``), and their ``holds``
+    ((robot, node, its mark node, space), ...) added."""
+    from mission.traffic import yielding as ty
+
+    rid = rp.robot.id
+    stitch = next((k for k, n in enumerate(pre.nodes[rid]) if n.seq == rp.start.sequence_id), 0)
+    entered = {sp: p.entry[p.robots.index(rid)] for sp, p in pre.passages.items() if rid in p.robots}
+    for oid in list(pre.gates):
+        if oid != rid:
+            pre.gates[oid] = ty.kept_needs(pre.gates[oid], rid, stitch, entered)
+    for oid, node, mark, space in holds:
+        pre.gates.setdefault(oid, {}).setdefault(node, []).append((rid, mark, space))
+    pre.nodes[rid] = order_nodes(rp)
+    pre.gates[rid] = {k: list(needs) for k, needs in rp.gates}
+    for sp in [sp for sp, p in pre.passages.items() if rid in p.robots]:
+        del pre.passages[sp]
 
 
 def lead_ins(core, old, sent: tuple) -> dict:

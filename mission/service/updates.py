@@ -31,10 +31,12 @@ class RouteUpdates:
 
     core: object  # the ServiceCore
 
-    def begin(self, mission: str, points, robots, again=()) -> Update:
+    def begin(self, mission: str, points, robots, again=(), alone: bool = False) -> Update:
         """Where a route update of ``mission`` starts: each chosen robot that reports on the
         mission stitches at its next node; ``points`` ('all': every one not yet passed) less
-        those passed or stitched at (but ``again``: passed, to visit again). RequestError /
+        those passed or stitched at (but ``again``: passed, to visit again). With a precedence
+        the mission's other robots still driving are planned again with them (``_fixed``),
+        unless ``alone`` (the update yields to them: ``passage.yield_gates``). RequestError /
         PlanningError when it cannot be done."""
         core = self.core
         old = core.plans.get(mission)
@@ -63,7 +65,7 @@ class RouteUpdates:
         if not starts:
             waiting = any(not core.progress[rid].lost and not core.progress[rid].finished for rid in chosen)
             raise (NotYet if waiting else PlanningError)(f"mission {mission}: no robot of it can take an update now (done, cancelled, gone or silent)")
-        fixed = self._fixed(mission, mission_robots, starts, set(points) if points != "all" else set())
+        fixed = {} if alone else self._fixed(mission, mission_robots, starts, set(points) if points != "all" else set())
         stitched = {s.node_id for s in starts.values()}  # ... and the base before it is driven as it is
         for rid in starts:  # (with a horizon: every node of its base; and the base is not extended while the update is planned)
             core.progress[rid].replanning = core.passage.horizon(mission, rid)

@@ -1,14 +1,23 @@
 """Live re-plans of a patrol with a precedence (two robots sharing a corridor), over real Zenoh
 on loopback: a route update the robot refuses is planned again from where the robot stands,
 at once, and the robot goes on with it (it was dropped after 10 s of waiting for an
-acknowledgement that never comes)."""
+acknowledgement that never comes); a blockage across one robot's next legs re-plans that
+robot alone, round it, yielding to the other, whose orders keep their nodes and edges."""
 
 from __future__ import annotations
 
+import threading
+
+import numpy as np
 import pytest
 
 from mission.site.loading import load_site
-from mission.service.client import request_mission
+from mission.service import core as c
+from mission.service.client import request_blockages, request_mission
+from mission.vda.orders import order_message, order_nodes
+from planner.polygons import distance
+from transport.keys import robot_key
+from transport.messages import Order, decode
 from tests.running import mission, wait_for
 from tests.sites import traffic_site
 
@@ -77,3 +86,76 @@ def test_a_refused_update_with_a_precedence_is_planned_again_from_where_the_robo
             assert {n.id for n in prog.reached} >= set(points)  # (it went on and read them itself)
         assert {e.errorDescription for e in sim.errors} == {"refused for the test"}
         assert any(k == "update" and u > refused[0] for (r, u), k in kinds.items() if r == "dog-2")
+
+
+def square(x, y, half):
+    return [[x - half, y - half], [x + half, y - half], [x + half, y + half], [x - half, y + half]]
+
+
+class Closest:
+    """The robots' closest approach, their simulated poses sampled every 10 ms until ``stop``."""
+
+    def __init__(self, robots):
+        self.d, self.done = np.inf, threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(robots,), daemon=True)
+        self.thread.start()
+
+    def _run(self, robots):
+        while not self.done.wait(0.01):
+            (a, b) = [node.sim.pose[:2] for node in robots.values()]
+            self.d = min(self.d, float(np.hypot(a[0] - b[0], a[1] - b[1])))
+
+    def stop(self) -> float:
+        self.done.set()
+        self.thread.join()
+        return self.d
+
+
+def test_a_blockage_across_one_robots_next_legs_re_plans_it_alone_and_the_other_keeps_its_orders(corridor):
+    """dog-2 at W1 in the west room, a blockage across its leg to W2 (on no other route): the
+    update goes to dog-2 alone, round it, with gates that make it wait for dog-1 where their
+    routes still meet; dog-1 gets no route update, and every order it gets after is its plan's,
+    node for node and edge for edge; they never touch and every point has its outcome."""
+    site = corridor
+    with mission(site, speed=5.0) as (bus, service, robots, reply, _):
+        mid = reply["mission_id"]
+        kinds = kinds_of(service)
+        orders: list = []
+        watch = bus.open()
+        r1 = site.robot("dog-1")
+        watch.declare_subscriber(robot_key(r1.manufacturer, r1.id, "order"), lambda s: orders.append(decode(Order, s.payload.to_bytes())))
+        closest = Closest(robots)
+        wait_for(lambda: any(n.id == "W1" for n in service.core.progress["dog-2"].reached), 60, "dog-2 at W1")
+        with service.lock:
+            plan = service.core.plans[mid]
+            one = {rp.robot.id: rp for rp in plan.robots}
+            traj = one["dog-2"].timed.trajectory
+            w1, w2 = (next(st for st in one["dog-2"].timed.stops if st.id == p) for p in ("W1", "W2"))
+            k = int(np.searchsorted(traj.t, (w1.depart_s + w2.eta_s) / 2))
+            poly = square(float(traj.x[k]), float(traj.y[k]), 0.3)
+            assert c.entering(service.core, poly) == {mid: ("dog-2",)}
+            seen = len(orders)
+        answer = request_blockages(bus.open(), site.config.site, {"add": {"id": "fallen-tree", "polygon": poly, "reason": "a tree"}})
+        assert [u["robot"] for u in answer["updated"]] == ["dog-2"]
+        with service.lock:
+            now = {rp.robot.id: rp for rp in service.core.plans[mid].robots}
+        assert now["dog-1"] is one["dog-1"]  # (its plan as it was: nodes, edges, trajectory)
+        new = now["dog-2"].timed.trajectory
+        assert distance(poly, new.x, new.y).min() >= site.robot("dog-2").radius - 1e-6  # (round the blockage)
+        assert now["dog-2"].gates  # (it yields to dog-1 where their routes still meet)
+        assert service.wait_finished(mid, 120)
+        d = closest.stop()
+        assert d >= site.robot("dog-1").radius + site.robot("dog-2").radius, d
+        assert not [u for (r, u), k in kinds.items() if r == "dog-1" and k == "update"]
+        full = order_message(one["dog-1"], mid, 0, 0, "2026-12-24T00:00:00.000Z", site.config.site)
+        nodes = {(n.sequenceId, n.nodeId, n.nodePosition.x, n.nodePosition.y) for n in full.nodes}
+        edges = {(e.sequenceId, e.edgeId, e.startNodeId, e.endNodeId) for e in full.edges}
+        later = orders[seen:]
+        assert later  # (its bases extended after the blockage, gate by gate)
+        for o in later:
+            assert {(n.sequenceId, n.nodeId, n.nodePosition.x, n.nodePosition.y) for n in o.nodes} <= nodes
+            assert {(e.sequenceId, e.edgeId, e.startNodeId, e.endNodeId) for e in o.edges} <= edges
+        assert len(order_nodes(one["dog-1"])) == len(full.nodes)
+        with service.lock:
+            asked = set(service.core.findings.requested.get(mid, {})) or {p.id for p in site.config.inspection}
+            assert all(service.core.findings.outcome(mid, p) is not None for p in asked)

@@ -93,9 +93,9 @@ def _updated_while_held(corridor, bus, service):
 
 
 def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(corridor):
-    """A request to change the mission while dog-2 waits for dog-1: both robots get an update
-    (dog-1 keeps its points), the precedence is built again from where they are, and they still
-    never meet."""
+    """A request to change dog-2's patrol while it waits for dog-1: dog-2 alone gets an update,
+    with gates that make it yield to dog-1 where their routes still meet (dog-1 keeps its order,
+    without an update), and they still never meet."""
     import numpy as np
 
     from mission.sim.soak import closest_approach
@@ -115,9 +115,9 @@ def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(co
         subs = [watch.declare_subscriber(robot_key("patrol", r, "state"), lambda s, r=r: on_state(s, r)) for r in seen]
         mid, dog2 = _updated_while_held(corridor, bus, service)
         plan = service.core.plans[mid]
-        assert dict(plan.request.fixed).get("dog-1"), plan.request  # dog-1 kept its order, in the update with dog-2
+        assert plan.request.robots == ("dog-2",) and not plan.request.fixed, plan.request  # dog-2 alone
         assert {rp.robot.id for rp in plan.robots if rp.gates} >= {"dog-2"}
-        assert service.core.progress["dog-1"].update_id >= 1 and service.core.progress["dog-2"].update_id >= 1
+        assert service.core.progress["dog-2"].update_id >= 1
         for s in subs:
             s.undeclare()
     reached2 = {n.id for n in service.core.progress["dog-2"].reached}
@@ -137,10 +137,10 @@ def test_a_route_update_slow_to_go_out_is_still_taken_by_every_robot(corridor):
     with serving(corridor, speed=10.0) as (bus, service, robots, _):
         dispatch = service.dispatcher.dispatch
 
-        def slow(plan, update=False, withdrawn=()):
+        def slow(plan, update=False, withdrawn=(), alone=False):
             if update:
                 time.sleep(1.5)
-            return dispatch(plan, update=update, withdrawn=withdrawn)
+            return dispatch(plan, update=update, withdrawn=withdrawn, alone=alone)
 
         service.dispatcher.dispatch = slow
         mid, _dog2 = _updated_while_held(corridor, bus, service)

@@ -1,0 +1,107 @@
+"""A route update of one robot that yields to the others (mission.traffic.yielding and the
+service's core, no sockets): the others keep their orders exactly (no order update but base
+extensions), and the updated robot never comes closer to them than the precedence allows,
+on the corridor (two robots, one narrow passage) and the crossroads (three robots), the
+update asked at several moments and with robots running late."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mission.service import core as c
+from mission.traffic.spaces import path_of
+from mission.traffic.yielding import Remaining, kept_needs, yield_gates
+from tests.coreloop import CoreLoop
+from tests.traffic.test_precedence import corridor, crossing  # noqa: F401  (the two small sites, planned once)
+
+
+def limit_of(site, a: str, b: str) -> float:
+    return site.robot(a).radius + site.robot(b).radius + site.config.planner.conflict_margin_m
+
+
+def line(robot: str, x0: float, x1: float, y: float, radius: float = 0.4):
+    xs = np.linspace(x0, x1, int(abs(x1 - x0) / 0.1) + 1)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), 0.0))])
+    return path_of(robot, radius, s, xs, np.full_like(xs, y))
+
+
+def test_a_yielding_route_waits_before_each_stretch_near_another_until_it_is_past():
+    """A route along y = 0 from x = 0 to 20 crosses another's at x = 10 (that one along x = 10,
+    its nodes every 2 m): one gate, before the crossing and out of reach of the other's route,
+    waiting for the other's first node past the crossing. Beginning in the other's way, it
+    passes first and the other is held at its last node before; where the other ends its route
+    at the crossing, or is released past that node, it cannot be done."""
+    route = line("a", 0.0, 20.0, 0.0)
+    ys = np.linspace(-10.0, 10.0, 201)
+    other = path_of("b", 0.4, ys - ys[0], np.full_like(ys, 10.0), ys)
+    nodes = np.arange(0.0, 20.1, 2.0)
+    speed = lambda s: 1.0  # noqa: E731
+    limit = 0.4 + 0.4 + 0.2
+    gates, holds = yield_gates(route, speed, 0.5, [Remaining("b", other, 0.0, nodes)], 0.2)
+    ((s_gate, ((robot, node, _space),)),) = gates
+    assert holds == () and robot == "b" and nodes[node] >= 10.0 + limit  # (b past the crossing and out of reach)
+    assert s_gate <= 10.0 - limit - 1.0 ** 2 / (2 * 0.5) + 1e-6  # (a stands clear, having braked)
+    gates, ((held, at, mark, _sp),) = yield_gates(line("a", 10.0, 20.0, 0.0), speed, 0.5, [Remaining("b", other, 0.0, nodes)], 0.2)
+    assert gates == () and held == "b" and nodes[at] <= 10.0 - limit and mark >= limit  # (b waits before a has left)
+    assert yield_gates(line("a", 10.0, 20.0, 0.0), speed, 0.5, [Remaining("b", other, 0.0, nodes, through=5)], 0.2) is None
+    ends = path_of("b", 0.4, ys[:101] - ys[0], np.full(101, 10.0), ys[:101])  # (b ends at the crossing)
+    assert yield_gates(route, speed, 0.5, [Remaining("b", ends, 0.0, nodes[:6])], 0.2) is None
+
+
+def test_the_kept_robots_needs_on_the_old_route_follow_it_to_the_update_or_go():
+    gates = {3: [("a", 2, "S1"), ("c", 4, "S2")], 7: [("a", 9, "S3")]}
+    assert kept_needs(gates, "a", 5, {"S1": 1, "S3": 8}) == {3: [("a", 0, "S1"), ("c", 4, "S2")]}
+    assert kept_needs(gates, "a", 5, {"S3": 4}) == {3: [("a", 0, "S1"), ("c", 4, "S2")], 7: [("a", 0, "S3")]}  # (inside S3 there)
+
+
+def _points_of(plan, rid: str, core) -> list:
+    rp = next(rp for rp in plan.robots if rp.robot.id == rid)
+    return [s for s in rp.stop_ids if s in core.points]
+
+
+@pytest.mark.parametrize("which, rid, after_s, slow", [
+    ("corridor", "dog-1", 30.0, {}),
+    ("corridor", "dog-1", 40.0, {"dog-2": {"slow": 1.6}}),
+    ("corridor", "dog-2", 5.0, {}),
+    ("corridor", "dog-2", 20.0, {"dog-1": {"slow": 1.4}}),
+    ("crossing", "dog-2", 5.0, {}),
+    ("crossing", "dog-2", 25.0, {"dog-3": {"slow": 1.5}}),
+    ("crossing", "dog-2", 40.0, {"dog-1": {"slow": 1.3}}),
+])
+def test_a_one_robot_update_yields_to_the_others_who_keep_their_orders(which, rid, after_s, slow, request):
+    site, plan = request.getfixturevalue(which)
+    loop = CoreLoop(site, plan, **slow)
+    loop.run(after_s)
+    before = {rp.robot.id: rp for rp in loop.core.plans[plan.mission_id].robots}
+    points = [p for p in _points_of(plan, rid, loop.core) if p in loop.core.outstanding([rid])]
+    assert loop.update(points, [rid], alone=True) is not None
+    extended = lambda r: sum(1 for d in loop.decisions if isinstance(d, c.Extend) and d.robot == r)  # noqa: E731
+    at_update = {r: (loop.core.progress[r].update_id, extended(r)) for r in before}
+    after = {rp.robot.id: rp for rp in loop.core.plans[plan.mission_id].robots}
+    assert after[rid] is not before[rid] and after[rid].gates  # (its new route, with the gates of its yielding)
+    assert loop.run(loop.t + 900.0) and loop.ended().status == c.FINISHED
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), d in loop.closest.items():
+        assert d >= limit_of(site, a, b) - margin / 2, (a, b, d)
+    for other in before:
+        if other != rid:
+            assert after[other] is before[other]  # (its order, its nodes and trajectory, as they were)
+            # no order update but its base extended: its orderUpdateId grew by its extensions alone
+            assert loop.core.progress[other].update_id - at_update[other][0] == extended(other) - at_update[other][1]
+
+
+def test_where_the_update_cannot_yield_every_robot_is_planned_again(crossing):
+    """On the crossroads dog-1 begins next to dog-3's home, in its way: its update alone cannot
+    be kept apart from dog-3's route as it is (None: the dispatcher then plans them all again,
+    as here), and the patrol still ends with no contact."""
+    site, plan = crossing
+    loop = CoreLoop(site, plan)
+    loop.run(10.0)
+    points = loop.core.outstanding(["dog-1"])
+    assert loop.update(points, ["dog-1"], alone=True) is None
+    update = loop.update(points, ["dog-1"])
+    assert dict(update.request.fixed)  # (the others planned again with it)
+    assert loop.run(loop.t + 900.0) and loop.ended().status == c.FINISHED
+    margin = site.config.planner.conflict_margin_m
+    assert all(d >= limit_of(site, a, b) - margin / 2 for (a, b), d in loop.closest.items())
