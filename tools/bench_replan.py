@@ -374,7 +374,7 @@ def outcome(p: Patrol, t0: float, t_end: float, affected, baseline: dict) -> dic
 
 def replans_between(p: Patrol, t0: float, t_end: float) -> list:
     """The service's re-plans that began in [t0, t_end]: their parts in seconds (the wait for
-    its turn, one update per mission at a time; ``begin``, with its NotYet retries 0.5 s apart;
+    its turn, one update per mission at a time; ``begin``, with its NotYet retries as the robots answer;
     the planning; the dispatch, with the plan recorded and the orders built, recorded and put)."""
     out = []
     for rec in (r for r in list(p.probe.replans) if t0 <= r["t0"] <= t_end):

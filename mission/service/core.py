@@ -241,10 +241,11 @@ class ServiceCore:
             prog.released[prog.update_id] = order_nodes(rp)[prog.through].seq
         return ids
 
-    def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
+    def resumed(self, plan: Plan, started: float, robots, requested=(), whole: bool = False) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
         (``robots``: mission.site.nodes.RobotRow), the points asked of it (``requested``: those of
-        every revision); returns the robot plans still to send."""
+        every revision); ``whole``: its last revision a yielding update (every robot's gates in the
+        plan are the precedence: ``passage.restored``). Returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started
         self.findings.planned(plan.mission_id)
@@ -256,7 +257,7 @@ class ServiceCore:
                                                    lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1,
                                                    acked=r.acked, first_seq=sent.get(r.robot, 0))
         left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
-        self.passage.planned(plan, left, update=True)
+        self.passage.planned(plan, left, update=not whole)
         return left
 
     def close_if_done(self, mission: str) -> list:

@@ -16,7 +16,7 @@ from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log, merged
-from mission.service.passage import yield_gates
+from mission.service.passage import snapshot, yield_gates
 from mission.service.updates import NotYet
 
 
@@ -119,8 +119,9 @@ class Dispatcher:
                 o.planned(plan, update)
             if svc.state is not None:
                 rows = [svc.core.row(rp.robot.id) for rp in sent]
-                if update:
-                    svc.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {})},
+                if update:  # (a yielding update keeps the precedence as it is now, for a restart: ``passage.restored``)
+                    kept = {"yielding": snapshot(svc.core.passage.missions[plan.mission_id], sent[0])} if alone else {}
+                    svc.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {}), **kept},
                                              svc.clock(), rows)
                 else:
                     svc.state.mission_started(plan.mission_id, svc.site.config.site, request.to_dict(), svc.core.started[plan.mission_id], rows)
@@ -139,8 +140,8 @@ NOT_YET_WAIT_S = 10.0  # a re-plan right after a dispatch waits this long in all
 def when_ready(decide, lock, wait_s: float = NOT_YET_WAIT_S, clock=time.monotonic):
     """``decide()`` under ``lock`` (a ``threading.Condition``), tried again while it raises NotYet
     (robots that have not answered their latest order yet): each time the lock is notified (the
-    inbox notifies it when a robot's state acknowledges or refuses its order), for ``wait_s`` in
-    all; then the last NotYet is raised."""
+    inbox notifies it on each state it takes, and when a visualization acknowledges an order),
+    for ``wait_s`` in all; then the last NotYet is raised."""
     deadline = clock() + wait_s
     with lock:
         while True:

@@ -64,11 +64,10 @@ class Inbox:
             sent = svc.core.progress[robot_id].sent_at
             decisions = svc.core.state(robot_id, st, connection, now)
             p = svc.core.progress[robot_id]
-            if sent is not None and p.sent_at is None:
-                svc.lock.notify_all()  # (answered, echoed or refused: a route update waiting for it goes on)
-                if st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
-                    for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
-                        o.acked(robot_id, now - sent)
+            svc.lock.notify_all()  # (a route update waiting for the robots to answer their orders looks again)
+            if sent is not None and p.sent_at is None and st.orderId == p.order_id and st.orderUpdateId >= p.update_id:
+                for o in svc.observers:  # (the order echoed: the link's round trip, for the metrics)
+                    o.acked(robot_id, now - sent)
             if p.last_state is st:
                 svc.counts["states"] += 1
             elif any(isinstance(d, Refuse) for d in decisions):

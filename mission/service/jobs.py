@@ -132,7 +132,7 @@ def resume_missions(svc) -> None:
             log.warning("mission %s cannot be resumed: %s", m.id, exc)
             continue
         with svc.lock:
-            to_send = svc.core.resumed(current, m.started_at, m.robots, owed(m.revisions))
+            to_send = svc.core.resumed(current, m.started_at, m.robots, owed(m.revisions), whole="yielding" in m.revisions[-1])
             site = svc.site.config.site  # (its readings so far, so that none is taken twice, and its points' baselines)
             svc.core.findings.resumed(m.id, svc.state.readings(site=site, mission_id=m.id),
                                       svc.state.history(site, set(current.request.points), not_of=m.id))

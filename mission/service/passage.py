@@ -344,6 +344,34 @@ def yielded(pre, rp, order_nodes, holds=()) -> None:
         del pre.passages[sp]
 
 
+def snapshot(pre, rp) -> dict:
+    """What a restarted service needs of a yielding update (``rp``, after ``yielded``) to take
+    up the precedence as it is now (``restored``): the robot's vias, every robot's gates and
+    the passages left, as JSON values (kept with the update's revision)."""
+    return {"robot": rp.robot.id, "vias": [[v.id, v.s_m, v.x, v.y] for v in rp.vias],  # (unrounded: the same nodes again)
+            "gates": {r: [[k, [list(n) for n in needs]] for k, needs in sorted(g.items())] for r, g in sorted(pre.gates.items())},
+            "passages": [[p.space, list(p.robots), list(p.entry), list(p.leave), list(p.parks)] for p in pre.passages.values()]}
+
+
+def restored(current, update, doc: dict):
+    """The mission's plan after a yielding update as a restarted service re-plans it:
+    ``current`` the plan before, ``update`` the update's plan again (its robot alone), ``doc``
+    its ``snapshot``: the robot's vias and every robot's gates and the passages as they were
+    (``MissionService`` then takes the precedence from the plan as a whole)."""
+    from dataclasses import replace
+
+    from mission.traffic.routes import Passage as NodePassage, Via
+
+    gates = {r: tuple((k, tuple(tuple(n) for n in needs)) for k, needs in g) for r, g in doc["gates"].items()}
+    rid = doc["robot"]
+    mine = tuple(replace(rp, vias=tuple(Via(*v) for v in doc["vias"]), gates=gates.get(rid, ()))
+                 for rp in update.robots if rp.robot.id == rid)
+    robots = tuple(replace(rp, gates=gates.get(rp.robot.id, ())) for rp in current.robots if rp.robot.id != rid) + mine
+    passages = tuple(NodePassage(sp, tuple(rs), tuple(e), tuple(lv), tuple(pk)) for sp, rs, e, lv, pk in doc["passages"])
+    fleet = replace(current.fleet, passages=passages) if current.fleet is not None else None
+    return replace(update, robots=robots, fleet=fleet)
+
+
 def lead_ins(core, old, sent: tuple) -> dict:
     """Robot -> what it still drives of its base before the node its route update (of ``sent``)
     begins at, from where the ServiceCore ``core`` has it on ``old`` (the mission's plan the

@@ -13,6 +13,7 @@ from mission.audit.log import MissionLog, record_path
 from mission.planning.plan import Plan, plan_request
 from mission.service import decisions as c
 from mission.service.common import log, merged
+from mission.service.passage import restored
 from mission.retention.expiry import due
 from mission.retention.pruning import PruneReport, prune
 from mission.service.store import ACTIVE, StateStore, open_state
@@ -220,5 +221,6 @@ def rebuild(site, m) -> tuple[Plan, Plan]:
         raise PlanningError(f"the site file, map or software changed since it was planned (re-planning gives {first.mission_id})")
     current = first
     for req in m.revisions[1:]:
-        current = merged(current, plan_request(site, req, mission_id=m.id))
+        update = plan_request(site, req, mission_id=m.id)
+        current = restored(current, update, req["yielding"]) if "yielding" in req else merged(current, update)
     return first, current

@@ -405,12 +405,65 @@ def blocked(site: Site, blockages) -> Site:
         return cache[blockages]
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
-    maps = _keepout_maps(cfg, site.grid)
+    maps = _blocked_maps(site, [poly for _b, poly in blockages])
     planning = _planning_grids(cfg, site.grid, maps)
     reach = _reach(cfg, planning, site.grid, maps)
     out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
     cache[blockages] = out
     return out
+
+
+def _blocked_maps(site: Site, polygons) -> dict:
+    """Robot id -> its map (``site.map_for``) with ``polygons`` blocked (``planner.polygons.block``),
+    its clearance (``Grid.clearance_m``) drawn again only around them: the lower of the map's and
+    the polygons' own within ``_reach_m`` of them, the map's beyond. Exact wherever the clearance
+    is below ``_reach_m`` (what inflation, smoothing and the narrow-passage speed limit look at:
+    a cell further than that from the polygons keeps the map's value, and its true one is below
+    that only where the map's is); the whole map's distance transform is not made again."""
+    import numpy as np
+    from scipy import ndimage
+
+    from planner.grid import HALF_CELL_DIAGONAL, Grid
+    from planner.polygons import as_array, block
+
+    reach_m = _reach_m(site)
+    made: dict = {}
+    out = {}
+    for r in site.config.robots:
+        base = site.map_for(r.id)
+        if id(base) not in made:
+            grid = block(base, polygons)
+            res, (x0, y0, _yaw) = base.resolution, base.origin
+            k = int(math.ceil(reach_m / res)) + 2
+            clear = np.array(base.clearance_m)
+            for poly in polygons:
+                p = as_array(poly)
+                c0, c1 = max(int(np.floor((p[:, 0].min() - x0) / res)) - k, 0), min(int(np.ceil((p[:, 0].max() - x0) / res)) + k, base.cols)
+                lo, hi = max(int(np.floor((p[:, 1].min() - y0) / res)) - k, 0), min(int(np.ceil((p[:, 1].max() - y0) / res)) + k, base.rows)
+                r0, r1 = base.rows - hi, base.rows - lo  # (rows counted from the top)
+                if c1 <= c0 or r1 <= r0:
+                    continue
+                drawn = grid.occ[r0:r1, c0:c1] & ~base.occ[r0:r1, c0:c1]  # (its own cells: the polygons')
+                if not drawn.any():
+                    continue
+                d = ndimage.distance_transform_edt(~drawn)
+                mine = np.where(grid.occ[r0:r1, c0:c1], 0.0, np.maximum(d - HALF_CELL_DIAGONAL, 0.0) * res)
+                clear[r0:r1, c0:c1] = np.minimum(clear[r0:r1, c0:c1], mine)
+            clear.flags.writeable = False
+            grid = Grid(grid.occ, grid.resolution, grid.origin, grid.source)
+            grid.__dict__["clearance_m"] = clear  # (the cached property, drawn here instead of made again)
+            made[id(base)] = grid
+        out[r.id] = made[id(base)]
+    return out
+
+
+def _reach_m(site: Site) -> float:
+    """How far from a blockage its clearance must be exact: beyond every inflation (radius and
+    half a cell), every robot's narrow-passage clearance, and a metre besides."""
+    from planner.smooth import safety_margin_m
+
+    return max(max(r.radius + safety_margin_m(site.grid) for r in site.config.robots),
+               max(r.narrow_clearance_m for r in site.config.robots)) + 1.0
 
 
 def _reach(cfg: SiteConfig, planning: dict, grid, maps: dict | None) -> dict:

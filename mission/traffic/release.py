@@ -78,7 +78,7 @@ class Precedence:
     def of(cls, plan, nodes_of) -> Precedence | None:
         """The precedence of ``plan`` (None: nothing shared); ``nodes_of(rp)``: a robot plan's OrderNodes."""
         fleet = plan.fleet
-        if fleet is None or not fleet.passages:
+        if fleet is None or not (fleet.passages or any(rp.gates for rp in plan.robots)):  # (gates alone: a yielding update's)
             return None
         gates = {rp.robot.id: {k: list(needs) for k, needs in rp.gates} for rp in plan.robots}
         return cls({rp.robot.id: nodes_of(rp) for rp in plan.robots}, gates, {p.space: p for p in fleet.passages},

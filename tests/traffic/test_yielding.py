@@ -105,3 +105,30 @@ def test_where_the_update_cannot_yield_every_robot_is_planned_again(crossing):
     assert loop.run(loop.t + 900.0) and loop.ended().status == c.FINISHED
     margin = site.config.planner.conflict_margin_m
     assert all(d >= limit_of(site, a, b) - margin / 2 for (a, b), d in loop.closest.items())
+
+
+def test_a_restarted_service_takes_up_the_precedence_of_a_yielding_update_as_it_was(corridor):
+    """The service keeps with a yielding update's revision what it needs of the precedence
+    (``passage.snapshot``); re-planned from its stored requests (``passage.restored``), a
+    restarted core has every robot's gates, the updated robot's nodes and the passages as the
+    running one had them."""
+    import json
+
+    from mission.planning.plan import plan_request
+    from mission.service.passage import restored, snapshot
+
+    site, plan = corridor
+    loop = CoreLoop(site, plan)
+    loop.run(30.0)
+    before = loop.core.plans[plan.mission_id]
+    update = loop.update(loop.core.outstanding(["dog-1"]), ["dog-1"], alone=True)
+    live = loop.core.passage.missions[plan.mission_id]
+    doc = json.loads(json.dumps(snapshot(live, update.robots[0])))  # (as the durable state keeps it)
+    again = restored(before, plan_request(site, update.request.to_dict(), mission_id=plan.mission_id), doc)
+    core = c.ServiceCore(tuple((r.id, r.manufacturer) for r in site.config.robots), release_s=site.config.planner.release_ahead_s,
+                         points={p.id: p for p in site.config.inspection})
+    core.resumed(again, 0.0, [loop.core.row(r) for r in ("dog-1", "dog-2")], whole=True)
+    taken = core.passage.missions[plan.mission_id]
+    as_lists = lambda pre: {r: {k: [tuple(n) for n in ns] for k, ns in g.items() if ns} for r, g in pre.gates.items()}  # noqa: E731
+    assert as_lists(taken) == as_lists(live) and any(live.gates["dog-1"].values())
+    assert taken.nodes["dog-1"] == live.nodes["dog-1"] and set(taken.passages) == set(live.passages)
