@@ -67,10 +67,15 @@ class Dispatcher:
         try:
             plan = plan_site(svc.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
                              mission_id=mission_id, elapsed_s=elapsed, blockages=svc.blockages.current(), fixed=upd.fixed)
+            held = ()
             if alone:
                 with svc.lock:
                     rp = yield_gates(svc.core, mission_id, plan.robots[0]) if len(plan.robots) == 1 else None
-                if rp is None:  # (it begins in another's way, or another parks in it: all planned again)
+                    # those held before its start keep their bases as they are until it is out (``Passage.planned``)
+                    held = tuple(o for o, _n, _m, _sp in svc.core.passage.holds_of.get((mission_id, robots[0]), ())) if rp is not None else ()
+                    for o in held:
+                        svc.core.progress[o].replanning = True
+                if rp is None:  # (another parks in it, or is released too far: all planned again)
                     log.info("mission %s: the update of %s cannot yield to the others: every robot planned again", mission_id, robots[0],
                              extra={"mission": mission_id})
                     with svc.lock:
@@ -81,6 +86,14 @@ class Dispatcher:
             with svc.lock:
                 svc.core.updates.planned(upd.starts)
             raise
+        try:
+            return self._send(mission_id, plan, upd, withdrawn, alone)
+        finally:
+            with svc.lock:
+                svc.core.updates.planned(held)
+
+    def _send(self, mission_id: str, plan: Plan, upd, withdrawn, alone: bool) -> Plan:
+        svc = self.service
         # the robots sent the update have their bases held until it is out (``ServiceCore.dispatched``
         # frees them): a base extended in between, on the old plan, would make the update start
         # behind the robot, and the robot refuse it
