@@ -16,7 +16,7 @@ from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log, merged
-from mission.service.passage import snapshot, yield_gates
+from mission.service.passage import may_yield, snapshot, yield_gates
 from mission.service.updates import NotYet
 
 
@@ -61,7 +61,7 @@ class Dispatcher:
         svc = self.service
         if alone is None:  # one robot of a mission with a precedence: it yields to the others, who keep their orders
             with svc.lock:
-                alone = robots != "all" and len(robots) == 1 and svc.core.passage.missions.get(mission_id) is not None
+                alone = robots != "all" and len(robots) == 1 and may_yield(svc.core, mission_id, robots[0])
         upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again, alone=alone), svc.lock)
         elapsed = round(max(0.0, svc.clock() - svc.core.started.get(mission_id, svc.clock())), 3)
         try:

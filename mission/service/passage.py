@@ -290,18 +290,14 @@ def yield_gates(core, mission: str, rp):
     from mission.traffic.spaces import path_of
     from mission.vda.orders import order_nodes
 
-    pre, plan = core.passage.missions.get(mission), core.plans.get(mission)
     rid = rp.robot.id
-    if pre is None or plan is None or rid not in pre.nodes:
+    if not may_yield(core, mission, rid):
         return None
+    pre, plan = core.passage.missions[mission], core.plans[mission]
     others = []
-    for o in plan.robots:
+    for o in _others(core, mission, rid):
         oid, prog = o.robot.id, core.progress[o.robot.id]
-        if oid == rid or prog.mission != mission or prog.finished or prog.lost or prog.cancel or prog.cancelled:
-            continue
         reached = reached_index(o, prog)
-        if reached < 0 or prog.through < 0:
-            return None  # (not yet on its plan as far as the service knows)
         nodes = order_nodes(o)
         traj = (o.drive or o.timed).trajectory
         s0 = nodes[reached].s_m
@@ -321,6 +317,23 @@ def yield_gates(core, mission: str, rp):
     nodes = route_nodes(rp.start.node_id, rp.start.pose[:2], rp.timed, vias)
     core.passage.holds_of[(mission, rid)] = tuple((o, n, mark_node(nodes, m), sp) for o, n, m, sp in holds)
     return replace(rp, vias=vias, gates=ty.in_node_terms(gates, [n.s_m for n in nodes]))
+
+
+def _others(core, mission: str, rid: str) -> list:
+    """The robot plans of the mission's robots still driving, but ``rid``'s."""
+    return [o for o in core.plans[mission].robots if o.robot.id != rid and (p := core.progress[o.robot.id]).mission == mission
+            and not (p.finished or p.lost or p.cancel or p.cancelled)]
+
+
+def may_yield(core, mission: str, rid: str) -> bool:
+    """May an update of ``rid`` alone yield to the others (``yield_gates``)? Not without a
+    precedence, nor while another is not yet on its plan as far as the service knows (it has
+    not reached its first node: it may still drive the rest of an earlier order)."""
+    pre, plan = core.passage.missions.get(mission), core.plans.get(mission)
+    if pre is None or plan is None or rid not in pre.nodes:
+        return False
+    return all(reached_index(o, core.progress[o.robot.id]) >= 0 and core.progress[o.robot.id].through >= 0
+               for o in _others(core, mission, rid))
 
 
 def yielded(pre, rp, order_nodes, holds=()) -> None:
