@@ -85,7 +85,11 @@ class Precedence:
                    {s.id: s for s in fleet.spaces})
 
     def shares(self, robot: str) -> bool:
-        return any(robot in p.robots for p in self.passages.values())
+        """Does ``robot`` pass a space another passes too: one of the passages, a gate of its own,
+        or a need of another's gate (a yielding update's: ``mission.traffic.yielding``)?"""
+        if any(robot in p.robots for p in self.passages.values()) or any(self.gates.get(robot, {}).values()):
+            return True
+        return any(n[0] == robot for g in self.gates.values() for ns in g.values() for n in ns)
 
     def where_is(self, space: str) -> str:
         sp = self.spaces.get(space)
