@@ -111,13 +111,16 @@ class Closest:
         return self.d
 
 
-def test_a_blockage_across_one_robots_next_legs_re_plans_it_alone_and_the_other_keeps_its_orders(corridor):
+def test_a_blockage_across_one_robots_next_legs_re_plans_it_alone_and_the_other_keeps_its_orders(corridor, tmp_path):
     """dog-2 at W1 in the west room, a blockage across its leg to W2 (on no other route): the
     update goes to dog-2 alone, round it, with gates that make it wait for dog-1 where their
     routes still meet; dog-1 gets no route update, and every order it gets after is its plan's,
-    node for node and edge for edge; they never touch and every point has its outcome."""
-    site = corridor
-    with mission(site, speed=5.0) as (bus, service, robots, reply, _):
+    node for node and edge for edge; they never touch, every point has its outcome and the
+    record audits."""
+    from mission.audit.check import audit
+
+    site, records = corridor, tmp_path / "missions"
+    with mission(site, speed=5.0, records_dir=records) as (bus, service, robots, reply, _):
         mid = reply["mission_id"]
         kinds = kinds_of(service)
         orders: list = []
@@ -159,3 +162,5 @@ def test_a_blockage_across_one_robots_next_legs_re_plans_it_alone_and_the_other_
         with service.lock:
             asked = set(service.core.findings.requested.get(mid, {})) or {p.id for p in site.config.inspection}
             assert all(service.core.findings.outcome(mid, p) is not None for p in asked)
+    report = audit(next(records.rglob(f"{mid}.mcap")))
+    assert report.ok, report.to_dict()
