@@ -203,9 +203,10 @@ class ServiceCore:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
         return {r: p.mission for r in robot_ids if (p := self.progress.get(r)) is not None and p.mission and not p.finished and not p.lost}
 
-    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float) -> dict:
+    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float, alone: bool = False) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
-        robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId."""
+        robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId.
+        ``alone``: one robot's update that yields to the others (``Passage.planned``)."""
         leads = lead_ins(self, self.plans.get(plan.mission_id), sent) if update else {}  # (where they are on the plan before)
         self.plans[plan.mission_id] = plan
         self.now = max(self.now, now)
@@ -231,7 +232,7 @@ class ServiceCore:
             prog.first_seq = rp.start.sequence_id
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
-        self.passage.planned(plan, sent, update, leads)
+        self.passage.planned(plan, sent, update, leads, alone=alone)
         if not update:
             self.forget_ended()  # (the missions its robots were on before, ended: nothing more of them comes here)
         for rp in sent:
@@ -240,10 +241,11 @@ class ServiceCore:
             prog.released[prog.update_id] = order_nodes(rp)[prog.through].seq
         return ids
 
-    def resumed(self, plan: Plan, started: float, robots, requested=()) -> tuple:
+    def resumed(self, plan: Plan, started: float, robots, requested=(), whole: bool = False) -> tuple:
         """A mission taken up from the durable state: its plan and its robots' progress
         (``robots``: mission.site.nodes.RobotRow), the points asked of it (``requested``: those of
-        every revision); returns the robot plans still to send."""
+        every revision); ``whole``: its last revision a yielding update (every robot's gates in the
+        plan are the precedence: ``passage.restored``). Returns the robot plans still to send."""
         self.plans[plan.mission_id] = plan
         self.started[plan.mission_id] = started
         self.findings.planned(plan.mission_id)
@@ -255,7 +257,7 @@ class ServiceCore:
                                                    lost=r.lost, update_id=r.update_id, alive=self.progress[r.robot].alive, through=-1,
                                                    acked=r.acked, first_seq=sent.get(r.robot, 0))
         left = tuple(rp for rp in plan.robots if not self.progress[rp.robot.id].finished)
-        self.passage.planned(plan, left, update=True)
+        self.passage.planned(plan, left, update=not whole)
         return left
 
     def close_if_done(self, mission: str) -> list:

@@ -16,6 +16,7 @@ from mission.planning.plan import Plan, plan_site
 from mission.results import ledger
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log, merged
+from mission.service.passage import may_yield, snapshot, yield_gates
 from mission.service.updates import NotYet
 
 
@@ -56,17 +57,43 @@ class Dispatcher:
         with one:
             return self._replan(mission_id, points, robots, again, withdrawn)
 
-    def _replan(self, mission_id: str, points, robots, again, withdrawn) -> Plan:
+    def _replan(self, mission_id: str, points, robots, again, withdrawn, alone: bool | None = None) -> Plan:
         svc = self.service
-        upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again), svc.lock)
+        if alone is None:  # one robot of a mission with a precedence: it yields to the others, who keep their orders
+            with svc.lock:
+                alone = robots != "all" and len(robots) == 1 and may_yield(svc.core, mission_id, robots[0])
+        upd = when_ready(lambda: svc.core.updates.begin(mission_id, points, robots, again, alone=alone), svc.lock)
         elapsed = round(max(0.0, svc.clock() - svc.core.started.get(mission_id, svc.clock())), 3)
         try:
             plan = plan_site(svc.site, points=upd.points, robots=sorted(r for r in upd.starts if r not in (upd.fixed or {})), starts=upd.starts,
                              mission_id=mission_id, elapsed_s=elapsed, blockages=svc.blockages.current(), fixed=upd.fixed)
+            held = ()
+            if alone:
+                with svc.lock:
+                    rp = yield_gates(svc.core, mission_id, plan.robots[0]) if len(plan.robots) == 1 else None
+                    # those held before its start keep their bases as they are until it is out (``Passage.planned``)
+                    held = tuple(o for o, _n, _m, _sp in svc.core.passage.holds_of.get((mission_id, robots[0]), ())) if rp is not None else ()
+                    for o in held:
+                        svc.core.progress[o].replanning = True
+                if rp is None:  # (another parks in it, or is released too far: all planned again)
+                    log.info("mission %s: the update of %s cannot yield to the others: every robot planned again", mission_id, robots[0],
+                             extra={"mission": mission_id})
+                    with svc.lock:
+                        svc.core.updates.planned(upd.starts)
+                    return self._replan(mission_id, points, robots, again, withdrawn, alone=False)
+                plan = replace(plan, robots=(rp,))
         except BaseException:
             with svc.lock:
                 svc.core.updates.planned(upd.starts)
             raise
+        try:
+            return self._send(mission_id, plan, upd, withdrawn, alone)
+        finally:
+            with svc.lock:
+                svc.core.updates.planned(held)
+
+    def _send(self, mission_id: str, plan: Plan, upd, withdrawn, alone: bool) -> Plan:
+        svc = self.service
         # the robots sent the update have their bases held until it is out (``ServiceCore.dispatched``
         # frees them): a base extended in between, on the old plan, would make the update start
         # behind the robot, and the robot refuse it
@@ -78,23 +105,26 @@ class Dispatcher:
             svc.core.updates.planned([r for r in upd.starts if r not in {rp.robot.id for rp in useful}])
         if useful:
             try:
-                self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn)
+                self.dispatch(replace(plan, robots=useful), update=True, withdrawn=withdrawn, alone=alone)
             finally:
                 with svc.lock:  # (sent: freed already; not sent, the service stopping: freed here)
                     svc.core.updates.planned([rp.robot.id for rp in useful])
         return plan
 
-    def dispatch(self, plan: Plan, update: bool = False, withdrawn=()) -> None:
+    def dispatch(self, plan: Plan, update: bool = False, withdrawn=(), alone: bool = False) -> None:
         """Publish each robot's trajectory, then its order (update 0, or the next update).
-        ServiceStopping once the service is stopping: nothing of the plan is sent or recorded."""
+        ``alone``: an update of one robot that yields to the others (the mission's precedence
+        and fleet report stand). ServiceStopping once the service is stopping: nothing of the
+        plan is sent or recorded."""
         svc = self.service
         sent, request = plan.robots, plan.request
         with svc.lock:
             if svc.closing:  # (set under this lock: a plan finished as the service stops goes nowhere)
                 raise ServiceStopping(f"plan {plan.mission_id} not dispatched: the service is stopping")
             if update:  # the mission's robots not in this update keep their plans
-                plan = merged(svc.core.plans[plan.mission_id], plan)
-            ids = svc.core.dispatched(plan, sent, update, svc.clock())
+                old = svc.core.plans[plan.mission_id]
+                plan = replace(merged(old, plan), fleet=old.fleet) if alone else merged(old, plan)
+            ids = svc.core.dispatched(plan, sent, update, svc.clock(), alone=alone)
             if not update and svc.state is not None:  # (each point's baseline: its last good readings)
                 svc.core.findings.ledgers[plan.mission_id].history = svc.state.history(svc.site.config.site, set(plan.request.points))
             svc.recorder.planned(plan, update)
@@ -102,8 +132,9 @@ class Dispatcher:
                 o.planned(plan, update)
             if svc.state is not None:
                 rows = [svc.core.row(rp.robot.id) for rp in sent]
-                if update:
-                    svc.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {})},
+                if update:  # (a yielding update keeps the precedence as it is now, for a restart: ``passage.restored``)
+                    kept = {"yielding": snapshot(svc.core.passage.missions[plan.mission_id], sent[0])} if alone else {}
+                    svc.state.revision_added(plan.mission_id, {**request.to_dict(), **({"withdrawn": sorted(withdrawn)} if withdrawn else {}), **kept},
                                              svc.clock(), rows)
                 else:
                     svc.state.mission_started(plan.mission_id, svc.site.config.site, request.to_dict(), svc.core.started[plan.mission_id], rows)
@@ -116,17 +147,21 @@ def standing(svc, robots) -> dict:
         return c.where(svc.core, svc.robot_ids(robots), {r.id: r.start for r in svc.site.config.robots})
 
 
-NOT_YET_TRIES, NOT_YET_WAIT_S = 20, 0.5  # a re-plan right after dispatch waits for the robots' first states
+NOT_YET_WAIT_S = 10.0  # a re-plan right after a dispatch waits this long in all for the robots to answer their orders
 
 
-def when_ready(decide, lock):
-    """``decide()`` under ``lock``, tried again while it raises NotYet (robots that have not
-    reported on their latest order yet), at most ``NOT_YET_TRIES`` times."""
-    for attempt in range(NOT_YET_TRIES):
-        try:
-            with lock:
+def when_ready(decide, lock, wait_s: float = NOT_YET_WAIT_S, clock=time.monotonic):
+    """``decide()`` under ``lock`` (a ``threading.Condition``), tried again while it raises NotYet
+    (robots that have not answered their latest order yet): each time the lock is notified (the
+    inbox notifies it on each state it takes, and when a visualization acknowledges an order),
+    for ``wait_s`` in all; then the last NotYet is raised."""
+    deadline = clock() + wait_s
+    with lock:
+        while True:
+            try:
                 return decide()
-        except NotYet:
-            if attempt == NOT_YET_TRIES - 1:
-                raise
-            time.sleep(NOT_YET_WAIT_S)
+            except NotYet:
+                left = deadline - clock()
+                if left <= 0:
+                    raise
+                lock.wait(left)

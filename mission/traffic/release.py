@@ -78,14 +78,18 @@ class Precedence:
     def of(cls, plan, nodes_of) -> Precedence | None:
         """The precedence of ``plan`` (None: nothing shared); ``nodes_of(rp)``: a robot plan's OrderNodes."""
         fleet = plan.fleet
-        if fleet is None or not fleet.passages:
+        if fleet is None or not (fleet.passages or any(rp.gates for rp in plan.robots)):  # (gates alone: a yielding update's)
             return None
         gates = {rp.robot.id: {k: list(needs) for k, needs in rp.gates} for rp in plan.robots}
         return cls({rp.robot.id: nodes_of(rp) for rp in plan.robots}, gates, {p.space: p for p in fleet.passages},
                    {s.id: s for s in fleet.spaces})
 
     def shares(self, robot: str) -> bool:
-        return any(robot in p.robots for p in self.passages.values())
+        """Does ``robot`` pass a space another passes too: one of the passages, a gate of its own,
+        or a need of another's gate (a yielding update's: ``mission.traffic.yielding``)?"""
+        if any(robot in p.robots for p in self.passages.values()) or any(self.gates.get(robot, {}).values()):
+            return True
+        return any(n[0] == robot for g in self.gates.values() for ns in g.values() for n in ns)
 
     def where_is(self, space: str) -> str:
         sp = self.spaces.get(space)
