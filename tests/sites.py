@@ -20,18 +20,28 @@ def make_site(folder: Path, width=80.0, height=50.0, points=8, robots=1, measure
                    "--robots", str(robots), "--name", "test-site", *(["--measures"] if measures else [])])
     path = folder / "site.yaml"
     if overrides:
-        doc = yaml.safe_load(path.read_text())
+        doc = _load(path)
         doc.update(overrides)
-        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        _dump(path, doc)
     return path
 
 
 def edit_site(path: Path, edit) -> Path:
     """Apply ``edit(doc)`` to the site YAML in place."""
-    doc = yaml.safe_load(path.read_text())
+    doc = _load(path)
     edit(doc)
-    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    _dump(path, doc)
     return path
+
+
+def _load(path: Path):
+    """A site YAML read with libyaml's safe loader where it is built in (as the service reads it;
+    several times faster than the pure-Python one, for the many edited sites of the suite)."""
+    return yaml.load(path.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+
+
+def _dump(path: Path, doc) -> None:
+    path.write_text(yaml.dump(doc, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), sort_keys=False))
 
 
 def fresh_copy(site_dir: Path, tmp_path: Path) -> Path:

@@ -93,6 +93,19 @@ def open_session(opts: LinkOptions) -> zenoh.Session:
                              f"connect {list(opts.connect)}): {text}") from None
 
 
+def refusal(reply) -> str:
+    """What a query's error reply says: the ``error`` of its JSON object (as our queryables
+    answer), else its text as it came (Zenoh's own, such as a timeout, or a peer's), shortened."""
+    raw = reply.err.payload.to_bytes()
+    try:
+        doc = json.loads(raw)
+    except ValueError:
+        doc = None
+    if isinstance(doc, dict) and isinstance(doc.get("error"), str):
+        return doc["error"]
+    return raw.decode(errors="replace")[:300] or "refused, with no reason given"
+
+
 def sample_is_put(sample) -> bool:
     """A PUT sample (a liveliness token appearing), not a DELETE (one going)."""
     return sample.kind == zenoh.SampleKind.PUT

@@ -14,6 +14,7 @@ from transport.errors import TransportError
 from transport.keys import (PREFIX, alarms_key, anywhere, blockages_key, console_key, control_key, fleet_key, missions_key,
                             parse_robot_key, schedule_key, split_namespace)
 from transport.messages import State, Visualization, decode
+from transport.zenoh import refusal
 
 LIVE_EVERY_S = 1.0  # what moves, asked of a followed site's service this often
 FOLLOW_S = 10.0  # a site no page has asked of for this long is no longer followed
@@ -120,7 +121,7 @@ class ConsoleLink:
                 self.heard[site] = time.time()
                 raw = reply.ok.payload.to_bytes()
                 return raw if what in ("map", "report", "record") else json.loads(raw)
-            raise RequestError(json.loads(reply.err.payload.to_bytes()).get("error", "refused"))
+            raise RequestError(refusal(reply))
         raise RequestError(f"the service of site {site} did not answer on {key}")
 
     def request(self, site: str, which: str, request: dict) -> dict:

@@ -7,7 +7,7 @@ import time
 
 from planner.errors import PlanningError
 from transport.keys import alarms_key, blockages_key, control_key, schedule_key
-from transport.zenoh import missions_key
+from transport.zenoh import missions_key, refusal
 
 
 def request_mission(session, site_name: str, request: dict, timeout: float = 120.0) -> dict:
@@ -44,7 +44,7 @@ def ask(session, key: str, site_name: str, request: dict, timeout: float) -> dic
     for reply in session.get(key, payload=json.dumps(request), timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
-        raise PlanningError(f"the service refused the request: {json.loads(reply.err.payload.to_bytes()).get('error')}")
+        raise PlanningError(f"the service refused the request: {refusal(reply)}")
     waited = time.monotonic() - t0
     if waited < 0.9 * timeout:  # the query ended early: no queryable matched it
         raise PlanningError(f"no mission service is reachable on {key}: nothing answers that key on this link (is patrol serve "

@@ -11,7 +11,7 @@ from datetime import datetime, timezone
 
 from mission.sites.status import claim_conflict, claims_seen, fleet_view, history_doc, read_status, site_status, upcoming
 from transport.keys import anywhere, claim_key, claims_pattern, fleet_key, history_key, parse_claim_key, service_key, split_namespace
-from transport.zenoh import sample_is_put
+from transport.zenoh import refusal, sample_is_put
 
 ASK_S = 2.0  # how long the control room waits for the sites' answers
 CLAIMS_S = 1.0  # how long a starting service asks for the claims on its keys before it dispatches anything
@@ -163,5 +163,5 @@ def ask_history(session, site: str, timeout: float = 10.0, since: float | None =
     for reply in session.get(_at(where[site], history_key(site)), payload=body, timeout=timeout):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
-        raise PlanningError(f"site {site} refused: {reply.err.payload.to_bytes().decode(errors='replace')[:300]}")
+        raise PlanningError(f"site {site} refused: {refusal(reply)}")
     raise PlanningError(f"the service of site {site!r} did not answer on {history_key(site)} within {timeout:g} s")
