@@ -20,6 +20,7 @@ the clearance, from vmax down to ``narrow_speed_min`` where the clearance equals
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Sequence
@@ -181,13 +182,27 @@ class LegProfile:
             z = np.zeros(len(t))
             return z, z, z
         t = np.clip(t, 0.0, self.duration)
-        s = np.clip(self.trajectory(t)[:, 0], 0.0, self.leg.length_m)
-        v = np.maximum(self.trajectory(t, 1)[:, 0], 0.0)
-        a = self.trajectory(t, 2)[:, 0]
+        s, v, a = _evaluated(self.trajectory, t)
+        s, v = np.clip(s, 0.0, self.leg.length_m), np.maximum(v, 0.0)
         done = t >= self.duration - 1e-9  # (times summed along the route round in the last bits)
         v[(t <= 0.0) | done] = 0.0  # rest to rest: exactly at rest at both ends
         s[done] = self.leg.length_m
         return s, v, a
+
+
+def _evaluated(traj, t: np.ndarray):
+    """(s, v, a) of TOPP-RA's ``ParametrizeConstAccel`` at times t (Shape (T,)): what
+    ``traj(t, 0)``, ``traj(t, 1)`` and ``traj(t, 2)`` give, their shared step (where in which
+    interval each time falls) done once and over arrays rather than time by time."""
+    ts, us, vel, ss = traj._ts, traj._us, traj._velocities, traj._ss
+    idx = np.searchsorted(ts, t, side="right") - 1
+    idx[idx == len(us)] -= 1
+    dt = t - ts[idx]
+    u = us[idx]
+    sd = vel[idx] + dt * u
+    s = ss[idx] + dt * vel[idx] + 0.5 * dt ** 2 * u
+    d1 = traj._path(s, 1)[:, 0]
+    return traj._path(s)[:, 0], d1 * sd, traj._path(s, 2)[:, 0] * sd ** 2 + d1 * u
 
 
 def _problem(leg: Leg, limits: MotionLimits, where: str) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -234,6 +249,43 @@ def drive_s(leg: Leg, limits: MotionLimits, where: str = "leg") -> float:
     return float(_greedy_s(grid, vlim, float(limits.amax), float(limits.bmax)))
 
 
+class _GridVelocity(toppra.constraint.JointVelocityConstraintVarying):
+    """``JointVelocityConstraintVarying`` with the limit a step function of s: ``vlim[i]`` from
+    gridpoint ``grid[i]`` on (Shape (N,) both). Its parameters are computed in one go over the
+    gridpoints rather than by a call per gridpoint: the same numbers."""
+
+    def __init__(self, grid: np.ndarray, vlim: np.ndarray):
+        self.grid, self.vlim = grid, vlim
+        super().__init__(self._at)
+
+    def _at(self, s):
+        """(dof, 2) = [[-v, v]] at one s, as the parent asks."""
+        return self._many(np.array([s], dtype=float))[0]
+
+    def _many(self, ss: np.ndarray) -> np.ndarray:
+        """Shape (len(ss), 1, 2): [[-v, v]] at each s (the gridpoint at or just before it)."""
+        v = self.vlim[np.minimum(np.searchsorted(self.grid, ss - 1e-9), len(self.grid) - 1)]
+        return np.stack([-v, v], axis=1)[:, None, :]
+
+    def compute_constraint_params(self, path, gridpoints):
+        if path.dof != self.get_dof():
+            raise ValueError(f"wrong dimension: constraint dof {self.get_dof()} against path dof {path.dof}")
+        from toppra.constraint.linear_joint_velocity import _create_velocity_constraint_varying
+
+        _, _, xbound_ = _create_velocity_constraint_varying(path(gridpoints, 1), self._many(np.asarray(gridpoints, dtype=float)))
+        xbound = np.array(xbound_)
+        xbound[:, 0] = xbound_[:, 1]
+        xbound[:, 1] = -xbound_[:, 0]
+        return None, None, None, None, None, None, xbound
+
+
+@functools.lru_cache(maxsize=16)
+def _acceleration(amax: float, bmax: float):
+    """-bmax <= a <= amax as TOPP-RA's constraint, one object per pair of limits: it keeps no
+    state between problems, and making one formats its limits as text (a millisecond a leg)."""
+    return toppra.constraint.JointAccelerationConstraint(np.array([[-bmax, amax]]))
+
+
 def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
     """Time-optimal rest-to-rest motion along ``leg``. Raises PlanningError with TOPP-RA's return
     code and ``where`` if the problem has no solution."""
@@ -243,14 +295,7 @@ def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
     length = leg.length_m
     path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
 
-    def vlim_func(s):
-        v = vlim[min(int(np.searchsorted(grid, s - 1e-9)), len(grid) - 1)]
-        return np.array([[-v, v]])
-
-    constraints = [
-        toppra.constraint.JointVelocityConstraintVarying(vlim_func),
-        toppra.constraint.JointAccelerationConstraint(np.array([[-limits.bmax, limits.amax]])),
-    ]
+    constraints = [_GridVelocity(grid, vlim), _acceleration(float(limits.amax), float(limits.bmax))]
     algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     traj = algo.compute_trajectory(0.0, 0.0)
     if traj is None or not math.isfinite(traj.duration):

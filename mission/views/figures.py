@@ -6,6 +6,7 @@ values (grids, cell paths); nothing here plans.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import matplotlib
@@ -53,7 +54,10 @@ def map_image(occ: np.ndarray, inflated: np.ndarray | None = None, max_px: int =
             return a
         padded = np.zeros((rows, cols), dtype=bool)
         padded[:a.shape[0], :a.shape[1]] = a
-        return padded.reshape(rows // f, f, cols // f, f).any(axis=(1, 3))
+        # (the rows of each block or-ed, then its columns: what .any over the blocks' axes
+        # gives, which numpy reduces element by element, about ten times slower)
+        lines = functools.reduce(np.logical_or, (padded[i::f] for i in range(f)))
+        return functools.reduce(np.logical_or, (lines[:, j::f] for j in range(f)))
 
     blocked = pooled(occ)
     rgb = np.full((*blocked.shape, 3), 255, dtype=np.uint8)
@@ -149,12 +153,33 @@ def _save(fig, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.png")
     try:
-        fig.savefig(tmp, bbox_inches="tight")
+        fig.savefig(tmp, bbox_inches=_tight_box(fig))
         tmp.replace(path)
     finally:
         plt.close(fig)
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _tight_box(fig):
+    """The box ``savefig(bbox_inches="tight")`` crops to, found with the figure's images hidden
+    (or "tight" itself for a figure without images or with a layout engine). To find the box,
+    savefig lays the figure out once without rendering, and then draws it; laying out still
+    resamples every image, the map's 2000 x 1334 pixels on plan.png. An image clipped to its
+    axes cannot widen the box, so without it the box is the same, and savefig given a box
+    skips that pass: the same file, one resampling fewer."""
+    images = [im for ax in fig.axes for im in ax.images if im.get_visible()]
+    if not images or fig.get_layout_engine() is not None or not all(im.get_clip_on() for im in images):
+        return "tight"
+    for im in images:
+        im.set_visible(False)
+    try:
+        fig.draw_without_rendering()
+        box = fig.get_tightbbox()
+    finally:
+        for im in images:
+            im.set_visible(True)
+    return box.padded(matplotlib.rcParams["savefig.pad_inches"])
 
 
 ROBOT_COLOURS = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f")

@@ -293,3 +293,36 @@ def test_the_route_chain_is_the_same_search_smoothing_and_timing_and_names_a_fai
     walled = Waypoint("walled", next(zip(*np.nonzero(pg.occ.T))), None)  # a blocked cell: (col, row)
     with pytest.raises(PlanningError, match="segment b -> walled: "):
         route_chain(pg, grid, 0.4, [points[0], points[1], Waypoint(walled.id, tuple(int(v) for v in walled.cell))], stops, LIMITS)
+
+
+def test_the_velocity_constraint_over_arrays_is_toppras_per_gridpoint_and_the_samples_are_its_calls(demo_map):
+    """``time_leg`` hands TOPP-RA the limit at all gridpoints at once and samples s, v and a in
+    one pass: the numbers are those of ``JointVelocityConstraintVarying`` called gridpoint by
+    gridpoint and of the parametrized path called once per order, bit for bit."""
+    import toppra
+    import toppra.constraint
+
+    from planner.timing import _evaluated, _GridVelocity, _problem
+
+    grid = load_map(demo_map)
+    route, _ = route_on(grid, (4.0, 4.0), (112.0, 74.0), 0.4)
+    narrow = MotionLimits(0.9, 0.3, 1.1, 0.3, 1.0, radius=0.35, narrow_clearance_m=1.5)
+    checked = 0
+    for leg in route.legs:
+        _, points, vlim = _problem(leg, narrow, "leg")
+        assert len(np.unique(vlim)) > 1  # (a limit that varies, or the test tells nothing)
+        path = toppra.SplineInterpolator([0.0, leg.length_m], [[0.0], [leg.length_m]])
+
+        def per_point(s, points=points, vlim=vlim):
+            v = vlim[min(int(np.searchsorted(points, s - 1e-9)), len(points) - 1)]
+            return np.array([[-v, v]])
+
+        theirs = toppra.constraint.JointVelocityConstraintVarying(per_point).compute_constraint_params(path, points)[-1]
+        ours = _GridVelocity(points, vlim).compute_constraint_params(path, points)[-1]
+        assert np.array_equal(theirs, ours)
+        traj = time_leg(leg, narrow).trajectory
+        t = np.linspace(0.0, traj.duration, 997)
+        for got, order in zip(_evaluated(traj, t), (0, 1, 2)):
+            assert np.array_equal(got, traj(t, order)[:, 0])
+        checked += 1
+    assert checked >= 2

@@ -234,3 +234,32 @@ def test_bad_window_and_unknown_robot_are_refused(one_robot):
         edit_site(bad, lambda d: d["inspection"][2].update({key: value}))
         with pytest.raises(ConfigError, match=rf"inspection\[2\] \(.*\)\.{key}: .*{msg}"):
             load_site(bad)
+
+
+def test_the_pooled_map_is_each_blocks_any_and_the_tight_box_is_matplotlibs(tmp_path):
+    """The map's blocks or-ed row by row then column by column are the blocks' ``any``; and
+    the box the pictures crop to, found with the map hidden, gives the file "tight" gives."""
+    import io
+
+    import numpy as np
+
+    from mission.views.figures import _map_axes, _tight_box, map_image
+    from planner.grid import Grid
+
+    occ = np.random.default_rng(7).random((1001, 2503)) < 0.02  # (sizes no block divides)
+    rgb, (rows, cols) = map_image(occ, max_px=600)
+    f = cols // rgb.shape[1]
+    padded = np.zeros((rows, cols), dtype=bool)
+    padded[:occ.shape[0], :occ.shape[1]] = occ
+    assert f == 5 and np.array_equal((rgb == 38).all(axis=2), padded.reshape(rows // f, f, cols // f, f).any(axis=(1, 3)))
+    fig, ax, _ = _map_axes(Grid.from_array(occ, resolution=0.05), "a map")
+    ax.plot([1.0, 100.0], [1.0, 40.0], label="a route")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))  # (outside the axes: the box is wider than the figure)
+    box = _tight_box(fig)
+    assert box != "tight" and box.x1 > fig.get_size_inches()[0]
+    files = []
+    for how in ("tight", box):
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", bbox_inches=how)
+        files.append(buf.getvalue())
+    assert files[0] == files[1] and len(fig.axes[0].images) == 1 and fig.axes[0].images[0].get_visible()
