@@ -321,7 +321,7 @@ def plan_robots(site: Site, wanted: Sequence, legs: Legs | None = None) -> list[
     prepared = [(robot, order, _robot_legs(site, robot, points, order, start, legs)) for robot, points, order, start in wanted]
     jobs = [(_time_robot, (robot.id, [s.route for s in segments], stops, site.limits(robot.id), start.pose[2], pc.dt), {})
             for robot, _order, (start, stops, segments) in prepared]
-    timed = run_all(jobs, worth=sum(len(segments) for _r, _o, (_st, _s, segments) in prepared) >= PARALLEL_LEGS)
+    timed = run_all(jobs, worth=sum(len(segments) for _r, _o, (_st, _s, segments) in prepared) >= PARALLEL_LEGS, share=True)
     return [RobotPlan(robot, start, order, tuple(s.id for s in stops), tuple(segments), _own_legs(t, segments, where))
             for (robot, order, (start, stops, segments)), (t, where) in zip(prepared, timed)]
 

@@ -63,30 +63,37 @@ def warm() -> None:
         forkserver.ensure_running()
 
 
-def run_all(jobs, worth: bool = True) -> list:
+def run_all(jobs, worth: bool = True, share: bool = False) -> list:
     """Each job's answer, in order: on the workers when there are two jobs or more and
-    ``worth`` (the caller's judgement that the work outweighs sending it), else here. An error
-    in a job is raised as it is."""
-    return start_all(jobs, worth)()
+    ``worth`` (the caller's judgement that the work outweighs sending it), else here. With
+    ``share``, when there are more jobs than workers, this process does the last job itself
+    while the workers do the others (three robots on two workers: one worker would otherwise
+    do two while the other waits); only for jobs whose modules this process has imported
+    already. An error in a job is raised as it is."""
+    return start_all(jobs, worth, share)()
 
 
-def start_all(jobs, worth: bool = True):
+def start_all(jobs, worth: bool = True, share: bool = False):
     """``run_all`` begun: the jobs are sent to the workers now, and the function returned waits
-    for their answers (on one core it runs them when called)."""
+    for their answers (on one core it runs them when called; a job ``share`` keeps here is
+    done when it is called, before it waits)."""
     jobs = list(jobs)
     pool = processes() if worth and len(jobs) >= 2 else None
     if pool is None:
         return lambda: [fn(*args, **kwargs) for fn, args, kwargs in jobs]
+    kept = jobs[-1:] if share and len(jobs) > cores() else []
+    sent = jobs[:len(jobs) - len(kept)]
     try:
-        futures = [pool.submit(fn, *args, **kwargs) for fn, args, kwargs in jobs]
+        futures = [pool.submit(fn, *args, **kwargs) for fn, args, kwargs in sent]
     except BrokenProcessPool as exc:
         return _here_instead(pool, exc, jobs)
 
     def answers() -> list:
+        mine = [fn(*args, **kwargs) for fn, args, kwargs in kept]
         try:
-            return [f.result() for f in futures]
+            return [f.result() for f in futures] + mine
         except BrokenProcessPool as exc:
-            return _here_instead(pool, exc, jobs)()
+            return _here_instead(pool, exc, sent)() + mine
 
     return answers
 

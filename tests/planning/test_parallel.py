@@ -155,3 +155,19 @@ def _servers_of(args) -> list:
         if "multiprocessing.forkserver" in cmd and "mission.views.warmup" in cmd and ppid == 1:
             out.append(d.name)
     return out
+
+
+def test_with_share_this_process_does_the_last_job_when_the_workers_are_fewer(monkeypatch):
+    """Three jobs on two workers: the last is done here while they do the others, the
+    answers still in the jobs' order; without ``share`` all go to the workers."""
+    import os
+
+    from mission.planning.workers import run_all
+
+    monkeypatch.setenv("PATROL_CORES", "2")
+    here = os.getpid()
+    shared = run_all([(os.getpid, (), {})] * 3, share=True)
+    assert shared[-1] == here and here not in shared[:-1]
+    assert here not in run_all([(os.getpid, (), {})] * 3)
+    assert here not in run_all([(os.getpid, (), {})] * 2, share=True)  # (no more jobs than workers: all sent)
+    assert run_all([(pow, (k, 2), {}) for k in range(5)], share=True) == [0, 1, 4, 9, 16]
