@@ -139,19 +139,28 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
 
     params = pyvrp.SolveParams(neighbourhood=pyvrp.search.NeighbourhoodParams(num_neighbours=neighbours))
 
-    def span_ms(seqs) -> int:  # (in PyVRP's own integers, so that split is within the bound)
-        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)
-        return max(route.duration() for route in _solution(data, seqs).routes())
+    unbounded = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)  # (built once: a bound is a copy of it, new shifts)
 
-    def solve(bound_ms, start):
-        data = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms)
+    def bounded(bound_ms):
+        if bound_ms is None:
+            return unbounded
+        return unbounded.replace(vehicle_types=[vt.replace(shift_duration=min(bound_ms, vt.shift_duration)) for vt in unbounded.vehicle_types()])
+
+    def span_ms(seqs) -> int:  # (in PyVRP's own integers, so that split is within the bound)
+        return max(route.duration() for route in _solution(unbounded, seqs).routes())
+
+    def solve(bound_ms, start, settle=False):
+        """(points served, makespan ms, each robot's points) of the best split found within
+        bound_ms, or None if none was. ``settle``: a split over the bound is taken too if it
+        keeps every other rule (its own makespan is then a bound that holds)."""
+        data = bounded(bound_ms)
         init = None if start is None else _solution(data, start)
         result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
                              initial_solution=init, params=params)
         best = result.best
-        if not best.is_feasible():
-            return None
         seqs, spans = _routes(best, n_vehicles)
+        if not best.is_feasible() and not (settle and _solution(unbounded, seqs).is_feasible()):
+            return None
         if any(allowed is not None and v not in allowed[p] for v, s in enumerate(seqs) for p in s):
             return None
         return sum(len(s) for s in seqs), max(spans), seqs
@@ -159,11 +168,11 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     pool = threads()
     ahead: dict = {}  # (bound, start) -> the solve started ahead, on another core
 
-    def solve_at(bound_ms, start):
-        """solve(bound_ms, start), or its answer if it was started ahead."""
+    def solve_at(bound_ms, start, settle=False):
+        """solve(bound_ms, start, settle), or its answer if it was started ahead."""
         key = (bound_ms, None if start is None else tuple(map(tuple, start)))
-        job = ahead.pop(key, None)
-        return job.result() if job is not None else solve(bound_ms, start)
+        job = ahead.pop(key, None) if not settle else None
+        return job.result() if job is not None else solve(bound_ms, start, settle)
 
     def start_ahead(bound_ms, start):
         key = (bound_ms, None if start is None else tuple(map(tuple, start)))
@@ -173,13 +182,39 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     with warnings.catch_warnings():  # a bound too tight makes its penalties grow: that answer is "infeasible", not a problem
         warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
         try:
-            return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations)
+            return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations,
+                           work_bound_ms(matrices, closed, allowed))
         finally:
             for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
                 job.cancel() or job.exception()
 
 
-def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int):
+def work_bound_ms(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed=None) -> int:
+    """A lower bound of the makespan (ms) of any split that serves every point:
+
+        max( sum_p min_{v, i != p} T_v[i, p] / V,  max_p min_v (T_v[0, p] + closed_v T_v[p, 0]) )
+
+    every point is entered once, by some robot from somewhere (the cheapest way in, its dwell
+    included, T_v[i, p] with node 0 the robot's start), and the robots share that work at best
+    evenly; and the point whose visit alone takes longest is visited by someone. ``allowed``:
+    the robots that may serve each point (default all)."""
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    if n == 0:
+        return 0
+    into, alone = np.full(n, np.inf), np.full(n, np.inf)
+    for v, T in enumerate(matrices):
+        T = np.asarray(T, dtype=float)
+        ok = np.array([allowed is None or v in allowed[p] for p in range(n)])
+        entry = np.where(np.eye(n + 1, dtype=bool), np.inf, T)[:, 1:].min(axis=0)
+        visit = T[0, 1:] + (T[1:, 0] if closed[v] else 0.0)
+        into = np.where(ok, np.minimum(into, entry), into)
+        alone = np.where(ok, np.minimum(alone, visit), alone)
+    if not (np.isfinite(into).all() and np.isfinite(alone).all()):
+        return 0
+    return max(0, int(np.floor(max(into.sum() / n_vehicles, alone.max()) * _MS)) - n)  # (less the rounding of n edges to ms)
+
+
+def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int, floor_ms: int = 0):
     """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
     step also starts the next one it would take if this one finds the bound too tight (same
     bound rule, same start): half of the steps are taken in the time of one, and every answer
@@ -197,9 +232,12 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
         if free is None:
             raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
         share = sum(tour_cost(matrices[v], s, closed[v]) for v, s in enumerate(free[2])) * _MS / n_vehicles
-        lo = int(share * 0.97)
-        best = solve_at(int(share * 1.1), None) if n_vehicles > 1 else free
-        if best is None or best[0] < free[0]:
+        lo = max(int(share * 0.97), floor_ms)
+        # a first guess above the share: a split found there, even one over it, bounds the
+        # makespan far below the least total time's (measured: 1624 s against 5559 s, 200
+        # points and 10 robots)
+        best = solve_at(int(share * 1.1), None, True) if n_vehicles > 1 else free
+        if best is None or (best[0], -best[1]) < (free[0], -free[1]):
             best = free
     if best is None:
         best = solve_at(None, initial)
