@@ -8,11 +8,15 @@ time windows on the inspection's begin, ``max_mission_s`` as the robot's shift d
 point-robot restrictions (the edges into a point its robot may not serve cost more than any
 mission), and optional points at a prize larger than any route when there are windows or
 limits (a point left out is reported by the caller with its reason). PyVRP minimises the total
-time; the makespan (the last robot back) is found by bisection on a common shift duration, from
-an even share of the least total time (or a split known to be close), keeping the best split
-that serves as many points, each solve started from the best split so far. Deterministic: a
-fixed seed and a fixed number of iterations per solve, never a clock, so an audit re-plans the
-same order on any machine.
+time; the makespan (the last robot back) is found by bisection on a common shift duration:
+from above, the split found at an even share of the least total time and a tenth more (over
+that guess or not: its own makespan bounds), from below that share less 3 % or the work bound
+(``work_bound_ms``), whichever is higher (or, from a split known to be close, within NEAR
+below it). Each probe starts from the best split so far and stops at its first split within
+its bound; the best split gets the whole budget once more at its own makespan, and then
+``shorten_longest`` moves points off the longest route while that shortens it. Deterministic:
+a fixed seed and fixed iteration budgets, never a clock, so an audit re-plans the same order
+on any machine.
 """
 
 from __future__ import annotations
@@ -127,10 +131,11 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     the search starts from it (and bisects at most NEAR_BISECTIONS times, within NEAR below).
     Every solve after the first starts from the best split so far (a warm start: measured,
     BENCHMARKS.md, it reaches a better makespan in fewer iterations than solving each bound
-    afresh). ``neighbours``: PyVRP's granular neighbourhood (20: as good as its default 50 on
+    afresh). Without windows and max_mission_s the split is then shortened by
+    ``shorten_longest``. ``neighbours``: PyVRP's granular neighbourhood (20: as good as its default 50 on
     the 200-point bench, in half the time). Returns a ``Routing``."""
     import pyvrp
-    from pyvrp.stop import MaxIterations
+    from pyvrp.stop import FirstFeasible, MaxIterations, MultipleCriteria
 
     n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
     windows = list(windows) if windows is not None else [None] * n
@@ -139,6 +144,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
 
     params = pyvrp.SolveParams(neighbourhood=pyvrp.search.NeighbourhoodParams(num_neighbours=neighbours))
 
+    constrained = any(w is not None for w in windows) or any(m is not None for m in max_duration_s)
     unbounded = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)  # (built once: a bound is a copy of it, new shifts)
 
     def bounded(bound_ms):
@@ -155,7 +161,13 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         keeps every other rule (its own makespan is then a bound that holds)."""
         data = bounded(bound_ms)
         init = None if start is None else _solution(data, start)
-        result = pyvrp.solve(data, stop=MaxIterations(iterations), seed=seed, display=False, collect_stats=False,
+        # a probe (its start over the bound) ends at its first split within the bound: that
+        # answers the bisection's question, and the last split is polished once (measured:
+        # most probes end in 1-5 iterations of 200; BENCHMARKS.md). Not with optional points:
+        # a split that leaves some out may be the first within the bound
+        probe = not constrained and init is not None and not init.is_feasible()
+        stop = MultipleCriteria([MaxIterations(iterations), FirstFeasible()]) if probe else MaxIterations(iterations)
+        result = pyvrp.solve(data, stop=stop, seed=seed, display=False, collect_stats=False,
                              initial_solution=init, params=params)
         best = result.best
         seqs, spans = _routes(best, n_vehicles)
@@ -165,6 +177,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
             return None
         return sum(len(s) for s in seqs), max(spans), seqs
 
+    shorten = None if constrained else (lambda seqs: shorten_longest(matrices, closed, seqs, allowed))
     pool = threads()
     ahead: dict = {}  # (bound, start) -> the solve started ahead, on another core
 
@@ -183,7 +196,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
         try:
             return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations,
-                           work_bound_ms(matrices, closed, allowed))
+                           work_bound_ms(matrices, closed, allowed), shorten)
         finally:
             for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
                 job.cancel() or job.exception()
@@ -214,7 +227,8 @@ def work_bound_ms(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowe
     return max(0, int(np.floor(max(into.sum() / n_vehicles, alone.max()) * _MS)) - n)  # (less the rounding of n edges to ms)
 
 
-def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int, floor_ms: int = 0):
+def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int, floor_ms: int = 0,
+            shorten=None):
     """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
     step also starts the next one it would take if this one finds the bound too tight (same
     bound rule, same start): half of the steps are taken in the time of one, and every answer
@@ -256,7 +270,68 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
             best, hi = found, min(found[1], mid)
         else:
             lo = mid
+    polished = solve_at(hi, best[2])  # (the whole budget at the bound found, from the split found there)
+    if polished is not None and polished[0] >= best[0] and polished[1] <= best[1]:
+        best = polished
+    if shorten is not None:
+        best = (best[0], best[1], shorten(best[2]))
     method = f"pyvrp-{iterations}x{bisections}"
     orders = tuple(Tour(tuple(s), tour_cost(matrices[v], s, closed[v]), method) for v, s in enumerate(best[2]))
     served = {p for s in best[2] for p in s}
     return Routing(orders, tuple(p for p in range(n) if p not in served))
+
+
+def shorten_longest(matrices: Sequence[np.ndarray], closed: Sequence[bool], seqs: Sequence[Sequence[int]], allowed=None,
+                    moves: int | None = None) -> list[tuple[int, ...]]:
+    """Move points off the longest route while that shortens it: each move takes one point p
+    from the longest route L to the place in another robot's route r where
+
+        max( c(L) - (T_L[a, p] + T_L[p, b] - T_L[a, b]),  c(r) + T_r[x, p] + T_r[p, y] - T_r[x, y] )
+
+    is least (a, b: p's neighbours on L; x, y: the neighbours it lands between; an open route's
+    end costs nothing to leave), taken if that is below c(L). The makespan never grows (each
+    move lowers the longest route and lands below it); PyVRP minimises the total time under a
+    common bound, which leaves the longest route above where a move can take it. Only for
+    routes without windows or max_mission_s (a move is checked against neither). ``moves``:
+    at most this many (default 4 n). Deterministic: ties go to the lower robot, point, place."""
+    n_vehicles, n = len(matrices), matrices[0].shape[0] - 1
+    seqs = [list(s) for s in seqs]
+    Ts = [np.asarray(T, dtype=float) for T in matrices]
+
+    def cost(v):
+        nodes = np.array([0, *[p + 1 for p in seqs[v]]] + ([0] if closed[v] else []))
+        return float(Ts[v][nodes[:-1], nodes[1:]].sum())
+
+    costs = [cost(v) for v in range(n_vehicles)]
+    for _ in range(4 * n if moves is None else moves):
+        L = int(np.argmax(costs))
+        if not seqs[L]:
+            break
+        T = Ts[L]
+        nodes = np.array([0, *[p + 1 for p in seqs[L]]] + ([0] if closed[L] else [-1]))
+        a, p, b = nodes[:-2], nodes[1:-1], nodes[2:]
+        saving = T[a, p] + np.where(b >= 0, T[p, np.maximum(b, 0)] - T[a, np.maximum(b, 0)], 0.0)
+        move, best = None, costs[L] - 1e-6
+        for r in range(n_vehicles):
+            if r == L:
+                continue
+            R = Ts[r]
+            x = np.array([0, *[q + 1 for q in seqs[r]]])
+            y = np.array([*[q + 1 for q in seqs[r]]] + ([0] if closed[r] else [-1]))
+            # extra[k, j]: the cost of p_k between x_j and y_j on r (y_j < 0: at an open end)
+            extra = R[x[None, :], p[:, None]] + np.where(y[None, :] >= 0, R[p[:, None], np.maximum(y, 0)[None, :]]
+                                                         - R[x, np.maximum(y, 0)][None, :], 0.0)
+            worst = np.maximum((costs[L] - saving)[:, None], costs[r] + extra)
+            worst[np.isnan(worst)] = np.inf  # (an unreachable pair: never a move)
+            if allowed is not None:
+                barred = np.array([r not in allowed[q - 1] for q in p])
+                worst[barred, :] = np.inf
+            k, j = np.unravel_index(int(np.argmin(worst)), worst.shape)
+            if worst[k, j] < best:
+                move, best = (r, int(k), int(j)), float(worst[k, j])
+        if move is None:
+            break
+        r, k, j = move
+        seqs[r].insert(j, seqs[L].pop(k))
+        costs[L], costs[r] = cost(L), cost(r)
+    return [tuple(s) for s in seqs]
