@@ -9,14 +9,15 @@ point-robot restrictions (the edges into a point its robot may not serve cost mo
 mission), and optional points at a prize larger than any route when there are windows or
 limits (a point left out is reported by the caller with its reason). PyVRP minimises the total
 time; the makespan (the last robot back) is found by bisection on a common shift duration:
-from above, the split found at an even share of the least total time and a tenth more (over
-that guess or not: its own makespan bounds), from below that share less 3 % or the work bound
-(``work_bound_ms``), whichever is higher (or, from a split known to be close, within NEAR
-below it). Each probe starts from the best split so far and stops at its first split within
-its bound; the best split gets the whole budget once more at its own makespan, and then
-``shorten_longest`` moves points off the longest route while that shortens it. Deterministic:
-a fixed seed and fixed iteration budgets, never a clock, so an audit re-plans the same order
-on any machine.
+from above, the split found at a first guess, an even share of the total time and a tenth
+more (over that guess or not: its own makespan bounds); from below, that share less 3 % (or,
+from a split known to be close, within NEAR below it). The share is SHARE_OVER_WORK times the
+work bound (``work_bound_ms``); with windows or limits (points may be left out) it is that of
+the least total time, searched first. Each probe starts from the best split so far and stops
+at its first split within its bound; the best split gets the whole budget once more at its own
+makespan, and then ``shorten_longest`` moves points off the longest route while that shortens
+it. Deterministic: a fixed seed and fixed iteration budgets, never a clock, so an audit
+re-plans the same order on any machine.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ _MS = 1000  # PyVRP works in integers: milliseconds
 # NEAR below it, in NEAR_BISECTIONS solves (measured: as short as 5 solves from 10 %, in 80 % of
 # the time; BENCHMARKS.md)
 NEAR, NEAR_BISECTIONS = 0.04, 3
+# an even share of the least total time over the work bound (``work_bound_ms``): measured 1.09-1.11
+# on the scale bench's sites (200 points, 3 and 10 robots; 800, 10): a first guess without the
+# solve for the least total time (a third of the first search's time at 800 points)
+SHARE_OVER_WORK = 1.1
 
 
 def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
@@ -196,7 +201,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
         try:
             return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations,
-                           work_bound_ms(matrices, closed, allowed), shorten)
+                           work_bound_ms(matrices, closed, allowed), shorten, not constrained)
         finally:
             for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
                 job.cancel() or job.exception()
@@ -228,7 +233,7 @@ def work_bound_ms(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowe
 
 
 def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int, floor_ms: int = 0,
-            shorten=None):
+            shorten=None, required: bool = False):
     """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
     step also starts the next one it would take if this one finds the bound too tight (same
     bound rule, same start): half of the steps are taken in the time of one, and every answer
@@ -241,6 +246,10 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
         best = solve_at(span_ms(initial), initial)
         lo = int(best[1] * (1.0 - NEAR)) if best is not None else 0
         bisections = min(bisections, NEAR_BISECTIONS)
+    elif required and n_vehicles > 1:  # every point served: a first guess from the work bound, no solve for the least total time
+        share = floor_ms * SHARE_OVER_WORK
+        lo = int(share * 0.97)
+        best = solve_at(int(share * 1.1), None, True)
     else:  # the least total time, and from it a first guess: an even share of it
         free = solve_at(None, None)
         if free is None:

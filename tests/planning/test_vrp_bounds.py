@@ -37,10 +37,10 @@ def test_the_work_bound_is_the_optimum_where_one_visit_decides_it():
 
 @pytest.mark.parametrize("seed", range(2))
 def test_eight_robots_reach_a_short_makespan_in_two_bisections(seed):
-    """With many robots the first guess (the even share of the least total time, and a tenth
-    more) is too tight: the split found there still bounds the makespan. Bounded by the least
-    total time's split instead (one robot doing nearly all), two bisections ended at 2.5 and
-    2.8 times the work bound; from the split found there, at 1.7 and 1.6 times."""
+    """With many robots the first guess (an even share of the work, and a tenth more) is too
+    tight: the split found there still bounds the makespan. Bounded by the least total time's
+    split instead (one robot doing nearly all), two bisections ended at 2.5 and 2.8 times the
+    work bound (before 2026-12-24); from the split found at the guess, below 2."""
     rng = np.random.default_rng(seed + 1)
     Ts = matrices(rng, 40, speeds=(1.0,) * 8, dwell=np.full(40, 30.0))
     r = pyvrp_routes(Ts, [True] * 8, iterations=50, bisections=2)
@@ -83,3 +83,4 @@ def test_a_point_moves_to_the_robot_beside_it():
     out = shorten_longest(Ts, [True, True], [(0, 1), ()])
     assert out == [(0,), (1,)]
     assert max(_spans(Ts, [True, True], out)) == pytest.approx(best_makespan(Ts, [True, True]))
+
