@@ -14,8 +14,8 @@ more (over that guess or not: its own makespan bounds); from below, that share l
 from a split known to be close, within NEAR below it). The share is SHARE_OVER_WORK times the
 work bound (``work_bound_ms``); with windows or limits (points may be left out) it is that of
 the least total time, searched first. Each probe starts from the best split so far and stops
-at its first split within its bound; the best split gets the whole budget once more at its own
-makespan, and then ``shorten_longest`` moves points off the longest route while that shortens
+at its first split within its bound; the best split, if a probe found it, gets the whole
+budget once more at its own makespan, and then ``shorten_longest`` moves points off the longest route while that shortens
 it. Deterministic: a fixed seed and fixed iteration budgets, never a clock, so an audit
 re-plans the same order on any machine.
 """
@@ -267,7 +267,7 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
         lo = 0
     if best is None:
         raise PlanningError("the fleet search (PyVRP) found no feasible split (are all points reachable by an allowed robot?)")
-    hi = best[1]
+    hi, probed = best[1], False
     for step in range(bisections):  # the least common shift that still serves as many points
         mid = (lo + hi) // 2
         if mid <= lo:
@@ -276,12 +276,13 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
             start_ahead((mid + hi) // 2, best[2])  # (the next step if this bound is too tight)
         found = solve_at(mid, best[2])
         if found is not None and found[0] >= best[0] and found[1] <= best[1]:
-            best, hi = found, min(found[1], mid)
+            best, hi, probed = found, min(found[1], mid), True
         else:
             lo = mid
-    polished = solve_at(hi, best[2])  # (the whole budget at the bound found, from the split found there)
-    if polished is not None and polished[0] >= best[0] and polished[1] <= best[1]:
-        best = polished
+    if probed and required:  # (a probe's split, stopped at its first within the bound: the whole budget once, there)
+        polished = solve_at(hi, best[2])
+        if polished is not None and polished[0] >= best[0] and polished[1] <= best[1]:
+            best = polished
     if shorten is not None:
         best = (best[0], best[1], shorten(best[2]))
     method = f"pyvrp-{iterations}x{bisections}"
