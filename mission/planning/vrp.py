@@ -13,9 +13,10 @@ from above, the split found at a first guess, an even share of the total time an
 more (over that guess or not: its own makespan bounds); from below, that share less 3 % (or,
 from a split known to be close, within NEAR below it). The share is SHARE_OVER_WORK times the
 work bound (``work_bound_ms``); with windows or limits (points may be left out) it is that of
-the least total time, searched first. Each probe starts from the best split so far and stops
-at its first split within its bound; the best split, if a probe found it, gets the whole
-budget once more at its own makespan, and then ``shorten_longest`` moves points off the longest route while that shortens
+the least total time, searched first (and so with fewer than QUICK_FROM robots). Each probe
+starts from the best split so far; from QUICK_FROM robots it stops at its first split within
+its bound, the best split, if a probe found it, gets the whole budget once more at its own
+makespan, and then ``shorten_longest`` moves points off the longest route while that shortens
 it. Deterministic: a fixed seed and fixed iteration budgets, never a clock, so an audit
 re-plans the same order on any machine.
 """
@@ -39,6 +40,12 @@ NEAR, NEAR_BISECTIONS = 0.04, 3
 # on the scale bench's sites (200 points, 3 and 10 robots; 800, 10): a first guess without the
 # solve for the least total time (a third of the first search's time at 800 points)
 SHARE_OVER_WORK = 1.1
+# from this many robots, with every point required: the first guess from the work bound, probes
+# that stop at their first split within the bound, the last split polished, the longest route
+# shortened by moves. Fewer robots keep the search before (measured on the 200-point bench with
+# 3 robots: as fast, its makespan 0.4-1.2 % shorter; with 5 and 10, the new one shorter and
+# faster; BENCHMARKS.md)
+QUICK_FROM = 5
 
 
 def _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, bound_ms: int | None):
@@ -150,6 +157,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
     params = pyvrp.SolveParams(neighbourhood=pyvrp.search.NeighbourhoodParams(num_neighbours=neighbours))
 
     constrained = any(w is not None for w in windows) or any(m is not None for m in max_duration_s)
+    quick = not constrained and n_vehicles >= QUICK_FROM
     unbounded = _data(matrices, closed, allowed, windows, max_duration_s, dwell_s, None)  # (built once: a bound is a copy of it, new shifts)
 
     def bounded(bound_ms):
@@ -170,7 +178,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         # answers the bisection's question, and the last split is polished once (measured:
         # most probes end in 1-5 iterations of 200; BENCHMARKS.md). Not with optional points:
         # a split that leaves some out may be the first within the bound
-        probe = not constrained and init is not None and not init.is_feasible()
+        probe = quick and init is not None and not init.is_feasible()
         stop = MultipleCriteria([MaxIterations(iterations), FirstFeasible()]) if probe else MaxIterations(iterations)
         result = pyvrp.solve(data, stop=stop, seed=seed, display=False, collect_stats=False,
                              initial_solution=init, params=params)
@@ -182,7 +190,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
             return None
         return sum(len(s) for s in seqs), max(spans), seqs
 
-    shorten = None if constrained else (lambda seqs: shorten_longest(matrices, closed, seqs, allowed))
+    shorten = None if not quick else (lambda seqs: shorten_longest(matrices, closed, seqs, allowed))
     pool = threads()
     ahead: dict = {}  # (bound, start) -> the solve started ahead, on another core
 
@@ -201,7 +209,7 @@ def pyvrp_routes(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowed
         warnings.simplefilter("ignore")  # (here, not in the solves: the filters are the process's, and solves run in threads)
         try:
             return _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections, iterations,
-                           work_bound_ms(matrices, closed, allowed), shorten, not constrained)
+                           work_bound_ms(matrices, closed, allowed), shorten, quick)
         finally:
             for job in ahead.values():  # (a guess not taken: started with the step it guessed wrong about, so it ends about as soon)
                 job.cancel() or job.exception()
@@ -233,7 +241,7 @@ def work_bound_ms(matrices: Sequence[np.ndarray], closed: Sequence[bool], allowe
 
 
 def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisections: int, iterations: int, floor_ms: int = 0,
-            shorten=None, required: bool = False):
+            shorten=None, quick: bool = False):
     """The search of the module docstring on ``solve_at(bound_ms, start)``. On two cores each
     step also starts the next one it would take if this one finds the bound too tight (same
     bound rule, same start): half of the steps are taken in the time of one, and every answer
@@ -246,7 +254,7 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
         best = solve_at(span_ms(initial), initial)
         lo = int(best[1] * (1.0 - NEAR)) if best is not None else 0
         bisections = min(bisections, NEAR_BISECTIONS)
-    elif required and n_vehicles > 1:  # every point served: a first guess from the work bound, no solve for the least total time
+    elif quick:  # every point served: a first guess from the work bound, no solve for the least total time
         share = floor_ms * SHARE_OVER_WORK
         lo = int(share * 0.97)
         best = solve_at(int(share * 1.1), None, True)
@@ -279,7 +287,7 @@ def _bisect(solve_at, start_ahead, span_ms, matrices, closed, initial, bisection
             best, hi, probed = found, min(found[1], mid), True
         else:
             lo = mid
-    if probed and required:  # (a probe's split, stopped at its first within the bound: the whole budget once, there)
+    if probed and quick:  # (a probe's split, stopped at its first within the bound: the whole budget once, there)
         polished = solve_at(hi, best[2])
         if polished is not None and polished[0] >= best[0] and polished[1] <= best[1]:
             best = polished
