@@ -294,6 +294,8 @@ def yield_gates(core, mission: str, rp):
     if not may_yield(core, mission, rid):
         return None
     pre, plan = core.passage.missions[mission], core.plans[mission]
+    if not any(n.seq == rp.start.sequence_id for n in pre.nodes[rid]):
+        return None  # (the precedence holds another route of it than the one the update stitches to)
     others = []
     for o in _others(core, mission, rid):
         oid, prog = o.robot.id, core.progress[o.robot.id]
@@ -344,7 +346,7 @@ def yielded(pre, rp, order_nodes, holds=()) -> None:
     from mission.traffic import yielding as ty
 
     rid = rp.robot.id
-    stitch = next((k for k, n in enumerate(pre.nodes[rid]) if n.seq == rp.start.sequence_id), 0)
+    stitch = next((k for k, n in enumerate(pre.nodes[rid]) if n.seq == rp.start.sequence_id), 0)  # (``yield_gates`` makes sure it is there)
     entered = {sp: p.entry[p.robots.index(rid)] for sp, p in pre.passages.items() if rid in p.robots}
     for oid in list(pre.gates):
         if oid != rid:

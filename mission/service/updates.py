@@ -135,9 +135,10 @@ class RouteUpdates:
     def worth_sending(self, plan: Plan) -> tuple:
         """The robot plans of an update worth sending: a robot with no point left before and
         none now keeps its order (an update would only repeat its way home), unless the update
-        has a precedence (then every robot of it gets its gates), or the robot refused its last
-        update (the mission ends only once its state echoes one it took)."""
-        if plan.fleet is not None and plan.fleet.passages:
+        has a precedence (then every robot of it gets its gates; a yielding update's robot its
+        own gates), or the robot refused its last update (the mission ends only once its state
+        echoes one it took)."""
+        if plan.fleet is not None and plan.fleet.passages or any(rp.gates for rp in plan.robots):
             return plan.robots
         progress = self.core.progress
         refused = {rid for rid, p in progress.items() if p.update_id in refused_updates(p)}  # (its state must echo an update it takes)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import functools
 import json
 import os
+import secrets
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -68,12 +68,14 @@ class MapCache:
             return None
         try:
             body, why = rules.read_manifest((where / "manifest.json").read_bytes(), kind, key, _version())
+        except PermissionError as exc:
+            body, why = None, f"its manifest cannot be read ({exc.strerror})"
         except OSError:
             body, why = None, "its manifest is missing"
         arrays = {}
         for name, spec in (body or {}).get("arrays", {}).items():
             try:
-                # (mapped, not copied: a fifth of the time, and pages nobody touches are never read)
+                # (mapped, not copied: a fifth of the time; every byte is still read once, by the check)
                 arrays[name] = np.load(where / f"{name}.npy", mmap_mode="r", allow_pickle=False).view(np.ndarray)
             except (OSError, ValueError, EOFError) as exc:
                 why = f"{name}.npy cannot be read ({str(exc)[:80]})"
@@ -96,7 +98,10 @@ class MapCache:
         tmp = None
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=self.root))
+            # (made as any folder, under the umask: mkdtemp's 0700 would keep the entry from the
+            # other users of a shared cache, who would take it for one torn and make it again)
+            tmp = self.root / f".tmp-{os.getpid()}-{secrets.token_hex(8)}"
+            tmp.mkdir()
             for name, arr in arrays.items():
                 np.save(tmp / f"{name}.npy", arr, allow_pickle=False)
             # the manifest last, and the folder renamed whole: no reader sees a part of an entry

@@ -104,7 +104,9 @@ def met(pre: Precedence, need, where: dict) -> bool:
         return True
     if w.out == "stopped":  # it stands where it stopped, for good: in the way only if it got into the space
         p = pre.passages.get(space)
-        entry = p.entry[p.robots.index(other)] if p is not None and other in p.robots else 0
+        # (a space the precedence keeps no passage of, such as the needs a yielding update moved to
+        # its first node, is entered before its route begins, as a lead-in's: stopped, in the way)
+        entry = p.entry[p.robots.index(other)] if p is not None and other in p.robots else -1
         return w.reached < entry
     return False  # (a lost robot may be anywhere on its base: its space stays reserved)
 

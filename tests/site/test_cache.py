@@ -222,3 +222,19 @@ def test_where_the_cache_is(tmp_path, monkeypatch):
     assert opened(True).root == tmp_path / "env" and opened(str(tmp_path / "given")).root == tmp_path / "given"
     monkeypatch.setenv("PATROL_CACHE", "off")
     assert opened(True) is None and opened(False) is None and opened(str(tmp_path / "given")).root == tmp_path / "given"
+
+
+def test_entries_are_made_for_everyone_the_umask_lets_read_them(site_dir, tmp_path):
+    """A cache shared by several users (``PATROL_CACHE`` on a group folder): each entry is made
+    with the umask's modes, as any folder, not a private temporary folder's 0700 (the others
+    would take it for one torn and make it again on every run)."""
+    before = os.umask(0o022)
+    try:
+        load_site(site_dir / "site.yaml", cache=cache(tmp_path))
+    finally:
+        os.umask(before)
+    entries = [d for d in tmp_path.iterdir() if d.is_dir()]
+    assert entries
+    for d in entries:
+        assert d.stat().st_mode & 0o777 == 0o755, (d, oct(d.stat().st_mode))
+        assert all(f.stat().st_mode & 0o777 == 0o644 for f in d.iterdir()), d

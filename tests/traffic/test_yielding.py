@@ -91,6 +91,55 @@ def test_a_one_robot_update_yields_to_the_others_who_keep_their_orders(which, ri
             assert loop.core.progress[other].update_id - at_update[other][0] == extended(other) - at_update[other][1]
 
 
+@pytest.mark.parametrize("which, rid, after_s", [("corridor", "dog-2", 5.0), ("crossing", "dog-2", 25.0)])
+def test_a_yielding_robot_that_stops_before_its_update_begins_still_holds_the_others_out(which, rid, after_s, request):
+    """Cancelled (or dropped) before it reaches the node its update begins at, the updated robot
+    stands on its old route, maybe in a space the others wait at: each need of theirs on it that
+    it has not passed stays unmet (an operator frees it), as before its update."""
+    from dataclasses import replace
+
+    from mission.traffic import release as tr
+
+    site, plan = request.getfixturevalue(which)
+    loop = CoreLoop(site, plan)
+    loop.run(after_s)
+    points = [p for p in _points_of(plan, rid, loop.core) if p in loop.core.outstanding([rid])]
+    assert loop.update(points, [rid], alone=True) is not None
+    mid = plan.mission_id
+    pre, where = loop.core.passage.missions[mid], loop.core.passage.where(mid, loop.t)
+    assert where[rid].reached < 0  # (not yet at its update's first node)
+    stopped = {**where, rid: replace(where[rid], out="stopped")}
+    needs = [n for o, g in pre.gates.items() if o != rid for ns in g.values() for n in ns if n[0] == rid]
+    assert needs and not any(tr.met(pre, n, stopped) for n in needs), needs
+
+
+@pytest.mark.parametrize("which", ["corridor", "crossing"])
+def test_a_yielding_update_of_a_robot_on_its_way_home_is_sent(which, request):
+    """A blockage across the way home of a robot with no point left: its yielding update has no
+    stop to add, but its gates are the whole point of it, so it goes out."""
+    from dataclasses import replace
+
+    from mission.planning.plan import plan_site
+    from mission.service.passage import may_yield, yield_gates
+
+    site, plan = request.getfixturevalue(which)
+    loop, mid = CoreLoop(site, plan), plan.mission_id
+    core = loop.core
+    while mid not in core.ended and loop.t < 900.0:
+        loop.step(0.2)
+        going_home = [r for r, p in sorted(core.progress.items()) if p.mission == mid and not p.finished and p.sent_at is None
+                      and not core.outstanding([r]) and may_yield(core, mid, r)]
+        for rid in going_home:
+            upd = core.updates.begin(mid, [], [rid], alone=True)
+            alone = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=mid, fixed={})
+            rp = yield_gates(core, mid, alone.robots[0])
+            core.updates.planned(upd.starts)
+            if rp is not None and rp.gates:
+                assert core.updates.worth_sending(replace(alone, robots=(rp,))) == (rp,)
+                return
+    pytest.fail(f"no robot of the {which} went home with a yielding update to send")
+
+
 def test_where_the_update_cannot_yield_every_robot_is_planned_again(crossing):
     """On the crossroads dog-1 begins next to dog-3's home, in its way: its update alone cannot
     be kept apart from dog-3's route as it is (None: the dispatcher then plans them all again,
