@@ -93,7 +93,12 @@ def test_a_blockage_mid_mission_re_plans_around_it_cuts_off_a_point_and_survives
         traj = new.timed.trajectory
         assert distance(poly, traj.x, traj.y).min() >= new.robot.radius - 1e-6  # the update goes around it
         sim = robots[rid].sim
-        wait_for(lambda: sim.trajectory is not None and sim.trajectory.orderUpdateId == upd["order_update_id"], 20, "the update at the robot")
+        # (at the robot: that update, or, on a busy machine where the robot had passed the node it
+        # stitched at and refused it, the one planned again from where it stood, as clear of it)
+        wait_for(lambda: sim.trajectory is not None and sim.trajectory.orderUpdateId >= upd["order_update_id"], 60, "the update at the robot")
+        driven = sim.trajectory
+        assert distance(poly, np.asarray(driven.x), np.asarray(driven.y)).min() >= new.robot.radius - 2e-3  # (its samples to the mm)
+        new = service.core.plans[mid].robots[0]
         # a second blockage on a point not yet inspected: that point is left out, and said so
         left = list(new.point_ids[1:])
         assert left, new.stop_ids
