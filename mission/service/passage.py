@@ -51,7 +51,8 @@ class Passage:
 
         if alone and self.missions.get(plan.mission_id) is not None:
             (rp,) = sent
-            yielded(self.missions[plan.mission_id], rp, order_nodes, self.holds_of.pop((plan.mission_id, rp.robot.id), ()))
+            passed = max((n.seq for n in self.core.progress[rp.robot.id].reached), default=-1)  # (on its old route, as reported)
+            yielded(self.missions[plan.mission_id], rp, order_nodes, self.holds_of.pop((plan.mission_id, rp.robot.id), ()), passed)
             return
         pre = tr.Precedence.of(plan, order_nodes)
         if update:  # (a merged plan: the precedence is that of the robots the last revision planned)
@@ -68,6 +69,7 @@ class Passage:
     def forget(self, mission: str) -> None:
         """An ended mission forgotten (``ServiceCore.forget_ended``): its precedence, barriers and releases."""
         self.missions.pop(mission, None)
+        self._seen.clear()  # (the robots' places on their plans: worked out again from their next state)
         for kept in (self.freed, self.paused_for):
             kept -= {k for k in kept if k[0] == mission}
         for kept in (self.barriers, self.holds_of):
@@ -338,19 +340,21 @@ def may_yield(core, mission: str, rid: str) -> bool:
                for o in _others(core, mission, rid))
 
 
-def yielded(pre, rp, order_nodes, holds=()) -> None:
+def yielded(pre, rp, order_nodes, holds=(), passed_seq: int = -1) -> None:
     """The precedence ``pre`` with robot plan ``rp`` (from ``yield_gates``) in place of the
     route its robot had: its nodes and gates; the spaces it shared with the others gone; their
-    needs on its old route translated (``traffic.yielding.kept_needs``), and their ``holds``
-    ((robot, node, its mark node, space), ...) added."""
+    needs on its old route translated (``traffic.yielding.kept_needs``; those of nodes it has
+    passed, the highest sequenceId ``passed_seq``, met for good and dropped), and their
+    ``holds`` ((robot, node, its mark node, space), ...) added."""
     from mission.traffic import yielding as ty
 
     rid = rp.robot.id
     stitch = next((k for k, n in enumerate(pre.nodes[rid]) if n.seq == rp.start.sequence_id), 0)  # (``yield_gates`` makes sure it is there)
+    passed = max((k for k, n in enumerate(pre.nodes[rid]) if n.seq <= passed_seq), default=-1)
     entered = {sp: p.entry[p.robots.index(rid)] for sp, p in pre.passages.items() if rid in p.robots}
     for oid in list(pre.gates):
         if oid != rid:
-            pre.gates[oid] = ty.kept_needs(pre.gates[oid], rid, stitch, entered)
+            pre.gates[oid] = ty.kept_needs(pre.gates[oid], rid, stitch, entered, passed)
     for oid, node, mark, space in holds:
         pre.gates.setdefault(oid, {}).setdefault(node, []).append((rid, mark, space))
     pre.nodes[rid] = order_nodes(rp)

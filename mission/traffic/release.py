@@ -7,7 +7,8 @@ whom, when a passage order is switched.
 whether it is out of the mission (and how), and how long it has stood still.
 
 - A need (robot o, node m) is met once o has reached m, or o has finished. A robot that
-  stopped for good (cancelled, dropped) meets it if it stopped before the space. A lost robot
+  stopped for good (cancelled, dropped) meets it if it stopped before the space (a space the
+  precedence keeps no passage of counts as entered before its route began). A lost robot
   does not: it may be anywhere on its base, so the space stays reserved for it until it is
   seen again or an operator releases it (``released``; the service also keeps every new plan
   out of where it was, ``mission.service.passage.reserve``).

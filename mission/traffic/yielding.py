@@ -125,17 +125,20 @@ def in_node_terms(gates: tuple, node_s) -> tuple:
     return tuple((k, tuple(v)) for k, v in sorted(by.items()))
 
 
-def kept_needs(gates: dict, robot: str, stitch: int, entered: dict) -> dict:
+def kept_needs(gates: dict, robot: str, stitch: int, entered: dict, passed: int = -1) -> dict:
     """A kept robot's gates (node -> [(robot, node, space), ...]) with its needs on ``robot``'s
     old route translated (see the module docstring): ``stitch`` the old route's node the update
     begins at, ``entered`` space -> the old route's node before that space (the first robot's
-    or the second's entry), for the spaces of ``robot``."""
+    or the second's entry), for the spaces of ``robot``; a need of a node it has ``passed``
+    (the old route's node index) is met for good and goes."""
     out: dict = {}
     for k, needs in gates.items():
         kept = []
         for other, node, space in needs:
             if other != robot:
                 kept.append((other, node, space))
+            elif node <= passed:
+                continue  # (it left that space behind: nothing to wait for, whatever becomes of it)
             elif node <= stitch or entered.get(space, stitch) < stitch:
                 if (robot, 0, space) not in kept:
                     kept.append((robot, 0, space))

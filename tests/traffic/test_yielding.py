@@ -91,26 +91,33 @@ def test_a_one_robot_update_yields_to_the_others_who_keep_their_orders(which, ri
             assert loop.core.progress[other].update_id - at_update[other][0] == extended(other) - at_update[other][1]
 
 
-@pytest.mark.parametrize("which, rid, after_s", [("corridor", "dog-2", 5.0), ("crossing", "dog-2", 25.0)])
-def test_a_yielding_robot_that_stops_before_its_update_begins_still_holds_the_others_out(which, rid, after_s, request):
+@pytest.mark.parametrize("which, rid, after_s, passed_gates", [("corridor", "dog-2", 5.0, False), ("crossing", "dog-2", 25.0, True)])
+def test_a_yielding_robot_that_stops_before_its_update_begins_still_holds_the_others_out(which, rid, after_s, passed_gates, request):
     """Cancelled (or dropped) before it reaches the node its update begins at, the updated robot
     stands on its old route, maybe in a space the others wait at: each need of theirs on it that
-    it has not passed stays unmet (an operator frees it), as before its update."""
+    it has not passed stays unmet (an operator frees it), as before its update; a gate it had
+    let through already stays let through (it left those spaces behind)."""
+    import copy
     from dataclasses import replace
 
     from mission.traffic import release as tr
 
     site, plan = request.getfixturevalue(which)
-    loop = CoreLoop(site, plan)
+    loop, mid = CoreLoop(site, plan), plan.mission_id
     loop.run(after_s)
+    old, old_where = copy.deepcopy(loop.core.passage.missions[mid]), loop.core.passage.where(mid, loop.t)
+    let_through = {(o, k) for o, g in old.gates.items() if o != rid for k, ns in g.items()
+                   if any(n[0] == rid for n in ns) and all(old_where[rid].reached >= n[1] for n in ns if n[0] == rid)}
     points = [p for p in _points_of(plan, rid, loop.core) if p in loop.core.outstanding([rid])]
     assert loop.update(points, [rid], alone=True) is not None
-    mid = plan.mission_id
     pre, where = loop.core.passage.missions[mid], loop.core.passage.where(mid, loop.t)
     assert where[rid].reached < 0  # (not yet at its update's first node)
     stopped = {**where, rid: replace(where[rid], out="stopped")}
     needs = [n for o, g in pre.gates.items() if o != rid for ns in g.values() for n in ns if n[0] == rid]
     assert needs and not any(tr.met(pre, n, stopped) for n in needs), needs
+    assert bool(let_through) == passed_gates  # (on the crossroads dog-2 has let two of dog-3's gates through by then)
+    for o, k in let_through:
+        assert all(tr.met(pre, n, stopped) for n in pre.gates.get(o, {}).get(k, ()) if n[0] == rid), (o, k, pre.gates[o].get(k))
 
 
 @pytest.mark.parametrize("which", ["corridor", "crossing"])
@@ -138,6 +145,29 @@ def test_a_yielding_update_of_a_robot_on_its_way_home_is_sent(which, request):
                 assert core.updates.worth_sending(replace(alone, robots=(rp,))) == (rp,)
                 return
     pytest.fail(f"no robot of the {which} went home with a yielding update to send")
+
+
+def test_an_update_yields_only_onto_the_route_the_precedence_holds_of_its_robot(corridor):
+    """An update stitched at a node the precedence's route of the robot does not have (it holds
+    another route of it) cannot be made to yield: None, and every robot is planned again."""
+    from dataclasses import replace
+
+    from mission.planning.plan import plan_site
+    from mission.service.passage import yield_gates
+
+    site, plan = corridor
+    loop, mid = CoreLoop(site, plan), plan.mission_id
+    loop.run(30.0)
+    core = loop.core
+    points = [p for p in _points_of(plan, "dog-1", core) if p in core.outstanding(["dog-1"])]
+    upd = core.updates.begin(mid, points, ["dog-1"], alone=True)
+    alone = plan_site(site, points=upd.points, robots=["dog-1"], starts=upd.starts, mission_id=mid, fixed={})
+    rp = alone.robots[0]
+    assert yield_gates(core, mid, rp) is not None  # (onto its route: it yields)
+    held = {n.seq for n in core.passage.missions[mid].nodes["dog-1"]}
+    elsewhere = replace(rp, start=replace(rp.start, sequence_id=max(held) + 2))
+    assert yield_gates(core, mid, elsewhere) is None
+    core.updates.planned(upd.starts)
 
 
 def test_where_the_update_cannot_yield_every_robot_is_planned_again(crossing):
