@@ -405,15 +405,25 @@ def test_a_flood_of_requests_is_bounded_and_never_starves_the_states(site_path):
         time.sleep(1.0)
         sent1, after = reports()
         during = after - before  # states and positions are handled while the flood waits
-        answers = []
-        for replies in pending:
-            for reply in replies:
-                answers.append(reply.ok.payload.to_bytes().decode() if reply.ok is not None else reply.err.payload.to_bytes().decode())
+        # Then the worker is held before its next answer, as one long plan would hold it: every
+        # request still queued waits longer than its caller does (no race with how fast plans are)
+        held = service.requests._answering
+        held.acquire()
+        try:
+            held_at, left = time.monotonic(), service.requests.queue.qsize()
+            answers = []
+            for replies in pending:
+                for reply in replies:
+                    answers.append(reply.ok.payload.to_bytes().decode() if reply.ok is not None else reply.err.payload.to_bytes().decode())
+            time.sleep(max(0.0, held_at + 3.1 - time.monotonic()))
+        finally:
+            held.release()
+        assert left >= 1, "the flood was planned within a second: nothing left to expire"
         busy = sum("the service is busy" in a for a in answers)
         assert sent1 - sent0 >= 6 and during >= sent1 - sent0 - 3, (sent1 - sent0, during)  # never blocked behind the requests
         assert busy >= 200 - REQUEST_QUEUE - 5, (busy, answers[:3])  # the queue holds REQUEST_QUEUE, the rest refused at once
         wait_for(lambda: service.requests.queue.empty(), 60, "the queue to drain")
         assert service.counts["errors"] >= busy
         # those whose callers had given up were not carried out
-        assert service.counts["expired"] >= REQUEST_QUEUE // 2, service.counts
+        assert service.counts["expired"] >= left, (left, service.counts)
         assert service.counts["requests"] == 201  # every one answered or counted, none lost
