@@ -224,6 +224,13 @@ class PointConfig(_Model):
     def _pose(cls, v):
         return _full_pose(v)
 
+    @field_validator("pose")
+    @classmethod
+    def _finite_pose(cls, v):
+        if not all(math.isfinite(c) for c in v):
+            raise ValueError(f"pose must be finite numbers [x, y, yaw], got {list(v)}")
+        return v
+
     @field_validator("window_s")
     @classmethod
     def _window(cls, v):

@@ -109,6 +109,15 @@ def test_point_inside_an_obstacle(site):
     expect(site, "inspection[2]", ".pose", "inside an obstacle")
 
 
+def test_a_pose_or_start_that_is_no_finite_number_is_refused_naming_it(site):
+    edit_site(site, lambda d: d["inspection"][5].update(pose=[float("nan"), 20.0, 0.0]))
+    expect(site, "inspection[5]", ".pose", "finite")
+    edit_site(site, lambda d: (d["inspection"][5].update(pose=[20.0, 20.0, 0.0]), d["inspection"][6].update(pose=[20.0, float("inf"), 0.0])))
+    expect(site, "inspection[6]", ".pose", "finite")
+    edit_site(site, lambda d: (d["inspection"][6].update(pose=[20.0, 20.0, 0.0]), d["robots"][1].update(start=[float("-inf"), 5.0, 0.0])))
+    expect(site, "robots[1] (dog-2)", "start", "finite")
+
+
 def test_point_too_close_to_an_obstacle(site):
     edit_site(site, lambda d: d["inspection"][3].update(pose=[10.0, 31.8, 0.0]))  # 0.2 m below the building
     expect(site, "inspection[3]", "from an obstacle", "radius")
