@@ -97,6 +97,7 @@ class MissionLog:
         self.signing_key = signing_key
         self.recorder = Recorder(path or record_path(records_dir, plan.mission_id, clock(), part), clock=clock)
         self.sampler = Sampler()
+        self.encoded: dict = {}  # the robot plans of the last plan written, with their JSON (``Plan.to_json``)
         site = plan.site
         r = self.recorder
         for name, data in input_files(site).items():
@@ -139,7 +140,7 @@ class MissionLog:
 
         def write():
             ns = self.recorder.clock()
-            self.recorder.write(PLAN_TOPIC, plan.to_json().encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
+            self.recorder.write(PLAN_TOPIC, plan.to_json(self.encoded).encode("utf-8"), "patrol.Plan", PLAN_SCHEMA)
             self.recorder.write_message("/routes", scene.routes_scene(plan, ns))
         self._guarded(write)
 

@@ -202,6 +202,10 @@ class Plan:
         """The plan as JSON-ready data. Field names ``mission_id``, ``robots``, ``robot``,
         ``stops`` (``id``, ``eta_s``, ``depart_s``), ``length_m``, ``duration_s`` and
         ``trajectory`` (``t``, ``x``, ``y``, ``yaw``, ``v``, ``a``) are fixed."""
+        return {**self._head(), "robots": [_robot_dict(rp, self.fleet) for rp in self.robots]}
+
+    def _head(self) -> dict:
+        """Everything of ``to_dict`` but the robots (which come last)."""
         return {
             "mission_id": self.mission_id,
             "site": self.site.config.site,
@@ -210,11 +214,25 @@ class Plan:
             "request": self.request.to_dict(),
             "fleet": self.fleet.to_dict() if self.fleet is not None else {},
             "limits": self.limits.to_dict(),
-            "robots": [_robot_dict(rp, self.fleet) for rp in self.robots],
         }
 
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), separators=(",", ":"))
+    def to_json(self, known: dict | None = None) -> str:
+        """``to_dict`` as compact JSON. ``known``: id of a robot plan -> (the robot plan, the
+        fleet report, its JSON), kept by a caller that writes a mission's plan again and again
+        (its record, after each route update): a robot plan seen before with the same fleet
+        report is not encoded again (most of the time goes into its trajectory's floats), and
+        ``known`` is left holding this plan's robots only. The same text either way."""
+        head = json.dumps(self._head(), separators=(",", ":"))
+        made = {}
+        for rp in self.robots:
+            seen = (known or {}).get(id(rp))
+            if seen is None or seen[0] is not rp or seen[1] is not self.fleet:
+                seen = (rp, self.fleet, json.dumps(_robot_dict(rp, self.fleet), separators=(",", ":")))
+            made[id(rp)] = seen
+        if known is not None:
+            known.clear()
+            known.update(made)
+        return f'{head[:-1]},"robots":[{",".join(made[id(rp)][2] for rp in self.robots)}]}}'
 
 
 def _robot_dict(rp: RobotPlan, plan_fleet) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 from pydantic import ValidationError
-from mission.site import units
+from mission.site import around, units
 from mission.site.measure import UNITS_LATER
 from mission.site.models import Site, SiteConfig, ZoneConfig
 from mission.site.text import char_name, first_control, printable
@@ -411,21 +411,37 @@ def blocked(site: Site, blockages) -> Site:
         return cache[blockages]
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
-    maps = _blocked_maps(site, [poly for _b, poly in blockages])
-    planning = _planning_grids(cfg, site.grid, maps)
-    reach = _reach(cfg, planning, site.grid, maps)
+    maps, windows = _blocked_maps(site, [poly for _b, poly in blockages])
+    planning = _planning_around(cfg, site, maps, windows)
+    reach = around.reach_patched(cfg, site, planning, maps, windows)
+    if reach is None:  # (it parts a planning grid near it: the whole grid labelled)
+        reach = _reach(cfg, planning, site.grid, maps)
     out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
     cache[blockages] = out
     return out
 
 
-def _blocked_maps(site: Site, polygons) -> dict:
+def _planning_around(cfg: SiteConfig, site: Site, maps: dict, windows) -> dict:
+    """``_planning_grids`` of the blocked ``maps``, each made from the site's own planning grid
+    again only in ``windows`` (``mission.site.around.planning_patched``); shared as there."""
+    made: dict = {}
+    out = {}
+    for r in cfg.robots:
+        key = (id(maps[r.id]), r.radius)
+        if key not in made:
+            made[key] = around.planning_patched(site.planning[r.id], maps[r.id], windows, r.radius, cfg.planner.planning_resolution)
+        out[r.id] = made[key]
+    return out
+
+
+def _blocked_maps(site: Site, polygons) -> tuple[dict, list]:
     """Robot id -> its map (``site.map_for``) with ``polygons`` blocked (``planner.polygons.block``),
     its clearance (``Grid.clearance_m``) drawn again only around them: the lower of the map's and
     the polygons' own within ``_reach_m`` of them, the map's beyond. Exact wherever the clearance
     is below ``_reach_m`` (what inflation, smoothing and the narrow-passage speed limit look at:
     a cell further than that from the polygons keeps the map's value, and its true one is below
-    that only where the map's is); the whole map's distance transform is not made again."""
+    that only where the map's is); the whole map's distance transform is not made again. And
+    the windows of map cells (r0, r1, c0, c1: rows from the top) outside which nothing changed."""
     import numpy as np
     from scipy import ndimage
 
@@ -434,7 +450,7 @@ def _blocked_maps(site: Site, polygons) -> dict:
 
     reach_m = _reach_m(site)
     made: dict = {}
-    out = {}
+    out, windows = {}, set()
     for r in site.config.robots:
         base = site.map_for(r.id)
         if id(base) not in made:
@@ -449,6 +465,7 @@ def _blocked_maps(site: Site, polygons) -> dict:
                 r0, r1 = base.rows - hi, base.rows - lo  # (rows counted from the top)
                 if c1 <= c0 or r1 <= r0:
                     continue
+                windows.add((r0, r1, c0, c1))
                 drawn = grid.occ[r0:r1, c0:c1] & ~base.occ[r0:r1, c0:c1]  # (its own cells: the polygons')
                 if not drawn.any():
                     continue
@@ -457,7 +474,7 @@ def _blocked_maps(site: Site, polygons) -> dict:
                 clear[r0:r1, c0:c1] = np.minimum(clear[r0:r1, c0:c1], mine)
             made[id(base)] = Grid(grid.occ, grid.resolution, grid.origin, grid.source).with_clearance(clear)  # (drawn here, not made again)
         out[r.id] = made[id(base)]
-    return out
+    return out, sorted(windows)
 
 
 def _reach_m(site: Site) -> float:

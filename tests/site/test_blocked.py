@@ -1,24 +1,35 @@
 """A blockage drawn into a loaded site (``mission.site.loading.blocked``) only around itself:
 the same maps, planning grids and reach as the site made again from scratch with the blockage
-as a keep-out zone, and the same clearance wherever it is below what planning looks at."""
+as a keep-out zone, and the same clearance wherever it is below what planning looks at; the
+reach made in windows about it where it parts nothing (``mission.site.around``), the whole
+grid labelled where it does."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mission.site.loading import _keepout_maps, _planning_grids, _reach, _reach_m, blocked, load_site
+from mission.site import around
+from mission.site.loading import _blocked_maps, _keepout_maps, _planning_grids, _reach, _reach_m, blocked, load_site
 from mission.site.models import ZoneConfig
 from tests.sites import traffic_site
 
 
-@pytest.mark.parametrize("poly", [
-    ((12.0, 5.0), (14.0, 5.0), (14.0, 7.5), (12.0, 7.5)),  # (across the corridor: the rooms cut apart)
-    ((25.0, 8.5), (27.0, 8.5), (27.0, 9.5), (25.0, 9.5)),  # (over a point)
-    ((32.0, 10.0), (35.0, 10.0), (35.0, 13.0)),  # (over the map's edge)
-])
-def test_a_blockage_is_drawn_as_the_site_made_again_would_have_it(tmp_path, poly):
-    site = load_site(traffic_site(tmp_path, "corridor"))
+ACROSS = ((12.0, 5.0), (14.0, 5.0), (14.0, 7.5), (12.0, 7.5))  # (across the corridor: the rooms cut apart)
+POLYGONS = {
+    "across": ACROSS,
+    "point": ((25.0, 8.5), (27.0, 8.5), (27.0, 9.5), (25.0, 9.5)),  # (over a point)
+    "edge": ((32.0, 10.0), (35.0, 10.0), (35.0, 13.0)),  # (over the map's edge)
+    "start": ((2.5, 5.5), (3.5, 5.5), (3.5, 6.5), (2.5, 6.5)),  # (over dog-1's start)
+    "room": ((20.0, 4.0), (22.0, 4.0), (22.0, 6.0), (20.0, 6.0)),  # (in the east room, on nothing)
+}
+
+
+@pytest.mark.parametrize("resolution", [None, 0.3, 0.7])  # (0.7: the coarse grid hangs over the top and the right)
+@pytest.mark.parametrize("name", sorted(POLYGONS))
+def test_a_blockage_is_drawn_as_the_site_made_again_would_have_it(tmp_path, name, resolution):
+    poly = POLYGONS[name]
+    site = load_site(traffic_site(tmp_path, "corridor", **({"planning_resolution": resolution} if resolution else {})))
     got = blocked(site, [("b", poly)])
     cfg = site.config.model_copy(update={"zones": site.config.zones + (ZoneConfig(id="blockage-b", kind="keepout", polygon=poly),)})
     maps = _keepout_maps(cfg, site.grid)
@@ -32,3 +43,39 @@ def test_a_blockage_is_drawn_as_the_site_made_again_would_have_it(tmp_path, poly
         low = full < cap
         assert np.array_equal(mine[low], full[low]) and (mine[~low] >= cap).all()
         assert not np.array_equal(mine, site.map_for(r.id).clearance_m)  # (it did change around the blockage)
+
+
+@pytest.mark.parametrize("resolution", [None, 0.7])
+def test_the_reach_is_made_around_the_blockage_unless_it_parts_the_grid(tmp_path, resolution):
+    """Across the corridor the windows' border cells are parted: the whole grid is labelled
+    (None); elsewhere the reach made in the windows is ``_reach``'s, also with two blockages."""
+    site = load_site(traffic_site(tmp_path, "corridor", **({"planning_resolution": resolution} if resolution else {})))
+    for polys, parts in (([ACROSS], True), ([POLYGONS["point"]], False), ([POLYGONS["start"]], False),
+                         ([POLYGONS["point"], POLYGONS["edge"]], False)):
+        cfg = site.config.model_copy(update={"zones": site.config.zones + tuple(
+            ZoneConfig(id=f"blockage-{k}", kind="keepout", polygon=p) for k, p in enumerate(polys))})
+        maps, windows = _blocked_maps(site, polys)
+        planning = _planning_grids(cfg, site.grid, maps)
+        got = around.reach_patched(cfg, site, planning, maps, windows)
+        if parts:
+            assert got is None
+        else:
+            assert got == _reach(cfg, planning, site.grid, maps)
+
+
+def test_a_pocket_the_blockage_closes_is_cut_off_and_the_rest_stays_joined():
+    """A window whose border stays joined round the blockage: the cells it closes in are a
+    component of their own, the rest is joined to the outside as before."""
+    old = np.zeros((12, 12), dtype=bool)
+    old[3:9, 3] = old[3:9, 8] = old[8, 3:9] = True  # (a cup open at the top)
+    new = old.copy()
+    new[3, 3:9] = True  # (the blockage closes it)
+    windows = [(1, 11, 1, 11)]
+    labels = around.joined_within(old, new, windows)
+    assert labels is not None
+    assert around.place_of(0, 0, windows, labels) == around.place_of(2, 2, windows, labels) == ("outside",)
+    inside = around.place_of(5, 5, windows, labels)
+    assert inside != ("outside",) and inside == around.place_of(7, 6, windows, labels)
+    wall = new.copy()
+    wall[:, 6] = True  # (a wall across the window: its border parted)
+    assert around.joined_within(old, wall, windows) is None
