@@ -188,6 +188,29 @@ def _give_back(grid: Grid, ws: tuple) -> None:
         grid.derived("search workspaces", list).append(ws)
 
 
+def hand_over(old: Grid, new: Grid) -> None:
+    """Move the search workspaces pooled with ``old`` to ``new``, a grid of the same shape that
+    differs from it in a few cells (the same map with a blockage drawn in), their cell codes
+    set to ``new``'s where the two differ (a workspace between searches is its grid's padded
+    cells and g all inf): the first searches on ``new`` do not make the map-sized arrays again.
+    ``new``'s padded cells are made from ``old``'s the same way. Nothing moves between grids of
+    other shapes."""
+    if new is old or new.occ.shape != old.occ.shape:
+        return
+    rows, cols = np.nonzero(old.occ != new.occ)
+    at = (rows + 1) * (new.cols + 2) + cols + 1
+    before = _padded_free(old)
+    free = before.copy()
+    free[at] = ~new.occ[rows, cols]
+    free = new.derived("padded free", lambda: free)
+    with _WORKSPACE_LOCK:
+        pool = old.derived("search workspaces", list)
+        moved, pool[:] = list(pool), []
+        for ws in moved:
+            ws[1][at] = free[at]
+        new.derived("search workspaces", list).extend(moved)
+
+
 def _new_workspace(free: np.ndarray) -> tuple:
     """(g, cell, came, pos, heap, touched) for a padded grid ``free`` of n cells: g all inf,
     cell a copy of ``free`` (the search's cell codes), came the step into each cell, pos each

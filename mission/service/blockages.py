@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 
-from mission.site.loading import usable_blockages
+from mission.site.loading import spare_clearances, usable_blockages
 from mission.errors import ConfigError, PlanningError, RequestError
 from mission.service import core as c
 from mission.service.common import ServiceStopping, log, operator_event, operator_of
@@ -72,6 +73,13 @@ class Blockages:
             for ident, poly, reason in stored:
                 if ident not in dict(bad):
                     self.active[ident] = (tuple(tuple(v) for v in poly), reason)
+        self.spare()
+
+    def spare(self) -> None:
+        """The site's maps' clearances copied ahead for the next blockage, on a thread of their
+        own (``mission.site.loading.spare_clearances``: the copy is not made while the robots
+        wait); called at the start and after each plan dispatched (one may have used them)."""
+        threading.Thread(target=spare_clearances, args=(self.service.site,), name="spare clearances", daemon=True).start()
 
     def current(self) -> tuple:
         """(id, polygon) of every active blockage, by id: what plans keep out of."""

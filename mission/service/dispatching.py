@@ -139,6 +139,8 @@ class Dispatcher:
                 else:
                     svc.state.mission_started(plan.mission_id, svc.site.config.site, request.to_dict(), svc.core.started[plan.mission_id], rows)
         svc.outbox.publish(plan.mission_id, sent, ids, "update" if update else "dispatch")
+        if request.blockages:  # (its plan drew them into the site: the next blockage's copies made again)
+            svc.blockages.spare()
 
 
 def standing(svc, robots) -> dict:

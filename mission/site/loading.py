@@ -412,7 +412,7 @@ def blocked(site: Site, blockages) -> Site:
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps, windows = _blocked_maps(site, [poly for _b, poly in blockages])
-    planning = _planning_around(cfg, site, maps, windows)
+    planning = _planning_around(cfg, site, maps, windows, next(reversed(cache.values()), site))
     reach = around.reach_patched(cfg, site, planning, maps, windows)
     if reach is None:  # (it parts a planning grid near it: the whole grid labelled)
         reach = _reach(cfg, planning, site.grid, maps)
@@ -421,15 +421,20 @@ def blocked(site: Site, blockages) -> Site:
     return out
 
 
-def _planning_around(cfg: SiteConfig, site: Site, maps: dict, windows) -> dict:
+def _planning_around(cfg: SiteConfig, site: Site, maps: dict, windows, last: Site) -> dict:
     """``_planning_grids`` of the blocked ``maps``, each made from the site's own planning grid
-    again only in ``windows`` (``mission.site.around.planning_patched``); shared as there."""
+    again only in ``windows`` (``mission.site.around.planning_patched``), shared as there, and
+    given the search workspaces of ``last``'s (the site blocked last, or the site itself:
+    ``planner.search.hand_over``)."""
+    from planner.search import hand_over
+
     made: dict = {}
     out = {}
     for r in cfg.robots:
         key = (id(maps[r.id]), r.radius)
         if key not in made:
             made[key] = around.planning_patched(site.planning[r.id], maps[r.id], windows, r.radius, cfg.planner.planning_resolution)
+            hand_over(last.planning[r.id], made[key])  # (searches on it begin at once)
         out[r.id] = made[key]
     return out
 
@@ -445,7 +450,7 @@ def _blocked_maps(site: Site, polygons) -> tuple[dict, list]:
     import numpy as np
     from scipy import ndimage
 
-    from planner.grid import HALF_CELL_DIAGONAL, Grid
+    from planner.grid import HALF_CELL_DIAGONAL
     from planner.polygons import as_array, block
 
     reach_m = _reach_m(site)
@@ -457,7 +462,8 @@ def _blocked_maps(site: Site, polygons) -> tuple[dict, list]:
             grid = block(base, polygons)
             res, (x0, y0, _yaw) = base.resolution, base.origin
             k = int(math.ceil(reach_m / res)) + 2
-            clear = np.array(base.clearance_m)
+            clear = site.__dict__.get("_spare_clearances", {}).pop(id(base), None)  # (one made ahead: ``spare_clearances``)
+            clear = np.array(base.clearance_m) if clear is None else clear
             for poly in polygons:
                 p = as_array(poly)
                 c0, c1 = max(int(np.floor((p[:, 0].min() - x0) / res)) - k, 0), min(int(np.ceil((p[:, 0].max() - x0) / res)) + k, base.cols)
@@ -472,9 +478,24 @@ def _blocked_maps(site: Site, polygons) -> tuple[dict, list]:
                 d = ndimage.distance_transform_edt(~drawn)
                 mine = np.where(grid.occ[r0:r1, c0:c1], 0.0, np.maximum(d - HALF_CELL_DIAGONAL, 0.0) * res)
                 clear[r0:r1, c0:c1] = np.minimum(clear[r0:r1, c0:c1], mine)
-            made[id(base)] = Grid(grid.occ, grid.resolution, grid.origin, grid.source).with_clearance(clear)  # (drawn here, not made again)
+            made[id(base)] = grid.with_clearance(clear)  # (drawn here, not made again)
         out[r.id] = made[id(base)]
     return out, sorted(windows)
+
+
+def spare_clearances(site: Site) -> None:
+    """A copy of each robot map's clearance made now and kept with the site, for the next
+    blockage's maps (``_blocked_maps``) to draw into instead of copying it then: a fresh copy
+    of a 6000 x 4000 map's (192 MB) costs its page faults, 0.25-0.8 s on a busy machine, while
+    the robots wait for the update. The same values either way; the service makes them on a
+    thread of its own, before a blockage comes and after each."""
+    import numpy as np
+
+    spares = site.__dict__.setdefault("_spare_clearances", {})
+    for r in site.config.robots:
+        base = site.map_for(r.id)
+        if id(base) not in spares:
+            spares[id(base)] = np.array(base.clearance_m)
 
 
 def _reach_m(site: Site) -> float:

@@ -422,3 +422,30 @@ def test_kernel_runs_without_jit_and_agrees():
     assert plain["jit"] is False and jitted["jit"] is True
     assert plain["out"] == jitted["out"]
     assert isinstance(plain["out"]["optimal"], list)
+
+
+def test_workspaces_handed_over_to_a_blocked_grid_search_as_fresh_ones():
+    """``hand_over``: the workspaces of a grid moved to the same map with a wall drawn across
+    its path (and a blocked cell freed) find what a search on a grid of their own finds, and
+    the first grid keeps none."""
+    from planner.search import hand_over
+
+    rng = np.random.default_rng(7)
+    occ = rng.random((60, 80)) < 0.15
+    occ[30, 5] = occ[30, 75] = False
+    old = Grid.from_array(occ)
+    before = plan_path(old, (5, 30), (75, 30), "optimal")
+    wall = occ.copy()
+    wall[10:55, 40] = True
+    wall[np.nonzero(occ)[0][0], np.nonzero(occ)[1][0]] = False
+    new = Grid.from_array(wall)
+    pooled = list(old.derived("search workspaces", list))
+    assert pooled
+    hand_over(old, new)
+    assert old.derived("search workspaces", list) == [] and new.derived("search workspaces", list) == pooled
+    fresh = Grid.from_array(wall.copy())
+    for algorithm in ("optimal", "improved", "traditional"):
+        got, want = plan_path(new, (5, 30), (75, 30), algorithm), plan_path(fresh, (5, 30), (75, 30), algorithm)
+        assert np.array_equal(got.cells, want.cells) and got.expanded == want.expanded and got.cost == want.cost
+    assert not np.array_equal(plan_path(new, (5, 30), (75, 30), "optimal").cells, before.cells)  # (round the wall)
+    assert np.array_equal(new.derived("padded free", lambda: None), np.pad(~wall, 1).astype(np.uint8).ravel())

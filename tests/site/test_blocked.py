@@ -79,3 +79,22 @@ def test_a_pocket_the_blockage_closes_is_cut_off_and_the_rest_stays_joined():
     wall = new.copy()
     wall[:, 6] = True  # (a wall across the window: its border parted)
     assert around.joined_within(old, wall, windows) is None
+
+
+def test_a_spare_clearance_made_ahead_is_drawn_into_and_gives_the_same_site(tmp_path):
+    """``spare_clearances``: the next blockage's map draws into the copy made ahead (which it
+    takes: the one after makes its own), and the site is the same as drawn without one."""
+    from mission.site.loading import spare_clearances
+
+    site = load_site(traffic_site(tmp_path, "corridor"))
+    spare_clearances(site)
+    (spare,) = site.__dict__["_spare_clearances"].values()
+    spare_clearances(site)  # (one a map: made once)
+    assert site.__dict__["_spare_clearances"][id(site.grid)] is spare
+    got = blocked(site, [("b", POLYGONS["point"])])
+    assert got.map_for("dog-1").clearance_m.base is spare and not site.__dict__["_spare_clearances"]
+    site.__dict__.pop("_blocked")
+    again = blocked(site, [("b", POLYGONS["point"])])
+    assert again.map_for("dog-1").clearance_m.base is not spare
+    assert np.array_equal(got.map_for("dog-1").clearance_m, again.map_for("dog-1").clearance_m)
+    assert got.reach == again.reach and np.array_equal(got.planning["dog-1"].occ, again.planning["dog-1"].occ)
