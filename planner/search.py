@@ -197,17 +197,19 @@ def hand_over(old: Grid, new: Grid) -> None:
     other shapes."""
     if new is old or new.occ.shape != old.occ.shape:
         return
-    rows, cols = np.nonzero(old.occ != new.occ)
-    at = (rows + 1) * (new.cols + 2) + cols + 1
-    before = _padded_free(old)
-    free = before.copy()
-    free[at] = ~new.occ[rows, cols]
-    free = new.derived("padded free", lambda: free)
     with _WORKSPACE_LOCK:
         pool = old.derived("search workspaces", list)
         moved, pool[:] = list(pool), []
-        for ws in moved:
-            ws[1][at] = free[at]
+    if not moved:  # (none made on it yet: nothing to save)
+        return
+    rows, cols = np.nonzero(old.occ != new.occ)
+    at = (rows + 1) * (new.cols + 2) + cols + 1
+    free = _padded_free(old).copy()
+    free[at] = ~new.occ[rows, cols]
+    free = new.derived("padded free", lambda: free)
+    for ws in moved:
+        ws[1][at] = free[at]
+    with _WORKSPACE_LOCK:
         new.derived("search workspaces", list).extend(moved)
 
 

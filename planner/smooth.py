@@ -198,6 +198,24 @@ def _frame_for(grid: Grid, radius_m: float) -> _Frame:
     return grid.derived(("smoothing frame", float(radius_m)), lambda: _Frame(grid, radius_m))
 
 
+def hand_over_frame(old: Grid, new: Grid, radius_m: float, windows) -> None:
+    """Give ``new`` its smoothing frame for ``radius_m`` made from ``old``'s, where ``old`` has
+    one: ``new`` is ``old`` with cells blocked and its clearance lowered only inside ``windows``
+    ((r0, r1, c0, c1), rows from the top, ends excluded; a blockage drawn in), so its free cells
+    are ``old``'s but there, where they are made again: the same as made afresh, without the
+    whole map's inflation."""
+    key = ("smoothing frame", float(radius_m))
+    known = old._derived.get(key)
+    if known is None or new is old or new.occ.shape != old.occ.shape:
+        return
+    frame = _Frame.__new__(_Frame)
+    frame.__dict__.update(known.__dict__, grid=new, safe=known.safe.copy())
+    for r0, r1, c0, c1 in windows:
+        part = Grid(new.occ[r0:r1, c0:c1], new.resolution, new.origin, new.source).with_clearance(new.clearance_m[r0:r1, c0:c1])
+        frame.safe[r0:r1, c0:c1] = ~part.inflate(radius_m + safety_margin_m(new)).occ
+    new.derived(key, lambda: frame)
+
+
 # --- shortcutting --------------------------------------------------------------------------------
 def shortcut(points: np.ndarray, frame: _Frame) -> np.ndarray:
     """Greedy line-of-sight shortcutting of a polyline (Shape (N, 2), metres): from each kept

@@ -412,6 +412,10 @@ def blocked(site: Site, blockages) -> Site:
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps, windows = _blocked_maps(site, [poly for _b, poly in blockages])
+    from planner.smooth import hand_over_frame
+
+    for r in site.config.robots:  # (the routes' smoothing on them begins at once)
+        hand_over_frame(site.map_for(r.id), maps[r.id], r.radius, windows)
     planning = _planning_around(cfg, site, maps, windows, next(reversed(cache.values()), site))
     reach = around.reach_patched(cfg, site, planning, maps, windows)
     if reach is None:  # (it parts a planning grid near it: the whole grid labelled)

@@ -98,3 +98,22 @@ def test_a_spare_clearance_made_ahead_is_drawn_into_and_gives_the_same_site(tmp_
     assert again.map_for("dog-1").clearance_m.base is not spare
     assert np.array_equal(got.map_for("dog-1").clearance_m, again.map_for("dog-1").clearance_m)
     assert got.reach == again.reach and np.array_equal(got.planning["dog-1"].occ, again.planning["dog-1"].occ)
+
+
+@pytest.mark.parametrize("name", ["point", "edge", "across"])
+def test_the_smoothing_frame_handed_over_is_the_one_made_afresh(tmp_path, name):
+    """A blocked map takes its smoothing frame from the site's map's (``hand_over_frame``): the
+    same free cells as a frame made on a copy of it, and changed around the blockage."""
+    from planner.grid import Grid
+    from planner.smooth import _frame_for
+
+    site = load_site(traffic_site(tmp_path, "corridor"))
+    radius = site.robot("dog-1").radius
+    before = _frame_for(site.map_for("dog-1"), radius)
+    new = blocked(site, [("b", POLYGONS[name])]).map_for("dog-1")
+    handed = new.derived(("smoothing frame", float(radius)), lambda: None)
+    assert handed is not None and handed.grid is new
+    alone = Grid(new.occ.copy(), new.resolution, new.origin, new.source).with_clearance(np.array(new.clearance_m))
+    fresh = _frame_for(alone, radius)
+    assert handed.safe.dtype == fresh.safe.dtype and np.array_equal(handed.safe, fresh.safe)
+    assert not np.array_equal(handed.safe, before.safe)
