@@ -9,7 +9,8 @@ last has settled (no re-plan running, every robot's state echoing its latest ord
 
 1. ``blockage``: a small square across the robot's next legs (--ahead-m along its route past its
    next node, clear of points and starts, where it can on no other robot's route still to drive),
-   added through the service's blockages queryable; timed from the request.
+   added through the service's blockages queryable; timed from the request, sent on a Zenoh
+   session opened just before (its opening, ``session_open_s``, is not in the time).
 2. ``lost``: the robot's session closed abruptly (no OFFLINE), so its liveliness goes; after the
    service's grace (--grace) its points go to the others; timed from the close (and from the
    loss of its liveliness token as this tool saw it).
@@ -412,8 +413,10 @@ def ev_blockage(p: Patrol, rid: str, args, tag: str) -> dict:
     baseline = {r: p.seen.latest(r) for r in p.robots()}
     say(f"blockage on {rid}'s route at ({poly[0][0] + args.half_m:.1f}, {poly[0][1] + args.half_m:.1f}); "
         f"routes entering it: {', '.join(entering)}")
+    t_open = time.monotonic()
+    client = p.bus.open()  # (the requester's session, open before it asks, as an operator's console or CLI session is)
     t0 = time.monotonic()
-    answer = request_blockages(p.bus.open(), p.site.config.site, {"add": {"id": tag, "polygon": poly, "reason": "bench"}}, timeout=WAIT_S)
+    answer = request_blockages(client, p.site.config.site, {"add": {"id": tag, "polygon": poly, "reason": "bench"}}, timeout=WAIT_S)
     t_reply = time.monotonic()
     updated = sorted({u["robot"] for u in answer["updated"]})
     if set(entering) - set(updated):
@@ -421,7 +424,7 @@ def ev_blockage(p: Patrol, rid: str, args, tag: str) -> dict:
     await_orders(p, t0, updated, baseline)
     settle(p)
     out = outcome(p, t0, time.monotonic(), entering, baseline)
-    return {"event": "blockage", "robot": rid, "polygon": poly, "ahead_m": round(ahead, 1), "reply_s": round(t_reply - t0, 3), "service_updated": updated,
+    return {"event": "blockage", "robot": rid, "polygon": poly, "ahead_m": round(ahead, 1), "reply_s": round(t_reply - t0, 3), "session_open_s": round(t0 - t_open, 3), "service_updated": updated,
             "unserved": [u["id"] for u in answer["unserved"]], **out}
 
 
