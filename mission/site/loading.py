@@ -399,10 +399,14 @@ def standing_free(site: Site, unblocked: Site, starts: dict) -> Site:
     return replace(site, planning=planning, maps=maps or site.maps) if changed else site
 
 
+BLOCKED_KEPT = 4  # blocked sites kept per site, the latest sets (each holds map-sized arrays: about 250 MB at 5 cm)
+
+
 def blocked(site: Site, blockages) -> Site:
     """The site with ``blockages`` ((id, polygon) pairs: paths found blocked at run time) as
     keep-out zones for every robot. Unlike a site file's zones, a blockage may cut off points:
-    their reach is then empty (the plan reports them), never an error. Kept per blockage set."""
+    their reach is then empty (the plan reports them), never an error. Kept per blockage set, the
+    BLOCKED_KEPT latest (an older set is drawn again when it comes back: the same site)."""
     blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
     if not blockages:
         return site
@@ -422,6 +426,8 @@ def blocked(site: Site, blockages) -> Site:
         reach = _reach(cfg, planning, site.grid, maps)
     out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
     cache[blockages] = out
+    while len(cache) > BLOCKED_KEPT:  # (the oldest set goes: a service runs for months, and each holds its maps)
+        del cache[next(iter(cache))]
     return out
 
 

@@ -117,3 +117,20 @@ def test_the_smoothing_frame_handed_over_is_the_one_made_afresh(tmp_path, name):
     fresh = _frame_for(alone, radius)
     assert handed.safe.dtype == fresh.safe.dtype and np.array_equal(handed.safe, fresh.safe)
     assert not np.array_equal(handed.safe, before.safe)
+
+
+def test_only_the_latest_blocked_sites_are_kept_and_one_drawn_again_is_the_same(tmp_path):
+    from mission.site.loading import BLOCKED_KEPT
+
+    site = load_site(traffic_site(tmp_path, "corridor"))
+    names = sorted(POLYGONS)
+    first = blocked(site, [("b", POLYGONS[names[0]])])
+    for k in range(1, BLOCKED_KEPT + 2):  # (more sets than are kept: a service meets many over months)
+        blocked(site, [("b", POLYGONS[names[k % len(names)]]), ("c", ((30.0, 2.0 + k), (31.0, 2.0 + k), (31.0, 3.0 + k)))])
+    kept = site.__dict__["_blocked"]
+    assert len(kept) == BLOCKED_KEPT and first not in kept.values()
+    again = blocked(site, [("b", POLYGONS[names[0]])])
+    assert again is not first and again.reach == first.reach
+    for r in site.config.robots:
+        assert np.array_equal(again.map_for(r.id).occ, first.map_for(r.id).occ)
+        assert np.array_equal(again.planning[r.id].occ, first.planning[r.id].occ)
