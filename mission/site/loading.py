@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 from pydantic import ValidationError
-from mission.site import around, units
+from mission.site import units
 from mission.site.measure import UNITS_LATER
 from mission.site.models import Site, SiteConfig, ZoneConfig
 from mission.site.text import char_name, first_control, printable
@@ -416,6 +416,7 @@ def blocked(site: Site, blockages) -> Site:
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps, windows = _blocked_maps(site, [poly for _b, poly in blockages])
+    from mission.site import around  # (numpy's: not loaded before a site file is known good)
     from planner.smooth import hand_over_frame
 
     for r in site.config.robots:  # (the routes' smoothing on them begins at once)
@@ -436,6 +437,7 @@ def _planning_around(cfg: SiteConfig, site: Site, maps: dict, windows, last: Sit
     again only in ``windows`` (``mission.site.around.planning_patched``), shared as there, and
     given the search workspaces of ``last``'s (the site blocked last, or the site itself:
     ``planner.search.hand_over``)."""
+    from mission.site import around
     from planner.search import hand_over
 
     made: dict = {}
