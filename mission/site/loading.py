@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -399,20 +400,34 @@ def standing_free(site: Site, unblocked: Site, starts: dict) -> Site:
     return replace(site, planning=planning, maps=maps or site.maps) if changed else site
 
 
-BLOCKED_KEPT = 4  # blocked sites kept per site, the latest sets (each holds map-sized arrays: about 250 MB at 5 cm)
+BLOCKED_KEPT = 4  # blocked sites kept per site, the sets last used (each holds map-sized arrays: about 250 MB at 5 cm)
+_BLOCKING = threading.Lock()  # (``blocked``'s cache: the service's request threads plan at once)
 
 
 def blocked(site: Site, blockages) -> Site:
     """The site with ``blockages`` ((id, polygon) pairs: paths found blocked at run time) as
     keep-out zones for every robot. Unlike a site file's zones, a blockage may cut off points:
     their reach is then empty (the plan reports them), never an error. Kept per blockage set, the
-    BLOCKED_KEPT latest (an older set is drawn again when it comes back: the same site)."""
+    BLOCKED_KEPT last used (an older set is drawn again when it comes back: the same site). The
+    service's request threads call it at once: one draws a set while the others wait for it."""
     blockages = tuple((str(b), tuple(tuple(map(float, v)) for v in poly)) for b, poly in blockages)
     if not blockages:
         return site
-    cache = site.__dict__.setdefault("_blocked", {})
-    if blockages in cache:
-        return cache[blockages]
+    with _BLOCKING:
+        cache = site.__dict__.setdefault("_blocked", {})
+        if blockages in cache:
+            cache[blockages] = out = cache.pop(blockages)  # (the last used goes to the end)
+            return out
+        out = _blocked_site(site, blockages, next(reversed(cache.values()), site))
+        cache[blockages] = out
+        while len(cache) > BLOCKED_KEPT:  # (the least recently used goes: a service runs for months, and each holds its maps)
+            del cache[next(iter(cache))]
+        return out
+
+
+def _blocked_site(site: Site, blockages: tuple, last: Site) -> Site:
+    """``blocked``'s site of ``blockages``, made (``last``: the site whose search workspaces
+    the blocked grids take over, ``_planning_around``)."""
     extra = tuple(ZoneConfig(id=f"blockage-{b}", kind="keepout", polygon=poly) for b, poly in blockages)
     cfg = site.config.model_copy(update={"zones": site.config.zones + extra})
     maps, windows = _blocked_maps(site, [poly for _b, poly in blockages])
@@ -421,15 +436,11 @@ def blocked(site: Site, blockages) -> Site:
 
     for r in site.config.robots:  # (the routes' smoothing on them begins at once)
         hand_over_frame(site.map_for(r.id), maps[r.id], r.radius, windows)
-    planning = _planning_around(cfg, site, maps, windows, next(reversed(cache.values()), site))
+    planning = _planning_around(cfg, site, maps, windows, last)
     reach = around.reach_patched(cfg, site, planning, maps, windows)
     if reach is None:  # (it parts a planning grid near it: the whole grid labelled)
         reach = _reach(cfg, planning, site.grid, maps)
-    out = replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
-    cache[blockages] = out
-    while len(cache) > BLOCKED_KEPT:  # (the oldest set goes: a service runs for months, and each holds its maps)
-        del cache[next(iter(cache))]
-    return out
+    return replace(site, config=cfg, planning=planning, reach=reach, maps=maps)
 
 
 def _planning_around(cfg: SiteConfig, site: Site, maps: dict, windows, last: Site) -> dict:

@@ -129,6 +129,10 @@ def test_only_the_latest_blocked_sites_are_kept_and_one_drawn_again_is_the_same(
         blocked(site, [("b", POLYGONS[names[k % len(names)]]), ("c", ((30.0, 2.0 + k), (31.0, 2.0 + k), (31.0, 3.0 + k)))])
     kept = site.__dict__["_blocked"]
     assert len(kept) == BLOCKED_KEPT and first not in kept.values()
+    used = next(iter(kept.values()))  # (the least recently used: used again, a newer set goes instead)
+    assert blocked(site, [(b, poly) for b, poly in next(iter(kept))]) is used
+    blocked(site, [("d", ((30.0, 9.0), (31.0, 9.0), (31.0, 10.0)))])
+    assert used in kept.values() and len(kept) == BLOCKED_KEPT
     again = blocked(site, [("b", POLYGONS[names[0]])])
     assert again is not first and again.reach == first.reach
     for r in site.config.robots:
