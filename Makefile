@@ -27,14 +27,18 @@ demo: $(VENV)/.base
 
 # the import contracts of pyproject.toml (the wings' layers, the pure cores, no circles) and the
 # size rules (tools/check_sizes.py: modules 600 lines, classes 250, functions 80), then
-# the planner's kernels compiled once (tools/warm_kernels.py: not four times at once by the workers), then
-# the suite in four workers on two cores (pytest-xdist: each worker its own ports and folders; the
-# network tests mostly wait on simulated robots, 0.7 of a core busy with two), the 15 slowest tests at the end
+# the planner's kernels compiled once (tools/warm_kernels.py, on both cores: not six times at once by the
+# workers) while the tests are collected once (pytest's rewritten test modules and the project's bytecode
+# written then, not compiled again by every worker and every command a test starts: so bytecode is
+# written here even where PYTHONDONTWRITEBYTECODE says otherwise), then the suite in six workers on two
+# cores (pytest-xdist: each worker its own ports and folders; most network tests wait on simulated robots,
+# a worker that is done early takes tests from the others), the 15 slowest tests at the end
+test: export PYTHONDONTWRITEBYTECODE =
 test: $(VENV)/.test
 	$(VENV)/bin/lint-imports --no-cache
 	$(PY) tools/check_sizes.py
-	$(PY) tools/warm_kernels.py
-	$(PY) -m pytest -q -n 4 --durations=15
+	$(PY) -m pytest -q --collect-only -p no:xdist >/dev/null & collecting=$$!; $(PY) tools/warm_kernels.py && wait $$collecting
+	$(PY) -m pytest -q -n 6 --dist worksteal --durations=15
 
 bench: $(VENV)/.bench
 	$(PY) tools/bench_search.py

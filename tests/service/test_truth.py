@@ -9,7 +9,8 @@ each, with every robot back and every mission run to its end:
 - the record of every mission passes the audit's checks of the robots and the readings.
 
 The examples hypothesis found are kept below as plain tests. ``PATROL_TRUTH_EXAMPLES`` sets
-how many sequences a run draws (500 by default); ``PATROL_TRUTH_RANDOM=1`` draws other ones
+how many sequences a run draws (500 by default, in four shards of a quarter each, each its own
+sequences); ``PATROL_TRUTH_RANDOM=1`` draws other ones
 than the suite's fixed ones (a longer hunt: ``PATROL_TRUTH_EXAMPLES=5000 PATROL_TRUTH_RANDOM=1
 pytest tests/service/test_truth.py``)."""
 
@@ -29,6 +30,7 @@ from tests.sites import make_site
 from tests.world import NOW, World
 
 EXAMPLES = int(os.environ.get("PATROL_TRUTH_EXAMPLES", "500"))
+SHARDS = 4  # the sequences drawn in four tests of a quarter each, which the suite's workers run side by side
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +122,11 @@ def check(world: World) -> None:
         assert world.audit_faults(mission) == [], mission
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+@pytest.mark.parametrize("shard", range(SHARDS))  # (hypothesis keys each shard by its test id: other sequences in each)
+@settings(max_examples=-(-EXAMPLES // SHARDS), deadline=None, suppress_health_check=[HealthCheck.too_slow],
           derandomize=os.environ.get("PATROL_TRUTH_RANDOM") is None)  # (the same sequences every run, unless asked for others)
 @given(data=st.data())
-def test_every_point_ends_with_one_outcome_and_every_record_audits(site, data):
+def test_every_point_ends_with_one_outcome_and_every_record_audits(site, shard, data):
     point_ids = [p.id for p in site.config.inspection]
     first = data.draw(st.tuples(st.just("request"), st.just("all"), st.just("all")))
     ops = [first, *data.draw(st.lists(operations(point_ids), max_size=10))]
