@@ -83,6 +83,7 @@ def mission_rows(records: Path) -> list:
         store.close()
 
 
+@pytest.mark.long(18)
 def test_serve_stopped_mid_patrol_closes_its_record_whole_and_the_next_start_on_its_port_resumes_it(site_path, tmp_path):
     site = load_site(site_path)
     endpoint, records = free_endpoint(), tmp_path / "missions"

@@ -89,6 +89,7 @@ def live(page, world) -> dict:
     return page.request.get(f"{world.url}api/site/{world.name}/live").json()
 
 
+@pytest.mark.long(50)
 def test_an_operator_follows_blocks_pauses_and_answers_an_alarm_and_the_record_keeps_who(tmp_path, browser):
     world = World(tmp_path)
     try:

@@ -40,6 +40,7 @@ def missions_in(records) -> list:
         store.close()
 
 
+@pytest.mark.long(45)
 def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_down(hosts, tmp_path):
     ctl = hosts.host("ctl")
     sites = {}

@@ -45,6 +45,7 @@ def config(folder, *parts: str) -> LinkOptions:
     return LinkOptions(config_file=str(folder / "zenoh" / "/".join(parts)))
 
 
+@pytest.mark.long(15)
 def test_a_secured_mesh_keeps_each_site_to_itself_and_the_control_room_reads_them_all(mesh):
     folder, control, listen, sites = mesh
     opened, services, robots = [], [], []

@@ -74,6 +74,7 @@ def missions_of(control: str, site: str) -> list:
     return json.loads(out.getvalue())
 
 
+@pytest.mark.long(18)
 def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_sees_both_also_after_a_cut(tmp_path):
     control = free_endpoint()
     room = open_session(LinkOptions(mode="router", listen=(control,)))

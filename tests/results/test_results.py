@@ -197,6 +197,7 @@ def patrol(bus, site, service, points="all") -> str:
     return reply["mission_id"]
 
 
+@pytest.mark.long(34)
 def test_a_patrol_reads_grades_keeps_publishes_and_reports_and_an_operator_answers(site, tmp_path):
     from mission.audit.check import audit
     from mission.cli import main

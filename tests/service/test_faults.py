@@ -49,6 +49,7 @@ def site_path(tmp_path_factory):
     return make_site(tmp_path_factory.mktemp("faults"), points=6, robots=2)
 
 
+@pytest.mark.long(45)
 def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_path):
     site = load_site(site_path)
     endpoint, records, log_path = free_endpoint(), tmp_path / "missions", tmp_path / "serve.log"

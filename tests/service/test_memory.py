@@ -146,6 +146,7 @@ def _held() -> tuple[int, int, int, int]:
     return threading.active_count(), len(os.listdir("/proc/self/fd")), tracemalloc.get_traced_memory()[0], len(sdk._channels_by_id)
 
 
+@pytest.mark.long(29)
 def test_missions_back_to_back_leave_threads_fds_and_objects_flat(site, tmp_path):
     """The whole service and two simulated robots over a loopback bus: ``MISSIONS`` short
     missions back to back. After the warm-up the core holds one mission's worth, what Python

@@ -61,6 +61,7 @@ def refuse_first_update(sim, kinds: dict) -> list:
     return refused
 
 
+@pytest.mark.long(21)
 def test_a_refused_update_with_a_precedence_is_planned_again_from_where_the_robot_stands(corridor):
     site = corridor
     with mission(site, speed=SPEED) as (bus, service, robots, reply, _):
@@ -111,6 +112,7 @@ class Closest:
         return self.d
 
 
+@pytest.mark.long(29)
 def test_a_blockage_across_one_robots_next_legs_re_plans_it_alone_and_the_other_keeps_its_orders(corridor, tmp_path):
     """dog-2 at W1 in the west room, a blockage across its leg to W2 (on no other route): the
     update goes to dog-2 alone, round it, with gates that make it wait for dog-1 where their

@@ -122,6 +122,7 @@ def check(world: World) -> None:
         assert world.audit_faults(mission) == [], mission
 
 
+@pytest.mark.long(25)
 @pytest.mark.parametrize("shard", range(SHARDS))  # (hypothesis keys each shard by its test id: other sequences in each)
 @settings(max_examples=-(-EXAMPLES // SHARDS), deadline=None, suppress_health_check=[HealthCheck.too_slow],
           derandomize=os.environ.get("PATROL_TRUTH_RANDOM") is None)  # (the same sequences every run, unless asked for others)

@@ -191,6 +191,7 @@ def test_keys_and_labels():
     assert rules.narrowest_labels(labels % 200).dtype == np.uint8
 
 
+@pytest.mark.long(23)
 def test_plan_on_the_command_line_keeps_its_entries_in_the_folder_given(tmp_path):
     """``patrol plan --cache DIR`` keeps a map of a million cells in DIR (not in $PATROL_CACHE);
     ``--no-cache`` keeps nothing, and plans the same."""

@@ -133,6 +133,7 @@ def test_with_no_delay_the_patrol_takes_the_plans_time(which, request):
     assert all(d.grade.status == "ok" for d in loop.of_kind(c.Graded))
 
 
+@pytest.mark.long(15)
 @pytest.mark.parametrize("which", ["corridor", "crossing"])
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(data=st.data())

@@ -32,6 +32,7 @@ def _safe(run) -> None:
         assert d >= run.radii[pair] + run.margin_m / 2, (pair, d)
 
 
+@pytest.mark.long(24)
 @pytest.mark.parametrize("behaviour", [Behaviour(slow=4.0), Behaviour(stop_every_s=15.0, stop_for_s=45.0, seed=3)],
                          ids=["slow", "stops"])
 def test_a_late_robot_holds_the_other_at_the_corridor_and_they_never_meet(corridor, behaviour):
@@ -45,6 +46,7 @@ def test_a_late_robot_holds_the_other_at_the_corridor_and_they_never_meet(corrid
     assert own <= 1.1 * waited + 5.0, (own, waited)  # (+5 s of the robots' time: the link's latency at 25x)
 
 
+@pytest.mark.long(31)
 def test_random_delays_on_the_crossroads(crossing):
     """A small soak: three robots with random slow-downs and stops; tools/soak_traffic.py runs 100."""
     rng = random.Random(7)
@@ -92,6 +94,7 @@ def _updated_while_held(corridor, bus, service):
     return mid, dog2
 
 
+@pytest.mark.long(18)
 def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(corridor):
     """A request to change dog-2's patrol while it waits for dog-1: dog-2 alone gets an update,
     with gates that make it yield to dog-1 where their routes still meet (dog-1 keeps its order,
@@ -125,6 +128,7 @@ def test_a_route_update_rebuilds_the_precedence_for_every_robot_still_driving(co
     assert closest_approach(np.array(seen["dog-1"]), np.array(seen["dog-2"])) >= 0.8 + 0.25
 
 
+@pytest.mark.long(18)
 def test_a_route_update_slow_to_go_out_is_still_taken_by_every_robot(corridor):
     """The same update, its dispatch held back 1.5 s after it was planned (a busy service): the
     robots' states meanwhile do not extend their bases on the old plan (they would, and the

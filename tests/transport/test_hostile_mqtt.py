@@ -82,6 +82,7 @@ def test_a_forged_state_far_ahead_on_an_unsecured_broker_does_not_silence_the_ro
             fleet.close()
 
 
+@pytest.mark.long(18)
 def test_forged_states_that_keep_coming_are_an_alarm_at_once_and_nothing_is_dispatched_while_they_last(site, tmp_path, caplog):
     """Finding 6: a copy of the robot's state 5000 ahead in headerId, at (1, 1), every 0.3 s
     through an unsecured broker. The alarm comes while the forger goes on; the service never shows

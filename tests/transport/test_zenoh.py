@@ -188,6 +188,7 @@ def test_route_update_removes_a_point_and_stale_or_inconsistent_updates_are_refu
         service.close()
 
 
+@pytest.mark.long(17)
 def test_a_lost_robot_hands_its_points_to_the_other_and_coming_back_goes_home(bus, site, caplog, tmp_path):
     caplog.set_level("INFO", logger="patrol.service")
     service = MissionService(site, bus.service_session, records_dir=tmp_path / "missions", lost_grace_s=GRACE_S)

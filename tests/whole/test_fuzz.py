@@ -95,6 +95,7 @@ def test_malformed_variants_of_real_messages_never_crash_the_robot(templates, ki
         assert isinstance(sim.state(now, timestamp(now)), State)
 
 
+@pytest.mark.long(18)
 def test_fuzzing_the_link_over_loopback_leaves_it_working(templates):
     site, _ = templates
     report = fuzz_link.fuzz(site, per_kind=4, seed=7, speed=150.0, log=lambda _m: None)

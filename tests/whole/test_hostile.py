@@ -115,6 +115,7 @@ def test_site_files_beyond_their_limits_are_refused_naming_the_key(site_dir, tmp
 
 
 # --- 5. a blockage over everything ------------------------------------------------------------------
+@pytest.mark.long(20)
 def test_a_blockage_that_leaves_no_way_stops_the_robots_before_it_with_an_alarm(site, tmp_path, caplog):
     from planner.polygons import inside
 

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from mission.audit.check import audit
@@ -63,6 +64,7 @@ def outcomes(records: Path, mission_id: str, capsys) -> dict:
     return out
 
 
+@pytest.mark.long(22)
 def test_every_record_the_stock_demo_writes_audits(tmp_path, capsys):
     records = tmp_path / "missions"
     code = main(["demo", "--speed", "300", "--out", str(tmp_path / "out"), "--records", str(records)])
@@ -127,6 +129,7 @@ def test_a_request_repeated_after_its_patrol_is_finished_only_once_the_robot_dro
             assert report.ok, [c for c in report.checks if not c[1]]
 
 
+@pytest.mark.long(22)
 def test_a_robot_killed_mid_patrol_leaves_each_point_one_outcome_and_the_mission_incomplete(tmp_path, capsys):
     site_path = make_site(tmp_path / "site", points=4, robots=1)
     doc = yaml.safe_load(site_path.read_text())
