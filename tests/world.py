@@ -65,6 +65,7 @@ class World:
         self.truth: dict = {rid: [] for rid in self.sims}  # robot -> (t, orderId, lastNodeId, lastNodeSequenceId, nodes ahead)
         self.sent_states: dict = {rid: [] for rid in self.sims}  # robot -> the states it sent, in order
         self.records: dict = {}  # mission id -> Contents
+        self.encoded: dict = {}  # mission id -> its robot plans' JSON written last (``Plan.to_json``'s known)
         self.closed: set = set()  # missions whose record is closed (their end applied)
         self.replans: list = []  # (Replan, tries left)
         self.blockages: dict = {}  # id -> polygon
@@ -268,7 +269,7 @@ class World:
         ids = self.core.dispatched(plan, sent, update, NOW + self.t)
         self.plans[plan.mission_id], self.started[plan.mission_id] = plan, self.core.started[plan.mission_id]
         self.requested[plan.mission_id] = self.core.findings.requested[plan.mission_id]  # (the same dict: withdrawn and added points follow)
-        self._write(plan.mission_id, PLAN_TOPIC, plan.to_json().encode())
+        self._write(plan.mission_id, PLAN_TOPIC, plan.to_json(self.encoded.setdefault(plan.mission_id, {})).encode())  # (as the record does)
         for rp in sent:
             self._send(plan.mission_id, rp, ids[rp.robot.id])
 

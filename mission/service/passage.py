@@ -313,7 +313,8 @@ def yield_gates(core, mission: str, rp):
     moving = np.concatenate([[True], np.diff(traj.s) > 1e-9])
     speed = lambda s: float(np.interp(s, traj.s[moving], traj.v[moving]))  # noqa: E731  (the planned speed s metres along)
     rests = tuple(float(v) for v in np.unique(traj.s[np.abs(traj.v) <= 1e-9]))
-    found = ty.yield_gates(route, speed, rp.robot.bmax, others, plan.site.config.planner.conflict_margin_m, rests)
+    theirs = {o: g for o, g in pre.gates.items() if o != rid}
+    found = ty.yield_gates(route, speed, rp.robot.bmax, others, plan.site.config.planner.conflict_margin_m, rests, theirs)
     if found is None:
         return None
     gates, holds = found

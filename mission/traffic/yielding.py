@@ -11,13 +11,14 @@ gates at nodes the others' routes already have.
   on the new route before the stretch (backed off by the braking distance, as
   ``precedence._entry`` places one), released once the other has passed the first node of its
   route after the last place it comes too close to that stretch. Where the new route begins in
-  another's way (its first stretch starts where it stands), it passes that stretch first: the
-  other waits at the last node of its route before it (its *hold*, a node it has not been
-  released past) until the new route has passed a mark after it. The robot waiting at a gate
-  stands where no other route comes near; the others wait for the new route only before it
-  reaches its first gate, so no cycle can form through it. None where it cannot be done:
-  another parks in the new route (its route ends too close to it), another is released past
-  the node it would have to wait at, or the new route meets a gate before its first marks.
+  another's way (its first stretch starts where it stands), and where another would park in
+  its way (the other's route ends too close to a stretch of it), it passes that stretch first:
+  the other waits at the last node of its route before it comes near (its *hold*, a node it
+  has not been released past) until the new route has passed a mark after the stretch. The
+  robot waiting at a gate stands where no other route comes near; the others wait for the new
+  route only before it reaches its first gate, so no cycle can form through it. None where it
+  cannot be done: another is released past the node it would have to wait at (or parked
+  already), the new route ends in another's way, or it meets a gate before its last mark.
   The caller then plans every robot again.
 - ``kept_needs``: the gates of a robot that keeps its order, with its needs on the updated
   robot's old route translated: a need of a node the updated robot still drives before its
@@ -65,13 +66,16 @@ def _runs(close: np.ndarray) -> list[tuple[int, int]]:
 
 
 def yield_gates(route: Path, speed, bmax: float, others: list[Remaining], margin_m: float,
-                rests=()) -> tuple[tuple, tuple] | None:
+                rests=(), gates: dict | None = None) -> tuple[tuple, tuple] | None:
     """The gates of ``route`` (the updated robot's new route; ``speed`` s -> its planned speed,
     ``bmax`` m/s^2, ``rests`` where it comes to rest, metres along it) against ``others``, and
     the others' holds: (((s_m, ((robot, node, space), ...)), ...) by s_m, ((robot, node,
     mark_s_m, space), ...)): the new route's gates with their needs, the others' holds (the
     robot waits at its node until the new route has passed ``mark_s_m``); None where it
-    cannot be done (see the module docstring)."""
+    cannot be done (see the module docstring). ``gates``: the others' own gates in the
+    mission's precedence (robot -> {node: [(robot, node, space), ...]}): a gate of the new
+    route before a hold's mark is kept where its needs do not wait, through them, for a robot
+    held (``waits_for_held``); without them, no gate may come before a mark."""
     from scipy.spatial import cKDTree
 
     found: list[list] = []  # [s_gate, first sample, last sample, {robot: node}]
@@ -82,16 +86,15 @@ def yield_gates(route: Path, speed, bmax: float, others: list[Remaining], margin
         d, _near = tree.query(np.column_stack([route.x, route.y]), distance_upper_bound=limit)
         for a, b in _runs(d < limit):
             near = tree.query_ball_point(np.column_stack([route.x[a:b + 1], route.y[a:b + 1]]), limit)
-            if a == 0:  # it begins in the other's way: it passes first, the other held before
+            last = max(max(ks) for ks in near if ks)
+            if a == 0 or last >= len(o.path.s) - 1:  # it begins in the other's way, or the other parks in its way:
+                # it passes first, the other held before it comes near
                 first = o.offset_m + float(o.path.s[min(min(ks) for ks in near if ks)]) - SPACING_M
                 node = int(np.searchsorted(o.node_s, first + 1e-9, side="right") - 1)
                 if node < max(o.through, o.first) or b >= len(route.s) - 1:
                     return None  # (released past where it would wait, or the new route ends in its way)
                 holds.append((o.robot, node, float(route.s[b + 1]), f"{YIELD_SPACE}0"))
                 continue
-            last = max(max(ks) for ks in near if ks)
-            if last >= len(o.path.s) - 1:
-                return None  # (the other ends its route there: it parks in the way)
             mark = o.offset_m + float(o.path.s[last + 1])
             node = max(min(int(np.searchsorted(o.node_s, mark - 1e-9, side="left")), len(o.node_s) - 1), o.first)
             found.append([_entry(route, a, speed, bmax, rests), a, b, {o.robot: node}])
@@ -105,11 +108,40 @@ def yield_gates(route: Path, speed, bmax: float, others: list[Remaining], margin
                 last[3][r] = max(last[3].get(r, n), n)
         else:
             merged.append(g)
-    if holds and merged and merged[0][0] <= max(h[2] for h in holds) + SPACING_M:
-        return None  # (a gate before its marks: it could wait for one who waits for it)
+    reached = {o.robot: o.first for o in others}
+    for s_gate, _a, _b, needs in merged:  # (a gate before a mark: it must not wait for one who waits for it)
+        held: dict = {}
+        for r, node, mark, _sp in holds:
+            if mark + SPACING_M >= s_gate:
+                held[r] = min(node, held.get(r, node))
+        if held and (gates is None or waits_for_held(needs, gates, held, reached, route.robot)):
+            return None
     gates = tuple((float(s_gate), tuple((r, n, f"{YIELD_SPACE}{k + 1}") for r, n in sorted(needs.items())))
                   for k, (s_gate, _a, _b, needs) in enumerate(merged))
     return gates, tuple(holds)
+
+
+def waits_for_held(needs: dict, gates: dict, held: dict, reached: dict, robot: str) -> bool:
+    """Would a gate of ``robot``'s new route with ``needs`` ({other: node}: each to reach that
+    node) wait, through the others' own gates (``gates``: robot -> {node: [(other, node,
+    space), ...]}), for a robot ``held`` (robot -> the node it waits at for the new route)?
+    A need (o, m) is met once o has reached node m (``reached``: robot -> the last node it
+    has); o gets there only once the needs of its gates at the nodes before m are met, and a
+    held robot reaches no node past the one it waits at. A need on ``robot`` itself is met (an
+    update moves the others' needs on it to its first node). The mission's precedence has no
+    cycle, so a held robot's way to the node it waits at needs nothing of the new route."""
+    todo, seen = list(needs.items()), {}
+    while todo:
+        o, m = todo.pop()
+        if o == robot or m <= reached.get(o, -1) or m <= seen.get(o, -1):
+            continue
+        if o in held and m > held[o]:
+            return True
+        seen[o] = m
+        for k, ns in gates.get(o, {}).items():
+            if k < m:  # (its gate at k stands between it and node m)
+                todo += [(r, n) for r, n, _sp in ns]
+    return False
 
 
 def in_node_terms(gates: tuple, node_s) -> tuple:

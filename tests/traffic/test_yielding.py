@@ -11,7 +11,7 @@ import pytest
 
 from mission.service import core as c
 from mission.traffic.spaces import path_of
-from mission.traffic.yielding import Remaining, kept_needs, yield_gates
+from mission.traffic.yielding import Remaining, kept_needs, waits_for_held, yield_gates
 from tests.coreloop import CoreLoop
 from tests.traffic.test_precedence import corridor, crossing  # noqa: F401  (the two small sites, planned once)
 
@@ -30,8 +30,9 @@ def test_a_yielding_route_waits_before_each_stretch_near_another_until_it_is_pas
     """A route along y = 0 from x = 0 to 20 crosses another's at x = 10 (that one along x = 10,
     its nodes every 2 m): one gate, before the crossing and out of reach of the other's route,
     waiting for the other's first node past the crossing. Beginning in the other's way, it
-    passes first and the other is held at its last node before; where the other ends its route
-    at the crossing, or is released past that node, it cannot be done."""
+    passes first and the other is held at its last node before; so too where the other ends its
+    route at the crossing (it would park in the way); where the other is released past that
+    node, or has parked, it cannot be done."""
     route = line("a", 0.0, 20.0, 0.0)
     ys = np.linspace(-10.0, 10.0, 201)
     other = path_of("b", 0.4, ys - ys[0], np.full_like(ys, 10.0), ys)
@@ -45,8 +46,45 @@ def test_a_yielding_route_waits_before_each_stretch_near_another_until_it_is_pas
     gates, ((held, at, mark, _sp),) = yield_gates(line("a", 10.0, 20.0, 0.0), speed, 0.5, [Remaining("b", other, 0.0, nodes)], 0.2)
     assert gates == () and held == "b" and nodes[at] <= 10.0 - limit and mark >= limit  # (b waits before a has left)
     assert yield_gates(line("a", 10.0, 20.0, 0.0), speed, 0.5, [Remaining("b", other, 0.0, nodes, through=5)], 0.2) is None
-    ends = path_of("b", 0.4, ys[:101] - ys[0], np.full(101, 10.0), ys[:101])  # (b ends at the crossing)
-    assert yield_gates(route, speed, 0.5, [Remaining("b", ends, 0.0, nodes[:6])], 0.2) is None
+    ends = path_of("b", 0.4, ys[:101] - ys[0], np.full(101, 10.0), ys[:101])  # (b ends at the crossing: it would park in a's way)
+    gates, ((held, at, mark, _sp),) = yield_gates(route, speed, 0.5, [Remaining("b", ends, 0.0, nodes[:6])], 0.2)
+    assert gates == () and held == "b" and 10.0 - nodes[at] >= limit  # (b waits out of a's reach, a passes first)
+    assert mark >= 10.0 + limit - 0.1 + 1e-9  # (until a is past its parking place by the limit, to a sample)
+    assert yield_gates(route, speed, 0.5, [Remaining("b", ends, 0.0, nodes[:6], first=5)], 0.2) is None  # (parked already)
+    assert yield_gates(route, speed, 0.5, [Remaining("b", ends, 0.0, nodes[:6], through=5)], 0.2) is None  # (released to its end)
+
+
+def test_a_gate_before_a_hold_is_kept_only_where_it_does_not_wait_for_the_one_held():
+    """a's new route (y = 0, x from 0 to 30) crosses b's at x = 5 (a gate before it, for b past
+    the crossing) and passes where c parks (c's route ends at (20, 0): c held before it until
+    a is by). The gate comes before c's hold is let go: it is kept while b's way past the
+    crossing needs nothing of c beyond where c waits, and not where b's own gate waits for c
+    further on (b would wait for c, c for a, a for b). Without the others' gates, no gate may
+    come before a mark, as before."""
+    route = line("a", 0.0, 30.0, 0.0)
+    ys = np.linspace(-10.0, 10.0, 201)
+    b = path_of("b", 0.4, ys - ys[0], np.full_like(ys, 5.0), ys)
+    c = path_of("c", 0.4, ys[:101] - ys[0], np.full(101, 20.0), ys[:101])
+    nodes = np.arange(0.0, 20.1, 2.0)
+    others = [Remaining("b", b, 0.0, nodes), Remaining("c", c, 0.0, nodes[:6])]
+    speed = lambda s: 1.0  # noqa: E731
+    assert yield_gates(route, speed, 0.5, others, 0.2) is None
+    gates, ((held, at, _mark, _sp),) = yield_gates(route, speed, 0.5, others, 0.2, gates={})
+    ((s_gate, ((robot, node, _space),)),) = gates
+    assert robot == "b" and s_gate < 5.0 and held == "c" and 10.0 - nodes[at] >= 1.0
+    assert yield_gates(route, speed, 0.5, others, 0.2, gates={"b": {0: [("c", 5, "S1")]}}) is None
+    assert yield_gates(route, speed, 0.5, others, 0.2, gates={"b": {0: [("c", at, "S1")]}}) is not None  # (c gets there first)
+
+
+def test_a_need_waits_for_the_held_through_the_others_gates():
+    assert not waits_for_held({"b": 3}, {}, {"b": 5}, {}, "a")  # (b gets to 3 before it waits at 5)
+    assert waits_for_held({"b": 6}, {}, {"b": 5}, {}, "a")
+    through_c = {"c": {2: [("b", 7, "S1")]}}
+    assert waits_for_held({"c": 4}, through_c, {"b": 5}, {}, "a")  # (c waits at 2 for b past where b waits)
+    assert not waits_for_held({"c": 2}, through_c, {"b": 5}, {}, "a")  # (c's gate at 2 stands after node 2)
+    assert not waits_for_held({"c": 4}, through_c, {"b": 5}, {"c": 4}, "a")  # (c is there already)
+    assert not waits_for_held({"c": 4}, {"c": {1: [("a", 9, "S2")]}}, {"b": 5}, {}, "a")  # (a need on a itself: met)
+    assert waits_for_held({"d": 3}, {"d": {0: [("c", 3, "S3")]}, **through_c}, {"b": 5}, {}, "a")  # (d for c for b)
 
 
 def test_the_kept_robots_needs_on_the_old_route_follow_it_to_the_update_or_go():
