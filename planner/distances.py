@@ -51,6 +51,18 @@ def distance_matrix(grid: Grid, cells, on_progress=None, nearest: int | None = N
     return out
 
 
+def warm() -> None:
+    """Compile, or load from numba's cache, both kinds of cost matrix search on a small map of
+    its own: one search per cell (64 cells or fewer: a blockage's re-plan of a robot's points)
+    and the nearest-points search (more). ``patrol serve`` calls it on a thread at its start,
+    so that the first blockage after an install does not compile them (4.9 s, measured) while
+    the robots wait for its update; loading them takes 0.1-0.3 s."""
+    grid = Grid(np.zeros((12, 12), dtype=bool), 1.0, (0.0, 0.0, 0.0), "warm")
+    cells = np.argwhere(~grid.occ)[::2][:70, ::-1]
+    distance_matrix(grid, cells[:3])
+    distance_matrix(grid, cells, nearest=32)
+
+
 def near_distance_matrix(grid: Grid, cells: np.ndarray, nearest: int, on_progress=None) -> np.ndarray:
     """``distance_matrix`` for many cells: the search out of each cell stops once its
     ``nearest`` nearest cells are settled, so each covers the neighbourhood that holds them, not

@@ -23,19 +23,11 @@ from pathlib import Path
 
 
 def _distances() -> None:
-    """The cost matrices' kernels: a search per cell (64 cells or fewer) and the nearest-points
-    search (more), on a small map of their own (no map kernel needed)."""
-    import numpy as np
+    """The cost matrices' kernels (``planner.distances.warm``: a search per cell and the
+    nearest-points search, on a small map of its own, no map kernel needed)."""
+    from planner.distances import warm
 
-    from planner.distances import distance_matrix
-    from planner.grid import Grid
-
-    occ = np.zeros((40, 60), dtype=bool)
-    occ[10:30, 30] = True  # (a wall to go round)
-    grid = Grid(occ, 0.1, (0.0, 0.0, 0.0), "warm")
-    free = np.argwhere(~occ)[::23][:70]
-    distance_matrix(grid, free[:10, ::-1])
-    distance_matrix(grid, free[:, ::-1], nearest=32)
+    warm()
 
 
 def _site(folder: Path):

@@ -74,6 +74,9 @@ class Blockages:
                 if ident not in dict(bad):
                     self.active[ident] = (tuple(tuple(v) for v in poly), reason)
         self.spare()
+        from planner.distances import warm
+
+        threading.Thread(target=warm, name="cost matrix kernels", daemon=True).start()  # (not compiled at the first blockage)
 
     def spare(self) -> None:
         """The site's maps' clearances copied ahead for the next blockage, on a thread of their
