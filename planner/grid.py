@@ -24,6 +24,7 @@ from planner.errors import ConfigError
 
 #: Half the diagonal of a unit cell: the farthest a point of a cell lies from its centre.
 HALF_CELL_DIAGONAL = math.sqrt(0.5)
+_FAR_CELLS = float(2 ** 52)  # (cell indices of points further off than this are clipped to it: far outside every map, exactly)
 
 #: MovingAI terrain letters (https://movingai.com/benchmarks/formats.html): passable for a ground
 #: robot are '.', 'G' and 'S'; '@', 'O', 'T' and 'W' are not.
@@ -120,8 +121,9 @@ class Grid:
         dx, dy = np.asarray(x, dtype=float) - ox, np.asarray(y, dtype=float) - oy
         c, s = math.cos(yaw), math.sin(yaw)
         lx, ly = c * dx + s * dy, -s * dx + c * dy
-        col = np.floor(lx / self.resolution).astype(np.int64)
-        row = self.rows - 1 - np.floor(ly / self.resolution).astype(np.int64)
+        with np.errstate(over="ignore", invalid="ignore"):  # (a point beyond any map, 1e308 m off: far outside, not a warning)
+            col = np.clip(np.floor(lx / self.resolution), -_FAR_CELLS, _FAR_CELLS).astype(np.int64)
+            row = self.rows - 1 - np.clip(np.floor(ly / self.resolution), -_FAR_CELLS, _FAR_CELLS).astype(np.int64)
         if col.ndim == 0:
             return int(col), int(row)
         return col, row

@@ -118,6 +118,17 @@ def test_a_pose_or_start_that_is_no_finite_number_is_refused_naming_it(site):
     expect(site, "robots[1] (dog-2)", "start", "finite")
 
 
+def test_a_pose_beyond_any_map_is_outside_it_with_no_warning(site):
+    """1e308 m is finite: it is refused as outside the map, naming the point, and numpy's
+    overflow in working out its cell is no warning (it was, and then an error under -W error)."""
+    import warnings
+
+    edit_site(site, lambda d: d["inspection"][5].update(pose=[1e308, 20.0, 0.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        expect(site, "inspection[5]", ".pose", "outside the map")
+
+
 def test_point_too_close_to_an_obstacle(site):
     edit_site(site, lambda d: d["inspection"][3].update(pose=[10.0, 31.8, 0.0]))  # 0.2 m below the building
     expect(site, "inspection[3]", "from an obstacle", "radius")
