@@ -24,7 +24,9 @@ gates at nodes the others' routes already have.
   robot's old route translated: a need of a node the updated robot still drives before its
   update begins, or of a space it is inside of there, becomes that update's first node (passed
   after it, conservatively; the holds above cover the new route from there); a need of a space
-  beyond it is dropped (that route is no longer driven: the new one yields instead).
+  beyond it is dropped (that route is no longer driven: the new one yields instead), but one of
+  a space that has no passage (a yielding update's: where its route entered it is not kept) also
+  becomes the update's first node: the robot may still drive through it on the rest of its base.
 """
 
 from __future__ import annotations
@@ -171,7 +173,10 @@ def kept_needs(gates: dict, robot: str, stitch: int, entered: dict, passed: int 
                 kept.append((other, node, space))
             elif node <= passed:
                 continue  # (it left that space behind: nothing to wait for, whatever becomes of it)
-            elif node <= stitch or entered.get(space, stitch) < stitch:
+            elif node <= stitch or space not in entered or entered[space] < stitch:
+                # (a space with no passage, a yielding update's own: where its old route entered it
+                # is not known, and the rest of its base up to the update may still pass through
+                # it: waited for until it is on its update, not dropped)
                 if (robot, 0, space) not in kept:
                     kept.append((robot, 0, space))
         if kept:

@@ -91,6 +91,11 @@ def test_the_kept_robots_needs_on_the_old_route_follow_it_to_the_update_or_go():
     gates = {3: [("a", 2, "S1"), ("c", 4, "S2")], 7: [("a", 9, "S3")]}
     assert kept_needs(gates, "a", 5, {"S1": 1, "S3": 8}) == {3: [("a", 0, "S1"), ("c", 4, "S2")]}
     assert kept_needs(gates, "a", 5, {"S3": 4}) == {3: [("a", 0, "S1"), ("c", 4, "S2")], 7: [("a", 0, "S3")]}  # (inside S3 there)
+    # a yielding update's space (no passage: where a's route entered it is not known) beyond the
+    # stitch: a may drive through it on the rest of its base, so the need waits for a's update
+    # (before, it was dropped, and the other drove into a on its way to the stitch: a review's
+    # random search, two robots 0.70 m apart on the corridor and 0.02 m on the crossroads)
+    assert kept_needs({7: [("a", 9, "Y1")]}, "a", 5, {}) == {7: [("a", 0, "Y1")]}
 
 
 def _points_of(plan, rid: str, core) -> list:
