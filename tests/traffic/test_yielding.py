@@ -254,3 +254,28 @@ def test_a_restarted_service_takes_up_the_precedence_of_a_yielding_update_as_it_
     as_lists = lambda pre: {r: {k: [tuple(n) for n in ns] for k, ns in g.items() if ns} for r, g in pre.gates.items()}  # noqa: E731
     assert as_lists(taken) == as_lists(live) and any(live.gates["dog-1"].values())
     assert taken.nodes["dog-1"] == live.nodes["dog-1"] and set(taken.passages) == set(live.passages)
+
+
+def _replayed(site, plan, slow, updates, until_s: float = 900.0):
+    """A patrol on ``plan`` with the route updates ``updates`` ((mission seconds, points,
+    robot, between_s), asked alone; where one cannot yield, every robot planned again, as the
+    dispatcher does) at those moments, run to its end: the core loop."""
+    loop = CoreLoop(site, plan, **slow)
+    for at_s, points, rid, between_s in updates:
+        loop.run(at_s)
+        if loop.update(points, [rid], alone=True, between_s=between_s) is None:
+            loop.update(points, [rid])
+    assert loop.run(loop.t + until_s) and loop.ended().status == c.FINISHED
+    return loop
+
+
+def test_a_yielding_update_keeps_a_kept_robot_waiting_for_its_first_node_in_a_space_with_no_passage(corridor):
+    """dog-2's yielding update (23 s), then dog-1's (37 s, dog-1 running 1.5 times slower than
+    planned): dog-2's need on dog-1 in a space of dog-2's own yielding update (no passage kept
+    of it) waits for dog-1's update's first node, not dropped (before: 0.28 m apart at 40.7 s;
+    a review's random search over the pure core, seed 3001)."""
+    site, plan = corridor
+    loop = _replayed(site, plan, {"dog-1": {"slow": 1.5}}, [(22.8, ["W1"], "dog-2", 0.5), (37.1, ["E2"], "dog-1", 0.0)])
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), d in loop.closest.items():
+        assert d >= limit_of(site, a, b) - margin / 2, (a, b, d)
