@@ -115,6 +115,10 @@ class CoreLoop:
             plan = replace(plan, robots=(rp,))
         core.findings.withdraw(mission, core.updates.withdrawn(mission, points, robots))
         sent = core.updates.worth_sending(plan)
+        if not sent:  # (nothing worth sending: as the dispatcher, the points left out said, nothing dispatched)
+            c.unserved(core, plan)
+            core.updates.planned(upd.starts)
+            return plan
         whole = merged(old, replace(plan, robots=sent))
         ids = core.dispatched(replace(whole, fleet=old.fleet) if alone else whole, sent, True, NOW + self.t, alone=alone)
         core.updates.planned(upd.starts)
