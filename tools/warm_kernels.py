@@ -4,8 +4,9 @@ runs it first, so that its workers load the compiled kernels rather than each co
 once on two cores (about 20 s of a core each, from a fresh clone).
 
 The kernels compile in two processes side by side, one core each, each its own kernels (numba
-keeps one cache file per kernel): the cost matrices' searches here (``--part distances``, the
-longest), the map's, the search's, the smoothing's, the timing's and the ordering's beside it.
+keeps one cache file per kernel): the cost matrices' searches in a second process (``--part
+distances``, the longest), the map's, the search's, the smoothing's, the timing's and the
+ordering's here.
 Then this process plans a small generated site whole and takes a cost matrix of 70 cells (the
 nearest-points search): what the parts did not reach compiles there, and the rest loads. Prints
 what it took.

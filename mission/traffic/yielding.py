@@ -15,8 +15,10 @@ gates at nodes the others' routes already have.
   its way (the other's route ends too close to a stretch of it), it passes that stretch first:
   the other waits at the last node of its route before it comes near (its *hold*, a node it
   has not been released past) until the new route has passed a mark after the stretch. The
-  robot waiting at a gate stands where no other route comes near; the others wait for the new
-  route only before it reaches its first gate, so no cycle can form through it. None where it
+  robot waiting at a gate stands where no other route comes near, or where the others come
+  near only after their holds; a gate before a hold is let go is kept only where its needs do
+  not wait, through the others' own gates, for a robot held (``waits_for_held``), so no cycle
+  can form through it. None where it
   cannot be done: another is released past the node it would have to wait at (or parked
   already), the new route ends in another's way, or it meets a gate before its last mark.
   The caller then plans every robot again.
@@ -36,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mission.traffic.precedence import SPACING_M, _entry
+from mission.traffic.routes import MERGE_M
 from mission.traffic.spaces import Path
 
 YIELD_SPACE = "Y"  # the ids of the spaces a yielding route shares: Y1, Y2, ...
@@ -114,7 +117,7 @@ def yield_gates(route: Path, speed, bmax: float, others: list[Remaining], margin
     for s_gate, _a, _b, needs in merged:  # (a gate before a mark: it must not wait for one who waits for it)
         held: dict = {}
         for r, node, mark, _sp in holds:
-            if mark + SPACING_M >= s_gate:
+            if mark + 2 * MERGE_M + SPACING_M >= s_gate:  # (in nodes, a gate may move MERGE_M earlier and a mark later)
                 held[r] = min(node, held.get(r, node))
         if held and (gates is None or waits_for_held(needs, gates, held, reached, route.robot)):
             return None
