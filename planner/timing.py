@@ -27,9 +27,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import toppra
-import toppra.algorithm
-import toppra.constraint
 from numba import njit
 
 from planner.errors import ConfigError, PlanningError
@@ -249,10 +246,29 @@ def drive_s(leg: Leg, limits: MotionLimits, where: str = "leg") -> float:
     return float(_greedy_s(grid, vlim, float(limits.amax), float(limits.bmax)))
 
 
-class _GridVelocity(toppra.constraint.JointVelocityConstraintVarying):
-    """``JointVelocityConstraintVarying`` with the limit a step function of s: ``vlim[i]`` from
-    gridpoint ``grid[i]`` on (Shape (N,) both). Its parameters are computed in one go over the
-    gridpoints rather than by a call per gridpoint: the same numbers."""
+@functools.cache
+def _toppra():
+    """TOPP-RA, imported when the first leg is timed: it imports matplotlib's pyplot and scipy's
+    interpolation (0.9 s), which a command that times nothing (``patrol missions``, ``patrol
+    records``, the console) does not need, though it imports the planner's values."""
+    import toppra
+    import toppra.algorithm
+    import toppra.constraint
+
+    return toppra
+
+
+@functools.cache
+def _grid_velocity():
+    """``_GridVelocity`` on TOPP-RA's ``JointVelocityConstraintVarying`` (made at first use)."""
+    return type("_GridVelocity", (_GridVelocity, _toppra().constraint.JointVelocityConstraintVarying), {})
+
+
+class _GridVelocity:
+    """``JointVelocityConstraintVarying`` (``_grid_velocity`` puts it under it) with the limit a
+    step function of s: ``vlim[i]`` from gridpoint ``grid[i]`` on (Shape (N,) both). Its
+    parameters are computed in one go over the gridpoints rather than by a call per gridpoint:
+    the same numbers."""
 
     def __init__(self, grid: np.ndarray, vlim: np.ndarray):
         self.grid, self.vlim = grid, vlim
@@ -283,7 +299,7 @@ class _GridVelocity(toppra.constraint.JointVelocityConstraintVarying):
 def _acceleration(amax: float, bmax: float):
     """-bmax <= a <= amax as TOPP-RA's constraint, one object per pair of limits: it keeps no
     state between problems, and making one formats its limits as text (a millisecond a leg)."""
-    return toppra.constraint.JointAccelerationConstraint(np.array([[-bmax, amax]]))
+    return _toppra().constraint.JointAccelerationConstraint(np.array([[-bmax, amax]]))
 
 
 def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
@@ -293,9 +309,10 @@ def time_leg(leg: Leg, limits: MotionLimits, where: str = "leg") -> LegProfile:
         return LegProfile(leg, 0.0, None, np.array([0.0]), speed_limits(leg, limits))
     lims, grid, vlim = _problem(leg, limits, where)
     length = leg.length_m
+    toppra = _toppra()
     path = toppra.SplineInterpolator([0.0, length], [[0.0], [length]])
 
-    constraints = [_GridVelocity(grid, vlim), _acceleration(float(limits.amax), float(limits.bmax))]
+    constraints = [_grid_velocity()(grid, vlim), _acceleration(float(limits.amax), float(limits.bmax))]
     algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     traj = algo.compute_trajectory(0.0, 0.0)
     if traj is None or not math.isfinite(traj.duration):

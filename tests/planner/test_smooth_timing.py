@@ -302,7 +302,7 @@ def test_the_velocity_constraint_over_arrays_is_toppras_per_gridpoint_and_the_sa
     import toppra
     import toppra.constraint
 
-    from planner.timing import _evaluated, _GridVelocity, _problem
+    from planner.timing import _evaluated, _grid_velocity, _problem
 
     grid = load_map(demo_map)
     route, _ = route_on(grid, (4.0, 4.0), (112.0, 74.0), 0.4)
@@ -318,7 +318,7 @@ def test_the_velocity_constraint_over_arrays_is_toppras_per_gridpoint_and_the_sa
             return np.array([[-v, v]])
 
         theirs = toppra.constraint.JointVelocityConstraintVarying(per_point).compute_constraint_params(path, points)[-1]
-        ours = _GridVelocity(points, vlim).compute_constraint_params(path, points)[-1]
+        ours = _grid_velocity()(points, vlim).compute_constraint_params(path, points)[-1]
         assert np.array_equal(theirs, ours)
         traj = time_leg(leg, narrow).trajectory
         t = np.linspace(0.0, traj.duration, 997)
