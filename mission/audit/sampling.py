@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from operator import attrgetter
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 POSE_PERIOD_S = 5.0  # robot seconds between two poses kept for a robot (when nothing changed)
 OFF_ROUTE_M = 0.5  # a position this far from every route planned for its robot is always kept (unless it did not move)
@@ -64,7 +63,7 @@ def model_signature(state) -> tuple:
     return (*out, getattr(battery, "charging", None))
 
 
-def deviations(traj: dict, xs, ys, tree: cKDTree | None = None) -> np.ndarray:
+def deviations(traj: dict, xs, ys, tree=None) -> np.ndarray:
     """The distance (m) of each point (xs, ys) from a planned trajectory's polyline (its ``x``
     and ``y``): the nearest sample by KD-tree (``tree``, if built already), then the exact
     distance to the two segments beside it."""
@@ -74,6 +73,8 @@ def deviations(traj: dict, xs, ys, tree: cKDTree | None = None) -> np.ndarray:
         return np.zeros(0)
     if len(px) < 2:
         return np.hypot(q[:, 0] - px[0], q[:, 1] - py[0])
+    from scipy.spatial import cKDTree  # (here: a command that audits nothing does not load it, 0.2 s)
+
     _, i = (tree or cKDTree(np.stack([px, py], axis=1))).query(q)
     best = np.full(len(q), np.inf)
     for j in (np.clip(i - 1, 0, len(px) - 2), np.clip(i, 0, len(px) - 2)):
@@ -111,6 +112,8 @@ class Sampler:
         key = hash((x.tobytes(), y.tobytes()))
         known = self.routes.setdefault(robot, {})
         if key not in known and len(x):
+            from scipy.spatial import cKDTree
+
             known[key] = ({"x": x, "y": y}, cKDTree(np.stack([x, y], axis=1)) if len(x) >= 2 else None)
 
     def off_route(self, robot: str, x: float, y: float) -> float:
