@@ -7,9 +7,8 @@ The kernels compile in two processes side by side, one core each, each its own k
 keeps one cache file per kernel): the cost matrices' searches in a second process (``--part
 distances``, the longest), the map's, the search's, the smoothing's, the timing's and the
 ordering's here.
-Then this process plans a small generated site whole and takes a cost matrix of 70 cells (the
-nearest-points search): what the parts did not reach compiles there, and the rest loads. Prints
-what it took.
+Then this process plans a small generated site whole: what the parts did not reach compiles
+there, and the rest loads. Prints what it took.
 
     python tools/warm_kernels.py
 """
@@ -68,15 +67,9 @@ def main() -> int:
             print("warm_kernels: the cost matrices' part failed", file=sys.stderr)
             return 1
         t2 = time.perf_counter()
-        import numpy as np
-
         from mission.planning.plan import plan_site
-        from planner.distances import distance_matrix
 
-        plan_site(site)
-        grid = next(iter(site.planning.values()))
-        free = np.argwhere(~grid.occ)[:: max(1, int((~grid.occ).sum()) // 70)][:70]
-        distance_matrix(grid, free[:, ::-1], nearest=32)  # (the nearest-points search: more than 64 cells)
+        plan_site(site)  # (the nearest-points search is ``planner.distances.warm``'s, in the other process)
     print(f"warm_kernels: the planner's kernels compiled or loaded in {time.perf_counter() - t0:.1f} s "
           f"(side by side {t2 - t0:.1f} s: the rest {t1 - t0:.1f} s, the cost matrices' until {t2 - t0:.1f} s; "
           f"a whole plan after them {time.perf_counter() - t2:.1f} s)", file=sys.stderr)
