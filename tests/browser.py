@@ -4,6 +4,7 @@ Screenshots go to ``$PATROL_SCREENSHOTS`` (default ``out/console-screens`` of th
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -48,6 +49,22 @@ class Browser:
             c.close()
         self.chromium.close()
         self.pw.stop()
+
+
+def api(page, url: str, method: str = "GET", data=None, headers: dict | None = None):
+    """A request to the console's API from ``page``'s own script, as the console's page sends
+    them: (status, JSON answer). Not Playwright's APIRequestContext: that one reuses a pooled
+    socket after the server has closed it as idle (uvicorn, after 5 s) and fails with
+    ECONNRESET, where a browser sends the request again on a new connection. ``page`` must be
+    on the console's origin (``url``) for its cookies to go with the request."""
+    status, text = page.evaluate(
+        """async ([method, url, data, headers]) => {
+            const init = {method, headers: {...headers}, credentials: "same-origin"};
+            if (data !== null) { init.body = JSON.stringify(data); init.headers["Content-Type"] = "application/json"; }
+            const r = await fetch(url, init);
+            return [r.status, await r.text()];
+        }""", [method, url, data, headers or {}])
+    return status, json.loads(text)
 
 
 def login(page, url: str, user: str, password: str) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser import Browser, chromium_path, login, shot
+from tests.browser import Browser, api, chromium_path, login, shot
 from tests.running import wait_for
 
 DEMO = Path(__file__).resolve().parents[2] / "configs" / "sites" / "demo" / "site.yaml"
@@ -86,7 +86,7 @@ def browser():
 
 
 def live(page, world) -> dict:
-    return page.request.get(f"{world.url}api/site/{world.name}/live").json()
+    return api(page, f"{world.url}api/site/{world.name}/live")[1]
 
 
 @pytest.mark.long(50)
@@ -148,14 +148,15 @@ def test_an_operator_follows_blocks_pauses_and_answers_an_alarm_and_the_record_k
         viewer.locator("#robots .robot").first.wait_for()
         assert viewer.get_by_role("button", name="Pause").count() == 0 and viewer.get_by_role("button", name="Add blockage").count() == 0
         shot(viewer, "console-viewer")
-        me = viewer.request.get(f"{world.url}api/me").json()
-        refused = viewer.request.post(f"{world.url}api/site/{world.name}/pause", data={"robots": ["dog-1"]}, headers={"X-CSRF-Token": me["csrf"]})
-        assert refused.status == 403 and "viewer may not pause" in refused.json()["error"]
-        no_csrf = page.request.post(f"{world.url}api/site/{world.name}/pause", data={"robots": ["dog-1"]})
-        assert no_csrf.status == 403 and "CSRF" in no_csrf.json()["error"]
+        me = api(viewer, f"{world.url}api/me")[1]
+        status, refused = api(viewer, f"{world.url}api/site/{world.name}/pause", "POST", {"robots": ["dog-1"]}, {"X-CSRF-Token": me["csrf"]})
+        assert status == 403 and "viewer may not pause" in refused["error"]
+        status, no_csrf = api(page, f"{world.url}api/site/{world.name}/pause", "POST", {"robots": ["dog-1"]})
+        assert status == 403 and "CSRF" in no_csrf["error"]
         stranger = browser.page()
-        assert stranger.request.post(f"{world.url}api/site/{world.name}/pause", data={"robots": ["dog-1"]}).status == 401
-        assert stranger.request.get(f"{world.url}api/site/{world.name}/findings").status == 401
+        stranger.goto(world.url)
+        assert api(stranger, f"{world.url}api/site/{world.name}/pause", "POST", {"robots": ["dog-1"]})[0] == 401
+        assert api(stranger, f"{world.url}api/site/{world.name}/findings")[0] == 401
         number = row.first.get_attribute("data-finding")
         row.first.get_by_label(f"reason for {number}").fill("infrared camera confirms; maintenance called")
         row.first.get_by_role("button", name="Acknowledge").click()
@@ -199,11 +200,11 @@ def test_text_from_a_site_file_and_from_people_is_shown_as_text(tmp_path, browse
         dialogs = []
         page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
         login(page, world.url, "olga", PASSWORD)
-        me = page.request.get(f"{world.url}api/me").json()
+        me = api(page, f"{world.url}api/me")[1]
         assert "csrf" in me, me
-        reply = page.request.post(f"{world.url}api/site/{world.name}/block", headers={"X-CSRF-Token": me["csrf"]},
-                                  data={"id": "b1", "polygon": [[5, 5], [7, 5], [7, 7], [5, 7]], "reason": "<script>alert(2)</script>"})
-        assert reply.ok, reply.text()
+        status, reply = api(page, f"{world.url}api/site/{world.name}/block", "POST",
+                            {"id": "b1", "polygon": [[5, 5], [7, 5], [7, 7], [5, 7]], "reason": "<script>alert(2)</script>"}, {"X-CSRF-Token": me["csrf"]})
+        assert status == 200, reply
         page.goto(f"{world.url}#/site/{world.name}")
         page.locator("#blockages").get_by_text("<script>alert(2)</script>").wait_for()
         first = world.site.config.inspection[0]
