@@ -30,6 +30,7 @@ from mission.errors import ConfigError, PlanningError, RequestError, StateError,
 
 STATIC = Path(__file__).parent / "static"
 COOKIE = "patrol_console"
+BUILT_WAIT_S = 180.0  # a report, an audit or a record part is built or read on request: seconds, more on a busy host (the page waits, not fails)
 TICK_S = 0.2  # the live events: robots' positions sent this often when they moved
 log = logging.getLogger("patrol.console")
 HEADERS = {
@@ -162,7 +163,8 @@ def ask(what: str, **args):
     path's parameters (their names): a document, or a picture or a file."""
     async def handler(request: Request, console: Console, s):
         extra = {k: request.path_params[v] for k, v in args.items()}
-        got = await run_in_threadpool(console.link.ask, request.path_params["site"], what, None, **extra)
+        wait = max(console.link.timeout, BUILT_WAIT_S) if what in ("report", "record", "audit") else None
+        got = await run_in_threadpool(console.link.ask, request.path_params["site"], what, wait, **extra)
         if not isinstance(got, bytes):
             return JSONResponse(got)
         if what == "record":

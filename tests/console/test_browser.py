@@ -175,11 +175,11 @@ def test_an_operator_follows_blocks_pauses_and_answers_an_alarm_and_the_record_k
         assert world.service.wait_finished(mission, 240)
         wait_for(lambda: mission not in world.service.recorder.logs, 20, "the record closed")
         page.goto(f"{world.url}#/missions/{world.name}/{mission}")
-        page.locator("#audit", has_text="Audit: passed").wait_for(timeout=60_000)
+        page.locator("#audit", has_text="Audit: passed").wait_for(timeout=200_000)  # (the console waits for an audit up to BUILT_WAIT_S)
         audit_text = page.locator("#audit").inner_text()
         assert "olga: pause dog-1" in audit_text and "olga: resume dog-1" in audit_text and "olga: blockage" in audit_text
         shot(page, "console-mission")
-        with page.expect_download(timeout=120_000) as got:
+        with page.expect_download(timeout=200_000) as got:
             page.get_by_role("link", name="Download PDF").click()
         pdf = Path(got.value.path()).read_bytes()
         assert pdf.startswith(b"%PDF-") and len(pdf) > 10_000

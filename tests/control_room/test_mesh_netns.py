@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -57,7 +58,7 @@ def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_do
         site_link = ["--namespace", name, "--mode", "client", "--connect", local]
         hosts.run(s["ns"], f"{name}-serve", "serve", s["file"], "--records", str(s["records"]), "--lost-grace", "30", *site_link)
         for rid in ("dog-1", "dog-2"):
-            robots[(name, rid)] = hosts.run(s["ns"], f"{name}-{rid}", "robot", s["file"], "--id", rid, "--speed", "10", "--rate", "10", *site_link)
+            robots[(name, rid)] = hosts.run(s["ns"], f"{name}-{rid}", "robot", s["file"], "--id", rid, "--speed", "5", "--rate", "10", *site_link)
     first = sites["site-a"]["wan"]
 
     def fleet(*extra):
@@ -68,10 +69,14 @@ def test_two_sites_across_hosts_patrol_apart_and_go_on_alone_while_the_wan_is_do
         return len(view["sites"]) == 2 and all(s["alive"] and len(s["robots"]) == 2 and all(r["alive"] for r in s["robots"]) for s in view["sites"])
 
     wait(lambda: robots_up(fleet("--expect", "site-a,site-b")[1]), 90, "both sites and their robots in the control room")
-    # a patrol at each site, asked at the site
+    # a patrol at each site, asked at the site, both at once (one after the other, a loaded host
+    # let the first patrol end before the control room was asked about it)
+    with ThreadPoolExecutor(len(sites)) as pool:
+        asked = {name: pool.submit(hosts.call, s["ns"], "request", s["file"], "--namespace", name, "--mode", "client", "--connect", local, "--json")
+                 for name, s in sites.items()}
     ids = {}
-    for name, s in sites.items():
-        done = hosts.call(s["ns"], "request", s["file"], "--namespace", name, "--mode", "client", "--connect", local, "--json")
+    for name, got in asked.items():
+        done = got.result()
         assert done.returncode == 0, done.stderr
         ids[name] = json.loads(done.stdout)["mission_id"]
     code, view = fleet("--expect", "site-a,site-b", "--timeout", "10")  # (a loaded host answers later than the default 2 s)

@@ -123,13 +123,6 @@ def _points(reply):
     return [s for r in reply["robots"] for s in r["stops"] if not s.endswith(":start")]
 
 
-def _try_request(client, site_name, request):
-    try:
-        return request_mission(client, site_name, request, timeout=5.0)
-    except Exception:
-        return None
-
-
 def test_sigterm_closes_the_record_cleanly_and_patrol_missions_lists_it(site_path, tmp_path, capsys):
     from mission.cli import main
 
@@ -225,8 +218,7 @@ def test_router_restarted_mid_mission_clients_reconnect_and_the_mission_complete
         assert "robot silent" in kinds and "robot lost" not in kinds and kinds[-1] == "finished"
         assert audit(record).ok
         # and the service answers requests again
-        assert wait_for(lambda: _try_request(client, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[0].id]}), 30,
-                        "a request through the new router")
+        assert ask_when_up(client, site.config.site, {"robots": ["dog-1"], "points": [site.config.inspection[0].id]}, timeout=30)["mission_id"]
 
 
 def test_a_robot_takes_a_second_update_while_the_first_waits_for_its_stitch(site_path):

@@ -19,12 +19,11 @@ import numpy as np
 import pytest
 
 from mission.audit.check import max_deviation
-from mission.service.client import request_mission
 from mission.cli import main
 from mission.site.loading import load_site
 from mission.sim.robot import RobotNode, simulated
 from tests.foxglove_client import FoxgloveClient
-from tests.running import free_endpoint, wait_for
+from tests.running import ask_when_up, free_endpoint, wait_for
 from tests.sites import make_site
 from transport.errors import TransportError
 from transport.live import parse_address
@@ -78,7 +77,7 @@ def test_serve_with_foxglove_shows_the_patrol_live_and_a_late_client_still_gets_
             robots.append(RobotNode(s, simulated(site, r.id, speed=20.0), rate_hz=20))
         client = open_session(LinkOptions(connect=(endpoint,)))
         sessions.append(client)
-        reply = wait_for(lambda: _try(lambda: request_mission(client, site.config.site, {}, timeout=5.0)), 60, "the service to answer")
+        reply = ask_when_up(client, site.config.site, {})  # (asked again only where no service answered: a retry after a timeout would be a second mission)
         wanted = {"/routes", "/log", "/robots/dog-1/pose", "/robots/dog-1/progress"}
         early.until(lambda: wanted <= set(early.topics()), 20, "the mission's channels")
         early.subscribe("/map", "/routes", "/tf", "/log", "/robots/dog-1/pose", "/robots/dog-1/progress")
