@@ -21,6 +21,7 @@ import logging
 import shutil
 import tempfile
 import threading
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -31,6 +32,8 @@ from transport.keys import console_key
 from transport.messages import decode_json
 
 log = logging.getLogger("patrol.service")
+REPORTS_KEPT = 8  # the built reports kept (their folders on disk), the ones asked last; one asked again after is built again
+AUDITS_KEPT = 64  # the audit verdicts kept, likewise (a service runs for months: neither grows with its missions)
 
 
 class ConsoleEndpoint:
@@ -41,8 +44,9 @@ class ConsoleEndpoint:
         self.drawn: tuple | None = None  # (the map picture, the site as drawn): made when a console first asks (0.6 s on a 5 cm map)
         self.drawing = threading.Lock()
         self.reports_dir = Path(tempfile.mkdtemp(prefix="patrol-console-"))
-        self.built: dict = {}  # mission id -> the updated_at its report was built at
-        self.audits: dict = {}  # mission id -> (updated_at, verdict)
+        self.built: OrderedDict = OrderedDict()  # mission id -> the updated_at its report was built at, the last asked last
+        self.audits: OrderedDict = OrderedDict()  # mission id -> (updated_at, verdict), likewise
+        self.keeping = threading.Lock()  # (over ``audits``, asked from the pool's two threads)
         self.grades: tuple = ((), {})  # (the readings' mark they were built at, point -> its last grade)
         self.building = threading.Lock()
         self.pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="console")
@@ -158,15 +162,20 @@ class ConsoleEndpoint:
 
                 write_report(self.service.recorder.records_dir, m.id, out)
                 self.built[m.id] = m.updated_at
-        path = out / name
-        if not path.is_file():
-            raise RequestError(f"console request: the report of {m.id} has no {name}")
-        return path.read_bytes()
+            self.built.move_to_end(m.id)
+            while len(self.built) > REPORTS_KEPT:
+                shutil.rmtree(self.reports_dir / self.built.popitem(last=False)[0], ignore_errors=True)
+            path = out / name
+            if not path.is_file():
+                raise RequestError(f"console request: the report of {m.id} has no {name}")
+            return path.read_bytes()
 
     def _audit(self, m) -> dict:
-        cached = self.audits.get(m.id)
-        if cached is not None and cached[0] == m.updated_at:
-            return cached[1]
+        with self.keeping:
+            cached = self.audits.get(m.id)
+            if cached is not None and cached[0] == m.updated_at:
+                self.audits.move_to_end(m.id)
+                return cached[1]
         if not m.records:
             raise RequestError(f"console request: mission {m.id} has no record")
         from mission.audit.check import audit
@@ -175,7 +184,11 @@ class ConsoleEndpoint:
         verdict = {"mission_id": m.id, "ok": report.ok, "parts": len(m.records),
                    "checks": [{"name": n, "passed": p, "detail": d, "skipped": n in report.skipped} for n, p, d in report.checks],
                    "operators": list(getattr(report, "operators", ()))}
-        self.audits[m.id] = (m.updated_at, verdict)
+        with self.keeping:
+            self.audits[m.id] = (m.updated_at, verdict)
+            self.audits.move_to_end(m.id)
+            while len(self.audits) > AUDITS_KEPT:
+                self.audits.popitem(last=False)
         return verdict
 
     def close(self) -> None:
