@@ -24,13 +24,14 @@ from mission.site.text import printable
 
 def _cmd_audit(args) -> int:
     from mission.audit.check import audit
+    from mission.retention.pruning import recovered_copy
     from transport.record import recover
 
     path = Path(args.file)
     if not path.is_file():
         raise ConfigError(f"{path}: record not found")
     if args.recover:
-        out = path.with_name(path.stem + ".recovered.mcap")
+        out = recovered_copy(path)
         n = recover(path, out)
         _say(f"recovered {_n(n, 'message')} from {path} into {out}")
         path = out

@@ -7,6 +7,8 @@ Nothing is left half-done: each record goes in three steps, each safe to be cut 
 2. the file is moved (one rename on the same disk; else copied, synced and renamed into place)
    or deleted;
 3. the state says it was done (an archived record's part now names its new path).
+A copy of a part an auditor recovered (``patrol audit --recover`` writes ``<part>.recovered.mcap``
+beside it) goes with its part in step 2.
 A run cut between 1 and 3 (a kill, a power cut) is finished by the next run, which first looks
 at what was begun: the file where it was, or already where it went.
 
@@ -26,6 +28,8 @@ from pathlib import Path
 from mission.retention.expiry import archived_path, cutoff, expired
 from transport.errors import TransportError
 from transport.record import stored_digest
+
+RECOVERED = ".recovered.mcap"  # (the name's end of a recovered copy: see recovered_copy)
 
 
 @dataclass(frozen=True)
@@ -100,17 +104,28 @@ def _move(src: Path, dst: Path) -> None:
     src.unlink()
 
 
+def recovered_copy(path: Path) -> Path:
+    """Where ``patrol audit --recover`` writes what it recovered of the cut-short record ``path``."""
+    return path.with_name(path.stem + RECOVERED)
+
+
 def _carry_out(e: Pruned) -> None:
-    """Step 2 for ``e``, from wherever a cut-short run left it."""
+    """Step 2 for ``e``, from wherever a cut-short run left it. A copy an auditor recovered of
+    the part (``recovered_copy``) goes with it: deleted with it, or archived beside it."""
     src = Path(e.path)
+    copy = recovered_copy(src)
     if e.action == "archive":
         dst = Path(e.to)
+        if copy.is_file():
+            _move(copy, recovered_copy(dst))
         if src.is_file() and not (dst.is_file() and e.file_sha256 and file_sha256(dst) == e.file_sha256):
             _move(src, dst)
         elif src.is_file():  # (copied to the other disk, not yet removed here)
             src.unlink()
-    elif src.is_file():
-        src.unlink()
+    else:
+        copy.unlink(missing_ok=True)
+        if src.is_file():
+            src.unlink()
 
 
 def prune(records_dir, settings, state, now: float | None = None, active=frozenset(), dry_run: bool = False) -> PruneReport:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.errors import StateError
+from mission.retention.pruning import RECOVERED
 from mission.site.nodes import RobotRow  # noqa: F401  (as the state keeps a robot's progress)
 from mission.service.tables import MissionRow, connect, filtered, json_or_none, nodes_text, read_missions
 
@@ -331,7 +332,7 @@ def open_state(records_dir, fresh: bool = False) -> StateStore:
         known = {Path(p).resolve() for m in store.missions() for p in m.records}
         known |= {Path(p["to"]).resolve() for p in store.pruned() if p["to"]}  # (archived inside the folder, maybe cut short)
         unknown = sorted(str(p) for p in Path(records_dir).rglob("*.mcap")
-                         if p.resolve() not in known and not p.name.endswith(".recovered.mcap"))
+                         if p.resolve() not in known and not p.name.endswith(RECOVERED))
         if unknown:
             store.close()
             raise StateError(f"{path}: {len(unknown)} records in {records_dir} are not in the state file (first: {unknown[0]}): "

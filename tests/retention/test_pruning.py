@@ -13,7 +13,7 @@ import pytest
 
 from mission.cli import main
 from mission.retention.expiry import DAY_S
-from mission.retention.pruning import _carry_out, _entry, prune
+from mission.retention.pruning import _carry_out, _entry, prune, recovered_copy
 from mission.service.store import open_state
 from mission.site.models import RecordsConfig
 from mission.site.nodes import Node, RobotRow
@@ -81,6 +81,25 @@ def test_expired_records_are_archived_and_the_state_names_where(folder):
     assert moved.is_file() and not paths["older"].exists() and paths["old"].read_bytes() == before
     assert [m.records for m in state.missions() if m.id == "older"] == [(str(moved),)]
     assert state.record_parts()[0].mission_id != "older"  # (an archived part does not expire again)
+    open_state(records).close()
+
+
+@pytest.mark.parametrize("expired", ["delete", "archive"])
+def test_a_copy_an_auditor_recovered_goes_with_its_record(folder, expired, capsys):
+    records, state, paths = folder
+    for mid in ("older", "young"):  # (a cut-short copy of each, as patrol audit --recover writes it)
+        cut = paths[mid].with_name(f"{mid}-cut.mcap")
+        cut.write_bytes(paths[mid].read_bytes()[:-40])
+        assert main(["audit", str(cut), "--recover"]) in (0, 1)
+        cut.with_name(f"{mid}-cut.recovered.mcap").replace(recovered_copy(paths[mid]))
+        cut.unlink()
+    kept = recovered_copy(paths["older"]).read_bytes()
+    prune(records, RecordsConfig(keep_days=150, expired=expired), state, NOW)
+    assert not paths["older"].exists() and not recovered_copy(paths["older"]).exists()
+    if expired == "archive":  # (archived beside its part, the same bytes)
+        assert recovered_copy(records.resolve() / "archive" / "2027-01-01" / "older.mcap").read_bytes() == kept
+    assert recovered_copy(paths["young"]).is_file()  # (its record is kept: so is its copy)
+    assert sorted(p.name for p in records.rglob("*.recovered.mcap")) == sorted(["young.recovered.mcap"] + (["older.recovered.mcap"] if expired == "archive" else []))
     open_state(records).close()
 
 
