@@ -145,6 +145,8 @@ def _cmd_prune(args) -> int:
              + (f"; {r.note}" if r.note else ""))
     _say(f"{_n(len(report.records), 'record part')} of missions ended before {when} ({report.keep_days} days) {verb}, "
          f"{report.bytes / 1e6:.1f} MB" + (f"; {report.resumed} prune(s) a cut-short run had begun finished" if report.resumed else ""))
+    for f in report.failed:
+        _say(f"  {f['mission_id']} part {f['part']}: {f['path']} could not be {verb}: {f['error']} (tried again the next run)")
     if report.state:
         st = report.state
         _say(f"state compacted: {st.get('readings', 0)} old readings folded into summaries, "
@@ -152,7 +154,7 @@ def _cmd_prune(args) -> int:
              f"{st['bytes_before'] / 1e6:.2f} MB -> {st['bytes_after'] / 1e6:.2f} MB")
     if args.json:
         print(json.dumps(report.to_dict()))
-    return 0
+    return 1 if report.failed else 0
 
 
 def add(sub) -> None:

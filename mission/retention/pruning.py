@@ -10,7 +10,9 @@ Nothing is left half-done: each record goes in three steps, each safe to be cut 
 A copy of a part an auditor recovered (``patrol audit --recover`` writes ``<part>.recovered.mcap``
 beside it) goes with its part in step 2.
 A run cut between 1 and 3 (a kill, a power cut) is finished by the next run, which first looks
-at what was begun: the file where it was, or already where it went.
+at what was begun: the file where it was, or already where it went. A part whose file cannot
+be moved or deleted (an archive disk gone) stays begun and is named in ``PruneReport.failed``;
+the run goes on with the others, and the state is still compacted.
 
 ``state`` is the service's ``StateStore`` (``records_parts``, ``prune_begun``, ``prune_done``,
 ``prunes_pending``, ``compact``).
@@ -55,6 +57,7 @@ class PruneReport:
     cutoff: float | None = None
     records: list[Pruned] = field(default_factory=list)
     resumed: int = 0  # prunes a run cut short had begun, finished by this one
+    failed: list[dict] = field(default_factory=list)  # {mission_id, part, path, error}: parts that could not be moved or deleted (tried again the next run)
     state: dict = field(default_factory=dict)  # what compacting the state did (``StateStore.compact``)
 
     @property
@@ -63,7 +66,7 @@ class PruneReport:
 
     def to_dict(self) -> dict:
         return {"records_dir": self.records_dir, "keep_days": self.keep_days, "dry_run": self.dry_run, "cutoff": self.cutoff,
-                "bytes": self.bytes, "resumed": self.resumed, "records": [asdict(r) for r in self.records], "state": self.state}
+                "bytes": self.bytes, "resumed": self.resumed, "records": [asdict(r) for r in self.records], "failed": self.failed, "state": self.state}
 
 
 def file_sha256(path: Path) -> str:
@@ -128,6 +131,18 @@ def _carry_out(e: Pruned) -> None:
             src.unlink()
 
 
+def _done(e: Pruned, state, now: float, report: PruneReport) -> bool:
+    """Steps 2 and 3 for ``e``; False, with the reason in ``report.failed``, when its file could
+    not be moved or deleted (it stays begun: the next run tries again)."""
+    try:
+        _carry_out(e)
+    except OSError as exc:
+        report.failed.append({"mission_id": e.mission_id, "part": e.part, "path": e.path, "error": str(exc)})
+        return False
+    state.prune_done(e, now)
+    return True
+
+
 def prune(records_dir, settings, state, now: float | None = None, active=frozenset(), dry_run: bool = False) -> PruneReport:
     """Prune ``records_dir`` by the site's ``settings`` (``mission.site.models.RecordsConfig``)
     at ``now`` (default: the clock): see the module docstring. ``active``: ids of the
@@ -137,19 +152,23 @@ def prune(records_dir, settings, state, now: float | None = None, active=frozens
     report = PruneReport(str(root), settings.keep_days, dry_run, cutoff(now, settings.keep_days))
     if not dry_run:
         for e in state.prunes_pending():
-            _carry_out(e)
-            state.prune_done(e, now)
-            report.resumed += 1
+            if _done(e, state, now, report):
+                report.resumed += 1
     for part in expired(state.record_parts(), now, settings.keep_days, frozenset(active)):
         archive = settings.expired == "archive"
         path = Path(part.path) if Path(part.path).is_absolute() else Path(part.path).resolve()
         to = str(archived_path(str(path), str(root), settings.archive_dir)) if archive else ""
-        e = _entry(type(part)(part.mission_id, part.part, str(path), part.status, part.ended_at), settings.expired, to)
+        try:
+            e = _entry(type(part)(part.mission_id, part.part, str(path), part.status, part.ended_at), settings.expired, to)
+        except OSError as exc:  # (the file cannot be read)
+            report.failed.append({"mission_id": part.mission_id, "part": part.part, "path": str(path), "error": str(exc)})
+            continue
         report.records.append(e)
         if not dry_run:
             state.prune_begun(e, now)
-            _carry_out(e)
-            state.prune_done(e, now)
+            _done(e, state, now, report)
+    # the state is compacted even when a part could not be moved (an archive disk gone for
+    # months must not let the state grow): what compacting folds never includes record parts
     if not dry_run and settings.keep_days is not None:
         report.state = state.compact(report.cutoff)
     return report

@@ -172,6 +172,9 @@ class Recorder:
         except Exception:  # (a full disk, an archive disk gone: the missions go on; the state says what was begun)
             log.exception("pruning the records in %s failed", self.records_dir)
             return None
+        for f in report.failed:
+            log.warning("pruning: %s part %s (%s) could not be %s: %s; tried again the next day", f["mission_id"], f["part"], f["path"],
+                        "archived" if settings.expired == "archive" else "deleted", f["error"])
         if report.records:
             log.info("records pruned: %d older than %d days (%.1f MB) %s", len(report.records), settings.keep_days, report.bytes / 1e6,
                      "archived" if settings.expired == "archive" else "deleted")

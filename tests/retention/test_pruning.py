@@ -129,3 +129,26 @@ def test_patrol_records_prune(tmp_path, folder, capsys):
     assert "records.keep_days is not set" in capsys.readouterr().err
     assert main(["records", "prune", str(bare), "--records", str(records), "--keep-days", "150"]) == 0
     assert [mid for mid, p in paths.items() if not p.exists()] == ["older"] and "deleted" in capsys.readouterr().err
+
+
+def test_an_archive_that_cannot_be_written_leaves_its_parts_begun_and_the_state_still_compacted(tmp_path, folder, capsys):
+    records, state, paths = folder
+    blocked = tmp_path / "disk-gone"
+    blocked.write_text("not a folder")  # (the archive cannot be made under it: as a disk gone)
+    settings = RecordsConfig(keep_days=90, expired="archive", archive_dir=str(blocked / "archive"))
+    report = prune(records, settings, state, NOW)
+    assert sorted(f["mission_id"] for f in report.failed) == ["old", "older"] and all(str(paths[f["mission_id"]]) == f["path"] for f in report.failed)
+    assert paths["old"].is_file() and paths["older"].is_file()  # (nothing moved, nothing lost)
+    assert report.state["revisions"] == 2  # compacted all the same
+    assert sorted(e.mission_id for e in state.prunes_pending()) == ["old", "older"]
+    open_state(records).close()  # the service still starts
+    # the command says which and fails
+    site = make_site(tmp_path / "site", points=2, records={"keep_days": 90, "expired": "archive", "archive_dir": str(blocked / "archive")})
+    assert main(["records", "prune", str(site), "--records", str(records)]) == 1
+    err = capsys.readouterr().err
+    assert f"{paths['old']} could not be archived" in err and f"{paths['older']} could not be archived" in err
+    # the disk back: the next run finishes both
+    blocked.unlink()
+    again = prune(records, settings, state, NOW)
+    assert again.resumed == 2 and again.failed == [] and not paths["old"].exists() and not paths["older"].exists()
+    assert (blocked / "archive" / "2027-01-01" / "old.mcap").is_file() and state.prunes_pending() == []
