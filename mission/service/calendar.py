@@ -24,7 +24,7 @@ from datetime import datetime, timezone
 
 from mission.errors import ConfigError, RequestError
 from mission.service.common import log, operator_of
-from mission.site.schedule import Booking, Scheduler, booking_time
+from mission.site.schedule import Booking, Scheduler, blacked_out, booking_time
 from mission.sites.status import upcoming
 from transport.messages import decode_json
 
@@ -57,6 +57,9 @@ def parse_schedule_request(payload: bytes, site, now: datetime) -> dict:
             when = booking_time(book.get("at"), site.zone, now)
         except ValueError as exc:
             raise RequestError(f"schedule request: book.at: {exc}") from None
+        dark = blacked_out(site, when.date())
+        if dark is not None:
+            raise RequestError(f"schedule request: book.at: {when.date()} is in the site's blackout {dark}: no patrol at all that day")
         return {"book": {"when": when, "points": _points(site, book.get("points", "all")),
                          "robots": _robots(site, book.get("robots", "all"))}, "by": by}
     if act == "unbook":

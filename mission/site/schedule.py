@@ -156,10 +156,13 @@ class Scheduler:
         return t.replace(tzinfo=self.site.zone) if t.tzinfo is None else t.astimezone(self.site.zone)
 
     def tick(self, now: datetime, off=frozenset(), bookings=()) -> list:
-        """Dispatch the runs and ``bookings`` with ``last < when <= now`` (those of entries not
-        ``off``), in time order; returns them."""
+        """Dispatch the runs with ``last < when <= now`` (those of entries not ``off``) and the
+        ``bookings`` with ``when <= now``, in time order; returns them. A booking has no lower
+        bound: one booked for a time a tick had already passed when it came (booked within that
+        second: the tick read the bookings before it) is due at the next tick, not skipped; the
+        caller keeps only bookings still waiting."""
         now = self._local(now)
-        due = [b for b in bookings if _utc(self.last) < _utc(b.when) <= _utc(now) and b.key not in self.done]
+        due = [b for b in bookings if _utc(b.when) <= _utc(now) and b.key not in self.done]
         day = self.last.date()
         while day <= now.date():
             due += [r for r in runs_on(self.site, day, off) if _utc(self.last) < _utc(r.when) <= _utc(now) and r.key not in self.done]

@@ -61,6 +61,17 @@ def test_schedule_requests_are_checked_naming_the_key(site):
     refused({"switch": "morning", "on": False, "by": "x\ny"}, "by must name who asks")
 
 
+def test_a_booking_on_a_blackout_day_is_refused_naming_the_blackout(tmp_path):
+    def holidays(doc):
+        doc["blackout"] = [{"from": "2026-12-24", "to": "2026-12-26", "reason": "holidays"}]
+
+    site = load_site(edit_site(make_site(tmp_path / "site", points=2, robots=1), holidays))
+    with pytest.raises(RequestError, match=r"book.at: 2026-12-25 is in the site's blackout 2026-12-24..2026-12-26 \(holidays\): no patrol at all"):
+        parse_schedule_request(json.dumps({"book": {"at": "2026-12-25T10:00"}}).encode(), site, NOW)
+    ok = parse_schedule_request(json.dumps({"book": {"at": "2026-12-27T10:00"}}).encode(), site, NOW)
+    assert ok["book"]["when"].date() == date(2026, 12, 27)
+
+
 def test_an_entry_switched_off_does_not_run_and_a_booking_runs_once_at_its_time(site):
     monday = date(2026, 12, 14)
     assert [r.entry.name for r in runs_on(site, monday, off=frozenset({"morning"}))] == ["night"]
@@ -72,6 +83,18 @@ def test_an_entry_switched_off_does_not_run_and_a_booking_runs_once_at_its_time(
         t += timedelta(minutes=1)
         sched.tick(t, off=frozenset({"morning"}), bookings=(booked,))
     assert dispatched == ["B1@2026-12-14T12:00:30", "night@2026-12-14T22:00"]
+
+
+def test_a_booking_that_came_after_a_tick_had_passed_its_time_is_due_at_the_next_not_skipped(site):
+    """The race of a booking made within the second of a tick: the tick read the bookings, the
+    booking came (for a time just after the one it was checked against), then the tick went
+    past its time. It runs at the next tick, once."""
+    dispatched = []
+    sched = Scheduler(site, lambda run: dispatched.append(run.key), NOW)
+    booked = Booking("B1", NOW + timedelta(seconds=0.5), {"points": "all", "robots": ["dog-1"]}, "ana")
+    assert sched.tick(NOW + timedelta(seconds=1)) == []  # (read before B1 came: it passed its time without it)
+    assert [r.key for r in sched.tick(NOW + timedelta(seconds=2), bookings=(booked,))] == [booked.key]
+    assert sched.tick(NOW + timedelta(seconds=3), bookings=(booked,)) == [] and dispatched == [booked.key]
 
 
 def test_the_schedule_doc_says_what_is_on_and_what_comes_next(site):
