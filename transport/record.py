@@ -4,7 +4,10 @@
 seconds (a crash loses at most the last chunk); Foxglove's messages as protobuf with the
 official schemas, ours as JSON with schemas generated from our message models. It keeps a
 running SHA-256 over every message (topic, log time, data), stored with the SHA-256 of each
-attachment as metadata ``digest`` when the record is closed. ``check`` reads a file back with CRCs validated and recomputes the digest;
+attachment as metadata ``digest`` when the record is closed. Attachments (the site's files, the
+map) are stored zstd-compressed, media type ``application/zstd`` (a 24 MB map at 5 cm takes
+50 kB); their digests are of the bytes uncompressed, and ``read`` gives those back (an
+attachment of any other media type, as earlier records hold them, as it is). ``check`` reads a file back with CRCs validated and recomputes the digest;
 ``recover`` rewrites a truncated file into a valid one holding every complete record.
 """
 
@@ -31,8 +34,37 @@ from pydantic import BaseModel
 from transport.errors import TransportError
 
 MAGIC = b"\x89MCAP0\r\n"
+ZSTD_MEDIA = "application/zstd"  # an attachment stored compressed (see the module docstring)
+MAX_ATTACHMENT_BYTES = 1 << 30  # an attachment that says it is larger uncompressed is refused (a record is not trusted to say how much memory to take)
 DIGEST_KEY = "digest"
 SIGNATURE_KEY = "signature"
+
+
+def _packed(data: bytes) -> bytes:
+    import zstandard
+
+    return zstandard.ZstdCompressor(level=3).compress(data)
+
+
+def unpacked(what: str, media_type: str, data: bytes) -> bytes:
+    """An attachment's bytes as they were given to ``Recorder.attach`` (see the module docstring);
+    TransportError naming ``what`` (the file and attachment) when they cannot be, or would be
+    larger than ``MAX_ATTACHMENT_BYTES``."""
+    if media_type != ZSTD_MEDIA:
+        return data
+    import zstandard
+
+    try:
+        size = zstandard.frame_content_size(data)
+        if not 0 <= size <= MAX_ATTACHMENT_BYTES:
+            raise TransportError(f"{what}: {'no size stated' if size < 0 else f'{size} bytes'} uncompressed "
+                                 f"(at most {MAX_ATTACHMENT_BYTES} are read)")
+        out = zstandard.ZstdDecompressor().decompress(data)
+    except zstandard.ZstdError as exc:
+        raise TransportError(f"{what}: not zstd data: {exc}") from None
+    if len(out) != size:
+        raise TransportError(f"{what}: {len(out)} bytes uncompressed, its frame says {size}")
+    return out
 
 
 def _chain(h, topic: str, log_time: int, data: bytes) -> None:
@@ -203,10 +235,11 @@ class Recorder:
         self.log(topic, data, None if topic in self._channels else schema_of(type(msg)), PROTOBUF, log_time)
         return data
 
-    def attach(self, name: str, media_type: str, data: bytes) -> None:
+    def attach(self, name: str, data: bytes) -> None:
+        """``data`` kept in the record as attachment ``name``, compressed (``ZSTD_MEDIA``)."""
         with self._lock:
             t = self.clock()
-            self._writer.attach(log_time=t, create_time=t, name=name, media_type=media_type, data=data)
+            self._writer.attach(log_time=t, create_time=t, name=name, media_type=ZSTD_MEDIA, data=_packed(data))
             self._attached[name] = hashlib.sha256(data).hexdigest()
             self._check()
 
@@ -299,7 +332,7 @@ def read(path) -> RecordContents:
                     out.schemas[channel.topic] = (schema.name if schema else "", schema.encoding if schema else "")
                     out.channels[channel.topic] = (channel.message_encoding, *out.schemas[channel.topic], schema.data if schema else b"")
             for a in reader.iter_attachments():
-                out.attachments[a.name] = a.data
+                out.attachments[a.name] = unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data)
             for m in reader.iter_metadata():
                 out.metadata[m.name] = dict(m.metadata)
             return out
@@ -475,7 +508,7 @@ def recover(path, out_path) -> int:
             n += 1
         for a in attachments:
             w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name, media_type=a.media_type, data=a.data)
-            attached[f"attachment:{a.name}"] = hashlib.sha256(a.data).hexdigest()
+            attached[f"attachment:{a.name}"] = hashlib.sha256(unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data)).hexdigest()
         for md in metadata:
             w.add_metadata(md.name, dict(md.metadata))
         meta = {md.name: dict(md.metadata) for md in metadata}

@@ -101,7 +101,7 @@ class MissionLog:
         site = plan.site
         r = self.recorder
         for name, data in input_files(site).items():
-            r.attach(name, "application/yaml" if name.endswith((".yaml", ".yml")) else "application/octet-stream", data)
+            r.attach(name, data)
         r.metadata("inputs", {
             "mission_id": plan.mission_id,
             "site": site.config.site,

@@ -21,6 +21,7 @@ from mission.cli import main
 from mission.site.loading import load_site
 from tests.running import Bus, mission
 from tests.sites import make_site
+from transport.errors import TransportError
 from transport.record import read, recover
 
 
@@ -148,9 +149,10 @@ def test_audit_passes_and_reports_the_robots(record, capsys):
     assert json.loads(capsys.readouterr().out)["ok"] is True
 
 
-def rewrite(src, dst, change, metadata=lambda name, m: m):
+def rewrite(src, dst, change, metadata=lambda name, m: m, attachment=lambda name, data: data):
     """Copy a record message by message, applying change(topic, data) -> data (and
-    metadata(name, record) -> record to each metadata record)."""
+    metadata(name, record) -> record to each metadata record, attachment(name, data as stored)
+    -> data to each attachment)."""
     with open(src, "rb") as f, open(dst, "wb") as g:
         reader = make_reader(f)
         w = Writer(g)
@@ -163,10 +165,42 @@ def rewrite(src, dst, change, metadata=lambda name, m: m):
                 ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id])
             w.add_message(ids[channel.id], log_time=msg.log_time, data=change(channel.topic, msg.data), publish_time=msg.publish_time)
         for a in reader.iter_attachments():
-            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, attachment(a.name, a.data))
         for m in reader.iter_metadata():
             w.add_metadata(m.name, metadata(m.name, dict(m.metadata)))
         w.finish()
+
+
+def test_attachments_are_kept_compressed_and_read_back_as_the_site_files_were(record, site, tmp_path, monkeypatch):
+    import zstandard
+
+    import transport.record as rec
+
+    with open(record, "rb") as f:
+        stored = {a.name: a for a in make_reader(f).iter_attachments()}
+    assert {a.media_type for a in stored.values()} == {rec.ZSTD_MEDIA}
+    files = read(record).attachments
+    assert files["map.pgm"] == (site.path.parent / "map.pgm").read_bytes() and files["site.yaml"] == site.path.read_bytes()
+    assert len(stored["map.pgm"].data) * 20 < len(files["map.pgm"])  # (a generated map: mostly free cells)
+
+    def map_as(data):
+        return lambda name, was: data if name == "map.pgm" else was
+
+    # the map changed, compressed again: the audit names it altered
+    other = bytearray(files["map.pgm"])
+    other[-1] ^= 0xFF
+    altered = tmp_path / "altered.mcap"
+    rewrite(record, altered, lambda _t, d: d, attachment=map_as(zstandard.ZstdCompressor().compress(bytes(other))))
+    detail = dict((n, d) for n, _ok, d in audit(altered).checks)["SHA-256 digest of messages, attachments, metadata"]
+    assert "attachment 'map.pgm' does not match its stored SHA-256" in detail
+    # not zstd at all, or saying it is larger than is read: refused, naming the file and the attachment
+    garbage = tmp_path / "garbage.mcap"
+    rewrite(record, garbage, lambda _t, d: d, attachment=map_as(b"not zstd data"))
+    with pytest.raises(TransportError, match=rf"{garbage}: attachment 'map.pgm': not zstd data"):
+        read(garbage)
+    monkeypatch.setattr(rec, "MAX_ATTACHMENT_BYTES", 100_000)
+    with pytest.raises(TransportError, match=rf"{record}: attachment 'map.pgm': {len(files['map.pgm'])} bytes uncompressed \(at most 100000 are read\)"):
+        read(record)
 
 
 def test_an_edited_message_is_detected(record, tmp_path):
