@@ -52,6 +52,7 @@ from mission.service.trust import Trust
 from mission.service.updates import RouteUpdates
 from mission.vda.reports import (
     MAX_HEADER_JUMP,
+    parse_stamp,
     RobotProgress,
     has_finished,
     outstanding,
@@ -149,10 +150,19 @@ class ServiceCore:
             out += self.close_if_done(prog.mission)
         return out
 
+    def published(self, robot: str, mission: str, update_id: int, now: float) -> None:
+        """``robot``'s order (update) ``update_id`` of ``mission`` was put on the link at ``now``:
+        its acknowledgement timer (``acknowledged``) starts here, not when it was decided (with
+        orders sent in turn, the last one's 3 s could run out before it went)."""
+        prog = self.progress.get(robot)
+        if prog is not None and prog.mission == mission and prog.update_id == update_id and prog.sent_at is not None:
+            prog.sent_at, prog.unsent = max(prog.sent_at, now), False
+
     def visualization(self, robot: str, vis, connection: str, now: float) -> list:
         """A decoded VDA 5050 visualization on ``robot``'s key, from ``connection`` at service
         time ``now``: where the robot is between its states (which come on events and a
-        heartbeat). From the connection and after the headerId of the last one taken, while
+        heartbeat). From the connection and after the headerId of the last one taken, not made
+        before the last state (``made_before``), while
         its states are trusted, its position and velocity go into its last state, and what hangs
         on where it is follows: its base extended, a hold or a switch, an order not acknowledged
         sent again. Recorded either way."""
@@ -166,7 +176,8 @@ class ServiceCore:
         seen = prog.visualized
         if seen is not None and seen[0] == connection and vis.headerId - seen[1] > MAX_HEADER_JUMP:  # (one absurd headerId must not blind the service to the next)
             return [Refuse(robot, f"Visualization: headerId jumps from {seen[1]} to {vis.headerId}", quiet=True)]
-        if vis.agvPosition is None or self.trust.withheld(robot) or (seen is not None and seen[0] == connection and vis.headerId <= seen[1]):
+        if (vis.agvPosition is None or self.trust.withheld(robot) or (seen is not None and seen[0] == connection and vis.headerId <= seen[1])
+                or made_before(vis, st)):
             return [Record(prog.mission if st.orderId == prog.order_id else "")]
         prog.visualized = (connection, vis.headerId)
         prog.last_state = st.model_copy(update={"agvPosition": vis.agvPosition, "velocity": vis.velocity or st.velocity})
@@ -203,10 +214,12 @@ class ServiceCore:
         """Robot id -> the mission it is out on, for those of ``robot_ids`` that are."""
         return {r: p.mission for r in robot_ids if (p := self.progress.get(r)) is not None and p.mission and not p.finished and not p.lost}
 
-    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float, alone: bool = False) -> dict:
+    def dispatched(self, plan: Plan, sent: tuple, update: bool, now: float, alone: bool = False, sent_now: bool = True) -> dict:
         """``plan`` (the mission's plan, merged with an update's) is the mission's now and the
         robot plans ``sent`` went out: progress set for them; returns robot -> orderUpdateId.
-        ``alone``: one robot's update that yields to the others (``Passage.planned``)."""
+        ``alone``: one robot's update that yields to the others (``Passage.planned``).
+        ``sent_now`` False: their orders go out after this (the record first, then one robot
+        after another), and each one's acknowledgement timer starts when ``published`` says it went."""
         leads = lead_ins(self, self.plans.get(plan.mission_id), sent) if update else {}  # (where they are on the plan before)
         self.plans[plan.mission_id] = plan
         self.now = max(self.now, now)
@@ -229,6 +242,7 @@ class ServiceCore:
             else:
                 self.progress[rp.robot.id] = prog = RobotProgress(mission=plan.mission_id, order_id=order_of(plan.mission_id, rp.robot.id), stops=planned_nodes(rp), alive=prog.alive)
             prog.sent_at, prog.resends, prog.from_node, prog.replanning, prog.held = now, 0, 0, False, None
+            prog.unsent = not sent_now
             prog.first_seq = rp.start.sequence_id
             ids[rp.robot.id] = prog.update_id
             self.findings.sent(plan.mission_id, rp.robot.id, prog.update_id, prog.stops)
@@ -342,6 +356,15 @@ def off_map(st, bounds) -> str:
     return ""
 
 
+def made_before(vis, st) -> bool:
+    """Whether the visualization ``vis`` was made before the state ``st`` (their timestamps, of
+    the robot's one clock): its visualizations and states go out apart, and one made just before
+    a state can come after it (the state of a cancel, made as the robot stopped, then a position
+    from before it stopped). Unreadable timestamps: False (the headerIds alone decide)."""
+    made, taken = parse_stamp(vis.timestamp), parse_stamp(st.timestamp)
+    return made is not None and taken is not None and made < taken
+
+
 def where(core: ServiceCore, robots, homes: dict) -> dict:
     """Robot id -> Start for those of ``robots`` that stand away from their home pose
     (``homes``: id -> (x, y, theta)), as their last state says (a cancelled patrol left them
@@ -401,7 +424,9 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     if prog.sent_at is None or prog.finished or prog.lost:
         return []
     if st.orderId == prog.order_id and st.orderUpdateId >= prog.update_id:
-        prog.sent_at = None
+        prog.sent_at, prog.unsent = None, False
+        return []
+    if prog.unsent:  # (not yet put on the link: nothing to wait for yet)
         return []
     if prog.update_id in refused_updates(prog):  # (a refusal is the robot's answer: nothing more to wait for, or resend)
         prog.sent_at = None

@@ -124,7 +124,7 @@ class Dispatcher:
             if update:  # the mission's robots not in this update keep their plans
                 old = svc.core.plans[plan.mission_id]
                 plan = replace(merged(old, plan), fleet=old.fleet) if alone else merged(old, plan)
-            ids = svc.core.dispatched(plan, sent, update, svc.clock(), alone=alone)
+            ids = svc.core.dispatched(plan, sent, update, svc.clock(), alone=alone, sent_now=False)  # (the outbox says when each went)
             if not update and svc.state is not None:  # (each point's baseline: its last good readings)
                 svc.core.findings.ledgers[plan.mission_id].history = svc.state.history(svc.site.config.site, set(plan.request.points))
             svc.recorder.planned(plan, update)

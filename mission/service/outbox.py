@@ -73,6 +73,8 @@ class Outbox:
                 if svc.closing:
                     return
                 raise
+            with svc.lock:  # (its acknowledgement is waited for from now)
+                svc.core.published(rp.robot.id, mission_id, ids[rp.robot.id], svc.clock())
             log.info("%s %s update %d to %s: %d stops, %.0f m, %.0f s", kind, mission_id, ids[rp.robot.id], rp.robot.id,
                      len(rp.stop_ids), rp.length_m, rp.duration_s)
 

@@ -237,6 +237,7 @@ class RobotProgress:
     refusals: set = field(default_factory=set)  # (orderUpdateId, errorType) already handled
     cancel: str = ""  # the actionId of a cancelOrder sent and not yet FINISHED or FAILED
     sent_at: float | None = None  # when its current order (update) was sent, until a state echoes it
+    unsent: bool = False  # its current order (update) is decided, not yet put on the link: its acknowledgement waits (``ServiceCore.published``)
     resends: int = 0  # times that order was sent again, unacknowledged
     from_node: int = 0  # the node of its plan the current order begins at (an order update that extended the base)
     first_seq: int = 0  # the sequenceId of the node the order (update) last sent begins at: the actions after it are in that order

@@ -257,3 +257,29 @@ def test_a_resumed_core_takes_up_progress_and_counts_nodes_passed_while_it_was_d
     t = stops(rp)[1].depart_s + 0.1
     out = again.state(rid, fleet.state(rid, t), "conn", NOW + t)
     assert [d.text.split(" ")[0] for d in kinds(out, c.Note) if d.kind == "reached"] == [stops(rp)[1].id]
+
+
+def test_an_order_waits_for_its_acknowledgement_from_when_it_went_out_not_from_when_it_was_decided(site, plan):
+    """Orders go out one robot after another, after the record: a robot's update is resent only
+    when ACK_TIMEOUT_S has passed since it was put on the link (``published``), and never before
+    it went, however long that takes."""
+    from mission.service.common import merged
+
+    fleet = Fleet(site, plan)
+    rp = plan.robots[0]
+    rid = rp.robot.id
+    t = stops(rp)[0].eta_s + 0.5
+    fleet.run([rid], t)
+    upd = fleet.core.updates.begin(plan.mission_id, "all", [rid])
+    new = plan_site(site, points=upd.points, robots=[rid], starts=upd.starts, mission_id=plan.mission_id)
+    ids = fleet.core.dispatched(merged(plan, new), new.robots, True, NOW + t, sent_now=False)
+    # the robot's states (still of the update before) come for longer than the timeout: the update has not gone yet
+    later = t + 2 * c.ACK_TIMEOUT_S
+    assert kinds(fleet.report(rid, later), c.Resend) == []
+    fleet.core.published(rid, plan.mission_id, ids[rid], NOW + later)
+    assert kinds(fleet.report(rid, later + c.ACK_TIMEOUT_S - 0.5), c.Resend) == []
+    (again,) = kinds(fleet.report(rid, later + c.ACK_TIMEOUT_S + 0.5), c.Resend)
+    assert (again.robot, again.update_id) == (rid, ids[rid])
+    # one said to have gone for another update, or another robot, changes nothing of it
+    fleet.core.published(rid, plan.mission_id, ids[rid] - 1, NOW + later + 10.0)
+    assert fleet.core.progress[rid].sent_at == NOW + later + c.ACK_TIMEOUT_S + 0.5

@@ -112,7 +112,8 @@ def test_a_patrol_by_precedence_sends_each_route_once_and_states_on_events(corri
 def test_a_visualization_moves_the_robot_between_its_states_only_from_its_own_source(tmp_path):
     """The service's core, pure: a visualization from the source the robot's states come on brings
     its position up to date (and what hangs on it follows: an order not acknowledged sent again);
-    one from another source, out of order, or before any state is not taken."""
+    one from another source, out of order, made before the last state, or before any state is
+    not taken."""
     from mission.planning.plan import plan_site
     from mission.service import core as c
     from tests.coreloop import NOW, Fleet, without_precedence
@@ -141,10 +142,17 @@ def test_a_visualization_moves_the_robot_between_its_states_only_from_its_own_so
     assert kinds_of(vis(2**32, 50.0, 1.5), c.Refuse)  # (a headerId far ahead is refused, as a state's is, and blinds nothing)
     vis(4, 6.05, 1.5)
     assert core.progress[rid].last_state.agvPosition.x == 6.05
+    # one made before the last state but come after it (a cancel's state overtook it) moves nothing
+    fleet.report(rid, 2.0)
+    at = core.progress[rid].last_state.agvPosition.x
+    vis(5, at + 0.5, 1.9)
+    assert core.progress[rid].last_state.agvPosition.x == at
+    vis(6, at + 0.5, 2.1)
+    assert core.progress[rid].last_state.agvPosition.x == at + 0.5
     # an update the robot's state has not echoed is sent again on a visualization, its states being quiet
     prog = core.progress[rid]
     prog.update_id, prog.sent_at = prog.update_id + 1, NOW + 1.5
-    assert kinds_of(vis(5, 6.1, 1.5 + c.ACK_TIMEOUT_S + 0.1), c.Resend)
+    assert kinds_of(vis(7, 6.1, 1.5 + c.ACK_TIMEOUT_S + 0.1), c.Resend)
 
 
 def kinds_of(decisions, kind):
