@@ -40,6 +40,7 @@ class Passage:
     barriers: dict = field(default_factory=dict)  # (mission, robot) -> (node, blockage id): not released past that node
     paused_for: set = field(default_factory=set)  # (mission, robot) paused because a blockage was already in its base
     holds_of: dict = field(default_factory=dict)  # (mission, robot) -> the others' holds before its yielding update (``yield_gates``)
+    leads: dict = field(default_factory=dict)  # (mission, robot) -> (sequenceId, Path): its lead-in to that node, its plan's first, when it was sent (``lead_ins``)
     _seen: dict = field(default_factory=dict, repr=False)  # robot -> (what ``_placed`` read, its result): one look per state
 
     def planned(self, plan, sent: tuple, update: bool, leads: dict | None = None, alone: bool = False) -> None:
@@ -49,6 +50,12 @@ class Passage:
         others (``yielded``): the mission's precedence stands, that robot's part replaced."""
         from mission.vda.orders import order_nodes
 
+        for rp in sent:  # (what it still drives before its plan begins: the next update's lead-in while it is not there yet)
+            key, lead = (plan.mission_id, rp.robot.id), (leads or {}).get(rp.robot.id)
+            if lead is not None:
+                self.leads[key] = (rp.start.sequence_id, lead)
+            else:
+                self.leads.pop(key, None)
         if alone and self.missions.get(plan.mission_id) is not None:
             (rp,) = sent
             passed = max((n.seq for n in self.core.progress[rp.robot.id].reached), default=-1)  # (on its old route, as reported)
@@ -72,7 +79,7 @@ class Passage:
         self._seen.clear()  # (the robots' places on their plans: worked out again from their next state)
         for kept in (self.freed, self.paused_for):
             kept -= {k for k in kept if k[0] == mission}
-        for kept in (self.barriers, self.holds_of):
+        for kept in (self.barriers, self.holds_of, self.leads):
             for k in [k for k in kept if k[0] == mission]:
                 del kept[k]
 
@@ -395,7 +402,10 @@ def restored(current, update, doc: dict):
 def lead_ins(core, old, sent: tuple) -> dict:
     """Robot -> what it still drives of its base before the node its route update (of ``sent``)
     begins at, from where the ServiceCore ``core`` has it on ``old`` (the mission's plan the
-    update replaces): a ``traffic.spaces.Path``, for each robot not there yet."""
+    update replaces): a ``traffic.spaces.Path``, for each robot not there yet. A robot that has
+    not reached the first node of its plan on ``old`` (the update that sent it that plan began
+    at the end of its base) still drives the base of an earlier order first: that update's
+    lead-in (``Passage.leads``) from where the robot now is, then its plan's up to the node."""
     from mission.traffic.spaces import path_of
     from mission.vda.orders import order_nodes
 
@@ -411,12 +421,35 @@ def lead_ins(core, old, sent: tuple) -> dict:
         reached = reached_index(before, prog)
         if stitch is None or reached >= stitch:
             continue
-        here = _at(before, prog, reached)
         traj = (before.drive or before.timed).trajectory
+        kept = core.passage.leads.get((old.mission_id, rid))
+        if reached < 0 and kept is not None and kept[0] == before.start.sequence_id:
+            rest = _from_here(kept[1], prog.last_state)
+            sel = traj.t <= nodes[stitch].eta_s + 1e-9
+            s = np.concatenate([rest.s, rest.length_m + traj.s[sel] - traj.s[sel][0]])
+            out[rid] = path_of(rid, rp.robot.radius, s, np.concatenate([rest.x, traj.x[sel]]), np.concatenate([rest.y, traj.y[sel]]))
+            continue
+        here = _at(before, prog, reached)
         sel = (traj.t >= (here if here is not None else nodes[max(reached, 0)].depart_s) - 1e-9) & (traj.t <= nodes[stitch].eta_s + 1e-9)
         if sel.any():
-            out[rid] = path_of(rid, rp.robot.radius, traj.s[sel], traj.x[sel], traj.y[sel])
+            out[rid] = path_of(rid, rp.robot.radius, traj.s[sel] - traj.s[sel][0], traj.x[sel], traj.y[sel])
     return out
+
+
+FROM_HERE_M = 0.3  # a kept lead-in is cut at its first sample this much further from the robot than the nearest
+
+
+def _from_here(lead, st):
+    """A kept lead-in (``traffic.spaces.Path``) from where the robot's state ``st`` has it: from
+    its first sample within ``FROM_HERE_M`` of the nearest one to the reported position (the
+    earliest, where the lead-in passes the place twice), all of it without a position."""
+    from mission.traffic.spaces import Path
+
+    if st is None or st.agvPosition is None or len(lead.s) < 2:
+        return lead
+    d = np.hypot(lead.x - st.agvPosition.x, lead.y - st.agvPosition.y)
+    k = int(np.nonzero(d <= float(d.min()) + FROM_HERE_M)[0][0])
+    return Path(lead.robot, lead.s[k:] - lead.s[k], lead.x[k:], lead.y[k:], lead.radius)
 
 
 def _guarded(pre, plan, sent: list, leads: dict, order_nodes):

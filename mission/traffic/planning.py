@@ -172,13 +172,16 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows, timings: dict | 
     t1 = clock()
     paths = [path_of(rp.robot.id, rp.robot.radius, rp.timed.trajectory.s, rp.timed.trajectory.x, rp.timed.trajectory.y) for rp in plans]
     refs = [occupancy(p, t.trajectory.t, t.trajectory.s) for p, t in zip(paths, ref.timed)]
-    traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m,
-                    [_rests_of(rp.timed.trajectory) for rp in plans])
-    vias = {}
-    for rp, path in zip(plans, paths):
-        rid = rp.robot.id
-        wanted = [(g.s_m, "gate") for g in traffic.gates_of(rid)] + [(m, "mark") for m in traffic.marks(rid)]
-        vias[rid] = place_vias(rid, rp.timed, wanted, path.at)
+    for standing in (True, False):  # (a space passed first by the robot standing in it, unless that makes a cycle)
+        traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m,
+                        [_rests_of(rp.timed.trajectory) for rp in plans], standing=standing)
+        vias = {}
+        for rp, path in zip(plans, paths):
+            rid = rp.robot.id
+            wanted = [(g.s_m, "gate") for g in traffic.gates_of(rid)] + [(m, "mark") for m in traffic.marks(rid)]
+            vias[rid] = place_vias(rid, rp.timed, wanted, path.at)
+        if not traffic.standing or not _schedule(plans, vias, traffic)[3].stuck:
+            break
     for _round in range(sum(len(v) for v in vias.values()) + 1):  # each round adds a rest, so it ends
         nodes, gates, found, sched = _schedule(plans, vias, traffic)
         # held at a via: the robot must come to rest there. The earliest such hold first: a rest

@@ -93,6 +93,7 @@ class Traffic:
     spaces: tuple[Space, ...] = ()
     gates: tuple[Gate, ...] = ()
     skipped: tuple[Skipped, ...] = ()
+    standing: tuple[str, ...] = ()  # the spaces passed first by the robot whose route begins in them (``build``)
 
     def marks(self, robot: str) -> tuple[float, ...]:
         """The positions along ``robot``'s route that a need of some gate (or a switch) names."""
@@ -159,18 +160,31 @@ def _backoff_m(speed: float, bmax: float) -> float:
     return speed * speed / (2.0 * bmax)
 
 
+def _standing(shared: Shared) -> int | None:
+    """Which robot of the pair (0: i, 1: j) stands in the space where its route begins, if only
+    one does: it is there from the start (a route update begins where its base ends, and it is
+    committed to drive there), so it can only pass first."""
+    i0, j0 = shared.a_range[0] == 0, shared.b_range[0] == 0
+    return 0 if i0 and not j0 else 1 if j0 and not i0 else None
+
+
 def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[float], margin_m: float,
-          rests: list | None = None) -> Traffic:
+          rests: list | None = None, standing: bool = True) -> Traffic:
     """The precedence of ``paths`` (one per robot) from the reference schedule ``refs``
     (``occupancy`` of each), ``speeds`` (callables s -> planned speed, m/s) and ``bmax``
     (m/s^2) for the gates' backoff, ``rests`` (per robot the positions, metres along its
-    route, where its plan comes to rest: its start and stops; none if not given). Spaces the
+    route, where its plan comes to rest: its start and stops; none if not given). A space the
+    reference does not keep apart that one robot's route begins in is passed by that robot
+    first (``standing``; the other waits before it until it has left); the other spaces the
     reference does not keep apart are ``skipped``."""
     rests = rests if rests is not None else [()] * len(paths)
-    spaces, gates, skipped = [], [], []
+    spaces, gates, skipped, stood_ids = [], [], [], []
     for shared in shared_spaces(paths, margin_m):
         pair = (paths[shared.i], paths[shared.j])
         first, why = _first(shared, refs)
+        stood = first is None and standing and _standing(shared) is not None
+        if stood:
+            first = _standing(shared)
         ai, bi = shared.a_range, shared.b_range
         x = float(np.mean(pair[0].x[shared.a]))
         y = float(np.mean(pair[0].y[shared.a]))
@@ -189,9 +203,10 @@ def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[flo
         enter = tuple(float(pair[k].s[ranges[k][0]]) for k in (lead, follow))
         parks = (False, ranges[follow][1] >= len(fp.s) - 1)
         spaces.append(Space(ident, (lp.robot, fp.robot), x, y, enter, leave, parks))
+        stood_ids += [ident] if stood else []
         gates.append(Gate(lp.robot, _entry(lp, ranges[lead][0], speeds[lk], bmax[lk], rests[lk]), ident))
         gates += _staircase(ident, lp, fp, shared.need(of_i=lead == 0), refs[lk], refs[fk], speeds[fk], bmax[fk], rests[fk])
-    return Traffic(tuple(spaces), tuple(gates), tuple(skipped))
+    return Traffic(tuple(spaces), tuple(gates), tuple(skipped), tuple(stood_ids))
 
 
 def _entry(path: Path, first: int, speed, bmax: float, rests=()) -> float:
