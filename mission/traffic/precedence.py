@@ -185,6 +185,8 @@ def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[flo
         stood = first is None and standing and _standing(shared) is not None
         if stood:
             first = _standing(shared)
+        elif first is None and shared.a_range[0] == 0 and shared.b_range[0] == 0:
+            why = f"{pair[0].robot} and {pair[1].robot} both stand in it where their routes begin: neither can wait before it ({why})"
         ai, bi = shared.a_range, shared.b_range
         x = float(np.mean(pair[0].x[shared.a]))
         y = float(np.mean(pair[0].y[shared.a]))

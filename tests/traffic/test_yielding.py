@@ -279,3 +279,38 @@ def test_a_yielding_update_keeps_a_kept_robot_waiting_for_its_first_node_in_a_sp
     margin = site.config.planner.conflict_margin_m
     for (a, b), d in loop.closest.items():
         assert d >= limit_of(site, a, b) - margin / 2, (a, b, d)
+
+
+def test_a_robot_not_yet_on_its_plan_when_all_are_planned_again_keeps_the_others_out_of_what_it_still_drives(corridor):
+    """dog-1's yielding updates (7 s, 15 s) both begin at the end of its base, well ahead: it
+    still drives the base of its first order east along the corridor. At 20 s dog-2's update
+    cannot yield and every robot is planned again; dog-1 has not reached its plan's first node,
+    so what it still drives to it (x = 18 to 23.6) is the kept lead-in of the update that sent
+    that plan, from where it now is (``Passage.leads``), not nothing: dog-2, planned from
+    x = 24.1, waits before it drives west (before, they met head-on, 0.23 m apart at 24.7 s;
+    a review's random search over the pure core, seed 3016)."""
+    site, plan = corridor
+    loop = _replayed(site, plan, {"dog-2": {"slow": 1.0}},
+                     [(6.75, ["E1"], "dog-1", 0.5), (14.85, ["E1"], "dog-1", 2.0), (20.25, ["W1"], "dog-2", 0.0), (30.05, [], "dog-1", 0.0)])
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), d in loop.closest.items():
+        assert d >= limit_of(site, a, b) - margin / 2, (a, b, d)
+
+
+@pytest.mark.parametrize("slow, updates, seed", [
+    ({"dog-2": {"slow": 2.0}, "dog-3": {"slow": 1.5}},
+     [(33.95, ["SE"], "dog-1", 0.0), (62.55, ["SW", "W1"], "dog-3", 0.0), (76.15, ["NW", "N1"], "dog-2", 0.0),
+      (105.75, ["NW", "N1"], "dog-2", 0.0), (128.75, [], "dog-3", 0.5)], 2018),
+    ({"dog-1": {"slow": 2.0}, "dog-2": {"slow": 1.5}},
+     [(32.95, ["W1"], "dog-3", 0.0), (52.95, ["W1"], "dog-3", 0.0), (94.95, ["W1"], "dog-3", 0.0)], 2024),
+])
+def test_on_the_crossroads_a_robot_on_an_earlier_orders_base_keeps_the_others_out_of_it_when_all_are_planned_again(
+        crossing, slow, updates, seed):
+    """Updates that cannot yield, every robot planned again while one robot still drives the base
+    of an order before its plan's (a review's random search over the pure core, seeds 2018 and
+    2024: before, 0.12 m apart at 237 s and 1.01 m at 57 s, the radii and margin being 1.3 m)."""
+    site, plan = crossing
+    loop = _replayed(site, plan, slow, updates)
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), d in loop.closest.items():
+        assert d >= limit_of(site, a, b) - margin / 2, (seed, a, b, d)
