@@ -23,7 +23,7 @@ import numpy as np
 
 from mission.traffic.conflicts import resolve
 from mission.traffic.execution import Run, earliest
-from mission.traffic.precedence import Skipped, Space, Traffic, build, occupancy
+from mission.traffic.precedence import FORCED, Skipped, Space, Traffic, build, occupancy
 from mission.site.nodes import is_via_node, stop_kind
 from mission.traffic.routes import Passage, node_times, passages, place_vias, route_nodes
 from mission.traffic.spaces import path_of
@@ -172,15 +172,15 @@ def keep_apart(site, plans: tuple, windows: dict, meet_windows, timings: dict | 
     t1 = clock()
     paths = [path_of(rp.robot.id, rp.robot.radius, rp.timed.trajectory.s, rp.timed.trajectory.x, rp.timed.trajectory.y) for rp in plans]
     refs = [occupancy(p, t.trajectory.t, t.trajectory.s) for p, t in zip(paths, ref.timed)]
-    for standing in (True, False):  # (a space passed first by the robot standing in it, unless that makes a cycle)
+    for force in (FORCED, FORCED[:1], ()):  # (the spaces the reference does not keep apart ordered by rules, unless that makes a cycle)
         traffic = build(paths, refs, [_speed_at(rp.timed.trajectory) for rp in plans], [rp.robot.bmax for rp in plans], pc.conflict_margin_m,
-                        [_rests_of(rp.timed.trajectory) for rp in plans], standing=standing)
+                        [_rests_of(rp.timed.trajectory) for rp in plans], force=force)
         vias = {}
         for rp, path in zip(plans, paths):
             rid = rp.robot.id
             wanted = [(g.s_m, "gate") for g in traffic.gates_of(rid)] + [(m, "mark") for m in traffic.marks(rid)]
             vias[rid] = place_vias(rid, rp.timed, wanted, path.at)
-        if not traffic.standing or not _schedule(plans, vias, traffic)[3].stuck:
+        if not traffic.forced or not _schedule(plans, vias, traffic)[3].stuck:
             break
     for _round in range(sum(len(v) for v in vias.values()) + 1):  # each round adds a rest, so it ends
         nodes, gates, found, sched = _schedule(plans, vias, traffic)

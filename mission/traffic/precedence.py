@@ -93,7 +93,7 @@ class Traffic:
     spaces: tuple[Space, ...] = ()
     gates: tuple[Gate, ...] = ()
     skipped: tuple[Skipped, ...] = ()
-    standing: tuple[str, ...] = ()  # the spaces passed first by the robot whose route begins in them (``build``)
+    forced: tuple[tuple[str, str], ...] = ()  # (space, rule): the spaces the reference does not keep apart, ordered by a rule (``build``)
 
     def marks(self, robot: str) -> tuple[float, ...]:
         """The positions along ``robot``'s route that a need of some gate (or a switch) names."""
@@ -168,25 +168,39 @@ def _standing(shared: Shared) -> int | None:
     return 0 if i0 and not j0 else 1 if j0 and not i0 else None
 
 
+def _earlier(shared: Shared, occ: list[Occupancy]) -> int:
+    """Which robot of the pair (0: i, 1: j) the reference has reach its part of the space first."""
+    ti = float(occ[shared.i].t_in[shared.a_range[0]])
+    tj = float(occ[shared.j].t_in[shared.b_range[0]])
+    return 0 if ti <= tj else 1
+
+
+FORCED = ("standing", "earlier")  # the rules that order a space the reference does not keep apart (``build``)
+
+
 def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[float], margin_m: float,
-          rests: list | None = None, standing: bool = True) -> Traffic:
+          rests: list | None = None, force: tuple[str, ...] = FORCED) -> Traffic:
     """The precedence of ``paths`` (one per robot) from the reference schedule ``refs``
     (``occupancy`` of each), ``speeds`` (callables s -> planned speed, m/s) and ``bmax``
     (m/s^2) for the gates' backoff, ``rests`` (per robot the positions, metres along its
     route, where its plan comes to rest: its start and stops; none if not given). A space the
-    reference does not keep apart that one robot's route begins in is passed by that robot
-    first (``standing``; the other waits before it until it has left); the other spaces the
-    reference does not keep apart are ``skipped``."""
+    reference does not keep apart is ordered by the rules of ``force``: one robot's route
+    begins in it ("standing": it stands there, so it passes first, the other waiting before it
+    until it has left), else the robot the reference has get there first passes first
+    ("earlier"); the spaces both robots' routes begin in, and those no rule of ``force`` orders,
+    are ``skipped``."""
     rests = rests if rests is not None else [()] * len(paths)
-    spaces, gates, skipped, stood_ids = [], [], [], []
+    spaces, gates, skipped, forced = [], [], [], []
     for shared in shared_spaces(paths, margin_m):
         pair = (paths[shared.i], paths[shared.j])
         first, why = _first(shared, refs)
-        stood = first is None and standing and _standing(shared) is not None
-        if stood:
-            first = _standing(shared)
-        elif first is None and shared.a_range[0] == 0 and shared.b_range[0] == 0:
+        rule = ""
+        if first is None and shared.a_range[0] == 0 and shared.b_range[0] == 0:
             why = f"{pair[0].robot} and {pair[1].robot} both stand in it where their routes begin: neither can wait before it ({why})"
+        elif first is None and "standing" in force and _standing(shared) is not None:
+            first, rule = _standing(shared), "standing"
+        elif first is None and "earlier" in force:
+            first, rule = _earlier(shared, refs), "earlier"
         ai, bi = shared.a_range, shared.b_range
         x = float(np.mean(pair[0].x[shared.a]))
         y = float(np.mean(pair[0].y[shared.a]))
@@ -205,10 +219,10 @@ def build(paths: list[Path], refs: list[Occupancy], speeds: list, bmax: list[flo
         enter = tuple(float(pair[k].s[ranges[k][0]]) for k in (lead, follow))
         parks = (False, ranges[follow][1] >= len(fp.s) - 1)
         spaces.append(Space(ident, (lp.robot, fp.robot), x, y, enter, leave, parks))
-        stood_ids += [ident] if stood else []
+        forced += [(ident, rule)] if rule else []
         gates.append(Gate(lp.robot, _entry(lp, ranges[lead][0], speeds[lk], bmax[lk], rests[lk]), ident))
         gates += _staircase(ident, lp, fp, shared.need(of_i=lead == 0), refs[lk], refs[fk], speeds[fk], bmax[fk], rests[fk])
-    return Traffic(tuple(spaces), tuple(gates), tuple(skipped), tuple(stood_ids))
+    return Traffic(tuple(spaces), tuple(gates), tuple(skipped), tuple(forced))
 
 
 def _entry(path: Path, first: int, speed, bmax: float, rests=()) -> float:
