@@ -314,3 +314,16 @@ def test_on_the_crossroads_a_robot_on_an_earlier_orders_base_keeps_the_others_ou
     margin = site.config.planner.conflict_margin_m
     for (a, b), d in loop.closest.items():
         assert d >= limit_of(site, a, b) - margin / 2, (seed, a, b, d)
+
+
+def test_where_the_reference_has_two_robots_in_a_space_at_once_the_one_there_first_passes_first(crossing):
+    """dog-1's update at 31 s cannot yield and every robot is planned again: dog-1 then drives
+    home west along the road dog-3 takes west from its start, and the reference, which cannot
+    keep dog-3 clear of where dog-1 parks, has them in that stretch at once. The one the
+    reference has there first (dog-3) passes first and dog-1 waits before it (before, no order
+    was made: 0.23 m apart at 174 s; a review's random search over the pure core, seed 2070)."""
+    site, plan = crossing
+    loop = _replayed(site, plan, {"dog-1": {"slow": 1.0}, "dog-2": {"slow": 1.2}}, [(31.15, ["NE"], "dog-1", 2.0)])
+    margin = site.config.planner.conflict_margin_m
+    for (a, b), d in loop.closest.items():
+        assert d >= limit_of(site, a, b) - margin / 2, (a, b, d)
