@@ -84,7 +84,8 @@ class Passage:
                 del kept[k]
 
     def holds(self) -> dict:
-        return {"precedence": len(self.missions), "freed": len(self.freed), "barriers": len(self.barriers), "paused_for": len(self.paused_for)}
+        return {"precedence": len(self.missions), "freed": len(self.freed), "barriers": len(self.barriers), "paused_for": len(self.paused_for),
+                "leads": len(self.leads)}
 
     def window(self, mission: str, robot: str) -> float | None:
         return tr.window_of(self.missions.get(mission), robot, self.core.release_s)
