@@ -140,6 +140,10 @@ class Calendar:
                 log.warning("booked patrol %s at %s missed: the service was not running then", b.id, b.when.isoformat(timespec="minutes"))
             else:
                 self.bookings.append(b)
+        for row in svc.state.schedule_runs(site) if svc.state is not None else ():
+            if row["status"] == "queued":  # (the queue is not kept: said so, not lost without a word)
+                svc.state.schedule_run(site, row["key"], "missed: the service was restarted while it waited for its robots", svc.clock())
+                log.warning("scheduled patrol %s missed: the service was restarted while it waited for its robots", row["key"])
         self.scheduler = Scheduler(service.site, self._due, now)
         self.stopped = threading.Event()
         self.thread: threading.Thread | None = None
@@ -165,18 +169,31 @@ class Calendar:
                 self._save(b, PENDING)
                 said = f"{b.id}: a patrol booked for {b.when.isoformat(timespec='minutes')}"
             elif "unbook" in req:
+                removed = f"removed by {req['by']}" if req["by"] else "removed"
                 b = next((x for x in self.bookings if x.id == req["unbook"]), None)
-                if b is None:
+                queued = svc.patrols.take_back(lambda run: isinstance(run, Booking) and run.id == req["unbook"]) if b is None else []
+                if b is None and not queued:
+                    waiting = [x.id for x in self.bookings] + [x.id for x in svc.patrols.queued if isinstance(x, Booking)]
                     raise RequestError(f"schedule request: unbook: no booking {req['unbook']!r} waits "
-                                       f"(waiting: {', '.join(x.id for x in self.bookings) or 'none'})")
-                self.bookings.remove(b)
-                self._save(b, f"removed by {req['by']}" if req["by"] else "removed")
+                                       f"(waiting: {', '.join(waiting) or 'none'})")
+                if b is not None:
+                    self.bookings.remove(b)
+                else:  # (due already, queued while its robots are out: taken off the queue)
+                    b = queued[0]
+                    if svc.state is not None:
+                        svc.state.schedule_run(site, b.key, f"{removed} while it waited for its robots", svc.clock())
+                self._save(b, removed)
                 said = f"{b.id}: removed"
             elif "switch" in req:
                 self.switches[req["switch"]] = (req["on"], req["by"], svc.clock())
                 if svc.state is not None:
                     svc.state.switch_saved(site, req["switch"], req["on"], req["by"], svc.clock())
                 said = f"{req['switch']}: switched {'on' if req['on'] else 'off'}"
+                if not req["on"]:  # (a run of it already due and queued while its robots are out does not run either)
+                    for run in svc.patrols.take_back(lambda run: not isinstance(run, Booking) and run.entry.name == req["switch"]):
+                        if svc.state is not None:
+                            svc.state.schedule_run(site, run.key, "switched off while it waited for its robots", svc.clock())
+                        said += f"; {run.key}, queued for its robots, taken back"
         if said:
             log.info("schedule: %s%s", said, f" (by {req['by']})" if req["by"] else "")
         return self.doc() | ({"said": said} if said else {})

@@ -46,6 +46,14 @@ class Patrols:
                 svc.state.schedule_run(site, run.key, f"failed: {exc}"[:500], svc.clock())
             log.warning("scheduled patrol %s not dispatched: %s", run.key, exc)
 
+    def take_back(self, which) -> list:
+        """The queued patrols ``which(run)`` picks (a booking removed, a daily patrol switched
+        off), taken off the queue: returned."""
+        with self.service.lock:
+            out = [run for run in self.queued if which(run)]
+            self.queued = [run for run in self.queued if run not in out]
+        return out
+
     def run_queued(self) -> None:
         """Dispatch the queued patrols whose robots are back, in the order they were due."""
         svc = self.service

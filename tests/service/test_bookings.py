@@ -161,3 +161,41 @@ def test_a_patrol_booked_over_zenoh_starts_at_its_time_and_the_schedule_survives
     statuses = {b["id"]: b["status"] for b in state.bookings(site.config.site)}
     state.close()
     assert statuses == {"B1": "due: dispatched, or queued while its robots are out (see the runs)", "B2": "booked", "B3": "removed by ana", "B9": "missed: the service was not running at its time"}
+
+
+def test_a_patrol_queued_for_its_robots_is_taken_back_when_removed_or_switched_off_and_a_restart_says_it_missed(site, tmp_path):
+    """Due while its robots were out, a booking or a daily run waits in the service's queue: an
+    operator's unbook takes the booking off it, an admin's switch-off the entry's runs; a restart
+    (the queue is not kept) marks what still waited as missed, in the schedule's runs."""
+    from mission.service import MissionService
+    from mission.service.store import open_state
+    from transport.loopback import Bus
+
+    records = tmp_path / "missions"
+    booked = Booking("B7", datetime(2026, 12, 14, 12, 0, tzinfo=site.zone), {"points": "all", "robots": ["dog-1"]}, "ana")
+    morning, = [r for r in runs_on(site, date(2026, 12, 14)) if r.entry.name == "morning"]
+    night, = [r for r in runs_on(site, date(2026, 12, 14)) if r.entry.name == "night"]
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records, resume=False)
+    try:
+        service.patrols.queued += [booked, morning, night]  # (as Patrols.run queues them while their robots are out)
+        for run in (booked, morning, night):
+            service.state.schedule_run(site.config.site, run.key, "queued", service.clock())
+        said = service.calendar.handle(json.dumps({"unbook": "B7", "by": "olga"}).encode())
+        assert said["said"] == "B7: removed" and service.patrols.queued == [morning, night]
+        said = service.calendar.handle(json.dumps({"switch": "morning", "on": False, "by": "ada"}).encode())
+        assert said["said"] == f"morning: switched off; {morning.key}, queued for its robots, taken back" and service.patrols.queued == [night]
+        with pytest.raises(RequestError, match=r"unbook: no booking 'B7' waits \(waiting: none\)"):
+            service.calendar.handle(json.dumps({"unbook": "B7"}).encode())
+    finally:
+        service.close()
+        bus.close()
+    bus = Bus()
+    service = MissionService(site, bus.service_session, records_dir=records, resume=False)  # (the night run still waited: not kept)
+    service.close()
+    bus.close()
+    state = open_state(records)
+    runs = {r["key"]: r["status"] for r in state.schedule_runs(site.config.site)}
+    state.close()
+    assert runs == {booked.key: "removed by olga while it waited for its robots", morning.key: "switched off while it waited for its robots",
+                    night.key: "missed: the service was restarted while it waited for its robots"}
