@@ -50,12 +50,7 @@ class Passage:
         others (``yielded``): the mission's precedence stands, that robot's part replaced."""
         from mission.vda.orders import order_nodes
 
-        for rp in sent:  # (what it still drives before its plan begins: the next update's lead-in while it is not there yet)
-            key, lead = (plan.mission_id, rp.robot.id), (leads or {}).get(rp.robot.id)
-            if lead is not None:
-                self.leads[key] = (rp.start.sequence_id, lead)
-            else:
-                self.leads.pop(key, None)
+        _keep_leads(self.leads, plan.mission_id, sent, leads or {})
         if alone and self.missions.get(plan.mission_id) is not None:
             (rp,) = sent
             passed = max((n.seq for n in self.core.progress[rp.robot.id].reached), default=-1)  # (on its old route, as reported)
@@ -398,6 +393,17 @@ def restored(current, update, doc: dict):
     passages = tuple(NodePassage(sp, tuple(rs), tuple(e), tuple(lv), tuple(pk)) for sp, rs, e, lv, pk in doc["passages"])
     fleet = replace(current.fleet, passages=passages) if current.fleet is not None else None
     return replace(update, robots=robots, fleet=fleet)
+
+
+def _keep_leads(kept: dict, mission: str, sent: tuple, leads: dict) -> None:
+    """What each robot of ``sent`` still drives before its plan begins (``leads``: robot ->
+    Path), kept in ``kept`` (``Passage.leads``) as the next update's lead-in while it is not there yet."""
+    for rp in sent:
+        key, lead = (mission, rp.robot.id), leads.get(rp.robot.id)
+        if lead is not None:
+            kept[key] = (rp.start.sequence_id, lead)
+        else:
+            kept.pop(key, None)
 
 
 def lead_ins(core, old, sent: tuple) -> dict:
