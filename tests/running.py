@@ -60,12 +60,20 @@ def audited(records_dir) -> int:
     return len(parts)
 
 
-def refused_only_in_a_race(sim) -> bool:
+def refused_only_in_a_race(sim, resent: int | None = None) -> bool:
     """Whether every refusal of a simulated robot is the one race a route update may lose (it
     reached the node the update stitched at while the update was on its way), each followed by a
     later update it took (the service plans it again from where it is). Stale, repeated or
-    foreign orders are never refused in a sound run."""
-    raced = [e for e in sim.errors if e.errorDescription.startswith("update must start at the next node")]
+    foreign orders are never refused in a sound run. ``resent``: the orderUpdateId a restarted
+    service sent again; a kill between saving that update and sending it leaves the robot
+    without it, and the resend (from its plan's first node) is refused, then planned again."""
+    def raced_one(e) -> bool:
+        if e.errorDescription.startswith("update must start at the next node"):
+            return True
+        return resent is not None and e.errorDescription.startswith("update must start at") and any(
+            ref.referenceKey == "orderUpdateId" and ref.referenceValue == str(resent) for ref in e.errorReferences)
+
+    raced = [e for e in sim.errors if raced_one(e)]
     refused = [int(ref.referenceValue) for e in raced for ref in e.errorReferences if ref.referenceKey == "orderUpdateId"]
     return len(raced) == len(sim.errors) and (not refused or sim.order.orderUpdateId > max(refused))
 

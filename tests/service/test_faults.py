@@ -77,7 +77,8 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
         service.wait(10)
         row = mission_row(records, mid)
         assert row.status == "active" and len(row.revisions) == 2 and len(row.records) == 1
-        assert {r.robot: r.update_id for r in row.robots}["dog-1"] >= 1
+        saved = {r.robot: r.update_id for r in row.robots}  # (what the restarted service sends again)
+        assert saved["dog-1"] >= 1
         first_part = Path(row.records[0])
         with pytest.raises(Exception):
             read(first_part)  # cut short by the kill
@@ -92,8 +93,8 @@ def test_service_killed_mid_mission_resumes_and_loses_nothing(site_path, tmp_pat
                              for r in robots.values()), 20, "update 2 at a robot")
         assert len(mission_row(records, mid).revisions) >= 3
         wait_for(lambda: mission_row(records, mid).status == "finished", 120, "the mission to finish")
-        for r in robots.values():
-            assert refused_only_in_a_race(r.sim), r.sim.errors  # no stale, repeated or inconsistent order
+        for rid, r in robots.items():
+            assert refused_only_in_a_race(r.sim, resent=saved[rid]), r.sim.errors  # no stale, repeated or inconsistent order
         service.send_signal(signal.SIGTERM)
         assert service.wait(20) == 0
         row = mission_row(records, mid)
