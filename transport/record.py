@@ -35,7 +35,7 @@ from transport.errors import TransportError
 
 MAGIC = b"\x89MCAP0\r\n"
 ZSTD_MEDIA = "application/zstd"  # an attachment stored compressed (see the module docstring)
-MAX_ATTACHMENT_BYTES = 1 << 30  # an attachment that says it is larger uncompressed is refused (a record is not trusted to say how much memory to take)
+MAX_ATTACHMENT_BYTES = 1 << 30  # a record's attachments that say they are larger uncompressed, all together, are refused (a record is not trusted to say how much memory to take)
 DIGEST_KEY = "digest"
 SIGNATURE_KEY = "signature"
 
@@ -46,20 +46,22 @@ def _packed(data: bytes) -> bytes:
     return zstandard.ZstdCompressor(level=3).compress(data)
 
 
-def unpacked(what: str, media_type: str, data: bytes) -> bytes:
+def unpacked(what: str, media_type: str, data: bytes, limit: int | None = None) -> bytes:
     """An attachment's bytes as they were given to ``Recorder.attach`` (see the module docstring);
-    TransportError naming ``what`` (the file and attachment) when they cannot be, or would be
-    larger than ``MAX_ATTACHMENT_BYTES``."""
+    TransportError naming ``what`` (the file and attachment) when they cannot be: not one whole
+    zstd frame (a second frame after it would be read by ``zstd -d`` and not digested), or larger
+    uncompressed than ``limit`` (default ``MAX_ATTACHMENT_BYTES``)."""
     if media_type != ZSTD_MEDIA:
         return data
     import zstandard
 
+    limit = MAX_ATTACHMENT_BYTES if limit is None else limit
     try:
         size = zstandard.frame_content_size(data)
-        if not 0 <= size <= MAX_ATTACHMENT_BYTES:
+        if not 0 <= size <= limit:
             raise TransportError(f"{what}: {'no size stated' if size < 0 else f'{size} bytes'} uncompressed "
-                                 f"(at most {MAX_ATTACHMENT_BYTES} are read)")
-        out = zstandard.ZstdDecompressor().decompress(data)
+                                 f"(at most {limit} are read)")
+        out = zstandard.ZstdDecompressor().decompress(data, allow_extra_data=False)
     except zstandard.ZstdError as exc:
         raise TransportError(f"{what}: not zstd data: {exc}") from None
     if len(out) != size:
@@ -331,8 +333,10 @@ def read(path) -> RecordContents:
                 if channel.topic not in out.channels:
                     out.schemas[channel.topic] = (schema.name if schema else "", schema.encoding if schema else "")
                     out.channels[channel.topic] = (channel.message_encoding, *out.schemas[channel.topic], schema.data if schema else b"")
+            left = MAX_ATTACHMENT_BYTES
             for a in reader.iter_attachments():
-                out.attachments[a.name] = unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data)
+                out.attachments[a.name] = unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data, left)
+                left -= len(out.attachments[a.name])
             for m in reader.iter_metadata():
                 out.metadata[m.name] = dict(m.metadata)
             return out
@@ -506,9 +510,12 @@ def recover(path, out_path) -> int:
             w.add_message(cid[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time, sequence=m.sequence)
             _chain(h, channels[m.channel_id].topic, m.log_time, m.data)
             n += 1
+        left = MAX_ATTACHMENT_BYTES
         for a in attachments:
+            got = unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data, left)
+            left -= len(got)
             w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name, media_type=a.media_type, data=a.data)
-            attached[f"attachment:{a.name}"] = hashlib.sha256(unpacked(f"{path}: attachment {a.name!r}", a.media_type, a.data)).hexdigest()
+            attached[f"attachment:{a.name}"] = hashlib.sha256(got).hexdigest()
         for md in metadata:
             w.add_metadata(md.name, dict(md.metadata))
         meta = {md.name: dict(md.metadata) for md in metadata}

@@ -163,10 +163,12 @@ def prune(records_dir, settings, state, now: float | None = None, active=frozens
         except OSError as exc:  # (the file cannot be read)
             report.failed.append({"mission_id": part.mission_id, "part": part.part, "path": str(path), "error": str(exc)})
             continue
-        report.records.append(e)
-        if not dry_run:
-            state.prune_begun(e, now)
-            _done(e, state, now, report)
+        if dry_run:
+            report.records.append(e)
+            continue
+        state.prune_begun(e, now)
+        if _done(e, state, now, report):  # (one that failed is in ``failed``, not counted as pruned)
+            report.records.append(e)
     # the state is compacted even when a part could not be moved (an archive disk gone for
     # months must not let the state grow): what compacting folds never includes record parts
     if not dry_run and settings.keep_days is not None:

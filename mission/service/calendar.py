@@ -201,8 +201,9 @@ class Calendar:
     def doc(self) -> dict:
         svc = self.service
         runs = svc.state.schedule_runs(svc.site.config.site) if svc.state is not None else []
-        with self.lock:
-            return schedule_doc(svc.site, self._now(), dict(self.switches), list(self.bookings), runs)
+        with self.lock, svc.lock:  # (a booking due and queued while its robots are out is listed too: it can still be removed)
+            waiting = list(self.bookings) + [r for r in svc.patrols.queued if isinstance(r, Booking)]
+            return schedule_doc(svc.site, self._now(), dict(self.switches), waiting, runs)
 
     def _save(self, b: Booking, status: str) -> None:
         if self.service.state is not None:

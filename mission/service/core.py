@@ -73,6 +73,7 @@ from mission.vda.reports import (
 FINISHED, INCOMPLETE = "finished", "incomplete"  # how a mission ends (as mission.service.store names them; and operator.CANCELLED)
 ACK_TIMEOUT_S = 3.0  # an order or update not echoed by the robot's state this long (service time) is sent again ...
 MAX_RESENDS = 3  # ... this many times, then an alarm
+UNSENT_WAIT_S = 30.0  # an order decided but not said put on the link (``published``) this long is taken as lost on the way: then resent as above
 AWAY_M = 0.2  # a robot further than this from its home pose (the orders' allowedDeviationXY) begins a new mission where it stands
 
 
@@ -426,8 +427,10 @@ def acknowledged(robot: str, prog: RobotProgress, st, now: float) -> list:
     if st.orderId == prog.order_id and st.orderUpdateId >= prog.update_id:
         prog.sent_at, prog.unsent = None, False
         return []
-    if prog.unsent:  # (not yet put on the link: nothing to wait for yet)
-        return []
+    if prog.unsent:  # (not yet put on the link: nothing to wait for yet, unless it never went: then as any order unacknowledged)
+        if now - prog.sent_at < UNSENT_WAIT_S:
+            return []
+        prog.unsent = False
     if prog.update_id in refused_updates(prog):  # (a refusal is the robot's answer: nothing more to wait for, or resend)
         prog.sent_at = None
         return []

@@ -25,10 +25,10 @@ class Patrols:
         site = svc.site.config.site
         busy = svc.busy(run.request["robots"])
         if busy:
-            with svc.lock:
+            with svc.lock:  # (its row too: an unbook or a switch-off taking it back writes after it, not before)
                 self.queued.append(run)
-            if svc.state is not None:
-                svc.state.schedule_run(site, run.key, "queued", svc.clock())
+                if svc.state is not None:
+                    svc.state.schedule_run(site, run.key, "queued", svc.clock())
             log.info("scheduled patrol %s queued: %s", run.key, ", ".join(f"{r} is out on {m}" for r, m in sorted(busy.items())))
             return
         try:

@@ -198,8 +198,17 @@ def test_attachments_are_kept_compressed_and_read_back_as_the_site_files_were(re
     rewrite(record, garbage, lambda _t, d: d, attachment=map_as(b"not zstd data"))
     with pytest.raises(TransportError, match=rf"{garbage}: attachment 'map.pgm': not zstd data"):
         read(garbage)
-    monkeypatch.setattr(rec, "MAX_ATTACHMENT_BYTES", 100_000)
-    with pytest.raises(TransportError, match=rf"{record}: attachment 'map.pgm': {len(files['map.pgm'])} bytes uncompressed \(at most 100000 are read\)"):
+    # a second frame after the first (which zstd -d would show, and the digest would not cover): refused
+    two = tmp_path / "two-frames.mcap"
+    rewrite(record, two, lambda _t, d: d, attachment=map_as(stored["map.pgm"].data + zstandard.ZstdCompressor().compress(b"P5 1 1 255 x")))
+    with pytest.raises(TransportError, match=rf"{two}: attachment 'map.pgm': not zstd data: .*unused data"):
+        read(two)
+    # the attachments together larger uncompressed than is read: refused, however they are split
+    total = sum(len(d) for d in files.values())
+    monkeypatch.setattr(rec, "MAX_ATTACHMENT_BYTES", total)
+    assert read(record).attachments == files
+    monkeypatch.setattr(rec, "MAX_ATTACHMENT_BYTES", total - 1)
+    with pytest.raises(TransportError, match=rf"{record}: attachment '[^']+': \d+ bytes uncompressed \(at most \d+ are read\)"):
         read(record)
 
 

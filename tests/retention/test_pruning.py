@@ -138,6 +138,7 @@ def test_an_archive_that_cannot_be_written_leaves_its_parts_begun_and_the_state_
     settings = RecordsConfig(keep_days=90, expired="archive", archive_dir=str(blocked / "archive"))
     report = prune(records, settings, state, NOW)
     assert sorted(f["mission_id"] for f in report.failed) == ["old", "older"] and all(str(paths[f["mission_id"]]) == f["path"] for f in report.failed)
+    assert report.records == [] and report.bytes == 0  # (not counted as pruned)
     assert paths["old"].is_file() and paths["older"].is_file()  # (nothing moved, nothing lost)
     assert report.state["revisions"] == 2  # compacted all the same
     assert sorted(e.mission_id for e in state.prunes_pending()) == ["old", "older"]

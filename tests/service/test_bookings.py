@@ -181,6 +181,7 @@ def test_a_patrol_queued_for_its_robots_is_taken_back_when_removed_or_switched_o
         service.patrols.queued += [booked, morning, night]  # (as Patrols.run queues them while their robots are out)
         for run in (booked, morning, night):
             service.state.schedule_run(site.config.site, run.key, "queued", service.clock())
+        assert [b["id"] for b in service.calendar.doc()["bookings"]] == ["B7"]  # (listed, so the console offers to remove it)
         said = service.calendar.handle(json.dumps({"unbook": "B7", "by": "olga"}).encode())
         assert said["said"] == "B7: removed" and service.patrols.queued == [morning, night]
         said = service.calendar.handle(json.dumps({"switch": "morning", "on": False, "by": "ada"}).encode())

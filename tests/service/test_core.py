@@ -283,3 +283,9 @@ def test_an_order_waits_for_its_acknowledgement_from_when_it_went_out_not_from_w
     # one said to have gone for another update, or another robot, changes nothing of it
     fleet.core.published(rid, plan.mission_id, ids[rid] - 1, NOW + later + 10.0)
     assert fleet.core.progress[rid].sent_at == NOW + later + c.ACK_TIMEOUT_S + 0.5
+    # one never said to have gone (the dispatch failed after deciding it) is resent after UNSENT_WAIT_S, not waited for for ever
+    prog = fleet.core.progress[rid]
+    gone = later + 20.0
+    prog.unsent, prog.sent_at, prog.resends = True, NOW + gone, 0
+    assert kinds(fleet.report(rid, gone + c.UNSENT_WAIT_S - 0.5), c.Resend) == []
+    assert kinds(fleet.report(rid, gone + c.UNSENT_WAIT_S + 0.5), c.Resend) and not prog.unsent
