@@ -64,14 +64,19 @@ def fleet(control: str, *extra) -> dict:
     return {"code": code, **json.loads(out.getvalue())}
 
 
-def missions_of(control: str, site: str) -> list:
+def missions_of(control: str, site: str, within_s: float = 60.0) -> list:
+    """The site's missions as the control room reads them (``patrol missions --json``), asked
+    again while no answer comes (a read: asking twice changes nothing) for ``within_s``."""
     import contextlib
     import io
 
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        assert main(["missions", "--site", site, "--connect", control, "--json", "--mode", "client"]) == 0
-    return json.loads(out.getvalue())
+    def ask():
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            code = main(["missions", "--site", site, "--connect", control, "--json", "--mode", "client"])
+        return (json.loads(out.getvalue()),) if code == 0 else None  # (in a tuple: no missions is an answer too)
+
+    return wait_for(ask, within_s, f"the control room to read {site}'s missions")[0]
 
 
 @pytest.mark.long(18)
@@ -97,7 +102,7 @@ def test_two_sites_with_the_same_robot_ids_patrol_apart_and_the_control_room_see
         for s in sites:
             assert s.service.wait_finished(second[s.name], 90)
         room = open_session(LinkOptions(mode="router", listen=(control,)))  # the link back
-        wait_for(lambda: len(fleet(control)["sites"]) == 2, 20, "the sites back in the control room")
+        wait_for(lambda: (lambda v: len(v["sites"]) == 2 and all(x["alive"] for x in v["sites"]))(fleet(control)), 30, "the sites back in the control room")
         for s in sites:
             rows = missions_of(control, s.name)
             assert [m["mission_id"] for m in rows] == [first[s.name], second[s.name]]  # every mission, once
