@@ -131,13 +131,18 @@ def _carry_out(e: Pruned) -> None:
             src.unlink()
 
 
+def _failure(part, path: str, exc: OSError) -> dict:
+    """A ``PruneReport.failed`` entry: the part (a ``Pruned`` or an expired ``Part``), its file and why."""
+    return {"mission_id": part.mission_id, "part": part.part, "path": path, "error": str(exc)}
+
+
 def _done(e: Pruned, state, now: float, report: PruneReport) -> bool:
     """Steps 2 and 3 for ``e``; False, with the reason in ``report.failed``, when its file could
     not be moved or deleted (it stays begun: the next run tries again)."""
     try:
         _carry_out(e)
     except OSError as exc:
-        report.failed.append({"mission_id": e.mission_id, "part": e.part, "path": e.path, "error": str(exc)})
+        report.failed.append(_failure(e, e.path, exc))
         return False
     state.prune_done(e, now)
     return True
@@ -161,7 +166,7 @@ def prune(records_dir, settings, state, now: float | None = None, active=frozens
         try:
             e = _entry(type(part)(part.mission_id, part.part, str(path), part.status, part.ended_at), settings.expired, to)
         except OSError as exc:  # (the file cannot be read)
-            report.failed.append({"mission_id": part.mission_id, "part": part.part, "path": str(path), "error": str(exc)})
+            report.failed.append(_failure(part, str(path), exc))
             continue
         if dry_run:
             report.records.append(e)

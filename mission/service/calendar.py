@@ -142,7 +142,7 @@ class Calendar:
                 self.bookings.append(b)
         for row in svc.state.schedule_runs(site) if svc.state is not None else ():
             if row["status"] == "queued":  # (the queue is not kept: said so, not lost without a word)
-                svc.state.schedule_run(site, row["key"], "missed: the service was restarted while it waited for its robots", svc.clock())
+                self._ran(row["key"], "missed: the service was restarted while it waited for its robots")
                 log.warning("scheduled patrol %s missed: the service was restarted while it waited for its robots", row["key"])
         self.scheduler = Scheduler(service.site, self._due, now)
         self.stopped = threading.Event()
@@ -171,17 +171,16 @@ class Calendar:
             elif "unbook" in req:
                 removed = f"removed by {req['by']}" if req["by"] else "removed"
                 b = next((x for x in self.bookings if x.id == req["unbook"]), None)
-                queued = svc.patrols.take_back(lambda run: isinstance(run, Booking) and run.id == req["unbook"]) if b is None else []
-                if b is None and not queued:
-                    waiting = [x.id for x in self.bookings] + [x.id for x in svc.patrols.queued if isinstance(x, Booking)]
-                    raise RequestError(f"schedule request: unbook: no booking {req['unbook']!r} waits "
-                                       f"(waiting: {', '.join(waiting) or 'none'})")
                 if b is not None:
                     self.bookings.remove(b)
                 else:  # (due already, queued while its robots are out: taken off the queue)
+                    queued = svc.patrols.take_back(lambda run: isinstance(run, Booking) and run.id == req["unbook"])
+                    if not queued:
+                        waiting = [x.id for x in self.bookings] + [x.id for x in svc.patrols.queued if isinstance(x, Booking)]
+                        raise RequestError(f"schedule request: unbook: no booking {req['unbook']!r} waits "
+                                           f"(waiting: {', '.join(waiting) or 'none'})")
                     b = queued[0]
-                    if svc.state is not None:
-                        svc.state.schedule_run(site, b.key, f"{removed} while it waited for its robots", svc.clock())
+                    self._ran(b.key, f"{removed} while it waited for its robots")
                 self._save(b, removed)
                 said = f"{b.id}: removed"
             elif "switch" in req:
@@ -191,8 +190,7 @@ class Calendar:
                 said = f"{req['switch']}: switched {'on' if req['on'] else 'off'}"
                 if not req["on"]:  # (a run of it already due and queued while its robots are out does not run either)
                     for run in svc.patrols.take_back(lambda run: not isinstance(run, Booking) and run.entry.name == req["switch"]):
-                        if svc.state is not None:
-                            svc.state.schedule_run(site, run.key, "switched off while it waited for its robots", svc.clock())
+                        self._ran(run.key, "switched off while it waited for its robots")
                         said += f"; {run.key}, queued for its robots, taken back"
         if said:
             log.info("schedule: %s%s", said, f" (by {req['by']})" if req["by"] else "")
@@ -201,13 +199,19 @@ class Calendar:
     def doc(self) -> dict:
         svc = self.service
         runs = svc.state.schedule_runs(svc.site.config.site) if svc.state is not None else []
-        with self.lock, svc.lock:  # (a booking due and queued while its robots are out is listed too: it can still be removed)
-            waiting = list(self.bookings) + [r for r in svc.patrols.queued if isinstance(r, Booking)]
-            return schedule_doc(svc.site, self._now(), dict(self.switches), waiting, runs)
+        with svc.lock:  # (a booking due and queued while its robots are out is listed too: it can still be removed)
+            queued = [r for r in svc.patrols.queued if isinstance(r, Booking)]
+        with self.lock:
+            return schedule_doc(svc.site, self._now(), dict(self.switches), list(self.bookings) + queued, runs)
 
     def _save(self, b: Booking, status: str) -> None:
         if self.service.state is not None:
             self.service.state.booking_saved(self.service.site.config.site, b, status)
+
+    def _ran(self, key: str, status: str) -> None:
+        """A run's (or a due booking's) row in the schedule's runs, as it stands now."""
+        if self.service.state is not None:
+            self.service.state.schedule_run(self.service.site.config.site, key, status, self.service.clock())
 
     # --- the clock ----------------------------------------------------------------------------------
     def tick(self, now: datetime | None = None) -> list:
